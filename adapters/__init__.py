@@ -1,0 +1,1 @@
+"""Adapters: the protocol, the built-in reference adapter, and plugin loading."""

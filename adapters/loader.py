@@ -1,0 +1,94 @@
+"""Load an adapter from a spec string.
+
+Specs: ``reference`` (built in), ``path/to/file.py:ClassName``, ``package.module:ClassName``.
+Further schemes (``mitsuba``, ``exec:``, ``lib:``, ``file:``) register in :data:`SCHEMES`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from harness.errors import AdapterError, BadInputError, BsdfcheckError
+from reference_impl.params import MaterialError
+
+from .protocol import CheckedAdapter
+
+#: Adapter factories by scheme: ``name -> factory(argument, material) -> adapter``.
+SCHEMES: dict[str, Callable[[str, dict[str, Any]], Any]] = {}
+
+
+def register_scheme(name: str, factory: Callable[[str, dict[str, Any]], Any]) -> None:
+    """Register an adapter scheme (``name`` or ``name:argument`` specs)."""
+    SCHEMES[name] = factory
+
+
+def _reference(_arg: str, material: dict[str, Any]):
+    from .reference import ReferenceAdapter
+
+    return ReferenceAdapter(material)
+
+
+register_scheme("reference", _reference)
+
+
+def load_class(spec: str) -> type:
+    """Import ``file.py:Class`` or ``package.module:Class``."""
+    target, sep, cls_name = spec.rpartition(":")
+    if not sep or not target or not cls_name:
+        raise BadInputError("adapter", spec, "reference | path/to/file.py:ClassName | package.module:ClassName")
+    try:
+        if target.endswith(".py") or "/" in target or "\\" in target:
+            path = Path(target).expanduser().resolve()
+            if not path.is_file():
+                raise BadInputError("adapter", spec, f"an existing Python file (no file at {path})")
+            mod_name = f"bsdfcheck_adapter_{abs(hash(str(path)))}"
+            module = sys.modules.get(mod_name)
+            if module is None:
+                loader_spec = importlib.util.spec_from_file_location(mod_name, path)
+                module = importlib.util.module_from_spec(loader_spec)
+                sys.modules[mod_name] = module
+                loader_spec.loader.exec_module(module)
+        else:
+            module = importlib.import_module(target)
+    except BsdfcheckError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - an import failure of user code is an adapter error
+        raise AdapterError(f"could not import adapter module '{target}': {type(exc).__name__}: {exc}") from exc
+    cls = getattr(module, cls_name, None)
+    if cls is None:
+        raise AdapterError(f"adapter module '{target}' has no attribute '{cls_name}'")
+    return cls
+
+
+def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
+    """Construct the adapter named by ``spec`` for ``material``, wrapped in :class:`CheckedAdapter`.
+
+    Raises
+    ------
+    BadInputError
+        The spec or the material is invalid (exit code 2).
+    AdapterError
+        The adapter could not be imported or constructed (exit code 3).
+    """
+    scheme, _, arg = spec.partition(":")
+    if scheme in SCHEMES and not spec.endswith(".py") and not (arg and ("/" in scheme)):
+        factory = SCHEMES[scheme]
+        try:
+            return CheckedAdapter(factory(arg, dict(material)), spec)
+        except MaterialError as exc:
+            raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
+    cls = load_class(spec)
+    try:
+        inner = cls(dict(material))
+    except MaterialError as exc:
+        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
+    except BsdfcheckError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise AdapterError(f"adapter '{spec}' failed to construct: {type(exc).__name__}: {exc}") from exc
+    return CheckedAdapter(inner, spec)

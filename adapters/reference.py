@@ -1,0 +1,90 @@
+"""The built-in ``reference`` adapter: bsdfcheck's own samplers under the protocol.
+
+``sample``/``pdf``/``eval`` use the numpy float64 oracle. ``histogram`` (the harness's fast
+path) samples and bins inside an OpenCL kernel when pyopencl and a device are available, and
+falls back to chunked numpy otherwise. Material keys beyond the protocol's:
+
+- ``backend``: ``auto`` (default: OpenCL when available), ``opencl`` (required) or ``numpy``;
+- ``precision``: ``float64`` (default where the device has it) or ``float32`` for the kernel;
+- ``shadowing``: ``correlated`` (default) or ``separable``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from harness.errors import BadInputError
+from reference_impl.bsdf import ConductorBSDF
+from reference_impl.params import parse_material
+
+
+class ReferenceAdapter:
+    """Adapter for the reference GGX, Beckmann and Blinn conductors."""
+
+    def __init__(self, material: dict[str, Any]):
+        self.material_dict = dict(material)
+        self.material = parse_material(material)
+        shadowing = str(material.get("shadowing", "correlated"))
+        if shadowing not in ("correlated", "separable"):
+            raise BadInputError("shadowing", shadowing, "correlated | separable")
+        self.bsdf = ConductorBSDF(self.material, shadowing=shadowing)
+        self.backend = str(material.get("backend", "auto")).lower()
+        if self.backend not in ("auto", "opencl", "numpy"):
+            raise BadInputError("backend", self.backend, "auto | opencl | numpy")
+        self.precision = material.get("precision")
+        if self.precision is not None and self.precision not in ("float32", "float64"):
+            raise BadInputError("precision", self.precision, "float32 | float64")
+        self._cl = None
+
+    def sample(self, wi: np.ndarray, u: np.ndarray):
+        """Protocol ``sample`` (numpy float64)."""
+        return self.bsdf.sample(wi, u)
+
+    def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """Protocol ``pdf`` (numpy float64)."""
+        return self.bsdf.pdf(wi, wo)
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """Protocol ``eval`` (numpy float64)."""
+        return self.bsdf.eval(wi, wo)
+
+    def _opencl(self):
+        if self._cl is None and self.backend != "numpy":
+            try:
+                from reference_impl.opencl_backend import OpenCLSampler, opencl_available
+            except ImportError:
+                opencl_available = None
+            if opencl_available is not None and opencl_available():
+                self._cl = OpenCLSampler(self.material, precision=self.precision)
+            elif self.backend == "opencl":
+                raise BadInputError("backend", "opencl", "auto | numpy (no OpenCL device is available)")
+        return self._cl
+
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
+        """Sample ``n`` directions and bin them into ``domain`` (+1 absorbed cell)."""
+        cl = self._opencl() if domain.frame is None and domain.kind in ("sphere", "grid") else None
+        if cl is not None:
+            return cl.histogram(np.asarray(wi, dtype=np.float64), int(n), int(seed), domain)
+        return numpy_histogram(self.bsdf, wi, n, seed, domain)
+
+    @property
+    def fast_path(self) -> str:
+        """Which backend ``histogram`` uses."""
+        return "opencl" if self._opencl() is not None else "numpy"
+
+
+def numpy_histogram(bsdf, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 20) -> np.ndarray:
+    """Chunked sample-and-bin with numpy; memory does not grow with ``n``."""
+    rng = np.random.default_rng(seed)
+    counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
+    wi = np.asarray(wi, dtype=np.float64)
+    done = 0
+    while done < n:
+        m = min(chunk, n - done)
+        wo, pdf, weight = bsdf.sample(np.broadcast_to(wi, (m, 3)), rng.random((m, 2)))
+        failed = (pdf <= 0.0) | (weight <= 0.0)
+        counts += domain.histogram(wo, failed)
+        done += m
+    return counts

@@ -1,0 +1,99 @@
+"""The check interface and registry.
+
+A check is a function ``run(ctx: CheckContext) -> CheckResult`` registered under the name used on
+the command line (``--checks NAME``) and in plan files. Checks never print; they return results.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from adapters.protocol import CheckedAdapter
+
+from ..results import CheckResult, IncidentDirection
+
+
+@dataclass
+class CheckContext:
+    """Everything a check needs for one (material, incident direction).
+
+    Attributes
+    ----------
+    adapter : CheckedAdapter
+        The BSDF under test.
+    adapter_spec : str
+        How the adapter was named (for results).
+    material : dict
+        The material dict the adapter was built with.
+    material_spec : str
+        The material string, if it came from one.
+    wi : IncidentDirection
+        The incident direction.
+    samples : int
+        Sample budget of this check.
+    seed : int
+        Seed of this check (derived per task from the run's seed).
+    alpha : float
+        Corrected significance for this check.
+    options : dict
+        Check options (grid resolution, statistic, tolerances...).
+    """
+
+    adapter: CheckedAdapter
+    adapter_spec: str
+    material: dict[str, Any]
+    material_spec: str
+    wi: IncidentDirection
+    samples: int
+    seed: int
+    alpha: float
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def wi_vector(self) -> np.ndarray:
+        """Unit incident vector."""
+        return self.wi.vector
+
+    def result(self, check: str, **kw) -> CheckResult:
+        """Make a :class:`CheckResult` pre-filled with this context's identity."""
+        kw.setdefault("samples", self.samples)
+        kw.setdefault("alpha", self.alpha)
+        return CheckResult(
+            check=check,
+            material=dict(self.material),
+            material_spec=self.material_spec,
+            wi=self.wi.to_dict(),
+            adapter=self.adapter_spec,
+            seed=self.seed,
+            **kw,
+        )
+
+
+CheckFn = Callable[[CheckContext], CheckResult]
+
+
+@dataclass(frozen=True)
+class CheckSpec:
+    """A registered check: its function and whether it is a statistical test (counts for Sidak)."""
+
+    name: str
+    fn: CheckFn
+    statistical: bool = True
+    description: str = ""
+
+
+REGISTRY: dict[str, CheckSpec] = {}
+
+
+def register(name: str, statistical: bool = True, description: str = "") -> Callable[[CheckFn], CheckFn]:
+    """Decorator registering a check function under ``name``."""
+
+    def deco(fn: CheckFn) -> CheckFn:
+        REGISTRY[name] = CheckSpec(name, fn, statistical, description or (fn.__doc__ or "").strip().split("\n")[0])
+        return fn
+
+    return deco

@@ -1,0 +1,123 @@
+"""Histogram domains over the sphere of outgoing directions.
+
+A domain is a set of rectangular cells in ``(phi, z = cos theta)``. Because the solid-angle
+measure is ``d omega = dz dphi``, cells of equal size in these coordinates have equal area and
+the per-cell integral of a pdf needs no Jacobian. One extra "absorbed" cell, appended after the
+spatial cells, collects failed samples (REFERENCE.md 4).
+
+:class:`SphereDomain` is the uniform grid (the default, comparable to Mitsuba 3's 5,050 cells).
+Lobe-adapted domains (for very narrow lobes) subclass :class:`Domain` with non-uniform edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass
+class Domain:
+    """Tensor-product cells with arbitrary edges in ``phi`` and ``z``.
+
+    Parameters
+    ----------
+    phi_edges : array
+        Increasing edges in [0, 2 pi], first 0 and last 2 pi.
+    z_edges : array
+        Increasing edges in [-1, 1], first -1 and last 1.
+    """
+
+    phi_edges: np.ndarray
+    z_edges: np.ndarray
+    kind: str = "grid"
+    frame: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        self.phi_edges = np.asarray(self.phi_edges, dtype=np.float64)
+        self.z_edges = np.asarray(self.z_edges, dtype=np.float64)
+
+    @property
+    def n_phi(self) -> int:
+        """Number of cells along phi."""
+        return len(self.phi_edges) - 1
+
+    @property
+    def n_z(self) -> int:
+        """Number of cells along z = cos theta."""
+        return len(self.z_edges) - 1
+
+    @property
+    def n_cells(self) -> int:
+        """Number of spatial cells (the absorbed cell not included)."""
+        return self.n_phi * self.n_z
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n_z, n_phi)``: the layout of a histogram reshaped to 2D (row = z band)."""
+        return self.n_z, self.n_phi
+
+    def to_local(self, wo: np.ndarray) -> np.ndarray:
+        """Rotate directions into the domain's frame (identity unless the domain is rotated)."""
+        return wo if self.frame is None else wo @ self.frame.T
+
+    def from_local(self, v: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_local`."""
+        return v if self.frame is None else v @ self.frame
+
+    def cell_index(self, wo: np.ndarray) -> np.ndarray:
+        """Flat cell index of each direction; ``n_cells`` (the absorbed cell) is not returned here."""
+        v = self.to_local(wo)
+        z = np.clip(v[:, 2], -1.0, 1.0)
+        phi = np.arctan2(v[:, 1], v[:, 0])
+        phi = np.where(phi < 0.0, phi + TWO_PI, phi)
+        iz = np.clip(np.searchsorted(self.z_edges, z, side="right") - 1, 0, self.n_z - 1)
+        ip = np.clip(np.searchsorted(self.phi_edges, phi, side="right") - 1, 0, self.n_phi - 1)
+        return iz * self.n_phi + ip
+
+    def direction(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Unit directions (world frame) at domain coordinates ``(phi, z)``."""
+        s = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
+        v = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
+        return self.from_local(v)
+
+    def cell_bounds(self) -> np.ndarray:
+        """``(n_cells, 4)`` array of ``(phi0, phi1, z0, z1)`` in flat-index order."""
+        p0, p1 = self.phi_edges[:-1], self.phi_edges[1:]
+        z0, z1 = self.z_edges[:-1], self.z_edges[1:]
+        zz0, pp0 = np.meshgrid(z0, p0, indexing="ij")
+        zz1, pp1 = np.meshgrid(z1, p1, indexing="ij")
+        return np.stack([pp0.ravel(), pp1.ravel(), zz0.ravel(), zz1.ravel()], axis=-1)
+
+    def histogram(self, wo: np.ndarray, failed: np.ndarray) -> np.ndarray:
+        """Counts of length ``n_cells + 1``; the last entry counts failed samples."""
+        idx = self.cell_index(wo[~failed])
+        counts = np.bincount(idx, minlength=self.n_cells + 1).astype(np.int64)
+        counts[self.n_cells] += int(np.count_nonzero(failed))
+        return counts
+
+    def describe(self) -> dict:
+        """Plain-data description for results and reports."""
+        return {
+            "kind": self.kind,
+            "n_phi": self.n_phi,
+            "n_z": self.n_z,
+            "cells": self.n_cells,
+            "rotated": self.frame is not None,
+        }
+
+
+def sphere_domain(n_phi: int = 100, n_z: int = 50) -> Domain:
+    """The default uniform domain: ``n_phi x n_z`` equal-area cells over the whole sphere.
+
+    An even ``n_z`` puts a cell edge at the horizon ``z = 0``, where the pdf of a reflection
+    BSDF has its kink.
+
+    Parameters
+    ----------
+    n_phi, n_z : int
+        Cells along phi and along cos theta; each at least 2.
+    """
+    return Domain(np.linspace(0.0, TWO_PI, n_phi + 1), np.linspace(-1.0, 1.0, n_z + 1), kind="sphere")

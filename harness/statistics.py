@@ -1,0 +1,128 @@
+"""Goodness-of-fit statistics: pooling, Pearson and G tests, Sidak correction, power.
+
+Definitions follow REFERENCE.md section 5; distributions come from ``scipy.stats``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+MIN_EXPECTED = 5.0
+
+
+@dataclass
+class PooledCounts:
+    """Observed and expected counts after pooling small cells.
+
+    Attributes
+    ----------
+    observed, expected : ndarray
+        One entry per pooled group.
+    zero_expected_hits : int
+        Samples that landed in cells whose expected count is exactly 0.
+    zero_expected_cells : int
+        Number of cells with zero expected count that received samples.
+    """
+
+    observed: np.ndarray
+    expected: np.ndarray
+    zero_expected_hits: int
+    zero_expected_cells: int
+
+
+def pool_cells(observed: np.ndarray, expected: np.ndarray, min_expected: float = MIN_EXPECTED) -> PooledCounts:
+    """Pool cells with expected count below ``min_expected`` (REFERENCE.md 5).
+
+    Cells with expected >= ``min_expected`` stay as they are. The others are sorted by expected
+    count and accumulated into groups whose expected sum reaches ``min_expected``; a leftover
+    group that does not reach it is kept as a group of its own. Cells with expected exactly 0 are
+    excluded from the test; samples in them are reported as hard failures.
+    """
+    observed = np.asarray(observed, dtype=np.float64)
+    expected = np.asarray(expected, dtype=np.float64)
+    zero = expected <= 0.0
+    hits = observed[zero]
+    zero_hits = int(hits.sum())
+    zero_cells = int(np.count_nonzero(hits))
+    big = (~zero) & (expected >= min_expected)
+    small = (~zero) & (expected < min_expected)
+    obs = list(observed[big])
+    exp = list(expected[big])
+    if np.any(small):
+        order = np.argsort(expected[small], kind="stable")
+        ge_list: list[float] = []
+        go_list: list[float] = []
+        acc_e = acc_o = 0.0
+        for e_i, o_i in zip(expected[small][order], observed[small][order], strict=True):
+            acc_e += e_i
+            acc_o += o_i
+            if acc_e >= min_expected:
+                ge_list.append(acc_e)
+                go_list.append(acc_o)
+                acc_e = acc_o = 0.0
+        if acc_e > 0.0:
+            ge_list.append(acc_e)  # the leftover group
+            go_list.append(acc_o)
+        ge, go = np.asarray(ge_list), np.asarray(go_list)
+        exp.extend(ge.tolist())
+        obs.extend(go.tolist())
+    return PooledCounts(np.asarray(obs), np.asarray(exp), zero_hits, zero_cells)
+
+
+def pearson(observed: np.ndarray, expected: np.ndarray) -> float:
+    """Pearson's statistic ``sum (O - E)^2 / E``."""
+    return float(np.sum((observed - expected) ** 2 / expected))
+
+
+def g_statistic(observed: np.ndarray, expected: np.ndarray) -> float:
+    """Likelihood-ratio (G) statistic ``2 sum O log(O / E)``."""
+    o = observed[observed > 0]
+    e = expected[observed > 0]
+    return float(2.0 * np.sum(o * np.log(o / e)) - 2.0 * np.sum(observed - expected))
+
+
+def sidak(alpha: float, n_tests: int) -> float:
+    """Sidak-corrected per-test significance ``1 - (1 - alpha)^(1/k)`` (REFERENCE.md 5)."""
+    if n_tests <= 1:
+        return float(alpha)
+    return float(-np.expm1(np.log1p(-alpha) / n_tests))
+
+
+def chi2_sf(statistic: float, dof: int) -> float:
+    """Upper-tail p-value of the chi-square distribution (``scipy.stats.chi2.sf``)."""
+    return float(stats.chi2.sf(statistic, dof))
+
+
+def min_detectable_effect(n_samples: int, dof: int, alpha: float, power: float = 0.8) -> float:
+    """Smallest Cohen's ``w`` detected with probability ``power`` at ``n_samples`` and ``alpha``.
+
+    Solves ``ncx2.sf(chi2.isf(alpha, dof), dof, N w^2) = power`` (REFERENCE.md 5) with
+    ``scipy.optimize.brentq``; the answer scales as ``1 / sqrt(N)``.
+    """
+    from scipy.optimize import brentq
+
+    if n_samples <= 0 or dof <= 0:
+        return float("inf")
+    crit = stats.chi2.isf(alpha, dof)
+
+    def gap(lam: float) -> float:
+        return stats.ncx2.sf(crit, dof, lam) - power
+
+    hi = 1.0
+    while gap(hi) < 0.0:
+        hi *= 2.0
+    lam = brentq(gap, 1e-9, hi, xtol=1e-10, rtol=1e-10)
+    return float(np.sqrt(lam / n_samples))
+
+
+def effect_size(observed: np.ndarray, expected: np.ndarray) -> float:
+    """Observed Cohen's ``w = sqrt(sum (p1 - p0)^2 / p0)`` of a histogram against its expectation."""
+    n = observed.sum()
+    if n <= 0:
+        return 0.0
+    p1 = observed / n
+    p0 = expected / expected.sum()
+    return float(np.sqrt(np.sum((p1 - p0) ** 2 / p0)))

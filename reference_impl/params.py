@@ -1,0 +1,145 @@
+"""Material parameters of the reference models, validated.
+
+A material is a plain dict as the adapter protocol defines it::
+
+    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "ndf"}
+    {"model": "blinn", "exponent_u": 10, "exponent_v": 100}
+
+Validation raises :class:`MaterialError`, which names the parameter and the range it allows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+MODELS = ("ggx", "beckmann", "blinn")
+SAMPLING_MODES = ("ndf", "vndf")
+#: Models that have a visible-normal sampler (REFERENCE.md section 2).
+VNDF_MODELS = ("ggx", "beckmann")
+
+
+class MaterialError(ValueError):
+    """A material parameter is missing or outside its allowed range.
+
+    Attributes
+    ----------
+    parameter : str
+        Name of the offending parameter.
+    allowed : str
+        Human-readable allowed range.
+    """
+
+    def __init__(self, parameter: str, value: Any, allowed: str):
+        self.parameter = parameter
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"material parameter '{parameter}' = {value!r} is invalid; allowed: {allowed}")
+
+
+@dataclass(frozen=True)
+class Material:
+    """A validated reference material.
+
+    ``ax, ay`` are the GGX/Beckmann roughnesses; for Blinn they hold the exponents ``ex, ey``.
+    """
+
+    model: str
+    ax: float
+    ay: float
+    sampling: str = "ndf"
+    fresnel: float = 1.0
+
+    @property
+    def ex(self) -> float:
+        """Blinn exponent along x (only meaningful for ``model == 'blinn'``)."""
+        return self.ax
+
+    @property
+    def ey(self) -> float:
+        """Blinn exponent along y (only meaningful for ``model == 'blinn'``)."""
+        return self.ay
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the material in the adapter-protocol dict form."""
+        d: dict[str, Any] = {"model": self.model}
+        if self.model == "blinn":
+            d.update(exponent_u=self.ax, exponent_v=self.ay)
+        else:
+            d.update(alpha_u=self.ax, alpha_v=self.ay)
+        d["sampling"] = self.sampling
+        if self.fresnel != 1.0:
+            d["fresnel"] = self.fresnel
+        return d
+
+    def as_record(self) -> dict[str, Any]:
+        """All fields, for debugging and JSON."""
+        return asdict(self)
+
+
+def _number(material: dict[str, Any], key: str, default: float | None = None) -> float:
+    if key not in material:
+        if default is None:
+            raise MaterialError(key, None, "required key")
+        return default
+    raw = material[key]
+    try:
+        value = float(raw)
+    except (TypeError, ValueError):
+        raise MaterialError(key, raw, "a finite number") from None
+    return value
+
+
+def parse_material(material: dict[str, Any]) -> Material:
+    """Validate a material dict and return a :class:`Material`.
+
+    Parameters
+    ----------
+    material : dict
+        ``model`` is one of ``ggx``, ``beckmann``, ``blinn``. GGX/Beckmann take ``alpha_u`` and
+        ``alpha_v`` (or ``alpha`` for both), each finite and > 0. Blinn takes ``exponent_u`` and
+        ``exponent_v`` (or ``exponent``), each finite and > -2. Optional ``sampling`` is ``ndf``
+        (default) or ``vndf`` (GGX and Beckmann only); optional ``fresnel`` in [0, 1] is a constant
+        reflectance (default 1).
+
+    Returns
+    -------
+    Material
+
+    Raises
+    ------
+    MaterialError
+        If a key is missing or out of range; the message names it and its allowed range.
+    """
+    if not isinstance(material, dict):
+        raise MaterialError("material", material, "a dict with a 'model' key")
+    model = str(material.get("model", "")).lower()
+    if model not in MODELS:
+        raise MaterialError("model", material.get("model"), " | ".join(MODELS))
+    if model == "blinn":
+        keys, lower, rng = ("exponent_u", "exponent_v"), -2.0, "finite and > -2"
+        shared = "exponent"
+    else:
+        keys, lower, rng = ("alpha_u", "alpha_v"), 0.0, "finite and > 0"
+        shared = "alpha"
+    values = []
+    for key in keys:
+        if key not in material and shared in material:
+            value = _number(material, shared)
+            name = shared
+        else:
+            value = _number(material, key)
+            name = key
+        if not math.isfinite(value) or value <= lower:
+            raise MaterialError(name, material.get(name), rng)
+        values.append(value)
+    sampling = str(material.get("sampling", "ndf")).lower()
+    if sampling not in SAMPLING_MODES:
+        raise MaterialError("sampling", material.get("sampling"), " | ".join(SAMPLING_MODES))
+    if sampling == "vndf" and model not in VNDF_MODELS:
+        raise MaterialError("sampling", sampling, f"'ndf' for model '{model}' (vndf exists for ggx, beckmann)")
+    fresnel = _number(material, "fresnel", 1.0)
+    if not (0.0 <= fresnel <= 1.0):
+        raise MaterialError("fresnel", material.get("fresnel"), "a number in [0, 1]")
+    return Material(model=model, ax=values[0], ay=values[1], sampling=sampling, fresnel=fresnel)
