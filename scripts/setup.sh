@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Set up bsdfcheck on a fresh Debian 12 machine: system packages, a virtual environment in .venv,
+# and the project with every optional extra. Safe to run again (it only installs what is missing).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SUDO=""
+if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
+
+# System packages: libLLVM 19 for Mitsuba 3's LLVM JIT (LLVM 14/15 crash it), Chromium for the
+# browser tests of reports and dashboards, PostgreSQL for the database tests, a C compiler for the
+# example adapters, EGL/OSMesa for offscreen pyvista rendering.
+APT_PACKAGES="libllvm19 chromium postgresql gcc libegl1 libgl1 libosmesa6 libxrender1"
+missing=""
+for p in $APT_PACKAGES; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -n "$missing" ] && command -v apt-get >/dev/null 2>&1; then
+  echo "setup: apt-get install$missing"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $missing >/dev/null
+fi
+
+PY="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q -e ".[all]"
+echo "setup: done ($(.venv/bin/python --version), bsdfcheck $(.venv/bin/bsdfcheck --version | cut -d' ' -f2))"

@@ -1,0 +1,6 @@
+#!/usr/bin/env bash
+# The whole test suite: lint, then pytest (services the tests need are started by the fixtures).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+.venv/bin/ruff check .
+.venv/bin/python -m pytest -q -ra "$@"
