@@ -102,7 +102,8 @@ async def _visit(url: str, port: int, screenshot: Path | None, width: int, heigh
                     elif method == "Log.entryAdded":
                         entry = params.get("entry", {})
                         if entry.get("level") == "error":
-                            visit.console_errors.append(f"{entry.get('source')}: {entry.get('text')} {entry.get('url', '')}")
+                            where = entry.get("url", "")
+                            visit.console_errors.append(f"{entry.get('source')}: {entry.get('text')} {where}")
                     elif method == "Network.requestWillBeSent":
                         req_url = params.get("request", {}).get("url", "")
                         if not req_url.startswith(("file:", "data:", "blob:", "about:")):

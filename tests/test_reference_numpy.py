@@ -71,8 +71,9 @@ def test_reciprocal(material):
     rng = np.random.default_rng(3)
     z = rng.random((5000, 2))
     p = rng.random((5000, 2)) * 2 * np.pi
-    wi = np.stack([np.sqrt(1 - z[:, 0] ** 2) * np.cos(p[:, 0]), np.sqrt(1 - z[:, 0] ** 2) * np.sin(p[:, 0]), z[:, 0]], 1)
-    wo = np.stack([np.sqrt(1 - z[:, 1] ** 2) * np.cos(p[:, 1]), np.sqrt(1 - z[:, 1] ** 2) * np.sin(p[:, 1]), z[:, 1]], 1)
+    s = np.sqrt(1 - z**2)
+    wi = np.stack([s[:, 0] * np.cos(p[:, 0]), s[:, 0] * np.sin(p[:, 0]), z[:, 0]], 1)
+    wo = np.stack([s[:, 1] * np.cos(p[:, 1]), s[:, 1] * np.sin(p[:, 1]), z[:, 1]], 1)
     np.testing.assert_allclose(bsdf.eval(wi, wo), bsdf.eval(wo, wi), rtol=1e-12, atol=0)
 
 
