@@ -1,0 +1,431 @@
+/*
+ * bsdfcheck OpenCL fast path: sampling of the reference rough conductors (GGX, Beckmann,
+ * anisotropic Blinn; NDF and VNDF) and in-kernel histogramming of the sampled directions.
+ *
+ * The formulas mirror the numpy oracle (reference_impl/distributions.py, bsdf.py) line by line;
+ * each cites its source (shared/REFERENCE.md section or paper).  Compile-time defines:
+ *   REAL            float or double
+ *   USE_DOUBLE      1 when REAL is double (enables cl_khr_fp64)
+ *   MODEL_GGX | MODEL_BECKMANN | MODEL_BLINN
+ *   SAMPLING_VNDF   visible normals (GGX and Beckmann only), else NDF
+ * Per REFERENCE.md section 8 the per-sample path of GGX avoids library transcendentals: sin/cos
+ * of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant reduction.
+ */
+#if USE_DOUBLE
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+#endif
+
+#define R(x) ((REAL)(x))
+#define PI_R R(3.14159265358979323846)
+#define TWO_PI_R R(6.28318530717958647693)
+#define HALF_PI_R R(1.57079632679489661923)
+#define QUARTER_PI_R R(0.78539816339744830962)
+#define SQRT_PI_R R(1.77245385090551602730)
+#define TWO_OVER_SQRT_PI_R R(1.12837916709551257390)
+#define TAN_PI_8_R R(0.41421356237309504880)
+
+#if USE_DOUBLE
+#define EPS_R R(2.220446049250313e-16)
+#define SLOPE_MAXIT 100
+#define ERFINV_NEWTON 3
+#else
+#define EPS_R R(1.1920929e-7)
+#define SLOPE_MAXIT 60
+#define ERFINV_NEWTON 2
+#endif
+
+/* ---------------------------------------------------------------- random numbers ------------ */
+/* splitmix64 finalizer (Steele, Lea & Flood 2014, "Fast splittable pseudorandom number
+ * generators"): stream value k of a generator seeded with `key` is mix(key + k * gamma). */
+inline ulong splitmix64(ulong z)
+{
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9UL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBUL;
+    return z ^ (z >> 31);
+}
+
+/* Uniform in [0, 1): the top 53 (double) or 24 (float) bits times 2^-53 / 2^-24, exact. */
+inline REAL to_unit(ulong z)
+{
+#if USE_DOUBLE
+    return (REAL)(z >> 11) * R(1.1102230246251565e-16);
+#else
+    return (REAL)((uint)(z >> 40)) * R(5.9604644775390625e-8);
+#endif
+}
+
+/* ---------------------------------------------------------------- polynomial sin/cos -------- */
+/* sin(x), cos(x) for x in [0, pi/4].  Double: fdlibm __kernel_sin/__kernel_cos minimax
+ * coefficients (error < 2^-58).  Float: Cephes sinf/cosf minimax coefficients. */
+inline REAL poly_sin(REAL x)
+{
+    REAL z = x * x;
+#if USE_DOUBLE
+    REAL r = R(2.75573137070700676789e-06) + z * (R(-2.50507602534068634195e-08) + z * R(1.58969099521155010221e-10));
+    r = R(-1.66666666666666324348e-01) + z * (R(8.33333333332248946124e-03) + z * (R(-1.98412698298579493134e-04) + z * r));
+#else
+    REAL r = R(-1.6666654611e-1) + z * (R(8.3321608736e-3) + z * R(-1.9515295891e-4));
+#endif
+    return x + x * z * r;
+}
+
+inline REAL poly_cos(REAL x)
+{
+    REAL z = x * x;
+#if USE_DOUBLE
+    REAL r = R(-2.75573143513906633035e-07) + z * (R(2.08757232129817482790e-09) + z * R(-1.13596475577881948265e-11));
+    r = R(4.16666666666666019037e-02) + z * (R(-1.38888888888741095749e-03) + z * (R(2.48015872894767294178e-05) + z * r));
+#else
+    REAL r = R(4.166664568298827e-2) + z * (R(-1.388731625493765e-3) + z * R(2.443315711809948e-5));
+#endif
+    return R(1.0) - R(0.5) * z + z * z * r;
+}
+
+/* (cos, sin) of psi = 2 pi u for u in [0, 1] with the quadrant taken exactly from u: q = 4u is
+ * exact, k = floor(q) the quadrant, f = q - k exact in [0, 1); the angle (pi/2) f is folded to
+ * [0, pi/4] via 1 - f (exact).  u = 0.25, 0.5, 0.75 give exactly the axis directions
+ * (REFERENCE.md 7: the vector form must keep psi's quadrant). */
+inline void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
+{
+    REAL q = u * R(4.0);
+    REAL kf = floor(q);
+    REAL f = q - kf;
+    int fold = f > R(0.5);
+    REAL g = fold ? R(1.0) - f : f;
+    REAL a = HALF_PI_R * g;
+    REAL sa = poly_sin(a), ca = poly_cos(a);
+    REAL c = fold ? sa : ca;   /* cos((pi/2) f) */
+    REAL s = fold ? ca : sa;   /* sin((pi/2) f) */
+    int k = ((int)kf) & 3;     /* u = 1 -> k = 4 -> quadrant 0 (psi = 2 pi) */
+    REAL co = (k == 0) ? c : ((k == 1) ? -s : ((k == 2) ? -c : s));
+    REAL si = (k == 0) ? s : ((k == 1) ? c : ((k == 2) ? -s : -c));
+    *c_out = co;
+    *s_out = si;
+}
+
+/* ---------------------------------------------------------------- polynomial atan2 ---------- */
+/* atan(t) for t in [0, tan(pi/8)].  Double: Chebyshev fit of (atan(t) - t) / t^3 in t^2, degree 9
+ * (max error 1.7e-16, fitted with numpy).  Float: Cephes atanf minimax coefficients. */
+inline REAL poly_atan_small(REAL t)
+{
+    REAL s = t * t;
+#if USE_DOUBLE
+    REAL p = R(0.01959881113196199);
+    p = R(-0.04224692470595856) + s * p;
+    p = R(0.05646724870242414) + s * p;
+    p = R(-0.06632576470814734) + s * p;
+    p = R(0.0768912083192409) + s * p;
+    p = R(-0.090907189083109) + s * p;
+    p = R(0.11111104154661212) + s * p;
+    p = R(-0.14285714142100672) + s * p;
+    p = R(0.1999999999857774) + s * p;
+    p = R(-0.3333333333332873) + s * p;
+#else
+    REAL p = R(8.05374449538e-2);
+    p = R(-1.38776856032e-1) + s * p;
+    p = R(1.99777106478e-1) + s * p;
+    p = R(-3.33329491539e-1) + s * p;
+#endif
+    return t + t * s * p;
+}
+
+/* phi = atan2(y, x) mapped to [0, 2 pi) like harness.domain.Domain.cell_index, by octant
+ * reduction: t = min/max in [0, 1], t > tan(pi/8) folded with atan(t) = pi/4 + atan((t-1)/(t+1)). */
+inline REAL phi_of(REAL x, REAL y)
+{
+    REAL ax = fabs(x), ay = fabs(y);
+    REAL mx = fmax(ax, ay), mn = fmin(ax, ay);
+    REAL t = mx > R(0.0) ? mn / mx : R(0.0);
+    int big = t > TAN_PI_8_R;
+    REAL tr = big ? (t - R(1.0)) / (t + R(1.0)) : t;
+    REAL a = (big ? QUARTER_PI_R : R(0.0)) + poly_atan_small(tr);  /* atan is odd: tr may be < 0 */
+    a = (ay > ax) ? HALF_PI_R - a : a;
+    a = (x < R(0.0)) ? PI_R - a : a;
+    a = (y < R(0.0)) ? TWO_PI_R - a : a;
+    return a;
+}
+
+/* ---------------------------------------------------------------- erf inverse --------------- */
+/* erfinv(b): Giles 2010, "Approximating the erfinv function" (single-precision polynomial) as a
+ * start, refined by Newton steps on erf(x) = b with a tail-accurate residual (1 + b and 1 - b are
+ * exact for |b| >= 1/2, so the residual is taken against erfc there). */
+inline REAL erfinv_r(REAL b)
+{
+    if (b <= R(-1.0)) return -INFINITY;
+    if (b >= R(1.0)) return INFINITY;
+    REAL w = -log((R(1.0) - b) * (R(1.0) + b));
+    REAL p;
+    if (w < R(5.0)) {
+        w = w - R(2.5);
+        p = R(2.81022636e-08);
+        p = R(3.43273939e-07) + p * w;
+        p = R(-3.5233877e-06) + p * w;
+        p = R(-4.39150654e-06) + p * w;
+        p = R(0.00021858087) + p * w;
+        p = R(-0.00125372503) + p * w;
+        p = R(-0.00417768164) + p * w;
+        p = R(0.246640727) + p * w;
+        p = R(1.50140941) + p * w;
+    } else {
+        w = sqrt(w) - R(3.0);
+        p = R(-0.000200214257);
+        p = R(0.000100950558) + p * w;
+        p = R(0.00134934322) + p * w;
+        p = R(-0.00367342844) + p * w;
+        p = R(0.00573950773) + p * w;
+        p = R(-0.0076224613) + p * w;
+        p = R(0.00943887047) + p * w;
+        p = R(1.00167406) + p * w;
+        p = R(2.83297682) + p * w;
+    }
+    REAL x = p * b;
+    for (int k = 0; k < ERFINV_NEWTON; ++k) {
+        /* Newton on erf(x) - b, d/dx erf = 2/sqrt(pi) exp(-x^2). */
+        REAL r = (b < R(-0.5)) ? erfc(-x) - (R(1.0) + b) : ((b > R(0.5)) ? (R(1.0) - b) - erfc(x) : erf(x) - b);
+        REAL d = TWO_OVER_SQRT_PI_R * exp(-x * x);
+        x = (d > R(0.0)) ? x - r / d : x;
+    }
+    return x;
+}
+
+/* ---------------------------------------------------------------- distributions ------------- */
+#if MODEL_GGX
+/* GGX D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (REFERENCE.md 2, 7). */
+inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
+{
+    REAL t = (hx / ax) * (hx / ax) + (hy / ay) * (hy / ay) + hz * hz;
+    return hz > R(0.0) ? R(1.0) / (PI_R * ax * ay * t * t) : R(0.0);
+}
+#elif MODEL_BECKMANN
+/* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (REFERENCE.md 2). */
+inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
+{
+    int pos = hz > R(0.0);
+    REAL hzs = pos ? hz : R(1.0);
+    REAL e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
+    return pos ? exp(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
+}
+#else
+/* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
+ * (ex+ey)/2 at the pole (Ashikhmin & Shirley 2000; REFERENCE.md 2). */
+inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ex, REAL ey)
+{
+    REAL hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
+    REAL b = s > R(0.0) ? (ex * hx2 + ey * hy2) / s : R(0.5) * (ex + ey);
+    int pos = hz > R(0.0);
+    REAL norm = sqrt((ex + R(2.0)) * (ey + R(2.0))) / TWO_PI_R;
+    return pos ? norm * exp(b * log(pos ? hz : R(1.0))) : R(0.0);
+}
+#endif
+
+#if MODEL_GGX
+/* GGX Lambda = (sqrt(1 + q) - 1)/2 = q / (2 (sqrt(1 + q) + 1)), q = (ax^2 wx^2 + ay^2 wy^2)/wz^2
+ * (Heitz 2014, eq. 86; REFERENCE.md 3). */
+inline REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+{
+    REAL q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
+    return q / (R(2.0) * (sqrt(R(1.0) + q) + R(1.0)));
+}
+/* (1 + Lambda) wz = (wz + sqrt(wz^2 + ax^2 wx^2 + ay^2 wy^2)) / 2 (Heitz 2014, eq. 86). */
+inline REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+{
+    REAL s2 = (ax * wx) * (ax * wx) + (ay * wy) * (ay * wy);
+    return R(0.5) * (wz + sqrt(wz * wz + s2));
+}
+#else
+/* Beckmann Lambda: a = 1/sqrt(q), Lambda = (erf(a) - 1)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014,
+ * eq. 84); AS-Blinn uses it with ax,y = sqrt(2/(e+2)) (REFERENCE.md 3). */
+inline REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+{
+    REAL q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
+    REAL a = R(1.0) / sqrt(q);
+    REAL lam = R(-0.5) * erfc(a) + exp(-a * a) / (R(2.0) * a * SQRT_PI_R);
+    return q > R(0.0) ? fmax(lam, R(0.0)) : R(0.0);
+}
+/* (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84). */
+inline REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+{
+    REAL s = sqrt((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
+    REAL a = s > R(0.0) ? wz / s : INFINITY;
+    REAL tail = s > R(0.0) ? s * exp(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
+    return wz * R(0.5) * (R(1.0) + erf(a)) + tail;
+}
+#endif
+
+#if MODEL_BECKMANN && SAMPLING_VNDF
+/* Visible standard-Beckmann x-slope (Jakob 2014, "An Improved Visible Normal Sampling Routine for
+ * the Beckmann Distribution"): solve CDF(b) = u for b = erf(x) on [-1, erf(cot theta_i)],
+ * CDF(b) = (1 + b + t exp(-erfinv(b)^2)/sqrt(pi)) / norm, by Newton (dCDF/db = (1 - t x)/norm)
+ * safeguarded by bisection of the bracket, as distributions._beckmann_visible_slope_x. */
+inline REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
+{
+    REAL tan_i = cos_i > R(0.0) ? sin_i / cos_i : INFINITY;
+    REAL cot_i = sin_i > R(0.0) ? cos_i / sin_i : INFINITY;
+    REAL ts = isfinite(tan_i) ? tan_i / SQRT_PI_R : R(0.0);
+    REAL upper = erf(cot_i);
+    REAL norm = R(1.0) + upper + ts * exp(-(cot_i * cot_i));
+    REAL lo = R(-1.0), hi = upper;
+    /* start: the exact solution for t = 0 (normal incidence), b = u (1 + upper) - 1 */
+    REAL b = clamp(u * (R(1.0) + upper) - R(1.0), lo, hi);
+    for (int it = 0; it < SLOPE_MAXIT; ++it) {
+        REAL x = erfinv_r(b);
+        REAL F = (R(1.0) + b + ts * exp(-x * x)) / norm - u;
+        if (F == R(0.0)) break;
+        if (F > R(0.0)) hi = b; else lo = b;
+        REAL d = (R(1.0) - SQRT_PI_R * ts * x) / norm;
+        REAL bn = b - F / d;
+        if (!(bn > lo && bn < hi)) bn = R(0.5) * (lo + hi);
+        int done = fabs(bn - b) <= R(2.0) * EPS_R * fmax(fabs(b), R(0.5)) || !(hi > lo);
+        b = bn;
+        if (done) break;
+    }
+    b = clamp(b, R(-1.0), upper);
+    return erfinv_r(b);
+}
+#endif
+
+/* Sample a microfacet normal h for incident (wx, wy, wz) and (u1, u2); P = model parameters. */
+inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL ay,
+                     REAL phx, REAL phy, REAL *hx, REAL *hy, REAL *hz)
+{
+#if SAMPLING_VNDF && MODEL_GGX
+    /* Dupuy & Benyoub 2023, "Sampling Visible GGX Normals with Spherical Caps": stretch wi, sample
+     * the spherical cap z in [-ws_z, 1], add ws, unstretch. */
+    REAL sx = ax * wx, sy = ay * wy;
+    REAL inv = R(1.0) / sqrt(sx * sx + sy * sy + wz * wz);
+    REAL wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
+    REAL c, s;
+    sincos_2pi(u1, &c, &s);
+    REAL z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
+    REAL st = sqrt(clamp(R(1.0) - z * z, R(0.0), R(1.0)));
+    REAL hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
+    REAL vx = ax * hsx, vy = ay * hsy, vz = fmax(hsz, R(0.0));
+    REAL in2 = R(1.0) / sqrt(vx * vx + vy * vy + vz * vz);
+    *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
+#elif SAMPLING_VNDF && MODEL_BECKMANN
+    /* Jakob 2014: stretch wi, sample the visible standard-Beckmann slopes, rotate, unstretch. */
+    REAL sx = ax * wx, sy = ay * wy;
+    REAL inv = R(1.0) / sqrt(sx * sx + sy * sy + wz * wz);
+    REAL wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
+    REAL sin_i = sqrt(wsx * wsx + wsy * wsy), cos_i = wsz;
+    REAL slope_x = beckmann_slope_x(cos_i, sin_i, u1);
+    REAL slope_y = erfinv_r(R(2.0) * u2 - R(1.0));
+    REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
+    REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
+    REAL mx = -(cphi * slope_x - sphi * slope_y) * ax;
+    REAL my = -(sphi * slope_x + cphi * slope_y) * ay;
+    REAL in2 = R(1.0) / sqrt(mx * mx + my * my + R(1.0));
+    REAL vx = mx * in2, vy = my * in2, vz = in2;
+    int fin = isfinite(vx) && isfinite(vy) && isfinite(vz);
+    /* infinite slope: a horizon microfacet, pdf 0 (failed sample), as the oracle */
+    *hx = fin ? vx : R(0.0); *hy = fin ? vy : R(0.0); *hz = fin ? vz : R(0.0);
+#else
+    /* phi from the marginal, vector form (cos phi, sin phi) = normalize(phx cos psi, phy sin psi)
+     * (REFERENCE.md 2: phx, phy = ax, ay for GGX/Beckmann, sqrt(ey+2), sqrt(ex+2) for Blinn). */
+    REAL c, s;
+    sincos_2pi(u1, &c, &s);
+    REAL cx = phx * c, cy = phy * s;
+    REAL r = sqrt(cx * cx + cy * cy);
+    REAL cp = cx / r, sp = cy / r;
+#if MODEL_BLINN
+    /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1 (REF. 2, 7) */
+    REAL b = ax * cp * cp + ay * sp * sp;
+    REAL log_cos = log1p(-u2) / (b + R(2.0));
+    REAL ct = exp(log_cos);
+    REAL st = sqrt(-expm1(R(2.0) * log_cos));
+#else
+    REAL inv_a = R(1.0) / ((cp / ax) * (cp / ax) + (sp / ay) * (sp / ay));  /* 1 / A(phi) */
+#if MODEL_GGX
+    /* GGX: tan^2(theta) = u2 / (1 - u2) / A(phi) (REFERENCE.md 2) */
+    REAL tan2 = u2 / (R(1.0) - u2) * inv_a;
+#else
+    /* Beckmann: tan^2(theta) = -log(1 - u2) / A(phi), with log1p (REFERENCE.md 2, 7) */
+    REAL tan2 = -log1p(-u2) * inv_a;
+#endif
+    /* unit vector from tan^2: cos = 1/sqrt(1 + tan^2), sin = tan cos (REFERENCE.md 7) */
+    REAL ct = R(1.0) / sqrt(R(1.0) + tan2);
+    REAL st = isfinite(tan2) ? sqrt(tan2) * ct : R(1.0);
+#endif
+    *hx = st * cp; *hy = st * sp; *hz = ct;
+#endif
+}
+
+/* Full conductor sample (bsdf.ConductorBSDF.sample): wo = 2 (wi.h) h - wi (REFERENCE.md 2);
+ * returns ok.  With full != 0 also pdf and weight = f |cos_o| / pdf, f = F D G2 / (4 |cos_i|
+ * |cos_o|) (Walter et al. 2007, eq. 20; height-correlated G2, Heitz 2014).  The histogram kernel
+ * calls it with full = 0: failure is then wi_z <= 0, wo_z <= 0, wi.h <= 0, non-finite wo or h_z <= 0
+ * (where D(h) = 0); D > 0 elsewhere because the sampled h never underflows D. */
+inline int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant REAL *P, int full,
+                      REAL *ox, REAL *oy, REAL *oz, REAL *pdf_out, REAL *w_out)
+{
+    REAL ax = P[0], ay = P[1];
+    REAL hx, hy, hz;
+    sample_h(wx, wy, wz, u1, u2, ax, ay, P[2], P[3], &hx, &hy, &hz);
+    REAL cos_ih = wx * hx + wy * hy + wz * hz;
+    REAL vx = R(2.0) * cos_ih * hx - wx, vy = R(2.0) * cos_ih * hy - wy, vz = R(2.0) * cos_ih * hz - wz;
+    int ok = wz > R(0.0) && vz > R(0.0) && cos_ih > R(0.0) && isfinite(vx) && isfinite(vy) && isfinite(vz);
+    *ox = vx; *oy = vy; *oz = vz;
+    if (!full) return ok && hz > R(0.0);
+    REAL d = D_of(hx, hy, hz, ax, ay);
+#if SAMPLING_VNDF
+    /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z with (1 + Lambda) wi_z finite (Heitz 2014);
+     * p(wo) = p(h) / (4 |wi.h|) (REFERENCE.md 2) */
+    REAL denom = one_plus_lambda_cos(wx, wy, wz, P[4], P[5]);
+    REAL ph = cos_ih > R(0.0) ? cos_ih * d / denom : R(0.0);
+    ph = denom > R(0.0) ? ph : R(0.0);
+#else
+    /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (REFERENCE.md 2) */
+    REAL ph = d * fmax(hz, R(0.0));
+#endif
+    REAL pdf = ph / (R(4.0) * fabs(cos_ih));
+    pdf = ok ? pdf : R(0.0);
+    ok = ok && pdf > R(0.0);
+    pdf = ok ? pdf : R(0.0);
+    /* height-correlated G2 = chi+ chi+ / (1 + Lambda(wi) + Lambda(wo)) (Heitz 2014) */
+    int vis = cos_ih > R(0.0) && (vx * hx + vy * hy + vz * hz) > R(0.0);
+    REAL g = vis ? R(1.0) / (R(1.0) + lambda_of(wx, wy, wz, P[4], P[5]) + lambda_of(vx, vy, vz, P[4], P[5])) : R(0.0);
+    REAL f = P[6] * d * g / (R(4.0) * fabs(wz) * fabs(vz));
+    f = g > R(0.0) ? f : R(0.0);
+    *pdf_out = pdf;
+    *w_out = ok ? f * fabs(vz) / pdf : R(0.0);
+    if (!ok) { *ox = -wx; *oy = -wy; *oz = wz; }  /* failed: mirror of wi, as the oracle */
+    return ok;
+}
+
+/* P layout: [0] ax (ex), [1] ay (ey), [2], [3] phi scales, [4], [5] masking roughness, [6] F. */
+
+__kernel void sample_kernel(__global const REAL *wi, __global const REAL *u, __constant REAL *P,
+                            __global REAL *wo, __global REAL *pdf, __global REAL *weight, const uint n)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    REAL ox, oy, oz, p = R(0.0), w = R(0.0);
+    sample_one(wi[3 * i], wi[3 * i + 1], wi[3 * i + 2], u[2 * i], u[2 * i + 1], P, 1, &ox, &oy, &oz, &p, &w);
+    wo[3 * i] = ox; wo[3 * i + 1] = oy; wo[3 * i + 2] = oz;
+    pdf[i] = p;
+    weight[i] = w;
+}
+
+/* One sample per work-item: counter-based RNG (splitmix64 of the sample index), sample, reflect,
+ * bin into the uniform (phi, z) grid (flat index iz * n_phi + iphi as Domain.cell_index), failed
+ * samples into bin n_cells.  Only the bins leave the device. */
+__kernel void histogram_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                               const ulong key, const ulong first, const uint n, const uint n_phi,
+                               const uint n_z, __global volatile uint *counts)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    ulong idx = first + (ulong)i;
+    REAL u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * 0x9E3779B97F4A7C15UL));
+    REAL u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * 0x9E3779B97F4A7C15UL));
+    REAL ox, oy, oz, p, w;
+    int ok = sample_one(wx, wy, wz, u1, u2, P, 0, &ox, &oy, &oz, &p, &w);
+    REAL phi = phi_of(ox, oy);
+    REAL zc = clamp(oz, R(-1.0), R(1.0));
+    int ip = (int)(phi * ((REAL)n_phi / TWO_PI_R));
+    int iz = (int)((zc + R(1.0)) * (R(0.5) * (REAL)n_z));
+    ip = clamp(ip, 0, (int)n_phi - 1);
+    iz = clamp(iz, 0, (int)n_z - 1);
+    uint bin = ok ? (uint)iz * n_phi + (uint)ip : n_phi * n_z;
+    atomic_inc(&counts[bin]);
+}

@@ -1,0 +1,287 @@
+"""OpenCL fast path of the reference samplers: sampling and histogramming inside a kernel.
+
+The kernel (``kernels/sampler.cl``) mirrors the numpy oracle (:mod:`reference_impl.distributions`,
+:mod:`reference_impl.bsdf`) formula by formula. :meth:`OpenCLSampler.histogram` draws its random
+numbers inside the kernel with a counter-based generator (splitmix64 of the seed and the sample
+index), so any ``n`` runs in constant memory and only the histogram bins leave the device
+(REFERENCE.md section 8). :meth:`OpenCLSampler.sample` takes explicit random numbers and is used to
+test the kernel against the oracle.
+
+The OpenCL context, queue and compiled programs are cached per process.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .params import Material, parse_material
+
+KERNEL_PATH = Path(__file__).with_name("kernels") / "sampler.cl"
+#: Work-items per kernel launch of :meth:`OpenCLSampler.histogram` (memory does not grow with n).
+CHUNK = 1 << 22
+#: Work-group size; global sizes are rounded up to a multiple of it.
+LOCAL_SIZE = 256
+#: Counts are read back (and the device counters reset) at most every this many samples, so a
+#: uint32 counter never overflows.
+READBACK_EVERY = 1 << 31
+
+_lock = threading.Lock()
+_state: dict[str, Any] = {}
+_programs: dict[tuple[str, str, str, bool], Any] = {}
+
+
+@functools.cache
+def opencl_available() -> bool:
+    """Whether pyopencl imports and at least one OpenCL device exists (cached).
+
+    Returns
+    -------
+    bool
+    """
+    try:
+        _context()
+    except Exception:  # noqa: BLE001 - any failure means "no OpenCL here"
+        return False
+    return True
+
+
+def _context() -> tuple[Any, Any, Any]:
+    """The process-wide ``(pyopencl module, context, queue)``; created on first use."""
+    with _lock:
+        if "ctx" not in _state:
+            import pyopencl as cl
+
+            devices = [d for p in cl.get_platforms() for d in p.get_devices()]
+            if not devices:
+                raise RuntimeError("no OpenCL device")
+            # Prefer a device with float64 support.
+            devices.sort(key=lambda d: 0 if d.double_fp_config else 1)
+            ctx = cl.Context([devices[0]])
+            _state.update(cl=cl, ctx=ctx, queue=cl.CommandQueue(ctx), device=devices[0])
+        return _state["cl"], _state["ctx"], _state["queue"]
+
+
+def device_has_fp64() -> bool:
+    """Whether the cached OpenCL device supports double precision."""
+    _context()
+    return bool(_state["device"].double_fp_config)
+
+
+def _program(model: str, sampling: str, precision: str) -> Any:
+    """Compile (once per process) the kernel for a model, sampling mode and precision."""
+    key = (model, sampling, precision, True)
+    with _lock:
+        prog = _programs.get(key)
+    if prog is not None:
+        return prog
+    cl, ctx, _ = _context()
+    double = precision == "float64"
+    options = [
+        f"-DREAL={'double' if double else 'float'}",
+        f"-DUSE_DOUBLE={1 if double else 0}",
+        f"-DMODEL_GGX={int(model == 'ggx')}",
+        f"-DMODEL_BECKMANN={int(model == 'beckmann')}",
+        f"-DMODEL_BLINN={int(model == 'blinn')}",
+        f"-DSAMPLING_VNDF={int(sampling == 'vndf')}",
+    ]
+    if not double:
+        options.append("-cl-single-precision-constant")
+    prog = cl.Program(ctx, KERNEL_PATH.read_text()).build(options=options)
+    with _lock:
+        _programs[key] = prog
+    return prog
+
+
+def _round_up(n: int, m: int) -> int:
+    return max(m, (n + m - 1) // m * m)
+
+
+def _seed_key(seed: int) -> int:
+    """64-bit generator key from a seed: the splitmix64 finalizer of the seed (any int)."""
+    z = (int(seed) * 0x9E3779B97F4A7C15 + 0x2545F4914F6CDD1D) & 0xFFFFFFFFFFFFFFFF
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return z ^ (z >> 31)
+
+
+def _is_uniform(edges: np.ndarray, lo: float, hi: float) -> bool:
+    ref = np.linspace(lo, hi, len(edges))
+    return bool(np.allclose(edges, ref, rtol=0.0, atol=1e-12))
+
+
+class OpenCLSampler:
+    """The reference conductor's sampler as an OpenCL kernel.
+
+    Parameters
+    ----------
+    material : Material or dict
+        A validated material (or a protocol dict).
+    precision : {None, "float32", "float64"}
+        Kernel arithmetic; ``None`` means float64 when the device supports it, else float32.
+
+    Raises
+    ------
+    RuntimeError
+        If no OpenCL device is available or float64 is asked of a device without it.
+    """
+
+    def __init__(self, material: Material | dict, precision: str | None = None):
+        self.material = material if isinstance(material, Material) else parse_material(material)
+        if precision is None:
+            precision = "float64" if device_has_fp64() else "float32"
+        if precision not in ("float32", "float64"):
+            raise ValueError(f"precision must be 'float32' or 'float64', got {precision!r}")
+        if precision == "float64" and not device_has_fp64():
+            raise RuntimeError("the OpenCL device has no float64 support")
+        self.precision = precision
+        self.dtype = np.dtype(np.float64 if precision == "float64" else np.float32)
+        self._cl, self._ctx, self._queue = _context()
+        self._prog = _program(self.material.model, self.material.sampling, precision)
+        self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
+        self._k_hist = self._cl.Kernel(self._prog, "histogram_kernel")
+        self._params = self._cl.Buffer(
+            self._ctx,
+            self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
+            hostbuf=self._param_array(),
+        )
+
+    def _param_array(self) -> np.ndarray:
+        """Kernel parameters: ax, ay, phi scales, masking roughness, Fresnel (see sampler.cl)."""
+        m = self.material
+        if m.model == "blinn":
+            # phi: normalize(sqrt(ey+2) cos psi, sqrt(ex+2) sin psi) (REFERENCE.md 2); masking with
+            # Beckmann roughness sqrt(2/(e+2)) (REFERENCE.md 3).
+            phx, phy = math.sqrt(m.ey + 2.0), math.sqrt(m.ex + 2.0)
+            mx, my = math.sqrt(2.0 / (m.ex + 2.0)), math.sqrt(2.0 / (m.ey + 2.0))
+        else:
+            phx, phy, mx, my = m.ax, m.ay, m.ax, m.ay
+        return np.array([m.ax, m.ay, phx, phy, mx, my, m.fresnel, 0.0], dtype=self.dtype)
+
+    def _to_real(self, a: np.ndarray, unit: bool = False) -> np.ndarray:
+        out = np.ascontiguousarray(a, dtype=self.dtype)
+        if unit and self.dtype == np.float32:
+            # Rounding may reach 1.0; keep random numbers in [0, 1) like the kernel's generator.
+            out = np.minimum(out, np.float32(1.0 - 2.0**-24))
+        return out
+
+    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample outgoing directions for explicit random numbers.
+
+        Same semantics as :meth:`reference_impl.bsdf.ConductorBSDF.sample` (height-correlated G2,
+        ``F = material.fresnel``); failed samples have ``pdf = weight = 0`` and ``wo`` the mirror
+        of ``wi``.
+
+        Parameters
+        ----------
+        wi : (N, 3) array
+            Incident directions (local frame).
+        u : (N, 2) array
+            Random numbers in [0, 1).
+
+        Returns
+        -------
+        wo : (N, 3) float64 array
+        pdf : (N,) float64 array
+        weight : (N,) float64 array
+        """
+        cl = self._cl
+        wi_r = self._to_real(np.asarray(wi, dtype=np.float64).reshape(-1, 3))
+        u_r = self._to_real(np.asarray(u, dtype=np.float64).reshape(-1, 2), unit=True)
+        n = len(wi_r)
+        if len(u_r) != n:
+            raise ValueError(f"wi has {n} rows, u has {len(u_r)}")
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+        mf = cl.mem_flags
+        d_wi = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=wi_r)
+        d_u = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=u_r)
+        wo = np.empty((n, 3), dtype=self.dtype)
+        pdf = np.empty(n, dtype=self.dtype)
+        weight = np.empty(n, dtype=self.dtype)
+        d_wo = cl.Buffer(self._ctx, mf.WRITE_ONLY, wo.nbytes)
+        d_pdf = cl.Buffer(self._ctx, mf.WRITE_ONLY, pdf.nbytes)
+        d_w = cl.Buffer(self._ctx, mf.WRITE_ONLY, weight.nbytes)
+        self._k_sample(
+            self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,),
+            d_wi, d_u, self._params, d_wo, d_pdf, d_w, np.uint32(n),
+        )  # fmt: skip
+        cl.enqueue_copy(self._queue, wo, d_wo)
+        cl.enqueue_copy(self._queue, pdf, d_pdf)
+        cl.enqueue_copy(self._queue, weight, d_w)
+        self._queue.finish()
+        return wo.astype(np.float64), pdf.astype(np.float64), weight.astype(np.float64)
+
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain, chunk: int = CHUNK) -> np.ndarray:
+        """Sample ``n`` directions for one ``wi`` in the kernel and bin them into ``domain``.
+
+        Random numbers come from splitmix64 of ``(seed, sample index)`` (53-bit uniforms in
+        float64, 24-bit in float32), so the result depends only on ``seed``, not on ``chunk``.
+
+        Parameters
+        ----------
+        wi : (3,) array
+            Incident direction.
+        n : int
+            Number of samples (any size: launched in chunks of ``chunk`` work-items).
+        seed : int
+            Seed of the counter-based generator.
+        domain : harness.domain.Domain
+            Uniform ``(phi, z)`` grid without a frame rotation.
+        chunk : int
+            Work-items per launch.
+
+        Returns
+        -------
+        (domain.n_cells + 1,) int64 array
+            Counts per cell in ``Domain.cell_index`` order; the last entry counts failed samples
+            (``wi_z <= 0``, ``wo_z <= 0``, ``wi.h <= 0``, non-finite ``wo``, horizon ``h``).
+
+        Raises
+        ------
+        ValueError
+            If the domain is rotated or its edges are not uniform.
+        """
+        if domain.frame is not None:
+            raise ValueError("OpenCL histogram needs an unrotated domain")
+        if not (_is_uniform(domain.phi_edges, 0.0, 2.0 * np.pi) and _is_uniform(domain.z_edges, -1.0, 1.0)):
+            raise ValueError("OpenCL histogram needs uniform phi edges on [0, 2 pi] and z edges on [-1, 1]")
+        cl = self._cl
+        n = int(n)
+        if n < 0:
+            raise ValueError(f"n must be >= 0, got {n}")
+        n_cells = domain.n_cells
+        total = np.zeros(n_cells + 1, dtype=np.int64)
+        if n == 0:
+            return total
+        chunk = max(LOCAL_SIZE, min(int(chunk), READBACK_EVERY))
+        wi = np.asarray(wi, dtype=np.float64).reshape(3)
+        wx, wy, wz = (self.dtype.type(v) for v in wi)
+        host = np.zeros(n_cells + 1, dtype=np.uint32)
+        d_counts = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
+        key = np.uint64(_seed_key(seed))
+        kern = self._k_hist
+        done = 0
+        pending = 0
+        while done < n:
+            m = min(chunk, n - done)
+            kern(
+                self._queue, (_round_up(m, LOCAL_SIZE),), (LOCAL_SIZE,),
+                wx, wy, wz, self._params, key, np.uint64(done), np.uint32(m),
+                np.uint32(domain.n_phi), np.uint32(domain.n_z), d_counts,
+            )  # fmt: skip
+            done += m
+            pending += m
+            if pending + chunk > READBACK_EVERY or done >= n:
+                cl.enqueue_copy(self._queue, host, d_counts)
+                total += host.astype(np.int64)
+                pending = 0
+                if done < n:
+                    cl.enqueue_fill_buffer(self._queue, d_counts, np.uint32(0), 0, host.nbytes)
+        self._queue.finish()
+        return total
