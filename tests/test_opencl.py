@@ -1,0 +1,226 @@
+"""The OpenCL fast path against the numpy oracle.
+
+Tolerances (measured on pocl's CPU device, 20,000 random ``u`` per case; stated as constants):
+
+- float64: ``max |wo - wo_ref| <= 1e-11`` (measured <= 4e-12, Beckmann VNDF at 85 deg);
+  relative pdf error <= 1e-9 (measured <= 1.2e-10, Beckmann VNDF at 85 deg; the Newton solve of
+  Jakob's CDF ends at a slightly different b than scipy's bracketed solver); relative weight error
+  <= 1e-8 (measured <= 7e-10: at grazing ``wo`` the weight depends on Lambda(wo) with
+  ``wo_z -> 0``, which amplifies the 1e-16 differences of ``wo``). The failed-sample masks agree
+  exactly.
+- float32: element-wise errors are dominated by the conditioning of the formulas near grazing, so
+  they are stated as quantiles: the 99.9th percentile of ``|wo - wo_ref|`` <= 1e-4 and of the
+  relative pdf error <= 1e-2 (measured 3e-3 at Blinn 1e4/1e5, where
+  D ~ h_z^B amplifies the float32 rounding of h_z by B); the max of ``|wo - wo_ref|`` <= 1e-2
+  (measured 1.7e-3, Beckmann VNDF at 85 deg).
+  Weights are not compared element-wise in float32 (relative errors up to 0.17 were
+  measured at grazing ``wo``, GGX at 85 deg); their median relative error must be <= 1e-4. The
+  failed-sample masks may differ on at most 1e-3 of the samples (0 measured).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from reference_impl.bsdf import ConductorBSDF
+from reference_impl.params import parse_material
+
+ob = pytest.importorskip("reference_impl.opencl_backend")
+if not ob.opencl_available():
+    pytest.skip("no OpenCL device", allow_module_level=True)
+
+from adapters.loader import load_adapter  # noqa: E402
+from harness.checks import REGISTRY, CheckContext  # noqa: E402
+from harness.domain import sphere_domain  # noqa: E402
+from harness.results import IncidentDirection  # noqa: E402
+
+OpenCLSampler = ob.OpenCLSampler
+
+WO_ATOL_F64 = 1e-11
+PDF_RTOL_F64 = 1e-9
+WEIGHT_RTOL_F64 = 1e-8
+WO_Q999_F32 = 1e-4
+WO_MAX_F32 = 1e-2
+PDF_Q999_F32 = 1e-2
+WEIGHT_MEDIAN_F32 = 1e-4
+MASK_FRACTION_F32 = 1e-3
+
+MATERIALS = [
+    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},
+    {"model": "ggx", "alpha_u": 1.5, "alpha_v": 2.0},
+    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"},
+    {"model": "ggx", "alpha_u": 1.5, "alpha_v": 2.0, "sampling": "vndf"},
+    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.05},
+    {"model": "beckmann", "alpha_u": 1.5, "alpha_v": 2.0},
+    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"},
+    {"model": "beckmann", "alpha_u": 1.5, "alpha_v": 2.0, "sampling": "vndf"},
+    {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
+    {"model": "blinn", "exponent_u": -1.9, "exponent_v": 5},
+    {"model": "blinn", "exponent_u": 1e4, "exponent_v": 1e5},
+]
+THETAS = [0.0, 45.0, 85.0]
+N_AGREE = 20_000
+
+
+def _wi(theta_deg: float, phi_deg: float = 30.0, n: int = 1) -> np.ndarray:
+    return np.tile(IncidentDirection(theta_deg, phi_deg).vector, (n, 1))
+
+
+def _mid(m: dict) -> str:
+    return "-".join(str(v) for v in m.values())
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("material", MATERIALS, ids=_mid)
+def test_sample_agrees_with_oracle(material: dict, precision: str) -> None:
+    """OpenCL ``sample`` reproduces ConductorBSDF.sample within the module's tolerances."""
+    if precision == "float64" and not ob.device_has_fp64():
+        pytest.skip("device has no float64")
+    mat = parse_material(material)
+    ref = ConductorBSDF(mat)
+    cl = OpenCLSampler(mat, precision)
+    rng = np.random.default_rng(12345)
+    for theta in THETAS:
+        wi = _wi(theta, n=N_AGREE)
+        u = rng.random((N_AGREE, 2))
+        if precision == "float32":
+            u = np.minimum(u.astype(np.float32), np.float32(1 - 2**-24)).astype(np.float64)
+        wo0, p0, w0 = ref.sample(wi, u)
+        wo, p, w = cl.sample(wi, u)
+        ok0, ok = p0 > 0, p > 0
+        both = ok0 & ok
+        assert np.all(np.isfinite(wo)) and np.all(np.isfinite(p)) and np.all(np.isfinite(w))
+        assert np.all(w[~ok] == 0.0)
+        dwo = np.max(np.abs(wo - wo0), axis=1)[both]
+        rp = np.abs(p[both] / p0[both] - 1.0)
+        rw = np.abs(w[both] / np.where(w0[both] > 0, w0[both], 1.0) - 1.0)
+        if precision == "float64":
+            assert np.array_equal(ok0, ok), f"theta {theta}: masks differ on {np.sum(ok0 != ok)}"
+            assert dwo.max() <= WO_ATOL_F64, f"theta {theta}: wo {dwo.max():.3g}"
+            assert rp.max() <= PDF_RTOL_F64, f"theta {theta}: pdf {rp.max():.3g}"
+            assert rw.max() <= WEIGHT_RTOL_F64, f"theta {theta}: weight {rw.max():.3g}"
+        else:
+            assert np.mean(ok0 != ok) <= MASK_FRACTION_F32
+            assert np.quantile(dwo, 0.999) <= WO_Q999_F32 and dwo.max() <= WO_MAX_F32, f"theta {theta}"
+            assert np.quantile(rp, 0.999) <= PDF_Q999_F32, f"theta {theta}: pdf {np.quantile(rp, 0.999):.3g}"
+            assert np.median(rw) <= WEIGHT_MEDIAN_F32, f"theta {theta}: weight {np.median(rw):.3g}"
+
+
+QUARTER_U1 = [0.0, 0.25, 0.5, 0.75, 1.0 - 2.0**-24]
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize(
+    "material", [m for m in MATERIALS if m.get("sampling") != "vndf" or m["model"] == "ggx"], ids=_mid
+)
+def test_quarter_points(material: dict, precision: str) -> None:
+    """u1 at 0, 1/4, 1/2, 3/4 and 1 - 2^-24: wo equals the oracle's (the continuous limit)."""
+    mat = parse_material(material)
+    ref = ConductorBSDF(mat)
+    cl = OpenCLSampler(mat, precision)
+    u2 = np.array([0.1, 0.5, 0.9])
+    u = np.array([(a, b) for a in QUARTER_U1 for b in u2])
+    for theta in THETAS:
+        wi = _wi(theta, n=len(u))
+        wo0, p0, _ = ref.sample(wi, u)
+        wo, p, _ = cl.sample(wi, u)
+        assert np.array_equal(p0 > 0, p > 0)
+        tol = 1e-12 if precision == "float64" else 1e-4
+        assert np.max(np.abs(wo - wo0)) <= tol
+    # At u1 = 1/4, 1/2, 3/4 the NDF samplers' h lies exactly in the axis planes, so wo at normal
+    # incidence has an exactly zero component (the quadrant of psi is kept, REFERENCE.md 7).
+    if mat.sampling == "ndf":
+        uq = np.array([[0.25, 1e-3], [0.5, 1e-3], [0.75, 1e-3]])
+        wo, p, _ = cl.sample(_wi(0.0, n=3), uq)
+        assert np.all(p > 0)
+        assert wo[0, 0] == 0.0 and wo[1, 1] == 0.0 and wo[2, 0] == 0.0
+        assert wo[0, 1] > 0.0 and wo[1, 0] < 0.0 and wo[2, 1] < 0.0
+
+
+def _chi2(adapter, material: dict, n: int, seed: int = 101):
+    ctx = CheckContext(adapter, "reference", material, "", IncidentDirection(45, 30), n, seed, 0.01, {})
+    return REGISTRY["chi2"].fn(ctx)
+
+
+def test_histogram_passes_chi2() -> None:
+    """The kernel histogram of GGX 0.2/0.05 at (45, 30) deg, 2e6 samples, passes chi2.
+
+    Any fixed seed fails a correct sampler with probability alpha = 0.01; over seeds 100..139 the
+    p-values were uniform (KS p = 0.42), and the same 2e6-sample check at 1e7 passed seeds 1..8.
+    """
+    material = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "backend": "opencl"}
+    adapter = load_adapter("reference", material)
+    result = _chi2(adapter, material, 2_000_000)
+    assert result.details["fast_path"] is True
+    assert adapter.inner.fast_path == "opencl"
+    assert result.passed, result.reason
+
+
+class _SwappedAlphaAdapter:
+    """Planted bug: samples with alpha_u and alpha_v swapped (OpenCL), pdf of the right material."""
+
+    def __init__(self, material: dict):
+        self.ref = ConductorBSDF(parse_material(material))
+        swapped = dict(material, alpha_u=material["alpha_v"], alpha_v=material["alpha_u"])
+        self.cl = OpenCLSampler(parse_material(swapped))
+
+    def sample(self, wi, u):
+        return self.cl.sample(wi, u)
+
+    def pdf(self, wi, wo):
+        return self.ref.pdf(wi, wo)
+
+    def eval(self, wi, wo):
+        return self.ref.eval(wi, wo)
+
+    def histogram(self, wi, n, seed, domain):
+        return self.cl.histogram(wi, n, seed, domain)
+
+
+def test_planted_bug_fails_chi2() -> None:
+    """Swapped alphas in the sampler (pdf correct) fail chi2 at 1e6 samples."""
+    from adapters.protocol import CheckedAdapter
+
+    material = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}
+    adapter = CheckedAdapter(_SwappedAlphaAdapter(material), "swapped")
+    result = _chi2(adapter, material, 1_000_000)
+    assert result.details["fast_path"] is True
+    assert not result.passed
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_histogram_counts_and_chunking(precision: str) -> None:
+    """counts.sum() == n, and the counts do not depend on the chunk size (n not a multiple)."""
+    cl = OpenCLSampler(parse_material({"model": "blinn", "exponent_u": 10, "exponent_v": 100}), precision)
+    domain = sphere_domain(20, 10)
+    wi = IncidentDirection(60, 10).vector
+    n = 1_234_567
+    a = cl.histogram(wi, n, 3, domain)
+    b = cl.histogram(wi, n, 3, domain, chunk=100_000)
+    assert a.dtype == np.int64 and a.shape == (domain.n_cells + 1,)
+    assert int(a.sum()) == n
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, cl.histogram(wi, n, 4, domain))
+    # normal incidence never fails for a conductor sampled from D cos; grazing fails a lot
+    assert cl.histogram(np.array([0.0, 0.0, 1.0]), 10_000, 1, domain)[-1] < 10_000
+    assert int(cl.histogram(np.array([0.0, 0.0, -1.0]), 1000, 1, domain)[-1]) == 1000
+
+
+def test_histogram_matches_numpy_binning() -> None:
+    """The kernel's binning (polynomial atan2, arithmetic z index) equals Domain.histogram."""
+    mat = parse_material({"model": "ggx", "alpha_u": 0.5, "alpha_v": 0.3, "sampling": "vndf"})
+    cl = OpenCLSampler(mat, "float64")
+    domain = sphere_domain(100, 50)
+    rng = np.random.default_rng(5)
+    u = rng.random((200_000, 2))
+    wo, p, w = cl.sample(_wi(45, n=len(u)), u)
+    counts = domain.histogram(wo, p <= 0)
+    assert int(counts.sum()) == len(u)
+    # the same samples through the histogram kernel are not available (its RNG is internal), so
+    # compare the distributions: both are multinomial with the same cell probabilities.
+    h = cl.histogram(_wi(45)[0], len(u), 11, domain)
+    exp = 0.5 * (counts + h)
+    keep = exp > 20
+    stat = np.sum((counts[keep] - h[keep]) ** 2 / (counts[keep] + h[keep]))
+    assert stat < keep.sum() + 6 * np.sqrt(2 * keep.sum())
