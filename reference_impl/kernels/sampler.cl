@@ -16,6 +16,12 @@
 #endif
 
 #define R(x) ((REAL)(x))
+/* pocl calls isfinite/floor/fmax/fmin/clamp as scalar library functions (REFERENCE.md 8); these
+ * arithmetic forms vectorize.  FIN(x): x - x is 0 for finite x and NaN for inf/NaN. */
+#define FIN(x) ((x) - (x) == R(0.0))
+#define MAXR(a, b) ((a) > (b) ? (a) : (b))
+#define MINR(a, b) ((a) < (b) ? (a) : (b))
+#define CLAMPR(x, lo, hi) ((x) < (lo) ? (lo) : ((x) > (hi) ? (hi) : (x)))
 #define PI_R R(3.14159265358979323846)
 #define TWO_PI_R R(6.28318530717958647693)
 #define HALF_PI_R R(1.57079632679489661923)
@@ -88,7 +94,8 @@ inline REAL poly_cos(REAL x)
 inline void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
 {
     REAL q = u * R(4.0);
-    REAL kf = floor(q);
+    int ki = (int)q;           /* q >= 0: truncation is floor */
+    REAL kf = (REAL)ki;
     REAL f = q - kf;
     int fold = f > R(0.5);
     REAL g = fold ? R(1.0) - f : f;
@@ -96,7 +103,7 @@ inline void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
     REAL sa = poly_sin(a), ca = poly_cos(a);
     REAL c = fold ? sa : ca;   /* cos((pi/2) f) */
     REAL s = fold ? ca : sa;   /* sin((pi/2) f) */
-    int k = ((int)kf) & 3;     /* u = 1 -> k = 4 -> quadrant 0 (psi = 2 pi) */
+    int k = ki & 3;     /* u = 1 -> k = 4 -> quadrant 0 (psi = 2 pi) */
     REAL co = (k == 0) ? c : ((k == 1) ? -s : ((k == 2) ? -c : s));
     REAL si = (k == 0) ? s : ((k == 1) ? c : ((k == 2) ? -s : -c));
     *c_out = co;
@@ -134,7 +141,7 @@ inline REAL poly_atan_small(REAL t)
 inline REAL phi_of(REAL x, REAL y)
 {
     REAL ax = fabs(x), ay = fabs(y);
-    REAL mx = fmax(ax, ay), mn = fmin(ax, ay);
+    REAL mx = MAXR(ax, ay), mn = MINR(ax, ay);
     REAL t = mx > R(0.0) ? mn / mx : R(0.0);
     int big = t > TAN_PI_8_R;
     REAL tr = big ? (t - R(1.0)) / (t + R(1.0)) : t;
@@ -297,9 +304,9 @@ inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL 
     REAL c, s;
     sincos_2pi(u1, &c, &s);
     REAL z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
-    REAL st = sqrt(clamp(R(1.0) - z * z, R(0.0), R(1.0)));
+    REAL st = sqrt(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
     REAL hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
-    REAL vx = ax * hsx, vy = ay * hsy, vz = fmax(hsz, R(0.0));
+    REAL vx = ax * hsx, vy = ay * hsy, vz = MAXR(hsz, R(0.0));
     REAL in2 = R(1.0) / sqrt(vx * vx + vy * vy + vz * vz);
     *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
 #elif SAMPLING_VNDF && MODEL_BECKMANN
@@ -316,7 +323,7 @@ inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL 
     REAL my = -(sphi * slope_x + cphi * slope_y) * ay;
     REAL in2 = R(1.0) / sqrt(mx * mx + my * my + R(1.0));
     REAL vx = mx * in2, vy = my * in2, vz = in2;
-    int fin = isfinite(vx) && isfinite(vy) && isfinite(vz);
+    int fin = FIN(vx) && FIN(vy) && FIN(vz);
     /* infinite slope: a horizon microfacet, pdf 0 (failed sample), as the oracle */
     *hx = fin ? vx : R(0.0); *hy = fin ? vy : R(0.0); *hz = fin ? vz : R(0.0);
 #else
@@ -344,7 +351,7 @@ inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL 
 #endif
     /* unit vector from tan^2: cos = 1/sqrt(1 + tan^2), sin = tan cos (REFERENCE.md 7) */
     REAL ct = R(1.0) / sqrt(R(1.0) + tan2);
-    REAL st = isfinite(tan2) ? sqrt(tan2) * ct : R(1.0);
+    REAL st = FIN(tan2) ? sqrt(tan2) * ct : R(1.0);
 #endif
     *hx = st * cp; *hy = st * sp; *hz = ct;
 #endif
@@ -363,7 +370,7 @@ inline int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant RE
     sample_h(wx, wy, wz, u1, u2, ax, ay, P[2], P[3], &hx, &hy, &hz);
     REAL cos_ih = wx * hx + wy * hy + wz * hz;
     REAL vx = R(2.0) * cos_ih * hx - wx, vy = R(2.0) * cos_ih * hy - wy, vz = R(2.0) * cos_ih * hz - wz;
-    int ok = wz > R(0.0) && vz > R(0.0) && cos_ih > R(0.0) && isfinite(vx) && isfinite(vy) && isfinite(vz);
+    int ok = wz > R(0.0) && vz > R(0.0) && cos_ih > R(0.0) && FIN(vx) && FIN(vy) && FIN(vz);
     *ox = vx; *oy = vy; *oz = vz;
     if (!full) return ok && hz > R(0.0);
     REAL d = D_of(hx, hy, hz, ax, ay);
@@ -375,7 +382,7 @@ inline int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant RE
     ph = denom > R(0.0) ? ph : R(0.0);
 #else
     /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (REFERENCE.md 2) */
-    REAL ph = d * fmax(hz, R(0.0));
+    REAL ph = d * MAXR(hz, R(0.0));
 #endif
     REAL pdf = ph / (R(4.0) * fabs(cos_ih));
     pdf = ok ? pdf : R(0.0);
@@ -421,11 +428,11 @@ __kernel void histogram_kernel(const REAL wx, const REAL wy, const REAL wz, __co
     REAL ox, oy, oz, p, w;
     int ok = sample_one(wx, wy, wz, u1, u2, P, 0, &ox, &oy, &oz, &p, &w);
     REAL phi = phi_of(ox, oy);
-    REAL zc = clamp(oz, R(-1.0), R(1.0));
+    REAL zc = CLAMPR(oz, R(-1.0), R(1.0));
     int ip = (int)(phi * ((REAL)n_phi / TWO_PI_R));
     int iz = (int)((zc + R(1.0)) * (R(0.5) * (REAL)n_z));
-    ip = clamp(ip, 0, (int)n_phi - 1);
-    iz = clamp(iz, 0, (int)n_z - 1);
+    ip = CLAMPR(ip, 0, (int)n_phi - 1);
+    iz = CLAMPR(iz, 0, (int)n_z - 1);
     uint bin = ok ? (uint)iz * n_phi + (uint)ip : n_phi * n_z;
     atomic_inc(&counts[bin]);
 }
