@@ -64,7 +64,7 @@ class ReferenceAdapter:
 
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
         """Sample ``n`` directions and bin them into ``domain`` (+1 absorbed cell)."""
-        cl = self._opencl() if domain.frame is None and domain.kind in ("sphere", "grid") else None
+        cl = self._opencl() if domain.frame is None and domain.kind == "sphere" else None
         if cl is not None:
             return cl.histogram(np.asarray(wi, dtype=np.float64), int(n), int(seed), domain)
         return numpy_histogram(self.bsdf, wi, n, seed, domain)
