@@ -5,11 +5,13 @@ Expected counts are ``N`` times the integral of ``pdf(wi, .)`` over each cell. A
 (REFERENCE.md 5), so the tolerance of each cell is chosen such that the sum of those terms stays
 below ``tau`` (default 0.1, against a statistic whose standard deviation is ``sqrt(2 dof)``).
 
-The integrator is adaptive and vectorized over all cells: a cell (in ``(phi, z)`` coordinates,
-where ``d omega = dz dphi``) is integrated by a tensor Gauss-Legendre rule (nodes from
-``numpy.polynomial.legendre.leggauss``) on the whole region and on its four quarters; the
-difference estimates the error. Regions whose error exceeds their share of the cell tolerance
-are split, and only those are evaluated again (adaptive cubature, e.g. Genz & Malik 1980).
+The integrator is globally adaptive and vectorized over all cells: a region of a cell (in
+``(phi, s)`` coordinates with ``z = +-(1 - s^2)``, which keeps the integrand smooth at the poles)
+is integrated by a tensor Gauss-Legendre rule (nodes from ``numpy.polynomial.legendre.leggauss``)
+on the whole region and on its four quarters; the difference bounds the error of the coarse
+rule and is kept as the (conservative) error of the finer one. While the bound on the shift of
+the statistic exceeds ``tau``, the regions of the cells contributing most are split and
+evaluated again (globally adaptive cubature in the manner of Genz & Malik 1980).
 """
 
 from __future__ import annotations
@@ -78,33 +80,56 @@ def _gl_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (x + 1.0), 0.5 * w
 
 
+# Regions are rows (phi0, phi1, s0, s1, hemisphere) where z = hemisphere * (1 - s^2): the
+# substitution removes the sqrt(1 - z) singularity that directions have at the poles in (phi, z)
+# coordinates (d omega = dphi dz = 2 s dphi ds), so Gauss-Legendre converges fast there too.
+def _to_s(z: np.ndarray, hemi: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.maximum(1.0 - hemi * z, 0.0))
+
+
 def _rule_on(regions: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nodes (phi, z) and weights of the tensor rule on each region, shape (R, order^2)."""
     x, w = _gl_rule(order)
-    p0, p1, z0, z1 = regions.T
+    p0, p1, s0, s1, hemi = regions.T
     dp = (p1 - p0)[:, None]
-    dz = (z1 - z0)[:, None]
+    ds = (s1 - s0)[:, None]
     px = (p0[:, None, None] + dp[:, :, None] * x[None, :, None]).repeat(order, axis=2)
-    zx = (z0[:, None, None] + dz[:, :, None] * x[None, None, :]).repeat(order, axis=1)
-    ww = (w[:, None] * w[None, :])[None] * (dp * dz)[:, :, None]
+    sx = s0[:, None] + ds * x[None, :]  # (R, order)
+    zx = (hemi[:, None] * (1.0 - sx**2))[:, None, :].repeat(order, axis=1)
+    jac = 2.0 * sx * ds  # |dz/ds| ds
+    ww = (w[:, None] * w[None, :])[None] * dp[:, :, None] * jac[:, None, :]
     r = len(regions)
     return px.reshape(r, -1), zx.reshape(r, -1), ww.reshape(r, -1)
 
 
 def _quarters(regions: np.ndarray) -> np.ndarray:
-    """Split each region into 4 quarters; result shape (R, 4, 4)."""
-    p0, p1, z0, z1 = regions.T
-    pm, zm = 0.5 * (p0 + p1), 0.5 * (z0 + z1)
-    q = np.stack(
+    """Split each region into 4 quarters; result shape (R, 4, 5)."""
+    p0, p1, s0, s1, hemi = regions.T
+    pm, sm = 0.5 * (p0 + p1), 0.5 * (s0 + s1)
+    return np.stack(
         [
-            np.stack([p0, pm, z0, zm], -1),
-            np.stack([pm, p1, z0, zm], -1),
-            np.stack([p0, pm, zm, z1], -1),
-            np.stack([pm, p1, zm, z1], -1),
+            np.stack([p0, pm, s0, sm, hemi], -1),
+            np.stack([pm, p1, s0, sm, hemi], -1),
+            np.stack([p0, pm, sm, s1, hemi], -1),
+            np.stack([pm, p1, sm, s1, hemi], -1),
         ],
         axis=1,
     )
-    return q
+
+
+def _initial_regions(domain: Domain) -> tuple[np.ndarray, np.ndarray]:
+    """One region per cell and hemisphere part (a cell straddling z = 0 gives two)."""
+    cells = domain.cell_bounds()
+    rows, owner = [], []
+    for hemi, lo, hi in ((1.0, 0.0, 1.0), (-1.0, -1.0, 0.0)):
+        z0 = np.clip(cells[:, 2], lo, hi)
+        z1 = np.clip(cells[:, 3], lo, hi)
+        part = z1 > z0
+        sa, sb = _to_s(z0[part], hemi), _to_s(z1[part], hemi)
+        s_lo, s_hi = np.minimum(sa, sb), np.maximum(sa, sb)
+        rows.append(np.stack([cells[part, 0], cells[part, 1], s_lo, s_hi, np.full(part.sum(), hemi)], -1))
+        owner.append(np.nonzero(part)[0])
+    return np.concatenate(rows), np.concatenate(owner)
 
 
 class _Evaluator:
@@ -131,6 +156,17 @@ class _Evaluator:
         return out
 
 
+def _contributions(values, errors, n: float) -> tuple[np.ndarray, float]:
+    """Per-cell share of the chi2 shift bound and the absorbed cell's term (see CellIntegrals)."""
+    expected = np.maximum(n * values, 1.0)
+    per_cell = (n * errors) ** 2 / expected
+    absorbed = max(n * (1.0 - float(values.sum())), 1.0)
+    total_err = float(errors.sum())
+    # Share of the absorbed term attributed to each cell, proportional to its error.
+    per_cell = per_cell + (n * n * total_err / absorbed) * errors
+    return per_cell, float(per_cell.sum())
+
+
 def integrate_cells(
     pdf_fn: PdfFn,
     domain: Domain,
@@ -141,6 +177,10 @@ def integrate_cells(
     batch_points: int = 1 << 19,
 ) -> CellIntegrals:
     """Integrate ``pdf_fn`` over every cell of ``domain`` to the accuracy ``n_samples`` needs.
+
+    Globally adaptive: after each round the bound ``sum_c (N err_c)^2 / E_c`` (plus the absorbed
+    cell's term) is computed from the current estimates; while it exceeds ``tau``, the regions of
+    the cells that contribute most are split in four and integrated again.
 
     Parameters
     ----------
@@ -164,45 +204,41 @@ def integrate_cells(
     CellIntegrals
     """
     ev = _Evaluator(pdf_fn, domain, order, batch_points)
-    cells = domain.cell_bounds()
-    k = len(cells)
-    area = (cells[:, 1] - cells[:, 0]) * (cells[:, 3] - cells[:, 2])
+    k = domain.n_cells
+    n = float(n_samples)
+    done_val = np.zeros(k)
+    done_err = np.zeros(k)
 
-    values = np.zeros(k)
-    errors = np.zeros(k)
-
-    regions = cells
-    owner = np.arange(k)
+    regions, owner = _initial_regions(domain)
     coarse = ev.integrate(regions)
-    tol_cell = None
     level = 0
     converged = True
-    n = float(n_samples)
     while len(regions):
         quarters = _quarters(regions)
-        qvals = ev.integrate(quarters.reshape(-1, 4)).reshape(-1, 4)
+        qvals = ev.integrate(quarters.reshape(-1, 5)).reshape(-1, 4)
         fine = qvals.sum(axis=1)
         err = np.abs(fine - coarse)
-        if tol_cell is None:
-            # Tolerance per cell from a first estimate of its probability: the sum over the
-            # K cells of (N tol)^2 / (N P) must stay below tau (REFERENCE.md 5).
-            p_est = np.maximum(np.abs(fine), 5.0 / n)
-            nonzero = max(int(np.count_nonzero(fine > 0.0)), 1)
-            tol_cell = np.sqrt(tau * p_est / (nonzero * n))
-            # An exactly-zero cell (e.g. below the horizon) needs no more than a few nodes.
-            tol_cell = np.maximum(tol_cell, 1e-300)
-        reg_area = (regions[:, 1] - regions[:, 0]) * (regions[:, 3] - regions[:, 2])
-        tol_reg = tol_cell[owner] * reg_area / area[owner]
-        accept = err <= tol_reg
-        if level >= max_level:
-            if not np.all(accept):
-                converged = False
-            accept[:] = True
-        np.add.at(values, owner[accept], fine[accept])
-        np.add.at(errors, owner[accept], err[accept])
-        keep = ~accept
-        regions = quarters[keep].reshape(-1, 4)
-        coarse = qvals[keep].reshape(-1)
-        owner = np.repeat(owner[keep], 4)
+        val_c = done_val + np.bincount(owner, weights=fine, minlength=k)
+        err_c = done_err + np.bincount(owner, weights=err, minlength=k)
+        contrib, total = _contributions(val_c, err_c, n)
+        if total <= tau or level >= max_level:
+            converged = total <= tau
+            refine = np.zeros(len(regions), dtype=bool)
+        else:
+            # Refine the largest contributors until the rest would sum to at most tau / 2.
+            order_c = np.argsort(contrib)[::-1]
+            rest = total - np.cumsum(contrib[order_c])
+            n_pick = int(np.searchsorted(-rest, -0.5 * tau)) + 1
+            pick = np.zeros(k, dtype=bool)
+            pick[order_c[:n_pick]] = True
+            # Within a picked cell, split only the regions that carry its error.
+            refine = pick[owner] & (err > 1e-3 * err_c[owner])
+        accept = ~refine
+        np.add.at(done_val, owner[accept], fine[accept])
+        np.add.at(done_err, owner[accept], err[accept])
+        regions = quarters[refine].reshape(-1, 5)
+        coarse = qvals[refine].reshape(-1)
+        owner = np.repeat(owner[refine], 4)
         level += 1
-    return CellIntegrals(values=values, errors=errors, evaluations=ev.evaluations, converged=converged, max_level=level)
+    return CellIntegrals(values=done_val, errors=done_err, evaluations=ev.evaluations, converged=converged,
+                         max_level=level)

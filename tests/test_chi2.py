@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy import integrate
 
 from adapters.loader import load_adapter
 from harness.checks import REGISTRY, CheckContext
@@ -188,22 +189,46 @@ def test_integration_error_bound_is_honest(ggx_truth, n):
     bsdf, wi, domain, truth = ggx_truth
     pdf_fn = lambda wo: bsdf.pdf(np.broadcast_to(wi, wo.shape), wo)  # noqa: E731
     ours = integrate_cells(pdf_fn, domain, n)
-    # The actual error per cell is within the reported estimate (up to the truth's own error).
-    actual = np.abs(ours.values - truth.values)
-    assert np.all(actual <= ours.errors + truth.errors + 1e-15)
-    # And the shift of the statistic it can cause is below the target tau = 0.1.
-    shift = np.sum((n * actual) ** 2 / np.maximum(n * truth.values, 1.0))
-    assert shift <= ours.chi2_bound(n) + 1e-9
-    assert ours.chi2_bound(n) < 0.2
+    assert ours.converged
+    # The shift of the statistic that the actual integration error causes is within the reported
+    # bound, which is itself below the target tau = 0.1.
+    actual = ours.values - truth.values
+    shift = np.sum(actual**2 * n / np.maximum(truth.values, 1.0 / n))
+    shift += (n * actual.sum()) ** 2 / max(n * (1.0 - truth.values.sum()), 1.0)
+    assert shift <= ours.chi2_bound(n)
+    assert abs(ours.total - truth.total) <= ours.total_error + truth.total_error
+    assert ours.chi2_bound(n) <= 0.1
 
 
-def test_tolerance_tightens_with_n(ggx_truth):
+def test_integration_agrees_with_scipy_dblquad(ggx_truth):
+    # An independent check of the cell integrals (scipy's adaptive quadrature in (phi, z)) on the
+    # cells that hold the lobe's peak, its flanks and the pole ring.
     bsdf, wi, domain, _ = ggx_truth
     pdf_fn = lambda wo: bsdf.pdf(np.broadcast_to(wi, wo.shape), wo)  # noqa: E731
-    a = integrate_cells(pdf_fn, domain, 10**6)
-    b = integrate_cells(pdf_fn, domain, 10**9)
+    ours = integrate_cells(pdf_fn, domain, 10**9)
+    bounds = domain.cell_bounds()
+    top = np.argsort(ours.values)[::-1]
+    picks = list(top[:8]) + list(top[200:1400:200]) + list(range(domain.n_cells - 6, domain.n_cells))
+
+    def f(z, phi):
+        return bsdf.pdf(wi[None], domain.direction(np.array([phi]), np.array([z])))[0]
+
+    for c in picks:
+        p0, p1, z0, z1 = bounds[c]
+        ref, ref_err = integrate.dblquad(f, p0, p1, z0, z1, epsabs=1e-12, epsrel=1e-10)
+        assert abs(ours.values[c] - ref) <= ours.errors[c] + ref_err + 1e-11, c
+
+
+def test_tolerance_tightens_with_n():
+    # A narrow lobe needs more work at 1e9 than at 1e6 samples; both stay within tau.
+    bsdf = ConductorBSDF({"model": "ggx", "alpha_u": 0.02, "alpha_v": 0.05})
+    wi = IncidentDirection(30, 30).vector
+    pdf_fn = lambda wo: bsdf.pdf(np.broadcast_to(wi, wo.shape), wo)  # noqa: E731
+    a = integrate_cells(pdf_fn, sphere_domain(), 10**6)
+    b = integrate_cells(pdf_fn, sphere_domain(), 10**9)
     assert b.total_error < a.total_error / 10
     assert b.evaluations > a.evaluations
+    assert a.chi2_bound(10**6) <= 0.1 and b.chi2_bound(10**9) <= 0.1
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
