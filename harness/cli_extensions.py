@@ -3,3 +3,9 @@
 Each feature module appends to :data:`harness.cli.SINKS` (outputs of ``check``/``run``) or
 :data:`harness.cli.COMMAND_HOOKS` (new sub-commands) when imported here.
 """
+
+import harness.db  # noqa: E402,F401  - --db URL, --commit, --branch; `bsdfcheck db upgrade`
+import harness.gate  # noqa: E402,F401  - --baseline, --baseline-db, --fail-on, --retest-failures (runs first)
+import harness.github  # noqa: E402,F401  - GitHub annotations, $GITHUB_STEP_SUMMARY, --summary-md
+import harness.junit  # noqa: E402,F401  - --junit PATH
+import reports.dashboard  # noqa: E402,F401  - `bsdfcheck dashboard --db URL -o SITE`
