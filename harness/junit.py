@@ -29,7 +29,9 @@ def _component(text: str) -> str:
 
 def testcase_ids(result: CheckResult) -> tuple[str, str]:
     """``(classname, name)`` of a result's testcase (before de-duplication)."""
-    adapter = _component(Path(result.adapter).name if result.adapter.endswith(".py") else result.adapter)
+    target, sep, cls = result.adapter.rpartition(":")
+    spec = f"{Path(target).name}:{cls}" if sep and target.endswith(".py") else result.adapter
+    adapter = _component(spec)
     material = _component(result.material_spec or str(result.material.get("model", "material")))
     theta, phi = result.wi.get("theta_deg"), result.wi.get("phi_deg")
     return f"bsdfcheck.{adapter}.{material}", f"{result.check}[wi={theta:g},{phi:g}]"

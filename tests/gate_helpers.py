@@ -1,0 +1,22 @@
+"""Helpers shared by the gate, database and dashboard tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+GOOD = "from adapters.reference import ReferenceAdapter as Adapter  # noqa: F401\n"
+PLANTED = "from adapters.planted import SwappedAlphasAdapter as Adapter  # noqa: F401\n"
+ANISO = "ggx:alpha_u=0.2,alpha_v=0.05"  # fails when the sampler swaps the alphas
+ISO = "ggx:alpha_u=0.3,alpha_v=0.3"  # unaffected by the swap
+FAST = ("--samples", "2e4", "--grid", "20x10", "--no-progress")
+
+
+def adapter_file(folder: Path, planted: bool) -> str:
+    """Write ``folder/renderer_bsdf.py`` (correct or planted) and return its adapter spec.
+
+    The spec (and so every check key) stays the same when the file changes, like a renderer's
+    adapter from one commit to the next.
+    """
+    path = folder / "renderer_bsdf.py"
+    path.write_text(PLANTED if planted else GOOD)
+    return f"{path}:Adapter"
