@@ -164,7 +164,10 @@ def get_engine(url: str, migrate: bool = True) -> Engine:
         u = make_url(url)
         if u.get_backend_name() == "sqlite" and u.database:
             Path(u.database).parent.mkdir(parents=True, exist_ok=True)
-        eng = create_engine(url, future=True)
+        try:
+            eng = create_engine(url, future=True)
+        except Exception as exc:  # noqa: BLE001 - unknown dialect or driver
+            raise BadInputError("--db", safe_url(url), f"a URL of an installed SQLAlchemy driver ({exc})") from None
         if migrate:
             upgrade(eng)
         _ENGINES[url] = eng
@@ -455,14 +458,14 @@ def _db_command(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_upgrade(args: argparse.Namespace) -> int:
     url = normalize_url(args.db)
-    eng = create_engine(url)
+    eng = get_engine(url, migrate=False)
     try:
         if make_url(url).get_backend_name() == "sqlite":
             Path(make_url(url).database).parent.mkdir(parents=True, exist_ok=True)
         upgrade(eng)
         print(f"bsdfcheck: {safe_url(url)} at schema revision {current_revision(eng)}")
     finally:
-        eng.dispose()
+        dispose_engines()
     return 0
 
 

@@ -122,15 +122,20 @@ def line_chart(
     title: str,
     hline: list[float | None] | None = None,
     hline_label: str = "",
-    width: int = 290,
+    cap: float | None = None,
+    width: int = 232,
     height: int = 130,
 ) -> str:
     """A small SVG line chart over the runs; ``None`` values leave gaps, failed points are red.
 
     ``hline`` is a per-run reference value drawn as a dashed line (e.g. ``-log10 alpha``).
+    Values above ``cap`` are drawn at the cap as triangles (off scale; the read-out has the value).
     """
     left, right, top, bottom = 38, 8, 18, 18
     w, h = width - left - right, height - top - bottom
+    actual = list(values)
+    if cap is not None:
+        values = [None if v is None else (min(v, cap) if math.isfinite(v) or v > 0 else v) for v in values]
     finite = [v for v in values if v is not None and math.isfinite(v)]
     refs = [v for v in (hline or []) if v is not None and math.isfinite(v)]
     vmax = max(finite + refs + [1e-12]) * 1.12
@@ -146,7 +151,7 @@ def line_chart(
 
     parts = [f'<svg class="chart" width="{width}" height="{height}" viewBox="0 0 {width} {height}" '
              f'role="img" aria-label="{html.escape(title)}">',
-             f'<text x="{left}" y="12" class="ct">{html.escape(title)}</text>',
+             f'<text x="{left + 6}" y="12" class="ct">{html.escape(title)}</text>',
              f'<line x1="{left}" y1="{top + h}" x2="{left + w}" y2="{top + h}" class="axis"/>',
              f'<line x1="{left}" y1="{top}" x2="{left}" y2="{top + h}" class="axis"/>',
              f'<text x="{left - 3}" y="{top + 4}" class="tick" text-anchor="end">{_fmt(vmax / 1.12, ".2g")}</text>',
@@ -170,7 +175,12 @@ def line_chart(
         if v is None or not math.isfinite(v):
             continue
         cls = "pt bad" if failed[i] else "pt"
-        tip = html.escape(f"{tips[i]}: {title} = {_fmt(v)}")
+        tip = html.escape(f"{tips[i]}: {title} = {_fmt(actual[i])}" + (" (off scale)" if actual[i] != v else ""))
+        if actual[i] != v:  # off scale: a triangle at the cap
+            px, py = x(i), y(v)
+            parts.append(f'<path d="M{px - 4:.1f},{py + 3:.1f} L{px + 4:.1f},{py + 3:.1f} L{px:.1f},{py - 4:.1f} Z" '
+                         f'class="{cls}" data-tip="{tip}"><title>{tip}</title></path>')
+            continue
         parts.append(f'<circle cx="{x(i):.1f}" cy="{y(v):.1f}" r="3.2" class="{cls}" data-tip="{tip}">'
                      f"<title>{tip}</title></circle>")
     parts.append("</svg>")
@@ -260,8 +270,13 @@ def _run_label(run: dict[str, Any]) -> str:
     return (c[:8] if c else f"run {run['id']}")
 
 
+def _short_adapter(spec: str) -> str:
+    target, sep, cls = spec.rpartition(":")
+    return f"{Path(target).name}:{cls}" if sep and target.endswith(".py") else spec
+
+
 def _check_label(c: dict[str, Any]) -> str:
-    return f"{c['check']} {c['material']} wi=({c['theta_deg']:g},{c['phi_deg']:g}) [{c['adapter']}]"
+    return f"{c['check']} {c['material']} wi=({c['theta_deg']:g},{c['phi_deg']:g}) [{_short_adapter(c['adapter'])}]"
 
 
 def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
@@ -362,8 +377,9 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
         label = _check_label(c)
         out.append(f"<div class='panel' id='check-{cid}' data-key='{esc(label)}' "
                    f"data-everfailed='{int(ever_failed[cid])}'><h3>{esc(label)}</h3><div class='charts'>")
-        out.append(line_chart(logp, failed, tips, "-log10 p", loga, "-log10 corrected alpha"))
-        out.append(line_chart(ratio, failed, tips, "statistic / dof", [1.0] * len(runs), "1"))
+        ref = max([v for v in loga if v is not None] or [2.0])
+        out.append(line_chart(logp, failed, tips, "-log10 p", loga, "-log10 corrected alpha", cap=3.0 * ref))
+        out.append(line_chart(ratio, failed, tips, "statistic / dof", [1.0] * len(runs), "1", cap=4.0))
         out.append(line_chart(mde, failed, tips, "min. detectable effect w"))
         out.append(line_chart(rt, failed, tips, "runtime [s]"))
         out.append("</div></div>")

@@ -181,6 +181,7 @@ def test_retest_is_reported_and_uses_a_fresh_seed(tmp_path):
     plain = _check("reference", "--alpha", "0.5", "--json", str(tmp_path / "plain.json"),
                    materials=(ISO, ANISO), thetas="0,20,40,60")
     first = _results(tmp_path / "plain.json")
+    assert plain.returncode == 1  # without the re-test these chance failures count
     assert {r["key"] for r in retested} == {k for k, r in first.items() if not r["passed"]}
     for r in retested:
         rt = r["details"]["retest"]
