@@ -100,7 +100,7 @@ def run_bsdf_check(
     RunResult
         When every check passed.
     """
-    from harness.errors import BadInputError
+    from harness.errors import AdapterError, BadInputError
     from harness.executor import run_tasks
     from harness.plans import plan_from_dict
     from harness.results import RunResult
@@ -119,8 +119,13 @@ def run_bsdf_check(
             "alpha": alpha,
             "options": dict(options or {}),
         })
+        from harness.cli import preflight
+
+        preflight(plan)  # bad materials and unloadable adapters fail here, with the parameter named
     except BadInputError as exc:
         pytest.fail(f"bsdf_check: bad input: {exc}", pytrace=False)
+    except AdapterError as exc:
+        pytest.fail(f"bsdf_check: adapter error: {exc}", pytrace=False)
     results = run_tasks(plan.tasks())
     run = RunResult(results=results, alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict())
     if run.passed and not always_report:

@@ -1,0 +1,86 @@
+"""The pytest plugin: ``bsdf_check`` inside another project's test suite (driven with pytester)."""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from pathlib import Path
+
+# Imported here so that they are in pytester's sys.modules snapshot: numpy's C extension cannot be
+# loaded twice in one process, and in-process pytester runs restore sys.modules after each run.
+import adapters.planted  # noqa: F401
+import adapters.reference  # noqa: F401
+import harness.checks  # noqa: F401
+import harness.pytest_plugin  # noqa: F401
+
+from .conftest import ROOT
+
+pytest_plugins = ["pytester"]
+
+# "-p no:bsdfcheck" drops the entry-point copy where the package is installed, so the explicit
+# "-p harness.pytest_plugin" loads it exactly once on any machine.
+PLUGIN_ARGS = ("-p", "no:bsdfcheck", "-p", "harness.pytest_plugin", "-p", "no:cacheprovider")
+
+RENDERER_TESTS = '''
+from adapters.reference import ReferenceAdapter
+
+FAST = dict(samples=20000, options={"grid": "20x10"})
+
+
+class MyGGX(ReferenceAdapter):
+    """A renderer's adapter class, passed as a class."""
+
+
+def test_reference_passes(bsdf_check):
+    run = bsdf_check("reference", "ggx:alpha_u=0.2,alpha_v=0.05", checks=["chi2"], wi=[(0, 0), (45, 30)], **FAST)
+    assert run.passed and len(run.results) == 2
+
+
+def test_class_adapter(bsdf_check):
+    run = bsdf_check(MyGGX, "beckmann:alpha_u=0.3,alpha_v=0.1", wi=(60, 10), seed=2, **FAST)
+    assert run.results[0].adapter.endswith(":MyGGX")
+
+
+def test_planted_bug(bsdf_check):
+    bsdf_check("adapters.planted:SwappedAlphasAdapter", "ggx:alpha_u=0.2,alpha_v=0.05", wi=[(45, 30)], **FAST)
+
+
+def test_bad_material(bsdf_check):
+    bsdf_check("reference", "ggx:alpha_u=0.2,alpha_v=-1", **FAST)
+'''
+
+
+def test_bsdf_check_gives_ordinary_pytest_failures(pytester):
+    pytester.makepyfile(test_renderer=RENDERER_TESTS)
+    report_dir = pytester.path / "bsdf-reports"
+    result = pytester.runpytest(*PLUGIN_ARGS, f"--bsdfcheck-report-dir={report_dir}")
+    result.assert_outcomes(passed=2, failed=2)
+    out = result.stdout.str()
+    assert "FAILED test_renderer.py::test_planted_bug" in out
+    assert "FAILED test_renderer.py::test_bad_material" in out
+    # the failure names the check, p-value, alpha and reason, and points to the report
+    assert re.search(r"FAILED chi2 wi=\(45,30\) N=20000 p = \S+ alpha = \S+: sampled directions do not follow pdf",
+                     out)
+    assert "bsdf_check: bad input: invalid alpha_v = -1" in out
+    m = re.search(r"(?:report|results JSON[^:]*): (\S+)", out)
+    assert m, out
+    assert Path(m.group(1)).exists()
+    saved = json.loads((report_dir / "test_planted_bug" / "results.json").read_text())
+    assert saved["passed"] is False and saved["results"][0]["check"] == "chi2"
+    assert not (report_dir / "test_reference_passes").exists()  # passing checks write nothing
+    assert "Traceback" not in out
+
+
+def test_sample_override_option(pytester):
+    pytester.makepyfile(test_n='''
+def test_n(bsdf_check):
+    run = bsdf_check("reference", "ggx:alpha_u=0.3,alpha_v=0.3", samples=10**9, options={"grid": "20x10"})
+    assert run.results[0].samples == 5000
+''')
+    pytester.runpytest(*PLUGIN_ARGS, "--bsdfcheck-samples=5000").assert_outcomes(passed=1)
+
+
+def test_entry_point_is_declared():
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    assert meta["project"]["entry-points"]["pytest11"] == {"bsdfcheck": "harness.pytest_plugin"}
