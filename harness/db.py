@@ -438,10 +438,21 @@ def _args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--branch", default=None, help="branch to record (default: the CI's variables, git)")
 
 
+def planned_checks(plan: dict[str, Any]) -> int:
+    """Number of checks a plan dict (``Plan.to_dict()``) asks for."""
+    return sum(len(c.get("materials", [])) * len(c.get("wi", [])) * len(c.get("checks", []))
+               for c in plan.get("cases", []))
+
+
 def _handle(args: argparse.Namespace, run: RunResult) -> None:
     if not getattr(args, "db", None):
         return
     url = normalize_url(args.db)
+    planned = planned_checks(run.plan)
+    if planned and len(run.results) < planned:  # interrupted: a partial run would distort the history
+        print(f"bsdfcheck: run incomplete ({len(run.results)} of {planned} checks): not recorded in "
+              f"{safe_url(url)}", flush=True)
+        return
     report = getattr(args, "report", None)
     run_id = record_run(url, run, commit=detect_commit(args.commit), branch=detect_branch(args.branch),
                         report_path=str(report) if report else None)

@@ -134,3 +134,16 @@ def test_bad_db_url_is_bad_input(tmp_path):
     assert "--db" in p.stderr and "Traceback" not in p.stderr
     p = run_cli("dashboard", "--db", str(tmp_path / "missing.sqlite"), "-o", str(tmp_path / "site"))
     assert p.returncode == 2 and "--db" in p.stderr
+
+
+def test_incomplete_run_is_not_recorded(tmp_path, capsys):
+    import argparse
+
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    run = _small_run()
+    run.results = run.results[:2]  # as after Ctrl-C: 2 of the 4 planned checks
+    args = argparse.Namespace(db=url, commit="x", branch="y", report=None)
+    db._handle(args, run)
+    assert "run incomplete (2 of 4 checks): not recorded" in capsys.readouterr().out
+    assert db.count_rows(url) == {"runs": 0, "checks": 0, "results": 0}
+    db.dispose_engines()

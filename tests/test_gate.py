@@ -204,3 +204,19 @@ def test_retest_does_not_rescue_a_real_bug(tmp_path):
     (r,) = _results(out).values()
     assert r["details"]["retest"]["outcome"] == "failed_again" and not r["passed"]
     assert "RETEST" in p.stdout
+
+
+def test_run_plan_junit_and_annotation_location(tmp_path):
+    spec = adapter_file(tmp_path, planted=True)
+    plan = tmp_path / "plan.toml"
+    plan.write_text(f'name = "renderer"\nadapter = "{spec}"\nsamples = 20000\nchecks = ["chi2"]\n'
+                    f'materials = [\n  "{ISO}",\n  "{ANISO}",\n]\nwi = [[45, 30]]\n[options]\ngrid = [20, 10]\n')
+    out = tmp_path / "j.xml"
+    p = run_cli("run", str(plan), "--junit", str(out), "--no-progress", cwd=tmp_path,
+                env={"GITHUB_ACTIONS": "true", "GITHUB_WORKSPACE": str(tmp_path), "GITHUB_STEP_SUMMARY": ""})
+    assert p.returncode == 1, p.stderr
+    xmlschema.XMLSchema(str(SCHEMA)).validate(str(out))
+    (suite,) = list(junitparser.JUnitXml.fromfile(str(out)))
+    assert suite.name == "renderer" and suite.tests == 2 and suite.failures == 1
+    (err,) = [x for x in p.stdout.splitlines() if x.startswith("::error")]
+    assert ",file=plan.toml,line=7::" in err  # the line of the failing material in the plan
