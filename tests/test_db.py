@@ -89,14 +89,11 @@ def test_write_is_one_transaction(db_url):
     db.record_run(db_url, run, commit="good")
     before = db.count_rows(db_url)
 
-    class Interrupted(Exception):
-        pass
-
     def interrupt(i: int) -> None:
-        if i == 2:  # half-way: two result rows are already flushed to the server
-            raise Interrupted
+        if i == 2:  # half-way: two result rows are already flushed to the server; Ctrl-C
+            raise KeyboardInterrupt
 
-    with pytest.raises(Interrupted):
+    with pytest.raises(KeyboardInterrupt):
         db.record_run(db_url, _small_run(materials=(ISO, "beckmann:alpha_u=0.2,alpha_v=0.2")), commit="bad",
                       on_row=interrupt)
     assert db.count_rows(db_url) == before
