@@ -362,17 +362,13 @@ def latest_run_id(url: str, branch: str | None = None) -> int | None:
 def baseline_from_db(url: str, branch: str | None = None):
     """The latest run's results as a baseline: ``(key -> BaselineEntry, description)``.
 
-    Raises
-    ------
-    BadInputError
-        The database holds no run (on that branch).
+    ``(None, None)`` when the database holds no run (on that branch) yet: the first CI job.
     """
     from .gate import BaselineEntry
 
     run_id = latest_run_id(url, branch)
     if run_id is None:
-        raise BadInputError("--baseline-db", safe_url(normalize_url(url)),
-                            "a database with at least one recorded run" + (f" on branch {branch}" if branch else ""))
+        return None, None
     engine = get_engine(url)
     with Session(engine) as s:
         run = s.get(RunRow, run_id)

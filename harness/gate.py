@@ -10,7 +10,8 @@ JSON, JUnit and database outputs see its findings):
   This is an explicit trade: the false-failure rate of a check drops from alpha to about
   alpha^2, and its power drops from ``1 - beta`` to ``(1 - beta)^2``.
 - ``--baseline previous.json`` or ``--baseline-db URL`` (the latest run recorded there, optionally
-  on ``--baseline-branch``): each check (by :attr:`CheckResult.key`) becomes ``new_failure``,
+  on ``--baseline-branch``; a database without such a run means no baseline yet): each check
+  (by :attr:`CheckResult.key`) becomes ``new_failure``,
   ``still_failing``, ``fixed``, ``passing`` or ``new_check`` (a check the baseline lacks that
   passes; one that fails is a ``new_failure``), stored in ``result.details['baseline']``.
 - ``--fail-on new|any|none`` (default ``new``): which failures make the exit code non-zero.
@@ -273,8 +274,13 @@ def _handle(args: argparse.Namespace, run: RunResult) -> int:
     elif getattr(args, "baseline_db", None):
         from .db import baseline_from_db
 
-        entries, source = baseline_from_db(args.baseline_db, branch=getattr(args, "baseline_branch", None))
-        report = apply_baseline(run, entries, source)
+        branch = getattr(args, "baseline_branch", None)
+        entries, source = baseline_from_db(args.baseline_db, branch=branch)
+        if entries is None:
+            print(f"bsdfcheck gate: no baseline run in the database{f' on branch {branch}' if branch else ''} "
+                  "yet: every failure counts as new", flush=True)
+        else:
+            report = apply_baseline(run, entries, source)
     report.fail_on = fail_on
     report.retested = retested
     report.counted = [r.key for r in counted_failures(run, fail_on)]

@@ -121,8 +121,8 @@ def test_baseline_from_the_database(db_url, tmp_path):
         ["new_failure", "new_failure", "passing", "passing"]
     p = run_cli(*common, "--baseline-db", db_url, "--baseline-branch", "main")
     assert p.returncode == 0 and "2 still failing" in p.stdout
-    p = run_cli(*common, "--baseline-db", db_url, "--baseline-branch", "nope")
-    assert p.returncode == 2 and "--baseline-db" in p.stderr
+    p = run_cli(*common, "--baseline-db", db_url, "--baseline-branch", "nope")  # first job of a branch
+    assert p.returncode == 1 and "no baseline run in the database on branch nope yet" in p.stdout
 
 
 def test_bad_db_url_is_bad_input(tmp_path):
