@@ -22,11 +22,12 @@ PG_BIN_GLOBS = ("/usr/lib/postgresql/15/bin", "/usr/lib/postgresql/*/bin")
 
 
 def find_pg_bin() -> Path | None:
-    """Folder holding ``initdb`` and ``pg_ctl`` (``$BSDFCHECK_PG_BIN`` first, then Debian's)."""
+    """Folder holding ``initdb`` and ``pg_ctl``: ``$BSDFCHECK_PG_BIN`` when set, else Debian's."""
     env = os.environ.get("BSDFCHECK_PG_BIN")
     candidates = [env] if env else []
-    for pattern in PG_BIN_GLOBS:
-        candidates += sorted(glob.glob(pattern), reverse=True)
+    if not env:
+        for pattern in PG_BIN_GLOBS:
+            candidates += sorted(glob.glob(pattern), reverse=True)
     for c in candidates:
         if c and (Path(c) / "initdb").is_file() and (Path(c) / "pg_ctl").is_file():
             return Path(c)

@@ -84,3 +84,20 @@ def test_n(bsdf_check):
 def test_entry_point_is_declared():
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert meta["project"]["entry-points"]["pytest11"] == {"bsdfcheck": "harness.pytest_plugin"}
+
+
+def test_missing_postgres_fails_in_ci_and_skips_elsewhere(pytester, monkeypatch):
+    pytester.makepyfile(test_pg='''
+from tests.pg_server import postgres_url  # noqa: F401
+
+def test_needs_pg(postgres_url):
+    assert postgres_url
+''')
+    monkeypatch.syspath_prepend(str(ROOT))
+    monkeypatch.setenv("BSDFCHECK_PG_BIN", str(pytester.path / "no-such-postgres"))
+    monkeypatch.setenv("CI", "true")
+    ci = pytester.runpytest(*PLUGIN_ARGS)
+    ci.assert_outcomes(errors=1)
+    assert "PostgreSQL server binaries (initdb, pg_ctl) not found" in ci.stdout.str()
+    monkeypatch.delenv("CI")
+    pytester.runpytest(*PLUGIN_ARGS).assert_outcomes(skipped=1)
