@@ -8,7 +8,9 @@ GOOD = "from adapters.reference import ReferenceAdapter as Adapter  # noqa: F401
 PLANTED = "from adapters.planted import SwappedAlphasAdapter as Adapter  # noqa: F401\n"
 ANISO = "ggx:alpha_u=0.2,alpha_v=0.05"  # fails when the sampler swaps the alphas
 ISO = "ggx:alpha_u=0.3,alpha_v=0.3"  # unaffected by the swap
-FAST = ("--samples", "2e4", "--grid", "20x10", "--no-progress")
+# A fixed seed (the suite is deterministic); the false-failure rate of correct samplers at these
+# settings is measured separately (bsdfcheck calibrate), not assumed.
+FAST = ("--samples", "2e4", "--grid", "20x10", "--seed", "2", "--no-progress")
 
 
 def adapter_file(folder: Path, planted: bool) -> str:

@@ -170,15 +170,16 @@ def test_baseline_bad_input(tmp_path):
 
 # --- re-test -----------------------------------------------------------------------------------
 def test_retest_is_reported_and_uses_a_fresh_seed(tmp_path):
-    # alpha = 0.5 on a correct sampler: about half of the first tries fail by chance; with the
-    # fixed seed the outcome is deterministic.
+    # Family-wise alpha = 0.5 over 8 tests of a correct sampler: each test fails by chance with
+    # probability 1 - 0.5^(1/8) = 0.083. The fixed seed 1 (after FAST's, so it wins) is one whose
+    # first tries include such chance failures, which this test needs; it is deterministic.
     out = tmp_path / "r.json"
-    p = _check("reference", "--alpha", "0.5", "--retest-failures", "--json", str(out),
+    p = _check("reference", "--alpha", "0.5", "--seed", "1", "--retest-failures", "--json", str(out),
                "--summary-md", str(tmp_path / "s.md"), materials=(ISO, ANISO), thetas="0,20,40,60", env=None)
     res = list(_results(out).values())
     retested = [r for r in res if "retest" in r["details"]]
     assert retested, p.stdout
-    plain = _check("reference", "--alpha", "0.5", "--json", str(tmp_path / "plain.json"),
+    plain = _check("reference", "--alpha", "0.5", "--seed", "1", "--json", str(tmp_path / "plain.json"),
                    materials=(ISO, ANISO), thetas="0,20,40,60")
     first = _results(tmp_path / "plain.json")
     assert plain.returncode == 1  # without the re-test these chance failures count
