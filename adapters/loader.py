@@ -1,7 +1,8 @@
 """Load an adapter from a spec string.
 
-Specs: ``reference`` (built in), ``path/to/file.py:ClassName``, ``package.module:ClassName``.
-Further schemes (``mitsuba``, ``exec:``, ``lib:``, ``file:``) register in :data:`SCHEMES`.
+Specs: ``reference`` (built in), ``path/to/file.py:ClassName``, ``package.module:ClassName``,
+and the schemes in :data:`SCHEMES`: ``mitsuba`` (or ``mitsuba:VARIANT``), ``exec:path/to/program``,
+``lib:path/to/libfoo.so``, ``file:samples.npz`` (docs/adapters.md).
 """
 
 from __future__ import annotations
@@ -34,6 +35,40 @@ def _reference(_arg: str, material: dict[str, Any]):
 
 
 register_scheme("reference", _reference)
+
+
+# The external-renderer adapters: each factory imports its module only when used, so a missing
+# optional dependency (mitsuba, a compiler-built program) fails only that adapter, clearly.
+def _mitsuba(arg: str, material: dict[str, Any]):
+    from .mitsuba_adapter import MitsubaAdapter
+
+    if arg:
+        material = {**material, "mitsuba_variant": arg}
+    return MitsubaAdapter(material)
+
+
+def _exec(arg: str, material: dict[str, Any]):
+    from .process import ProcessAdapter
+
+    return ProcessAdapter(arg, material)
+
+
+def _lib(arg: str, material: dict[str, Any]):
+    from .clib import SharedLibraryAdapter
+
+    return SharedLibraryAdapter(arg, material)
+
+
+def _file(arg: str, material: dict[str, Any]):
+    from .sample_file import SampleFileAdapter
+
+    return SampleFileAdapter(arg, material)
+
+
+register_scheme("mitsuba", _mitsuba)
+register_scheme("exec", _exec)
+register_scheme("lib", _lib)
+register_scheme("file", _file)
 
 
 def load_class(spec: str) -> type:

@@ -1,0 +1,271 @@
+"""The ``exec:`` adapter: a BSDF in any language, behind a binary protocol over stdin/stdout.
+
+Spec: ``--adapter exec:path/to/program`` (the rest of the argument is split like a shell command
+line, so ``exec:'./my_test --lobe 2'`` passes arguments). The protocol, version
+:data:`PROTOCOL_VERSION`, is specified in ``docs/process-protocol.md``; in short (little-endian):
+
+- handshake: ``"BSDFCHK\\0"``, u32 version, u32 length, the material as UTF-8 JSON; the child
+  answers ``"BSDFCHK\\0"``, u32 version, u32 status (0 ok, 1 material rejected, 2 other failure),
+  u32 length, a UTF-8 message (its name, or why it failed);
+- request: u32 op (1 sample, 2 eval, 3 pdf, 0 close), u32 reserved, u64 n, then float64 arrays
+  (``wi`` n x 3 and ``u`` n x 2, or ``wi`` and ``wo`` n x 3);
+- response: u32 status (0 ok, 1 error), u32 op, u64 count (n, or the message length), then the
+  arrays (``wo`` n x 3, ``pdf`` n, ``weight`` n for sample; n values for eval and pdf) or the message.
+
+A child that crashes, answers with the wrong op or size, or does not answer within the timeout
+(material key ``exec_timeout`` in seconds, else ``$BSDFCHECK_EXEC_TIMEOUT``, else 60 s) gives an
+:class:`~harness.errors.AdapterError` that quotes the tail of its stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import shlex
+import struct
+import subprocess
+import tempfile
+import time
+import weakref
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.errors import AdapterError, BadInputError
+
+PROTOCOL_VERSION = 1
+MAGIC = b"BSDFCHK\x00"
+OPS = {"close": 0, "sample": 1, "eval": 2, "pdf": 3}
+HANDSHAKE_OUT = struct.Struct("<8sII")  # magic, version, json length
+HANDSHAKE_IN = struct.Struct("<8sIII")  # magic, version, status, message length
+HEADER = struct.Struct("<IIQ")  # op / status, reserved / op echo, n / count
+DEFAULT_TIMEOUT_S = 60.0
+STDERR_TAIL = 4000
+MAX_MESSAGE = 1 << 20
+F64 = np.dtype("<f8")
+#: Keys of the material dict that configure the adapter and are not sent to the child.
+LOCAL_KEYS = ("exec_timeout",)
+
+
+def _timeout(material: dict[str, Any], timeout_s: float | None) -> float:
+    raw: Any = timeout_s
+    name = "exec_timeout"
+    if raw is None:
+        raw = material.get("exec_timeout")
+    if raw is None and os.environ.get("BSDFCHECK_EXEC_TIMEOUT"):
+        raw, name = os.environ["BSDFCHECK_EXEC_TIMEOUT"], "BSDFCHECK_EXEC_TIMEOUT"
+    if raw is None:
+        return DEFAULT_TIMEOUT_S
+    try:
+        value = float(raw)
+    except (TypeError, ValueError):
+        raise BadInputError(name, raw, "a number of seconds in (0, 86400]") from None
+    if not (0.0 < value <= 86400.0):
+        raise BadInputError(name, raw, "a number of seconds in (0, 86400]")
+    return value
+
+
+def _close(proc: subprocess.Popen, stderr) -> None:
+    """Finalizer: ask the child to close, then make sure it is gone."""
+    try:
+        if proc.poll() is None:
+            try:
+                os.set_blocking(proc.stdin.fileno(), True)
+                proc.stdin.write(HEADER.pack(OPS["close"], 0, 0))
+                proc.stdin.close()
+            except (OSError, ValueError):
+                pass
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for f in (proc.stdin, proc.stdout):
+            try:
+                if f is not None:
+                    f.close()
+            except OSError:
+                pass
+    finally:
+        stderr.close()
+
+
+class ProcessAdapter:
+    """Runs a child program and speaks the process protocol with it.
+
+    Parameters
+    ----------
+    command : str
+        The program (and optional arguments) after ``exec:``.
+    material : dict
+        Sent to the child as JSON in the handshake (less :data:`LOCAL_KEYS`).
+    timeout_s : float, optional
+        Seconds one request may take; overrides the material key and the environment.
+    """
+
+    def __init__(self, command: str, material: dict[str, Any], timeout_s: float | None = None):
+        argv = shlex.split(command or "")
+        if not argv:
+            raise BadInputError("adapter", f"exec:{command}", "exec:path/to/program [args...]")
+        prog = Path(argv[0]).expanduser()
+        if os.sep in argv[0] or prog.exists():
+            if not prog.is_file():
+                raise BadInputError("adapter", f"exec:{command}", f"an existing program (no file at {prog.resolve()})")
+            if not os.access(prog, os.X_OK):
+                raise BadInputError("adapter", f"exec:{command}", f"an executable program ({prog} is not executable)")
+            argv[0] = str(prog.resolve())
+        self.argv = argv
+        self.timeout_s = _timeout(material, timeout_s)
+        self.material = {k: v for k, v in material.items() if k not in LOCAL_KEYS}
+        self._stderr = tempfile.TemporaryFile()
+        try:
+            self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr,
+                                         bufsize=0)
+        except OSError as exc:
+            self._stderr.close()
+            raise AdapterError(f"could not start adapter program {argv[0]}: {exc}") from None
+        self._finalizer = weakref.finalize(self, _close, self.proc, self._stderr)
+        os.set_blocking(self.proc.stdin.fileno(), False)
+        self._dead: str | None = None
+        self.name = self._handshake()
+
+    # --- plumbing ---------------------------------------------------------------------
+    def stderr_tail(self, limit: int = STDERR_TAIL) -> str:
+        """The last ``limit`` characters the child wrote to stderr."""
+        try:
+            self._stderr.flush()
+            size = self._stderr.seek(0, os.SEEK_END)
+            self._stderr.seek(max(0, size - limit))
+            return self._stderr.read().decode("utf-8", "replace")
+        except (OSError, ValueError):
+            return ""
+
+    def _fail(self, what: str) -> AdapterError:
+        """Mark the child unusable, stop it, and build the error (with its stderr tail)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            try:
+                self.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                pass
+        rc = self.proc.returncode
+        tail = self.stderr_tail().strip()
+        msg = f"adapter program {self.argv[0]}: {what}"
+        if rc is not None and rc != 0 and "exited" not in what:
+            msg += f" (exit status {rc})"
+        msg += f"; stderr tail:\n{tail}" if tail else "; it wrote nothing to stderr"
+        self._dead = msg
+        return AdapterError(msg)
+
+    def _exchange(self, payload: bytes, header_size: int, body_size, what: str) -> tuple[bytes, bytes]:
+        """Write ``payload``; read a header of ``header_size`` bytes and the body it announces.
+
+        ``body_size(header_bytes) -> int`` returns the body length once the header is in.
+        """
+        if self._dead:
+            raise AdapterError(f"{self._dead}\n(the program is no longer running)")
+        deadline = time.monotonic() + self.timeout_s
+        out_fd, in_fd = self.proc.stdin.fileno(), self.proc.stdout.fileno()
+        view = memoryview(payload)
+        sent = 0
+        buf = bytearray()
+        need: int | None = None
+        with selectors.DefaultSelector() as sel:
+            if len(view):
+                sel.register(out_fd, selectors.EVENT_WRITE)
+            sel.register(in_fd, selectors.EVENT_READ)
+            while need is None or len(buf) < need:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    raise self._fail(f"no answer to {what} within {self.timeout_s:g} s (hung?); it was killed")
+                for key, _ in sel.select(remaining):
+                    if key.fd == out_fd:
+                        try:
+                            sent += os.write(out_fd, view[sent : sent + (1 << 20)])
+                        except BlockingIOError:
+                            continue
+                        except (BrokenPipeError, ConnectionResetError):
+                            sel.unregister(out_fd)  # the child stopped reading; see what it says
+                            continue
+                        if sent >= len(view):
+                            sel.unregister(out_fd)
+                    else:
+                        want = (need - len(buf)) if need is not None else header_size - len(buf)
+                        chunk = os.read(in_fd, max(1, min(want, 1 << 22)))
+                        if not chunk:
+                            rc = self.proc.wait(timeout=5.0) if self.proc.poll() is None else self.proc.returncode
+                            raise self._fail(f"exited with status {rc} during {what}"
+                                             f" (got {len(buf)} of {need or header_size} bytes)")
+                        buf += chunk
+                        if need is None and len(buf) >= header_size:
+                            need = header_size + body_size(bytes(buf[:header_size]))
+        return bytes(buf[:header_size]), bytes(buf[header_size:need])
+
+    def _handshake(self) -> str:
+        body = json.dumps(self.material, sort_keys=True, allow_nan=False).encode()
+        payload = HANDSHAKE_OUT.pack(MAGIC, PROTOCOL_VERSION, len(body)) + body
+
+        def body_size(h: bytes) -> int:
+            magic, _version, _status, length = HANDSHAKE_IN.unpack(h)
+            if magic != MAGIC:
+                raise self._fail(f"handshake answered with magic {magic!r}, expected {MAGIC!r}")
+            if length > MAX_MESSAGE:
+                raise self._fail(f"handshake message length {length} exceeds {MAX_MESSAGE}")
+            return length
+
+        head, msg = self._exchange(payload, HANDSHAKE_IN.size, body_size, "the handshake")
+        _magic, version, status, _length = HANDSHAKE_IN.unpack(head)
+        text = msg.decode("utf-8", "replace")
+        if version != PROTOCOL_VERSION:
+            raise self._fail(f"speaks protocol version {version}; bsdfcheck speaks {PROTOCOL_VERSION}")
+        if status == 1:
+            self._fail("rejected the material")
+            raise BadInputError("material", self.material, f"a material {self.argv[0]} accepts ({text})")
+        if status != 0:
+            raise self._fail(f"failed to initialize (status {status}): {text}")
+        return text
+
+    def _request(self, op: str, n: int, arrays: list[np.ndarray], out_per_row: int) -> np.ndarray:
+        code = OPS[op]
+        payload = b"".join([HEADER.pack(code, 0, n)] + [np.ascontiguousarray(a, dtype=F64).tobytes() for a in arrays])
+        what = f"{op}(n={n})"
+
+        def body_size(h: bytes) -> int:
+            status, echo, count = HEADER.unpack(h)
+            if status != 0:
+                if count > MAX_MESSAGE:
+                    raise self._fail(f"error message length {count} for {what} exceeds {MAX_MESSAGE}")
+                return count
+            if echo != code:
+                raise self._fail(f"answered {what} with op {echo}, expected {code}")
+            if count != n:
+                raise self._fail(f"answered {what} with {count} rows, expected {n} (wrong sizes)")
+            return n * out_per_row * 8
+
+        head, body = self._exchange(payload, HEADER.size, body_size, what)
+        status, _echo, _count = HEADER.unpack(head)
+        if status != 0:
+            raise AdapterError(f"adapter program {self.argv[0]} reported an error in {what}: "
+                               f"{body.decode('utf-8', 'replace')}")
+        return np.frombuffer(body, dtype=F64).astype(np.float64)
+
+    # --- the protocol -----------------------------------------------------------------
+    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Op 1: ``(wi, u) -> (wo, pdf, weight)``."""
+        n = len(wi)
+        out = self._request("sample", n, [wi, u], 5)
+        return out[: 3 * n].reshape(n, 3), out[3 * n : 4 * n], out[4 * n :]
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """Op 2: ``(wi, wo) -> f``."""
+        return self._request("eval", len(wi), [wi, wo], 1)
+
+    def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """Op 3: ``(wi, wo) -> pdf``."""
+        return self._request("pdf", len(wi), [wi, wo], 1)
+
+    def close(self) -> None:
+        """Send ``close`` and wait for the child (also done when the adapter is collected)."""
+        self._finalizer()
