@@ -149,6 +149,9 @@ def mitsuba_plugin_dict(material: dict[str, Any]) -> dict[str, Any]:
 class MitsubaAdapter:
     """Mitsuba 3 ``roughconductor`` through the adapter protocol, whole batches at a time."""
 
+    #: Mitsuba's ``llvm_ad_rgb`` computes in float32: the ``diff`` check rounds its pairs to match.
+    input_precision = "float32"
+
     def __init__(self, material: dict[str, Any]):
         self.material_dict = dict(material)
         self.plugin = mitsuba_plugin_dict(material)

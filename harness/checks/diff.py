@@ -1,0 +1,198 @@
+"""Differential check: the adapter's pdf and eval against the reference, pair by pair.
+
+For the same ``(wi, wo)`` pairs, the adapter's ``pdf`` and ``eval`` are compared with the reference
+conductor for the same material after the renderer's conventions (``harness.conventions``:
+``convention=none|pbrt|mitsuba``, ``shadowing=correlated|separable``). The pairs are the centres of
+a ``(phi, cos theta)`` grid over the upper hemisphere (they give the relative-error maps) plus
+directions drawn from the adapter's sampler and from the reference sampler (they cover the lobe).
+Offline adapters may offer ``diff_grid(wi) -> (wo, phi_edges, z_edges)`` (the directions they
+store values at, one per cell); the check then compares at those directions only.
+
+Relative error ``|a - r| / max(|r|, floor * max|r|)``: the floor (option ``diff_floor``, default
+1e-6) keeps values far below the lobe's peak from dominating through float32 round-off. The
+check passes when the largest relative error of pdf and of eval is at most ``diff_tolerance``
+(default 1e-3: float32 renderers agree to ~1e-5 where the model is the same, and a wrong
+convention or a bug is off by percents) and every value is finite. Options: ``diff_grid``
+(``(n_phi, n_z)``, default 64 x 32), ``diff_samples`` (sampled pairs, default min(samples, 2e5)),
+``diff_input_precision`` (``float32`` rounds every pair before both sides evaluate it; the default is the adapter's
+``input_precision`` attribute, else ``float64``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from reference_impl.params import MaterialError
+
+from ..conventions import reference_for
+from ..errors import BadInputError
+from .base import CheckContext, register
+
+DEFAULT_TOLERANCE = 1e-3
+DEFAULT_FLOOR = 1e-6
+DEFAULT_GRID = (64, 32)
+MAX_SAMPLED = 200_000
+
+
+def _option(ctx: CheckContext, key: str, default: float, lo: float, hi: float) -> float:
+    raw = ctx.options.get(key, default)
+    try:
+        value = float(raw)
+    except (TypeError, ValueError):
+        raise BadInputError(f"options.{key}", raw, f"a number in ({lo:g}, {hi:g}]") from None
+    if not (lo < value <= hi):
+        raise BadInputError(f"options.{key}", raw, f"a number in ({lo:g}, {hi:g}]")
+    return value
+
+
+def hemisphere_grid(n_phi: int, n_z: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell-centre directions of an ``n_z x n_phi`` grid in ``(phi, z)`` over ``z in (0, 1)``.
+
+    Returns ``(wo (n_z*n_phi, 3), phi_edges, z_edges)``; rows run over z bands, then phi.
+    """
+    phi_edges = np.linspace(0.0, 2.0 * np.pi, n_phi + 1)
+    z_edges = np.linspace(0.0, 1.0, n_z + 1)
+    pc = 0.5 * (phi_edges[:-1] + phi_edges[1:])
+    zc = 0.5 * (z_edges[:-1] + z_edges[1:])
+    zz, pp = np.meshgrid(zc, pc, indexing="ij")
+    s = np.sqrt(1.0 - zz.ravel() ** 2)
+    wo = np.stack([s * np.cos(pp.ravel()), s * np.sin(pp.ravel()), zz.ravel()], axis=-1)
+    return wo, phi_edges, z_edges
+
+
+def relative_error(a: np.ndarray, r: np.ndarray, floor: float) -> np.ndarray:
+    """``|a - r| / max(|r|, floor * max|r|)``; inf where ``a`` is not finite."""
+    scale = float(np.max(np.abs(r))) if r.size and np.any(np.isfinite(r)) else 0.0
+    denom = np.maximum(np.abs(r), floor * scale)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(denom > 0.0, np.abs(a - r) / denom, np.where(a == r, 0.0, np.inf))
+    return np.where(np.isfinite(a), rel, np.inf)
+
+
+@register("diff", statistical=False,
+          description="pdf and eval against the reference for the same material (renderer conventions applied)")
+def run_diff(ctx: CheckContext):
+    """Compare the adapter's pdf and eval with the convention-mapped reference."""
+    t0 = time.perf_counter()
+    tol = _option(ctx, "diff_tolerance", DEFAULT_TOLERANCE, 0.0, 1e6)
+    floor = _option(ctx, "diff_floor", DEFAULT_FLOOR, 0.0, 1.0)
+    n_phi, n_z = (int(x) for x in ctx.options.get("diff_grid", DEFAULT_GRID))
+    if not (2 <= n_phi <= 4096 and 1 <= n_z <= 4096):
+        raise BadInputError("options.diff_grid", (n_phi, n_z), "n_phi in [2, 4096], n_z in [1, 4096]")
+    n_sampled = int(_option(ctx, "diff_samples", min(ctx.samples, MAX_SAMPLED), 0.0, 1e8))
+    try:
+        ref, applied = reference_for(ctx.material)
+    except MaterialError as exc:  # the material has no reference counterpart
+        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
+
+    wi = ctx.wi_vector
+    inner = getattr(ctx.adapter, "inner", ctx.adapter)
+    grid_wo, phi_edges, z_edges = hemisphere_grid(n_phi, n_z)
+    if callable(getattr(inner, "diff_grid", None)):
+        # Offline adapters (sample files) compare only at the directions they store values at:
+        # anywhere else their values are interpolated, and interpolation error is not the renderer's.
+        grid_wo, phi_edges, z_edges = inner.diff_grid(wi)
+        n_z, n_phi = len(z_edges) - 1, len(phi_edges) - 1
+        sampled_wo = np.zeros((0, 3))
+    else:
+        rng = np.random.default_rng(ctx.seed)
+        half = max(n_sampled // 2, 1)
+        wi_s = np.broadcast_to(wi, (half, 3)).copy()
+        wo_a, pdf_a, w_a = ctx.adapter.sample(wi_s, rng.random((half, 2)))
+        ok_a = (pdf_a > 0) & (w_a > 0) & np.all(np.isfinite(wo_a), axis=1) & (wo_a[:, 2] > 0)
+        wo_r, pdf_r, _ = ref.sample(wi_s, rng.random((half, 2)))
+        ok_r = (pdf_r > 0) & (wo_r[:, 2] > 0)
+        sampled_wo = np.concatenate([wo_a[ok_a], wo_r[ok_r]])
+        sampled_wo /= np.linalg.norm(sampled_wo, axis=1, keepdims=True)
+    wo = np.concatenate([grid_wo, sampled_wo])
+    wi_all = np.broadcast_to(wi, wo.shape).copy()
+    precision = str(ctx.options.get("diff_input_precision",
+                                    getattr(getattr(ctx.adapter, "inner", ctx.adapter), "input_precision", "float64")))
+    if precision not in ("float32", "float64"):
+        raise BadInputError("options.diff_input_precision", precision, "float32 | float64")
+    if precision == "float32":
+        # Both sides see the same float32-rounded pairs: near grazing, h = normalize(wi + wo) is
+        # ill-conditioned, and rounding the inputs alone would move a narrow lobe's pdf by percents.
+        wo = wo.astype(np.float32).astype(np.float64)
+        wi_all = wi_all.astype(np.float32).astype(np.float64)
+
+    values = {
+        "pdf": (ctx.adapter.pdf(wi_all, wo), ref.pdf(wi_all, wo)),
+        "eval": (ctx.adapter.eval(wi_all, wo), ref.eval(wi_all, wo)),
+    }
+    k = len(grid_wo)
+    rel = {q: relative_error(a, r, floor) for q, (a, r) in values.items()}
+    hard: list[str] = []
+    for q, (a, _r) in values.items():
+        bad = int(np.count_nonzero(~np.isfinite(a)))
+        if bad:
+            hard.append(f"{bad} non-finite {q}() values")
+    max_rel = {q: float(np.max(e)) if e.size else 0.0 for q, e in rel.items()}
+    worst_q = max(max_rel, key=lambda q: max_rel[q])
+    i = int(np.argmax(rel[worst_q]))
+    worst = {
+        "quantity": worst_q,
+        "relative_error": max_rel[worst_q],
+        "wi": wi.tolist(),
+        "wo": wo[i].tolist(),
+        "source": "grid" if i < k else "sampled",
+        "adapter_pdf": float(values["pdf"][0][i]),
+        "reference_pdf": float(values["pdf"][1][i]),
+        "adapter_eval": float(values["eval"][0][i]),
+        "reference_eval": float(values["eval"][1][i]),
+    }
+    statistic = max(max_rel.values())
+    passed = not hard and statistic <= tol
+    if hard:
+        reason = "; ".join(hard)
+    elif not passed:
+        reason = (f"{worst_q}() differs from the reference ({applied['convention']} convention, "
+                  f"{applied['shadowing']} shadowing) by a relative {statistic:.3g} > tolerance {tol:g} "
+                  f"at wo=({', '.join(f'{x:.4f}' for x in wo[i])}): adapter {worst['adapter_' + worst_q]:.6g}, "
+                  f"reference {worst['reference_' + worst_q]:.6g}")
+    else:
+        reason = ""
+
+    def summary(e: np.ndarray) -> dict[str, Any]:
+        if not e.size:
+            return {"max": 0.0, "p99": 0.0, "median": 0.0, "count": 0}
+        finite = np.where(np.isfinite(e), e, np.finfo(float).max)
+        return {"max": float(np.max(e)), "p99": float(np.quantile(finite, 0.99)),
+                "median": float(np.median(finite)), "count": int(e.size)}
+
+    details = {
+        "tolerance": tol,
+        "floor": floor,
+        "input_precision": precision,
+        "applied": applied,
+        "pairs": int(len(wo)),
+        "grid_pairs": k,
+        "sampled_pairs": int(len(sampled_wo)),
+        "max_relative_error": max_rel,
+        "grid": {q: summary(e[:k]) for q, e in rel.items()},
+        "sampled": {q: summary(e[k:]) for q, e in rel.items()},
+        "worst_pair": worst,
+    }
+    data = {
+        "shape": [n_z, n_phi],
+        "phi_edges": phi_edges.tolist(),
+        "z_edges": z_edges.tolist(),
+        "relative_error_pdf": np.minimum(rel["pdf"][:k], 1e300).reshape(n_z, n_phi).tolist(),
+        "relative_error_eval": np.minimum(rel["eval"][:k], 1e300).reshape(n_z, n_phi).tolist(),
+    }
+    return ctx.result(
+        "diff",
+        passed=passed,
+        p_value=None,
+        statistic=statistic,
+        dof=None,
+        samples=int(len(wo)),
+        runtime_s=time.perf_counter() - t0,
+        reason=reason,
+        hard_failures=hard,
+        details=details,
+        data=data if ctx.options.get("keep_histograms", True) else {},
+    )

@@ -1,0 +1,99 @@
+"""Renderer conventions: the reference BSDF a renderer's material string should match.
+
+Renderers name the same microfacet conductor differently. The material keys
+
+- ``convention``: ``none`` (default: alphas as given, height-correlated G2), ``pbrt`` (pbrt-v4:
+  ``alpha = sqrt(roughness)`` for the given ``alpha_u`` / ``alpha_v`` unless
+  ``remaproughness=false``; height-correlated G2) or ``mitsuba`` (Mitsuba 3 roughconductor: alpha
+  as given, separable ``G1 G1``, Walter's rational approximation of the Beckmann ``G1``);
+- ``shadowing``: ``correlated`` | ``separable`` (overrides the convention's choice)
+
+map a material to the reference :class:`~reference_impl.bsdf.ConductorBSDF` the ``diff`` check
+compares with.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from reference_impl.bsdf import ConductorBSDF
+from reference_impl.distributions import Beckmann
+from reference_impl.params import parse_material
+
+from .errors import BadInputError
+
+CONVENTIONS = ("none", "pbrt", "mitsuba")
+SHADOWING = ("correlated", "separable")
+
+
+class WalterBeckmann(Beckmann):
+    """Beckmann with Walter et al. 2007's rational ``G1`` (eq. 27), as Mitsuba 3's ``smith_g1``.
+
+    ``G1 = (3.535 a + 2.181 a^2) / (1 + 2.276 a + 2.577 a^2)`` for ``a < 1.6``, else 1, with
+    ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (REFERENCE.md 3).
+    """
+
+    def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
+        # Walter et al. 2007 eq. 27 (the form in Mitsuba 3's microfacet.h smith_g1).
+        q = self._stretched_q(w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = 1.0 / np.sqrt(q)
+            g = np.where(a >= 1.6, 1.0, (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a))
+        g = np.where(q > 0.0, g, 1.0)
+        return np.where(np.sum(w * h, axis=-1) * w[..., 2] > 0.0, g, 0.0)
+
+
+def _flag(value: Any, name: str) -> bool:
+    text = str(value).strip().lower()
+    if text in ("1", "1.0", "true", "yes", "on"):
+        return True
+    if text in ("0", "0.0", "false", "no", "off"):
+        return False
+    raise BadInputError(name, value, "true | false")
+
+
+def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF, dict[str, Any]]:
+    """The reference BSDF for ``material`` after its renderer convention.
+
+    Returns
+    -------
+    (ConductorBSDF, dict)
+        The BSDF and a description of what was applied (convention, shadowing, alphas used).
+
+    Raises
+    ------
+    BadInputError
+        Unknown ``convention`` / ``shadowing``, or a model the convention does not have.
+    """
+    convention = str(material.get("convention", "none")).lower()
+    if convention not in CONVENTIONS:
+        raise BadInputError("convention", material.get("convention"), " | ".join(CONVENTIONS))
+    m = dict(material)
+    applied: dict[str, Any] = {"convention": convention}
+    model = str(m.get("model", "")).lower()
+    if convention == "pbrt":
+        if model != "ggx":
+            raise BadInputError("model", model, "ggx for convention=pbrt (pbrt-v4's microfacets are Trowbridge-Reitz)")
+        if _flag(m.get("remaproughness", True), "remaproughness"):
+            # pbrt-v4 TrowbridgeReitzDistribution::RoughnessToAlpha(roughness) = sqrt(roughness).
+            for key in ("alpha_u", "alpha_v", "alpha"):
+                if key in m:
+                    r = float(m[key])
+                    if not r > 0.0:
+                        raise BadInputError(key, m[key], "finite and > 0 (a pbrt roughness)")
+                    m[key] = float(np.sqrt(r))
+            applied["alpha_remap"] = "sqrt (pbrt-v4 RoughnessToAlpha)"
+    default_shadowing = "separable" if convention == "mitsuba" else "correlated"
+    shadowing = str(m.get("shadowing", default_shadowing)).lower()
+    if shadowing not in SHADOWING:
+        raise BadInputError("shadowing", m.get("shadowing"), " | ".join(SHADOWING))
+    params = parse_material(m)
+    bsdf = ConductorBSDF(params, shadowing=shadowing)
+    if convention == "mitsuba" and params.model == "beckmann":
+        bsdf.dist = WalterBeckmann(params.ax, params.ay)
+        applied["beckmann_g1"] = "Walter 2007 rational approximation"
+    applied.update(shadowing=shadowing, alpha_u=params.ax, alpha_v=params.ay, model=params.model,
+                   sampling=params.sampling)
+    return bsdf, applied
