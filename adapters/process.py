@@ -153,7 +153,7 @@ class ProcessAdapter:
         rc = self.proc.returncode
         tail = self.stderr_tail().strip()
         msg = f"adapter program {self.argv[0]}: {what}"
-        if rc is not None and rc != 0 and "exited" not in what:
+        if rc is not None and rc != 0 and "exited" not in what and "killed" not in what:
             msg += f" (exit status {rc})"
         msg += f"; stderr tail:\n{tail}" if tail else "; it wrote nothing to stderr"
         self._dead = msg
