@@ -111,7 +111,8 @@ def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
         The adapter could not be imported or constructed (exit code 3).
     """
     scheme, _, arg = spec.partition(":")
-    if scheme in SCHEMES and not spec.endswith(".py") and not (arg and ("/" in scheme)):
+    path_schemes = ("exec", "lib", "file")  # their argument is a path, which may end in .py
+    if scheme in SCHEMES and (scheme in path_schemes or not spec.endswith(".py")) and not (arg and ("/" in scheme)):
         factory = SCHEMES[scheme]
         try:
             return CheckedAdapter(factory(arg, dict(material)), spec)

@@ -223,3 +223,11 @@ def test_sample_file_format_errors(tmp_path):
              pdf=np.zeros(3), weight=np.zeros(2))
     with pytest.raises(BadInputError, match="pdf"):
         SampleFileAdapter(str(bad), {})
+
+
+def test_exec_of_a_python_script_is_routed_to_the_process_adapter(tmp_path):
+    script = tmp_path / "not_a_protocol_speaker.py"
+    script.write_text(f"#!{sys.executable}\nimport sys\nsys.stdout.write('hello')\nsys.stderr.write('I print text')\n")
+    script.chmod(0o755)
+    with pytest.raises(AdapterError, match="(?s)during the handshake.*I print text"):
+        load_adapter(f"exec:{script}", MAT)

@@ -65,7 +65,7 @@ int main(void) {
         state = bsdfcheck_init(json, err, sizeof err);
     }
     name = state ? bsdfcheck_name() : err;
-    put_u32(state ? 0 : 1);
+    put_u32(state ? 0 : (version != PROTOCOL_VERSION ? 2 : 1)); /* 1: material rejected, 2: other */
     put_u32((uint32_t)strlen(name));
     write_all(name, strlen(name));
     fflush(stdout);
