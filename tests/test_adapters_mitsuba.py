@@ -120,3 +120,21 @@ def test_missing_libllvm_is_a_clear_adapter_error(cli, tmp_path):
                env={"DRJIT_LIBLLVM_PATH": str(tmp_path / "libLLVM-missing.so")})
     assert proc.returncode == 3
     assert "DRJIT_LIBLLVM_PATH" in proc.stderr and "libllvm19" in proc.stderr
+
+
+def test_diff_finds_mitsubas_approximate_beckmann_visible_pdf():
+    # Mitsuba 3.9's Beckmann visible-normal pdf uses Walter's approximate G1(wi) while its sampler
+    # draws the exact visible normals: a constant pdf factor of up to 0.35% at grazing wi (exact
+    # where Walter's a >= 1.6, i.e. steep wi). A real finding: chi2 sees it too, at 1e7 samples.
+    m = {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.6, "sampling": "vndf", "convention": "mitsuba"}
+    a = load_adapter("mitsuba", m)
+    ref, _ = reference_for(m)
+    rng = np.random.default_rng(4)
+    for theta, lo, hi in ((80, 1e-3, 3.5e-3), (30, 0.0, 1e-4)):
+        wi = np.tile(IncidentDirection(theta, 30).vector, (5000, 1)).astype(np.float32).astype(np.float64)
+        wo, pdf, _ = ref.sample(wi, rng.random((5000, 2)))
+        ok = (pdf > 0) & (wo[:, 2] > 1e-3)
+        wo = wo[ok].astype(np.float32).astype(np.float64)
+        ratio = a.pdf(wi[ok], wo) / ref.pdf(wi[ok], wo)
+        assert lo <= np.median(np.abs(ratio - 1.0)) <= hi
+        assert np.ptp(ratio) < 1e-4  # a constant factor, as a wrong G1(wi) gives
