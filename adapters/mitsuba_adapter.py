@@ -108,8 +108,9 @@ def import_mitsuba(variant: str = DEFAULT_VARIANT):
     except ImportError as exc:
         raise AdapterError(f"the mitsuba adapter needs the optional extra: pip install 'bsdfcheck[mitsuba]' ({exc})"
                            ) from None
-    if variant not in mi.variants():
-        raise BadInputError("mitsuba_variant", variant, " | ".join(mi.variants()))
+    vectorized = [v for v in mi.variants() if v.startswith(("llvm_", "cuda_"))]
+    if variant not in vectorized:
+        raise BadInputError("mitsuba_variant", variant, " | ".join(vectorized) + " (a vectorized variant)")
     try:
         if mi.variant() != variant:
             mi.set_variant(variant)

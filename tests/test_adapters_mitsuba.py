@@ -138,3 +138,23 @@ def test_diff_finds_mitsubas_approximate_beckmann_visible_pdf():
         ratio = a.pdf(wi[ok], wo) / ref.pdf(wi[ok], wo)
         assert lo <= np.median(np.abs(ratio - 1.0)) <= hi
         assert np.ptp(ratio) < 1e-4  # a constant factor, as a wrong G1(wi) gives
+
+
+def test_mitsuba_plan_runs(cli, tmp_path):
+    out = tmp_path / "plan.json"
+    proc = cli("run", "plans/mitsuba.toml", "--samples", "1e6", "--json", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    data = json.loads(out.read_text())
+    assert data["passed"] and data["summary"]["total"] == 18 and data["n_tests"] == 9  # diff: not statistical
+
+
+def test_llvm_version_parsing_and_variant_validation():
+    from adapters.mitsuba_adapter import _llvm_version
+
+    assert _llvm_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
+    assert _llvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
+    assert _llvm_version("/usr/lib/llvm-19/lib/libLLVM.so.1") == 19
+    from harness.errors import BadInputError
+
+    with pytest.raises(BadInputError, match="vectorized"):
+        load_adapter("mitsuba:scalar_rgb", {"model": "ggx", "alpha": 0.3})
