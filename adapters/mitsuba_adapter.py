@@ -54,7 +54,8 @@ HISTOGRAM_CHUNK = 1 << 25
 
 def _llvm_version(path: str) -> int:
     """Major LLVM version from a library file name (``libLLVM-19.so``, ``libLLVM.so.19.1``, ``llvm-19/``)."""
-    m = re.search(r"libLLVM[-.]?(?:so\.)?(\d+)", os.path.basename(path)) or re.search(r"llvm-(\d+)", path)
+    # /usr/lib/llvm-19/lib/libLLVM.so.1: the directory names the version, the ".so.1" does not.
+    m = re.search(r"llvm-(\d+)", path) or re.search(r"libLLVM[-.]?(?:so\.)?(\d+)", os.path.basename(path))
     return int(m.group(1)) if m else 0
 
 
