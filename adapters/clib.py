@@ -82,7 +82,10 @@ class SharedLibraryAdapter:
             self.name = (lib.bsdfcheck_name() or b"").decode("utf-8", "replace") or self.name
         self.lib = lib
         err = ctypes.create_string_buffer(1024)
-        text = json.dumps(dict(material), sort_keys=True, allow_nan=False).encode()
+        try:
+            text = json.dumps(dict(material), sort_keys=True, allow_nan=False).encode()
+        except (TypeError, ValueError) as exc:
+            raise BadInputError("material", dict(material), f"finite numbers and strings only ({exc})") from None
         state = lib.bsdfcheck_init(text, err, len(err))
         if not state:
             raise BadInputError("material", dict(material),

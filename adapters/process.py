@@ -204,7 +204,10 @@ class ProcessAdapter:
         return bytes(buf[:header_size]), bytes(buf[header_size:need])
 
     def _handshake(self) -> str:
-        body = json.dumps(self.material, sort_keys=True, allow_nan=False).encode()
+        try:
+            body = json.dumps(self.material, sort_keys=True, allow_nan=False).encode()
+        except (TypeError, ValueError) as exc:
+            raise BadInputError("material", self.material, f"finite numbers and strings only ({exc})") from None
         payload = HANDSHAKE_OUT.pack(MAGIC, PROTOCOL_VERSION, len(body)) + body
 
         def body_size(h: bytes) -> int:

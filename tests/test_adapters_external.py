@@ -74,6 +74,8 @@ def test_example_rejects_materials_with_exit_2(cli, built):
         proc = cli("check", "--adapter", adapter, "--material", "beckmann:alpha=0.3", "--samples", "1e3")
         assert proc.returncode == 2, proc.stderr
         assert "model" in proc.stderr and "ggx" in proc.stderr
+        proc = cli("check", "--adapter", adapter, "--material", "ggx:alpha_u=nan,alpha_v=0.1", "--samples", "1e3")
+        assert proc.returncode == 2 and "finite" in proc.stderr, proc.stderr
 
 
 def test_missing_program_and_library_are_bad_input(tmp_path):
