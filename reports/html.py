@@ -132,7 +132,11 @@ LOADER_JS = """
   }
   var views = Array.prototype.slice.call(document.querySelectorAll(".view3d[data-scene]"));
   if (!hasGL) { views.forEach(function (el) { el.dataset.state = "image"; }); return; }
-  if (!("IntersectionObserver" in window)) { views.slice(0, MAX_LIVE).forEach(function (el) { queue.push(el); }); next(); return; }
+  if (!("IntersectionObserver" in window)) {
+    views.slice(0, MAX_LIVE).forEach(function (el) { queue.push(el); });
+    next();
+    return;
+  }
   var io = new IntersectionObserver(function (items) {
     items.forEach(function (it) {
       if (it.isIntersecting && !it.target.dataset.state) { queue.push(it.target); }
@@ -198,6 +202,20 @@ def table_html(t: Table) -> str:
     return f"<h4>{esc(t.title)}</h4><table><tr>{head}</tr>{rows}</table>{more}"
 
 
+def _stat_line(r: dict) -> str:
+    bits = []
+    if r.get("p_value") is not None:
+        bits.append(f"p = {fmt_value(r.get('p_value'))}")
+    if r.get("statistic") is not None:
+        bits.append(f"statistic {fmt_value(r.get('statistic'))} on {fmt_value(r.get('dof'))} dof")
+    bits.append(f"alpha (corrected) {fmt_value(r.get('alpha'))}")
+    bits.append(f"N = {fmt_value(r.get('samples'))}")
+    bits.append(f"adapter {r.get('adapter', '')}")
+    if r.get("seed") is not None:
+        bits.append(f"seed {r.get('seed')}")
+    return ", ".join(bits)
+
+
 def card_html(e: Entry, section: Section, chi2: dict | None, page_blobs: list[str]) -> str:
     """One result's card: header, reason, figures (3D view, heatmaps), key figures, tables."""
     r = e.result
@@ -205,9 +223,7 @@ def card_html(e: Entry, section: Section, chi2: dict | None, page_blobs: list[st
         f'<section class="card {e.status}" id="{esc(e.anchor)}">',
         f"<h3>{badge(e.status)} {esc(e.check)} &mdash; {esc(e.material)} &mdash; {esc(wi_label(r))}</h3>",
         f'<p class="reason">{esc(reason_text(r))}</p>',
-        f'<p class="meta">p = {esc(fmt_value(r.get("p_value")))}, statistic {esc(fmt_value(r.get("statistic")))} '
-        f'on {esc(fmt_value(r.get("dof")))} dof, alpha (corrected) {esc(fmt_value(r.get("alpha")))}, '
-        f'N = {esc(fmt_value(r.get("samples")))}, adapter {esc(r.get("adapter", ""))}, seed {esc(r.get("seed"))}</p>',
+        f'<p class="meta">{esc(_stat_line(r))}</p>',
     ]
     hard = r.get("hard_failures") or []
     if hard:

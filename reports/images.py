@@ -154,13 +154,13 @@ def write_exr(path: str | Path, image: np.ndarray, metadata: dict[str, Any]) -> 
     ``metadata`` values may be str, int, float or a sequence of floats (stored as ``float[n]``);
     None values are skipped. Raises RuntimeError when OpenImageIO cannot write the file.
     """
-    import OpenImageIO as oiio
+    import OpenImageIO
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     img = np.ascontiguousarray(np.asarray(image, dtype=np.float32)[:, :, None])
     h, w = img.shape[:2]
-    spec = oiio.ImageSpec(w, h, 1, "float")
+    spec = OpenImageIO.ImageSpec(w, h, 1, "float")
     spec.channelnames = ("Y",)
     spec.attribute("compression", "zip")
     for key, value in metadata.items():
@@ -176,10 +176,10 @@ def write_exr(path: str | Path, image: np.ndarray, metadata: dict[str, Any]) -> 
             spec.attribute(key, value)
         else:
             arr = [float(x) for x in value]
-            spec.attribute(key, oiio.TypeDesc(f"float[{len(arr)}]"), arr)
-    out = oiio.ImageOutput.create(str(path))
+            spec.attribute(key, OpenImageIO.TypeDesc(f"float[{len(arr)}]"), arr)
+    out = OpenImageIO.ImageOutput.create(str(path))
     if out is None or not out.open(str(path), spec):
-        raise RuntimeError(f"OpenImageIO cannot write {path}: {oiio.geterror()}")
+        raise RuntimeError(f"OpenImageIO cannot write {path}: {OpenImageIO.geterror()}")
     try:
         if not out.write_image(img):
             raise RuntimeError(f"OpenImageIO failed writing {path}: {out.geterror()}")

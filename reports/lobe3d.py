@@ -111,7 +111,7 @@ def build_plotter(grids: Chi2Grids, wi: np.ndarray, title: str = ""):
     phi_i = math.atan2(wi[1], wi[0]) if abs(wi[0]) + abs(wi[1]) > 1e-9 else 0.0
     side = np.array([-math.sin(phi_i), math.cos(phi_i), 0.0])
     along = np.array([math.cos(phi_i), math.sin(phi_i), 0.0])
-    view_dir = 0.8 * side + 0.2 * along + 0.5 * np.array([0.0, 0.0, 1.0])
+    view_dir = 0.7 * side + 0.15 * along + 0.9 * np.array([0.0, 0.0, 1.0])
     focal = np.array([0.0, 0.0, 0.4])
     # A fixed distance (not reset_camera/zoom, which the vtk.js export does not carry over).
     eye = focal + 3.4 * view_dir / np.linalg.norm(view_dir)

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from . import html as H
+from . import html as page
 from . import images
 from .chi2data import chi2_grids, has_histogram
 from .markdown import markdown_summary
@@ -101,13 +101,13 @@ def _page(model: ReportModel, entries: list[Entry], heading: str, outdir: Path, 
     cards = []
     for e in entries:
         chi2 = _chi2_parts(e, outdir, out, with_views) if has_histogram(e.result) else None
-        cards.append(H.card_html(e, build_section(e.result), chi2, blobs))
+        cards.append(page.card_html(e, build_section(e.result), chi2, blobs))
     sub = ReportModel(run=model.run, entries=entries)
     body = "\n".join([
-        H.header_html(sub, heading, back),
-        H.failures_html(entries, href),
+        page.header_html(sub, heading, back),
+        page.failures_html(entries, href),
         "<h2>Summary</h2>",
-        H.summary_table(entries, href),
+        page.summary_table(entries, href),
         "<h2>Details</h2>",
         *cards,
     ])
@@ -116,7 +116,7 @@ def _page(model: ReportModel, entries: list[Entry], heading: str, outdir: Path, 
         from .lobe3d import viewer_module_code
 
         viewer = viewer_module_code()
-    return H.page_html(sub, heading, body, blobs, viewer)
+    return page.page_html(sub, heading, body, blobs, viewer)
 
 
 def write_report(run: dict[str, Any], outdir: str | Path, with_views: bool = True) -> ReportOutput:
@@ -169,15 +169,15 @@ def _index_html(model: ReportModel, page_of: dict[str, str]) -> str:
         es = [e for e in model.entries if e.material == m]
         bad = sum(e.status != "passed" for e in es)
         status = "passed" if not bad else ("error" if any(e.status == "error" for e in es) else "failed")
-        rows.append(f"<tr class='{status}'><td>{H.badge(status)}</td><td><a href='{H.esc(page_of[m])}'>"
-                    f"{H.esc(m)}</a></td><td class='num'>{len(es) - bad}/{len(es)}</td></tr>")
+        rows.append(f"<tr class='{status}'><td>{page.badge(status)}</td><td><a href='{page.esc(page_of[m])}'>"
+                    f"{page.esc(m)}</a></td><td class='num'>{len(es) - bad}/{len(es)}</td></tr>")
     body = "\n".join([
-        H.header_html(model, f"bsdfcheck report: {model.title}"),
-        H.failures_html(model.entries, href),
+        page.header_html(model, f"bsdfcheck report: {model.title}"),
+        page.failures_html(model.entries, href),
         "<h2>Materials</h2>",
         "<table><tr><th>status</th><th>material (page with heatmaps and 3D views)</th><th>passed</th></tr>"
         + "".join(rows) + "</table>",
         "<h2>Summary</h2>",
-        H.summary_table(model.entries, href),
+        page.summary_table(model.entries, href),
     ])
-    return H.page_html(model, f"bsdfcheck report: {model.title}", body, [], None)
+    return page.page_html(model, f"bsdfcheck report: {model.title}", body, [], None)
