@@ -63,12 +63,25 @@ LOADER_JS = """
 (function () {
   "use strict";
   var MAX_LIVE = %(max_live)d, live = [], queue = [], busy = false;
-  var code = null;
+  var codePromise = null;
+  function viewerCode() {
+    if (codePromise === null) {
+      var el = document.getElementById("%(viewer_id)s");
+      var text = el.textContent.trim();
+      if (el.dataset.encoding === "gzip+base64") {
+        var bin = atob(text), bytes = new Uint8Array(bin.length);
+        for (var i = 0; i < bin.length; i++) { bytes[i] = bin.charCodeAt(i); }
+        var stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("gzip"));
+        codePromise = new Response(stream).text();
+      } else { codePromise = Promise.resolve(text); }
+    }
+    return codePromise;
+  }
   function webglOk() {
     try { var c = document.createElement("canvas"); return !!(c.getContext("webgl2") || c.getContext("webgl")); }
     catch (e) { return false; }
   }
-  var hasGL = webglOk();
+  var hasGL = webglOk() && typeof DecompressionStream === "function";
   function showImage(el, why) {
     var f = el.querySelector("iframe"); if (f) { f.remove(); }
     el.querySelector("img").style.visibility = "visible";
@@ -90,7 +103,10 @@ LOADER_JS = """
   }
   function start(el, done) {
     el.dataset.state = "loading";
-    if (code === null) { code = document.getElementById("%(viewer_id)s").textContent; }
+    viewerCode().then(function (code) { launch(el, code, done); },
+                      function (err) { showImage(el, "cannot unpack the viewer: " + err); done(); });
+  }
+  function launch(el, code, done) {
     var scene = document.getElementById(el.dataset.scene).textContent.trim();
     var frame = document.createElement("iframe");
     frame.title = "interactive 3D lobe view";
@@ -267,11 +283,16 @@ def card_html(e: Entry, section: Section, chi2: dict | None, page_blobs: list[st
 
 
 def page_html(model: ReportModel, title: str, body: str, blobs: list[str], viewer_code: str | None) -> str:
-    """A full page; the viewer code and loader are included only when the page has 3D views."""
+    """A full page; the viewer and loader are included only when the page has 3D views.
+
+    ``viewer_code`` is the base64 of the gzip-compressed vtk.js viewer module (unpacked in the
+    browser with ``DecompressionStream``).
+    """
     viewer = ""
     if blobs and viewer_code:
         viewer = (
-            f'<script type="text/plain" id="{VIEWER_ID}">{viewer_code}</script>\n'
+            f'<script type="application/octet-stream" id="{VIEWER_ID}" data-encoding="gzip+base64">'
+            f"{viewer_code}</script>\n"
             f"<script>{LOADER_JS % {'max_live': MAX_LIVE_VIEWS, 'viewer_id': VIEWER_ID}}</script>"
         )
     return (

@@ -86,18 +86,18 @@ def lobe_surfaces(grids: Chi2Grids) -> tuple[np.ndarray, np.ndarray, np.ndarray,
 def build_plotter(grids: Chi2Grids, wi: np.ndarray, title: str = ""):
     """The pyvista scene of one chi2 result (offscreen)."""
     pv = _pyvista()
-    pts_pdf, pts_hist, dens, res, _scale = lobe_surfaces(grids)
+    pts_pdf, pts_hist, _dens, res, _scale = lobe_surfaces(grids)
     plotter = pv.Plotter(off_screen=True, window_size=WINDOW)
     plotter.set_background("white")
+    pts_pdf = pts_pdf.astype(np.float32)  # float32 points halve the exported scene
     surf = pv.StructuredGrid(pts_pdf[..., 0], pts_pdf[..., 1], pts_pdf[..., 2])
     finite_res = np.where(np.isfinite(res), res, 10.0)
-    surf["residual"] = np.clip(finite_res, -RESIDUAL_RANGE, RESIDUAL_RANGE).ravel(order="F")
-    surf["pdf"] = dens.ravel(order="F")
+    surf["residual"] = np.clip(finite_res, -RESIDUAL_RANGE, RESIDUAL_RANGE).astype(np.float32).ravel(order="F")
     plotter.add_mesh(surf.extract_surface(algorithm="dataset_surface"), scalars="residual", cmap="coolwarm",
                      clim=(-RESIDUAL_RANGE, RESIDUAL_RANGE), opacity=0.7, show_scalar_bar=False,
                      smooth_shading=True, name="pdf lobe")
     occupied = (np.linalg.norm(pts_hist, axis=-1) > 0).ravel()
-    cloud = pv.PolyData(pts_hist.reshape(-1, 3)[occupied])
+    cloud = pv.PolyData(pts_hist.reshape(-1, 3)[occupied].astype(np.float32))
     if cloud.n_points:
         plotter.add_mesh(cloud, color="#222222", point_size=5.0, render_points_as_spheres=False, name="histogram")
     wi = np.asarray(wi, dtype=np.float64)
@@ -171,6 +171,14 @@ def export_scene(render_window) -> bytes:
     with zipfile.ZipFile(buf, "w") as zf:
         zf.writestr("index.json", json.dumps({"hashes": hashes, "scene": scene}), compress_type=zipfile.ZIP_DEFLATED)
     return buf.getvalue()
+
+
+@lru_cache(maxsize=1)
+def viewer_module_gzip() -> bytes:
+    """:func:`viewer_module_code` gzip-compressed (a page embeds it as base64, about 0.4 MB)."""
+    import gzip
+
+    return gzip.compress(viewer_module_code().encode("utf-8"), compresslevel=9, mtime=0)
 
 
 @lru_cache(maxsize=1)

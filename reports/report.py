@@ -113,9 +113,11 @@ def _page(model: ReportModel, entries: list[Entry], heading: str, outdir: Path, 
     ])
     viewer = None
     if blobs:
-        from .lobe3d import viewer_module_code
+        import base64
 
-        viewer = viewer_module_code()
+        from .lobe3d import viewer_module_gzip
+
+        viewer = base64.b64encode(viewer_module_gzip()).decode("ascii")
     return page.page_html(sub, heading, body, blobs, viewer)
 
 

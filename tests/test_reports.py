@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import base64
+import gzip
 import json
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,6 +40,30 @@ def _ready_views(visit) -> list[dict]:
     return [json.loads(m.group(1)) for m in (READY.search(t) for t in visit.console_messages) if m]
 
 
+def _viewer_code(html: str) -> str:
+    blobs = re.findall(r'<script type="application/octet-stream" id="bsdfcheck-vtkjs" '
+                       r'data-encoding="gzip\+base64">([^<]*)</script>', html)
+    assert len(blobs) == 1, f"{len(blobs)} copies of the viewer"
+    return gzip.decompress(base64.b64decode(blobs[0])).decode("utf-8")
+
+
+def test_viewer_embedded_once_for_several_views(tmp_path):
+    out = tmp_path / "three"
+    _, proc = passing_run(tmp_path, samples="2e4", extra=("--wi-theta", "0,45,80", "--report", str(out)))
+    assert proc.returncode == 0, proc.stderr
+    html = (out / "index.html").read_text()
+    code = _viewer_code(html)
+    assert code.count("OfflineLocalView={") == 1
+    assert "OfflineLocalView={" not in html and "__vtkStyle" not in html  # no plain-text copy besides the packed one
+    scenes = re.findall(r'<script type="application/octet-stream" id="(scene-[^"]+)">', html)
+    assert len(scenes) == 3 and len(set(scenes)) == 3
+    # One viewer (~0.4 MB packed) plus three scenes: far below three standalone export_html files (~1 MB each).
+    assert len(html) < 0.6e6 + 3 * 0.4e6
+    visit = visit_page(out / "index.html", settle_s=5.0, height=2600)
+    assert visit.console_errors == [] and visit.external_requests == []
+    assert sorted(v["id"] for v in _ready_views(visit)) == sorted(s.replace("scene-", "view-") for s in scenes)
+
+
 def test_report_command_rejects_missing_and_invalid_results(tmp_path):
     proc = run_cli("report", str(tmp_path / "nope.json"), "-o", str(tmp_path / "out"))
     assert proc.returncode == 2
@@ -61,9 +86,9 @@ def test_passing_report_files_and_offline_page(passing_report):
     # Self-contained: no reference to anything outside the page (EXR downloads are relative links).
     assert not re.search(r"""(src|href)\s*=\s*["'](https?:)?//""", html)
     assert "@import" not in html and "<link" not in html
-    # The vtk.js viewer is embedded once, and the page carries one scene for its one chi2 result.
-    assert html.count("OfflineLocalView={") == 1
-    assert html.count('type="application/octet-stream"') == 1
+    # The vtk.js viewer is embedded once (gzip + base64), and the page carries one scene for its one chi2 result.
+    assert _viewer_code(html).count("OfflineLocalView={") == 1
+    assert len(re.findall(r'<script type="application/octet-stream" id="scene-', html)) == 1
     assert "PASSED: all 1 checks passed" in html
 
 
