@@ -62,9 +62,10 @@ def lobe_surfaces(grids: Chi2Grids) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     Returns
     -------
     points_pdf, points_hist : ndarray
-        ``(n_rows, n_phi + 1, 3)`` grids (the first column repeated to close the seam).
+        ``(rows, n_phi + 1, 3)`` grids (the first column repeated to close the seam); the pdf
+        surface has one more row at the pole when the domain reaches z = 1.
     pdf_density, residual : ndarray
-        ``(n_rows, n_phi + 1)`` mean pdf per cell and residual, for colouring.
+        ``(rows, n_phi + 1)`` mean pdf per cell and residual of the pdf surface, for colouring.
     scale : float
         The density that maps to radius 1.
     """
@@ -80,7 +81,16 @@ def lobe_surfaces(grids: Chi2Grids) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     dirs = _directions(pp, zz, grids.frame)
     r_pdf = (d_exp / scale)[:, close]
     r_hist = np.minimum(d_obs / scale, 3.0)[:, close]
-    return dirs * r_pdf[..., None], dirs * r_hist[..., None], d_exp[:, close], res[:, close], scale
+    pts_pdf = dirs * r_pdf[..., None]
+    dens, res = d_exp[:, close], res[:, close]
+    if rows.stop == grids.observed.shape[0] and grids.z_edges[-1] >= 1.0:
+        # Close the lobe at the pole z = 1 with the mean of the top band (the cells meet there).
+        pole = _directions(np.zeros(1), np.ones(1), grids.frame)[0]
+        pts_pdf = np.concatenate([pts_pdf, np.broadcast_to(pole * r_pdf[-1].mean(), pts_pdf[-1:].shape)])
+        dens = np.concatenate([dens, np.full_like(dens[-1:], dens[-1].mean())])
+        finite = res[-1][np.isfinite(res[-1])]
+        res = np.concatenate([res, np.full_like(res[-1:], finite.mean() if finite.size else 0.0)])
+    return pts_pdf, dirs * r_hist[..., None], dens, res, scale
 
 
 def build_plotter(grids: Chi2Grids, wi: np.ndarray, title: str = ""):
@@ -95,11 +105,11 @@ def build_plotter(grids: Chi2Grids, wi: np.ndarray, title: str = ""):
     surf["residual"] = np.clip(finite_res, -RESIDUAL_RANGE, RESIDUAL_RANGE).astype(np.float32).ravel(order="F")
     plotter.add_mesh(surf.extract_surface(algorithm="dataset_surface"), scalars="residual", cmap="coolwarm",
                      clim=(-RESIDUAL_RANGE, RESIDUAL_RANGE), opacity=0.7, show_scalar_bar=False,
-                     smooth_shading=True, name="pdf lobe")
+                     smooth_shading=True, ambient=0.35, diffuse=0.7, specular=0.1, name="pdf lobe")
     occupied = (np.linalg.norm(pts_hist, axis=-1) > 0).ravel()
     cloud = pv.PolyData(pts_hist.reshape(-1, 3)[occupied].astype(np.float32))
     if cloud.n_points:
-        plotter.add_mesh(cloud, color="#222222", point_size=5.0, render_points_as_spheres=False, name="histogram")
+        plotter.add_mesh(cloud, color="#222222", point_size=4.0, render_points_as_spheres=False, name="histogram")
     wi = np.asarray(wi, dtype=np.float64)
     mirror = np.array([-wi[0], -wi[1], wi[2]])
     for vec, colour in ((wi, "#1f5fbf"), (mirror, "#2e9e44")):
