@@ -169,7 +169,8 @@ def visit_page(
         raise RuntimeError("chromium is not installed (scripts/setup.sh installs it)")
     url = Path(path).resolve().as_uri()
     port = _free_port()
-    with tempfile.TemporaryDirectory(prefix="bsdfcheck-chromium-") as profile:
+    # Chromium's helper processes may still write the profile as it exits: ignore cleanup races.
+    with tempfile.TemporaryDirectory(prefix="bsdfcheck-chromium-", ignore_cleanup_errors=True) as profile:
         cmd = [
             exe, "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
             "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",

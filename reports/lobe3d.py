@@ -23,6 +23,7 @@ import numpy as np
 from .chi2data import Chi2Grids
 
 WINDOW = (640, 480)
+FAVICON = re.compile(r'(\w+)=document\.querySelector\("head"\);\1&&\[16,32,96,160,196\]')
 RESIDUAL_RANGE = 5.0
 
 
@@ -207,4 +208,6 @@ def viewer_module_code() -> str:
     code = m.group(1)
     if "OfflineLocalView" not in code or "</script" in code.lower():
         raise RuntimeError(f"unexpected vtk.js viewer code in {HTML_VIEWER_PATH}")
-    return code
+    # The viewer adds favicon <link>s to kitware.github.io on load: a network request in a
+    # top-level page (subframes fetch no favicons, but an offline report should not even ask).
+    return FAVICON.sub(r"\1=null;\1&&[16,32,96,160,196]", code, count=1)

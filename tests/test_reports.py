@@ -54,6 +54,9 @@ def test_viewer_embedded_once_for_several_views(tmp_path):
     html = (out / "index.html").read_text()
     code = _viewer_code(html)
     assert code.count("OfflineLocalView={") == 1
+    # The viewer's favicon links (requests to kitware.github.io) are patched out.
+    assert not re.search(r'\w+=document\.querySelector\("head"\);\w+&&\[16,32,96,160,196\]', code)
+    assert re.search(r'\w+=null;\w+&&\[16,32,96,160,196\]', code)
     assert "OfflineLocalView={" not in html and "__vtkStyle" not in html  # no plain-text copy besides the packed one
     scenes = re.findall(r'<script type="application/octet-stream" id="(scene-[^"]+)">', html)
     assert len(scenes) == 3 and len(set(scenes)) == 3
