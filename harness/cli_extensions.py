@@ -8,4 +8,5 @@ import harness.db  # noqa: E402,F401  - --db URL, --commit, --branch; `bsdfcheck
 import harness.gate  # noqa: E402,F401  - --baseline, --baseline-db, --fail-on, --retest-failures (runs first)
 import harness.github  # noqa: E402,F401  - GitHub annotations, $GITHUB_STEP_SUMMARY, --summary-md
 import harness.junit  # noqa: E402,F401  - --junit PATH
+import reports.cli  # noqa: E402,F401 - `report` command and `--report` sink
 import reports.dashboard  # noqa: E402,F401  - `bsdfcheck dashboard --db URL -o SITE`
