@@ -8,7 +8,7 @@
 
 ``bsdf_check`` runs the checks in-process and, when one fails, raises an ordinary pytest failure
 whose message lists each failed check with its p-value, alpha and reason, and the path of the
-report it wrote (``reports.html.write_report`` when that module is available, else the results
+report it wrote (``reports.report.write_report`` when the report extras are installed, else the results
 JSON). It returns the :class:`~harness.results.RunResult` when everything passed.
 
 Options: ``--bsdfcheck-report-dir DIR`` (default: a folder under pytest's temporary directory)
@@ -53,11 +53,11 @@ def _write_report(run, outdir: Path) -> tuple[Path, str]:
     json_path = outdir / "results.json"
     run.write_json(json_path)
     try:
-        from reports.html import write_report
-    except ImportError:
-        return json_path, "results JSON (the HTML report generator reports.html is not available)"
-    written = write_report(run, outdir)
-    return Path(written) if written else outdir, "report"
+        from reports.report import write_report
+    except ImportError as exc:  # the report extras (pyvista, matplotlib...) are not installed
+        return json_path, f"results JSON (the HTML report needs the 'report' extra: {exc})"
+    written = write_report(run.to_dict(), outdir)
+    return written.index, "report"
 
 
 def run_bsdf_check(

@@ -54,7 +54,7 @@ def test_bad_material(bsdf_check):
 def test_bsdf_check_gives_ordinary_pytest_failures(pytester):
     pytester.makepyfile(test_renderer=RENDERER_TESTS)
     report_dir = pytester.path / "bsdf-reports"
-    result = pytester.runpytest(*PLUGIN_ARGS, f"--bsdfcheck-report-dir={report_dir}")
+    result = pytester.runpytest_subprocess(*PLUGIN_ARGS, f"--bsdfcheck-report-dir={report_dir}")
     result.assert_outcomes(passed=2, failed=2)
     out = result.stdout.str()
     assert "FAILED test_renderer.py::test_planted_bug" in out
@@ -63,9 +63,9 @@ def test_bsdf_check_gives_ordinary_pytest_failures(pytester):
     assert re.search(r"FAILED chi2 wi=\(45,30\) N=20000 p = \S+ alpha = \S+: sampled directions do not follow pdf",
                      out)
     assert "bsdf_check: bad input: invalid alpha_v = -1" in out
-    m = re.search(r"(?:report|results JSON[^:]*): (\S+)", out)
+    m = re.search(r"report: (\S+index\.html)", out)
     assert m, out
-    assert Path(m.group(1)).exists()
+    assert Path(m.group(1)).exists() and "<html" in Path(m.group(1)).read_text().lower()
     saved = json.loads((report_dir / "test_planted_bug" / "results.json").read_text())
     assert saved["passed"] is False and saved["results"][0]["check"] == "chi2"
     assert not (report_dir / "test_reference_passes").exists()  # passing checks write nothing
