@@ -69,7 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     pc = sub.add_parser("check", help="check one adapter on materials and incident directions")
-    pc.add_argument("--adapter", default="reference", help="reference | file.py:Class | package.module:Class | mitsuba | exec:PROGRAM | lib:LIB.so | file:SAMPLES.npz")
+    pc.add_argument(
+        "--adapter",
+        default="reference",
+        help="reference | file.py:Class | package.module:Class | mitsuba | exec:PROGRAM | lib:LIB.so | file:SAMPLES.npz",
+    )
     pc.add_argument(
         "--material",
         action="append",
