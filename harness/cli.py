@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     pc.add_argument(
         "--adapter",
         default="reference",
-        help="reference | file.py:Class | package.module:Class | mitsuba | exec:PROGRAM | lib:LIB.so | file:SAMPLES.npz",
+        help="reference | FILE.py:Class | package.module:Class | mitsuba | exec:PROG | lib:LIB.so | file:SAMPLES.npz",
     )
     pc.add_argument(
         "--material",
