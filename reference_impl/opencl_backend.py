@@ -23,10 +23,14 @@ import numpy as np
 from .params import Material, parse_material
 
 KERNEL_PATH = Path(__file__).with_name("kernels") / "sampler.cl"
-#: Work-items per kernel launch of :meth:`OpenCLSampler.histogram` (memory does not grow with n).
-CHUNK = 1 << 22
+#: Samples per kernel launch of :meth:`OpenCLSampler.histogram` (memory does not grow with n).
+CHUNK = 1 << 20
 #: Work-group size; global sizes are rounded up to a multiple of it.
 LOCAL_SIZE = 256
+#: Work-group size of the vector bin kernel (each work-item takes VW samples).
+LOCAL_SIZE_VEC = 64
+#: Counting lanes: each counts a contiguous part of a launch into its own histogram row.
+COUNT_LANES = 16
 #: Counts are read back (and the device counters reset) at most every this many samples, so a
 #: uint32 counter never overflows.
 READBACK_EVERY = 1 << 31
@@ -144,7 +148,12 @@ class OpenCLSampler:
         self._cl, self._ctx, self._queue = _context()
         self._prog = _program(self.material.model, self.material.sampling, precision)
         self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
-        self._k_hist = self._cl.Kernel(self._prog, "histogram_kernel")
+        # Samples per work-item of the bin kernel: VW with the vector kernel (all models but
+        # Beckmann VNDF, whose Newton loop is per sample), else 1 (sampler.cl).
+        self._vector = not (self.material.model == "beckmann" and self.material.sampling == "vndf")
+        self._width = (8 if precision == "float64" else 16) if self._vector else 1
+        self._k_bin = self._cl.Kernel(self._prog, "bin_kernel_vec" if self._vector else "bin_kernel")
+        self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._params = self._cl.Buffer(
             self._ctx,
             self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
@@ -262,26 +271,35 @@ class OpenCLSampler:
         chunk = max(LOCAL_SIZE, min(int(chunk), READBACK_EVERY))
         wi = np.asarray(wi, dtype=np.float64).reshape(3)
         wx, wy, wz = (self.dtype.type(v) for v in wi)
-        host = np.zeros(n_cells + 1, dtype=np.uint32)
-        d_counts = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
+        width = self._width
+        local = LOCAL_SIZE_VEC if self._vector else LOCAL_SIZE
+        n_bins = n_cells + 1
+        # Bin indices of one launch (padded to the global size; only the first m are counted)
+        # and COUNT_LANES histogram rows, summed on the host.
+        d_bins = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE, 4 * width * _round_up(-(-chunk // width), local))
+        host = np.zeros((COUNT_LANES, n_bins), dtype=np.uint32)
+        d_hist = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
         key = np.uint64(_seed_key(seed))
-        kern = self._k_hist
         done = 0
         pending = 0
         while done < n:
             m = min(chunk, n - done)
-            kern(
-                self._queue, (_round_up(m, LOCAL_SIZE),), (LOCAL_SIZE,),
-                wx, wy, wz, self._params, key, np.uint64(done), np.uint32(m),
-                np.uint32(domain.n_phi), np.uint32(domain.n_z), d_counts,
+            self._k_bin(
+                self._queue, (_round_up(-(-m // width), local),), (local,),
+                wx, wy, wz, self._params, key, np.uint64(done),
+                np.uint32(domain.n_phi), np.uint32(domain.n_z), d_bins,
+            )  # fmt: skip
+            self._k_count(
+                self._queue, (COUNT_LANES,), (1,),
+                d_bins, np.uint32(m), np.uint32(-(-m // COUNT_LANES)), np.uint32(n_bins), d_hist,
             )  # fmt: skip
             done += m
             pending += m
             if pending + chunk > READBACK_EVERY or done >= n:
-                cl.enqueue_copy(self._queue, host, d_counts)
-                total += host.astype(np.int64)
+                cl.enqueue_copy(self._queue, host, d_hist)
+                total += host.sum(axis=0, dtype=np.int64)
                 pending = 0
                 if done < n:
-                    cl.enqueue_fill_buffer(self._queue, d_counts, np.uint32(0), 0, host.nbytes)
+                    cl.enqueue_fill_buffer(self._queue, d_hist, np.uint32(0), 0, host.nbytes)
         self._queue.finish()
         return total

@@ -16,6 +16,20 @@
 #endif
 
 #define R(x) ((REAL)(x))
+/* pocl 3.0 calls its sqrt and fabs builtins out of line, which stops the vectorization of the work-item
+ * loop; the clang builtins are the llvm.sqrt/fabs intrinsics (correctly rounded, as OpenCL's sqrt for
+ * double and IEEE float), which vectorizes to vsqrtpd/vsqrtps. */
+#if USE_DOUBLE
+#define SQRTR(x) __builtin_sqrt(x)
+#define FABSR(x) __builtin_fabs(x)
+#else
+#define SQRTR(x) __builtin_sqrtf(x)
+#define FABSR(x) __builtin_fabsf(x)
+#endif
+/* Every helper is inlined: a call inside the work-item loop also stops its vectorization. */
+#define INLINE inline __attribute__((always_inline))
+/* Helpers with a scalar and a vector version are overloaded. */
+#define OVL __attribute__((overloadable))
 /* pocl calls isfinite/floor/fmax/fmin/clamp as scalar library functions (REFERENCE.md 8); these
  * arithmetic forms vectorize.  FIN(x): x - x is 0 for finite x and NaN for inf/NaN. */
 #define FIN(x) ((x) - (x) == R(0.0))
@@ -43,7 +57,7 @@
 /* ---------------------------------------------------------------- random numbers ------------ */
 /* splitmix64 finalizer (Steele, Lea & Flood 2014, "Fast splittable pseudorandom number
  * generators"): stream value k of a generator seeded with `key` is mix(key + k * gamma). */
-inline ulong splitmix64(ulong z)
+INLINE OVL ulong splitmix64(ulong z)
 {
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9UL;
     z = (z ^ (z >> 27)) * 0x94D049BB133111EBUL;
@@ -51,7 +65,7 @@ inline ulong splitmix64(ulong z)
 }
 
 /* Uniform in [0, 1): the top 53 (double) or 24 (float) bits times 2^-53 / 2^-24, exact. */
-inline REAL to_unit(ulong z)
+INLINE OVL REAL to_unit(ulong z)
 {
 #if USE_DOUBLE
     return (REAL)(z >> 11) * R(1.1102230246251565e-16);
@@ -61,37 +75,30 @@ inline REAL to_unit(ulong z)
 }
 
 /* ---------------------------------------------------------------- polynomial sin/cos -------- */
-/* sin(x), cos(x) for x in [0, pi/4].  Double: fdlibm __kernel_sin/__kernel_cos minimax
- * coefficients (error < 2^-58).  Float: Cephes sinf/cosf minimax coefficients. */
-inline REAL poly_sin(REAL x)
-{
-    REAL z = x * x;
+/* sin(x) = x + x z S(z), cos(x) = 1 - z/2 + z^2 C(z), z = x^2, for x in [0, pi/4].  Double:
+ * fdlibm __kernel_sin/__kernel_cos minimax coefficients (error < 2^-58).  Float: Cephes
+ * sinf/cosf minimax coefficients.  Macros so that the scalar and the vector (VW-wide) functions
+ * share them; one expression gives the same fused multiply-adds as the Horner statements did. */
 #if USE_DOUBLE
-    REAL r = R(2.75573137070700676789e-06) + z * (R(-2.50507602534068634195e-08) + z * R(1.58969099521155010221e-10));
-    r = R(-1.66666666666666324348e-01) + z * (R(8.33333333332248946124e-03) + z * (R(-1.98412698298579493134e-04) + z * r));
+#define SIN_S(z) (R(-1.66666666666666324348e-01) + (z) * (R(8.33333333332248946124e-03) + (z) * \
+    (R(-1.98412698298579493134e-04) + (z) * (R(2.75573137070700676789e-06) + (z) * \
+    (R(-2.50507602534068634195e-08) + (z) * R(1.58969099521155010221e-10))))))
+#define COS_C(z) (R(4.16666666666666019037e-02) + (z) * (R(-1.38888888888741095749e-03) + (z) * \
+    (R(2.48015872894767294178e-05) + (z) * (R(-2.75573143513906633035e-07) + (z) * \
+    (R(2.08757232129817482790e-09) + (z) * R(-1.13596475577881948265e-11))))))
 #else
-    REAL r = R(-1.6666654611e-1) + z * (R(8.3321608736e-3) + z * R(-1.9515295891e-4));
+#define SIN_S(z) (R(-1.6666654611e-1) + (z) * (R(8.3321608736e-3) + (z) * R(-1.9515295891e-4)))
+#define COS_C(z) (R(4.166664568298827e-2) + (z) * (R(-1.388731625493765e-3) + (z) * R(2.443315711809948e-5)))
 #endif
-    return x + x * z * r;
-}
 
-inline REAL poly_cos(REAL x)
-{
-    REAL z = x * x;
-#if USE_DOUBLE
-    REAL r = R(-2.75573143513906633035e-07) + z * (R(2.08757232129817482790e-09) + z * R(-1.13596475577881948265e-11));
-    r = R(4.16666666666666019037e-02) + z * (R(-1.38888888888741095749e-03) + z * (R(2.48015872894767294178e-05) + z * r));
-#else
-    REAL r = R(4.166664568298827e-2) + z * (R(-1.388731625493765e-3) + z * R(2.443315711809948e-5));
-#endif
-    return R(1.0) - R(0.5) * z + z * z * r;
-}
+INLINE OVL REAL poly_sin(REAL x) { REAL z = x * x; return x + x * z * SIN_S(z); }
+INLINE OVL REAL poly_cos(REAL x) { REAL z = x * x; return R(1.0) - R(0.5) * z + z * z * COS_C(z); }
 
 /* (cos, sin) of psi = 2 pi u for u in [0, 1] with the quadrant taken exactly from u: q = 4u is
  * exact, k = floor(q) the quadrant, f = q - k exact in [0, 1); the angle (pi/2) f is folded to
  * [0, pi/4] via 1 - f (exact).  u = 0.25, 0.5, 0.75 give exactly the axis directions
  * (REFERENCE.md 7: the vector form must keep psi's quadrant). */
-inline void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
+INLINE OVL void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
 {
     REAL q = u * R(4.0);
     int ki = (int)q;           /* q >= 0: truncation is floor */
@@ -103,44 +110,38 @@ inline void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
     REAL sa = poly_sin(a), ca = poly_cos(a);
     REAL c = fold ? sa : ca;   /* cos((pi/2) f) */
     REAL s = fold ? ca : sa;   /* sin((pi/2) f) */
-    int k = ki & 3;     /* u = 1 -> k = 4 -> quadrant 0 (psi = 2 pi) */
-    REAL co = (k == 0) ? c : ((k == 1) ? -s : ((k == 2) ? -c : s));
-    REAL si = (k == 0) ? s : ((k == 1) ? c : ((k == 2) ? -s : -c));
+    /* quadrant k = ki & 3 (u = 1 -> k = 4 -> quadrant 0, psi = 2 pi): an odd k rotates (c, s) by
+     * pi/2 to (-s, c), k & 2 by pi to (-c, -s).  Independent selects and a multiplication by an
+     * exact +-1, not a k == 0/1/2 chain, which LLVM turns into a switch that blocks vectorization. */
+    int odd = ki & 1;
+    REAL sg = (REAL)(1 - (ki & 2));
+    REAL co = sg * (odd ? -s : c);
+    REAL si = sg * (odd ? c : s);
     *c_out = co;
     *s_out = si;
 }
 
 /* ---------------------------------------------------------------- polynomial atan2 ---------- */
-/* atan(t) for t in [0, tan(pi/8)].  Double: Chebyshev fit of (atan(t) - t) / t^3 in t^2, degree 9
- * (max error 1.7e-16, fitted with numpy).  Float: Cephes atanf minimax coefficients. */
-inline REAL poly_atan_small(REAL t)
-{
-    REAL s = t * t;
+/* atan(t) = t + t s P(s), s = t^2, for t in [0, tan(pi/8)].  Double: Chebyshev fit of
+ * (atan(t) - t) / t^3 in t^2, degree 9 (max error 1.7e-16, fitted with numpy).  Float: Cephes
+ * atanf minimax coefficients. */
 #if USE_DOUBLE
-    REAL p = R(0.01959881113196199);
-    p = R(-0.04224692470595856) + s * p;
-    p = R(0.05646724870242414) + s * p;
-    p = R(-0.06632576470814734) + s * p;
-    p = R(0.0768912083192409) + s * p;
-    p = R(-0.090907189083109) + s * p;
-    p = R(0.11111104154661212) + s * p;
-    p = R(-0.14285714142100672) + s * p;
-    p = R(0.1999999999857774) + s * p;
-    p = R(-0.3333333333332873) + s * p;
+#define ATAN_P(s) (R(-0.3333333333332873) + (s) * (R(0.1999999999857774) + (s) * \
+    (R(-0.14285714142100672) + (s) * (R(0.11111104154661212) + (s) * (R(-0.090907189083109) + (s) * \
+    (R(0.0768912083192409) + (s) * (R(-0.06632576470814734) + (s) * (R(0.05646724870242414) + (s) * \
+    (R(-0.04224692470595856) + (s) * R(0.01959881113196199))))))))))
 #else
-    REAL p = R(8.05374449538e-2);
-    p = R(-1.38776856032e-1) + s * p;
-    p = R(1.99777106478e-1) + s * p;
-    p = R(-3.33329491539e-1) + s * p;
+#define ATAN_P(s) (R(-3.33329491539e-1) + (s) * (R(1.99777106478e-1) + (s) * \
+    (R(-1.38776856032e-1) + (s) * R(8.05374449538e-2))))
 #endif
-    return t + t * s * p;
-}
+
+INLINE OVL REAL poly_atan_small(REAL t) { REAL s = t * t; return t + t * s * ATAN_P(s); }
 
 /* phi = atan2(y, x) mapped to [0, 2 pi) like harness.domain.Domain.cell_index, by octant
  * reduction: t = min/max in [0, 1], t > tan(pi/8) folded with atan(t) = pi/4 + atan((t-1)/(t+1)). */
-inline REAL phi_of(REAL x, REAL y)
+INLINE OVL REAL phi_of(REAL x, REAL y)
 {
-    REAL ax = fabs(x), ay = fabs(y);
+    REAL ax = FABSR(x), ay = FABSR(y);
     REAL mx = MAXR(ax, ay), mn = MINR(ax, ay);
     REAL t = mx > R(0.0) ? mn / mx : R(0.0);
     int big = t > TAN_PI_8_R;
@@ -156,7 +157,7 @@ inline REAL phi_of(REAL x, REAL y)
 /* erfinv(b): Giles 2010, "Approximating the erfinv function" (single-precision polynomial) as a
  * start, refined by Newton steps on erf(x) = b with a tail-accurate residual (1 + b and 1 - b are
  * exact for |b| >= 1/2, so the residual is taken against erfc there). */
-inline REAL erfinv_r(REAL b)
+INLINE REAL erfinv_r(REAL b)
 {
     if (b <= R(-1.0)) return -INFINITY;
     if (b >= R(1.0)) return INFINITY;
@@ -174,7 +175,7 @@ inline REAL erfinv_r(REAL b)
         p = R(0.246640727) + p * w;
         p = R(1.50140941) + p * w;
     } else {
-        w = sqrt(w) - R(3.0);
+        w = SQRTR(w) - R(3.0);
         p = R(-0.000200214257);
         p = R(0.000100950558) + p * w;
         p = R(0.00134934322) + p * w;
@@ -198,14 +199,14 @@ inline REAL erfinv_r(REAL b)
 /* ---------------------------------------------------------------- distributions ------------- */
 #if MODEL_GGX
 /* GGX D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (REFERENCE.md 2, 7). */
-inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
+INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
 {
     REAL t = (hx / ax) * (hx / ax) + (hy / ay) * (hy / ay) + hz * hz;
     return hz > R(0.0) ? R(1.0) / (PI_R * ax * ay * t * t) : R(0.0);
 }
 #elif MODEL_BECKMANN
 /* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (REFERENCE.md 2). */
-inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
+INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
 {
     int pos = hz > R(0.0);
     REAL hzs = pos ? hz : R(1.0);
@@ -215,12 +216,12 @@ inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
 #else
 /* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
  * (ex+ey)/2 at the pole (Ashikhmin & Shirley 2000; REFERENCE.md 2). */
-inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ex, REAL ey)
+INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ex, REAL ey)
 {
     REAL hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
     REAL b = s > R(0.0) ? (ex * hx2 + ey * hy2) / s : R(0.5) * (ex + ey);
     int pos = hz > R(0.0);
-    REAL norm = sqrt((ex + R(2.0)) * (ey + R(2.0))) / TWO_PI_R;
+    REAL norm = SQRTR((ex + R(2.0)) * (ey + R(2.0))) / TWO_PI_R;
     return pos ? norm * exp(b * log(pos ? hz : R(1.0))) : R(0.0);
 }
 #endif
@@ -228,31 +229,31 @@ inline REAL D_of(REAL hx, REAL hy, REAL hz, REAL ex, REAL ey)
 #if MODEL_GGX
 /* GGX Lambda = (sqrt(1 + q) - 1)/2 = q / (2 (sqrt(1 + q) + 1)), q = (ax^2 wx^2 + ay^2 wy^2)/wz^2
  * (Heitz 2014, eq. 86; REFERENCE.md 3). */
-inline REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+INLINE REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
 {
     REAL q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
-    return q / (R(2.0) * (sqrt(R(1.0) + q) + R(1.0)));
+    return q / (R(2.0) * (SQRTR(R(1.0) + q) + R(1.0)));
 }
 /* (1 + Lambda) wz = (wz + sqrt(wz^2 + ax^2 wx^2 + ay^2 wy^2)) / 2 (Heitz 2014, eq. 86). */
-inline REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+INLINE REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
 {
     REAL s2 = (ax * wx) * (ax * wx) + (ay * wy) * (ay * wy);
-    return R(0.5) * (wz + sqrt(wz * wz + s2));
+    return R(0.5) * (wz + SQRTR(wz * wz + s2));
 }
 #else
 /* Beckmann Lambda: a = 1/sqrt(q), Lambda = (erf(a) - 1)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014,
  * eq. 84); AS-Blinn uses it with ax,y = sqrt(2/(e+2)) (REFERENCE.md 3). */
-inline REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+INLINE REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
 {
     REAL q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
-    REAL a = R(1.0) / sqrt(q);
+    REAL a = R(1.0) / SQRTR(q);
     REAL lam = R(-0.5) * erfc(a) + exp(-a * a) / (R(2.0) * a * SQRT_PI_R);
     return q > R(0.0) ? fmax(lam, R(0.0)) : R(0.0);
 }
 /* (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84). */
-inline REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
+INLINE REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
 {
-    REAL s = sqrt((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
+    REAL s = SQRTR((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
     REAL a = s > R(0.0) ? wz / s : INFINITY;
     REAL tail = s > R(0.0) ? s * exp(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
     return wz * R(0.5) * (R(1.0) + erf(a)) + tail;
@@ -264,7 +265,7 @@ inline REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
  * the Beckmann Distribution"): solve CDF(b) = u for b = erf(x) on [-1, erf(cot theta_i)],
  * CDF(b) = (1 + b + t exp(-erfinv(b)^2)/sqrt(pi)) / norm, by Newton (dCDF/db = (1 - t x)/norm)
  * safeguarded by bisection of the bracket, as distributions._beckmann_visible_slope_x. */
-inline REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
+INLINE REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
 {
     REAL tan_i = cos_i > R(0.0) ? sin_i / cos_i : INFINITY;
     REAL cot_i = sin_i > R(0.0) ? cos_i / sin_i : INFINITY;
@@ -282,7 +283,7 @@ inline REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
         REAL d = (R(1.0) - SQRT_PI_R * ts * x) / norm;
         REAL bn = b - F / d;
         if (!(bn > lo && bn < hi)) bn = R(0.5) * (lo + hi);
-        int done = fabs(bn - b) <= R(2.0) * EPS_R * fmax(fabs(b), R(0.5)) || !(hi > lo);
+        int done = FABSR(bn - b) <= R(2.0) * EPS_R * fmax(FABSR(b), R(0.5)) || !(hi > lo);
         b = bn;
         if (done) break;
     }
@@ -292,36 +293,36 @@ inline REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
 #endif
 
 /* Sample a microfacet normal h for incident (wx, wy, wz) and (u1, u2); P = model parameters. */
-inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL ay,
+INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL ay,
                      REAL phx, REAL phy, REAL *hx, REAL *hy, REAL *hz)
 {
 #if SAMPLING_VNDF && MODEL_GGX
     /* Dupuy & Benyoub 2023, "Sampling Visible GGX Normals with Spherical Caps": stretch wi, sample
      * the spherical cap z in [-ws_z, 1], add ws, unstretch. */
     REAL sx = ax * wx, sy = ay * wy;
-    REAL inv = R(1.0) / sqrt(sx * sx + sy * sy + wz * wz);
+    REAL inv = R(1.0) / SQRTR(sx * sx + sy * sy + wz * wz);
     REAL wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
     REAL c, s;
     sincos_2pi(u1, &c, &s);
     REAL z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
-    REAL st = sqrt(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
+    REAL st = SQRTR(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
     REAL hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
     REAL vx = ax * hsx, vy = ay * hsy, vz = MAXR(hsz, R(0.0));
-    REAL in2 = R(1.0) / sqrt(vx * vx + vy * vy + vz * vz);
+    REAL in2 = R(1.0) / SQRTR(vx * vx + vy * vy + vz * vz);
     *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
 #elif SAMPLING_VNDF && MODEL_BECKMANN
     /* Jakob 2014: stretch wi, sample the visible standard-Beckmann slopes, rotate, unstretch. */
     REAL sx = ax * wx, sy = ay * wy;
-    REAL inv = R(1.0) / sqrt(sx * sx + sy * sy + wz * wz);
+    REAL inv = R(1.0) / SQRTR(sx * sx + sy * sy + wz * wz);
     REAL wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
-    REAL sin_i = sqrt(wsx * wsx + wsy * wsy), cos_i = wsz;
+    REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
     REAL slope_x = beckmann_slope_x(cos_i, sin_i, u1);
     REAL slope_y = erfinv_r(R(2.0) * u2 - R(1.0));
     REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
     REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
     REAL mx = -(cphi * slope_x - sphi * slope_y) * ax;
     REAL my = -(sphi * slope_x + cphi * slope_y) * ay;
-    REAL in2 = R(1.0) / sqrt(mx * mx + my * my + R(1.0));
+    REAL in2 = R(1.0) / SQRTR(mx * mx + my * my + R(1.0));
     REAL vx = mx * in2, vy = my * in2, vz = in2;
     int fin = FIN(vx) && FIN(vy) && FIN(vz);
     /* infinite slope: a horizon microfacet, pdf 0 (failed sample), as the oracle */
@@ -332,14 +333,14 @@ inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL 
     REAL c, s;
     sincos_2pi(u1, &c, &s);
     REAL cx = phx * c, cy = phy * s;
-    REAL r = sqrt(cx * cx + cy * cy);
+    REAL r = SQRTR(cx * cx + cy * cy);
     REAL cp = cx / r, sp = cy / r;
 #if MODEL_BLINN
     /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1 (REF. 2, 7) */
     REAL b = ax * cp * cp + ay * sp * sp;
     REAL log_cos = log1p(-u2) / (b + R(2.0));
     REAL ct = exp(log_cos);
-    REAL st = sqrt(-expm1(R(2.0) * log_cos));
+    REAL st = SQRTR(-expm1(R(2.0) * log_cos));
 #else
     REAL inv_a = R(1.0) / ((cp / ax) * (cp / ax) + (sp / ay) * (sp / ay));  /* 1 / A(phi) */
 #if MODEL_GGX
@@ -350,8 +351,8 @@ inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL 
     REAL tan2 = -log1p(-u2) * inv_a;
 #endif
     /* unit vector from tan^2: cos = 1/sqrt(1 + tan^2), sin = tan cos (REFERENCE.md 7) */
-    REAL ct = R(1.0) / sqrt(R(1.0) + tan2);
-    REAL st = FIN(tan2) ? sqrt(tan2) * ct : R(1.0);
+    REAL ct = R(1.0) / SQRTR(R(1.0) + tan2);
+    REAL st = FIN(tan2) ? SQRTR(tan2) * ct : R(1.0);
 #endif
     *hx = st * cp; *hy = st * sp; *hz = ct;
 #endif
@@ -362,7 +363,7 @@ inline void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, REAL 
  * |cos_o|) (Walter et al. 2007, eq. 20; height-correlated G2, Heitz 2014).  The histogram kernel
  * calls it with full = 0: failure is then wi_z <= 0, wo_z <= 0, wi.h <= 0, non-finite wo or h_z <= 0
  * (where D(h) = 0); D > 0 elsewhere because the sampled h never underflows D. */
-inline int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant REAL *P, int full,
+INLINE int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant REAL *P, int full,
                       REAL *ox, REAL *oy, REAL *oz, REAL *pdf_out, REAL *w_out)
 {
     REAL ax = P[0], ay = P[1];
@@ -384,17 +385,17 @@ inline int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant RE
     /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (REFERENCE.md 2) */
     REAL ph = d * MAXR(hz, R(0.0));
 #endif
-    REAL pdf = ph / (R(4.0) * fabs(cos_ih));
+    REAL pdf = ph / (R(4.0) * FABSR(cos_ih));
     pdf = ok ? pdf : R(0.0);
     ok = ok && pdf > R(0.0);
     pdf = ok ? pdf : R(0.0);
     /* height-correlated G2 = chi+ chi+ / (1 + Lambda(wi) + Lambda(wo)) (Heitz 2014) */
     int vis = cos_ih > R(0.0) && (vx * hx + vy * hy + vz * hz) > R(0.0);
     REAL g = vis ? R(1.0) / (R(1.0) + lambda_of(wx, wy, wz, P[4], P[5]) + lambda_of(vx, vy, vz, P[4], P[5])) : R(0.0);
-    REAL f = P[6] * d * g / (R(4.0) * fabs(wz) * fabs(vz));
+    REAL f = P[6] * d * g / (R(4.0) * FABSR(wz) * FABSR(vz));
     f = g > R(0.0) ? f : R(0.0);
     *pdf_out = pdf;
-    *w_out = ok ? f * fabs(vz) / pdf : R(0.0);
+    *w_out = ok ? f * FABSR(vz) / pdf : R(0.0);
     if (!ok) { *ox = -wx; *oy = -wy; *oz = wz; }  /* failed: mirror of wi, as the oracle */
     return ok;
 }
@@ -413,26 +414,208 @@ __kernel void sample_kernel(__global const REAL *wi, __global const REAL *u, __c
     weight[i] = w;
 }
 
-/* One sample per work-item: counter-based RNG (splitmix64 of the sample index), sample, reflect,
- * bin into the uniform (phi, z) grid (flat index iz * n_phi + iphi as Domain.cell_index), failed
- * samples into bin n_cells.  Only the bins leave the device. */
-__kernel void histogram_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
-                               const ulong key, const ulong first, const uint n, const uint n_phi,
-                               const uint n_z, __global volatile uint *counts)
+/* Uniform (phi, z) bin of a direction (flat index iz * n_phi + iphi as Domain.cell_index). */
+INLINE uint bin_of(REAL ox, REAL oy, REAL oz, uint n_phi, uint n_z)
 {
-    uint i = get_global_id(0);
-    if (i >= n) return;
-    ulong idx = first + (ulong)i;
-    REAL u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * 0x9E3779B97F4A7C15UL));
-    REAL u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * 0x9E3779B97F4A7C15UL));
-    REAL ox, oy, oz, p, w;
-    int ok = sample_one(wx, wy, wz, u1, u2, P, 0, &ox, &oy, &oz, &p, &w);
     REAL phi = phi_of(ox, oy);
     REAL zc = CLAMPR(oz, R(-1.0), R(1.0));
     int ip = (int)(phi * ((REAL)n_phi / TWO_PI_R));
     int iz = (int)((zc + R(1.0)) * (R(0.5) * (REAL)n_z));
     ip = CLAMPR(ip, 0, (int)n_phi - 1);
     iz = CLAMPR(iz, 0, (int)n_z - 1);
-    uint bin = ok ? (uint)iz * n_phi + (uint)ip : n_phi * n_z;
-    atomic_inc(&counts[bin]);
+    return (uint)iz * n_phi + (uint)ip;
+}
+
+/* Sample index `idx` of the generator `key`: u1, u2 are stream values 2 idx + 1, 2 idx + 2. */
+#define GAMMA 0x9E3779B97F4A7C15UL
+
+/* One sample per work-item: counter-based RNG, sample, reflect, and store the bin (failed
+ * samples: n_cells).  No atomics and no bounds check (the caller pads `bins` to the global size
+ * and counts only the first n entries, count_kernel).  Used where the vector kernel is not
+ * (Beckmann VNDF, whose per-sample Newton loop keeps it scalar). */
+__kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                         const ulong key, const ulong first, const uint n_phi, const uint n_z,
+                         __global uint *bins)
+{
+    uint i = get_global_id(0);
+    ulong idx = first + (ulong)i;
+    REAL u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * GAMMA));
+    REAL u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * GAMMA));
+    REAL ox, oy, oz, p, w;
+    int ok = sample_one(wx, wy, wz, u1, u2, P, 0, &ox, &oy, &oz, &p, &w);
+    uint b = bin_of(ox, oy, oz, n_phi, n_z);
+    bins[i] = ok ? b : n_phi * n_z;
+}
+
+/* ---------------------------------------------------------------- vector fast path ---------- */
+/* pocl's implicit vectorization of the work-item loop fails for the scalar kernel above: its
+ * pre-work-group optimizations SLP-pack pairs of scalar operations of one work-item into 2-wide
+ * vectors, which the loop vectorizer then rejects ("instruction return type cannot be
+ * vectorized").  So the histogram kernel computes VW samples per work-item in explicit vector
+ * types (one AVX-512 register of REAL).  The functions below are the scalar ones of this file
+ * with REAL -> RV: same expressions, same order (so the same fused multiply-adds), selects from
+ * vector comparisons (-1 / 0 masks).  tests/test_opencl.py checks that both give the same bins. */
+#if USE_DOUBLE
+#define VW 8
+#define RV double8
+#define IV long8      /* select masks need integers of REAL's width */
+#define UV ulong8
+#define BV uint8
+#define CONVERT_RV convert_double8
+#define CONVERT_IV convert_long8
+#define CONVERT_BV convert_uint8
+#define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7)
+#else
+#define VW 16
+#define RV float16
+#define IV int16
+#define UV ulong16
+#define BV uint16
+#define CONVERT_RV convert_float16
+#define CONVERT_IV convert_int16
+#define CONVERT_BV convert_uint16
+#define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
+#endif
+/* |x| by clearing the sign bit (pocl's vector fabs is an out-of-line call). */
+#if USE_DOUBLE
+#define FABSV(x) as_double8(as_ulong8(x) & (ulong8)0x7FFFFFFFFFFFFFFFUL)
+#else
+#define FABSV(x) as_float16(as_uint16(x) & (uint16)0x7FFFFFFFu)
+#endif
+
+INLINE OVL UV splitmix64(UV z)
+{
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9UL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBUL;
+    return z ^ (z >> 31);
+}
+
+INLINE OVL RV to_unit(UV z)
+{
+#if USE_DOUBLE
+    return CONVERT_RV(z >> 11) * R(1.1102230246251565e-16);
+#else
+    return CONVERT_RV(convert_uint16(z >> 40)) * R(5.9604644775390625e-8);
+#endif
+}
+
+INLINE OVL RV poly_sin(RV x) { RV z = x * x; return x + x * z * SIN_S(z); }
+INLINE OVL RV poly_cos(RV x) { RV z = x * x; return R(1.0) - R(0.5) * z + z * z * COS_C(z); }
+INLINE OVL RV poly_atan_small(RV t) { RV s = t * t; return t + t * s * ATAN_P(s); }
+
+/* sincos_2pi for VW values of u. */
+INLINE OVL void sincos_2pi(RV u, RV *c_out, RV *s_out)
+{
+    RV q = u * R(4.0);
+    IV ki = CONVERT_IV(q);
+    RV f = q - CONVERT_RV(ki);
+    IV fold = f > R(0.5);
+    RV g = fold ? R(1.0) - f : f;
+    RV a = HALF_PI_R * g;
+    RV sa = poly_sin(a), ca = poly_cos(a);
+    RV c = fold ? sa : ca;
+    RV s = fold ? ca : sa;
+    IV odd = (ki & 1) != 0;
+    RV sg = CONVERT_RV(1 - (ki & 2));
+    *c_out = sg * (odd ? -s : c);
+    *s_out = sg * (odd ? c : s);
+}
+
+/* phi_of for VW directions. */
+INLINE OVL RV phi_of(RV x, RV y)
+{
+    RV ax = FABSV(x), ay = FABSV(y);
+    RV mx = MAXR(ax, ay), mn = MINR(ax, ay);
+    RV t = mx > R(0.0) ? mn / mx : R(0.0);
+    IV big = t > TAN_PI_8_R;
+    RV tr = big ? (t - R(1.0)) / (t + R(1.0)) : t;
+    RV a = (big ? QUARTER_PI_R : R(0.0)) + poly_atan_small(tr);
+    a = (ay > ax) ? HALF_PI_R - a : a;
+    a = (x < R(0.0)) ? PI_R - a : a;
+    a = (y < R(0.0)) ? TWO_PI_R - a : a;
+    return a;
+}
+
+#if !(SAMPLING_VNDF && MODEL_BECKMANN)
+/* sample_h for VW random number pairs (all models except Beckmann VNDF). */
+INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, RV u1, RV u2, REAL ax, REAL ay,
+                         REAL phx, REAL phy, RV *hx, RV *hy, RV *hz)
+{
+#if SAMPLING_VNDF
+    /* GGX: Dupuy & Benyoub 2023 (spherical caps), as the scalar sample_h. */
+    REAL sx = ax * wx, sy = ay * wy;
+    REAL inv = R(1.0) / SQRTR(sx * sx + sy * sy + wz * wz);
+    REAL wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
+    RV c, s;
+    sincos_2pi(u1, &c, &s);
+    RV z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
+    RV st = sqrt(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
+    RV hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
+    RV vx = ax * hsx, vy = ay * hsy, vz = MAXR(hsz, R(0.0));
+    RV in2 = R(1.0) / sqrt(vx * vx + vy * vy + vz * vz);
+    *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
+#else
+    /* phi from the marginal, vector form (REFERENCE.md 2), as the scalar sample_h. */
+    RV c, s;
+    sincos_2pi(u1, &c, &s);
+    RV cx = phx * c, cy = phy * s;
+    RV r = sqrt(cx * cx + cy * cy);
+    RV cp = cx / r, sp = cy / r;
+#if MODEL_BLINN
+    RV b = ax * cp * cp + ay * sp * sp;
+    RV log_cos = log1p(-u2) / (b + R(2.0));
+    RV ct = exp(log_cos);
+    RV st = sqrt(-expm1(R(2.0) * log_cos));
+#else
+    RV inv_a = R(1.0) / ((cp / ax) * (cp / ax) + (sp / ay) * (sp / ay));
+#if MODEL_GGX
+    RV tan2 = u2 / (R(1.0) - u2) * inv_a;
+#else
+    RV tan2 = -log1p(-u2) * inv_a;
+#endif
+    RV ct = R(1.0) / sqrt(R(1.0) + tan2);
+    RV st = FIN(tan2) ? sqrt(tan2) * ct : R(1.0);
+#endif
+    *hx = st * cp; *hy = st * sp; *hz = ct;
+#endif
+}
+
+/* VW samples per work-item: work-item i takes the samples first + VW i + lane, each with the
+ * random numbers of bin_kernel, and stores their bins (sample_one with full = 0, bin_of). */
+__kernel void bin_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                             const ulong key, const ulong first, const uint n_phi, const uint n_z,
+                             __global BV *bins)
+{
+    uint i = get_global_id(0);
+    UV idx = (UV)(first + (ulong)VW * (ulong)i) + LANES;
+    RV u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * GAMMA));
+    RV u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * GAMMA));
+    RV hx, hy, hz;
+    sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], &hx, &hy, &hz);
+    RV cos_ih = wx * hx + wy * hy + wz * hz;
+    RV vx = R(2.0) * cos_ih * hx - wx, vy = R(2.0) * cos_ih * hy - wy, vz = R(2.0) * cos_ih * hz - wz;
+    IV ok = (vz > R(0.0)) & (cos_ih > R(0.0)) & FIN(vx) & FIN(vy) & FIN(vz) & (hz > R(0.0));
+    ok = wz > R(0.0) ? ok : (IV)0;
+    RV phi = phi_of(vx, vy);
+    RV zc = CLAMPR(vz, R(-1.0), R(1.0));
+    IV ip = CONVERT_IV(phi * ((REAL)n_phi / TWO_PI_R));
+    IV iz = CONVERT_IV((zc + R(1.0)) * (R(0.5) * (REAL)n_z));
+    ip = CLAMPR(ip, (IV)0, (IV)(n_phi - 1));
+    iz = CLAMPR(iz, (IV)0, (IV)(n_z - 1));
+    IV b = iz * (IV)n_phi + ip;
+    bins[i] = CONVERT_BV(ok ? b : (IV)(n_phi * n_z));
+}
+#endif
+
+/* Counting: lane l (one work-item per work-group) adds bins[l * per_lane ...] (at most n in all)
+ * into its own histogram row hist[l * n_bins ...], without atomics; the host sums the rows. */
+__kernel void count_kernel(__global const uint *bins, const uint n, const uint per_lane,
+                           const uint n_bins, __global uint *hist)
+{
+    uint l = get_global_id(0);
+    uint lo = l * per_lane;
+    uint hi = min(lo + per_lane, n);
+    __global uint *h = hist + (size_t)l * n_bins;
+    for (uint j = lo; j < hi; ++j)
+        h[bins[j]] += 1u;
 }
