@@ -128,6 +128,10 @@ class OpenCLSampler:
         A validated material (or a protocol dict).
     precision : {None, "float32", "float64"}
         Kernel arithmetic; ``None`` means float64 when the device supports it, else float32.
+    vector : bool or None
+        Whether :meth:`histogram` uses the vector bin kernel (``VW`` samples per work-item, the
+        fast path); ``None`` means wherever it exists (all models but Beckmann VNDF). ``False``
+        selects the scalar kernel, which gives the same counts (used to test the vector one).
 
     Raises
     ------
@@ -135,7 +139,7 @@ class OpenCLSampler:
         If no OpenCL device is available or float64 is asked of a device without it.
     """
 
-    def __init__(self, material: Material | dict, precision: str | None = None):
+    def __init__(self, material: Material | dict, precision: str | None = None, vector: bool | None = None):
         self.material = material if isinstance(material, Material) else parse_material(material)
         if precision is None:
             precision = "float64" if device_has_fp64() else "float32"
@@ -150,7 +154,10 @@ class OpenCLSampler:
         self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
         # Samples per work-item of the bin kernel: VW with the vector kernel (all models but
         # Beckmann VNDF, whose Newton loop is per sample), else 1 (sampler.cl).
-        self._vector = not (self.material.model == "beckmann" and self.material.sampling == "vndf")
+        has_vector = not (self.material.model == "beckmann" and self.material.sampling == "vndf")
+        if vector and not has_vector:
+            raise ValueError("no vector bin kernel for Beckmann VNDF")
+        self._vector = has_vector if vector is None else bool(vector)
         self._width = (8 if precision == "float64" else 16) if self._vector else 1
         self._k_bin = self._cl.Kernel(self._prog, "bin_kernel_vec" if self._vector else "bin_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")

@@ -224,3 +224,57 @@ def test_histogram_matches_numpy_binning() -> None:
     keep = exp > 20
     stat = np.sum((counts[keep] - h[keep]) ** 2 / (counts[keep] + h[keep]))
     assert stat < keep.sum() + 6 * np.sqrt(2 * keep.sum())
+
+
+def _splitmix_u(seed: int, n: int) -> np.ndarray:
+    """The kernel generator's (u1, u2) for samples 0..n-1, in numpy float64 (53-bit uniforms)."""
+    gamma = np.uint64(0x9E3779B97F4A7C15)
+    idx = np.arange(n, dtype=np.uint64)
+    out = np.empty((n, 2))
+    with np.errstate(over="ignore"):
+        for j in (0, 1):
+            z = np.uint64(ob._seed_key(seed)) + (np.uint64(2) * idx + np.uint64(j + 1)) * gamma
+            z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            z = z ^ (z >> np.uint64(31))
+            out[:, j] = (z >> np.uint64(11)).astype(np.float64) * 2.0**-53
+    return out
+
+
+VECTOR_MATERIALS = [m for m in MATERIALS if not (m["model"] == "beckmann" and m.get("sampling") == "vndf")]
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("material", VECTOR_MATERIALS, ids=_mid)
+def test_vector_histogram_equals_scalar(material: dict, precision: str) -> None:
+    """The vector bin kernel gives exactly the scalar bin kernel's counts (same samples, bins)."""
+    mat = parse_material(material)
+    vec = OpenCLSampler(mat, precision)
+    sca = OpenCLSampler(mat, precision, vector=False)
+    domain = sphere_domain(100, 50)
+    for theta in THETAS:
+        wi = _wi(theta)[0]
+        a = vec.histogram(wi, 300_001, 21, domain, chunk=65_536)
+        b = sca.histogram(wi, 300_001, 21, domain)
+        assert np.array_equal(a, b), f"theta {theta}: {np.sum(np.abs(a - b))} samples moved"
+
+
+@pytest.mark.parametrize("material", MATERIALS, ids=_mid)
+def test_histogram_equals_sample_then_bin(material: dict) -> None:
+    """float64: the kernel histogram is Domain.histogram of sample() at the generator's u.
+
+    The kernel bins with a polynomial atan2, so a sample within ~1e-15 of a phi edge could land in
+    the neighbour cell; none did here (up to 2 of the 1e5 samples are allowed to).
+    """
+    mat = parse_material(material)
+    cl = OpenCLSampler(mat, "float64")
+    domain = sphere_domain(100, 50)
+    n = 100_000
+    u = _splitmix_u(5, n)
+    for theta in THETAS:
+        wi = _wi(theta, n=n)
+        wo, p, _ = cl.sample(wi, u)
+        ref = domain.histogram(wo, p <= 0)
+        h = cl.histogram(wi[0], n, 5, domain)
+        assert h[-1] == ref[-1], f"theta {theta}: failed {h[-1]} vs {ref[-1]}"
+        assert np.sum(np.abs(h - ref)) <= 4, f"theta {theta}: {np.sum(np.abs(h - ref)) // 2} samples moved"

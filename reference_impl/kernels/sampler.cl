@@ -138,14 +138,15 @@ INLINE OVL void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
 INLINE OVL REAL poly_atan_small(REAL t) { REAL s = t * t; return t + t * s * ATAN_P(s); }
 
 /* phi = atan2(y, x) mapped to [0, 2 pi) like harness.domain.Domain.cell_index, by octant
- * reduction: t = min/max in [0, 1], t > tan(pi/8) folded with atan(t) = pi/4 + atan((t-1)/(t+1)). */
+ * reduction: t = min/max in [0, 1], t > tan(pi/8) folded with atan(t) = pi/4 + atan((t-1)/(t+1))
+ * = pi/4 + atan((min - max)/(min + max)). */
 INLINE OVL REAL phi_of(REAL x, REAL y)
 {
     REAL ax = FABSR(x), ay = FABSR(y);
     REAL mx = MAXR(ax, ay), mn = MINR(ax, ay);
-    REAL t = mx > R(0.0) ? mn / mx : R(0.0);
-    int big = t > TAN_PI_8_R;
-    REAL tr = big ? (t - R(1.0)) / (t + R(1.0)) : t;
+    int big = mn > TAN_PI_8_R * mx;
+    REAL tr = (big ? mn - mx : mn) / (big ? mn + mx : mx);  /* one division (both arms are computed) */
+    tr = mx > R(0.0) ? tr : R(0.0);
     REAL a = (big ? QUARTER_PI_R : R(0.0)) + poly_atan_small(tr);  /* atan is odd: tr may be < 0 */
     a = (ay > ax) ? HALF_PI_R - a : a;
     a = (x < R(0.0)) ? PI_R - a : a;
@@ -456,6 +457,9 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
  * with REAL -> RV: same expressions, same order (so the same fused multiply-adds), selects from
  * vector comparisons (-1 / 0 masks).  tests/test_opencl.py checks that both give the same bins. */
 #if USE_DOUBLE
+#if defined(__AVX512F__)
+#define SQRTV(x) __builtin_ia32_sqrtpd512((x), 4)  /* _mm512_sqrt_pd, current rounding mode */
+#endif
 #define VW 8
 #define RV double8
 #define IV long8      /* select masks need integers of REAL's width */
@@ -466,6 +470,9 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
 #define CONVERT_BV convert_uint8
 #define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7)
 #else
+#if defined(__AVX512F__)
+#define SQRTV(x) __builtin_ia32_sqrtps512((x), 4)  /* _mm512_sqrt_ps */
+#endif
 #define VW 16
 #define RV float16
 #define IV int16
@@ -475,6 +482,11 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
 #define CONVERT_IV convert_int16
 #define CONVERT_BV convert_uint16
 #define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
+#endif
+/* pocl's vector sqrt is an out-of-line call too (each call spills the live vector registers);
+ * with AVX-512 the intrinsic is used.  Both are the correctly rounded square root. */
+#ifndef SQRTV
+#define SQRTV(x) sqrt(x)
 #endif
 /* |x| by clearing the sign bit (pocl's vector fabs is an out-of-line call). */
 #if USE_DOUBLE
@@ -526,9 +538,9 @@ INLINE OVL RV phi_of(RV x, RV y)
 {
     RV ax = FABSV(x), ay = FABSV(y);
     RV mx = MAXR(ax, ay), mn = MINR(ax, ay);
-    RV t = mx > R(0.0) ? mn / mx : R(0.0);
-    IV big = t > TAN_PI_8_R;
-    RV tr = big ? (t - R(1.0)) / (t + R(1.0)) : t;
+    IV big = mn > TAN_PI_8_R * mx;
+    RV tr = (big ? mn - mx : mn) / (big ? mn + mx : mx);
+    tr = mx > R(0.0) ? tr : R(0.0);
     RV a = (big ? QUARTER_PI_R : R(0.0)) + poly_atan_small(tr);
     a = (ay > ax) ? HALF_PI_R - a : a;
     a = (x < R(0.0)) ? PI_R - a : a;
@@ -549,23 +561,23 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, RV u1, RV u2, REAL ax, REAL 
     RV c, s;
     sincos_2pi(u1, &c, &s);
     RV z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
-    RV st = sqrt(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
+    RV st = SQRTV(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
     RV hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
     RV vx = ax * hsx, vy = ay * hsy, vz = MAXR(hsz, R(0.0));
-    RV in2 = R(1.0) / sqrt(vx * vx + vy * vy + vz * vz);
+    RV in2 = R(1.0) / SQRTV(vx * vx + vy * vy + vz * vz);
     *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
 #else
     /* phi from the marginal, vector form (REFERENCE.md 2), as the scalar sample_h. */
     RV c, s;
     sincos_2pi(u1, &c, &s);
     RV cx = phx * c, cy = phy * s;
-    RV r = sqrt(cx * cx + cy * cy);
+    RV r = SQRTV(cx * cx + cy * cy);
     RV cp = cx / r, sp = cy / r;
 #if MODEL_BLINN
     RV b = ax * cp * cp + ay * sp * sp;
     RV log_cos = log1p(-u2) / (b + R(2.0));
     RV ct = exp(log_cos);
-    RV st = sqrt(-expm1(R(2.0) * log_cos));
+    RV st = SQRTV(-expm1(R(2.0) * log_cos));
 #else
     RV inv_a = R(1.0) / ((cp / ax) * (cp / ax) + (sp / ay) * (sp / ay));
 #if MODEL_GGX
@@ -573,8 +585,8 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, RV u1, RV u2, REAL ax, REAL 
 #else
     RV tan2 = -log1p(-u2) * inv_a;
 #endif
-    RV ct = R(1.0) / sqrt(R(1.0) + tan2);
-    RV st = FIN(tan2) ? sqrt(tan2) * ct : R(1.0);
+    RV ct = R(1.0) / SQRTV(R(1.0) + tan2);
+    RV st = FIN(tan2) ? SQRTV(tan2) * ct : R(1.0);
 #endif
     *hx = st * cp; *hy = st * sp; *hz = ct;
 #endif
