@@ -130,8 +130,8 @@ class OpenCLSampler:
         Kernel arithmetic; ``None`` means float64 when the device supports it, else float32.
     vector : bool or None
         Whether :meth:`histogram` uses the vector bin kernel (``VW`` samples per work-item, the
-        fast path); ``None`` means wherever it exists (all models but Beckmann VNDF). ``False``
-        selects the scalar kernel, which gives the same counts (used to test the vector one).
+        fast path, the default ``None``) or the scalar one (``False``), which gives the same counts
+        and is used to test the vector one.
 
     Raises
     ------
@@ -152,12 +152,8 @@ class OpenCLSampler:
         self._cl, self._ctx, self._queue = _context()
         self._prog = _program(self.material.model, self.material.sampling, precision)
         self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
-        # Samples per work-item of the bin kernel: VW with the vector kernel (all models but
-        # Beckmann VNDF, whose Newton loop is per sample), else 1 (sampler.cl).
-        has_vector = not (self.material.model == "beckmann" and self.material.sampling == "vndf")
-        if vector and not has_vector:
-            raise ValueError("no vector bin kernel for Beckmann VNDF")
-        self._vector = has_vector if vector is None else bool(vector)
+        # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
+        self._vector = True if vector is None else bool(vector)
         self._width = (8 if precision == "float64" else 16) if self._vector else 1
         self._k_bin = self._cl.Kernel(self._prog, "bin_kernel_vec" if self._vector else "bin_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")

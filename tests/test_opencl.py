@@ -241,11 +241,8 @@ def _splitmix_u(seed: int, n: int) -> np.ndarray:
     return out
 
 
-VECTOR_MATERIALS = [m for m in MATERIALS if not (m["model"] == "beckmann" and m.get("sampling") == "vndf")]
-
-
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-@pytest.mark.parametrize("material", VECTOR_MATERIALS, ids=_mid)
+@pytest.mark.parametrize("material", MATERIALS, ids=_mid)
 def test_vector_histogram_equals_scalar(material: dict, precision: str) -> None:
     """The vector bin kernel gives exactly the scalar bin kernel's counts (same samples, bins)."""
     mat = parse_material(material)

@@ -158,35 +158,20 @@ INLINE OVL REAL phi_of(REAL x, REAL y)
 /* erfinv(b): Giles 2010, "Approximating the erfinv function" (single-precision polynomial) as a
  * start, refined by Newton steps on erf(x) = b with a tail-accurate residual (1 + b and 1 - b are
  * exact for |b| >= 1/2, so the residual is taken against erfc there). */
-INLINE REAL erfinv_r(REAL b)
+/* Giles' polynomials in w - 2.5 (w < 5) and sqrt(w) - 3, Horner form p = c + p w. */
+#define ERFINV_CENTRAL(v) (R(1.50140941) + (R(0.246640727) + (R(-0.00417768164) + (R(-0.00125372503) + \
+    (R(0.00021858087) + (R(-4.39150654e-06) + (R(-3.5233877e-06) + (R(3.43273939e-07) + \
+    R(2.81022636e-08) * (v)) * (v)) * (v)) * (v)) * (v)) * (v)) * (v)) * (v))
+#define ERFINV_TAIL(v) (R(2.83297682) + (R(1.00167406) + (R(0.00943887047) + (R(-0.0076224613) + \
+    (R(0.00573950773) + (R(-0.00367342844) + (R(0.00134934322) + (R(0.000100950558) + \
+    R(-0.000200214257) * (v)) * (v)) * (v)) * (v)) * (v)) * (v)) * (v)) * (v))
+
+INLINE OVL REAL erfinv_r(REAL b)
 {
     if (b <= R(-1.0)) return -INFINITY;
     if (b >= R(1.0)) return INFINITY;
     REAL w = -log((R(1.0) - b) * (R(1.0) + b));
-    REAL p;
-    if (w < R(5.0)) {
-        w = w - R(2.5);
-        p = R(2.81022636e-08);
-        p = R(3.43273939e-07) + p * w;
-        p = R(-3.5233877e-06) + p * w;
-        p = R(-4.39150654e-06) + p * w;
-        p = R(0.00021858087) + p * w;
-        p = R(-0.00125372503) + p * w;
-        p = R(-0.00417768164) + p * w;
-        p = R(0.246640727) + p * w;
-        p = R(1.50140941) + p * w;
-    } else {
-        w = SQRTR(w) - R(3.0);
-        p = R(-0.000200214257);
-        p = R(0.000100950558) + p * w;
-        p = R(0.00134934322) + p * w;
-        p = R(-0.00367342844) + p * w;
-        p = R(0.00573950773) + p * w;
-        p = R(-0.0076224613) + p * w;
-        p = R(0.00943887047) + p * w;
-        p = R(1.00167406) + p * w;
-        p = R(2.83297682) + p * w;
-    }
+    REAL p = (w < R(5.0)) ? ERFINV_CENTRAL(w - R(2.5)) : ERFINV_TAIL(SQRTR(w) - R(3.0));
     REAL x = p * b;
     for (int k = 0; k < ERFINV_NEWTON; ++k) {
         /* Newton on erf(x) - b, d/dx erf = 2/sqrt(pi) exp(-x^2). */
@@ -266,7 +251,7 @@ INLINE REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
  * the Beckmann Distribution"): solve CDF(b) = u for b = erf(x) on [-1, erf(cot theta_i)],
  * CDF(b) = (1 + b + t exp(-erfinv(b)^2)/sqrt(pi)) / norm, by Newton (dCDF/db = (1 - t x)/norm)
  * safeguarded by bisection of the bracket, as distributions._beckmann_visible_slope_x. */
-INLINE REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
+INLINE OVL REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
 {
     REAL tan_i = cos_i > R(0.0) ? sin_i / cos_i : INFINITY;
     REAL cot_i = sin_i > R(0.0) ? cos_i / sin_i : INFINITY;
@@ -432,8 +417,8 @@ INLINE uint bin_of(REAL ox, REAL oy, REAL oz, uint n_phi, uint n_z)
 
 /* One sample per work-item: counter-based RNG, sample, reflect, and store the bin (failed
  * samples: n_cells).  No atomics and no bounds check (the caller pads `bins` to the global size
- * and counts only the first n entries, count_kernel).  Used where the vector kernel is not
- * (Beckmann VNDF, whose per-sample Newton loop keeps it scalar). */
+ * and counts only the first n entries, count_kernel).  The reference for bin_kernel_vec
+ * (OpenCLSampler(vector=False)). */
 __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
                          const ulong key, const ulong first, const uint n_phi, const uint n_z,
                          __global uint *bins)
@@ -548,12 +533,60 @@ INLINE OVL RV phi_of(RV x, RV y)
     return a;
 }
 
-#if !(SAMPLING_VNDF && MODEL_BECKMANN)
-/* sample_h for VW random number pairs (all models except Beckmann VNDF). */
+#if SAMPLING_VNDF && MODEL_BECKMANN
+/* erfinv_r for VW values: both polynomials and all three residual forms are evaluated and
+ * selected per lane (erfc of -x or x in one call). */
+INLINE OVL RV erfinv_r(RV b)
+{
+    RV w = -log((R(1.0) - b) * (R(1.0) + b));
+    RV p = (w < R(5.0)) ? ERFINV_CENTRAL(w - R(2.5)) : ERFINV_TAIL(SQRTV(w) - R(3.0));
+    RV x = p * b;
+    for (int k = 0; k < ERFINV_NEWTON; ++k) {
+        RV ec = erfc((b < R(-0.5)) ? -x : x);
+        RV r = (b < R(-0.5)) ? ec - (R(1.0) + b) : ((b > R(0.5)) ? (R(1.0) - b) - ec : erf(x) - b);
+        RV d = TWO_OVER_SQRT_PI_R * exp(-x * x);
+        x = (d > R(0.0)) ? x - r / d : x;
+    }
+    x = (b <= R(-1.0)) ? (RV)(-INFINITY) : x;
+    return (b >= R(1.0)) ? (RV)(INFINITY) : x;
+}
+
+/* beckmann_slope_x for VW values of u (the wi terms are uniform): each lane runs the scalar
+ * iteration and freezes when it would have stopped; the loop ends when all lanes have. */
+INLINE OVL RV beckmann_slope_x(REAL cos_i, REAL sin_i, RV u)
+{
+    REAL tan_i = cos_i > R(0.0) ? sin_i / cos_i : INFINITY;
+    REAL cot_i = sin_i > R(0.0) ? cos_i / sin_i : INFINITY;
+    REAL ts = isfinite(tan_i) ? tan_i / SQRT_PI_R : R(0.0);
+    REAL upper = erf(cot_i);
+    REAL norm = R(1.0) + upper + ts * exp(-(cot_i * cot_i));
+    RV lo = R(-1.0), hi = upper;
+    RV b = clamp(u * (R(1.0) + upper) - R(1.0), R(-1.0), upper);
+    IV active = (IV)(-1);
+    for (int it = 0; it < SLOPE_MAXIT && any(active); ++it) {
+        RV x = erfinv_r(b);
+        RV F = (R(1.0) + b + ts * exp(-x * x)) / norm - u;
+        IV go = active & (F != R(0.0));
+        IV pos = F > R(0.0);
+        hi = (go & pos) ? b : hi;
+        lo = (go & ~pos) ? b : lo;
+        RV d = (R(1.0) - SQRT_PI_R * ts * x) / norm;
+        RV bn = b - F / d;
+        bn = ((bn > lo) & (bn < hi)) ? bn : R(0.5) * (lo + hi);
+        IV done = (FABSV(bn - b) <= R(2.0) * EPS_R * MAXR(FABSV(b), R(0.5))) | ~(hi > lo);
+        b = go ? bn : b;
+        active = go & ~done;
+    }
+    b = clamp(b, R(-1.0), upper);
+    return erfinv_r(b);
+}
+#endif
+
+/* sample_h for VW random number pairs. */
 INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, RV u1, RV u2, REAL ax, REAL ay,
                          REAL phx, REAL phy, RV *hx, RV *hy, RV *hz)
 {
-#if SAMPLING_VNDF
+#if SAMPLING_VNDF && MODEL_GGX
     /* GGX: Dupuy & Benyoub 2023 (spherical caps), as the scalar sample_h. */
     REAL sx = ax * wx, sy = ay * wy;
     REAL inv = R(1.0) / SQRTR(sx * sx + sy * sy + wz * wz);
@@ -566,6 +599,22 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, RV u1, RV u2, REAL ax, REAL 
     RV vx = ax * hsx, vy = ay * hsy, vz = MAXR(hsz, R(0.0));
     RV in2 = R(1.0) / SQRTV(vx * vx + vy * vy + vz * vz);
     *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
+#elif SAMPLING_VNDF && MODEL_BECKMANN
+    /* Beckmann: Jakob 2014, as the scalar sample_h. */
+    REAL sx = ax * wx, sy = ay * wy;
+    REAL inv = R(1.0) / SQRTR(sx * sx + sy * sy + wz * wz);
+    REAL wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
+    REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
+    RV slope_x = beckmann_slope_x(cos_i, sin_i, u1);
+    RV slope_y = erfinv_r(R(2.0) * u2 - R(1.0));
+    REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
+    REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
+    RV mx = -(cphi * slope_x - sphi * slope_y) * ax;
+    RV my = -(sphi * slope_x + cphi * slope_y) * ay;
+    RV in2 = R(1.0) / SQRTV(mx * mx + my * my + R(1.0));
+    RV vx = mx * in2, vy = my * in2, vz = in2;
+    IV fin = FIN(vx) & FIN(vy) & FIN(vz);
+    *hx = fin ? vx : R(0.0); *hy = fin ? vy : R(0.0); *hz = fin ? vz : R(0.0);
 #else
     /* phi from the marginal, vector form (REFERENCE.md 2), as the scalar sample_h. */
     RV c, s;
@@ -617,7 +666,6 @@ __kernel void bin_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __cons
     IV b = iz * (IV)n_phi + ip;
     bins[i] = CONVERT_BV(ok ? b : (IV)(n_phi * n_z));
 }
-#endif
 
 /* Counting: lane l (one work-item per work-group) adds bins[l * per_lane ...] (at most n in all)
  * into its own histogram row hist[l * n_bins ...], without atomics; the host sums the rows. */
