@@ -6,7 +6,7 @@ theta 45, phi 30 deg) for GGX, Beckmann and Blinn NDF and GGX and Beckmann VNDF 
 and float64, at 1e6, 1e7 and 1e8 samples (best of ``--repeat`` runs; kernel compilation excluded by
 a warm-up call), numpy float64 sample + bincount for comparison, and the wall time of the chi2
 check through the CLI path (``REGISTRY['chi2']``) with its sampling and integration times.
-Beckmann VNDF (a Newton solve per sample, up to ~50 iterations) stops at ``--max-slow`` samples.
+Beckmann VNDF (a Newton solve per sample) stops at ``--max-slow`` samples.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ MATERIALS = {
     "ggx vndf 0.2/0.05": {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"},
     "beckmann vndf 0.2/0.05": {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"},
 }
-SLOW = {"beckmann vndf 0.2/0.05"}  # float64 ~4e5/s: lanes wait for the slowest Newton solve
+SLOW = {"beckmann vndf 0.2/0.05"}  # a Newton solve per sample: ~4e6/s in float64
 WI = IncidentDirection(45.0, 30.0)
 
 
@@ -72,7 +72,7 @@ def main() -> None:
     """Print the tables."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--max", type=float, default=1e8, help="largest sample count (default 1e8)")
-    ap.add_argument("--max-slow", type=float, default=1e6, help="largest count for Beckmann VNDF (default 1e6)")
+    ap.add_argument("--max-slow", type=float, default=1e7, help="largest count for Beckmann VNDF (default 1e7)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure, best kept (default 3)")
     ap.add_argument("--no-chi2", action="store_true", help="skip the end-to-end chi2 timings")
     args = ap.parse_args()

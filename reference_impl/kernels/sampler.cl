@@ -268,8 +268,13 @@ INLINE OVL REAL beckmann_slope_x(REAL cos_i, REAL sin_i, REAL u)
         if (F > R(0.0)) hi = b; else lo = b;
         REAL d = (R(1.0) - SQRT_PI_R * ts * x) / norm;
         REAL bn = b - F / d;
-        if (!(bn > lo && bn < hi)) bn = R(0.5) * (lo + hi);
-        int done = FABSR(bn - b) <= R(2.0) * EPS_R * fmax(FABSR(b), R(0.5)) || !(hi > lo);
+        REAL tol = R(2.0) * EPS_R * fmax(FABSR(b), R(0.5));
+        /* A Newton step below the tolerance is convergence, tested before the bracket: b has
+         * just become a bracket end, so a converged step that rounds onto or past it would
+         * otherwise bisect the whole bracket again (up to ~50 more iterations). */
+        int conv = FABSR(bn - b) <= tol;
+        if (!conv && !(bn > lo && bn < hi)) bn = R(0.5) * (lo + hi);
+        int done = conv || FABSR(bn - b) <= tol || !(hi > lo);
         b = bn;
         if (done) break;
     }
@@ -572,8 +577,10 @@ INLINE OVL RV beckmann_slope_x(REAL cos_i, REAL sin_i, RV u)
         lo = (go & ~pos) ? b : lo;
         RV d = (R(1.0) - SQRT_PI_R * ts * x) / norm;
         RV bn = b - F / d;
-        bn = ((bn > lo) & (bn < hi)) ? bn : R(0.5) * (lo + hi);
-        IV done = (FABSV(bn - b) <= R(2.0) * EPS_R * MAXR(FABSV(b), R(0.5))) | ~(hi > lo);
+        RV tol = R(2.0) * EPS_R * MAXR(FABSV(b), R(0.5));
+        IV conv = FABSV(bn - b) <= tol;
+        bn = (conv | ((bn > lo) & (bn < hi))) ? bn : R(0.5) * (lo + hi);
+        IV done = conv | (FABSV(bn - b) <= tol) | ~(hi > lo);
         b = go ? bn : b;
         active = go & ~done;
     }
