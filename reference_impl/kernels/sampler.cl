@@ -2,14 +2,19 @@
  * bsdfcheck OpenCL fast path: sampling of the reference rough conductors (GGX, Beckmann,
  * anisotropic Blinn; NDF and VNDF) and in-kernel histogramming of the sampled directions.
  *
- * The formulas mirror the numpy oracle (reference_impl/distributions.py, bsdf.py) line by line;
- * each cites its source (shared/REFERENCE.md section or paper).  Compile-time defines:
+ * The formulas mirror the numpy oracle (reference_impl/distributions.py, bsdf.py) line by line,
+ * except where a comment gives an algebraically equal form with fewer divisions (NDF theta and
+ * phi normalization) or a different root finder (Beckmann visible slope: Newton instead of
+ * scipy's bracketing); each cites its source (shared/REFERENCE.md section or paper).  The
+ * histogram path computes VW samples per work-item in vector types (section "vector fast
+ * path").  Compile-time defines:
  *   REAL            float or double
  *   USE_DOUBLE      1 when REAL is double (enables cl_khr_fp64)
  *   MODEL_GGX | MODEL_BECKMANN | MODEL_BLINN
  *   SAMPLING_VNDF   visible normals (GGX and Beckmann only), else NDF
- * Per REFERENCE.md section 8 the per-sample path of GGX avoids library transcendentals: sin/cos
- * of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant reduction.
+ * Per REFERENCE.md section 8 the per-sample path avoids library transcendentals where it can:
+ * sin/cos of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant
+ * reduction (log1p/exp/expm1/erf of Beckmann and Blinn are pocl's vectorized SLEEF functions).
  */
 #if USE_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
@@ -324,8 +329,8 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, R
     REAL c, s;
     sincos_2pi(u1, &c, &s);
     REAL cx = phx * c, cy = phy * s;
-    REAL r = SQRTR(cx * cx + cy * cy);
-    REAL cp = cx / r, sp = cy / r;
+    REAL inv_r = R(1.0) / SQRTR(cx * cx + cy * cy);  /* one division for both components */
+    REAL cp = cx * inv_r, sp = cy * inv_r;
 #if MODEL_BLINN
     /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1 (REF. 2, 7) */
     REAL b = ax * cp * cp + ay * sp * sp;
@@ -333,17 +338,19 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, R
     REAL ct = exp(log_cos);
     REAL st = SQRTR(-expm1(R(2.0) * log_cos));
 #else
-    REAL inv_a = R(1.0) / ((cp / ax) * (cp / ax) + (sp / ay) * (sp / ay));  /* 1 / A(phi) */
+    /* A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 (REFERENCE.md 2) */
+    REAL a = cp * cp * (R(1.0) / (ax * ax)) + sp * sp * (R(1.0) / (ay * ay));
+    /* tan^2(theta) = t / A with t = u2 / (1 - u2) (GGX) or -log(1 - u2) (Beckmann, log1p)
+     * (REFERENCE.md 2, 7); the unit vector cos = 1/sqrt(1 + tan^2), sin = tan cos written with
+     * one division: cos^2 = A n / (A n + m), sin^2 = m / (A n + m) for t = m / n. */
 #if MODEL_GGX
-    /* GGX: tan^2(theta) = u2 / (1 - u2) / A(phi) (REFERENCE.md 2) */
-    REAL tan2 = u2 / (R(1.0) - u2) * inv_a;
+    REAL an = (R(1.0) - u2) * a, m = u2;
 #else
-    /* Beckmann: tan^2(theta) = -log(1 - u2) / A(phi), with log1p (REFERENCE.md 2, 7) */
-    REAL tan2 = -log1p(-u2) * inv_a;
+    REAL an = a, m = -log1p(-u2);
 #endif
-    /* unit vector from tan^2: cos = 1/sqrt(1 + tan^2), sin = tan cos (REFERENCE.md 7) */
-    REAL ct = R(1.0) / SQRTR(R(1.0) + tan2);
-    REAL st = FIN(tan2) ? SQRTR(tan2) * ct : R(1.0);
+    REAL d = R(1.0) / (an + m);
+    REAL ct = SQRTR(an * d);
+    REAL st = FIN(m) ? SQRTR(m * d) : R(1.0);  /* m = inf (u2 = 1, Beckmann): the horizon */
 #endif
     *hx = st * cp; *hy = st * sp; *hz = ct;
 #endif
@@ -627,22 +634,23 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, RV u1, RV u2, REAL ax, REAL 
     RV c, s;
     sincos_2pi(u1, &c, &s);
     RV cx = phx * c, cy = phy * s;
-    RV r = SQRTV(cx * cx + cy * cy);
-    RV cp = cx / r, sp = cy / r;
+    RV inv_r = R(1.0) / SQRTV(cx * cx + cy * cy);
+    RV cp = cx * inv_r, sp = cy * inv_r;
 #if MODEL_BLINN
     RV b = ax * cp * cp + ay * sp * sp;
     RV log_cos = log1p(-u2) / (b + R(2.0));
     RV ct = exp(log_cos);
     RV st = SQRTV(-expm1(R(2.0) * log_cos));
 #else
-    RV inv_a = R(1.0) / ((cp / ax) * (cp / ax) + (sp / ay) * (sp / ay));
+    RV a = cp * cp * (R(1.0) / (ax * ax)) + sp * sp * (R(1.0) / (ay * ay));
 #if MODEL_GGX
-    RV tan2 = u2 / (R(1.0) - u2) * inv_a;
+    RV an = (R(1.0) - u2) * a, m = u2;
 #else
-    RV tan2 = -log1p(-u2) * inv_a;
+    RV an = a, m = -log1p(-u2);
 #endif
-    RV ct = R(1.0) / SQRTV(R(1.0) + tan2);
-    RV st = FIN(tan2) ? SQRTV(tan2) * ct : R(1.0);
+    RV d = R(1.0) / (an + m);
+    RV ct = SQRTV(an * d);
+    RV st = FIN(m) ? SQRTV(m * d) : R(1.0);
 #endif
     *hx = st * cp; *hy = st * sp; *hz = ct;
 #endif
