@@ -77,6 +77,16 @@ def device_has_fp64() -> bool:
     return bool(_state["device"].double_fp_config)
 
 
+def vector_width(model: str, precision: str) -> int:
+    """Samples per work-item of the vector bin kernel (``VW`` in sampler.cl).
+
+    float32: 16 (one AVX-512 register). float64: 16 (two registers, whose independent chains
+    overlap: ~8-13% faster for GGX and Blinn on pocl's CPU device) except Beckmann, 8 (5% faster:
+    its erf/log1p calls and the Newton solve of VNDF, where a vector waits for its slowest lane).
+    """
+    return 8 if (precision == "float64" and model == "beckmann") else 16
+
+
 def _program(model: str, sampling: str, precision: str) -> Any:
     """Compile (once per process) the kernel for a model, sampling mode and precision."""
     key = (model, sampling, precision, True)
@@ -93,6 +103,7 @@ def _program(model: str, sampling: str, precision: str) -> Any:
         f"-DMODEL_BECKMANN={int(model == 'beckmann')}",
         f"-DMODEL_BLINN={int(model == 'blinn')}",
         f"-DSAMPLING_VNDF={int(sampling == 'vndf')}",
+        f"-DVW={vector_width(model, precision)}",
     ]
     if not double:
         options.append("-cl-single-precision-constant")
@@ -154,7 +165,7 @@ class OpenCLSampler:
         self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
         self._vector = True if vector is None else bool(vector)
-        self._width = (8 if precision == "float64" else 16) if self._vector else 1
+        self._width = vector_width(self.material.model, precision) if self._vector else 1
         self._k_bin = self._cl.Kernel(self._prog, "bin_kernel_vec" if self._vector else "bin_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._params = self._cl.Buffer(

@@ -12,6 +12,7 @@
  *   USE_DOUBLE      1 when REAL is double (enables cl_khr_fp64)
  *   MODEL_GGX | MODEL_BECKMANN | MODEL_BLINN
  *   SAMPLING_VNDF   visible normals (GGX and Beckmann only), else NDF
+ *   VW              samples per work-item of bin_kernel_vec (vector fast path)
  * Per REFERENCE.md section 8 the per-sample path avoids library transcendentals where it can:
  * sin/cos of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant
  * reduction (log1p/exp/expm1/erf of Beckmann and Blinn are pocl's vectorized SLEEF functions).
@@ -450,14 +451,15 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
  * pre-work-group optimizations SLP-pack pairs of scalar operations of one work-item into 2-wide
  * vectors, which the loop vectorizer then rejects ("instruction return type cannot be
  * vectorized").  So the histogram kernel computes VW samples per work-item in explicit vector
- * types (one AVX-512 register of REAL).  The functions below are the scalar ones of this file
+ * types.  The functions below are the scalar ones of this file
  * with REAL -> RV: same expressions, same order (so the same fused multiply-adds), selects from
  * vector comparisons (-1 / 0 masks).  tests/test_opencl.py checks that both give the same bins. */
-#if USE_DOUBLE
-#if defined(__AVX512F__)
-#define SQRTV(x) __builtin_ia32_sqrtpd512((x), 4)  /* _mm512_sqrt_pd, current rounding mode */
-#endif
-#define VW 8
+/* VW (compile-time define, chosen by the host): 8 or 16 lanes of double, 16 of float.  Two
+ * registers per value (double16) give two independent dependency chains to overlap.
+ * pocl's vector sqrt and fabs are out-of-line calls (each call spills the live vector
+ * registers): with AVX-512 the sqrt intrinsic is used (both are correctly rounded), and |x|
+ * clears the sign bit. */
+#if USE_DOUBLE && VW == 8
 #define RV double8
 #define IV long8      /* select masks need integers of REAL's width */
 #define UV ulong8
@@ -465,12 +467,25 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
 #define CONVERT_RV convert_double8
 #define CONVERT_IV convert_long8
 #define CONVERT_BV convert_uint8
+#define FABSV(x) as_double8(as_ulong8(x) & (ulong8)0x7FFFFFFFFFFFFFFFUL)
 #define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7)
-#else
 #if defined(__AVX512F__)
-#define SQRTV(x) __builtin_ia32_sqrtps512((x), 4)  /* _mm512_sqrt_ps */
+#define SQRTV(x) __builtin_ia32_sqrtpd512((x), 4)  /* _mm512_sqrt_pd, current rounding mode */
 #endif
-#define VW 16
+#elif USE_DOUBLE && VW == 16
+#define RV double16
+#define IV long16
+#define UV ulong16
+#define BV uint16
+#define CONVERT_RV convert_double16
+#define CONVERT_IV convert_long16
+#define CONVERT_BV convert_uint16
+#define FABSV(x) as_double16(as_ulong16(x) & (ulong16)0x7FFFFFFFFFFFFFFFUL)
+#define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
+#if defined(__AVX512F__)
+#define SQRTV(x) ((double16)(__builtin_ia32_sqrtpd512((x).lo, 4), __builtin_ia32_sqrtpd512((x).hi, 4)))
+#endif
+#elif !USE_DOUBLE && VW == 16
 #define RV float16
 #define IV int16
 #define UV ulong16
@@ -478,18 +493,16 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
 #define CONVERT_RV convert_float16
 #define CONVERT_IV convert_int16
 #define CONVERT_BV convert_uint16
+#define FABSV(x) as_float16(as_uint16(x) & (uint16)0x7FFFFFFFu)
 #define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
+#if defined(__AVX512F__)
+#define SQRTV(x) __builtin_ia32_sqrtps512((x), 4)  /* _mm512_sqrt_ps */
 #endif
-/* pocl's vector sqrt is an out-of-line call too (each call spills the live vector registers);
- * with AVX-512 the intrinsic is used.  Both are the correctly rounded square root. */
+#else
+#error "VW must be 8 or 16 for double, 16 for float"
+#endif
 #ifndef SQRTV
 #define SQRTV(x) sqrt(x)
-#endif
-/* |x| by clearing the sign bit (pocl's vector fabs is an out-of-line call). */
-#if USE_DOUBLE
-#define FABSV(x) as_double8(as_ulong8(x) & (ulong8)0x7FFFFFFFFFFFFFFFUL)
-#else
-#define FABSV(x) as_float16(as_uint16(x) & (uint16)0x7FFFFFFFu)
 #endif
 
 INLINE OVL UV splitmix64(UV z)
