@@ -31,6 +31,8 @@ LOCAL_SIZE = 256
 LOCAL_SIZE_VEC = 64
 #: Counting lanes: each counts a contiguous part of a launch into its own histogram row.
 COUNT_LANES = 16
+#: Largest ``chunk``: the bin buffer of a launch holds 4 bytes per sample.
+MAX_CHUNK = 1 << 24
 #: Counts are read back (and the device counters reset) at most every this many samples, so a
 #: uint32 counter never overflows.
 READBACK_EVERY = 1 << 31
@@ -251,13 +253,13 @@ class OpenCLSampler:
         wi : (3,) array
             Incident direction.
         n : int
-            Number of samples (any size: launched in chunks of ``chunk`` work-items).
+            Number of samples (any size: launched in chunks of ``chunk`` samples).
         seed : int
             Seed of the counter-based generator.
         domain : harness.domain.Domain
             Uniform ``(phi, z)`` grid without a frame rotation.
         chunk : int
-            Work-items per launch.
+            Samples per launch (at most ``MAX_CHUNK``; device memory 4 bytes per sample).
 
         Returns
         -------
@@ -282,7 +284,7 @@ class OpenCLSampler:
         total = np.zeros(n_cells + 1, dtype=np.int64)
         if n == 0:
             return total
-        chunk = max(LOCAL_SIZE, min(int(chunk), READBACK_EVERY))
+        chunk = max(LOCAL_SIZE, min(int(chunk), MAX_CHUNK))
         wi = np.asarray(wi, dtype=np.float64).reshape(3)
         wx, wy, wz = (self.dtype.type(v) for v in wi)
         width = self._width
