@@ -4,14 +4,17 @@ Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_opencl.py [
 Prints samples per second of :meth:`OpenCLSampler.histogram` (100 x 50 sphere domain, wi at
 theta 45, phi 30 deg) for GGX, Beckmann and Blinn NDF and GGX and Beckmann VNDF sampling, float32
 and float64, at 1e6, 1e7 and 1e8 samples (best of ``--repeat`` runs; kernel compilation excluded by
-a warm-up call), numpy float64 sample + bincount for comparison, and the wall time of the chi2
-check through the CLI path (``REGISTRY['chi2']``) with its sampling and integration times.
+a warm-up call; ``--cpu``: per CPU second / cores, steadier on a shared machine), numpy float64
+sample + bincount for comparison (wall), and the wall time of the chi2 check through the CLI
+path (``REGISTRY['chi2']``) with its sampling and integration times.
 Beckmann VNDF (a Newton solve per sample) stops at ``--max-slow`` samples.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import time
 
 import numpy as np
@@ -35,15 +38,26 @@ SLOW = {"beckmann vndf 0.2/0.05"}  # a Newton solve per sample: ~4e6/s in float6
 WI = IncidentDirection(45.0, 30.0)
 
 
-def bench_opencl(material: dict, precision: str, n: int, domain, repeat: int) -> float:
-    """Samples per second of :meth:`OpenCLSampler.histogram` (best of ``repeat``, after a warm-up)."""
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process, all threads (pocl's worker threads included)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def bench_opencl(material: dict, precision: str, n: int, domain, repeat: int, cpu: bool = False) -> float:
+    """Samples per second of :meth:`OpenCLSampler.histogram` (best of ``repeat``, after a warm-up).
+
+    With ``cpu``, per second of this process's CPU time divided by the core count: what an idle
+    machine would give, a steadier figure than wall time where other jobs share the cores.
+    """
     s = OpenCLSampler(parse_material(material), precision)
     s.histogram(WI.vector, 1 << 16, 0, domain)
     best = float("inf")
     for k in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_seconds()
         counts = s.histogram(WI.vector, n, 1 + k, domain)
-        best = min(best, time.perf_counter() - t0)
+        dt = (_cpu_seconds() - c0) / (os.cpu_count() or 1) if cpu else time.perf_counter() - t0
+        best = min(best, dt)
         assert int(counts.sum()) == n
     return n / best
 
@@ -75,18 +89,21 @@ def main() -> None:
     ap.add_argument("--max-slow", type=float, default=1e7, help="largest count for Beckmann VNDF (default 1e7)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure, best kept (default 3)")
     ap.add_argument("--no-chi2", action="store_true", help="skip the end-to-end chi2 timings")
+    ap.add_argument("--cpu", action="store_true", help="OpenCL rates per CPU second / cores, not per wall second")
     args = ap.parse_args()
     if not opencl_available():
         print("no OpenCL device")
         return
     domain = sphere_domain(100, 50)
     sizes = [n for n in (10**6, 10**7, 10**8) if n <= args.max]
-    print(f"{'material':24s} {'backend':16s} " + " ".join(f"{n:>10.0e}" for n in sizes) + "   (samples/s)")
+    unit = "samples per CPU second / cores" if args.cpu else "samples/s"
+    print(f"{'material':24s} {'backend':16s} " + " ".join(f"{n:>10.0e}" for n in sizes) + f"   ({unit})")
     for name, mat in MATERIALS.items():
         cap = args.max_slow if name in SLOW else args.max
         for prec in ("float32", "float64"):
             rates = [
-                f"{bench_opencl(mat, prec, n, domain, args.repeat):10.3e}" if n <= cap else f"{'-':>10s}" for n in sizes
+                f"{bench_opencl(mat, prec, n, domain, args.repeat, args.cpu):10.3e}" if n <= cap else f"{'-':>10s}"
+                for n in sizes
             ]
             print(f"{name:24s} {'opencl ' + prec:16s} " + " ".join(rates), flush=True)
         print(f"{name:24s} {'numpy float64':16s} {bench_numpy(mat, 10**6, domain):10.3e}", flush=True)
