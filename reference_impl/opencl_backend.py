@@ -4,8 +4,13 @@ The kernel (``kernels/sampler.cl``) mirrors the numpy oracle (:mod:`reference_im
 :mod:`reference_impl.bsdf`) formula by formula. :meth:`OpenCLSampler.histogram` draws its random
 numbers inside the kernel with a counter-based generator (splitmix64 of the seed and the sample
 index), so any ``n`` runs in constant memory and only the histogram bins leave the device
-(REFERENCE.md section 8). :meth:`OpenCLSampler.sample` takes explicit random numbers and is used to
-test the kernel against the oracle.
+(REFERENCE.md section 8). Each launch runs two kernels: ``bin_kernel_vec`` samples ``VW``
+directions per work-item in OpenCL vector types (pocl does not vectorize the scalar per-sample
+code itself, see sampler.cl) and stores one bin index per sample; ``count_kernel`` adds those into
+``COUNT_LANES`` private histogram rows without atomics, which the host sums. The scalar
+``bin_kernel`` (``vector=False``) gives the same counts and is the reference for the vector one.
+:meth:`OpenCLSampler.sample` takes explicit random numbers and is used to test the kernel against
+the oracle.
 
 The OpenCL context, queue and compiled programs are cached per process.
 """
