@@ -451,10 +451,11 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
  * pre-work-group optimizations SLP-pack pairs of scalar operations of one work-item into 2-wide
  * vectors, which the loop vectorizer then rejects ("instruction return type cannot be
  * vectorized").  So the histogram kernel computes VW samples per work-item in explicit vector
- * types.  The functions below are the scalar ones of this file
- * with REAL -> RV: same expressions, same order (so the same fused multiply-adds), selects from
- * vector comparisons (-1 / 0 masks).  tests/test_opencl.py checks that both give the same bins. */
-/* VW (compile-time define, chosen by the host): 8 or 16 lanes of double, 16 of float.  Two
+ * types.  The functions below are the scalar ones of this file with REAL -> RV: same
+ * expressions, same order (so the same fused multiply-adds), selects from vector comparisons
+ * (-1 / 0 masks).  tests/test_opencl.py checks that both give the same bins.
+ *
+ * VW (compile-time define, chosen by the host): 8 or 16 lanes of double, 16 of float.  Two
  * registers per value (double16) give two independent dependency chains to overlap.
  * pocl's vector sqrt and fabs are out-of-line calls (each call spills the live vector
  * registers): with AVX-512 the sqrt intrinsic is used (both are correctly rounded), and |x|
