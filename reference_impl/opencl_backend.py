@@ -4,8 +4,13 @@ The kernel (``kernels/sampler.cl``) mirrors the numpy oracle (:mod:`reference_im
 :mod:`reference_impl.bsdf`) formula by formula. :meth:`OpenCLSampler.histogram` draws its random
 numbers inside the kernel with a counter-based generator (splitmix64 of the seed and the sample
 index), so any ``n`` runs in constant memory and only the histogram bins leave the device
-(REFERENCE.md section 8). :meth:`OpenCLSampler.sample` takes explicit random numbers and is used to
-test the kernel against the oracle.
+(REFERENCE.md section 8). Each launch runs two kernels: ``bin_kernel_vec`` samples ``VW``
+directions per work-item in OpenCL vector types (pocl does not vectorize the scalar per-sample
+code itself, see sampler.cl) and stores one bin index per sample; ``count_kernel`` adds those into
+``COUNT_LANES`` private histogram rows without atomics, which the host sums. The scalar
+``bin_kernel`` (``vector=False``) gives the same counts and is the reference for the vector one.
+:meth:`OpenCLSampler.sample` takes explicit random numbers and is used to test the kernel against
+the oracle.
 
 The OpenCL context, queue and compiled programs are cached per process.
 """
@@ -23,10 +28,16 @@ import numpy as np
 from .params import Material, parse_material
 
 KERNEL_PATH = Path(__file__).with_name("kernels") / "sampler.cl"
-#: Work-items per kernel launch of :meth:`OpenCLSampler.histogram` (memory does not grow with n).
-CHUNK = 1 << 22
+#: Samples per kernel launch of :meth:`OpenCLSampler.histogram` (memory does not grow with n).
+CHUNK = 1 << 20
 #: Work-group size; global sizes are rounded up to a multiple of it.
 LOCAL_SIZE = 256
+#: Work-group size of the vector bin kernel (each work-item takes VW samples).
+LOCAL_SIZE_VEC = 64
+#: Counting lanes: each counts a contiguous part of a launch into its own histogram row.
+COUNT_LANES = 16
+#: Largest ``chunk``: the bin buffer of a launch holds 4 bytes per sample.
+MAX_CHUNK = 1 << 24
 #: Counts are read back (and the device counters reset) at most every this many samples, so a
 #: uint32 counter never overflows.
 READBACK_EVERY = 1 << 31
@@ -73,6 +84,16 @@ def device_has_fp64() -> bool:
     return bool(_state["device"].double_fp_config)
 
 
+def vector_width(model: str, precision: str) -> int:
+    """Samples per work-item of the vector bin kernel (``VW`` in sampler.cl).
+
+    float32: 16 (one AVX-512 register). float64: 16 (two registers, whose independent chains
+    overlap: ~8-13% faster for GGX and Blinn on pocl's CPU device) except Beckmann, 8 (5% faster:
+    its erf/log1p calls and the Newton solve of VNDF, where a vector waits for its slowest lane).
+    """
+    return 8 if (precision == "float64" and model == "beckmann") else 16
+
+
 def _program(model: str, sampling: str, precision: str) -> Any:
     """Compile (once per process) the kernel for a model, sampling mode and precision."""
     key = (model, sampling, precision, True)
@@ -89,6 +110,7 @@ def _program(model: str, sampling: str, precision: str) -> Any:
         f"-DMODEL_BECKMANN={int(model == 'beckmann')}",
         f"-DMODEL_BLINN={int(model == 'blinn')}",
         f"-DSAMPLING_VNDF={int(sampling == 'vndf')}",
+        f"-DVW={vector_width(model, precision)}",
     ]
     if not double:
         options.append("-cl-single-precision-constant")
@@ -124,6 +146,10 @@ class OpenCLSampler:
         A validated material (or a protocol dict).
     precision : {None, "float32", "float64"}
         Kernel arithmetic; ``None`` means float64 when the device supports it, else float32.
+    vector : bool or None
+        Whether :meth:`histogram` uses the vector bin kernel (``VW`` samples per work-item, the
+        fast path, the default ``None``) or the scalar one (``False``), which gives the same counts
+        and is used to test the vector one.
 
     Raises
     ------
@@ -131,7 +157,7 @@ class OpenCLSampler:
         If no OpenCL device is available or float64 is asked of a device without it.
     """
 
-    def __init__(self, material: Material | dict, precision: str | None = None):
+    def __init__(self, material: Material | dict, precision: str | None = None, vector: bool | None = None):
         self.material = material if isinstance(material, Material) else parse_material(material)
         if precision is None:
             precision = "float64" if device_has_fp64() else "float32"
@@ -144,7 +170,11 @@ class OpenCLSampler:
         self._cl, self._ctx, self._queue = _context()
         self._prog = _program(self.material.model, self.material.sampling, precision)
         self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
-        self._k_hist = self._cl.Kernel(self._prog, "histogram_kernel")
+        # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
+        self._vector = True if vector is None else bool(vector)
+        self._width = vector_width(self.material.model, precision) if self._vector else 1
+        self._k_bin = self._cl.Kernel(self._prog, "bin_kernel_vec" if self._vector else "bin_kernel")
+        self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._params = self._cl.Buffer(
             self._ctx,
             self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
@@ -228,13 +258,13 @@ class OpenCLSampler:
         wi : (3,) array
             Incident direction.
         n : int
-            Number of samples (any size: launched in chunks of ``chunk`` work-items).
+            Number of samples (any size: launched in chunks of ``chunk`` samples).
         seed : int
             Seed of the counter-based generator.
         domain : harness.domain.Domain
             Uniform ``(phi, z)`` grid without a frame rotation.
         chunk : int
-            Work-items per launch.
+            Samples per launch (at most ``MAX_CHUNK``; device memory 4 bytes per sample).
 
         Returns
         -------
@@ -259,29 +289,38 @@ class OpenCLSampler:
         total = np.zeros(n_cells + 1, dtype=np.int64)
         if n == 0:
             return total
-        chunk = max(LOCAL_SIZE, min(int(chunk), READBACK_EVERY))
+        chunk = max(LOCAL_SIZE, min(int(chunk), MAX_CHUNK))
         wi = np.asarray(wi, dtype=np.float64).reshape(3)
         wx, wy, wz = (self.dtype.type(v) for v in wi)
-        host = np.zeros(n_cells + 1, dtype=np.uint32)
-        d_counts = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
+        width = self._width
+        local = LOCAL_SIZE_VEC if self._vector else LOCAL_SIZE
+        n_bins = n_cells + 1
+        # Bin indices of one launch (padded to the global size; only the first m are counted)
+        # and COUNT_LANES histogram rows, summed on the host.
+        d_bins = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE, 4 * width * _round_up(-(-chunk // width), local))
+        host = np.zeros((COUNT_LANES, n_bins), dtype=np.uint32)
+        d_hist = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
         key = np.uint64(_seed_key(seed))
-        kern = self._k_hist
         done = 0
         pending = 0
         while done < n:
             m = min(chunk, n - done)
-            kern(
-                self._queue, (_round_up(m, LOCAL_SIZE),), (LOCAL_SIZE,),
-                wx, wy, wz, self._params, key, np.uint64(done), np.uint32(m),
-                np.uint32(domain.n_phi), np.uint32(domain.n_z), d_counts,
+            self._k_bin(
+                self._queue, (_round_up(-(-m // width), local),), (local,),
+                wx, wy, wz, self._params, key, np.uint64(done),
+                np.uint32(domain.n_phi), np.uint32(domain.n_z), d_bins,
+            )  # fmt: skip
+            self._k_count(
+                self._queue, (COUNT_LANES,), (1,),
+                d_bins, np.uint32(m), np.uint32(-(-m // COUNT_LANES)), np.uint32(n_bins), d_hist,
             )  # fmt: skip
             done += m
             pending += m
             if pending + chunk > READBACK_EVERY or done >= n:
-                cl.enqueue_copy(self._queue, host, d_counts)
-                total += host.astype(np.int64)
+                cl.enqueue_copy(self._queue, host, d_hist)
+                total += host.sum(axis=0, dtype=np.int64)
                 pending = 0
                 if done < n:
-                    cl.enqueue_fill_buffer(self._queue, d_counts, np.uint32(0), 0, host.nbytes)
+                    cl.enqueue_fill_buffer(self._queue, d_hist, np.uint32(0), 0, host.nbytes)
         self._queue.finish()
         return total
