@@ -1,0 +1,245 @@
+"""Energy: the directional albedo ``A(wi) = integral of f(wi, wo) |cos_o| d wo`` is <= 1 (F <= 1),
+and, for the reference models, the weak white furnace of the distribution (REFERENCE.md 3-4).
+
+The albedo is estimated independently of the adapter's sampler (a biased sampler cannot hide an
+energy gain): a deterministic adaptive quadrature over the chi2 domain (lobe-adapted for narrow
+lobes) gives ``A_quad`` with an error estimate, and an unbiased Monte Carlo estimate with a
+defensive mixture proposal built from the quadrature cells (90 % proportional to the cell
+integrals, 10 % uniform over the sphere) gives a mean and standard error. The statistical bound
+is the one-sided z test of ``H0: A <= 1``: ``p = norm.sf((mean - 1) / se)``.
+
+Weak white furnace (Heitz 2014, JCGT 3(2)): ``integral over h of G1(wo, h) max(0, wo.h) D(h)``
+equals ``wo_z``. It is exact for GGX and Beckmann (tolerance 2e-3). AS-Blinn uses Beckmann's
+Lambda with ``alpha = sqrt(2/(e+2))``, a documented approximation (REFERENCE.md 3: ~4 % at
+(10, 100), ~21 % at (1, 30) near theta_o = 1.5 rad), so its tolerance is model-aware:
+deviation in ``[-2e-3, 2e-3 + 0.75 max(alpha_x^2, alpha_y^2) (theta_o / 1.5)^2]`` (the
+approximation only ever over-estimates the projected area), an envelope of the deviations
+measured on the reference over exponents 0..1e4 and anisotropy up to 1000:1 (measured/envelope
+<= 0.68; docs/checks.md lists them). Blinn exponents < 0 make ``D ~ h_z^B`` singular at the
+horizon, beyond what the integrator can bound, so the weak furnace is skipped there.
+
+Energy bound: with Smith masking, ``G2 <= G1(wi)``, so for F = 1 the albedo is at most
+``W(wi) / wi_z`` (the weak furnace at ``wi``), which is exactly 1 for GGX and Beckmann. For
+AS-Blinn the computed ``W(wi) / wi_z`` (> 1 at grazing) is the model-aware bound; everything else
+is bounded by 1. The weak
+furnace runs for the ``reference`` adapter, for any adapter exposing a distribution object
+(``.dist`` or ``.bsdf.dist`` with ``D`` and ``G1``), and for reference model names when the
+option ``weak_furnace = true`` is set.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from ..domain import Domain
+from ..integration import integrate_cells
+from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
+from .base import CheckContext, register
+from .common import check_domain
+
+MODELS = ("ggx", "beckmann", "blinn")
+WEAK_THETAS = (0.0, 0.5, 1.0, 1.5)
+WEAK_PHIS = (0.0, math.pi / 4, math.pi / 2)
+WEAK_TOL = 2e-3
+WI_MAX_THETA = 1.56  # rad; beyond it W(wi) / wi_z is not computed (the bound uses the envelope)
+POWER = 0.8
+DEFENSIVE = 0.1
+CHUNK = 1 << 18
+
+
+def _distribution_of(ctx: CheckContext):
+    """The adapter's microfacet distribution object, or the reference one when allowed; else None."""
+    inner = getattr(ctx.adapter, "inner", ctx.adapter)
+    for obj in (getattr(inner, "dist", None), getattr(getattr(inner, "bsdf", None), "dist", None)):
+        if obj is not None and callable(getattr(obj, "D", None)) and callable(getattr(obj, "G1", None)):
+            return obj
+    model = str(ctx.material.get("model", "")).lower()
+    if model in MODELS and (ctx.adapter_spec == "reference" or ctx.options.get("weak_furnace", False)):
+        from reference_impl.distributions import make_distribution
+        from reference_impl.params import parse_material
+
+        return make_distribution(parse_material(ctx.material))
+    return None
+
+
+def blinn_tolerance(ex: float, ey: float, theta_o: float) -> float:
+    """Model-aware upper weak-furnace tolerance of AS-Blinn with Beckmann masking (module docstring)."""
+    a2 = max(2.0 / (ex + 2.0), 2.0 / (ey + 2.0))  # alpha^2 = 2 / (e + 2) (REFERENCE.md 3)
+    return WEAK_TOL + 0.75 * a2 * (theta_o / 1.5) ** 2
+
+
+def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: int = 10**6) -> dict[str, Any]:
+    """Weak white furnace ``W(wo) / wo_z - 1`` over a set of ``wo`` with per-direction tolerances."""
+    name = getattr(dist, "name", str(material.get("model", "")))
+    alphas = lobe_alphas(material)
+    narrow = alphas is not None and alphas[0] < 0.05
+    phis = WEAK_PHIS if (alphas is None or alphas[0] != alphas[1]) else (0.3,)
+    dirs = [(t, p) for t in WEAK_THETAS for p in (phis if t > 0 else (0.0,))]
+    t_i = math.acos(min(max(float(wi[2]), -1.0), 1.0))
+    wi_row = 0.0 < t_i <= WI_MAX_THETA
+    if wi_row:
+        dirs.append((t_i, math.atan2(wi[1], wi[0])))
+    blinn = name == "blinn"
+    if blinn and min(dist.ex, dist.ey) < 0.0:
+        return {"model": name, "directions": [], "passed": True, "skipped": "Blinn exponent < 0: D singular at horizon"}
+    rows = []
+    for k, (theta_o, phi_o) in enumerate(dirs):
+        wo = np.array([math.sin(theta_o) * math.cos(phi_o), math.sin(theta_o) * math.sin(phi_o), math.cos(theta_o)])
+
+        def integrand(h: np.ndarray, wo=wo) -> np.ndarray:
+            # G1(wo, h) max(0, wo.h) D(h) (Heitz 2014, eq. 12); h below the horizon has D = 0.
+            w = np.broadcast_to(wo, h.shape)
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                return dist.G1(w, h) * np.maximum(0.0, h @ wo) * dist.D(h)
+
+        if narrow:  # concentrated on the lobe of h around the normal
+            domain = lobe_domain(np.array([0.0, 0.0, 1.0]), *alphas)
+        else:  # pole at wo: the kink of max(0, wo.h) is the edge z = 0 of the domain
+            frame = mirror_frame(np.array([-wo[0], -wo[1], wo[2]]))
+            domain = Domain(np.linspace(0.0, 2 * math.pi, 65), np.linspace(-1.0, 1.0, 33), kind="grid", frame=frame)
+        integ = integrate_cells(integrand, domain, n_acc, max_level=6)
+        dev = integ.total / wo[2] - 1.0
+        err = integ.total_error / wo[2]
+        upper = (blinn_tolerance(dist.ex, dist.ey, theta_o) if blinn else WEAK_TOL) + err
+        lower = WEAK_TOL + err
+        rows.append(
+            {
+                "theta_o": theta_o,
+                "phi_o": phi_o,
+                "deviation": float(dev),
+                "error": float(err),
+                "tolerance": float(upper),
+                "lower_tolerance": float(lower),
+                "passed": bool(-lower <= dev <= upper),
+                "is_wi": k == len(dirs) - 1 and wi_row,
+            }
+        )
+    return {"model": name, "directions": rows, "passed": all(r["passed"] for r in rows)}
+
+
+def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: int):
+    """Unbiased albedo estimate with a defensive proposal over the domain's cells.
+
+    Returns ``(mean, standard error, non-finite count)``.
+    """
+    bounds = domain.cell_bounds()
+    area = (bounds[:, 1] - bounds[:, 0]) * (bounds[:, 3] - bounds[:, 2])
+    v = np.where(np.isfinite(cell_values), np.maximum(cell_values, 0.0), 0.0)
+    q = DEFENSIVE * area / area.sum()
+    if v.sum() > 0:
+        q = q + (1.0 - DEFENSIVE) * v / v.sum()
+    q /= q.sum()
+    cdf = np.cumsum(q)
+    rng = np.random.default_rng(seed)
+    wi = ctx.wi_vector
+    s1 = s2 = 0.0
+    bad = 0
+    done = 0
+    while done < n:
+        m = min(CHUNK, n - done)
+        c = np.minimum(np.searchsorted(cdf, rng.random(m) * cdf[-1], side="right"), len(q) - 1)
+        r = rng.random((m, 2))
+        b = bounds[c]
+        phi = b[:, 0] + (b[:, 1] - b[:, 0]) * r[:, 0]
+        z = b[:, 2] + (b[:, 3] - b[:, 2]) * r[:, 1]
+        wo = domain.direction(phi, z)
+        f = ctx.adapter.eval(np.broadcast_to(wi, wo.shape).copy(), wo)
+        # Y = f |cos_o| / p(wo), p(wo) = q_c / area_c over solid angle (d omega = dz dphi).
+        y = f * np.abs(wo[:, 2]) * area[c] / q[c]
+        fin = np.isfinite(y)
+        bad += int(np.count_nonzero(~fin))
+        y = np.where(fin, y, 0.0)
+        s1 += float(y.sum())
+        s2 += float(np.dot(y, y))
+        done += m
+    mean = s1 / n
+    var = max(s2 / n - mean * mean, 0.0) * n / max(n - 1, 1)
+    return mean, math.sqrt(var / n), bad
+
+
+@register("furnace", statistical=True, description="directional albedo <= 1 (F = 1) and weak white furnace")
+def run_furnace(ctx: CheckContext):
+    """Energy bound on the albedo (statistical) plus the weak white furnace of reference models."""
+    t0 = time.perf_counter()
+    wi = ctx.wi_vector
+    domain = check_domain(ctx)
+
+    def fcos(wo: np.ndarray) -> np.ndarray:
+        f = ctx.adapter.eval(np.broadcast_to(wi, wo.shape).copy(), wo)
+        return f * np.abs(wo[:, 2])
+
+    n = ctx.samples
+    integ = integrate_cells(fcos, domain, n, max_level=int(ctx.options.get("max_level", 10)))
+    quad = float(np.sum(np.where(np.isfinite(integ.values), integ.values, 0.0)))
+    quad_err = float(integ.total_error) if np.isfinite(integ.total_error) else float("inf")
+    mean, se, bad = albedo_mc(ctx, domain, integ.values, n, ctx.seed)
+    hard: list[str] = []
+    if bad or not np.all(np.isfinite(integ.values)):
+        hard.append(f"eval() returned NaN/Inf ({bad} of {n} Monte Carlo directions)")
+    weak = None
+    bound = 1.0
+    dist = None if ctx.options.get("weak_furnace") is False else _distribution_of(ctx)
+    if dist is not None:
+        weak = weak_white_furnace(dist, ctx.material, wi)
+        if weak.get("model") == "blinn":
+            rows = [r for r in weak["directions"] if r["is_wi"]]
+            if rows:
+                bound = 1.0 + max(0.0, rows[0]["deviation"]) + rows[0]["error"]
+            elif weak["directions"]:
+                bound = 1.0 + blinn_tolerance(dist.ex, dist.ey, math.pi / 2)
+        if not weak["passed"]:
+            worst = max(weak["directions"], key=lambda r: abs(r["deviation"]) - r["tolerance"])
+            hard.append(
+                f"weak white furnace of {weak['model']}: deviation {worst['deviation']:+.4f} at theta_o "
+                f"{worst['theta_o']:.2f} rad, phi_o {worst['phi_o']:.2f} beyond tolerance {worst['tolerance']:.4f}"
+            )
+    if quad - quad_err > bound + 1e-3:
+        hard.append(f"quadrature albedo {quad:.5f} (+- {quad_err:.1e}) exceeds {bound:.4g}: energy gain")
+    if se > 0:
+        z = (mean - bound) / se
+        p_value = float(stats.norm.sf(z))
+    else:
+        z = 0.0
+        p_value = 1.0 if mean <= bound else 0.0
+    z_alpha = float(stats.norm.isf(ctx.alpha))
+    upper = mean + z_alpha * se
+    passed = not hard and p_value > ctx.alpha
+    if hard:
+        reason = "; ".join(hard)
+    elif not passed:
+        reason = (
+            f"albedo {mean:.5f} +- {se:.1e} exceeds {bound:.4g} (energy gain): one-sided p = {p_value:.3g} <= "
+            f"alpha = {ctx.alpha:.3g}"
+        )
+    else:
+        reason = ""
+    return ctx.result(
+        "furnace",
+        passed=passed,
+        p_value=p_value,
+        statistic=float(z),
+        dof=None,
+        runtime_s=time.perf_counter() - t0,
+        reason=reason,
+        detectable={
+            "smallest_energy_excess": float((z_alpha + stats.norm.ppf(POWER)) * se),
+            "power": POWER,
+            "samples": n,
+        },
+        hard_failures=hard,
+        details={
+            "albedo_mc": mean,
+            "albedo_mc_se": se,
+            "albedo_upper_confidence": upper,
+            "energy_bound": bound,
+            "albedo_quadrature": quad,
+            "albedo_quadrature_error": quad_err,
+            "domain": domain.describe(),
+            "weak_furnace": weak if weak is not None else "not run (no reference distribution for this adapter)",
+        },
+    )

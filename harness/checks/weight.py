@@ -1,0 +1,131 @@
+"""Weight consistency: for sampled ``wo``, ``weight == f |cos_o| / pdf(wi, wo)`` and the pdf that
+``sample`` returned equals ``pdf(wi, wo)`` (REFERENCE.md 4; a chi2 test cannot see eval bugs,
+Mitsuba 3 issue #134).
+
+Deterministic tolerance check: every non-failed sample is compared; NaN/Inf anywhere is a
+violation. Options: ``weight_rtol`` (default 1e-3, Falcor's pdf-error threshold) and
+``weight_max_violation_share`` (default 0: any violator fails).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .base import CheckContext, register
+from .common import iter_samples, protocol_failed, vec_list
+
+DEFAULT_RTOL = 1e-3
+TINY = 1e-300
+
+
+def relative_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``|a - b| / max(|b|, tiny)``, infinite where either is not finite or ``b`` is 0 and ``a`` is not."""
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        e = np.abs(a - b) / np.maximum(np.abs(b), TINY)
+    e = np.where(a == b, 0.0, e)
+    return np.where(np.isfinite(a) & np.isfinite(b), e, np.inf)
+
+
+def detectable_share(n: int, confidence: float = 0.95) -> float:
+    """Smallest share of bad samples seen at least once with probability ``confidence``: ``1-(1-c)^(1/n)``."""
+    if n <= 0:
+        return 1.0
+    return float(-np.expm1(np.log1p(-confidence) / n))
+
+
+@register("weight", statistical=False, description="sample weight == f |cos_o| / pdf() and sample pdf == pdf()")
+def run_weight(ctx: CheckContext):
+    """Compare each sample's weight and pdf with eval() and pdf() at the sampled direction."""
+    t0 = time.perf_counter()
+    rtol = float(ctx.options.get("weight_rtol", DEFAULT_RTOL))
+    max_share = float(ctx.options.get("weight_max_violation_share", 0.0))
+    checked = violators = 0
+    counts = {"pdf_mismatch": 0, "weight_mismatch": 0, "non_finite": 0}
+    max_pdf_err = max_w_err = 0.0
+    worst: dict[str, Any] = {}
+    worst_err = -1.0
+    for wi, u, wo, pdf, weight in iter_samples(ctx, ctx.samples):
+        live = ~protocol_failed(pdf, weight)
+        if not np.any(live):
+            continue
+        wi, u, wo, pdf, weight = wi[live], u[live], wo[live], pdf[live], weight[live]
+        p2 = ctx.adapter.pdf(wi, wo)
+        f = ctx.adapter.eval(wi, wo)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            w_exp = f * np.abs(wo[:, 2]) / p2
+        e_pdf = relative_error(pdf, p2)
+        e_w = relative_error(weight, w_exp)
+        nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & np.all(np.isfinite(wo), axis=1))
+        nonfinite |= ~(np.isfinite(p2) & np.isfinite(f))
+        bad = (e_pdf > rtol) | (e_w > rtol) | nonfinite
+        checked += len(pdf)
+        violators += int(np.count_nonzero(bad))
+        counts["pdf_mismatch"] += int(np.count_nonzero(e_pdf > rtol))
+        counts["weight_mismatch"] += int(np.count_nonzero(e_w > rtol))
+        counts["non_finite"] += int(np.count_nonzero(nonfinite))
+        max_pdf_err = max(max_pdf_err, float(e_pdf.max()))
+        max_w_err = max(max_w_err, float(e_w.max()))
+        score = np.maximum(e_pdf, e_w)
+        i = int(np.argmax(score))
+        if score[i] > worst_err:
+            worst_err = float(score[i])
+            worst = {
+                "wi": vec_list(wi[i]),
+                "u": vec_list(u[i]),
+                "wo": vec_list(wo[i]),
+                "sample_pdf": float(pdf[i]),
+                "pdf": float(p2[i]),
+                "weight": float(weight[i]),
+                "expected_weight": float(w_exp[i]),
+                "eval": float(f[i]),
+                "relative_error_pdf": float(e_pdf[i]),
+                "relative_error_weight": float(e_w[i]),
+            }
+    share = violators / checked if checked else 0.0
+    hard: list[str] = []
+    if checked == 0:
+        hard.append("no valid samples to check (every sample failed)")
+    passed = checked > 0 and share <= max_share
+    if not passed and checked:
+        parts = []
+        if counts["non_finite"]:
+            parts.append(f"{counts['non_finite']} with NaN/Inf pdf, weight, wo, pdf() or eval()")
+        if counts["pdf_mismatch"]:
+            parts.append(f"{counts['pdf_mismatch']} where sample()'s pdf != pdf(wi, wo)")
+        if counts["weight_mismatch"]:
+            parts.append(f"{counts['weight_mismatch']} where weight != eval |cos_o| / pdf")
+        reason = (
+            f"{violators} of {checked} samples ({share:.3%}) violate rtol {rtol:g}: " + "; ".join(parts)
+            + f"; max relative error pdf {max_pdf_err:.3g}, weight {max_w_err:.3g}"
+        )
+    else:
+        reason = "; ".join(hard)
+    return ctx.result(
+        "weight",
+        passed=passed,
+        p_value=None,
+        statistic=max(max_pdf_err, max_w_err),
+        dof=None,
+        runtime_s=time.perf_counter() - t0,
+        reason=reason,
+        detectable={
+            "rtol": rtol,
+            "samples": checked,
+            "min_detectable_share": detectable_share(checked),
+            "confidence": 0.95,
+        },
+        hard_failures=hard,
+        details={
+            "checked_samples": checked,
+            "violators": violators,
+            "violator_share": share,
+            "max_violation_share": max_share,
+            "counts": counts,
+            "max_relative_error_pdf": max_pdf_err,
+            "max_relative_error_weight": max_w_err,
+            "worst_sample": worst,
+        },
+    )
