@@ -49,6 +49,9 @@ def _json_handle(args: argparse.Namespace, run: RunResult) -> None:
 
 SINKS: list[Sink] = [Sink("json", _json_args, _json_handle)]
 
+#: Functions ``hook(args, plan)`` run before a plan executes (e.g. ``--budget`` sets sample counts).
+PLAN_HOOKS: list[Callable[[argparse.Namespace, Plan], None]] = []
+
 
 def _common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in-process)")
@@ -176,6 +179,8 @@ def exit_code_for(run: RunResult) -> int:
 def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
     """Run a plan, write outputs through the sinks, print a summary, return the exit code."""
     preflight(plan)
+    for hook in PLAN_HOOKS:
+        hook(args, plan)
     tasks = plan.tasks()
     bar = _progress(len(tasks), not getattr(args, "no_progress", False))
     done: list[CheckResult] = []

@@ -253,26 +253,28 @@ class Bug:
 CATALOGUE: dict[str, Bug] = {
     b.name: b
     for b in [
-        Bug("WrongQuadrant", ("chi2",), ("weight", "reciprocity", "pdf-integral")),
-        Bug("SwappedAxes", ("chi2",), ("weight", "reciprocity", "pdf-integral", "stability")),
-        Bug("MissingJacobian", ("chi2", "pdf-integral"), ("weight", "reciprocity")),
-        Bug("SubtleLobeRotation", ("chi2",), ("weight", "reciprocity", "pdf-integral"), samples=1_000_000),
-        Bug("MissingCosineWeight", ("weight",), ("chi2", "reciprocity", "pdf-integral", "furnace")),
-        Bug("MismatchedPdf", ("weight",), ("chi2", "reciprocity", "pdf-integral", "furnace")),
-        Bug("NonReciprocalG", ("reciprocity",), ("chi2", "weight", "pdf-integral")),
-        Bug("EnergyGain", ("furnace",), ("chi2", "weight", "reciprocity", "pdf-integral")),
-        Bug("NoShadowing", ("furnace",), ("chi2", "weight", "reciprocity"), wi=(80.0, 30.0)),
-        Bug("NaNAtGrazing", ("stability",), ("chi2", "weight", "reciprocity", "pdf-integral", "furnace")),
-        Bug("QuarterPointFlip", ("stability",), ("chi2", "weight", "reciprocity", "pdf-integral")),
-        Bug("HorizonNaN", ("stability",), ("weight", "reciprocity", "furnace")),
+        # Samplers that put mass in the wrong place also change the valid-sample fraction, so
+        # pdf-integral sees them too; atan(tan) without the quadrant fix jumps at u1 = 0.25, 0.75.
+        Bug("WrongQuadrant", ("chi2", "pdf-integral", "stability"), ("weight", "reciprocity", "furnace")),
+        Bug("SwappedAxes", ("chi2", "pdf-integral"), ("weight", "reciprocity", "furnace", "stability")),
+        Bug("MissingJacobian", ("chi2", "pdf-integral"), ("weight", "reciprocity", "furnace", "stability")),
+        Bug("SubtleLobeRotation", ("chi2",), ("weight", "reciprocity", "furnace", "stability"), samples=1_000_000),
+        Bug("MissingCosineWeight", ("weight",), ("chi2", "pdf-integral", "reciprocity", "furnace", "stability")),
+        Bug("MismatchedPdf", ("weight",), ("chi2", "pdf-integral", "reciprocity", "furnace", "stability")),
+        Bug("NonReciprocalG", ("reciprocity",), ("chi2", "pdf-integral", "weight", "stability")),
+        Bug("EnergyGain", ("furnace",), ("chi2", "pdf-integral", "weight", "reciprocity", "stability")),
+        Bug("NoShadowing", ("furnace",), ("chi2", "pdf-integral", "weight", "reciprocity", "stability"), wi=(80, 30)),
+        # NaN at grazing also shows in reciprocity, whose pairs reach cos theta = 1e-6.
+        Bug("NaNAtGrazing", ("stability", "reciprocity"), ("chi2", "pdf-integral", "weight", "furnace")),
+        Bug("QuarterPointFlip", ("stability",), ("chi2", "pdf-integral", "weight", "reciprocity", "furnace")),
+        Bug("HorizonNaN", ("stability",), ("chi2", "pdf-integral", "weight", "reciprocity", "furnace")),
         Bug(
             "CollapseTinyAlpha",
             ("chi2",),
-            ("weight", "reciprocity"),
+            ("pdf-integral", "weight", "reciprocity", "furnace", "stability"),
             material="ggx:alpha=1e-4",
-            samples=200_000,
         ),
-        Bug("PdfTooLarge", ("pdf-integral",), ("weight", "reciprocity", "stability"), samples=10_000_000),
-        Bug("NegativePdfBelowHorizon", ("chi2",), ("weight", "reciprocity")),
+        Bug("PdfTooLarge", ("pdf-integral",), ("weight", "reciprocity", "furnace", "stability"), samples=10_000_000),
+        Bug("NegativePdfBelowHorizon", ("chi2", "pdf-integral", "stability"), ("weight", "reciprocity", "furnace")),
     ]
 }

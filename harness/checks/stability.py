@@ -11,7 +11,7 @@ Sweeps, for the model of the material under test (every other key is kept):
 
 It flags NaN/Inf pdf or weight, negative pdf, non-finite ``wo`` (of any sample), non-unit ``wo`` (of
 live samples),
-NaN/Inf/negative ``pdf()`` / ``eval()`` (at the sampled ``wo`` and at grazing ``wo``), and
+NaN/Inf/negative ``pdf()`` / ``eval()`` (at the sampled ``wo``, at grazing ``wo`` and below the horizon), and
 discontinuities of ``wo`` at the special u values (a jump more than ``JUMP_RATIO`` times the
 neighbouring steps, e.g. the ``atan(tan)`` quarter-point flip). Deterministic: no p-value.
 
@@ -151,7 +151,8 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
     phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
     graze = np.concatenate([spherical(np.full(4, c), phis) for c in (0.0, 1e-6, 1e-3)])
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
-    probe_wo = np.concatenate([wo[live], graze, mirror])
+    below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5), phis)])
+    probe_wo = np.concatenate([wo[live], graze, mirror, below])
     pw = np.broadcast_to(wi, probe_wo.shape).copy()
     p2 = adapter.pdf(pw, probe_wo)
     f = adapter.eval(pw, probe_wo)

@@ -1,0 +1,214 @@
+"""``bsdfcheck calibrate``: the false-failure rate of a correct sampler over K seeds.
+
+Runs the statistical checks (default ``chi2``) K times with independent seeds at the nominal
+``alpha`` (no Sidak correction: each seed is one test) and reports, per check:
+
+- the false-failure rate ``fails / K`` with its exact (Clopper-Pearson) 95 % interval
+  (``scipy.stats.binomtest(...).proportion_ci``) and the two-sided binomial p-value of
+  ``fails ~ Binomial(K, alpha)``;
+- the Kolmogorov-Smirnov test of the K p-values against the uniform distribution
+  (``scipy.stats.kstest``): under the null hypothesis p-values are uniform (REFERENCE.md 5).
+
+The harness is *consistent* with the nominal alpha when the binomial p-value and the KS p-value
+are both above ``--consistency-level`` (default 0.01). ``furnace`` has a composite null (albedo
+<= 1), so its p-values are not expected to be uniform and only its rate is judged.
+The integral of the pdf does not depend on the seed, so chi2's expected counts are computed once
+per (material, wi, N) and reused across seeds when running in-process (``--jobs 1``).
+
+Exit code 0 when consistent, 1 when not, 2 bad input, 3 adapter error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from . import cli
+from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
+from .executor import make_executor, run_tasks, task_seed
+from .plans import parse_alpha, parse_samples, plan_from_dict
+
+UNIFORM_EXPECTED = {"chi2": True, "pdf-integral": True, "furnace": False}
+MAX_SEEDS = 100_000
+
+
+def parse_seeds(value: Any) -> int:
+    """Number of seeds K in [2, 100000]."""
+    try:
+        k = int(str(value))
+    except ValueError:
+        raise BadInputError("--seeds", value, f"an integer in [2, {MAX_SEEDS}]") from None
+    if not (2 <= k <= MAX_SEEDS):
+        raise BadInputError("--seeds", value, f"an integer in [2, {MAX_SEEDS}]")
+    return k
+
+
+@contextlib.contextmanager
+def cached_chi2_integration():
+    """Reuse chi2's per-cell integrals across seeds (they depend on the pdf, wi, N and the domain only)."""
+    from .checks import chi2
+
+    original = chi2.expected_probabilities
+    cache: dict[Any, Any] = {}
+
+    def cached(ctx, domain, tau):
+        key = (
+            ctx.adapter_spec,
+            json.dumps(ctx.material, sort_keys=True),
+            tuple(ctx.wi_vector.tolist()),
+            ctx.samples,
+            tau,
+            domain.phi_edges.tobytes(),
+            domain.z_edges.tobytes(),
+            None if domain.frame is None else domain.frame.tobytes(),
+        )
+        if key not in cache:
+            cache[key] = original(ctx, domain, tau)
+        return cache[key]
+
+    chi2.expected_probabilities = cached
+    try:
+        yield
+    finally:
+        chi2.expected_probabilities = original
+
+
+def summarize(check: str, p_values: list[float | None], passed: list[bool], alpha: float, level: float) -> dict:
+    """Rate, confidence interval, binomial and KS tests of one check's K runs."""
+    k = len(passed)
+    fails = int(sum(not p for p in passed))
+    bt = stats.binomtest(fails, k, alpha)
+    ci = bt.proportion_ci(confidence_level=0.95, method="exact")
+    ps = np.array([p for p in p_values if p is not None], dtype=np.float64)
+    ks = stats.kstest(ps, "uniform") if len(ps) >= 2 else None
+    uniform_expected = UNIFORM_EXPECTED.get(check, True)
+    rate_ok = bool(bt.pvalue > level)
+    uniform_ok = bool(ks is None or not uniform_expected or ks.pvalue > level)
+    return {
+        "check": check,
+        "seeds": k,
+        "alpha": alpha,
+        "failures": fails,
+        "false_failure_rate": fails / k,
+        "rate_ci95": [float(ci.low), float(ci.high)],
+        "alpha_in_ci": bool(ci.low <= alpha <= ci.high),
+        "binomial_p_value": float(bt.pvalue),
+        "ks_statistic": None if ks is None else float(ks.statistic),
+        "ks_p_value": None if ks is None else float(ks.pvalue),
+        "uniformity_expected": uniform_expected,
+        "consistent": rate_ok and uniform_ok,
+        "p_values": ps.tolist(),
+    }
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """The ``calibrate`` command."""
+    from .checks import REGISTRY
+
+    k = parse_seeds(args.seeds)
+    thetas = cli._float_list(args.wi_theta, "--wi-theta")
+    phis = cli._float_list(args.wi_phi, "--wi-phi")
+    level = parse_alpha(args.consistency_level, "--consistency-level")
+    plan = plan_from_dict(
+        {
+            "name": "calibrate",
+            "adapter": args.adapter,
+            "materials": args.material,
+            "wi": [[t, p] for t in thetas for p in phis],
+            "checks": [c.strip() for c in args.checks.split(",") if c.strip()],
+            "samples": parse_samples(args.samples, "--samples"),
+            "seed": args.seed,
+            "alpha": parse_alpha(args.alpha, "--alpha"),
+        }
+    )
+    for case in plan.cases:
+        for c in case.checks:
+            if not REGISTRY[c].statistical:
+                stat = " | ".join(sorted(n for n, s in REGISTRY.items() if s.statistical))
+                raise BadInputError("--checks", c, f"statistical checks only: {stat}")
+    cli.preflight(plan)
+    base = [dataclasses.replace(t, alpha=plan.alpha) for t in plan.tasks()]
+    tasks = []
+    for t in base:
+        for i in range(k):
+            tasks.append(dataclasses.replace(t, seed=task_seed(plan.seed + i, t.key)))
+    t0 = time.perf_counter()
+    ctx = cached_chi2_integration() if args.jobs <= 1 else contextlib.nullcontext()
+    with ctx:
+        results = run_tasks(tasks, make_executor(args.jobs))
+    wall = time.perf_counter() - t0
+    if any(r.status == "error" for r in results):
+        err = next(r for r in results if r.status == "error")
+        print(f"bsdfcheck: adapter error: {err.reason}")
+        return EXIT_ADAPTER
+    groups: dict[str, list] = {}
+    for t, r in zip(tasks, results, strict=True):
+        groups.setdefault(t.key, []).append(r)
+    summaries = []
+    for key, rs in groups.items():
+        s = summarize(rs[0].check, [r.p_value for r in rs], [r.passed for r in rs], plan.alpha, level)
+        s.update(
+            key=key,
+            material=rs[0].material_spec,
+            wi=rs[0].wi,
+            samples=rs[0].samples,
+            mean_runtime_s=float(np.mean([r.runtime_s for r in rs])),
+        )
+        summaries.append(s)
+        ci = s["rate_ci95"]
+        ks = ""
+        if s["ks_p_value"] is not None:
+            ks = f"; KS uniformity D = {s['ks_statistic']:.3f}, p = {s['ks_p_value']:.3g}"
+        print(
+            f"{'OK  ' if s['consistent'] else 'BAD '} {s['check']:12s} {s['material']} wi=({s['wi']['theta_deg']:g},"
+            f"{s['wi']['phi_deg']:g}) N={s['samples']:.3g}: {s['failures']}/{k} false failures at alpha={plan.alpha:g}"
+            f" -> rate {s['false_failure_rate']:.3f} [95% CI {ci[0]:.3f}, {ci[1]:.3f}], binomial p = "
+            f"{s['binomial_p_value']:.3g}{ks}",
+            flush=True,
+        )
+    consistent = all(s["consistent"] for s in summaries)
+    out = {
+        "command": "calibrate",
+        "passed": consistent,
+        "consistent": consistent,
+        "alpha": plan.alpha,
+        "seeds": k,
+        "consistency_level": level,
+        "runtime_s": wall,
+        "calibration": summaries,
+    }
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    print(f"bsdfcheck calibrate: {'consistent' if consistent else 'NOT consistent'} with alpha={plan.alpha:g} "
+          f"over {k} seeds in {wall:.1f}s")
+    return EXIT_OK if consistent else EXIT_FAILED
+
+
+def add_calibrate(sub: argparse._SubParsersAction) -> None:
+    """COMMAND_HOOK: the ``calibrate`` sub-command."""
+    p = sub.add_parser("calibrate", help="false-failure rate of a correct sampler over K seeds (calibration)")
+    p.add_argument("--adapter", default="reference", help="reference | file.py:Class | package.module:Class")
+    p.add_argument("--material", action="append", required=True, help="model:key=value,... (repeatable)")
+    p.add_argument("--wi-theta", default="45", help="incident theta in degrees, comma-separated (default 45)")
+    p.add_argument("--wi-phi", default="30", help="incident phi in degrees, comma-separated (default 30)")
+    p.add_argument("--samples", default="1000000", help="samples per check and seed (default 1e6)")
+    p.add_argument("--seeds", default="100", help="number of seeds K (default 100)")
+    p.add_argument("--seed", type=int, default=1, help="base seed (default 1)")
+    p.add_argument("--alpha", default="0.01", help="nominal significance of each run (default 0.01)")
+    p.add_argument("--checks", default="chi2", help="statistical checks, comma-separated (default chi2)")
+    p.add_argument("--consistency-level", default="0.01", help="level of the binomial and KS tests (default 0.01)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--json", metavar="PATH", help="write the calibration as JSON")
+    p.set_defaults(func=cmd_calibrate)
+
+
+cli.COMMAND_HOOKS.append(add_calibrate)
