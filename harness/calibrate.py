@@ -34,7 +34,7 @@ from scipy import stats
 from . import cli
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .executor import make_executor, run_tasks, task_seed
-from .plans import parse_alpha, parse_samples, plan_from_dict
+from .plans import parse_alpha, parse_samples, parse_wi, plan_from_dict
 
 UNIFORM_EXPECTED = {"chi2": True, "pdf-integral": True, "furnace": False}
 MAX_SEEDS = 100_000
@@ -116,6 +116,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     k = parse_seeds(args.seeds)
     thetas = cli._float_list(args.wi_theta, "--wi-theta")
     phis = cli._float_list(args.wi_phi, "--wi-phi")
+    for t in thetas:
+        parse_wi(t, 0.0, "--wi-theta")
     level = parse_alpha(args.consistency_level, "--consistency-level")
     plan = plan_from_dict(
         {

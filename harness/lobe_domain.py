@@ -30,6 +30,8 @@ N_LOBE_RINGS = 40
 N_OUTER_RINGS = 16
 N_PHI = 64
 LOBE_OUTER_ANGLE = 1.0  # rad
+#: Above this alpha_max / alpha_min the automatic choice keeps the default grid.
+MAX_ANISOTROPY = 20.0
 
 
 def lobe_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
@@ -147,7 +149,8 @@ def maybe_lobe_domain(ctx, default_domain: Domain) -> Domain:
     """The lobe-adapted domain when the material's lobe is narrower than ``default_domain`` resolves.
 
     Option ``lobe_domain``: ``auto`` (default), ``always`` or ``never``. The decision uses only
-    the material and ``wi``.
+    the material and ``wi``; ``auto`` keeps the default grid for anisotropy above
+    :data:`MAX_ANISOTROPY` (a known limitation: such ridges need a frame aligned with them).
     """
     mode = str(ctx.options.get("lobe_domain", "auto")).lower()
     if mode == "never":
@@ -157,6 +160,11 @@ def maybe_lobe_domain(ctx, default_domain: Domain) -> Domain:
         return default_domain
     wi = np.asarray(ctx.wi_vector, dtype=np.float64)
     a_min, a_max = alphas
-    if mode != "always" and 2.0 * a_min >= default_grid_cell_angle(default_domain, wi):
-        return default_domain
+    if mode != "always":
+        if 2.0 * a_min >= default_grid_cell_angle(default_domain, wi):
+            return default_domain
+        if a_max > MAX_ANISOTROPY * a_min:
+            # A long narrow ridge runs diagonally through (phi, z) cells at general azimuths; the
+            # concentrated edges do not follow it (see docs/checks.md, limitations).
+            return default_domain
     return lobe_domain(wi, a_min, a_max)

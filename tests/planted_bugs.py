@@ -278,3 +278,32 @@ CATALOGUE: dict[str, Bug] = {
         Bug("NegativePdfBelowHorizon", ("chi2", "pdf-integral", "stability"), ("weight", "reciprocity", "furnace")),
     ]
 }
+
+
+class _ScaledD:
+    """A distribution whose D is 5 % too large (delegates everything else)."""
+
+    def __init__(self, dist, scale: float):
+        self._dist = dist
+        self._scale = scale
+
+    def __getattr__(self, name):
+        return getattr(self._dist, name)
+
+    def D(self, h):  # noqa: N802
+        return self._scale * self._dist.D(h)
+
+    def pdf_h(self, h):
+        return self.D(h) * np.maximum(h[..., 2], 0.0)
+
+
+class BadNormalization(Planted):
+    """D is 5 % too large (a wrong normalization constant) in eval, pdf and the exposed distribution.
+
+    Shown by the weak white furnace of the distribution (also by pdf-integral and chi2).
+    """
+
+    def __init__(self, material):
+        super().__init__(material)
+        self.dist = _ScaledD(self.ref.dist, 1.05)
+        self.ref.dist = self.dist
