@@ -213,8 +213,10 @@ class HorizonNaN(Planted):
 class PdfTooLarge(Planted):
     """pdf() and sample()'s pdf are 0.3 % too large (weights consistent with them)."""
 
+    SCALE = 1.003
+
     def pdf(self, wi, wo):
-        return 1.003 * self.ref.pdf(wi, wo)
+        return self.SCALE * self.ref.pdf(wi, wo)
 
 
 class NoShadowing(Planted):
