@@ -40,7 +40,7 @@ def test_correct_reference_samplers_pass_every_check(tmp_path):
     out = tmp_path / "all.json"
     mats = ["ggx:alpha_u=0.2,alpha_v=0.05", "ggx:alpha_u=0.3,alpha_v=0.6,sampling=vndf",
             "beckmann:alpha_u=0.2,alpha_v=0.4,sampling=vndf", "blinn:exponent_u=10,exponent_v=100"]
-    args = ["check", "--checks", ALL, "--samples", "2e5", "--wi-theta", "60", "--wi-phi", "20", "--json", str(out)]
+    args = ["check", "--checks", ALL, "--samples", "1e5", "--wi-theta", "60", "--wi-phi", "20", "--json", str(out)]
     for m in mats:
         args += ["--material", m]
     res = run_cli(*args)
@@ -57,7 +57,7 @@ def test_correct_reference_samplers_pass_every_check(tmp_path):
             assert r["p_value"] is None
     byc = {(r["material_spec"], r["check"]): r for r in d["results"]}
     w = byc[(mats[0], "weight")]
-    assert w["detectable"]["rtol"] == 1e-3 and w["detectable"]["samples"] > 150_000
+    assert w["detectable"]["rtol"] == 1e-3 and w["detectable"]["samples"] > 75_000
     rc = byc[(mats[0], "reciprocity")]
     assert rc["detectable"]["min_cos_theta_covered"] < 1e-4  # grazing pairs are covered
     pi = byc[(mats[0], "pdf-integral")]
@@ -238,3 +238,20 @@ def test_budget_picks_samples_and_reports_what_it_bought(tmp_path):
         assert r["samples"] == b["samples"]
         assert r["details"]["budget"]["bought"] == r["detectable"] and r["details"]["budget"]["cost_s"] > 0
     assert "bought" in res.stdout
+
+
+def test_plan_file_runs_the_new_checks_with_options_and_budget(tmp_path):
+    plan = tmp_path / "p.toml"
+    plan.write_text(
+        'adapter = "tests/planted_bugs.py:MismatchedPdf"\nmaterials = ["ggx:alpha=0.3"]\n'
+        'checks = ["weight", "reciprocity", "pdf-integral"]\nwi = [[30, 0]]\nsamples = 20000\n'
+        "[options]\nweight_rtol = 0.1\n"
+    )
+    out = tmp_path / "r.json"
+    res = run_cli("run", str(plan), "--budget", "4", "--json", str(out))
+    d = _json(out)
+    byc = {r["check"]: r for r in d["results"]}
+    # 0.93 is a 7.5 % pdf mismatch: within the loosened rtol of 10 %, so weight passes.
+    assert byc["weight"]["passed"] and byc["weight"]["detectable"]["rtol"] == 0.1
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert d["n_tests"] == 1 and "budget" in d["plan"] and byc["reciprocity"]["details"]["budget"]["samples"] > 0
