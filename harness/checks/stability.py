@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import BadInputError
+from harness.errors import AdapterError, BadInputError
 
 from .base import CheckContext, register
 from .common import protocol_failed, spherical, vec_list
@@ -263,11 +263,12 @@ def run_stability(ctx: CheckContext):
         else:
             try:
                 adapter = load_adapter(ctx.adapter_spec, mat)
-            except BadInputError as exc:
+            except (BadInputError, AdapterError) as exc:  # a swept material the adapter does not support
                 rejected.append({"material": mat, "reason": str(exc)})
                 continue
-        for wi in wis:
-            _probe(adapter, mat, wi, tally, rng)
+        with np.errstate(all="ignore"):  # extremes raise floating-point warnings by design
+            for wi in wis:
+                _probe(adapter, mat, wi, tally, rng)
     bad = {k: v for k, v in tally.counts.items() if v}
     passed = not bad
     labels = {
