@@ -1,10 +1,12 @@
 """``--budget SECONDS`` on ``check`` and ``run``: choose the sample count that fits a time budget.
 
-A short pilot runs each distinct (case, check) of the plan twice (2e4 and 1e5 samples) and fits
-``t(N) = a + b N`` per check. The sample count ``N`` (one for the whole plan) is the largest with
-``sum over tasks of a + b N <= 0.8 (budget - pilot time)``, rounded down to two significant digits and
-kept within [1e3, 1e10]. Each result then carries ``details.budget``: the budget, the chosen ``N``,
-the predicted and the spent seconds, and what it bought (the check's ``detectable`` figures).
+A short pilot runs each distinct (case, check) of the plan at 2e4 samples and then ten times more
+until one run takes 1 s (or 5 % of the budget; the pilot as a whole stops growing at 25 % of the
+budget), and fits ``t(N) = a + b N`` per check from its last two runs. The sample count ``N``
+(one for the whole plan) is the largest with ``sum over tasks of a + b N <= 0.8 (budget - pilot
+time)``, rounded down to two significant digits and kept within [1e3, 1e10]. Each result then
+carries ``details.budget``: the budget, the chosen ``N``, the predicted and the spent seconds,
+and what it bought (the check's ``detectable`` figures).
 """
 
 from __future__ import annotations
@@ -21,7 +23,13 @@ from .executor import run_task
 from .plans import MAX_SAMPLES, Plan
 from .results import RunResult
 
-PILOT = (20_000, 100_000)
+PILOT_START = 20_000
+PILOT_MAX_N = 10**8
+#: Each pilot series grows N tenfold until one run takes this long (or this share of the budget).
+PILOT_TARGET_S = 1.0
+PILOT_SHARE = 0.05
+#: The pilot stops growing once it has used this share of the budget.
+PILOT_MAX_SHARE = 0.25
 MIN_SAMPLES = 1_000
 #: Share of the remaining budget that is planned (the linear fit from a small pilot is optimistic).
 SAFETY = 0.8
@@ -57,16 +65,29 @@ def choose_samples(plan: Plan, budget_s: float) -> dict[str, Any]:
     for t, ci in zip(tasks, case_of, strict=True):
         groups.setdefault((ci, t.check), []).append(t)
     fits = {}
+    target = min(PILOT_SHARE * budget_s, PILOT_TARGET_S)
     for (ci, check), ts in groups.items():
-        times = []
-        for n in PILOT:
+        points: list[tuple[int, float]] = []
+        n = PILOT_START
+        while True:
             task = dataclasses.replace(ts[0], samples=n, seed=ts[0].seed ^ 0x5EED)
             s = time.perf_counter()
             run_task(task)
-            times.append(time.perf_counter() - s)
-        b = max((times[1] - times[0]) / (PILOT[1] - PILOT[0]), 1e-10)
-        a = max(times[0] - b * PILOT[0], 0.0)
-        fits[f"case{ci}:{check}"] = {"fixed_s": a, "per_sample_s": b, "tasks": len(ts)}
+            points.append((n, time.perf_counter() - s))
+            over = time.perf_counter() - t0 > PILOT_MAX_SHARE * budget_s
+            if points[-1][1] >= target or n * 10 > PILOT_MAX_N or over:
+                break
+            n *= 10
+        n2, t2 = points[-1]
+        if len(points) > 1:
+            n1, t1 = points[-2]
+            # The slope of the last two runs, but never below half the average cost per sample of the
+            # largest run (timer noise can make the slope ~0 when fixed costs dominate).
+            b = max((t2 - t1) / (n2 - n1), 0.5 * t2 / n2)
+        else:
+            b = t2 / n2
+        a = max(t2 - b * n2, 0.0)
+        fits[f"case{ci}:{check}"] = {"fixed_s": a, "per_sample_s": b, "tasks": len(ts), "pilot": points}
     pilot_s = time.perf_counter() - t0
     left = SAFETY * (budget_s - pilot_s)
     fixed = sum(f["fixed_s"] * f["tasks"] for f in fits.values())
