@@ -169,6 +169,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         ks = ""
         if s["ks_p_value"] is not None:
             ks = f"; KS uniformity D = {s['ks_statistic']:.3f}, p = {s['ks_p_value']:.3g}"
+            if not s["uniformity_expected"]:
+                ks += " (composite null: uniformity not expected, not judged)"
         print(
             f"{'OK  ' if s['consistent'] else 'BAD '} {s['check']:12s} {s['material']} wi=({s['wi']['theta_deg']:g},"
             f"{s['wi']['phi_deg']:g}) N={s['samples']:.3g}: {s['failures']}/{k} false failures at alpha={plan.alpha:g}"
