@@ -10,3 +10,6 @@ import harness.github  # noqa: E402,F401  - GitHub annotations, $GITHUB_STEP_SUM
 import harness.junit  # noqa: E402,F401  - --junit PATH
 import reports.cli  # noqa: E402,F401 - `report` command and `--report` sink
 import reports.dashboard  # noqa: E402,F401  - `bsdfcheck dashboard --db URL -o SITE`
+
+from . import budget as _budget  # noqa: F401  --budget on check/run (issue 3)
+from . import calibrate as _calibrate  # noqa: F401  the calibrate command (issue 3)
