@@ -65,11 +65,48 @@ def test_mitsuba_passes_chi2_and_diff(cli, tmp_path, material):
 
 @pytest.mark.parametrize("sampling", ["vndf", "ndf"])
 def test_every_registered_check_passes_on_mitsuba(cli, tmp_path, sampling):
-    checks = ",".join(sorted(REGISTRY))
-    proc, data = _run(cli, tmp_path, f"ggx:alpha_u=0.3,alpha_v=0.15,sampling={sampling},convention=mitsuba", checks,
-                      theta="40", samples="3e5", seed="3")
+    # Every check but stability, which finds real defects of Mitsuba 3.9.1's GGX samplers at the
+    # special random numbers (pinned below: test_mitsuba_ggx_vndf_nan_at_u1_zero and
+    # test_mitsuba_ggx_ndf_quarter_point_flip).
+    names = sorted(set(REGISTRY) - {"stability"})
+    proc, data = _run(cli, tmp_path, f"ggx:alpha_u=0.3,alpha_v=0.15,sampling={sampling},convention=mitsuba",
+                      ",".join(names), theta="40", samples="3e5", seed="3")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert {r["check"] for r in data["results"]} == set(REGISTRY)
+    assert {r["check"] for r in data["results"]} == set(names)
+
+
+def test_mitsuba_ggx_vndf_nan_at_u1_zero(cli, tmp_path):
+    # Found by the stability check: Mitsuba 3.9.1's GGX visible-normal sampler returns a NaN
+    # direction and pdf at u1 = 0 exactly (a valid random number in [0, 1)), at any wi. Its
+    # neighbour u1 = 1e-7 is fine, and Beckmann is fine. Pinned so a fix in Mitsuba shows up here.
+    a = load_adapter("mitsuba", {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.15, "sampling": "vndf"})
+    wi = np.tile(IncidentDirection(40, 0).vector, (2, 1))
+    wo, pdf, _ = a.sample(wi, np.array([[0.0, 0.5], [1e-7, 0.5]]))
+    assert np.isnan(pdf[0]) and not np.all(np.isfinite(wo[0]))
+    assert np.isfinite(pdf[1]) and np.all(np.isfinite(wo[1]))
+    proc, data = _run(cli, tmp_path, "ggx:alpha_u=0.3,alpha_v=0.15,sampling=vndf,convention=mitsuba", "stability",
+                      theta="40", samples="3e5", seed="3")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "non-finite wo" in data["results"][0]["reason"]
+    b = load_adapter("mitsuba", {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.15, "sampling": "vndf"})
+    _, pdf_b, _ = b.sample(wi, np.array([[0.0, 0.5], [1e-7, 0.5]]))
+    assert np.all(np.isfinite(pdf_b))
+
+
+def test_mitsuba_ggx_ndf_quarter_point_flip(cli, tmp_path):
+    # Found by the stability check: Mitsuba 3.9.1's anisotropic GGX NDF sampler (it draws phi from
+    # u2) puts u2 = 0.25 exactly into the wrong half-plane, the atan(tan) quarter-point flip of
+    # REFERENCE.md 7; its neighbours 2^-20 away agree with each other.
+    a = load_adapter("mitsuba", {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.15, "sampling": "ndf"})
+    d = 2.0**-20
+    wi = np.tile(IncidentDirection(40, 0).vector, (3, 1))
+    wo, _, _ = a.sample(wi, np.array([[0.3, 0.25 - d], [0.3, 0.25], [0.3, 0.25 + d]]))
+    assert np.linalg.norm(wo[0] - wo[2]) < 1e-4
+    assert np.linalg.norm(wo[1] - wo[0]) > 0.1 and np.sign(wo[1, 1]) != np.sign(wo[0, 1])
+    proc, data = _run(cli, tmp_path, "ggx:alpha_u=0.3,alpha_v=0.15,sampling=ndf,convention=mitsuba", "stability",
+                      theta="40", samples="3e5", seed="3")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "discontinuity of wo at a special u" in data["results"][0]["reason"]
 
 
 def test_diff_sees_the_shadowing_convention(cli, tmp_path):

@@ -9,8 +9,8 @@ Sweeps, for the model of the material under test (every other key is kept):
   random u. Continuity is tested at the interior special values (0.25, 0.5, 0.75): u need not be
   periodic (Beckmann VNDF's u1 is not an azimuth), so no stencil wraps around 0 or 1.
 
-It flags NaN/Inf pdf or weight, negative pdf, non-finite ``wo`` (of any sample), non-unit ``wo`` (of
-live samples),
+It flags NaN/Inf pdf or weight and negative pdf (of samples not marked failed by an exact zero
+weight or pdf), non-finite ``wo`` (of any sample), non-unit ``wo`` (of live samples),
 NaN/Inf/negative ``pdf()`` / ``eval()`` (at the sampled ``wo``, at grazing ``wo`` and below the horizon), and
 discontinuities of ``wo`` at the special u values (a jump more than ``JUMP_RATIO`` times the
 neighbouring steps, e.g. the ``atan(tan)`` quarter-point flip). Deterministic: no p-value.
@@ -37,7 +37,7 @@ from .common import protocol_failed, spherical, vec_list
 U_SPECIALS = (0.0, 2.0**-24, 0.25, 0.5, 0.75, 1.0 - 2.0**-24)
 DELTA = 2.0**-20
 JUMP_RATIO = 20.0
-JUMP_ABS = 1e-6
+JUMP_ABS = 1e-4  # above float32 rounding noise of wo (~1e-6), far below a half-plane flip (~1)
 UNIT_TOL = 1e-5
 COS_I = (1e-6, 1e-4, 1e-2, 0.1, 0.5, 0.9, 1.0)
 PHI_I = (0.0, 0.6, math.pi / 2)
@@ -138,9 +138,12 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
             d.update(extra)
         return d
 
-    tally.add("nan_inf_pdf", ~np.isfinite(pdf), ex)
-    tally.add("nan_inf_weight", ~np.isfinite(weight), ex)
-    tally.add("negative_pdf", pdf < 0.0, ex)
+    # A sample marked failed by an exact zero weight or pdf (the protocol) carries no usable value;
+    # everything else must be finite and non-negative.
+    marked_failed = protocol_failed(pdf, weight)
+    tally.add("nan_inf_pdf", ~np.isfinite(pdf) & ~marked_failed, ex)
+    tally.add("nan_inf_weight", ~np.isfinite(weight) & ~marked_failed, ex)
+    tally.add("negative_pdf", (pdf < 0.0) & ~marked_failed, ex)
     live = ~protocol_failed(pdf, weight) & np.isfinite(pdf) & np.isfinite(weight)
     fin = np.all(np.isfinite(wo), axis=1)
     tally.add("non_finite_wo", ~fin, ex)  # even for failed samples: renderers may touch wo first
