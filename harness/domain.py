@@ -73,9 +73,14 @@ class Domain:
         z = np.clip(v[:, 2], -1.0, 1.0)
         phi = np.arctan2(v[:, 1], v[:, 0])
         phi = np.where(phi < 0.0, phi + TWO_PI, phi)
-        iz = np.clip(np.searchsorted(self.z_edges, z, side="right") - 1, 0, self.n_z - 1)
-        ip = np.clip(np.searchsorted(self.phi_edges, phi, side="right") - 1, 0, self.n_phi - 1)
-        return iz * self.n_phi + ip
+        if self.kind == "sphere":
+            # Uniform edges: the index by arithmetic, as the OpenCL kernel computes it.
+            ip = (phi * (self.n_phi / TWO_PI)).astype(np.int64)
+            iz = ((z + 1.0) * (0.5 * self.n_z)).astype(np.int64)
+        else:
+            iz = np.searchsorted(self.z_edges, z, side="right") - 1
+            ip = np.searchsorted(self.phi_edges, phi, side="right") - 1
+        return np.clip(iz, 0, self.n_z - 1) * self.n_phi + np.clip(ip, 0, self.n_phi - 1)
 
     def direction(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Unit directions (world frame) at domain coordinates ``(phi, z)``."""
