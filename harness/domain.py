@@ -97,11 +97,14 @@ class Domain:
         return np.stack([pp0.ravel(), pp1.ravel(), zz0.ravel(), zz1.ravel()], axis=-1)
 
     def histogram(self, wo: np.ndarray, failed: np.ndarray) -> np.ndarray:
-        """Counts of length ``n_cells + 1``; the last entry counts failed samples."""
-        idx = self.cell_index(wo[~failed])
-        counts = np.bincount(idx, minlength=self.n_cells + 1).astype(np.int64)
-        counts[self.n_cells] += int(np.count_nonzero(failed))
-        return counts
+        """Counts of length ``n_cells + 1``; the last entry counts failed samples.
+
+        ``wo`` of failed samples may hold anything (NaN included): they are not binned.
+        """
+        with np.errstate(invalid="ignore"):
+            idx = self.cell_index(wo)
+        idx[failed] = self.n_cells
+        return np.bincount(idx, minlength=self.n_cells + 1).astype(np.int64)
 
     def describe(self) -> dict:
         """Plain-data description for results and reports."""

@@ -55,18 +55,20 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) ->
     while done < n:
         m = min(chunk, n - done)
         u = rng.random((m, 2))
+        # A fresh copy each chunk: an adapter may write into its inputs.
         wo, pdf, weight = adapter.sample(np.broadcast_to(wi, (m, 3)).copy(), u)
         bad_pdf = ~np.isfinite(pdf)
         issues["non_finite_pdf"] += int(np.count_nonzero(bad_pdf))
         issues["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
         failed = bad_pdf | (pdf <= 0.0) | (weight == 0.0)
-        finite_wo = np.all(np.isfinite(wo), axis=1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm2 = np.einsum("ij,ij->i", wo, wo)  # NaN/Inf for a non-finite wo
+        finite_wo = np.isfinite(norm2)
         issues["non_finite_wo"] += int(np.count_nonzero(~finite_wo & ~failed))
-        norm = np.linalg.norm(np.where(finite_wo[:, None], wo, 0.0), axis=1)
-        off = ~failed & finite_wo & (np.abs(norm - 1.0) > UNIT_TOLERANCE)
+        off = ~failed & finite_wo & (np.abs(np.sqrt(norm2) - 1.0) > UNIT_TOLERANCE)
         issues["non_unit_wo"] += int(np.count_nonzero(off))
         failed |= ~finite_wo
-        counts += domain.histogram(np.where(finite_wo[:, None], wo, 0.0), failed)
+        counts += domain.histogram(wo, failed)
         done += m
         if progress is not None:
             progress(m)
