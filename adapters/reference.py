@@ -37,6 +37,7 @@ class ReferenceAdapter:
         if self.precision is not None and self.precision not in ("float32", "float64"):
             raise BadInputError("precision", self.precision, "float32 | float64")
         self._cl = None
+        self.last_backend = ""
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
         """Protocol ``sample`` (numpy float64)."""
@@ -63,11 +64,19 @@ class ReferenceAdapter:
         return self._cl
 
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
-        """Sample ``n`` directions and bin them into ``domain`` (+1 absorbed cell)."""
-        cl = self._opencl() if domain.frame is None and domain.kind == "sphere" else None
-        if cl is not None:
-            return cl.histogram(np.asarray(wi, dtype=np.float64), int(n), int(seed), domain)
-        return numpy_histogram(self.bsdf, wi, n, seed, domain)
+        """Sample ``n`` directions and bin them into ``domain`` (+1 absorbed cell).
+
+        The uniform sphere grid is sampled and binned inside the OpenCL kernel; other domains
+        (lobe-adapted ones) are sampled by the OpenCL ``sample`` kernel and binned with numpy;
+        without OpenCL, numpy does both. :attr:`last_backend` says which ran.
+        """
+        cl = self._opencl()
+        wi = np.asarray(wi, dtype=np.float64)
+        if cl is not None and domain.frame is None and domain.kind == "sphere":
+            self.last_backend = "opencl-histogram"
+            return cl.histogram(wi, int(n), int(seed), domain)
+        self.last_backend = "opencl-sample+numpy-bins" if cl is not None else "numpy"
+        return numpy_histogram(cl if cl is not None else self.bsdf, wi, n, seed, domain)
 
     @property
     def fast_path(self) -> str:
@@ -75,15 +84,15 @@ class ReferenceAdapter:
         return "opencl" if self._opencl() is not None else "numpy"
 
 
-def numpy_histogram(bsdf, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 20) -> np.ndarray:
-    """Chunked sample-and-bin with numpy; memory does not grow with ``n``."""
+def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 20) -> np.ndarray:
+    """Chunked sample-and-bin (``sampler.sample(wi, u)``, numpy bins); memory does not grow with ``n``."""
     rng = np.random.default_rng(seed)
     counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
     wi = np.asarray(wi, dtype=np.float64)
     done = 0
     while done < n:
         m = min(chunk, n - done)
-        wo, pdf, weight = bsdf.sample(np.broadcast_to(wi, (m, 3)), rng.random((m, 2)))
+        wo, pdf, weight = sampler.sample(np.broadcast_to(wi, (m, 3)).copy(), rng.random((m, 2)))
         failed = (pdf <= 0.0) | (weight <= 0.0)
         counts += domain.histogram(wo, failed)
         done += m

@@ -32,6 +32,10 @@ N_PHI = 64
 LOBE_OUTER_ANGLE = 1.0  # rad
 #: Above this alpha_max / alpha_min the automatic choice keeps the default grid.
 MAX_ANISOTROPY = 20.0
+#: The automatic choice switches to the lobe grid once the lobe width 2 alpha_min is below this
+#: fraction of a default cell: down to a quarter cell the default grid still sees the lobe's shape
+#: in its neighbouring cells and keeps the fast path of adapters that bin uniform grids.
+LOBE_RESOLVE_FRACTION = 0.25
 
 
 def lobe_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
@@ -161,7 +165,7 @@ def maybe_lobe_domain(ctx, default_domain: Domain) -> Domain:
     wi = np.asarray(ctx.wi_vector, dtype=np.float64)
     a_min, a_max = alphas
     if mode != "always":
-        if 2.0 * a_min >= default_grid_cell_angle(default_domain, wi):
+        if 2.0 * a_min >= LOBE_RESOLVE_FRACTION * default_grid_cell_angle(default_domain, wi):
             return default_domain
         if a_max > MAX_ANISOTROPY * a_min:
             # A long narrow ridge runs diagonally through (phi, z) cells at general azimuths; the

@@ -415,3 +415,18 @@ def test_cli_bad_plan(cli, tmp_path):
     assert r.returncode == 2 and "samples" in r.stderr
     r = cli("run", str(tmp_path / "none.toml"))
     assert r.returncode == 2 and "plan" in r.stderr
+
+
+def test_domain_choice_keeps_the_kernel_fast_path_where_the_grid_resolves_the_lobe():
+    from reference_impl.opencl_backend import opencl_available
+
+    assert opencl_available()
+    r = run_chi2("reference", GGX, theta=0.0, n=200_000)
+    assert r.passed and r.details["domain"]["kind"] == "sphere"
+    assert r.details["histogram_backend"] == "opencl-histogram"
+    tiny = {"model": "ggx", "alpha": 1e-3}
+    r = run_chi2("reference", tiny, theta=30.0, n=200_000)
+    assert r.passed and r.details["domain"]["kind"] == "lobe"
+    assert r.details["histogram_backend"] == "opencl-sample+numpy-bins"
+    r = run_chi2("reference", {**tiny, "backend": "numpy"}, theta=30.0, n=100_000)
+    assert r.passed and r.details["histogram_backend"] == "numpy"

@@ -156,6 +156,7 @@ def run_chi2(ctx: CheckContext):
         "time_sampling_s": t_sample,
         "time_integration_s": t_integrate,
         "fast_path": bool(ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False)),
+        "histogram_backend": str(getattr(ctx.adapter.inner, "last_backend", "") or ""),
     }
     data = {
         "shape": list(domain.shape),
