@@ -15,14 +15,7 @@ from harness.integration import integrate_cells
 from harness.results import IncidentDirection
 from harness.statistics import chi2_sf, min_detectable_effect, pearson, pool_cells, sidak
 from reference_impl.bsdf import ConductorBSDF
-
-MATERIALS = [
-    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},
-    {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.6, "sampling": "vndf"},
-    {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1},
-    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf"},
-    {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
-]
+from tests.materials import MATERIALS
 
 
 def run_chi2(adapter_or_spec, material, theta=45.0, phi=30.0, n=300_000, seed=1, alpha=0.01, **options):

@@ -9,6 +9,7 @@ from scipy import integrate
 from reference_impl.bsdf import ConductorBSDF
 from reference_impl.distributions import GGX, Beckmann, Blinn
 from reference_impl.params import MaterialError, parse_material
+from tests.materials import MATERIALS
 
 PARAMS = [
     GGX(0.2, 0.05), GGX(1.5, 2.0), GGX(0.01, 0.3), GGX(0.5, 0.5),
@@ -33,13 +34,6 @@ def test_projected_ndf_integrates_to_one(dist):
     assert abs(total - 1.0) < 1e-6
 
 
-MATERIALS = [
-    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},
-    {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.6, "sampling": "vndf"},
-    {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1},
-    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf"},
-    {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
-]
 
 
 def _wi(theta_deg, phi_deg, n):
