@@ -5,7 +5,8 @@ Commands: ``check`` (one adapter, materials and incident directions from flags) 
 Outputs (JSON, and the sinks that later modules register: reports, JUnit, database) are
 :class:`Sink` objects in :data:`SINKS`.
 
-Exit codes: 0 all passed, 1 a check failed, 2 bad input, 3 adapter error, 130 interrupted.
+Exit codes: 0 all passed, 1 a check failed, 2 bad input (also: an output such as --junit or --db
+could not be written; the other outputs are still written), 3 adapter error, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -222,10 +223,26 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         created=created,
     )
     code = exit_code_for(run)
+    # Every output gets its chance even when one fails (nothing already recorded is lost); a
+    # failed output makes the exit code 2 (or the error's own code) once all have run.
+    output_error: int | None = None
     for sink in SINKS:
-        override = sink.handle(args, run)
+        try:
+            override = sink.handle(args, run)
+        except BsdfcheckError as exc:
+            print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+            output_error = output_error or exc.exit_code
+            continue
+        except Exception as exc:  # noqa: BLE001 - an output that cannot be written is reported, not raised
+            if os.environ.get("BSDFCHECK_DEBUG"):
+                raise
+            print(f"bsdfcheck: error: the {sink.name} output failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            output_error = output_error or EXIT_BAD_INPUT
+            continue
         if override is not None:
             code = override
+    if output_error is not None and code in (EXIT_OK, EXIT_FAILED):
+        code = output_error
     n_pass = sum(r.passed for r in done)
     print(
         f"bsdfcheck: {n_pass}/{len(done)} checks passed"

@@ -423,3 +423,14 @@ def test_domain_choice_keeps_the_kernel_fast_path_where_the_grid_resolves_the_lo
     assert r.details["histogram_backend"] == "opencl-sample+numpy-bins"
     r = run_chi2("reference", {**tiny, "backend": "numpy"}, theta=30.0, n=100_000)
     assert r.passed and r.details["histogram_backend"] == "numpy"
+
+
+def test_cli_failed_output_keeps_the_others_and_exits_2(cli, tmp_path):
+    # --junit into a path that cannot exist: the JSON is still written, the error names the
+    # output, exit code 2, no traceback.
+    out = tmp_path / "r.json"
+    r = cli("check", "--material", "ggx:alpha_u=0.2,alpha_v=0.05", "--samples", "20000",
+            "--junit", "/proc/no/such/dir/junit.xml", "--json", str(out))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "junit output failed" in r.stderr and "Traceback" not in r.stderr
+    assert json.loads(out.read_text())["passed"] is True
