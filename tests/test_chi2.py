@@ -434,3 +434,15 @@ def test_cli_failed_output_keeps_the_others_and_exits_2(cli, tmp_path):
     assert r.returncode == 2, r.stdout + r.stderr
     assert "junit output failed" in r.stderr and "Traceback" not in r.stderr
     assert json.loads(out.read_text())["passed"] is True
+
+
+def test_cli_jobs_give_the_same_results_as_serial(cli, tmp_path):
+    # The executor interface: two spawned worker processes reproduce the serial run exactly.
+    args = ("check", "--material", "ggx:alpha_u=0.2,alpha_v=0.05", "--material", "blinn:exponent=20",
+            "--wi-theta", "0,60", "--samples", "50000", "--checks", "chi2,weight")
+    a = cli(*args, "--json", str(tmp_path / "a.json"))
+    b = cli(*args, "--jobs", "2", "--json", str(tmp_path / "b.json"))
+    assert a.returncode == b.returncode == 0, a.stderr + b.stderr
+    ra = json.loads((tmp_path / "a.json").read_text())["results"]
+    rb = json.loads((tmp_path / "b.json").read_text())["results"]
+    assert [(r["key"], r["seed"], r["statistic"]) for r in ra] == [(r["key"], r["seed"], r["statistic"]) for r in rb]
