@@ -200,15 +200,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 def add_calibrate(sub: argparse._SubParsersAction) -> None:
     """COMMAND_HOOK: the ``calibrate`` sub-command."""
     p = sub.add_parser("calibrate", help="false-failure rate of a correct sampler over K seeds (calibration)")
-    p.add_argument("--adapter", default="reference", help="reference | file.py:Class | package.module:Class")
-    p.add_argument("--material", action="append", required=True, help="model:key=value,... (repeatable)")
-    p.add_argument("--wi-theta", default="45", help="incident theta in degrees, comma-separated (default 45)")
-    p.add_argument("--wi-phi", default="30", help="incident phi in degrees, comma-separated (default 30)")
-    p.add_argument("--samples", default="1000000", help="samples per check and seed (default 1e6)")
+    cli.add_target_arguments(p, samples_help="samples per check and seed (default 1e6)",
+                             alpha_help="nominal significance of each run (default 0.01)")
     p.add_argument("--seeds", default="100", help="number of seeds K (default 100)")
-    p.add_argument("--seed", type=int, default=1, help="base seed (default 1)")
-    p.add_argument("--alpha", default="0.01", help="nominal significance of each run (default 0.01)")
-    p.add_argument("--checks", default="chi2", help="statistical checks, comma-separated (default chi2)")
     p.add_argument("--consistency-level", default="0.01", help="level of the binomial and KS tests (default 0.01)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--json", metavar="PATH", help="write the calibration as JSON")

@@ -62,6 +62,35 @@ def _common_args(p: argparse.ArgumentParser) -> None:
         sink.add_arguments(p)
 
 
+def add_target_arguments(
+    p: argparse.ArgumentParser,
+    samples_help: str = "samples per check (default 1e6)",
+    alpha_help: str = "family-wise significance, Sidak-corrected (default 0.01)",
+) -> None:
+    """The flags that name what to test, shared by ``check`` and ``calibrate``.
+
+    ``--adapter``, ``--material`` (repeatable), ``--wi-theta``, ``--wi-phi``, ``--samples``,
+    ``--seed``, ``--checks`` and ``--alpha``.
+    """
+    p.add_argument(
+        "--adapter",
+        default="reference",
+        help="reference | FILE.py:Class | package.module:Class | mitsuba | exec:PROG | lib:LIB.so | file:SAMPLES.npz",
+    )
+    p.add_argument(
+        "--material",
+        action="append",
+        required=True,
+        help="model:key=value,... e.g. 'ggx:alpha_u=0.2,alpha_v=0.05' (repeatable)",
+    )
+    p.add_argument("--wi-theta", default="45", help="incident theta in degrees, comma-separated list (default 45)")
+    p.add_argument("--wi-phi", default="30", help="incident phi in degrees, comma-separated list (default 30)")
+    p.add_argument("--samples", default="1000000", help=samples_help)
+    p.add_argument("--seed", type=int, default=1, help="run seed (default 1)")
+    p.add_argument("--checks", default="chi2", help="comma-separated check names (default chi2)")
+    p.add_argument("--alpha", default="0.01", help=alpha_help)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of all commands."""
     parser = argparse.ArgumentParser(
@@ -73,23 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     pc = sub.add_parser("check", help="check one adapter on materials and incident directions")
-    pc.add_argument(
-        "--adapter",
-        default="reference",
-        help="reference | FILE.py:Class | package.module:Class | mitsuba | exec:PROG | lib:LIB.so | file:SAMPLES.npz",
-    )
-    pc.add_argument(
-        "--material",
-        action="append",
-        required=True,
-        help="model:key=value,... e.g. 'ggx:alpha_u=0.2,alpha_v=0.05' (repeatable)",
-    )
-    pc.add_argument("--wi-theta", default="45", help="incident theta in degrees, comma-separated list (default 45)")
-    pc.add_argument("--wi-phi", default="30", help="incident phi in degrees, comma-separated list (default 30)")
-    pc.add_argument("--samples", default="1000000", help="samples per check (default 1e6)")
-    pc.add_argument("--seed", type=int, default=1, help="run seed (default 1)")
-    pc.add_argument("--checks", default="chi2", help="comma-separated check names (default chi2)")
-    pc.add_argument("--alpha", default="0.01", help="family-wise significance, Sidak-corrected (default 0.01)")
+    add_target_arguments(pc)
     pc.add_argument("--grid", default=None, help="chi2 histogram resolution NPHIxNZ (default 100x50)")
     pc.add_argument("--statistic", choices=("pearson", "g"), default="pearson", help="chi2 statistic")
     _common_args(pc)
