@@ -67,11 +67,7 @@ class CellIntegrals:
         ``sum_c (N err_c)^2 / max(E_c, 1)`` over the spatial cells plus the absorbed cell, whose
         expected probability ``1 - total`` carries the summed error.
         """
-        n = float(n_samples)
-        expected = np.maximum(n * self.values, 1.0)
-        bound = float(np.sum((n * self.errors) ** 2 / expected))
-        absorbed = max(n * (1.0 - self.total), 1.0)
-        return bound + (n * self.total_error) ** 2 / absorbed
+        return _contributions(self.values, self.errors, float(n_samples))[1]
 
 
 def _gl_rule(order: int) -> tuple[np.ndarray, np.ndarray]:

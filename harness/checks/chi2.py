@@ -13,27 +13,19 @@ from typing import Any
 
 import numpy as np
 
-from ..domain import Domain, sphere_domain
+from ..domain import Domain
 from ..integration import integrate_cells
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
 from .base import CheckContext, register
+from .common import bound_pdf, check_domain, iter_samples
 
-DEFAULT_GRID = (100, 50)
 UNIT_TOLERANCE = 1e-5
 
 
 def select_domain(ctx: CheckContext) -> Domain:
-    """The domain for this check: the ``grid`` option (``(n_phi, n_z)``), default 100 x 50.
-
-    Narrow lobes get a lobe-adapted domain (see :mod:`harness.lobe_domain` when present).
-    """
-    n_phi, n_z = ctx.options.get("grid", DEFAULT_GRID)
-    default = sphere_domain(int(n_phi), int(n_z))
-    try:
-        from ..lobe_domain import maybe_lobe_domain
-    except ImportError:
-        return default
-    return maybe_lobe_domain(ctx, default)
+    """The domain for this check: the ``grid`` option (``(n_phi, n_z)``, default 100 x 50), or the
+    lobe-adapted domain for narrow lobes (:func:`harness.checks.common.check_domain`)."""
+    return check_domain(ctx)
 
 
 def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) -> tuple[np.ndarray, dict[str, int]]:
@@ -47,16 +39,10 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) ->
     n = ctx.samples
     if adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
         return adapter.histogram(wi, n, ctx.seed, domain), {}
-    rng = np.random.default_rng(ctx.seed)
     counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
     issues = {"non_finite_pdf": 0, "negative_pdf": 0, "non_unit_wo": 0, "non_finite_wo": 0}
     progress = ctx.options.get("progress")
-    done = 0
-    while done < n:
-        m = min(chunk, n - done)
-        u = rng.random((m, 2))
-        # A fresh copy each chunk: an adapter may write into its inputs.
-        wo, pdf, weight = adapter.sample(np.broadcast_to(wi, (m, 3)).copy(), u)
+    for _wi, u, wo, pdf, weight in iter_samples(ctx, n, chunk=chunk):
         bad_pdf = ~np.isfinite(pdf)
         issues["non_finite_pdf"] += int(np.count_nonzero(bad_pdf))
         issues["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
@@ -69,20 +55,15 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) ->
         issues["non_unit_wo"] += int(np.count_nonzero(off))
         failed |= ~finite_wo
         counts += domain.histogram(wo, failed)
-        done += m
         if progress is not None:
-            progress(m)
+            progress(len(u))
     return counts, {k: v for k, v in issues.items() if v}
 
 
 def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
     """Integrate the adapter's pdf over the domain's cells for ``ctx.samples`` samples."""
-    wi = ctx.wi_vector
-
-    def pdf_fn(wo: np.ndarray) -> np.ndarray:
-        return ctx.adapter.pdf(np.broadcast_to(wi, wo.shape).copy(), wo)
-
-    return integrate_cells(pdf_fn, domain, ctx.samples, tau=tau, max_level=int(ctx.options.get("max_level", 10)))
+    return integrate_cells(bound_pdf(ctx), domain, ctx.samples, tau=tau,
+                           max_level=int(ctx.options.get("max_level", 10)))
 
 
 @register("chi2", description="Pearson chi-square of sampled directions against the integrated pdf")
