@@ -64,20 +64,14 @@ class Plan:
 
     def tasks(self) -> list[Task]:
         """Expand into tasks with Sidak-corrected alpha and per-task seeds."""
-        from .checks import REGISTRY
-
-        raw = []
+        corrected = sidak(self.alpha, self.n_statistical or 1)
+        tasks = []
         for case in self.cases:
             for mat, spec in zip(case.materials, case.material_specs, strict=True):
                 for wi in case.wi:
                     for check in case.checks:
-                        raw.append((case, mat, spec, wi, check))
-        n_stat = sum(1 for r in raw if REGISTRY[r[4]].statistical) or 1
-        corrected = sidak(self.alpha, n_stat)
-        tasks = []
-        for case, mat, spec, wi, check in raw:
-            t = Task(case.adapter, mat, spec, wi, check, case.samples, 0, corrected, dict(case.options))
-            tasks.append(dataclasses.replace(t, seed=task_seed(self.seed, t.key)))
+                        t = Task(case.adapter, mat, spec, wi, check, case.samples, 0, corrected, dict(case.options))
+                        tasks.append(dataclasses.replace(t, seed=task_seed(self.seed, t.key)))
         return tasks
 
     @property
