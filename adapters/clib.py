@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import AdapterError, BadInputError
+from bsdfcheck.errors import AdapterError, BadInputError
 
 ABI_VERSION = 1
 REQUIRED = ("bsdfcheck_abi_version", "bsdfcheck_init", "bsdfcheck_release", "bsdfcheck_last_error",

@@ -14,8 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from harness.errors import AdapterError, BadInputError, BsdfcheckError
-from reference_impl.params import MaterialError
+from bsdfcheck.errors import AdapterError, BadInputError, BsdfcheckError
+from bsdfcheck.reference_impl.params import MaterialError
 
 from .protocol import CheckedAdapter
 
@@ -71,6 +71,24 @@ register_scheme("lib", _lib)
 register_scheme("file", _file)
 
 
+#: Module prefixes of releases before 0.2, when the folders were top-level import names.
+_OLD_PREFIXES = {"harness": "bsdfcheck", "adapters": "bsdfcheck.adapters", "reports": "bsdfcheck.reports",
+                 "reference_impl": "bsdfcheck.reference_impl"}
+
+
+def _import_module(target: str):
+    """Import ``target``; a pre-0.2 bsdfcheck path (``adapters.reference``) that no package on
+    ``sys.path`` provides is looked up under ``bsdfcheck`` (``bsdfcheck.adapters.reference``)."""
+    try:
+        return importlib.import_module(target)
+    except ModuleNotFoundError as exc:
+        head, _, rest = target.partition(".")
+        new = _OLD_PREFIXES.get(head)
+        if new is None or not (exc.name == head or (exc.name or "").startswith(head + ".")):
+            raise
+        return importlib.import_module(f"{new}.{rest}" if rest else new)
+
+
 def load_class(spec: str) -> type:
     """Import ``file.py:Class`` or ``package.module:Class``."""
     target, sep, cls_name = spec.rpartition(":")
@@ -89,7 +107,7 @@ def load_class(spec: str) -> type:
                 sys.modules[mod_name] = module
                 loader_spec.loader.exec_module(module)
         else:
-            module = importlib.import_module(target)
+            module = _import_module(target)
     except BsdfcheckError:
         raise
     except Exception as exc:  # noqa: BLE001 - an import failure of user code is an adapter error

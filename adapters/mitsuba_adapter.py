@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import AdapterError, BadInputError
-from reference_impl.params import parse_material
+from bsdfcheck.errors import AdapterError, BadInputError
+from bsdfcheck.reference_impl.params import parse_material
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 #: Oldest LLVM Dr.Jit's LLVM backend runs with here (LLVM 14 and 15 crash Mitsuba 3.9's JIT).

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from reference_impl.bsdf import ConductorBSDF
-from reference_impl.params import parse_material
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.params import parse_material
 
 from .reference import ReferenceAdapter, numpy_histogram
 

@@ -14,7 +14,7 @@ line, so ``exec:'./my_test --lobe 2'`` passes arguments). The protocol, version
 
 A child that crashes, answers with the wrong op or size, or does not answer within the timeout
 (material key ``exec_timeout`` in seconds, else ``$BSDFCHECK_EXEC_TIMEOUT``, else 60 s) gives an
-:class:`~harness.errors.AdapterError` that quotes the tail of its stderr.
+:class:`~bsdfcheck.errors.AdapterError` that quotes the tail of its stderr.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import AdapterError, BadInputError
+from bsdfcheck.errors import AdapterError, BadInputError
 
 PROTOCOL_VERSION = 1
 MAGIC = b"BSDFCHK\x00"

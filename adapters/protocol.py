@@ -20,7 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from harness.errors import AdapterError
+from bsdfcheck.errors import AdapterError
 
 
 @runtime_checkable

@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import BadInputError
-from reference_impl.bsdf import ConductorBSDF
-from reference_impl.params import parse_material
+from bsdfcheck.errors import BadInputError
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.params import parse_material
 
 
 class ReferenceAdapter:
@@ -54,7 +54,7 @@ class ReferenceAdapter:
     def _opencl(self):
         if self._cl is None and self.backend != "numpy":
             try:
-                from reference_impl.opencl_backend import OpenCLSampler, opencl_available
+                from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
             except ImportError:
                 opencl_available = None
             if opencl_available is not None and opencl_available():

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import AdapterError, BadInputError
+from bsdfcheck.errors import AdapterError, BadInputError
 
 FORMAT_VERSION = 1
 WI_ATOL = 1e-9
@@ -77,7 +77,7 @@ class SampleFileAdapter:
             raise BadInputError("pdf_source", self.pdf_source, "grid | reference")
         self._reference = None
         if self.pdf_source == "reference":
-            from harness.conventions import reference_for
+            from bsdfcheck.conventions import reference_for
 
             self._reference, _ = reference_for({k: v for k, v in material.items() if k != "pdf_source"})
         self._replay: dict[bytes, int] | None = None

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.db import count_rows, dispose_engines, record_run
-from harness.executor import run_tasks
-from harness.plans import plan_from_dict
-from harness.results import RunResult
-from reports.dashboard import build_dashboard
+from bsdfcheck.db import count_rows, dispose_engines, record_run
+from bsdfcheck.executor import run_tasks
+from bsdfcheck.plans import plan_from_dict
+from bsdfcheck.reports.dashboard import build_dashboard
+from bsdfcheck.results import RunResult
 
 
 def main() -> None:

@@ -37,10 +37,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from adapters.loader import load_adapter  # noqa: E402
-from adapters.mitsuba_adapter import import_mitsuba  # noqa: E402
-from harness.checks import REGISTRY, CheckContext  # noqa: E402
-from harness.results import IncidentDirection  # noqa: E402
+from bsdfcheck.adapters.loader import load_adapter  # noqa: E402
+from bsdfcheck.adapters.mitsuba_adapter import import_mitsuba  # noqa: E402
+from bsdfcheck.checks import REGISTRY, CheckContext  # noqa: E402
+from bsdfcheck.results import IncidentDirection  # noqa: E402
 
 MATERIAL = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}
 GRID = (50, 100)  # (n_phi, n_z): Mitsuba's res=100 on its SphericalDomain gives 50 x 100
@@ -107,7 +107,7 @@ class TimedAdapter:
 
 def overhead(spec: str, material: dict, wi: IncidentDirection, n: int) -> dict:
     """chi2 without a fast path: the adapter's own sampling time against bsdfcheck's share."""
-    from adapters.protocol import CheckedAdapter
+    from bsdfcheck.adapters.protocol import CheckedAdapter
 
     base = load_adapter(spec, material)
     timed = TimedAdapter(base.inner)
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     specs = [("mitsuba", mat_mi)]
     with tempfile.TemporaryDirectory() as d:
         try:
-            from adapters.examples.build import build_exec
+            from bsdfcheck.adapters.examples.build import build_exec
 
             specs.append((f"exec:{build_exec(d)}", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}))
         except Exception as exc:  # noqa: BLE001 - no compiler: skip that row, say so

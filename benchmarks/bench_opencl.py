@@ -19,13 +19,13 @@ import time
 
 import numpy as np
 
-from adapters.loader import load_adapter
-from harness.checks import REGISTRY, CheckContext
-from harness.domain import sphere_domain
-from harness.results import IncidentDirection
-from reference_impl.bsdf import ConductorBSDF
-from reference_impl.opencl_backend import OpenCLSampler, opencl_available
-from reference_impl.params import parse_material
+from bsdfcheck.adapters.loader import load_adapter
+from bsdfcheck.checks import REGISTRY, CheckContext
+from bsdfcheck.domain import sphere_domain
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
+from bsdfcheck.reference_impl.params import parse_material
+from bsdfcheck.results import IncidentDirection
 
 MATERIALS = {
     "ggx ndf 0.2/0.05": {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},

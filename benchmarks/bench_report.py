@@ -32,7 +32,7 @@ TIME_BUDGET = 60.0
 def _cli(*args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "harness", *args], cwd=ROOT, env=env, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "bsdfcheck", *args], cwd=ROOT, env=env, capture_output=True,
                           text=True)
 
 

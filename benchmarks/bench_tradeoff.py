@@ -25,11 +25,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from adapters.loader import load_adapter  # noqa: E402
-from adapters.protocol import CheckedAdapter  # noqa: E402
-from harness.checks import REGISTRY, CheckContext  # noqa: E402
-from harness.materials import parse_material_string  # noqa: E402
-from harness.results import IncidentDirection  # noqa: E402
+from bsdfcheck.adapters.loader import load_adapter  # noqa: E402
+from bsdfcheck.adapters.protocol import CheckedAdapter  # noqa: E402
+from bsdfcheck.checks import REGISTRY, CheckContext  # noqa: E402
+from bsdfcheck.materials import parse_material_string  # noqa: E402
+from bsdfcheck.results import IncidentDirection  # noqa: E402
 from tests import planted_bugs  # noqa: E402
 
 MATERIAL = "ggx:alpha_u=0.2,alpha_v=0.05"

@@ -1,4 +1,4 @@
-"""``python -m harness`` runs the bsdfcheck CLI."""
+"""``python -m bsdfcheck`` runs the bsdfcheck CLI."""
 
 import sys
 

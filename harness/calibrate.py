@@ -7,7 +7,7 @@ Runs the statistical checks (default ``chi2``) K times with independent seeds at
   (``scipy.stats.binomtest(...).proportion_ci``) and the two-sided binomial p-value of
   ``fails ~ Binomial(K, alpha)``;
 - the Kolmogorov-Smirnov test of the K p-values against the uniform distribution
-  (``scipy.stats.kstest``): under the null hypothesis p-values are uniform (REFERENCE.md 5).
+  (``scipy.stats.kstest``): under the null hypothesis p-values are uniform (docs/math.md 5).
 
 The harness is *consistent* with the nominal alpha when the binomial p-value and the KS p-value
 are both above ``--consistency-level`` (default 0.01). ``furnace`` has a composite null (albedo

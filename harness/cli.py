@@ -1,7 +1,7 @@
 """The ``bsdfcheck`` command line.
 
 Commands: ``check`` (one adapter, materials and incident directions from flags) and ``run``
-(a TOML plan); both build a :class:`~harness.plans.Plan` and share everything after parsing.
+(a TOML plan); both build a :class:`~bsdfcheck.plans.Plan` and share everything after parsing.
 Outputs (JSON, and the sinks that later modules register: reports, JUnit, database) are
 :class:`Sink` objects in :data:`SINKS`.
 
@@ -160,7 +160,7 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
 
 def preflight(plan: Plan) -> None:
     """Construct every adapter once before running: bad materials fail fast (exit 2 or 3)."""
-    from adapters.loader import load_adapter
+    from bsdfcheck.adapters.loader import load_adapter
 
     for case in plan.cases:
         for mat in case.materials:
@@ -327,7 +327,7 @@ def _load_extensions() -> None:
     """Import the optional modules that register sinks and commands."""
     import importlib
 
-    for mod in ("harness.cli_extensions",):
+    for mod in ("bsdfcheck.cli_extensions",):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:

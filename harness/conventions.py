@@ -8,7 +8,7 @@ Renderers name the same microfacet conductor differently. The material keys
   as given, separable ``G1 G1``, Walter's rational approximation of the Beckmann ``G1``);
 - ``shadowing``: ``correlated`` | ``separable`` (overrides the convention's choice)
 
-map a material to the reference :class:`~reference_impl.bsdf.ConductorBSDF` the ``diff`` check
+map a material to the reference :class:`~bsdfcheck.reference_impl.bsdf.ConductorBSDF` the ``diff`` check
 compares with.
 """
 
@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from reference_impl.bsdf import ConductorBSDF
-from reference_impl.distributions import Beckmann
-from reference_impl.params import parse_material
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.distributions import Beckmann
+from bsdfcheck.reference_impl.params import parse_material
 
 from .errors import BadInputError
 
@@ -32,7 +32,7 @@ class WalterBeckmann(Beckmann):
     """Beckmann with Walter et al. 2007's rational ``G1`` (eq. 27), as Mitsuba 3's ``smith_g1``.
 
     ``G1 = (3.535 a + 2.181 a^2) / (1 + 2.276 a + 2.577 a^2)`` for ``a < 1.6``, else 1, with
-    ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (REFERENCE.md 3).
+    ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (docs/math.md 3).
     """
 
     def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802

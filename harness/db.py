@@ -4,7 +4,7 @@ SQLAlchemy 2.x; a SQLite file by default (``--db results.sqlite``, ``--db sqlite
 bare ``--db`` for ``results.sqlite``), PostgreSQL by URL for a team
 (``postgresql+psycopg://user@host/db``; a plain ``postgresql://`` URL is read as psycopg 3).
 
-Tables (schema versioned with Alembic; the migrations ship in :mod:`harness.migrations` and run
+Tables (schema versioned with Alembic; the migrations ship in :mod:`bsdfcheck.migrations` and run
 programmatically before every write, or with ``bsdfcheck db upgrade --db URL``):
 
 - ``runs``: commit, branch, time, machine, harness version, plan hash (SHA-256 of the plan

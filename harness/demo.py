@@ -1,11 +1,11 @@
-"""One-command demo of the CI gate and the regression dashboard: ``python -m harness.demo``.
+"""One-command demo of the CI gate and the regression dashboard: ``python -m bsdfcheck.demo``.
 
 Records a handful of runs of a small plan into a SQLite database, as a CI job would on
 successive commits of a renderer, and builds the dashboard:
 
 1. commits 1-3: the renderer's adapter is correct;
 2. commit 4: a planted regression, the sampler swaps ``alpha_u`` and ``alpha_v``
-   (:class:`adapters.planted.SwappedAlphasAdapter`): the anisotropic materials fail, the gate
+   (:class:`bsdfcheck.adapters.planted.SwappedAlphasAdapter`): the anisotropic materials fail, the gate
    (``--baseline-db``, ``--fail-on new``) reports them as new failures and exits 1;
 3. commit 5: the fix; the gate reports them as fixed.
 
@@ -23,8 +23,8 @@ import sys
 import time
 from pathlib import Path
 
-GOOD = "from adapters.reference import ReferenceAdapter as RendererBSDF  # noqa: F401  (a correct sampler)\n"
-PLANTED = ("from adapters.planted import SwappedAlphasAdapter as RendererBSDF  # noqa: F401  "
+GOOD = "from bsdfcheck.adapters.reference import ReferenceAdapter as RendererBSDF  # noqa: F401  (a correct sampler)\n"
+PLANTED = ("from bsdfcheck.adapters.planted import SwappedAlphasAdapter as RendererBSDF  # noqa: F401  "
            "(planted bug: alphas swapped)\n")
 
 PLAN = """\
@@ -62,7 +62,7 @@ def fake_sha(i: int, message: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Record the demo runs and build the dashboard; returns 0 when it all worked."""
-    ap = argparse.ArgumentParser(prog="python -m harness.demo", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m bsdfcheck.demo", description=__doc__.split("\n")[0])
     ap.add_argument("-o", "--output", default="demo-dashboard", help="folder for everything (default demo-dashboard)")
     ap.add_argument("--samples", default="20000", help="samples per check (default 2e4: seconds per run)")
     ap.add_argument("--db", default=None, help="database URL (default OUTPUT/results.sqlite, recreated)")
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, (message, planted) in enumerate(HISTORY, start=1):
         adapter_py.write_text(PLANTED if planted else GOOD)
         sha = fake_sha(i, message)
-        cmd = [sys.executable, "-m", "harness", "run", str(plan), "--seed", str(i), "--quiet", "--no-progress",
+        cmd = [sys.executable, "-m", "bsdfcheck", "run", str(plan), "--seed", str(i), "--quiet", "--no-progress",
                "--db", db_url, "--commit", sha, "--branch", "main",
                "--json", str(out / "runs" / f"run-{i}.json"), "--junit", str(out / "runs" / f"junit-{i}.xml")]
         if i > 1:
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         codes.append(proc.returncode)
         print(f"      exit code {proc.returncode}{' (the gate caught the regression)' if proc.returncode else ''}",
               flush=True)
-    from reports.dashboard import build_dashboard
+    from bsdfcheck.reports.dashboard import build_dashboard
 
     page = build_dashboard(db_url, out / "site", title="bsdfcheck demo: a planted regression at commit 4")
     print(f"demo: {len(HISTORY)} runs recorded in {db_url} in {time.perf_counter() - t0:.1f}s; exit codes {codes}")

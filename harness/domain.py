@@ -3,7 +3,7 @@
 A domain is a set of rectangular cells in ``(phi, z = cos theta)``. Because the solid-angle
 measure is ``d omega = dz dphi``, cells of equal size in these coordinates have equal area and
 the per-cell integral of a pdf needs no Jacobian. One extra "absorbed" cell, appended after the
-spatial cells, collects failed samples (REFERENCE.md 4).
+spatial cells, collects failed samples (docs/math.md 4).
 
 :class:`SphereDomain` is the uniform grid (the default, comparable to Mitsuba 3's 5,050 cells).
 Lobe-adapted domains (for very narrow lobes) subclass :class:`Domain` with non-uniform edges.

@@ -54,7 +54,7 @@ _ADAPTERS: dict[str, Any] = {}
 
 
 def _adapter_for(task: Task):
-    from adapters.loader import load_adapter
+    from bsdfcheck.adapters.loader import load_adapter
 
     k = task.adapter_spec + "|" + json.dumps(task.material, sort_keys=True)
     if k not in _ADAPTERS:

@@ -292,7 +292,7 @@ def _handle(args: argparse.Namespace, run: RunResult) -> int:
 
 
 def register() -> None:
-    """Insert the ``gate`` sink at the front of :data:`harness.cli.SINKS` (once)."""
+    """Insert the ``gate`` sink at the front of :data:`bsdfcheck.cli.SINKS` (once)."""
     from .cli import SINKS, Sink
 
     if not any(s.name == "gate" for s in SINKS):

@@ -173,7 +173,7 @@ def _handle(args: argparse.Namespace, run: RunResult) -> None:
 
 
 def register() -> None:
-    """Append the ``github`` sink to :data:`harness.cli.SINKS` (once)."""
+    """Append the ``github`` sink to :data:`bsdfcheck.cli.SINKS` (once)."""
     from .cli import SINKS, Sink
 
     if not any(s.name == "github" for s in SINKS):

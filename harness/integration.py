@@ -2,7 +2,7 @@
 
 Expected counts are ``N`` times the integral of ``pdf(wi, .)`` over each cell. An integration error
 ``delta_c`` in cell ``c`` moves Pearson's statistic by about ``(N delta_c)^2 / E_c``
-(REFERENCE.md 5), so the tolerance of each cell is chosen such that the sum of those terms stays
+(docs/math.md 5), so the tolerance of each cell is chosen such that the sum of those terms stays
 below ``tau`` (default 0.1, against a statistic whose standard deviation is ``sqrt(2 dof)``).
 
 The integrator is globally adaptive and vectorized over all cells: a region of a cell (in

@@ -139,7 +139,7 @@ def _handle(args: argparse.Namespace, run: RunResult) -> None:
 
 
 def register() -> None:
-    """Append the ``junit`` sink to :data:`harness.cli.SINKS` (once)."""
+    """Append the ``junit`` sink to :data:`bsdfcheck.cli.SINKS` (once)."""
     from .cli import SINKS, Sink
 
     if not any(s.name == "junit" for s in SINKS):

@@ -3,7 +3,7 @@
 The default uniform grid (100 x 50 equal-area cells) cannot resolve a lobe of angular width
 ``~2 alpha`` around the mirror direction once ``alpha`` is smaller than a cell: every sample lands
 in one or two cells and a collapsed sampler looks the same as a correct one. This module builds a
-:class:`~harness.domain.Domain` whose ``z`` and ``phi`` edges are concentrated geometrically
+:class:`~bsdfcheck.domain.Domain` whose ``z`` and ``phi`` edges are concentrated geometrically
 around the mirror direction ``wr = (-wi_x, -wi_y, wi_z)`` (from a tenth of the lobe width out to
 1 rad), over a coarse uniform background grid. The frame is left unrotated on purpose: the
 horizon, where a reflection pdf jumps to 0, stays a cell edge (a rotated frame puts that jump
@@ -12,7 +12,7 @@ gives the rotation onto the mirror direction for callers that want it.
 
 The domain is chosen from the *material* and ``wi`` only (never from the samples), so it cannot
 adapt itself to a wrong sampler. Because the cells are rectangles in ``(phi, z)``,
-``d omega = dz dphi`` still holds and :func:`harness.integration.integrate_cells` integrates them
+``d omega = dz dphi`` still holds and :func:`bsdfcheck.integration.integrate_cells` integrates them
 unchanged.
 """
 
@@ -43,7 +43,7 @@ def lobe_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
 
     GGX/Beckmann style keys ``alpha_u``/``alpha_v``/``alpha`` are used as they are; Blinn
     exponents map to ``alpha = sqrt(2 / (e + 2))`` (Walter et al. 2007, inverse of
-    ``e = 2/alpha^2 - 2``; REFERENCE.md 2).
+    ``e = 2/alpha^2 - 2``; docs/math.md 2).
     """
 
     def num(key: str) -> float | None:
@@ -129,7 +129,7 @@ def lobe_domain(
     """
     wi = np.asarray(wi, dtype=np.float64)
     # The wo lobe has angular width ~2 alpha in the plane of incidence and ~2 alpha cos(theta_i)
-    # across it (wo = 2 (wi.h) h - wi, REFERENCE.md 2); start the steps at a tenth of that.
+    # across it (wo = 2 (wi.h) h - wi, docs/math.md 2); start the steps at a tenth of that.
     t_lo = min(0.2 * alpha_min * max(float(wi[2]), 0.1), 0.1 * LOBE_OUTER_ANGLE)
     steps = np.geomspace(t_lo, LOBE_OUTER_ANGLE, n_rings)
     theta_r = math.acos(min(max(float(wi[2]), -1.0), 1.0))

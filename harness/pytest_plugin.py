@@ -8,8 +8,8 @@
 
 ``bsdf_check`` runs the checks in-process and, when one fails, raises an ordinary pytest failure
 whose message lists each failed check with its p-value, alpha and reason, and the path of the
-report it wrote (``reports.report.write_report`` when the report extras are installed, else the results
-JSON). It returns the :class:`~harness.results.RunResult` when everything passed.
+report it wrote (``bsdfcheck.reports.report.write_report`` when the report extras are installed, else the results
+JSON). It returns the :class:`~bsdfcheck.results.RunResult` when everything passed.
 
 Options: ``--bsdfcheck-report-dir DIR`` (default: a folder under pytest's temporary directory)
 and ``--bsdfcheck-samples N`` (overrides every call's sample count, e.g. for a nightly job).
@@ -53,7 +53,7 @@ def _write_report(run, outdir: Path) -> tuple[Path, str]:
     json_path = outdir / "results.json"
     run.write_json(json_path)
     try:
-        from reports.report import write_report
+        from bsdfcheck.reports.report import write_report
     except ImportError as exc:  # the report extras (pyvista, matplotlib...) are not installed
         return json_path, f"results JSON (the HTML report needs the 'report' extra: {exc})"
     written = write_report(run.to_dict(), outdir)
@@ -100,10 +100,10 @@ def run_bsdf_check(
     RunResult
         When every check passed.
     """
-    from harness.errors import AdapterError, BadInputError
-    from harness.executor import run_tasks
-    from harness.plans import plan_from_dict
-    from harness.results import RunResult
+    from bsdfcheck.errors import AdapterError, BadInputError
+    from bsdfcheck.executor import run_tasks
+    from bsdfcheck.plans import plan_from_dict
+    from bsdfcheck.results import RunResult
 
     if len(wi) == 2 and all(isinstance(x, (int, float)) for x in wi):
         wi = [wi]  # one (theta, phi) pair
@@ -119,7 +119,7 @@ def run_bsdf_check(
             "alpha": alpha,
             "options": dict(options or {}),
         })
-        from harness.cli import preflight
+        from bsdfcheck.cli import preflight
 
         preflight(plan)  # bad materials and unloadable adapters fail here, with the parameter named
     except BadInputError as exc:

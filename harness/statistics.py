@@ -1,6 +1,6 @@
 """Goodness-of-fit statistics: pooling, Pearson and G tests, Sidak correction, power.
 
-Definitions follow REFERENCE.md section 5; distributions come from ``scipy.stats``.
+Definitions follow docs/math.md section 5; distributions come from ``scipy.stats``.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class PooledCounts:
 
 
 def pool_cells(observed: np.ndarray, expected: np.ndarray, min_expected: float = MIN_EXPECTED) -> PooledCounts:
-    """Pool cells with expected count below ``min_expected`` (REFERENCE.md 5).
+    """Pool cells with expected count below ``min_expected`` (docs/math.md 5).
 
     Cells with expected >= ``min_expected`` stay as they are. The others are sorted by expected
     count and accumulated into groups whose expected sum reaches ``min_expected``; a leftover
@@ -85,7 +85,7 @@ def g_statistic(observed: np.ndarray, expected: np.ndarray) -> float:
 
 
 def sidak(alpha: float, n_tests: int) -> float:
-    """Sidak-corrected per-test significance ``1 - (1 - alpha)^(1/k)`` (REFERENCE.md 5)."""
+    """Sidak-corrected per-test significance ``1 - (1 - alpha)^(1/k)`` (docs/math.md 5)."""
     if n_tests <= 1:
         return float(alpha)
     return float(-np.expm1(np.log1p(-alpha) / n_tests))
@@ -99,7 +99,7 @@ def chi2_sf(statistic: float, dof: int) -> float:
 def min_detectable_effect(n_samples: int, dof: int, alpha: float, power: float = 0.8) -> float:
     """Smallest Cohen's ``w`` detected with probability ``power`` at ``n_samples`` and ``alpha``.
 
-    Solves ``ncx2.sf(chi2.isf(alpha, dof), dof, N w^2) = power`` (REFERENCE.md 5) with
+    Solves ``ncx2.sf(chi2.isf(alpha, dof), dof, N w^2) = power`` (docs/math.md 5) with
     ``scipy.optimize.brentq``; the answer scales as ``1 / sqrt(N)``.
     """
     from scipy.optimize import brentq

@@ -1,7 +1,7 @@
 """Rough conductor BSDF built on a microfacet distribution, numpy float64 (the oracle).
 
 ``f = F D G2 / (4 |cos_i| |cos_o|)`` (Walter et al. 2007; Heitz 2014 for the height-correlated
-G2), reflection ``wo = 2 (wi.h) h - wi`` and ``p(wo) = p(h) / (4 |wi.h|)`` (REFERENCE.md 2).
+G2), reflection ``wo = 2 (wi.h) h - wi`` and ``p(wo) = p(h) / (4 |wi.h|)`` (docs/math.md 2).
 Samples with ``wo_z <= 0`` (or ``wi_z <= 0``) are failed samples: ``pdf = weight = 0``.
 """
 
@@ -31,7 +31,7 @@ class ConductorBSDF:
     Parameters
     ----------
     material : Material or dict
-        A validated :class:`~reference_impl.params.Material` or a protocol dict.
+        A validated :class:`~bsdfcheck.reference_impl.params.Material` or a protocol dict.
     shadowing : {"correlated", "separable"}
         Height-correlated ``G2`` (default) or separable ``G1 G1`` (Mitsuba's roughconductor).
     """
@@ -86,7 +86,7 @@ class ConductorBSDF:
 
     # --- shared pieces ----------------------------------------------------------------
     def _pdf_from_h(self, wi: np.ndarray, h: np.ndarray, cos_ih: np.ndarray) -> np.ndarray:
-        # p(wo) = p(h) / (4 |wi.h|) (REFERENCE.md 2); for visible normals
+        # p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2); for visible normals
         # p(wo) = G1(wi) D(h) / (4 wi_z), using the finite form of (1 + Lambda) wi_z.
         with np.errstate(divide="ignore", invalid="ignore"):
             if self.vndf:

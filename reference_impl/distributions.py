@@ -1,11 +1,11 @@
 """The three anisotropic microfacet distributions in numpy float64: the oracle.
 
-Every formula follows ``shared/REFERENCE.md`` (sections 2 and 3); the line comments name the
+Every formula follows ``docs/math.md`` (sections 2 and 3); the line comments name the
 source paper. Directions are ``(N, 3)`` arrays in the local frame (z = normal, x = the axis
 ``alpha_u`` / ``exponent_u`` acts along). Random numbers are ``(N, 2)`` arrays in [0, 1).
 
 This module is written to be read: one small function per formula, no tricks beyond the
-numerically robust forms that REFERENCE.md section 7 asks for.
+numerically robust forms that docs/math.md section 7 asks for.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ class Distribution:
         raise NotImplementedError
 
     def pdf_h(self, h: np.ndarray) -> np.ndarray:
-        """Density of :meth:`sample_h` over solid angle: ``p(h) = D(h) h_z`` (REFERENCE.md 2)."""
+        """Density of :meth:`sample_h` over solid angle: ``p(h) = D(h) h_z`` (docs/math.md 2)."""
         return self.D(h) * np.maximum(h[..., 2], 0.0)
 
     def sample_h(self, u: np.ndarray) -> np.ndarray:
@@ -89,7 +89,7 @@ class Distribution:
 
     # --- helpers ----------------------------------------------------------------------
     def _stretched_q(self, w: np.ndarray) -> np.ndarray:
-        """``q(w) = (ax^2 wx^2 + ay^2 wy^2) / wz^2`` (REFERENCE.md 3)."""
+        """``q(w) = (ax^2 wx^2 + ay^2 wy^2) / wz^2`` (docs/math.md 3)."""
         s2 = (self.ax * w[..., 0]) ** 2 + (self.ay * w[..., 1]) ** 2
         with np.errstate(divide="ignore", invalid="ignore"):
             return s2 / w[..., 2] ** 2
@@ -97,7 +97,7 @@ class Distribution:
     def _phi_from_psi(self, u1: np.ndarray, sx: float, sy: float) -> tuple[np.ndarray, np.ndarray]:
         """(cos phi, sin phi) = normalize(sx cos psi, sy sin psi), psi = 2 pi u1.
 
-        The vector form keeps the quadrant of psi at u1 = 0.25, 0.5, 0.75 (REFERENCE.md 7), where
+        The vector form keeps the quadrant of psi at u1 = 0.25, 0.5, 0.75 (docs/math.md 7), where
         ``atan(k tan psi)`` flips half-planes.
         """
         psi = TWO_PI * u1
@@ -107,13 +107,13 @@ class Distribution:
 
 
 class GGX(Distribution):
-    """Anisotropic GGX / Trowbridge-Reitz (Walter et al. 2007; REFERENCE.md 2)."""
+    """Anisotropic GGX / Trowbridge-Reitz (Walter et al. 2007; docs/math.md 2)."""
 
     name = "ggx"
     has_vndf = True
 
     def D(self, h: np.ndarray) -> np.ndarray:  # noqa: N802
-        # D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (REFERENCE.md 7).
+        # D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (docs/math.md 7).
         hx, hy, hz = h[..., 0], h[..., 1], h[..., 2]
         t = (hx / self.ax) ** 2 + (hy / self.ay) ** 2 + hz**2
         return np.where(hz > 0.0, 1.0 / (np.pi * self.ax * self.ay * t**2), 0.0)
@@ -153,7 +153,7 @@ class GGX(Distribution):
 
 
 class Beckmann(Distribution):
-    """Anisotropic Beckmann (Walter et al. 2007; REFERENCE.md 2)."""
+    """Anisotropic Beckmann (Walter et al. 2007; docs/math.md 2)."""
 
     name = "beckmann"
     has_vndf = True
@@ -167,7 +167,7 @@ class Beckmann(Distribution):
         return np.where(pos, np.exp(-e) / (np.pi * self.ax * self.ay * hz_safe**4), 0.0)
 
     def sample_h(self, u: np.ndarray) -> np.ndarray:
-        # Same phi as GGX; tan^2(theta) = -log(1 - u2) / A(phi), with log1p (REFERENCE.md 2, 7).
+        # Same phi as GGX; tan^2(theta) = -log(1 - u2) / A(phi), with log1p (docs/math.md 2, 7).
         cos_phi, sin_phi = self._phi_from_psi(u[:, 0], self.ax, self.ay)
         inv_a = 1.0 / ((cos_phi / self.ax) ** 2 + (sin_phi / self.ay) ** 2)  # 1 / A(phi)
         with np.errstate(divide="ignore"):
@@ -252,7 +252,7 @@ class Blinn(Distribution):
         super().__init__(ex, ey)
         self.ex = float(ex)
         self.ey = float(ey)
-        # Beckmann-equivalent roughness used for masking: a = sqrt(2 / (e + 2)) (REFERENCE.md 3).
+        # Beckmann-equivalent roughness used for masking: a = sqrt(2 / (e + 2)) (docs/math.md 3).
         self._masking = Beckmann(np.sqrt(2.0 / (self.ex + 2.0)), np.sqrt(2.0 / (self.ey + 2.0)))
 
     def exponent(self, h: np.ndarray) -> np.ndarray:
@@ -264,7 +264,7 @@ class Blinn(Distribution):
         return np.where(s > 0.0, b, 0.5 * (self.ex + self.ey))
 
     def D(self, h: np.ndarray) -> np.ndarray:  # noqa: N802
-        # D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B (Ashikhmin & Shirley 2000; REFERENCE.md 2).
+        # D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B (Ashikhmin & Shirley 2000; docs/math.md 2).
         hz = h[..., 2]
         pos = hz > 0.0
         norm = np.sqrt((self.ex + 2.0) * (self.ey + 2.0)) / TWO_PI
@@ -278,7 +278,7 @@ class Blinn(Distribution):
         b = self.ex * cos_phi**2 + self.ey * sin_phi**2
         log_cos = np.log1p(-u[:, 1]) / (b + 2.0)
         cos_t = np.exp(log_cos)
-        sin_t = np.sqrt(-np.expm1(2.0 * log_cos))  # sin from expm1, not 1 - cos^2 (REFERENCE.md 7)
+        sin_t = np.sqrt(-np.expm1(2.0 * log_cos))  # sin from expm1, not 1 - cos^2 (docs/math.md 7)
         return np.stack([sin_t * cos_phi, sin_t * sin_phi, cos_t], axis=-1)
 
     def Lambda(self, w: np.ndarray) -> np.ndarray:  # noqa: N802
@@ -289,7 +289,7 @@ class Blinn(Distribution):
 
 
 def _from_tan2(tan2: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray) -> np.ndarray:
-    """Unit vector from tan^2(theta) and phi; sin from tan (REFERENCE.md 7), inf -> horizon."""
+    """Unit vector from tan^2(theta) and phi; sin from tan (docs/math.md 7), inf -> horizon."""
     cos_t = 1.0 / np.sqrt(1.0 + tan2)
     sin_t = np.where(np.isfinite(tan2), np.sqrt(tan2) * cos_t, 1.0)
     return np.stack([sin_t * cos_phi, sin_t * sin_phi, cos_t], axis=-1)

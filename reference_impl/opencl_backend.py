@@ -1,10 +1,10 @@
 """OpenCL fast path of the reference samplers: sampling and histogramming inside a kernel.
 
-The kernel (``kernels/sampler.cl``) mirrors the numpy oracle (:mod:`reference_impl.distributions`,
-:mod:`reference_impl.bsdf`) formula by formula. :meth:`OpenCLSampler.histogram` draws its random
+The kernel (``kernels/sampler.cl``) mirrors the numpy oracle (:mod:`bsdfcheck.reference_impl.distributions`,
+:mod:`bsdfcheck.reference_impl.bsdf`) formula by formula. :meth:`OpenCLSampler.histogram` draws its random
 numbers inside the kernel with a counter-based generator (splitmix64 of the seed and the sample
 index), so any ``n`` runs in constant memory and only the histogram bins leave the device
-(REFERENCE.md section 8). Each launch runs two kernels: ``bin_kernel_vec`` samples ``VW``
+(docs/math.md section 8). Each launch runs two kernels: ``bin_kernel_vec`` samples ``VW``
 directions per work-item in OpenCL vector types (pocl does not vectorize the scalar per-sample
 code itself, see sampler.cl) and stores one bin index per sample; ``count_kernel`` adds those into
 ``COUNT_LANES`` private histogram rows without atomics, which the host sums. The scalar
@@ -185,8 +185,8 @@ class OpenCLSampler:
         """Kernel parameters: ax, ay, phi scales, masking roughness, Fresnel (see sampler.cl)."""
         m = self.material
         if m.model == "blinn":
-            # phi: normalize(sqrt(ey+2) cos psi, sqrt(ex+2) sin psi) (REFERENCE.md 2); masking with
-            # Beckmann roughness sqrt(2/(e+2)) (REFERENCE.md 3).
+            # phi: normalize(sqrt(ey+2) cos psi, sqrt(ex+2) sin psi) (docs/math.md 2); masking with
+            # Beckmann roughness sqrt(2/(e+2)) (docs/math.md 3).
             phx, phy = math.sqrt(m.ey + 2.0), math.sqrt(m.ex + 2.0)
             mx, my = math.sqrt(2.0 / (m.ex + 2.0)), math.sqrt(2.0 / (m.ey + 2.0))
         else:
@@ -203,7 +203,7 @@ class OpenCLSampler:
     def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sample outgoing directions for explicit random numbers.
 
-        Same semantics as :meth:`reference_impl.bsdf.ConductorBSDF.sample` (height-correlated G2,
+        Same semantics as :meth:`bsdfcheck.reference_impl.bsdf.ConductorBSDF.sample` (height-correlated G2,
         ``F = material.fresnel``); failed samples have ``pdf = weight = 0`` and ``wo`` the mirror
         of ``wi``.
 
@@ -261,7 +261,7 @@ class OpenCLSampler:
             Number of samples (any size: launched in chunks of ``chunk`` samples).
         seed : int
             Seed of the counter-based generator.
-        domain : harness.domain.Domain
+        domain : bsdfcheck.domain.Domain
             Uniform ``(phi, z)`` grid without a frame rotation.
         chunk : int
             Samples per launch (at most ``MAX_CHUNK``; device memory 4 bytes per sample).

@@ -16,7 +16,7 @@ from typing import Any
 
 MODELS = ("ggx", "beckmann", "blinn")
 SAMPLING_MODES = ("ndf", "vndf")
-#: Models that have a visible-normal sampler (REFERENCE.md section 2).
+#: Models that have a visible-normal sampler (docs/math.md section 2).
 VNDF_MODELS = ("ggx", "beckmann")
 
 

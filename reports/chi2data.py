@@ -3,7 +3,7 @@
 A chi2 result's ``data`` holds the flat histograms (index ``iz * n_phi + iphi``) with the cell
 edges in ``phi`` and ``z = cos theta``; this module reshapes them to ``(n_z, n_phi)`` grids and
 derives the residual ``(obs - exp) / sqrt(exp)`` (the signed root of a cell's Pearson term,
-REFERENCE.md 5) and the densities per steradian.
+docs/math.md 5) and the densities per steradian.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ class Chi2Grids:
 
     @property
     def cell_area(self) -> np.ndarray:
-        """Solid angle of each cell, ``dphi dz`` (``d omega = dz dphi``, harness.domain)."""
+        """Solid angle of each cell, ``dphi dz`` (``d omega = dz dphi``, bsdfcheck.domain)."""
         return np.outer(np.diff(self.z_edges), np.diff(self.phi_edges))
 
     def density(self, counts: np.ndarray) -> np.ndarray:
@@ -65,7 +65,7 @@ def residuals(observed: np.ndarray, expected: np.ndarray) -> np.ndarray:
     expected = np.asarray(expected, dtype=np.float64)
     out = np.zeros(np.broadcast(observed, expected).shape)
     pos = expected > 0.0
-    # Signed square root of the cell's Pearson term (obs - exp)^2 / exp (REFERENCE.md 5).
+    # Signed square root of the cell's Pearson term (obs - exp)^2 / exp (docs/math.md 5).
     out[pos] = (observed[pos] - expected[pos]) / np.sqrt(expected[pos])
     out[~pos & (observed > 0.0)] = np.inf
     return out

@@ -14,8 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from harness.cli import COMMAND_HOOKS, SINKS, Sink
-from harness.errors import EXIT_OK, BadInputError
+from bsdfcheck.cli import COMMAND_HOOKS, SINKS, Sink
+from bsdfcheck.errors import EXIT_OK, BadInputError
 
 
 def load_results(path: str | Path) -> dict[str, Any]:

@@ -6,7 +6,7 @@
 - per check, trends over the recorded commits: ``-log10 p`` against ``-log10`` of the corrected
   alpha (a point above the line failed), ``statistic / dof`` (about 1 for a correct sampler),
   the minimum detectable effect ``w`` and the runtime;
-- a calibration monitor: under the null hypothesis p-values are uniform (REFERENCE.md 5), so
+- a calibration monitor: under the null hypothesis p-values are uniform (docs/math.md 5), so
   the p-values of checks that *passed* (p > alpha) are uniform on (alpha, 1]; after the map
   ``u = (p - alpha) / (1 - alpha)`` they are tested against U(0, 1) with ``scipy.stats.kstest``.
 
@@ -75,7 +75,7 @@ class Calibration:
 
 def rescaled_p_values(results: list[dict[str, Any]]) -> np.ndarray:
     """``u = (p - alpha) / (1 - alpha)`` of the passing results that have a p-value."""
-    # p | (p > alpha) ~ U(alpha, 1] under the null (REFERENCE.md 5), so u ~ U(0, 1].
+    # p | (p > alpha) ~ U(alpha, 1] under the null (docs/math.md 5), so u ~ U(0, 1].
     u = [(r["p_value"] - r["alpha"]) / (1.0 - r["alpha"]) for r in results
          if r.get("passed") and r.get("p_value") is not None and r.get("alpha") is not None and r["alpha"] < 1]
     return np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
@@ -280,7 +280,7 @@ def _check_label(c: dict[str, Any]) -> str:
 
 
 def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
-    """The dashboard HTML for :func:`harness.db.load_history` data."""
+    """The dashboard HTML for :func:`bsdfcheck.db.load_history` data."""
     runs = history["runs"]
     checks = {c["id"]: c for c in history["checks"]}
     by_cell = {(r["check_id"], r["run_id"]): r for r in history["results"]}
@@ -394,7 +394,7 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
 def build_dashboard(url: str, outdir: str | Path, title: str = "bsdfcheck dashboard",
                     last: int | None = None) -> Path:
     """Read the database at ``url`` and write ``outdir/index.html``; returns its path."""
-    from harness.db import load_history
+    from bsdfcheck.db import load_history
 
     history = load_history(url, limit_runs=last)
     out = Path(outdir)
@@ -416,8 +416,8 @@ def _command(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_dashboard(args: argparse.Namespace) -> int:
-    from harness.db import normalize_url
-    from harness.errors import BadInputError
+    from bsdfcheck.db import normalize_url
+    from bsdfcheck.errors import BadInputError
 
     if args.last is not None and args.last < 1:
         raise BadInputError("--last", args.last, "an integer >= 1")
@@ -430,8 +430,8 @@ def _cmd_dashboard(args: argparse.Namespace) -> int:
 
 
 def register() -> None:
-    """Add the ``dashboard`` command to :data:`harness.cli.COMMAND_HOOKS` (once)."""
-    from harness.cli import COMMAND_HOOKS
+    """Add the ``dashboard`` command to :data:`bsdfcheck.cli.COMMAND_HOOKS` (once)."""
+    from bsdfcheck.cli import COMMAND_HOOKS
 
     if _command not in COMMAND_HOOKS:
         COMMAND_HOOKS.append(_command)

@@ -7,5 +7,5 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 [ -x "$PY" ] || PY=python3
 OUT="${1:-out/demo}"
-PYTHONPATH=. "$PY" -m harness.demo -o "$OUT"
+PYTHONPATH=. "$PY" -m bsdfcheck.demo -o "$OUT"
 echo "open $OUT/site/index.html"

@@ -13,13 +13,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_cli(*args: str, cwd: str | Path | None = None, env: dict | None = None, timeout: float = 600):
-    """Run ``python -m harness ARGS`` in a subprocess; returns the CompletedProcess."""
+    """Run ``python -m bsdfcheck ARGS`` in a subprocess; returns the CompletedProcess."""
     e = dict(os.environ)
     e["PYTHONPATH"] = str(ROOT) + os.pathsep + e.get("PYTHONPATH", "")
     if env:
         e.update(env)
     return subprocess.run(
-        [sys.executable, "-m", "harness", *args],
+        [sys.executable, "-m", "bsdfcheck", *args],
         cwd=cwd or ROOT,
         env=e,
         capture_output=True,

@@ -76,7 +76,7 @@ def postgres_url():
     try:
         yield f"postgresql+psycopg://postgres@/postgres?host={sock}"
     finally:
-        from harness.db import dispose_engines
+        from bsdfcheck.db import dispose_engines
 
         dispose_engines()
         subprocess.run(_as_postgres([str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"]),

@@ -1,12 +1,12 @@
 """A catalogue of planted-bug adapters: each one alters the reference conductor in one known way.
 
 Every class follows the adapter protocol (``Cls(material)``, ``sample``, ``pdf``, ``eval``) and
-wraps :class:`reference_impl.bsdf.ConductorBSDF` (NDF sampling). :data:`CATALOGUE` maps each
+wraps :class:`bsdfcheck.reference_impl.bsdf.ConductorBSDF` (NDF sampling). :data:`CATALOGUE` maps each
 class name to the check meant to catch it, the configuration where it shows, and the checks that
 must still pass there. Usable from the CLI, e.g.
 ``bsdfcheck check --adapter tests/planted_bugs.py:MissingCosineWeight --checks weight``.
 
-The bugs model real ones (REFERENCE.md 7): pbrt-v4 #283/#313 and Mitsuba 2 #32 (NaN),
+The bugs model real ones (docs/math.md 7): pbrt-v4 #283/#313 and Mitsuba 2 #32 (NaN),
 Mitsuba 3 #134 and three-gpu-pathtracer #847 (pdf mismatch), pbrt-v4 dfa11074 (Jacobian), the
 ``atan(tan)`` quarter-point flip, and float32 collapse at tiny roughness.
 """
@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from reference_impl.bsdf import ConductorBSDF, half_vector
-from reference_impl.distributions import TWO_PI
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF, half_vector
+from bsdfcheck.reference_impl.distributions import TWO_PI
 
 
 def _reflect(wi: np.ndarray, h: np.ndarray) -> np.ndarray:
-    # wo = 2 (wi.h) h - wi (REFERENCE.md 2).
+    # wo = 2 (wi.h) h - wi (docs/math.md 2).
     return 2.0 * np.sum(wi * h, axis=-1, keepdims=True) * h - wi
 
 
@@ -201,7 +201,7 @@ class CollapseTinyAlpha(Planted):
 
 
 class HorizonNaN(Planted):
-    """u2 >= 1 - 2^-24 gives NaN wo, pdf and weight instead of a failed sample (REFERENCE.md 7)."""
+    """u2 >= 1 - 2^-24 gives NaN wo, pdf and weight instead of a failed sample (docs/math.md 7)."""
 
     def sample(self, wi, u):
         wo, pdf, weight = super().sample(wi, u)

@@ -24,7 +24,7 @@ GGX_ISO = "ggx:alpha_u=0.3,alpha_v=0.3"
 SWAPPED_ADAPTER = '''
 """A planted bug: pdf() and sample()'s pdf are those of the swapped roughnesses."""
 import numpy as np
-from reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 
 
 class SwappedAlphaPdf:

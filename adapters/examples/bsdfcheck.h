@@ -4,7 +4,7 @@
  * A renderer exposes its BSDF by compiling a small shared library that implements these functions.
  * bsdfcheck loads it with ctypes and calls the batched entry points on whole numpy arrays.
  *
- * Conventions (docs/adapters.md; shared/REFERENCE.md section 1):
+ * Conventions (docs/adapters.md; docs/math.md section 1):
  *   - local shading frame: z = normal, x = the axis alpha_u acts along; directions point away
  *     from the surface; wi is the incident direction;
  *   - arrays are float64, C-contiguous, row-major: wi and wo are n x 3, u is n x 2, scalars n;

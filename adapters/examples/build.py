@@ -1,6 +1,6 @@
 """Compile the example GGX adapters with the system C compiler.
 
-``python -m adapters.examples.build OUT_DIR [--planted-bug]`` builds ``ggx_exec`` (the process
+``python -m bsdfcheck.adapters.examples.build OUT_DIR [--planted-bug]`` builds ``ggx_exec`` (the process
 protocol program, for ``--adapter exec:OUT_DIR/ggx_exec``) and ``libggx_example.so`` (the C ABI
 library, for ``--adapter lib:OUT_DIR/libggx_example.so``) from the same ``ggx_bsdf.c``.
 """
@@ -14,7 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from harness.errors import AdapterError
+from bsdfcheck.errors import AdapterError
 
 HERE = Path(__file__).resolve().parent
 CFLAGS = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror"]

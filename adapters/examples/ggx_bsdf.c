@@ -4,7 +4,7 @@
  * Shared by both example adapters: built as a shared library (--adapter lib:libggx_example.so)
  * and linked into the process-protocol program ggx_exec (--adapter exec:ggx_exec).
  *
- * Sampling follows shared/REFERENCE.md section 2 (NDF sampling of p(h) = D(h) cos theta_h, phi
+ * Sampling follows docs/math.md section 2 (NDF sampling of p(h) = D(h) cos theta_h, phi
  * from the marginal in its robust vector form, theta from the conditional), masking Heitz 2014
  * (height-correlated G2 by default, "shadowing": "separable" for G1 G1).
  *
@@ -113,7 +113,7 @@ const char *bsdfcheck_last_error(const bsdfcheck_state *state) { return state ? 
 
 /* --- GGX ------------------------------------------------------------------------------- */
 static double ggx_D(double ax, double ay, const double *h) {
-    /* D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2) for hz > 0 (REFERENCE.md 2) */
+    /* D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2) for hz > 0 (docs/math.md 2) */
     double t;
     if (h[2] <= 0.0) return 0.0;
     t = (h[0] / ax) * (h[0] / ax) + (h[1] / ay) * (h[1] / ay) + h[2] * h[2];
@@ -138,7 +138,7 @@ static int half_vector(const double *wi, const double *wo, double *h) {
 }
 
 static double pdf_from_h(const bsdfcheck_state *s, const double *wi, const double *h) {
-    /* p(wo) = D(h) h_z / (4 |wi.h|) (REFERENCE.md 2) */
+    /* p(wo) = D(h) h_z / (4 |wi.h|) (docs/math.md 2) */
     double cos_ih = dot3(wi, h);
 #ifdef PLANTED_BUG
     double d = ggx_D(s->ay, s->ax, h); /* the planted bug: alphas swapped */
@@ -168,11 +168,11 @@ int bsdfcheck_sample(bsdfcheck_state *s, int64_t n, const double *wi, const doub
         double *o = wo + 3 * i;
         double psi = 2.0 * M_PI * u[2 * i], u2 = u[2 * i + 1];
         double cx = s->ax * cos(psi), cy = s->ay * sin(psi), r = sqrt(cx * cx + cy * cy);
-        double cos_phi = cx / r, sin_phi = cy / r;                       /* robust phi (REFERENCE.md 2) */
+        double cos_phi = cx / r, sin_phi = cy / r;                       /* robust phi (docs/math.md 2) */
         double inv_a = 1.0 / ((cos_phi / s->ax) * (cos_phi / s->ax) + (sin_phi / s->ay) * (sin_phi / s->ay));
         double tan2 = u2 / (1.0 - u2) * inv_a;                           /* tan^2 theta = u2/(1-u2)/A(phi) */
         double cos_t = 1.0 / sqrt(1.0 + tan2);
-        double sin_t = isfinite(tan2) ? sqrt(tan2) * cos_t : 1.0;       /* sin from tan (REFERENCE.md 7) */
+        double sin_t = isfinite(tan2) ? sqrt(tan2) * cos_t : 1.0;       /* sin from tan (docs/math.md 7) */
         double h[3] = {sin_t * cos_phi, sin_t * sin_phi, cos_t};
         double c = dot3(w, h), p, f;
         o[0] = 2.0 * c * h[0] - w[0];

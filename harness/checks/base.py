@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from adapters.protocol import CheckedAdapter
+from bsdfcheck.adapters.protocol import CheckedAdapter
 
 from ..results import CheckResult, IncidentDirection
 

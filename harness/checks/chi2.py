@@ -2,8 +2,8 @@
 
 The histogram of ``wo`` over the domain (plus one absorbed cell for failed samples) is compared
 with ``N`` times the per-cell integral of ``pdf(wi, .)``; the absorbed cell expects
-``N (1 - integral of pdf)`` (REFERENCE.md 4). Cells with expected < 5 are pooled, and samples in
-a cell whose expected count is exactly 0 are a hard failure (REFERENCE.md 5).
+``N (1 - integral of pdf)`` (docs/math.md 4). Cells with expected < 5 are pooled, and samples in
+a cell whose expected count is exactly 0 are a hard failure (docs/math.md 5).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ UNIT_TOLERANCE = 1e-5
 
 def select_domain(ctx: CheckContext) -> Domain:
     """The domain for this check: the ``grid`` option (``(n_phi, n_z)``, default 100 x 50), or the
-    lobe-adapted domain for narrow lobes (:func:`harness.checks.common.check_domain`)."""
+    lobe-adapted domain for narrow lobes (:func:`bsdfcheck.checks.common.check_domain`)."""
     return check_domain(ctx)
 
 

@@ -1,7 +1,7 @@
 """Differential check: the adapter's pdf and eval against the reference, pair by pair.
 
 For the same ``(wi, wo)`` pairs, the adapter's ``pdf`` and ``eval`` are compared with the reference
-conductor for the same material after the renderer's conventions (``harness.conventions``:
+conductor for the same material after the renderer's conventions (``bsdfcheck.conventions``:
 ``convention=none|pbrt|mitsuba``, ``shadowing=correlated|separable``). The pairs are the centres of
 a ``(phi, cos theta)`` grid over the upper hemisphere (they give the relative-error maps) plus
 directions drawn from the adapter's sampler and from the reference sampler (they cover the lobe).
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from reference_impl.params import MaterialError
+from bsdfcheck.reference_impl.params import MaterialError
 
 from ..conventions import reference_for
 from ..errors import BadInputError

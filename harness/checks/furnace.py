@@ -1,5 +1,5 @@
 """Energy: the directional albedo ``A(wi) = integral of f(wi, wo) |cos_o| d wo`` is <= 1 (F <= 1),
-and, for the reference models, the weak white furnace of the distribution (REFERENCE.md 3-4).
+and, for the reference models, the weak white furnace of the distribution (docs/math.md 3-4).
 
 The albedo is estimated independently of the adapter's sampler (a biased sampler cannot hide an
 energy gain): a deterministic adaptive quadrature over the chi2 domain (lobe-adapted for narrow
@@ -10,7 +10,7 @@ is the one-sided z test of ``H0: A <= 1``: ``p = norm.sf((mean - 1) / se)``.
 
 Weak white furnace (Heitz 2014, JCGT 3(2)): ``integral over h of G1(wo, h) max(0, wo.h) D(h)``
 equals ``wo_z``. It is exact for GGX and Beckmann (tolerance 2e-3). AS-Blinn uses Beckmann's
-Lambda with ``alpha = sqrt(2/(e+2))``, a documented approximation (REFERENCE.md 3: ~4 % at
+Lambda with ``alpha = sqrt(2/(e+2))``, a documented approximation (docs/math.md 3: ~4 % at
 (10, 100), ~21 % at (1, 30) near theta_o = 1.5 rad), so its tolerance is model-aware:
 deviation in ``[-2e-3, 2e-3 + 0.75 max(alpha_x^2, alpha_y^2) (theta_o / 1.5)^2]`` (the
 approximation only ever over-estimates the projected area), an envelope of the deviations
@@ -60,8 +60,8 @@ def _distribution_of(ctx: CheckContext):
             return obj
     model = str(ctx.material.get("model", "")).lower()
     if model in MODELS and (ctx.adapter_spec == "reference" or ctx.options.get("weak_furnace", False)):
-        from reference_impl.distributions import make_distribution
-        from reference_impl.params import parse_material
+        from bsdfcheck.reference_impl.distributions import make_distribution
+        from bsdfcheck.reference_impl.params import parse_material
 
         return make_distribution(parse_material(ctx.material))
     return None
@@ -69,7 +69,7 @@ def _distribution_of(ctx: CheckContext):
 
 def blinn_tolerance(ex: float, ey: float, theta_o: float) -> float:
     """Model-aware upper weak-furnace tolerance of AS-Blinn with Beckmann masking (module docstring)."""
-    a2 = max(2.0 / (ex + 2.0), 2.0 / (ey + 2.0))  # alpha^2 = 2 / (e + 2) (REFERENCE.md 3)
+    a2 = max(2.0 / (ex + 2.0), 2.0 / (ey + 2.0))  # alpha^2 = 2 / (e + 2) (docs/math.md 3)
     return WEAK_TOL + 0.75 * a2 * (theta_o / 1.5) ** 2
 
 

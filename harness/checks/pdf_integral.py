@@ -1,8 +1,8 @@
 """pdf integral: the integral of ``pdf(wi, .)`` is <= 1 and equals the valid-sample fraction.
 
-The integral comes from :func:`harness.integration.integrate_cells` (with its error bound) over the
+The integral comes from :func:`bsdfcheck.integration.integrate_cells` (with its error bound) over the
 chi2 domain (lobe-adapted for narrow lobes); the number of valid samples out of ``N`` is binomial
-with that probability (REFERENCE.md 4). The two-sided binomial test (``scipy.stats.binomtest``)
+with that probability (docs/math.md 4). The two-sided binomial test (``scipy.stats.binomtest``)
 is made conservative for integration error by testing against the point of
 ``[I - err, I + err]`` nearest to the observed fraction.
 """

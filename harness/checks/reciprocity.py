@@ -1,4 +1,4 @@
-"""Reciprocity: ``eval(wi, wo) == eval(wo, wi)`` (REFERENCE.md 3-4; the conductor BRDF is symmetric).
+"""Reciprocity: ``eval(wi, wo) == eval(wo, wi)`` (docs/math.md 3-4; the conductor BRDF is symmetric).
 
 Pairs are stratified (a scrambled Sobol sequence, ``scipy.stats.qmc``) and cover grazing angles:
 half the pairs take both directions from the hemisphere with ``cos theta`` half uniform and half

@@ -1,4 +1,4 @@
-"""Stability at the extremes (REFERENCE.md 4 and 7), through the adapter protocol.
+"""Stability at the extremes (docs/math.md 4 and 7), through the adapter protocol.
 
 Sweeps, for the model of the material under test (every other key is kept):
 
@@ -16,7 +16,7 @@ discontinuities of ``wo`` at the special u values (a jump more than ``JUMP_RATIO
 neighbouring steps, e.g. the ``atan(tan)`` quarter-point flip). Deterministic: no p-value.
 
 For the reference adapter it also maps the float32 OpenCL sampler against the float64 oracle
-(``reference_impl.opencl_backend``, when present) and reports where precision runs out; the map
+(``bsdfcheck.reference_impl.opencl_backend``, when present) and reports where precision runs out; the map
 informs, it does not fail the check. Option ``stability_sweep``: ``full`` (default) or
 ``material`` (only the material under test).
 """
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import AdapterError, BadInputError
+from bsdfcheck.errors import AdapterError, BadInputError
 
 from .base import CheckContext, register
 from .common import protocol_failed, spherical, vec_list
@@ -198,15 +198,15 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
 def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
     """float32 OpenCL sampler vs the float64 oracle over alpha x cos(theta_i), or 'unavailable'."""
     try:
-        from reference_impl.opencl_backend import OpenCLSampler, opencl_available
+        from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
     except ImportError:
-        return "unavailable (reference_impl.opencl_backend not installed)"
+        return "unavailable (bsdfcheck.reference_impl.opencl_backend not installed)"
     try:
         if not opencl_available():
             return "unavailable (no OpenCL device)"
     except Exception as exc:  # noqa: BLE001 - optional backend
         return f"unavailable ({type(exc).__name__}: {exc})"
-    from reference_impl.bsdf import ConductorBSDF
+    from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 
     rng = np.random.default_rng(12345)
     rows = []
@@ -251,7 +251,7 @@ def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
 @register("stability", statistical=False, description="no NaN/Inf, pdf >= 0, unit wo, continuity, over the extremes")
 def run_stability(ctx: CheckContext):
     """Sweep materials, incident directions and special random numbers through the adapter."""
-    from adapters.loader import load_adapter
+    from bsdfcheck.adapters.loader import load_adapter
 
     t0 = time.perf_counter()
     mode = str(ctx.options.get("stability_sweep", "full"))

@@ -1,5 +1,5 @@
 """Weight consistency: for sampled ``wo``, ``weight == f |cos_o| / pdf(wi, wo)`` and the pdf that
-``sample`` returned equals ``pdf(wi, wo)`` (REFERENCE.md 4; a chi2 test cannot see eval bugs,
+``sample`` returned equals ``pdf(wi, wo)`` (docs/math.md 4; a chi2 test cannot see eval bugs,
 Mitsuba 3 issue #134).
 
 Deterministic tolerance check: every non-failed sample is compared; NaN/Inf anywhere is a

@@ -1,1 +1,1 @@
-"""Alembic migrations of the results database (run programmatically by :func:`harness.db.upgrade`)."""
+"""Alembic migrations of the results database (run programmatically by :func:`bsdfcheck.db.upgrade`)."""

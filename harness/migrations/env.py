@@ -1,11 +1,11 @@
-"""Alembic environment: runs on the connection that :func:`harness.db.upgrade` hands over."""
+"""Alembic environment: runs on the connection that :func:`bsdfcheck.db.upgrade` hands over."""
 
 from __future__ import annotations
 
 from alembic import context
 from sqlalchemy import create_engine
 
-from harness.db import Base
+from bsdfcheck.db import Base
 
 config = context.config
 connection = config.attributes.get("connection")

@@ -5,7 +5,7 @@
  * The formulas mirror the numpy oracle (reference_impl/distributions.py, bsdf.py) line by line,
  * except where a comment gives an algebraically equal form with fewer divisions (NDF theta and
  * phi normalization) or a different root finder (Beckmann visible slope: Newton instead of
- * scipy's bracketing); each cites its source (shared/REFERENCE.md section or paper).  The
+ * scipy's bracketing); each cites its source (docs/math.md section or paper).  The
  * histogram path computes VW samples per work-item in vector types (section "vector fast
  * path").  Compile-time defines:
  *   REAL            float or double
@@ -13,7 +13,7 @@
  *   MODEL_GGX | MODEL_BECKMANN | MODEL_BLINN
  *   SAMPLING_VNDF   visible normals (GGX and Beckmann only), else NDF
  *   VW              samples per work-item of bin_kernel_vec (vector fast path)
- * Per REFERENCE.md section 8 the per-sample path avoids library transcendentals where it can:
+ * Per docs/math.md section 8 the per-sample path avoids library transcendentals where it can:
  * sin/cos of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant
  * reduction (log1p/exp/expm1/erf of Beckmann and Blinn are pocl's vectorized SLEEF functions).
  */
@@ -36,7 +36,7 @@
 #define INLINE inline __attribute__((always_inline))
 /* Helpers with a scalar and a vector version are overloaded. */
 #define OVL __attribute__((overloadable))
-/* pocl calls isfinite/floor/fmax/fmin/clamp as scalar library functions (REFERENCE.md 8); these
+/* pocl calls isfinite/floor/fmax/fmin/clamp as scalar library functions (docs/math.md 8); these
  * arithmetic forms vectorize.  FIN(x): x - x is 0 for finite x and NaN for inf/NaN. */
 #define FIN(x) ((x) - (x) == R(0.0))
 #define MAXR(a, b) ((a) > (b) ? (a) : (b))
@@ -103,7 +103,7 @@ INLINE OVL REAL poly_cos(REAL x) { REAL z = x * x; return R(1.0) - R(0.5) * z + 
 /* (cos, sin) of psi = 2 pi u for u in [0, 1] with the quadrant taken exactly from u: q = 4u is
  * exact, k = floor(q) the quadrant, f = q - k exact in [0, 1); the angle (pi/2) f is folded to
  * [0, pi/4] via 1 - f (exact).  u = 0.25, 0.5, 0.75 give exactly the axis directions
- * (REFERENCE.md 7: the vector form must keep psi's quadrant). */
+ * (docs/math.md 7: the vector form must keep psi's quadrant). */
 INLINE OVL void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
 {
     REAL q = u * R(4.0);
@@ -143,7 +143,7 @@ INLINE OVL void sincos_2pi(REAL u, REAL *c_out, REAL *s_out)
 
 INLINE OVL REAL poly_atan_small(REAL t) { REAL s = t * t; return t + t * s * ATAN_P(s); }
 
-/* phi = atan2(y, x) mapped to [0, 2 pi) like harness.domain.Domain.cell_index, by octant
+/* phi = atan2(y, x) mapped to [0, 2 pi) like bsdfcheck.domain.Domain.cell_index, by octant
  * reduction: t = min/max in [0, 1], t > tan(pi/8) folded with atan(t) = pi/4 + atan((t-1)/(t+1))
  * = pi/4 + atan((min - max)/(min + max)). */
 INLINE OVL REAL phi_of(REAL x, REAL y)
@@ -190,14 +190,14 @@ INLINE OVL REAL erfinv_r(REAL b)
 
 /* ---------------------------------------------------------------- distributions ------------- */
 #if MODEL_GGX
-/* GGX D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (REFERENCE.md 2, 7). */
+/* GGX D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (docs/math.md 2, 7). */
 INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
 {
     REAL t = (hx / ax) * (hx / ax) + (hy / ay) * (hy / ay) + hz * hz;
     return hz > R(0.0) ? R(1.0) / (PI_R * ax * ay * t * t) : R(0.0);
 }
 #elif MODEL_BECKMANN
-/* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (REFERENCE.md 2). */
+/* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (docs/math.md 2). */
 INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
 {
     int pos = hz > R(0.0);
@@ -207,7 +207,7 @@ INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ax, REAL ay)
 }
 #else
 /* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
- * (ex+ey)/2 at the pole (Ashikhmin & Shirley 2000; REFERENCE.md 2). */
+ * (ex+ey)/2 at the pole (Ashikhmin & Shirley 2000; docs/math.md 2). */
 INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ex, REAL ey)
 {
     REAL hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
@@ -220,7 +220,7 @@ INLINE REAL D_of(REAL hx, REAL hy, REAL hz, REAL ex, REAL ey)
 
 #if MODEL_GGX
 /* GGX Lambda = (sqrt(1 + q) - 1)/2 = q / (2 (sqrt(1 + q) + 1)), q = (ax^2 wx^2 + ay^2 wy^2)/wz^2
- * (Heitz 2014, eq. 86; REFERENCE.md 3). */
+ * (Heitz 2014, eq. 86; docs/math.md 3). */
 INLINE REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
 {
     REAL q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
@@ -234,7 +234,7 @@ INLINE REAL one_plus_lambda_cos(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
 }
 #else
 /* Beckmann Lambda: a = 1/sqrt(q), Lambda = (erf(a) - 1)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014,
- * eq. 84); AS-Blinn uses it with ax,y = sqrt(2/(e+2)) (REFERENCE.md 3). */
+ * eq. 84); AS-Blinn uses it with ax,y = sqrt(2/(e+2)) (docs/math.md 3). */
 INLINE REAL lambda_of(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay)
 {
     REAL q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
@@ -326,7 +326,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, R
     *hx = fin ? vx : R(0.0); *hy = fin ? vy : R(0.0); *hz = fin ? vz : R(0.0);
 #else
     /* phi from the marginal, vector form (cos phi, sin phi) = normalize(phx cos psi, phy sin psi)
-     * (REFERENCE.md 2: phx, phy = ax, ay for GGX/Beckmann, sqrt(ey+2), sqrt(ex+2) for Blinn). */
+     * (docs/math.md 2: phx, phy = ax, ay for GGX/Beckmann, sqrt(ey+2), sqrt(ex+2) for Blinn). */
     REAL c, s;
     sincos_2pi(u1, &c, &s);
     REAL cx = phx * c, cy = phy * s;
@@ -339,10 +339,10 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, R
     REAL ct = exp(log_cos);
     REAL st = SQRTR(-expm1(R(2.0) * log_cos));
 #else
-    /* A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 (REFERENCE.md 2) */
+    /* A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 (docs/math.md 2) */
     REAL a = cp * cp * (R(1.0) / (ax * ax)) + sp * sp * (R(1.0) / (ay * ay));
     /* tan^2(theta) = t / A with t = u2 / (1 - u2) (GGX) or -log(1 - u2) (Beckmann, log1p)
-     * (REFERENCE.md 2, 7); the unit vector cos = 1/sqrt(1 + tan^2), sin = tan cos written with
+     * (docs/math.md 2, 7); the unit vector cos = 1/sqrt(1 + tan^2), sin = tan cos written with
      * one division: cos^2 = A n / (A n + m), sin^2 = m / (A n + m) for t = m / n. */
 #if MODEL_GGX
     REAL an = (R(1.0) - u2) * a, m = u2;
@@ -357,7 +357,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, R
 #endif
 }
 
-/* Full conductor sample (bsdf.ConductorBSDF.sample): wo = 2 (wi.h) h - wi (REFERENCE.md 2);
+/* Full conductor sample (bsdf.ConductorBSDF.sample): wo = 2 (wi.h) h - wi (docs/math.md 2);
  * returns ok.  With full != 0 also pdf and weight = f |cos_o| / pdf, f = F D G2 / (4 |cos_i|
  * |cos_o|) (Walter et al. 2007, eq. 20; height-correlated G2, Heitz 2014).  The histogram kernel
  * calls it with full = 0: failure is then wi_z <= 0, wo_z <= 0, wi.h <= 0, non-finite wo or h_z <= 0
@@ -376,12 +376,12 @@ INLINE int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant RE
     REAL d = D_of(hx, hy, hz, ax, ay);
 #if SAMPLING_VNDF
     /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z with (1 + Lambda) wi_z finite (Heitz 2014);
-     * p(wo) = p(h) / (4 |wi.h|) (REFERENCE.md 2) */
+     * p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
     REAL denom = one_plus_lambda_cos(wx, wy, wz, P[4], P[5]);
     REAL ph = cos_ih > R(0.0) ? cos_ih * d / denom : R(0.0);
     ph = denom > R(0.0) ? ph : R(0.0);
 #else
-    /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (REFERENCE.md 2) */
+    /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
     REAL ph = d * MAXR(hz, R(0.0));
 #endif
     REAL pdf = ph / (R(4.0) * FABSR(cos_ih));
@@ -644,7 +644,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, RV u1, RV u2, REAL ax, REAL 
     IV fin = FIN(vx) & FIN(vy) & FIN(vz);
     *hx = fin ? vx : R(0.0); *hy = fin ? vy : R(0.0); *hz = fin ? vz : R(0.0);
 #else
-    /* phi from the marginal, vector form (REFERENCE.md 2), as the scalar sample_h. */
+    /* phi from the marginal, vector form (docs/math.md 2), as the scalar sample_h. */
     RV c, s;
     sincos_2pi(u1, &c, &s);
     RV cx = phx * c, cy = phy * s;

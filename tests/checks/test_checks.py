@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from harness.checks import REGISTRY
-from harness.domain import sphere_domain
-from harness.executor import Task, run_task
-from harness.lobe_domain import lobe_alphas, maybe_lobe_domain
-from harness.materials import parse_material_string
+from bsdfcheck.checks import REGISTRY
+from bsdfcheck.domain import sphere_domain
+from bsdfcheck.executor import Task, run_task
+from bsdfcheck.lobe_domain import lobe_alphas, maybe_lobe_domain
+from bsdfcheck.materials import parse_material_string
 from tests.conftest import run_cli
 
 NEW_CHECKS = ("pdf-integral", "weight", "reciprocity", "furnace", "stability")
@@ -130,7 +130,7 @@ def test_adapter_that_raises_or_returns_wrong_shapes_exits_3(tmp_path):
     src = tmp_path / "broken.py"
     src.write_text(
         "import numpy as np\n"
-        "from reference_impl.bsdf import ConductorBSDF\n"
+        "from bsdfcheck.reference_impl.bsdf import ConductorBSDF\n"
         "class Raises(ConductorBSDF):\n"
         "    def eval(self, wi, wo):\n"
         "        raise RuntimeError('boom')\n"
@@ -150,7 +150,7 @@ def test_weak_white_furnace_catches_a_wrong_normalization():
 
 
 def test_blinn_furnace_uses_the_model_aware_bound():
-    # Beckmann masking on AS-Blinn over-estimates the projected area at grazing (REFERENCE.md 3):
+    # Beckmann masking on AS-Blinn over-estimates the projected area at grazing (docs/math.md 3):
     # the albedo exceeds 1 there, within the bound W(wi) / wi_z that the weak furnace computes.
     r = _run("reference", "blinn:exponent_u=1,exponent_v=30", "furnace", wi=(85.0, 30.0), samples=100_000)
     assert r.passed, r.reason

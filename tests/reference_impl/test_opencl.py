@@ -23,17 +23,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reference_impl.bsdf import ConductorBSDF
-from reference_impl.params import parse_material
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.params import parse_material
 
-ob = pytest.importorskip("reference_impl.opencl_backend")
+ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
 if not ob.opencl_available():
     pytest.skip("no OpenCL device", allow_module_level=True)
 
-from adapters.loader import load_adapter  # noqa: E402
-from harness.checks import REGISTRY, CheckContext  # noqa: E402
-from harness.domain import sphere_domain  # noqa: E402
-from harness.results import IncidentDirection  # noqa: E402
+from bsdfcheck.adapters.loader import load_adapter  # noqa: E402
+from bsdfcheck.checks import REGISTRY, CheckContext  # noqa: E402
+from bsdfcheck.domain import sphere_domain  # noqa: E402
+from bsdfcheck.results import IncidentDirection  # noqa: E402
 
 OpenCLSampler = ob.OpenCLSampler
 
@@ -129,7 +129,7 @@ def test_quarter_points(material: dict, precision: str) -> None:
         tol = 1e-12 if precision == "float64" else 1e-4
         assert np.max(np.abs(wo - wo0)) <= tol
     # At u1 = 1/4, 1/2, 3/4 the NDF samplers' h lies exactly in the axis planes, so wo at normal
-    # incidence has an exactly zero component (the quadrant of psi is kept, REFERENCE.md 7).
+    # incidence has an exactly zero component (the quadrant of psi is kept, docs/math.md 7).
     if mat.sampling == "ndf":
         uq = np.array([[0.25, 1e-3], [0.5, 1e-3], [0.75, 1e-3]])
         wo, p, _ = cl.sample(_wi(0.0, n=3), uq)
@@ -180,7 +180,7 @@ class _SwappedAlphaAdapter:
 
 def test_planted_bug_fails_chi2() -> None:
     """Swapped alphas in the sampler (pdf correct) fail chi2 at 1e6 samples."""
-    from adapters.protocol import CheckedAdapter
+    from bsdfcheck.adapters.protocol import CheckedAdapter
 
     material = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}
     adapter = CheckedAdapter(_SwappedAlphaAdapter(material), "swapped")

@@ -12,20 +12,19 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from harness import db
-from reports.browser import nonblank_fraction, visit_page
-from reports.dashboard import build_dashboard, calibration, rescaled_p_values
-
-from .conftest import ROOT, run_cli
-from .gate_helpers import FAST, ISO
-from .pg_server import postgres_url  # noqa: F401  (fixture)
+from bsdfcheck import db
+from bsdfcheck.reports.browser import nonblank_fraction, visit_page
+from bsdfcheck.reports.dashboard import build_dashboard, calibration, rescaled_p_values
+from tests.conftest import ROOT, run_cli
+from tests.gate_helpers import FAST, ISO
+from tests.pg_server import postgres_url  # noqa: F401  (fixture)
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     """Run the one-command demo once for this module."""
     out = tmp_path_factory.mktemp("demo")
-    proc = subprocess.run([sys.executable, "-m", "harness.demo", "-o", str(out)], cwd=ROOT, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "bsdfcheck.demo", "-o", str(out)], cwd=ROOT, capture_output=True,
                           text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out, proc.stdout

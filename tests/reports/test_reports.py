@@ -10,10 +10,9 @@ import re
 import numpy as np
 import pytest
 
-from reports.browser import find_chromium, nonblank_fraction, visit_page
-
-from .conftest import run_cli
-from .report_fixtures import GGX, failing_run, other_checks_run, passing_run
+from bsdfcheck.reports.browser import find_chromium, nonblank_fraction, visit_page
+from tests.conftest import run_cli
+from tests.report_fixtures import GGX, failing_run, other_checks_run, passing_run
 
 READY = re.compile(r"bsdfcheck: 3D view ready (\{.*\})")
 

@@ -8,12 +8,11 @@ from pathlib import Path
 import junitparser
 import xmlschema
 
-from harness.github import MAX_ERRORS, escape_data, escape_property, workflow_command
+from bsdfcheck.github import MAX_ERRORS, escape_data, escape_property, workflow_command
+from tests.conftest import run_cli
+from tests.gate_helpers import ANISO, FAST, ISO, adapter_file
 
-from .conftest import run_cli
-from .gate_helpers import ANISO, FAST, ISO, adapter_file
-
-SCHEMA = Path(__file__).with_name("data") / "junit.xsd"
+SCHEMA = Path(__file__).parents[1] / "data" / "junit.xsd"
 
 
 def _check(adapter: str, *extra: str, materials=(ANISO, ISO), thetas="0,45", env=None, cwd=None):

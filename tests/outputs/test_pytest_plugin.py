@@ -9,21 +9,20 @@ from pathlib import Path
 
 # Imported here so that they are in pytester's sys.modules snapshot: numpy's C extension cannot be
 # loaded twice in one process, and in-process pytester runs restore sys.modules after each run.
-import adapters.planted  # noqa: F401
-import adapters.reference  # noqa: F401
-import harness.checks  # noqa: F401
-import harness.pytest_plugin  # noqa: F401
-
-from .conftest import ROOT
+import bsdfcheck.adapters.planted  # noqa: F401
+import bsdfcheck.adapters.reference  # noqa: F401
+import bsdfcheck.checks  # noqa: F401
+import bsdfcheck.pytest_plugin  # noqa: F401
+from tests.conftest import ROOT
 
 pytest_plugins = ["pytester"]
 
 # "-p no:bsdfcheck" drops the entry-point copy where the package is installed, so the explicit
-# "-p harness.pytest_plugin" loads it exactly once on any machine.
-PLUGIN_ARGS = ("-p", "no:bsdfcheck", "-p", "harness.pytest_plugin", "-p", "no:cacheprovider")
+# "-p bsdfcheck.pytest_plugin" loads it exactly once on any machine.
+PLUGIN_ARGS = ("-p", "no:bsdfcheck", "-p", "bsdfcheck.pytest_plugin", "-p", "no:cacheprovider")
 
 RENDERER_TESTS = '''
-from adapters.reference import ReferenceAdapter
+from bsdfcheck.adapters.reference import ReferenceAdapter
 
 FAST = dict(samples=20000, options={"grid": "20x10"})
 
@@ -43,7 +42,7 @@ def test_class_adapter(bsdf_check):
 
 
 def test_planted_bug(bsdf_check):
-    bsdf_check("adapters.planted:SwappedAlphasAdapter", "ggx:alpha_u=0.2,alpha_v=0.05", wi=[(45, 30)], **FAST)
+    bsdf_check("bsdfcheck.adapters.planted:SwappedAlphasAdapter", "ggx:alpha_u=0.2,alpha_v=0.05", wi=[(45, 30)], **FAST)
 
 
 def test_bad_material(bsdf_check):
@@ -83,7 +82,7 @@ def test_n(bsdf_check):
 
 def test_entry_point_is_declared():
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    assert meta["project"]["entry-points"]["pytest11"] == {"bsdfcheck": "harness.pytest_plugin"}
+    assert meta["project"]["entry-points"]["pytest11"] == {"bsdfcheck": "bsdfcheck.pytest_plugin"}
 
 
 def test_missing_postgres_fails_in_ci_and_skips_elsewhere(pytester, monkeypatch):

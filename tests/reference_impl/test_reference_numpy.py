@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from reference_impl.bsdf import ConductorBSDF
-from reference_impl.distributions import GGX, Beckmann, Blinn
-from reference_impl.params import MaterialError, parse_material
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.distributions import GGX, Beckmann, Blinn
+from bsdfcheck.reference_impl.params import MaterialError, parse_material
 from tests.materials import MATERIALS
 
 PARAMS = [
@@ -20,7 +20,7 @@ PARAMS = [
 
 @pytest.mark.parametrize("dist", PARAMS, ids=lambda d: f"{d.name}-{d.ax:g}-{d.ay:g}")
 def test_projected_ndf_integrates_to_one(dist):
-    # The integral of D(h) cos(theta_h) over the hemisphere is 1 (REFERENCE.md 2), to 1e-6.
+    # The integral of D(h) cos(theta_h) over the hemisphere is 1 (docs/math.md 2), to 1e-6.
     def f(z, phi):
         s = np.sqrt(1.0 - z * z)
         h = np.array([[s * np.cos(phi), s * np.sin(phi), z]])
@@ -74,7 +74,7 @@ def test_reciprocal(material):
 @pytest.mark.parametrize("dist", [GGX(0.2, 0.05), Beckmann(0.3, 0.1), Blinn(10, 100)], ids=lambda d: d.name)
 def test_quarter_points_are_continuous(dist):
     # At u1 = 0, 0.25, 0.5, 0.75 the vector phi form gives the axis directions exactly, and a
-    # neighbour one ulp away lands next to it (REFERENCE.md 7).
+    # neighbour one ulp away lands next to it (docs/math.md 7).
     u2 = 0.3
     for u1, axis in ((0.0, (1, 0)), (0.25, (0, 1)), (0.5, (-1, 0)), (0.75, (0, -1))):
         h = dist.sample_h(np.array([[u1, u2]]))[0]

@@ -12,12 +12,12 @@ import textwrap
 import numpy as np
 import pytest
 
-from adapters.examples.build import build_exec, build_lib
-from adapters.loader import load_adapter
-from adapters.reference import ReferenceAdapter
-from adapters.sample_file import SampleFileAdapter, dump_samples
-from harness.errors import AdapterError, BadInputError
-from harness.results import IncidentDirection
+from bsdfcheck.adapters.examples.build import build_exec, build_lib
+from bsdfcheck.adapters.loader import load_adapter
+from bsdfcheck.adapters.reference import ReferenceAdapter
+from bsdfcheck.adapters.sample_file import SampleFileAdapter, dump_samples
+from bsdfcheck.errors import AdapterError, BadInputError
+from bsdfcheck.results import IncidentDirection
 
 GGX = "ggx:alpha_u=0.2,alpha_v=0.05"
 MAT = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}
@@ -201,7 +201,7 @@ def test_sample_file_from_a_buggy_sampler_fails_chi2(cli, tmp_path, sample_files
 
 def test_sample_file_limits_are_stated(sample_files):
     a = SampleFileAdapter(str(sample_files[0]), {})
-    from harness.domain import sphere_domain
+    from bsdfcheck.domain import sphere_domain
 
     wi = IncidentDirection(30, 30).vector
     with pytest.raises(AdapterError, match="holds 200000 samples"):

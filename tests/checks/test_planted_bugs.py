@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from harness.executor import Task, run_task
-from harness.materials import parse_material_string
+from bsdfcheck.executor import Task, run_task
+from bsdfcheck.materials import parse_material_string
 from tests.planted_bugs import CATALOGUE
 
 ALL_CHECKS = ("chi2", "pdf-integral", "weight", "reciprocity", "furnace", "stability")
@@ -16,7 +16,7 @@ OTHER_SAMPLES = 200_000
 
 def run(adapter: str, material: str, check: str, wi=(45.0, 30.0), samples: int = 200_000, seed: int = 7, **options):
     """Run one check in-process and return its CheckResult."""
-    options.setdefault("weak_furnace", False)  # the weak furnace is a model test (tests/test_checks.py)
+    options.setdefault("weak_furnace", False)  # the weak furnace is a model test (tests/checks/test_checks.py)
     task = Task(adapter, parse_material_string(material), material, tuple(wi), check, samples, seed, ALPHA, options)
     return run_task(task)
 

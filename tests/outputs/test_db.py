@@ -9,14 +9,13 @@ import pytest
 from sqlalchemy import create_engine, inspect, select, text
 from sqlalchemy.orm import Session
 
-from harness import db
-from harness.executor import run_tasks
-from harness.plans import plan_from_dict
-from harness.results import RunResult
-
-from .conftest import run_cli
-from .gate_helpers import ANISO, FAST, ISO, adapter_file
-from .pg_server import postgres_url  # noqa: F401  (fixture)
+from bsdfcheck import db
+from bsdfcheck.executor import run_tasks
+from bsdfcheck.plans import plan_from_dict
+from bsdfcheck.results import RunResult
+from tests.conftest import run_cli
+from tests.gate_helpers import ANISO, FAST, ISO, adapter_file
+from tests.pg_server import postgres_url  # noqa: F401  (fixture)
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])

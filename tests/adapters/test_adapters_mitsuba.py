@@ -11,11 +11,11 @@ import textwrap
 import numpy as np
 import pytest
 
-from adapters.loader import load_adapter
-from adapters.mitsuba_adapter import find_libllvm
-from harness.checks import REGISTRY
-from harness.conventions import reference_for
-from harness.results import IncidentDirection
+from bsdfcheck.adapters.loader import load_adapter
+from bsdfcheck.adapters.mitsuba_adapter import find_libllvm
+from bsdfcheck.checks import REGISTRY
+from bsdfcheck.conventions import reference_for
+from bsdfcheck.results import IncidentDirection
 
 GGX = "ggx:alpha_u=0.2,alpha_v=0.05,convention=mitsuba"
 
@@ -96,7 +96,7 @@ def test_mitsuba_ggx_vndf_nan_at_u1_zero(cli, tmp_path):
 def test_mitsuba_ggx_ndf_quarter_point_flip(cli, tmp_path):
     # Found by the stability check: Mitsuba 3.9.1's anisotropic GGX NDF sampler (it draws phi from
     # u2) puts u2 = 0.25 exactly into the wrong half-plane, the atan(tan) quarter-point flip of
-    # REFERENCE.md 7; its neighbours 2^-20 away agree with each other.
+    # docs/math.md 7; its neighbours 2^-20 away agree with each other.
     a = load_adapter("mitsuba", {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.15, "sampling": "ndf"})
     d = 2.0**-20
     wi = np.tile(IncidentDirection(40, 0).vector, (3, 1))
@@ -120,7 +120,7 @@ def test_diff_sees_the_shadowing_convention(cli, tmp_path):
 
 
 BUGGY = textwrap.dedent('''
-    from adapters.mitsuba_adapter import MitsubaAdapter
+    from bsdfcheck.adapters.mitsuba_adapter import MitsubaAdapter
 
     class SwappedAlphaPdf(MitsubaAdapter):
         """Mitsuba's sampler, but a pdf for swapped alphas: the planted bug."""
@@ -186,12 +186,12 @@ def test_mitsuba_plan_runs(cli, tmp_path):
 
 
 def test_llvm_version_parsing_and_variant_validation():
-    from adapters.mitsuba_adapter import _llvm_version
+    from bsdfcheck.adapters.mitsuba_adapter import _llvm_version
 
     assert _llvm_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
     assert _llvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
     assert _llvm_version("/usr/lib/llvm-19/lib/libLLVM.so.1") == 19
-    from harness.errors import BadInputError
+    from bsdfcheck.errors import BadInputError
 
     with pytest.raises(BadInputError, match="vectorized"):
         load_adapter("mitsuba:scalar_rgb", {"model": "ggx", "alpha": 0.3})

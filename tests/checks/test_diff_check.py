@@ -8,9 +8,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from harness.conventions import WalterBeckmann, reference_for
-from harness.errors import BadInputError
-from reference_impl.distributions import Beckmann
+from bsdfcheck.conventions import WalterBeckmann, reference_for
+from bsdfcheck.errors import BadInputError
+from bsdfcheck.reference_impl.distributions import Beckmann
 
 
 def _diff(cli, tmp_path, adapter, material, theta="0,60,85"):
@@ -32,7 +32,7 @@ def test_reference_agrees_with_itself(cli, tmp_path):
 
 PBRT = textwrap.dedent('''
     import math
-    from adapters.reference import ReferenceAdapter
+    from bsdfcheck.adapters.reference import ReferenceAdapter
 
     class PbrtLike(ReferenceAdapter):
         """A renderer that takes pbrt-v4 roughness and maps it to alpha = sqrt(roughness)."""

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from adapters.loader import load_adapter
-from harness.checks import REGISTRY, CheckContext
-from harness.domain import sphere_domain
-from harness.integration import integrate_cells
-from harness.results import IncidentDirection
-from harness.statistics import chi2_sf, min_detectable_effect, pearson, pool_cells, sidak
-from reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.adapters.loader import load_adapter
+from bsdfcheck.checks import REGISTRY, CheckContext
+from bsdfcheck.domain import sphere_domain
+from bsdfcheck.integration import integrate_cells
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.results import IncidentDirection
+from bsdfcheck.statistics import chi2_sf, min_detectable_effect, pearson, pool_cells, sidak
 from tests.materials import MATERIALS
 
 
@@ -134,7 +134,7 @@ def test_nan_pdf_is_a_failure_not_a_crash():
 
 
 def _checked(cls, material):
-    from adapters.protocol import CheckedAdapter
+    from bsdfcheck.adapters.protocol import CheckedAdapter
 
     return CheckedAdapter(cls(material), cls.__name__)
 
@@ -227,7 +227,7 @@ def test_tolerance_tightens_with_n():
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_correct_counts_pass_at_1e9_where_trapezoid_fails_at_1e7(ggx_truth, seed):
     # Multinomial counts from the true cell probabilities are what a correct sampler produces;
-    # this isolates the expected-count computation from the sampler (REFERENCE.md 5).
+    # this isolates the expected-count computation from the sampler (docs/math.md 5).
     bsdf, wi, domain, truth = ggx_truth
     rng = np.random.default_rng(seed)
     pdf_fn = lambda wo: bsdf.pdf(np.broadcast_to(wi, wo.shape), wo)  # noqa: E731
@@ -260,7 +260,7 @@ def test_sidak_and_power():
     w6 = min_detectable_effect(10**6, 2000, 0.01)
     w8 = min_detectable_effect(10**8, 2000, 0.01)
     assert w6 / w8 == pytest.approx(10.0, rel=1e-6)
-    # Finer grids lower the power for the same N (REFERENCE.md 5).
+    # Finer grids lower the power for the same N (docs/math.md 5).
     assert min_detectable_effect(10**6, 8000, 0.01) > w6
 
 
@@ -272,7 +272,7 @@ def test_g_test_option():
 # --- CLI contract --------------------------------------------------------------------------
 ADAPTER_FILE = '''
 import numpy as np
-from reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 
 class Good:
     def __init__(self, material):
@@ -339,7 +339,7 @@ def test_cli_adapter_errors_exit_3(cli, adapter_file, cls):
 
 
 def test_cli_module_spec_and_missing_class(cli, adapter_file):
-    r = cli("check", "--adapter", "adapters.reference:ReferenceAdapter", "--material",
+    r = cli("check", "--adapter", "bsdfcheck.adapters.reference:ReferenceAdapter", "--material",
             "beckmann:alpha_u=0.3,alpha_v=0.1,backend=numpy", "--samples", "100000")
     assert r.returncode == 0, r.stdout + r.stderr
     r = cli("check", "--adapter", f"{adapter_file}:Nope", "--material", "ggx:alpha=0.3", "--samples", "1000")
@@ -411,7 +411,7 @@ def test_cli_bad_plan(cli, tmp_path):
 
 
 def test_domain_choice_keeps_the_kernel_fast_path_where_the_grid_resolves_the_lobe():
-    from reference_impl.opencl_backend import opencl_available
+    from bsdfcheck.reference_impl.opencl_backend import opencl_available
 
     assert opencl_available()
     r = run_chi2("reference", GGX, theta=0.0, n=200_000)
