@@ -333,7 +333,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, REAL ax, R
     REAL inv_r = R(1.0) / SQRTR(cx * cx + cy * cy);  /* one division for both components */
     REAL cp = cx * inv_r, sp = cy * inv_r;
 #if MODEL_BLINN
-    /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1 (REF. 2, 7) */
+    /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1 (docs/math.md 2, 7) */
     REAL b = ax * cp * cp + ay * sp * sp;
     REAL log_cos = log1p(-u2) / (b + R(2.0));
     REAL ct = exp(log_cos);
