@@ -1,5 +1,5 @@
 """The speed-for-accuracy trade: for N from 1e5 to 1e9, wall time, detectable effect and which
-planted bugs are caught, for the reference sampler (issue 3).
+planted bugs are caught, for the reference sampler (docs/checks.md, "The trade").
 
 Usage::
 

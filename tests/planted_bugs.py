@@ -251,7 +251,7 @@ class Bug:
     options: dict[str, Any] = field(default_factory=dict)
 
 
-#: name -> Bug. ``samples`` is what the test needs; pdf-integral's mass error needs 1e7 (issue 3).
+#: name -> Bug. ``samples`` is what the test needs; pdf-integral's mass error needs 1e7 (docs/checks.md, pdf-integral).
 CATALOGUE: dict[str, Bug] = {
     b.name: b
     for b in [
