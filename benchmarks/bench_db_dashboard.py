@@ -20,7 +20,7 @@ from bsdfcheck.db import count_rows, dispose_engines, record_run
 from bsdfcheck.executor import run_tasks
 from bsdfcheck.plans import plan_from_dict
 from bsdfcheck.reports.dashboard import build_dashboard
-from bsdfcheck.results import RunResult
+from bsdfcheck.results import RunResult, Status
 
 
 def main() -> None:
@@ -44,7 +44,7 @@ def main() -> None:
             run = copy.deepcopy(template)
             for r in run.results:
                 r.p_value = float(rng.random())
-                r.passed = r.p_value > r.alpha
+                r.status = Status.from_passed(r.p_value > r.alpha)
                 r.data = {}
             t0 = time.perf_counter()
             record_run(url, run, commit=f"{i:040x}", branch="main")

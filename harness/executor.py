@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .errors import AdapterError
-from .results import CheckResult, IncidentDirection
+from .results import CheckResult, IncidentDirection, Status
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ def run_task(task: Task) -> CheckResult:
             material=dict(task.material),
             material_spec=task.material_spec,
             wi=wi.to_dict(),
-            passed=False,
+            status=Status.ERROR,
             p_value=None,
             statistic=None,
             dof=None,
@@ -99,7 +99,6 @@ def run_task(task: Task) -> CheckResult:
             runtime_s=time.perf_counter() - t0,
             adapter=task.adapter_spec,
             seed=task.seed,
-            status="error",
             reason=f"adapter error: {exc}",
         )
 

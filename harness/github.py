@@ -49,7 +49,7 @@ def _where(r: CheckResult) -> str:
 
 
 def _status(r: CheckResult) -> str:
-    return r.details.get("baseline", {}).get("status", "") if isinstance(r.details, dict) else ""
+    return r.details.get("baseline", {}).get("status", "")
 
 
 def _location(r: CheckResult, plan_path: str | None) -> dict[str, str | int | None]:

@@ -47,7 +47,7 @@ def failure_message(result: CheckResult) -> str:
         parts.append(f"p = n/a (alpha = {result.alpha:.4g})")
     if result.reason:
         parts.append(result.reason)
-    baseline = result.details.get("baseline", {}) if isinstance(result.details, dict) else {}
+    baseline = result.details.get("baseline", {})
     if baseline.get("status"):
         parts.append(f"baseline: {baseline['status'].replace('_', ' ')}")
     return "; ".join(parts)
@@ -71,10 +71,10 @@ def _properties(result: CheckResult) -> ju.Properties:
         "dof": result.dof,
         "seed": result.seed,
     }
-    baseline = result.details.get("baseline") if isinstance(result.details, dict) else None
+    baseline = result.details.get("baseline")
     if baseline:
         values["baseline"] = baseline.get("status")
-    retest = result.details.get("retest") if isinstance(result.details, dict) else None
+    retest = result.details.get("retest")
     if retest:
         values["retest"] = "; ".join(
             f"{label} p={_num(retest[part].get('p_value'))} seed={retest[part].get('seed')}"

@@ -14,7 +14,7 @@ import numpy as np
 
 from bsdfcheck.adapters.protocol import CheckedAdapter
 
-from ..results import CheckResult, IncidentDirection
+from ..results import CheckResult, IncidentDirection, Status
 
 
 @dataclass
@@ -58,8 +58,15 @@ class CheckContext:
         """Unit incident vector."""
         return self.wi.vector
 
-    def result(self, check: str, **kw) -> CheckResult:
-        """Make a :class:`CheckResult` pre-filled with this context's identity."""
+    def result(self, check: str, **kw: Any) -> CheckResult:
+        """Make a :class:`CheckResult` pre-filled with this context's identity.
+
+        Checks pass ``status=`` (a :class:`Status`) and their typed ``details``. A ``passed=`` boolean
+        is still accepted (``passed`` or ``failed``) for checks written before statuses existed.
+        """
+        if "passed" in kw:
+            passed = kw.pop("passed")
+            kw.setdefault("status", Status.from_passed(bool(passed)))
         kw.setdefault("samples", self.samples)
         kw.setdefault("alpha", self.alpha)
         return CheckResult(

@@ -9,12 +9,12 @@ a cell whose expected count is exactly 0 are a hard failure (docs/math.md 5).
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 
 from ..domain import Domain
 from ..integration import integrate_cells
+from ..results import Chi2Details, Status
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
 from .base import CheckContext, register
 from .common import bound_pdf, check_domain, iter_samples
@@ -122,23 +122,23 @@ def run_chi2(ctx: CheckContext):
     else:
         reason = ""
     chi2_shift = integ.chi2_bound(n)
-    details: dict[str, Any] = {
-        "statistic_name": statistic_name,
-        "domain": domain.describe(),
-        "pdf_integral": total,
-        "pdf_integral_error": integ.total_error,
-        "valid_fraction": float(1.0 - counts[-1] / n) if n else 0.0,
-        "integration_error_bound": chi2_shift,
-        "integration_converged": integ.converged,
-        "integration_evaluations": integ.evaluations,
-        "integration_tau": tau,
-        "observed_effect_size": effect_size(pooled.observed, pooled.expected),
-        "pooled_groups": len(pooled.expected),
-        "time_sampling_s": t_sample,
-        "time_integration_s": t_integrate,
-        "fast_path": bool(ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False)),
-        "histogram_backend": str(getattr(ctx.adapter.inner, "last_backend", "") or ""),
-    }
+    details = Chi2Details(
+        statistic_name=statistic_name,
+        domain=domain.describe(),
+        pdf_integral=total,
+        pdf_integral_error=integ.total_error,
+        valid_fraction=float(1.0 - counts[-1] / n) if n else 0.0,
+        integration_error_bound=chi2_shift,
+        integration_converged=integ.converged,
+        integration_evaluations=integ.evaluations,
+        integration_tau=tau,
+        observed_effect_size=effect_size(pooled.observed, pooled.expected),
+        pooled_groups=len(pooled.expected),
+        time_sampling_s=t_sample,
+        time_integration_s=t_integrate,
+        fast_path=bool(ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False)),
+        histogram_backend=str(getattr(ctx.adapter.inner, "last_backend", "") or ""),
+    )
     data = {
         "shape": list(domain.shape),
         "phi_edges": domain.phi_edges.tolist(),
@@ -150,7 +150,7 @@ def run_chi2(ctx: CheckContext):
     }
     return ctx.result(
         "chi2",
-        passed=passed,
+        status=Status.from_passed(passed),
         p_value=p_value,
         statistic=statistic,
         dof=dof,

@@ -29,6 +29,7 @@ from bsdfcheck.reference_impl.params import MaterialError
 
 from ..conventions import reference_for
 from ..errors import BadInputError
+from ..results import DiffDetails, Status
 from .base import CheckContext, register
 
 DEFAULT_TOLERANCE = 1e-3
@@ -163,19 +164,19 @@ def run_diff(ctx: CheckContext):
         return {"max": float(np.max(e)), "p99": float(np.quantile(finite, 0.99)),
                 "median": float(np.median(finite)), "count": int(e.size)}
 
-    details = {
-        "tolerance": tol,
-        "floor": floor,
-        "input_precision": precision,
-        "applied": applied,
-        "pairs": int(len(wo)),
-        "grid_pairs": k,
-        "sampled_pairs": int(len(sampled_wo)),
-        "max_relative_error": max_rel,
-        "grid": {q: summary(e[:k]) for q, e in rel.items()},
-        "sampled": {q: summary(e[k:]) for q, e in rel.items()},
-        "worst_pair": worst,
-    }
+    details = DiffDetails(
+        tolerance=tol,
+        floor=floor,
+        input_precision=precision,
+        applied=applied,
+        pairs=int(len(wo)),
+        grid_pairs=k,
+        sampled_pairs=int(len(sampled_wo)),
+        max_relative_error=max_rel,
+        grid={q: summary(e[:k]) for q, e in rel.items()},
+        sampled={q: summary(e[k:]) for q, e in rel.items()},
+        worst_pair=worst,
+    )
     data = {
         "shape": [n_z, n_phi],
         "phi_edges": phi_edges.tolist(),
@@ -185,7 +186,7 @@ def run_diff(ctx: CheckContext):
     }
     return ctx.result(
         "diff",
-        passed=passed,
+        status=Status.from_passed(passed),
         p_value=None,
         statistic=statistic,
         dof=None,

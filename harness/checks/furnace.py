@@ -39,6 +39,7 @@ from scipy import stats
 from ..domain import Domain
 from ..integration import integrate_cells
 from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
+from ..results import FurnaceDetails, Status
 from .base import CheckContext, register
 from .common import check_domain
 
@@ -220,7 +221,7 @@ def run_furnace(ctx: CheckContext):
         reason = ""
     return ctx.result(
         "furnace",
-        passed=passed,
+        status=Status.from_passed(passed),
         p_value=p_value,
         statistic=float(z),
         dof=None,
@@ -232,14 +233,14 @@ def run_furnace(ctx: CheckContext):
             "samples": n,
         },
         hard_failures=hard,
-        details={
-            "albedo_mc": mean,
-            "albedo_mc_se": se,
-            "albedo_upper_confidence": upper,
-            "energy_bound": bound,
-            "albedo_quadrature": quad,
-            "albedo_quadrature_error": quad_err,
-            "domain": domain.describe(),
-            "weak_furnace": weak if weak is not None else "not run (no reference distribution for this adapter)",
-        },
+        details=FurnaceDetails(
+            albedo_mc=mean,
+            albedo_mc_se=se,
+            albedo_upper_confidence=upper,
+            energy_bound=bound,
+            albedo_quadrature=quad,
+            albedo_quadrature_error=quad_err,
+            domain=domain.describe(),
+            weak_furnace=weak if weak is not None else "not run (no reference distribution for this adapter)",
+        ),
     )

@@ -16,6 +16,7 @@ from scipy import stats
 
 from ..domain import sphere_domain
 from ..integration import integrate_cells
+from ..results import PdfIntegralDetails, Status
 from .base import CheckContext, register
 from .common import bound_pdf, check_domain, failed_mask, iter_samples
 
@@ -93,7 +94,7 @@ def run_pdf_integral(ctx: CheckContext):
     sd = float(np.sqrt(max(total * (1.0 - total), 0.0) / n))
     return ctx.result(
         "pdf-integral",
-        passed=passed,
+        status=Status.from_passed(passed),
         p_value=p_value,
         statistic=float((frac - p0) / sd) if sd > 0 else 0.0,
         dof=None,
@@ -106,17 +107,17 @@ def run_pdf_integral(ctx: CheckContext):
             "integration_error": err,
         },
         hard_failures=hard,
-        details={
-            "pdf_integral": total,
-            "pdf_integral_error": err,
-            "valid_samples": valid,
-            "valid_fraction": frac,
-            "binomial_sd": sd,
-            "domain": domain.describe(),
-            "integration_converged": integ.converged,
-            "integration_evaluations": integ.evaluations,
-            "integration_tau": tau,
-            "time_integration_s": t_int,
-            "fast_path": fast,
-        },
+        details=PdfIntegralDetails(
+            pdf_integral=total,
+            pdf_integral_error=err,
+            valid_samples=valid,
+            valid_fraction=frac,
+            binomial_sd=sd,
+            domain=domain.describe(),
+            integration_converged=integ.converged,
+            integration_evaluations=integ.evaluations,
+            integration_tau=tau,
+            time_integration_s=t_int,
+            fast_path=fast,
+        ),
     )

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
+from ..results import ReciprocityDetails, Status
 from .base import CheckContext, register
 from .common import protocol_failed, spherical, vec_list
 from .weight import detectable_share, relative_error
@@ -100,7 +101,7 @@ def run_reciprocity(ctx: CheckContext):
     cos_all = np.concatenate([wi_all[:, 2], wo_all[:, 2]]) if checked else np.array([1.0])
     return ctx.result(
         "reciprocity",
-        passed=passed,
+        status=Status.from_passed(passed),
         p_value=None,
         statistic=max_err,
         dof=None,
@@ -114,12 +115,12 @@ def run_reciprocity(ctx: CheckContext):
             "confidence": 0.95,
             "min_cos_theta_covered": float(cos_all.min()),
         },
-        details={
-            "pairs": checked,
-            "violators": violators,
-            "violator_share": share,
-            "non_finite_pairs": nonfinite_n,
-            "max_relative_error": max_err,
-            "worst_pair": worst,
-        },
+        details=ReciprocityDetails(
+            pairs=checked,
+            violators=violators,
+            violator_share=share,
+            non_finite_pairs=nonfinite_n,
+            max_relative_error=max_err,
+            worst_pair=worst,
+        ),
     )

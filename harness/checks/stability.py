@@ -31,6 +31,7 @@ import numpy as np
 
 from bsdfcheck.errors import AdapterError, BadInputError
 
+from ..results import StabilityDetails, Status
 from .base import CheckContext, register
 from .common import protocol_failed, spherical, vec_list
 
@@ -300,7 +301,7 @@ def run_stability(ctx: CheckContext):
     )
     return ctx.result(
         "stability",
-        passed=passed,
+        status=Status.from_passed(passed),
         p_value=None,
         statistic=float(sum(bad.values())),
         dof=None,
@@ -314,13 +315,13 @@ def run_stability(ctx: CheckContext):
             "neighbour_step": DELTA,
             "samples": tally.samples,
         },
-        details={
-            "counts": tally.counts,
-            "examples": tally.examples,
-            "rejected_materials": rejected,
-            "sweep": mode,
-            "float32_map": f32 if isinstance(f32, str) else f32,
-            "float32_map_summary": f32 if isinstance(f32, str) else f"{len(f32['ran_out'])} of {len(f32['rows'])} "
+        details=StabilityDetails(
+            counts=tally.counts,
+            examples=tally.examples,
+            rejected_materials=rejected,
+            sweep=mode,
+            float32_map=f32,
+            float32_map_summary=f32 if isinstance(f32, str) else f"{len(f32['ran_out'])} of {len(f32['rows'])} "
             "(material, cos theta_i) cells where float32 precision runs out",
-        },
+        ),
     )

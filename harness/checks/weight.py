@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ..results import Status, WeightDetails
 from .base import CheckContext, register
 from .common import iter_samples, protocol_failed, vec_list
 
@@ -105,7 +106,7 @@ def run_weight(ctx: CheckContext):
         reason = "; ".join(hard)
     return ctx.result(
         "weight",
-        passed=passed,
+        status=Status.from_passed(passed),
         p_value=None,
         statistic=max(max_pdf_err, max_w_err),
         dof=None,
@@ -118,14 +119,14 @@ def run_weight(ctx: CheckContext):
             "confidence": 0.95,
         },
         hard_failures=hard,
-        details={
-            "checked_samples": checked,
-            "violators": violators,
-            "violator_share": share,
-            "max_violation_share": max_share,
-            "counts": counts,
-            "max_relative_error_pdf": max_pdf_err,
-            "max_relative_error_weight": max_w_err,
-            "worst_sample": worst,
-        },
+        details=WeightDetails(
+            checked_samples=checked,
+            violators=violators,
+            violator_share=share,
+            max_violation_share=max_share,
+            counts=counts,
+            max_relative_error_pdf=max_pdf_err,
+            max_relative_error_weight=max_w_err,
+            worst_sample=worst,
+        ),
     )
