@@ -137,7 +137,7 @@ class Details(Mapping[str, Any]):
     """
 
     extra: dict[str, Any] = field(default_factory=dict)
-    _absent: frozenset[str] = field(default=frozenset(), init=False, repr=False, compare=False)
+    _absent: frozenset[str] = field(default=frozenset(), init=False, repr=False)
 
     #: The name of the check these details belong to (``""`` for :class:`GenericDetails`).
     check: ClassVar[str] = ""
@@ -480,10 +480,16 @@ DETAIL_TYPES: Mapping[str, type[Details]] = {
 
 
 def details_from_dict(check: str, d: Mapping[str, Any] | Details | None) -> Details:
-    """The typed details of ``check`` from a plain dict (a :class:`GenericDetails` for other checks)."""
+    """The typed details of ``check`` from a plain dict (a :class:`GenericDetails` for other checks).
+
+    Typed details are returned as they are; generic ones (e.g. the empty default) become typed.
+    """
+    cls = DETAIL_TYPES.get(check, GenericDetails)
+    if isinstance(d, GenericDetails) and cls is not GenericDetails:
+        return cls.from_dict(d.extra)
     if isinstance(d, Details):
         return d
-    return DETAIL_TYPES.get(check, GenericDetails).from_dict(d)
+    return cls.from_dict(d)
 
 
 # --------------------------------------------------------------------------------------------
