@@ -7,6 +7,10 @@ budget), and fits ``t(N) = a + b N`` per check from its last two runs. The sampl
 time)``, rounded down to two significant digits and kept within [1e3, 1e10]. Each result then
 carries ``details.budget``: the budget, the chosen ``N``, the predicted and the spent seconds,
 and what it bought (the check's ``detectable`` figures).
+
+The budget is the first output and the only one that acts before the run: :func:`budget_plan`
+returns a new plan with the chosen sample count and a :class:`BudgetRecord`; after the run,
+:func:`annotate` returns a new run whose results carry what the budget bought.
 """
 
 from __future__ import annotations
@@ -15,13 +19,15 @@ import argparse
 import dataclasses
 import math
 import time
-from typing import Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
-from . import cli
 from .errors import BadInputError
 from .executor import run_task
-from .plans import MAX_SAMPLES, Plan
-from .results import RunResult
+from .results import RunResult, with_details
+
+if TYPE_CHECKING:
+    from .plans import Plan
 
 PILOT_START = 20_000
 PILOT_MAX_N = 10**8
@@ -53,8 +59,44 @@ def _round_down(n: float) -> int:
     return int(math.floor(n / e) * e)
 
 
-def choose_samples(plan: Plan, budget_s: float) -> dict[str, Any]:
+@dataclass(frozen=True)
+class BudgetRecord:
+    """What the pilot measured and chose.
+
+    Attributes
+    ----------
+    budget_s : float
+        The time budget.
+    samples : int
+        The chosen sample count (every case of the plan).
+    pilot_s : float
+        Seconds the pilot took.
+    predicted_s : float
+        Predicted seconds of the run at ``samples``.
+    fits : dict
+        Per ``case{i}:{check}``: the fitted ``fixed_s``, ``per_sample_s``, the task count and the
+        pilot's ``(N, seconds)`` points.
+    fits_budget : bool
+        Whether even the minimum sample count fits the budget.
+    """
+
+    budget_s: float
+    samples: int
+    pilot_s: float
+    predicted_s: float
+    fits: dict[str, Any] = field(default_factory=dict)
+    fits_budget: bool = True
+
+    def summary(self, spent_s: float) -> dict[str, Any]:
+        """The plain record stored in the results (``plan.budget``), with the seconds spent."""
+        return {"budget_s": self.budget_s, "samples": self.samples, "pilot_s": self.pilot_s,
+                "predicted_s": self.predicted_s, "fits_budget": self.fits_budget, "spent_s": spent_s}
+
+
+def choose_samples(plan: Plan, budget_s: float) -> BudgetRecord:
     """Run the pilot and return the budget record (``samples`` is the chosen count)."""
+    from .plans import MAX_SAMPLES
+
     t0 = time.perf_counter()
     tasks = plan.tasks()
     groups: dict[tuple[int, str], list] = {}
@@ -94,17 +136,12 @@ def choose_samples(plan: Plan, budget_s: float) -> dict[str, Any]:
     per = sum(f["per_sample_s"] * f["tasks"] for f in fits.values())
     n = (left - fixed) / per if per > 0 else MAX_SAMPLES
     n = int(min(max(_round_down(max(n, 0.0)), MIN_SAMPLES), MAX_SAMPLES))
-    return {
-        "budget_s": budget_s,
-        "samples": n,
-        "pilot_s": pilot_s,
-        "predicted_s": fixed + per * n,
-        "fits": fits,
-        "fits_budget": bool(fixed + per * MIN_SAMPLES <= left),
-    }
+    return BudgetRecord(budget_s=budget_s, samples=n, pilot_s=pilot_s, predicted_s=fixed + per * n, fits=fits,
+                        fits_budget=bool(fixed + per * MIN_SAMPLES <= left))
 
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``--budget`` on ``check`` and ``run``."""
     p.add_argument(
         "--budget",
         metavar="SECONDS",
@@ -113,43 +150,29 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def apply_budget(args: argparse.Namespace, plan: Plan) -> None:
-    """Plan hook: with ``--budget``, replace every case's sample count by the budgeted one."""
-    if getattr(args, "budget", None) is None:
-        return
-    budget_s = parse_budget(args.budget)
+def budget_plan(plan: Plan, budget_s: float, quiet: bool = False) -> tuple[Plan, BudgetRecord]:
+    """Before the run: a copy of ``plan`` with every case at the budgeted sample count, and the record."""
     record = choose_samples(plan, budget_s)
-    for case in plan.cases:
-        case.samples = record["samples"]
-    plan.source["budget"] = record
-    args._budget_record = record
-    if not getattr(args, "quiet", False):
+    new = dataclasses.replace(plan, cases=[dataclasses.replace(c, samples=record.samples) for c in plan.cases])
+    if not quiet:
         print(
-            f"budget {budget_s:g}s: {record['samples']:.3g} samples per check "
-            f"(pilot {record['pilot_s']:.1f}s, predicted {record['predicted_s']:.1f}s)",
+            f"budget {budget_s:g}s: {record.samples:.3g} samples per check "
+            f"(pilot {record.pilot_s:.1f}s, predicted {record.predicted_s:.1f}s)",
             flush=True,
         )
+    return new, record
 
 
-def annotate(args: argparse.Namespace, run: RunResult) -> None:
-    """Sink (runs before the JSON sink): record what the budget bought and cost in every result."""
-    record = getattr(args, "_budget_record", None)
-    if record is None:
-        return None
-    spent = run.runtime_s + record["pilot_s"]
-    summary = {k: record[k] for k in ("budget_s", "samples", "pilot_s", "predicted_s", "fits_budget")}
-    summary["spent_s"] = spent
-    run.plan["budget"] = summary
-    for r in run.results:
-        r.details["budget"] = {**summary, "bought": dict(r.detectable), "cost_s": r.runtime_s}
-    if not getattr(args, "quiet", False):
+def annotate(run: RunResult, record: BudgetRecord, quiet: bool = False) -> RunResult:
+    """After the run: a new run whose plan and results record what the budget bought and cost."""
+    summary = record.summary(spent_s=run.runtime_s + record.pilot_s)
+    results = [with_details(r, budget={**summary, "bought": dict(r.detectable), "cost_s": r.runtime_s})
+               for r in run.results]
+    if not quiet:
         bought = "; ".join(
             f"{r.check}: " + ", ".join(f"{k}={v:.3g}" for k, v in r.detectable.items() if isinstance(v, float))
             for r in run.results[:4]
         )
-        print(f"budget {record['budget_s']:g}s cost {spent:.1f}s and bought N={record['samples']:.3g}: {bought}")
-    return None
-
-
-cli.SINKS.insert(0, cli.Sink("budget", _add_arguments, annotate))
-cli.PLAN_HOOKS.append(apply_budget)
+        print(f"budget {record.budget_s:g}s cost {summary['spent_s']:.1f}s and bought N={record.samples:.3g}: "
+              f"{bought}")
+    return dataclasses.replace(run, plan={**run.plan, "budget": summary}, results=results)

@@ -13,7 +13,8 @@ The harness is *consistent* with the nominal alpha when the binomial p-value and
 are both above ``--consistency-level`` (default 0.01). ``furnace`` has a composite null (albedo
 <= 1), so its p-values are not expected to be uniform and only its rate is judged.
 The integral of the pdf does not depend on the seed, so chi2's expected counts are computed once
-per (material, wi, N) and reused across seeds when running in-process (``--jobs 1``).
+per (material, wi, N) and reused across seeds when running in-process (``--jobs 1``): the run
+gets a shared ``memo`` (:attr:`bsdfcheck.checks.CheckContext.memo`), nothing is patched.
 
 Exit code 0 when consistent, 1 when not, 2 bad input, 3 adapter error.
 """
@@ -21,20 +22,20 @@ Exit code 0 when consistent, 1 when not, 2 bad input, 3 adapter error.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy import stats
 
-from . import cli
+from .cli_args import add_target_arguments, target_wi
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
-from .executor import make_executor, run_tasks, task_seed
-from .plans import parse_alpha, parse_samples, parse_wi, plan_from_dict
+from .executor import Task, task_seed
+
+if TYPE_CHECKING:
+    from .plans import Plan
 
 UNIFORM_EXPECTED = {"chi2": True, "pdf-integral": True, "furnace": False}
 MAX_SEEDS = 100_000
@@ -51,38 +52,16 @@ def parse_seeds(value: Any) -> int:
     return k
 
 
-@contextlib.contextmanager
-def cached_chi2_integration():
-    """Reuse chi2's per-cell integrals across seeds (they depend on the pdf, wi, N and the domain only)."""
-    from .checks import chi2
-
-    original = chi2.expected_probabilities
-    cache: dict[Any, Any] = {}
-
-    def cached(ctx, domain, tau):
-        key = (
-            ctx.adapter_spec,
-            json.dumps(ctx.material, sort_keys=True),
-            tuple(ctx.wi_vector.tolist()),
-            ctx.samples,
-            tau,
-            domain.phi_edges.tobytes(),
-            domain.z_edges.tobytes(),
-            None if domain.frame is None else domain.frame.tobytes(),
-        )
-        if key not in cache:
-            cache[key] = original(ctx, domain, tau)
-        return cache[key]
-
-    chi2.expected_probabilities = cached
-    try:
-        yield
-    finally:
-        chi2.expected_probabilities = original
+def seed_tasks(plan: Plan, k: int) -> list[Task]:
+    """Each task of ``plan`` ``k`` times, with independent seeds, at the nominal (uncorrected) alpha."""
+    return [dataclasses.replace(t, alpha=plan.alpha, seed=task_seed(plan.seed + i, t.key))
+            for t in plan.tasks() for i in range(k)]
 
 
 def summarize(check: str, p_values: list[float | None], passed: list[bool], alpha: float, level: float) -> dict:
     """Rate, confidence interval, binomial and KS tests of one check's K runs."""
+    from scipy import stats
+
     k = len(passed)
     fails = int(sum(not p for p in passed))
     bt = stats.binomtest(fails, k, alpha)
@@ -112,19 +91,18 @@ def summarize(check: str, p_values: list[float | None], passed: list[bool], alph
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """The ``calibrate`` command."""
     from .checks import REGISTRY
+    from .plans import parse_alpha, parse_samples, plan_from_dict
+    from .runner import run_plan
 
     k = parse_seeds(args.seeds)
-    thetas = cli._float_list(args.wi_theta, "--wi-theta")
-    phis = cli._float_list(args.wi_phi, "--wi-phi")
-    for t in thetas:
-        parse_wi(t, 0.0, "--wi-theta")
+    wi = target_wi(args)
     level = parse_alpha(args.consistency_level, "--consistency-level")
     plan = plan_from_dict(
         {
             "name": "calibrate",
             "adapter": args.adapter,
             "materials": args.material,
-            "wi": [[t, p] for t in thetas for p in phis],
+            "wi": wi,
             "checks": [c.strip() for c in args.checks.split(",") if c.strip()],
             "samples": parse_samples(args.samples, "--samples"),
             "seed": args.seed,
@@ -136,16 +114,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             if not REGISTRY[c].statistical:
                 stat = " | ".join(sorted(n for n, s in REGISTRY.items() if s.statistical))
                 raise BadInputError("--checks", c, f"statistical checks only: {stat}")
-    cli.preflight(plan)
-    base = [dataclasses.replace(t, alpha=plan.alpha) for t in plan.tasks()]
-    tasks = []
-    for t in base:
-        for i in range(k):
-            tasks.append(dataclasses.replace(t, seed=task_seed(plan.seed + i, t.key)))
+    tasks = seed_tasks(plan, k)
     t0 = time.perf_counter()
-    ctx = cached_chi2_integration() if args.jobs <= 1 else contextlib.nullcontext()
-    with ctx:
-        results = run_tasks(tasks, make_executor(args.jobs))
+    run = run_plan(plan, tasks=tasks, jobs=args.jobs, memo={} if args.jobs <= 1 else None)
+    results = run.results
     wall = time.perf_counter() - t0
     if any(r.status == "error" for r in results):
         err = next(r for r in results if r.status == "error")
@@ -197,16 +169,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK if consistent else EXIT_FAILED
 
 
-def add_calibrate(sub: argparse._SubParsersAction) -> None:
-    """COMMAND_HOOK: the ``calibrate`` sub-command."""
+def add_calibrate_command(sub: argparse._SubParsersAction) -> None:
+    """The ``calibrate`` command."""
     p = sub.add_parser("calibrate", help="false-failure rate of a correct sampler over K seeds (calibration)")
-    cli.add_target_arguments(p, samples_help="samples per check and seed (default 1e6)",
+    add_target_arguments(p, samples_help="samples per check and seed (default 1e6)",
                              alpha_help="nominal significance of each run (default 0.01)")
     p.add_argument("--seeds", default="100", help="number of seeds K (default 100)")
     p.add_argument("--consistency-level", default="0.01", help="level of the binomial and KS tests (default 0.01)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--json", metavar="PATH", help="write the calibration as JSON")
     p.set_defaults(func=cmd_calibrate)
-
-
-cli.COMMAND_HOOKS.append(add_calibrate)

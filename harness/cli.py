@@ -1,173 +1,215 @@
-"""The ``bsdfcheck`` command line.
+"""The ``bsdfcheck`` command line: the one place that composes a run.
 
-Commands: ``check`` (one adapter, materials and incident directions from flags) and ``run``
-(a TOML plan); both build a :class:`~bsdfcheck.plans.Plan` and share everything after parsing.
-Outputs (JSON, and the sinks that later modules register: reports, JUnit, database) are
-:class:`Sink` objects in :data:`SINKS`.
+Commands (in this order in ``--help``): ``check`` (one adapter, materials and incident
+directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report``,
+``dashboard`` and ``calibrate``. ``check`` and ``run`` build a :class:`~bsdfcheck.plans.Plan`
+and share everything after parsing: :func:`execute_plan` runs it with
+:func:`bsdfcheck.runner.run_plan` and hands the finished run to :data:`OUTPUTS`, in order:
+
+1. ``budget`` (``--budget``): before the run it chooses the sample count (a new plan and a
+   :class:`~bsdfcheck.budget.BudgetRecord`); after it, a new run whose results carry what it bought;
+2. ``gate`` (``--baseline``, ``--baseline-db``, ``--fail-on``, ``--retest-failures``): a new run
+   with re-tests and baseline classes, and its :class:`~bsdfcheck.gate.GateReport`, whose exit
+   code replaces the default one;
+3. ``json`` (``--json``);
+4. ``db`` (``--db``, ``--commit``, ``--branch``; stores the gate report);
+5. ``github`` (annotations and step summary on GitHub Actions, ``--summary-md``);
+6. ``junit`` (``--junit``);
+7. ``report`` (``--report``; a failure is a warning and never changes the exit code).
+
+Each output is a function ``write(finished) -> Outcome | None`` of a frozen :class:`Finished`
+(the run, the parsed options, and what the earlier outputs returned); nothing is mutated to pass
+state on. Every output gets its chance even when one fails; a failed output makes the exit
+code 2 (or its error's own code) once all have run, unless the run already exits 3.
+
+Building the parser imports no heavy library (SQLAlchemy, pyvista, scipy.stats, pyopencl): the
+command and output functions import what they need when they run. See docs/architecture.md.
 
 Exit codes: 0 all passed, 1 a check failed, 2 bad input (also: an output such as --junit or --db
-could not be written; the other outputs are still written), 3 adapter error, 130 interrupted.
+could not be written; the other outputs are still written), 3 adapter error, 4 internal error,
+130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
+import dataclasses
 import os
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
-from . import __version__
+from . import __version__, budget, calibrate, db_cli, gate, github, junit
+from .cli_args import add_target_arguments, target_wi
 from .errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, AdapterError, BadInputError, BsdfcheckError
-from .executor import make_executor, run_tasks
-from .plans import Plan, load_plan, parse_alpha, parse_checks, parse_samples, parse_wi, plan_from_dict
+from .reports import cli as reports_cli
+from .reports import dashboard
 from .results import CheckResult, RunResult
 
+if TYPE_CHECKING:
+    from .budget import BudgetRecord
+    from .gate import GateReport
+    from .plans import Plan
 
-@dataclass
-class Sink:
-    """An output of ``check`` and ``run``: adds its flags, then handles the finished run.
+EXIT_INTERNAL = 4
+EXIT_INTERRUPTED = 130
 
-    ``handle(args, run) -> int | None`` may return an exit code that replaces the default one
-    (a baseline comparison does); ``None`` keeps it.
+
+# --- outputs ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Finished:
+    """What an output sees: the finished run, the parsed options, and what earlier outputs returned.
+
+    Attributes
+    ----------
+    run : RunResult
+        The run as the previous outputs left it (the budget and the gate return new runs).
+    args : argparse.Namespace
+        The parsed command line (read, never written).
+    budget : BudgetRecord or None
+        The budget output's record (``--budget``), chosen before the run.
+    gate : GateReport or None
+        The gate output's report, for the outputs after it.
     """
+
+    run: RunResult
+    args: argparse.Namespace
+    budget: BudgetRecord | None = None
+    gate: GateReport | None = None
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What an output produced.
+
+    ``exit_code`` replaces the run's default exit code (the gate's); ``run`` and ``gate`` are the
+    new run and the gate report the later outputs get.
+    """
+
+    exit_code: int | None = None
+    run: RunResult | None = None
+    gate: GateReport | None = None
+
+
+@dataclass(frozen=True)
+class Output:
+    """One output of ``check`` and ``run``: its flags and the function that writes it."""
 
     name: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
-    handle: Callable[[argparse.Namespace, RunResult], int | None]
+    write: Callable[[Finished], Outcome | None]
 
 
-def _json_args(p: argparse.ArgumentParser) -> None:
+def _add_json_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
 
 
-def _json_handle(args: argparse.Namespace, run: RunResult) -> None:
-    if args.json:
-        run.write_json(args.json)
+def _budget_output(f: Finished) -> Outcome | None:
+    if f.budget is None:
+        return None
+    return Outcome(run=budget.annotate(f.run, f.budget, quiet=f.args.quiet))
 
 
-SINKS: list[Sink] = [Sink("json", _json_args, _json_handle)]
+def _gate_output(f: Finished) -> Outcome:
+    a = f.args
+    if a.baseline and a.baseline_db:
+        raise BadInputError("--baseline/--baseline-db", (a.baseline, a.baseline_db), "one of them, not both")
+    baseline, source = None, None
+    if a.baseline:
+        baseline, source = gate.load_baseline_json(a.baseline), str(a.baseline)
+    elif a.baseline_db:
+        from . import db
 
-#: Functions ``hook(args, plan)`` run before a plan executes (e.g. ``--budget`` sets sample counts).
-PLAN_HOOKS: list[Callable[[argparse.Namespace, Plan], None]] = []
-
-
-def _common_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in-process)")
-    p.add_argument("--quiet", action="store_true", help="print only the summary line")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
-    for sink in SINKS:
-        sink.add_arguments(p)
-
-
-def add_target_arguments(
-    p: argparse.ArgumentParser,
-    samples_help: str = "samples per check (default 1e6)",
-    alpha_help: str = "family-wise significance, Sidak-corrected (default 0.01)",
-) -> None:
-    """The flags that name what to test, shared by ``check`` and ``calibrate``.
-
-    ``--adapter``, ``--material`` (repeatable), ``--wi-theta``, ``--wi-phi``, ``--samples``,
-    ``--seed``, ``--checks`` and ``--alpha``.
-    """
-    p.add_argument(
-        "--adapter",
-        default="reference",
-        help="reference | FILE.py:Class | package.module:Class | mitsuba | exec:PROG | lib:LIB.so | file:SAMPLES.npz",
-    )
-    p.add_argument(
-        "--material",
-        action="append",
-        required=True,
-        help="model:key=value,... e.g. 'ggx:alpha_u=0.2,alpha_v=0.05' (repeatable)",
-    )
-    p.add_argument("--wi-theta", default="45", help="incident theta in degrees, comma-separated list (default 45)")
-    p.add_argument("--wi-phi", default="30", help="incident phi in degrees, comma-separated list (default 30)")
-    p.add_argument("--samples", default="1000000", help=samples_help)
-    p.add_argument("--seed", type=int, default=1, help="run seed (default 1)")
-    p.add_argument("--checks", default="chi2", help="comma-separated check names (default chi2)")
-    p.add_argument("--alpha", default="0.01", help=alpha_help)
+        rows, source = db.baseline_rows(a.baseline_db, branch=a.baseline_branch)
+        if rows is None:
+            on = f" on branch {a.baseline_branch}" if a.baseline_branch else ""
+            print(f"bsdfcheck gate: no baseline run in the database{on} yet: every failure counts as new", flush=True)
+        else:
+            baseline = gate.baseline_from_rows(rows)
+    run, report = gate.gate(f.run, fail_on=a.fail_on or "new", baseline=baseline, baseline_source=source,
+                            retest_failed=a.retest_failures)
+    return Outcome(exit_code=report.exit_code, run=run, gate=report)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of all commands."""
-    parser = argparse.ArgumentParser(
-        prog="bsdfcheck",
-        description="Statistical verification of BSDF importance samplers, pdfs and BRDFs.",
-        epilog="Exit codes: 0 all passed, 1 a check failed, 2 bad input, 3 adapter error.",
-    )
-    parser.add_argument("--version", action="version", version=f"bsdfcheck {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-
-    pc = sub.add_parser("check", help="check one adapter on materials and incident directions")
-    add_target_arguments(pc)
-    pc.add_argument("--grid", default=None, help="chi2 histogram resolution NPHIxNZ (default 100x50)")
-    pc.add_argument("--statistic", choices=("pearson", "g"), default="pearson", help="chi2 statistic")
-    _common_args(pc)
-
-    pr = sub.add_parser("run", help="run a TOML plan file")
-    pr.add_argument("plan", help="path to plan.toml")
-    pr.add_argument("--samples", default=None, help="override the plan's sample counts")
-    pr.add_argument("--seed", type=int, default=None, help="override the plan's seed")
-    _common_args(pr)
-
-    pl = sub.add_parser("list-checks", help="list the available checks")
-    pl.set_defaults(command="list-checks")
-    for hook in COMMAND_HOOKS:
-        hook(sub)
-    return parser
+def _json_output(f: Finished) -> None:
+    if f.args.json:
+        f.run.write_json(f.args.json)
 
 
-#: Functions ``hook(subparsers)`` that add further commands (each sets ``func`` on its parser).
-COMMAND_HOOKS: list[Callable[[argparse._SubParsersAction], None]] = []
+def _db_output(f: Finished) -> None:
+    if f.args.db:
+        db_cli.record(f.run, f.args.db, commit=f.args.commit, branch=f.args.branch,
+                      report_path=str(f.args.report) if f.args.report else None,
+                      gate=f.gate.to_dict() if f.gate is not None else None)
 
 
-def _float_list(text: str, name: str) -> list[float]:
-    try:
-        return [float(x) for x in str(text).split(",") if x.strip()]
-    except ValueError:
-        raise BadInputError(name, text, "comma-separated numbers (degrees)") from None
+def _github_output(f: Finished) -> None:
+    github.write_github(f.run, summary_md=f.args.summary_md, report_path=f.args.report,
+                        plan_path=getattr(f.args, "plan", None), gate=f.gate)
 
 
-def plan_from_check_args(args: argparse.Namespace) -> Plan:
-    """Build the plan of a ``check`` command from its flags."""
-    thetas = _float_list(args.wi_theta, "--wi-theta")
-    phis = _float_list(args.wi_phi, "--wi-phi")
-    if not thetas or not phis:
-        raise BadInputError("--wi-theta/--wi-phi", (args.wi_theta, args.wi_phi), "at least one angle each")
-    for t in thetas:
-        parse_wi(t, 0.0, "--wi-theta")
-    options = {"statistic": args.statistic}
-    if args.grid:
-        options["grid"] = args.grid
-    d = {
-        "name": "check",
-        "adapter": args.adapter,
-        "materials": args.material,
-        "wi": [[t, p] for t in thetas for p in phis],
-        "checks": parse_checks(args.checks, "--checks"),
-        "samples": parse_samples(args.samples, "--samples"),
-        "seed": args.seed,
-        "alpha": parse_alpha(args.alpha, "--alpha"),
-        "options": options,
-    }
-    if args.seed < 0:
-        raise BadInputError("--seed", args.seed, "an integer >= 0")
-    return plan_from_dict(d)
+def _junit_output(f: Finished) -> None:
+    if f.args.junit:
+        junit.write_junit(f.run, f.args.junit)
 
 
-def preflight(plan: Plan) -> None:
-    """Construct every adapter once before running: bad materials fail fast (exit 2 or 3)."""
-    from bsdfcheck.adapters.loader import load_adapter
-
-    for case in plan.cases:
-        for mat in case.materials:
-            load_adapter(case.adapter, mat)
+def _report_output(f: Finished) -> None:
+    if f.args.report:
+        reports_cli.write_report_output(f.run, f.args.report)
 
 
-def _progress(total: int, enabled: bool):
+#: The outputs of ``check`` and ``run``, in the order their flags appear and they run.
+OUTPUTS: tuple[Output, ...] = (
+    Output("budget", budget.add_arguments, _budget_output),
+    Output("gate", gate.add_arguments, _gate_output),
+    Output("json", _add_json_arguments, _json_output),
+    Output("db", db_cli.add_arguments, _db_output),
+    Output("github", github.add_arguments, _github_output),
+    Output("junit", junit.add_arguments, _junit_output),
+    Output("report", reports_cli.add_arguments, _report_output),
+)
+
+
+def write_outputs(
+    run: RunResult,
+    args: argparse.Namespace,
+    budget_record: BudgetRecord | None = None,
+    outputs: Sequence[Output] = OUTPUTS,
+) -> int:
+    """Hand the finished run to every output in order; returns the exit code."""
+    code = exit_code_for(run)
+    finished = Finished(run=run, args=args, budget=budget_record)
+    output_error: int | None = None
+    for out in outputs:
+        try:
+            outcome = out.write(finished)
+        except BsdfcheckError as exc:
+            print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+            output_error = output_error or exc.exit_code
+            continue
+        except Exception as exc:  # noqa: BLE001 - an output that cannot be written is reported, not raised
+            if os.environ.get("BSDFCHECK_DEBUG"):
+                raise
+            print(f"bsdfcheck: error: the {out.name} output failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            output_error = output_error or EXIT_BAD_INPUT
+            continue
+        if outcome is None:
+            continue
+        if outcome.exit_code is not None:
+            code = outcome.exit_code
+        finished = dataclasses.replace(
+            finished,
+            run=finished.run if outcome.run is None else outcome.run,
+            gate=finished.gate if outcome.gate is None else outcome.gate,
+        )
+    if output_error is not None and code in (EXIT_OK, EXIT_FAILED):
+        code = output_error
+    return code
+
+
+# --- running a plan -----------------------------------------------------------------------------
+def _progress(total: int, enabled: bool) -> Any:
     if not enabled or not sys.stderr.isatty():
         return None
     try:
@@ -195,75 +237,70 @@ def exit_code_for(run: RunResult) -> int:
 
 
 def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
-    """Run a plan, write outputs through the sinks, print a summary, return the exit code."""
+    """Run a plan, write the outputs, print a summary, return the exit code."""
+    from .runner import RunInterrupted, preflight, run_plan
+
     preflight(plan)
-    for hook in PLAN_HOOKS:
-        hook(args, plan)
-    tasks = plan.tasks()
-    bar = _progress(len(tasks), not getattr(args, "no_progress", False))
-    done: list[CheckResult] = []
+    budget_record = None
+    if args.budget is not None:
+        plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
+    bar: list[Any] = [None]
+
+    def on_start(total: int) -> None:
+        bar[0] = _progress(total, not args.no_progress)
 
     def on_result(r: CheckResult) -> None:
-        done.append(r)
-        if bar is not None:
-            bar.update(1)
+        if bar[0] is not None:
+            bar[0].update(1)
         if not args.quiet:
             line = _fmt(r)
-            if bar is not None:
-                bar.write(line)
+            if bar[0] is not None:
+                bar[0].write(line)
             else:
                 print(line, flush=True)
 
-    t0 = time.perf_counter()
-    created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-    executor = make_executor(args.jobs)
     interrupted = False
     try:
-        run_tasks(tasks, executor, on_result)
-    except KeyboardInterrupt:
-        interrupted = True
+        run = run_plan(plan, jobs=args.jobs, on_start=on_start, on_result=on_result, check_adapters=False)
+    except RunInterrupted as exc:
+        run, interrupted = exc.partial, True
     finally:
-        executor.shutdown(cancel_futures=True)
-        if bar is not None:
-            bar.close()
-    run = RunResult(
-        results=done,
-        alpha=plan.alpha,
-        n_tests=plan.n_statistical,
-        plan=plan.to_dict(),
-        harness_version=__version__,
-        runtime_s=time.perf_counter() - t0,
-        created=created,
-    )
-    code = exit_code_for(run)
-    # Every output gets its chance even when one fails (nothing already recorded is lost); a
-    # failed output makes the exit code 2 (or the error's own code) once all have run.
-    output_error: int | None = None
-    for sink in SINKS:
-        try:
-            override = sink.handle(args, run)
-        except BsdfcheckError as exc:
-            print(f"bsdfcheck: error: {exc}", file=sys.stderr)
-            output_error = output_error or exc.exit_code
-            continue
-        except Exception as exc:  # noqa: BLE001 - an output that cannot be written is reported, not raised
-            if os.environ.get("BSDFCHECK_DEBUG"):
-                raise
-            print(f"bsdfcheck: error: the {sink.name} output failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-            output_error = output_error or EXIT_BAD_INPUT
-            continue
-        if override is not None:
-            code = override
-    if output_error is not None and code in (EXIT_OK, EXIT_FAILED):
-        code = output_error
-    n_pass = sum(r.passed for r in done)
+        if bar[0] is not None:
+            bar[0].close()
+    code = write_outputs(run, args, budget_record)
+    n_pass = sum(r.passed for r in run.results)
     print(
-        f"bsdfcheck: {n_pass}/{len(done)} checks passed"
+        f"bsdfcheck: {n_pass}/{len(run.results)} checks passed"
         f"{' (interrupted)' if interrupted else ''} in {run.runtime_s:.1f}s; "
         f"alpha={plan.alpha:g} Sidak-corrected over {plan.n_statistical} tests",
         flush=True,
     )
-    return 130 if interrupted else code
+    return EXIT_INTERRUPTED if interrupted else code
+
+
+# --- commands -----------------------------------------------------------------------------------
+def plan_from_check_args(args: argparse.Namespace) -> Plan:
+    """Build the plan of a ``check`` command from its flags."""
+    from .plans import parse_alpha, parse_checks, parse_samples, plan_from_dict
+
+    wi = target_wi(args)
+    options: dict[str, Any] = {"statistic": args.statistic}
+    if args.grid:
+        options["grid"] = args.grid
+    d = {
+        "name": "check",
+        "adapter": args.adapter,
+        "materials": args.material,
+        "wi": wi,
+        "checks": parse_checks(args.checks, "--checks"),
+        "samples": parse_samples(args.samples, "--samples"),
+        "seed": args.seed,
+        "alpha": parse_alpha(args.alpha, "--alpha"),
+        "options": options,
+    }
+    if args.seed < 0:
+        raise BadInputError("--seed", args.seed, "an integer >= 0")
+    return plan_from_dict(d)
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -271,15 +308,16 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .plans import load_plan, parse_samples
+
     plan = load_plan(args.plan)
     if args.samples is not None:
         n = parse_samples(args.samples, "--samples")
-        for c in plan.cases:
-            c.samples = n
+        plan = dataclasses.replace(plan, cases=[dataclasses.replace(c, samples=n) for c in plan.cases])
     if args.seed is not None:
         if args.seed < 0:
             raise BadInputError("--seed", args.seed, "an integer >= 0")
-        plan.seed = args.seed
+        plan = dataclasses.replace(plan, seed=args.seed)
     return execute_plan(plan, args)
 
 
@@ -291,13 +329,70 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags ``check`` and ``run`` share: execution, then every output's, in :data:`OUTPUTS` order."""
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in-process)")
+    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    for out in OUTPUTS:
+        out.add_arguments(p)
+
+
+def _add_check_command(sub: argparse._SubParsersAction) -> None:
+    pc = sub.add_parser("check", help="check one adapter on materials and incident directions")
+    add_target_arguments(pc)
+    pc.add_argument("--grid", default=None, help="chi2 histogram resolution NPHIxNZ (default 100x50)")
+    pc.add_argument("--statistic", choices=("pearson", "g"), default="pearson", help="chi2 statistic")
+    _add_run_arguments(pc)
+    pc.set_defaults(func=_cmd_check)
+
+
+def _add_run_command(sub: argparse._SubParsersAction) -> None:
+    pr = sub.add_parser("run", help="run a TOML plan file")
+    pr.add_argument("plan", help="path to plan.toml")
+    pr.add_argument("--samples", default=None, help="override the plan's sample counts")
+    pr.add_argument("--seed", type=int, default=None, help="override the plan's seed")
+    _add_run_arguments(pr)
+    pr.set_defaults(func=_cmd_run)
+
+
+def _add_list_checks_command(sub: argparse._SubParsersAction) -> None:
+    pl = sub.add_parser("list-checks", help="list the available checks")
+    pl.set_defaults(func=_cmd_list_checks)
+
+
+#: The commands, in the order ``--help`` lists them.
+COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
+    _add_check_command,
+    _add_run_command,
+    _add_list_checks_command,
+    db_cli.add_command,
+    reports_cli.add_report_command,
+    dashboard.add_dashboard_command,
+    calibrate.add_calibrate_command,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of all commands (imports no heavy library)."""
+    parser = argparse.ArgumentParser(
+        prog="bsdfcheck",
+        description="Statistical verification of BSDF importance samplers, pdfs and BRDFs.",
+        epilog="Exit codes: 0 all passed, 1 a check failed, 2 bad input, 3 adapter error, 4 internal error, "
+               "130 interrupted.",
+    )
+    parser.add_argument("--version", action="version", version=f"bsdfcheck {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add_command in COMMANDS:
+        add_command(sub)
+    return parser
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bsdfcheck`` console script; returns the exit code."""
-    _load_extensions()
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"check": _cmd_check, "run": _cmd_run, "list-checks": _cmd_list_checks}
-    func = getattr(args, "func", None) or handlers.get(args.command)
+    func = getattr(args, "func", None)
     if func is None:
         parser.print_help()
         return EXIT_BAD_INPUT
@@ -314,25 +409,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.exit_code
     except KeyboardInterrupt:
         print("bsdfcheck: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - no traceback for users unless asked
         if os.environ.get("BSDFCHECK_DEBUG"):
             raise
         print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (set BSDFCHECK_DEBUG=1 for details)",
               file=sys.stderr)
-        return 4
-
-
-def _load_extensions() -> None:
-    """Import the optional modules that register sinks and commands."""
-    import importlib
-
-    for mod in ("bsdfcheck.cli_extensions",):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name != mod:
-                raise
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

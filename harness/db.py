@@ -15,11 +15,12 @@ programmatically before every write, or with ``bsdfcheck db upgrade --db URL``):
   report path, baseline class, re-test record.
 
 A run is written in one transaction: an interrupted or failing write leaves no rows behind.
+The command-line face (``--db``, ``--commit``, ``--branch``, ``bsdfcheck db upgrade``) is
+:mod:`bsdfcheck.db_cli`, which imports this module (and SQLAlchemy) only when it is used.
 """
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import hashlib
 import json
@@ -237,10 +238,10 @@ def plan_hash(plan: dict[str, Any]) -> str:
 
 
 def _settings_for(run: RunResult, r: CheckResult) -> dict[str, Any]:
-    from .gate import _options_for
+    from .runner import options_for_result
 
     try:
-        opts = _options_for(run, r)
+        opts = options_for_result(run.plan, r)
     except BadInputError:
         opts = {}
     return _plain({k: v for k, v in opts.items() if k != "progress"})
@@ -293,14 +294,15 @@ def record_run(
     machine: str | None = None,
     report_path: str | None = None,
     on_row: Callable[[int], None] | None = None,
+    gate: dict[str, Any] | None = None,
 ) -> int:
     """Write a run with all its results in one transaction; returns the run's id.
 
+    ``gate`` is the gate's report as plain data (``GateReport.to_dict()``), stored with the run.
     ``on_row(i)`` is called after each result row is added (progress; tests use it to interrupt
     a write half-way and check that nothing was committed).
     """
     engine = get_engine(url)
-    gate = getattr(run, "gate", None)
     with Session(engine) as session, session.begin():
         run_row = RunRow(
             created=_created(run),
@@ -316,7 +318,7 @@ def record_run(
             n_results=len(run.results),
             passed=bool(run.passed),
             runtime_s=run.runtime_s,
-            gate=gate.to_dict() if gate is not None else None,
+            gate=_plain(gate) if gate is not None else None,
         )
         session.add(run_row)
         cache: dict[str, CheckRow] = {}
@@ -359,13 +361,13 @@ def latest_run_id(url: str, branch: str | None = None) -> int | None:
         return s.scalar(q)
 
 
-def baseline_from_db(url: str, branch: str | None = None):
-    """The latest run's results as a baseline: ``(key -> BaselineEntry, description)``.
+def baseline_rows(url: str, branch: str | None = None) -> tuple[list[dict[str, Any]] | None, str | None]:
+    """The latest run's results as plain rows for a baseline, and a description of that run.
 
+    Each row has ``key``, ``passed``, ``p_value``, ``status`` and ``commit``
+    (:func:`bsdfcheck.gate.baseline_from_rows` turns them into baseline entries).
     ``(None, None)`` when the database holds no run (on that branch) yet: the first CI job.
     """
-    from .gate import BaselineEntry
-
     run_id = latest_run_id(url, branch)
     if run_id is None:
         return None, None
@@ -377,7 +379,8 @@ def baseline_from_db(url: str, branch: str | None = None):
             .join(ResultRow.check)
             .where(ResultRow.run_id == run_id)
         ).all()
-        entries = {k: BaselineEntry(k, bool(p), pv, st, run.commit) for k, p, pv, st in rows}
+        entries = [{"key": k, "passed": bool(p), "p_value": pv, "status": st, "commit": run.commit}
+                   for k, p, pv, st in rows]
         where = f"run #{run_id}" + (f" ({run.commit[:12]}" if run.commit else " (") + \
             (f" on {run.branch})" if run.branch else ")")
     return entries, f"{safe_url(normalize_url(url))} {where}"
@@ -422,68 +425,3 @@ def count_rows(url: str) -> dict[str, int]:
     engine = get_engine(url)
     with Session(engine) as s:
         return {t.__tablename__: s.scalar(select(func.count()).select_from(t)) for t in (RunRow, CheckRow, ResultRow)}
-
-
-# --- CLI -----------------------------------------------------------------------------------
-def _args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("results database")
-    g.add_argument("--db", nargs="?", const=DEFAULT_DB, default=None, metavar="URL",
-                   help=f"record the run: a SQLite file (bare --db: {DEFAULT_DB}) or a SQLAlchemy URL "
-                        "(postgresql+psycopg://user@host/db)")
-    g.add_argument("--commit", default=None, help="commit to record (default: $GITHUB_SHA, $CI_COMMIT_SHA, git)")
-    g.add_argument("--branch", default=None, help="branch to record (default: the CI's variables, git)")
-
-
-def planned_checks(plan: dict[str, Any]) -> int:
-    """Number of checks a plan dict (``Plan.to_dict()``) asks for."""
-    return sum(len(c.get("materials", [])) * len(c.get("wi", [])) * len(c.get("checks", []))
-               for c in plan.get("cases", []))
-
-
-def _handle(args: argparse.Namespace, run: RunResult) -> None:
-    if not getattr(args, "db", None):
-        return
-    url = normalize_url(args.db)
-    planned = planned_checks(run.plan)
-    if planned and len(run.results) < planned:  # interrupted: a partial run would distort the history
-        print(f"bsdfcheck: run incomplete ({len(run.results)} of {planned} checks): not recorded in "
-              f"{safe_url(url)}", flush=True)
-        return
-    report = getattr(args, "report", None)
-    run_id = record_run(url, run, commit=detect_commit(args.commit), branch=detect_branch(args.branch),
-                        report_path=str(report) if report else None)
-    print(f"bsdfcheck: recorded run #{run_id} in {safe_url(url)}", flush=True)
-
-
-def _db_command(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("db", help="results database maintenance")
-    dsub = p.add_subparsers(dest="db_command", metavar="ACTION", required=True)
-    up = dsub.add_parser("upgrade", help="migrate the schema to the newest revision")
-    up.add_argument("--db", default=DEFAULT_DB, metavar="URL", help=f"database (default {DEFAULT_DB})")
-    up.set_defaults(func=_cmd_upgrade)
-
-
-def _cmd_upgrade(args: argparse.Namespace) -> int:
-    url = normalize_url(args.db)
-    eng = get_engine(url, migrate=False)
-    try:
-        if make_url(url).get_backend_name() == "sqlite":
-            Path(make_url(url).database).parent.mkdir(parents=True, exist_ok=True)
-        upgrade(eng)
-        print(f"bsdfcheck: {safe_url(url)} at schema revision {current_revision(eng)}")
-    finally:
-        dispose_engines()
-    return 0
-
-
-def register() -> None:
-    """Append the ``db`` sink and the ``db`` command (once)."""
-    from .cli import COMMAND_HOOKS, SINKS, Sink
-
-    if not any(s.name == "db" for s in SINKS):
-        SINKS.append(Sink("db", _args, _handle))
-    if _db_command not in COMMAND_HOOKS:
-        COMMAND_HOOKS.append(_db_command)
-
-
-register()

@@ -64,8 +64,12 @@ def _adapter_for(task: Task):
     return _ADAPTERS[k]
 
 
-def run_task(task: Task) -> CheckResult:
-    """Run one task; adapter failures become a result with ``status == 'error'``."""
+def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
+    """Run one task; adapter failures become a result with ``status == 'error'``.
+
+    ``memo`` is handed to the check as :attr:`CheckContext.memo <bsdfcheck.checks.CheckContext>`
+    (a dict shared across in-process tasks for work that does not depend on the seed).
+    """
     from .checks import REGISTRY, CheckContext
 
     t0 = time.perf_counter()
@@ -82,6 +86,7 @@ def run_task(task: Task) -> CheckResult:
             seed=task.seed,
             alpha=task.alpha,
             options=dict(task.options),
+            memo=memo,
         )
         return REGISTRY[task.check].fn(ctx)
     except AdapterError as exc:
@@ -127,15 +132,20 @@ def run_tasks(
     tasks: Iterable[Task],
     executor: Executor | None = None,
     on_result: Callable[[CheckResult], None] | None = None,
+    memo: dict[Any, Any] | None = None,
 ) -> list[CheckResult]:
-    """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``."""
+    """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
+
+    ``memo`` (see :func:`run_task`) is used by the in-process :class:`SerialExecutor` only: worker
+    processes could not share it.
+    """
     tasks = list(tasks)
     own = executor is None
     executor = executor or SerialExecutor()
     try:
         results = []
         if isinstance(executor, SerialExecutor):
-            futures = (executor.submit(run_task, t) for t in tasks)  # one at a time, for progress
+            futures = (executor.submit(run_task, t, memo) for t in tasks)  # one at a time, for progress
         else:
             futures = [executor.submit(run_task, t) for t in tasks]
         for fut in futures:

@@ -1,7 +1,7 @@
 """The CI gate: re-test statistical failures once, compare with a baseline, decide the exit code.
 
-Flags of ``check`` and ``run`` (the ``gate`` sink, which runs before every other sink so that the
-JSON, JUnit and database outputs see its findings):
+Flags of ``check`` and ``run`` (:func:`add_arguments`; the gate is the first output after the
+budget, so that the JSON, database, GitHub and JUnit outputs see its findings):
 
 - ``--retest-failures``: a *statistical* failure (a p-value at or below the corrected alpha, no
   hard failure) is run once more with a fresh seed; it counts as failed only when the re-test
@@ -17,13 +17,20 @@ JSON, JUnit and database outputs see its findings):
 - ``--fail-on new|any|none`` (default ``new``): which failures make the exit code non-zero.
   ``new`` counts new failures only (without a baseline every failure is new), ``any`` every
   failure, ``none`` nothing (report only). Adapter errors count like failures and give exit 3.
+
+:func:`gate` returns a new :class:`RunResult` (the re-tested and classified results; the input
+run is not changed) and the :class:`GateReport`. This module does not read databases: the CLI
+reads a database baseline with :func:`bsdfcheck.db.baseline_rows` and passes it through
+:func:`baseline_from_rows`.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
-from .results import CheckResult, RunResult
+from .results import CheckResult, RunResult, with_details
 
 NEW_FAILURE = "new_failure"
 STILL_FAILING = "still_failing"
@@ -43,7 +50,7 @@ FAIL_ON = ("new", "any", "none")
 RETEST_SALT = 0x5EED_0FF5
 
 
-@dataclass
+@dataclass(frozen=True)
 class BaselineEntry:
     """What a baseline says about one check."""
 
@@ -54,9 +61,9 @@ class BaselineEntry:
     commit: str | None = None
 
 
-@dataclass
+@dataclass(frozen=True)
 class GateReport:
-    """The gate's findings for one run (attached to the run as ``run.gate``)."""
+    """The gate's findings for one run (passed explicitly to the outputs after the gate)."""
 
     fail_on: str = "new"
     baseline_source: str | None = None
@@ -77,6 +84,19 @@ class GateReport:
             "counted_failures": list(self.counted),
             "exit_code": self.exit_code,
         }
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The gate's flags on ``check`` and ``run``."""
+    g = p.add_argument_group("gate")
+    g.add_argument("--baseline", metavar="PATH", help="results JSON of an earlier run to compare with")
+    g.add_argument("--baseline-db", metavar="URL", help="compare with the latest run recorded in this database")
+    g.add_argument("--baseline-branch", metavar="NAME", help="with --baseline-db: the latest run of this branch")
+    g.add_argument("--fail-on", choices=FAIL_ON, default="new",
+                   help="which failures fail the command: new (default; every failure without a baseline), "
+                        "any, none")
+    g.add_argument("--retest-failures", action="store_true",
+                   help="re-run each statistical failure once with a fresh seed before it counts (reported)")
 
 
 # --- baselines ---------------------------------------------------------------------------------
@@ -103,7 +123,20 @@ def load_baseline_json(path: str | Path) -> dict[str, BaselineEntry]:
     return out
 
 
-def classify(result: CheckResult, baseline: dict[str, BaselineEntry]) -> str:
+def baseline_from_rows(rows: Iterable[Mapping[str, Any]]) -> dict[str, BaselineEntry]:
+    """``key -> BaselineEntry`` from plain rows with ``key``, ``passed``, ``p_value``, ``status``, ``commit``.
+
+    :func:`bsdfcheck.db.baseline_rows` returns such rows for the latest recorded run.
+    """
+    out: dict[str, BaselineEntry] = {}
+    for row in rows:
+        key = str(row["key"])
+        out[key] = BaselineEntry(key, bool(row["passed"]), row.get("p_value"), row.get("status") or "",
+                                 row.get("commit"))
+    return out
+
+
+def classify(result: CheckResult, baseline: Mapping[str, BaselineEntry]) -> str:
     """The baseline class of one result (see the module docstring)."""
     prev = baseline.get(result.key)
     if prev is None:
@@ -113,22 +146,35 @@ def classify(result: CheckResult, baseline: dict[str, BaselineEntry]) -> str:
     return STILL_FAILING if not prev.passed else NEW_FAILURE
 
 
-def apply_baseline(run: RunResult, baseline: dict[str, BaselineEntry], source: str) -> GateReport:
-    """Classify every result of ``run`` against ``baseline`` (stored in ``details['baseline']``)."""
-    report = GateReport(baseline_source=source, counts=dict.fromkeys(CLASSES, 0))
+def apply_baseline(
+    run: RunResult, baseline: Mapping[str, BaselineEntry], source: str
+) -> tuple[RunResult, dict[str, int], list[str]]:
+    """Classify every result of ``run`` against ``baseline``.
+
+    Returns
+    -------
+    run : RunResult
+        A new run whose results carry ``details['baseline']`` (``run`` itself is unchanged).
+    counts : dict
+        Results per class (:data:`CLASSES`).
+    missing : list of str
+        Baseline keys this run lacks.
+    """
+    counts = dict.fromkeys(CLASSES, 0)
+    results = []
     for r in run.results:
         cls = classify(r, baseline)
         prev = baseline.get(r.key)
-        r.details["baseline"] = {
+        results.append(with_details(r, baseline={
             "status": cls,
             "source": source,
             "previous_passed": None if prev is None else prev.passed,
             "previous_p_value": None if prev is None else prev.p_value,
-        }
-        report.counts[cls] += 1
+        }))
+        counts[cls] += 1
     keys = {r.key for r in run.results}
-    report.missing = sorted(k for k in baseline if k not in keys)
-    return report
+    missing = sorted(k for k in baseline if k not in keys)
+    return dataclasses.replace(run, results=results), counts, missing
 
 
 # --- re-test -----------------------------------------------------------------------------------
@@ -152,23 +198,10 @@ def is_statistical_failure(r: CheckResult) -> bool:
     )
 
 
-def _options_for(run: RunResult, r: CheckResult) -> dict[str, Any]:
-    from .plans import validate_options
-
-    wi = (float(r.wi.get("theta_deg")), float(r.wi.get("phi_deg")))
-    for case in run.plan.get("cases", []):
-        if case.get("adapter") != r.adapter or r.check not in case.get("checks", []):
-            continue
-        if r.material_spec and r.material_spec not in case.get("materials", []):
-            continue
-        if any(abs(float(w[0]) - wi[0]) < 1e-9 and abs(float(w[1]) - wi[1]) < 1e-9 for w in case.get("wi", [])):
-            return validate_options(dict(case.get("options", {})))
-    return {}
-
-
 def retest(run: RunResult, r: CheckResult) -> CheckResult:
     """Run a failed check once more with a fresh seed; the returned result carries both tries."""
     from .executor import Task, run_task
+    from .runner import options_for_result
 
     seed2 = retest_seed(r.seed)
     task = Task(
@@ -180,7 +213,7 @@ def retest(run: RunResult, r: CheckResult) -> CheckResult:
         samples=int(r.samples),
         seed=seed2,
         alpha=float(r.alpha),
-        options=_options_for(run, r),
+        options=options_for_result(run.plan, r),
     )
     t0 = time.perf_counter()
     second = run_task(task)
@@ -190,24 +223,28 @@ def retest(run: RunResult, r: CheckResult) -> CheckResult:
                    "dof": second.dof, "passed": second.passed, "reason": second.reason,
                    "runtime_s": time.perf_counter() - t0}
     outcome = "passed_on_retest" if second.passed else "failed_again"
-    second.details["retest"] = {"first": first_info, "second": second_info, "outcome": outcome}
-    second.runtime_s = r.runtime_s + second.runtime_s
     if second.passed:
-        second.reason = (f"passed on re-test with a fresh seed ({second.seed}, p = {second.p_value:.3g}); "
-                         f"first try failed with seed {r.seed}, p = {r.p_value:.3g}")
+        reason = (f"passed on re-test with a fresh seed ({second.seed}, p = {second.p_value:.3g}); "
+                  f"first try failed with seed {r.seed}, p = {r.p_value:.3g}")
     else:
-        second.reason = f"failed again on re-test (seed {second.seed}): {second.reason}"
-    return second
+        reason = f"failed again on re-test (seed {second.seed}): {second.reason}"
+    second = with_details(second, retest={"first": first_info, "second": second_info, "outcome": outcome})
+    return dataclasses.replace(second, runtime_s=r.runtime_s + second.runtime_s, reason=reason)
 
 
-def retest_failures(run: RunResult) -> list[str]:
-    """Re-test every statistical failure of ``run`` in place; returns the keys re-tested."""
+def retest_failures(run: RunResult) -> tuple[RunResult, list[str]]:
+    """Re-test every statistical failure of ``run``.
+
+    Returns a new run (each re-tested result replaced by its re-test) and the keys re-tested.
+    """
     keys = []
-    for i, r in enumerate(run.results):
+    results = []
+    for r in run.results:
         if not is_statistical_failure(r):
+            results.append(r)
             continue
         new = retest(run, r)
-        run.results[i] = new
+        results.append(new)
         keys.append(r.key)
         first, second = new.details["retest"]["first"], new.details["retest"]["second"]
         verdict = "PASS" if new.passed else "FAIL"
@@ -215,7 +252,7 @@ def retest_failures(run: RunResult) -> list[str]:
         print(f"RETEST {r.check:12s} {r.material_spec} wi=({r.wi.get('theta_deg'):g},{r.wi.get('phi_deg'):g}) "
               f"first p={first['p_value']:.3g} (seed {first['seed']}) -> retest p={p2} "
               f"(seed {second['seed']}): {verdict}", flush=True)
-    return keys
+    return dataclasses.replace(run, results=results), keys
 
 
 # --- exit code ---------------------------------------------------------------------------------
@@ -250,53 +287,58 @@ def summary_line(report: GateReport) -> str:
            f"{report.exit_code}"
 
 
-# --- the sink ----------------------------------------------------------------------------------
-def _args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("gate")
-    g.add_argument("--baseline", metavar="PATH", help="results JSON of an earlier run to compare with")
-    g.add_argument("--baseline-db", metavar="URL", help="compare with the latest run recorded in this database")
-    g.add_argument("--baseline-branch", metavar="NAME", help="with --baseline-db: the latest run of this branch")
-    g.add_argument("--fail-on", choices=FAIL_ON, default="new",
-                   help="which failures fail the command: new (default; every failure without a baseline), "
-                        "any, none")
-    g.add_argument("--retest-failures", action="store_true",
-                   help="re-run each statistical failure once with a fresh seed before it counts (reported)")
+# --- the output --------------------------------------------------------------------------------
+def gate(
+    run: RunResult,
+    fail_on: str = "new",
+    baseline: Mapping[str, BaselineEntry] | None = None,
+    baseline_source: str | None = None,
+    retest_failed: bool = False,
+) -> tuple[RunResult, GateReport]:
+    """Re-test (optionally), classify against ``baseline`` (optionally) and decide the exit code.
 
+    Parameters
+    ----------
+    run : RunResult
+        The finished run (not changed).
+    fail_on : {'new', 'any', 'none'}
+        Which failures count.
+    baseline : mapping, optional
+        ``key -> BaselineEntry`` (:func:`load_baseline_json`, :func:`baseline_from_rows`); ``None``:
+        no baseline, every failure is new.
+    baseline_source : str, optional
+        Where the baseline came from (stored in each result and the report).
+    retest_failed : bool
+        Re-test statistical failures with a fresh seed first (``--retest-failures``).
 
-def _handle(args: argparse.Namespace, run: RunResult) -> int:
-    fail_on = getattr(args, "fail_on", "new") or "new"
-    if getattr(args, "baseline", None) and getattr(args, "baseline_db", None):
-        raise BadInputError("--baseline/--baseline-db", (args.baseline, args.baseline_db), "one of them, not both")
-    retested = retest_failures(run) if getattr(args, "retest_failures", False) else []
-    report = GateReport(fail_on=fail_on)
-    if getattr(args, "baseline", None):
-        report = apply_baseline(run, load_baseline_json(args.baseline), str(args.baseline))
-    elif getattr(args, "baseline_db", None):
-        from .db import baseline_from_db
-
-        branch = getattr(args, "baseline_branch", None)
-        entries, source = baseline_from_db(args.baseline_db, branch=branch)
-        if entries is None:
-            print(f"bsdfcheck gate: no baseline run in the database{f' on branch {branch}' if branch else ''} "
-                  "yet: every failure counts as new", flush=True)
-        else:
-            report = apply_baseline(run, entries, source)
-    report.fail_on = fail_on
-    report.retested = retested
-    report.counted = [r.key for r in counted_failures(run, fail_on)]
-    report.exit_code = gate_exit_code(run, fail_on)
-    run.gate = report  # type: ignore[attr-defined]  # read by the summary sinks
+    Returns
+    -------
+    run : RunResult
+        The run the later outputs write: re-tested results, ``details['retest']`` and
+        ``details['baseline']`` added.
+    report : GateReport
+        Counts, counted failures and the exit code (which replaces the run's default one).
+    """
+    if fail_on not in FAIL_ON:
+        raise BadInputError("--fail-on", fail_on, " | ".join(FAIL_ON))
+    retested: list[str] = []
+    if retest_failed:
+        run, retested = retest_failures(run)
+    counts: dict[str, int] = {}
+    missing: list[str] = []
+    source = None
+    if baseline is not None:
+        source = baseline_source or "baseline"
+        run, counts, missing = apply_baseline(run, baseline, source)
+    report = GateReport(
+        fail_on=fail_on,
+        baseline_source=source,
+        counts=counts,
+        missing=missing,
+        retested=retested,
+        counted=[r.key for r in counted_failures(run, fail_on)],
+        exit_code=gate_exit_code(run, fail_on),
+    )
     if report.baseline_source or report.retested or fail_on != "new":
         print(summary_line(report), flush=True)
-    return report.exit_code
-
-
-def register() -> None:
-    """Insert the ``gate`` sink at the front of :data:`bsdfcheck.cli.SINKS` (once)."""
-    from .cli import SINKS, Sink
-
-    if not any(s.name == "gate" for s in SINKS):
-        SINKS.insert(0, Sink("gate", _args, _handle))
-
-
-register()
+    return run, report

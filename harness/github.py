@@ -10,6 +10,8 @@ Active when ``GITHUB_ACTIONS=true`` (GitHub sets it on every runner):
 - a Markdown summary is appended to the file named by ``$GITHUB_STEP_SUMMARY``.
 
 ``--summary-md PATH`` writes the same Markdown anywhere (GitLab, Jenkins, a terminal).
+The gate's findings, when the gate ran, come in as an explicit ``gate`` argument
+(:class:`bsdfcheck.gate.GateReport`).
 Escaping follows GitHub's workflow-command rules: in the message ``%``, CR and LF become
 ``%25``, ``%0D``, ``%0A``; in property values ``:`` and ``,`` become ``%3A`` and ``%2C`` too.
 """
@@ -19,8 +21,12 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .results import CheckResult, RunResult
+
+if TYPE_CHECKING:
+    from .gate import GateReport
 
 MAX_ERRORS = 10
 MAX_WARNINGS = 10
@@ -61,11 +67,10 @@ def _location(r: CheckResult, plan_path: str | None) -> dict[str, str | int | No
     return {"file": os.path.relpath(plan_path, os.environ.get("GITHUB_WORKSPACE", os.getcwd())), "line": line}
 
 
-def annotations(run: RunResult, plan_path: str | None = None) -> list[str]:
+def annotations(run: RunResult, plan_path: str | None = None, gate: GateReport | None = None) -> list[str]:
     """The workflow-command lines for a run's failures (within GitHub's per-step limits)."""
     from .junit import failure_message
 
-    gate = getattr(run, "gate", None)
     counted_keys = set(gate.counted) if gate is not None else {r.key for r in run.results if not r.passed}
     failed = [r for r in run.results if not r.passed]
     order = {"new_failure": 0, "": 1, "still_failing": 2}
@@ -100,9 +105,8 @@ def _num(v: float | None, fmt: str = ".3g") -> str:
     return "" if v is None else format(v, fmt)
 
 
-def markdown_summary(run: RunResult, report_path: str | None = None) -> str:
+def markdown_summary(run: RunResult, report_path: str | None = None, gate: GateReport | None = None) -> str:
     """A Markdown job summary: verdict, gate counts, failures and fixes, re-tests, all results."""
-    gate = getattr(run, "gate", None)
     name = run.plan.get("name", "bsdfcheck")
     n_pass = sum(r.passed for r in run.results)
     verdict = "passed" if (gate.exit_code == 0 if gate is not None else run.passed) else "FAILED"
@@ -150,34 +154,38 @@ def markdown_summary(run: RunResult, report_path: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def _args(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``--summary-md`` on ``check`` and ``run``."""
     p.add_argument("--summary-md", metavar="PATH", help="write a Markdown summary (GitHub Actions: also appended "
                                                         "to $GITHUB_STEP_SUMMARY)")
 
 
-def _handle(args: argparse.Namespace, run: RunResult) -> None:
-    report = getattr(args, "report", None)
+def write_github(
+    run: RunResult,
+    summary_md: str | None = None,
+    report_path: str | None = None,
+    plan_path: str | None = None,
+    gate: GateReport | None = None,
+    environ: dict[str, str] | None = None,
+) -> str | None:
+    """The GitHub output: ``--summary-md``, and on GitHub Actions the annotations and step summary.
+
+    Returns the Markdown summary when one was written, else ``None``. ``environ`` defaults to
+    ``os.environ`` (``GITHUB_ACTIONS``, ``GITHUB_STEP_SUMMARY``).
+    """
+    env = os.environ if environ is None else environ
     md = None
-    if getattr(args, "summary_md", None):
-        md = markdown_summary(run, report)
-        Path(args.summary_md).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary_md).write_text(md)
-    if os.environ.get("GITHUB_ACTIONS") != "true":
-        return
-    for line in annotations(run, getattr(args, "plan", None)):
+    if summary_md:
+        md = markdown_summary(run, report_path, gate)
+        Path(summary_md).parent.mkdir(parents=True, exist_ok=True)
+        Path(summary_md).write_text(md)
+    if env.get("GITHUB_ACTIONS") != "true":
+        return md
+    for line in annotations(run, plan_path, gate):
         print(line, flush=True)
-    summary = os.environ.get("GITHUB_STEP_SUMMARY")
+    summary = env.get("GITHUB_STEP_SUMMARY")
     if summary:
+        md = md or markdown_summary(run, report_path, gate)
         with open(summary, "a", encoding="utf-8") as fh:
-            fh.write((md or markdown_summary(run, report)) + "\n")
-
-
-def register() -> None:
-    """Append the ``github`` sink to :data:`bsdfcheck.cli.SINKS` (once)."""
-    from .cli import SINKS, Sink
-
-    if not any(s.name == "github" for s in SINKS):
-        SINKS.append(Sink("github", _args, _handle))
-
-
-register()
+            fh.write(md + "\n")
+    return md

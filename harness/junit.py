@@ -14,10 +14,12 @@ import argparse
 import platform
 import re
 from pathlib import Path
-
-import junitparser as ju
+from typing import TYPE_CHECKING
 
 from .results import CheckResult, RunResult
+
+if TYPE_CHECKING:
+    import junitparser as ju
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_:=,\-]+")
 
@@ -58,6 +60,8 @@ def _num(value: float | None) -> str:
 
 
 def _properties(result: CheckResult) -> ju.Properties:
+    import junitparser as ju
+
     props = ju.Properties()
     values = {
         "key": result.key,
@@ -88,6 +92,8 @@ def _properties(result: CheckResult) -> ju.Properties:
 
 def build_junit(run: RunResult, suite_name: str | None = None) -> ju.JUnitXml:
     """The JUnit document of a run: one testsuite, one testcase per result."""
+    import junitparser as ju
+
     suite = ju.TestSuite(suite_name or str(run.plan.get("name", "bsdfcheck")))
     suite.hostname = platform.node()
     if run.created:
@@ -129,21 +135,6 @@ def write_junit(run: RunResult, path: str | Path) -> Path:
     return p
 
 
-def _args(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``--junit`` on ``check`` and ``run``."""
     p.add_argument("--junit", metavar="PATH", help="write a JUnit XML file (one testcase per material x wi x check)")
-
-
-def _handle(args: argparse.Namespace, run: RunResult) -> None:
-    if getattr(args, "junit", None):
-        write_junit(run, args.junit)
-
-
-def register() -> None:
-    """Append the ``junit`` sink to :data:`bsdfcheck.cli.SINKS` (once)."""
-    from .cli import SINKS, Sink
-
-    if not any(s.name == "junit" for s in SINKS):
-        SINKS.append(Sink("junit", _args, _handle))
-
-
-register()

@@ -101,9 +101,8 @@ def run_bsdf_check(
         When every check passed.
     """
     from bsdfcheck.errors import AdapterError, BadInputError
-    from bsdfcheck.executor import run_tasks
     from bsdfcheck.plans import plan_from_dict
-    from bsdfcheck.results import RunResult
+    from bsdfcheck.runner import run_plan
 
     if len(wi) == 2 and all(isinstance(x, (int, float)) for x in wi):
         wi = [wi]  # one (theta, phi) pair
@@ -119,15 +118,14 @@ def run_bsdf_check(
             "alpha": alpha,
             "options": dict(options or {}),
         })
-        from bsdfcheck.cli import preflight
-
-        preflight(plan)  # bad materials and unloadable adapters fail here, with the parameter named
+        # Adapters are constructed first: bad materials and unloadable adapters fail here, with the
+        # parameter named; errors of the adapter while checks run become results.
+        run = run_plan(plan)
     except BadInputError as exc:
         pytest.fail(f"bsdf_check: bad input: {exc}", pytrace=False)
     except AdapterError as exc:
         pytest.fail(f"bsdf_check: adapter error: {exc}", pytrace=False)
-    results = run_tasks(plan.tasks())
-    run = RunResult(results=results, alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict())
+    results = run.results
     if run.passed and not always_report:
         return run
     outdir = Path(report) if report else Path("bsdfcheck-report")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -109,6 +109,15 @@ class CheckResult:
         """Inverse of :meth:`to_dict` (unknown keys are ignored)."""
         names = {f for f in cls.__dataclass_fields__}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+
+def with_details(result: CheckResult, **extra: Any) -> CheckResult:
+    """A copy of ``result`` with ``extra`` entries added to its ``details`` (``result`` is unchanged).
+
+    The outputs that annotate results (the gate's ``retest`` and ``baseline``, the budget's
+    ``budget``) build new results with this instead of changing the run's.
+    """
+    return replace(result, details={**result.details, **extra})
 
 
 @dataclass

@@ -1,5 +1,6 @@
-"""CLI hooks of the reports: ``bsdfcheck report RESULTS -o OUTDIR`` and ``--report OUTDIR`` on
-``check`` and ``run`` (registered by importing this module, see harness/cli_extensions.py).
+"""The reports on the command line: ``bsdfcheck report RESULTS -o OUTDIR`` and ``--report OUTDIR``
+on ``check`` and ``run`` (:func:`add_report_command`, :func:`add_arguments` and
+:func:`write_report_output`, composed by :mod:`bsdfcheck.cli`).
 
 ``report`` exits 0 when the report was written and 2 when the results file is missing or not
 a bsdfcheck results JSON. ``--report`` never changes the exit code of the run: a report that
@@ -14,8 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from bsdfcheck.cli import COMMAND_HOOKS, SINKS, Sink
 from bsdfcheck.errors import EXIT_OK, BadInputError
+from bsdfcheck.results import RunResult
 
 
 def load_results(path: str | Path) -> dict[str, Any]:
@@ -54,7 +55,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _add_report_command(sub: argparse._SubParsersAction) -> None:
+def add_report_command(sub: argparse._SubParsersAction) -> None:
+    """The ``report`` command."""
     p = sub.add_parser("report", help="write the HTML/Markdown report of a results JSON file")
     p.add_argument("results", help="results JSON written by 'check --json' or 'run --json'")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="report directory (created)")
@@ -62,15 +64,18 @@ def _add_report_command(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_report)
 
 
-def _sink_args(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``--report`` on ``check`` and ``run``."""
     p.add_argument("--report", metavar="OUTDIR", default=None,
                    help="write an HTML report (index.html, report.md, EXR heatmaps) to OUTDIR")
 
 
-def _sink_handle(args: argparse.Namespace, run) -> None:
-    outdir = getattr(args, "report", None)
-    if not outdir:
-        return None
+def write_report_output(run: RunResult, outdir: str | Path) -> Path | None:
+    """The ``--report`` output: write the report of ``run``; returns its index page (``None``: not written).
+
+    Never raises: a report that cannot be written is a warning on stderr and leaves the run's
+    exit code alone.
+    """
     try:
         from .report import write_report
 
@@ -78,18 +83,8 @@ def _sink_handle(args: argparse.Namespace, run) -> None:
         for w in out.warnings:
             print(f"bsdfcheck: report warning: {w}", file=sys.stderr)
         print(f"bsdfcheck: report written to {out.index}", flush=True)
+        return Path(out.index)
     except Exception as exc:  # noqa: BLE001 - the report must not change the run's outcome
         print(f"bsdfcheck: report warning: could not write the report to {outdir}: {type(exc).__name__}: {exc}",
               file=sys.stderr)
     return None
-
-
-def register() -> None:
-    """Add the ``report`` command and the ``--report`` sink (idempotent)."""
-    if _add_report_command not in COMMAND_HOOKS:
-        COMMAND_HOOKS.append(_add_report_command)
-    if not any(s.name == "report" for s in SINKS):
-        SINKS.append(Sink("report", _sink_args, _sink_handle))
-
-
-register()

@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 P_FLOOR = 1e-300  # -log10 p is drawn at most at 300
 
@@ -82,6 +81,8 @@ def rescaled_p_values(results: list[dict[str, Any]]) -> np.ndarray:
 
 
 def _ks(u: np.ndarray) -> tuple[float | None, float | None]:
+    from scipy import stats
+
     if len(u) < 2:
         return None, None
     res = stats.kstest(u, "uniform")
@@ -406,7 +407,8 @@ def build_dashboard(url: str, outdir: str | Path, title: str = "bsdfcheck dashbo
     return page
 
 
-def _command(sub: argparse._SubParsersAction) -> None:
+def add_dashboard_command(sub: argparse._SubParsersAction) -> None:
+    """The ``dashboard`` command."""
     p = sub.add_parser("dashboard", help="build the static regression dashboard from a results database")
     p.add_argument("--db", default="results.sqlite", metavar="URL", help="results database (default results.sqlite)")
     p.add_argument("-o", "--output", required=True, metavar="SITE", help="output folder (index.html goes there)")
@@ -427,14 +429,3 @@ def _cmd_dashboard(args: argparse.Namespace) -> int:
     page = build_dashboard(url, args.output, args.title, args.last)
     print(f"bsdfcheck: dashboard written to {page}")
     return 0
-
-
-def register() -> None:
-    """Add the ``dashboard`` command to :data:`bsdfcheck.cli.COMMAND_HOOKS` (once)."""
-    from bsdfcheck.cli import COMMAND_HOOKS
-
-    if _command not in COMMAND_HOOKS:
-        COMMAND_HOOKS.append(_command)
-
-
-register()

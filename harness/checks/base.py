@@ -41,6 +41,10 @@ class CheckContext:
         Corrected significance for this check.
     options : dict
         Check options (grid resolution, statistic, tolerances...).
+    memo : dict or None
+        A dict the caller shares across the tasks of one process for work that does not depend on
+        the seed (``calibrate`` passes one, so chi2's cell integrals are computed once per
+        material, wi and N); ``None``: nothing is reused.
     """
 
     adapter: CheckedAdapter
@@ -52,6 +56,7 @@ class CheckContext:
     seed: int
     alpha: float
     options: dict[str, Any] = field(default_factory=dict)
+    memo: dict[Any, Any] | None = None
 
     @property
     def wi_vector(self) -> np.ndarray:

@@ -8,6 +8,7 @@ a cell whose expected count is exactly 0 are a hard failure (docs/math.md 5).
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
@@ -61,9 +62,29 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) ->
 
 
 def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
-    """Integrate the adapter's pdf over the domain's cells for ``ctx.samples`` samples."""
-    return integrate_cells(bound_pdf(ctx), domain, ctx.samples, tau=tau,
-                           max_level=int(ctx.options.get("max_level", 10)))
+    """Integrate the adapter's pdf over the domain's cells for ``ctx.samples`` samples.
+
+    The integrals depend on the pdf, wi, N and the domain, not on the seed: with a
+    :attr:`CheckContext.memo` they are computed once and reused (``calibrate`` runs K seeds).
+    """
+    max_level = int(ctx.options.get("max_level", 10))
+    if ctx.memo is None:
+        return integrate_cells(bound_pdf(ctx), domain, ctx.samples, tau=tau, max_level=max_level)
+    key = (
+        "chi2.expected_probabilities",
+        ctx.adapter_spec,
+        json.dumps(ctx.material, sort_keys=True),
+        tuple(ctx.wi_vector.tolist()),
+        ctx.samples,
+        tau,
+        max_level,
+        domain.phi_edges.tobytes(),
+        domain.z_edges.tobytes(),
+        None if domain.frame is None else domain.frame.tobytes(),
+    )
+    if key not in ctx.memo:
+        ctx.memo[key] = integrate_cells(bound_pdf(ctx), domain, ctx.samples, tau=tau, max_level=max_level)
+    return ctx.memo[key]
 
 
 @register("chi2", description="Pearson chi-square of sampled directions against the integrated pdf")

@@ -133,13 +133,14 @@ def test_bad_db_url_is_bad_input(tmp_path):
 
 
 def test_incomplete_run_is_not_recorded(tmp_path, capsys):
-    import argparse
+    import dataclasses
+
+    from bsdfcheck import db_cli
 
     url = f"sqlite:///{tmp_path / 'r.sqlite'}"
-    run = _small_run()
-    run.results = run.results[:2]  # as after Ctrl-C: 2 of the 4 planned checks
-    args = argparse.Namespace(db=url, commit="x", branch="y", report=None)
-    db._handle(args, run)
+    full = _small_run()
+    run = dataclasses.replace(full, results=full.results[:2])  # as after Ctrl-C: 2 of the 4 planned checks
+    assert db_cli.record(run, url, commit="x", branch="y") is None
     assert "run incomplete (2 of 4 checks): not recorded" in capsys.readouterr().out
     assert db.count_rows(url) == {"runs": 0, "checks": 0, "results": 0}
     db.dispose_engines()
