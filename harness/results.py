@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, ClassVar
@@ -583,6 +583,15 @@ class CheckResult:
         kw = {k: v for k, v in d.items() if k in names}
         kw["status"] = Status.parse(d.get("status"), d.get("passed"))
         return cls(**kw)
+
+
+def with_details(result: CheckResult, **extra: Any) -> CheckResult:
+    """A copy of ``result`` with ``extra`` entries added to its ``details`` (``result`` is unchanged).
+
+    The outputs that annotate results (the gate's ``retest`` and ``baseline``, the budget's
+    ``budget``) build new results with this instead of changing the run's.
+    """
+    return replace(result, details={**result.details, **extra})
 
 
 @dataclass
