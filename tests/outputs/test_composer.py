@@ -10,15 +10,15 @@ import pytest
 from bsdfcheck import budget, cli, gate
 from bsdfcheck.errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, BadInputError
 from bsdfcheck.plans import plan_from_dict
-from bsdfcheck.results import CheckResult, RunResult
+from bsdfcheck.results import CheckResult, RunResult, Status
 from bsdfcheck.runner import RunInterrupted, run_plan
 from tests.gate_helpers import ANISO, ISO
 
 
 def _result(spec: str, passed: bool, p: float | None = 0.5, status: str = "") -> CheckResult:
     return CheckResult(check="chi2", material={"model": "ggx"}, material_spec=spec,
-                       wi={"theta_deg": 45.0, "phi_deg": 30.0}, passed=passed, p_value=p, statistic=1.0,
-                       dof=10, samples=1000, alpha=0.01, runtime_s=0.1, status=status,
+                       wi={"theta_deg": 45.0, "phi_deg": 30.0}, p_value=p, statistic=1.0,
+                       dof=10, samples=1000, alpha=0.01, runtime_s=0.1, status=status or Status.from_passed(passed),
                        detectable={"w": 0.1}, details={"figure": 1.0})
 
 
