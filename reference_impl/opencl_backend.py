@@ -1,7 +1,10 @@
 """OpenCL fast path of the reference samplers: sampling and histogramming inside a kernel.
 
-The kernel (``kernels/sampler.cl``) mirrors the numpy oracle (:mod:`bsdfcheck.reference_impl.distributions`,
-:mod:`bsdfcheck.reference_impl.bsdf`) formula by formula. :meth:`OpenCLSampler.histogram` draws its random
+The kernel (``kernels/sampler.cl``) mirrors the numpy oracle
+(:mod:`bsdfcheck.reference_impl.distributions`, :mod:`bsdfcheck.reference_impl.bsdf`) formula by formula.
+Its per-sample formulas are written once, in ``kernels/sampler_lanes.cl``, for a lane type ``T``,
+and compiled twice: for one sample (``T = REAL``) and for ``VW`` samples in a vector type
+(:func:`_kernel_source` inlines the two ``#include`` lines). :meth:`OpenCLSampler.histogram` draws its random
 numbers inside the kernel with a counter-based generator (splitmix64 of the seed and the sample
 index), so any ``n`` runs in constant memory and only the histogram bins leave the device
 (docs/math.md section 8). Each launch runs two kernels: ``bin_kernel_vec`` samples ``VW``
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import threading
 from pathlib import Path
 from typing import Any
@@ -28,6 +32,8 @@ import numpy as np
 from .params import Material, parse_material
 
 KERNEL_PATH = Path(__file__).with_name("kernels") / "sampler.cl"
+#: ``#include "name"`` lines of the kernel source (files next to it), inlined by :func:`_kernel_source`.
+_INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$', re.MULTILINE)
 #: Samples per kernel launch of :meth:`OpenCLSampler.histogram` (memory does not grow with n).
 CHUNK = 1 << 20
 #: Work-group size; global sizes are rounded up to a multiple of it.
@@ -94,6 +100,24 @@ def vector_width(model: str, precision: str) -> int:
     return 8 if (precision == "float64" and model == "beckmann") else 16
 
 
+def _kernel_source(path: Path = KERNEL_PATH) -> str:
+    """The kernel source with its ``#include "file"`` lines replaced by the files (recursively).
+
+    sampler.cl includes sampler_lanes.cl twice, once per lane type (the one-body scheme described
+    in sampler.cl). Inlining here, rather than passing ``-I`` to the compiler, keeps the build
+    independent of the working directory and of compiler caches that do not track included files.
+    ``#line`` directives keep the compiler's messages pointing at the right file and line.
+    """
+    lines = []
+    for k, line in enumerate(path.read_text().splitlines(), start=1):
+        m = _INCLUDE.match(line)
+        if m is None:
+            lines.append(line)
+            continue
+        lines += [f'#line 1 "{m.group(1)}"', _kernel_source(path.with_name(m.group(1))), f'#line {k + 1} "{path.name}"']
+    return "\n".join(lines) + "\n"
+
+
 def _program(model: str, sampling: str, precision: str) -> Any:
     """Compile (once per process) the kernel for a model, sampling mode and precision."""
     key = (model, sampling, precision, True)
@@ -114,7 +138,7 @@ def _program(model: str, sampling: str, precision: str) -> Any:
     ]
     if not double:
         options.append("-cl-single-precision-constant")
-    prog = cl.Program(ctx, KERNEL_PATH.read_text()).build(options=options)
+    prog = cl.Program(ctx, _kernel_source()).build(options=options)
     with _lock:
         _programs[key] = prog
     return prog

@@ -1,0 +1,325 @@
+/*
+ * The per-sample formulas of the OpenCL sampler, written ONCE for a lane type T and included
+ * twice by sampler.cl: with T = REAL (one sample per work-item: bin_kernel, sample_kernel) and
+ * with T = RV (VW samples per work-item in OpenCL vector types: bin_kernel_vec).  Both
+ * instantiations therefore run the same expressions in the same order (so the same fused
+ * multiply-adds), and the scalar kernel is the count-for-count reference of the vector one
+ * (tests/reference_impl/test_opencl.py).  The functions are overloaded (OVL) on T.
+ *
+ * Macros the includer defines (sampler.cl, "instantiations"):
+ *   T           per-sample real: REAL or RV
+ *   TI          per-sample integer of REAL's width (selection masks, indices): int or IV
+ *   TU          per-sample generator state: ulong or UV
+ *   CVT_T(x), CVT_TI(x), CVT_TB(x)   conversion to T, TI and the uint lane type (truncating)
+ *   SQRT_T(x), FABS_T(x)             sqrt and |x| of T (vectorizing forms, see sampler.cl)
+ *   ANY_T(m)    whether any lane of the mask m is set; TRUE_T the all-set mask
+ *
+ * Writing one body for both: values that depend only on wi and the material stay REAL
+ * (uniform over the lanes); comparisons give TI masks (1/0 for a scalar, -1/0 per lane for a
+ * vector), combined with &, | and ! (never ~, which is not a logical not of a scalar 1);
+ * `m ? a : b` with a mask m is a per-lane select; loops run until no lane is active.
+ */
+
+/* ---------------------------------------------------------------- random numbers ------------ */
+/* splitmix64 finalizer (Steele, Lea & Flood 2014, "Fast splittable pseudorandom number
+ * generators"): stream value k of a generator seeded with `key` is mix(key + k * gamma). */
+INLINE OVL TU splitmix64(TU z)
+{
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9UL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBUL;
+    return z ^ (z >> 31);
+}
+
+/* Uniform in [0, 1): the top 53 (double) or 24 (float) bits times 2^-53 / 2^-24, exact. */
+INLINE OVL T to_unit(TU z)
+{
+#if USE_DOUBLE
+    return CVT_T(z >> 11) * R(1.1102230246251565e-16);
+#else
+    return CVT_T(CVT_TB(z >> 40)) * R(5.9604644775390625e-8);
+#endif
+}
+
+/* ---------------------------------------------------------------- polynomial sin/cos/atan --- */
+/* Coefficients: SIN_S, COS_C, ATAN_P in sampler.cl. */
+INLINE OVL T poly_sin(T x) { T z = x * x; return x + x * z * SIN_S(z); }
+INLINE OVL T poly_cos(T x) { T z = x * x; return R(1.0) - R(0.5) * z + z * z * COS_C(z); }
+INLINE OVL T poly_atan_small(T t) { T s = t * t; return t + t * s * ATAN_P(s); }
+
+/* (cos, sin) of psi = 2 pi u for u in [0, 1] with the quadrant taken exactly from u: q = 4u is
+ * exact, k = floor(q) the quadrant, f = q - k exact in [0, 1); the angle (pi/2) f is folded to
+ * [0, pi/4] via 1 - f (exact).  u = 0.25, 0.5, 0.75 give exactly the axis directions
+ * (docs/math.md 7: the vector form must keep psi's quadrant). */
+INLINE OVL void sincos_2pi(T u, T *c_out, T *s_out)
+{
+    T q = u * R(4.0);
+    TI ki = CVT_TI(q);            /* q >= 0: truncation is floor */
+    T f = q - CVT_T(ki);
+    TI fold = f > R(0.5);
+    T g = fold ? R(1.0) - f : f;
+    T a = HALF_PI_R * g;
+    T sa = poly_sin(a), ca = poly_cos(a);
+    T c = fold ? sa : ca;         /* cos((pi/2) f) */
+    T s = fold ? ca : sa;         /* sin((pi/2) f) */
+    /* quadrant k = ki & 3 (u = 1 -> k = 4 -> quadrant 0, psi = 2 pi): an odd k rotates (c, s) by
+     * pi/2 to (-s, c), k & 2 by pi to (-c, -s).  Independent selects and a multiplication by an
+     * exact +-1, not a k == 0/1/2 chain, which LLVM turns into a switch that blocks vectorization. */
+    TI odd = (ki & 1) != 0;
+    T sg = CVT_T(1 - (ki & 2));
+    *c_out = sg * (odd ? -s : c);
+    *s_out = sg * (odd ? c : s);
+}
+
+/* phi = atan2(y, x) mapped to [0, 2 pi) like bsdfcheck.domain.Domain.cell_index, by octant
+ * reduction: t = min/max in [0, 1], t > tan(pi/8) folded with atan(t) = pi/4 + atan((t-1)/(t+1))
+ * = pi/4 + atan((min - max)/(min + max)). */
+INLINE OVL T phi_of(T x, T y)
+{
+    T ax = FABS_T(x), ay = FABS_T(y);
+    T mx = MAXR(ax, ay), mn = MINR(ax, ay);
+    TI big = mn > TAN_PI_8_R * mx;
+    T tr = (big ? mn - mx : mn) / (big ? mn + mx : mx);  /* one division (both arms are computed) */
+    tr = mx > R(0.0) ? tr : R(0.0);
+    T a = (big ? QUARTER_PI_R : R(0.0)) + poly_atan_small(tr);  /* atan is odd: tr may be < 0 */
+    a = (ay > ax) ? HALF_PI_R - a : a;
+    a = (x < R(0.0)) ? PI_R - a : a;
+    a = (y < R(0.0)) ? TWO_PI_R - a : a;
+    return a;
+}
+
+/* ---------------------------------------------------------------- distributions ------------- */
+/* D(h) and Smith Lambda(w) of each model; the histogram path needs neither (it only bins), the
+ * full sample (sample_one in sampler.cl) uses them for pdf and weight. */
+#if MODEL_GGX
+/* GGX D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (docs/math.md 2, 7). */
+INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
+{
+    T t = (hx / ax) * (hx / ax) + (hy / ay) * (hy / ay) + hz * hz;
+    return hz > R(0.0) ? R(1.0) / (PI_R * ax * ay * t * t) : R(0.0);
+}
+#elif MODEL_BECKMANN
+/* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (docs/math.md 2). */
+INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
+{
+    TI pos = hz > R(0.0);
+    T hzs = pos ? hz : R(1.0);
+    T e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
+    return pos ? exp(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
+}
+#else
+/* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
+ * (ex+ey)/2 at the pole (Ashikhmin & Shirley 2000; docs/math.md 2). */
+INLINE OVL T D_of(T hx, T hy, T hz, REAL ex, REAL ey)
+{
+    T hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
+    T b = s > R(0.0) ? (ex * hx2 + ey * hy2) / s : R(0.5) * (ex + ey);
+    TI pos = hz > R(0.0);
+    REAL norm = SQRTR((ex + R(2.0)) * (ey + R(2.0))) / TWO_PI_R;
+    return pos ? norm * exp(b * log(pos ? hz : R(1.0))) : R(0.0);
+}
+#endif
+
+#if MODEL_GGX
+/* GGX Lambda = (sqrt(1 + q) - 1)/2 = q / (2 (sqrt(1 + q) + 1)), q = (ax^2 wx^2 + ay^2 wy^2)/wz^2
+ * (Heitz 2014, eq. 86; docs/math.md 3). */
+INLINE OVL T lambda_of(T wx, T wy, T wz, REAL ax, REAL ay)
+{
+    T q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
+    return q / (R(2.0) * (SQRT_T(R(1.0) + q) + R(1.0)));
+}
+/* (1 + Lambda) wz = (wz + sqrt(wz^2 + ax^2 wx^2 + ay^2 wy^2)) / 2 (Heitz 2014, eq. 86). */
+INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
+{
+    T s2 = (ax * wx) * (ax * wx) + (ay * wy) * (ay * wy);
+    return R(0.5) * (wz + SQRT_T(wz * wz + s2));
+}
+#else
+/* Beckmann Lambda: a = 1/sqrt(q), Lambda = (erf(a) - 1)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014,
+ * eq. 84); AS-Blinn uses it with ax,y = sqrt(2/(e+2)) (docs/math.md 3). */
+INLINE OVL T lambda_of(T wx, T wy, T wz, REAL ax, REAL ay)
+{
+    T q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
+    T a = R(1.0) / SQRT_T(q);
+    T lam = R(-0.5) * erfc(a) + exp(-a * a) / (R(2.0) * a * SQRT_PI_R);
+    return q > R(0.0) ? fmax(lam, R(0.0)) : R(0.0);
+}
+/* (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84). */
+INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
+{
+    T s = SQRT_T((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
+    T a = s > R(0.0) ? wz / s : (T)(INFINITY);
+    T tail = s > R(0.0) ? s * exp(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
+    return wz * R(0.5) * (R(1.0) + erf(a)) + tail;
+}
+#endif
+
+/* ---------------------------------------------------------------- Beckmann visible slopes --- */
+#if MODEL_BECKMANN && SAMPLING_VNDF
+/* erfinv(b): Giles 2010, "Approximating the erfinv function" (single-precision polynomial) as a
+ * start, refined by Newton steps on erf(x) = b with a tail-accurate residual (1 + b and 1 - b are
+ * exact for |b| >= 1/2, so the residual is taken against erfc there).  Both polynomials and all
+ * three residual forms are evaluated and selected per lane (erfc of -x or x in one call). */
+INLINE OVL T erfinv_r(T b)
+{
+    T w = -log((R(1.0) - b) * (R(1.0) + b));
+    T p = (w < R(5.0)) ? ERFINV_CENTRAL(w - R(2.5)) : ERFINV_TAIL(SQRT_T(w) - R(3.0));
+    T x = p * b;
+    for (int k = 0; k < ERFINV_NEWTON; ++k) {
+        /* Newton on erf(x) - b, d/dx erf = 2/sqrt(pi) exp(-x^2). */
+        T ec = erfc((b < R(-0.5)) ? -x : x);
+        T r = (b < R(-0.5)) ? ec - (R(1.0) + b) : ((b > R(0.5)) ? (R(1.0) - b) - ec : erf(x) - b);
+        T d = TWO_OVER_SQRT_PI_R * exp(-x * x);
+        x = (d > R(0.0)) ? x - r / d : x;
+    }
+    x = (b <= R(-1.0)) ? (T)(-INFINITY) : x;
+    return (b >= R(1.0)) ? (T)(INFINITY) : x;
+}
+
+/* Visible standard-Beckmann x-slope (Jakob 2014, "An Improved Visible Normal Sampling Routine for
+ * the Beckmann Distribution"): solve CDF(b) = u for b = erf(x) on [-1, erf(cot theta_i)],
+ * CDF(b) = (1 + b + t exp(-erfinv(b)^2)/sqrt(pi)) / norm, by Newton (dCDF/db = (1 - t x)/norm)
+ * safeguarded by bisection of the bracket, as distributions._beckmann_visible_slope_x.  The wi
+ * terms are uniform; each lane iterates until it has converged and then freezes. */
+INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
+{
+    REAL tan_i = cos_i > R(0.0) ? sin_i / cos_i : INFINITY;
+    REAL cot_i = sin_i > R(0.0) ? cos_i / sin_i : INFINITY;
+    REAL ts = isfinite(tan_i) ? tan_i / SQRT_PI_R : R(0.0);
+    REAL upper = erf(cot_i);
+    REAL norm = R(1.0) + upper + ts * exp(-(cot_i * cot_i));
+    T lo = R(-1.0), hi = upper;
+    /* start: the exact solution for t = 0 (normal incidence), b = u (1 + upper) - 1 */
+    T b = clamp(u * (R(1.0) + upper) - R(1.0), R(-1.0), upper);
+    TI active = TRUE_T;
+    for (int it = 0; it < SLOPE_MAXIT && ANY_T(active); ++it) {
+        T x = erfinv_r(b);
+        T F = (R(1.0) + b + ts * exp(-x * x)) / norm - u;
+        TI go = active & (F != R(0.0));
+        TI pos = F > R(0.0);
+        hi = (go & pos) ? b : hi;
+        lo = (go & !pos) ? b : lo;
+        T d = (R(1.0) - SQRT_PI_R * ts * x) / norm;
+        T bn = b - F / d;
+        T tol = R(2.0) * EPS_R * MAXR(FABS_T(b), R(0.5));
+        /* A Newton step below the tolerance is convergence, tested before the bracket: b has
+         * just become a bracket end, so a converged step that rounds onto or past it would
+         * otherwise bisect the whole bracket again (up to ~50 more iterations). */
+        TI conv = FABS_T(bn - b) <= tol;
+        bn = (conv | ((bn > lo) & (bn < hi))) ? bn : R(0.5) * (lo + hi);
+        TI done = conv | (FABS_T(bn - b) <= tol) | !(hi > lo);
+        b = go ? bn : b;
+        active = go & !done;
+    }
+    b = clamp(b, R(-1.0), upper);
+    return erfinv_r(b);
+}
+#endif
+
+/* ---------------------------------------------------------------- microfacet normal --------- */
+/* Sample a microfacet normal h for incident (wx, wy, wz) and (u1, u2); ax, ay: roughness (Blinn:
+ * exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array). */
+INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
+                         REAL phx, REAL phy, T *hx, T *hy, T *hz)
+{
+#if SAMPLING_VNDF && MODEL_GGX
+    /* Dupuy & Benyoub 2023, "Sampling Visible GGX Normals with Spherical Caps": stretch wi, sample
+     * the spherical cap z in [-ws_z, 1], add ws, unstretch. */
+    REAL wsx, wsy, wsz;
+    stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
+    T c, s;
+    sincos_2pi(u1, &c, &s);
+    T z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
+    T st = SQRT_T(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
+    T hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
+    T vx = ax * hsx, vy = ay * hsy, vz = MAXR(hsz, R(0.0));
+    T in2 = R(1.0) / SQRT_T(vx * vx + vy * vy + vz * vz);
+    *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
+#elif SAMPLING_VNDF && MODEL_BECKMANN
+    /* Jakob 2014: stretch wi, sample the visible standard-Beckmann slopes, rotate, unstretch. */
+    REAL wsx, wsy, wsz;
+    stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
+    REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
+    T slope_x = beckmann_slope_x(cos_i, sin_i, u1);
+    T slope_y = erfinv_r(R(2.0) * u2 - R(1.0));
+    REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
+    REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
+    T mx = -(cphi * slope_x - sphi * slope_y) * ax;
+    T my = -(sphi * slope_x + cphi * slope_y) * ay;
+    T in2 = R(1.0) / SQRT_T(mx * mx + my * my + R(1.0));
+    T vx = mx * in2, vy = my * in2, vz = in2;
+    TI fin = FIN(vx) & FIN(vy) & FIN(vz);
+    /* infinite slope: a horizon microfacet, pdf 0 (failed sample), as the oracle */
+    *hx = fin ? vx : R(0.0); *hy = fin ? vy : R(0.0); *hz = fin ? vz : R(0.0);
+#else
+    /* phi from the marginal, vector form (cos phi, sin phi) = normalize(phx cos psi, phy sin psi)
+     * (docs/math.md 2: phx, phy = ax, ay for GGX/Beckmann, sqrt(ey+2), sqrt(ex+2) for Blinn). */
+    T c, s;
+    sincos_2pi(u1, &c, &s);
+    T cx = phx * c, cy = phy * s;
+    T inv_r = R(1.0) / SQRT_T(cx * cx + cy * cy);  /* one division for both components */
+    T cp = cx * inv_r, sp = cy * inv_r;
+#if MODEL_BLINN
+    /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1
+     * (docs/math.md 2, 7) */
+    T b = ax * cp * cp + ay * sp * sp;
+    T log_cos = log1p(-u2) / (b + R(2.0));
+    T ct = exp(log_cos);
+    T st = SQRT_T(-expm1(R(2.0) * log_cos));
+#else
+    /* A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 (docs/math.md 2) */
+    T a = cp * cp * (R(1.0) / (ax * ax)) + sp * sp * (R(1.0) / (ay * ay));
+    /* tan^2(theta) = t / A with t = u2 / (1 - u2) (GGX) or -log(1 - u2) (Beckmann, log1p)
+     * (docs/math.md 2, 7); the unit vector cos = 1/sqrt(1 + tan^2), sin = tan cos written with
+     * one division: cos^2 = A n / (A n + m), sin^2 = m / (A n + m) for t = m / n. */
+#if MODEL_GGX
+    T an = (R(1.0) - u2) * a, m = u2;
+#else
+    T an = a, m = -log1p(-u2);
+#endif
+    T d = R(1.0) / (an + m);
+    T ct = SQRT_T(an * d);
+    T st = FIN(m) ? SQRT_T(m * d) : R(1.0);  /* m = inf (u2 = 1, Beckmann): the horizon */
+#endif
+    *hx = st * cp; *hy = st * sp; *hz = ct;
+#endif
+}
+
+/* ---------------------------------------------------------------- reflection and bins ------- */
+/* wo = 2 (wi.h) h - wi (docs/math.md 2), and whether the sample is valid as far as the
+ * directions go: wi_z > 0, wo_z > 0, wi.h > 0 and wo finite. */
+INLINE OVL TI reflect_h(REAL wx, REAL wy, REAL wz, T hx, T hy, T hz, T *cos_ih, T *ox, T *oy, T *oz)
+{
+    T c = wx * hx + wy * hy + wz * hz;
+    T vx = R(2.0) * c * hx - wx, vy = R(2.0) * c * hy - wy, vz = R(2.0) * c * hz - wz;
+    TI ok = (vz > R(0.0)) & (c > R(0.0)) & FIN(vx) & FIN(vy) & FIN(vz);
+    *cos_ih = c; *ox = vx; *oy = vy; *oz = vz;
+    return wz > R(0.0) ? ok : (TI)0;
+}
+
+/* Uniform (phi, z) bin of a direction (flat index iz * n_phi + iphi as Domain.cell_index). */
+INLINE OVL TI bin_of(T ox, T oy, T oz, uint n_phi, uint n_z)
+{
+    T phi = phi_of(ox, oy);
+    T zc = CLAMPR(oz, R(-1.0), R(1.0));
+    TI ip = CVT_TI(phi * ((REAL)n_phi / TWO_PI_R));
+    TI iz = CVT_TI((zc + R(1.0)) * (R(0.5) * (REAL)n_z));
+    ip = CLAMPR(ip, (TI)0, (TI)(n_phi - 1));
+    iz = CLAMPR(iz, (TI)0, (TI)(n_z - 1));
+    return iz * (TI)n_phi + ip;
+}
+
+/* The histogram path: sample `idx` of the generator `key` (u1, u2 its stream values 2 idx + 1,
+ * 2 idx + 2), reflected and binned; n_phi n_z for a failed sample: wi_z <= 0, wo_z <= 0,
+ * wi.h <= 0, non-finite wo, or h_z <= 0 (where D(h) = 0; D > 0 elsewhere because the sampled h
+ * never underflows D, so pdf > 0 exactly where this says valid). */
+INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong key, TU idx,
+                         uint n_phi, uint n_z)
+{
+    T u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * GAMMA));
+    T u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * GAMMA));
+    T hx, hy, hz, cos_ih, vx, vy, vz;
+    sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], &hx, &hy, &hz);
+    TI ok = reflect_h(wx, wy, wz, hx, hy, hz, &cos_ih, &vx, &vy, &vz) & (hz > R(0.0));
+    TI b = bin_of(vx, vy, vz, n_phi, n_z);
+    return ok ? b : (TI)(n_phi * n_z);
+}

@@ -1,0 +1,46 @@
+"""The OpenCL kernel source: one body per formula, instantiated for the scalar and vector lanes.
+
+Needs no OpenCL device: it only reads and assembles the source text.
+"""
+
+from __future__ import annotations
+
+import re
+
+from bsdfcheck.reference_impl import opencl_backend as ob
+
+KERNELS = ob.KERNEL_PATH.parent
+# The per-sample functions of the sampler (sampler_lanes.cl): each must be defined once.
+LANE_FUNCTIONS = ("splitmix64", "to_unit", "sincos_2pi", "phi_of", "erfinv_r", "beckmann_slope_x", "sample_h",
+                  "reflect_h", "bin_of", "bin_sample")
+
+
+def _definitions(text: str, name: str) -> int:
+    return len(re.findall(rf"^INLINE\b[^;{{]*\b{name}\(", text, flags=re.MULTILINE))
+
+
+def test_lane_functions_written_once():
+    """Each per-sample function has one definition, in sampler_lanes.cl, none in sampler.cl."""
+    lanes = (KERNELS / "sampler_lanes.cl").read_text()
+    main = (KERNELS / "sampler.cl").read_text()
+    for name in LANE_FUNCTIONS:
+        assert _definitions(lanes, name) == 1, name
+        assert _definitions(main, name) == 0, name
+    # D, Lambda and (1 + Lambda) cos: once per model (three #if branches for D, two for Lambda).
+    assert _definitions(lanes, "D_of") == 3 and _definitions(lanes, "lambda_of") == 2
+    assert main.count('#include "sampler_lanes.cl"') == 2
+
+
+def test_kernel_source_inlines_includes():
+    """_kernel_source replaces both #include lines by the file, with #line markers, and nothing else."""
+    src = ob._kernel_source()
+    lanes = (KERNELS / "sampler_lanes.cl").read_text()
+    assert not re.search(r"^\s*#\s*include", src, flags=re.MULTILINE)
+    assert src.count('#line 1 "sampler_lanes.cl"') == 2
+    assert src.count(lanes.strip()) == 2
+    # the lines after each include keep their line numbers in sampler.cl
+    main_lines = (KERNELS / "sampler.cl").read_text().splitlines()
+    for m in re.finditer(r'^#line (\d+) "sampler.cl"$', src, flags=re.MULTILINE):
+        k = int(m.group(1))
+        following = src[m.end() + 1:].split("\n", 1)[0]
+        assert following == main_lines[k - 1]
