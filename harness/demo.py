@@ -4,9 +4,10 @@ Records a handful of runs of a small plan into a SQLite database, as a CI job wo
 successive commits of a renderer, and builds the dashboard:
 
 1. commits 1-3: the renderer's adapter is correct;
-2. commit 4: a planted regression, the sampler swaps ``alpha_u`` and ``alpha_v``
-   (:class:`bsdfcheck.adapters.planted.SwappedAlphasAdapter`): the anisotropic materials fail, the gate
-   (``--baseline-db``, ``--fail-on new``) reports them as new failures and exits 1;
+2. commit 4: a planted regression, the sampler swaps ``alpha_u`` and ``alpha_v`` (the adapter
+   file :data:`PLANTED`, written into the output folder like the correct one): the anisotropic
+   materials fail, the gate (``--baseline-db``, ``--fail-on new``) reports them as new failures and
+   exits 1;
 3. commit 5: the fix; the gate reports them as fixed.
 
 Each run is a separate ``bsdfcheck run`` process, so the adapter file can change between runs
@@ -24,8 +25,32 @@ import time
 from pathlib import Path
 
 GOOD = "from bsdfcheck.adapters.reference import ReferenceAdapter as RendererBSDF  # noqa: F401  (a correct sampler)\n"
-PLANTED = ("from bsdfcheck.adapters.planted import SwappedAlphasAdapter as RendererBSDF  # noqa: F401  "
-           "(planted bug: alphas swapped)\n")
+#: The renderer's adapter at commit 4: pdf and eval right, the sampler with the roughness axes swapped.
+PLANTED = '''\
+"""The demo renderer's adapter at commit 4: its sampler swaps the roughness axes (planted bug)."""
+
+from bsdfcheck.adapters.reference import ReferenceAdapter, numpy_histogram
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.params import parse_material
+
+
+class RendererBSDF(ReferenceAdapter):
+    """Reference pdf and eval; sample and histogram with alpha_u <-> alpha_v (exponent_u <-> exponent_v)."""
+
+    def __init__(self, material):
+        super().__init__(material)
+        wrong = dict(material)
+        for a, b in (("alpha_u", "alpha_v"), ("exponent_u", "exponent_v")):
+            if a in material or b in material:
+                wrong[a], wrong[b] = material.get(b, material.get(a)), material.get(a, material.get(b))
+        self.wrong = ConductorBSDF(parse_material(wrong), shadowing=self.bsdf.shadowing)
+
+    def sample(self, wi, u):
+        return self.wrong.sample(wi, u)
+
+    def histogram(self, wi, n, seed, domain):
+        return numpy_histogram(self.wrong, wi, n, seed, domain)
+'''
 
 PLAN = """\
 name = "demo renderer"

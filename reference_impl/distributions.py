@@ -213,6 +213,23 @@ class Beckmann(Distribution):
         return h
 
 
+class WalterBeckmann(Beckmann):
+    """Beckmann with Walter et al. 2007's rational ``G1`` (eq. 27), as Mitsuba 3's ``smith_g1``.
+
+    ``G1 = (3.535 a + 2.181 a^2) / (1 + 2.276 a + 2.577 a^2)`` for ``a < 1.6``, else 1, with
+    ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (docs/math.md 3).
+    """
+
+    def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
+        # Walter et al. 2007 eq. 27 (the form in Mitsuba 3's microfacet.h smith_g1).
+        q = self._stretched_q(w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = 1.0 / np.sqrt(q)
+            g = np.where(a >= 1.6, 1.0, (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a))
+        g = np.where(q > 0.0, g, 1.0)
+        return np.where(np.sum(w * h, axis=-1) * w[..., 2] > 0.0, g, 0.0)
+
+
 def _beckmann_visible_slope_x(cos_i: np.ndarray, sin_i: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Invert the CDF of the visible standard-Beckmann x-slope (Jakob 2014).
 

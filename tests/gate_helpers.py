@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 GOOD = "from bsdfcheck.adapters.reference import ReferenceAdapter as Adapter  # noqa: F401\n"
-PLANTED = "from bsdfcheck.adapters.planted import SwappedAlphasAdapter as Adapter  # noqa: F401\n"
+# run_cli puts the repository root on PYTHONPATH, so the adapter file can import the test helpers.
+PLANTED = "from tests.planted_bugs import SwappedAlphasAdapter as Adapter  # noqa: F401\n"
 ANISO = "ggx:alpha_u=0.2,alpha_v=0.05"  # fails when the sampler swaps the alphas
 ISO = "ggx:alpha_u=0.3,alpha_v=0.3"  # unaffected by the swap
 # A fixed seed (the suite is deterministic); the false-failure rate of correct samplers at these

@@ -6,6 +6,9 @@ class name to the check meant to catch it, the configuration where it shows, and
 must still pass there. Usable from the CLI, e.g.
 ``bsdfcheck check --adapter tests/planted_bugs.py:MissingCosineWeight --checks weight``.
 
+:class:`SwappedAlphasAdapter` (a :class:`~bsdfcheck.adapters.reference.ReferenceAdapter` whose sampler
+swaps the roughness axes) is the planted regression of the gate, database and pytest-plugin tests.
+
 The bugs model real ones (docs/math.md 7): pbrt-v4 #283/#313 and Mitsuba 2 #32 (NaN),
 Mitsuba 3 #134 and three-gpu-pathtracer #847 (pdf mismatch), pbrt-v4 dfa11074 (Jacobian), the
 ``atan(tan)`` quarter-point flip, and float32 collapse at tiny roughness.
@@ -18,8 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from bsdfcheck.adapters.reference import ReferenceAdapter, numpy_histogram
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF, half_vector
 from bsdfcheck.reference_impl.distributions import TWO_PI
+from bsdfcheck.reference_impl.params import parse_material
 
 
 def _reflect(wi: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -309,3 +314,36 @@ class BadNormalization(Planted):
         super().__init__(material)
         self.dist = _ScaledD(self.ref.dist, 1.05)
         self.ref.dist = self.dist
+
+
+# --- a planted regression of the whole reference adapter (gate, db and plugin tests) -------------
+_SWAPS = (("alpha_u", "alpha_v"), ("exponent_u", "exponent_v"))
+
+
+def swapped(material: dict[str, Any]) -> dict[str, Any]:
+    """The material with its u and v roughness parameters exchanged."""
+    m = dict(material)
+    for a, b in _SWAPS:
+        if a in m or b in m:
+            m[a], m[b] = material.get(b, material.get(a)), material.get(a, material.get(b))
+    return m
+
+
+class SwappedAlphasAdapter(ReferenceAdapter):
+    """Reference pdf/eval, but ``sample`` (and the histogram fast path) with swapped roughness.
+
+    ``alpha_u`` and ``alpha_v`` (or the Blinn exponents) are exchanged in the sampler only: the kind
+    of bug a refactor introduces. Any anisotropic material fails chi2; an isotropic one is unaffected.
+    """
+
+    def __init__(self, material: dict[str, Any]):
+        super().__init__(material)
+        self.wrong = ConductorBSDF(parse_material(swapped(material)), shadowing=self.bsdf.shadowing)
+
+    def sample(self, wi: np.ndarray, u: np.ndarray):
+        """Sample with the swapped parameters (the planted bug)."""
+        return self.wrong.sample(wi, u)
+
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
+        """Sample-and-bin with the swapped parameters (numpy)."""
+        return numpy_histogram(self.wrong, wi, n, seed, domain)

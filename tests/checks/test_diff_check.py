@@ -8,9 +8,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from bsdfcheck.conventions import WalterBeckmann, reference_for
+from bsdfcheck.conventions import reference_for
 from bsdfcheck.errors import BadInputError
-from bsdfcheck.reference_impl.distributions import Beckmann
+from bsdfcheck.reference_impl.distributions import Beckmann, WalterBeckmann
 
 
 def _diff(cli, tmp_path, adapter, material, theta="0,60,85"):

@@ -9,10 +9,10 @@ from pathlib import Path
 
 # Imported here so that they are in pytester's sys.modules snapshot: numpy's C extension cannot be
 # loaded twice in one process, and in-process pytester runs restore sys.modules after each run.
-import bsdfcheck.adapters.planted  # noqa: F401
 import bsdfcheck.adapters.reference  # noqa: F401
 import bsdfcheck.checks  # noqa: F401
 import bsdfcheck.pytest_plugin  # noqa: F401
+import tests.planted_bugs  # noqa: F401
 from tests.conftest import ROOT
 
 pytest_plugins = ["pytester"]
@@ -20,6 +20,8 @@ pytest_plugins = ["pytester"]
 # "-p no:bsdfcheck" drops the entry-point copy where the package is installed, so the explicit
 # "-p bsdfcheck.pytest_plugin" loads it exactly once on any machine.
 PLUGIN_ARGS = ("-p", "no:bsdfcheck", "-p", "bsdfcheck.pytest_plugin", "-p", "no:cacheprovider")
+
+PLANTED_SPEC = f"{ROOT / 'tests' / 'planted_bugs.py'}:SwappedAlphasAdapter"
 
 RENDERER_TESTS = '''
 from bsdfcheck.adapters.reference import ReferenceAdapter
@@ -42,7 +44,7 @@ def test_class_adapter(bsdf_check):
 
 
 def test_planted_bug(bsdf_check):
-    bsdf_check("bsdfcheck.adapters.planted:SwappedAlphasAdapter", "ggx:alpha_u=0.2,alpha_v=0.05", wi=[(45, 30)], **FAST)
+    bsdf_check("PLANTED_SPEC", "ggx:alpha_u=0.2,alpha_v=0.05", wi=[(45, 30)], **FAST)
 
 
 def test_bad_material(bsdf_check):
@@ -51,7 +53,8 @@ def test_bad_material(bsdf_check):
 
 
 def test_bsdf_check_gives_ordinary_pytest_failures(pytester):
-    pytester.makepyfile(test_renderer=RENDERER_TESTS)
+    # the planted adapter is test code (tests/planted_bugs.py), loaded by file path
+    pytester.makepyfile(test_renderer=RENDERER_TESTS.replace("PLANTED_SPEC", PLANTED_SPEC))
     report_dir = pytester.path / "bsdf-reports"
     result = pytester.runpytest_subprocess(*PLUGIN_ARGS, f"--bsdfcheck-report-dir={report_dir}")
     result.assert_outcomes(passed=2, failed=2)

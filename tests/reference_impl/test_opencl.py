@@ -34,6 +34,7 @@ from bsdfcheck.adapters.loader import load_adapter  # noqa: E402
 from bsdfcheck.checks import REGISTRY, CheckContext  # noqa: E402
 from bsdfcheck.domain import sphere_domain  # noqa: E402
 from bsdfcheck.results import IncidentDirection  # noqa: E402
+from tests.planted_bugs import swapped  # noqa: E402
 
 OpenCLSampler = ob.OpenCLSampler
 
@@ -162,8 +163,7 @@ class _SwappedAlphaAdapter:
 
     def __init__(self, material: dict):
         self.ref = ConductorBSDF(parse_material(material))
-        swapped = dict(material, alpha_u=material["alpha_v"], alpha_v=material["alpha_u"])
-        self.cl = OpenCLSampler(parse_material(swapped))
+        self.cl = OpenCLSampler(parse_material(swapped(material)))
 
     def sample(self, wi, u):
         return self.cl.sample(wi, u)
