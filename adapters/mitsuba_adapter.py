@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from bsdfcheck.errors import AdapterError, BadInputError
+from bsdfcheck.reference_impl.geometry import TWO_PI
 from bsdfcheck.reference_impl.params import parse_material
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
@@ -47,7 +48,6 @@ LLVM_GLOBS = (
     "/opt/homebrew/opt/llvm/lib/libLLVM.dylib",
     "/usr/local/opt/llvm/lib/libLLVM.dylib",
 )
-TWO_PI = 2.0 * np.pi
 #: Largest batch of one Dr.Jit histogram kernel launch (bounds memory at ~1 GB).
 HISTOGRAM_CHUNK = 1 << 25
 

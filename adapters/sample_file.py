@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 
 from bsdfcheck.errors import AdapterError, BadInputError
+from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 
 FORMAT_VERSION = 1
 WI_ATOL = 1e-9
-TWO_PI = 2.0 * np.pi
 
 
 def _vec(wi: np.ndarray) -> np.ndarray:
@@ -137,8 +137,7 @@ class SampleFileAdapter:
         phi, z = self.grid["phi"], self.grid["z"]
         z = np.maximum(z[z >= 0.0], 1e-9)  # the z = 0 row holds the limit from above (docs/sample-files.md)
         zz, pp = np.meshgrid(z, phi, indexing="ij")
-        s = np.sqrt(1.0 - zz.ravel() ** 2)
-        wo = np.stack([s * np.cos(pp.ravel()), s * np.sin(pp.ravel()), zz.ravel()], axis=-1)
+        wo = spherical(zz.ravel(), pp.ravel())
         phi_edges = np.concatenate([[phi[0]], 0.5 * (phi[1:] + phi[:-1]), [TWO_PI]])
         z_edges = np.concatenate([[z[0]], 0.5 * (z[1:] + z[:-1]), [z[-1]]])
         return wo, phi_edges, z_edges
@@ -268,8 +267,7 @@ def dump_samples(path: str | Path, adapter, wis: list[np.ndarray], n: int, seed:
         z = np.linspace(0.0, 1.0, n_z)
         zz, pp = np.meshgrid(z, phi, indexing="ij")
         zc = np.maximum(zz.ravel(), 1e-9)  # the z = 0 row holds the limit from above, not the horizon's 0
-        s = np.sqrt(1.0 - zc**2)
-        wo = np.stack([s * np.cos(pp.ravel()), s * np.sin(pp.ravel()), zc], axis=-1)
+        wo = spherical(zc, pp.ravel())
         pdfs, evals = [], []
         for wi in wis:
             wi_b = np.broadcast_to(_vec(wi), wo.shape).copy()

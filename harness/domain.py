@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-TWO_PI = 2.0 * np.pi
+from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 
 
 @dataclass
@@ -84,9 +84,7 @@ class Domain:
 
     def direction(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Unit directions (world frame) at domain coordinates ``(phi, z)``."""
-        s = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
-        v = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
-        return self.from_local(v)
+        return self.from_local(spherical(z, phi))
 
     def cell_bounds(self) -> np.ndarray:
         """``(n_cells, 4)`` array of ``(phi0, phi1, z0, z1)`` in flat-index order."""

@@ -10,19 +10,14 @@ from __future__ import annotations
 import numpy as np
 
 from .distributions import Distribution, make_distribution
+from .geometry import half_vector, reflect
 from .params import Material, parse_material
+
+__all__ = ["ConductorBSDF", "half_vector"]
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sum(a * b, axis=-1)
-
-
-def half_vector(wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-    """``h = normalize(wi + wo)``; zero where wi = -wo."""
-    h = wi + wo
-    n = np.linalg.norm(h, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 0.0, h / n, 0.0)
 
 
 class ConductorBSDF:
@@ -51,7 +46,7 @@ class ConductorBSDF:
         u = np.asarray(u, dtype=np.float64)
         h = self.dist.sample_vndf(wi, u) if self.vndf else self.dist.sample_h(u)
         cos_ih = _dot(wi, h)
-        wo = 2.0 * cos_ih[:, None] * h - wi
+        wo = reflect(wi, h)
         ok = (wi[:, 2] > 0.0) & (wo[:, 2] > 0.0) & (cos_ih > 0.0) & np.all(np.isfinite(wo), axis=-1)
         pdf = np.where(ok, self._pdf_from_h(wi, h, cos_ih), 0.0)
         ok &= pdf > 0.0

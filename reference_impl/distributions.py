@@ -14,9 +14,12 @@ import numpy as np
 from scipy import special
 from scipy.optimize import elementwise
 
+from .geometry import TWO_PI
 from .params import Material
 
-TWO_PI = 2.0 * np.pi
+__all__ = ["TWO_PI", "SQRT_PI", "Distribution", "GGX", "Beckmann", "WalterBeckmann", "Blinn", "h_from_tan2",
+           "make_distribution"]
+
 SQRT_PI = np.sqrt(np.pi)
 
 
@@ -126,7 +129,7 @@ class GGX(Distribution):
         u2 = u[:, 1]
         with np.errstate(divide="ignore"):
             tan2 = u2 / (1.0 - u2) * inv_a
-        return _from_tan2(tan2, cos_phi, sin_phi)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
     def Lambda(self, w: np.ndarray) -> np.ndarray:  # noqa: N802
         # Lambda = (sqrt(1 + q) - 1) / 2 = q / (2 (sqrt(1 + q) + 1))  (Heitz 2014, eq. 86).
@@ -172,7 +175,7 @@ class Beckmann(Distribution):
         inv_a = 1.0 / ((cos_phi / self.ax) ** 2 + (sin_phi / self.ay) ** 2)  # 1 / A(phi)
         with np.errstate(divide="ignore"):
             tan2 = -np.log1p(-u[:, 1]) * inv_a
-        return _from_tan2(tan2, cos_phi, sin_phi)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
     def Lambda(self, w: np.ndarray) -> np.ndarray:  # noqa: N802
         # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
@@ -305,7 +308,7 @@ class Blinn(Distribution):
         return self._masking.one_plus_lambda_times_cos(w)
 
 
-def _from_tan2(tan2: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray) -> np.ndarray:
+def h_from_tan2(tan2: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray) -> np.ndarray:
     """Unit vector from tan^2(theta) and phi; sin from tan (docs/math.md 7), inf -> horizon."""
     cos_t = 1.0 / np.sqrt(1.0 + tan2)
     sin_t = np.where(np.isfinite(tan2), np.sqrt(tan2) * cos_t, 1.0)

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bsdfcheck.reference_impl.geometry import spherical
+
 from .chi2data import Chi2Grids
 
 WINDOW = (640, 480)
@@ -52,8 +54,7 @@ class LobeView:
 
 def _directions(phi: np.ndarray, z: np.ndarray, frame: np.ndarray | None) -> np.ndarray:
     """Unit vectors at domain coordinates, rotated to the surface frame (bsdfcheck.domain.Domain.direction)."""
-    s = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
-    v = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
+    v = spherical(z, phi)
     return v if frame is None else v @ frame
 
 

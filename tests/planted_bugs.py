@@ -22,20 +22,10 @@ from typing import Any
 import numpy as np
 
 from bsdfcheck.adapters.reference import ReferenceAdapter, numpy_histogram
-from bsdfcheck.reference_impl.bsdf import ConductorBSDF, half_vector
-from bsdfcheck.reference_impl.distributions import TWO_PI
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.distributions import TWO_PI, h_from_tan2
+from bsdfcheck.reference_impl.geometry import half_vector, reflect
 from bsdfcheck.reference_impl.params import parse_material
-
-
-def _reflect(wi: np.ndarray, h: np.ndarray) -> np.ndarray:
-    # wo = 2 (wi.h) h - wi (docs/math.md 2).
-    return 2.0 * np.sum(wi * h, axis=-1, keepdims=True) * h - wi
-
-
-def _h_from(cos_phi, sin_phi, tan2):
-    cos_t = 1.0 / np.sqrt(1.0 + tan2)
-    sin_t = np.where(np.isfinite(tan2), np.sqrt(tan2) * cos_t, 1.0)
-    return np.stack([sin_t * cos_phi, sin_t * sin_phi, cos_t], axis=-1)
 
 
 class Planted:
@@ -66,7 +56,7 @@ class Planted:
     def sample(self, wi: np.ndarray, u: np.ndarray):
         wi = np.asarray(wi, dtype=np.float64)
         h = self.sample_h(np.asarray(u, dtype=np.float64))
-        wo = _reflect(wi, h)
+        wo = reflect(wi, h)
         ok = (wo[:, 2] > 0.0) & (wi[:, 2] > 0.0) & (np.sum(wi * h, axis=-1) > 0.0)
         pdf = np.where(ok, self.sample_pdf(wi, wo, h), 0.0)
         ok &= ~(pdf <= 0.0)
@@ -95,7 +85,7 @@ class WrongQuadrant(Planted):
         inv_a = 1.0 / ((cos_phi / self.ax) ** 2 + (sin_phi / self.ay) ** 2)
         with np.errstate(divide="ignore"):
             tan2 = u[:, 1] / (1.0 - u[:, 1]) * inv_a
-        return _h_from(cos_phi, sin_phi, tan2)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
 
 class SwappedAxes(Planted):
@@ -183,7 +173,7 @@ class QuarterPointFlip(Planted):
         inv_a = 1.0 / ((cos_phi / self.ax) ** 2 + (sin_phi / self.ay) ** 2)
         with np.errstate(divide="ignore"):
             tan2 = u[:, 1] / (1.0 - u[:, 1]) * inv_a
-        return _h_from(cos_phi, sin_phi, tan2)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
 
 class CollapseTinyAlpha(Planted):

@@ -6,6 +6,8 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from bsdfcheck.reference_impl.geometry import spherical as spherical  # the checks' direction helper (re-export)
+
 from ..domain import Domain, sphere_domain
 from .base import CheckContext
 
@@ -55,12 +57,6 @@ def failed_mask(wo: np.ndarray, pdf: np.ndarray, weight: np.ndarray) -> np.ndarr
 def protocol_failed(pdf: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Samples the adapter marked as failed (``pdf == 0`` or ``weight == 0``, the protocol's rule)."""
     return (pdf == 0.0) | (weight == 0.0)
-
-
-def spherical(cos_theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """Unit vectors from ``cos theta`` and ``phi`` (sin from the clipped identity)."""
-    s = np.sqrt(np.clip(1.0 - cos_theta * cos_theta, 0.0, 1.0))
-    return np.stack([s * np.cos(phi), s * np.sin(phi), cos_theta], axis=-1)
 
 
 def vec_list(v: np.ndarray) -> list[float]:

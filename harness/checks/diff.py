@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from bsdfcheck.reference_impl.geometry import spherical
 from bsdfcheck.reference_impl.params import MaterialError
 
 from ..conventions import reference_for
@@ -58,9 +59,7 @@ def hemisphere_grid(n_phi: int, n_z: int) -> tuple[np.ndarray, np.ndarray, np.nd
     pc = 0.5 * (phi_edges[:-1] + phi_edges[1:])
     zc = 0.5 * (z_edges[:-1] + z_edges[1:])
     zz, pp = np.meshgrid(zc, pc, indexing="ij")
-    s = np.sqrt(1.0 - zz.ravel() ** 2)
-    wo = np.stack([s * np.cos(pp.ravel()), s * np.sin(pp.ravel()), zz.ravel()], axis=-1)
-    return wo, phi_edges, z_edges
+    return spherical(zz.ravel(), pp.ravel()), phi_edges, z_edges
 
 
 def relative_error(a: np.ndarray, r: np.ndarray, floor: float) -> np.ndarray:

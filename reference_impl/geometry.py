@@ -1,0 +1,34 @@
+"""Direction geometry shared by the oracle, the checks, the adapters and the reports (numpy float64).
+
+Directions are unit vectors in the local frame: z is the surface normal, ``wi`` and ``wo`` point
+away from the surface (docs/math.md 1). Each formula lives here once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+def spherical(cos_theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Unit vectors ``(sin theta cos phi, sin theta sin phi, cos theta)`` (docs/math.md 1).
+
+    ``sin theta = sqrt(1 - cos^2 theta)``, clipped to [0, 1] against rounding; the last axis holds
+    the components.
+    """
+    s = np.sqrt(np.clip(1.0 - cos_theta * cos_theta, 0.0, 1.0))
+    return np.stack([s * np.cos(phi), s * np.sin(phi), cos_theta], axis=-1)
+
+
+def reflect(wi: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Mirror reflection of ``wi`` about the microfacet normal: ``wo = 2 (wi.h) h - wi`` (docs/math.md 2)."""
+    return 2.0 * np.sum(wi * h, axis=-1, keepdims=True) * h - wi
+
+
+def half_vector(wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+    """``h = normalize(wi + wo)`` (docs/math.md 2); zero where wi = -wo."""
+    h = wi + wo
+    n = np.linalg.norm(h, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0.0, h / n, 0.0)
