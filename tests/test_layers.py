@@ -68,10 +68,10 @@ MAY_IMPORT: dict[str, set[str]] = {
     "reference_impl": {"foundation"},
     "data": {"foundation"},
     "adapters": {"foundation", "data", "reference_impl"},
-    "math": {"foundation", "data"},
+    "math": {"foundation", "data", "reference_impl"},
     "checks": {"foundation", "data", "reference_impl", "adapters", "math"},
     "run": {"foundation", "data", "reference_impl", "adapters", "math", "checks"},
-    "outputs": {"foundation", "data", "math", "checks", "run"},
+    "outputs": {"foundation", "data", "reference_impl", "math", "checks", "run"},
     "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "outputs"},
 }
 
