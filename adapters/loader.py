@@ -3,6 +3,12 @@
 Specs: ``reference`` (built in), ``path/to/file.py:ClassName``, ``package.module:ClassName``,
 and the schemes in :data:`SCHEMES`: ``mitsuba`` (or ``mitsuba:VARIANT``), ``exec:path/to/program``,
 ``lib:path/to/libfoo.so``, ``file:samples.npz`` (docs/adapters.md).
+
+Every adapter gets its material as a :class:`~bsdfcheck.adapters.protocol.TrackedMaterial`, and
+:class:`~bsdfcheck.adapters.protocol.CheckedAdapter` reports the keys it never read (docs/plans.md,
+"Material keys"). ``model`` and the keys the harness reads itself count as read; for ``file:`` so
+do the reference models' keys (there the material describes the stored samples for the checks).
+``exec:`` and ``lib:`` hand the whole material to the renderer, so every key counts as read.
 """
 
 from __future__ import annotations
@@ -15,9 +21,16 @@ from pathlib import Path
 from typing import Any
 
 from bsdfcheck.errors import AdapterError, BadInputError, BsdfcheckError
-from bsdfcheck.reference_impl.params import MaterialError
+from bsdfcheck.reference_impl.params import COMMON_KEYS, HARNESS_KEYS, SHAPE_KEYS, MaterialError
 
-from .protocol import CheckedAdapter
+from .protocol import CheckedAdapter, TrackedMaterial
+
+#: Material keys that count as read by every adapter: the model, and the keys the harness reads.
+READ_BY_HARNESS = ("model",) + HARNESS_KEYS
+#: Further keys that count as read per scheme: a ``file:`` material describes the stored samples
+#: (the checks read it: lobe domain, diff reference, ``pdf_source=reference``).
+_MODEL_KEYS = (*COMMON_KEYS, *(k for keys in SHAPE_KEYS.values() for k in keys), "shadowing")
+SCHEME_READ = {"file": tuple(dict.fromkeys(_MODEL_KEYS))}
 
 #: Adapter factories by scheme: ``name -> factory(argument, material) -> adapter``.
 SCHEMES: dict[str, Callable[[str, dict[str, Any]], Any]] = {}
@@ -43,7 +56,7 @@ def _mitsuba(arg: str, material: dict[str, Any]):
     from .mitsuba_adapter import MitsubaAdapter
 
     if arg:
-        material = {**material, "mitsuba_variant": arg}
+        material["mitsuba_variant"] = arg  # the loader's own copy; not a key the user gave
     return MitsubaAdapter(material)
 
 
@@ -130,19 +143,21 @@ def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
     """
     scheme, _, arg = spec.partition(":")
     path_schemes = ("exec", "lib", "file")  # their argument is a path, which may end in .py
+    tracked = TrackedMaterial(material)
     if scheme in SCHEMES and (scheme in path_schemes or not spec.endswith(".py")) and not (arg and ("/" in scheme)):
         factory = SCHEMES[scheme]
+        exempt = READ_BY_HARNESS + SCHEME_READ.get(scheme, ())
         try:
-            return CheckedAdapter(factory(arg, dict(material)), spec)
+            return CheckedAdapter(factory(arg, tracked), spec, tracked, exempt)
         except MaterialError as exc:
             raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
     cls = load_class(spec)
     try:
-        inner = cls(dict(material))
+        inner = cls(tracked)
     except MaterialError as exc:
         raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
     except BsdfcheckError:
         raise
     except Exception as exc:  # noqa: BLE001
         raise AdapterError(f"adapter '{spec}' failed to construct: {type(exc).__name__}: {exc}") from exc
-    return CheckedAdapter(inner, spec)
+    return CheckedAdapter(inner, spec, tracked, READ_BY_HARNESS)

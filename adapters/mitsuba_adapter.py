@@ -155,7 +155,6 @@ class MitsubaAdapter:
     input_precision = "float32"
 
     def __init__(self, material: dict[str, Any]):
-        self.material_dict = dict(material)
         self.plugin = mitsuba_plugin_dict(material)
         self.variant = str(material.get("mitsuba_variant", DEFAULT_VARIANT))
         self.mi, self.dr = import_mitsuba(self.variant)

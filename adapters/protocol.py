@@ -12,15 +12,21 @@ Optional fast paths an adapter may offer (the harness uses them when present):
 
 - ``histogram(wi (3,), n, seed, domain) -> counts (n_cells + 1,)``: sample and bin in one go,
   the last entry counting failed samples.
+
+The material reaches the adapter as a :class:`TrackedMaterial`: a ``dict`` that records which keys
+the adapter looked at, so that :class:`CheckedAdapter` can report the keys it never read
+(``unused_material_keys`` in each result; docs/plans.md, "Material keys").
 """
 
 from __future__ import annotations
 
+from collections.abc import Collection, Iterable, Iterator
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from bsdfcheck.errors import AdapterError
+from bsdfcheck.reference_impl.params import closest, known_material_keys
 
 
 @runtime_checkable
@@ -47,19 +53,144 @@ def _as_array(value: Any, shape: tuple[int, ...], what: str, name: str) -> np.nd
     return arr
 
 
+class TrackedMaterial(dict):
+    """A material dict that records which keys its reader asked for.
+
+    ``m[key]``, ``m.get(key)``, ``key in m``, ``m.pop(key)`` and ``m.setdefault(key)`` mark ``key``
+    as read (present or not: :attr:`asked` also holds the keys the reader looked for and did not
+    find, the best candidates for "did you mean"). Whatever hands out every key at once (iteration,
+    ``keys()``, ``items()``, ``values()``, ``copy()``, ``dict(m)``, ``{**m}``, ``m | other``,
+    ``json.dumps(m)``, ``copy.copy(m)``) marks the whole material as read: the reader then holds
+    every key, and bsdfcheck cannot tell which it used.
+    """
+
+    def __init__(self, material: dict[str, Any]):
+        super().__init__(material)
+        #: The keys the material had when it was handed over (later insertions are the reader's own).
+        self.given: tuple[str, ...] = tuple(dict.keys(self))
+        #: Every key the reader asked for.
+        self.asked: set[Any] = set()
+        #: Whether the reader took every key at once.
+        self.read_all = False
+
+    def __getitem__(self, key: Any) -> Any:
+        self.asked.add(key)
+        return super().__getitem__(key)
+
+    def get(self, key: Any, default: Any = None) -> Any:  # noqa: D102 - dict.get
+        self.asked.add(key)
+        return super().get(key, default)
+
+    def __contains__(self, key: object) -> bool:
+        self.asked.add(key)
+        return super().__contains__(key)
+
+    def pop(self, key: Any, *default: Any) -> Any:  # noqa: D102 - dict.pop
+        self.asked.add(key)
+        return super().pop(key, *default)
+
+    def setdefault(self, key: Any, default: Any = None) -> Any:  # noqa: D102 - dict.setdefault
+        self.asked.add(key)
+        return super().setdefault(key, default)
+
+    def _everything(self) -> None:
+        self.read_all = True
+
+    def __iter__(self) -> Iterator[Any]:
+        self._everything()
+        return super().__iter__()
+
+    def keys(self):  # noqa: D102 - dict.keys
+        self._everything()
+        return super().keys()
+
+    def items(self):  # noqa: D102 - dict.items
+        self._everything()
+        return super().items()
+
+    def values(self):  # noqa: D102 - dict.values
+        self._everything()
+        return super().values()
+
+    def copy(self) -> dict[str, Any]:  # noqa: D102 - dict.copy, a plain dict
+        self._everything()
+        return dict(super().items())
+
+    def __or__(self, other: Any) -> Any:
+        self._everything()
+        return dict(super().items()) | other
+
+    def __ror__(self, other: Any) -> Any:
+        self._everything()
+        return other | dict(super().items())
+
+    def unread(self, exempt: Collection[str] = ()) -> list[str]:
+        """The given keys nobody asked for, in their order (none once the whole dict was taken)."""
+        if self.read_all:
+            return []
+        return [k for k in self.given if k not in self.asked and k not in exempt]
+
+    def suggestion(self, key: str) -> str | None:
+        """The key ``key`` was probably meant to be: one the reader looked for and did not find, or
+        a key some part of bsdfcheck reads."""
+        missing = [k for k in self.asked if isinstance(k, str) and k not in self.given]
+        return closest(key, missing) or closest(key, [k for k in known_material_keys() if k not in self.given])
+
+
+def did_you_mean(unread: Iterable[str], suggestions: dict[str, str]) -> str:
+    """``"; did you mean `b`?"`` (with ``(for `a`)`` when several keys are unread), or ``""``."""
+    unread = list(unread)
+    if len(suggestions) == 1 and len(unread) == 1:
+        return f"; did you mean `{next(iter(suggestions.values()))}`?"
+    if suggestions:
+        return "; did you mean " + ", ".join(f"`{v}` (for `{k}`)" for k, v in suggestions.items()) + "?"
+    return ""
+
+
+def unused_keys_message(adapter: str, unread: Iterable[str], suggestions: dict[str, str]) -> str:
+    """``material key(s) `a` were not read by adapter X; did you mean `b`?``"""
+    unread = list(unread)
+    names = ", ".join(f"`{k}`" for k in unread)
+    return f"material key(s) {names} were not read by adapter {adapter}" + did_you_mean(unread, suggestions)
+
+
 class CheckedAdapter:
     """Wraps an adapter: converts and validates shapes, turns exceptions into AdapterError.
 
     Non-finite *values* are passed through: they are findings about the BSDF, which the checks
     report (a NaN pdf fails a check), not protocol errors.
+
+    ``material`` is the :class:`TrackedMaterial` the adapter was constructed with (None: not
+    tracked); ``exempt`` are keys that count as read whatever the adapter does (``model``, the keys
+    the harness reads itself).
     """
 
-    def __init__(self, inner: Any, name: str):
+    def __init__(self, inner: Any, name: str, material: TrackedMaterial | None = None,
+                 exempt: Collection[str] = ()):
         self.inner = inner
         self.name = name
+        self.material = material
+        self.exempt = tuple(exempt)
         for method in ("sample", "pdf", "eval"):
             if not callable(getattr(inner, method, None)):
                 raise AdapterError(f"adapter '{name}' has no method '{method}' (see adapters/protocol.py)")
+
+    def unused_material_keys(self) -> list[str]:
+        """The material keys the adapter has not read so far (constructor and every call)."""
+        return [] if self.material is None else self.material.unread(self.exempt)
+
+    def unused_material_hints(self) -> dict[str, str]:
+        """For each unused key that resembles one, the key it was probably meant to be."""
+        if self.material is None:
+            return {}
+        return {k: s for k in self.unused_material_keys() if (s := self.material.suggestion(k))}
+
+    def unused_material_warning(self) -> str | None:
+        """A warning naming :meth:`unused_material_keys` and their closest known keys, or None."""
+        unread = self.unused_material_keys()
+        if not unread:
+            return None
+        return unused_keys_message(self.name, unread, self.unused_material_hints())
 
     def _call(self, method: str, *args):
         try:

@@ -7,6 +7,9 @@ falls back to chunked numpy otherwise. Material keys beyond the protocol's:
 - ``backend``: ``auto`` (default: OpenCL when available), ``opencl`` (required) or ``numpy``;
 - ``precision``: ``float64`` (default where the device has it) or ``float32`` for the kernel;
 - ``shadowing``: ``correlated`` (default) or ``separable``.
+
+Any other key is refused (exit 2, with the allowed keys and the closest one), except the keys the
+harness itself reads (``convention``, ``remaproughness``: the diff check's reference).
 """
 
 from __future__ import annotations
@@ -17,7 +20,10 @@ import numpy as np
 
 from bsdfcheck.errors import BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
-from bsdfcheck.reference_impl.params import parse_material
+from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
+
+#: The reference adapter's own material keys, beyond the model's (module docstring).
+OWN_KEYS = ("backend", "precision", "shadowing")
 
 
 class ReferenceAdapter:
@@ -25,7 +31,7 @@ class ReferenceAdapter:
 
     def __init__(self, material: dict[str, Any]):
         self.material_dict = dict(material)
-        self.material = parse_material(material)
+        self.material = parse_material(material, extra_keys=OWN_KEYS + HARNESS_KEYS)
         shadowing = str(material.get("shadowing", "correlated"))
         if shadowing not in ("correlated", "separable"):
             raise BadInputError("shadowing", shadowing, "correlated | separable")

@@ -5,8 +5,9 @@ Commands: ``check`` (one adapter, materials and incident directions from flags) 
 Outputs (JSON, and the sinks that later modules register: reports, JUnit, database) are
 :class:`Sink` objects in :data:`SINKS`.
 
-Exit codes: 0 all passed, 1 a check failed, 2 bad input (also: an output such as --junit or --db
-could not be written; the other outputs are still written), 3 adapter error, 130 interrupted.
+Exit codes (:data:`bsdfcheck.errors.EXIT_CODES`, docs/exit-codes.md): 0 all passed, 1 a check failed,
+2 bad input (also: an output such as --junit or --db could not be written; the other outputs are
+still written), 3 adapter error, 4 internal error (a bug in bsdfcheck), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -20,7 +21,18 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from . import __version__
-from .errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, AdapterError, BadInputError, BsdfcheckError
+from .errors import (
+    EXIT_ADAPTER,
+    EXIT_BAD_INPUT,
+    EXIT_CODES,
+    EXIT_FAILED,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    AdapterError,
+    BadInputError,
+    BsdfcheckError,
+)
 from .executor import make_executor, run_tasks
 from .plans import Plan, load_plan, parse_alpha, parse_checks, parse_samples, parse_wi, plan_from_dict
 from .results import CheckResult, RunResult
@@ -58,6 +70,9 @@ def _common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in-process)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.add_argument("--strict-material", action="store_true",
+                   help="material keys the adapter does not read are an error (exit 2, before the run) "
+                        "instead of a warning")
     for sink in SINKS:
         sink.add_arguments(p)
 
@@ -91,12 +106,18 @@ def add_target_arguments(
     p.add_argument("--alpha", default="0.01", help=alpha_help)
 
 
+def exit_codes_epilog() -> str:
+    """The exit code table of the help text (:data:`bsdfcheck.errors.EXIT_CODES`)."""
+    return "exit codes:\n" + "\n".join(f"  {code:<4d}{meaning}" for code, meaning in EXIT_CODES.items())
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of all commands."""
     parser = argparse.ArgumentParser(
         prog="bsdfcheck",
         description="Statistical verification of BSDF importance samplers, pdfs and BRDFs.",
-        epilog="Exit codes: 0 all passed, 1 a check failed, 2 bad input, 3 adapter error.",
+        epilog=exit_codes_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"bsdfcheck {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -152,6 +173,7 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
         "seed": args.seed,
         "alpha": parse_alpha(args.alpha, "--alpha"),
         "options": options,
+        "strict_material": bool(getattr(args, "strict_material", False)),
     }
     if args.seed < 0:
         raise BadInputError("--seed", args.seed, "an integer >= 0")
@@ -159,12 +181,27 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
 
 
 def preflight(plan: Plan) -> None:
-    """Construct every adapter once before running: bad materials fail fast (exit 2 or 3)."""
-    from bsdfcheck.adapters.loader import load_adapter
+    """Construct every adapter once before running: bad materials fail fast (exit 2 or 3).
 
+    Material keys an adapter's constructor did not read are a warning on stderr, once per (adapter,
+    material), or with ``plan.strict_material`` a BadInputError (docs/plans.md, "Material keys").
+    """
+    from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.adapters.protocol import did_you_mean
+
+    warned: set[tuple[str, str]] = set()
     for case in plan.cases:
-        for mat in case.materials:
-            load_adapter(case.adapter, mat)
+        for mat, spec in zip(case.materials, case.material_specs, strict=True):
+            adapter = load_adapter(case.adapter, mat)
+            warning = adapter.unused_material_warning()
+            if warning is None or (case.adapter, spec) in warned:
+                continue
+            warned.add((case.adapter, spec))
+            if plan.strict_material:
+                unread = adapter.unused_material_keys()
+                raise BadInputError(f"material key(s) of {spec}", unread, f"keys adapter {case.adapter} reads "
+                                    f"(--strict-material){did_you_mean(unread, adapter.unused_material_hints())}")
+            print(f"bsdfcheck: warning: {warning}", file=sys.stderr, flush=True)
 
 
 def _progress(total: int, enabled: bool):
@@ -263,7 +300,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         f"alpha={plan.alpha:g} Sidak-corrected over {plan.n_statistical} tests",
         flush=True,
     )
-    return 130 if interrupted else code
+    return EXIT_INTERRUPTED if interrupted else code
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -280,6 +317,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.seed < 0:
             raise BadInputError("--seed", args.seed, "an integer >= 0")
         plan.seed = args.seed
+    if args.strict_material:
+        plan.strict_material = True
     return execute_plan(plan, args)
 
 
@@ -314,13 +353,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.exit_code
     except KeyboardInterrupt:
         print("bsdfcheck: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - no traceback for users unless asked
         if os.environ.get("BSDFCHECK_DEBUG"):
             raise
-        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (set BSDFCHECK_DEBUG=1 for details)",
-              file=sys.stderr)
-        return 4
+        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (a bug in bsdfcheck; rerun with "
+              "BSDFCHECK_DEBUG=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 def _load_extensions() -> None:

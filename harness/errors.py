@@ -1,8 +1,9 @@
 """Errors with documented exit codes.
 
-Exit codes (the CLI contract): 0 all checks passed, 1 a check failed, 2 bad input (the message
-names the parameter and its allowed range), 3 adapter error (the adapter could not be loaded,
-raised, or returned arrays of the wrong shape or type).
+Exit codes (the CLI contract, :data:`EXIT_CODES`; docs/exit-codes.md): 0 all checks passed, 1 a
+check failed, 2 bad input (the message names the parameter and its allowed range), 3 adapter error
+(the adapter could not be loaded, raised, or returned arrays of the wrong shape or type), 4 internal
+error (a bug in bsdfcheck), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -11,6 +12,18 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_ADAPTER = 3
+EXIT_INTERNAL = 4
+EXIT_INTERRUPTED = 130
+
+#: Every exit code of the ``bsdfcheck`` command and its meaning (the CLI epilog, docs/exit-codes.md).
+EXIT_CODES = {
+    EXIT_OK: "every check passed",
+    EXIT_FAILED: "a check failed",
+    EXIT_BAD_INPUT: "bad input: the message names the parameter, its allowed values and the closest match",
+    EXIT_ADAPTER: "adapter error: the adapter could not be loaded or constructed, raised, or broke the protocol",
+    EXIT_INTERNAL: "internal error: a bug in bsdfcheck; rerun with BSDFCHECK_DEBUG=1 for the traceback",
+    EXIT_INTERRUPTED: "interrupted (results finished so far are still written)",
+}
 
 
 class BsdfcheckError(Exception):

@@ -8,6 +8,7 @@ same way) without other changes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing
 import time
@@ -83,7 +84,9 @@ def run_task(task: Task) -> CheckResult:
             alpha=task.alpha,
             options=dict(task.options),
         )
-        return REGISTRY[task.check].fn(ctx)
+        result = REGISTRY[task.check].fn(ctx)
+        unused = adapter.unused_material_keys()  # read by the constructor or the calls so far
+        return dataclasses.replace(result, unused_material_keys=unused) if unused else result
     except AdapterError as exc:
         return CheckResult(
             check=task.check,

@@ -14,12 +14,13 @@ def _value(text: str) -> Any:
         return text
 
 
-def parse_material_string(spec: str) -> dict[str, Any]:
+def parse_material_string(spec: str, name: str = "--material") -> dict[str, Any]:
     """Parse ``'ggx:alpha_u=0.2,alpha_v=0.05,sampling=vndf'``.
 
     Every key goes into the dict; numbers become floats, other values stay strings. The model
     itself is not validated here (the adapter does that, so external adapters may define their own
-    models).
+    models and keys; docs/plans.md, "Material keys"). ``name`` names the input in messages (the flag,
+    or the plan key such as ``materials[0]``).
 
     Raises
     ------
@@ -27,18 +28,20 @@ def parse_material_string(spec: str) -> dict[str, Any]:
         On a malformed string.
     """
     if not isinstance(spec, str) or not spec.strip():
-        raise BadInputError("--material", spec, "'model:key=value,...', e.g. 'ggx:alpha_u=0.2,alpha_v=0.05'")
+        raise BadInputError(name, spec, "'model:key=value,...', e.g. 'ggx:alpha_u=0.2,alpha_v=0.05'")
     model, _, rest = spec.strip().partition(":")
     model = model.strip()
     if not model or "=" in model:
-        raise BadInputError("--material", spec, "'model:key=value,...' starting with a model name")
+        raise BadInputError(name, spec, "'model:key=value,...' starting with a model name")
     material: dict[str, Any] = {"model": model}
     if rest.strip():
         for item in rest.split(","):
             key, sep, val = item.partition("=")
             key, val = key.strip(), val.strip()
             if not sep or not key or not val:
-                raise BadInputError("--material", spec, f"comma-separated key=value pairs (bad item {item!r})")
+                raise BadInputError(name, spec, f"comma-separated key=value pairs (bad item {item!r})")
+            if key in material:
+                raise BadInputError(name, spec, f"each key once ({key!r} is repeated)")
             material[key] = _value(val)
     return material
 

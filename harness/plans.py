@@ -19,14 +19,21 @@ A plan is a TOML file (``bsdfcheck run plan.toml``)::
     wi = [[85, 10]]
 
 The command line builds the same :class:`Plan` from its flags, so ``check`` and ``run`` share
-everything after parsing.
+everything after parsing. The schema (every key, its type, range, default and meaning) is
+:data:`PLAN_KEYS`, :data:`CASE_KEYS` and :data:`CHECK_OPTIONS`; docs/plans.md shows them
+(:func:`schema_markdown`). :func:`plan_from_dict` validates a plan before anything runs: an unknown
+key or a wrong type is a :class:`~bsdfcheck.errors.BadInputError` (exit 2) naming the key with its
+path (``cases[1].samples``), the allowed keys or values, and the closest match.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
+import numbers
 import tomllib
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,6 +68,8 @@ class Plan:
     seed: int = 1
     alpha: float = 0.01
     source: dict[str, Any] = field(default_factory=dict)
+    #: Material keys the adapter does not read are an error (exit 2) instead of a warning.
+    strict_material: bool = False
 
     def tasks(self) -> list[Task]:
         """Expand into tasks with Sidak-corrected alpha and per-task seeds."""
@@ -89,6 +98,7 @@ class Plan:
             "name": self.name,
             "seed": self.seed,
             "alpha": self.alpha,
+            "strict_material": self.strict_material,
             "cases": [
                 {
                     "adapter": c.adapter,
@@ -103,20 +113,212 @@ class Plan:
         }
 
 
+# --- the schema ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlanKey:
+    """One key of a plan file outside ``[options]``: its type, default and meaning."""
+
+    type: str
+    default: str
+    help: str
+    in_cases: bool = False
+
+
+#: Every top-level key of a plan file (docs/plans.md).
+PLAN_KEYS: dict[str, PlanKey] = {
+    "name": PlanKey("string", "the file's name without `.toml`", "name of the run (results, reports, database)"),
+    "adapter": PlanKey(
+        "string", '`"reference"`',
+        "what is tested: `reference`, `FILE.py:Class`, `package.module:Class`, `mitsuba[:VARIANT]`, "
+        "`exec:PROGRAM`, `lib:LIBRARY.so`, `file:SAMPLES.npz` (docs/adapters.md)", True),
+    "materials": PlanKey(
+        "array of material strings `\"model:key=value,...\"` or tables with a `model` key (or one of them)",
+        "required (here or in every case)", "the materials; each runs with every `wi` and check of its group", True),
+    "wi": PlanKey("array of `[theta_deg, phi_deg]`, theta in [0, 90], phi finite", "`[[45, 30]]`",
+                  "incident directions in degrees (wi points away from the surface, z is the normal)", True),
+    "checks": PlanKey("array of check names (or one comma-separated string)", '`["chi2"]`',
+                      "the checks to run (`bsdfcheck list-checks`)", True),
+    "samples": PlanKey("integer in [1, 1e10]; `1e6` and `\"1_000_000\"` are accepted", "`1_000_000`",
+                       "samples per check (the command's `--samples` overrides it)", True),
+    "seed": PlanKey("integer >= 0", "`1`", "run seed; each check's seed derives from it and the check's identity"),
+    "alpha": PlanKey("number in (0, 1)", "`0.01`",
+                     "family-wise significance, Sidak-corrected over every statistical test of the run"),
+    "strict_material": PlanKey("boolean", "`false`",
+                               "material keys the adapter does not read are an error (exit 2) instead of a warning"),
+    "options": PlanKey("table", "`{}`", "check options (the `[options]` table below); a case's options override "
+                       "the top level's key by key", True),
+    "cases": PlanKey("array of tables `[[cases]]`", "none",
+                     "further groups; each of their keys overrides the top level's"),
+}
+#: The keys a ``[[cases]]`` table may hold.
+CASE_KEYS: tuple[str, ...] = tuple(k for k, v in PLAN_KEYS.items() if v.in_cases)
+
+
+@dataclass(frozen=True)
+class CheckOption:
+    """One key of a plan's ``[options]`` table: a setting some check reads from ``ctx.options``.
+
+    ``kind`` is ``number``, ``integer``, ``bool``, ``choice``, ``grid`` or ``callable``; numbers and
+    integers lie in ``low .. high`` (``low_inclusive``/``high_inclusive`` say which ends belong).
+    """
+
+    kind: str
+    default: str
+    checks: str
+    help: str
+    low: float | None = None
+    high: float | None = None
+    low_inclusive: bool = False
+    high_inclusive: bool = True
+    choices: tuple[str, ...] = ()
+    even_z: bool = False
+
+    @property
+    def allowed(self) -> str:
+        """The allowed values in words."""
+        if self.kind in ("number", "integer"):
+            lo = "[" if self.low_inclusive else "("
+            hi = "]" if self.high_inclusive else ")"
+            article = "a number" if self.kind == "number" else "an integer"
+            return f"{article} in {lo}{self.low:g}, {self.high:g}{hi}"
+        if self.kind == "bool":
+            return "true | false"
+        if self.kind == "choice":
+            return " | ".join(self.choices)
+        if self.kind == "grid":
+            z = "an even n_z in [2, 4096]" if self.even_z else "n_z in [1, 4096]"
+            return f"[n_phi, n_z] or 'NPHIxNZ', n_phi in [2, 4096] and {z}"
+        return "a callable (Python API only, e.g. bsdf_check(options=...))"
+
+    def parse(self, value: Any, name: str) -> Any:
+        """The validated value (grids become ``(n_phi, n_z)``); BadInputError naming ``name`` otherwise."""
+        if self.kind == "bool":
+            if not isinstance(value, bool):
+                raise BadInputError(name, value, self.allowed)
+            return value
+        if self.kind == "choice":
+            if not isinstance(value, str) or value.lower() not in self.choices:
+                raise BadInputError(name, value, self.allowed + _hint(value, self.choices))
+            return value.lower()
+        if self.kind == "grid":
+            return parse_grid(value, name, even_z=self.even_z)
+        if self.kind == "callable":
+            if not callable(value):
+                raise BadInputError(name, value, self.allowed)
+            return value
+        v = _real(value)
+        if v is None or (self.kind == "integer" and v != int(v)):
+            raise BadInputError(name, value, self.allowed)
+        assert self.low is not None and self.high is not None
+        above = v >= self.low if self.low_inclusive else v > self.low
+        below = v <= self.high if self.high_inclusive else v < self.high
+        if not (above and below):
+            raise BadInputError(name, value, self.allowed)
+        return int(v) if self.kind == "integer" else v
+
+
+#: Every check option, in one place: the checks read these keys from ``ctx.options`` and nothing
+#: else (tests/checks/test_validation.py greps the checks to keep it so); docs/plans.md shows them.
+CHECK_OPTIONS: dict[str, CheckOption] = {
+    "grid": CheckOption("grid", "`[100, 50]`", "chi2, pdf-integral, furnace",
+                        "equal-area sphere grid of n_phi x n_z cells (the command's `--grid`)", even_z=True),
+    "statistic": CheckOption("choice", '`"pearson"`', "chi2", "Pearson's X^2 or the likelihood-ratio G statistic "
+                             "(the command's `--statistic`)", choices=("pearson", "g")),
+    "integration_tau": CheckOption("number", "`0.1`", "chi2", "how far the pdf integration error may move the "
+                                   "statistic (its standard deviation is sqrt(2 dof))", 0.0, 100.0),
+    "pdf_integral_tau": CheckOption("number", "`0.01`", "pdf-integral",
+                                    "integration tolerance of the pdf integral", 0.0, 100.0),
+    "max_level": CheckOption("integer", "`10`", "chi2, pdf-integral, furnace",
+                             "most refinement levels of the adaptive cell integration", 1, 30, low_inclusive=True),
+    "lobe_domain": CheckOption("choice", '`"auto"`', "chi2, pdf-integral, furnace", "lobe-adapted domain for narrow "
+                               "lobes: when needed, always, or never (docs/checks.md)",
+                               choices=("auto", "always", "never")),
+    "no_fast_path": CheckOption("bool", "`false`", "chi2, pdf-integral",
+                                "ignore the adapter's `histogram` fast path and sample through `sample()`"),
+    "keep_histograms": CheckOption("bool", "`true`", "chi2, diff",
+                                   "keep the histograms and error maps in the result's `data` (reports draw them)"),
+    "weight_rtol": CheckOption("number", "`1e-3`", "weight",
+                               "relative tolerance of `weight = f |cos_o| / pdf` and of the sample pdf", 0.0, 10.0),
+    "weight_max_violation_share": CheckOption("number", "`0`", "weight", "share of the samples that may exceed "
+                                              "`weight_rtol`", 0.0, 1.0, low_inclusive=True),
+    "reciprocity_rtol": CheckOption("number", "`1e-4`", "reciprocity",
+                                    "relative tolerance of `eval(wi, wo) == eval(wo, wi)`", 0.0, 10.0),
+    "weak_furnace": CheckOption("bool", "on for `reference` and adapters exposing a distribution", "furnace",
+                                "the weak white furnace test; `true` also for other adapters of a reference model, "
+                                "`false` turns it off"),
+    "stability_sweep": CheckOption("choice", '`"full"`', "stability", "sweep the model's extreme parameters too "
+                                   "(`full`) or only the material itself", choices=("full", "material")),
+    "float32_map": CheckOption("bool", "`true`", "stability",
+                               "with `reference`: map where the float32 OpenCL sampler runs out of precision"),
+    "diff_tolerance": CheckOption("number", "`1e-3`", "diff",
+                                  "largest relative error of pdf and eval against the reference", 0.0, 1e6),
+    "diff_floor": CheckOption("number", "`1e-6`", "diff",
+                              "values below this share of the peak are compared absolutely", 0.0, 1.0),
+    "diff_samples": CheckOption("integer", "`min(samples, 2e5)`", "diff",
+                                "sampled (wi, wo) pairs compared on top of the grid", 1, 1e8, low_inclusive=True),
+    "diff_grid": CheckOption("grid", "`[64, 32]`", "diff", "hemisphere grid (n_phi x n_z) of compared directions"),
+    "diff_input_precision": CheckOption("choice", "the adapter's `input_precision`, else `\"float64\"`", "diff",
+                                        "round the compared pairs to float32 first (float32 renderers)",
+                                        choices=("float32", "float64")),
+    "progress": CheckOption("callable", "none", "chi2", "called with each sampled chunk's size (progress display)"),
+}
+
+
+def _hint(word: Any, choices: Iterable[str]) -> str:
+    """``"; did you mean `x`?"`` for the closest choice (difflib), or ``""``."""
+    found = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
+    return f"; did you mean `{found[0]}`?" if found else ""
+
+
+def _real(value: Any) -> float | None:
+    """A finite real number (not a bool), or None."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    v = float(value)
+    return v if math.isfinite(v) else None
+
+
+def _check_keys(table: dict[str, Any], allowed: Iterable[str], where: str, what: str) -> None:
+    allowed = list(allowed)
+    for key in table:
+        if key not in allowed:
+            top = f"; `{key}` is a top-level key" if key in PLAN_KEYS else ""
+            raise BadInputError(f"{what} key `{where}{key}`", table[key],
+                                f"{', '.join(allowed)} (docs/plans.md){top or _hint(key, allowed)}")
+
+
+def schema_markdown() -> str:
+    """The schema tables of docs/plans.md (top-level keys, ``[[cases]]`` keys, ``[options]``)."""
+    lines = ["| key | type | default | meaning |", "|---|---|---|---|"]
+    for k, v in PLAN_KEYS.items():
+        lines.append(f"| `{k}` | {v.type} | {v.default} | {v.help} |")
+    lines += ["", "A `[[cases]]` table may hold " + ", ".join(f"`{k}`" for k in CASE_KEYS) + ".", "",
+              "| option | type and range | default | read by | meaning |", "|---|---|---|---|---|"]
+    for k, o in CHECK_OPTIONS.items():
+        allowed = o.allowed.replace("|", "\\|")
+        lines.append(f"| `{k}` | {allowed} | {o.default} | {o.checks} | {o.help} |")
+    return "\n".join(lines) + "\n"
+
+
 # --- validation helpers (shared with the CLI) -----------------------------------------
 def parse_samples(value: Any, name: str = "samples") -> int:
     """An integer sample count in [1, 1e10]; accepts ``1e6`` and ``1_000_000``."""
+    allowed = f"an integer in [1, {MAX_SAMPLES:.0e}]"
+    if isinstance(value, bool) or not isinstance(value, (str, numbers.Real)):
+        raise BadInputError(name, value, allowed)
     try:
         f = float(str(value).replace("_", ""))
     except ValueError:
-        raise BadInputError(name, value, f"an integer in [1, {MAX_SAMPLES:.0e}]") from None
+        raise BadInputError(name, value, allowed) from None
     if not math.isfinite(f) or f < 1 or f > MAX_SAMPLES or f != int(f):
-        raise BadInputError(name, value, f"an integer in [1, {MAX_SAMPLES:.0e}]")
+        raise BadInputError(name, value, allowed)
     return int(f)
 
 
 def parse_alpha(value: Any, name: str = "alpha") -> float:
     """A significance level in (0, 1)."""
+    if isinstance(value, bool):
+        raise BadInputError(name, value, "a number in (0, 1)")
     try:
         a = float(value)
     except (TypeError, ValueError):
@@ -128,6 +330,8 @@ def parse_alpha(value: Any, name: str = "alpha") -> float:
 
 def parse_wi(theta: Any, phi: Any, name: str = "wi") -> tuple[float, float]:
     """An incident direction in degrees: theta in [0, 90] (above the horizon), phi finite."""
+    if isinstance(theta, bool) or isinstance(phi, bool):
+        raise BadInputError(name, (theta, phi), "numbers (theta_deg, phi_deg)")
     try:
         t, p = float(theta), float(phi)
     except (TypeError, ValueError):
@@ -143,111 +347,178 @@ def parse_checks(names: Any, name: str = "checks") -> list[str]:
     """A non-empty list of registered check names (or a comma-separated string)."""
     from .checks import REGISTRY
 
+    known = sorted(REGISTRY)
     if isinstance(names, str):
         names = [n.strip() for n in names.split(",") if n.strip()]
-    if not names:
-        raise BadInputError(name, names, " | ".join(sorted(REGISTRY)))
+    if not isinstance(names, (list, tuple)) or not names:
+        raise BadInputError(name, names, "a non-empty list of check names: " + " | ".join(known))
     for n in names:
-        if n not in REGISTRY:
-            raise BadInputError(name, n, " | ".join(sorted(REGISTRY)))
+        if not isinstance(n, str) or n not in REGISTRY:
+            raise BadInputError(name, n, " | ".join(known) + _hint(n, known))
     return list(dict.fromkeys(names))
 
 
-def parse_grid(value: Any, name: str = "grid") -> tuple[int, int]:
-    """A histogram resolution ``(n_phi, n_z)`` or ``'100x50'``; each in [2, 4096], n_z even."""
+def parse_grid(value: Any, name: str = "grid", even_z: bool = True) -> tuple[int, int]:
+    """A histogram resolution ``(n_phi, n_z)`` or ``'100x50'``; each in [2, 4096], n_z even.
+
+    With ``even_z=False`` (the diff check's hemisphere grid) ``n_z`` may be any integer in [1, 4096].
+    """
+    z_range = "an even n_z in [2, 4096]" if even_z else "n_z in [1, 4096]"
     if isinstance(value, str):
-        parts = value.lower().split("x")
-    else:
+        parts: list[Any] = value.lower().split("x")
+    elif isinstance(value, (list, tuple)):
         parts = list(value)
+    else:
+        raise BadInputError(name, value, "'NPHIxNZ', e.g. 100x50, or [n_phi, n_z]")
+    if len(parts) != 2 or any(isinstance(p, (bool, float)) for p in parts):
+        raise BadInputError(name, value, "'NPHIxNZ', e.g. 100x50, or [n_phi, n_z]")
     try:
         n_phi, n_z = (int(p) for p in parts)
     except (TypeError, ValueError):
-        raise BadInputError(name, value, "'NPHIxNZ', e.g. 100x50") from None
-    if not (2 <= n_phi <= 4096 and 2 <= n_z <= 4096 and n_z % 2 == 0):
-        raise BadInputError(name, value, "n_phi in [2, 4096] and an even n_z in [2, 4096]")
+        raise BadInputError(name, value, "'NPHIxNZ', e.g. 100x50, or [n_phi, n_z]") from None
+    ok_z = 2 <= n_z <= 4096 and n_z % 2 == 0 if even_z else 1 <= n_z <= 4096
+    if not (2 <= n_phi <= 4096 and ok_z):
+        raise BadInputError(name, value, f"n_phi in [2, 4096] and {z_range}")
     return n_phi, n_z
 
 
-def validate_options(options: dict[str, Any]) -> dict[str, Any]:
-    """Validate the known check options; unknown keys pass through to checks."""
-    out = dict(options)
-    if "grid" in out:
-        out["grid"] = parse_grid(out["grid"], "options.grid")
-    if "statistic" in out and out["statistic"] not in ("pearson", "g"):
-        raise BadInputError("options.statistic", out["statistic"], "pearson | g")
-    if "integration_tau" in out:
-        tau = out["integration_tau"]
-        if not isinstance(tau, (int, float)) or not (0 < tau <= 100):
-            raise BadInputError("options.integration_tau", tau, "a number in (0, 100]")
+def validate_options(options: Any, where: str = "options.") -> dict[str, Any]:
+    """Validate check options against :data:`CHECK_OPTIONS`; an unknown key is an error.
+
+    ``where`` prefixes the key in messages (``cases[1].options.``).
+    """
+    if not isinstance(options, dict):
+        raise BadInputError(where.rstrip("."), options, "a table of check options ([options])")
+    out = {}
+    for key, value in options.items():
+        spec = CHECK_OPTIONS.get(key)
+        if spec is None:
+            raise BadInputError(f"check option `{where}{key}`", value,
+                                f"{', '.join(CHECK_OPTIONS)} (docs/plans.md){_hint(key, CHECK_OPTIONS)}")
+        out[key] = spec.parse(value, f"{where}{key}")
     return out
+
+
+def _material_table(item: dict[str, Any], name: str) -> dict[str, Any]:
+    model = item.get("model")
+    if not isinstance(model, str) or not model.strip():
+        raise BadInputError(f"{name}.model", model, "a model name string, e.g. 'ggx'")
+    for k, v in item.items():
+        if isinstance(v, bool) or not isinstance(v, (str, numbers.Real)):
+            raise BadInputError(f"{name}.{k}", v, "a number or a string")
+    return dict(item)
 
 
 def _materials(items: Any, name: str) -> tuple[list[dict[str, Any]], list[str]]:
     if isinstance(items, (str, dict)):
         items = [items]
-    if not items:
+    if not isinstance(items, (list, tuple)) or not items:
         raise BadInputError(name, items, "a non-empty list of material strings or tables")
     mats, specs = [], []
-    for item in items:
+    for j, item in enumerate(items):
         if isinstance(item, str):
-            m = parse_material_string(item)
+            m = parse_material_string(item, f"{name}[{j}]")
             mats.append(m)
             specs.append(item)
         elif isinstance(item, dict) and "model" in item:
-            mats.append(dict(item))
-            specs.append(material_to_string(item))
+            m = _material_table(item, f"{name}[{j}]")
+            mats.append(m)
+            specs.append(material_to_string(m))
         else:
-            raise BadInputError(name, item, "'model:key=value,...' or a table with a 'model' key")
+            raise BadInputError(f"{name}[{j}]", item, "'model:key=value,...' or a table with a 'model' key")
     return mats, specs
 
 
 def _wis(items: Any, name: str) -> list[tuple[float, float]]:
-    if not items:
-        raise BadInputError(name, items, "a list of [theta_deg, phi_deg] pairs")
+    if not isinstance(items, (list, tuple)) or not items:
+        raise BadInputError(name, items, "a non-empty list of [theta_deg, phi_deg] pairs")
     out = []
-    for w in items:
+    for j, w in enumerate(items):
         if not isinstance(w, (list, tuple)) or len(w) != 2:
-            raise BadInputError(name, w, "a [theta_deg, phi_deg] pair")
-        out.append(parse_wi(w[0], w[1], name))
+            raise BadInputError(f"{name}[{j}]", w, "a [theta_deg, phi_deg] pair")
+        out.append(parse_wi(w[0], w[1], f"{name}[{j}]"))
     return out
 
 
+def _string(value: Any, name: str, allowed: str) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise BadInputError(name, value, allowed)
+    return value
+
+
+#: How each key of a group (the top level or a ``[[cases]]`` table) is validated.
+_GROUP_PARSERS: dict[str, Callable[[Any, str], Any]] = {
+    "adapter": lambda v, n: _string(v, n, "an adapter spec string, e.g. 'reference' or 'my_bsdf.py:MyBSDF'"),
+    "materials": _materials,
+    "wi": _wis,
+    "checks": parse_checks,
+    "samples": parse_samples,
+    "options": lambda v, n: validate_options(v, n + "."),
+}
+
+
+def _group(table: dict[str, Any], where: str) -> dict[str, Any]:
+    """The validated group keys of ``table`` (``where`` prefixes the names in messages)."""
+    return {k: _GROUP_PARSERS[k](table[k], f"{where}{k}") for k in CASE_KEYS if k in table}
+
+
 def plan_from_dict(d: dict[str, Any], name: str = "plan") -> Plan:
-    """Build and validate a :class:`Plan` from a parsed TOML dict."""
-    defaults = {k: d[k] for k in ("adapter", "materials", "wi", "checks", "samples", "options") if k in d}
-    groups = d.get("cases") or [{}]
-    if not isinstance(groups, list):
-        raise BadInputError("cases", groups, "an array of tables ([[cases]])")
-    if "cases" in d and ("materials" in d):
-        groups = [{}] + groups
+    """Build and validate a :class:`Plan` from a parsed TOML dict (the schema: :data:`PLAN_KEYS`).
+
+    Raises
+    ------
+    BadInputError
+        For an unknown key (with the allowed keys and the closest one) or a value of the wrong type
+        or range; the message names the key with its path, e.g. ``cases[1].samples``.
+    """
+    if not isinstance(d, dict):
+        raise BadInputError("plan", d, "a table of plan keys (docs/plans.md)")
+    _check_keys(d, PLAN_KEYS, "", "plan")
+    top = _group(d, "")
+    raw_cases = d.get("cases", [])
+    if not isinstance(raw_cases, list):
+        raise BadInputError("cases", raw_cases, "an array of tables ([[cases]])")
+    groups: list[tuple[str, dict[str, Any]]] = []
+    for i, g in enumerate(raw_cases):
+        if not isinstance(g, dict):
+            raise BadInputError(f"cases[{i}]", g, "a table ([[cases]])")
+        _check_keys(g, CASE_KEYS, f"cases[{i}].", "[[cases]]")
+        groups.append((f"cases[{i}].", _group(g, f"cases[{i}].")))
+    if not groups or "materials" in top:
+        groups.insert(0, ("", {}))
     cases = []
-    for i, g in enumerate(groups):
-        merged = {**defaults, **g}
-        where = f"cases[{i}]" if "cases" in d else "plan"
+    for where, g in groups:
+        merged = {**top, **g}
         if "materials" not in merged:
-            raise BadInputError(f"{where}.materials", None, "a non-empty list of material strings")
-        mats, specs = _materials(merged["materials"], f"{where}.materials")
-        opts = {**defaults.get("options", {}), **g.get("options", {})}
+            raise BadInputError(f"{where}materials", None, "a non-empty list of material strings (here or at the top)")
+        mats, specs = merged["materials"]
         cases.append(
             Case(
                 adapter=str(merged.get("adapter", "reference")),
                 materials=mats,
                 material_specs=specs,
-                wi=_wis(merged.get("wi", [[45, 30]]), f"{where}.wi"),
-                checks=parse_checks(merged.get("checks", ["chi2"]), f"{where}.checks"),
-                samples=parse_samples(merged.get("samples", 1_000_000), f"{where}.samples"),
-                options=validate_options(opts),
+                wi=merged.get("wi", [(45.0, 30.0)]),
+                checks=merged.get("checks", ["chi2"]),
+                samples=merged.get("samples", 1_000_000),
+                options={**top.get("options", {}), **g.get("options", {})},
             )
         )
     seed = d.get("seed", 1)
-    if not isinstance(seed, int) or seed < 0:
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise BadInputError("seed", seed, "an integer >= 0")
+    alpha = d.get("alpha", 0.01)
+    if _real(alpha) is None:
+        raise BadInputError("alpha", alpha, "a number in (0, 1)")
+    strict = d.get("strict_material", False)
+    if not isinstance(strict, bool):
+        raise BadInputError("strict_material", strict, "true | false")
     return Plan(
-        name=str(d.get("name", name)),
+        name=_string(d["name"], "name", "a string") if "name" in d else name,
         cases=cases,
         seed=seed,
-        alpha=parse_alpha(d.get("alpha", 0.01)),
+        alpha=parse_alpha(alpha),
         source=d,
+        strict_material=strict,
     )
 
 

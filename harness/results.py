@@ -87,6 +87,8 @@ class CheckResult:
     details: dict[str, Any] = field(default_factory=dict)
     data: dict[str, Any] = field(default_factory=dict)
     material_spec: str = ""
+    #: Material keys the adapter never read (docs/plans.md, "Material keys").
+    unused_material_keys: list[str] = field(default_factory=list)
 
     def __post_init__(self):
         if not self.status:

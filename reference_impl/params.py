@@ -10,7 +10,9 @@ Validation raises :class:`MaterialError`, which names the parameter and the rang
 
 from __future__ import annotations
 
+import difflib
 import math
+from collections.abc import Collection, Iterable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -18,6 +20,37 @@ MODELS = ("ggx", "beckmann", "blinn")
 SAMPLING_MODES = ("ndf", "vndf")
 #: Models that have a visible-normal sampler (docs/math.md section 2).
 VNDF_MODELS = ("ggx", "beckmann")
+#: The shape keys of each model: the shared value first, then the per-axis ones.
+SHAPE_KEYS = {
+    "ggx": ("alpha", "alpha_u", "alpha_v"),
+    "beckmann": ("alpha", "alpha_u", "alpha_v"),
+    "blinn": ("exponent", "exponent_u", "exponent_v"),
+}
+#: Keys every model takes besides its shape keys (:func:`parse_material`).
+COMMON_KEYS = ("model", "sampling", "fresnel")
+#: Keys the harness itself reads from a material, whatever the adapter: the renderer convention of
+#: the diff check's reference and its roughness remapping (``bsdfcheck.conventions``).
+HARNESS_KEYS = ("convention", "remaproughness")
+#: Keys that configure one adapter kind (docs/adapters.md); listed so that a misspelling of one of
+#: them can be suggested.
+ADAPTER_KEYS = ("backend", "precision", "shadowing", "mitsuba_variant", "exec_timeout", "pdf_source")
+
+
+def model_keys(model: str) -> tuple[str, ...]:
+    """The keys :func:`parse_material` reads for ``model`` (shape keys, ``sampling``, ``fresnel``)."""
+    return COMMON_KEYS[:1] + SHAPE_KEYS.get(str(model).lower(), ()) + COMMON_KEYS[1:]
+
+
+def known_material_keys() -> tuple[str, ...]:
+    """Every material key some part of bsdfcheck reads (the vocabulary of "did you mean")."""
+    shape = tuple(k for keys in SHAPE_KEYS.values() for k in keys)
+    return tuple(dict.fromkeys(COMMON_KEYS + shape + HARNESS_KEYS + ADAPTER_KEYS))
+
+
+def closest(word: str, choices: Iterable[str]) -> str | None:
+    """The choice most similar to ``word`` (``difflib.get_close_matches``), or None."""
+    found = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return found[0] if found else None
 
 
 class MaterialError(ValueError):
@@ -84,6 +117,8 @@ def _number(material: dict[str, Any], key: str, default: float | None = None) ->
             raise MaterialError(key, None, "required key")
         return default
     raw = material[key]
+    if isinstance(raw, bool):
+        raise MaterialError(key, raw, "a finite number")
     try:
         value = float(raw)
     except (TypeError, ValueError):
@@ -91,7 +126,35 @@ def _number(material: dict[str, Any], key: str, default: float | None = None) ->
     return value
 
 
-def parse_material(material: dict[str, Any]) -> Material:
+def check_material_keys(
+    material: dict[str, Any], extra: Collection[str] = (), owner: str = "the reference adapter"
+) -> None:
+    """Reject keys that neither the material's model nor ``extra`` knows.
+
+    Parameters
+    ----------
+    material : dict
+        The material; its ``model`` selects the shape keys (:func:`model_keys`).
+    extra : collection of str
+        Further keys the caller reads (an adapter's own configuration keys).
+    owner : str
+        Who rejects the key, for the message.
+
+    Raises
+    ------
+    MaterialError
+        Naming the first unknown key, the allowed keys and the closest of them.
+    """
+    allowed = tuple(dict.fromkeys(model_keys(str(material.get("model", ""))) + tuple(extra)))
+    for key in material:
+        if key not in allowed:
+            hint = closest(key, allowed) or closest(key, known_material_keys())
+            suggestion = f"; did you mean `{hint}`?" if hint else ""
+            raise MaterialError(key, material[key], f"the keys {owner} reads for model "
+                                f"{material.get('model')!s}: {', '.join(allowed)}{suggestion}")
+
+
+def parse_material(material: dict[str, Any], extra_keys: Collection[str] | None = None) -> Material:
     """Validate a material dict and return a :class:`Material`.
 
     Parameters
@@ -102,6 +165,10 @@ def parse_material(material: dict[str, Any]) -> Material:
         ``exponent_v`` (or ``exponent``), each finite and > -2. Optional ``sampling`` is ``ndf``
         (default) or ``vndf`` (GGX and Beckmann only); optional ``fresnel`` in [0, 1] is a constant
         reflectance (default 1).
+    extra_keys : collection of str, optional
+        When given, the material may hold only its model's keys and these
+        (:func:`check_material_keys`); by default other keys are ignored (they configure an adapter
+        or the harness).
 
     Returns
     -------
@@ -117,6 +184,8 @@ def parse_material(material: dict[str, Any]) -> Material:
     model = str(material.get("model", "")).lower()
     if model not in MODELS:
         raise MaterialError("model", material.get("model"), " | ".join(MODELS))
+    if extra_keys is not None:
+        check_material_keys(material, extra_keys)
     if model == "blinn":
         keys, lower, rng = ("exponent_u", "exponent_v"), -2.0, "finite and > -2"
         shared = "exponent"
