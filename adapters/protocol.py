@@ -134,7 +134,8 @@ class TrackedMaterial(dict):
         """The key ``key`` was probably meant to be: one the reader looked for and did not find, or
         a key some part of bsdfcheck reads."""
         missing = [k for k in self.asked if isinstance(k, str) and k not in self.given]
-        return closest(key, missing) or closest(key, [k for k in known_material_keys() if k not in self.given])
+        known = (k for k in known_material_keys() if k not in self.given)
+        return closest(key, dict.fromkeys([*sorted(missing), *known]))
 
 
 def did_you_mean(unread: Iterable[str], suggestions: dict[str, str]) -> str:

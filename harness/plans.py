@@ -180,7 +180,7 @@ class CheckOption:
             lo = "[" if self.low_inclusive else "("
             hi = "]" if self.high_inclusive else ")"
             article = "a number" if self.kind == "number" else "an integer"
-            return f"{article} in {lo}{self.low:g}, {self.high:g}{hi}"
+            return f"{article} in {lo}{_num(self.low)}, {_num(self.high)}{hi}"
         if self.kind == "bool":
             return "true | false"
         if self.kind == "choice":
@@ -252,8 +252,8 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
                                "with `reference`: map where the float32 OpenCL sampler runs out of precision"),
     "diff_tolerance": CheckOption("number", "`1e-3`", "diff",
                                   "largest relative error of pdf and eval against the reference", 0.0, 1e6),
-    "diff_floor": CheckOption("number", "`1e-6`", "diff",
-                              "values below this share of the peak are compared absolutely", 0.0, 1.0),
+    "diff_floor": CheckOption("number", "`1e-6`", "diff", "relative errors are taken against at least this share "
+                              "of the largest reference value: `|a - r| / max(|r|, floor max|r|)`", 0.0, 1.0),
     "diff_samples": CheckOption("integer", "`min(samples, 2e5)`", "diff",
                                 "sampled (wi, wo) pairs compared on top of the grid", 1, 1e8, low_inclusive=True),
     "diff_grid": CheckOption("grid", "`[64, 32]`", "diff", "hemisphere grid (n_phi x n_z) of compared directions"),
@@ -262,6 +262,11 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
                                         choices=("float32", "float64")),
     "progress": CheckOption("callable", "none", "chi2", "called with each sampled chunk's size (progress display)"),
 }
+
+
+def _num(x: float | None) -> str:
+    """``1e+06`` -> ``1e6``."""
+    return f"{x:g}".replace("e+0", "e").replace("e+", "e")
 
 
 def _hint(word: Any, choices: Iterable[str]) -> str:
@@ -289,14 +294,16 @@ def _check_keys(table: dict[str, Any], allowed: Iterable[str], where: str, what:
 
 def schema_markdown() -> str:
     """The schema tables of docs/plans.md (top-level keys, ``[[cases]]`` keys, ``[options]``)."""
-    lines = ["| key | type | default | meaning |", "|---|---|---|---|"]
+    def row(*cells: str) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    lines = [row("key", "type", "default", "meaning"), "|---|---|---|---|"]
     for k, v in PLAN_KEYS.items():
-        lines.append(f"| `{k}` | {v.type} | {v.default} | {v.help} |")
+        lines.append(row(f"`{k}`", v.type, v.default, v.help))
     lines += ["", "A `[[cases]]` table may hold " + ", ".join(f"`{k}`" for k in CASE_KEYS) + ".", "",
-              "| option | type and range | default | read by | meaning |", "|---|---|---|---|---|"]
+              row("option", "type and range", "default", "read by", "meaning"), "|---|---|---|---|---|"]
     for k, o in CHECK_OPTIONS.items():
-        allowed = o.allowed.replace("|", "\\|")
-        lines.append(f"| `{k}` | {allowed} | {o.default} | {o.checks} | {o.help} |")
+        lines.append(row(f"`{k}`", o.allowed, o.default, o.checks, o.help))
     return "\n".join(lines) + "\n"
 
 
