@@ -34,7 +34,7 @@ from .errors import (
     BsdfcheckError,
 )
 from .executor import make_executor, run_tasks
-from .plans import Plan, load_plan, parse_alpha, parse_checks, parse_samples, parse_wi, plan_from_dict
+from .plans import Plan, load_plan, parse_alpha, parse_checks, parse_grid, parse_samples, parse_wi, plan_from_dict
 from .results import CheckResult, RunResult
 
 
@@ -162,7 +162,7 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
         parse_wi(t, 0.0, "--wi-theta")
     options = {"statistic": args.statistic}
     if args.grid:
-        options["grid"] = args.grid
+        options["grid"] = parse_grid(args.grid, "--grid")
     d = {
         "name": "check",
         "adapter": args.adapter,

@@ -502,10 +502,10 @@ def plan_from_dict(d: dict[str, Any], name: str = "plan") -> Plan:
         cases.append(
             Case(
                 adapter=str(merged.get("adapter", "reference")),
-                materials=mats,
-                material_specs=specs,
-                wi=merged.get("wi", [(45.0, 30.0)]),
-                checks=merged.get("checks", ["chi2"]),
+                materials=[dict(m) for m in mats],
+                material_specs=list(specs),
+                wi=list(merged.get("wi", [(45.0, 30.0)])),
+                checks=list(merged.get("checks", ["chi2"])),
                 samples=merged.get("samples", 1_000_000),
                 options={**top.get("options", {}), **g.get("options", {})},
             )
