@@ -25,9 +25,9 @@ code 2 (or its error's own code) once all have run, unless the run already exits
 Building the parser imports no heavy library (SQLAlchemy, pyvista, scipy.stats, pyopencl): the
 command and output functions import what they need when they run. See docs/architecture.md.
 
-Exit codes: 0 all passed, 1 a check failed, 2 bad input (also: an output such as --junit or --db
-could not be written; the other outputs are still written), 3 adapter error, 4 internal error,
-130 interrupted.
+Exit codes (:data:`bsdfcheck.errors.EXIT_CODES`, docs/exit-codes.md): 0 all passed, 1 a check failed,
+2 bad input (also: an output such as --junit or --db could not be written; the other outputs are
+still written), 3 adapter error, 4 internal error (a bug in bsdfcheck), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -42,7 +42,18 @@ from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit
 from .cli_args import add_target_arguments, target_wi
-from .errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, AdapterError, BadInputError, BsdfcheckError
+from .errors import (
+    EXIT_ADAPTER,
+    EXIT_BAD_INPUT,
+    EXIT_CODES,
+    EXIT_FAILED,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    AdapterError,
+    BadInputError,
+    BsdfcheckError,
+)
 from .reports import cli as reports_cli
 from .reports import dashboard
 from .results import CheckResult, RunResult
@@ -51,9 +62,6 @@ if TYPE_CHECKING:
     from .budget import BudgetRecord
     from .gate import GateReport
     from .plans import Plan
-
-EXIT_INTERNAL = 4
-EXIT_INTERRUPTED = 130
 
 
 # --- outputs ------------------------------------------------------------------------------------
@@ -240,7 +248,8 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
     """Run a plan, write the outputs, print a summary, return the exit code."""
     from .runner import RunInterrupted, preflight, run_plan
 
-    preflight(plan)
+    for warning in preflight(plan):
+        print(f"bsdfcheck: warning: {warning}", file=sys.stderr, flush=True)
     budget_record = None
     if args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
@@ -281,12 +290,12 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
 # --- commands -----------------------------------------------------------------------------------
 def plan_from_check_args(args: argparse.Namespace) -> Plan:
     """Build the plan of a ``check`` command from its flags."""
-    from .plans import parse_alpha, parse_checks, parse_samples, plan_from_dict
+    from .plans import parse_alpha, parse_checks, parse_grid, parse_samples, plan_from_dict
 
     wi = target_wi(args)
     options: dict[str, Any] = {"statistic": args.statistic}
     if args.grid:
-        options["grid"] = args.grid
+        options["grid"] = parse_grid(args.grid, "--grid")
     d = {
         "name": "check",
         "adapter": args.adapter,
@@ -297,6 +306,7 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
         "seed": args.seed,
         "alpha": parse_alpha(args.alpha, "--alpha"),
         "options": options,
+        "strict_material": bool(getattr(args, "strict_material", False)),
     }
     if args.seed < 0:
         raise BadInputError("--seed", args.seed, "an integer >= 0")
@@ -318,6 +328,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.seed < 0:
             raise BadInputError("--seed", args.seed, "an integer >= 0")
         plan = dataclasses.replace(plan, seed=args.seed)
+    if args.strict_material:
+        plan = dataclasses.replace(plan, strict_material=True)
     return execute_plan(plan, args)
 
 
@@ -334,6 +346,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in-process)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.add_argument("--strict-material", action="store_true",
+                   help="material keys the adapter does not read are an error (exit 2, before the run) "
+                        "instead of a warning")
     for out in OUTPUTS:
         out.add_arguments(p)
 
@@ -373,13 +388,18 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
 )
 
 
+def exit_codes_epilog() -> str:
+    """The exit code table of the help text (:data:`bsdfcheck.errors.EXIT_CODES`)."""
+    return "exit codes:\n" + "\n".join(f"  {code:<4d}{meaning}" for code, meaning in EXIT_CODES.items())
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of all commands (imports no heavy library)."""
     parser = argparse.ArgumentParser(
         prog="bsdfcheck",
         description="Statistical verification of BSDF importance samplers, pdfs and BRDFs.",
-        epilog="Exit codes: 0 all passed, 1 a check failed, 2 bad input, 3 adapter error, 4 internal error, "
-               "130 interrupted.",
+        epilog=exit_codes_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"bsdfcheck {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -413,8 +433,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - no traceback for users unless asked
         if os.environ.get("BSDFCHECK_DEBUG"):
             raise
-        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (set BSDFCHECK_DEBUG=1 for details)",
-              file=sys.stderr)
+        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (a bug in bsdfcheck; rerun with "
+              "BSDFCHECK_DEBUG=1 for the traceback)", file=sys.stderr)
         return EXIT_INTERNAL
 
 

@@ -552,6 +552,8 @@ class CheckResult:
     details: Details = field(default_factory=GenericDetails)
     data: dict[str, Any] = field(default_factory=dict)
     material_spec: str = ""
+    #: Material keys the adapter never read (docs/plans.md, "Material keys").
+    unused_material_keys: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.status = Status.parse(self.status)
