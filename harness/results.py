@@ -519,7 +519,7 @@ class IncidentDirection:
 _RESULT_KEYS = (
     "check", "material", "wi", "passed", "p_value", "statistic", "dof", "samples", "alpha", "runtime_s",
     "adapter", "seed", "status", "reason", "min_detectable_effect", "detectable", "hard_failures", "details",
-    "data", "material_spec",
+    "data", "material_spec", "unused_material_keys",
 )
 
 
