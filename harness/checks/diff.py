@@ -8,14 +8,18 @@ directions drawn from the adapter's sampler and from the reference sampler (they
 Offline adapters may offer ``diff_grid(wi) -> (wo, phi_edges, z_edges)`` (the directions they
 store values at, one per cell); the check then compares at those directions only.
 
-Relative error ``|a - r| / max(|r|, floor * max|r|)``: the floor (option ``diff_floor``, default
-1e-6) keeps values far below the lobe's peak from dominating through float32 round-off. The
+Relative error ``max(|a - r| - abs_floor, 0) / max(|r|, floor * max|r|)``: the floor (option
+``diff_floor``, default 1e-6) keeps values far below the lobe's peak from dominating through
+float32 round-off, and the absolute floor ``abs_floor = max(diff_abs_floor * max|r|,
+FLOAT32_TINY)`` (option ``diff_abs_floor``, default float32's epsilon 2^-23, 0 turns it off;
+``harness/checks/tolerance.py``) makes float32 underflow no failure. The
 check passes when the largest relative error of pdf and of eval is at most ``diff_tolerance``
 (default 1e-3: float32 renderers agree to ~1e-5 where the model is the same, and a wrong
 convention or a bug is off by percents) and every value is finite. Options: ``diff_grid``
 (``(n_phi, n_z)``, default 64 x 32), ``diff_samples`` (sampled pairs, default min(samples, 2e5)),
 ``diff_input_precision`` (``float32`` rounds every pair before both sides evaluate it; the default is the adapter's
-``input_precision`` attribute, else ``float64``).
+``precision`` or ``input_precision`` attribute, else ``float32`` when every value its sampler returned
+is a float32 number, else ``float64``).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from bsdfcheck.reference_impl.params import MaterialError
 from ..conventions import reference_for
 from ..errors import BadInputError
 from .base import CheckContext, register
+from .tolerance import DEFAULT_FLOOR_REL, abs_floor, adapter_precision, finite_peak
 
 DEFAULT_TOLERANCE = 1e-3
 DEFAULT_FLOOR = 1e-6
@@ -63,13 +68,25 @@ def hemisphere_grid(n_phi: int, n_z: int) -> tuple[np.ndarray, np.ndarray, np.nd
     return wo, phi_edges, z_edges
 
 
-def relative_error(a: np.ndarray, r: np.ndarray, floor: float) -> np.ndarray:
-    """``|a - r| / max(|r|, floor * max|r|)``; inf where ``a`` is not finite."""
-    scale = float(np.max(np.abs(r))) if r.size and np.any(np.isfinite(r)) else 0.0
+def relative_error(a: np.ndarray, r: np.ndarray, floor: float, floor_rel: float = 0.0) -> np.ndarray:
+    """``max(|a - r| - abs_floor, 0) / max(|r|, floor * max|r|)``; inf where ``a`` is not finite.
+
+    ``abs_floor = max(floor_rel * max|r|, FLOAT32_TINY)`` when ``floor_rel > 0``
+    (``harness/checks/tolerance.py``), else 0 (the plain relative error).
+    """
+    scale = peak_of(r)
+    atol = abs_floor(scale, floor_rel) if floor_rel > 0.0 else 0.0
     denom = np.maximum(np.abs(r), floor * scale)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.where(denom > 0.0, np.abs(a - r) / denom, np.where(a == r, 0.0, np.inf))
+        excess = np.maximum(np.abs(a - r) - atol, 0.0)
+        rel = np.where(denom > 0.0, excess / denom, np.where(excess == 0.0, 0.0, np.inf))
+    rel = np.where(a == r, 0.0, rel)
     return np.where(np.isfinite(a), rel, np.inf)
+
+
+def peak_of(r: np.ndarray) -> float:
+    """The reference's peak value over the pairs: ``max |r|`` over its finite values."""
+    return finite_peak(r)
 
 
 @register("diff", statistical=False,
@@ -79,6 +96,7 @@ def run_diff(ctx: CheckContext):
     t0 = time.perf_counter()
     tol = _option(ctx, "diff_tolerance", DEFAULT_TOLERANCE, 0.0, 1e6)
     floor = _option(ctx, "diff_floor", DEFAULT_FLOOR, 0.0, 1.0)
+    floor_rel = float(ctx.options.get("diff_abs_floor", DEFAULT_FLOOR_REL))
     n_phi, n_z = (int(x) for x in ctx.options.get("diff_grid", DEFAULT_GRID))
     if not (2 <= n_phi <= 4096 and 1 <= n_z <= 4096):
         raise BadInputError("options.diff_grid", (n_phi, n_z), "n_phi in [2, 4096], n_z in [1, 4096]")
@@ -97,6 +115,7 @@ def run_diff(ctx: CheckContext):
         grid_wo, phi_edges, z_edges = inner.diff_grid(wi)
         n_z, n_phi = len(z_edges) - 1, len(phi_edges) - 1
         sampled_wo = np.zeros((0, 3))
+        measured: tuple[np.ndarray, ...] = ()
     else:
         rng = np.random.default_rng(ctx.seed)
         half = max(n_sampled // 2, 1)
@@ -106,11 +125,15 @@ def run_diff(ctx: CheckContext):
         wo_r, pdf_r, _ = ref.sample(wi_s, rng.random((half, 2)))
         ok_r = (pdf_r > 0) & (wo_r[:, 2] > 0)
         sampled_wo = np.concatenate([wo_a[ok_a], wo_r[ok_r]])
+        measured = (wo_a[ok_a], pdf_a[ok_a], w_a[ok_a])
         sampled_wo /= np.linalg.norm(sampled_wo, axis=1, keepdims=True)
     wo = np.concatenate([grid_wo, sampled_wo])
     wi_all = np.broadcast_to(wi, wo.shape).copy()
-    precision = str(ctx.options.get("diff_input_precision",
-                                    getattr(getattr(ctx.adapter, "inner", ctx.adapter), "input_precision", "float64")))
+    if "diff_input_precision" in ctx.options:
+        precision, precision_source = str(ctx.options["diff_input_precision"]), "option diff_input_precision"
+    else:
+        # Declared (precision / input_precision), else measured from the adapter's own samples.
+        precision, precision_source = adapter_precision(ctx.adapter, *measured)
     if precision not in ("float32", "float64"):
         raise BadInputError("options.diff_input_precision", precision, "float32 | float64")
     if precision == "float32":
@@ -124,7 +147,8 @@ def run_diff(ctx: CheckContext):
         "eval": (ctx.adapter.eval(wi_all, wo), ref.eval(wi_all, wo)),
     }
     k = len(grid_wo)
-    rel = {q: relative_error(a, r, floor) for q, (a, r) in values.items()}
+    rel = {q: relative_error(a, r, floor, floor_rel) for q, (a, r) in values.items()}
+    unfloored = {q: relative_error(a, r, floor) for q, (a, r) in values.items()}
     hard: list[str] = []
     for q, (a, _r) in values.items():
         bad = int(np.count_nonzero(~np.isfinite(a)))
@@ -167,6 +191,7 @@ def run_diff(ctx: CheckContext):
         "tolerance": tol,
         "floor": floor,
         "input_precision": precision,
+        "input_precision_source": precision_source,
         "applied": applied,
         "pairs": int(len(wo)),
         "grid_pairs": k,
@@ -175,6 +200,11 @@ def run_diff(ctx: CheckContext):
         "grid": {q: summary(e[:k]) for q, e in rel.items()},
         "sampled": {q: summary(e[k:]) for q, e in rel.items()},
         "worst_pair": worst,
+        # Absolute floor tied to the reference's peak (issue 10; harness/checks/tolerance.py).
+        "floor_rel": floor_rel,
+        "peak_value": {q: peak_of(r) for q, (_a, r) in values.items()},
+        "abs_floor": {q: abs_floor(peak_of(r), floor_rel) if floor_rel > 0 else 0.0 for q, (_a, r) in values.items()},
+        "floored_pairs": {q: int(np.count_nonzero((unfloored[q] > tol) & (rel[q] <= tol))) for q in values},
     }
     data = {
         "shape": [n_z, n_phi],

@@ -4,7 +4,10 @@ Mitsuba 3 issue #134).
 
 Deterministic tolerance check: every non-failed sample is compared; NaN/Inf anywhere is a
 violation. Options: ``weight_rtol`` (default 1e-3, Falcor's pdf-error threshold) and
-``weight_max_violation_share`` (default 0: any violator fails).
+``weight_max_violation_share`` (default 0: any violator fails) and ``weight_floor`` (the absolute
+floor relative to the peaks of ``pdf()`` and ``f |cos_o|``, default float32's epsilon 2^-23; see
+``harness/checks/tolerance.py``). For float32 adapters (declared or measured) the pdf comparison
+also allows for how much ``pdf()`` changes when ``wo`` moves by its float32 rounding.
 """
 
 from __future__ import annotations
@@ -16,9 +19,11 @@ import numpy as np
 
 from .base import CheckContext, register
 from .common import iter_samples, protocol_failed, vec_list
+from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_EPS, abs_floor, adapter_precision, finite_peak, floored_relative_error
 
 DEFAULT_RTOL = 1e-3
 TINY = 1e-300
+CONDITION_ULPS = 4.0  # relative step per component: 8x float32 rounding (half an ulp = eps32 / 2)
 
 
 def relative_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -36,15 +41,43 @@ def detectable_share(n: int, confidence: float = 0.95) -> float:
     return float(-np.expm1(np.log1p(-confidence) / n))
 
 
+def pdf_slack(ctx: CheckContext, wi: np.ndarray, wo: np.ndarray, p: np.ndarray, rel_step: float) -> np.ndarray:
+    """``sum_k |pdf(wi, wo with component k scaled by 1 + rel_step) - p|``: pdf's sensitivity to rounding of wo.
+
+    The linearized bound on how much ``pdf()`` moves when each component of ``wo`` is rounded by
+    up to ``rel_step`` relative (components, not unit directions: a rounded ``wo`` is not unit).
+    """
+    slack = np.zeros_like(p)
+    for k in range(3):
+        w = wo.copy()
+        w[:, k] *= 1.0 + rel_step
+        with np.errstate(invalid="ignore"):
+            slack = slack + np.abs(ctx.adapter.pdf(wi, w) - p)
+    return np.where(np.isfinite(slack), slack, 0.0)
+
+
 @register("weight", statistical=False, description="sample weight == f |cos_o| / pdf() and sample pdf == pdf()")
 def run_weight(ctx: CheckContext):
-    """Compare each sample's weight and pdf with eval() and pdf() at the sampled direction."""
+    """Compare each sample's weight and pdf with eval() and pdf() at the sampled direction.
+
+    pdf: violation when ``|pdf_s - pdf()| > rtol pdf() + abs_floor_pdf + slack``; weight: when
+    ``|weight pdf() - f |cos_o|| > rtol f |cos_o| + abs_floor_weight`` (the weight error times
+    the density it is drawn with: its share of the estimator's expectation). The floors are
+    ``max(floor_rel * peak, FLOAT32_TINY)`` over the running peaks of ``pdf()`` and
+    ``f |cos_o|``; ``slack`` (float32 adapters only) is how much ``pdf()`` moves when the components
+    of ``wo`` move by ``CONDITION_ULPS`` float32 epsilons (:func:`pdf_slack`): a float32 ``wo`` is
+    the rounding of the direction the sampler computed its pdf for (``harness/checks/tolerance.py``).
+    """
     t0 = time.perf_counter()
     rtol = float(ctx.options.get("weight_rtol", DEFAULT_RTOL))
     max_share = float(ctx.options.get("weight_max_violation_share", 0.0))
-    checked = violators = 0
+    floor_rel = float(ctx.options.get("weight_floor", DEFAULT_FLOOR_REL))
+    checked = violators = floored = 0
     counts = {"pdf_mismatch": 0, "weight_mismatch": 0, "non_finite": 0}
     max_pdf_err = max_w_err = 0.0
+    max_slack = 0.0
+    peak_pdf = peak_fc = 0.0
+    precision: tuple[str, str] | None = None
     worst: dict[str, Any] = {}
     worst_err = -1.0
     for wi, u, wo, pdf, weight in iter_samples(ctx, ctx.samples):
@@ -54,15 +87,29 @@ def run_weight(ctx: CheckContext):
         wi, u, wo, pdf, weight = wi[live], u[live], wo[live], pdf[live], weight[live]
         p2 = ctx.adapter.pdf(wi, wo)
         f = ctx.adapter.eval(wi, wo)
+        if precision is None:
+            precision = adapter_precision(ctx.adapter, wo, pdf, weight, p2, f)
+        slack = np.zeros_like(p2)
+        if precision[0] == "float32":
+            slack = pdf_slack(ctx, wi, wo, p2, CONDITION_ULPS * FLOAT32_EPS)
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            w_exp = f * np.abs(wo[:, 2]) / p2
-        e_pdf = relative_error(pdf, p2)
-        e_w = relative_error(weight, w_exp)
+            fc = f * np.abs(wo[:, 2])
+            w_exp = fc / p2
+            wp = weight * p2
+        peak_pdf = max(peak_pdf, finite_peak(p2))
+        peak_fc = max(peak_fc, finite_peak(fc))
+        atol_pdf, atol_w = abs_floor(peak_pdf, floor_rel), abs_floor(peak_fc, floor_rel)
+        e_pdf = floored_relative_error(pdf, p2, atol_pdf, slack)
+        e_w = floored_relative_error(wp, fc, atol_w)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            max_slack = max(max_slack, float(np.max(np.where(p2 > 0, slack / p2, 0.0))))
         nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & np.all(np.isfinite(wo), axis=1))
         nonfinite |= ~(np.isfinite(p2) & np.isfinite(f))
         bad = (e_pdf > rtol) | (e_w > rtol) | nonfinite
+        raw_bad = (relative_error(pdf, p2) > rtol) | (relative_error(weight, w_exp) > rtol)
         checked += len(pdf)
         violators += int(np.count_nonzero(bad))
+        floored += int(np.count_nonzero(raw_bad & ~bad))
         counts["pdf_mismatch"] += int(np.count_nonzero(e_pdf > rtol))
         counts["weight_mismatch"] += int(np.count_nonzero(e_w > rtol))
         counts["non_finite"] += int(np.count_nonzero(nonfinite))
@@ -83,6 +130,7 @@ def run_weight(ctx: CheckContext):
                 "eval": float(f[i]),
                 "relative_error_pdf": float(e_pdf[i]),
                 "relative_error_weight": float(e_w[i]),
+                "precision_slack_pdf": float(slack[i]),
             }
     share = violators / checked if checked else 0.0
     hard: list[str] = []
@@ -98,11 +146,12 @@ def run_weight(ctx: CheckContext):
         if counts["weight_mismatch"]:
             parts.append(f"{counts['weight_mismatch']} where weight != eval |cos_o| / pdf")
         reason = (
-            f"{violators} of {checked} samples ({share:.3%}) violate rtol {rtol:g}: " + "; ".join(parts)
-            + f"; max relative error pdf {max_pdf_err:.3g}, weight {max_w_err:.3g}"
+            f"{violators} of {checked} samples ({share:.3%}) violate rtol {rtol:g} (+ floor {floor_rel:.3g} x peak): "
+            + "; ".join(parts) + f"; max relative error pdf {max_pdf_err:.3g}, weight {max_w_err:.3g}"
         )
     else:
         reason = "; ".join(hard)
+    prec, prec_source = precision or ("float64", "no samples")
     return ctx.result(
         "weight",
         passed=passed,
@@ -127,5 +176,16 @@ def run_weight(ctx: CheckContext):
             "max_relative_error_pdf": max_pdf_err,
             "max_relative_error_weight": max_w_err,
             "worst_sample": worst,
+            # Absolute floors and precision slack (issue 10; harness/checks/tolerance.py).
+            "floor_rel": floor_rel,
+            "peak_pdf": peak_pdf,
+            "peak_value": peak_fc,
+            "abs_floor_pdf": abs_floor(peak_pdf, floor_rel),
+            "abs_floor": abs_floor(peak_fc, floor_rel),
+            "precision": prec,
+            "precision_source": prec_source,
+            "condition_step": CONDITION_ULPS * FLOAT32_EPS if prec == "float32" else 0.0,
+            "max_precision_slack_pdf": max_slack,
+            "floored_samples": floored,
         },
     )

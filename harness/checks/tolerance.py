@@ -1,0 +1,97 @@
+"""Precision-aware tolerances shared by weight, reciprocity, diff and stability (docs/checks.md, issue 10).
+
+A value comparison fails when ``|a - b| > rtol |b| + abs_floor (+ slack)``. The absolute floor is
+tied to the lobe's peak value and to float32: ``abs_floor = max(floor_rel * peak, FLOAT32_TINY)``
+with ``floor_rel = FLOAT32_EPS`` (2^-23) by default. A value below ``eps32`` times the lobe's peak
+is below the resolution of any float32 quantity of the lobe's scale (adding it to the peak does
+not change the peak), and a value below the smallest normal float32 (2^-126 = 1.18e-38; the
+denormal range reaches 2^-149 = 1.4e-45) has no relative precision at all: there, ``9e-42``
+against ``0`` is float32 underflow, not a defect (IEEE 754-2008, section 3.4 for the formats).
+
+The floor is the same for every adapter: a float64 renderer is not held to differences that a
+float32 renderer of the same lobe could not even represent. The adapter's own precision
+(:func:`adapter_precision`) scales what depends on it: the conditioning slack of ``weight`` and
+the jump threshold of ``stability``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FLOAT32_EPS = float(np.finfo(np.float32).eps)  # 2^-23 = 1.19e-7
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)  # 2^-126 = 1.18e-38, the smallest normal float32
+FLOAT32_DENORM_MIN = float(np.float32(2.0) ** -149)  # 1.4e-45, the smallest denormal float32
+FLOAT64_TINY = float(np.finfo(np.float64).tiny)  # 2^-1022 = 2.2250738585072014e-308
+DEFAULT_FLOOR_REL = FLOAT32_EPS
+EPS = {"float32": FLOAT32_EPS, "float64": float(np.finfo(np.float64).eps)}
+PRECISIONS = ("float32", "float64")
+
+
+def abs_floor(peak: float, floor_rel: float = DEFAULT_FLOOR_REL) -> float:
+    """``max(floor_rel * peak, FLOAT32_TINY)``: the absolute floor for values of a lobe whose peak is ``peak``."""
+    peak = float(peak) if np.isfinite(peak) else 0.0
+    return max(floor_rel * abs(peak), FLOAT32_TINY)
+
+
+def finite_peak(*arrays: np.ndarray) -> float:
+    """The largest finite magnitude in ``arrays`` (0 if there is none)."""
+    best = 0.0
+    for a in arrays:
+        a = np.abs(np.asarray(a, dtype=np.float64))
+        a = a[np.isfinite(a)]
+        if a.size:
+            best = max(best, float(a.max()))
+    return best
+
+
+def floored_relative_error(a: np.ndarray, b: np.ndarray, atol, slack=0.0) -> np.ndarray:
+    """``max(|a - b| - atol - slack, 0) / |b|``: the relative error beyond the floor.
+
+    It exceeds ``rtol`` exactly when ``|a - b| > rtol |b| + atol + slack``. 0 where ``a == b`` or
+    the difference is within the floor; inf where either value is not finite, or ``b`` is 0 and
+    the difference is beyond the floor.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        excess = np.abs(a - b) - atol - slack
+        e = np.where(excess > 0.0, excess / np.maximum(np.abs(b), 1e-300), 0.0)
+    e = np.where(a == b, 0.0, e)
+    return np.where(np.isfinite(a) & np.isfinite(b), e, np.inf)
+
+
+def declared_precision(adapter) -> tuple[str, str] | None:
+    """The precision an adapter declares (``precision``, else ``input_precision``), with its source."""
+    inner = getattr(adapter, "inner", adapter)
+    for attr in ("precision", "input_precision"):
+        value = getattr(inner, attr, None)
+        if isinstance(value, str) and value.lower() in PRECISIONS:
+            return value.lower(), f"declared ({attr})"
+    return None
+
+
+def measured_precision(*arrays: np.ndarray) -> str:
+    """``float32`` when every finite non-zero value returned is a float32 number, else ``float64``.
+
+    A float64 computation returns values that float32 cannot represent almost always; a float32
+    one (converted to float64 by the protocol wrapper) never does.
+    """
+    seen = False
+    for a in arrays:
+        v = np.asarray(a, dtype=np.float64).ravel()
+        v = v[np.isfinite(v) & (v != 0.0) & (np.abs(v) < 3.0e38)]
+        if not v.size:
+            continue
+        seen = True
+        with np.errstate(over="ignore", under="ignore"):
+            if np.any(v.astype(np.float32).astype(np.float64) != v):
+                return "float64"
+    return "float32" if seen else "float64"
+
+
+def adapter_precision(adapter, *arrays: np.ndarray) -> tuple[str, str]:
+    """``(precision, source)``: declared by the adapter, else measured from the values it returned."""
+    declared = declared_precision(adapter)
+    if declared is not None:
+        return declared
+    return measured_precision(*arrays), "measured (are the returned values float32 numbers?)"
