@@ -164,7 +164,10 @@ class Beckmann(Distribution):
         pos = hz > 0.0
         hz_safe = np.where(pos, hz, 1.0)
         e = ((hx / self.ax) ** 2 + (hy / self.ay) ** 2) / hz_safe**2
-        return np.where(pos, np.exp(-e) / (np.pi * self.ax * self.ay * hz_safe**4), 0.0)
+        # hz^4 underflows to 0 below hz ~ 1e-81, where exp(-e) is already 0: D = 0, not 0/0 (docs/math.md 7).
+        pos &= hz_safe**4 > 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(pos, np.exp(-e) / (np.pi * self.ax * self.ay * hz_safe**4), 0.0)
 
     def sample_h(self, u: np.ndarray) -> np.ndarray:
         # Same phi as GGX; tan^2(theta) = -log(1 - u2) / A(phi), with log1p (docs/math.md 2, 7).
@@ -271,6 +274,15 @@ class Blinn(Distribution):
         with np.errstate(divide="ignore"):
             logz = np.log(np.where(pos, hz, 1.0))
         return np.where(pos, norm * np.exp(self.exponent(h) * logz), 0.0)
+
+    def pdf_h(self, h: np.ndarray) -> np.ndarray:
+        """``p(h) = D(h) h_z = norm h_z^(B+1)`` in one power: ``h_z^B`` alone overflows for B < 0 near the horizon."""
+        hz = h[..., 2]
+        pos = hz > 0.0
+        norm = np.sqrt((self.ex + 2.0) * (self.ey + 2.0)) / TWO_PI
+        with np.errstate(divide="ignore", over="ignore"):
+            logz = np.log(np.where(pos, hz, 1.0))
+            return np.where(pos, norm * np.exp((self.exponent(h) + 1.0) * logz), 0.0)
 
     def sample_h(self, u: np.ndarray) -> np.ndarray:
         # tan(phi) = sqrt((ex+2)/(ey+2)) tan(psi); cos(theta) = (1 - u2)^(1 / (B + 2)).

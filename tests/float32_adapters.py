@@ -234,3 +234,17 @@ class QuarterPointFlip32(QuarterPointFlip):
     def sample(self, wi, u):
         wo, pdf, weight = super().sample(wi, u)
         return _r32(wo), _r32(pdf), _r32(weight)
+
+
+class MismatchedPdf32(Float32Reference):
+    """Planted: sample() returns 0.93 x the pdf (three-gpu-pathtracer #847), weights consistent with it, in float32."""
+
+    def sample(self, wi, u):
+        wo, pdf, weight = super().sample(wi, u)
+        return wo, pdf * F32(0.93), weight / F32(0.93)
+
+
+class PbrtDeclaredFloat64(PbrtTrowbridgeReitz32):
+    """pbrt-v4's float32 sampler wrongly declaring ``precision = "float64"`` (the threshold then stays at 1e-4)."""
+
+    precision = "float64"

@@ -33,14 +33,27 @@ from bsdfcheck.errors import AdapterError, BadInputError
 
 from .base import CheckContext, register
 from .common import protocol_failed, spherical, vec_list
+from .tolerance import EPS, FLOAT64_TINY, adapter_precision
 
 U_SPECIALS = (0.0, 2.0**-24, 0.25, 0.5, 0.75, 1.0 - 2.0**-24)
 DELTA = 2.0**-20
 JUMP_RATIO = 20.0
-JUMP_ABS = 1e-4  # above float32 rounding noise of wo (~1e-6), far below a half-plane flip (~1)
+JUMP_ABS = 1e-4  # above the rounding noise of a float64 wo, far below a half-plane flip (~1)
+# A sampler that takes sqrt of a difference of O(1) numbers (disk -> hemisphere, sin from cos)
+# has an absolute noise up to sqrt(eps) in wo (float32: 3.5e-4, the 2-4e-4 jitter of pbrt-v4's
+# float32 visible-normal sampling near u1 -> 1); a jump must exceed JUMP_SQRT_EPS of those.
+JUMP_SQRT_EPS = 4.0
+NOISE_RATIO = 4.0  # a jump must also exceed 4x the jitter measured between u and u + 1 float32 ulp
 UNIT_TOL = 1e-5
+OVERFLOW_COS = 1e-6  # below it (either direction), +Inf from a float32 adapter is float32 overflow
 COS_I = (1e-6, 1e-4, 1e-2, 0.1, 0.5, 0.9, 1.0)
 PHI_I = (0.0, 0.6, math.pi / 2)
+# Extreme incident angles, down to the smallest normal double and exactly 0 (one azimuth): an old
+# pbrt-v4 D was NaN only for cos theta below ~5e-12 (float32 cos^4 underflows to 0, tan^2 is huge).
+EXTREME_COS_I = (1e-9, 1e-12, 1e-15, 1e-30, 1e-100, 1e-300, FLOAT64_TINY, 0.0)
+EXTREME_PHI_I = 0.6
+# cos theta_o of the grazing pdf()/eval() probes (at four azimuths), also down to 0.
+GRAZE_COS = (0.0, FLOAT64_TINY, 1e-300, 1e-100, 1e-30, 1e-15, 1e-12, 1e-9, 1e-6, 1e-3)
 ALPHA_SWEEP = [(a, a) for a in (1e-4, 1e-3, 1e-2, 0.1, 0.5, 1.0, 2.0)] + [(1e-3, 1.0), (1.0, 1e-3), (2e-3, 2.0)]
 EXP_SWEEP = [(e, e) for e in (-1.9, -1.0, 0.0, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6, 1e7)] + [
     (1.0, 1000.0),
@@ -78,12 +91,27 @@ def sweep_materials(material: dict[str, Any], mode: str = "full") -> list[dict[s
 
 
 def incident_directions() -> np.ndarray:
-    """The swept incident directions (cos theta_i from 1e-6 to 1)."""
+    """The swept incident directions (cos theta_i from 1 down to 2.2e-308 and exactly 0)."""
     dirs = []
     for c in COS_I:
         for p in PHI_I if c < 1.0 else (0.0,):
             dirs.append(spherical(np.array(c), np.array(p)))
+    for c in EXTREME_COS_I:
+        dirs.append(spherical(np.array(c), np.array(EXTREME_PHI_I)))
     return np.array(dirs)
+
+
+def jump_floor(precision: str) -> float:
+    """The absolute part of the jump threshold: ``max(JUMP_ABS, JUMP_SQRT_EPS sqrt(eps))`` of the precision."""
+    return max(JUMP_ABS, JUMP_SQRT_EPS * math.sqrt(EPS[precision]))
+
+
+def ulp_step(u: np.ndarray) -> np.ndarray:
+    """``u`` moved up by one float32 ulp (down at the top of [0, 1)): the nearest distinct float32 input."""
+    u32 = u.astype(np.float32)
+    up = np.nextafter(u32, np.float32(1.0))
+    down = np.nextafter(u32, np.float32(0.0))
+    return np.where(up < 1.0, up, down).astype(np.float64)
 
 
 def _u_axis() -> np.ndarray:
@@ -95,15 +123,20 @@ def _u_axis() -> np.ndarray:
     return np.array(vals)
 
 
-def _jumps(wo: np.ndarray, live: np.ndarray) -> np.ndarray:
-    """Discontinuity flags of 5-point stencils ``(s-2d, s-d, s, s+d, s+2d)``: shape (M, 5, 3) -> (M,)."""
+def _jumps(wo: np.ndarray, live: np.ndarray, floor: float = JUMP_ABS, noise: np.ndarray | None = None) -> np.ndarray:
+    """Discontinuity flags of 5-point stencils ``(s-2d, s-d, s, s+d, s+2d)``: shape (M, 5, 3) -> (M,).
+
+    A jump: a step touching ``s`` above ``JUMP_RATIO`` times the outer steps plus
+    ``max(floor, NOISE_RATIO * noise)``, ``noise`` (M,) the stencil's measured precision jitter.
+    """
     d = np.linalg.norm(np.diff(wo, axis=1), axis=-1)  # (M, 4) steps
     ok = live[:, :-1] & live[:, 1:]
     d = np.where(ok, d, np.nan)
     centre = np.fmax(d[:, 1], d[:, 2])  # steps touching s
     outer = np.fmax(d[:, 0], d[:, 3])
+    absolute = np.full(len(wo), floor) if noise is None else np.fmax(floor, NOISE_RATIO * noise)
     with np.errstate(invalid="ignore"):
-        jump = (centre > JUMP_RATIO * outer + JUMP_ABS) & np.isfinite(outer)
+        jump = (centre > JUMP_RATIO * outer + absolute) & np.isfinite(outer)
     return jump
 
 
@@ -112,6 +145,11 @@ class _Tally:
         self.counts = dict.fromkeys(ISSUE_KINDS, 0)
         self.examples: dict[str, dict[str, Any]] = {}
         self.samples = 0
+        self.precision: tuple[str, str] | None = None
+        self.noise = 0.0  # largest wo jitter between u and u + 1 float32 ulp at the stencil points
+        self.jump_floor = JUMP_ABS
+        self.overflow = 0  # +Inf pdf()/eval() of a float32 adapter at cos theta < OVERFLOW_COS
+        self.overflow_example: dict[str, Any] | None = None
 
     def add(self, kind: str, mask: np.ndarray, example):
         n = int(np.count_nonzero(mask))
@@ -126,14 +164,30 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
     n_ax = len(ax)
     u1, u2 = np.meshgrid(ax, ax, indexing="ij")
     grid = np.stack([u1.ravel(), u2.ravel()], -1)
-    u = np.concatenate([grid, rng.random((N_RANDOM, 2))])
+    # The stencil points (not their centres: a defect at exactly s must not count as jitter),
+    # moved by one float32 ulp along the stencil's axis: the jitter measures precision noise.
+    outer = np.array([5 * k + j for k in range(len(U_SPECIALS)) for j in (0, 1, 3, 4)
+                      if 2 * DELTA <= U_SPECIALS[k] <= 1.0 - 2 * DELTA])
+    n_out = len(outer) * n_ax
+    nudged = []
+    for axis in (0, 1):
+        pts = grid.reshape(n_ax, n_ax, 2)[outer] if axis == 0 else grid.reshape(n_ax, n_ax, 2)[:, outer]
+        pts = pts.reshape(-1, 2).copy()
+        pts[:, axis] = ulp_step(pts[:, axis])
+        nudged.append(pts)
+    u = np.concatenate([grid, rng.random((N_RANDOM, 2)), *nudged])
     w = np.broadcast_to(wi, (len(u), 3)).copy()
     wo, pdf, weight = adapter.sample(w, u)
     tally.samples += len(u)
+    n_main = n_ax * n_ax + N_RANDOM
+    if tally.precision is None:
+        tally.precision = adapter_precision(adapter, wo[:n_main], pdf[:n_main], weight[:n_main])
+        tally.jump_floor = jump_floor(tally.precision[0])
+    cos_i = float(wi[2])
 
     def ex(i, extra=None):
         d = {"material": material, "wi": vec_list(wi), "u": vec_list(u[i]), "wo": vec_list(wo[i]),
-             "pdf": float(pdf[i]), "weight": float(weight[i])}
+             "pdf": float(pdf[i]), "weight": float(weight[i]), "probe": f"sample() at cos theta_i = {cos_i:.3g}"}
         if extra:
             d.update(extra)
         return d
@@ -150,48 +204,81 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
     norm = np.linalg.norm(np.where(fin[:, None], wo, 0.0), axis=1)
     tally.add("non_unit_wo", live & fin & (np.abs(norm - 1.0) > UNIT_TOL), ex)
     live &= fin
-    # pdf() and eval() at the sampled directions and at grazing / mirror directions.
+    # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
+    # mirror directions and below the horizon.
     phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
-    graze = np.concatenate([spherical(np.full(4, c), phis) for c in (0.0, 1e-6, 1e-3)])
+    graze = np.concatenate([spherical(np.full(4, c), phis) for c in GRAZE_COS])
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
     below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5), phis)])
-    probe_wo = np.concatenate([wo[live], graze, mirror, below])
+    probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
+    n_s = int(np.count_nonzero(live[:n_main]))
+    labels = (["sampled wo"] * n_s + [f"grazing wo, cos theta_o = {c:.3g}" for c in GRAZE_COS for _ in phis]
+              + ["mirror wo"] + ["wo below the horizon"] * len(below))
     pw = np.broadcast_to(wi, probe_wo.shape).copy()
     p2 = adapter.pdf(pw, probe_wo)
     f = adapter.eval(pw, probe_wo)
 
     def ex2(i):
         return {"material": material, "wi": vec_list(wi), "wo": vec_list(probe_wo[i]),
-                "pdf_eval": float(p2[i]), "eval": float(f[i])}
+                "pdf_eval": float(p2[i]), "eval": float(f[i]),
+                "probe": f"{labels[i]} at cos theta_i = {cos_i:.3g}"}
 
-    tally.add("nan_inf_pdf_eval", ~np.isfinite(p2), ex2)
+    # float32 overflow: +Inf is the correctly rounded float32 value of an f or pdf above 3.4e38, which
+    # f ~ 1 / cos theta reaches at grazing mirror pairs; reported, not a failure (NaN and -Inf are).
+    overflow = np.zeros(len(probe_wo), dtype=bool)
+    if tally.precision[0] == "float32":
+        extreme = np.minimum(abs(cos_i), np.abs(probe_wo[:, 2])) < OVERFLOW_COS
+        overflow = extreme & ((p2 == np.inf) | (f == np.inf))
+        n_over = int(np.count_nonzero(overflow))
+        if n_over:
+            tally.overflow += n_over
+            if tally.overflow_example is None:
+                tally.overflow_example = ex2(int(np.flatnonzero(overflow)[0]))
+    tally.add("nan_inf_pdf_eval", ~np.isfinite(p2) & ~(overflow & (p2 == np.inf)), ex2)
     tally.add("negative_pdf_eval", p2 < 0.0, ex2)
-    tally.add("nan_inf_eval", ~np.isfinite(f), ex2)
+    tally.add("nan_inf_eval", ~np.isfinite(f) & ~(overflow & (f == np.inf)), ex2)
     tally.add("negative_eval", f < 0.0, ex2)
-    # Continuity at the special values, along u1 (u2 fixed) and along u2 (u1 fixed).
+    # Precision noise: how far wo moves when u moves by one float32 ulp (stencil points only).
     g_wo = wo[: n_ax * n_ax].reshape(n_ax, n_ax, 3)
     g_live = live[: n_ax * n_ax].reshape(n_ax, n_ax)
+    jitter = []
+    for axis in (0, 1):
+        sl = slice(n_main + axis * n_out, n_main + (axis + 1) * n_out)
+        base = (g_wo[outer] if axis == 0 else g_wo[:, outer]).reshape(-1, 3)
+        base_live = (g_live[outer] if axis == 0 else g_live[:, outer]).ravel()
+        j = np.linalg.norm(wo[sl] - base, axis=1)
+        j = np.where(base_live & live[sl], j, np.nan)
+        jitter.append(j.reshape((len(outer), n_ax) if axis == 0 else (n_ax, len(outer))))
+        if np.any(np.isfinite(j)):
+            tally.noise = max(tally.noise, float(np.nanmax(j)))
+    # Continuity at the special values, along u1 (u2 fixed) and along u2 (u1 fixed).
     centres = [5 * k + 2 for k in range(len(U_SPECIALS))]
+    pos = {int(o): i for i, o in enumerate(outer)}
     for axis in (0, 1):
         for k, c in enumerate(centres):
             if not (2 * DELTA <= U_SPECIALS[k] <= 1.0 - 2 * DELTA):
                 continue  # u need not be periodic (e.g. Beckmann VNDF): no stencil wraps around 0 or 1
             sl = slice(c - 2, c + 3)
+            cols = [pos[c + o] for o in (-2, -1, 1, 2)]
             if axis == 0:
                 st_wo, st_live = g_wo[sl].transpose(1, 0, 2), g_live[sl].T
-                fixed = ax
+                noise = np.nanmax(np.where(np.isfinite(jitter[0][cols]), jitter[0][cols], 0.0), axis=0)
             else:
                 st_wo, st_live = g_wo[:, sl], g_live[:, sl]
-                fixed = ax
-            jump = _jumps(st_wo, st_live)
+                noise = np.nanmax(np.where(np.isfinite(jitter[1][:, cols]), jitter[1][:, cols], 0.0), axis=1)
+            jump = _jumps(st_wo, st_live, tally.jump_floor, noise)
             if np.any(jump):
                 j = int(np.flatnonzero(jump)[0])
-                uu = [float(U_SPECIALS[k]), float(fixed[j])] if axis == 0 else [float(fixed[j]), float(U_SPECIALS[k])]
+                uu = [float(U_SPECIALS[k]), float(ax[j])] if axis == 0 else [float(ax[j]), float(U_SPECIALS[k])]
                 tally.counts["discontinuity"] += int(np.count_nonzero(jump))
+                steps = np.linalg.norm(np.diff(st_wo[j], axis=0), axis=-1)
                 tally.examples.setdefault(
                     "discontinuity",
                     {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{axis + 1}",
-                     "wo_stencil": [vec_list(v) for v in st_wo[j]]},
+                     "wo_stencil": [vec_list(v) for v in st_wo[j]], "steps": vec_list(steps),
+                     "threshold_abs": float(max(tally.jump_floor, NOISE_RATIO * noise[j])),
+                     "precision_noise": float(noise[j]),
+                     "probe": f"continuity along u{axis + 1} at cos theta_i = {cos_i:.3g}"},
                 )
 
 
@@ -273,6 +360,7 @@ def run_stability(ctx: CheckContext):
             for wi in wis:
                 _probe(adapter, mat, wi, tally, rng)
     bad = {k: v for k, v in tally.counts.items() if v}
+    prec, prec_source = tally.precision or ("float64", "no samples")
     passed = not bad
     labels = {
         "nan_inf_pdf": "NaN/Inf pdf from sample()",
@@ -292,7 +380,7 @@ def run_stability(ctx: CheckContext):
         for k, v in bad.items():
             e = tally.examples.get(k, {})
             wi_first = np.round(e.get("wi", []), 7).tolist()
-            where = f" (first: material {e.get('material')}, wi {wi_first}, u {e.get('u')})"
+            where = f" (first: {e.get('probe', '')}, material {e.get('material')}, wi {wi_first}, u {e.get('u')})"
             parts.append(f"{labels[k]}: {v}{where}")
         reason = "; ".join(parts)
     f32 = float32_map(ctx.material) if ctx.adapter_spec == "reference" and ctx.options.get("float32_map", True) else (
@@ -322,5 +410,16 @@ def run_stability(ctx: CheckContext):
             "float32_map": f32 if isinstance(f32, str) else f32,
             "float32_map_summary": f32 if isinstance(f32, str) else f"{len(f32['ran_out'])} of {len(f32['rows'])} "
             "(material, cos theta_i) cells where float32 precision runs out",
+            # Precision-scaled continuity and extreme probes (issue 10).
+            "precision": prec,
+            "precision_source": prec_source,
+            "jump_ratio": JUMP_RATIO,
+            "jump_threshold_abs": tally.jump_floor,
+            "noise_ratio": NOISE_RATIO,
+            "precision_noise": tally.noise,
+            "float32_overflow": tally.overflow,
+            "float32_overflow_example": tally.overflow_example or {},
+            "extreme_cos_theta_i": list(EXTREME_COS_I),
+            "grazing_cos_theta_o": list(GRAZE_COS),
         },
     )
