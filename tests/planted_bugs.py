@@ -263,9 +263,11 @@ CATALOGUE: dict[str, Bug] = {
         Bug("SubtleLobeRotation", ("chi2",), ("weight", "reciprocity", "furnace", "stability"), samples=1_000_000),
         Bug("MissingCosineWeight", ("weight",), ("chi2", "pdf-integral", "reciprocity", "furnace", "stability")),
         Bug("MismatchedPdf", ("weight",), ("chi2", "pdf-integral", "reciprocity", "furnace", "stability")),
-        Bug("NonReciprocalG", ("reciprocity",), ("chi2", "pdf-integral", "weight", "stability")),
+        # Without wi's masking the weight diverges as 1 / cos theta_i: Inf at cos theta_i = 2.2e-308,
+        # which stability's extreme probes (issue 10) see.
+        Bug("NonReciprocalG", ("reciprocity", "stability"), ("chi2", "pdf-integral", "weight")),
         Bug("EnergyGain", ("furnace",), ("chi2", "pdf-integral", "weight", "reciprocity", "stability")),
-        Bug("NoShadowing", ("furnace",), ("chi2", "pdf-integral", "weight", "reciprocity", "stability"), wi=(80, 30)),
+        Bug("NoShadowing", ("furnace", "stability"), ("chi2", "pdf-integral", "weight", "reciprocity"), wi=(80, 30)),
         # NaN at grazing also shows in reciprocity, whose pairs reach cos theta = 1e-6.
         Bug("NaNAtGrazing", ("stability", "reciprocity"), ("chi2", "pdf-integral", "weight", "furnace")),
         Bug("QuarterPointFlip", ("stability",), ("chi2", "pdf-integral", "weight", "reciprocity", "furnace")),
