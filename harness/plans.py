@@ -241,8 +241,14 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
                                "relative tolerance of `weight = f |cos_o| / pdf` and of the sample pdf", 0.0, 10.0),
     "weight_max_violation_share": CheckOption("number", "`0`", "weight", "share of the samples that may exceed "
                                               "`weight_rtol`", 0.0, 1.0, low_inclusive=True),
+    "weight_floor": CheckOption("number", "`2^-23` (float32 epsilon)", "weight",
+                                "absolute floor relative to the peak pdf and peak `f |cos_o|` of the samples",
+                                0.0, 1.0, low_inclusive=True),
     "reciprocity_rtol": CheckOption("number", "`1e-4`", "reciprocity",
                                     "relative tolerance of `eval(wi, wo) == eval(wo, wi)`", 0.0, 10.0),
+    "reciprocity_floor": CheckOption("number", "`2^-23` (float32 epsilon)", "reciprocity",
+                                     "absolute floor per pair, relative to the larger specular peak of its two "
+                                     "directions (docs/checks.md)", 0.0, 1.0, low_inclusive=True),
     "weak_furnace": CheckOption("bool", "on for `reference` and adapters exposing a distribution", "furnace",
                                 "the weak white furnace test; `true` also for other adapters of a reference model, "
                                 "`false` turns it off"),
@@ -254,6 +260,9 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
                                   "largest relative error of pdf and eval against the reference", 0.0, 1e6),
     "diff_floor": CheckOption("number", "`1e-6`", "diff", "relative errors are taken against at least this share "
                               "of the largest reference value: `|a - r| / max(|r|, floor max|r|)`", 0.0, 1.0),
+    "diff_abs_floor": CheckOption("number", "`2^-23` (float32 epsilon)", "diff",
+                                  "absolute floor relative to the reference's peak value", 0.0, 1.0,
+                                  low_inclusive=True),
     "diff_samples": CheckOption("integer", "`min(samples, 2e5)`", "diff",
                                 "sampled (wi, wo) pairs compared on top of the grid", 1, 1e8, low_inclusive=True),
     "diff_grid": CheckOption("grid", "`[64, 32]`", "diff", "hemisphere grid (n_phi x n_z) of compared directions"),

@@ -323,6 +323,21 @@ class WeightDetails(Details):
     worst_sample : dict
         The sample with the largest error: ``wi``, ``u``, ``wo``, ``sample_pdf``, ``pdf``, ``weight``,
         ``expected_weight``, ``eval``, ``relative_error_pdf``, ``relative_error_weight`` (empty if none).
+    floor_rel : float
+        Absolute floor relative to the lobe's peak (float32 epsilon by default, option ``weight_floor``;
+        harness/checks/tolerance.py).
+    peak_pdf, peak_value : float
+        Peak of the sampled pdf and of ``f |cos_o|`` over the checked samples.
+    abs_floor_pdf, abs_floor : float
+        The absolute floors of the pdf and weight comparisons, ``max(floor_rel * peak, 2^-126)``.
+    precision, precision_source : str
+        The adapter's precision (``float32`` / ``float64``) and where it came from (declared, measured).
+    condition_step : float
+        Relative step of ``wo`` used to bound how a float32-rounded direction moves ``pdf()``.
+    max_precision_slack_pdf : float
+        Largest pdf slack granted for that rounding.
+    floored_samples : int
+        Samples that pass only because of the absolute floor or the precision slack.
     """
 
     check: ClassVar[str] = "weight"
@@ -334,6 +349,16 @@ class WeightDetails(Details):
     max_relative_error_pdf: float = 0.0
     max_relative_error_weight: float = 0.0
     worst_sample: dict[str, Any] = field(default_factory=dict)
+    floor_rel: float = 0.0
+    peak_pdf: float = 0.0
+    peak_value: float = 0.0
+    abs_floor_pdf: float = 0.0
+    abs_floor: float = 0.0
+    precision: str = "float64"
+    precision_source: str = ""
+    condition_step: float = 0.0
+    max_precision_slack_pdf: float = 0.0
+    floored_samples: int = 0
 
 
 @dataclass(kw_only=True)
@@ -355,6 +380,21 @@ class ReciprocityDetails(Details):
     worst_pair : dict
         The pair with the largest error: ``wi``, ``wo``, ``eval_wi_wo``, ``eval_wo_wi``,
         ``relative_error`` (empty if none).
+    floor_rel : float
+        Per-pair absolute floor relative to the larger of the two directions' specular peaks
+        (option ``reciprocity_floor``; harness/checks/tolerance.py).
+    peak_value : float
+        The specular peak of ``f`` at the check's wi.
+    abs_floor : float
+        ``max(floor_rel * peak_value, 2^-126)``, the floor at the check's wi.
+    peak_value_max : float
+        The largest per-pair peak.
+    abs_floor_range : list
+        ``[min, max]`` of the per-pair floors.
+    floored_pairs : int
+        Pairs that pass only because of the floor.
+    max_relative_error_unfloored : float
+        The largest relative error without the floor.
     """
 
     check: ClassVar[str] = "reciprocity"
@@ -364,6 +404,13 @@ class ReciprocityDetails(Details):
     non_finite_pairs: int = 0
     max_relative_error: float = 0.0
     worst_pair: dict[str, Any] = field(default_factory=dict)
+    floor_rel: float = 0.0
+    peak_value: float = 0.0
+    abs_floor: float = 0.0
+    peak_value_max: float = 0.0
+    abs_floor_range: list[float] = field(default_factory=list)
+    floored_pairs: int = 0
+    max_relative_error_unfloored: float = 0.0
 
 
 @dataclass(kw_only=True)
@@ -421,6 +468,22 @@ class StabilityDetails(Details):
         The float32 OpenCL sampler against the float64 oracle (``rows``, ``ran_out``), or why it did not run.
     float32_map_summary : str
         One line on where float32 precision runs out (or why the map did not run).
+    precision, precision_source : str
+        The adapter's precision and where it came from; the jump threshold scales with it.
+    jump_ratio : float
+        A jump must exceed this multiple of the outer step of the stencil.
+    jump_threshold_abs : float
+        The absolute part of the jump threshold, ``max(1e-4, 4 sqrt(eps))`` or 4x the measured noise.
+    noise_ratio : float
+        Multiple of the measured precision noise a jump must exceed.
+    precision_noise : float
+        Largest change of ``wo`` between u and u + one float32 ulp (rounding jitter, not a defect).
+    float32_overflow : int
+        +Inf pdf/eval values of a float32 adapter at cosines below 1e-6 (the true value overflows).
+    float32_overflow_example : dict
+        One such probe.
+    extreme_cos_theta_i, grazing_cos_theta_o : list
+        The extreme probes: cos theta_i down to the smallest normal double and 0; grazing cos theta_o.
     """
 
     check: ClassVar[str] = "stability"
@@ -430,6 +493,16 @@ class StabilityDetails(Details):
     sweep: str = "full"
     float32_map: dict[str, Any] | str = ""
     float32_map_summary: str = ""
+    precision: str = "float64"
+    precision_source: str = ""
+    jump_ratio: float = 0.0
+    jump_threshold_abs: float = 0.0
+    noise_ratio: float = 0.0
+    precision_noise: float = 0.0
+    float32_overflow: int = 0
+    float32_overflow_example: dict[str, Any] = field(default_factory=dict)
+    extreme_cos_theta_i: list[float] = field(default_factory=list)
+    grazing_cos_theta_o: list[float] = field(default_factory=list)
 
 
 @dataclass(kw_only=True)
@@ -444,6 +517,8 @@ class DiffDetails(Details):
         Relative floor of the error's denominator (option ``diff_floor``).
     input_precision : str
         ``float32`` or ``float64``: the precision the pairs were rounded to.
+    input_precision_source : str
+        Where that precision came from (option, the adapter's declaration, or measured from its samples).
     applied : dict
         The reference material after the renderer's conventions (``convention``, ``shadowing``, ...).
     pairs, grid_pairs, sampled_pairs : int
@@ -456,12 +531,18 @@ class DiffDetails(Details):
     worst_pair : dict
         The worst pair: ``quantity``, ``relative_error``, ``wi``, ``wo``, ``source`` (``grid`` or
         ``sampled``), ``adapter_pdf``, ``reference_pdf``, ``adapter_eval``, ``reference_eval``.
+    floor_rel : float
+        Absolute floor relative to the reference's peak (option ``diff_abs_floor``).
+    peak_value, abs_floor, floored_pairs : dict
+        Per quantity (``pdf``, ``eval``): the reference's peak, the absolute floor, and the pairs that
+        pass only because of it.
     """
 
     check: ClassVar[str] = "diff"
     tolerance: float = math.nan
     floor: float = math.nan
     input_precision: str = "float64"
+    input_precision_source: str = ""
     applied: dict[str, Any] = field(default_factory=dict)
     pairs: int = 0
     grid_pairs: int = 0
@@ -470,6 +551,10 @@ class DiffDetails(Details):
     grid: dict[str, dict[str, Any]] = field(default_factory=dict)
     sampled: dict[str, dict[str, Any]] = field(default_factory=dict)
     worst_pair: dict[str, Any] = field(default_factory=dict)
+    floor_rel: float = 0.0
+    peak_value: dict[str, float] = field(default_factory=dict)
+    abs_floor: dict[str, float] = field(default_factory=dict)
+    floored_pairs: dict[str, int] = field(default_factory=dict)
 
 
 DETAIL_TYPES: Mapping[str, type[Details]] = {
