@@ -1,7 +1,11 @@
 # The two fresh-machine commands of the README:
 #   make main   -> set up, then check the three reference samplers and write a report to out/
 #   make test   -> set up, then run the whole test suite (what .ci/run calls)
-.PHONY: setup main test lint bench
+# On a machine that is already set up, `make setup` takes about a second (scripts/setup.sh).
+# PYTEST_ARGS passes arguments to pytest: make test PYTEST_ARGS='-m "not slow"' (docs/testing.md).
+.PHONY: setup main test lint typecheck bench
+
+PYTEST_ARGS ?=
 
 setup:
 	bash scripts/setup.sh
@@ -10,7 +14,10 @@ main: setup
 	.venv/bin/bsdfcheck run plans/reference.toml --json out/results.json --report out/report
 
 test: setup
-	bash scripts/test.sh
+	bash scripts/test.sh $(PYTEST_ARGS)
 
 lint:
 	.venv/bin/ruff check .
+
+typecheck:
+	.venv/bin/python scripts/typecheck.py

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Set up bsdfcheck on a fresh Debian 12 machine: system packages, a virtual environment in .venv,
-# and the project with every optional extra. Safe to run again (it only installs what is missing).
+# and the project with every optional extra. Safe to run again: apt-get runs only for missing
+# packages, and pip only when .venv is new or pyproject.toml or this script changed since the last
+# successful install (a hash of both in .venv/.bsdfcheck-setup; delete it to force a reinstall).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,9 +24,18 @@ if [ -n "$missing" ] && command -v apt-get >/dev/null 2>&1; then
 fi
 
 PY="${PYTHON:-python3}"
+STAMP=.venv/.bsdfcheck-setup
+want="$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)"
+if [ -x .venv/bin/python ] && [ "$(cat "$STAMP" 2>/dev/null)" = "$want" ] \
+    && .venv/bin/python -c "import importlib.metadata as m; m.version('bsdfcheck')" 2>/dev/null; then
+  echo "setup: up to date ($(.venv/bin/python --version); pip skipped, $STAMP matches)"
+  exit 0
+fi
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
+rm -f "$STAMP"
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[all]"
+echo "$want" > "$STAMP"
 echo "setup: done ($(.venv/bin/python --version), bsdfcheck $(.venv/bin/bsdfcheck --version | cut -d' ' -f2))"
