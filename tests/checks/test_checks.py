@@ -36,6 +36,7 @@ def test_registered_with_statistical_flags():
     assert out.returncode == 0 and all(c in out.stdout for c in NEW_CHECKS)
 
 
+@pytest.mark.slow
 def test_correct_reference_samplers_pass_every_check(tmp_path):
     out = tmp_path / "all.json"
     mats = ["ggx:alpha_u=0.2,alpha_v=0.05", "ggx:alpha_u=0.3,alpha_v=0.6,sampling=vndf",

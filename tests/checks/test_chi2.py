@@ -436,6 +436,7 @@ def test_cli_failed_output_keeps_the_others_and_exits_2(cli, tmp_path):
     assert json.loads(out.read_text())["passed"] is True
 
 
+@pytest.mark.slow
 def test_cli_jobs_give_the_same_results_as_serial(cli, tmp_path):
     # The executor interface: two spawned worker processes reproduce the serial run exactly.
     args = ("check", "--material", "ggx:alpha_u=0.2,alpha_v=0.05", "--material", "blinn:exponent=20",

@@ -24,7 +24,8 @@ def run(adapter: str, material: str, check: str, wi=(45.0, 30.0), samples: int =
 def _cases():
     for name, bug in CATALOGUE.items():
         for check in bug.caught_by:
-            yield pytest.param(name, check, False, id=f"{name}-caught-by-{check}")
+            slow = [pytest.mark.slow] if bug.samples >= 5_000_000 and check in ("chi2", "pdf-integral") else []
+            yield pytest.param(name, check, False, id=f"{name}-caught-by-{check}", marks=slow)
         for check in bug.passes:
             yield pytest.param(name, check, True, id=f"{name}-passes-{check}")
 
@@ -66,6 +67,7 @@ def test_collapse_needs_the_lobe_domain():
     assert not seen.passed and seen.details["domain"]["kind"] == "lobe"
 
 
+@pytest.mark.slow
 def test_pdf_too_large_by_0p3_percent_fails_at_1e7_and_the_detectable_figure_says_why():
     # 2e4 samples cannot resolve a 0.3 % mass error (and the result says so); 1e7 samples can.
     small = run("tests/planted_bugs.py:PdfTooLarge", "ggx:alpha_u=0.2,alpha_v=0.05", "pdf-integral", samples=20_000)

@@ -5,7 +5,8 @@ names that bsdfcheck's repository folders carry; installed bsdfcheck must not ca
 venv sees bsdfcheck only through the wheel: its dependencies come from a ``.pth`` that lists
 mirrors (folders of symlinks) of this interpreter's site-packages without bsdfcheck's editable
 install (its finder, its ``.pth`` and its dist-info). The wheel is built without build isolation,
-so no network is needed; that takes setuptools >= 77 (the ``test`` extra).
+so no network is needed; that takes setuptools >= 77 (the ``test`` extra): without it the tests
+are skipped, or fail under ``CI=true``. ``-s`` prints the time each step took.
 """
 
 from __future__ import annotations
@@ -84,8 +85,11 @@ def wheel(tmp_path_factory, timing) -> Path:
     probe = _run([sys.executable, "-c", "import setuptools; print(setuptools.__version__)"], cwd=ROOT)
     have = probe.stdout.strip()
     if probe.returncode != 0 or int(have.split(".")[0]) < 77:
-        pytest.skip(f"building the wheel without network needs setuptools>=77 (found {have or 'none'}); "
-                    "scripts/setup.sh installs it with the test extra")
+        msg = (f"building the wheel without network needs setuptools>=77 (found {have or 'none'}); "
+               "scripts/setup.sh installs it with the test extra")
+        if os.environ.get("CI") == "true":  # CI runs scripts/setup.sh first: a missing tool is a setup bug
+            pytest.fail(msg)
+        pytest.skip(msg)
     t0 = time.perf_counter()
     src = tmp_path_factory.mktemp("src")
     for f in _source_files() + ["pyproject.toml", "README.md", "LICENSE"]:

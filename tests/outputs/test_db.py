@@ -100,6 +100,7 @@ def test_write_is_one_transaction(db_url):
         assert s.scalars(select(db.RunRow.commit)).all() == ["good"]
 
 
+@pytest.mark.slow
 def test_baseline_from_the_database(db_url, tmp_path):
     spec = adapter_file(tmp_path, planted=False)
     common = ("check", "--adapter", spec, "--material", ANISO, "--material", ISO, "--wi-theta", "0,45", *FAST)

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import junitparser
+import pytest
 import xmlschema
 
 from bsdfcheck.github import MAX_ERRORS, escape_data, escape_property, workflow_command
@@ -117,6 +118,7 @@ def test_no_annotations_outside_github(tmp_path):
 
 
 # --- baselines ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_baseline_classes_and_fail_on(tmp_path):
     good = adapter_file(tmp_path, planted=False)
     base = tmp_path / "base.json"

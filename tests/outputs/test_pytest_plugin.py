@@ -7,6 +7,8 @@ import re
 import tomllib
 from pathlib import Path
 
+import pytest
+
 # Imported here so that they are in pytester's sys.modules snapshot: numpy's C extension cannot be
 # loaded twice in one process, and in-process pytester runs restore sys.modules after each run.
 import bsdfcheck.adapters.planted  # noqa: F401
@@ -50,6 +52,7 @@ def test_bad_material(bsdf_check):
 '''
 
 
+@pytest.mark.slow
 def test_bsdf_check_gives_ordinary_pytest_failures(pytester):
     pytester.makepyfile(test_renderer=RENDERER_TESTS)
     report_dir = pytester.path / "bsdf-reports"
