@@ -30,6 +30,7 @@ def demo(tmp_path_factory):
     return out, proc.stdout
 
 
+@pytest.mark.slow
 def test_demo_records_runs_with_a_planted_regression(demo):
     out, stdout = demo
     url = f"sqlite:///{out / 'results.sqlite'}"
@@ -45,6 +46,7 @@ def test_demo_records_runs_with_a_planted_regression(demo):
     assert all("alpha_u=0.3,alpha_v=0.3" not in checks[r["check_id"]]["material"] for r in failing)  # isotropic
 
 
+@pytest.mark.slow
 def test_dashboard_page_in_headless_chromium(demo, tmp_path):
     out, _ = demo
     page = out / "site" / "index.html"
@@ -64,6 +66,7 @@ def test_dashboard_page_in_headless_chromium(demo, tmp_path):
     assert nonblank_fraction(shot, (40, 390, 760, 650)) > 0.2  # the matrix region is drawn
 
 
+@pytest.mark.slow
 def test_calibration_monitor_matches_scipy(demo):
     out, _ = demo
     hist = db.load_history(f"sqlite:///{out / 'results.sqlite'}")
@@ -90,6 +93,7 @@ def test_calibration_detects_non_uniform_p_values():
     assert np.all((rescaled_p_values(fake) >= 0) & (rescaled_p_values(fake) <= 1))
 
 
+@pytest.mark.slow
 def test_dashboard_command_on_postgresql(postgres_url, tmp_path):  # noqa: F811
     from sqlalchemy import create_engine, text
 

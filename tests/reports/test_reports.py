@@ -46,6 +46,7 @@ def _viewer_code(html: str) -> str:
     return gzip.decompress(base64.b64decode(blobs[0])).decode("utf-8")
 
 
+@pytest.mark.slow
 def test_viewer_embedded_once_for_several_views(tmp_path):
     out = tmp_path / "three"
     _, proc = passing_run(tmp_path, samples="2e4", extra=("--wi-theta", "0,45,80", "--report", str(out)))
@@ -80,6 +81,7 @@ def test_report_command_rejects_missing_and_invalid_results(tmp_path):
     assert not (tmp_path / "out" / "index.html").exists()
 
 
+@pytest.mark.slow
 def test_passing_report_files_and_offline_page(passing_report):
     index = passing_report / "index.html"
     html = index.read_text()
@@ -94,6 +96,7 @@ def test_passing_report_files_and_offline_page(passing_report):
     assert "PASSED: all 1 checks passed" in html
 
 
+@pytest.mark.slow
 def test_passing_report_in_chromium_draws_the_lobe(passing_report, tmp_path):
     assert find_chromium(), "chromium is part of the project's set-up (scripts/setup.sh)"
     shot = tmp_path / "passing.png"
@@ -140,6 +143,7 @@ def test_failing_run_report_shows_failure_first(fixtures, tmp_path):
     assert red_rows.sum() >= 20, "a red FAILED banner at least 20 px high within the top 250 px"
 
 
+@pytest.mark.slow
 def test_exr_round_trip_with_metadata(passing_report, fixtures):
     import OpenImageIO
 
@@ -170,6 +174,7 @@ def test_exr_round_trip_with_metadata(passing_report, fixtures):
     np.testing.assert_allclose(found["residual"][pos], (obs[pos] - exp[pos]) / np.sqrt(exp[pos]), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_other_checks_render_generically(fixtures, tmp_path):
     mixed = other_checks_run(tmp_path, fixtures["passing"])
     out = tmp_path / "mixed-report"
