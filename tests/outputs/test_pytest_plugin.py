@@ -7,6 +7,8 @@ import re
 import tomllib
 from pathlib import Path
 
+import pytest
+
 # Imported here so that they are in pytester's sys.modules snapshot: numpy's C extension cannot be
 # loaded twice in one process, and in-process pytester runs restore sys.modules after each run.
 import bsdfcheck.adapters.reference  # noqa: F401
@@ -52,6 +54,7 @@ def test_bad_material(bsdf_check):
 '''
 
 
+@pytest.mark.slow
 def test_bsdf_check_gives_ordinary_pytest_failures(pytester):
     # the planted adapter is test code (tests/planted_bugs.py), loaded by file path
     pytester.makepyfile(test_renderer=RENDERER_TESTS.replace("PLANTED_SPEC", PLANTED_SPEC))
