@@ -45,7 +45,8 @@ from .cli_args import add_target_arguments, target_wi
 from .errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, AdapterError, BadInputError, BsdfcheckError
 from .reports import cli as reports_cli
 from .reports import dashboard
-from .results import CheckResult, RunResult
+from .results import CheckResult, RunResult, Status
+from .runner import interrupt_signals
 
 if TYPE_CHECKING:
     from .budget import BudgetRecord
@@ -128,7 +129,8 @@ def _gate_output(f: Finished) -> Outcome:
         else:
             baseline = gate.baseline_from_rows(rows)
     run, report = gate.gate(f.run, fail_on=a.fail_on or "new", baseline=baseline, baseline_source=source,
-                            retest_failed=a.retest_failures)
+                            retest_failed=a.retest_failures,
+                            inconclusive_fails=bool(getattr(a, "fail_on_inconclusive", False)))
     return Outcome(exit_code=report.exit_code, run=run, gate=report)
 
 
@@ -151,7 +153,7 @@ def _github_output(f: Finished) -> None:
 
 def _junit_output(f: Finished) -> None:
     if f.args.junit:
-        junit.write_junit(f.run, f.args.junit)
+        junit.write_junit(f.run, f.args.junit, counted=None if f.gate is None else f.gate.counted)
 
 
 def _report_output(f: Finished) -> None:
@@ -219,14 +221,35 @@ def _progress(total: int, enabled: bool) -> Any:
     return tqdm(total=total, unit="check", file=sys.stderr, leave=False)
 
 
+#: The tag of each status on a result line (never PASS for anything but ``passed``).
+TAGS = {Status.PASSED: "PASS", Status.FAILED: "FAIL", Status.ERROR: "ERROR", Status.INCONCLUSIVE: "INCONC",
+        Status.NOT_APPLICABLE: "N/A"}
+#: How the summary line names the statuses other than ``passed`` (JSON ``summary`` keys).
+_SUMMARY_WORDS = (("failed", "failed"), ("errors", "adapter errors"), ("inconclusive", "inconclusive"),
+                  ("not_applicable", "not applicable"))
+
+
 def _fmt(r: CheckResult) -> str:
     wi = f"wi=({r.wi.get('theta_deg'):g},{r.wi.get('phi_deg'):g})"
-    tag = {"passed": "PASS", "failed": "FAIL", "error": "ERROR"}.get(r.status, r.status.upper())
+    tag = TAGS.get(r.status, r.status.upper())
     p = "" if r.p_value is None else f" p={r.p_value:.3g}"
     mde = "" if r.min_detectable_effect is None else f" mde_w={r.min_detectable_effect:.2g}"
-    why = f"  -- {r.reason}" if r.reason and not r.passed else ""
-    return f"{tag:5s} {r.check:12s} {r.material_spec or r.material} {wi} N={r.samples:.3g}{p}{mde} " \
+    why = f"  -- {r.reason}" if r.status is not Status.PASSED else ""
+    if r.status is not Status.PASSED and not r.reason:
+        why = f"  -- {r.status.value.replace('_', ' ')} (no reason given)"
+    return f"{tag:6s} {r.check:12s} {r.material_spec or r.material} {wi} N={r.samples:.3g}{p}{mde} " \
            f"({r.runtime_s:.2f}s){why}"
+
+
+def summary_line(run: RunResult, alpha: float, n_statistical: int) -> str:
+    """The final line of ``check``/``run``: checks passed (``passed`` only), the count of every
+    other status that occurred, the interruption, the run time and the corrected alpha."""
+    counts = run.counts()
+    parts = [f"{counts['passed']}/{len(run.results)} checks passed"]
+    parts += [f"{counts[key]} {words}" for key, words in _SUMMARY_WORDS if counts.get(key)]
+    stop = f"; {run.interrupt_reason or 'run interrupted'}" if run.interrupted else ""
+    return (f"bsdfcheck: {', '.join(parts)}{stop} in {run.runtime_s:.1f}s; "
+            f"alpha={alpha:g} Sidak-corrected over {n_statistical} tests")
 
 
 def exit_code_for(run: RunResult) -> int:
@@ -268,13 +291,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         if bar[0] is not None:
             bar[0].close()
     code = write_outputs(run, args, budget_record)
-    n_pass = sum(r.passed for r in run.results)
-    print(
-        f"bsdfcheck: {n_pass}/{len(run.results)} checks passed"
-        f"{' (interrupted)' if interrupted else ''} in {run.runtime_s:.1f}s; "
-        f"alpha={plan.alpha:g} Sidak-corrected over {plan.n_statistical} tests",
-        flush=True,
-    )
+    print(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
     return EXIT_INTERRUPTED if interrupted else code
 
 
@@ -397,7 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
-        return int(func(args))
+        with interrupt_signals():  # SIGTERM (a CI job cancelled) is handled like Ctrl-C
+            return int(func(args))
     except BadInputError as exc:
         print(f"bsdfcheck: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

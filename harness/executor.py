@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import signal
 import time
 import zlib
 from collections.abc import Callable, Iterable
@@ -120,11 +121,19 @@ class SerialExecutor(Executor):
         return fut
 
 
+def ignore_sigint() -> None:
+    """Worker initializer: ignore SIGINT. Ctrl-C reaches the whole process group; the parent alone
+    handles it (it keeps what finished and stops the workers), so workers print no tracebacks."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def make_executor(jobs: int = 1) -> Executor:
-    """``SerialExecutor`` for one job, else a process pool (spawned: safe with OpenCL)."""
+    """``SerialExecutor`` for one job, else a process pool (spawned: safe with OpenCL) whose
+    workers ignore SIGINT (:func:`ignore_sigint`)."""
     if jobs <= 1:
         return SerialExecutor()
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=ignore_sigint)
 
 
 def run_tasks(

@@ -14,9 +14,17 @@ budget, so that the JSON, database, GitHub and JUnit outputs see its findings):
   (by :attr:`CheckResult.key`) becomes ``new_failure``,
   ``still_failing``, ``fixed``, ``passing`` or ``new_check`` (a check the baseline lacks that
   passes; one that fails is a ``new_failure``), stored in ``result.details['baseline']``.
+  A result that is neither a pass nor a failure has a class of its own, whatever the baseline
+  said: ``inconclusive`` (the harness could not reach its accuracy: neither a new failure nor a
+  fix) and ``not_applicable``. ``details['baseline']`` keeps its keys (``status``, ``source``,
+  ``previous_passed``, ``previous_p_value``); ``status`` may now also be one of these two.
 - ``--fail-on new|any|none`` (default ``new``): which failures make the exit code non-zero.
   ``new`` counts new failures only (without a baseline every failure is new), ``any`` every
   failure, ``none`` nothing (report only). Adapter errors count like failures and give exit 3.
+- ``--fail-on-inconclusive``: inconclusive results count as failures too (exit 1), with
+  ``--fail-on new`` and ``any`` alike (a baseline does not excuse a check the harness could not
+  decide); ``--fail-on none`` still counts nothing. Without it inconclusive results never fail
+  the gate (they are still shown by every output). ``not_applicable`` never counts.
 
 :func:`gate` returns a new :class:`RunResult` (the re-tested and classified results; the input
 run is not changed) and the :class:`GateReport`. This module does not read databases: the CLI
@@ -38,14 +46,18 @@ from typing import Any
 import numpy as np
 
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
-from .results import CheckResult, RunResult, with_details
+from .results import CheckResult, RunResult, Status, with_details
 
 NEW_FAILURE = "new_failure"
 STILL_FAILING = "still_failing"
 FIXED = "fixed"
 PASSING = "passing"
 NEW_CHECK = "new_check"
-CLASSES = (NEW_FAILURE, STILL_FAILING, FIXED, PASSING, NEW_CHECK)
+INCONCLUSIVE = "inconclusive"
+NOT_APPLICABLE = "not_applicable"
+CLASSES = (NEW_FAILURE, STILL_FAILING, FIXED, PASSING, NEW_CHECK, INCONCLUSIVE, NOT_APPLICABLE)
+#: The classes the terminal line and the summaries always show (the others only when they occur).
+MAIN_CLASSES = (NEW_FAILURE, STILL_FAILING, FIXED, PASSING, NEW_CHECK)
 FAIL_ON = ("new", "any", "none")
 RETEST_SALT = 0x5EED_0FF5
 
@@ -72,11 +84,13 @@ class GateReport:
     retested: list[str] = field(default_factory=list)
     counted: list[str] = field(default_factory=list)
     exit_code: int = EXIT_OK
+    inconclusive_fails: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data."""
         return {
             "fail_on": self.fail_on,
+            "fail_on_inconclusive": self.inconclusive_fails,
             "baseline": self.baseline_source,
             "counts": dict(self.counts),
             "missing_from_run": list(self.missing),
@@ -97,6 +111,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "any, none")
     g.add_argument("--retest-failures", action="store_true",
                    help="re-run each statistical failure once with a fresh seed before it counts (reported)")
+    g.add_argument("--fail-on-inconclusive", action="store_true",
+                   help="count inconclusive results (the harness could not reach its accuracy) as failures: exit 1")
 
 
 # --- baselines ---------------------------------------------------------------------------------
@@ -138,6 +154,10 @@ def baseline_from_rows(rows: Iterable[Mapping[str, Any]]) -> dict[str, BaselineE
 
 def classify(result: CheckResult, baseline: Mapping[str, BaselineEntry]) -> str:
     """The baseline class of one result (see the module docstring)."""
+    if result.status is Status.INCONCLUSIVE:
+        return INCONCLUSIVE
+    if result.status is Status.NOT_APPLICABLE:
+        return NOT_APPLICABLE
     prev = baseline.get(result.key)
     if prev is None:
         return NEW_CHECK if result.passed else NEW_FAILURE
@@ -256,22 +276,32 @@ def retest_failures(run: RunResult) -> tuple[RunResult, list[str]]:
 
 
 # --- exit code ---------------------------------------------------------------------------------
-def counted_failures(run: RunResult, fail_on: str) -> list[CheckResult]:
-    """The failures that ``--fail-on`` makes count."""
+def counted_failures(run: RunResult, fail_on: str, inconclusive_fails: bool = False) -> list[CheckResult]:
+    """The failures that ``--fail-on`` makes count (in run order).
+
+    Failures and adapter errors count as ``fail_on`` says; with ``inconclusive_fails``
+    (``--fail-on-inconclusive``) every inconclusive result counts too, unless ``fail_on`` is
+    ``none`` (see :meth:`Status.fails_gate`).
+    """
     if fail_on == "none":
         return []
-    bad = [r for r in run.results if not r.passed]
-    if fail_on == "any":
-        return bad
-    return [r for r in bad if r.details.get("baseline", {}).get("status", NEW_FAILURE) == NEW_FAILURE]
+    out = []
+    for r in run.results:
+        if not r.status.fails_gate(inconclusive_fails):
+            continue
+        if r.status is Status.INCONCLUSIVE or fail_on == "any":
+            out.append(r)
+        elif r.details.get("baseline", {}).get("status", NEW_FAILURE) == NEW_FAILURE:
+            out.append(r)
+    return out
 
 
-def gate_exit_code(run: RunResult, fail_on: str) -> int:
+def gate_exit_code(run: RunResult, fail_on: str, inconclusive_fails: bool = False) -> int:
     """0 when no counted failure, 3 when a counted one is an adapter error, else 1."""
-    counted = counted_failures(run, fail_on)
+    counted = counted_failures(run, fail_on, inconclusive_fails)
     if not counted:
         return EXIT_OK
-    return EXIT_ADAPTER if any(r.status == "error" for r in counted) else EXIT_FAILED
+    return EXIT_ADAPTER if any(r.status.is_error for r in counted) else EXIT_FAILED
 
 
 def summary_line(report: GateReport) -> str:
@@ -279,11 +309,13 @@ def summary_line(report: GateReport) -> str:
     if report.baseline_source is None:
         base = "no baseline"
     else:
-        base = ", ".join(f"{report.counts.get(c, 0)} {c.replace('_', ' ')}" for c in CLASSES)
+        shown = MAIN_CLASSES + tuple(c for c in CLASSES if c not in MAIN_CLASSES and report.counts.get(c))
+        base = ", ".join(f"{report.counts.get(c, 0)} {c.replace('_', ' ')}" for c in shown)
         if report.missing:
             base += f", {len(report.missing)} missing from this run"
     rt = f"; re-tested {len(report.retested)}" if report.retested else ""
-    return f"bsdfcheck gate: {base}{rt}; fail-on {report.fail_on}: {len(report.counted)} counted -> exit " \
+    inc = " (inconclusive results count)" if report.inconclusive_fails else ""
+    return f"bsdfcheck gate: {base}{rt}; fail-on {report.fail_on}{inc}: {len(report.counted)} counted -> exit " \
            f"{report.exit_code}"
 
 
@@ -294,6 +326,7 @@ def gate(
     baseline: Mapping[str, BaselineEntry] | None = None,
     baseline_source: str | None = None,
     retest_failed: bool = False,
+    inconclusive_fails: bool = False,
 ) -> tuple[RunResult, GateReport]:
     """Re-test (optionally), classify against ``baseline`` (optionally) and decide the exit code.
 
@@ -310,6 +343,8 @@ def gate(
         Where the baseline came from (stored in each result and the report).
     retest_failed : bool
         Re-test statistical failures with a fresh seed first (``--retest-failures``).
+    inconclusive_fails : bool
+        Count inconclusive results as failures (``--fail-on-inconclusive``).
 
     Returns
     -------
@@ -336,9 +371,10 @@ def gate(
         counts=counts,
         missing=missing,
         retested=retested,
-        counted=[r.key for r in counted_failures(run, fail_on)],
-        exit_code=gate_exit_code(run, fail_on),
+        counted=[r.key for r in counted_failures(run, fail_on, inconclusive_fails)],
+        exit_code=gate_exit_code(run, fail_on, inconclusive_fails),
+        inconclusive_fails=inconclusive_fails,
     )
-    if report.baseline_source or report.retested or fail_on != "new":
+    if report.baseline_source or report.retested or fail_on != "new" or inconclusive_fails:
         print(summary_line(report), flush=True)
     return run, report

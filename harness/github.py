@@ -3,11 +3,16 @@
 Active when ``GITHUB_ACTIONS=true`` (GitHub sets it on every runner):
 
 - failures become workflow-command annotations on stdout. GitHub shows at most 10 ``error`` and
-  10 ``warning`` annotations per step, so at most 10 ``::error`` lines are written (counted
-  failures first, new failures before still-failing ones) and, when more failed, one
-  ``::warning`` line says how many were left out. Failures that ``--fail-on`` does not count
-  (e.g. still failing against the baseline) are warnings, at most 9 of them.
-- a Markdown summary is appended to the file named by ``$GITHUB_STEP_SUMMARY``.
+  10 ``warning`` annotations per step, so at most 10 ``::error`` lines are written (an
+  interrupted run's ``bsdfcheck interrupted`` error first, then counted failures, new failures
+  before still-failing ones) and, when more failed, one ``::warning`` line says how many were
+  left out. Failures that ``--fail-on`` does not count (e.g. still failing against the baseline)
+  and ``inconclusive`` results (with the reason: why the harness could not decide, what would
+  fix it) are warnings, within the same limit (the last one says how many more there were); an
+  inconclusive result that ``--fail-on-inconclusive`` counts is an error. ``not_applicable``
+  results are not annotated; they are listed in the summary only.
+- a Markdown summary is appended to the file named by ``$GITHUB_STEP_SUMMARY``. It never marks an
+  inconclusive or not-applicable result as passed, and an interrupted run says so in its title.
 
 ``--summary-md PATH`` writes the same Markdown anywhere (GitLab, Jenkins, a terminal).
 The gate's findings, when the gate ran, come in as an explicit ``gate`` argument
@@ -23,7 +28,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .results import CheckResult, RunResult
+from .results import CheckResult, RunResult, Status
 
 if TYPE_CHECKING:
     from .gate import GateReport
@@ -67,32 +72,67 @@ def _location(r: CheckResult, plan_path: str | None) -> dict[str, str | int | No
     return {"file": os.path.relpath(plan_path, os.environ.get("GITHUB_WORKSPACE", os.getcwd())), "line": line}
 
 
-def annotations(run: RunResult, plan_path: str | None = None, gate: GateReport | None = None) -> list[str]:
-    """The workflow-command lines for a run's failures (within GitHub's per-step limits)."""
-    from .junit import failure_message
+def _error_annotation(r: CheckResult, plan_path: str | None) -> str:
+    from .junit import failure_message, status_message
 
+    if r.status is Status.INCONCLUSIVE:  # counted by --fail-on-inconclusive
+        return workflow_command("error", f"{status_message(r)} [counted: --fail-on-inconclusive]",
+                                title=f"bsdfcheck inconclusive: {_where(r)}", **_location(r, plan_path))
+    title = f"bsdfcheck {'adapter error' if r.status is Status.ERROR else 'failure'}: {_where(r)}"
+    tag = _status(r).replace("_", " ")
+    return workflow_command("error", f"{failure_message(r)}" + (f" [{tag}]" if tag else ""),
+                            title=title, **_location(r, plan_path))
+
+
+def _warning_annotation(r: CheckResult, plan_path: str | None) -> str:
+    from .junit import failure_message, status_message
+
+    if r.status is Status.INCONCLUSIVE:
+        return workflow_command("warning", status_message(r), title=f"bsdfcheck inconclusive: {_where(r)}",
+                                **_location(r, plan_path))
+    return workflow_command("warning", failure_message(r), title=f"bsdfcheck (not counted): {_where(r)}",
+                            **_location(r, plan_path))
+
+
+def annotations(run: RunResult, plan_path: str | None = None, gate: GateReport | None = None) -> list[str]:
+    """The workflow-command lines for a run's failures, inconclusive results and interruption
+    (within GitHub's per-step limits; see the module docstring)."""
     counted_keys = set(gate.counted) if gate is not None else {r.key for r in run.results if not r.passed}
     failed = [r for r in run.results if not r.passed]
     order = {"new_failure": 0, "": 1, "still_failing": 2}
-    counted = sorted((r for r in failed if r.key in counted_keys), key=lambda r: order.get(_status(r), 1))
+    counted = sorted((r for r in run.results if r.key in counted_keys and (not r.passed or r.status is
+                      Status.INCONCLUSIVE)), key=lambda r: order.get(_status(r), 1))
     other = [r for r in failed if r.key not in counted_keys]
+    other += [r for r in run.results if r.status is Status.INCONCLUSIVE and r.key not in counted_keys]
     out = []
-    for r in counted[:MAX_ERRORS]:
-        title = f"bsdfcheck {'adapter error' if r.status == 'error' else 'failure'}: {_where(r)}"
-        tag = _status(r).replace("_", " ")
-        out.append(workflow_command("error", f"{failure_message(r)}" + (f" [{tag}]" if tag else ""),
-                                    title=title, **_location(r, plan_path)))
-    left = len(counted) - MAX_ERRORS
+    if run.interrupted:
+        out.append(workflow_command(
+            "error", f"{run.interrupt_reason or 'run interrupted'}; the results of the {len(run.results)} checks "
+                     "that finished were written; the run did not pass", title="bsdfcheck interrupted"))
+    error_budget = MAX_ERRORS - len(out)
+    for r in counted[:error_budget]:
+        out.append(_error_annotation(r, plan_path))
+    left = len(counted) - error_budget
     warn_budget = MAX_WARNINGS - (1 if left > 0 else 0)
+    more_warnings = len(other) - warn_budget
+    if more_warnings > 0:
+        warn_budget -= 1
+        more_warnings += 1
     for r in other[:warn_budget]:
-        out.append(workflow_command("warning", failure_message(r), title=f"bsdfcheck (not counted): {_where(r)}",
-                                    **_location(r, plan_path)))
+        out.append(_warning_annotation(r, plan_path))
     if left > 0:
         out.append(workflow_command(
             "warning",
             f"{left} more counted failures are not annotated (GitHub shows at most {MAX_ERRORS} errors per step); "
             f"see the job summary and the JUnit report",
             title="bsdfcheck: more failures",
+        ))
+    if more_warnings > 0:
+        out.append(workflow_command(
+            "warning",
+            f"{more_warnings} more warnings (failures not counted, inconclusive results) are not annotated "
+            f"(GitHub shows at most {MAX_WARNINGS} warnings per step); see the job summary and the JUnit report",
+            title="bsdfcheck: more warnings",
         ))
     return out
 
@@ -105,24 +145,52 @@ def _num(v: float | None, fmt: str = ".3g") -> str:
     return "" if v is None else format(v, fmt)
 
 
+#: The mark of each status in the summary's tables (a re-tested pass is ``:repeat:``).
+MARKS = {Status.PASSED: ":heavy_check_mark:", Status.FAILED: ":x:", Status.ERROR: ":x:",
+         Status.INCONCLUSIVE: ":grey_question:", Status.NOT_APPLICABLE: ":heavy_minus_sign:"}
+
+
+def _verdict(run: RunResult, gate: GateReport | None) -> tuple[str, str]:
+    """``(icon, words)`` of the summary's title."""
+    if run.interrupted:
+        return ":stop_sign:", "INTERRUPTED"
+    if not (gate.exit_code == 0 if gate is not None else run.passed):
+        return ":x:", "FAILED"
+    n_inc = run.counts()["inconclusive"]
+    if n_inc:
+        return ":warning:", f"passed with {n_inc} inconclusive"
+    return ":white_check_mark:", "passed"
+
+
 def markdown_summary(run: RunResult, report_path: str | None = None, gate: GateReport | None = None) -> str:
-    """A Markdown job summary: verdict, gate counts, failures and fixes, re-tests, all results."""
+    """A Markdown job summary: verdict (or the interruption), gate counts, failures and fixes,
+    inconclusive and not applicable checks with their reasons, re-tests, all results."""
+    from .junit import status_message
+
     name = run.plan.get("name", "bsdfcheck")
-    n_pass = sum(r.passed for r in run.results)
-    verdict = "passed" if (gate.exit_code == 0 if gate is not None else run.passed) else "FAILED"
-    icon = ":white_check_mark:" if verdict == "passed" else ":x:"
-    lines = [f"## {icon} bsdfcheck: {_md(name)} {verdict}", "",
-             f"{n_pass}/{len(run.results)} checks passed; alpha = {run.alpha:g} Sidak-corrected over "
-             f"{run.n_tests} tests; {run.runtime_s:.1f} s; bsdfcheck {run.harness_version}."]
+    counts = run.counts()
+    icon, verdict = _verdict(run, gate)
+    others = "".join(f"; {counts[k]} {w}" for k, w in (("failed", "failed"), ("errors", "adapter errors"),
+                                                      ("inconclusive", "inconclusive"),
+                                                      ("not_applicable", "not applicable")) if counts[k])
+    lines = [f"## {icon} bsdfcheck: {_md(name)} {verdict}", ""]
+    if run.interrupted:
+        lines += [f"**Interrupted**: {_md(run.interrupt_reason or 'run interrupted')}. Only the checks that "
+                  "finished are listed; the run did not pass (exit 130).", ""]
+    lines.append(f"{counts['passed']}/{len(run.results)} checks passed{others}; alpha = {run.alpha:g} "
+                 f"Sidak-corrected over {run.n_tests} tests; {run.runtime_s:.1f} s; bsdfcheck {run.harness_version}.")
     if gate is not None:
-        lines.append(f"Gate: fail on **{gate.fail_on}**, {len(gate.counted)} counted failure(s)"
+        inc = " (inconclusive results count: `--fail-on-inconclusive`)" if gate.inconclusive_fails else ""
+        lines.append(f"Gate: fail on **{gate.fail_on}**{inc}, {len(gate.counted)} counted failure(s)"
                      + (f", baseline `{_md(gate.baseline_source)}`" if gate.baseline_source else ", no baseline")
                      + ".")
         if gate.baseline_source:
-            lines += ["", "| new failure | still failing | fixed | passing | new check | missing |",
-                      "|---:|---:|---:|---:|---:|---:|",
+            lines += ["", "| new failure | still failing | fixed | passing | new check | inconclusive "
+                          "| not applicable | missing |",
+                      "|---:|---:|---:|---:|---:|---:|---:|---:|",
                       "| " + " | ".join(str(gate.counts.get(c, 0)) for c in
-                                       ("new_failure", "still_failing", "fixed", "passing", "new_check"))
+                                       ("new_failure", "still_failing", "fixed", "passing", "new_check",
+                                        "inconclusive", "not_applicable"))
                       + f" | {len(gate.missing)} |"]
     if report_path:
         lines.append(f"Report: `{_md(report_path)}`")
@@ -130,15 +198,23 @@ def markdown_summary(run: RunResult, report_path: str | None = None, gate: GateR
               "|---|---|---|---|---:|---:|---:|---:|---|---|"]
 
     def row(r: CheckResult) -> str:
-        mark = ":x:" if not r.passed else (":repeat:" if r.details.get("retest") else ":heavy_check_mark:")
+        mark = MARKS.get(r.status, ":x:")
+        if r.status is Status.PASSED and r.details.get("retest"):
+            mark = ":repeat:"
         wi = f"({r.wi.get('theta_deg'):g}, {r.wi.get('phi_deg'):g})"
+        why = r.reason if r.status in (Status.PASSED, Status.FAILED, Status.ERROR) else status_message(r)
         return (f"| {mark} | {_md(r.check)} | `{_md(r.material_spec)}` | {wi} | {r.samples:.3g} | "
                 f"{_num(r.p_value)} | {_num(r.alpha)} | {_num(r.min_detectable_effect, '.2g')} | "
-                f"{_md(_status(r).replace('_', ' '))} | {_md(r.reason)} |")
+                f"{_md(_status(r).replace('_', ' '))} | {_md(why)} |")
 
     notable = [r for r in run.results if not r.passed or _status(r) == "fixed" or r.details.get("retest")]
     if notable:
         lines += ["", "### Failures, fixes and re-tests", *header[1:], *(row(r) for r in notable)]
+    undecided = [r for r in run.results if r.status in (Status.INCONCLUSIVE, Status.NOT_APPLICABLE)]
+    undecided.sort(key=lambda r: r.status is Status.NOT_APPLICABLE)  # inconclusive first
+    if undecided:
+        lines += ["", "### Inconclusive and not applicable (neither passed nor failed)", *header[1:],
+                  *(row(r) for r in undecided)]
     retests = [r for r in run.results if r.details.get("retest")]
     if retests:
         lines += ["", "Re-tested with a fresh seed (`--retest-failures`):", ""]

@@ -3,9 +3,14 @@
 One ``<testcase>`` per (material, incident direction, check): ``classname`` names the adapter and
 the material, ``name`` the check and the incident direction, so the pair is unique in a run.
 A statistical failure is a ``<failure>`` whose message carries the p-value, the corrected alpha
-and the reason; an adapter error is an ``<error>``. Each testcase has ``<properties>`` with the
-sample count N, the minimum detectable effect and the other figures a CI page can show.
-GitLab, Jenkins and the GitHub test-report actions read this format.
+and the reason; an adapter error is an ``<error>``. An ``inconclusive`` result (the harness could
+not reach its own accuracy) and a ``not_applicable`` one are ``<skipped message="...">`` with the
+reason (an inconclusive result that ``--fail-on-inconclusive`` counted is a ``<failure
+type="Inconclusive">`` instead, so the file agrees with the exit code). Each testcase has
+``<properties>`` with the status, the sample count N, the minimum detectable effect and the other
+figures a CI page can show. An interrupted run (SIGINT, SIGTERM) gets one more testcase,
+``bsdfcheck.interrupted``, with an ``<error type="Interrupted">`` that says after how many
+checks it stopped. GitLab, Jenkins and the GitHub test-report actions read this format.
 """
 
 from __future__ import annotations
@@ -13,10 +18,11 @@ from __future__ import annotations
 import argparse
 import platform
 import re
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .results import CheckResult, RunResult
+from .results import CheckResult, RunResult, Status
 
 if TYPE_CHECKING:
     import junitparser as ju
@@ -55,6 +61,16 @@ def failure_message(result: CheckResult) -> str:
     return "; ".join(parts)
 
 
+def status_message(result: CheckResult) -> str:
+    """``inconclusive: <reason>`` / ``not applicable: <reason>``: why a result is neither a pass nor a
+    failure (the status word is not repeated when the reason already starts with it)."""
+    word = result.status.value.replace("_", " ")
+    reason = result.reason.strip()
+    if not reason:
+        return f"{word} (no reason given)"
+    return reason if reason.lower().startswith((word, result.status.value)) else f"{word}: {reason}"
+
+
 def _num(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4g}"
 
@@ -65,6 +81,7 @@ def _properties(result: CheckResult) -> ju.Properties:
     props = ju.Properties()
     values = {
         "key": result.key,
+        "status": result.status.value,
         "adapter": result.adapter,
         "material": result.material_spec,
         "samples": result.samples,
@@ -90,9 +107,57 @@ def _properties(result: CheckResult) -> ju.Properties:
     return props
 
 
-def build_junit(run: RunResult, suite_name: str | None = None) -> ju.JUnitXml:
-    """The JUnit document of a run: one testsuite, one testcase per result."""
+def _body(r: CheckResult) -> str:
+    body = [f"key: {r.key}", f"status: {r.status.value}", f"N = {r.samples}"]
+    if r.statistic is not None:
+        body.append(f"statistic = {r.statistic:.6g} on {r.dof} dof")
+    if r.min_detectable_effect is not None:
+        body.append(f"minimum detectable effect w = {r.min_detectable_effect:.3g} at power 0.8")
+    body.extend(f"hard failure: {h}" for h in r.hard_failures)
+    return "\n".join(body)
+
+
+def _outcome(r: CheckResult, counted: set[str] | None) -> list:
+    """The testcase's result elements: none for a pass, else one failure, error or skipped."""
     import junitparser as ju
+
+    if r.status is Status.PASSED:
+        return []
+    if r.status is Status.ERROR:
+        out = ju.Error(failure_message(r), "AdapterError")
+    elif r.status is Status.FAILED:
+        out = ju.Failure(failure_message(r), "StatisticalFailure")
+    elif r.status is Status.INCONCLUSIVE and counted is not None and r.key in counted:
+        out = ju.Failure(f"{status_message(r)} (counted as a failure: --fail-on-inconclusive)", "Inconclusive")
+    else:  # inconclusive, not applicable: neither passed nor failed
+        out = ju.Skipped(status_message(r))
+    out.text = _body(r)
+    return [out]
+
+
+def interrupted_testcase(run: RunResult) -> ju.TestCase:
+    """The ``bsdfcheck.interrupted`` testcase of an interrupted run: an ``<error>`` saying why."""
+    import junitparser as ju
+
+    case = ju.TestCase("interrupted", "bsdfcheck", 0.0)
+    reason = run.interrupt_reason or f"run interrupted after {len(run.results)} checks"
+    err = ju.Error(reason, "Interrupted")
+    err.text = (f"{reason}; the {len(run.results)} results of the checks that finished are in this file; "
+                "the run did not pass")
+    case.result = [err]
+    return case
+
+
+def build_junit(run: RunResult, suite_name: str | None = None, counted: Iterable[str] | None = None) -> ju.JUnitXml:
+    """The JUnit document of a run: one testsuite, one testcase per result (plus
+    ``bsdfcheck.interrupted`` when the run was interrupted).
+
+    ``counted`` are the keys of the results the gate counted as failures (``GateReport.counted``);
+    an inconclusive result among them becomes a ``<failure>`` instead of ``<skipped>``.
+    """
+    import junitparser as ju
+
+    counted_keys = None if counted is None else set(counted)
 
     suite = ju.TestSuite(suite_name or str(run.plan.get("name", "bsdfcheck")))
     suite.hostname = platform.node()
@@ -107,18 +172,12 @@ def build_junit(run: RunResult, suite_name: str | None = None) -> ju.JUnitXml:
             name = f"{name}#{n + 1}"
         case = ju.TestCase(name, classname, float(r.runtime_s))
         case.append(_properties(r))
-        if not r.passed:
-            kind = ju.Error if r.status == "error" else ju.Failure
-            outcome = kind(failure_message(r), "AdapterError" if r.status == "error" else "StatisticalFailure")
-            body = [f"key: {r.key}", f"N = {r.samples}"]
-            if r.statistic is not None:
-                body.append(f"statistic = {r.statistic:.6g} on {r.dof} dof")
-            if r.min_detectable_effect is not None:
-                body.append(f"minimum detectable effect w = {r.min_detectable_effect:.3g} at power 0.8")
-            body.extend(f"hard failure: {h}" for h in r.hard_failures)
-            outcome.text = "\n".join(body)
-            case.result = [outcome]
+        outcome = _outcome(r, counted_keys)
+        if outcome:
+            case.result = outcome
         suite.add_testcase(case)
+    if run.interrupted:
+        suite.add_testcase(interrupted_testcase(run))
     suite.update_statistics()
     suite.time = float(run.runtime_s)
     xml = ju.JUnitXml("bsdfcheck")
@@ -127,11 +186,11 @@ def build_junit(run: RunResult, suite_name: str | None = None) -> ju.JUnitXml:
     return xml
 
 
-def write_junit(run: RunResult, path: str | Path) -> Path:
+def write_junit(run: RunResult, path: str | Path, counted: Iterable[str] | None = None) -> Path:
     """Write :func:`build_junit` to ``path`` (parent folders created)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    build_junit(run).write(str(p), pretty=True)
+    build_junit(run, counted=counted).write(str(p), pretty=True)
     return p
 
 

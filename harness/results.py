@@ -1,6 +1,7 @@
 """Result objects: dataclasses with ``to_dict()``/``from_dict()``; JSON is the interchange format.
 
-A run's JSON has a top-level ``passed`` (bool) and ``results``: one object per
+A run's JSON has a top-level ``passed`` (bool; false for an interrupted run), ``interrupted``
+(bool) and ``results``: one object per
 (material, wi, check) with at least ``check``, ``material``, ``wi``, ``passed``, ``status``,
 ``p_value``, ``statistic``, ``dof``, ``samples``, ``alpha`` (the corrected significance),
 ``runtime_s`` and ``details``.
@@ -596,7 +597,12 @@ def with_details(result: CheckResult, **extra: Any) -> CheckResult:
 
 @dataclass
 class RunResult:
-    """All results of one ``check`` or ``run`` invocation."""
+    """All results of one ``check`` or ``run`` invocation.
+
+    ``interrupted`` marks a run stopped by SIGINT or SIGTERM: ``results`` holds the checks that
+    finished, ``interrupt_reason`` says which signal stopped it after how many checks, and
+    ``passed`` is False.
+    """
 
     results: list[CheckResult]
     alpha: float
@@ -605,11 +611,14 @@ class RunResult:
     harness_version: str = ""
     runtime_s: float = 0.0
     created: str = ""
+    interrupted: bool = False
+    interrupt_reason: str = ""
 
     @property
     def passed(self) -> bool:
-        """True when no result is a failure (``inconclusive`` and ``not_applicable`` do not fail)."""
-        return all(r.status.counts_as_pass for r in self.results)
+        """True when the run finished and no result is a failure (``inconclusive`` and
+        ``not_applicable`` do not fail); an interrupted run never passed."""
+        return not self.interrupted and all(r.status.counts_as_pass for r in self.results)
 
     @property
     def has_error(self) -> bool:
@@ -625,10 +634,13 @@ class RunResult:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict with the top-level ``passed`` and ``results``."""
+        """JSON-ready dict with the top-level ``passed``, ``interrupted`` (always written;
+        ``interrupt_reason`` too when true) and ``results``."""
         return {
             "schema_version": SCHEMA_VERSION,
             "passed": self.passed,
+            "interrupted": self.interrupted,
+            **({"interrupt_reason": self.interrupt_reason} if self.interrupted else {}),
             "alpha": self.alpha,
             "n_tests": self.n_tests,
             "harness_version": self.harness_version,
@@ -655,6 +667,8 @@ class RunResult:
             harness_version=d.get("harness_version", ""),
             runtime_s=d.get("runtime_s", 0.0),
             created=d.get("created", ""),
+            interrupted=bool(d.get("interrupted", False)),
+            interrupt_reason=str(d.get("interrupt_reason") or ""),
         )
 
     @classmethod

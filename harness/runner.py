@@ -8,9 +8,13 @@ version, runtime, creation time).
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import datetime as _dt
+import signal
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor
 from typing import TYPE_CHECKING, Any
 
@@ -22,12 +26,74 @@ if TYPE_CHECKING:
     from .plans import Plan
 
 
+class SignalInterrupt(KeyboardInterrupt):
+    """A signal (SIGINT, SIGTERM) asked the run to stop; raised by the handlers of
+    :func:`interrupt_signals`. A ``KeyboardInterrupt``, so every place that handles Ctrl-C handles it."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        self.signal_name = signal.Signals(signum).name
+        super().__init__(self.signal_name)
+
+
 class RunInterrupted(KeyboardInterrupt):
-    """Ctrl-C during :func:`run_plan`; ``partial`` holds the results finished before it."""
+    """Ctrl-C (or SIGTERM) during :func:`run_plan`; ``partial`` holds the results finished before
+    it, marked ``interrupted`` (its ``interrupt_reason`` names the signal and the count)."""
 
     def __init__(self, partial: RunResult) -> None:
         super().__init__("interrupted")
         self.partial = partial
+
+
+@contextlib.contextmanager
+def interrupt_signals(signums: Sequence[int] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
+    """While active, SIGINT and SIGTERM raise :class:`SignalInterrupt` in the main thread.
+
+    A signal whose disposition is ``SIG_IGN`` (e.g. SIGINT of a background job) stays ignored, and
+    outside the main thread nothing is installed. The previous handlers are restored on exit.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        raise SignalInterrupt(signum)
+
+    previous: dict[int, Any] = {}
+    try:
+        for signum in signums:
+            old = signal.getsignal(signum)
+            if old is signal.SIG_IGN or old is None:  # ignored, or installed outside Python: leave it
+                continue
+            previous[signum] = old
+            signal.signal(signum, handler)
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+
+def _interrupt_reason(exc: BaseException, done: int, total: int) -> str:
+    name = getattr(exc, "signal_name", "SIGINT")
+    return f"run interrupted by {name} after {done} of {total} checks"
+
+
+def _stop_executor(ex: Executor) -> None:
+    """Stop an executor at once after an interrupt: cancel the pending futures and terminate the
+    worker processes (their running tasks are abandoned) instead of waiting for them."""
+    procs: dict[Any, Any] = {}  # read before shutdown(), which forgets them
+    for owner in (ex, getattr(ex, "_pool", None)):  # a ProcessPoolExecutor, or a pool that wraps one
+        procs.update(getattr(owner, "_processes", None) or {})
+    with contextlib.suppress(Exception):
+        ex.shutdown(wait=False, cancel_futures=True)
+    for proc in procs.values():
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in procs.values():
+        with contextlib.suppress(Exception):
+            proc.join(5.0)
+            if proc.exitcode is None:
+                proc.kill()
 
 
 def preflight(plan: Plan) -> None:
@@ -84,7 +150,8 @@ def run_plan(
     Raises
     ------
     RunInterrupted
-        On Ctrl-C; it carries the partial run.
+        On Ctrl-C (or a :class:`SignalInterrupt`); it carries the partial run, marked
+        ``interrupted``. Worker processes of an executor made here are terminated, not waited for.
     """
     if check_adapters:
         preflight(plan)
@@ -107,12 +174,18 @@ def run_plan(
         return RunResult(results=list(done), alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict(),
                          harness_version=__version__, runtime_s=time.perf_counter() - t0, created=created)
 
+    stopped = False
     try:
         run_tasks(todo, ex, collect, memo=memo)
-    except KeyboardInterrupt:
-        raise RunInterrupted(result()) from None
-    finally:
+    except KeyboardInterrupt as exc:
         if own:
+            _stop_executor(ex)
+            stopped = True
+        partial = dataclasses.replace(result(), interrupted=True,
+                                      interrupt_reason=_interrupt_reason(exc, len(done), len(todo)))
+        raise RunInterrupted(partial) from None
+    finally:
+        if own and not stopped:
             ex.shutdown(cancel_futures=True)
     return result()
 

@@ -3,6 +3,8 @@
 ``bsdfcheck dashboard --db URL -o SITE`` writes ``SITE/index.html`` with
 
 - a pass/fail matrix (checks x runs, oldest run left), each cell linked to the check's trends;
+  a cell's colour is its status (passed, failed, adapter error, inconclusive, not applicable)
+  and its read-out has the reason of anything but a pass;
 - per check, trends over the recorded commits: ``-log10 p`` against ``-log10`` of the corrected
   alpha (a point above the line failed), ``statistic / dof`` (about 1 for a correct sampler),
   the minimum detectable effect ``w`` and the runtime;
@@ -29,7 +31,13 @@ import numpy as np
 
 P_FLOOR = 1e-300  # -log10 p is drawn at most at 300
 
-COLORS = {"passed": "#2e9d4f", "failed": "#d7301f", "error": "#f08c00", "absent": "#e6e6e6", "line": "#3a6ea5"}
+COLORS = {"passed": "#2e9d4f", "failed": "#d7301f", "error": "#f08c00", "inconclusive": "#8e6bbf",
+          "not_applicable": "#9aa5ad", "absent": "#e6e6e6", "line": "#3a6ea5"}
+#: Statuses whose p-values the calibration monitor uses: a decided statistical test (an
+#: inconclusive p-value is not trusted by the check itself; a not-applicable check has none).
+DECIDED = ("passed", "failed")
+LEGEND = (("passed", "pass"), ("failed", "fail"), ("error", "error"), ("inconclusive", "inconclusive"),
+          ("not_applicable", "not applicable"), ("absent", "not run"))
 
 
 @dataclass
@@ -91,7 +99,8 @@ def _ks(u: np.ndarray) -> tuple[float | None, float | None]:
 
 def calibration(results: list[dict[str, Any]], checks: dict[int, dict[str, Any]]) -> Calibration:
     """The calibration monitor over all stored results (see :class:`Calibration`)."""
-    statistical = [r for r in results if r.get("p_value") is not None and r.get("status") != "error"]
+    statistical = [r for r in results if r.get("p_value") is not None
+                   and (r.get("status") or ("passed" if r.get("passed") else "failed")) in DECIDED]
     u = rescaled_p_values(statistical)
     d, p = _ks(u)
     hist = np.histogram(u, bins=10, range=(0.0, 1.0))[0].tolist() if len(u) else [0] * 10
@@ -126,8 +135,10 @@ def line_chart(
     cap: float | None = None,
     width: int = 232,
     height: int = 130,
+    inconclusive: list[bool] | None = None,
 ) -> str:
-    """A small SVG line chart over the runs; ``None`` values leave gaps, failed points are red.
+    """A small SVG line chart over the runs; ``None`` values leave gaps, failed points are red,
+    inconclusive ones (``inconclusive[i]``) purple.
 
     ``hline`` is a per-run reference value drawn as a dashed line (e.g. ``-log10 alpha``).
     Values above ``cap`` are drawn at the cap as triangles (off scale; the read-out has the value).
@@ -175,7 +186,7 @@ def line_chart(
     for i, v in enumerate(values):
         if v is None or not math.isfinite(v):
             continue
-        cls = "pt bad" if failed[i] else "pt"
+        cls = "pt bad" if failed[i] else ("pt inc" if inconclusive and inconclusive[i] else "pt")
         tip = html.escape(f"{tips[i]}: {title} = {_fmt(actual[i])}" + (" (off scale)" if actual[i] != v else ""))
         if actual[i] != v:  # off scale: a triangle at the cap
             px, py = x(i), y(v)
@@ -233,7 +244,7 @@ td.lbl{font-family:monospace;white-space:nowrap;max-width:560px;overflow:hidden;
 .charts{display:flex;flex-wrap:wrap;gap:8px}.chart{background:#fcfcfc;border:1px solid #eee}
 .ct{font-size:11px;fill:#333}.tick{font-size:9px;fill:#777}.axis{stroke:#999;stroke-width:1}
 .series{fill:none;stroke:#3a6ea5;stroke-width:1.6}.ref{fill:none;stroke:#d7301f;stroke-dasharray:4 3;stroke-width:1.2}
-.pt{fill:#3a6ea5}.pt.bad{fill:#d7301f}.bar{fill:#7fa7d1}.bar:hover,.pt:hover{fill:#f08c00}
+.pt{fill:#3a6ea5}.pt.bad{fill:#d7301f}.pt.inc{fill:#8e6bbf}.bar{fill:#7fa7d1}.bar:hover,.pt:hover{fill:#f08c00}
 #tip{position:fixed;pointer-events:none;background:#222;color:#fff;font-size:12px;padding:4px 7px;border-radius:4px;
 display:none;z-index:10;max-width:480px}.controls{margin:6px 0 10px}.controls input[type=text]{width:320px}
 .legend span{display:inline-block;width:12px;height:12px;margin:0 4px -2px 10px;border-radius:2px}
@@ -298,13 +309,18 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
            "<div id='tip'></div><main>"]
     # summary cards
     if latest:
-        n_ok = sum(r["passed"] for r in latest_results)
-        cls = "ok" if n_ok == len(latest_results) else "bad"
+        n_ok = sum(r["status"] == "passed" for r in latest_results)  # inconclusive is not a pass
+        n_inc = sum(r["status"] == "inconclusive" for r in latest_results)
+        n_na = sum(r["status"] == "not_applicable" for r in latest_results)
+        cls = "ok" if n_ok + n_na == len(latest_results) else "bad"
         cal_cls = "ok" if cal.ks_p_value is None or cal.ks_p_value > 0.01 else "bad"
         out += ["<section><h2>Latest run</h2><div class='cards'>",
                 f"<div class='card'>commit<b>{esc(_run_label(latest))}</b>{esc(latest.get('branch') or '')}</div>",
                 f"<div class='card'>checks passed<b class='{cls}'>{n_ok} / {len(latest_results)}</b>"
-                f"{esc(latest.get('created', '')[:19])}</div>",
+                f"{esc(latest.get('created', '')[:19])}"
+                + (f"<br>{n_na} not applicable" if n_na else "") + "</div>",
+                *([f"<div class='card' id='latest-inconclusive'>inconclusive<b style='color:{COLORS['inconclusive']}'>"
+                   f"{n_inc}</b>the harness could not reach its accuracy</div>"] if n_inc else []),
                 f"<div class='card'>calibration (KS p)<b class='{cal_cls}'>{_fmt(cal.ks_p_value)}</b>"
                 f"{cal.n} passing p-values</div>",
                 f"<div class='card'>failures recorded<b>{cal.observed_failures}</b>"
@@ -320,9 +336,8 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
             "<div class='controls'><input type='text' id='filter' placeholder='filter checks (material, wi, check)'>"
             " <label><input type='checkbox' id='onlybad'> failed at least once</label>"
             " &middot; <span id='shown'></span> checks shown"
-            "<span class='legend'><span style='background:#2e9d4f'></span>pass<span style='background:#d7301f'>"
-            "</span>fail<span style='background:#f08c00'></span>error<span style='background:#e6e6e6'></span>"
-            "not run</span></div>",
+            "<span class='legend'>"
+            + "".join(f"<span style='background:{COLORS[k]}'></span>{w}" for k, w in LEGEND) + "</span></div>",
             "<div style='overflow-x:auto'><table class='matrix'><thead><tr><th></th>"]
     out += [f"<th class='run' title='{esc(r.get('created', ''))} {esc(r.get('branch') or '')}'>"
             f"{esc(_run_label(r))}</th>" for r in runs]
@@ -338,9 +353,11 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
                 continue
             tip = (f"{_run_label(r)}: {res['status']} p={_fmt(res['p_value'])} alpha={_fmt(res['alpha'])} "
                    f"N={res['samples']:.3g}" + (f" [{res['baseline_status']}]" if res.get("baseline_status") else "")
-                   + (" (re-tested)" if res.get("retested") else ""))
-            out.append(f"<td class='cell' style='background:{COLORS.get(res['status'], COLORS['failed'])}' "
-                       f"data-tip='{esc(tip)}'><a href='#check-{cid}' aria-label='{esc(tip)}'></a></td>")
+                   + (" (re-tested)" if res.get("retested") else "")
+                   + (f" -- {res['reason'][:300]}" if res.get("reason") and res["status"] != "passed" else ""))
+            out.append(f"<td class='cell {esc(res['status'])}' "
+                       f"style='background:{COLORS.get(res['status'], COLORS['failed'])}' data-tip='{esc(tip)}'>"
+                       f"<a href='#check-{cid}' aria-label='{esc(tip)}'></a></td>")
         out.append("</tr>")
     out.append("</tbody></table></div></section>")
     # calibration
@@ -361,11 +378,13 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
     out.append("</table></div></section>")
     # trends
     out.append("<section><h2>Trends per check</h2><p>One point per recorded run (oldest left). "
-               "-log10 p above the dashed -log10 alpha line is a failure (red).</p>")
+               "-log10 p above the dashed -log10 alpha line is a failure (red); an inconclusive result is "
+               "purple.</p>")
     for cid, c in checks.items():
         seq = [by_cell.get((cid, r["id"])) for r in runs]
         tips = [f"{_run_label(r)} ({r.get('created', '')[:19]})" for r in runs]
         failed = [bool(s is not None and not s["passed"]) for s in seq]
+        inconc = [bool(s is not None and s["status"] == "inconclusive") for s in seq]
 
         def col(f, seq=seq):
             return [None if s is None else f(s) for s in seq]
@@ -379,10 +398,12 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
         out.append(f"<div class='panel' id='check-{cid}' data-key='{esc(label)}' "
                    f"data-everfailed='{int(ever_failed[cid])}'><h3>{esc(label)}</h3><div class='charts'>")
         ref = max([v for v in loga if v is not None] or [2.0])
-        out.append(line_chart(logp, failed, tips, "-log10 p", loga, "-log10 corrected alpha", cap=3.0 * ref))
-        out.append(line_chart(ratio, failed, tips, "statistic / dof", [1.0] * len(runs), "1", cap=4.0))
-        out.append(line_chart(mde, failed, tips, "min. detectable effect w"))
-        out.append(line_chart(rt, failed, tips, "runtime [s]"))
+        out.append(line_chart(logp, failed, tips, "-log10 p", loga, "-log10 corrected alpha", cap=3.0 * ref,
+                              inconclusive=inconc))
+        out.append(line_chart(ratio, failed, tips, "statistic / dof", [1.0] * len(runs), "1", cap=4.0,
+                              inconclusive=inconc))
+        out.append(line_chart(mde, failed, tips, "min. detectable effect w", inconclusive=inconc))
+        out.append(line_chart(rt, failed, tips, "runtime [s]", inconclusive=inconc))
         out.append("</div></div>")
     out.append("</section>")
     data = {"runs": runs, "calibration": cal.to_dict(), "run_index": run_index}

@@ -23,7 +23,7 @@ MAX_LIVE_VIEWS = 6
 VIEWER_ID = "bsdfcheck-vtkjs"
 
 CSS = """
-:root { --fail:#c0392b; --pass:#1e8449; --err:#8e44ad; --line:#d9d9d9; }
+:root { --fail:#c0392b; --pass:#1e8449; --err:#8e44ad; --inc:#b9770e; --na:#7f8c8d; --line:#d9d9d9; }
 body { font: 14px/1.4 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 0 auto; padding: 12px 20px;
        max-width: 1260px; color: #222; background: #fafafa; }
 h1 { font-size: 22px; margin: 4px 0 2px; } h2 { font-size: 18px; margin: 18px 0 6px; }
@@ -31,21 +31,27 @@ h3 { font-size: 15px; margin: 0 0 4px; }
 .meta { color: #555; font-size: 12px; }
 .banner { padding: 8px 12px; border-radius: 4px; color: #fff; font-weight: 600; margin: 8px 0; }
 .banner.passed { background: var(--pass); } .banner.failed { background: var(--fail); }
-.banner.error { background: var(--err); }
+.banner.error { background: var(--err); } .banner.inconclusive { background: var(--inc); }
+.banner.interrupted { background: #34495e; }
 .failures { border-left: 4px solid var(--fail); background: #fff; padding: 6px 12px; margin: 8px 0; }
+.failures.inconclusive { border-left-color: var(--inc); } .failures.not_applicable { border-left-color: var(--na); }
 .failures li { margin: 2px 0; }
 table { border-collapse: collapse; background: #fff; font-size: 13px; }
 th, td { border: 1px solid var(--line); padding: 3px 6px; text-align: left; vertical-align: top; }
 th { background: #f0f0f0; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
-tr.failed td, tr.error td, tr.bad td { background: #fdecea; }
+tr.failed td, tr.error td, tr.bad td { background: #fdecea; } tr.inconclusive td { background: #fdf2e0; }
+tr.not_applicable td { color: #666; }
 .badge { display: inline-block; min-width: 38px; text-align: center; color: #fff; border-radius: 3px;
          font-size: 12px; font-weight: 700; padding: 0 4px; }
 .badge.passed { background: var(--pass); } .badge.failed { background: var(--fail); }
-.badge.error { background: var(--err); }
+.badge.error { background: var(--err); } .badge.inconclusive { background: var(--inc); }
+.badge.not_applicable { background: var(--na); }
 .card { background: #fff; border: 1px solid var(--line); border-radius: 4px; padding: 10px 12px; margin: 12px 0; }
 .card.failed, .card.error { border-left: 5px solid var(--fail); }
+.card.inconclusive { border-left: 5px solid var(--inc); } .card.not_applicable { border-left: 5px solid var(--na); }
 .reason { margin: 2px 0 8px; } .card.failed .reason, .card.error .reason { color: var(--fail); font-weight: 600; }
+.card.inconclusive .reason { color: var(--inc); font-weight: 600; }
 .chi2 { display: flex; flex-wrap: wrap; gap: 10px; align-items: flex-start; }
 .view3d { position: relative; width: 480px; height: 360px; margin: 0; border: 1px solid var(--line); background: #fff; }
 .view3d > img, .view3d > iframe { position: absolute; inset: 0; width: 100%; height: 100%; border: 0;
@@ -175,7 +181,7 @@ def data_uri(png: bytes) -> str:
 
 
 def badge(status: str) -> str:
-    """A PASS/FAIL/ERROR badge."""
+    """A PASS/FAIL/ERROR/INCONCLUSIVE/N/A badge."""
     return f'<span class="badge {esc(status)}">{STATUS_LABEL.get(status, status.upper())}</span>'
 
 
@@ -304,15 +310,8 @@ def page_html(model: ReportModel, title: str, body: str, blobs: list[str], viewe
 
 
 def header_html(model: ReportModel, heading: str, extra: str = "") -> str:
-    """Title, overall verdict and the failures list (failures come first on every page)."""
-    c = model.counts()
-    total = sum(c.values())
-    status = "error" if c["error"] else ("failed" if c["failed"] else "passed")
-    verdict = {
-        "passed": f"PASSED: all {total} checks passed",
-        "failed": f"FAILED: {c['failed']} of {total} checks failed" + (f", {c['error']} errors" if c["error"] else ""),
-        "error": f"ERROR: {c['error']} adapter errors, {c['failed']} failed, {c['passed']} of {total} passed",
-    }[status]
+    """Title, overall verdict (:meth:`ReportModel.verdict`) and the run's figures."""
+    status, verdict = model.verdict()
     run = model.run
     meta = (f"created {esc(run.get('created', ''))} &middot; bsdfcheck {esc(run.get('harness_version', ''))} &middot; "
             f"adapter {esc(', '.join(model.adapters()))} &middot; alpha {esc(fmt_value(run.get('alpha')))} "
@@ -323,14 +322,25 @@ def header_html(model: ReportModel, heading: str, extra: str = "") -> str:
     return "\n".join(out)
 
 
-def failures_html(entries: list[Entry], href) -> str:
-    """The list of failed checks with their reasons (empty when all passed)."""
-    bad = [e for e in entries if e.status != "passed"]
-    if not bad:
-        return ""
-    items = "".join(
+def _items(entries: list[Entry], href) -> str:
+    return "".join(
         f"<li>{badge(e.status)} <a href='{esc(href(e))}'>{esc(e.check)} &mdash; {esc(e.material)} &mdash; "
         f"{esc(wi_label(e.result))}</a>: {esc(reason_text(e.result))}</li>"
-        for e in bad
+        for e in entries
     )
-    return f"<div class='failures' id='failures'><h2>Failures</h2><ul>{items}</ul></div>"
+
+
+def failures_html(entries: list[Entry], href) -> str:
+    """The failed checks with their reasons, then the inconclusive and the not applicable ones
+    with theirs, each in its own list (empty when all passed)."""
+    parts = []
+    bad = [e for e in entries if e.status in ("error", "failed")]
+    if bad:
+        parts.append(f"<div class='failures' id='failures'><h2>Failures</h2><ul>{_items(bad, href)}</ul></div>")
+    for status, title in (("inconclusive", "Inconclusive (the harness could not reach its accuracy)"),
+                          ("not_applicable", "Not applicable")):
+        these = [e for e in entries if e.status == status]
+        if these:
+            parts.append(f"<div class='failures {status}' id='{status}'><h2>{esc(title)}</h2>"
+                         f"<ul>{_items(these, href)}</ul></div>")
+    return "\n".join(parts)

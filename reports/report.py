@@ -20,7 +20,7 @@ from . import images
 from .chi2data import chi2_grids, has_histogram
 from .markdown import markdown_summary
 from .sections import build_section
-from .summary import Entry, ReportModel, material_label, slug, wi_label
+from .summary import STATUS_ORDER, Entry, ReportModel, material_label, slug, status_of, wi_label
 
 
 @dataclass
@@ -59,6 +59,7 @@ def _exr_metadata(r: dict[str, Any], quantity: str, grids) -> dict[str, Any]:
         "bsdfcheck:statistic": r.get("statistic"),
         "bsdfcheck:dof": r.get("dof"),
         "bsdfcheck:passed": int(bool(r.get("passed"))),
+        "bsdfcheck:status": status_of(r),
         "bsdfcheck:rows": "row 0 = band nearest z=+1; columns = phi cells from 0",
         "bsdfcheck:z_edges": grids.z_edges.tolist()[::-1],
         "bsdfcheck:phi_edges": grids.phi_edges.tolist(),
@@ -169,10 +170,10 @@ def _index_html(model: ReportModel, page_of: dict[str, str]) -> str:
     rows = []
     for m in model.materials():
         es = [e for e in model.entries if e.material == m]
-        bad = sum(e.status != "passed" for e in es)
-        status = "passed" if not bad else ("error" if any(e.status == "error" for e in es) else "failed")
+        n_pass = sum(e.status == "passed" for e in es)
+        status = min((e.status for e in es), key=lambda st: STATUS_ORDER[st])  # the worst: error, failed, ...
         rows.append(f"<tr class='{status}'><td>{page.badge(status)}</td><td><a href='{page.esc(page_of[m])}'>"
-                    f"{page.esc(m)}</a></td><td class='num'>{len(es) - bad}/{len(es)}</td></tr>")
+                    f"{page.esc(m)}</a></td><td class='num'>{n_pass}/{len(es)}</td></tr>")
     body = "\n".join([
         page.header_html(model, f"bsdfcheck report: {model.title}"),
         page.failures_html(model.entries, href),

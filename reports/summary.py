@@ -12,12 +12,17 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-STATUS_ORDER = {"error": 0, "failed": 1, "passed": 2}
-STATUS_LABEL = {"error": "ERROR", "failed": "FAIL", "passed": "PASS"}
+#: Report order: failures first, then what is neither passed nor failed, then passes.
+STATUS_ORDER = {"error": 0, "failed": 1, "inconclusive": 2, "not_applicable": 3, "passed": 4}
+STATUS_LABEL = {"error": "ERROR", "failed": "FAIL", "inconclusive": "INCONCLUSIVE", "not_applicable": "N/A",
+                "passed": "PASS"}
+#: The statuses that are neither a pass nor a failure (listed after the failures, with their reason).
+UNDECIDED = ("inconclusive", "not_applicable")
 
 
 def status_of(r: dict[str, Any]) -> str:
-    """``error``, ``failed`` or ``passed``."""
+    """``error``, ``failed``, ``inconclusive``, ``not_applicable`` or ``passed`` (from ``passed``
+    for results written before statuses existed)."""
     s = r.get("status") or ("passed" if r.get("passed") else "failed")
     return s if s in STATUS_ORDER else ("passed" if r.get("passed") else "failed")
 
@@ -71,8 +76,15 @@ def fmt_value(v: Any) -> str:
 
 
 def reason_text(r: dict[str, Any]) -> str:
-    """Why a check failed (its ``reason``), or in words why it passed."""
+    """Why a check failed, or was inconclusive or not applicable (its ``reason``), or in words why
+    it passed."""
     st = status_of(r)
+    if st in UNDECIDED:
+        word = st.replace("_", " ")
+        reason = str(r.get("reason") or "").strip()
+        if not reason:
+            return f"{word} (no reason given)"
+        return reason if reason.lower().startswith((word, st)) else f"{word}: {reason}"
     if r.get("reason"):
         return str(r["reason"])
     if st == "error":
@@ -137,15 +149,49 @@ class ReportModel:
 
     @property
     def passed(self) -> bool:
-        """Whether every result passed."""
+        """Whether every result passed (an inconclusive or not applicable result is not a pass)."""
         return all(e.status == "passed" for e in self.entries)
 
+    @property
+    def interrupted(self) -> bool:
+        """Whether the run was interrupted (SIGINT, SIGTERM) before all its checks finished."""
+        return bool(self.run.get("interrupted"))
+
+    @property
+    def interrupt_reason(self) -> str:
+        """Which signal stopped the run after how many checks (empty when it finished)."""
+        return str(self.run.get("interrupt_reason") or ("run interrupted" if self.interrupted else ""))
+
     def counts(self) -> dict[str, int]:
-        """Results by status."""
-        out = {"passed": 0, "failed": 0, "error": 0}
+        """Results by status (every key of :data:`STATUS_ORDER`, zero included)."""
+        out = dict.fromkeys(STATUS_ORDER, 0)
         for e in self.entries:
             out[e.status] += 1
         return out
+
+    def verdict(self) -> tuple[str, str]:
+        """``(state, words)`` of the run: state ``interrupted``, ``error``, ``failed``,
+        ``inconclusive`` (nothing failed, some results inconclusive) or ``passed``; never
+        ``passed`` with words that count an inconclusive result as a pass."""
+        c = self.counts()
+        total = sum(c.values())
+        rest = "".join(f", {c[k]} {k.replace('_', ' ')}" for k in UNDECIDED if c[k])
+        if self.interrupted:
+            return "interrupted", (f"INTERRUPTED: {self.interrupt_reason}; {c['passed']} of {total} finished "
+                                   f"checks passed, {c['failed']} failed, {c['error']} errors{rest}")
+        if c["error"]:
+            return "error", (f"ERROR: {c['error']} adapter errors, {c['failed']} failed, {c['passed']} of {total} "
+                             f"passed{rest}")
+        if c["failed"]:
+            return "failed", f"FAILED: {c['failed']} of {total} checks failed{rest}"
+        if c["inconclusive"]:
+            return "inconclusive", (f"INCONCLUSIVE: {c['inconclusive']} of {total} checks inconclusive (the "
+                                    f"harness could not reach its accuracy), {c['passed']} passed"
+                                    + (f", {c['not_applicable']} not applicable" if c["not_applicable"] else ""))
+        if c["not_applicable"]:
+            return "passed", (f"PASSED: all {c['passed']} applicable checks passed, {c['not_applicable']} of "
+                              f"{total} not applicable")
+        return "passed", f"PASSED: all {total} checks passed"
 
     def materials(self) -> list[str]:
         """Materials in report order (a material with a failure comes first)."""
