@@ -76,7 +76,7 @@ def record(
 
     url = db.normalize_url(url)
     planned = planned_checks(run.plan)
-    if planned and len(run.results) < planned:
+    if run.interrupted or (planned and len(run.results) < planned):
         print(f"bsdfcheck: run incomplete ({len(run.results)} of {planned} checks): not recorded in "
               f"{db.safe_url(url)}", flush=True)
         return None

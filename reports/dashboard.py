@@ -355,8 +355,8 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
                    f"N={res['samples']:.3g}" + (f" [{res['baseline_status']}]" if res.get("baseline_status") else "")
                    + (" (re-tested)" if res.get("retested") else "")
                    + (f" -- {res['reason'][:300]}" if res.get("reason") and res["status"] != "passed" else ""))
-            out.append(f"<td class='cell {esc(res['status'])}' "
-                       f"style='background:{COLORS.get(res['status'], COLORS['failed'])}' data-tip='{esc(tip)}'>"
+            out.append(f"<td class='cell' style='background:{COLORS.get(res['status'], COLORS['failed'])}' "
+                       f"data-status='{esc(res['status'])}' data-tip='{esc(tip)}'>"
                        f"<a href='#check-{cid}' aria-label='{esc(tip)}'></a></td>")
         out.append("</tr>")
     out.append("</tbody></table></div></section>")

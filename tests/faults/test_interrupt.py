@@ -1,0 +1,140 @@
+"""An interrupted run (SIGINT, SIGTERM) with real processes: what finished is written and marked.
+
+Each test starts ``bsdfcheck run`` on a plan of slowish chi2 checks, waits for the first result
+line on stdout, sends the signal, and reads what the run left: exit 130, a results JSON with
+``interrupted: true`` and ``passed: false`` holding the finished checks, a JUnit file (valid
+against the schema) with a ``bsdfcheck.interrupted`` error testcase, and a Markdown summary and
+terminal line that say "interrupted". SIGINT is reset to its default disposition in the child
+(a background job of a shell starts with it ignored, and Python then leaves it ignored).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import junitparser
+import pytest
+import xmlschema
+
+from bsdfcheck.results import RunResult
+from bsdfcheck.runner import SignalInterrupt, interrupt_signals
+from tests.conftest import ROOT
+
+SCHEMA = Path(__file__).parents[1] / "data" / "junit.xsd"
+N_CHECKS = 8
+# 8 chi2 checks of about 1-2 s each here (4e6 samples): the signal lands after the first one.
+PLAN = """name = "interrupt-me"
+adapter = "reference"
+samples = 4000000
+seed = 5
+checks = ["chi2"]
+materials = ["ggx:alpha_u=0.3,alpha_v=0.3", "beckmann:alpha_u=0.2,alpha_v=0.2"]
+wi = [[10, 0], [30, 0], [50, 0], [70, 0]]
+"""
+
+
+def _interrupted_run(tmp_path: Path, sig: signal.Signals, jobs: int, whole_group: bool):
+    plan = tmp_path / "plan.toml"
+    plan.write_text(PLAN)
+    out = {"json": tmp_path / "r.json", "junit": tmp_path / "j.xml", "md": tmp_path / "s.md"}
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "GITHUB_ACTIONS": ""}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bsdfcheck", "run", str(plan), "--no-progress", "--jobs", str(jobs),
+         "--json", str(out["json"]), "--junit", str(out["junit"]), "--summary-md", str(out["md"])],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        start_new_session=whole_group,  # its own process group: a Ctrl-C reaches the workers too
+    )
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("PASS"), first + proc.stderr.read()
+        if whole_group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        rest, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, first + rest, err, out
+
+
+@pytest.mark.parametrize(("sig", "jobs", "whole_group"), [
+    (signal.SIGINT, 1, False),
+    (signal.SIGTERM, 1, False),
+    (signal.SIGINT, 2, True),  # Ctrl-C in a terminal: the parent and its workers get SIGINT
+    (signal.SIGTERM, 2, False),  # a CI runner cancelling the job
+], ids=["sigint", "sigterm", "sigint-jobs2-group", "sigterm-jobs2"])
+def test_interrupted_run_writes_what_finished_marked_interrupted(tmp_path, sig, jobs, whole_group):
+    code, stdout, stderr, out = _interrupted_run(tmp_path, sig, jobs, whole_group)
+    assert code == 130, stdout + stderr
+    assert "Traceback" not in stderr, stderr  # neither the parent nor a worker prints one
+
+    d = json.loads(out["json"].read_text())
+    assert d["interrupted"] is True and d["passed"] is False
+    n = len(d["results"])
+    assert 1 <= n < N_CHECKS
+    assert d["summary"]["total"] == n
+    first_key = d["results"][0]["key"]
+    assert "wi=(10,0)" in stdout.splitlines()[0] and "theta=10.0,phi=0.0" in first_key
+    reason = f"run interrupted by {sig.name} after {n} of {N_CHECKS} checks"
+    assert d["interrupt_reason"] == reason
+    run = RunResult.from_dict(d)
+    assert run.interrupted and not run.passed and run.interrupt_reason == reason
+
+    xmlschema.XMLSchema(str(SCHEMA)).validate(str(out["junit"]))
+    (suite,) = list(junitparser.JUnitXml.fromfile(str(out["junit"])))
+    cases = list(suite)
+    assert len(cases) == n + 1 and suite.errors == 1 and suite.failures == 0
+    (stop,) = [c for c in cases if (c.classname, c.name) == ("bsdfcheck", "interrupted")]
+    assert isinstance(stop.result[0], junitparser.Error)
+    assert stop.result[0].message == reason and stop.result[0].type == "Interrupted"
+    finished = [c for c in cases if c is not stop]
+    assert {p.value for c in finished for props in c.iterchildren(junitparser.Properties) for p in props
+            if p.name == "key"} == {r["key"] for r in d["results"]}
+
+    md = out["md"].read_text()
+    assert md.startswith("## :stop_sign: bsdfcheck: interrupt-me INTERRUPTED")
+    assert reason in md and ":white_check_mark:" not in md
+    summary = stdout.strip().splitlines()[-1]
+    assert summary.startswith("bsdfcheck: ") and reason in summary
+
+
+def test_interrupt_signals_raise_and_restore():
+    before_int, before_term = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with pytest.raises(SignalInterrupt) as exc, interrupt_signals():
+        assert signal.getsignal(signal.SIGTERM) is not before_term
+        signal.raise_signal(signal.SIGTERM)
+    assert isinstance(exc.value, KeyboardInterrupt) and exc.value.signal_name == "SIGTERM"
+    assert signal.getsignal(signal.SIGINT) is before_int and signal.getsignal(signal.SIGTERM) is before_term
+
+
+def test_an_ignored_sigint_stays_ignored():
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupt_signals():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            signal.raise_signal(signal.SIGINT)  # ignored: nothing raised
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def test_interrupted_is_always_in_the_json_and_read_back():
+    plain = RunResult(results=[], alpha=0.01, n_tests=0)
+    assert plain.to_dict()["interrupted"] is False and "interrupt_reason" not in plain.to_dict()
+    assert plain.passed
+    stopped = RunResult(results=[], alpha=0.01, n_tests=0, interrupted=True, interrupt_reason="run interrupted by "
+                        "SIGINT after 0 of 3 checks")
+    d = stopped.to_dict()
+    assert d["interrupted"] is True and d["passed"] is False
+    back = RunResult.from_dict(json.loads(json.dumps(d)))
+    assert back.interrupted and back.interrupt_reason == stopped.interrupt_reason and not back.passed
+    assert not RunResult.from_dict({"results": []}).interrupted  # files from before the key existed
