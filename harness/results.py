@@ -520,7 +520,7 @@ class IncidentDirection:
 _RESULT_KEYS = (
     "check", "material", "wi", "passed", "p_value", "statistic", "dof", "samples", "alpha", "runtime_s",
     "adapter", "seed", "status", "reason", "min_detectable_effect", "detectable", "hard_failures", "details",
-    "data", "material_spec",
+    "data", "material_spec", "unused_material_keys",
 )
 
 
@@ -553,6 +553,8 @@ class CheckResult:
     details: Details = field(default_factory=GenericDetails)
     data: dict[str, Any] = field(default_factory=dict)
     material_spec: str = ""
+    #: Material keys the adapter never read (docs/plans.md, "Material keys").
+    unused_material_keys: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.status = Status.parse(self.status)

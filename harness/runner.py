@@ -96,8 +96,12 @@ def _stop_executor(ex: Executor) -> None:
                 proc.kill()
 
 
-def preflight(plan: Plan) -> None:
+def preflight(plan: Plan) -> list[str]:
     """Construct every adapter of the plan once: bad materials fail fast (exit 2 or 3).
+
+    Returns the warnings for material keys an adapter's constructor did not read, one per (adapter,
+    material); with ``plan.strict_material`` those are a BadInputError instead (docs/plans.md,
+    "Material keys").
 
     Raises
     ------
@@ -107,10 +111,25 @@ def preflight(plan: Plan) -> None:
         An adapter that cannot be constructed.
     """
     from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.adapters.protocol import did_you_mean
 
+    from .errors import BadInputError
+
+    warnings: list[str] = []
+    seen: set[tuple[str, str]] = set()
     for case in plan.cases:
-        for mat in case.materials:
-            load_adapter(case.adapter, mat)
+        for mat, spec in zip(case.materials, case.material_specs, strict=True):
+            adapter = load_adapter(case.adapter, mat)
+            warning = adapter.unused_material_warning()
+            if warning is None or (case.adapter, spec) in seen:
+                continue
+            seen.add((case.adapter, spec))
+            if plan.strict_material:
+                unread = adapter.unused_material_keys()
+                raise BadInputError(f"material key(s) of {spec}", unread, f"keys adapter {case.adapter} reads "
+                                    f"(--strict-material){did_you_mean(unread, adapter.unused_material_hints())}")
+            warnings.append(warning)
+    return warnings
 
 
 def run_plan(

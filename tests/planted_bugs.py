@@ -6,6 +6,9 @@ class name to the check meant to catch it, the configuration where it shows, and
 must still pass there. Usable from the CLI, e.g.
 ``bsdfcheck check --adapter tests/planted_bugs.py:MissingCosineWeight --checks weight``.
 
+:class:`SwappedAlphasAdapter` (a :class:`~bsdfcheck.adapters.reference.ReferenceAdapter` whose sampler
+swaps the roughness axes) is the planted regression of the gate, database and pytest-plugin tests.
+
 The bugs model real ones (docs/math.md 7): pbrt-v4 #283/#313 and Mitsuba 2 #32 (NaN),
 Mitsuba 3 #134 and three-gpu-pathtracer #847 (pdf mismatch), pbrt-v4 dfa11074 (Jacobian), the
 ``atan(tan)`` quarter-point flip, and float32 collapse at tiny roughness.
@@ -18,19 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from bsdfcheck.reference_impl.bsdf import ConductorBSDF, half_vector
-from bsdfcheck.reference_impl.distributions import TWO_PI
-
-
-def _reflect(wi: np.ndarray, h: np.ndarray) -> np.ndarray:
-    # wo = 2 (wi.h) h - wi (docs/math.md 2).
-    return 2.0 * np.sum(wi * h, axis=-1, keepdims=True) * h - wi
-
-
-def _h_from(cos_phi, sin_phi, tan2):
-    cos_t = 1.0 / np.sqrt(1.0 + tan2)
-    sin_t = np.where(np.isfinite(tan2), np.sqrt(tan2) * cos_t, 1.0)
-    return np.stack([sin_t * cos_phi, sin_t * sin_phi, cos_t], axis=-1)
+from bsdfcheck.adapters.reference import ReferenceAdapter, numpy_histogram
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.distributions import TWO_PI, h_from_tan2
+from bsdfcheck.reference_impl.geometry import half_vector, reflect
+from bsdfcheck.reference_impl.params import parse_material
 
 
 class Planted:
@@ -61,7 +56,7 @@ class Planted:
     def sample(self, wi: np.ndarray, u: np.ndarray):
         wi = np.asarray(wi, dtype=np.float64)
         h = self.sample_h(np.asarray(u, dtype=np.float64))
-        wo = _reflect(wi, h)
+        wo = reflect(wi, h)
         ok = (wo[:, 2] > 0.0) & (wi[:, 2] > 0.0) & (np.sum(wi * h, axis=-1) > 0.0)
         pdf = np.where(ok, self.sample_pdf(wi, wo, h), 0.0)
         ok &= ~(pdf <= 0.0)
@@ -90,7 +85,7 @@ class WrongQuadrant(Planted):
         inv_a = 1.0 / ((cos_phi / self.ax) ** 2 + (sin_phi / self.ay) ** 2)
         with np.errstate(divide="ignore"):
             tan2 = u[:, 1] / (1.0 - u[:, 1]) * inv_a
-        return _h_from(cos_phi, sin_phi, tan2)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
 
 class SwappedAxes(Planted):
@@ -178,7 +173,7 @@ class QuarterPointFlip(Planted):
         inv_a = 1.0 / ((cos_phi / self.ax) ** 2 + (sin_phi / self.ay) ** 2)
         with np.errstate(divide="ignore"):
             tan2 = u[:, 1] / (1.0 - u[:, 1]) * inv_a
-        return _h_from(cos_phi, sin_phi, tan2)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
 
 class CollapseTinyAlpha(Planted):
@@ -309,3 +304,36 @@ class BadNormalization(Planted):
         super().__init__(material)
         self.dist = _ScaledD(self.ref.dist, 1.05)
         self.ref.dist = self.dist
+
+
+# --- a planted regression of the whole reference adapter (gate, db and plugin tests) -------------
+_SWAPS = (("alpha_u", "alpha_v"), ("exponent_u", "exponent_v"))
+
+
+def swapped(material: dict[str, Any]) -> dict[str, Any]:
+    """The material with its u and v roughness parameters exchanged."""
+    m = dict(material)
+    for a, b in _SWAPS:
+        if a in m or b in m:
+            m[a], m[b] = material.get(b, material.get(a)), material.get(a, material.get(b))
+    return m
+
+
+class SwappedAlphasAdapter(ReferenceAdapter):
+    """Reference pdf/eval, but ``sample`` (and the histogram fast path) with swapped roughness.
+
+    ``alpha_u`` and ``alpha_v`` (or the Blinn exponents) are exchanged in the sampler only: the kind
+    of bug a refactor introduces. Any anisotropic material fails chi2; an isotropic one is unaffected.
+    """
+
+    def __init__(self, material: dict[str, Any]):
+        super().__init__(material)
+        self.wrong = ConductorBSDF(parse_material(swapped(material)), shadowing=self.bsdf.shadowing)
+
+    def sample(self, wi: np.ndarray, u: np.ndarray):
+        """Sample with the swapped parameters (the planted bug)."""
+        return self.wrong.sample(wi, u)
+
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
+        """Sample-and-bin with the swapped parameters (numpy)."""
+        return numpy_histogram(self.wrong, wi, n, seed, domain)
