@@ -1,4 +1,4 @@
-"""float32 adapters for the tolerance tests (issue 10): correct ones that must pass, planted bugs that must fail.
+"""float32 adapters for the tolerance tests: correct ones that must pass, planted bugs that must fail.
 
 - :class:`Float32Reference`: the reference conductor with every input and output rounded to
   float32 and ``eval`` assembled in float32 as a renderer does (``F D G2 / 4``, then divided by

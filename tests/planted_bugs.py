@@ -259,7 +259,7 @@ CATALOGUE: dict[str, Bug] = {
         Bug("MissingCosineWeight", ("weight",), ("chi2", "pdf-integral", "reciprocity", "furnace", "stability")),
         Bug("MismatchedPdf", ("weight",), ("chi2", "pdf-integral", "reciprocity", "furnace", "stability")),
         # Without wi's masking the weight diverges as 1 / cos theta_i: Inf at cos theta_i = 2.2e-308,
-        # which stability's extreme probes (issue 10) see.
+        # which stability's extreme probes see.
         Bug("NonReciprocalG", ("reciprocity", "stability"), ("chi2", "pdf-integral", "weight")),
         Bug("EnergyGain", ("furnace",), ("chi2", "pdf-integral", "weight", "reciprocity", "stability")),
         Bug("NoShadowing", ("furnace", "stability"), ("chi2", "pdf-integral", "weight", "reciprocity"), wi=(80, 30)),

@@ -200,7 +200,7 @@ def run_diff(ctx: CheckContext):
         grid={q: summary(e[:k]) for q, e in rel.items()},
         sampled={q: summary(e[k:]) for q, e in rel.items()},
         worst_pair=worst,
-        # Absolute floor tied to the reference's peak (issue 10; harness/checks/tolerance.py).
+        # Absolute floor tied to the reference's peak (harness/checks/tolerance.py).
         floor_rel=floor_rel,
         peak_value={q: peak_of(r) for q, (_a, r) in values.items()},
         abs_floor={q: abs_floor(peak_of(r), floor_rel) if floor_rel > 0 else 0.0 for q, (_a, r) in values.items()},

@@ -149,7 +149,7 @@ def run_reciprocity(ctx: CheckContext):
             non_finite_pairs=nonfinite_n,
             max_relative_error=max_err,
             worst_pair=worst,
-            # Absolute floor (issue 10; harness/checks/tolerance.py): per pair max(floor_rel * s, FLOAT32_TINY).
+            # Absolute floor (harness/checks/tolerance.py): per pair max(floor_rel * s, FLOAT32_TINY).
             floor_rel=floor_rel,
             peak_value=wi_peak,
             abs_floor=float(max(floor_rel * wi_peak, FLOAT32_TINY)),

@@ -411,7 +411,7 @@ def run_stability(ctx: CheckContext):
             float32_map=f32,
             float32_map_summary=f32 if isinstance(f32, str) else f"{len(f32['ran_out'])} of {len(f32['rows'])} "
             "(material, cos theta_i) cells where float32 precision runs out",
-            # Precision-scaled continuity and extreme probes (issue 10).
+            # Precision-scaled continuity and extreme probes.
             precision=prec,
             precision_source=prec_source,
             jump_ratio=JUMP_RATIO,

@@ -1,4 +1,4 @@
-"""Precision-aware tolerances shared by weight, reciprocity, diff and stability (docs/checks.md, issue 10).
+"""Precision-aware tolerances shared by weight, reciprocity, diff and stability (docs/checks.md).
 
 A value comparison fails when ``|a - b| > rtol |b| + abs_floor (+ slack)``. The absolute floor is
 tied to the lobe's peak value and to float32: ``abs_floor = max(floor_rel * peak, FLOAT32_TINY)``

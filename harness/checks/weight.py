@@ -177,7 +177,7 @@ def run_weight(ctx: CheckContext):
             max_relative_error_pdf=max_pdf_err,
             max_relative_error_weight=max_w_err,
             worst_sample=worst,
-            # Absolute floors and precision slack (issue 10; harness/checks/tolerance.py).
+            # Absolute floors and precision slack (harness/checks/tolerance.py).
             floor_rel=floor_rel,
             peak_pdf=peak_pdf,
             peak_value=peak_fc,
