@@ -88,6 +88,37 @@ class Domain:
         v = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
         return self.from_local(v)
 
+    def integration_regions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rectangles the integrator starts from and the cell each belongs to.
+
+        Rows are ``(u0, u1, v0, v1, tag)`` in the coordinates :meth:`points` maps; here
+        ``(phi, s)`` with ``z = tag (1 - s^2)`` and ``tag = +-1`` the hemisphere: the substitution
+        removes the ``sqrt(1 - z)`` singularity that directions have at the poles in ``(phi, z)``
+        (``d omega = dphi dz = 2 s dphi ds``). A cell straddling ``z = 0`` gives two rows.
+        """
+        cells = self.cell_bounds()
+        rows, owner = [], []
+        for hemi, lo, hi in ((1.0, 0.0, 1.0), (-1.0, -1.0, 0.0)):
+            z0 = np.clip(cells[:, 2], lo, hi)
+            z1 = np.clip(cells[:, 3], lo, hi)
+            part = z1 > z0
+            sa = np.sqrt(np.maximum(1.0 - hemi * z0[part], 0.0))
+            sb = np.sqrt(np.maximum(1.0 - hemi * z1[part], 0.0))
+            s_lo, s_hi = np.minimum(sa, sb), np.maximum(sa, sb)
+            rows.append(np.stack([cells[part, 0], cells[part, 1], s_lo, s_hi, np.full(part.sum(), hemi)], -1))
+            owner.append(np.nonzero(part)[0])
+        return np.concatenate(rows), np.concatenate(owner)
+
+    def points(self, u: np.ndarray, v: np.ndarray, tag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World directions at integration coordinates and the measure ``d omega / (du dv)``.
+
+        For the ``(phi, z)`` grids: ``z = tag (1 - v^2)``, ``d omega = 2 v du dv``.
+        """
+        z = tag * (1.0 - v * v)
+        s = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
+        w = np.stack([s * np.cos(u), s * np.sin(u), z], axis=-1)
+        return Domain.from_local(self, w), 2.0 * v
+
     def cell_bounds(self) -> np.ndarray:
         """``(n_cells, 4)`` array of ``(phi0, phi1, z0, z1)`` in flat-index order."""
         p0, p1 = self.phi_edges[:-1], self.phi_edges[1:]

@@ -5,13 +5,23 @@ Expected counts are ``N`` times the integral of ``pdf(wi, .)`` over each cell. A
 (docs/math.md 5), so the tolerance of each cell is chosen such that the sum of those terms stays
 below ``tau`` (default 0.1, against a statistic whose standard deviation is ``sqrt(2 dof)``).
 
-The integrator is globally adaptive and vectorized over all cells: a region of a cell (in
-``(phi, s)`` coordinates with ``z = +-(1 - s^2)``, which keeps the integrand smooth at the poles)
-is integrated by a tensor Gauss-Legendre rule (nodes from ``numpy.polynomial.legendre.leggauss``)
-on the whole region and on its four quarters; the difference bounds the error of the coarse
-rule and is kept as the (conservative) error of the finer one. While the bound on the shift of
-the statistic exceeds ``tau``, the regions of the cells contributing most are split and
-evaluated again (globally adaptive cubature in the manner of Genz & Malik 1980).
+The integrator is globally adaptive and vectorized over all cells. A domain hands it rectangles
+in its own integration coordinates (:meth:`bsdfcheck.domain.Domain.integration_regions`: ``(phi, s)``
+with ``z = +-(1 - s^2)`` for the sphere grids, which keeps the integrand smooth at the poles; the
+stretched-slope chart for :class:`bsdfcheck.slope_domain.SlopeDomain`) and maps nodes to directions
+with the measure ``d omega / (du dv)`` (:meth:`~bsdfcheck.domain.Domain.points`). A region is
+integrated by a tensor Gauss-Legendre rule (nodes from ``numpy.polynomial.legendre.leggauss``) on
+the whole region and on its four quarters; the difference bounds the error of the coarse rule and
+is kept as the (conservative) error of the finer one. While the bound on the shift of the
+statistic exceeds ``tau``, the regions of the cells contributing most are split and evaluated
+again (globally adaptive cubature in the manner of Genz & Malik 1980).
+
+A pdf computed in low precision (a float32 renderer) has rounding noise that no refinement
+removes: the error estimate of a region then stops shrinking when it is split (a smooth integrand
+shrinks it by about ``4^order``, a jump by 2, noise not at all). Such regions are *noise-limited*:
+they are not refined further, and their error estimate (the noise of the coarse rule, larger than
+that of the value kept) stays in the bound. The result says how much of the bound is noise, so a
+check can tell "the harness could not reach its accuracy" from "the BSDF is wrong".
 """
 
 from __future__ import annotations
@@ -40,9 +50,21 @@ class CellIntegrals:
     evaluations : int
         Number of pdf evaluations spent.
     converged : bool
-        Whether every cell met its tolerance before ``max_level``.
+        Whether the final bound (:meth:`chi2_bound` at the ``n_samples`` it was run for) is finite
+        and at most ``tau``; computed once from the final values, never assumed.
     max_level : int
         Deepest subdivision level that was used.
+    bound : float
+        The final bound on the shift of Pearson's statistic at ``n_samples``.
+    tau : float
+        The target the bound was held to.
+    noise_errors : ndarray or None
+        Part of ``errors`` in noise-limited regions (pdf rounding noise), per cell.
+    stop_reason : str
+        ``tolerance`` (bound <= tau), ``max_level``, ``max_evaluations``, ``non-finite pdf``,
+        ``noise floor`` (only noise-limited regions were left) or ``no refinable error``.
+    runtime_s : float
+        Wall time spent.
     """
 
     values: np.ndarray
@@ -50,6 +72,11 @@ class CellIntegrals:
     evaluations: int
     converged: bool
     max_level: int
+    bound: float = float("nan")
+    tau: float = float("nan")
+    noise_errors: np.ndarray | None = None
+    stop_reason: str = ""
+    runtime_s: float = 0.0
 
     @property
     def total(self) -> float:
@@ -61,6 +88,11 @@ class CellIntegrals:
         """Bound on the error of :attr:`total` (sum of cell bounds)."""
         return float(np.sum(self.errors))
 
+    @property
+    def noise_error(self) -> float:
+        """Part of :attr:`total_error` in noise-limited regions."""
+        return 0.0 if self.noise_errors is None else float(np.sum(self.noise_errors))
+
     def chi2_bound(self, n_samples: int) -> float:
         """Bound on how far integration error can move Pearson's statistic at ``n_samples``.
 
@@ -69,33 +101,29 @@ class CellIntegrals:
         """
         return _contributions(self.values, self.errors, float(n_samples))[1]
 
+    def noise_chi2_bound(self, n_samples: int) -> float:
+        """The share of :meth:`chi2_bound` that comes from noise-limited regions."""
+        if self.noise_errors is None:
+            return 0.0
+        return _contributions(self.values, self.noise_errors, float(n_samples))[1]
+
+    def summary(self, n_samples: int) -> dict:
+        """Plain-data figures for result details."""
+        return {
+            "integration_converged": bool(self.converged),
+            "integration_bound": float(self.chi2_bound(n_samples)),
+            "integration_noise_bound": float(self.noise_chi2_bound(n_samples)),
+            "integration_noise_error": self.noise_error,
+            "integration_stop_reason": self.stop_reason,
+            "integration_max_level": int(self.max_level),
+            "integration_evaluations": int(self.evaluations),
+        }
+
 
 def _gl_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
     x, w = leggauss(order)
     # Map to [0, 1].
     return 0.5 * (x + 1.0), 0.5 * w
-
-
-# Regions are rows (phi0, phi1, s0, s1, hemisphere) where z = hemisphere * (1 - s^2): the
-# substitution removes the sqrt(1 - z) singularity that directions have at the poles in (phi, z)
-# coordinates (d omega = dphi dz = 2 s dphi ds), so Gauss-Legendre converges fast there too.
-def _to_s(z: np.ndarray, hemi: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.maximum(1.0 - hemi * z, 0.0))
-
-
-def _rule_on(regions: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nodes (phi, z) and weights of the tensor rule on each region, shape (R, order^2)."""
-    x, w = _gl_rule(order)
-    p0, p1, s0, s1, hemi = regions.T
-    dp = (p1 - p0)[:, None]
-    ds = (s1 - s0)[:, None]
-    px = (p0[:, None, None] + dp[:, :, None] * x[None, :, None]).repeat(order, axis=2)
-    sx = s0[:, None] + ds * x[None, :]  # (R, order)
-    zx = (hemi[:, None] * (1.0 - sx**2))[:, None, :].repeat(order, axis=1)
-    jac = 2.0 * sx * ds  # |dz/ds| ds
-    ww = (w[:, None] * w[None, :])[None] * dp[:, :, None] * jac[:, None, :]
-    r = len(regions)
-    return px.reshape(r, -1), zx.reshape(r, -1), ww.reshape(r, -1)
 
 
 def _quarters(regions: np.ndarray) -> np.ndarray:
@@ -113,19 +141,18 @@ def _quarters(regions: np.ndarray) -> np.ndarray:
     )
 
 
-def _initial_regions(domain: Domain) -> tuple[np.ndarray, np.ndarray]:
-    """One region per cell and hemisphere part (a cell straddling z = 0 gives two)."""
-    cells = domain.cell_bounds()
-    rows, owner = [], []
-    for hemi, lo, hi in ((1.0, 0.0, 1.0), (-1.0, -1.0, 0.0)):
-        z0 = np.clip(cells[:, 2], lo, hi)
-        z1 = np.clip(cells[:, 3], lo, hi)
-        part = z1 > z0
-        sa, sb = _to_s(z0[part], hemi), _to_s(z1[part], hemi)
-        s_lo, s_hi = np.minimum(sa, sb), np.maximum(sa, sb)
-        rows.append(np.stack([cells[part, 0], cells[part, 1], s_lo, s_hi, np.full(part.sum(), hemi)], -1))
-        owner.append(np.nonzero(part)[0])
-    return np.concatenate(rows), np.concatenate(owner)
+def _rule_on(regions: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes ``(u, v)``, tags and weights (``du dv`` only) of the tensor rule per region, ``(R, order^2)``."""
+    x, w = _gl_rule(order)
+    u0, u1, v0, v1, tag = regions.T
+    du = (u1 - u0)[:, None]
+    dv = (v1 - v0)[:, None]
+    ux = (u0[:, None] + du * x[None, :])[:, :, None].repeat(order, axis=2)
+    vx = (v0[:, None] + dv * x[None, :])[:, None, :].repeat(order, axis=1)
+    ww = (w[:, None] * w[None, :])[None] * (du * dv)[:, :, None]
+    r = len(regions)
+    tags = np.broadcast_to(tag[:, None, None], ux.shape)
+    return ux.reshape(r, -1), vx.reshape(r, -1), tags.reshape(r, -1), ww.reshape(r, -1)
 
 
 class _Evaluator:
@@ -144,9 +171,12 @@ class _Evaluator:
         step = max(1, self.batch_points // per)
         for start in range(0, len(regions), step):
             part = regions[start : start + step]
-            px, zx, ww = _rule_on(part, self.order)
-            wo = self.domain.direction(px.ravel(), zx.ravel())
-            vals = np.asarray(self.pdf_fn(wo), dtype=np.float64).reshape(px.shape)
+            ux, vx, tags, ww = _rule_on(part, self.order)
+            wo, jac = self.domain.points(ux.ravel(), vx.ravel(), tags.ravel())
+            vals = np.asarray(self.pdf_fn(wo), dtype=np.float64)
+            with np.errstate(invalid="ignore", over="ignore"):
+                # A zero measure (a degenerate node) contributes nothing, whatever the pdf says there.
+                vals = np.where(jac > 0.0, vals * jac, 0.0).reshape(ux.shape)
             self.evaluations += vals.size
             out[start : start + step] = np.sum(vals * ww, axis=1)
         return out
@@ -163,6 +193,23 @@ def _contributions(values, errors, n: float) -> tuple[np.ndarray, float]:
     return per_cell, float(per_cell.sum())
 
 
+
+
+#: A region whose error estimate, after a split, is at least this share of its parent's (per
+#: child) did not improve: smooth integrands give about 4^-order, a jump 1/2, rounding noise 1.
+STALL_RATIO = 0.7
+#: Consecutive non-improving splits after which a region counts as noise-limited.
+STALL_LEVELS = 2
+#: Noise-limited only while the region's error is below this share of its value: rounding noise
+#: is small relative to the pdf; a larger non-shrinking error is under-resolution, refined on.
+NOISE_MAX_RELATIVE = 0.05
+#: Default budget of pdf evaluations (deterministic, unlike a time limit).
+MAX_EVALUATIONS = 200_000_000
+#: Seconds after which a running integration reports what it is doing on stderr, and then every
+#: this many seconds.
+NOTIFY_AFTER_S = 10.0
+
+
 def integrate_cells(
     pdf_fn: PdfFn,
     domain: Domain,
@@ -171,12 +218,17 @@ def integrate_cells(
     order: int = 4,
     max_level: int = 12,
     batch_points: int = 1 << 19,
+    max_evaluations: int = MAX_EVALUATIONS,
+    label: str = "",
+    notify_after_s: float | None = NOTIFY_AFTER_S,
 ) -> CellIntegrals:
     """Integrate ``pdf_fn`` over every cell of ``domain`` to the accuracy ``n_samples`` needs.
 
     Globally adaptive: after each round the bound ``sum_c (N err_c)^2 / E_c`` (plus the absorbed
     cell's term) is computed from the current estimates; while it exceeds ``tau``, the regions of
-    the cells that contribute most are split in four and integrated again.
+    the cells that contribute most are split in four and integrated again. Regions whose error
+    stopped shrinking under splitting at a small relative size are noise-limited and kept as they
+    are (see the module docstring). ``converged`` is computed from the final bound.
 
     Parameters
     ----------
@@ -194,47 +246,101 @@ def integrate_cells(
         Deepest subdivision (each level halves a region along both axes).
     batch_points : int
         Largest number of directions passed to ``pdf_fn`` at once.
+    max_evaluations : int
+        Budget of pdf evaluations; refinement stops (not converged) when the next level would
+        exceed it.
+    label : str
+        What is being integrated, for the progress lines on stderr.
+    notify_after_s : float or None
+        Report progress on stderr once the integration has run this long (None: never).
 
     Returns
     -------
     CellIntegrals
     """
+    import sys
+    import time
+
+    t0 = time.perf_counter()
+    next_note = None if notify_after_s is None else t0 + float(notify_after_s)
     ev = _Evaluator(pdf_fn, domain, order, batch_points)
     k = domain.n_cells
     n = float(n_samples)
-    done_val = np.zeros(k)
-    done_err = np.zeros(k)
 
-    regions, owner = _initial_regions(domain)
+    # The active regions: each with its coarse value, the values of its quarters, the error of
+    # the finer rule, its depth and how many splits in a row did not shrink its error.
+    regions, owner = domain.integration_regions()
     coarse = ev.integrate(regions)
-    level = 0
-    converged = True
-    while len(regions):
-        quarters = _quarters(regions)
-        qvals = ev.integrate(quarters.reshape(-1, 5)).reshape(-1, 4)
+    qvals = ev.integrate(_quarters(regions).reshape(-1, 5)).reshape(-1, 4)
+    depth = np.zeros(len(regions), dtype=np.int64)
+    stall = np.zeros(len(regions), dtype=np.int64)
+    rounds = 0
+    while True:
         fine = qvals.sum(axis=1)
         err = np.abs(fine - coarse)
-        val_c = done_val + np.bincount(owner, weights=fine, minlength=k)
-        err_c = done_err + np.bincount(owner, weights=err, minlength=k)
+        with np.errstate(invalid="ignore"):
+            noisy = (stall >= STALL_LEVELS) & (err <= NOISE_MAX_RELATIVE * np.abs(fine))
+        val_c = np.bincount(owner, weights=fine, minlength=k)
+        err_c = np.bincount(owner, weights=err, minlength=k)
         contrib, total = _contributions(val_c, err_c, n)
-        if total <= tau or level >= max_level:
-            converged = total <= tau
-            refine = np.zeros(len(regions), dtype=bool)
-        else:
-            # Refine the largest contributors until the rest would sum to at most tau / 2.
-            order_c = np.argsort(contrib)[::-1]
-            rest = total - np.cumsum(contrib[order_c])
-            n_pick = int(np.searchsorted(-rest, -0.5 * tau)) + 1
-            pick = np.zeros(k, dtype=bool)
-            pick[order_c[:n_pick]] = True
-            # Within a picked cell, split only the regions that carry its error.
-            refine = pick[owner] & (err > 1e-3 * err_c[owner])
-        accept = ~refine
-        np.add.at(done_val, owner[accept], fine[accept])
-        np.add.at(done_err, owner[accept], err[accept])
-        regions = quarters[refine].reshape(-1, 5)
-        coarse = qvals[refine].reshape(-1)
-        owner = np.repeat(owner[refine], 4)
-        level += 1
+        if not np.isfinite(total):
+            stop = "non-finite pdf"
+            break
+        if total <= tau:
+            stop = "tolerance"
+            break
+        # Refine the largest contributors until the rest would sum to at most tau / 2; within a
+        # picked cell, only the regions that carry its error (and are neither noise nor too deep).
+        order_c = np.argsort(contrib)[::-1]
+        rest = total - np.cumsum(contrib[order_c])
+        n_pick = int(np.searchsorted(-rest, -0.5 * tau)) + 1
+        pick = np.zeros(k, dtype=bool)
+        pick[order_c[:n_pick]] = True
+        carrying = pick[owner] & (err > 1e-3 * err_c[owner])
+        refine = carrying & ~noisy & (depth < max_level)
+        if not np.any(refine):
+            if np.any(carrying & (depth >= max_level)):
+                stop = "max_level"
+            else:
+                stop = "noise floor" if np.any(carrying & noisy) else "no refinable error"
+            break
+        n_new = 4 * int(np.count_nonzero(refine))
+        if ev.evaluations + 4 * n_new * order**2 > max_evaluations:
+            stop = "max_evaluations"
+            break
+        children = _quarters(regions[refine]).reshape(-1, 5)
+        c_coarse = qvals[refine].reshape(-1)
+        c_q = ev.integrate(_quarters(children).reshape(-1, 5)).reshape(-1, 4)
+        c_err = np.abs(c_q.sum(axis=1) - c_coarse)
+        # Siblings' summed error against their parent's tells smooth (<< 1), a jump (~1/2) and
+        # rounding noise (~1) apart.
+        with np.errstate(invalid="ignore"):
+            grown = c_err.reshape(-1, 4).sum(axis=1) >= STALL_RATIO * err[refine]
+        c_stall = np.repeat(np.where(grown, stall[refine] + 1, 0), 4)
+        keep = ~refine
+        regions = np.concatenate([regions[keep], children])
+        owner = np.concatenate([owner[keep], np.repeat(owner[refine], 4)])
+        coarse = np.concatenate([coarse[keep], c_coarse])
+        qvals = np.concatenate([qvals[keep], c_q])
+        depth = np.concatenate([depth[keep], np.repeat(depth[refine] + 1, 4)])
+        stall = np.concatenate([stall[keep], c_stall])
+        rounds += 1
+        now = time.perf_counter()
+        if next_note is not None and now >= next_note:
+            print(
+                f"bsdfcheck: {label or 'integration'}: integrating the pdf over {k} cells, round {rounds}, "
+                f"{ev.evaluations:.3g} pdf evaluations in {now - t0:.0f} s, error bound {total:.3g} "
+                f"(target {tau:g}), {n_new} regions refined, {int(np.count_nonzero(noisy))} noise-limited",
+                file=sys.stderr,
+                flush=True,
+            )
+            next_note = now + float(notify_after_s)
+    done_val = np.bincount(owner, weights=fine, minlength=k)
+    done_err = np.bincount(owner, weights=err, minlength=k)
+    done_noise = np.bincount(owner[noisy], weights=err[noisy], minlength=k)
+    bound = _contributions(done_val, done_err, n)[1]
+    converged = bool(np.isfinite(bound) and bound <= tau)
+    level = int(depth.max()) + 1 if len(depth) else 0
     return CellIntegrals(values=done_val, errors=done_err, evaluations=ev.evaluations, converged=converged,
-                         max_level=level)
+                         max_level=level, bound=float(bound), tau=float(tau), noise_errors=done_noise,
+                         stop_reason=stop, runtime_s=time.perf_counter() - t0)
