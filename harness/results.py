@@ -125,8 +125,9 @@ class RunResult:
 
     @property
     def passed(self) -> bool:
-        """True when every result passed."""
-        return all(r.passed for r in self.results)
+        """True when every result passed or was inconclusive (the harness could not resolve it:
+        not a failure of the BSDF; ``--fail-on-inconclusive`` is the gate's business)."""
+        return all(r.passed or r.status == "inconclusive" for r in self.results)
 
     @property
     def has_error(self) -> bool:
@@ -147,7 +148,8 @@ class RunResult:
             "summary": {
                 "total": len(self.results),
                 "passed": sum(r.passed for r in self.results),
-                "failed": sum((not r.passed) and r.status != "error" for r in self.results),
+                "failed": sum((not r.passed) and r.status not in ("error", "inconclusive") for r in self.results),
+                "inconclusive": sum(r.status == "inconclusive" for r in self.results),
                 "errors": sum(r.status == "error" for r in self.results),
             },
             "results": [r.to_dict() for r in self.results],

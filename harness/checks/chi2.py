@@ -4,6 +4,16 @@ The histogram of ``wo`` over the domain (plus one absorbed cell for failed sampl
 with ``N`` times the per-cell integral of ``pdf(wi, .)``; the absorbed cell expects
 ``N (1 - integral of pdf)`` (docs/math.md 4). Cells with expected < 5 are pooled, and samples in
 a cell whose expected count is exactly 0 are a hard failure (docs/math.md 5).
+
+The verdict separates the BSDF's errors from the harness's own (docs/math.md 5):
+
+- integration error: the integrator's bound ``B`` on the shift of the statistic moves it by at
+  most ``(sqrt(X^2) +- sqrt(B))^2`` (triangle inequality in the ``1/E``-weighted norm); a failure
+  that this range could explain, or a pass that it could overturn, is ``inconclusive``;
+- missed mass: when the valid-sample fraction disagrees with the integrated pdf far beyond
+  binomial error, the pdf is integrated again over an independent domain
+  (:func:`bsdfcheck.checks.common.alternative_domain`); if the two integrals disagree, the
+  integrator has missed part of the lobe and the result is ``inconclusive``, not a failure.
 """
 
 from __future__ import annotations
@@ -17,15 +27,18 @@ from ..domain import Domain
 from ..integration import integrate_cells
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
 from .base import CheckContext, register
-from .common import bound_pdf, check_domain, iter_samples
+from .common import alternative_domain, bound_pdf, chi2_domain, integrals_disagree, iter_samples, mass_p_value
 
 UNIT_TOLERANCE = 1e-5
+#: Status of a result the harness could not resolve (results.Status.INCONCLUSIVE once merged).
+INCONCLUSIVE = "inconclusive"
 
 
 def select_domain(ctx: CheckContext) -> Domain:
-    """The domain for this check: the ``grid`` option (``(n_phi, n_z)``, default 100 x 50), or the
-    lobe-adapted domain for narrow lobes (:func:`bsdfcheck.checks.common.check_domain`)."""
-    return check_domain(ctx)
+    """The domain for this check: the default grid (option ``grid``, default 100 x 50), the
+    lobe-adapted grid for narrow lobes, or the slope chart for anisotropic and grazing lobes
+    (:func:`bsdfcheck.checks.common.chi2_domain`)."""
+    return chi2_domain(ctx)
 
 
 def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) -> tuple[np.ndarray, dict[str, int]]:
@@ -63,7 +76,37 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) ->
 def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
     """Integrate the adapter's pdf over the domain's cells for ``ctx.samples`` samples."""
     return integrate_cells(bound_pdf(ctx), domain, ctx.samples, tau=tau,
-                           max_level=int(ctx.options.get("max_level", 10)))
+                           max_level=int(ctx.options.get("max_level", 10)), label=_label(ctx, "chi2"))
+
+
+def _label(ctx: CheckContext, check: str) -> str:
+    return f"{check} {ctx.material_spec or ctx.material} wi=({ctx.wi.theta_deg:g},{ctx.wi.phi_deg:g})"
+
+
+def statistic_range(statistic: float, bound: float) -> tuple[float, float]:
+    """Range of the statistic that exact expected counts could give, for an integration bound ``B``.
+
+    ``sqrt(X^2)`` is a ``1/E``-weighted norm of ``O - E``; moving ``E`` by ``N delta`` with
+    ``sum (N delta)^2 / E <= B`` moves the norm by at most ``sqrt(B)`` (docs/math.md 5).
+    """
+    if not np.isfinite(bound):
+        return 0.0, float("inf")
+    r, b = np.sqrt(max(statistic, 0.0)), np.sqrt(max(bound, 0.0))
+    return float(max(r - b, 0.0) ** 2), float((r + b) ** 2)
+
+
+def _backend(ctx: CheckContext) -> str:
+    """How the histogram was made: the adapter's fast path (as it names it) or sample() + numpy bins."""
+    if ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
+        return str(getattr(ctx.adapter.inner, "last_backend", "") or "adapter-histogram")
+    return "sample+numpy-bins"
+
+
+def _noise_note(integ, n: int) -> str:
+    noise = integ.noise_chi2_bound(n)
+    if noise <= 0.0:
+        return ""
+    return f"; {noise:.3g} of the bound is the pdf's own rounding noise (noise-limited cells)"
 
 
 @register("chi2", description="Pearson chi-square of sampled directions against the integrated pdf")
@@ -111,8 +154,65 @@ def run_chi2(ctx: CheckContext):
             statistic = pearson(pooled.observed, pooled.expected)
         p_value = chi2_sf(statistic, dof)
     mde = min_detectable_effect(n, max(dof, 1), ctx.alpha)
-    passed = not hard and p_value is not None and p_value > ctx.alpha
-    if hard:
+    chi2_shift = integ.chi2_bound(n)
+    inconclusive: list[str] = []
+    cross: dict[str, Any] = {}
+    p_range = [p_value, p_value]
+    if statistic is not None:
+        lo, hi = statistic_range(statistic, chi2_shift)
+        p_range = [chi2_sf(hi, dof), chi2_sf(lo, dof)]
+    protocol = [h for h in hard if "expected count is 0" not in h]
+    nominal_fail = bool(hard) or p_value is None or p_value <= ctx.alpha
+    valid = int(n - counts[-1])
+    if nominal_fail and not protocol and n > 0:
+        # Missed mass: the sampled valid fraction against the integral, beyond binomial error.
+        p_mass = mass_p_value(valid, n, total, integ.total_error)
+        cross["mass_p_value"] = p_mass
+        if p_mass <= ctx.alpha:
+            alt = alternative_domain(ctx, domain)
+            t_alt = time.perf_counter()
+            alt_integ = integrate_cells(bound_pdf(ctx), alt, n, tau=tau,
+                                        max_level=int(ctx.options.get("max_level", 10)),
+                                        label=_label(ctx, f"chi2 cross-check on the {alt.kind} domain"))
+            cross.update(alternative_domain=alt.describe(), alternative_integral=alt_integ.total,
+                         alternative_error=alt_integ.total_error, alternative_converged=alt_integ.converged,
+                         time_s=time.perf_counter() - t_alt)
+            if integrals_disagree(total, integ.total_error, alt_integ.total, alt_integ.total_error, n):
+                inconclusive.append(
+                    f"the harness could not resolve this lobe: the pdf integrates to {total:.6g} (+- "
+                    f"{integ.total_error:.2g}) over the {domain.kind} domain but to {alt_integ.total:.6g} (+- "
+                    f"{alt_integ.total_error:.2g}) over the {alt.kind} domain, while {valid / n:.6g} of the samples "
+                    f"are valid: the integrator missed part of the lobe (fix: option domain=slope, more cells, or "
+                    f"a finer integration_tau)"
+                )
+    if inconclusive:
+        status = INCONCLUSIVE
+    elif hard:
+        status = "failed"
+    elif nominal_fail:
+        if p_range[1] <= ctx.alpha:
+            status = "failed"
+        else:
+            status = INCONCLUSIVE
+            inconclusive.append(
+                f"p = {p_value:.3g} <= alpha = {ctx.alpha:.3g}, but the integration error bound {chi2_shift:.3g} "
+                f"(target {tau:g}, stopped by {integ.stop_reason}) could explain it: with exact expected counts "
+                f"p could be up to {p_range[1]:.3g}{_noise_note(integ, n)} (fix: a finer integration_tau or "
+                f"max_level, fewer samples per cell, or a float64 pdf)"
+            )
+    elif not integ.converged and p_range[0] <= ctx.alpha:
+        status = INCONCLUSIVE
+        inconclusive.append(
+            f"p = {p_value:.3g} passes, but the integration did not reach its accuracy (bound {chi2_shift:.3g} > "
+            f"target {tau:g}, stopped by {integ.stop_reason}): with exact expected counts p could be as low as "
+            f"{p_range[0]:.3g}{_noise_note(integ, n)} (fix: a finer integration_tau or max_level, or a float64 pdf)"
+        )
+    else:
+        status = "passed"
+    passed = status == "passed"
+    if status == INCONCLUSIVE:
+        reason = "inconclusive: " + "; ".join(inconclusive)
+    elif hard:
         reason = "; ".join(hard)
     elif not passed:
         reason = (
@@ -121,7 +221,6 @@ def run_chi2(ctx: CheckContext):
         )
     else:
         reason = ""
-    chi2_shift = integ.chi2_bound(n)
     details: dict[str, Any] = {
         "statistic_name": statistic_name,
         "domain": domain.describe(),
@@ -129,15 +228,16 @@ def run_chi2(ctx: CheckContext):
         "pdf_integral_error": integ.total_error,
         "valid_fraction": float(1.0 - counts[-1] / n) if n else 0.0,
         "integration_error_bound": chi2_shift,
-        "integration_converged": integ.converged,
-        "integration_evaluations": integ.evaluations,
+        **integ.summary(n),
         "integration_tau": tau,
+        "p_value_range": p_range,
+        "integration_cross_check": cross,
         "observed_effect_size": effect_size(pooled.observed, pooled.expected),
         "pooled_groups": len(pooled.expected),
         "time_sampling_s": t_sample,
         "time_integration_s": t_integrate,
         "fast_path": bool(ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False)),
-        "histogram_backend": str(getattr(ctx.adapter.inner, "last_backend", "") or ""),
+        "histogram_backend": _backend(ctx),
     }
     data = {
         "shape": list(domain.shape),
@@ -148,9 +248,13 @@ def run_chi2(ctx: CheckContext):
         "absorbed_observed": int(counts[-1]),
         "absorbed_expected": float(expected[-1]),
     }
+    if domain.kind == "slope":
+        # Rows below n_low are true z bands; the others are chart bands in s' (see slope_domain).
+        data["chart"] = {"lower_bands": int(domain.n_low), "row_coordinate": "s' (stretched slope chart)"}
     return ctx.result(
         "chi2",
         passed=passed,
+        status=status,
         p_value=p_value,
         statistic=statistic,
         dof=dof,

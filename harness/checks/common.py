@@ -21,6 +21,59 @@ def check_domain(ctx: CheckContext) -> Domain:
     return maybe_lobe_domain(ctx, sphere_domain(int(n_phi), int(n_z)))
 
 
+#: Above this incidence angle (degrees) the automatic choice takes the slope chart: the horizon
+#: cuts the lobe and the (phi, z) grids put that cut inside their cells.
+GRAZING_DEG = 80.0
+#: Above this anisotropy alpha_max / alpha_min the automatic choice takes the slope chart: the
+#: ridge runs diagonally through (phi, z) cells.
+MAX_GRID_ANISOTROPY = 20.0
+DOMAIN_MODES = ("auto", "sphere", "lobe", "slope")
+
+
+def chi2_domain(ctx: CheckContext) -> Domain:
+    """The domain of chi2 and pdf-integral: the slope chart wherever the ``(phi, z)`` grids fail.
+
+    Option ``domain``: ``auto`` (default), ``sphere``, ``lobe`` or ``slope``. ``auto`` takes the
+    stretched-slope chart (:mod:`bsdfcheck.slope_domain`) for a material that declares its
+    roughness when the lobe is anisotropic beyond :data:`MAX_GRID_ANISOTROPY` or ``theta_i``
+    exceeds :data:`GRAZING_DEG`, and otherwise :func:`check_domain` (the default grid with the
+    in-kernel histogram of the reference, or the lobe-adapted grid for narrow lobes). A material
+    without declared roughness (an unknown external model) gets the default grid; so does
+    ``cos theta_i`` below :data:`bsdfcheck.slope_domain.MIN_COS_THETA_I`, where the chart
+    degenerates. The choice uses only the material and ``wi``, never the samples.
+    """
+    from ..slope_domain import MIN_COS_THETA_I, lobe_axes, slope_domain
+
+    mode = str(ctx.options.get("domain", "auto")).lower()
+    if mode not in DOMAIN_MODES:
+        mode = "auto"
+    if mode == "sphere":
+        n_phi, n_z = ctx.options.get("grid", DEFAULT_GRID)
+        return sphere_domain(int(n_phi), int(n_z))
+    if mode == "lobe":
+        return check_domain(_with_options(ctx, lobe_domain="always"))
+    axes = lobe_axes(ctx.material)
+    wi = np.asarray(ctx.wi_vector, dtype=np.float64)
+    if axes is None or wi[2] < MIN_COS_THETA_I:
+        return check_domain(ctx)
+    ax, ay, radial = axes
+    if mode == "auto" and str(ctx.options.get("lobe_domain", "auto")).lower() == "auto":
+        theta_i = float(np.degrees(np.arccos(min(max(wi[2], -1.0), 1.0))))
+        if max(ax, ay) <= MAX_GRID_ANISOTROPY * min(ax, ay) and theta_i <= GRAZING_DEG:
+            return check_domain(ctx)
+    elif mode == "auto":
+        return check_domain(ctx)  # the legacy option lobe_domain = never / always names a grid
+    n_phi, n_s = ctx.options.get("slope_grid", (0, 0)) or (0, 0)
+    kw = {"n_phi": int(n_phi), "n_s": int(n_s)} if n_phi and n_s else {}
+    return slope_domain(wi, ax, ay, str(ctx.options.get("slope_radial", radial)), **kw)
+
+
+def _with_options(ctx: CheckContext, **options) -> CheckContext:
+    from dataclasses import replace
+
+    return replace(ctx, options={**ctx.options, **options})
+
+
 def bound_pdf(ctx: CheckContext, wi: np.ndarray | None = None):
     """``wo -> pdf(wi, wo)`` through the adapter."""
     wi = ctx.wi_vector if wi is None else wi
@@ -66,3 +119,46 @@ def spherical(cos_theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
 def vec_list(v: np.ndarray) -> list[float]:
     """A direction as a plain list (for the worst-sample records)."""
     return [float(x) for x in np.asarray(v, dtype=np.float64).ravel()]
+
+
+def alternative_domain(ctx: CheckContext, domain: Domain) -> Domain:
+    """An independent domain to cross-check an integral: other cells, other nodes.
+
+    For the slope chart: the chart at twice the resolution in both coordinates. For a grid: the
+    slope chart where the material declares its roughness, else the default grid at twice the
+    resolution.
+    """
+    from ..slope_domain import MIN_COS_THETA_I, SlopeDomain, lobe_axes, slope_domain
+
+    wi = np.asarray(ctx.wi_vector, dtype=np.float64)
+    if isinstance(domain, SlopeDomain):
+        return slope_domain(wi, domain.ax, domain.ay, domain.radial, n_phi=2 * domain.n_phi,
+                            n_s=2 * (len(domain.chart_edges) - 1), n_low=domain.n_low)
+    axes = lobe_axes(ctx.material)
+    if axes is not None and wi[2] >= MIN_COS_THETA_I:
+        return slope_domain(wi, *axes)
+    n_phi, n_z = ctx.options.get("grid", DEFAULT_GRID)
+    return sphere_domain(2 * int(n_phi), 2 * int(n_z))
+
+
+def mass_p_value(valid: int, n: int, total: float, err: float) -> float:
+    """Two-sided binomial p of ``valid`` of ``n`` against the point of ``[total - err, total + err]``
+    nearest to the observed fraction (``scipy.stats.binomtest``; docs/math.md 4)."""
+    from scipy import stats
+
+    if n <= 0:
+        return 1.0
+    p0 = float(np.clip(np.clip(valid / n, total - err, total + err), 0.0, 1.0))
+    if p0 in (0.0, 1.0):
+        return 1.0 if valid == n * p0 else 0.0
+    return float(stats.binomtest(int(valid), int(n), p0).pvalue)
+
+
+def integrals_disagree(a_total: float, a_err: float, b_total: float, b_err: float, n: int) -> bool:
+    """Whether two integrals of one pdf differ by more than their bounds plus one binomial sd.
+
+    The sd term keeps a disagreement that sampling could not see anyway from overruling a verdict.
+    """
+    p = min(max(0.5 * (a_total + b_total), 0.0), 1.0)
+    sd = float(np.sqrt(max(p * (1.0 - p), 1.0 / max(n, 1)) / max(n, 1)))
+    return bool(not np.isfinite(a_total + b_total) or abs(a_total - b_total) > a_err + b_err + sd)

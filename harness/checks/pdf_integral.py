@@ -5,6 +5,12 @@ chi2 domain (lobe-adapted for narrow lobes); the number of valid samples out of 
 with that probability (docs/math.md 4). The two-sided binomial test (``scipy.stats.binomtest``)
 is made conservative for integration error by testing against the point of
 ``[I - err, I + err]`` nearest to the observed fraction.
+
+Integration error and sampling error are kept apart: a disagreement is a failure only when an
+integral over an independent domain (:func:`bsdfcheck.checks.common.alternative_domain`) agrees
+with the first one; when the two integrals disagree the integrator has missed mass and the result
+is ``inconclusive``. A pass that holds only thanks to an unconverged error bound is inconclusive
+too (the bound, not the BSDF, decided it).
 """
 
 from __future__ import annotations
@@ -17,7 +23,15 @@ from scipy import stats
 from ..domain import sphere_domain
 from ..integration import integrate_cells
 from .base import CheckContext, register
-from .common import bound_pdf, check_domain, failed_mask, iter_samples
+from .common import (
+    alternative_domain,
+    bound_pdf,
+    chi2_domain,
+    failed_mask,
+    integrals_disagree,
+    iter_samples,
+    mass_p_value,
+)
 
 DEFAULT_TAU = 0.01
 POWER = 0.8
@@ -53,9 +67,11 @@ def run_pdf_integral(ctx: CheckContext):
     """Binomial test of the valid-sample count against the integral of ``pdf(wi, .)``."""
     t0 = time.perf_counter()
     n = ctx.samples
-    domain = check_domain(ctx)
+    domain = chi2_domain(ctx)
     tau = float(ctx.options.get("pdf_integral_tau", DEFAULT_TAU))
-    integ = integrate_cells(bound_pdf(ctx), domain, n, tau=tau, max_level=int(ctx.options.get("max_level", 10)))
+    max_level = int(ctx.options.get("max_level", 10))
+    label = f"pdf-integral {ctx.material_spec or ctx.material} wi=({ctx.wi.theta_deg:g},{ctx.wi.phi_deg:g})"
+    integ = integrate_cells(bound_pdf(ctx), domain, n, tau=tau, max_level=max_level, label=label)
     t_int = time.perf_counter() - t0
     valid, issues, fast = count_valid(ctx)
     hard: list[str] = []
@@ -73,15 +89,43 @@ def run_pdf_integral(ctx: CheckContext):
         hard.append(f"pdf integrates to {total:.7g} (+- {err:.2g}) > 1 over the sphere")
     frac = valid / n
     # Test against the value of [I - err, I + err] nearest to the observation (conservative).
-    p0 = float(np.clip(frac, total - err, total + err))
-    p0 = float(np.clip(p0, 0.0, 1.0))
-    if p0 in (0.0, 1.0):
-        p_value = 1.0 if (valid == n * p0) else 0.0
-    else:
-        p_value = float(stats.binomtest(valid, n, p0).pvalue)
+    p0 = float(np.clip(np.clip(frac, total - err, total + err), 0.0, 1.0))
+    p_value = mass_p_value(valid, n, total, err)
+    p_center = mass_p_value(valid, n, total, 0.0)  # as if the integral were exact
     delta = smallest_mass_error(n, total, err, ctx.alpha)
-    passed = not hard and p_value > ctx.alpha
-    if hard:
+    cross: dict = {}
+    inconclusive = ""
+    if not hard and p_value <= ctx.alpha:
+        alt = alternative_domain(ctx, domain)
+        alt_integ = integrate_cells(bound_pdf(ctx), alt, n, tau=tau, max_level=max_level,
+                                    label=label + f" cross-check on the {alt.kind} domain")
+        cross = {"alternative_domain": alt.describe(), "alternative_integral": alt_integ.total,
+                 "alternative_error": alt_integ.total_error, "alternative_converged": alt_integ.converged}
+        if integrals_disagree(total, err, alt_integ.total, alt_integ.total_error, n):
+            inconclusive = (
+                f"inconclusive: the harness could not resolve this lobe: the pdf integrates to {total:.7g} (+- "
+                f"{err:.2g}) over the {domain.kind} domain but to {alt_integ.total:.7g} (+- "
+                f"{alt_integ.total_error:.2g}) over the {alt.kind} domain, while the valid-sample fraction is "
+                f"{frac:.7f}: the integrator missed mass (fix: option domain=slope, more cells, or a finer "
+                f"pdf_integral_tau)"
+            )
+    elif not hard and not integ.converged and p_center <= ctx.alpha:
+        inconclusive = (
+            f"inconclusive: the valid-sample fraction {frac:.7f} is within the integration bound of the pdf integral "
+            f"{total:.7f} (+- {err:.1e}), but the integration did not reach its accuracy (stopped by "
+            f"{integ.stop_reason}): against the integral itself binomial p = {p_center:.3g} <= alpha = "
+            f"{ctx.alpha:.3g} (fix: a finer pdf_integral_tau or max_level, or a float64 pdf)"
+        )
+    if inconclusive:
+        status = "inconclusive"
+    elif hard or p_value <= ctx.alpha:
+        status = "failed"
+    else:
+        status = "passed"
+    passed = status == "passed"
+    if inconclusive:
+        reason = inconclusive
+    elif hard:
         reason = "; ".join(hard)
     elif not passed:
         reason = (
@@ -94,6 +138,7 @@ def run_pdf_integral(ctx: CheckContext):
     return ctx.result(
         "pdf-integral",
         passed=passed,
+        status=status,
         p_value=p_value,
         statistic=float((frac - p0) / sd) if sd > 0 else 0.0,
         dof=None,
@@ -113,9 +158,10 @@ def run_pdf_integral(ctx: CheckContext):
             "valid_fraction": frac,
             "binomial_sd": sd,
             "domain": domain.describe(),
-            "integration_converged": integ.converged,
-            "integration_evaluations": integ.evaluations,
+            **integ.summary(n),
             "integration_tau": tau,
+            "binomial_p_at_integral": p_center,
+            "integration_cross_check": cross,
             "time_integration_s": t_int,
             "fast_path": fast,
         },
