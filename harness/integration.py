@@ -20,7 +20,8 @@ A pdf computed in low precision (a float32 renderer) has rounding noise that no 
 removes: the error estimate of a region then stops shrinking when it is split (a smooth integrand
 shrinks it by about ``4^order``, a jump by 2, noise not at all). Such regions are *noise-limited*:
 they are not refined further, and their error estimate (the noise of the coarse rule, larger than
-that of the value kept) stays in the bound. The result says how much of the bound is noise, so a
+that of the value kept) stays in the bound; the noise of different regions is independent and
+adds in quadrature within a cell. The result says how much of the bound is noise, so a
 check can tell "the harness could not reach its accuracy" from "the BSDF is wrong".
 """
 
@@ -195,6 +196,14 @@ def _contributions(values, errors, n: float) -> tuple[np.ndarray, float]:
 
 
 
+def _cell_errors(owner: np.ndarray, err: np.ndarray, noisy: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell error: region errors add up, except rounding noise of different regions, which is
+    independent and adds in quadrature. Returns ``(total, noise part)``."""
+    smooth = np.bincount(owner[~noisy], weights=err[~noisy], minlength=k)
+    noise = np.sqrt(np.bincount(owner[noisy], weights=err[noisy] ** 2, minlength=k))
+    return smooth + noise, noise
+
+
 #: A region whose error estimate, after a split, is at least this share of its parent's (per
 #: child) did not improve: smooth integrands give about 4^-order, a jump 1/2, rounding noise 1.
 STALL_RATIO = 0.7
@@ -281,7 +290,7 @@ def integrate_cells(
         with np.errstate(invalid="ignore"):
             noisy = (stall >= STALL_LEVELS) & (err <= NOISE_MAX_RELATIVE * np.abs(fine))
         val_c = np.bincount(owner, weights=fine, minlength=k)
-        err_c = np.bincount(owner, weights=err, minlength=k)
+        err_c = _cell_errors(owner, err, noisy, k)[0]
         contrib, total = _contributions(val_c, err_c, n)
         if not np.isfinite(total):
             stop = "non-finite pdf"
@@ -336,8 +345,7 @@ def integrate_cells(
             )
             next_note = now + float(notify_after_s)
     done_val = np.bincount(owner, weights=fine, minlength=k)
-    done_err = np.bincount(owner, weights=err, minlength=k)
-    done_noise = np.bincount(owner[noisy], weights=err[noisy], minlength=k)
+    done_err, done_noise = _cell_errors(owner, err, noisy, k)
     bound = _contributions(done_val, done_err, n)[1]
     converged = bool(np.isfinite(bound) and bound <= tau)
     level = int(depth.max()) + 1 if len(depth) else 0

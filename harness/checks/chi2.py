@@ -27,7 +27,15 @@ from ..domain import Domain
 from ..integration import integrate_cells
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
 from .base import CheckContext, register
-from .common import alternative_domain, bound_pdf, chi2_domain, integrals_disagree, iter_samples, mass_p_value
+from .common import (
+    alternative_domain,
+    bound_pdf,
+    chi2_domain,
+    evaluation_budget,
+    integrals_disagree,
+    iter_samples,
+    mass_p_value,
+)
 
 UNIT_TOLERANCE = 1e-5
 #: Status of a result the harness could not resolve (results.Status.INCONCLUSIVE once merged).
@@ -76,7 +84,8 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) ->
 def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
     """Integrate the adapter's pdf over the domain's cells for ``ctx.samples`` samples."""
     return integrate_cells(bound_pdf(ctx), domain, ctx.samples, tau=tau,
-                           max_level=int(ctx.options.get("max_level", 10)), label=_label(ctx, "chi2"))
+                           max_level=int(ctx.options.get("max_level", 10)), label=_label(ctx, "chi2"),
+                           max_evaluations=evaluation_budget(ctx))
 
 
 def _label(ctx: CheckContext, check: str) -> str:
@@ -173,6 +182,7 @@ def run_chi2(ctx: CheckContext):
             t_alt = time.perf_counter()
             alt_integ = integrate_cells(bound_pdf(ctx), alt, n, tau=tau,
                                         max_level=int(ctx.options.get("max_level", 10)),
+                                        max_evaluations=evaluation_budget(ctx),
                                         label=_label(ctx, f"chi2 cross-check on the {alt.kind} domain"))
             cross.update(alternative_domain=alt.describe(), alternative_integral=alt_integ.total,
                          alternative_error=alt_integ.total_error, alternative_converged=alt_integ.converged,

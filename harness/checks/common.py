@@ -162,3 +162,18 @@ def integrals_disagree(a_total: float, a_err: float, b_total: float, b_err: floa
     p = min(max(0.5 * (a_total + b_total), 0.0), 1.0)
     sd = float(np.sqrt(max(p * (1.0 - p), 1.0 / max(n, 1)) / max(n, 1)))
     return bool(not np.isfinite(a_total + b_total) or abs(a_total - b_total) > a_err + b_err + sd)
+
+
+#: pdf evaluations the integrator of chi2 / pdf-integral may spend: at least this many, and
+#: :data:`EVALUATIONS_PER_SAMPLE` per sample. A float32 pdf whose rounding pattern the integrator
+#: would chase for minutes stops there and the result says so (inconclusive), not silently.
+MIN_EVALUATIONS = 30_000_000
+EVALUATIONS_PER_SAMPLE = 0.3
+
+
+def evaluation_budget(ctx: CheckContext) -> int:
+    """The integrator's evaluation budget for this check (option ``integration_max_evaluations``)."""
+    value = ctx.options.get("integration_max_evaluations")
+    if value is not None:
+        return int(float(value))
+    return int(max(MIN_EVALUATIONS, EVALUATIONS_PER_SAMPLE * ctx.samples))

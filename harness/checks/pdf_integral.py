@@ -27,6 +27,7 @@ from .common import (
     alternative_domain,
     bound_pdf,
     chi2_domain,
+    evaluation_budget,
     failed_mask,
     integrals_disagree,
     iter_samples,
@@ -71,7 +72,8 @@ def run_pdf_integral(ctx: CheckContext):
     tau = float(ctx.options.get("pdf_integral_tau", DEFAULT_TAU))
     max_level = int(ctx.options.get("max_level", 10))
     label = f"pdf-integral {ctx.material_spec or ctx.material} wi=({ctx.wi.theta_deg:g},{ctx.wi.phi_deg:g})"
-    integ = integrate_cells(bound_pdf(ctx), domain, n, tau=tau, max_level=max_level, label=label)
+    integ = integrate_cells(bound_pdf(ctx), domain, n, tau=tau, max_level=max_level, label=label,
+                            max_evaluations=evaluation_budget(ctx))
     t_int = time.perf_counter() - t0
     valid, issues, fast = count_valid(ctx)
     hard: list[str] = []
@@ -98,6 +100,7 @@ def run_pdf_integral(ctx: CheckContext):
     if not hard and p_value <= ctx.alpha:
         alt = alternative_domain(ctx, domain)
         alt_integ = integrate_cells(bound_pdf(ctx), alt, n, tau=tau, max_level=max_level,
+                                    max_evaluations=evaluation_budget(ctx),
                                     label=label + f" cross-check on the {alt.kind} domain")
         cross = {"alternative_domain": alt.describe(), "alternative_integral": alt_integ.total,
                  "alternative_error": alt_integ.total_error, "alternative_converged": alt_integ.converged}
