@@ -40,6 +40,7 @@ from .domain import TWO_PI, Domain
 N_PHI = 64
 N_S = 48
 N_LOW = 4
+N_PSI = 16
 #: Below this cos(theta_i) the chart degenerates (the horizon reaches the lobe centre): sphere grid.
 MIN_COS_THETA_I = 1e-9
 #: Region tags of the integrator: chart cells and lower-hemisphere cells in (phi, s) coordinates.
@@ -112,7 +113,7 @@ class SlopeDomain(Domain):
     wi: np.ndarray | None = None
     ax: float = 1.0
     ay: float = 1.0
-    radial: str = "ggx"
+    radial: str = "pareto"
     n_low: int = N_LOW
 
     def __post_init__(self):
@@ -158,7 +159,7 @@ class SlopeDomain(Domain):
         z = np.clip(wo[:, 2], -1.0, 0.0)
         iz_low = ((z + 1.0) * self.n_low).astype(np.int64)
         iz_low = np.clip(iz_low, 0, self.n_low - 1)
-        ip_low = np.clip((phi * (self.n_phi / TWO_PI)).astype(np.int64), 0, self.n_phi - 1)
+        ip_low = np.clip(np.searchsorted(self.phi_edges, phi, side="right") - 1, 0, self.n_phi - 1)
         # Upper hemisphere: h -> stretched slopes -> (phi_s, s').
         h = wo + wi[None, :]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -174,7 +175,7 @@ class SlopeDomain(Domain):
         sp = np.where(np.isfinite(sp), sp, 1.0)
         n_s = len(self.chart_edges) - 1
         iz_up = np.clip(np.searchsorted(self.chart_edges, sp, side="right") - 1, 0, n_s - 1) + self.n_low
-        ip_up = np.clip((phi_s * (self.n_phi / TWO_PI)).astype(np.int64), 0, self.n_phi - 1)
+        ip_up = np.clip(np.searchsorted(self.phi_edges, phi_s, side="right") - 1, 0, self.n_phi - 1)
         iz = np.where(up, iz_up, iz_low)
         ip = np.where(up, ip_up, ip_low)
         return iz * self.n_phi + ip
@@ -247,8 +248,8 @@ class SlopeDomain(Domain):
         return d
 
 
-def slope_domain(wi: np.ndarray, ax: float, ay: float, radial: str = "ggx", n_phi: int = N_PHI,
-                 n_s: int = N_S, n_low: int = N_LOW) -> SlopeDomain:
+def slope_domain(wi: np.ndarray, ax: float, ay: float, radial: str = "pareto", n_phi: int = N_PHI,
+                 n_s: int = N_S, n_low: int = N_LOW, n_psi: int = N_PSI) -> SlopeDomain:
     """The slope-chart domain of ``wi``'s reflection lobe for roughness ``(ax, ay)``.
 
     Parameters
@@ -257,14 +258,23 @@ def slope_domain(wi: np.ndarray, ax: float, ay: float, radial: str = "ggx", n_ph
         Incident direction (``wi_z`` at least :data:`MIN_COS_THETA_I`).
     ax, ay : float
         Roughness (stretch) along x and y.
-    radial : {"ggx", "gauss"}
-        Radial map of the chart (the standard GGX or Beckmann slope mass).
-    n_phi, n_s, n_low : int
-        Sectors, chart bands and lower-hemisphere bands; ``n_low != n_s`` keeps the pseudo edges
+    radial : {"pareto", "ggx", "gauss"}
+        Radial map of the chart (:data:`RADIAL_MAPS`).
+    n_phi, n_s, n_low, n_psi : int
+        Sectors, chart bands, lower-hemisphere bands and unstretched sectors (their edges are
+        added to the sectors' unless they coincide); ``n_low != n_s`` keeps the pseudo edges
         from ever looking like the uniform sphere grid.
     """
     if n_low == n_s:
         n_low += 1
     z_edges = np.concatenate([np.linspace(-1.0, 0.0, n_low + 1), np.linspace(0.0, 1.0, n_s + 1)[1:]])
-    return SlopeDomain(np.linspace(0.0, TWO_PI, n_phi + 1), z_edges, kind="slope", wi=np.asarray(wi, dtype=np.float64),
+    # Sectors uniform in phi_s resolve the lobe; far from it (a wide component of an external
+    # BSDF) the stretch squeezes all azimuths near the narrow axis into a sliver of phi_s, so the
+    # images of uniform *unstretched* azimuths are edges too: phi_s = atan2(sin psi / ay, cos psi / ax).
+    psi = np.linspace(0.0, TWO_PI, n_psi + 1)
+    images = np.arctan2(np.sin(psi) / ay, np.cos(psi) / ax) % TWO_PI
+    edges = np.unique(np.concatenate([np.linspace(0.0, TWO_PI, n_phi + 1), images]))
+    edges = edges[np.concatenate([[True], np.diff(edges) > 1e-9])]
+    edges[0], edges[-1] = 0.0, TWO_PI
+    return SlopeDomain(edges, z_edges, kind="slope", wi=np.asarray(wi, dtype=np.float64),
                        ax=float(ax), ay=float(ay), radial=radial, n_low=n_low)

@@ -195,6 +195,13 @@ def run_chi2(ctx: CheckContext):
                     f"are valid: the integrator missed part of the lobe (fix: option domain=slope, more cells, or "
                     f"a finer integration_tau)"
                 )
+    if not inconclusive and hard and not protocol and not integ.converged:
+        # Samples where the integral is 0 only count against the BSDF if the integral can be trusted.
+        inconclusive.append(
+            f"{'; '.join(hard)}, but the integration did not reach its accuracy (bound {chi2_shift:.3g} > target "
+            f"{tau:g}, stopped by {integ.stop_reason}): those cells may hold mass it did not find "
+            f"(fix: option domain=slope, a finer integration_tau or max_level)"
+        )
     if inconclusive:
         status = INCONCLUSIVE
     elif hard:
