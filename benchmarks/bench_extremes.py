@@ -106,14 +106,15 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a few of the named failing cases only")
     ap.add_argument("--no-planted", action="store_true")
     ap.add_argument("--thetas", default=",".join(f"{t:g}" for t in THETAS))
-    ap.add_argument("--shard", default="0/1", help="K/M: run every M-th grid task starting at K")
+    ap.add_argument("--shard", default="0/1", help="K/M: every M-th (material, theta_i) of the grid, from K")
     args = ap.parse_args(argv)
     n = int(args.samples)
     thetas = [float(t) for t in args.thetas.split(",")]
     k_shard, m_shard = (int(x) for x in args.shard.split("/"))
     mats = grid_materials(args.quick)
+    cases = list(itertools.product(mats, thetas))[k_shard::m_shard]
     tasks = [_task("reference", m, t, c, n, args.seed + i, args.alpha)
-             for i, (m, t, c) in enumerate(itertools.product(mats, thetas, CHECKS))][k_shard::m_shard]
+             for i, ((m, t), c) in enumerate(itertools.product(cases, CHECKS))]
     t0 = time.perf_counter()
     res = run_all(tasks, args.jobs)
     wall = time.perf_counter() - t0
