@@ -233,6 +233,17 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
     "lobe_domain": CheckOption("choice", '`"auto"`', "chi2, pdf-integral, furnace", "lobe-adapted domain for narrow "
                                "lobes: when needed, always, or never (docs/checks.md)",
                                choices=("auto", "always", "never")),
+    "domain": CheckOption("choice", '`"auto"`', "chi2, pdf-integral", "the chi2 domain: `auto` (the slope chart "
+                          "for anisotropy above 20:1 or theta_i above 80 degrees, else `lobe_domain`'s grid), "
+                          "`sphere`, `lobe` or `slope` (docs/checks.md)", choices=("auto", "sphere", "lobe", "slope")),
+    "slope_grid": CheckOption("grid", "`[64, 48]`", "chi2, pdf-integral",
+                              "slope chart resolution `[n_phi, n_s]`"),
+    "slope_radial": CheckOption("choice", '`"pareto"`', "chi2, pdf-integral", "radial map of the slope chart",
+                                choices=("pareto", "ggx", "gauss")),
+    "integration_max_evaluations": CheckOption("integer", "`max(3e7, 0.3 N)`", "chi2, pdf-integral",
+                                               "pdf evaluations the integrator may spend before it stops (the "
+                                               "result is inconclusive when its bound is not met)", 1e4, 1e10,
+                                               low_inclusive=True),
     "no_fast_path": CheckOption("bool", "`false`", "chi2, pdf-integral",
                                 "ignore the adapter's `histogram` fast path and sample through `sample()`"),
     "keep_histograms": CheckOption("bool", "`true`", "chi2, diff",

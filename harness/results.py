@@ -238,6 +238,22 @@ class Chi2Details(Details):
         Whether the adapter's ``histogram`` fast path was used.
     histogram_backend : str
         The backend that binned the samples, when the adapter says (``numpy``, ``opencl-histogram``...).
+    integration_bound : float
+        The integrator's bound on how far integration error can move the statistic (the same figure
+        as ``integration_error_bound``, recomputed from the final cells).
+    integration_noise_bound, integration_noise_error : float
+        The part of the bound (and of the mass error) that comes from cells whose refinement stopped
+        at the pdf's own rounding noise.
+    integration_stop_reason : str
+        Why refinement stopped (``converged``, ``max_level``, ``max_evaluations``, ``noise``).
+    integration_max_level : int
+        Deepest refinement level reached.
+    p_value_range : list
+        ``[low, high]`` p-values that exact expected counts could give within the integration bound
+        (statistic range ``(sqrt(X^2) -+ sqrt(B))^2``, docs/math.md 5).
+    integration_cross_check : dict
+        The second integration on an independent domain when the valid-sample fraction disagreed
+        with the integral (empty when not needed).
     """
 
     check: ClassVar[str] = "chi2"
@@ -256,6 +272,13 @@ class Chi2Details(Details):
     time_integration_s: float = 0.0
     fast_path: bool = False
     histogram_backend: str = ""
+    integration_bound: float = 0.0
+    integration_noise_bound: float = 0.0
+    integration_noise_error: float = 0.0
+    integration_stop_reason: str = ""
+    integration_max_level: int = 0
+    p_value_range: list[float] = field(default_factory=list)
+    integration_cross_check: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(kw_only=True)
@@ -286,6 +309,20 @@ class PdfIntegralDetails(Details):
         Wall time of the integration.
     fast_path : bool
         Whether the valid samples were counted through the adapter's ``histogram``.
+    integration_bound : float
+        The integrator's bound on how far integration error can move the statistic (the same figure
+        as ``integration_error_bound``, recomputed from the final cells).
+    integration_noise_bound, integration_noise_error : float
+        The part of the bound (and of the mass error) that comes from cells whose refinement stopped
+        at the pdf's own rounding noise.
+    integration_stop_reason : str
+        Why refinement stopped (``converged``, ``max_level``, ``max_evaluations``, ``noise``).
+    integration_max_level : int
+        Deepest refinement level reached.
+    binomial_p_at_integral : float
+        Two-sided binomial p-value of the valid-sample count at the integral itself.
+    integration_cross_check : dict
+        The second integration on an independent domain when the count disagreed (empty otherwise).
     """
 
     check: ClassVar[str] = "pdf-integral"
@@ -300,6 +337,13 @@ class PdfIntegralDetails(Details):
     integration_tau: float = math.nan
     time_integration_s: float = 0.0
     fast_path: bool = False
+    integration_bound: float = 0.0
+    integration_noise_bound: float = 0.0
+    integration_noise_error: float = 0.0
+    integration_stop_reason: str = ""
+    integration_max_level: int = 0
+    binomial_p_at_integral: float = math.nan
+    integration_cross_check: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(kw_only=True)
