@@ -52,7 +52,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
     "adapters": ("bsdfcheck.adapters", "bsdfcheck.adapters.*", "bsdfcheck.conventions"),
-    "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration", "bsdfcheck.statistics"),
+    "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration",
+             "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
     "run": ("bsdfcheck.executor", "bsdfcheck.plans", "bsdfcheck.runner"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",

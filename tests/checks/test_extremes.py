@@ -11,7 +11,7 @@ from bsdfcheck.executor import Task, run_task
 from bsdfcheck.integration import integrate_cells
 from bsdfcheck.materials import parse_material_string
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
-from bsdfcheck.results import CheckResult, IncidentDirection, RunResult
+from bsdfcheck.results import CheckResult, IncidentDirection, RunResult, Status
 from bsdfcheck.slope_domain import lobe_axes, slope_domain
 from bsdfcheck.statistics import chi2_sf, pearson, pool_cells
 
@@ -158,7 +158,8 @@ def test_float32_pdf_is_inconclusive_not_failed_and_says_why(capsys):
     material = {"model": "ggx", "alpha": 1e-4}
     ctx = _ctx(Float32Pdf(material), material, 45.0, 10**6, domain="slope", integration_max_evaluations=5_000_000)
     r = REGISTRY["chi2"].fn(ctx)
-    assert r.status == "inconclusive" and not r.passed
+    # inconclusive is not a failure (`passed` is derived from the status: it does not fail the gate)
+    assert r.status == "inconclusive" and not r.status.is_failure
     assert "integration" in r.reason and "fix:" in r.reason and "rounding noise" in r.reason
     assert r.details["integration_converged"] is False
     assert r.details["integration_evaluations"] <= 5_000_000
@@ -189,9 +190,9 @@ def test_unconverged_bound_makes_a_pass_inconclusive():
 
 def test_inconclusive_does_not_fail_the_run():
     base = dict(material={}, wi={}, p_value=None, statistic=None, dof=None, samples=1, alpha=0.01, runtime_s=0.0)
-    ok = CheckResult(check="chi2", passed=True, **base)
-    unsure = CheckResult(check="chi2", passed=False, status="inconclusive", reason="inconclusive: x", **base)
-    bad = CheckResult(check="chi2", passed=False, **base)
+    ok = CheckResult(check="chi2", status=Status.PASSED, **base)
+    unsure = CheckResult(check="chi2", status=Status.INCONCLUSIVE, reason="inconclusive: x", **base)
+    bad = CheckResult(check="chi2", status=Status.FAILED, **base)
     assert RunResult([ok, unsure], 0.01, 2).passed
     assert not RunResult([ok, unsure, bad], 0.01, 3).passed
     summary = RunResult([ok, unsure, bad], 0.01, 3).to_dict()["summary"]
