@@ -277,6 +277,11 @@ def dump_samples(path: str | Path, adapter, wis: list[np.ndarray], n: int, seed:
             evals.append(np.asarray(adapter.eval(wi_b, wo)).reshape(n_z, n_phi))
         out.update(grid_wi=np.stack([_vec(w) for w in wis]), grid_phi=phi, grid_z=z, grid_pdf=np.stack(pdfs),
                    grid_eval=np.stack(evals))
+    from bsdfcheck.fileio import replacing
+
     path = Path(path)
-    np.savez_compressed(path, **out)
+    if path.suffix != ".npz":  # numpy.savez appends ".npz" to any other name: return the file it writes
+        path = path.with_name(path.name + ".npz")
+    with replacing(path) as tmp:  # the same ".npz" suffix: numpy adds no second one
+        np.savez_compressed(tmp, **out)
     return path

@@ -25,7 +25,6 @@ import contextlib
 import dataclasses
 import json
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -190,8 +189,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         "calibration": summaries,
     }
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=1))
+        from .fileio import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(out, indent=1))
     print(f"bsdfcheck calibrate: {'consistent' if consistent else 'NOT consistent'} with alpha={plan.alpha:g} "
           f"over {k} seeds in {wall:.1f}s")
     return EXIT_OK if consistent else EXIT_FAILED

@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from .fileio import write_text_atomic
+
 GOOD = "from bsdfcheck.adapters.reference import ReferenceAdapter as RendererBSDF  # noqa: F401  (a correct sampler)\n"
 PLANTED = ("from bsdfcheck.adapters.planted import SwappedAlphasAdapter as RendererBSDF  # noqa: F401  "
            "(planted bug: alphas swapped)\n")
@@ -78,9 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         db_url = args.db
     adapter_py = out / "renderer_bsdf.py"
-    adapter_py.write_text(GOOD)
+    write_text_atomic(adapter_py, GOOD)
     plan = out / "plan.toml"
-    plan.write_text(PLAN.format(adapter=f"{adapter_py}:RendererBSDF", samples=int(float(args.samples))))
+    write_text_atomic(plan, PLAN.format(adapter=f"{adapter_py}:RendererBSDF", samples=int(float(args.samples))))
     env = dict(os.environ)
     root = Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
@@ -88,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     codes = []
     for i, (message, planted) in enumerate(HISTORY, start=1):
-        adapter_py.write_text(PLANTED if planted else GOOD)
+        write_text_atomic(adapter_py, PLANTED if planted else GOOD)
         sha = fake_sha(i, message)
         cmd = [sys.executable, "-m", "bsdfcheck", "run", str(plan), "--seed", str(i), "--quiet", "--no-progress",
                "--db", db_url, "--commit", sha, "--branch", "main",

@@ -20,6 +20,7 @@ import argparse
 import os
 from pathlib import Path
 
+from .fileio import append_text, write_text_atomic
 from .results import CheckResult, RunResult
 
 MAX_ERRORS = 10
@@ -160,16 +161,14 @@ def _handle(args: argparse.Namespace, run: RunResult) -> None:
     md = None
     if getattr(args, "summary_md", None):
         md = markdown_summary(run, report)
-        Path(args.summary_md).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary_md).write_text(md)
+        write_text_atomic(args.summary_md, md)
     if os.environ.get("GITHUB_ACTIONS") != "true":
         return
     for line in annotations(run, getattr(args, "plan", None)):
         print(line, flush=True)
     summary = os.environ.get("GITHUB_STEP_SUMMARY")
     if summary:
-        with open(summary, "a", encoding="utf-8") as fh:
-            fh.write((md or markdown_summary(run, report)) + "\n")
+        append_text(summary, (md or markdown_summary(run, report)) + "\n")
 
 
 def register() -> None:

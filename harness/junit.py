@@ -122,11 +122,14 @@ def build_junit(run: RunResult, suite_name: str | None = None) -> ju.JUnitXml:
 
 
 def write_junit(run: RunResult, path: str | Path) -> Path:
-    """Write :func:`build_junit` to ``path`` (parent folders created)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    build_junit(run).write(str(p), pretty=True)
-    return p
+    """Write :func:`build_junit` to ``path`` atomically (parent folders created)."""
+    import io
+
+    from .fileio import write_bytes_atomic
+
+    buf = io.BytesIO()
+    build_junit(run).write(buf, pretty=True)
+    return write_bytes_atomic(path, buf.getvalue())
 
 
 def _args(p: argparse.ArgumentParser) -> None:

@@ -154,9 +154,16 @@ class RunResult:
         }
 
     def write_json(self, path: str | Path) -> None:
-        """Write :meth:`to_dict` as JSON."""
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
+        """Write :meth:`to_dict` as JSON, atomically (:func:`bsdfcheck.fileio.write_text_atomic`).
+
+        Raises
+        ------
+        bsdfcheck.fileio.OutputWriteError
+            The file could not be written (path and OS reason named); a previous file is unchanged.
+        """
+        from .fileio import write_text_atomic
+
+        write_text_atomic(path, json.dumps(self.to_dict(), indent=1, allow_nan=False))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RunResult:

@@ -127,8 +127,9 @@ async def _visit(url: str, port: int, screenshot: Path | None, width: int, heigh
                 await asyncio.sleep(settle_s)
                 if screenshot is not None:
                     shot = await send("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": False})
-                    screenshot.parent.mkdir(parents=True, exist_ok=True)
-                    screenshot.write_bytes(base64.b64decode(shot["data"]))
+                    from bsdfcheck.fileio import write_bytes_atomic
+
+                    write_bytes_atomic(screenshot, base64.b64decode(shot["data"]))
                     visit.screenshot = screenshot
             finally:
                 task.cancel()

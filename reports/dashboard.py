@@ -395,13 +395,14 @@ def build_dashboard(url: str, outdir: str | Path, title: str = "bsdfcheck dashbo
                     last: int | None = None) -> Path:
     """Read the database at ``url`` and write ``outdir/index.html``; returns its path."""
     from bsdfcheck.db import load_history
+    from bsdfcheck.fileio import write_text_atomic
 
     history = load_history(url, limit_runs=last)
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     page = out / "index.html"
-    page.write_text(render(history, title), encoding="utf-8")
-    (out / "calibration.json").write_text(json.dumps(
+    write_text_atomic(page, render(history, title))
+    write_text_atomic(out / "calibration.json", json.dumps(
         calibration(history["results"], {c["id"]: c for c in history["checks"]}).to_dict(), indent=1))
     return page
 

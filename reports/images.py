@@ -177,14 +177,20 @@ def write_exr(path: str | Path, image: np.ndarray, metadata: dict[str, Any]) -> 
         else:
             arr = [float(x) for x in value]
             spec.attribute(key, OpenImageIO.TypeDesc(f"float[{len(arr)}]"), arr)
-    out = OpenImageIO.ImageOutput.create(str(path))
-    if out is None or not out.open(str(path), spec):
-        raise RuntimeError(f"OpenImageIO cannot write {path}: {OpenImageIO.geterror()}")
-    try:
-        if not out.write_image(img):
-            raise RuntimeError(f"OpenImageIO failed writing {path}: {out.geterror()}")
-    finally:
-        out.close()
+    from bsdfcheck.fileio import replacing
+
+    # OpenImageIO writes to a temporary name with the same suffix; it replaces ``path`` only
+    # when the image is complete (an interrupted or failing write leaves the previous file).
+    with replacing(path) as tmp:
+        out = OpenImageIO.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise RuntimeError(f"OpenImageIO cannot write {path}: {OpenImageIO.geterror()}")
+        try:
+            if not out.write_image(img):
+                raise RuntimeError(f"OpenImageIO failed writing {path}: {out.geterror()}")
+        finally:
+            if not out.close():
+                raise RuntimeError(f"OpenImageIO failed closing {path}: {out.geterror()}")
     return path
 
 

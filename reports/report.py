@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from bsdfcheck.fileio import write_text_atomic
+
 from . import html as page
 from . import images
 from .chi2data import chi2_grids, has_histogram
@@ -138,12 +140,12 @@ def write_report(run: dict[str, Any], outdir: str | Path, with_views: bool = Tru
     outdir.mkdir(parents=True, exist_ok=True)
     model = ReportModel.from_run_dict(run)
     out = ReportOutput(outdir=outdir, index=outdir / "index.html")
-    (outdir / "results.json").write_text(json.dumps(run, indent=1, allow_nan=False))
+    write_text_atomic(outdir / "results.json", json.dumps(run, indent=1, allow_nan=False))
     materials = model.materials()
     if len(materials) <= 1:
         html = _page(model, model.entries, f"bsdfcheck report: {model.title}", outdir, out,
                      lambda e: f"#{e.anchor}", with_views=with_views)
-        out.index.write_text(html, encoding="utf-8")
+        write_text_atomic(out.index, html)
         out.pages.append(out.index)
     else:
         page_of = {m: f"material-{i + 1:02d}-{slug(m)}.html" for i, m in enumerate(materials)}
@@ -152,12 +154,12 @@ def write_report(run: dict[str, Any], outdir: str | Path, with_views: bool = Tru
             back = "<p><a href='index.html'>&larr; all materials</a></p>"
             html = _page(model, entries, f"{m}", outdir, out, lambda e: f"#{e.anchor}", back, with_views)
             path = outdir / page_of[m]
-            path.write_text(html, encoding="utf-8")
+            write_text_atomic(path, html)
             out.pages.append(path)
-        out.index.write_text(_index_html(model, page_of), encoding="utf-8")
+        write_text_atomic(out.index, _index_html(model, page_of))
         out.pages.insert(0, out.index)
     out.markdown = outdir / "report.md"
-    out.markdown.write_text(markdown_summary(model, "index.html"), encoding="utf-8")
+    write_text_atomic(out.markdown, markdown_summary(model, "index.html"))
     out.seconds = time.perf_counter() - t0
     return out
 
