@@ -3,8 +3,9 @@
 The scan is over the AST of every module of the installed folders (harness/, adapters/, reports/,
 reference_impl/). A call counts as a file write when it is ``open(..., mode)`` with a writing mode,
 ``os.open``, a ``Path.write_text``/``write_bytes``, a ``.write``/``.writelines`` on anything, a
-numpy/matplotlib/pyvista/JSON/pickle saver, or ``os.replace``/``os.rename``/``shutil`` copies. ALLOWED lists the calls that must stay
-(each with why: they write to a pipe, a terminal or memory, or inside ``fileio.replacing``).
+numpy/matplotlib/pyvista/JSON/pickle saver, or ``os.replace``/``os.rename``/``shutil`` copies.
+ALLOWED lists the calls that must stay (each with why: they write to a pipe, a terminal or
+memory, or inside ``fileio.replacing``).
 """
 
 from __future__ import annotations
