@@ -15,6 +15,19 @@ programmatically before every write, or with ``bsdfcheck db upgrade --db URL``):
   report path, baseline class, re-test record.
 
 A run is written in one transaction: an interrupted or failing write leaves no rows behind.
+
+Concurrency (many CI jobs recording into one database at once): the shared ``checks`` rows are
+got-or-created with ``INSERT ... ON CONFLICT (identity) DO NOTHING`` and a ``SELECT`` (PostgreSQL
+and SQLite), and a transaction that still hits a unique violation, a serialization failure, a
+deadlock or a locked SQLite file is retried (bounded, with backoff). SQLite connections wait up
+to :data:`SQLITE_BUSY_TIMEOUT_S` for the file lock and take it at ``BEGIN IMMEDIATE`` for
+writes (the rollback journal is kept: WAL needs shared memory, which a database on a network
+filesystem does not have). Schema upgrades are serialized with a PostgreSQL advisory lock (and
+SQLite's write lock): a second upgrader finds the schema current and does nothing.
+
+Values PostgreSQL would refuse (NUL characters, strings longer than a ``VARCHAR`` column) are
+checked before a run with :func:`validate_record_values`. Error messages never show a password:
+:func:`safe_url` masks the userinfo even of a URL that cannot be parsed.
 """
 
 from __future__ import annotations
@@ -25,8 +38,11 @@ import hashlib
 import json
 import os
 import platform
+import random
 import subprocess
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -41,17 +57,32 @@ from sqlalchemy import (
     String,
     Text,
     create_engine,
+    event,
     func,
     select,
 )
+from sqlalchemy import exc as sa_exc
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
-from .errors import BadInputError
+from .errors import EXIT_BAD_INPUT, BadInputError, BsdfcheckError, mask_credentials
 from .results import CheckResult, RunResult, _plain
 
 MIGRATIONS = Path(__file__).with_name("migrations")
 DEFAULT_DB = "results.sqlite"
+#: Seconds a SQLite connection waits for another writer's lock before giving up.
+SQLITE_BUSY_TIMEOUT_S = 30.0
+#: Tries of a write transaction that hit a transient conflict (unique violation, serialization
+#: failure, deadlock, locked file); the waits between them grow from 0.05 s, doubling, with jitter.
+WRITE_TRIES = 6
+#: Key of the PostgreSQL advisory lock that serializes schema upgrades (any constant of this app).
+UPGRADE_LOCK_KEY = 0x6273646663686B  # "bsdfchk"
+
+
+class DatabaseError(BsdfcheckError):
+    """The results database could not be read or written (exit 2; the message has no password)."""
+
+    exit_code = EXIT_BAD_INPUT
 
 
 class Base(DeclarativeBase):
@@ -135,7 +166,8 @@ def normalize_url(value: str | os.PathLike | None) -> str:
     """
     text = str(value) if value is not None else DEFAULT_DB
     if not text.strip():
-        raise BadInputError("--db", value, "a SQLAlchemy URL (sqlite:///file, postgresql+psycopg://...) or a file")
+        raise BadInputError("--db", mask_credentials(text), "a SQLAlchemy URL (sqlite:///file, "
+                                                         "postgresql+psycopg://...) or a file")
     if "://" not in text:
         return f"sqlite:///{Path(text).expanduser().resolve()}"
     for plain in ("postgresql://", "postgres://"):
@@ -143,14 +175,37 @@ def normalize_url(value: str | os.PathLike | None) -> str:
             text = "postgresql+psycopg://" + text[len(plain):]
     try:
         make_url(text)
-    except Exception:  # noqa: BLE001 - sqlalchemy raises ArgumentError for bad URLs
-        raise BadInputError("--db", value, "a SQLAlchemy URL (sqlite:///file, postgresql+psycopg://...)") from None
+    except Exception as exc:  # noqa: BLE001 - sqlalchemy raises ArgumentError/ValueError for bad URLs
+        raise BadInputError("--db", mask_credentials(str(value)),
+                            f"a SQLAlchemy URL (sqlite:///file, postgresql+psycopg://...); "
+                            f"{mask_credentials(str(exc))}") from None
     return text
 
 
 def safe_url(url: str) -> str:
-    """The URL with its password hidden (for messages)."""
-    return make_url(url).render_as_string(hide_password=True)
+    """The URL with its password hidden (for messages), also when it cannot be parsed.
+
+    Masks the raw text (:func:`bsdfcheck.errors.mask_credentials`) rather than a parsed URL: a
+    parser that splits a raw ``@`` or ``/`` inside the password differently would show part of it.
+    """
+    return mask_credentials(str(url))
+
+
+def _first_line(exc: BaseException) -> str:
+    orig = getattr(exc, "orig", None)
+    text = str(orig if orig is not None else exc).strip().splitlines()
+    return mask_credentials(text[0] if text else type(exc).__name__)
+
+
+@contextmanager
+def database_errors(url: str, what: str) -> Iterator[None]:
+    """Turn a driver or SQLAlchemy error into :class:`DatabaseError` naming ``url`` (password masked)."""
+    try:
+        yield
+    except BsdfcheckError:
+        raise
+    except (sa_exc.SQLAlchemyError, OSError, ValueError) as exc:
+        raise DatabaseError(f"cannot {what} {safe_url(url)}: {type(exc).__name__}: {_first_line(exc)}") from None
 
 
 _ENGINES: dict[str, Engine] = {}
@@ -162,16 +217,42 @@ def get_engine(url: str, migrate: bool = True) -> Engine:
     eng = _ENGINES.get(url)
     if eng is None:
         u = make_url(url)
-        if u.get_backend_name() == "sqlite" and u.database:
+        sqlite = u.get_backend_name() == "sqlite"
+        if sqlite and u.database:
             Path(u.database).parent.mkdir(parents=True, exist_ok=True)
         try:
-            eng = create_engine(url, future=True)
+            kw: dict[str, Any] = {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}} if sqlite else {}
+            eng = create_engine(url, **kw)
         except Exception as exc:  # noqa: BLE001 - unknown dialect or driver
-            raise BadInputError("--db", safe_url(url), f"a URL of an installed SQLAlchemy driver ({exc})") from None
+            raise BadInputError("--db", safe_url(url),
+                                f"a URL of an installed SQLAlchemy driver ({mask_credentials(str(exc))})") from None
+        if sqlite:
+            _sqlite_transactions(eng)
         if migrate:
-            upgrade(eng)
+            with database_errors(url, "upgrade the schema of"):
+                upgrade(eng)
         _ENGINES[url] = eng
     return eng
+
+
+def _sqlite_transactions(engine: Engine) -> None:
+    """Let SQLAlchemy, not the sqlite3 module, begin transactions; writes take the lock at BEGIN.
+
+    The sqlite3 module begins a deferred transaction at the first write, so a writer that read
+    first can fail with "database is locked" without waiting (a deferred transaction cannot be
+    upgraded while another writer holds the lock). Connections with the execution option
+    ``bsdfcheck_write=True`` start with ``BEGIN IMMEDIATE`` instead and wait for the busy timeout
+    (the SQLAlchemy documentation's pysqlite "serializable isolation" recipe).
+    """
+
+    @event.listens_for(engine, "connect")
+    def _connect(dbapi_connection, _record) -> None:
+        dbapi_connection.isolation_level = None
+
+    @event.listens_for(engine, "begin")
+    def _begin(conn) -> None:
+        conn.exec_driver_sql("BEGIN IMMEDIATE" if conn.get_execution_options().get("bsdfcheck_write") else "BEGIN")
+
 
 
 def _alembic_config(engine_or_conn: Any):
@@ -184,10 +265,20 @@ def _alembic_config(engine_or_conn: Any):
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:
-    """Run the Alembic migrations up to ``revision`` (in one transaction)."""
-    from alembic import command
+    """Run the Alembic migrations up to ``revision`` (in one transaction), one upgrader at a time.
 
-    with engine.begin() as conn:
+    PostgreSQL: a transaction-level advisory lock (``pg_advisory_xact_lock``) is taken before
+    Alembic looks at the schema, so concurrent upgraders (``db upgrade`` or the first writes of
+    many CI jobs) wait for each other; the ones after the first find the schema current and
+    change nothing. SQLite: the transaction starts with ``BEGIN IMMEDIATE`` (the file's write
+    lock), with the same effect.
+    """
+    from alembic import command
+    from sqlalchemy import text
+
+    with engine.connect().execution_options(bsdfcheck_write=True) as conn, conn.begin():
+        if conn.dialect.name == "postgresql":
+            conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": UPGRADE_LOCK_KEY})
         command.upgrade(_alembic_config(conn), revision)
 
 
@@ -262,11 +353,16 @@ def _created(run: RunResult) -> _dt.datetime:
     return _dt.datetime.now(_dt.UTC)
 
 
-def _result_row(run_row: RunRow, check_row: CheckRow, r: CheckResult, report_path: str | None) -> ResultRow:
+def _no_nul(text: str | None) -> str | None:
+    """Text for a PostgreSQL text column: a NUL character (which it refuses) becomes the two characters ``\\0``."""
+    return None if text is None else str(text).replace("\x00", "\\0")
+
+
+def _result_row(run_row: RunRow, check_id: int, r: CheckResult, report_path: str | None) -> ResultRow:
     details = _plain({k: v for k, v in r.details.items() if k not in ("retest",)})
     return ResultRow(
         run=run_row,
-        check=check_row,
+        check_id=check_id,
         status=r.status,
         passed=bool(r.passed),
         statistic=_finite(r.statistic),
@@ -277,12 +373,65 @@ def _result_row(run_row: RunRow, check_row: CheckRow, r: CheckResult, report_pat
         min_detectable_effect=_finite(r.min_detectable_effect),
         runtime_s=_finite(r.runtime_s),
         seed=r.seed,
-        reason=r.reason or None,
-        report_path=report_path,
+        reason=_no_nul(r.reason) or None,
+        report_path=_no_nul(report_path),
         baseline_status=(r.details.get("baseline") or {}).get("status"),
         retest=_plain(r.details.get("retest")),
         details=details,
     )
+
+
+def _check_values(run: RunResult, r: CheckResult) -> dict[str, Any]:
+    settings = _settings_for(run, r)
+    identity = hashlib.sha256(f"{r.key}\n{json.dumps(settings, sort_keys=True)}".encode()).hexdigest()
+    return {
+        "identity": identity,
+        "key": r.key,
+        "adapter": r.adapter,
+        "material": r.material_spec or json.dumps(r.material, sort_keys=True),
+        "material_params": _plain(r.material),
+        "theta_deg": float(r.wi.get("theta_deg")),
+        "phi_deg": float(r.wi.get("phi_deg")),
+        "check": r.check,
+        "settings": settings,
+    }
+
+
+def _get_or_create_check(session: Session, values: dict[str, Any]) -> int:
+    """Id of the ``checks`` row with ``values['identity']``, inserting it unless another run did.
+
+    ``INSERT ... ON CONFLICT (identity) DO NOTHING`` then ``SELECT``: when a concurrent
+    transaction inserts the same identity, PostgreSQL waits for it and skips the insert, so both
+    runs share the row instead of one failing with a unique violation.
+    """
+    dialect = session.get_bind().dialect.name
+    if dialect == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert
+    elif dialect == "sqlite":
+        from sqlalchemy.dialects.sqlite import insert
+    else:
+        insert = None
+    existing = session.scalar(select(CheckRow.id).where(CheckRow.identity == values["identity"]))
+    if existing is not None:
+        return existing
+    if insert is not None:
+        session.execute(insert(CheckRow).values(**values).on_conflict_do_nothing(index_elements=["identity"]))
+    else:  # another backend: a savepoint around a plain insert; the retry loop handles a lost race
+        with session.begin_nested():
+            session.add(CheckRow(**values))
+    return session.scalar(select(CheckRow.id).where(CheckRow.identity == values["identity"]))
+
+
+def _transient(exc: BaseException) -> bool:
+    """A conflict that a new try of the whole transaction can get past."""
+    if isinstance(exc, sa_exc.IntegrityError):
+        return True  # a unique violation of a concurrent insert (the other row now exists)
+    if isinstance(exc, sa_exc.OperationalError):
+        code = getattr(getattr(exc, "orig", None), "sqlstate", None) or getattr(getattr(exc, "orig", None), "pgcode",
+                                                                                 None)
+        text = str(getattr(exc, "orig", exc)).lower()
+        return code in ("40001", "40P01") or "database is locked" in text or "database table is locked" in text
+    return False
 
 
 def record_run(
@@ -296,17 +445,42 @@ def record_run(
 ) -> int:
     """Write a run with all its results in one transaction; returns the run's id.
 
-    ``on_row(i)`` is called after each result row is added (progress; tests use it to interrupt
-    a write half-way and check that nothing was committed).
+    A transaction that hits a transient conflict with a concurrent writer is rolled back and tried
+    again, up to :data:`WRITE_TRIES` times. ``on_row(i)`` is called after each result row is added
+    (progress; tests use it to interrupt a write half-way and check that nothing was committed).
+
+    Raises
+    ------
+    DatabaseError
+        The run could not be written (the URL in the message has no password); nothing of the
+        run is in the database.
     """
     engine = get_engine(url)
     gate = getattr(run, "gate", None)
-    with Session(engine) as session, session.begin():
+    machine = machine or f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cpus)"
+    checks = [_check_values(run, r) for r in run.results]
+    rng = random.Random()
+    with database_errors(url, "record the run in"):
+        for attempt in range(1, WRITE_TRIES + 1):
+            try:
+                return _write_run(engine, run, checks, commit, branch, machine[:255], report_path, gate, on_row)
+            except (sa_exc.IntegrityError, sa_exc.OperationalError) as exc:
+                if attempt == WRITE_TRIES or not _transient(exc):
+                    raise
+            time.sleep(0.05 * 2 ** (attempt - 1) * (1.0 + rng.random()))
+    raise AssertionError("unreachable: the last try returns or raises")
+
+
+def _write_run(engine: Engine, run: RunResult, checks: list[dict[str, Any]], commit: str | None,
+               branch: str | None, machine: str, report_path: str | None, gate: Any,
+               on_row: Callable[[int], None] | None) -> int:
+    with engine.connect().execution_options(bsdfcheck_write=True) as conn, \
+            Session(bind=conn) as session, session.begin():
         run_row = RunRow(
             created=_created(run),
             commit=commit,
             branch=branch,
-            machine=machine or f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cpus)",
+            machine=machine,
             harness_version=run.harness_version,
             plan_hash=plan_hash(run.plan),
             plan_name=str(run.plan.get("name", "")) or None,
@@ -319,33 +493,67 @@ def record_run(
             gate=gate.to_dict() if gate is not None else None,
         )
         session.add(run_row)
-        cache: dict[str, CheckRow] = {}
-        for i, r in enumerate(run.results):
-            settings = _settings_for(run, r)
-            identity = hashlib.sha256(f"{r.key}\n{json.dumps(settings, sort_keys=True)}".encode()).hexdigest()
-            check_row = cache.get(identity)
-            if check_row is None:
-                check_row = session.scalar(select(CheckRow).where(CheckRow.identity == identity))
-            if check_row is None:
-                check_row = CheckRow(
-                    identity=identity,
-                    key=r.key,
-                    adapter=r.adapter,
-                    material=r.material_spec or json.dumps(r.material, sort_keys=True),
-                    material_params=_plain(r.material),
-                    theta_deg=float(r.wi.get("theta_deg")),
-                    phi_deg=float(r.wi.get("phi_deg")),
-                    check=r.check,
-                    settings=settings,
-                )
-                session.add(check_row)
-            cache[identity] = check_row
-            session.add(_result_row(run_row, check_row, r, report_path))
+        cache: dict[str, int] = {}
+        for i, (r, values) in enumerate(zip(run.results, checks, strict=True)):
+            check_id = cache.get(values["identity"])
+            if check_id is None:
+                check_id = _get_or_create_check(session, values)
+                cache[values["identity"]] = check_id
+            session.add(_result_row(run_row, check_id, r, report_path))
             session.flush()
             if on_row is not None:
                 on_row(i)
         session.flush()
         return run_row.id
+
+
+# --- values PostgreSQL would refuse --------------------------------------------------------
+def _column_limit(column: Any) -> int | None:
+    return getattr(column.type, "length", None)
+
+
+def _check_value(field: str, value: Any, limit: int | None) -> None:
+    if value is None:
+        return
+    text = str(value)
+    if "\x00" in text:
+        raise BadInputError(field, mask_credentials(text), "text without NUL characters (PostgreSQL text columns "
+                                                           "cannot store them)")
+    if limit is not None and len(text) > limit:
+        raise BadInputError(field, mask_credentials(text[:80]) + ("..." if len(text) > 80 else ""),
+                            f"at most {limit} characters (the database column holds {limit}; "
+                            f"this one has {len(text)})")
+
+
+def validate_record_values(commit: str | None = None, branch: str | None = None,
+                           plan: dict[str, Any] | None = None, machine: str | None = None) -> None:
+    """Refuse, before a run starts, the values its database record could not store.
+
+    Checks what goes into string columns: the commit (``runs.commit``, at most 64 characters),
+    the branch and the plan name (255), the machine, and every adapter spec, material spec and
+    check name of the plan (``plan`` as :meth:`bsdfcheck.plans.Plan.to_dict` gives it): no NUL
+    character anywhere (PostgreSQL text refuses it), no string longer than its ``VARCHAR``.
+
+    Raises
+    ------
+    BadInputError
+        Exit 2; names the field (``--commit``, ``--branch``, ``plan name``, ``adapter``,
+        ``material``, ``check``) and the limit.
+    """
+    cols = RunRow.__table__.c
+    _check_value("--commit", commit, _column_limit(cols.commit))
+    _check_value("--branch", branch, _column_limit(cols.branch))
+    _check_value("machine", machine, _column_limit(cols.machine))
+    if plan:
+        _check_value("plan name", plan.get("name"), _column_limit(cols.plan_name))
+        ccols = CheckRow.__table__.c
+        for case in plan.get("cases", []):
+            _check_value("adapter", case.get("adapter"), _column_limit(ccols.adapter))
+            for m in case.get("materials", []):
+                _check_value("material", m, _column_limit(ccols.material))
+            for c in case.get("checks", []):
+                _check_value("check", c, _column_limit(ccols.check))
+            _check_value("options", json.dumps(case.get("options", {}), sort_keys=True), None)
 
 
 # --- queries -------------------------------------------------------------------------------
@@ -355,7 +563,7 @@ def latest_run_id(url: str, branch: str | None = None) -> int | None:
     q = select(RunRow.id).order_by(RunRow.created.desc(), RunRow.id.desc()).limit(1)
     if branch:
         q = q.where(RunRow.branch == branch)
-    with Session(engine) as s:
+    with database_errors(url, "read"), Session(engine) as s:
         return s.scalar(q)
 
 
@@ -370,7 +578,7 @@ def baseline_from_db(url: str, branch: str | None = None):
     if run_id is None:
         return None, None
     engine = get_engine(url)
-    with Session(engine) as s:
+    with database_errors(url, "read the baseline from"), Session(engine) as s:
         run = s.get(RunRow, run_id)
         rows = s.execute(
             select(CheckRow.key, ResultRow.passed, ResultRow.p_value, ResultRow.status)
@@ -386,7 +594,7 @@ def baseline_from_db(url: str, branch: str | None = None):
 def load_history(url: str, limit_runs: int | None = None) -> dict[str, Any]:
     """Every run and result as plain data, oldest run first (for the dashboard)."""
     engine = get_engine(url)
-    with Session(engine) as s:
+    with database_errors(url, "read the history from"), Session(engine) as s:
         q = select(RunRow).order_by(RunRow.created.desc(), RunRow.id.desc())
         if limit_runs:
             q = q.limit(limit_runs)
@@ -440,6 +648,22 @@ def planned_checks(plan: dict[str, Any]) -> int:
                for c in plan.get("cases", []))
 
 
+def check_before_run(args: argparse.Namespace, plan: Any) -> None:
+    """Refuse up front (exit 2) what the ``--db`` record could not store: a bad URL, long or NUL values.
+
+    Runs before the plan executes (a ``PLAN_HOOK``): :func:`normalize_url` on ``--db`` and
+    ``--baseline-db``, then :func:`validate_record_values` on the commit, branch and plan.
+    """
+    if getattr(args, "baseline_db", None):
+        normalize_url(args.baseline_db)
+    if not getattr(args, "db", None):
+        return
+    normalize_url(args.db)
+    validate_record_values(commit=detect_commit(getattr(args, "commit", None)),
+                           branch=detect_branch(getattr(args, "branch", None)),
+                           plan=plan.to_dict() if hasattr(plan, "to_dict") else plan)
+
+
 def _handle(args: argparse.Namespace, run: RunResult) -> None:
     if not getattr(args, "db", None):
         return
@@ -469,19 +693,23 @@ def _cmd_upgrade(args: argparse.Namespace) -> int:
     try:
         if make_url(url).get_backend_name() == "sqlite":
             Path(make_url(url).database).parent.mkdir(parents=True, exist_ok=True)
-        upgrade(eng)
-        print(f"bsdfcheck: {safe_url(url)} at schema revision {current_revision(eng)}")
+        with database_errors(url, "upgrade the schema of"):
+            upgrade(eng)  # serialized: a concurrent upgrader waits, then finds the schema current
+            revision = current_revision(eng)
+        print(f"bsdfcheck: {safe_url(url)} at schema revision {revision}")
     finally:
         dispose_engines()
     return 0
 
 
 def register() -> None:
-    """Append the ``db`` sink and the ``db`` command (once)."""
-    from .cli import COMMAND_HOOKS, SINKS, Sink
+    """Append the ``db`` sink, its pre-run check and the ``db`` command (once)."""
+    from .cli import COMMAND_HOOKS, PLAN_HOOKS, SINKS, Sink
 
     if not any(s.name == "db" for s in SINKS):
         SINKS.append(Sink("db", _args, _handle))
+    if check_before_run not in PLAN_HOOKS:
+        PLAN_HOOKS.append(check_before_run)
     if _db_command not in COMMAND_HOOKS:
         COMMAND_HOOKS.append(_db_command)
 

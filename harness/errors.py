@@ -7,16 +7,33 @@ raised, or returned arrays of the wrong shape or type).
 
 from __future__ import annotations
 
+import re
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_ADAPTER = 3
 
+# userinfo of any URL (scheme://user:password@...): up to the last "@" of the token, so a raw "@"
+# or "/" inside the password is masked too; and password=... in query strings or DSNs.
+_URL_USERINFO = re.compile(r"(?P<scheme>[A-Za-z][A-Za-z0-9+.\-]*://)(?P<user>[^\s:@/'\"]*):(?P<pw>[^\s'\"]*)@")
+_PASSWORD_PARAM = re.compile(r"(?i)\b(?P<k>password|passwd|pwd)=(?P<v>[^&\s'\";]*)")
+
+
+def mask_credentials(text: str) -> str:
+    """``text`` with every password in it replaced by ``***``; works on the raw text, so it also
+    masks URLs that cannot be parsed (``postgresql://user:secret@host:notaport/db``)."""
+    text = _URL_USERINFO.sub(lambda m: f"{m['scheme']}{m['user']}:***@", str(text))
+    return _PASSWORD_PARAM.sub(lambda m: f"{m['k']}=***", text)
+
 
 class BsdfcheckError(Exception):
-    """Base class; ``exit_code`` is what the CLI returns."""
+    """Base class; ``exit_code`` is what the CLI returns. Its message never shows a password."""
 
     exit_code = EXIT_FAILED
+
+    def __str__(self) -> str:
+        return mask_credentials(super().__str__())
 
 
 class BadInputError(BsdfcheckError, ValueError):
