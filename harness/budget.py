@@ -22,6 +22,7 @@ from .errors import BadInputError
 from .executor import run_task
 from .plans import MAX_SAMPLES, Plan
 from .results import RunResult
+from .safetext import say
 
 PILOT_START = 20_000
 PILOT_MAX_N = 10**8
@@ -124,7 +125,7 @@ def apply_budget(args: argparse.Namespace, plan: Plan) -> None:
     plan.source["budget"] = record
     args._budget_record = record
     if not getattr(args, "quiet", False):
-        print(
+        say(
             f"budget {budget_s:g}s: {record['samples']:.3g} samples per check "
             f"(pilot {record['pilot_s']:.1f}s, predicted {record['predicted_s']:.1f}s)",
             flush=True,
@@ -147,7 +148,7 @@ def annotate(args: argparse.Namespace, run: RunResult) -> None:
             f"{r.check}: " + ", ".join(f"{k}={v:.3g}" for k, v in r.detectable.items() if isinstance(v, float))
             for r in run.results[:4]
         )
-        print(f"budget {record['budget_s']:g}s cost {spent:.1f}s and bought N={record['samples']:.3g}: {bought}")
+        say(f"budget {record['budget_s']:g}s cost {spent:.1f}s and bought N={record['samples']:.3g}: {bought}")
     return None
 
 

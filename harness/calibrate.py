@@ -34,6 +34,7 @@ from . import cli
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .executor import make_executor, run_tasks, task_seed
 from .plans import parse_alpha, parse_samples, parse_wi, plan_from_dict
+from .safetext import say
 
 UNIFORM_EXPECTED = {"chi2": True, "pdf-integral": True, "furnace": False}
 MAX_SEEDS = 100_000
@@ -148,7 +149,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     if any(r.status == "error" for r in results):
         err = next(r for r in results if r.status == "error")
-        print(f"bsdfcheck: adapter error: {err.reason}")
+        say(f"bsdfcheck: adapter error: {err.reason}")
         return EXIT_ADAPTER
     groups: dict[str, list] = {}
     for t, r in zip(tasks, results, strict=True):
@@ -170,7 +171,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             ks = f"; KS uniformity D = {s['ks_statistic']:.3f}, p = {s['ks_p_value']:.3g}"
             if not s["uniformity_expected"]:
                 ks += " (composite null: uniformity not expected, not judged)"
-        print(
+        say(
             f"{'OK  ' if s['consistent'] else 'BAD '} {s['check']:12s} {s['material']} wi=({s['wi']['theta_deg']:g},"
             f"{s['wi']['phi_deg']:g}) N={s['samples']:.3g}: {s['failures']}/{k} false failures at alpha={plan.alpha:g}"
             f" -> rate {s['false_failure_rate']:.3f} [95% CI {ci[0]:.3f}, {ci[1]:.3f}], binomial p = "
@@ -192,7 +193,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         from .fileio import write_text_atomic
 
         write_text_atomic(args.json, json.dumps(out, indent=1))
-    print(f"bsdfcheck calibrate: {'consistent' if consistent else 'NOT consistent'} with alpha={plan.alpha:g} "
+    say(f"bsdfcheck calibrate: {'consistent' if consistent else 'NOT consistent'} with alpha={plan.alpha:g} "
           f"over {k} seeds in {wall:.1f}s")
     return EXIT_OK if consistent else EXIT_FAILED
 

@@ -24,6 +24,7 @@ from .errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, AdapterE
 from .executor import make_executor, run_tasks
 from .plans import Plan, load_plan, parse_alpha, parse_checks, parse_samples, parse_wi, plan_from_dict
 from .results import CheckResult, RunResult
+from .safetext import safe_line, say
 
 
 @dataclass
@@ -210,9 +211,9 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         if not args.quiet:
             line = _fmt(r)
             if bar is not None:
-                bar.write(line)
+                bar.write(safe_line(line))
             else:
-                print(line, flush=True)
+                say(line, flush=True)
 
     t0 = time.perf_counter()
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
@@ -243,13 +244,13 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         try:
             override = sink.handle(args, run)
         except BsdfcheckError as exc:
-            print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+            say(f"bsdfcheck: error: {exc}", file=sys.stderr)
             output_error = output_error or exc.exit_code
             continue
         except Exception as exc:  # noqa: BLE001 - an output that cannot be written is reported, not raised
             if os.environ.get("BSDFCHECK_DEBUG"):
                 raise
-            print(f"bsdfcheck: error: the {sink.name} output failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            say(f"bsdfcheck: error: the {sink.name} output failed: {type(exc).__name__}: {exc}", file=sys.stderr)
             output_error = output_error or EXIT_BAD_INPUT
             continue
         if override is not None:
@@ -257,7 +258,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
     if output_error is not None and code in (EXIT_OK, EXIT_FAILED):
         code = output_error
     n_pass = sum(r.passed for r in done)
-    print(
+    say(
         f"bsdfcheck: {n_pass}/{len(done)} checks passed"
         f"{' (interrupted)' if interrupted else ''} in {run.runtime_s:.1f}s; "
         f"alpha={plan.alpha:g} Sidak-corrected over {plan.n_statistical} tests",
@@ -287,7 +288,7 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
     from .checks import REGISTRY
 
     for name, spec in sorted(REGISTRY.items()):
-        print(f"{name:14s} {spec.description}")
+        say(f"{name:14s} {spec.description}")
     return EXIT_OK
 
 
@@ -304,21 +305,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(func(args))
     except BadInputError as exc:
-        print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+        say(f"bsdfcheck: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except AdapterError as exc:
-        print(f"bsdfcheck: adapter error: {exc}", file=sys.stderr)
+        say(f"bsdfcheck: adapter error: {exc}", file=sys.stderr)
         return EXIT_ADAPTER
     except BsdfcheckError as exc:
-        print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+        say(f"bsdfcheck: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print("bsdfcheck: interrupted", file=sys.stderr)
+        say("bsdfcheck: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - no traceback for users unless asked
         if os.environ.get("BSDFCHECK_DEBUG"):
             raise
-        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (set BSDFCHECK_DEBUG=1 for details)",
+        say(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (set BSDFCHECK_DEBUG=1 for details)",
               file=sys.stderr)
         return 4
 

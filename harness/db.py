@@ -67,6 +67,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, rela
 
 from .errors import EXIT_BAD_INPUT, BadInputError, BsdfcheckError, mask_credentials
 from .results import CheckResult, RunResult, _plain
+from .safetext import say
 
 MIGRATIONS = Path(__file__).with_name("migrations")
 DEFAULT_DB = "results.sqlite"
@@ -670,13 +671,13 @@ def _handle(args: argparse.Namespace, run: RunResult) -> None:
     url = normalize_url(args.db)
     planned = planned_checks(run.plan)
     if planned and len(run.results) < planned:  # interrupted: a partial run would distort the history
-        print(f"bsdfcheck: run incomplete ({len(run.results)} of {planned} checks): not recorded in "
+        say(f"bsdfcheck: run incomplete ({len(run.results)} of {planned} checks): not recorded in "
               f"{safe_url(url)}", flush=True)
         return
     report = getattr(args, "report", None)
     run_id = record_run(url, run, commit=detect_commit(args.commit), branch=detect_branch(args.branch),
                         report_path=str(report) if report else None)
-    print(f"bsdfcheck: recorded run #{run_id} in {safe_url(url)}", flush=True)
+    say(f"bsdfcheck: recorded run #{run_id} in {safe_url(url)}", flush=True)
 
 
 def _db_command(sub: argparse._SubParsersAction) -> None:
@@ -696,7 +697,7 @@ def _cmd_upgrade(args: argparse.Namespace) -> int:
         with database_errors(url, "upgrade the schema of"):
             upgrade(eng)  # serialized: a concurrent upgrader waits, then finds the schema current
             revision = current_revision(eng)
-        print(f"bsdfcheck: {safe_url(url)} at schema revision {revision}")
+        say(f"bsdfcheck: {safe_url(url)} at schema revision {revision}")
     finally:
         dispose_engines()
     return 0

@@ -32,6 +32,7 @@ import numpy as np
 
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .results import CheckResult, RunResult
+from .safetext import say
 
 NEW_FAILURE = "new_failure"
 STILL_FAILING = "still_failing"
@@ -212,7 +213,7 @@ def retest_failures(run: RunResult) -> list[str]:
         first, second = new.details["retest"]["first"], new.details["retest"]["second"]
         verdict = "PASS" if new.passed else "FAIL"
         p2 = "n/a" if second["p_value"] is None else f"{second['p_value']:.3g}"
-        print(f"RETEST {r.check:12s} {r.material_spec} wi=({r.wi.get('theta_deg'):g},{r.wi.get('phi_deg'):g}) "
+        say(f"RETEST {r.check:12s} {r.material_spec} wi=({r.wi.get('theta_deg'):g},{r.wi.get('phi_deg'):g}) "
               f"first p={first['p_value']:.3g} (seed {first['seed']}) -> retest p={p2} "
               f"(seed {second['seed']}): {verdict}", flush=True)
     return keys
@@ -277,7 +278,7 @@ def _handle(args: argparse.Namespace, run: RunResult) -> int:
         branch = getattr(args, "baseline_branch", None)
         entries, source = baseline_from_db(args.baseline_db, branch=branch)
         if entries is None:
-            print(f"bsdfcheck gate: no baseline run in the database{f' on branch {branch}' if branch else ''} "
+            say(f"bsdfcheck gate: no baseline run in the database{f' on branch {branch}' if branch else ''} "
                   "yet: every failure counts as new", flush=True)
         else:
             report = apply_baseline(run, entries, source)
@@ -287,7 +288,7 @@ def _handle(args: argparse.Namespace, run: RunResult) -> int:
     report.exit_code = gate_exit_code(run, fail_on)
     run.gate = report  # type: ignore[attr-defined]  # read by the summary sinks
     if report.baseline_source or report.retested or fail_on != "new":
-        print(summary_line(report), flush=True)
+        say(summary_line(report), flush=True)
     return report.exit_code
 
 

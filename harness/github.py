@@ -12,6 +12,11 @@ Active when ``GITHUB_ACTIONS=true`` (GitHub sets it on every runner):
 ``--summary-md PATH`` writes the same Markdown anywhere (GitLab, Jenkins, a terminal).
 Escaping follows GitHub's workflow-command rules: in the message ``%``, CR and LF become
 ``%25``, ``%0D``, ``%0A``; in property values ``:`` and ``,`` become ``%3A`` and ``%2C`` too.
+
+Every other line bsdfcheck prints goes through :func:`safe_line` (under ``GITHUB_ACTIONS=true``):
+text from a plan, a material, an adapter or its stderr can then neither start a workflow command
+(``::`` or the legacy ``##[`` at the start of a line) nor smuggle one in after a newline. Code
+spans in the Markdown use :func:`code_span` (a backtick fence longer than any run inside).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from pathlib import Path
 
 from .fileio import append_text, write_text_atomic
 from .results import CheckResult, RunResult
+from .safetext import code_span, safe_line, say  # noqa: F401  (safe_line, say: re-exported)
 
 MAX_ERRORS = 10
 MAX_WARNINGS = 10
@@ -113,7 +119,7 @@ def markdown_summary(run: RunResult, report_path: str | None = None) -> str:
              f"{run.n_tests} tests; {run.runtime_s:.1f} s; bsdfcheck {run.harness_version}."]
     if gate is not None:
         lines.append(f"Gate: fail on **{gate.fail_on}**, {len(gate.counted)} counted failure(s)"
-                     + (f", baseline `{_md(gate.baseline_source)}`" if gate.baseline_source else ", no baseline")
+                     + (f", baseline {code_span(gate.baseline_source)}" if gate.baseline_source else ", no baseline")
                      + ".")
         if gate.baseline_source:
             lines += ["", "| new failure | still failing | fixed | passing | new check | missing |",
@@ -122,14 +128,14 @@ def markdown_summary(run: RunResult, report_path: str | None = None) -> str:
                                        ("new_failure", "still_failing", "fixed", "passing", "new_check"))
                       + f" | {len(gate.missing)} |"]
     if report_path:
-        lines.append(f"Report: `{_md(report_path)}`")
+        lines.append(f"Report: {code_span(report_path)}")
     header = ["", "| | check | material | wi | N | p | alpha | min. effect w | baseline | reason |",
               "|---|---|---|---|---:|---:|---:|---:|---|---|"]
 
     def row(r: CheckResult) -> str:
         mark = ":x:" if not r.passed else (":repeat:" if r.details.get("retest") else ":heavy_check_mark:")
         wi = f"({r.wi.get('theta_deg'):g}, {r.wi.get('phi_deg'):g})"
-        return (f"| {mark} | {_md(r.check)} | `{_md(r.material_spec)}` | {wi} | {r.samples:.3g} | "
+        return (f"| {mark} | {_md(r.check)} | {code_span(r.material_spec, table=True)} | {wi} | {r.samples:.3g} | "
                 f"{_num(r.p_value)} | {_num(r.alpha)} | {_num(r.min_detectable_effect, '.2g')} | "
                 f"{_md(_status(r).replace('_', ' '))} | {_md(r.reason)} |")
 

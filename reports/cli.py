@@ -16,6 +16,7 @@ from typing import Any
 
 from bsdfcheck.cli import COMMAND_HOOKS, SINKS, Sink
 from bsdfcheck.errors import EXIT_OK, BadInputError
+from bsdfcheck.safetext import say
 
 
 def load_results(path: str | Path) -> dict[str, Any]:
@@ -48,8 +49,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     run = load_results(args.results)
     out = write_report(run, args.output, with_views=not args.no_3d)
     for w in out.warnings:
-        print(f"bsdfcheck: report warning: {w}", file=sys.stderr)
-    print(f"bsdfcheck: report written to {out.index} ({len(out.pages)} pages, {out.views} 3D views, "
+        say(f"bsdfcheck: report warning: {w}", file=sys.stderr)
+    say(f"bsdfcheck: report written to {out.index} ({len(out.pages)} pages, {out.views} 3D views, "
           f"{out.total_bytes / 1e6:.1f} MB, {out.seconds:.1f}s)")
     return EXIT_OK
 
@@ -76,10 +77,10 @@ def _sink_handle(args: argparse.Namespace, run) -> None:
 
         out = write_report(run.to_dict(), outdir)
         for w in out.warnings:
-            print(f"bsdfcheck: report warning: {w}", file=sys.stderr)
-        print(f"bsdfcheck: report written to {out.index}", flush=True)
+            say(f"bsdfcheck: report warning: {w}", file=sys.stderr)
+        say(f"bsdfcheck: report written to {out.index}", flush=True)
     except Exception as exc:  # noqa: BLE001 - the report must not change the run's outcome
-        print(f"bsdfcheck: report warning: could not write the report to {outdir}: {type(exc).__name__}: {exc}",
+        say(f"bsdfcheck: report warning: could not write the report to {outdir}: {type(exc).__name__}: {exc}",
               file=sys.stderr)
     return None
 

@@ -426,7 +426,9 @@ def _cmd_dashboard(args: argparse.Namespace) -> int:
     if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).is_file():
         raise BadInputError("--db", args.db, "an existing results database (record runs with --db first)")
     page = build_dashboard(url, args.output, args.title, args.last)
-    print(f"bsdfcheck: dashboard written to {page}")
+    from bsdfcheck.safetext import say
+
+    say(f"bsdfcheck: dashboard written to {page}")
     return 0
 
 

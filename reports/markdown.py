@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from bsdfcheck.safetext import code_span
+
 from .summary import STATUS_LABEL, ReportModel, fmt_value, reason_text, wi_label
 
 
@@ -28,7 +30,7 @@ def markdown_summary(model: ReportModel, html_name: str = "index.html") -> str:
         lines.append("**Failures**")
         lines.append("")
         for e in bad:
-            lines.append(f"- **{STATUS_LABEL[e.status]}** `{e.check}` {_cell(e.material)} "
+            lines.append(f"- **{STATUS_LABEL[e.status]}** {code_span(e.check)} {_cell(e.material)} "
                          f"({wi_label(e.result)}): {_cell(reason_text(e.result))}")
         lines.append("")
     lines += [
@@ -44,5 +46,5 @@ def markdown_summary(model: ReportModel, html_name: str = "index.html") -> str:
             f"| {fmt_value(r.get('p_value'))} | {stat} | {fmt_value(r.get('min_detectable_effect'))} "
             f"| {fmt_value(r.get('samples'))} | {fmt_value(r.get('runtime_s'))} | {_cell(reason_text(r))} |"
         )
-    lines += ["", f"Full report with heatmaps and 3D lobe views: `{html_name}` (in the report directory).", ""]
+    lines += ["", f"Full report with heatmaps and 3D lobe views: {code_span(html_name)} (in the report directory).", ""]
     return "\n".join(lines)
