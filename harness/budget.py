@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 from .errors import BadInputError
 from .executor import run_task
 from .results import RunResult, with_details
+from .safetext import say
 
 if TYPE_CHECKING:
     from .plans import Plan
@@ -155,7 +156,7 @@ def budget_plan(plan: Plan, budget_s: float, quiet: bool = False) -> tuple[Plan,
     record = choose_samples(plan, budget_s)
     new = dataclasses.replace(plan, cases=[dataclasses.replace(c, samples=record.samples) for c in plan.cases])
     if not quiet:
-        print(
+        say(
             f"budget {budget_s:g}s: {record.samples:.3g} samples per check "
             f"(pilot {record.pilot_s:.1f}s, predicted {record.predicted_s:.1f}s)",
             flush=True,
@@ -173,6 +174,6 @@ def annotate(run: RunResult, record: BudgetRecord, quiet: bool = False) -> RunRe
             f"{r.check}: " + ", ".join(f"{k}={v:.3g}" for k, v in r.detectable.items() if isinstance(v, float))
             for r in run.results[:4]
         )
-        print(f"budget {record.budget_s:g}s cost {summary['spent_s']:.1f}s and bought N={record.samples:.3g}: "
+        say(f"budget {record.budget_s:g}s cost {summary['spent_s']:.1f}s and bought N={record.samples:.3g}: "
               f"{bought}")
     return dataclasses.replace(run, plan={**run.plan, "budget": summary}, results=results)

@@ -58,6 +58,7 @@ from .reports import cli as reports_cli
 from .reports import dashboard
 from .results import CheckResult, RunResult, Status
 from .runner import interrupt_signals
+from .safetext import safe_line, say
 
 if TYPE_CHECKING:
     from .budget import BudgetRecord
@@ -133,7 +134,7 @@ def _gate_output(f: Finished) -> Outcome:
         rows, source = db.baseline_rows(a.baseline_db, branch=a.baseline_branch)
         if rows is None:
             on = f" on branch {a.baseline_branch}" if a.baseline_branch else ""
-            print(f"bsdfcheck gate: no baseline run in the database{on} yet: every failure counts as new", flush=True)
+            say(f"bsdfcheck gate: no baseline run in the database{on} yet: every failure counts as new", flush=True)
         else:
             baseline = gate.baseline_from_rows(rows)
     run, report = gate.gate(f.run, fail_on=a.fail_on or "new", baseline=baseline, baseline_source=source,
@@ -195,13 +196,13 @@ def write_outputs(
         try:
             outcome = out.write(finished)
         except BsdfcheckError as exc:
-            print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+            say(f"bsdfcheck: error: {exc}", file=sys.stderr)
             output_error = output_error or exc.exit_code
             continue
         except Exception as exc:  # noqa: BLE001 - an output that cannot be written is reported, not raised
             if os.environ.get("BSDFCHECK_DEBUG"):
                 raise
-            print(f"bsdfcheck: error: the {out.name} output failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            say(f"bsdfcheck: error: the {out.name} output failed: {type(exc).__name__}: {exc}", file=sys.stderr)
             output_error = output_error or EXIT_BAD_INPUT
             continue
         if outcome is None:
@@ -271,8 +272,9 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
     """Run a plan, write the outputs, print a summary, return the exit code."""
     from .runner import RunInterrupted, preflight, run_plan
 
+    db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
     for warning in preflight(plan):
-        print(f"bsdfcheck: warning: {warning}", file=sys.stderr, flush=True)
+        say(f"bsdfcheck: warning: {warning}", file=sys.stderr, flush=True)
     budget_record = None
     if args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
@@ -287,9 +289,9 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         if not args.quiet:
             line = _fmt(r)
             if bar[0] is not None:
-                bar[0].write(line)
+                bar[0].write(safe_line(line))
             else:
-                print(line, flush=True)
+                say(line, flush=True)
 
     interrupted = False
     try:
@@ -300,7 +302,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         if bar[0] is not None:
             bar[0].close()
     code = write_outputs(run, args, budget_record)
-    print(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
+    say(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
     return EXIT_INTERRUPTED if interrupted else code
 
 
@@ -354,7 +356,7 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
     from .checks import REGISTRY
 
     for name, spec in sorted(REGISTRY.items()):
-        print(f"{name:14s} {spec.description}")
+        say(f"{name:14s} {spec.description}")
     return EXIT_OK
 
 
@@ -437,21 +439,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         with interrupt_signals():  # SIGTERM (a CI job cancelled) is handled like Ctrl-C
             return int(func(args))
     except BadInputError as exc:
-        print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+        say(f"bsdfcheck: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except AdapterError as exc:
-        print(f"bsdfcheck: adapter error: {exc}", file=sys.stderr)
+        say(f"bsdfcheck: adapter error: {exc}", file=sys.stderr)
         return EXIT_ADAPTER
     except BsdfcheckError as exc:
-        print(f"bsdfcheck: error: {exc}", file=sys.stderr)
+        say(f"bsdfcheck: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print("bsdfcheck: interrupted", file=sys.stderr)
+        say("bsdfcheck: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - no traceback for users unless asked
         if os.environ.get("BSDFCHECK_DEBUG"):
             raise
-        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (a bug in bsdfcheck; rerun with "
+        say(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (a bug in bsdfcheck; rerun with "
               "BSDFCHECK_DEBUG=1 for the traceback)", file=sys.stderr)
         return EXIT_INTERNAL
 

@@ -10,6 +10,7 @@ import argparse
 from typing import Any
 
 from .results import RunResult
+from .safetext import say
 
 DEFAULT_DB = "results.sqlite"
 
@@ -46,11 +47,34 @@ def cmd_upgrade(args: argparse.Namespace) -> int:
     try:
         if make_url(url).get_backend_name() == "sqlite":
             Path(make_url(url).database).parent.mkdir(parents=True, exist_ok=True)
-        db.upgrade(eng)
-        print(f"bsdfcheck: {db.safe_url(url)} at schema revision {db.current_revision(eng)}")
+        with db.database_errors(url, "upgrade the schema of"):
+            db.upgrade(eng)  # serialized: a concurrent upgrader waits, then finds the schema current
+            revision = db.current_revision(eng)
+        say(f"bsdfcheck: {db.safe_url(url)} at schema revision {revision}")
     finally:
         db.dispose_engines()
     return 0
+
+
+def check_before_run(args: argparse.Namespace, plan: Any) -> None:
+    """Refuse up front (exit 2) what the ``--db`` record could not store: a bad URL, long or NUL values.
+
+    Runs before the plan executes: :func:`bsdfcheck.db.normalize_url` on ``--db`` and
+    ``--baseline-db``, then :func:`bsdfcheck.db.validate_record_values` on the commit, branch and plan.
+    SQLAlchemy is imported only when one of the two flags is given.
+    """
+    if not getattr(args, "db", None) and not getattr(args, "baseline_db", None):
+        return
+    from . import db
+
+    if getattr(args, "baseline_db", None):
+        db.normalize_url(args.baseline_db)
+    if not getattr(args, "db", None):
+        return
+    db.normalize_url(args.db)
+    db.validate_record_values(commit=db.detect_commit(getattr(args, "commit", None)),
+                              branch=db.detect_branch(getattr(args, "branch", None)),
+                              plan=plan.to_dict() if hasattr(plan, "to_dict") else plan)
 
 
 def planned_checks(plan: dict[str, Any]) -> int:
@@ -77,10 +101,10 @@ def record(
     url = db.normalize_url(url)
     planned = planned_checks(run.plan)
     if run.interrupted or (planned and len(run.results) < planned):
-        print(f"bsdfcheck: run incomplete ({len(run.results)} of {planned} checks): not recorded in "
+        say(f"bsdfcheck: run incomplete ({len(run.results)} of {planned} checks): not recorded in "
               f"{db.safe_url(url)}", flush=True)
         return None
     run_id = db.record_run(url, run, commit=db.detect_commit(commit), branch=db.detect_branch(branch),
                            report_path=report_path, gate=gate)
-    print(f"bsdfcheck: recorded run #{run_id} in {db.safe_url(url)}", flush=True)
+    say(f"bsdfcheck: recorded run #{run_id} in {db.safe_url(url)}", flush=True)
     return run_id

@@ -47,6 +47,7 @@ import numpy as np
 
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .results import CheckResult, RunResult, Status, with_details
+from .safetext import say
 
 NEW_FAILURE = "new_failure"
 STILL_FAILING = "still_failing"
@@ -269,7 +270,7 @@ def retest_failures(run: RunResult) -> tuple[RunResult, list[str]]:
         first, second = new.details["retest"]["first"], new.details["retest"]["second"]
         verdict = "PASS" if new.passed else "FAIL"
         p2 = "n/a" if second["p_value"] is None else f"{second['p_value']:.3g}"
-        print(f"RETEST {r.check:12s} {r.material_spec} wi=({r.wi.get('theta_deg'):g},{r.wi.get('phi_deg'):g}) "
+        say(f"RETEST {r.check:12s} {r.material_spec} wi=({r.wi.get('theta_deg'):g},{r.wi.get('phi_deg'):g}) "
               f"first p={first['p_value']:.3g} (seed {first['seed']}) -> retest p={p2} "
               f"(seed {second['seed']}): {verdict}", flush=True)
     return dataclasses.replace(run, results=results), keys
@@ -376,5 +377,5 @@ def gate(
         inconclusive_fails=inconclusive_fails,
     )
     if report.baseline_source or report.retested or fail_on != "new" or inconclusive_fails:
-        print(summary_line(report), flush=True)
+        say(summary_line(report), flush=True)
     return run, report

@@ -19,6 +19,11 @@ The gate's findings, when the gate ran, come in as an explicit ``gate`` argument
 (:class:`bsdfcheck.gate.GateReport`).
 Escaping follows GitHub's workflow-command rules: in the message ``%``, CR and LF become
 ``%25``, ``%0D``, ``%0A``; in property values ``:`` and ``,`` become ``%3A`` and ``%2C`` too.
+
+Every other line bsdfcheck prints goes through :func:`safe_line` (under ``GITHUB_ACTIONS=true``):
+text from a plan, a material, an adapter or its stderr can then neither start a workflow command
+(``::`` or the legacy ``##[`` at the start of a line) nor smuggle one in after a newline. Code
+spans in the Markdown use :func:`code_span` (a backtick fence longer than any run inside).
 """
 
 from __future__ import annotations
@@ -28,7 +33,9 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .fileio import append_text, write_text_atomic
 from .results import CheckResult, RunResult, Status
+from .safetext import code_span, safe_line, say  # noqa: F401  (safe_line, say: re-exported)
 
 if TYPE_CHECKING:
     from .gate import GateReport
@@ -182,7 +189,7 @@ def markdown_summary(run: RunResult, report_path: str | None = None, gate: GateR
     if gate is not None:
         inc = " (inconclusive results count: `--fail-on-inconclusive`)" if gate.inconclusive_fails else ""
         lines.append(f"Gate: fail on **{gate.fail_on}**{inc}, {len(gate.counted)} counted failure(s)"
-                     + (f", baseline `{_md(gate.baseline_source)}`" if gate.baseline_source else ", no baseline")
+                     + (f", baseline {code_span(gate.baseline_source)}" if gate.baseline_source else ", no baseline")
                      + ".")
         if gate.baseline_source:
             lines += ["", "| new failure | still failing | fixed | passing | new check | inconclusive "
@@ -193,7 +200,7 @@ def markdown_summary(run: RunResult, report_path: str | None = None, gate: GateR
                                         "inconclusive", "not_applicable"))
                       + f" | {len(gate.missing)} |"]
     if report_path:
-        lines.append(f"Report: `{_md(report_path)}`")
+        lines.append(f"Report: {code_span(report_path)}")
     header = ["", "| | check | material | wi | N | p | alpha | min. effect w | baseline | reason |",
               "|---|---|---|---|---:|---:|---:|---:|---|---|"]
 
@@ -203,7 +210,7 @@ def markdown_summary(run: RunResult, report_path: str | None = None, gate: GateR
             mark = ":repeat:"
         wi = f"({r.wi.get('theta_deg'):g}, {r.wi.get('phi_deg'):g})"
         why = r.reason if r.status in (Status.PASSED, Status.FAILED, Status.ERROR) else status_message(r)
-        return (f"| {mark} | {_md(r.check)} | `{_md(r.material_spec)}` | {wi} | {r.samples:.3g} | "
+        return (f"| {mark} | {_md(r.check)} | {code_span(r.material_spec, table=True)} | {wi} | {r.samples:.3g} | "
                 f"{_num(r.p_value)} | {_num(r.alpha)} | {_num(r.min_detectable_effect, '.2g')} | "
                 f"{_md(_status(r).replace('_', ' '))} | {_md(why)} |")
 
@@ -253,8 +260,7 @@ def write_github(
     md = None
     if summary_md:
         md = markdown_summary(run, report_path, gate)
-        Path(summary_md).parent.mkdir(parents=True, exist_ok=True)
-        Path(summary_md).write_text(md)
+        write_text_atomic(summary_md, md)
     if env.get("GITHUB_ACTIONS") != "true":
         return md
     for line in annotations(run, plan_path, gate):
@@ -262,6 +268,5 @@ def write_github(
     summary = env.get("GITHUB_STEP_SUMMARY")
     if summary:
         md = md or markdown_summary(run, report_path, gate)
-        with open(summary, "a", encoding="utf-8") as fh:
-            fh.write(md + "\n")
+        append_text(summary, md + "\n")
     return md

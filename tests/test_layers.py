@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: layer -> module patterns (fnmatch on dotted names, relative to ``bsdfcheck``), lowest layer first.
 LAYERS: dict[str, tuple[str, ...]] = {
-    "foundation": ("bsdfcheck", "bsdfcheck.errors"),
+    "foundation": ("bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio", "bsdfcheck.safetext"),
     "reference_impl": ("bsdfcheck.reference_impl", "bsdfcheck.reference_impl.*"),
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
