@@ -106,7 +106,7 @@ def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
         tau,
         max_level,
         evaluation_budget(ctx),
-        domain.describe(),
+        json.dumps(domain.describe(), sort_keys=True, default=str),
         domain.phi_edges.tobytes(),
         domain.z_edges.tobytes(),
         None if domain.frame is None else domain.frame.tobytes(),

@@ -105,7 +105,7 @@ def test_code_span_round_trips_through_commonmark(text):
 def test_markdown_summary_code_span_holds_a_backtick_material():
     markdown_it = pytest.importorskip("markdown_it")
     spec = "ggx:alpha_u=0.2`</code><b>x</b>``"
-    r = CheckResult(check="chi2", material={"model": "ggx"}, wi={"theta_deg": 45.0, "phi_deg": 30.0}, passed=False,
+    r = CheckResult(check="chi2", material={"model": "ggx"}, wi={"theta_deg": 45.0, "phi_deg": 30.0}, status="failed",
                     p_value=1e-9, statistic=1.0, dof=1, samples=10, alpha=0.01, runtime_s=0.1, material_spec=spec,
                     reason="bad")
     text = markdown_summary(RunResult(results=[r], alpha=0.01, n_tests=1, plan={"name": "p"}))
