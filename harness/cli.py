@@ -329,7 +329,12 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
     }
     if args.seed < 0:
         raise BadInputError("--seed", args.seed, "an integer >= 0")
-    return plan_from_dict(d)
+    try:
+        return plan_from_dict(d)
+    except BadInputError as exc:  # name the flag, not the plan key the flags were turned into
+        if exc.parameter.startswith("materials"):
+            raise BadInputError("--material" + exc.parameter[len("materials"):], exc.value, exc.allowed) from None
+        raise
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
