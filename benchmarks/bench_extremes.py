@@ -1,4 +1,4 @@
-"""False failures of correct samplers on extreme lobes, and planted bugs caught there (issue 10).
+"""False failures of correct samplers on extreme lobes, and planted bugs caught there.
 
 Runs chi2 and pdf-integral for the (correct) reference samplers over the extreme grid: GGX and
 Beckmann with alpha in {1e-4, 1e-3, 1e-2, 0.1, 1, 2} x anisotropy {1, 10, 1000} (both orders,
