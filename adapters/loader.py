@@ -32,27 +32,19 @@ READ_BY_HARNESS = ("model",) + HARNESS_KEYS
 _MODEL_KEYS = (*COMMON_KEYS, *(k for keys in SHAPE_KEYS.values() for k in keys), "shadowing")
 SCHEME_READ = {"file": tuple(dict.fromkeys(_MODEL_KEYS))}
 
-#: Adapter factories by scheme: ``name -> factory(argument, material) -> adapter``.
-SCHEMES: dict[str, Callable[[str, dict[str, Any]], Any]] = {}
+#: An adapter factory: ``factory(argument, material) -> adapter`` (the argument follows ``name:``).
+AdapterFactory = Callable[[str, dict[str, Any]], Any]
 
 
-def register_scheme(name: str, factory: Callable[[str, dict[str, Any]], Any]) -> None:
-    """Register an adapter scheme (``name`` or ``name:argument`` specs)."""
-    SCHEMES[name] = factory
-
-
-def _reference(_arg: str, material: dict[str, Any]):
+def _reference(_arg: str, material: dict[str, Any]) -> Any:
     from .reference import ReferenceAdapter
 
     return ReferenceAdapter(material)
 
 
-register_scheme("reference", _reference)
-
-
 # The external-renderer adapters: each factory imports its module only when used, so a missing
 # optional dependency (mitsuba, a compiler-built program) fails only that adapter, clearly.
-def _mitsuba(arg: str, material: dict[str, Any]):
+def _mitsuba(arg: str, material: dict[str, Any]) -> Any:
     from .mitsuba_adapter import MitsubaAdapter
 
     if arg:
@@ -60,28 +52,32 @@ def _mitsuba(arg: str, material: dict[str, Any]):
     return MitsubaAdapter(material)
 
 
-def _exec(arg: str, material: dict[str, Any]):
+def _exec(arg: str, material: dict[str, Any]) -> Any:
     from .process import ProcessAdapter
 
     return ProcessAdapter(arg, material)
 
 
-def _lib(arg: str, material: dict[str, Any]):
+def _lib(arg: str, material: dict[str, Any]) -> Any:
     from .clib import SharedLibraryAdapter
 
     return SharedLibraryAdapter(arg, material)
 
 
-def _file(arg: str, material: dict[str, Any]):
+def _file(arg: str, material: dict[str, Any]) -> Any:
     from .sample_file import SampleFileAdapter
 
     return SampleFileAdapter(arg, material)
 
 
-register_scheme("mitsuba", _mitsuba)
-register_scheme("exec", _exec)
-register_scheme("lib", _lib)
-register_scheme("file", _file)
+#: Adapter factories by scheme (``name`` or ``name:argument`` specs), the one list of them.
+SCHEMES: dict[str, AdapterFactory] = {
+    "reference": _reference,
+    "mitsuba": _mitsuba,
+    "exec": _exec,
+    "lib": _lib,
+    "file": _file,
+}
 
 
 #: Module prefixes of releases before 0.2, when the folders were top-level import names.
@@ -116,6 +112,8 @@ def load_class(spec: str) -> type:
             module = sys.modules.get(mod_name)
             if module is None:
                 loader_spec = importlib.util.spec_from_file_location(mod_name, path)
+                if loader_spec is None or loader_spec.loader is None:  # not a file Python can import
+                    raise AdapterError(f"could not import adapter module '{target}': not a Python source file")
                 module = importlib.util.module_from_spec(loader_spec)
                 sys.modules[mod_name] = module
                 loader_spec.loader.exec_module(module)

@@ -67,10 +67,11 @@ def _timeout(material: dict[str, Any], timeout_s: float | None) -> float:
     return value
 
 
-def _close(proc: subprocess.Popen, stderr) -> None:
+def _close(proc: subprocess.Popen[bytes], stderr) -> None:
     """Finalizer: ask the child to close, then make sure it is gone."""
     try:
         if proc.poll() is None:
+            assert proc.stdin is not None  # started with stdin=PIPE
             try:
                 os.set_blocking(proc.stdin.fileno(), True)
                 proc.stdin.write(HEADER.pack(OPS["close"], 0, 0))
@@ -127,6 +128,7 @@ class ProcessAdapter:
             self._stderr.close()
             raise AdapterError(f"could not start adapter program {argv[0]}: {exc}") from None
         self._finalizer = weakref.finalize(self, _close, self.proc, self._stderr)
+        assert self.proc.stdin is not None and self.proc.stdout is not None  # both are pipes
         os.set_blocking(self.proc.stdin.fileno(), False)
         self._dead: str | None = None
         self.name = self._handshake()
@@ -167,6 +169,7 @@ class ProcessAdapter:
         if self._dead:
             raise AdapterError(f"{self._dead}\n(the program is no longer running)")
         deadline = time.monotonic() + self.timeout_s
+        assert self.proc.stdin is not None and self.proc.stdout is not None  # both are pipes
         out_fd, in_fd = self.proc.stdin.fileno(), self.proc.stdout.fileno()
         view = memoryview(payload)
         sent = 0

@@ -14,13 +14,16 @@ harness itself reads (``convention``, ``remaproughness``: the diff check's refer
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bsdfcheck.errors import BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
+
+if TYPE_CHECKING:
+    from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler
 
 #: The reference adapter's own material keys, beyond the model's (module docstring).
 OWN_KEYS = ("backend", "precision", "shadowing")
@@ -42,7 +45,7 @@ class ReferenceAdapter:
         self.precision = material.get("precision")
         if self.precision is not None and self.precision not in ("float32", "float64"):
             raise BadInputError("precision", self.precision, "float32 | float64")
-        self._cl = None
+        self._cl: OpenCLSampler | None = None
         self.last_backend = ""
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
@@ -57,13 +60,15 @@ class ReferenceAdapter:
         """Protocol ``eval`` (numpy float64)."""
         return self.bsdf.eval(wi, wo)
 
-    def _opencl(self):
+    def _opencl(self) -> OpenCLSampler | None:
         if self._cl is None and self.backend != "numpy":
             try:
                 from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
             except ImportError:
-                opencl_available = None
-            if opencl_available is not None and opencl_available():
+                available = False
+            else:
+                available = opencl_available()
+            if available:
                 self._cl = OpenCLSampler(self.material, precision=self.precision)
             elif self.backend == "opencl":
                 raise BadInputError("backend", "opencl", "auto | numpy (no OpenCL device is available)")

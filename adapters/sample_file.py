@@ -165,6 +165,7 @@ class SampleFileAdapter:
 
     def _bilinear(self, table: np.ndarray, wo: np.ndarray) -> np.ndarray:
         # Bilinear interpolation in (phi, z), periodic in phi; 0 outside [z_0, z_last].
+        assert self.grid is not None  # the callers checked
         phi_n, z_n = self.grid["phi"], self.grid["z"]
         phi = np.mod(np.arctan2(wo[:, 1], wo[:, 0]), TWO_PI)
         z = np.clip(wo[:, 2], -1.0, 1.0)

@@ -106,7 +106,7 @@ def choose_samples(plan: Plan, budget_s: float) -> BudgetRecord:
         case_of += [ci] * per
     for t, ci in zip(tasks, case_of, strict=True):
         groups.setdefault((ci, t.check), []).append(t)
-    fits = {}
+    fits: dict[str, dict[str, Any]] = {}
     target = min(PILOT_SHARE * budget_s, PILOT_TARGET_S)
     for (ci, check), ts in groups.items():
         points: list[tuple[int, float]] = []
@@ -134,8 +134,8 @@ def choose_samples(plan: Plan, budget_s: float) -> BudgetRecord:
     left = SAFETY * (budget_s - pilot_s)
     fixed = sum(f["fixed_s"] * f["tasks"] for f in fits.values())
     per = sum(f["per_sample_s"] * f["tasks"] for f in fits.values())
-    n = (left - fixed) / per if per > 0 else MAX_SAMPLES
-    n = int(min(max(_round_down(max(n, 0.0)), MIN_SAMPLES), MAX_SAMPLES))
+    n_fit = (left - fixed) / per if per > 0 else MAX_SAMPLES
+    n = int(min(max(_round_down(max(n_fit, 0.0)), MIN_SAMPLES), MAX_SAMPLES))
     return BudgetRecord(budget_s=budget_s, samples=n, pilot_s=pilot_s, predicted_s=fixed + per * n, fits=fits,
                         fits_budget=bool(fixed + per * MIN_SAMPLES <= left))
 

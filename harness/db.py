@@ -335,8 +335,8 @@ def record_run(
                     adapter=r.adapter,
                     material=r.material_spec or json.dumps(r.material, sort_keys=True),
                     material_params=_plain(r.material),
-                    theta_deg=float(r.wi.get("theta_deg")),
-                    phi_deg=float(r.wi.get("phi_deg")),
+                    theta_deg=float(r.wi["theta_deg"]),
+                    phi_deg=float(r.wi["phi_deg"]),
                     check=r.check,
                     settings=settings,
                 )
@@ -374,6 +374,8 @@ def baseline_rows(url: str, branch: str | None = None) -> tuple[list[dict[str, A
     engine = get_engine(url)
     with Session(engine) as s:
         run = s.get(RunRow, run_id)
+        if run is None:  # deleted since latest_run_id looked
+            return None, None
         rows = s.execute(
             select(CheckRow.key, ResultRow.passed, ResultRow.p_value, ResultRow.status)
             .join(ResultRow.check)
@@ -396,7 +398,7 @@ def load_history(url: str, limit_runs: int | None = None) -> dict[str, Any]:
         runs = list(reversed(s.scalars(q).all()))
         ids = [r.id for r in runs]
         rows = s.execute(
-            select(ResultRow, CheckRow).join(ResultRow.check).where(ResultRow.run_id.in_(ids) if ids else False)
+            select(ResultRow, CheckRow).join(ResultRow.check).where(ResultRow.run_id.in_(ids))
         ).all() if ids else []
         out_runs = [
             {"id": r.id, "created": r.created.isoformat() if r.created else "", "commit": r.commit,
@@ -424,4 +426,5 @@ def count_rows(url: str) -> dict[str, int]:
     """Row counts of the three tables."""
     engine = get_engine(url)
     with Session(engine) as s:
-        return {t.__tablename__: s.scalar(select(func.count()).select_from(t)) for t in (RunRow, CheckRow, ResultRow)}
+        return {t.__tablename__: s.scalar(select(func.count()).select_from(t)) or 0
+                for t in (RunRow, CheckRow, ResultRow)}

@@ -44,8 +44,9 @@ def cmd_upgrade(args: argparse.Namespace) -> int:
     url = db.normalize_url(args.db)
     eng = db.get_engine(url, migrate=False)
     try:
-        if make_url(url).get_backend_name() == "sqlite":
-            Path(make_url(url).database).parent.mkdir(parents=True, exist_ok=True)
+        database = make_url(url).database  # None or ":memory:" for an in-memory SQLite database
+        if make_url(url).get_backend_name() == "sqlite" and database and database != ":memory:":
+            Path(database).parent.mkdir(parents=True, exist_ok=True)
         db.upgrade(eng)
         print(f"bsdfcheck: {db.safe_url(url)} at schema revision {db.current_revision(eng)}")
     finally:

@@ -34,6 +34,8 @@ class Domain:
     z_edges: np.ndarray
     kind: str = "grid"
     frame: np.ndarray | None = field(default=None, repr=False)
+    #: Parameters of a lobe-adapted domain (``alpha_min``, ``alpha_max``, ``inner_angle_rad``); ``None`` otherwise.
+    lobe: dict[str, float] | None = field(default=None, repr=False)
 
     def __post_init__(self):
         self.phi_edges = np.asarray(self.phi_edges, dtype=np.float64)

@@ -146,6 +146,7 @@ def run_tasks(
     executor = executor or SerialExecutor()
     try:
         results = []
+        futures: Iterable[Future[CheckResult]]
         if isinstance(executor, SerialExecutor):
             futures = (executor.submit(run_task, t, memo) for t in tasks)  # one at a time, for progress
         else:

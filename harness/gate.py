@@ -208,7 +208,7 @@ def retest(run: RunResult, r: CheckResult) -> CheckResult:
         adapter_spec=r.adapter,
         material=dict(r.material),
         material_spec=r.material_spec,
-        wi=(float(r.wi.get("theta_deg")), float(r.wi.get("phi_deg"))),
+        wi=(float(r.wi["theta_deg"]), float(r.wi["phi_deg"])),
         check=r.check,
         samples=int(r.samples),
         seed=seed2,

@@ -67,7 +67,7 @@ def _location(r: CheckResult, plan_path: str | None) -> dict[str, str | int | No
     return {"file": os.path.relpath(plan_path, os.environ.get("GITHUB_WORKSPACE", os.getcwd())), "line": line}
 
 
-def annotations(run: RunResult, plan_path: str | None = None, gate: GateReport | None = None) -> list[str]:
+def annotation_lines(run: RunResult, plan_path: str | None = None, gate: GateReport | None = None) -> list[str]:
     """The workflow-command lines for a run's failures (within GitHub's per-step limits)."""
     from .junit import failure_message
 
@@ -181,7 +181,7 @@ def write_github(
         Path(summary_md).write_text(md)
     if env.get("GITHUB_ACTIONS") != "true":
         return md
-    for line in annotations(run, plan_path, gate):
+    for line in annotation_lines(run, plan_path, gate):
         print(line, flush=True)
     summary = env.get("GITHUB_STEP_SUMMARY")
     if summary:

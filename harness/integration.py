@@ -79,7 +79,7 @@ def _gl_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
 # Regions are rows (phi0, phi1, s0, s1, hemisphere) where z = hemisphere * (1 - s^2): the
 # substitution removes the sqrt(1 - z) singularity that directions have at the poles in (phi, z)
 # coordinates (d omega = dphi dz = 2 s dphi ds), so Gauss-Legendre converges fast there too.
-def _to_s(z: np.ndarray, hemi: np.ndarray) -> np.ndarray:
+def _to_s(z: np.ndarray, hemi: np.ndarray | float) -> np.ndarray:
     return np.sqrt(np.maximum(1.0 - hemi * z, 0.0))
 
 

@@ -21,7 +21,7 @@ import inspect
 import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pytest
 
@@ -104,14 +104,14 @@ def run_bsdf_check(
     from bsdfcheck.plans import plan_from_dict
     from bsdfcheck.runner import run_plan
 
-    if len(wi) == 2 and all(isinstance(x, (int, float)) for x in wi):
-        wi = [wi]  # one (theta, phi) pair
+    one_pair = len(wi) == 2 and all(isinstance(x, (int, float)) for x in wi)  # one (theta, phi) pair
+    pairs = cast("Sequence[Sequence[float]]", [wi] if one_pair else wi)
     try:
         plan = plan_from_dict({
             "name": "pytest",
             "adapter": adapter_spec(adapter),
             "materials": [material],
-            "wi": [list(w) for w in wi],
+            "wi": [list(w) for w in pairs],
             "checks": [checks] if isinstance(checks, str) else list(checks),
             "samples": samples,
             "seed": seed,

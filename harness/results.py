@@ -593,7 +593,7 @@ def with_details(result: CheckResult, **extra: Any) -> CheckResult:
     The outputs that annotate results (the gate's ``retest`` and ``baseline``, the budget's
     ``budget``) build new results with this instead of changing the run's.
     """
-    return replace(result, details={**result.details, **extra})
+    return replace(result, details=details_from_dict(result.check, {**result.details, **extra}))
 
 
 @dataclass

@@ -144,7 +144,7 @@ def options_for_result(plan: dict[str, Any], r: CheckResult) -> dict[str, Any]:
     """
     from .plans import validate_options
 
-    wi = (float(r.wi.get("theta_deg")), float(r.wi.get("phi_deg")))
+    wi = (float(r.wi["theta_deg"]), float(r.wi["phi_deg"]))
     for case in plan.get("cases", []):
         if case.get("adapter") != r.adapter or r.check not in case.get("checks", []):
             continue

@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 .venv/bin/ruff check .
+bash scripts/typecheck.sh
 .venv/bin/python -m pytest -q -ra "$@"

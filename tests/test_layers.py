@@ -218,20 +218,44 @@ def test_only_main_imports_the_cli():
     assert users == ["bsdfcheck.__main__"]
 
 
+def _called_name(node: ast.expr) -> str:
+    """The name a call or a decorator calls (``register`` for ``@register(...)``, ``x.register``)."""
+    f = node.func if isinstance(node, ast.Call) else node
+    return f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+
+
+def _registers(name: str) -> bool:
+    return name in ("append", "insert", "add", "update", "setdefault") or name.startswith("register")
+
+
 def test_no_module_registers_itself_at_import():
-    # No module-level call of a register()/hook function, and no SINKS/COMMAND_HOOKS/PLAN_HOOKS lists.
+    # No module-level call of a register*()/hook function, no registering decorator, no item
+    # assignment into a module-level table, and no SINKS/COMMAND_HOOKS/PLAN_HOOKS lists.
     for m, path in MODULES.items():
         tree = ast.parse(path.read_text(encoding="utf-8"))
         for node in tree.body:
             if isinstance(node, ast.Expr) and isinstance(node.value, ast.Call):
-                f = node.value.func
-                name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
-                assert name not in ("register", "append", "insert"), f"{m}: module-level {name}() call"
+                name = _called_name(node.value)
+                assert not _registers(name), f"{m}: module-level {name}() call"
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                for deco in node.decorator_list:
+                    name = _called_name(deco)
+                    assert not name.startswith("register"), f"{m}: {node.name} is registered by @{name}"
+            if isinstance(node, ast.Assign):
+                for t in node.targets:
+                    assert not isinstance(t, ast.Subscript), f"{m}: module-level item assignment {ast.unparse(t)}"
             if isinstance(node, (ast.Assign, ast.AnnAssign)):
                 targets = node.targets if isinstance(node, ast.Assign) else [node.target]
                 for t in targets:
                     assert getattr(t, "id", "") not in ("SINKS", "COMMAND_HOOKS", "PLAN_HOOKS"), m
     assert not (ROOT / "harness" / "cli_extensions.py").exists()
+
+
+def test_the_registration_detector_sees_decorators_and_calls():
+    source = "@register('x')\ndef f(): pass\n@checks.register_check\ndef g(): pass\nregister_scheme('a', f)\n"
+    tree = ast.parse(source)
+    assert [_called_name(d) for n in tree.body[:2] for d in n.decorator_list] == ["register", "register_check"]
+    assert _registers(_called_name(tree.body[2].value)) and not _registers("print")
 
 
 @pytest.mark.parametrize("argv", [["--version"], ["--help"], ["check", "--help"], ["run", "--help"]])

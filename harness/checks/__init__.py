@@ -1,6 +1,36 @@
-"""All checks; importing this package registers them in :data:`REGISTRY`."""
+"""All checks: :data:`REGISTRY` lists every check, by the name ``--checks``, plan files and
+``bsdfcheck list-checks`` use (the one place that lists them; nothing registers itself).
 
-from . import chi2, diff, furnace, pdf_integral, reciprocity, stability, weight  # noqa: F401
-from .base import REGISTRY, CheckContext, CheckSpec, register
+``statistical=True`` marks a check that produces a p-value and counts in the run's Sidak
+correction (docs/math.md section 5); the deterministic tolerance checks set it to ``False``.
+"""
 
-__all__ = ["REGISTRY", "CheckContext", "CheckSpec", "register"]
+from . import chi2, diff, furnace, pdf_integral, reciprocity, stability, weight
+from .base import CheckContext, CheckFn, CheckSpec
+
+#: Every check by name (``list-checks`` sorts them by name).
+REGISTRY: dict[str, CheckSpec] = {
+    "chi2": CheckSpec(
+        "chi2", chi2.run_chi2, statistical=True,
+        description="Pearson chi-square of sampled directions against the integrated pdf"),
+    "diff": CheckSpec(
+        "diff", diff.run_diff, statistical=False,
+        description="pdf and eval against the reference for the same material (renderer conventions applied)"),
+    "furnace": CheckSpec(
+        "furnace", furnace.run_furnace, statistical=True,
+        description="directional albedo <= 1 (F = 1) and weak white furnace"),
+    "pdf-integral": CheckSpec(
+        "pdf-integral", pdf_integral.run_pdf_integral, statistical=True,
+        description="integral of pdf() <= 1 and equal to the valid-sample fraction"),
+    "reciprocity": CheckSpec(
+        "reciprocity", reciprocity.run_reciprocity, statistical=False,
+        description="eval(wi, wo) == eval(wo, wi) over stratified pairs"),
+    "stability": CheckSpec(
+        "stability", stability.run_stability, statistical=False,
+        description="no NaN/Inf, pdf >= 0, unit wo, continuity, over the extremes"),
+    "weight": CheckSpec(
+        "weight", weight.run_weight, statistical=False,
+        description="sample weight == f |cos_o| / pdf() and sample pdf == pdf()"),
+}
+
+__all__ = ["REGISTRY", "CheckContext", "CheckFn", "CheckSpec"]

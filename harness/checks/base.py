@@ -1,7 +1,8 @@
-"""The check interface and registry.
+"""The check interface.
 
-A check is a function ``run(ctx: CheckContext) -> CheckResult`` registered under the name used on
-the command line (``--checks NAME``) and in plan files. Checks never print; they return results.
+A check is a function ``run(ctx: CheckContext) -> CheckResult``, listed with a :class:`CheckSpec`
+under the name used on the command line (``--checks NAME``) and in plan files in
+:data:`bsdfcheck.checks.REGISTRY`. Checks never print; they return results.
 """
 
 from __future__ import annotations
@@ -90,22 +91,11 @@ CheckFn = Callable[[CheckContext], CheckResult]
 
 @dataclass(frozen=True)
 class CheckSpec:
-    """A registered check: its function and whether it is a statistical test (counts for Sidak)."""
+    """A check of :data:`bsdfcheck.checks.REGISTRY`: its name, its function, whether it is a
+    statistical test (counts for Sidak, docs/math.md section 5) and the line ``list-checks`` shows.
+    """
 
     name: str
     fn: CheckFn
     statistical: bool = True
     description: str = ""
-
-
-REGISTRY: dict[str, CheckSpec] = {}
-
-
-def register(name: str, statistical: bool = True, description: str = "") -> Callable[[CheckFn], CheckFn]:
-    """Decorator registering a check function under ``name``."""
-
-    def deco(fn: CheckFn) -> CheckFn:
-        REGISTRY[name] = CheckSpec(name, fn, statistical, description or (fn.__doc__ or "").strip().split("\n")[0])
-        return fn
-
-    return deco

@@ -15,9 +15,9 @@ import numpy as np
 
 from ..domain import Domain
 from ..integration import integrate_cells
-from ..results import Chi2Details, Status
+from ..results import CheckResult, Chi2Details, Status
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
-from .base import CheckContext, register
+from .base import CheckContext
 from .common import bound_pdf, check_domain, iter_samples
 
 UNIT_TOLERANCE = 1e-5
@@ -87,8 +87,7 @@ def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
     return ctx.memo[key]
 
 
-@register("chi2", description="Pearson chi-square of sampled directions against the integrated pdf")
-def run_chi2(ctx: CheckContext):
+def run_chi2(ctx: CheckContext) -> CheckResult:
     """Run the chi-square goodness-of-fit test for one (material, wi)."""
     t0 = time.perf_counter()
     domain = select_domain(ctx)

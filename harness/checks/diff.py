@@ -30,8 +30,8 @@ from bsdfcheck.reference_impl.params import MaterialError
 
 from ..conventions import reference_for
 from ..errors import BadInputError
-from ..results import DiffDetails, Status
-from .base import CheckContext, register
+from ..results import CheckResult, DiffDetails, Status
+from .base import CheckContext
 
 DEFAULT_TOLERANCE = 1e-3
 DEFAULT_FLOOR = 1e-6
@@ -72,9 +72,7 @@ def relative_error(a: np.ndarray, r: np.ndarray, floor: float) -> np.ndarray:
     return np.where(np.isfinite(a), rel, np.inf)
 
 
-@register("diff", statistical=False,
-          description="pdf and eval against the reference for the same material (renderer conventions applied)")
-def run_diff(ctx: CheckContext):
+def run_diff(ctx: CheckContext) -> CheckResult:
     """Compare the adapter's pdf and eval with the convention-mapped reference."""
     t0 = time.perf_counter()
     tol = _option(ctx, "diff_tolerance", DEFAULT_TOLERANCE, 0.0, 1e6)
@@ -89,7 +87,7 @@ def run_diff(ctx: CheckContext):
         raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
 
     wi = ctx.wi_vector
-    inner = getattr(ctx.adapter, "inner", ctx.adapter)
+    inner: Any = getattr(ctx.adapter, "inner", ctx.adapter)  # the adapter object under the protocol checks
     grid_wo, phi_edges, z_edges = hemisphere_grid(n_phi, n_z)
     if callable(getattr(inner, "diff_grid", None)):
         # Offline adapters (sample files) compare only at the directions they store values at:

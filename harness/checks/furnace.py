@@ -39,8 +39,8 @@ from scipy import stats
 from ..domain import Domain
 from ..integration import integrate_cells
 from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
-from ..results import FurnaceDetails, Status
-from .base import CheckContext, register
+from ..results import CheckResult, FurnaceDetails, Status
+from .base import CheckContext
 from .common import check_domain
 
 MODELS = ("ggx", "beckmann", "blinn")
@@ -99,6 +99,7 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
                 return dist.G1(w, h) * np.maximum(0.0, h @ wo) * dist.D(h)
 
         if narrow:  # concentrated on the lobe of h around the normal
+            assert alphas is not None  # narrow implies alphas
             domain = lobe_domain(np.array([0.0, 0.0, 1.0]), *alphas)
         else:  # pole at wo: the kink of max(0, wo.h) is the edge z = 0 of the domain
             frame = mirror_frame(np.array([-wo[0], -wo[1], wo[2]]))
@@ -163,8 +164,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     return mean, math.sqrt(var / n), bad
 
 
-@register("furnace", statistical=True, description="directional albedo <= 1 (F = 1) and weak white furnace")
-def run_furnace(ctx: CheckContext):
+def run_furnace(ctx: CheckContext) -> CheckResult:
     """Energy bound on the albedo (statistical) plus the weak white furnace of reference models."""
     t0 = time.perf_counter()
     wi = ctx.wi_vector

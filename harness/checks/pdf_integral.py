@@ -16,8 +16,8 @@ from scipy import stats
 
 from ..domain import sphere_domain
 from ..integration import integrate_cells
-from ..results import PdfIntegralDetails, Status
-from .base import CheckContext, register
+from ..results import CheckResult, PdfIntegralDetails, Status
+from .base import CheckContext
 from .common import bound_pdf, check_domain, failed_mask, iter_samples
 
 DEFAULT_TAU = 0.01
@@ -49,8 +49,7 @@ def smallest_mass_error(n: int, p: float, integration_error: float, alpha: float
     return float(integration_error + z * np.sqrt(p * (1.0 - p) / n))
 
 
-@register("pdf-integral", statistical=True, description="integral of pdf() <= 1 and equal to the valid-sample fraction")
-def run_pdf_integral(ctx: CheckContext):
+def run_pdf_integral(ctx: CheckContext) -> CheckResult:
     """Binomial test of the valid-sample count against the integral of ``pdf(wi, .)``."""
     t0 = time.perf_counter()
     n = ctx.samples

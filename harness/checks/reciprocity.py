@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
-from ..results import ReciprocityDetails, Status
-from .base import CheckContext, register
+from ..results import CheckResult, ReciprocityDetails, Status
+from .base import CheckContext
 from .common import protocol_failed, spherical, vec_list
 from .weight import detectable_share, relative_error
 
@@ -54,8 +54,7 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     return np.concatenate(wi_list), np.concatenate(wo_list)
 
 
-@register("reciprocity", statistical=False, description="eval(wi, wo) == eval(wo, wi) over stratified pairs")
-def run_reciprocity(ctx: CheckContext):
+def run_reciprocity(ctx: CheckContext) -> CheckResult:
     """Compare ``f(wi', wo')`` with ``f(wo', wi')`` on stratified pairs including grazing ones."""
     t0 = time.perf_counter()
     rtol = float(ctx.options.get("reciprocity_rtol", DEFAULT_RTOL))

@@ -31,8 +31,8 @@ import numpy as np
 
 from bsdfcheck.errors import AdapterError, BadInputError
 
-from ..results import StabilityDetails, Status
-from .base import CheckContext, register
+from ..results import CheckResult, StabilityDetails, Status
+from .base import CheckContext
 from .common import protocol_failed, spherical, vec_list
 
 U_SPECIALS = (0.0, 2.0**-24, 0.25, 0.5, 0.75, 1.0 - 2.0**-24)
@@ -210,7 +210,7 @@ def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
     from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 
     rng = np.random.default_rng(12345)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for mat in sweep_materials(material):
         try:
             ref = ConductorBSDF(mat)
@@ -234,7 +234,7 @@ def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
             def med(a: np.ndarray, both=both) -> float | None:
                 return float(np.nanmedian(a[both])) if both.any() else None
 
-            row = {
+            row: dict[str, Any] = {
                 "material": mat,
                 "cos_theta_i": c,
                 "status_mismatch_share": float(np.mean(ok64 != ok32)),
@@ -249,8 +249,7 @@ def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
     return {"rows": rows, "ran_out": [r for r in rows if r.get("precision_ran_out")]}
 
 
-@register("stability", statistical=False, description="no NaN/Inf, pdf >= 0, unit wo, continuity, over the extremes")
-def run_stability(ctx: CheckContext):
+def run_stability(ctx: CheckContext) -> CheckResult:
     """Sweep materials, incident directions and special random numbers through the adapter."""
     from bsdfcheck.adapters.loader import load_adapter
 

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from ..results import Status, WeightDetails
-from .base import CheckContext, register
+from ..results import CheckResult, Status, WeightDetails
+from .base import CheckContext
 from .common import iter_samples, protocol_failed, vec_list
 
 DEFAULT_RTOL = 1e-3
@@ -37,8 +37,7 @@ def detectable_share(n: int, confidence: float = 0.95) -> float:
     return float(-np.expm1(np.log1p(-confidence) / n))
 
 
-@register("weight", statistical=False, description="sample weight == f |cos_o| / pdf() and sample pdf == pdf()")
-def run_weight(ctx: CheckContext):
+def run_weight(ctx: CheckContext) -> CheckResult:
     """Compare each sample's weight and pdf with eval() and pdf() at the sampled direction."""
     t0 = time.perf_counter()
     rtol = float(ctx.options.get("weight_rtol", DEFAULT_RTOL))

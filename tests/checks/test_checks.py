@@ -32,6 +32,8 @@ def test_registered_with_statistical_flags():
     assert {"chi2", *NEW_CHECKS} <= set(REGISTRY)
     assert REGISTRY["pdf-integral"].statistical and REGISTRY["furnace"].statistical
     assert not any(REGISTRY[c].statistical for c in ("weight", "reciprocity", "stability"))
+    assert REGISTRY["chi2"].statistical and not REGISTRY["diff"].statistical
+    assert all(spec.name == name and callable(spec.fn) and spec.description for name, spec in REGISTRY.items())
     out = run_cli("list-checks")
     assert out.returncode == 0 and all(c in out.stdout for c in NEW_CHECKS)
 
