@@ -10,8 +10,8 @@ repos:
         language: system
         types: [python]
       - id: mypy
-        name: mypy (scripts/typecheck.py)
-        entry: .venv/bin/python scripts/typecheck.py
+        name: mypy (scripts/typecheck.sh)
+        entry: bash scripts/typecheck.sh
         language: system
         types: [python]
         pass_filenames: false

@@ -20,4 +20,4 @@ lint:
 	.venv/bin/ruff check .
 
 typecheck:
-	.venv/bin/python scripts/typecheck.py
+	bash scripts/typecheck.sh

@@ -101,7 +101,7 @@ def _warning_annotation(r: CheckResult, plan_path: str | None) -> str:
                             **_location(r, plan_path))
 
 
-def annotations(run: RunResult, plan_path: str | None = None, gate: GateReport | None = None) -> list[str]:
+def annotation_lines(run: RunResult, plan_path: str | None = None, gate: GateReport | None = None) -> list[str]:
     """The workflow-command lines for a run's failures, inconclusive results and interruption
     (within GitHub's per-step limits; see the module docstring)."""
     counted_keys = set(gate.counted) if gate is not None else {r.key for r in run.results if not r.passed}
@@ -263,7 +263,7 @@ def write_github(
         write_text_atomic(summary_md, md)
     if env.get("GITHUB_ACTIONS") != "true":
         return md
-    for line in annotations(run, plan_path, gate):
+    for line in annotation_lines(run, plan_path, gate):
         print(line, flush=True)
     summary = env.get("GITHUB_STEP_SUMMARY")
     if summary:

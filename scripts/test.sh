@@ -4,7 +4,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 .venv/bin/ruff check .
-# mypy on the package (scripts/typecheck.py, settings in pyproject.toml [tool.mypy]); it becomes a
-# gate once the package type-checks without errors: then remove the '#' of the next line.
-# .venv/bin/python scripts/typecheck.py
+bash scripts/typecheck.sh
 .venv/bin/python -m pytest -q -ra "$@"

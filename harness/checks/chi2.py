@@ -26,9 +26,9 @@ import numpy as np
 
 from ..domain import Domain
 from ..integration import integrate_cells
-from ..results import Chi2Details, Status
+from ..results import CheckResult, Chi2Details, Status
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
-from .base import CheckContext, register
+from .base import CheckContext
 from .common import (
     alternative_domain,
     bound_pdf,
@@ -146,8 +146,7 @@ def _noise_note(integ, n: int) -> str:
     return f"; {noise:.3g} of the bound is the pdf's own rounding noise (noise-limited cells)"
 
 
-@register("chi2", description="Pearson chi-square of sampled directions against the integrated pdf")
-def run_chi2(ctx: CheckContext):
+def run_chi2(ctx: CheckContext) -> CheckResult:
     """Run the chi-square goodness-of-fit test for one (material, wi)."""
     t0 = time.perf_counter()
     domain = select_domain(ctx)

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
-from ..results import ReciprocityDetails, Status
-from .base import CheckContext, register
+from ..results import CheckResult, ReciprocityDetails, Status
+from .base import CheckContext
 from .common import protocol_failed, spherical, vec_list
 from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_TINY, floored_relative_error
 from .weight import detectable_share, relative_error
@@ -63,8 +63,7 @@ def _mirror(w: np.ndarray) -> np.ndarray:
     return w * np.array([-1.0, -1.0, 1.0])
 
 
-@register("reciprocity", statistical=False, description="eval(wi, wo) == eval(wo, wi) over stratified pairs")
-def run_reciprocity(ctx: CheckContext):
+def run_reciprocity(ctx: CheckContext) -> CheckResult:
     """Compare ``f(wi', wo')`` with ``f(wo', wi')`` on stratified pairs including grazing ones.
 
     A pair violates when ``|f1 - f2| > rtol max(|f1|, |f2|) + abs_floor`` with the pair's floor

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from ..results import Status, WeightDetails
-from .base import CheckContext, register
+from ..results import CheckResult, Status, WeightDetails
+from .base import CheckContext
 from .common import iter_samples, protocol_failed, vec_list
 from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_EPS, abs_floor, adapter_precision, finite_peak, floored_relative_error
 
@@ -57,8 +57,7 @@ def pdf_slack(ctx: CheckContext, wi: np.ndarray, wo: np.ndarray, p: np.ndarray, 
     return np.where(np.isfinite(slack), slack, 0.0)
 
 
-@register("weight", statistical=False, description="sample weight == f |cos_o| / pdf() and sample pdf == pdf()")
-def run_weight(ctx: CheckContext):
+def run_weight(ctx: CheckContext) -> CheckResult:
     """Compare each sample's weight and pdf with eval() and pdf() at the sampled direction.
 
     pdf: violation when ``|pdf_s - pdf()| > rtol pdf() + abs_floor_pdf + slack``; weight: when

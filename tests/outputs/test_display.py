@@ -157,7 +157,7 @@ def test_github_warns_about_inconclusive_and_lists_not_applicable_in_the_summary
 def test_github_counted_inconclusive_is_an_error(capsys):
     run = _run(PASS, INC)
     _, report = gate.gate(run, inconclusive_fails=True)
-    lines = github.annotations(run, gate=report)
+    lines = github.annotation_lines(run, gate=report)
     (err,) = lines
     assert err.startswith("::error title=bsdfcheck inconclusive%3A") and "--fail-on-inconclusive" in err
     assert github.markdown_summary(run, gate=report).startswith("## :x: bsdfcheck: display FAILED")
@@ -166,7 +166,7 @@ def test_github_counted_inconclusive_is_an_error(capsys):
 def test_github_interrupted_run_is_an_error_annotation():
     run = RunResult(results=[PASS], alpha=0.01, n_tests=4, plan={"name": "display"}, interrupted=True,
                     interrupt_reason="run interrupted by SIGTERM after 1 of 4 checks")
-    (line,) = github.annotations(run)
+    (line,) = github.annotation_lines(run)
     assert line.startswith("::error title=bsdfcheck interrupted::run interrupted by SIGTERM after 1 of 4 checks")
     md = github.markdown_summary(run)
     assert md.startswith("## :stop_sign: bsdfcheck: display INTERRUPTED") and "**Interrupted**" in md
