@@ -391,8 +391,8 @@ def _check_values(run: RunResult, r: CheckResult) -> dict[str, Any]:
         "adapter": r.adapter,
         "material": r.material_spec or json.dumps(r.material, sort_keys=True),
         "material_params": _plain(r.material),
-        "theta_deg": float(r.wi.get("theta_deg")),
-        "phi_deg": float(r.wi.get("phi_deg")),
+        "theta_deg": float(r.wi["theta_deg"]),
+        "phi_deg": float(r.wi["phi_deg"]),
         "check": r.check,
         "settings": settings,
     }
@@ -405,13 +405,14 @@ def _get_or_create_check(session: Session, values: dict[str, Any]) -> int:
     transaction inserts the same identity, PostgreSQL waits for it and skips the insert, so both
     runs share the row instead of one failing with a unique violation.
     """
+    from sqlalchemy.dialects import postgresql, sqlite
+
     dialect = session.get_bind().dialect.name
+    insert: Callable[..., Any] | None = None  # the dialect's INSERT with ON CONFLICT
     if dialect == "postgresql":
-        from sqlalchemy.dialects.postgresql import insert
+        insert = postgresql.insert
     elif dialect == "sqlite":
-        from sqlalchemy.dialects.sqlite import insert
-    else:
-        insert = None
+        insert = sqlite.insert
     existing = session.scalar(select(CheckRow.id).where(CheckRow.identity == values["identity"]))
     if existing is not None:
         return existing
@@ -420,7 +421,10 @@ def _get_or_create_check(session: Session, values: dict[str, Any]) -> int:
     else:  # another backend: a savepoint around a plain insert; the retry loop handles a lost race
         with session.begin_nested():
             session.add(CheckRow(**values))
-    return session.scalar(select(CheckRow.id).where(CheckRow.identity == values["identity"]))
+    found = session.scalar(select(CheckRow.id).where(CheckRow.identity == values["identity"]))
+    if found is None:  # the insert was skipped for a row that is not there: a lost race, retried by the caller
+        raise sa_exc.IntegrityError("select checks row", None, Exception("checks row vanished"))
+    return found
 
 
 def _transient(exc: BaseException) -> bool:

@@ -343,7 +343,7 @@ def integrate_cells(
                 file=sys.stderr,
                 flush=True,
             )
-            next_note = now + float(notify_after_s)
+            next_note = now + float(notify_after_s or NOTIFY_AFTER_S)
     done_val = np.bincount(owner, weights=fine, minlength=k)
     done_err, done_noise = _cell_errors(owner, err, noisy, k)
     bound = _contributions(done_val, done_err, n)[1]

@@ -123,6 +123,7 @@ def _outcome(r: CheckResult, counted: set[str] | None) -> list:
 
     if r.status is Status.PASSED:
         return []
+    out: ju.Error | ju.Failure | ju.Skipped
     if r.status is Status.ERROR:
         out = ju.Error(failure_message(r), "AdapterError")
     elif r.status is Status.FAILED:

@@ -70,16 +70,17 @@ def lobe_axes(material: dict[str, Any]) -> tuple[float, float, str] | None:
 
     model = str(material.get("model", "")).lower()
     if model == "blinn" or any(k in material for k in ("exponent", "exponent_u", "exponent_v")):
-        eu = num("exponent_u") if "exponent_u" in material else num("exponent")
-        ev = num("exponent_v") if "exponent_v" in material else num("exponent")
+        eu: float | None = num("exponent_u") if "exponent_u" in material else num("exponent")
+        ev: float | None = num("exponent_v") if "exponent_v" in material else num("exponent")
         if eu is None or ev is None or eu <= -2 or ev <= -2:
             return None
         ax, ay = (math.sqrt(2.0 / (e + 2.0)) for e in (eu, ev))
     else:
-        ax = num("alpha_u") if "alpha_u" in material else num("alpha")
-        ay = num("alpha_v") if "alpha_v" in material else num("alpha")
-        if ax is None or ay is None:
+        a_u = num("alpha_u") if "alpha_u" in material else num("alpha")
+        a_v = num("alpha_v") if "alpha_v" in material else num("alpha")
+        if a_u is None or a_v is None:
             return None
+        ax, ay = a_u, a_v
     if not (ax > 0.0 and ay > 0.0 and math.isfinite(ax) and math.isfinite(ay)):
         return None
     return ax, ay, "pareto"
@@ -152,6 +153,7 @@ class SlopeDomain(Domain):
         """Flat cell index of each direction (chart cells above the horizon, grid cells below)."""
         wo = np.asarray(wo, dtype=np.float64)
         wi = self.wi
+        assert wi is not None  # set by __post_init__
         up = wo[:, 2] > 0.0
         # Lower hemisphere: uniform (phi, z) bands over z in [-1, 0].
         phi = np.arctan2(wo[:, 1], wo[:, 0])
@@ -217,6 +219,7 @@ class SlopeDomain(Domain):
 
     def _chart_points(self, phi_s: np.ndarray, sp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         wi = self.wi
+        assert wi is not None  # set by __post_init__
         r_star = horizon_radius(wi, self.ax, self.ay, phi_s)
         q_star = self._q_of_r(r_star)
         s_star = self._s_of_r(r_star)

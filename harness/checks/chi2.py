@@ -193,7 +193,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
     chi2_shift = integ.chi2_bound(n)
     inconclusive: list[str] = []
     cross: dict[str, Any] = {}
-    p_range = [p_value, p_value]
+    p_range: list[float] = [1.0, 1.0] if p_value is None else [p_value, p_value]
     if statistic is not None:
         lo, hi = statistic_range(statistic, chi2_shift)
         p_range = [chi2_sf(hi, dof), chi2_sf(lo, dof)]
@@ -232,10 +232,10 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
     if inconclusive:
         status = INCONCLUSIVE
     elif hard:
-        status = "failed"
+        status = Status.FAILED
     elif nominal_fail:
-        if p_range[1] <= ctx.alpha:
-            status = "failed"
+        if p_range[1] <= ctx.alpha or p_value is None:
+            status = Status.FAILED
         else:
             status = INCONCLUSIVE
             inconclusive.append(
@@ -244,7 +244,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
                 f"p could be up to {p_range[1]:.3g}{_noise_note(integ, n)} (fix: a finer integration_tau or "
                 f"max_level, fewer samples per cell, or a float64 pdf)"
             )
-    elif not integ.converged and p_range[0] <= ctx.alpha:
+    elif not integ.converged and p_range[0] <= ctx.alpha and p_value is not None:
         status = INCONCLUSIVE
         inconclusive.append(
             f"p = {p_value:.3g} passes, but the integration did not reach its accuracy (bound {chi2_shift:.3g} > "
@@ -252,8 +252,8 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
             f"{p_range[0]:.3g}{_noise_note(integ, n)} (fix: a finer integration_tau or max_level, or a float64 pdf)"
         )
     else:
-        status = "passed"
-    passed = status == "passed"
+        status = Status.PASSED
+    passed = status is Status.PASSED
     if status == INCONCLUSIVE:
         reason = "inconclusive: " + "; ".join(inconclusive)
     elif hard:
@@ -294,7 +294,8 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
     }
     if domain.kind == "slope":
         # Rows below n_low are true z bands; the others are chart bands in s' (see slope_domain).
-        data["chart"] = {"lower_bands": int(domain.n_low), "row_coordinate": "s' (stretched slope chart)"}
+        data["chart"] = {"lower_bands": int(getattr(domain, "n_low", 0)),
+                         "row_coordinate": "s' (stretched slope chart)"}
     return ctx.result(
         "chi2",
         status=status,

@@ -122,10 +122,10 @@ def run_pdf_integral(ctx: CheckContext) -> CheckResult:
     if inconclusive:
         status = Status.INCONCLUSIVE
     elif hard or p_value <= ctx.alpha:
-        status = "failed"
+        status = Status.FAILED
     else:
-        status = "passed"
-    passed = status == "passed"
+        status = Status.PASSED
+    passed = status is Status.PASSED
     if inconclusive:
         reason = inconclusive
     elif hard:

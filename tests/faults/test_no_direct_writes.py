@@ -29,7 +29,8 @@ ALLOWED = {
     ("harness/cli.py", "out.write"): "an output of the composer (Output.write), which writes through fileio",
     ("adapters/process.py", "proc.stdin.write"): "the exec: adapter's stdin pipe, not a file",
     ("adapters/process.py", "os.write"): "the exec: adapter's stdin pipe (file descriptor of a pipe)",
-    ("harness/junit.py", "build_junit(run, counted=counted).write"): "junitparser writes into an io.BytesIO; fileio writes the bytes",
+    ("harness/junit.py", "build_junit(run, counted=counted).write"):
+        "junitparser writes into an io.BytesIO; fileio writes the bytes",
     ("reports/images.py", "fig.savefig"): "matplotlib renders a PNG into an io.BytesIO embedded in the page",
     ("reports/images.py", "OpenImageIO.ImageOutput.create"): "opens the temporary path of fileio.replacing",
     ("reports/images.py", "out.open"): "OpenImageIO opens the temporary path of fileio.replacing",
