@@ -17,7 +17,7 @@ from typing import Any
 from bsdfcheck.errors import AdapterError, BadInputError, BsdfcheckError
 from bsdfcheck.reference_impl.params import MaterialError
 
-from .protocol import CheckedAdapter
+from .protocol import CheckedAdapter, describe_exit
 
 #: Adapter factories by scheme: ``name -> factory(argument, material) -> adapter``.
 SCHEMES: dict[str, Callable[[str, dict[str, Any]], Any]] = {}
@@ -105,13 +105,18 @@ def load_class(spec: str) -> type:
                 loader_spec = importlib.util.spec_from_file_location(mod_name, path)
                 module = importlib.util.module_from_spec(loader_spec)
                 sys.modules[mod_name] = module
-                loader_spec.loader.exec_module(module)
+                try:
+                    loader_spec.loader.exec_module(module)
+                except BaseException:
+                    del sys.modules[mod_name]  # a half-run module must not be found by the next load
+                    raise
         else:
             module = _import_module(target)
-    except BsdfcheckError:
+    except (BsdfcheckError, KeyboardInterrupt):
         raise
-    except Exception as exc:  # noqa: BLE001 - an import failure of user code is an adapter error
-        raise AdapterError(f"could not import adapter module '{target}': {type(exc).__name__}: {exc}") from exc
+    except BaseException as exc:  # noqa: BLE001 - an import failure of user code (sys.exit too) is an adapter error
+        raise AdapterError(f"could not import adapter module '{target}' of adapter '{spec}': "
+                           f"it {describe_exit(exc, 'the module body')}") from exc
     cls = getattr(module, cls_name, None)
     if cls is None:
         raise AdapterError(f"adapter module '{target}' has no attribute '{cls_name}'")
@@ -136,13 +141,17 @@ def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
             return CheckedAdapter(factory(arg, dict(material)), spec)
         except MaterialError as exc:
             raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
+        except (BsdfcheckError, KeyboardInterrupt):
+            raise
+        except BaseException as exc:  # noqa: BLE001 - e.g. a renderer module that exits when imported
+            raise AdapterError(f"adapter '{spec}' {describe_exit(exc, '__init__()')}") from exc
     cls = load_class(spec)
     try:
         inner = cls(dict(material))
     except MaterialError as exc:
         raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
-    except BsdfcheckError:
+    except (BsdfcheckError, KeyboardInterrupt):
         raise
-    except Exception as exc:  # noqa: BLE001
-        raise AdapterError(f"adapter '{spec}' failed to construct: {type(exc).__name__}: {exc}") from exc
+    except BaseException as exc:  # noqa: BLE001 - any exit from the constructor (sys.exit too) is its error
+        raise AdapterError(f"adapter '{spec}' failed to construct: it {describe_exit(exc, '__init__()')}") from exc
     return CheckedAdapter(inner, spec)

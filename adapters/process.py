@@ -23,6 +23,7 @@ import json
 import os
 import selectors
 import shlex
+import signal
 import struct
 import subprocess
 import tempfile
@@ -67,8 +68,62 @@ def _timeout(material: dict[str, Any], timeout_s: float | None) -> float:
     return value
 
 
+#: Process groups of the live children of this process (pgid -> Popen); see :func:`kill_all_groups`.
+_GROUPS: dict[int, subprocess.Popen] = {}
+
+
+def _exited_unreaped(proc: subprocess.Popen, timeout: float) -> bool:
+    """Wait up to ``timeout`` s for ``proc`` to exit *without reaping it* (its pid, which is also
+    its process group's id, stays reserved, so killing the group afterwards cannot hit a stranger)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if proc.returncode is not None:
+            return True
+        try:
+            info = os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+        except ChildProcessError:
+            return True
+        except (AttributeError, OSError):  # no waitid: fall back to reaping
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                return True
+            except subprocess.TimeoutExpired:
+                return False
+        if info is not None:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL the child's whole process group (it and whatever it started), then reap the child."""
+    pgid = proc.pid  # start_new_session: the child leads its own group
+    # Even after the child was reaped, its id stays reserved while its group has members (Linux
+    # does not reuse a pid that names a live process group), so this reaches only what it started.
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    except AttributeError:  # no process groups (Windows)
+        if proc.returncode is None:
+            proc.kill()
+    try:
+        proc.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        pass
+    _GROUPS.pop(pgid, None)
+
+
+def kill_all_groups() -> None:
+    """SIGKILL the process groups of every ``exec:`` child still running (a worker that is being
+    stopped calls this from its SIGTERM handler; normal exits go through each adapter's finalizer)."""
+    for proc in list(_GROUPS.values()):
+        _kill_group(proc)
+
+
 def _close(proc: subprocess.Popen, stderr) -> None:
-    """Finalizer: ask the child to close, then make sure it is gone."""
+    """Finalizer (also at interpreter exit): ask the child to close, then kill its process group."""
     try:
         if proc.poll() is None:
             try:
@@ -77,11 +132,8 @@ def _close(proc: subprocess.Popen, stderr) -> None:
                 proc.stdin.close()
             except (OSError, ValueError):
                 pass
-            try:
-                proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _exited_unreaped(proc, 2.0)
+        _kill_group(proc)  # also the grandchildren a child left behind when it exited
         for f in (proc.stdin, proc.stdout):
             try:
                 if f is not None:
@@ -121,11 +173,14 @@ class ProcessAdapter:
         self.material = {k: v for k, v in material.items() if k not in LOCAL_KEYS}
         self._stderr = tempfile.TemporaryFile()
         try:
+            # Its own session and process group: a timeout, an error or our exit kills the group, so
+            # no grandchild it started outlives bsdfcheck (and Ctrl-C reaches it through us only).
             self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr,
-                                         bufsize=0)
+                                         bufsize=0, start_new_session=True)
         except OSError as exc:
             self._stderr.close()
             raise AdapterError(f"could not start adapter program {argv[0]}: {exc}") from None
+        _GROUPS[self.proc.pid] = self.proc
         self._finalizer = weakref.finalize(self, _close, self.proc, self._stderr)
         os.set_blocking(self.proc.stdin.fileno(), False)
         self._dead: str | None = None
@@ -144,12 +199,7 @@ class ProcessAdapter:
 
     def _fail(self, what: str) -> AdapterError:
         """Mark the child unusable, stop it, and build the error (with its stderr tail)."""
-        if self.proc.poll() is None:
-            self.proc.kill()
-            try:
-                self.proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                pass
+        _kill_group(self.proc)
         rc = self.proc.returncode
         tail = self.stderr_tail().strip()
         msg = f"adapter program {self.argv[0]}: {what}"

@@ -23,6 +23,17 @@ import numpy as np
 from bsdfcheck.errors import AdapterError
 
 
+def describe_exit(exc: BaseException, call: str) -> str:
+    """How adapter code left ``call``: ``called sys.exit(0) in sample()``, ``raised in sample(): ValueError: ...``.
+
+    Used for every call into adapter code (import, construction, each method): a ``SystemExit``
+    or any other ``BaseException`` other than ``KeyboardInterrupt`` there is the adapter's error.
+    """
+    if isinstance(exc, SystemExit):
+        return f"called sys.exit({exc.code!r}) in {call}"
+    return f"raised in {call}: {type(exc).__name__}: {exc}"
+
+
 @runtime_checkable
 class BSDFAdapter(Protocol):
     """Structural type of an adapter (see the module docstring)."""
@@ -64,10 +75,10 @@ class CheckedAdapter:
     def _call(self, method: str, *args):
         try:
             return getattr(self.inner, method)(*args)
-        except AdapterError:
+        except (AdapterError, KeyboardInterrupt):
             raise
-        except Exception as exc:  # noqa: BLE001 - any failure inside the adapter is its error
-            raise AdapterError(f"adapter '{self.name}' raised in {method}(): {type(exc).__name__}: {exc}") from exc
+        except BaseException as exc:  # noqa: BLE001 - any exit from the adapter (SystemExit too) is its error
+            raise AdapterError(f"adapter '{self.name}' {describe_exit(exc, method + '()')}") from exc
 
     def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Call ``sample`` and validate the result."""

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -42,6 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit
 from .cli_args import add_target_arguments, target_wi
+from .console import echo, safe_stdout
 from .errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, AdapterError, BadInputError, BsdfcheckError
 from .reports import cli as reports_cli
 from .reports import dashboard
@@ -257,11 +259,15 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
             if bar[0] is not None:
                 bar[0].write(line)
             else:
-                print(line, flush=True)
+                echo(line)
 
+    from .executor import cap_jobs
+
+    jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
     interrupted = False
     try:
-        run = run_plan(plan, jobs=args.jobs, on_start=on_start, on_result=on_result, check_adapters=False)
+        run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, check_adapters=False,
+                       task_timeout=args.task_timeout)
     except RunInterrupted as exc:
         run, interrupted = exc.partial, True
     finally:
@@ -269,11 +275,10 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
             bar[0].close()
     code = write_outputs(run, args, budget_record)
     n_pass = sum(r.passed for r in run.results)
-    print(
+    echo(
         f"bsdfcheck: {n_pass}/{len(run.results)} checks passed"
         f"{' (interrupted)' if interrupted else ''} in {run.runtime_s:.1f}s; "
-        f"alpha={plan.alpha:g} Sidak-corrected over {plan.n_statistical} tests",
-        flush=True,
+        f"alpha={plan.alpha:g} Sidak-corrected over {plan.n_statistical} tests"
     )
     return EXIT_INTERRUPTED if interrupted else code
 
@@ -298,9 +303,26 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
         "alpha": parse_alpha(args.alpha, "--alpha"),
         "options": options,
     }
-    if args.seed < 0:
-        raise BadInputError("--seed", args.seed, "an integer >= 0")
+    check_seed(args.seed)
     return plan_from_dict(d)
+
+
+def check_seed(seed: int) -> None:
+    """``--seed`` is a run seed in ``0 .. 2**64 - 1`` (exit 2 otherwise)."""
+    from .executor import SEED_MAX
+
+    if not 0 <= seed <= SEED_MAX:
+        raise BadInputError("--seed", seed, "an integer in 0..2**64-1")
+
+
+def _task_timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"invalid --task-timeout = {text!r}; allowed: a number of seconds > 0")
+    return value
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -315,8 +337,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         n = parse_samples(args.samples, "--samples")
         plan = dataclasses.replace(plan, cases=[dataclasses.replace(c, samples=n) for c in plan.cases])
     if args.seed is not None:
-        if args.seed < 0:
-            raise BadInputError("--seed", args.seed, "an integer >= 0")
+        check_seed(args.seed)
         plan = dataclasses.replace(plan, seed=args.seed)
     return execute_plan(plan, args)
 
@@ -331,7 +352,11 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The flags ``check`` and ``run`` share: execution, then every output's, in :data:`OUTPUTS` order."""
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in-process)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="worker processes (default 1: in-process; at most the usable CPUs)")
+    p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
+                   help="kill a task running longer and report it as an adapter error (tasks then run in "
+                        "worker processes, also with --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     for out in OUTPUTS:
@@ -397,7 +422,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
-        return int(func(args))
+        with safe_stdout():  # a closed stdout (| head -1) loses no output and keeps the exit code
+            return int(func(args))
     except BadInputError as exc:
         print(f"bsdfcheck: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -8,12 +8,17 @@ same way) without other changes.
 
 from __future__ import annotations
 
+import collections
+import contextlib
+import itertools
 import json
 import multiprocessing
+import os
+import signal
 import time
 import zlib
 from collections.abc import Callable, Iterable
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,9 +49,25 @@ class Task:
         return f"{self.adapter_spec}|{m}|{self.wi[0]},{self.wi[1]}|{self.check}"
 
 
+#: The run seeds ``--seed`` and plans accept: the full unsigned 64-bit range.
+SEED_MAX = 2**64 - 1
+
+
 def task_seed(run_seed: int, key: str) -> int:
-    """Seed of one task: stable under adding or reordering other tasks of a run."""
-    ss = np.random.SeedSequence([int(run_seed) & 0xFFFFFFFF, zlib.crc32(key.encode())])
+    """Seed of one task: stable under adding or reordering other tasks of a run.
+
+    Every run seed in ``0 .. 2**64 - 1`` gives its own tasks' seeds: below ``2**32`` the entropy is
+    ``[run_seed, crc32(key)]`` (the seeds of earlier releases, unchanged); above it the high word is
+    appended as a third entry, so ``2**32 + 1`` no longer repeats the run of ``1`` (a 3-word entropy
+    never equals a 2-word one: its last word is non-zero).
+    """
+    seed = int(run_seed)
+    if not 0 <= seed <= SEED_MAX:
+        raise ValueError(f"run seed {seed} outside 0..2**64-1")
+    entropy = [seed & 0xFFFFFFFF, zlib.crc32(key.encode())]
+    if seed >> 32:
+        entropy.append(seed >> 32)
+    ss = np.random.SeedSequence(entropy)
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
@@ -64,11 +85,42 @@ def _adapter_for(task: Task):
     return _ADAPTERS[k]
 
 
+def error_result(task: Task, reason: str, runtime_s: float = 0.0) -> CheckResult:
+    """The ``status == 'error'`` result of ``task`` (an adapter error, a dead worker, a timeout)."""
+    return CheckResult(
+        check=task.check,
+        material=dict(task.material),
+        material_spec=task.material_spec,
+        wi=IncidentDirection(*task.wi).to_dict(),
+        status=Status.ERROR,
+        p_value=None,
+        statistic=None,
+        dof=None,
+        samples=task.samples,
+        alpha=task.alpha,
+        runtime_s=runtime_s,
+        adapter=task.adapter_spec,
+        seed=task.seed,
+        reason=reason,
+    )
+
+
+def describe_task(task: Task) -> str:
+    """``chi2 for ggx:alpha=0.3 wi=(45,30) (adapter 'x.py:Cls')``: a task, for messages."""
+    m = task.material_spec or json.dumps(task.material, sort_keys=True)
+    return f"{task.check} for {m} wi=({task.wi[0]:g},{task.wi[1]:g}) (adapter '{task.adapter_spec}')"
+
+
 def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
     """Run one task; adapter failures become a result with ``status == 'error'``.
 
     ``memo`` is handed to the check as :attr:`CheckContext.memo <bsdfcheck.checks.CheckContext>`
     (a dict shared across in-process tasks for work that does not depend on the seed).
+
+    Adapter code is called through :class:`~bsdfcheck.adapters.protocol.CheckedAdapter`, which
+    turns any exit from it (``SystemExit`` too) into an :class:`AdapterError`; a ``SystemExit``
+    that escapes anyway (adapter code a check called directly, a callback) is caught here:
+    a task never ends the run. ``KeyboardInterrupt`` is the user's and propagates.
     """
     from .checks import REGISTRY, CheckContext
 
@@ -90,22 +142,10 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
         )
         return REGISTRY[task.check].fn(ctx)
     except AdapterError as exc:
-        return CheckResult(
-            check=task.check,
-            material=dict(task.material),
-            material_spec=task.material_spec,
-            wi=wi.to_dict(),
-            status=Status.ERROR,
-            p_value=None,
-            statistic=None,
-            dof=None,
-            samples=task.samples,
-            alpha=task.alpha,
-            runtime_s=time.perf_counter() - t0,
-            adapter=task.adapter_spec,
-            seed=task.seed,
-            reason=f"adapter error: {exc}",
-        )
+        return error_result(task, f"adapter error: {exc}", time.perf_counter() - t0)
+    except SystemExit as exc:
+        return error_result(task, f"adapter error: adapter '{task.adapter_spec}' called sys.exit({exc.code!r}) "
+                                  f"during {task.check}", time.perf_counter() - t0)
 
 
 class SerialExecutor(Executor):
@@ -120,11 +160,183 @@ class SerialExecutor(Executor):
         return fut
 
 
-def make_executor(jobs: int = 1) -> Executor:
-    """``SerialExecutor`` for one job, else a process pool (spawned: safe with OpenCL)."""
-    if jobs <= 1:
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the platform has one)."""
+    counter = getattr(os, "process_cpu_count", None)  # Python >= 3.13
+    if counter is not None:
+        return max(1, counter() or 1)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def cap_jobs(jobs: int, warn: Callable[[str], None] | None = None) -> int:
+    """``jobs`` limited to :func:`usable_cpus` (more workers than CPUs only add memory and contention).
+
+    ``warn(message)`` is called when the value is capped.
+    """
+    n = usable_cpus()
+    if jobs > n:
+        if warn is not None:
+            warn(f"--jobs {jobs} is more than the {n} CPU(s) this process may use; using {n} worker(s)")
+        return n
+    return max(1, jobs)
+
+
+# --- worker processes that may die -------------------------------------------------------------
+_STARTS: Any = None  # in a worker of a WorkerPool: the queue that tells the parent which task it runs
+
+
+def _init_worker(starts: Any) -> None:
+    """Initializer of a :class:`WorkerPool` worker: remember the start queue; on SIGTERM (sent by a
+    timeout or by the pool when another worker died) stop the ``exec:`` programs it started and exit."""
+    global _STARTS
+    _STARTS = starts
+
+    def on_term(_signum: int, _frame: Any) -> None:
+        try:
+            from bsdfcheck.adapters.process import kill_all_groups
+
+            kill_all_groups()
+        finally:  # die of the signal itself, so the exit code reads as SIGTERM (not as a crash)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
+            os._exit(128 + signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, on_term)
+
+
+def _run_in_worker(task: Task, token: int) -> CheckResult:
+    """Tell the parent that this worker starts ``token``, then run the task."""
+    if _STARTS is not None:
+        _STARTS.put((token, os.getpid()))
+    return run_task(task)
+
+
+def _death(exitcode: int | None) -> str:
+    if exitcode is None:
+        return "worker process died"
+    if exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = "unknown signal"
+        return f"worker process died (signal {-exitcode}, {name})"
+    return f"worker process exited with status {exitcode}"
+
+
+class WorkerPool(Executor):
+    """A spawned process pool that :func:`run_tasks` can replace when a worker dies.
+
+    It knows which worker runs which task (each worker reports ``(token, pid)`` on a queue when it
+    starts one), so a crash (a segfault, ``os._exit``, the OOM killer) or a timeout is charged to
+    the task that caused it and the other tasks are resubmitted to a fresh pool.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    task_timeout : float, optional
+        Seconds one task may run in its worker before the worker is killed (SIGTERM, then SIGKILL
+        after :attr:`grace_s`) and the task reported as an error.
+    """
+
+    grace_s = 2.0
+
+    def __init__(self, workers: int, task_timeout: float | None = None):
+        self.workers = max(1, int(workers))
+        self.task_timeout = task_timeout
+        self._ctx = multiprocessing.get_context("spawn")  # spawn: safe with OpenCL
+        self._pool: ProcessPoolExecutor | None = None
+        self._starts: Any = None
+        self._procs: dict[int, Any] = {}
+        self.generation = 0
+        self._start()
+
+    def _start(self) -> None:
+        self._starts = self._ctx.SimpleQueue()
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
+                                         initializer=_init_worker, initargs=(self._starts,))
+        self._procs = {}
+        self.generation += 1
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:  # noqa: D102
+        assert self._pool is not None
+        fut = self._pool.submit(fn, *args, **kwargs)
+        self._procs.update(getattr(self._pool, "_processes", None) or {})
+        return fut
+
+    def started(self) -> list[tuple[int, int]]:
+        """The ``(token, pid)`` start reports received since the last call."""
+        out = []
+        try:
+            while not self._starts.empty():
+                out.append(self._starts.get())
+        except (OSError, EOFError, ValueError):
+            pass
+        return out
+
+    def exitcode(self, pid: int) -> int | None:
+        """Exit code of worker ``pid`` (negative: the signal), ``None`` while it runs or if unknown."""
+        proc = self._procs.get(pid)
+        if proc is None:
+            return None
+        try:
+            return proc.exitcode
+        except ValueError:
+            return None
+
+    def kill(self, pid: int) -> None:
+        """Stop worker ``pid``: SIGTERM (it stops its ``exec:`` programs), SIGKILL after the grace time."""
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except OSError:
+            return
+        deadline = time.monotonic() + self.grace_s
+        while time.monotonic() < deadline:
+            if self.exitcode(pid) is not None:
+                return
+            time.sleep(0.05)
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+    def replace(self) -> None:
+        """Drop the (broken) pool and start a fresh one."""
+        old, procs = self._pool, dict(self._procs)
+        if old is not None:
+            old.shutdown(wait=False, cancel_futures=True)
+        for proc in procs.values():
+            with contextlib.suppress(Exception):
+                if proc.exitcode is None:
+                    proc.kill()
+        self._start()
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:  # noqa: D102
+        if self._pool is not None:
+            self._pool.shutdown(wait=wait, cancel_futures=cancel_futures)
+
+
+def make_executor(jobs: int = 1, task_timeout: float | None = None,
+                  warn: Callable[[str], None] | None = None) -> Executor:
+    """The executor for ``jobs`` workers.
+
+    ``SerialExecutor`` (in-process) for one job without a timeout; otherwise a :class:`WorkerPool`
+    of ``jobs`` spawned workers, capped to the usable CPUs (:func:`cap_jobs`, ``warn`` gets the
+    message). With ``task_timeout`` even ``jobs == 1`` runs in a worker process: a hung task can
+    only be stopped by killing the process it runs in.
+    """
+    if task_timeout is not None and not (task_timeout > 0):
+        raise ValueError(f"task_timeout must be > 0 seconds, not {task_timeout!r}")
+    jobs = cap_jobs(jobs, warn)
+    if jobs <= 1 and task_timeout is None:
         return SerialExecutor()
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    return WorkerPool(jobs, task_timeout=task_timeout)
+
+
+def _window_for(executor: Executor) -> int:
+    workers = getattr(executor, "workers", None) or getattr(executor, "_max_workers", None) or usable_cpus()
+    return 2 * int(workers)
 
 
 def run_tasks(
@@ -132,27 +344,204 @@ def run_tasks(
     executor: Executor | None = None,
     on_result: Callable[[CheckResult], None] | None = None,
     memo: dict[Any, Any] | None = None,
+    window: int | None = None,
 ) -> list[CheckResult]:
     """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
 
     ``memo`` (see :func:`run_task`) is used by the in-process :class:`SerialExecutor` only: worker
     processes could not share it.
+
+    On other executors at most ``window`` tasks (default twice the workers) are submitted and not
+    yet finished at any time, so memory does not grow with the plan. ``on_result`` is called in
+    task order. On a :class:`WorkerPool` a worker that dies (or a task that exceeds its timeout)
+    turns only its own task into an error result; the pool is replaced and the unfinished tasks are
+    resubmitted. A worker death that cannot be charged to one task puts the tasks it may have
+    hit on probation: they are retried one at a time, and a task that crashes its worker twice
+    is reported as an error (no task is retried more than once). On a plain executor a broken pool
+    turns each lost task into an error result.
     """
     tasks = list(tasks)
     own = executor is None
     executor = executor or SerialExecutor()
     try:
-        results = []
         if isinstance(executor, SerialExecutor):
-            futures = (executor.submit(run_task, t, memo) for t in tasks)  # one at a time, for progress
-        else:
-            futures = [executor.submit(run_task, t) for t in tasks]
-        for fut in futures:
-            r = fut.result()
-            if on_result is not None:
-                on_result(r)
-            results.append(r)
-        return results
+            results = []
+            for t in tasks:  # one at a time, for progress
+                r = executor.submit(run_task, t, memo).result()
+                if on_result is not None:
+                    on_result(r)
+                results.append(r)
+            return results
+        return _Scheduler(tasks, executor, on_result, window or _window_for(executor)).run()
     finally:
         if own:
             executor.shutdown()
+
+
+class _Scheduler:
+    """The bounded-window loop of :func:`run_tasks` on a non-serial executor."""
+
+    poll_s = 0.1
+
+    def __init__(self, tasks: list[Task], executor: Executor, on_result: Callable[[CheckResult], None] | None,
+                 window: int):
+        self.tasks = tasks
+        self.ex = executor
+        self.pool = executor if isinstance(executor, WorkerPool) else None
+        self.on_result = on_result
+        self.window = max(1, int(window))
+        self.todo: collections.deque[int] = collections.deque(range(len(tasks)))
+        self.probation: collections.deque[int] = collections.deque()  # retried alone after an unattributed crash
+        self.strikes: dict[int, int] = {}
+        self.inflight: dict[Future, tuple[int, int]] = {}  # future -> (task index, token)
+        self.running: dict[int, tuple[int, float]] = {}  # token -> (worker pid, start time)
+        self.timed_out: set[int] = set()
+        self.results: dict[int, CheckResult] = {}
+        self.emitted = 0
+        self.tokens = itertools.count()
+        #: The most futures submitted and unfinished at once (for tests of the window).
+        self.max_inflight = 0
+
+    # --- submitting ---------------------------------------------------------------------------
+    def _submit(self, i: int) -> bool:
+        token = next(self.tokens)
+        try:
+            if self.pool is not None:
+                fut = self.pool.submit(_run_in_worker, self.tasks[i], token)
+            else:
+                fut = self.ex.submit(run_task, self.tasks[i])
+        except BrokenExecutor:
+            return False
+        self.inflight[fut] = (i, token)
+        self.max_inflight = max(self.max_inflight, len(self.inflight))
+        return True
+
+    def _fill(self) -> bool:
+        """Submit up to the window (one probation task runs alone); ``False`` if the pool broke."""
+        while True:
+            if self.probation:
+                if self.inflight:
+                    return True
+                i, source = self.probation[0], self.probation
+            elif self.todo and len(self.inflight) < self.window:
+                i, source = self.todo[0], self.todo
+            else:
+                return True
+            if not self._submit(i):
+                return False
+            source.popleft()
+            if source is self.probation:
+                return True
+
+    # --- results ------------------------------------------------------------------------------
+    def _emit(self) -> None:
+        while self.emitted in self.results:
+            if self.on_result is not None:
+                self.on_result(self.results[self.emitted])
+            self.emitted += 1
+
+    def _note_starts(self) -> None:
+        if self.pool is None:
+            return
+        now = time.monotonic()
+        for token, pid in self.pool.started():
+            self.running[token] = (pid, now)
+
+    def _check_timeouts(self) -> None:
+        limit = self.pool.task_timeout if self.pool is not None else None
+        if limit is None:
+            return
+        now = time.monotonic()
+        for token, (pid, t0) in list(self.running.items()):
+            if token not in self.timed_out and now - t0 > limit:
+                self.timed_out.add(token)
+                self.pool.kill(pid)
+
+    def _collect(self, done: Iterable[Future]) -> list[tuple[int, int]]:
+        """Store the results of ``done``; return the ``(index, token)`` of tasks a broken pool lost."""
+        lost = []
+        for fut in done:
+            i, token = self.inflight.pop(fut)
+            try:
+                r = fut.result()
+            except BrokenExecutor:
+                lost.append((i, token))
+                continue
+            self.running.pop(token, None)
+            self.results[i] = r
+        return lost
+
+    def _recover(self, lost: list[tuple[int, int]]) -> None:
+        """The pool broke: charge the crash, resubmit the rest, replace the pool."""
+        # Every future of a broken pool completes (with a result or BrokenProcessPool) promptly.
+        if self.inflight:
+            done, _ = wait(list(self.inflight))
+            lost += self._collect(done)
+        self._note_starts()
+        if self.pool is None:  # a plain executor cannot be replaced: report what it lost
+            for i, _token in lost:
+                self.results[i] = error_result(self.tasks[i], "adapter error: the executor's worker died while "
+                                               f"running {describe_task(self.tasks[i])}; the other results are kept")
+            return
+        dead = {}
+        for token, (pid, _t0) in self.running.items():
+            code = self.pool.exitcode(pid)
+            if token in self.timed_out or (code is not None and code != -signal.SIGTERM):
+                dead[token] = code
+        alone = len(lost) == 1
+        retry = []
+        for i, token in lost:
+            task = self.tasks[i]
+            if token in self.timed_out:
+                self.results[i] = error_result(
+                    task, f"adapter error: {describe_task(task)} exceeded --task-timeout "
+                          f"{self.pool.task_timeout:g} s; its worker process was killed; the other results are kept",
+                    self.pool.task_timeout or 0.0)
+            elif token in dead or (alone and not dead):
+                self.results[i] = error_result(
+                    task, f"adapter error: {_death(dead.get(token))} while running {describe_task(task)}; "
+                          "the other results are kept")
+            else:
+                retry.append(i)
+        if not dead and not alone:  # nobody to blame: each task that was running gets a strike
+            for i in retry:
+                self.strikes[i] = self.strikes.get(i, 0) + 1
+            again = [i for i in retry if self.strikes[i] < 2]
+            for i in retry:
+                if self.strikes[i] >= 2:
+                    self.results[i] = error_result(
+                        self.tasks[i], f"adapter error: a worker process died twice while running "
+                                       f"{describe_task(self.tasks[i])}; the other results are kept")
+            self.probation.extend(sorted(again))
+        else:
+            self.todo.extendleft(sorted(retry, reverse=True))
+        self.running.clear()
+        self.timed_out.clear()
+        self.pool.replace()
+
+    def run(self) -> list[CheckResult]:
+        n = len(self.tasks)
+        try:
+            while self.emitted < n:
+                if not self._fill():
+                    self._recover([])
+                    continue
+                if not self.inflight:  # nothing could be submitted: everything left has a result
+                    self._emit()
+                    if self.emitted < n and not self.todo and not self.probation:
+                        raise RuntimeError("run_tasks: tasks without results and nothing to run")
+                    continue
+                done, _ = wait(list(self.inflight), timeout=self.poll_s, return_when=FIRST_COMPLETED)
+                self._note_starts()
+                lost = self._collect(done)
+                self._check_timeouts()
+                if lost:
+                    self._recover(lost)
+                self._emit()
+        except KeyboardInterrupt:
+            # Hand over what finished (in task order, skipping the unfinished), then stop.
+            for i in sorted(k for k in self.results if k >= self.emitted):
+                if self.on_result is not None:
+                    self.on_result(self.results[i])
+            raise
+        return [self.results[i] for i in range(n)]

@@ -240,8 +240,8 @@ def plan_from_dict(d: dict[str, Any], name: str = "plan") -> Plan:
             )
         )
     seed = d.get("seed", 1)
-    if not isinstance(seed, int) or seed < 0:
-        raise BadInputError("seed", seed, "an integer >= 0")
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= 2**64 - 1:
+        raise BadInputError("seed", seed, "an integer in 0..2**64-1")
     return Plan(
         name=str(d.get("name", name)),
         cases=cases,

@@ -15,6 +15,7 @@ from concurrent.futures import Executor
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
+from .errors import AdapterError
 from .executor import Task, make_executor, run_tasks
 from .results import CheckResult, RunResult
 
@@ -30,21 +31,28 @@ class RunInterrupted(KeyboardInterrupt):
         self.partial = partial
 
 
-def preflight(plan: Plan) -> None:
-    """Construct every adapter of the plan once: bad materials fail fast (exit 2 or 3).
+def preflight(plan: Plan) -> list[AdapterError]:
+    """Construct every adapter of the plan once: bad materials fail fast (exit 2).
+
+    An adapter that cannot be imported or constructed (it raised, or called ``sys.exit``) does not
+    stop the run here: its tasks become error results, so the outputs are still written and the
+    run exits 3. The errors are returned.
 
     Raises
     ------
     BadInputError
         A material the adapter rejects, or an adapter spec that names nothing loadable.
-    AdapterError
-        An adapter that cannot be constructed.
     """
     from bsdfcheck.adapters.loader import load_adapter
 
+    errors = []
     for case in plan.cases:
         for mat in case.materials:
-            load_adapter(case.adapter, mat)
+            try:
+                load_adapter(case.adapter, mat)
+            except AdapterError as exc:
+                errors.append(exc)
+    return errors
 
 
 def run_plan(
@@ -57,6 +65,7 @@ def run_plan(
     tasks: Sequence[Task] | None = None,
     check_adapters: bool = True,
     memo: dict[Any, Any] | None = None,
+    task_timeout: float | None = None,
 ) -> RunResult:
     """Run every task of ``plan`` and return the :class:`RunResult` (results in task order).
 
@@ -80,6 +89,10 @@ def run_plan(
     memo : dict, optional
         Shared by the in-process tasks for seed-independent work (see
         :attr:`bsdfcheck.checks.CheckContext.memo`); ignored by other executors.
+    task_timeout : float, optional
+        Seconds one task may run when no ``executor`` is given; the tasks then run in worker
+        processes (even for ``jobs == 1``) and a task past its time is killed and reported as an
+        error (:class:`bsdfcheck.executor.WorkerPool`).
 
     Raises
     ------
@@ -101,7 +114,7 @@ def run_plan(
     t0 = time.perf_counter()
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     own = executor is None
-    ex = make_executor(jobs) if executor is None else executor
+    ex = make_executor(jobs, task_timeout) if executor is None else executor
 
     def result() -> RunResult:
         return RunResult(results=list(done), alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict(),

@@ -7,7 +7,7 @@ layer and of the layers listed for it, nothing else; imports inside functions an
 ============== ============================================================ ==================================
 layer          modules                                                      may import
 ============== ============================================================ ==================================
-foundation     bsdfcheck (``__version__``), bsdfcheck.errors                --
+foundation     bsdfcheck (``__version__``), bsdfcheck.errors, console       --
 reference_impl bsdfcheck.reference_impl.*                                   foundation
 data           bsdfcheck.results, bsdfcheck.materials                       foundation
 adapters       bsdfcheck.adapters.*, bsdfcheck.conventions                  foundation, data, reference_impl
@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: layer -> module patterns (fnmatch on dotted names, relative to ``bsdfcheck``), lowest layer first.
 LAYERS: dict[str, tuple[str, ...]] = {
-    "foundation": ("bsdfcheck", "bsdfcheck.errors"),
+    "foundation": ("bsdfcheck", "bsdfcheck.errors", "bsdfcheck.console"),
     "reference_impl": ("bsdfcheck.reference_impl", "bsdfcheck.reference_impl.*"),
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
