@@ -84,7 +84,7 @@ class ReferenceAdapter:
         return "opencl" if self._opencl() is not None else "numpy"
 
 
-def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 20) -> np.ndarray:
+def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 18) -> np.ndarray:
     """Chunked sample-and-bin (``sampler.sample(wi, u)``, numpy bins); memory does not grow with ``n``."""
     rng = np.random.default_rng(seed)
     counts = np.zeros(domain.n_cells + 1, dtype=np.int64)

@@ -115,6 +115,21 @@ def parse_samples(value: Any, name: str = "samples") -> int:
     return int(f)
 
 
+#: Fewest samples chi2 accepts: below about 10 no two cells reach the pooled expected count, so
+#: it has no degree of freedom and would fail a correct sampler (measured on GGX alpha 1e-4..2 and
+#: Blinn 1e7 at theta_i 0 and 80: 8 samples failed, 20 passed); 100 leaves a margin.
+MIN_CHI2_SAMPLES = 100
+
+
+def check_sample_floor(plan: Plan) -> None:
+    """Refuse (exit 2) a case that runs chi2 on fewer than :data:`MIN_CHI2_SAMPLES` samples."""
+    for i, case in enumerate(plan.cases):
+        if "chi2" in case.checks and case.samples < MIN_CHI2_SAMPLES:
+            where = "samples" if len(plan.cases) == 1 else f"cases[{i}].samples"
+            raise BadInputError(where, case.samples, f"an integer >= {MIN_CHI2_SAMPLES} for chi2 (fewer leave the "
+                                                     "test no degree of freedom)")
+
+
 def parse_alpha(value: Any, name: str = "alpha") -> float:
     """A significance level in (0, 1)."""
     try:

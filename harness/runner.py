@@ -45,6 +45,9 @@ def preflight(plan: Plan) -> list[AdapterError]:
     """
     from bsdfcheck.adapters.loader import load_adapter
 
+    from .plans import check_sample_floor
+
+    check_sample_floor(plan)
     errors = []
     for case in plan.cases:
         for mat in case.materials:

@@ -18,6 +18,12 @@ MODELS = ("ggx", "beckmann", "blinn")
 SAMPLING_MODES = ("ndf", "vndf")
 #: Models that have a visible-normal sampler (docs/math.md section 2).
 VNDF_MODELS = ("ggx", "beckmann")
+#: Ranges in which the reference's own checks pass in float64 (outside them D, G1 or the sampler
+#: under- or overflow and a correct sampler would fail): measured with every check at 2e4 samples,
+#: theta_i 45: GGX/Beckmann pass at alpha 1e-7..100 (furnace fails at 1e-10, weight at 300 / 1e3),
+#: Blinn at exponents -1.999..1e12 (fails at -1.999999 and 1e300). Bounds keep a margin.
+ALPHA_RANGE = (1e-6, 100.0)
+EXPONENT_RANGE = (-1.999, 1e12)
 
 
 class MaterialError(ValueError):
@@ -98,8 +104,8 @@ def parse_material(material: dict[str, Any]) -> Material:
     ----------
     material : dict
         ``model`` is one of ``ggx``, ``beckmann``, ``blinn``. GGX/Beckmann take ``alpha_u`` and
-        ``alpha_v`` (or ``alpha`` for both), each finite and > 0. Blinn takes ``exponent_u`` and
-        ``exponent_v`` (or ``exponent``), each finite and > -2. Optional ``sampling`` is ``ndf``
+        ``alpha_v`` (or ``alpha`` for both), each in :data:`ALPHA_RANGE`. Blinn takes ``exponent_u``
+        and ``exponent_v`` (or ``exponent``), each in :data:`EXPONENT_RANGE`. Optional ``sampling`` is ``ndf``
         (default) or ``vndf`` (GGX and Beckmann only); optional ``fresnel`` in [0, 1] is a constant
         reflectance (default 1).
 
@@ -118,11 +124,10 @@ def parse_material(material: dict[str, Any]) -> Material:
     if model not in MODELS:
         raise MaterialError("model", material.get("model"), " | ".join(MODELS))
     if model == "blinn":
-        keys, lower, rng = ("exponent_u", "exponent_v"), -2.0, "finite and > -2"
-        shared = "exponent"
+        keys, (lower, upper), shared = ("exponent_u", "exponent_v"), EXPONENT_RANGE, "exponent"
     else:
-        keys, lower, rng = ("alpha_u", "alpha_v"), 0.0, "finite and > 0"
-        shared = "alpha"
+        keys, (lower, upper), shared = ("alpha_u", "alpha_v"), ALPHA_RANGE, "alpha"
+    rng = f"a number in [{lower:g}, {upper:g}]"
     values = []
     for key in keys:
         if key not in material and shared in material:
@@ -131,7 +136,7 @@ def parse_material(material: dict[str, Any]) -> Material:
         else:
             value = _number(material, key)
             name = key
-        if not math.isfinite(value) or value <= lower:
+        if not math.isfinite(value) or not lower <= value <= upper:
             raise MaterialError(name, material.get(name), rng)
         values.append(value)
     sampling = str(material.get("sampling", "ndf")).lower()

@@ -18,7 +18,7 @@ from ..integration import integrate_cells
 from ..results import Chi2Details, Status
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
 from .base import CheckContext, register
-from .common import bound_pdf, check_domain, iter_samples
+from .common import CHUNK, bound_pdf, check_domain, iter_samples
 
 UNIT_TOLERANCE = 1e-5
 
@@ -29,7 +29,7 @@ def select_domain(ctx: CheckContext) -> Domain:
     return check_domain(ctx)
 
 
-def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) -> tuple[np.ndarray, dict[str, int]]:
+def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> tuple[np.ndarray, dict[str, int]]:
     """Sample ``ctx.samples`` directions in chunks and histogram them.
 
     Returns the counts (``n_cells + 1``, last = failed samples) and a dict of protocol violations
