@@ -1,0 +1,279 @@
+"""Process faults with real processes: adapter exits, crashing and hung workers, exec process
+groups, a closed stdout, seeds, and inputs the reference cannot handle."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bsdfcheck.executor import Task, error_result, run_tasks, task_seed, usable_cpus
+from tests.conftest import ROOT, run_cli
+
+FAULTY = f"{Path(__file__).with_name('fault_adapter.py')}:Faulty"
+MATS = ("--material", "ggx:alpha=0.3", "--material", "ggx:alpha=0.5")
+
+
+def _run(tmp_path, fault: str, *extra: str, only_alpha: str | None = "0.3", timeout: float = 300):
+    env = {"FAULT": fault}
+    if only_alpha is not None:
+        env["FAULT_ALPHA"] = only_alpha
+    out = tmp_path / "r.json"
+    junit = tmp_path / "r.xml"
+    proc = run_cli("check", "--adapter", FAULTY, *MATS, "--samples", "1e4", "--checks", "chi2", "--json", str(out),
+                   "--junit", str(junit), *extra, env=env, timeout=timeout)
+    data = json.loads(out.read_text()) if out.exists() else None
+    return proc, data, junit
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+@pytest.mark.parametrize("where", ["module", "init", "sample"])
+def test_sys_exit_in_adapter_code_is_an_adapter_error(tmp_path, where, jobs):
+    proc, data, junit = _run(tmp_path, f"{where}-exit0", "--jobs", jobs)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert data is not None and junit.exists(), "outputs must be written"
+    status = {r["material_spec"]: r["status"] for r in data["results"]}
+    assert status["ggx:alpha=0.3"] == "error"
+    # the module exit hits every material; the others only the faulty one
+    assert status["ggx:alpha=0.5"] == ("error" if where == "module" else "passed")
+    reason = next(r["reason"] for r in data["results"] if r["material_spec"] == "ggx:alpha=0.3")
+    call = {"module": "the module body", "init": "__init__()", "sample": "sample()"}[where]
+    assert f"called sys.exit(0) in {call}" in reason and "fault_adapter.py:Faulty" in reason
+
+
+def test_base_exception_in_pdf_is_an_adapter_error(tmp_path):
+    proc, data, _ = _run(tmp_path, "pdf-base")
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    reason = next(r["reason"] for r in data["results"] if r["status"] == "error")
+    assert "raised in pdf(): Custom: custom base exception" in reason
+
+
+@pytest.mark.parametrize(("fault", "death"), [("sample-segv", "signal 11"), ("sample-oexit", "exited with status 1")])
+def test_a_crashing_worker_loses_only_its_task(tmp_path, fault, death):
+    proc, data, junit = _run(tmp_path, fault, "--jobs", "2", "--material", "ggx:alpha=0.7", "--checks", "chi2,weight")
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert junit.exists()
+    by = {(r["material_spec"], r["check"]): r for r in data["results"]}
+    assert len(by) == 6
+    for (spec, _check), r in by.items():
+        if spec == "ggx:alpha=0.3":
+            assert r["status"] == "error" and death in r["reason"] and "the other results are kept" in r["reason"]
+        else:
+            assert r["status"] == "passed", r
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_a_hung_task_is_killed_at_its_timeout(tmp_path, jobs):
+    t0 = time.monotonic()
+    proc, data, _ = _run(tmp_path, "sample-hang", "--jobs", jobs, "--task-timeout", "3")
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert time.monotonic() - t0 < 120
+    status = {r["material_spec"]: r for r in data["results"]}
+    assert status["ggx:alpha=0.5"]["status"] == "passed"
+    bad = status["ggx:alpha=0.3"]
+    assert bad["status"] == "error" and "exceeded --task-timeout 3 s" in bad["reason"]
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "x"])
+def test_bad_task_timeout_is_bad_input(value):
+    proc = run_cli("check", "--material", "ggx:alpha=0.3", "--task-timeout", value)
+    assert proc.returncode == 2 and "--task-timeout" in proc.stderr
+
+
+def test_jobs_above_the_cpu_count_are_capped(tmp_path):
+    n = usable_cpus()
+    proc = run_cli("check", "--material", "ggx:alpha=0.3", "--samples", "1e3", "--jobs", str(n + 5))
+    assert proc.returncode == 0, proc.stderr
+    assert f"--jobs {n + 5} is more than the {n} CPU(s)" in proc.stderr and f"using {n} worker(s)" in proc.stderr
+
+
+def test_the_submission_window_is_bounded():
+    """A plan of many tasks never has more than ``window`` unfinished futures (a counting executor)."""
+
+    class Counting(ThreadPoolExecutor):
+        def __init__(self):
+            super().__init__(max_workers=3)
+            self.lock = threading.Lock()
+            self.pending = 0
+            self.most = 0
+
+        def submit(self, fn, /, *args, **kwargs):
+            with self.lock:
+                self.pending += 1
+                self.most = max(self.most, self.pending)
+
+            def fake(task):  # no real check: an instant result that names the task
+                time.sleep(0.001 * (task.seed % 3))
+                return error_result(task, f"fake {task.seed}")
+
+            fut = super().submit(fake, *args)
+
+            def done(_f):
+                with self.lock:
+                    self.pending -= 1
+
+            fut.add_done_callback(done)
+            return fut
+
+    tasks = [Task("reference", {"model": "ggx", "alpha": 0.3}, "ggx:alpha=0.3", (45.0, 30.0), "chi2", 100, i, 0.01)
+             for i in range(500)]
+    ex = Counting()
+    seen = []
+    try:
+        results = run_tasks(tasks, ex, on_result=seen.append, window=6)
+    finally:
+        ex.shutdown()
+    assert [r.reason for r in results] == [f"fake {i}" for i in range(500)]  # in task order
+    assert [r.reason for r in seen] == [r.reason for r in results]
+    assert 1 < ex.most <= 6
+
+
+def test_seeds_use_64_bits_and_keep_the_32_bit_ones():
+    key = "reference|ggx:alpha=0.3|45.0,30.0|chi2"
+    assert task_seed(1, key) != task_seed(2**32 + 1, key)
+    assert task_seed(2**64 - 1, key) != task_seed(2**32 - 1, key)
+    import zlib
+
+    for s in (0, 1, 12345, 2**32 - 1):  # the seeds of earlier releases are unchanged
+        old = int(np.random.SeedSequence([s, zlib.crc32(key.encode())]).generate_state(1, dtype=np.uint32)[0])
+        assert task_seed(s, key) == old
+    with pytest.raises(ValueError):
+        task_seed(2**64, key)
+
+
+def test_seed_range_is_checked_in_the_cli(tmp_path):
+    outs = []
+    for seed in ("1", str(2**32 + 1)):
+        out = tmp_path / f"{seed}.json"
+        proc = run_cli("check", "--material", "ggx:alpha=0.3", "--samples", "1e4", "--seed", seed, "--json", str(out))
+        assert proc.returncode == 0, proc.stderr
+        outs.append(json.loads(out.read_text())["results"][0])
+    assert outs[0]["seed"] != outs[1]["seed"] and outs[0]["p_value"] != outs[1]["p_value"]
+    for bad in (str(2**64), "-1"):
+        proc = run_cli("check", "--material", "ggx:alpha=0.3", "--seed", bad)
+        assert proc.returncode == 2 and "0..2**64-1" in proc.stderr
+
+
+# --- exec: process groups -------------------------------------------------------------------
+HANGER = """#!/bin/sh
+sleep 1000 &
+ps -o pgid= -p $$ | tr -d ' ' > "$PGID_FILE"
+sleep 1000
+"""
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _wait_gone(pgid: int, seconds: float = 10.0) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if not _group_alive(pgid):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+@pytest.fixture
+def hanger(tmp_path):
+    prog = tmp_path / "hang.sh"
+    prog.write_text(HANGER)
+    prog.chmod(0o755)
+    return prog, tmp_path / "pgid"
+
+
+def test_exec_group_is_killed_on_timeout(hanger):
+    prog, pgid_file = hanger
+    proc = run_cli("check", "--adapter", f"exec:{prog}", "--material", "ggx:alpha=0.3", "--samples", "1e3",
+                   env={"PGID_FILE": str(pgid_file), "BSDFCHECK_EXEC_TIMEOUT": "1"}, timeout=120)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    pgid = int(pgid_file.read_text())
+    assert pgid != os.getpgid(0)  # its own group
+    assert _wait_gone(pgid), "the exec program's background child outlived bsdfcheck"
+
+
+def test_exec_group_is_killed_when_bsdfcheck_is_interrupted(hanger):
+    prog, pgid_file = hanger
+    env = dict(os.environ, PGID_FILE=str(pgid_file), BSDFCHECK_EXEC_TIMEOUT="600",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.Popen([sys.executable, "-m", "bsdfcheck", "check", "--adapter", f"exec:{prog}", "--material",
+                          "ggx:alpha=0.3"], env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while not (pgid_file.exists() and pgid_file.read_text().strip()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        pgid = int(pgid_file.read_text())
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130
+    assert _wait_gone(pgid), "the exec program's group outlived an interrupted bsdfcheck"
+
+
+# --- a closed stdout ------------------------------------------------------------------------
+def test_closed_stdout_keeps_the_outputs_and_the_exit_code(tmp_path):
+    out = tmp_path / "r.json"
+    cmd = (f"{sys.executable} -m bsdfcheck check --material ggx:alpha=0.3 --material ggx:alpha=0.5 "
+           f"--material ggx:alpha=0.7 --checks chi2,weight --samples 1e4 --json {out} | head -1; "
+           "echo rc=${PIPESTATUS[0]} >&2")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run(["bash", "-c", cmd], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert "rc=0" in proc.stderr, proc.stderr
+    assert "Broken pipe" not in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stdout.splitlines()) == 1
+    assert len(json.loads(out.read_text())["results"]) == 6
+
+
+def test_echo_survives_a_closed_pipe():
+    code = ("import os, sys\n"
+            "from bsdfcheck.console import echo, safe_stdout\n"
+            "r, w = os.pipe(); os.close(r); os.dup2(w, 1)\n"
+            "with safe_stdout():\n"
+            "    for i in range(3): echo('x' * 100000)\n"
+            "    print('also print')\n"
+            "sys.stderr.write('done\\n')\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stderr == "done\n", proc.stderr
+
+
+# --- inputs the reference cannot handle -----------------------------------------------------
+@pytest.mark.parametrize(("material", "param"), [("ggx:alpha=1e-300", "alpha"), ("ggx:alpha=1e300", "alpha"),
+                                                 ("beckmann:alpha_u=1e-9,alpha_v=0.1", "alpha_u"),
+                                                 ("blinn:exponent=1e300", "exponent"),
+                                                 ("blinn:exponent=-1.9999999", "exponent")])
+def test_absurd_materials_are_refused(material, param):
+    proc = run_cli("check", "--material", material, "--samples", "1e3")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"invalid {param}" in proc.stderr and "allowed: a number in [" in proc.stderr
+
+
+def test_too_few_samples_for_chi2_are_refused():
+    proc = run_cli("check", "--material", "ggx:alpha=0.3", "--samples", "1")
+    assert proc.returncode == 2 and "invalid samples = 1" in proc.stderr and ">= 100" in proc.stderr
+    proc = run_cli("check", "--material", "ggx:alpha=0.3", "--samples", "100", "--checks", "chi2,weight")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("material", ["ggx:alpha=1e-6", "ggx:alpha=100", "beckmann:alpha=100",
+                                      "blinn:exponent=1e12", "blinn:exponent=-1.999"])
+def test_the_range_edges_pass_the_reference(material):
+    proc = run_cli("check", "--material", material, "--samples", "2e4", "--checks",
+                   "chi2,weight,pdf-integral,furnace,stability,reciprocity")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
