@@ -25,9 +25,9 @@ code 2 (or its error's own code) once all have run, unless the run already exits
 Building the parser imports no heavy library (SQLAlchemy, pyvista, scipy.stats, pyopencl): the
 command and output functions import what they need when they run. See docs/architecture.md.
 
-Exit codes: 0 all passed, 1 a check failed, 2 bad input (also: an output such as --junit or --db
-could not be written; the other outputs are still written), 3 adapter error, 4 internal error,
-130 interrupted.
+Exit codes (:data:`bsdfcheck.errors.EXIT_CODES`, docs/exit-codes.md): 0 all passed, 1 a check failed,
+2 bad input (also: an output such as --junit or --db could not be written; the other outputs are
+still written), 3 adapter error, 4 internal error (a bug in bsdfcheck), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -44,18 +44,27 @@ from typing import TYPE_CHECKING, Any
 from . import __version__, budget, calibrate, db_cli, gate, github, junit
 from .cli_args import add_target_arguments, target_wi
 from .console import echo, safe_stdout
-from .errors import EXIT_ADAPTER, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, AdapterError, BadInputError, BsdfcheckError
+from .errors import (
+    EXIT_ADAPTER,
+    EXIT_BAD_INPUT,
+    EXIT_CODES,
+    EXIT_FAILED,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    AdapterError,
+    BadInputError,
+    BsdfcheckError,
+)
 from .reports import cli as reports_cli
 from .reports import dashboard
-from .results import CheckResult, RunResult
+from .results import CheckResult, RunResult, Status
+from .runner import interrupt_signals
 
 if TYPE_CHECKING:
     from .budget import BudgetRecord
     from .gate import GateReport
     from .plans import Plan
-
-EXIT_INTERNAL = 4
-EXIT_INTERRUPTED = 130
 
 
 # --- outputs ------------------------------------------------------------------------------------
@@ -130,7 +139,8 @@ def _gate_output(f: Finished) -> Outcome:
         else:
             baseline = gate.baseline_from_rows(rows)
     run, report = gate.gate(f.run, fail_on=a.fail_on or "new", baseline=baseline, baseline_source=source,
-                            retest_failed=a.retest_failures)
+                            retest_failed=a.retest_failures,
+                            inconclusive_fails=bool(getattr(a, "fail_on_inconclusive", False)))
     return Outcome(exit_code=report.exit_code, run=run, gate=report)
 
 
@@ -153,7 +163,7 @@ def _github_output(f: Finished) -> None:
 
 def _junit_output(f: Finished) -> None:
     if f.args.junit:
-        junit.write_junit(f.run, f.args.junit)
+        junit.write_junit(f.run, f.args.junit, counted=None if f.gate is None else f.gate.counted)
 
 
 def _report_output(f: Finished) -> None:
@@ -221,14 +231,35 @@ def _progress(total: int, enabled: bool) -> Any:
     return tqdm(total=total, unit="check", file=sys.stderr, leave=False)
 
 
+#: The tag of each status on a result line (never PASS for anything but ``passed``).
+TAGS = {Status.PASSED: "PASS", Status.FAILED: "FAIL", Status.ERROR: "ERROR", Status.INCONCLUSIVE: "INCONC",
+        Status.NOT_APPLICABLE: "N/A"}
+#: How the summary line names the statuses other than ``passed`` (JSON ``summary`` keys).
+_SUMMARY_WORDS = (("failed", "failed"), ("errors", "adapter errors"), ("inconclusive", "inconclusive"),
+                  ("not_applicable", "not applicable"))
+
+
 def _fmt(r: CheckResult) -> str:
     wi = f"wi=({r.wi.get('theta_deg'):g},{r.wi.get('phi_deg'):g})"
-    tag = {"passed": "PASS", "failed": "FAIL", "error": "ERROR"}.get(r.status, r.status.upper())
+    tag = TAGS.get(r.status, r.status.upper())
     p = "" if r.p_value is None else f" p={r.p_value:.3g}"
     mde = "" if r.min_detectable_effect is None else f" mde_w={r.min_detectable_effect:.2g}"
-    why = f"  -- {r.reason}" if r.reason and not r.passed else ""
-    return f"{tag:5s} {r.check:12s} {r.material_spec or r.material} {wi} N={r.samples:.3g}{p}{mde} " \
+    why = f"  -- {r.reason}" if r.status is not Status.PASSED else ""
+    if r.status is not Status.PASSED and not r.reason:
+        why = f"  -- {r.status.value.replace('_', ' ')} (no reason given)"
+    return f"{tag:6s} {r.check:12s} {r.material_spec or r.material} {wi} N={r.samples:.3g}{p}{mde} " \
            f"({r.runtime_s:.2f}s){why}"
+
+
+def summary_line(run: RunResult, alpha: float, n_statistical: int) -> str:
+    """The final line of ``check``/``run``: checks passed (``passed`` only), the count of every
+    other status that occurred, the interruption, the run time and the corrected alpha."""
+    counts = run.counts()
+    parts = [f"{counts['passed']}/{len(run.results)} checks passed"]
+    parts += [f"{counts[key]} {words}" for key, words in _SUMMARY_WORDS if counts.get(key)]
+    stop = f"; {run.interrupt_reason or 'run interrupted'}" if run.interrupted else ""
+    return (f"bsdfcheck: {', '.join(parts)}{stop} in {run.runtime_s:.1f}s; "
+            f"alpha={alpha:g} Sidak-corrected over {n_statistical} tests")
 
 
 def exit_code_for(run: RunResult) -> int:
@@ -242,7 +273,8 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
     """Run a plan, write the outputs, print a summary, return the exit code."""
     from .runner import RunInterrupted, preflight, run_plan
 
-    preflight(plan)
+    for warning in preflight(plan):
+        print(f"bsdfcheck: warning: {warning}", file=sys.stderr, flush=True)
     budget_record = None
     if args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
@@ -274,24 +306,19 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
         if bar[0] is not None:
             bar[0].close()
     code = write_outputs(run, args, budget_record)
-    n_pass = sum(r.passed for r in run.results)
-    echo(
-        f"bsdfcheck: {n_pass}/{len(run.results)} checks passed"
-        f"{' (interrupted)' if interrupted else ''} in {run.runtime_s:.1f}s; "
-        f"alpha={plan.alpha:g} Sidak-corrected over {plan.n_statistical} tests"
-    )
+    echo(summary_line(run, plan.alpha, plan.n_statistical))
     return EXIT_INTERRUPTED if interrupted else code
 
 
 # --- commands -----------------------------------------------------------------------------------
 def plan_from_check_args(args: argparse.Namespace) -> Plan:
     """Build the plan of a ``check`` command from its flags."""
-    from .plans import parse_alpha, parse_checks, parse_samples, plan_from_dict
+    from .plans import parse_alpha, parse_checks, parse_grid, parse_samples, plan_from_dict
 
     wi = target_wi(args)
     options: dict[str, Any] = {"statistic": args.statistic}
     if args.grid:
-        options["grid"] = args.grid
+        options["grid"] = parse_grid(args.grid, "--grid")
     d = {
         "name": "check",
         "adapter": args.adapter,
@@ -302,6 +329,7 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
         "seed": args.seed,
         "alpha": parse_alpha(args.alpha, "--alpha"),
         "options": options,
+        "strict_material": bool(getattr(args, "strict_material", False)),
     }
     check_seed(args.seed)
     return plan_from_dict(d)
@@ -339,6 +367,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.seed is not None:
         check_seed(args.seed)
         plan = dataclasses.replace(plan, seed=args.seed)
+    if args.strict_material:
+        plan = dataclasses.replace(plan, strict_material=True)
     return execute_plan(plan, args)
 
 
@@ -359,6 +389,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
                         "worker processes, also with --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.add_argument("--strict-material", action="store_true",
+                   help="material keys the adapter does not read are an error (exit 2, before the run) "
+                        "instead of a warning")
     for out in OUTPUTS:
         out.add_arguments(p)
 
@@ -398,13 +431,18 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
 )
 
 
+def exit_codes_epilog() -> str:
+    """The exit code table of the help text (:data:`bsdfcheck.errors.EXIT_CODES`)."""
+    return "exit codes:\n" + "\n".join(f"  {code:<4d}{meaning}" for code, meaning in EXIT_CODES.items())
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of all commands (imports no heavy library)."""
     parser = argparse.ArgumentParser(
         prog="bsdfcheck",
         description="Statistical verification of BSDF importance samplers, pdfs and BRDFs.",
-        epilog="Exit codes: 0 all passed, 1 a check failed, 2 bad input, 3 adapter error, 4 internal error, "
-               "130 interrupted.",
+        epilog=exit_codes_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"bsdfcheck {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -422,7 +460,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
-        with safe_stdout():  # a closed stdout (| head -1) loses no output and keeps the exit code
+        with safe_stdout(), interrupt_signals():  # | head -1 loses nothing; SIGTERM is handled like Ctrl-C
             return int(func(args))
     except BadInputError as exc:
         print(f"bsdfcheck: error: {exc}", file=sys.stderr)
@@ -439,8 +477,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - no traceback for users unless asked
         if os.environ.get("BSDFCHECK_DEBUG"):
             raise
-        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (set BSDFCHECK_DEBUG=1 for details)",
-              file=sys.stderr)
+        print(f"bsdfcheck: internal error: {type(exc).__name__}: {exc} (a bug in bsdfcheck; rerun with "
+              "BSDFCHECK_DEBUG=1 for the traceback)", file=sys.stderr)
         return EXIT_INTERNAL
 
 

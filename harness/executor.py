@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import itertools
 import json
 import multiprocessing
@@ -140,7 +141,9 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
             options=dict(task.options),
             memo=memo,
         )
-        return REGISTRY[task.check].fn(ctx)
+        result = REGISTRY[task.check].fn(ctx)
+        unused = adapter.unused_material_keys()  # read by the constructor or the calls so far
+        return dataclasses.replace(result, unused_material_keys=unused) if unused else result
     except AdapterError as exc:
         return error_result(task, f"adapter error: {exc}", time.perf_counter() - t0)
     except SystemExit as exc:
@@ -158,6 +161,12 @@ class SerialExecutor(Executor):
         except BaseException as exc:  # noqa: BLE001 - delivered through the future
             fut.set_exception(exc)
         return fut
+
+
+def ignore_sigint() -> None:
+    """Worker initializer: ignore SIGINT. Ctrl-C reaches the whole process group; the parent alone
+    handles it (it keeps what finished and stops the workers), so workers print no tracebacks."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def usable_cpus() -> int:
@@ -189,10 +198,12 @@ _STARTS: Any = None  # in a worker of a WorkerPool: the queue that tells the par
 
 
 def _init_worker(starts: Any) -> None:
-    """Initializer of a :class:`WorkerPool` worker: remember the start queue; on SIGTERM (sent by a
-    timeout or by the pool when another worker died) stop the ``exec:`` programs it started and exit."""
+    """Initializer of a :class:`WorkerPool` worker: remember the start queue, ignore SIGINT
+    (:func:`ignore_sigint`); on SIGTERM (sent by a timeout, by the pool when another worker died, or
+    by the parent when it is interrupted) stop the ``exec:`` programs it started and exit."""
     global _STARTS
     _STARTS = starts
+    ignore_sigint()
 
     def on_term(_signum: int, _frame: Any) -> None:
         try:

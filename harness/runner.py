@@ -8,9 +8,13 @@ version, runtime, creation time).
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import datetime as _dt
+import signal
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor
 from typing import TYPE_CHECKING, Any
 
@@ -23,20 +27,82 @@ if TYPE_CHECKING:
     from .plans import Plan
 
 
+class SignalInterrupt(KeyboardInterrupt):
+    """A signal (SIGINT, SIGTERM) asked the run to stop; raised by the handlers of
+    :func:`interrupt_signals`. A ``KeyboardInterrupt``, so every place that handles Ctrl-C handles it."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        self.signal_name = signal.Signals(signum).name
+        super().__init__(self.signal_name)
+
+
 class RunInterrupted(KeyboardInterrupt):
-    """Ctrl-C during :func:`run_plan`; ``partial`` holds the results finished before it."""
+    """Ctrl-C (or SIGTERM) during :func:`run_plan`; ``partial`` holds the results finished before
+    it, marked ``interrupted`` (its ``interrupt_reason`` names the signal and the count)."""
 
     def __init__(self, partial: RunResult) -> None:
         super().__init__("interrupted")
         self.partial = partial
 
 
-def preflight(plan: Plan) -> list[AdapterError]:
-    """Construct every adapter of the plan once: bad materials fail fast (exit 2).
+@contextlib.contextmanager
+def interrupt_signals(signums: Sequence[int] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
+    """While active, SIGINT and SIGTERM raise :class:`SignalInterrupt` in the main thread.
 
-    An adapter that cannot be imported or constructed (it raised, or called ``sys.exit``) does not
-    stop the run here: its tasks become error results, so the outputs are still written and the
-    run exits 3. The errors are returned.
+    A signal whose disposition is ``SIG_IGN`` (e.g. SIGINT of a background job) stays ignored, and
+    outside the main thread nothing is installed. The previous handlers are restored on exit.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        raise SignalInterrupt(signum)
+
+    previous: dict[int, Any] = {}
+    try:
+        for signum in signums:
+            old = signal.getsignal(signum)
+            if old is signal.SIG_IGN or old is None:  # ignored, or installed outside Python: leave it
+                continue
+            previous[signum] = old
+            signal.signal(signum, handler)
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+
+def _interrupt_reason(exc: BaseException, done: int, total: int) -> str:
+    name = getattr(exc, "signal_name", "SIGINT")
+    return f"run interrupted by {name} after {done} of {total} checks"
+
+
+def _stop_executor(ex: Executor) -> None:
+    """Stop an executor at once after an interrupt: cancel the pending futures and terminate the
+    worker processes (their running tasks are abandoned) instead of waiting for them."""
+    procs: dict[Any, Any] = {}  # read before shutdown(), which forgets them
+    for owner in (ex, getattr(ex, "_pool", None)):  # a ProcessPoolExecutor, or a pool that wraps one
+        procs.update(getattr(owner, "_processes", None) or {})
+    with contextlib.suppress(Exception):
+        ex.shutdown(wait=False, cancel_futures=True)
+    for proc in procs.values():
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in procs.values():
+        with contextlib.suppress(Exception):
+            proc.join(5.0)
+            if proc.exitcode is None:
+                proc.kill()
+
+
+def preflight(plan: Plan) -> list[str]:
+    """Construct every adapter of the plan once: bad materials fail fast (exit 2 or 3).
+
+    Returns the warnings for material keys an adapter's constructor did not read, one per (adapter,
+    material); with ``plan.strict_material`` those are a BadInputError instead (docs/plans.md,
+    "Material keys").
 
     Raises
     ------
@@ -44,18 +110,31 @@ def preflight(plan: Plan) -> list[AdapterError]:
         A material the adapter rejects, or an adapter spec that names nothing loadable.
     """
     from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.adapters.protocol import did_you_mean
 
+    from .errors import BadInputError
     from .plans import check_sample_floor
 
     check_sample_floor(plan)
-    errors = []
+
+    warnings: list[str] = []
+    seen: set[tuple[str, str]] = set()
     for case in plan.cases:
-        for mat in case.materials:
+        for mat, spec in zip(case.materials, case.material_specs, strict=True):
             try:
-                load_adapter(case.adapter, mat)
-            except AdapterError as exc:
-                errors.append(exc)
-    return errors
+                adapter = load_adapter(case.adapter, mat)
+            except AdapterError:  # its tasks become error results: the outputs are still written
+                continue
+            warning = adapter.unused_material_warning()
+            if warning is None or (case.adapter, spec) in seen:
+                continue
+            seen.add((case.adapter, spec))
+            if plan.strict_material:
+                unread = adapter.unused_material_keys()
+                raise BadInputError(f"material key(s) of {spec}", unread, f"keys adapter {case.adapter} reads "
+                                    f"(--strict-material){did_you_mean(unread, adapter.unused_material_hints())}")
+            warnings.append(warning)
+    return warnings
 
 
 def run_plan(
@@ -100,7 +179,8 @@ def run_plan(
     Raises
     ------
     RunInterrupted
-        On Ctrl-C; it carries the partial run.
+        On Ctrl-C (or a :class:`SignalInterrupt`); it carries the partial run, marked
+        ``interrupted``. Worker processes of an executor made here are terminated, not waited for.
     """
     if check_adapters:
         preflight(plan)
@@ -123,12 +203,18 @@ def run_plan(
         return RunResult(results=list(done), alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict(),
                          harness_version=__version__, runtime_s=time.perf_counter() - t0, created=created)
 
+    stopped = False
     try:
         run_tasks(todo, ex, collect, memo=memo)
-    except KeyboardInterrupt:
-        raise RunInterrupted(result()) from None
-    finally:
+    except KeyboardInterrupt as exc:
         if own:
+            _stop_executor(ex)
+            stopped = True
+        partial = dataclasses.replace(result(), interrupted=True,
+                                      interrupt_reason=_interrupt_reason(exc, len(done), len(todo)))
+        raise RunInterrupted(partial) from None
+    finally:
+        if own and not stopped:
             ex.shutdown(cancel_futures=True)
     return result()
 

@@ -14,9 +14,12 @@ import numpy as np
 from scipy import special
 from scipy.optimize import elementwise
 
+from .geometry import TWO_PI
 from .params import Material
 
-TWO_PI = 2.0 * np.pi
+__all__ = ["TWO_PI", "SQRT_PI", "Distribution", "GGX", "Beckmann", "WalterBeckmann", "Blinn", "h_from_tan2",
+           "make_distribution"]
+
 SQRT_PI = np.sqrt(np.pi)
 
 
@@ -126,7 +129,7 @@ class GGX(Distribution):
         u2 = u[:, 1]
         with np.errstate(divide="ignore"):
             tan2 = u2 / (1.0 - u2) * inv_a
-        return _from_tan2(tan2, cos_phi, sin_phi)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
     def Lambda(self, w: np.ndarray) -> np.ndarray:  # noqa: N802
         # Lambda = (sqrt(1 + q) - 1) / 2 = q / (2 (sqrt(1 + q) + 1))  (Heitz 2014, eq. 86).
@@ -164,7 +167,10 @@ class Beckmann(Distribution):
         pos = hz > 0.0
         hz_safe = np.where(pos, hz, 1.0)
         e = ((hx / self.ax) ** 2 + (hy / self.ay) ** 2) / hz_safe**2
-        return np.where(pos, np.exp(-e) / (np.pi * self.ax * self.ay * hz_safe**4), 0.0)
+        # hz^4 underflows to 0 below hz ~ 1e-81, where exp(-e) is already 0: D = 0, not 0/0 (docs/math.md 7).
+        pos &= hz_safe**4 > 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(pos, np.exp(-e) / (np.pi * self.ax * self.ay * hz_safe**4), 0.0)
 
     def sample_h(self, u: np.ndarray) -> np.ndarray:
         # Same phi as GGX; tan^2(theta) = -log(1 - u2) / A(phi), with log1p (docs/math.md 2, 7).
@@ -172,7 +178,7 @@ class Beckmann(Distribution):
         inv_a = 1.0 / ((cos_phi / self.ax) ** 2 + (sin_phi / self.ay) ** 2)  # 1 / A(phi)
         with np.errstate(divide="ignore"):
             tan2 = -np.log1p(-u[:, 1]) * inv_a
-        return _from_tan2(tan2, cos_phi, sin_phi)
+        return h_from_tan2(tan2, cos_phi, sin_phi)
 
     def Lambda(self, w: np.ndarray) -> np.ndarray:  # noqa: N802
         # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
@@ -211,6 +217,23 @@ class Beckmann(Distribution):
         bad = ~np.all(np.isfinite(h), axis=-1)
         h[bad] = (0.0, 0.0, 0.0)  # infinite slope: a horizon microfacet, pdf 0 (failed sample)
         return h
+
+
+class WalterBeckmann(Beckmann):
+    """Beckmann with Walter et al. 2007's rational ``G1`` (eq. 27), as Mitsuba 3's ``smith_g1``.
+
+    ``G1 = (3.535 a + 2.181 a^2) / (1 + 2.276 a + 2.577 a^2)`` for ``a < 1.6``, else 1, with
+    ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (docs/math.md 3).
+    """
+
+    def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
+        # Walter et al. 2007 eq. 27 (the form in Mitsuba 3's microfacet.h smith_g1).
+        q = self._stretched_q(w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = 1.0 / np.sqrt(q)
+            g = np.where(a >= 1.6, 1.0, (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a))
+        g = np.where(q > 0.0, g, 1.0)
+        return np.where(np.sum(w * h, axis=-1) * w[..., 2] > 0.0, g, 0.0)
 
 
 def _beckmann_visible_slope_x(cos_i: np.ndarray, sin_i: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -272,6 +295,15 @@ class Blinn(Distribution):
             logz = np.log(np.where(pos, hz, 1.0))
         return np.where(pos, norm * np.exp(self.exponent(h) * logz), 0.0)
 
+    def pdf_h(self, h: np.ndarray) -> np.ndarray:
+        """``p(h) = D(h) h_z = norm h_z^(B+1)`` in one power: ``h_z^B`` alone overflows for B < 0 near the horizon."""
+        hz = h[..., 2]
+        pos = hz > 0.0
+        norm = np.sqrt((self.ex + 2.0) * (self.ey + 2.0)) / TWO_PI
+        with np.errstate(divide="ignore", over="ignore"):
+            logz = np.log(np.where(pos, hz, 1.0))
+            return np.where(pos, norm * np.exp((self.exponent(h) + 1.0) * logz), 0.0)
+
     def sample_h(self, u: np.ndarray) -> np.ndarray:
         # tan(phi) = sqrt((ex+2)/(ey+2)) tan(psi); cos(theta) = (1 - u2)^(1 / (B + 2)).
         cos_phi, sin_phi = self._phi_from_psi(u[:, 0], np.sqrt(self.ey + 2.0), np.sqrt(self.ex + 2.0))
@@ -288,7 +320,7 @@ class Blinn(Distribution):
         return self._masking.one_plus_lambda_times_cos(w)
 
 
-def _from_tan2(tan2: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray) -> np.ndarray:
+def h_from_tan2(tan2: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray) -> np.ndarray:
     """Unit vector from tan^2(theta) and phi; sin from tan (docs/math.md 7), inf -> horizon."""
     cos_t = 1.0 / np.sqrt(1.0 + tan2)
     sin_t = np.where(np.isfinite(tan2), np.sqrt(tan2) * cos_t, 1.0)

@@ -52,7 +52,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
     "adapters": ("bsdfcheck.adapters", "bsdfcheck.adapters.*", "bsdfcheck.conventions"),
-    "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.integration", "bsdfcheck.statistics"),
+    "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration", "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
     "run": ("bsdfcheck.executor", "bsdfcheck.plans", "bsdfcheck.runner"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
@@ -68,10 +68,10 @@ MAY_IMPORT: dict[str, set[str]] = {
     "reference_impl": {"foundation"},
     "data": {"foundation"},
     "adapters": {"foundation", "data", "reference_impl"},
-    "math": {"foundation", "data"},
+    "math": {"foundation", "data", "reference_impl"},
     "checks": {"foundation", "data", "reference_impl", "adapters", "math"},
     "run": {"foundation", "data", "reference_impl", "adapters", "math", "checks"},
-    "outputs": {"foundation", "data", "math", "checks", "run"},
+    "outputs": {"foundation", "data", "reference_impl", "math", "checks", "run"},
     "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "outputs"},
 }
 
