@@ -494,6 +494,11 @@ class _Scheduler:
                 self.results[i] = error_result(self.tasks[i], "adapter error: the executor's worker died while "
                                                f"running {describe_task(self.tasks[i])}; the other results are kept")
             return
+        # A broken pool stops all its workers; wait for their exit codes (the pool's own thread may
+        # be reaping a worker at this moment, and until it has, its exit code reads as unknown).
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and any(self.pool.exitcode(pid) is None for pid, _ in self.running.values()):
+            time.sleep(0.05)
         dead = {}
         for token, (pid, _t0) in self.running.items():
             code = self.pool.exitcode(pid)

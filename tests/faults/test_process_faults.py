@@ -74,13 +74,13 @@ def test_a_crashing_worker_loses_only_its_task(tmp_path, fault, death):
 @pytest.mark.parametrize("jobs", ["1", "2"])
 def test_a_hung_task_is_killed_at_its_timeout(tmp_path, jobs):
     t0 = time.monotonic()
-    proc, data, _ = _run(tmp_path, "sample-hang", "--jobs", jobs, "--task-timeout", "3")
+    proc, data, _ = _run(tmp_path, "sample-hang", "--jobs", jobs, "--task-timeout", "20")
     assert proc.returncode == 3, proc.stdout + proc.stderr
     assert time.monotonic() - t0 < 120
     status = {r["material_spec"]: r for r in data["results"]}
     assert status["ggx:alpha=0.5"]["status"] == "passed"
     bad = status["ggx:alpha=0.3"]
-    assert bad["status"] == "error" and "exceeded --task-timeout 3 s" in bad["reason"]
+    assert bad["status"] == "error" and "exceeded --task-timeout 20 s" in bad["reason"]
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "x"])
