@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from bsdfcheck.safetext import code_span
+
 from .summary import STATUS_LABEL, ReportModel, fmt_value, reason_text, wi_label
 
 #: The lists before the table: failures, then the results that are neither passed nor failed.
@@ -41,7 +43,7 @@ def markdown_summary(model: ReportModel, html_name: str = "index.html") -> str:
         lines.append(f"**{title}**")
         lines.append("")
         for e in these:
-            lines.append(f"- **{STATUS_LABEL[e.status]}** `{e.check}` {_cell(e.material)} "
+            lines.append(f"- **{STATUS_LABEL[e.status]}** {code_span(e.check)} {_cell(e.material)} "
                          f"({wi_label(e.result)}): {_cell(reason_text(e.result))}")
         lines.append("")
     lines += [
@@ -57,5 +59,5 @@ def markdown_summary(model: ReportModel, html_name: str = "index.html") -> str:
             f"| {fmt_value(r.get('p_value'))} | {stat} | {fmt_value(r.get('min_detectable_effect'))} "
             f"| {fmt_value(r.get('samples'))} | {fmt_value(r.get('runtime_s'))} | {_cell(reason_text(r))} |"
         )
-    lines += ["", f"Full report with heatmaps and 3D lobe views: `{html_name}` (in the report directory).", ""]
+    lines += ["", f"Full report with heatmaps and 3D lobe views: {code_span(html_name)} (in the report directory).", ""]
     return "\n".join(lines)

@@ -47,12 +47,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: layer -> module patterns (fnmatch on dotted names, relative to ``bsdfcheck``), lowest layer first.
 LAYERS: dict[str, tuple[str, ...]] = {
-    "foundation": ("bsdfcheck", "bsdfcheck.errors", "bsdfcheck.console"),
+    "foundation": ("bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio", "bsdfcheck.safetext",
+                   "bsdfcheck.console"),
     "reference_impl": ("bsdfcheck.reference_impl", "bsdfcheck.reference_impl.*"),
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
     "adapters": ("bsdfcheck.adapters", "bsdfcheck.adapters.*", "bsdfcheck.conventions"),
-    "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration", "bsdfcheck.statistics"),
+    "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration",
+             "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
     "run": ("bsdfcheck.executor", "bsdfcheck.plans", "bsdfcheck.runner"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
