@@ -36,6 +36,8 @@ ALLOWED = {
     ("reports/images.py", "out.write_image"): "OpenImageIO writes the temporary path of fileio.replacing",
     ("reports/lobe3d.py", "plotter.screenshot"): "pyvista renders the PNG fallback into an io.BytesIO",
     ("adapters/sample_file.py", "np.savez_compressed"): "numpy writes the temporary path of fileio.replacing",
+    ("harness/console.py", "os.open"): "opens os.devnull to silence a closed stdout (EPIPE), writes no file",
+    ("harness/console.py", "self.inner.write"): "forwards to sys.stdout (the terminal or a pipe), not a file",
 }
 
 
