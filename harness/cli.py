@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -42,6 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit
 from .cli_args import add_target_arguments, target_wi
+from .console import safe_stdout
 from .errors import (
     EXIT_ADAPTER,
     EXIT_BAD_INPUT,
@@ -293,9 +295,13 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
             else:
                 say(line, flush=True)
 
+    from .executor import cap_jobs
+
+    jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
     interrupted = False
     try:
-        run = run_plan(plan, jobs=args.jobs, on_start=on_start, on_result=on_result, check_adapters=False)
+        run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, check_adapters=False,
+                       task_timeout=args.task_timeout)
     except RunInterrupted as exc:
         run, interrupted = exc.partial, True
     finally:
@@ -327,14 +333,31 @@ def plan_from_check_args(args: argparse.Namespace) -> Plan:
         "options": options,
         "strict_material": bool(getattr(args, "strict_material", False)),
     }
-    if args.seed < 0:
-        raise BadInputError("--seed", args.seed, "an integer >= 0")
+    check_seed(args.seed)
     try:
         return plan_from_dict(d)
     except BadInputError as exc:  # name the flag, not the plan key the flags were turned into
         if exc.parameter.startswith("materials"):
             raise BadInputError("--material" + exc.parameter[len("materials"):], exc.value, exc.allowed) from None
         raise
+
+
+def check_seed(seed: int) -> None:
+    """``--seed`` is a run seed in ``0 .. 2**64 - 1`` (exit 2 otherwise)."""
+    from .executor import SEED_MAX
+
+    if not 0 <= seed <= SEED_MAX:
+        raise BadInputError("--seed", seed, "an integer in 0..2**64-1")
+
+
+def _task_timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"invalid --task-timeout = {text!r}; allowed: a number of seconds > 0")
+    return value
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -349,8 +372,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         n = parse_samples(args.samples, "--samples")
         plan = dataclasses.replace(plan, cases=[dataclasses.replace(c, samples=n) for c in plan.cases])
     if args.seed is not None:
-        if args.seed < 0:
-            raise BadInputError("--seed", args.seed, "an integer >= 0")
+        check_seed(args.seed)
         plan = dataclasses.replace(plan, seed=args.seed)
     if args.strict_material:
         plan = dataclasses.replace(plan, strict_material=True)
@@ -367,7 +389,11 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The flags ``check`` and ``run`` share: execution, then every output's, in :data:`OUTPUTS` order."""
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1: in-process)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="worker processes (default 1: in-process; at most the usable CPUs)")
+    p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
+                   help="kill a task running longer and report it as an adapter error (tasks then run in "
+                        "worker processes, also with --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--strict-material", action="store_true",
@@ -441,7 +467,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
-        with interrupt_signals():  # SIGTERM (a CI job cancelled) is handled like Ctrl-C
+        with safe_stdout(), interrupt_signals():  # | head -1 loses nothing; SIGTERM is handled like Ctrl-C
             return int(func(args))
     except BadInputError as exc:
         say(f"bsdfcheck: error: {exc}", file=sys.stderr)

@@ -19,6 +19,7 @@ from concurrent.futures import Executor
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
+from .errors import AdapterError
 from .executor import Task, make_executor, run_tasks
 from .results import CheckResult, RunResult
 
@@ -107,19 +108,23 @@ def preflight(plan: Plan) -> list[str]:
     ------
     BadInputError
         A material the adapter rejects, or an adapter spec that names nothing loadable.
-    AdapterError
-        An adapter that cannot be constructed.
     """
     from bsdfcheck.adapters.loader import load_adapter
     from bsdfcheck.adapters.protocol import did_you_mean
 
     from .errors import BadInputError
+    from .plans import check_sample_floor
+
+    check_sample_floor(plan)
 
     warnings: list[str] = []
     seen: set[tuple[str, str]] = set()
     for case in plan.cases:
         for mat, spec in zip(case.materials, case.material_specs, strict=True):
-            adapter = load_adapter(case.adapter, mat)
+            try:
+                adapter = load_adapter(case.adapter, mat)
+            except AdapterError:  # its tasks become error results: the outputs are still written
+                continue
             warning = adapter.unused_material_warning()
             if warning is None or (case.adapter, spec) in seen:
                 continue
@@ -142,6 +147,7 @@ def run_plan(
     tasks: Sequence[Task] | None = None,
     check_adapters: bool = True,
     memo: dict[Any, Any] | None = None,
+    task_timeout: float | None = None,
 ) -> RunResult:
     """Run every task of ``plan`` and return the :class:`RunResult` (results in task order).
 
@@ -165,6 +171,10 @@ def run_plan(
     memo : dict, optional
         Shared by the in-process tasks for seed-independent work (see
         :attr:`bsdfcheck.checks.CheckContext.memo`); ignored by other executors.
+    task_timeout : float, optional
+        Seconds one task may run when no ``executor`` is given; the tasks then run in worker
+        processes (even for ``jobs == 1``) and a task past its time is killed and reported as an
+        error (:class:`bsdfcheck.executor.WorkerPool`).
 
     Raises
     ------
@@ -187,7 +197,7 @@ def run_plan(
     t0 = time.perf_counter()
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     own = executor is None
-    ex = make_executor(jobs) if executor is None else executor
+    ex = make_executor(jobs, task_timeout) if executor is None else executor
 
     def result() -> RunResult:
         return RunResult(results=list(done), alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict(),

@@ -30,6 +30,7 @@ from ..results import CheckResult, Chi2Details, Status
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
 from .base import CheckContext
 from .common import (
+    CHUNK,
     alternative_domain,
     bound_pdf,
     chi2_domain,
@@ -51,7 +52,7 @@ def select_domain(ctx: CheckContext) -> Domain:
     return chi2_domain(ctx)
 
 
-def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = 1 << 20) -> tuple[np.ndarray, dict[str, int]]:
+def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> tuple[np.ndarray, dict[str, int]]:
     """Sample ``ctx.samples`` directions in chunks and histogram them.
 
     Returns the counts (``n_cells + 1``, last = failed samples) and a dict of protocol violations
