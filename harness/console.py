@@ -77,7 +77,7 @@ def safe_stdout() -> Iterator[PipeSafeStream]:
     """Within the block, ``sys.stdout`` drops output once its reader has gone (see the module docs)."""
     previous = sys.stdout
     stream = previous if isinstance(previous, PipeSafeStream) else PipeSafeStream(previous)
-    sys.stdout = stream  # type: ignore[assignment]
+    sys.stdout = stream
     try:
         yield stream
     finally:
@@ -97,5 +97,5 @@ def echo(text: str = "", file: TextIO | None = None) -> None:
         else:
             _silence(stream)
             if stream is sys.stdout:
-                sys.stdout = PipeSafeStream(stream)  # type: ignore[assignment]
-                sys.stdout.closed_pipe = True  # type: ignore[attr-defined]
+                sys.stdout = PipeSafeStream(stream)
+                sys.stdout.closed_pipe = True

@@ -459,14 +459,15 @@ class _Scheduler:
             self.running[token] = (pid, now)
 
     def _check_timeouts(self) -> None:
-        limit = self.pool.task_timeout if self.pool is not None else None
-        if limit is None:
+        pool = self.pool
+        limit = pool.task_timeout if pool is not None else None
+        if pool is None or limit is None:
             return
         now = time.monotonic()
         for token, (pid, t0) in list(self.running.items()):
             if token not in self.timed_out and now - t0 > limit:
                 self.timed_out.add(token)
-                self.pool.kill(pid)
+                pool.kill(pid)
 
     def _collect(self, done: Iterable[Future]) -> list[tuple[int, int]]:
         """Store the results of ``done``; return the ``(index, token)`` of tasks a broken pool lost."""
