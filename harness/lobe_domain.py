@@ -38,12 +38,12 @@ MAX_ANISOTROPY = 20.0
 LOBE_RESOLVE_FRACTION = 0.25
 
 
-def lobe_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
-    """``(alpha_min, alpha_max)`` of a material's lobe, or None when it cannot be told.
+def declared_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
+    """``(alpha_x, alpha_y)`` a material declares, or None when it cannot be told.
 
     GGX/Beckmann style keys ``alpha_u``/``alpha_v``/``alpha`` are used as they are; Blinn
-    exponents map to ``alpha = sqrt(2 / (e + 2))`` (Walter et al. 2007, inverse of
-    ``e = 2/alpha^2 - 2``; docs/math.md 2).
+    exponents map to ``alpha = sqrt(2 / (e + 2))`` per axis (Walter et al. 2007, inverse of
+    ``e = 2/alpha^2 - 2``; docs/math.md 2). Non-finite or non-positive values give None.
     """
 
     def num(key: str) -> float | None:
@@ -59,14 +59,22 @@ def lobe_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
         ev = num("exponent_v") if "exponent_v" in material else num("exponent")
         if eu is None or ev is None or eu <= -2 or ev <= -2:
             return None
-        a = [math.sqrt(2.0 / (e + 2.0)) for e in (eu, ev)]
+        ax, ay = (math.sqrt(2.0 / (e + 2.0)) for e in (eu, ev))
     else:
         au = num("alpha_u") if "alpha_u" in material else num("alpha")
         av = num("alpha_v") if "alpha_v" in material else num("alpha")
-        if au is None or av is None or au <= 0 or av <= 0:
+        if au is None or av is None:
             return None
-        a = [au, av]
-    return min(a), max(a)
+        ax, ay = au, av
+    if not (ax > 0.0 and ay > 0.0 and math.isfinite(ax) and math.isfinite(ay)):
+        return None
+    return ax, ay
+
+
+def lobe_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
+    """``(alpha_min, alpha_max)`` of a material's lobe (:func:`declared_alphas`), or None."""
+    a = declared_alphas(material)
+    return None if a is None else (min(a), max(a))
 
 
 def mirror_frame(wi: np.ndarray) -> np.ndarray:

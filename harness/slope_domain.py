@@ -28,7 +28,6 @@ the uniform sphere grid, so no adapter's in-kernel uniform-grid fast path mistak
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,29 +60,10 @@ def lobe_axes(material: dict[str, Any]) -> tuple[float, float, str] | None:
     covers the visible-normal lobes of grazing incidence as well as the normal ones.
     """
 
-    def num(key: str) -> float | None:
-        try:
-            v = float(material[key])
-        except (KeyError, TypeError, ValueError):
-            return None
-        return v if math.isfinite(v) else None
+    from .lobe_domain import declared_alphas
 
-    model = str(material.get("model", "")).lower()
-    if model == "blinn" or any(k in material for k in ("exponent", "exponent_u", "exponent_v")):
-        eu: float | None = num("exponent_u") if "exponent_u" in material else num("exponent")
-        ev: float | None = num("exponent_v") if "exponent_v" in material else num("exponent")
-        if eu is None or ev is None or eu <= -2 or ev <= -2:
-            return None
-        ax, ay = (math.sqrt(2.0 / (e + 2.0)) for e in (eu, ev))
-    else:
-        a_u = num("alpha_u") if "alpha_u" in material else num("alpha")
-        a_v = num("alpha_v") if "alpha_v" in material else num("alpha")
-        if a_u is None or a_v is None:
-            return None
-        ax, ay = a_u, a_v
-    if not (ax > 0.0 and ay > 0.0 and math.isfinite(ax) and math.isfinite(ay)):
-        return None
-    return ax, ay, "pareto"
+    a = declared_alphas(material)
+    return None if a is None else (a[0], a[1], "pareto")
 
 
 def horizon_radius(wi: np.ndarray, ax: float, ay: float, phi_s: np.ndarray) -> np.ndarray:
