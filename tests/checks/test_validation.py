@@ -70,7 +70,7 @@ def _assert_bad(res, *needles: str) -> None:
         (GOOD.replace("wi = [[45, 0]]", "wi = 3"), ("invalid wi = 3", "[theta_deg, phi_deg]")),
         (GOOD.replace('checks = ["weight"]', "checks = 5"), ("invalid checks = 5", "chi2 | diff")),
         ('alpha = "x"\n' + GOOD, ("invalid alpha = 'x'", "(0, 1)")),
-        ("seed = 1.5\n" + GOOD, ("invalid seed = 1.5", "an integer >= 0")),
+        ("seed = 1.5\n" + GOOD, ("invalid seed = 1.5", "an integer in 0..2**64-1")),
         (GOOD + '[[cases]]\nsamples = 10\n[[cases]]\nsamples = "abc"\n', ("invalid cases[1].samples = 'abc'",)),
         (GOOD + "[[cases]]\nsampels = 10\n", ("`cases[0].sampels`", "did you mean `samples`?")),
         (GOOD + '[options]\nweight_rtol = "a"\n', ("invalid options.weight_rtol = 'a'", "a number in (0, 10]")),
