@@ -198,7 +198,7 @@ def write_outputs(
         try:
             outcome = out.write(finished)
         except BsdfcheckError as exc:
-            say(f"bsdfcheck: error: {exc}", file=sys.stderr)
+            say(f"bsdfcheck: error: the {out.name} output failed: {exc}", file=sys.stderr)
             output_error = output_error or exc.exit_code
             continue
         except Exception as exc:  # noqa: BLE001 - an output that cannot be written is reported, not raised
@@ -275,8 +275,8 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
     from .runner import RunInterrupted, preflight, run_plan
 
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
-    for warning in preflight(plan):
-        say(f"bsdfcheck: warning: {warning}", file=sys.stderr, flush=True)
+    for line in preflight(plan):
+        say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
     budget_record = None
     if args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)

@@ -100,9 +100,10 @@ def _stop_executor(ex: Executor) -> None:
 def preflight(plan: Plan) -> list[str]:
     """Construct every adapter of the plan once: bad materials fail fast (exit 2 or 3).
 
-    Returns the warnings for material keys an adapter's constructor did not read, one per (adapter,
-    material); with ``plan.strict_material`` those are a BadInputError instead (docs/plans.md,
-    "Material keys").
+    Returns the lines to show the user: an adapter that cannot be constructed (``adapter error:
+    ...``; the run goes on and reports its checks as adapter errors) and the material keys an
+    adapter's constructor did not read (``warning: ...``, one per (adapter, material); with
+    ``plan.strict_material`` those are a BadInputError instead: docs/plans.md, "Material keys").
 
     Raises
     ------
@@ -123,7 +124,8 @@ def preflight(plan: Plan) -> list[str]:
         for mat, spec in zip(case.materials, case.material_specs, strict=True):
             try:
                 adapter = load_adapter(case.adapter, mat)
-            except AdapterError:  # its tasks become error results: the outputs are still written
+            except AdapterError as exc:  # its tasks become error results: the outputs are still written
+                warnings.append(f"adapter error: {exc} (its checks are reported as adapter errors; exit 3)")
                 continue
             warning = adapter.unused_material_warning()
             if warning is None or (case.adapter, spec) in seen:
@@ -133,7 +135,7 @@ def preflight(plan: Plan) -> list[str]:
                 unread = adapter.unused_material_keys()
                 raise BadInputError(f"material key(s) of {spec}", unread, f"keys adapter {case.adapter} reads "
                                     f"(--strict-material){did_you_mean(unread, adapter.unused_material_hints())}")
-            warnings.append(warning)
+            warnings.append(f"warning: {warning}")
     return warnings
 
 
