@@ -136,6 +136,15 @@ def replacing(path: str | os.PathLike) -> Iterator[Path]:
         raise OutputWriteError(target, reason, err) from exc
 
 
+def _write_all(fd: int, data: bytes) -> None:
+    """Write all of ``data`` to ``fd`` (``os.write`` may write less than asked), then fsync it."""
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view)
+        view = view[n:]
+    os.fsync(fd)
+
+
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (see the module docstring); returns the path.
 
@@ -154,11 +163,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
         raise OutputWriteError(target, reason, err) from exc
     try:
         try:
-            view = memoryview(data)
-            while view:
-                n = os.write(fd, view)
-                view = view[n:]
-            os.fsync(fd)
+            _write_all(fd, data)
         finally:
             os.close(fd)
         os.chmod(tmp, _new_file_mode(target))
@@ -204,11 +209,7 @@ def append_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> 
     try:
         start = os.fstat(fd).st_size
         try:
-            view = memoryview(data)
-            while view:
-                n = os.write(fd, view)
-                view = view[n:]
-            os.fsync(fd)
+            _write_all(fd, data)
         except Exception as exc:
             with contextlib.suppress(OSError):
                 os.ftruncate(fd, start)

@@ -41,8 +41,6 @@ from .common import (
 )
 
 UNIT_TOLERANCE = 1e-5
-#: Status of a result the harness could not resolve (results.Status.INCONCLUSIVE once merged).
-INCONCLUSIVE = Status.INCONCLUSIVE
 
 
 def select_domain(ctx: CheckContext) -> Domain:
@@ -231,14 +229,14 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
             f"(fix: option domain=slope, a finer integration_tau or max_level)"
         )
     if inconclusive:
-        status = INCONCLUSIVE
+        status = Status.INCONCLUSIVE
     elif hard:
         status = Status.FAILED
     elif nominal_fail:
         if p_range[1] <= ctx.alpha or p_value is None:
             status = Status.FAILED
         else:
-            status = INCONCLUSIVE
+            status = Status.INCONCLUSIVE
             inconclusive.append(
                 f"p = {p_value:.3g} <= alpha = {ctx.alpha:.3g}, but the integration error bound {chi2_shift:.3g} "
                 f"(target {tau:g}, stopped by {integ.stop_reason}) could explain it: with exact expected counts "
@@ -246,7 +244,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
                 f"max_level, fewer samples per cell, or a float64 pdf)"
             )
     elif not integ.converged and p_range[0] <= ctx.alpha and p_value is not None:
-        status = INCONCLUSIVE
+        status = Status.INCONCLUSIVE
         inconclusive.append(
             f"p = {p_value:.3g} passes, but the integration did not reach its accuracy (bound {chi2_shift:.3g} > "
             f"target {tau:g}, stopped by {integ.stop_reason}): with exact expected counts p could be as low as "
@@ -255,7 +253,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
     else:
         status = Status.PASSED
     passed = status is Status.PASSED
-    if status == INCONCLUSIVE:
+    if status == Status.INCONCLUSIVE:
         reason = "inconclusive: " + "; ".join(inconclusive)
     elif hard:
         reason = "; ".join(hard)
