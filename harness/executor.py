@@ -75,14 +75,16 @@ def task_seed(run_seed: int, key: str) -> int:
 _ADAPTERS: dict[str, Any] = {}
 
 
-def _adapter_for(task: Task):
+def cached_adapter(spec: str, material: dict[str, Any]):
+    """The adapter for ``(spec, material)``, constructed once per process (the preflight's
+    instance serves the in-process tasks; a worker builds its own)."""
     from bsdfcheck.adapters.loader import load_adapter
 
-    k = task.adapter_spec + "|" + json.dumps(task.material, sort_keys=True)
+    k = spec + "|" + json.dumps(material, sort_keys=True)
     if k not in _ADAPTERS:
         if len(_ADAPTERS) > 32:
             _ADAPTERS.clear()
-        _ADAPTERS[k] = load_adapter(task.adapter_spec, task.material)
+        _ADAPTERS[k] = load_adapter(spec, material)
     return _ADAPTERS[k]
 
 
@@ -128,7 +130,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
     t0 = time.perf_counter()
     wi = IncidentDirection(*task.wi)
     try:
-        adapter = _adapter_for(task)
+        adapter = cached_adapter(task.adapter_spec, task.material)
         ctx = CheckContext(
             adapter=adapter,
             adapter_spec=task.adapter_spec,

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from . import __version__
 from .errors import AdapterError
-from .executor import Task, make_executor, run_tasks
+from .executor import Task, cached_adapter, make_executor, run_tasks
 from .results import CheckResult, RunResult
 
 if TYPE_CHECKING:
@@ -110,7 +110,6 @@ def preflight(plan: Plan) -> list[str]:
     BadInputError
         A material the adapter rejects, or an adapter spec that names nothing loadable.
     """
-    from bsdfcheck.adapters.loader import load_adapter
     from bsdfcheck.adapters.protocol import did_you_mean
 
     from .errors import BadInputError
@@ -123,7 +122,7 @@ def preflight(plan: Plan) -> list[str]:
     for case in plan.cases:
         for mat, spec in zip(case.materials, case.material_specs, strict=True):
             try:
-                adapter = load_adapter(case.adapter, mat)
+                adapter = cached_adapter(case.adapter, mat)
             except AdapterError as exc:  # its tasks become error results: the outputs are still written
                 warnings.append(f"adapter error: {exc} (its checks are reported as adapter errors; exit 3)")
                 continue
