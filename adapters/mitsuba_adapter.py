@@ -1,11 +1,34 @@
-"""The ``mitsuba`` adapter: Mitsuba 3's ``roughconductor`` under the adapter protocol.
+"""The ``mitsuba`` adapter: any Mitsuba 3 BSDF plugin under the adapter protocol.
 
 Spec: ``--adapter mitsuba`` (no argument). Needs the optional extra ``bsdfcheck[mitsuba]`` (pip
 ``mitsuba``, ``drjit``) and a libLLVM for Dr.Jit's LLVM backend (Debian ``libllvm19``; see
 :func:`find_libllvm`). Variant ``llvm_ad_rgb`` unless the material key ``mitsuba_variant`` says
 otherwise.
 
-Material mapping (our material dict -> Mitsuba's plugin dict):
+Three kinds of material (docs/adapters.md, "Mitsuba"):
+
+- ``mitsuba:PLUGIN,key=value,...`` (``{"model": "mitsuba", "plugin": PLUGIN, ...}``): the plugin
+  dict ``{"type": PLUGIN, key: value, ...}`` for ``mi.load_dict``; numbers stay floats (integral
+  ones become ints, which Mitsuba also takes for a float), ``true`` / ``false`` become booleans,
+  other values stay strings (named IORs such as ``bk7``, ``distribution=ggx``). The keys the
+  harness reads (:data:`NOT_PLUGIN_KEYS`) are not passed on; Mitsuba itself rejects an unknown key.
+- ``@bsdf.xml`` (``{"model": "mitsuba", "xml": text, "xml_path": path}``): the ``<bsdf>`` element,
+  nested BSDFs, RGB values and textures included, loaded by Mitsuba's own ``mi.load_string``.
+- our roughconductor materials (``ggx:...`` / ``beckmann:...``), mapped as below: two random
+  numbers, scalar values, exactly as before the plugin forms existed.
+
+A plugin or XML material declares the protocol's optional attributes (PROTOCOL11): ``sample_dimension
+= 3`` (``u[:,0]`` is Mitsuba's ``sample1``, the lobe choice; ``u[:,1:]`` its ``sample2``), a fourth
+``delta`` array from ``sample`` (``bs.sampled_type`` has a ``Delta`` flag: delta reflection or
+transmission, or a ``Null`` pass-through), RGB ``eval`` / ``weight`` as ``(N, 3)`` (Mitsuba's
+``Color3f``; ``(N, 1)`` in the ``mono`` variants), and from the plugin's flags ``delta_only`` (every
+component delta), ``transmits`` (a ``Transmission`` component), ``two_sided`` (a ``BackSide``
+component) and ``ior = (1, eta)`` from the plugin's relative ``eta`` (Mitsuba keeps only
+``int_ior / ext_ior``, resolving named IORs; reciprocity needs only the ratio). Transport mode:
+Radiance (what is tested by default); the material key ``adjoint=true`` selects Mitsuba's
+``TransportMode.Importance`` and declares ``adjoint``.
+
+Roughconductor mapping of our materials (our material dict -> Mitsuba's plugin dict):
 
 - ``model`` ``ggx`` | ``beckmann`` -> ``distribution``; ``blinn`` is rejected: Mitsuba 3's
   microfacet distributions are only Beckmann and GGX (Mitsuba 0.6's ``phong`` was dropped);
@@ -19,7 +42,7 @@ approximation of the Beckmann ``G1``: compare it with the reference using
 
 All calls are vectorized: a whole numpy batch becomes one Dr.Jit array and goes through
 ``bsdf.sample`` / ``bsdf.eval`` / ``bsdf.pdf`` at once. Mitsuba's ``eval`` returns
-``f |cos theta_o|``; the adapter divides by ``cos theta_o`` (the protocol's ``f`` has no cosine).
+``f |cos theta_o|``; the adapter divides by ``|cos theta_o|`` (the protocol's ``f`` has no cosine).
 Values are float32 inside Mitsuba and float64 in the protocol.
 """
 
@@ -50,6 +73,12 @@ LLVM_GLOBS = (
 )
 #: Largest batch of one Dr.Jit histogram kernel launch (bounds memory at ~1 GB).
 HISTOGRAM_CHUNK = 1 << 25
+#: The model of the plugin and XML materials (``mitsuba:PLUGIN,...``, ``@bsdf.xml``).
+MITSUBA_MODEL = "mitsuba"
+#: Material keys of a plugin material that are not Mitsuba plugin parameters: the plugin itself,
+#: this adapter's own keys, and the keys the harness reads (the convention preset and its knobs).
+NOT_PLUGIN_KEYS = ("model", "plugin", "mitsuba_variant", "adjoint", "convention", "remaproughness", "frame",
+                   "eval_includes_cosine", "shadowing", "g1", "roughness_remap")
 
 
 def _llvm_version(path: str) -> int:
@@ -148,21 +177,154 @@ def mitsuba_plugin_dict(material: dict[str, Any]) -> dict[str, Any]:
     return d
 
 
+def _plugin_value(value: Any) -> Any:
+    """A material value as a Mitsuba plugin parameter: integral floats -> int, true/false -> bool."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+        return value.strip().lower() == "true"
+    return value
+
+
+def plugin_dict(material: dict[str, Any]) -> dict[str, Any]:
+    """``mi.load_dict``'s dict of a ``mitsuba:PLUGIN,key=value,...`` material.
+
+    Every key but :data:`NOT_PLUGIN_KEYS` is a plugin parameter (and is read; a key the plugin does
+    not know is Mitsuba's error). Keys are listed without reading the others, so that a harness key
+    nobody reads is still reported as unused.
+
+    Raises
+    ------
+    BadInputError
+        Without a plugin name.
+    """
+    plugin = material.get("plugin")
+    if not isinstance(plugin, str) or not plugin.strip():
+        raise BadInputError("plugin", plugin, "a Mitsuba BSDF plugin name: 'mitsuba:PLUGIN,key=value,...', e.g. "
+                            "'mitsuba:roughdielectric,distribution=ggx,alpha=0.1,int_ior=1.5', or '@bsdf.xml'")
+    d: dict[str, Any] = {"type": plugin.strip()}
+    for key in dict.keys(material):  # dict.keys: listing the keys does not mark them read
+        if key not in NOT_PLUGIN_KEYS:
+            d[key] = _plugin_value(material[key])
+    return d
+
+
+def _flag_bool(material: dict[str, Any], key: str) -> bool:
+    """A boolean material key (true/false, 1/0); absent: False."""
+    value = material.get(key, False)
+    if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
+        return value.strip().lower() in ("true", "1")
+    if isinstance(value, (bool, int, float)) and value in (0, 1):
+        return bool(value)
+    raise BadInputError(key, value, "true | false")
+
+
 class MitsubaAdapter:
-    """Mitsuba 3 ``roughconductor`` through the adapter protocol, whole batches at a time."""
+    """A Mitsuba 3 BSDF through the adapter protocol, whole batches at a time (module docstring)."""
 
     #: Mitsuba's ``llvm_ad_rgb`` computes in float32: the ``diff`` check rounds its pairs to match.
     input_precision = "float32"
+    #: Random numbers per sample: 2 for our roughconductor materials; plugin and XML materials: 3.
+    sample_dimension = 2
 
     def __init__(self, material: dict[str, Any]):
-        self.plugin = mitsuba_plugin_dict(material)
         self.variant = str(material.get("mitsuba_variant", DEFAULT_VARIANT))
-        self.mi, self.dr = import_mitsuba(self.variant)
+        #: Plugin or XML material (the protocol's extensions); False: our roughconductor mapping.
+        self.rich = str(material.get("model", "")).lower() == MITSUBA_MODEL
+        if not self.rich:
+            self.plugin: dict[str, Any] | None = mitsuba_plugin_dict(material)
+            self.mi, self.dr = import_mitsuba(self.variant)
+            self.bsdf = self._load(lambda: self.mi.load_dict(self.plugin), str(self.plugin))
+            self.ctx = self.mi.BSDFContext()
+            return
+        if "spectral" in self.variant:
+            raise BadInputError("mitsuba_variant", self.variant, "an RGB or mono variant for mitsuba: plugin and XML "
+                                "materials (a spectral variant samples wavelengths per ray, not a fixed colour)")
+        self.adjoint = _flag_bool(material, "adjoint")
+        xml = material.get("xml")
+        if xml is not None:
+            self.plugin = None
+            self.xml_path = material.get("xml_path")
+            self.mi, self.dr = import_mitsuba(self.variant)
+            self.bsdf = self._load(lambda: self._load_xml(str(xml)), f"the <bsdf> of {self.xml_path or 'the XML'}")
+        else:
+            self.plugin = plugin_dict(material)
+            self.mi, self.dr = import_mitsuba(self.variant)
+            self.bsdf = self._load(lambda: self.mi.load_dict(self.plugin), str(self.plugin))
+        mi = self.mi
+        self.ctx = mi.BSDFContext(mi.TransportMode.Importance if self.adjoint else mi.TransportMode.Radiance)
+        self.sample_dimension = 3
+        flags = [int(self.bsdf.flags(i)) for i in range(self.bsdf.component_count())]
+        F = mi.BSDFFlags
+        self.delta_only = bool(flags) and all(f & int(F.Delta) for f in flags)
+        self.transmits = any(f & int(F.Transmission) for f in flags)
+        self.two_sided = any(f & int(F.BackSide) for f in flags)
+        eta = self._relative_eta()
+        if eta is not None:
+            self.ior = (1.0, eta)
+        self.channels = int(np.asarray(self.bsdf.eval(self.ctx, self._si(np.array([[0.0, 0.0, 1.0]])),
+                                                      self._vec3(np.array([[0.0, 0.0, 1.0]])))).reshape(-1, 1).shape[0])
+
+    def _load(self, load, what: str):
         try:
-            self.bsdf = self.mi.load_dict(self.plugin)
-        except Exception as exc:  # noqa: BLE001
-            raise AdapterError(f"Mitsuba could not load {self.plugin}: {exc}") from None
-        self.ctx = self.mi.BSDFContext()
+            bsdf = load()
+        except (AdapterError, BadInputError):
+            raise
+        except Exception as exc:  # noqa: BLE001 - Mitsuba's loader errors name the bad parameter
+            raise AdapterError(f"Mitsuba could not load {what}: {exc}") from None
+        if not isinstance(bsdf, self.mi.BSDF):
+            raise BadInputError("xml", what, f"a Mitsuba <bsdf> element (Mitsuba loaded a {type(bsdf).__name__})")
+        return bsdf
+
+    def _load_xml(self, text: str):
+        """Mitsuba's own ``mi.load_string`` on the element (a missing ``version`` is set to 3.0.0).
+
+        The XML's directory goes on Mitsuba's file resolver, so that files the element names
+        (textures, measured data) are found relative to it, as with ``mi.load_file``.
+        """
+        import xml.etree.ElementTree as ET
+
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError as exc:
+            raise BadInputError("xml", self.xml_path, f"well-formed XML ({exc})") from None
+        if root.tag != "bsdf":
+            raise BadInputError("xml", self.xml_path, f"a Mitsuba <bsdf> element as the root (found <{root.tag}>)")
+        if "version" not in root.attrib:
+            root.set("version", "3.0.0")
+            text = ET.tostring(root, encoding="unicode")
+        folder = os.path.dirname(str(self.xml_path)) if self.xml_path else ""
+        if not folder:
+            return self.mi.load_string(text)
+        resolver = self.mi.file_resolver()
+        saved = [str(p) for p in resolver]
+        resolver.prepend(folder)
+        try:
+            return self.mi.load_string(text)
+        finally:  # Mitsuba's resolver is process-wide: leave it as it was
+            resolver.clear()
+            for folder in saved:
+                resolver.append(folder)
+
+    def _relative_eta(self) -> float | None:
+        """The plugin's relative IOR ``int_ior / ext_ior`` (Mitsuba's scalar ``eta`` parameter).
+
+        None when it has none or several differing ones (nested BSDFs), and for a conductor's
+        complex ``eta`` texture. Read with ``mi.traverse``, so named IORs are Mitsuba's values.
+        """
+        params = self.mi.traverse(self.bsdf)
+        found = set()
+        for key in params.keys():
+            if key == "eta" or key.endswith(".eta"):
+                try:
+                    v = np.asarray(params[key], dtype=np.float64).ravel()
+                except (TypeError, ValueError):
+                    continue
+                if v.size == 1 and np.isfinite(v[0]) and v[0] > 0:
+                    found.add(round(float(v[0]), 6))
+        return found.pop() if len(found) == 1 else None
 
     # --- conversions ------------------------------------------------------------------
     def _vec3(self, a: np.ndarray):
@@ -179,23 +341,49 @@ class MitsubaAdapter:
     def _np(x) -> np.ndarray:
         return np.asarray(x, dtype=np.float64)
 
+    def _color(self, x, n: int) -> np.ndarray:
+        """A Mitsuba colour as ``(n, C)`` float64 (a literal of width 1, as Mitsuba returns for a
+        constant weight, is broadcast)."""
+        a = np.asarray(x, dtype=np.float64)
+        a = a.reshape(-1, a.shape[-1]).T if a.ndim > 1 else a[:, None]
+        return np.ascontiguousarray(np.broadcast_to(a, (n, a.shape[1])))
+
     # --- the protocol -----------------------------------------------------------------
-    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``bsdf.sample`` on the batch; Mitsuba's weight is already ``f |cos_o| / pdf``."""
+    def sample(self, wi: np.ndarray, u: np.ndarray):
+        """``bsdf.sample`` on the batch; Mitsuba's weight is already ``f |cos_o| / pdf``.
+
+        Our roughconductor materials: ``u (N, 2)``, ``u[:,0]`` serves as both ``sample1`` (unused by
+        a one-lobe plugin) and ``sample2.x``; returns ``(wo, pdf, weight)``. Plugin and XML
+        materials: ``u (N, 3)``; returns ``(wo, pdf, weight (N, C), delta (N,))`` where ``pdf`` of a
+        delta sample is Mitsuba's discrete probability of that component.
+        """
         mi = self.mi
         u = np.asarray(u, dtype=np.float32)
         u1 = np.ascontiguousarray(u[:, 0])
-        bs, weight = self.bsdf.sample(self.ctx, self._si(wi), mi.Float(u1),
-                                      mi.Point2f(u1, np.ascontiguousarray(u[:, 1])))
+        u2 = (u1, np.ascontiguousarray(u[:, 1])) if not self.rich else \
+            (np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(u[:, 2]))
+        bs, weight = self.bsdf.sample(self.ctx, self._si(wi), mi.Float(u1), mi.Point2f(*u2))
         wo = np.stack([self._np(bs.wo.x), self._np(bs.wo.y), self._np(bs.wo.z)], axis=-1)
-        return wo, self._np(bs.pdf), self._np(weight[0])
+        if not self.rich:
+            return wo, self._np(bs.pdf), self._np(weight[0])
+        delta = np.asarray(mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta), dtype=bool)
+        return wo, self._np(bs.pdf), self._color(weight, len(wo)), delta
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """``bsdf.eval`` divided by ``cos theta_o`` (Mitsuba's eval includes the cosine)."""
-        value = self._np(self.bsdf.eval(self.ctx, self._si(wi), self._vec3(wo))[0])
-        cos_o = np.asarray(wo, dtype=np.float64)[:, 2]
+        """``bsdf.eval`` divided by ``|cos theta_o|`` (Mitsuba's eval includes the cosine).
+
+        ``(N,)`` for our roughconductor materials, ``(N, C)`` for plugin and XML materials; 0 where
+        ``cos theta_o = 0``. A delta component's eval is 0 (Mitsuba evaluates smooth components only).
+        """
+        raw = self.bsdf.eval(self.ctx, self._si(wi), self._vec3(wo))
+        cos_o = np.abs(np.asarray(wo, dtype=np.float64)[:, 2])
+        if not self.rich:
+            value = self._np(raw[0])
+        else:
+            value = self._color(raw, len(cos_o))
+            cos_o = cos_o[:, None]
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(cos_o > 0.0, value / np.abs(cos_o), 0.0)
+            return np.where(cos_o > 0.0, value / cos_o, 0.0)
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """``bsdf.pdf`` on the batch."""
@@ -211,6 +399,8 @@ class MitsubaAdapter:
         """
         if not _uniform(domain):
             return self._numpy_histogram(wi, n, seed, domain)
+        if self.rich:
+            return self._kernel_histogram_rich(wi, n, seed, domain)
         mi, dr = self.mi, self.dr
         n_phi, n_z, n_cells = domain.n_phi, domain.n_z, domain.n_cells
         wi32 = [float(x) for x in np.asarray(wi, dtype=np.float64)]
@@ -237,14 +427,54 @@ class MitsubaAdapter:
             done += m
         return counts
 
+    def _kernel_histogram_rich(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
+        """:meth:`histogram`'s kernel for plugin and XML materials: three PCG32 numbers per sample
+        (``sample1``, then ``sample2``); a delta sample counts as failed (PROTOCOL11, 2), as does a
+        sample whose weight is 0 in every channel."""
+        mi, dr = self.mi, self.dr
+        n_phi, n_z, n_cells = domain.n_phi, domain.n_z, domain.n_cells
+        wi32 = [float(x) for x in np.asarray(wi, dtype=np.float64)]
+        counts = np.zeros(n_cells + 1, dtype=np.int64)
+        done = 0
+        while done < n:
+            m = min(HISTOGRAM_CHUNK, n - done)
+            idx = dr.arange(mi.UInt64, done, done + m)
+            v0, v1 = mi.sample_tea_32(idx, int(seed) & 0xFFFFFFFF)
+            rng = mi.PCG32(initstate=v0, initseq=v1)
+            u1 = rng.next_float32()
+            u2 = rng.next_float32()
+            u3 = rng.next_float32()
+            si = dr.zeros(mi.SurfaceInteraction3f, m)
+            si.wi = mi.Vector3f(*wi32)
+            bs, weight = self.bsdf.sample(self.ctx, si, u1, mi.Point2f(u2, u3))
+            zero = weight[0] == 0
+            for c in range(1, self.channels):
+                zero &= weight[c] == 0
+            failed = (bs.pdf <= 0) | zero | ~dr.isfinite(bs.pdf) | mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+            phi = dr.atan2(bs.wo.y, bs.wo.x)
+            phi = dr.select(phi < 0, phi + TWO_PI, phi)
+            ip = dr.clip(mi.Int32(phi * (n_phi / TWO_PI)), 0, n_phi - 1)
+            iz = dr.clip(mi.Int32((bs.wo.z + 1.0) * (0.5 * n_z)), 0, n_z - 1)
+            cell = dr.select(failed, n_cells, iz * n_phi + ip)
+            hist = dr.zeros(mi.UInt32, n_cells + 1)
+            dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), mi.UInt32(cell))
+            counts += np.asarray(hist, dtype=np.int64)
+            done += m
+        return counts
+
     def _numpy_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20) -> np.ndarray:
+        """Bin :meth:`sample` batches in numpy; delta samples count as failed (PROTOCOL11, 2)."""
         rng = np.random.default_rng(seed)
         counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
         done = 0
         while done < n:
             m = min(chunk, n - done)
-            wo, pdf, weight = self.sample(np.broadcast_to(wi, (m, 3)), rng.random((m, 2)))
-            failed = ~np.isfinite(pdf) | (pdf <= 0.0) | (weight == 0.0) | ~np.all(np.isfinite(wo), axis=1)
+            out = self.sample(np.broadcast_to(wi, (m, 3)), rng.random((m, self.sample_dimension)))
+            wo, pdf, weight = out[0], out[1], out[2]
+            zero = np.all(np.reshape(weight, (m, -1)) == 0.0, axis=1)
+            failed = ~np.isfinite(pdf) | (pdf <= 0.0) | zero | ~np.all(np.isfinite(wo), axis=1)
+            if len(out) == 4:
+                failed |= np.asarray(out[3], dtype=bool)
             counts += domain.histogram(np.where(failed[:, None], 0.0, wo), failed)
             done += m
         return counts

@@ -40,7 +40,7 @@ from typing import Any
 
 from .errors import BadInputError
 from .executor import Task, task_seed
-from .materials import material_to_string, parse_material_string
+from .materials import MITSUBA_MODEL, material_to_string, parse_material_string
 from .statistics import sidak
 
 MAX_SAMPLES = 10**10
@@ -445,13 +445,18 @@ def _material_table(item: dict[str, Any], name: str) -> dict[str, Any]:
     model = item.get("model")
     if not isinstance(model, str) or not model.strip():
         raise BadInputError(f"{name}.model", model, "a model name string, e.g. 'ggx'")
+    # Mitsuba plugin parameters may be booleans (sample_visible = false); other models' keys may not.
+    bools = model == MITSUBA_MODEL
     for k, v in item.items():
-        if isinstance(v, bool) or not isinstance(v, (str, numbers.Real)):
-            raise BadInputError(f"{name}.{k}", v, "a number or a string")
+        if (isinstance(v, bool) and not bools) or not isinstance(v, (str, numbers.Real)):
+            raise BadInputError(f"{name}.{k}", v, "a number, a boolean (mitsuba only) or a string" if bools
+                                else "a number or a string")
     return dict(item)
 
 
-def _materials(items: Any, name: str) -> tuple[list[dict[str, Any]], list[str]]:
+def _materials(items: Any, name: str, base_dir: str | Path | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+    """Materials of a plan or ``--material``; ``@file.xml`` paths are relative to ``base_dir``
+    (the plan's directory; None: the current directory)."""
     if isinstance(items, (str, dict)):
         items = [items]
     if not isinstance(items, (list, tuple)) or not items:
@@ -459,7 +464,7 @@ def _materials(items: Any, name: str) -> tuple[list[dict[str, Any]], list[str]]:
     mats, specs = [], []
     for j, item in enumerate(items):
         if isinstance(item, str):
-            m = parse_material_string(item, f"{name}[{j}]")
+            m = parse_material_string(item, f"{name}[{j}]", base_dir)
             mats.append(m)
             specs.append(item)
         elif isinstance(item, dict) and "model" in item:
@@ -499,13 +504,18 @@ _GROUP_PARSERS: dict[str, Callable[[Any, str], Any]] = {
 }
 
 
-def _group(table: dict[str, Any], where: str) -> dict[str, Any]:
-    """The validated group keys of ``table`` (``where`` prefixes the names in messages)."""
-    return {k: _GROUP_PARSERS[k](table[k], f"{where}{k}") for k in CASE_KEYS if k in table}
+def _group(table: dict[str, Any], where: str, base_dir: str | Path | None = None) -> dict[str, Any]:
+    """The validated group keys of ``table`` (``where`` prefixes the names in messages; ``base_dir``:
+    the directory ``@file.xml`` materials are relative to)."""
+    return {k: (_materials(table[k], f"{where}{k}", base_dir) if k == "materials"
+                else _GROUP_PARSERS[k](table[k], f"{where}{k}")) for k in CASE_KEYS if k in table}
 
 
-def plan_from_dict(d: dict[str, Any], name: str = "plan") -> Plan:
+def plan_from_dict(d: dict[str, Any], name: str = "plan", base_dir: str | Path | None = None) -> Plan:
     """Build and validate a :class:`Plan` from a parsed TOML dict (the schema: :data:`PLAN_KEYS`).
+
+    ``base_dir`` is the directory ``@file.xml`` materials are relative to (a plan file's directory;
+    None: the current directory).
 
     Raises
     ------
@@ -516,7 +526,7 @@ def plan_from_dict(d: dict[str, Any], name: str = "plan") -> Plan:
     if not isinstance(d, dict):
         raise BadInputError("plan", d, "a table of plan keys (docs/plans.md)")
     _check_keys(d, PLAN_KEYS, "", "plan")
-    top = _group(d, "")
+    top = _group(d, "", base_dir)
     raw_cases = d.get("cases", [])
     if not isinstance(raw_cases, list):
         raise BadInputError("cases", raw_cases, "an array of tables ([[cases]])")
@@ -525,7 +535,7 @@ def plan_from_dict(d: dict[str, Any], name: str = "plan") -> Plan:
         if not isinstance(g, dict):
             raise BadInputError(f"cases[{i}]", g, "a table ([[cases]])")
         _check_keys(g, CASE_KEYS, f"cases[{i}].", "[[cases]]")
-        groups.append((f"cases[{i}].", _group(g, f"cases[{i}].")))
+        groups.append((f"cases[{i}].", _group(g, f"cases[{i}].", base_dir)))
     if not groups or "materials" in top:
         groups.insert(0, ("", {}))
     cases = []
@@ -573,4 +583,4 @@ def load_plan(path: str | Path) -> Plan:
         d = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise BadInputError("plan", str(path), f"valid TOML ({exc})") from None
-    return plan_from_dict(d, name=p.stem)
+    return plan_from_dict(d, name=p.stem, base_dir=p.resolve().parent)
