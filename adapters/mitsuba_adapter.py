@@ -8,8 +8,8 @@ otherwise.
 Three kinds of material (docs/adapters.md, "Mitsuba"):
 
 - ``mitsuba:PLUGIN,key=value,...`` (``{"model": "mitsuba", "plugin": PLUGIN, ...}``): the plugin
-  dict ``{"type": PLUGIN, key: value, ...}`` for ``mi.load_dict``; numbers stay floats (integral
-  ones become ints, which Mitsuba also takes for a float), ``true`` / ``false`` become booleans,
+  dict ``{"type": PLUGIN, key: value, ...}`` for ``mi.load_dict``; numbers are floats,
+  ``true`` / ``false`` become booleans,
   other values stay strings (named IORs such as ``bk7``, ``distribution=ggx``). The keys the
   harness reads (:data:`NOT_PLUGIN_KEYS`) are not passed on; Mitsuba itself rejects an unknown key.
 - ``@bsdf.xml`` (``{"model": "mitsuba", "xml": text, "xml_path": path}``): the ``<bsdf>`` element,
@@ -178,11 +178,14 @@ def mitsuba_plugin_dict(material: dict[str, Any]) -> dict[str, Any]:
 
 
 def _plugin_value(value: Any) -> Any:
-    """A material value as a Mitsuba plugin parameter: integral floats -> int, true/false -> bool."""
+    """A material value as a Mitsuba plugin parameter: true/false -> bool, numbers float, else as is.
+
+    Numbers stay floats (Mitsuba's IORs take a float or a name, not an int; its BSDFs have no int
+    parameters)."""
     if isinstance(value, bool):
         return value
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
+    if isinstance(value, int):
+        return float(value)
     if isinstance(value, str) and value.strip().lower() in ("true", "false"):
         return value.strip().lower() == "true"
     return value
@@ -338,8 +341,11 @@ class MitsubaAdapter:
         return si
 
     @staticmethod
-    def _np(x) -> np.ndarray:
-        return np.asarray(x, dtype=np.float64)
+    def _np(x, n: int | None = None) -> np.ndarray:
+        """A Dr.Jit array as float64; with ``n``, a literal of width 1 (Mitsuba returns one for a
+        value that is the same in every lane, e.g. a conductor's pdf) is broadcast to ``(n,)``."""
+        a = np.asarray(x, dtype=np.float64)
+        return a if n is None else np.ascontiguousarray(np.broadcast_to(a.reshape(-1), (n,)))
 
     def _color(self, x, n: int) -> np.ndarray:
         """A Mitsuba colour as ``(n, C)`` float64 (a literal of width 1, as Mitsuba returns for a
@@ -363,11 +369,13 @@ class MitsubaAdapter:
         u2 = (u1, np.ascontiguousarray(u[:, 1])) if not self.rich else \
             (np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(u[:, 2]))
         bs, weight = self.bsdf.sample(self.ctx, self._si(wi), mi.Float(u1), mi.Point2f(*u2))
-        wo = np.stack([self._np(bs.wo.x), self._np(bs.wo.y), self._np(bs.wo.z)], axis=-1)
         if not self.rich:
+            wo = np.stack([self._np(bs.wo.x), self._np(bs.wo.y), self._np(bs.wo.z)], axis=-1)
             return wo, self._np(bs.pdf), self._np(weight[0])
-        delta = np.asarray(mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta), dtype=bool)
-        return wo, self._np(bs.pdf), self._color(weight, len(wo)), delta
+        n = len(u)
+        wo = np.stack([self._np(bs.wo.x, n), self._np(bs.wo.y, n), self._np(bs.wo.z, n)], axis=-1)
+        delta = self._np(mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta), n) != 0
+        return wo, self._np(bs.pdf, n), self._color(weight, n), delta
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """``bsdf.eval`` divided by ``|cos theta_o|`` (Mitsuba's eval includes the cosine).
@@ -387,7 +395,7 @@ class MitsubaAdapter:
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """``bsdf.pdf`` on the batch."""
-        return self._np(self.bsdf.pdf(self.ctx, self._si(wi), self._vec3(wo)))
+        return self._np(self.bsdf.pdf(self.ctx, self._si(wi), self._vec3(wo)), len(wi) if self.rich else None)
 
     # --- the optional fast path -------------------------------------------------------
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:

@@ -1,0 +1,361 @@
+"""Every Mitsuba 3 BSDF plugin through the ``mitsuba`` adapter: ``mitsuba:PLUGIN,...`` and ``@bsdf.xml``.
+
+Skipped cleanly where Mitsuba (or a libLLVM for its LLVM backend) is missing. One adapter per material
+is built once (Mitsuba JIT-compiles each plugin's kernels) and reused by every test; sample counts are
+small (the whole file runs in a few minutes on 2 cores).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bsdfcheck.errors import AdapterError, BadInputError
+from bsdfcheck.materials import material_to_string, parse_material_string
+from bsdfcheck.results import IncidentDirection
+
+pytest.importorskip("mitsuba")
+pytest.importorskip("drjit")
+
+from bsdfcheck.adapters.mitsuba_adapter import MitsubaAdapter, find_libllvm  # noqa: E402
+
+if find_libllvm() is None:
+    pytest.skip("no libLLVM >= 16 for Mitsuba's LLVM backend", allow_module_level=True)
+
+TWOSIDED_XML = """\
+<bsdf type="twosided">
+    <bsdf type="roughconductor">
+        <string name="material" value="Au"/>
+        <string name="distribution" value="ggx"/>
+        <float name="alpha_u" value="0.15"/>
+        <float name="alpha_v" value="0.35"/>
+    </bsdf>
+</bsdf>
+"""
+BLEND_XML = """\
+<?xml version="1.0" encoding="utf-8"?>
+<bsdf type="blendbsdf" version="3.0.0">
+    <float name="weight" value="0.3"/>
+    <bsdf type="diffuse">
+        <rgb name="reflectance" value="0.2, 0.5, 0.8"/>
+    </bsdf>
+    <bsdf type="conductor">
+        <string name="material" value="Cu"/>
+    </bsdf>
+</bsdf>
+"""
+
+#: name -> (material string, expected (delta_only, transmits, two_sided), relative eta or None).
+#: A name ending in ``.xml`` is written from the XML above and loaded as ``@name``.
+MATERIALS: dict[str, tuple[str, tuple[bool, bool, bool], float | None]] = {
+    "diffuse": ("mitsuba:diffuse,reflectance=0.6", (False, False, False), None),
+    "roughconductor-ggx-vndf": ("mitsuba:roughconductor,distribution=ggx,alpha_u=0.1,alpha_v=0.3,material=Au",
+                                (False, False, False), None),
+    "roughconductor-ggx-ndf": ("mitsuba:roughconductor,distribution=ggx,alpha_u=0.3,alpha_v=0.1,"
+                               "sample_visible=false,material=Cu", (False, False, False), None),
+    "roughconductor-beckmann-vndf": ("mitsuba:roughconductor,distribution=beckmann,alpha_u=0.2,alpha_v=0.4",
+                                     (False, False, False), None),
+    "roughconductor-beckmann-ndf": ("mitsuba:roughconductor,distribution=beckmann,alpha_u=0.4,alpha_v=0.2,"
+                                    "sample_visible=false", (False, False, False), None),
+    "roughdielectric-ggx-1.5": ("mitsuba:roughdielectric,distribution=ggx,alpha=0.3,int_ior=1.5,ext_ior=1",
+                                (False, True, True), 1.5),
+    "roughdielectric-ggx-1/1.5": ("mitsuba:roughdielectric,distribution=ggx,alpha=0.3,int_ior=1,ext_ior=1.5",
+                                  (False, True, True), 1 / 1.5),
+    "roughdielectric-beckmann-1.5": ("mitsuba:roughdielectric,distribution=beckmann,alpha=0.3,int_ior=1.5,"
+                                     "ext_ior=1", (False, True, True), 1.5),
+    "roughdielectric-beckmann-1/1.5": ("mitsuba:roughdielectric,distribution=beckmann,alpha=0.3,int_ior=1,"
+                                       "ext_ior=1.5", (False, True, True), 1 / 1.5),
+    "roughplastic": ("mitsuba:roughplastic,distribution=ggx,alpha=0.2,int_ior=1.5,ext_ior=1",
+                     (False, False, False), 1.5),
+    "plastic": ("mitsuba:plastic,int_ior=1.5,ext_ior=1", (False, False, False), 1.5),
+    "principled": ("mitsuba:principled,roughness=0.4,metallic=0.3,anisotropic=0.5", (False, False, True), None),
+    "blendbsdf.xml": ("@blendbsdf.xml", (False, False, False), None),
+    "twosided.xml": ("@twosided.xml", (False, False, True), None),
+    "conductor": ("mitsuba:conductor,material=Cu", (True, False, False), None),
+    "dielectric": ("mitsuba:dielectric,int_ior=bk7", (True, True, True), 1.5046),
+    "thindielectric": ("mitsuba:thindielectric,int_ior=1.5,ext_ior=1", (True, True, True), 1.5),
+}
+XML = {"blendbsdf.xml": BLEND_XML, "twosided.xml": TWOSIDED_XML}
+SMOOTH = [k for k, v in MATERIALS.items() if not v[1][0]]
+WI = IncidentDirection(45, 30).vector
+
+
+@functools.cache
+def _xml_dir() -> Path:
+    import tempfile
+
+    d = Path(tempfile.mkdtemp(prefix="bsdfcheck-mitsuba-xml-"))
+    for name, text in XML.items():
+        (d / name).write_text(text)
+    return d
+
+
+def material(name: str) -> dict:
+    return parse_material_string(MATERIALS[name][0], base_dir=_xml_dir())
+
+
+@functools.cache
+def adapter(name: str) -> MitsubaAdapter:
+    """One adapter per material for the whole file (Mitsuba compiles each plugin once)."""
+    return MitsubaAdapter(material(name))
+
+
+def _batch(name: str, n: int, seed: int, wi=WI):
+    a = adapter(name)
+    rng = np.random.default_rng(seed)
+    wis = np.tile(wi, (n, 1))
+    u = rng.random((n, 3))
+    return a, wis, u, a.sample(wis, u)
+
+
+# --- material strings --------------------------------------------------------------------------------
+def test_plugin_material_strings():
+    m = parse_material_string("mitsuba:roughdielectric,distribution=ggx,alpha=0.1,int_ior=1.5")
+    assert m == {"model": "mitsuba", "plugin": "roughdielectric", "distribution": "ggx", "alpha": 0.1, "int_ior": 1.5}
+    assert parse_material_string(material_to_string(m)) == m
+    assert material_to_string(m).startswith("mitsuba:roughdielectric,")
+    assert parse_material_string("mitsuba:plugin=diffuse") == {"model": "mitsuba", "plugin": "diffuse"}
+    with pytest.raises(BadInputError, match="bad item 'foo'"):  # a bare item only names a Mitsuba plugin
+        parse_material_string("ggx:foo,alpha=0.1")
+    with pytest.raises(BadInputError, match="bad item 'ggx'"):  # and only as the first item
+        parse_material_string("mitsuba:alpha=0.1,ggx")
+
+
+def test_xml_material_paths(tmp_path, monkeypatch):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.xml").write_text(TWOSIDED_XML)
+    monkeypatch.chdir(tmp_path)
+    m = parse_material_string("@sub/b.xml")  # the command line: relative to the cwd
+    assert m == {"model": "mitsuba", "xml": TWOSIDED_XML, "xml_path": str(tmp_path / "sub" / "b.xml")}
+    assert material_to_string(m) == "@" + str(tmp_path / "sub" / "b.xml")
+    assert parse_material_string("@b.xml", base_dir=tmp_path / "sub") == m  # a plan: relative to its folder
+    with pytest.raises(BadInputError, match="readable XML file"):
+        parse_material_string("@missing.xml")
+
+
+def test_plan_xml_is_relative_to_the_plan(tmp_path, monkeypatch):
+    from bsdfcheck.plans import load_plan
+
+    (tmp_path / "plans").mkdir()
+    (tmp_path / "plans" / "blend.xml").write_text(BLEND_XML)
+    (tmp_path / "plans" / "p.toml").write_text(textwrap.dedent("""\
+        adapter = "mitsuba"
+        materials = ["@blend.xml", {model = "mitsuba", plugin = "roughconductor", sample_visible = false}]
+        [[cases]]
+        materials = ["@blend.xml"]
+    """))
+    monkeypatch.chdir(tmp_path)  # not the plan's folder
+    plan = load_plan("plans/p.toml")
+    for case in plan.cases:
+        assert case.materials[0]["xml"] == BLEND_XML and case.material_specs[0] == "@blend.xml"
+    assert plan.cases[0].materials[1]["sample_visible"] is False  # booleans: mitsuba tables only
+    (tmp_path / "plans" / "q.toml").write_text('materials = [{model = "ggx", alpha = true}]\n')
+    with pytest.raises(BadInputError, match="materials"):
+        load_plan("plans/q.toml")
+
+
+def test_xml_errors_are_clear(tmp_path):
+    for text, match in (("<scene version='3.0.0'/>", "<bsdf> element as the root"), ("<bsdf", "well-formed")):
+        with pytest.raises(BadInputError, match=match):
+            MitsubaAdapter({"model": "mitsuba", "xml": text, "xml_path": str(tmp_path / "x.xml")})
+    with pytest.raises(AdapterError, match="unreferenced property"):  # Mitsuba names the bad parameter
+        MitsubaAdapter({"model": "mitsuba", "xml": "<bsdf type='diffuse'><float name='reflectanse' value='1'/></bsdf>"})
+    with pytest.raises(AdapterError, match="unreferenced property"):
+        MitsubaAdapter({"model": "mitsuba", "plugin": "diffuse", "reflectanse": 0.5})
+    with pytest.raises(BadInputError, match="plugin"):
+        MitsubaAdapter({"model": "mitsuba", "alpha": 0.5})
+
+
+# --- the adapter's outputs ------------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(MATERIALS))
+def test_declarations_follow_the_plugin_flags(name):
+    a = adapter(name)
+    _, flags, eta = MATERIALS[name]
+    assert a.sample_dimension == 3 and a.channels == 3
+    assert (a.delta_only, a.transmits, a.two_sided) == flags
+    if eta is None:
+        assert not hasattr(a, "ior")
+    else:
+        assert a.ior[0] == 1.0 and a.ior[1] == pytest.approx(eta, rel=1e-3)
+
+
+@pytest.mark.parametrize("name", list(MATERIALS))
+def test_outputs_are_mitsubas(name):
+    # Shapes, and every value against a direct Mitsuba call: u[:,0] -> sample1, u[:,1:] -> sample2,
+    # delta from bs.sampled_type, eval / |cos theta_o|.
+    n = 4096
+    a, wis, u, (wo, pdf, weight, delta) = _batch(name, n, 1)
+    assert wo.shape == (n, 3) and pdf.shape == (n,) and weight.shape == (n, 3) and delta.shape == (n,)
+    assert delta.dtype == bool
+    mi, dr = a.mi, a.dr
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(*(wis.astype(np.float32).T))
+    u32 = u.astype(np.float32)
+    bs, w = a.bsdf.sample(a.ctx, si, mi.Float(u32[:, 0]), mi.Point2f(u32[:, 1], u32[:, 2]))
+    # Mitsuba returns a literal of width 1 for a value equal in every lane (a conductor's pdf = 1)
+    lanes = lambda x: np.broadcast_to(np.asarray(x, dtype=np.float64).reshape(-1), (n,))  # noqa: E731
+    np.testing.assert_array_equal(wo, np.stack([lanes(bs.wo.x), lanes(bs.wo.y), lanes(bs.wo.z)], axis=1))
+    np.testing.assert_array_equal(pdf, lanes(bs.pdf))
+    np.testing.assert_array_equal(weight, np.broadcast_to(np.asarray(w, dtype=np.float64).T, (n, 3)))
+    np.testing.assert_array_equal(delta, lanes(mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)) != 0)
+    f = a.eval(wis, wo)
+    assert f.shape == (n, 3) and np.all(np.isfinite(f)) and np.all(f >= 0)
+    raw = np.broadcast_to(np.asarray(a.bsdf.eval(a.ctx, si, bs.wo), dtype=np.float64).T, (n, 3))
+    np.testing.assert_allclose(f * np.abs(wo[:, 2:3]), raw, rtol=1e-6, atol=0)
+    if MATERIALS[name][1][0]:  # delta only: every sample delta, no smooth density or value
+        assert delta.all() and np.all(a.pdf(wis, wo) == 0) and np.all(f == 0)
+
+
+@pytest.mark.parametrize("name", SMOOTH)
+def test_smooth_samples_are_consistent(name):
+    # weight = f |cos_o| / pdf and pdf() = the sampled pdf on the smooth samples Mitsuba did not
+    # discard (weight 0 marks a failed sample in the protocol).
+    # pdf() recomputes the half vector from the float32 wi + wo; next to total internal reflection
+    # (eta < 1) that can cross the step of the Fresnel term, which is the reflection probability:
+    # a relative difference of ~7e-4 in 1 of 20000 samples there, 1e-4 elsewhere.
+    a, wis, _, (wo, pdf, weight, delta) = _batch(name, 20000, 2)
+    ok = ~delta & (pdf > 0) & np.any(weight > 0, axis=1)
+    assert ok.mean() > 0.5
+    np.testing.assert_allclose(a.pdf(wis[ok], wo[ok]), pdf[ok], rtol=1e-3)
+    assert np.mean(np.abs(a.pdf(wis[ok], wo[ok]) / pdf[ok] - 1.0) > 1e-4) < 1e-3
+    expected = a.eval(wis[ok], wo[ok]) * np.abs(wo[ok, 2:3]) / pdf[ok, None]
+    np.testing.assert_allclose(weight[ok], expected, rtol=1e-3)
+    assert np.mean(np.any(np.abs(weight[ok] / np.maximum(expected, 1e-30) - 1.0) > 2e-4, axis=1)) < 1e-3
+
+
+@pytest.mark.parametrize("name", [n for n in SMOOTH if n != "roughplastic"])  # roughplastic: pinned below
+def test_pdf_integrates_to_the_smooth_fraction(name):
+    # The integral of pdf() over the sphere equals the fraction of valid (non-delta, non-failed)
+    # samples: what chi2's failed-sample bin tests (PROTOCOL11, 2). Midpoint rule in (phi, cos theta);
+    # its error is estimated from a grid of half the resolution.
+    a = adapter(name)
+
+    def integral(k: int) -> float:
+        phi = (np.arange(2 * k) + 0.5) * (2 * math.pi / (2 * k))
+        z = -1.0 + (np.arange(k) + 0.5) * (2.0 / k)
+        P, Z = np.meshgrid(phi, z)
+        s = np.sqrt(1.0 - Z**2)
+        wo = np.stack([s * np.cos(P), s * np.sin(P), Z], axis=-1).reshape(-1, 3)
+        return float(a.pdf(np.tile(WI, (len(wo), 1)), wo).mean() * 4.0 * math.pi)
+
+    fine, coarse = integral(1024), integral(512)
+    n = 200_000
+    _, _, _, (_, pdf, weight, delta) = _batch(name, n, 3)
+    valid = ~delta & (pdf > 0) & np.any(weight > 0, axis=1)
+    p = valid.mean()
+    tol = 5.0 * math.sqrt(max(p * (1 - p), 1.0 / n) / n) + 2.0 * abs(fine - coarse)
+    assert abs(fine - p) <= tol, (fine, coarse, p, tol)
+
+
+def test_mitsuba_roughplastic_pdf_below_the_horizon():
+    # A Mitsuba 3.9.1 defect (docs/adapters.md, "Mitsuba findings"): roughplastic's pdf() is
+    # positive for wo below the horizon, where eval() is 0 and sample() never goes. Its pdf() masks
+    # cos_theta_o > 0 into `active` but returns the unmasked result, which only matters in the
+    # vectorized (llvm_/cuda_) variants. The upper hemisphere alone integrates to the sampled
+    # fraction; the whole sphere to ~4% more, so chi2 and pdf_integral fail on it.
+    a = adapter("roughplastic")
+    # below the horizon, around the specular direction's azimuth (210 degrees), and one above
+    wo = np.stack([IncidentDirection(100, 210).vector, IncidentDirection(110, 190).vector,
+                   IncidentDirection(60, 210).vector])
+    wis = np.tile(WI, (3, 1))
+    pdf, f = a.pdf(wis, wo), a.eval(wis, wo)
+    assert np.all(pdf[:2] > 0.01) and np.all(f[:2] == 0) and pdf[2] > 0 and np.all(f[2] > 0)
+    _, _, _, (wo_s, pdf_s, weight, _) = _batch("roughplastic", 20000, 9)
+    valid = (pdf_s > 0) & np.any(weight > 0, axis=1)
+    assert np.all(wo_s[valid, 2] > 0)
+    conductor = adapter("roughconductor-ggx-vndf")  # roughconductor masks its pdf: 0 below
+    assert np.all(conductor.pdf(wis[:2], wo[:2]) == 0)
+
+
+def test_blend_delta_fraction_is_the_blend_weight():
+    # blendbsdf weight 0.3 picks the conductor (a delta) with probability 0.3 by sample1.
+    n = 100_000
+    _, _, u, (_, _, _, delta) = _batch("blendbsdf.xml", n, 4)
+    assert abs(delta.mean() - 0.3) < 5 * math.sqrt(0.21 / n)
+    np.testing.assert_array_equal(delta, u[:, 0].astype(np.float32) < 0.3)  # the lobe choice is u[:,0]
+
+
+def test_plastic_has_delta_and_smooth_samples():
+    _, _, _, (_, pdf, weight, delta) = _batch("plastic", 50_000, 5)
+    assert 0.02 < delta.mean() < 0.5
+    assert np.all(np.isfinite(weight)) and np.all(weight >= 0) and np.all(pdf[delta] > 0)
+
+
+def test_roughdielectric_generalized_reciprocity_and_adjoint():
+    # Veach 1997, section 5.2: f_s(a -> b) / eta_b^2 = f_s(b -> a) / eta_a^2 for light flowing from
+    # a to b. Mitsuba's eval(wi, wo) in Radiance mode transports light from wo to wi (wi points to
+    # the camera), so f(wi, wo) / eta(wi)^2 = f(wo, wi) / eta(wo)^2: the relation Mitsuba satisfies.
+    # The adjoint (TransportMode.Importance) is the transpose: f_imp(wi, wo) = f(wo, wi).
+    for name in ("roughdielectric-ggx-1.5", "roughdielectric-beckmann-1/1.5"):
+        a = adapter(name)
+        imp = MitsubaAdapter({**material(name), "adjoint": "true"})
+        assert imp.adjoint and not a.adjoint
+        _, wis, _, (wo, pdf, weight, delta) = _batch(name, 4000, 6)
+        ok = (pdf > 0) & np.any(weight > 0, axis=1) & (wo[:, 2] < -0.05)  # refraction
+        wis, wo = wis[ok], wo[ok]
+        eta = np.where(wo[:, 2] > 0, a.ior[0], a.ior[1])
+        eta_i = np.where(wis[:, 2] > 0, a.ior[0], a.ior[1])
+        f, b = a.eval(wis, wo), a.eval(wo, wis)
+        assert np.all(f > 0)
+        np.testing.assert_allclose(f[:, 0] / eta_i**2, b[:, 0] / eta**2, rtol=2e-3)
+        assert np.median(np.abs(f[:, 0] / eta**2 / (b[:, 0] / eta_i**2) - 1.0)) > 0.5  # the other order fails
+        np.testing.assert_allclose(imp.eval(wis, wo), b, rtol=2e-3)
+
+
+@pytest.mark.parametrize("name", ["plastic", "roughdielectric-ggx-1.5", "blendbsdf.xml", "dielectric"])
+def test_kernel_histogram_agrees_with_numpy_binning(name):
+    # The Dr.Jit fast path (three PCG32 numbers, delta samples counted as failed) and numpy binning
+    # of sample() batches draw the same distribution: a two-sample chi-square test.
+    from scipy.stats import chi2_contingency
+
+    from bsdfcheck.domain import sphere_domain
+
+    a = adapter(name)
+    domain = sphere_domain(16, 8)
+    n = 200_000
+    k = a.histogram(WI, n, 7, domain)
+    m = a._numpy_histogram(WI, n, 8, domain)
+    assert k.sum() == n and m.sum() == n
+    if MATERIALS[name][1][0]:
+        assert k[-1] == n and m[-1] == n
+        return
+    table = np.stack([k, m])
+    table = table[:, table.sum(axis=0) > 0]
+    assert chi2_contingency(table)[1] > 1e-4
+
+
+# --- through the harness (needs the protocol extension of PROTOCOL11: sample_dimension, delta, RGB) ---
+def _has_protocol_extension() -> bool:
+    from bsdfcheck.adapters.protocol import CheckedAdapter
+
+    return hasattr(CheckedAdapter, "sample_full")
+
+
+needs_protocol = pytest.mark.skipif(not _has_protocol_extension(), reason="needs PROTOCOL11's CheckedAdapter")
+
+
+def _run(cli, tmp_path, mat, checks, theta="45", samples="2e5", seed="1"):
+    out = tmp_path / "r.json"
+    proc = cli("check", "--adapter", "mitsuba", "--material", mat, "--wi-theta", theta, "--samples", samples,
+               "--seed", seed, "--checks", checks, "--json", str(out), cwd=str(_xml_dir()))
+    return proc, (json.loads(out.read_text()) if out.exists() else None)
+
+
+@needs_protocol
+@pytest.mark.parametrize("name", list(MATERIALS))
+def test_plugin_passes_the_checks(cli, tmp_path, name):
+    checks = "chi2,pdf_integral,weight,reciprocity,delta"
+    proc, data = _run(cli, tmp_path, MATERIALS[name][0], checks)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    by = {r["check"]: r for r in data["results"]}
+    if MATERIALS[name][1][0]:  # delta only: the smooth tests do not apply
+        assert all(by[c]["status"] == "not_applicable" for c in ("chi2", "pdf_integral", "weight", "reciprocity"))
+        assert by["delta"]["status"] == "passed"
+    else:
+        assert all(by[c]["status"] == "passed" for c in ("chi2", "pdf_integral", "weight", "reciprocity"))
