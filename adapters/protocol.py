@@ -3,10 +3,32 @@
 An adapter is a class constructed as ``Cls(material: dict)`` with three vectorized methods on
 float64 numpy arrays in the local frame (z = normal, x = the ``alpha_u`` / ``exponent_u`` axis):
 
-- ``sample(wi (N,3), u (N,2)) -> (wo (N,3), pdf (N,), weight (N,))`` with
+- ``sample(wi (N,3), u (N,D)) -> (wo (N,3), pdf (N,), weight (N,)[, delta (N,)])`` with
   ``weight = f |cos_o| / pdf``; ``pdf == 0`` or ``weight == 0`` marks a failed sample;
 - ``pdf(wi (N,3), wo (N,3)) -> (N,)``: solid-angle pdf of ``wo``;
 - ``eval(wi (N,3), wo (N,3)) -> (N,)``: the BSDF value ``f`` without the cosine.
+
+Optional declarations (all default to the behaviour of an adapter that declares nothing;
+:class:`CheckedAdapter` reads and validates them, and the checks ask the :class:`CheckedAdapter` only):
+
+- ``sample_dimension`` (class or instance attribute): ``2`` (default) or ``3``, the ``D`` of ``u``.
+  With 3, ``u[:,0]`` is the lobe-selection number (pbrt's ``uc``, Mitsuba's ``sample1``) and
+  ``u[:,1:3]`` the 2D sample (Mitsuba's ``sample2``).
+- a fourth array ``delta`` from ``sample`` (bool, or 0/1): True where ``wo`` came from a delta
+  (specular) component; there ``pdf`` is the discrete probability of having chosen it
+  (informational, may be 0) and ``weight`` its throughput. :meth:`CheckedAdapter.sample` gives the
+  smooth view (delta samples become failed samples, ``pdf = weight = 0``),
+  :meth:`CheckedAdapter.sample_full` a :class:`SampleBatch` with the delta samples.
+- ``delta_probability(wi (N,3)) -> (N,)``: the probability that ``sample`` picks a delta component;
+  ``delta_only`` (bool): every sample is a delta sample (a smooth conductor or dielectric).
+- ``eval`` and ``sample``'s ``weight`` may be ``(N, C)`` (RGB, spectral; the same ``C``); ``pdf`` is
+  always ``(N,)``; ``(N, 1)`` counts as ``(N,)``. ``channels`` (int) declares ``C``, else it is
+  detected from the output.
+- ``transmits`` / ``two_sided`` (bool): the BSDF has a transmission component / is two-sided.
+- ``ior = (ext_ior, int_ior)``: the indices of refraction of the ``+z`` and the ``-z`` side (the
+  material keys ``ext_ior``, ``int_ior`` or ``eta = int_ior / ext_ior`` take precedence; default 1).
+- ``adjoint`` (bool; the material key takes precedence): ``eval`` is the adjoint BSDF
+  (importance transport).
 
 Optional fast paths an adapter may offer (the harness uses them when present):
 
@@ -20,12 +42,14 @@ the adapter looked at, so that :class:`CheckedAdapter` can report the keys it ne
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Collection, Iterable, Iterator
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from bsdfcheck.errors import AdapterError
+from bsdfcheck.errors import AdapterError, BadInputError
 from bsdfcheck.reference_impl.params import closest, known_material_keys
 
 
@@ -44,7 +68,7 @@ def describe_exit(exc: BaseException, call: str) -> str:
 class BSDFAdapter(Protocol):
     """Structural type of an adapter (see the module docstring)."""
 
-    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]: ...
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray: ...
 
@@ -62,6 +86,99 @@ def _as_array(value: Any, shape: tuple[int, ...], what: str, name: str) -> np.nd
         else:
             raise AdapterError(f"adapter '{name}': {what} has shape {arr.shape}, expected {shape}")
     return arr
+
+
+def _as_values(value: Any, n: int, what: str, name: str) -> np.ndarray:
+    """``(N,)`` or ``(N, C)`` float values (``(N, 1)`` is returned as ``(N,)``)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise AdapterError(f"adapter '{name}': {what} is not a float array ({exc})") from None
+    if arr.ndim == 2 and arr.shape[0] == n and arr.shape[1] >= 1:
+        return arr[:, 0] if arr.shape[1] == 1 else arr
+    if arr.shape != (n,):
+        raise AdapterError(f"adapter '{name}': {what} has shape {arr.shape}, expected ({n},) or ({n}, C)")
+    return arr
+
+
+def _as_delta(value: Any, n: int, name: str) -> np.ndarray:
+    """The ``delta`` array of ``sample``: ``(N,)`` bool, or numbers that are all 0 or 1."""
+    arr = np.asarray(value)
+    if arr.shape == (n, 1):
+        arr = arr[:, 0]
+    if arr.shape != (n,):
+        raise AdapterError(f"adapter '{name}': sample() delta has shape {arr.shape}, expected ({n},)")
+    if arr.dtype == np.bool_:
+        return arr
+    try:
+        num = arr.astype(np.float64)
+    except (TypeError, ValueError) as exc:
+        raise AdapterError(f"adapter '{name}': sample() delta is not a bool array ({exc})") from None
+    if not np.all((num == 0.0) | (num == 1.0)):
+        raise AdapterError(f"adapter '{name}': sample() delta must be bool or 0/1")
+    return num == 1.0
+
+
+def _flag(value: Any, what: str) -> bool:
+    """A boolean declaration or material value (``true``/``false``, ``1``/``0``, ``yes``/``no``)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    text = str(value).strip().lower()
+    if text in ("1", "1.0", "true", "yes", "on"):
+        return True
+    if text in ("0", "0.0", "false", "no", "off"):
+        return False
+    raise BadInputError(what, value, "true | false")
+
+
+def _positive(value: Any, what: str) -> float:
+    """A material value that must be a finite number > 0 (an index of refraction)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise BadInputError(what, value, "a finite number > 0") from None
+    if not (np.isfinite(x) and x > 0.0):
+        raise BadInputError(what, value, "a finite number > 0")
+    return x
+
+
+@dataclass(frozen=True)
+class SampleBatch:
+    """Everything ``sample`` returned, delta samples included (:meth:`CheckedAdapter.sample_full`).
+
+    Attributes
+    ----------
+    wo : (N, 3) array
+        Sampled directions.
+    pdf : (N,) array
+        Solid-angle pdf of smooth samples; for delta samples the discrete probability of the
+        component (informational, may be 0).
+    weight : (N,) or (N, C) array
+        ``f |cos_o| / pdf`` of smooth samples, the throughput of delta samples.
+    delta : (N,) bool array
+        True where ``wo`` came from a delta component (all False for an adapter without them).
+    """
+
+    wo: np.ndarray
+    pdf: np.ndarray
+    weight: np.ndarray
+    delta: np.ndarray
+
+    def smooth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(wo, pdf, weight)`` with the delta samples turned into failed samples (pdf = weight = 0)."""
+        if not np.any(self.delta):
+            return self.wo, self.pdf, self.weight
+        pdf = np.where(self.delta, 0.0, self.pdf)
+        mask = self.delta if self.weight.ndim == 1 else self.delta[:, None]
+        return self.wo, pdf, np.where(mask, 0.0, self.weight)
+
+
+#: Material keys the harness reads itself through :class:`CheckedAdapter` (indices of refraction,
+#: transport mode): they count as read whatever the adapter does.
+PROTOCOL_KEYS = ("ext_ior", "int_ior", "eta", "adjoint")
+#: Samples of the probe behind :meth:`CheckedAdapter.is_delta_only` (fixed seed: deterministic).
+DELTA_PROBE_SAMPLES = 1024
+DELTA_PROBE_SEED = 0x5EED
 
 
 class TrackedMaterial(dict):
@@ -174,7 +291,17 @@ class CheckedAdapter:
 
     ``material`` is the :class:`TrackedMaterial` the adapter was constructed with (None: not
     tracked); ``exempt`` are keys that count as read whatever the adapter does (``model``, the keys
-    the harness reads itself).
+    the harness reads itself; :data:`PROTOCOL_KEYS` always).
+
+    The optional declarations of the module docstring are read here: :attr:`sample_dimension`,
+    :attr:`channels` and :meth:`channel`, :meth:`sample_full`, :meth:`is_delta_only`,
+    :meth:`delta_probability`, :meth:`ior`, :attr:`adjoint`, :attr:`transmits`, :attr:`two_sided`.
+
+    Raises
+    ------
+    AdapterError
+        A missing protocol method, a ``sample_dimension`` other than 2 or 3, or a ``channels``
+        that is not an integer >= 1.
     """
 
     def __init__(self, inner: Any, name: str, material: TrackedMaterial | None = None,
@@ -182,10 +309,27 @@ class CheckedAdapter:
         self.inner = inner
         self.name = name
         self.material = material
-        self.exempt = tuple(exempt)
+        self.exempt = tuple(exempt) + tuple(k for k in PROTOCOL_KEYS if k not in exempt)
         for method in ("sample", "pdf", "eval"):
             if not callable(getattr(inner, method, None)):
                 raise AdapterError(f"adapter '{name}' has no method '{method}' (see adapters/protocol.py)")
+        #: ``D`` of the ``u (N, D)`` that ``sample`` gets: 2 (default) or 3 (``u[:,0]`` selects the lobe).
+        self.sample_dimension = self._sample_dimension()
+        declared = getattr(inner, "channels", None)
+        if declared is not None and (isinstance(declared, bool) or not isinstance(declared, (int, np.integer))
+                                     or declared < 1):
+            raise AdapterError(f"adapter '{name}': channels = {declared!r}; allowed: an integer >= 1")
+        # The channel count: declared, or learnt from the first eval / sample output (None: not yet).
+        self._channels: int | None = None if declared is None else int(declared)
+        #: The channel this object shows (:meth:`channel`); None: all of them.
+        self.channel_index: int | None = None
+        self._delta_only_memo: dict[tuple[float, ...], bool] = {}
+
+    def _sample_dimension(self) -> int:
+        value = getattr(self.inner, "sample_dimension", 2)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) not in (2, 3):
+            raise AdapterError(f"adapter '{self.name}': sample_dimension = {value!r}; allowed: 2 | 3")
+        return int(value)
 
     def unused_material_keys(self) -> list[str]:
         """The material keys the adapter has not read so far (constructor and every call)."""
@@ -212,24 +356,178 @@ class CheckedAdapter:
         except BaseException as exc:  # noqa: BLE001 - any exit from the adapter (SystemExit too) is its error
             raise AdapterError(f"adapter '{self.name}' {describe_exit(exc, method + '()')}") from exc
 
-    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Call ``sample`` and validate the result."""
+    # --- channels --------------------------------------------------------------------------------
+    def _channels_seen(self, values: np.ndarray, what: str) -> np.ndarray:
+        """Check ``values`` against the channel count (and learn it from the first output)."""
+        c = 1 if values.ndim == 1 else values.shape[1]
+        if self._channels is None:
+            self._channels = c
+        elif c != self._channels:
+            raise AdapterError(f"adapter '{self.name}': {what} has {c} channel(s), expected {self._channels} "
+                               f"(eval and sample's weight share one channel count)")
+        return values
+
+    def _show(self, values: np.ndarray) -> np.ndarray:
+        """The channel this view shows (every channel when :attr:`channel_index` is None)."""
+        if self.channel_index is None or values.ndim == 1:
+            return values
+        return values[:, self.channel_index]
+
+    @property
+    def channels(self) -> int:
+        """``C`` of the ``(N, C)`` eval and weight, 1 for scalar ones: declared, else seen in an
+        output so far, else learnt from one ``eval`` of two direction pairs."""
+        if self._channels is None:
+            wi = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+            wo = np.array([[0.0, 0.0, 1.0], [-0.6, 0.0, 0.8]])
+            self._eval_all(wi, wo)
+        return 1 if self._channels is None else self._channels
+
+    def channel(self, c: int) -> CheckedAdapter:
+        """A view of channel ``c``: the same adapter, with scalar ``eval`` and ``weight`` of that channel.
+
+        Channel-dependent checks run once per channel through it (docs/checks.md, "Channels").
+        The view shares the wrapped adapter, its material and the memos.
+        """
+        n = self.channels
+        if not 0 <= int(c) < n:
+            raise ValueError(f"channel {c} outside 0..{n - 1}")
+        view = copy.copy(self)
+        view.channel_index = int(c)
+        return view
+
+    # --- the protocol calls ----------------------------------------------------------------------
+    def sample_full(self, wi: np.ndarray, u: np.ndarray) -> SampleBatch:
+        """Call ``sample`` and validate everything it returned, delta samples included.
+
+        ``u`` has :attr:`sample_dimension` columns (the harness draws that many).
+        """
         n = len(wi)
         out = self._call("sample", wi, u)
-        if not isinstance(out, (tuple, list)) or len(out) != 3:
-            raise AdapterError(f"adapter '{self.name}': sample() must return (wo, pdf, weight)")
+        if not isinstance(out, (tuple, list)) or len(out) not in (3, 4):
+            raise AdapterError(f"adapter '{self.name}': sample() must return (wo, pdf, weight) or "
+                               f"(wo, pdf, weight, delta)")
         wo = _as_array(out[0], (n, 3), "sample() wo", self.name)
         pdf = _as_array(out[1], (n,), "sample() pdf", self.name)
-        weight = _as_array(out[2], (n,), "sample() weight", self.name)
-        return wo, pdf, weight
+        weight = self._channels_seen(_as_values(out[2], n, "sample() weight", self.name), "sample() weight")
+        delta = _as_delta(out[3], n, self.name) if len(out) == 4 else np.zeros(n, dtype=bool)
+        return SampleBatch(wo, pdf, self._show(weight), delta)
+
+    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Call ``sample`` and validate the result: the smooth view ``(wo, pdf, weight)``.
+
+        Delta samples (the optional fourth array) come back as failed samples (``pdf = weight = 0``),
+        so that chi2's absorbed cell tests the delta fraction too; :meth:`sample_full` keeps them.
+        """
+        return self.sample_full(wi, u).smooth()
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Call ``pdf`` and validate the result."""
         return _as_array(self._call("pdf", wi, wo), (len(wi),), "pdf()", self.name)
 
+    def _eval_all(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        return self._channels_seen(_as_values(self._call("eval", wi, wo), len(wi), "eval()", self.name), "eval()")
+
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """Call ``eval`` and validate the result."""
-        return _as_array(self._call("eval", wi, wo), (len(wi),), "eval()", self.name)
+        """Call ``eval`` and validate the result: ``(N,)``, or ``(N, C)`` for a multi-channel adapter
+        seen whole (a :meth:`channel` view gives ``(N,)``)."""
+        return self._show(self._eval_all(wi, wo))
+
+    # --- delta components ------------------------------------------------------------------------
+    def delta_probability(self, wi: np.ndarray) -> np.ndarray:
+        """Call the optional ``delta_probability`` and validate it (``(N,)``); ask :meth:`has` first."""
+        return _as_array(self._call("delta_probability", wi), (len(wi),), "delta_probability()", self.name)
+
+    def is_delta_only(self, wi: np.ndarray) -> bool:
+        """Whether every direction ``sample`` draws at ``wi`` (3,) is a delta sample.
+
+        From the attribute ``delta_only`` when declared, else from a deterministic probe of
+        :data:`DELTA_PROBE_SAMPLES` samples (memoised per ``wi``). An adapter error in the probe
+        answers False (not memoised): the check that follows meets the error itself and reports it.
+        """
+        declared = getattr(self.inner, "delta_only", None)
+        if declared is not None and not callable(declared):
+            return self._declared_flag("delta_only")
+        key = tuple(float(x) for x in np.asarray(wi, dtype=np.float64).ravel())
+        if key not in self._delta_only_memo:
+            u = np.random.default_rng(DELTA_PROBE_SEED).random((DELTA_PROBE_SAMPLES, self.sample_dimension))
+            w = np.broadcast_to(np.asarray(key), (DELTA_PROBE_SAMPLES, 3)).copy()
+            try:
+                batch = self.sample_full(w, u)
+            except AdapterError:
+                return False
+            self._delta_only_memo[key] = bool(np.all(batch.delta))
+        return self._delta_only_memo[key]
+
+    # --- declarations ----------------------------------------------------------------------------
+    def _material_value(self, key: str) -> Any:
+        """A material value the harness reads itself (not counted as a read of the adapter's)."""
+        return None if self.material is None else dict.get(self.material, key)
+
+    def ior(self) -> tuple[float, float]:
+        """``(ext_ior, int_ior)``: the indices of refraction of the ``+z`` and of the ``-z`` side.
+
+        From the material keys ``ext_ior`` (default 1) and ``int_ior`` or ``eta = int_ior / ext_ior``
+        (default 1) when any of them is given, else from the adapter's ``ior`` attribute (a pair, or
+        a method returning one), else ``(1, 1)``. ``eta(w) = ext_ior if w_z > 0 else int_ior``.
+
+        Raises
+        ------
+        BadInputError
+            A material value that is not a finite number > 0, or ``int_ior`` and ``eta`` that disagree.
+        AdapterError
+            An ``ior`` attribute that is not a pair of finite numbers > 0.
+        """
+        ext, int_, eta = (self._material_value(k) for k in ("ext_ior", "int_ior", "eta"))
+        if ext is None and int_ is None and eta is None:
+            declared = getattr(self.inner, "ior", None)
+            if declared is None:
+                return 1.0, 1.0
+            try:
+                pair = self._call("ior") if callable(declared) else declared
+                e, i = (float(x) for x in pair)
+            except (TypeError, ValueError) as exc:
+                raise AdapterError(f"adapter '{self.name}': ior = {declared!r} is not (ext_ior, int_ior) "
+                                   f"({exc})") from None
+            if not all(np.isfinite(x) and x > 0.0 for x in (e, i)):
+                raise AdapterError(f"adapter '{self.name}': ior = {declared!r}; allowed: two finite numbers > 0")
+            return e, i
+        e = 1.0 if ext is None else _positive(ext, "ext_ior")
+        if int_ is not None:
+            i = _positive(int_, "int_ior")
+            if eta is not None and not np.isclose(_positive(eta, "eta"), i / e, rtol=1e-9, atol=0.0):
+                raise BadInputError("eta", eta, f"int_ior / ext_ior = {i / e:g} (or leave one of them out)")
+            return e, i
+        return e, (1.0 if eta is None else _positive(eta, "eta") * e)
+
+    @property
+    def adjoint(self) -> bool:
+        """Whether ``eval`` is the adjoint BSDF (importance transport): the material key ``adjoint``
+        when given, else the adapter's ``adjoint`` attribute, else False."""
+        value = self._material_value("adjoint")
+        if value is not None:
+            return _flag(value, "adjoint")
+        return self._declared_flag("adjoint")
+
+    @property
+    def transmits(self) -> bool:
+        """Whether the adapter declares a transmission component (attribute ``transmits``)."""
+        return self._declared_flag("transmits")
+
+    @property
+    def two_sided(self) -> bool:
+        """Whether the adapter declares a two-sided BSDF (attribute ``two_sided``)."""
+        return self._declared_flag("two_sided")
+
+    def _declared_flag(self, attr: str) -> bool:
+        """A boolean attribute of the adapter (absent: False)."""
+        value = getattr(self.inner, attr, None)
+        if value is None or callable(value):
+            return False
+        try:
+            return _flag(value, attr)
+        except BadInputError:
+            raise AdapterError(f"adapter '{self.name}': {attr} = {value!r}; allowed: True | False") from None
 
     def has(self, method: str) -> bool:
         """Whether the wrapped adapter offers an optional fast path."""

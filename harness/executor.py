@@ -90,12 +90,22 @@ def cached_adapter(spec: str, material: dict[str, Any]):
 
 def error_result(task: Task, reason: str, runtime_s: float = 0.0) -> CheckResult:
     """The ``status == 'error'`` result of ``task`` (an adapter error, a dead worker, a timeout)."""
+    return status_result(task, Status.ERROR, reason, runtime_s)
+
+
+def not_applicable_result(task: Task, reason: str, runtime_s: float = 0.0) -> CheckResult:
+    """The ``status == 'not_applicable'`` result of ``task`` (the check raised ``NotApplicable``)."""
+    return status_result(task, Status.NOT_APPLICABLE, reason, runtime_s)
+
+
+def status_result(task: Task, status: Status, reason: str, runtime_s: float = 0.0) -> CheckResult:
+    """A result of ``task`` with ``status`` and ``reason`` and no figures (nothing was measured)."""
     return CheckResult(
         check=task.check,
         material=dict(task.material),
         material_spec=task.material_spec,
         wi=IncidentDirection(*task.wi).to_dict(),
-        status=Status.ERROR,
+        status=status,
         p_value=None,
         statistic=None,
         dof=None,
@@ -115,7 +125,8 @@ def describe_task(task: Task) -> str:
 
 
 def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
-    """Run one task; adapter failures become a result with ``status == 'error'``.
+    """Run one task; adapter failures become a result with ``status == 'error'``, a check that
+    raises :class:`~bsdfcheck.checks.base.NotApplicable` one with ``status == 'not_applicable'``.
 
     ``memo`` is handed to the check as :attr:`CheckContext.memo <bsdfcheck.checks.CheckContext>`
     (a dict shared across in-process tasks for work that does not depend on the seed).
@@ -125,7 +136,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
     that escapes anyway (adapter code a check called directly, a callback) is caught here:
     a task never ends the run. ``KeyboardInterrupt`` is the user's and propagates.
     """
-    from .checks import REGISTRY, CheckContext
+    from .checks import REGISTRY, CheckContext, NotApplicable
 
     t0 = time.perf_counter()
     wi = IncidentDirection(*task.wi)
@@ -146,6 +157,8 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
         result = REGISTRY[task.check].fn(ctx)
         unused = adapter.unused_material_keys()  # read by the constructor or the calls so far
         return dataclasses.replace(result, unused_material_keys=unused) if unused else result
+    except NotApplicable as exc:
+        return not_applicable_result(task, exc.reason, time.perf_counter() - t0)
     except AdapterError as exc:
         return error_result(task, f"adapter error: {exc}", time.perf_counter() - t0)
     except SystemExit as exc:

@@ -2,7 +2,9 @@
 
 A check is a function ``run(ctx: CheckContext) -> CheckResult``, listed with a :class:`CheckSpec`
 under the name used on the command line (``--checks NAME``) and in plan files in
-:data:`bsdfcheck.checks.REGISTRY`. Checks never print; they return results.
+:data:`bsdfcheck.checks.REGISTRY`. Checks never print; they return results. A check that does not
+apply to the adapter or material raises :class:`NotApplicable`; ``executor.run_task`` turns it
+into a result with status ``not_applicable`` and the reason, and the run goes on.
 """
 
 from __future__ import annotations
@@ -16,6 +18,24 @@ import numpy as np
 from bsdfcheck.adapters.protocol import CheckedAdapter
 
 from ..results import CheckResult, IncidentDirection, Status
+
+
+class NotApplicable(Exception):  # noqa: N818 - a verdict, not an error
+    """Raised by a check that does not apply to this adapter, material or incident direction.
+
+    ``executor.run_task`` turns it into a result with status ``not_applicable`` and :attr:`reason`
+    (it never fails a run). Examples: ``diff`` for a material without a reference model, the
+    smooth checks on a delta-only BSDF, ``delta`` on an adapter without delta components.
+
+    Parameters
+    ----------
+    reason : str
+        Why the check does not apply, in words (the result's ``reason``).
+    """
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
 
 
 @dataclass
@@ -93,9 +113,16 @@ CheckFn = Callable[[CheckContext], CheckResult]
 class CheckSpec:
     """A check of :data:`bsdfcheck.checks.REGISTRY`: its name, its function, whether it is a
     statistical test (counts for Sidak, docs/math.md section 5) and the line ``list-checks`` shows.
+
+    ``per_channel``: the check depends on the values of ``eval`` / ``weight``; on an adapter with
+    ``C > 1`` channels it runs once per channel (through ``adapter.channel(c)``) and reports the
+    worst. ``smooth``: the check tests the smooth (non-delta) part of the BSDF; on a delta-only
+    adapter it is ``not_applicable``.
     """
 
     name: str
     fn: CheckFn
     statistical: bool = True
     description: str = ""
+    per_channel: bool = False
+    smooth: bool = False

@@ -86,16 +86,26 @@ def bound_pdf(ctx: CheckContext, wi: np.ndarray | None = None):
     return fn
 
 
+def sample_dimension(ctx: CheckContext) -> int:
+    """How many random numbers per sample the adapter takes (2, or 3 with a lobe-selection number)."""
+    return int(getattr(ctx.adapter, "sample_dimension", 2))
+
+
 def iter_samples(
     ctx: CheckContext, n: int, seed: int | None = None, wi: np.ndarray | None = None, chunk: int = CHUNK
 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """Yield ``(wi, u, wo, pdf, weight)`` chunks of ``n`` samples drawn with ``numpy`` from ``seed``."""
+    """Yield ``(wi, u, wo, pdf, weight)`` chunks of ``n`` samples drawn with ``numpy`` from ``seed``.
+
+    ``u`` has ``ctx.adapter.sample_dimension`` columns (2 or 3); ``(wo, pdf, weight)`` is the smooth
+    view: delta samples are failed samples (``bsdfcheck.adapters.protocol.CheckedAdapter.sample``).
+    """
     rng = np.random.default_rng(ctx.seed if seed is None else seed)
     wi = ctx.wi_vector if wi is None else wi
+    dim = sample_dimension(ctx)
     done = 0
     while done < n:
         m = min(chunk, n - done)
-        u = rng.random((m, 2))
+        u = rng.random((m, dim))
         w = np.broadcast_to(wi, (m, 3)).copy()
         wo, pdf, weight = ctx.adapter.sample(w, u)
         yield w, u, wo, pdf, weight
