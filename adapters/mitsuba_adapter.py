@@ -463,9 +463,10 @@ class MitsubaAdapter:
             phi = dr.select(phi < 0, phi + TWO_PI, phi)
             ip = dr.clip(mi.Int32(phi * (n_phi / TWO_PI)), 0, n_phi - 1)
             iz = dr.clip(mi.Int32((bs.wo.z + 1.0) * (0.5 * n_z)), 0, n_z - 1)
-            cell = dr.select(failed, n_cells, iz * n_phi + ip)
+            # + zeros(m): a plugin whose samples are all alike (a conductor) gives a literal of width 1
+            cell = mi.UInt32(dr.select(failed, n_cells, iz * n_phi + ip)) + dr.zeros(mi.UInt32, m)
             hist = dr.zeros(mi.UInt32, n_cells + 1)
-            dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), mi.UInt32(cell))
+            dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), cell)
             counts += np.asarray(hist, dtype=np.int64)
             done += m
         return counts

@@ -131,6 +131,15 @@ def _flag(value: Any, what: str) -> bool:
     raise BadInputError(what, value, "true | false")
 
 
+def _is_number(value: Any) -> bool:
+    """Whether a material value reads as a number (``1.5``, ``"1.5"``; not ``"bk7"``)."""
+    try:
+        float(value)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 def _positive(value: Any, what: str) -> float:
     """A material value that must be a finite number > 0 (an index of refraction)."""
     try:
@@ -469,7 +478,9 @@ class CheckedAdapter:
 
         From the material keys ``ext_ior`` (default 1) and ``int_ior`` or ``eta = int_ior / ext_ior``
         (default 1) when any of them is given, else from the adapter's ``ior`` attribute (a pair, or
-        a method returning one), else ``(1, 1)``. ``eta(w) = ext_ior if w_z > 0 else int_ior``.
+        a method returning one), else ``(1, 1)``. A named IOR among the keys (Mitsuba's
+        ``int_ior=bk7``) defers to the adapter's ``ior`` when it declares one.
+        ``eta(w) = ext_ior if w_z > 0 else int_ior``.
 
         Raises
         ------
@@ -479,8 +490,10 @@ class CheckedAdapter:
             An ``ior`` attribute that is not a pair of finite numbers > 0.
         """
         ext, int_, eta = (self._material_value(k) for k in ("ext_ior", "int_ior", "eta"))
-        if ext is None and int_ is None and eta is None:
-            declared = getattr(self.inner, "ior", None)
+        declared = getattr(self.inner, "ior", None)
+        named = any(v is not None and not _is_number(v) for v in (ext, int_, eta))
+        if (ext is None and int_ is None and eta is None) or (named and declared is not None):
+            # a named IOR (Mitsuba's int_ior = "bk7") is the adapter's to resolve: its declared ior
             if declared is None:
                 return 1.0, 1.0
             try:

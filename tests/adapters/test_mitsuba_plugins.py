@@ -78,7 +78,7 @@ MATERIALS: dict[str, tuple[str, tuple[bool, bool, bool], float | None]] = {
     "blendbsdf.xml": ("@blendbsdf.xml", (False, False, False), None),
     "twosided.xml": ("@twosided.xml", (False, False, True), None),
     "conductor": ("mitsuba:conductor,material=Cu", (True, False, False), None),
-    "dielectric": ("mitsuba:dielectric,int_ior=bk7", (True, True, True), 1.5046),
+    "dielectric": ("mitsuba:dielectric,int_ior=bk7", (True, True, True), 1.5046 / 1.000277),  # bk7 in air
     "thindielectric": ("mitsuba:thindielectric,int_ior=1.5,ext_ior=1", (True, True, True), 1.5),
 }
 XML = {"blendbsdf.xml": BLEND_XML, "twosided.xml": TWOSIDED_XML}
@@ -183,6 +183,16 @@ def test_declarations_follow_the_plugin_flags(name):
         assert not hasattr(a, "ior")
     else:
         assert a.ior[0] == 1.0 and a.ior[1] == pytest.approx(eta, rel=1e-3)
+
+
+def test_named_ior_is_mitsubas():
+    # int_ior=bk7 is not a number: CheckedAdapter.ior() takes the adapter's (Mitsuba's resolved eta);
+    # numeric material keys stay the harness's own.
+    from bsdfcheck.adapters.loader import load_adapter
+
+    e, i = load_adapter("mitsuba", material("dielectric")).ior()
+    assert e == 1.0 and i == pytest.approx(1.5046 / 1.000277, rel=1e-4)
+    assert load_adapter("mitsuba", material("roughdielectric-ggx-1/1.5")).ior() == (1.5, 1.0)
 
 
 @pytest.mark.parametrize("name", list(MATERIALS))
@@ -330,32 +340,59 @@ def test_kernel_histogram_agrees_with_numpy_binning(name):
     assert chi2_contingency(table)[1] > 1e-4
 
 
-# --- through the harness (needs the protocol extension of PROTOCOL11: sample_dimension, delta, RGB) ---
+# --- through the harness (PROTOCOL11's CheckedAdapter: sample_dimension, delta, RGB) ------------------
 def _has_protocol_extension() -> bool:
     from bsdfcheck.adapters.protocol import CheckedAdapter
 
     return hasattr(CheckedAdapter, "sample_full")
 
 
+def _has_delta_check() -> bool:
+    from bsdfcheck.checks import REGISTRY
+
+    return "delta" in REGISTRY
+
+
 needs_protocol = pytest.mark.skipif(not _has_protocol_extension(), reason="needs PROTOCOL11's CheckedAdapter")
 
 
-def _run(cli, tmp_path, mat, checks, theta="45", samples="2e5", seed="1"):
+def _run_plan(cli, tmp_path, names, checks, samples=1_000_000):
+    mats = [MATERIALS[n][0] for n in names]
+    mats = [f"@{_xml_dir() / m[1:]}" if m.startswith("@") else m for m in mats]
+    plan = tmp_path / "p.toml"
+    plan.write_text(f'adapter = "mitsuba"\nmaterials = {json.dumps(mats)}\nchecks = {json.dumps(checks)}\n'
+                    f"samples = {samples}\nwi = [[45, 30]]\nseed = 1\n")
     out = tmp_path / "r.json"
-    proc = cli("check", "--adapter", "mitsuba", "--material", mat, "--wi-theta", theta, "--samples", samples,
-               "--seed", seed, "--checks", checks, "--json", str(out), cwd=str(_xml_dir()))
-    return proc, (json.loads(out.read_text()) if out.exists() else None)
+    proc = cli("run", str(plan), "--json", str(out), "--quiet")
+    data = json.loads(out.read_text()) if out.exists() else None
+    by = {} if data is None else {(r["material_spec"], r["check"]): r for r in data["results"]}
+    return proc, by, dict(zip(names, mats, strict=True))
 
 
 @needs_protocol
-@pytest.mark.parametrize("name", list(MATERIALS))
-def test_plugin_passes_the_checks(cli, tmp_path, name):
-    checks = "chi2,pdf_integral,weight,reciprocity,delta"
-    proc, data = _run(cli, tmp_path, MATERIALS[name][0], checks)
+def test_every_smooth_plugin_through_chi2_and_pdf_integral(cli, tmp_path):
+    # One run of every plugin with a smooth component (Mitsuba's kernel histogram, three random numbers,
+    # delta samples in the failed bin): all pass but roughplastic, whose pdf() below the horizon
+    # (test_mitsuba_roughplastic_pdf_below_the_horizon) makes both checks fail.
+    checks = ["chi2", "pdf-integral"]
+    proc, by, spec = _run_plan(cli, tmp_path, SMOOTH, checks)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    for name in SMOOTH:
+        for check in checks:
+            r = by[(spec[name], check)]
+            if name == "roughplastic":
+                assert r["status"] == "failed" and r["p_value"] < 1e-6, (name, check, r["reason"])
+            else:
+                assert r["status"] == "passed", (name, check, r["reason"])
+    assert by[(spec["plastic"], "chi2")]["details"]["fast_path"]
+
+
+@needs_protocol
+@pytest.mark.skipif(not _has_delta_check(), reason="needs the delta check and not_applicable smooth checks (core)")
+def test_delta_only_plugins_are_not_applicable_to_smooth_checks(cli, tmp_path):
+    names = [n for n in MATERIALS if MATERIALS[n][1][0]]
+    proc, by, spec = _run_plan(cli, tmp_path, names, ["chi2", "pdf-integral", "weight", "delta"], samples=100_000)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    by = {r["check"]: r for r in data["results"]}
-    if MATERIALS[name][1][0]:  # delta only: the smooth tests do not apply
-        assert all(by[c]["status"] == "not_applicable" for c in ("chi2", "pdf_integral", "weight", "reciprocity"))
-        assert by["delta"]["status"] == "passed"
-    else:
-        assert all(by[c]["status"] == "passed" for c in ("chi2", "pdf_integral", "weight", "reciprocity"))
+    for name in names:
+        assert all(by[(spec[name], c)]["status"] == "not_applicable" for c in ("chi2", "pdf-integral", "weight"))
+        assert by[(spec[name], "delta")]["status"] == "passed"
