@@ -126,6 +126,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
     a task never ends the run. ``KeyboardInterrupt`` is the user's and propagates.
     """
     from .checks import REGISTRY, CheckContext
+    from .checks.transmission import wi_not_applicable
 
     t0 = time.perf_counter()
     wi = IncidentDirection(*task.wi)
@@ -143,6 +144,10 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
             options=dict(task.options),
             memo=memo,
         )
+        below = wi_not_applicable(ctx)  # wi below the horizon of a one-sided BSDF (docs/math.md 10)
+        if below is not None:
+            return ctx.result(task.check, status=Status.NOT_APPLICABLE, p_value=None, statistic=None, dof=None,
+                              runtime_s=time.perf_counter() - t0, reason=below)
         result = REGISTRY[task.check].fn(ctx)
         unused = adapter.unused_material_keys()  # read by the constructor or the calls so far
         return dataclasses.replace(result, unused_material_keys=unused) if unused else result

@@ -171,6 +171,8 @@ def maybe_lobe_domain(ctx, default_domain: Domain) -> Domain:
     if alphas is None:
         return default_domain
     wi = np.asarray(ctx.wi_vector, dtype=np.float64)
+    if wi[2] <= 0.0:
+        return default_domain  # built around a reflection lobe above the horizon (docs/math.md 10)
     a_min, a_max = alphas
     if mode != "always":
         if 2.0 * a_min >= LOBE_RESOLVE_FRACTION * default_grid_cell_angle(default_domain, wi):

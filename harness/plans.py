@@ -134,8 +134,9 @@ PLAN_KEYS: dict[str, PlanKey] = {
     "materials": PlanKey(
         "array of material strings `\"model:key=value,...\"` or tables with a `model` key (or one of them)",
         "required (here or in every case)", "the materials; each runs with every `wi` and check of its group", True),
-    "wi": PlanKey("array of `[theta_deg, phi_deg]`, theta in [0, 90], phi finite", "`[[45, 30]]`",
-                  "incident directions in degrees (wi points away from the surface, z is the normal)", True),
+    "wi": PlanKey("array of `[theta_deg, phi_deg]`, theta in [0, 180], phi finite", "`[[45, 30]]`",
+                  "incident directions in degrees (wi points away from the surface, z is the normal; theta > 90 "
+                  "is below the horizon, tested for adapters that declare `transmits` or `two_sided`)", True),
     "checks": PlanKey("array of check names (or one comma-separated string)", '`["chi2"]`',
                       "the checks to run (`bsdfcheck list-checks`)", True),
     "samples": PlanKey("integer in [1, 1e10]; `1e6` and `\"1_000_000\"` are accepted", "`1_000_000`",
@@ -371,15 +372,19 @@ def parse_alpha(value: Any, name: str = "alpha") -> float:
 
 
 def parse_wi(theta: Any, phi: Any, name: str = "wi") -> tuple[float, float]:
-    """An incident direction in degrees: theta in [0, 90] (above the horizon), phi finite."""
+    """An incident direction in degrees: theta in [0, 180], phi finite.
+
+    theta > 90 is below the horizon: the checks test it for an adapter that declares ``transmits``
+    or ``two_sided`` and answer ``not_applicable`` for a one-sided one (docs/math.md 10).
+    """
     if isinstance(theta, bool) or isinstance(phi, bool):
         raise BadInputError(name, (theta, phi), "numbers (theta_deg, phi_deg)")
     try:
         t, p = float(theta), float(phi)
     except (TypeError, ValueError):
         raise BadInputError(name, (theta, phi), "numbers (theta_deg, phi_deg)") from None
-    if not math.isfinite(t) or not (0.0 <= t <= 90.0):
-        raise BadInputError(f"{name} theta", theta, "[0, 90] degrees (wi above the horizon)")
+    if not math.isfinite(t) or not (0.0 <= t <= 180.0):
+        raise BadInputError(f"{name} theta", theta, "[0, 180] degrees (above 90: wi below the horizon)")
     if not math.isfinite(p):
         raise BadInputError(f"{name} phi", phi, "a finite angle in degrees")
     return (t, p)

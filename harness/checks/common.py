@@ -15,11 +15,26 @@ CHUNK = 1 << 18
 DEFAULT_GRID = (100, 50)
 
 
+def reflection_charts_apply(ctx: CheckContext) -> bool:
+    """Whether the lobe grid and the slope chart fit: ``wi`` above the horizon and no transmission.
+
+    Both are built around the reflection lobe of a ``wi`` above the horizon (the mirror direction,
+    the half vector of reflection); for ``wi`` below the horizon (two-sided or transmitting BSDFs)
+    or an adapter that declares ``transmits`` every domain mode is the sphere grid, whose even
+    ``n_z`` keeps the horizon a cell edge on both sides (docs/math.md 10).
+    """
+    from .transmission import below_horizon, transmits
+
+    return not below_horizon(ctx.wi_vector) and not transmits(ctx.adapter)
+
+
 def check_domain(ctx: CheckContext) -> Domain:
     """The chi2 default grid, or the lobe-adapted domain for narrow lobes (chosen from the material)."""
     from ..lobe_domain import maybe_lobe_domain
 
     n_phi, n_z = ctx.options.get("grid", DEFAULT_GRID)
+    if not reflection_charts_apply(ctx):
+        return sphere_domain(int(n_phi), int(n_z))
     return maybe_lobe_domain(ctx, sphere_domain(int(n_phi), int(n_z)))
 
 
@@ -42,14 +57,16 @@ def chi2_domain(ctx: CheckContext) -> Domain:
     in-kernel histogram of the reference, or the lobe-adapted grid for narrow lobes). A material
     without declared roughness (an unknown external model) gets the default grid; so does
     ``cos theta_i`` below :data:`bsdfcheck.slope_domain.MIN_COS_THETA_I`, where the chart
-    degenerates. The choice uses only the material and ``wi``, never the samples.
+    degenerates. The choice uses only the material and ``wi``, never the samples. For ``wi`` below
+    the horizon or a transmitting adapter every mode is the sphere grid
+    (:func:`reflection_charts_apply`).
     """
     from ..slope_domain import MIN_COS_THETA_I, lobe_axes, slope_domain
 
     mode = str(ctx.options.get("domain", "auto")).lower()
     if mode not in DOMAIN_MODES:
         mode = "auto"
-    if mode == "sphere":
+    if mode == "sphere" or not reflection_charts_apply(ctx):
         n_phi, n_z = ctx.options.get("grid", DEFAULT_GRID)
         return sphere_domain(int(n_phi), int(n_z))
     if mode == "lobe":
@@ -121,8 +138,8 @@ def alternative_domain(ctx: CheckContext, domain: Domain) -> Domain:
     """An independent domain to cross-check an integral: other cells, other nodes.
 
     For the slope chart: the chart at twice the resolution in both coordinates. For a grid: the
-    slope chart where the material declares its roughness, else the default grid at twice the
-    resolution.
+    slope chart where the material declares its roughness (and :func:`reflection_charts_apply`),
+    else the default grid at twice the resolution.
     """
     from ..slope_domain import MIN_COS_THETA_I, SlopeDomain, lobe_axes, slope_domain
 
@@ -131,7 +148,7 @@ def alternative_domain(ctx: CheckContext, domain: Domain) -> Domain:
         return slope_domain(wi, domain.ax, domain.ay, domain.radial, n_phi=2 * domain.n_phi,
                             n_s=2 * (len(domain.chart_edges) - 1), n_low=domain.n_low)
     axes = lobe_axes(ctx.material)
-    if axes is not None and wi[2] >= MIN_COS_THETA_I:
+    if axes is not None and wi[2] >= MIN_COS_THETA_I and reflection_charts_apply(ctx):
         return slope_domain(wi, *axes)
     n_phi, n_z = ctx.options.get("grid", DEFAULT_GRID)
     return sphere_domain(2 * int(n_phi), 2 * int(n_z))

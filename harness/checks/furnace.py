@@ -1,6 +1,11 @@
 """Energy: the directional albedo ``A(wi) = integral of f(wi, wo) |cos_o| d wo`` is <= 1 (F <= 1),
 and, for the reference models, the weak white furnace of the distribution (docs/math.md 3-4).
 
+The integral runs over the whole sphere of ``wo``. For a BSDF that transmits (or declares indices
+of refraction) ``f`` is the eta-unscaled BSDF: a radiance BTDF is multiplied by
+``(eta(wo) / eta(wi))^2``, which removes the radiance change across the interface that it carries;
+an adjoint (importance) BSDF is used as it is (docs/math.md 10).
+
 The albedo is estimated independently of the adapter's sampler (a biased sampler cannot hide an
 energy gain): a deterministic adaptive quadrature over the chi2 domain (lobe-adapted for narrow
 lobes) gives ``A_quad`` with an error estimate, and an unbiased Monte Carlo estimate with a
@@ -42,6 +47,7 @@ from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
 from .base import CheckContext
 from .common import check_domain
+from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
 
 MODELS = ("ggx", "beckmann", "blinn")
 WEAK_THETAS = (0.0, 0.5, 1.0, 1.5)
@@ -124,10 +130,12 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
     return {"model": name, "directions": rows, "passed": all(r["passed"] for r in rows)}
 
 
-def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: int):
+def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: int, scale=None):
     """Unbiased albedo estimate with a defensive proposal over the domain's cells.
 
-    Returns ``(mean, standard error, non-finite count)``.
+    ``scale(wi, wo)`` (optional) multiplies ``f``: the eta factor of a transmitting BSDF
+    (:func:`bsdfcheck.checks.transmission.energy_scale`). Returns ``(mean, standard error,
+    non-finite count)``.
     """
     bounds = domain.cell_bounds()
     area = (bounds[:, 1] - bounds[:, 0]) * (bounds[:, 3] - bounds[:, 2])
@@ -150,7 +158,10 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         phi = b[:, 0] + (b[:, 1] - b[:, 0]) * r[:, 0]
         z = b[:, 2] + (b[:, 3] - b[:, 2]) * r[:, 1]
         wo = domain.direction(phi, z)
-        f = ctx.adapter.eval(np.broadcast_to(wi, wo.shape).copy(), wo)
+        w = np.broadcast_to(wi, wo.shape).copy()
+        f = ctx.adapter.eval(w, wo)
+        if scale is not None:
+            f = f * scale(w, wo)
         # Y = f |cos_o| / p(wo), p(wo) = q_c / area_c over solid angle (d omega = dz dphi).
         y = f * np.abs(wo[:, 2]) * area[c] / q[c]
         fin = np.isfinite(y)
@@ -169,16 +180,26 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
     t0 = time.perf_counter()
     wi = ctx.wi_vector
     domain = check_domain(ctx)
+    ext_ior, int_ior = ior(ctx)
+    is_adjoint = adjoint(ctx)
+    scaled = both_sides(ctx.adapter)  # a one-sided BSDF has no value across the surface
+
+    def scale(w: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        # The eta-unscaled BSDF over the whole sphere (docs/math.md 10): 1 on wi's side.
+        return energy_scale(w, wo, ext_ior, int_ior, is_adjoint)
 
     def fcos(wo: np.ndarray) -> np.ndarray:
-        f = ctx.adapter.eval(np.broadcast_to(wi, wo.shape).copy(), wo)
+        w = np.broadcast_to(wi, wo.shape).copy()
+        f = ctx.adapter.eval(w, wo)
+        if scaled:
+            f = f * scale(w, wo)
         return f * np.abs(wo[:, 2])
 
     n = ctx.samples
     integ = integrate_cells(fcos, domain, n, max_level=int(ctx.options.get("max_level", 10)))
     quad = float(np.sum(np.where(np.isfinite(integ.values), integ.values, 0.0)))
     quad_err = float(integ.total_error) if np.isfinite(integ.total_error) else float("inf")
-    mean, se, bad = albedo_mc(ctx, domain, integ.values, n, ctx.seed)
+    mean, se, bad = albedo_mc(ctx, domain, integ.values, n, ctx.seed, scale if scaled else None)
     hard: list[str] = []
     if bad or not np.all(np.isfinite(integ.values)):
         hard.append(f"eval() returned NaN/Inf ({bad} of {n} Monte Carlo directions)")
@@ -242,5 +263,6 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
             albedo_quadrature_error=quad_err,
             domain=domain.describe(),
             weak_furnace=weak if weak is not None else "not run (no reference distribution for this adapter)",
+            extra={"transport": describe_transport(ctx)} if scaled else {},
         ),
     )

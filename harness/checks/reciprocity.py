@@ -1,5 +1,10 @@
 """Reciprocity: ``eval(wi, wo) == eval(wo, wi)`` (docs/math.md 3-4; the conductor BRDF is symmetric).
 
+For an adapter that declares ``transmits`` the generalized condition with the indices of refraction
+(Veach 1997, section 5.2; docs/math.md 10): radiance ``f(wi, wo) / eta(wi)^2 == f(wo, wi) / eta(wo)^2``,
+adjoint ``f(wi, wo) / eta(wo)^2 == f(wo, wi) / eta(wi)^2``, ``eta(w) = ext_ior`` above the surface
+and ``int_ior`` below, with pairs on both sides of the surface.
+
 Pairs are stratified (a scrambled Sobol sequence, ``scipy.stats.qmc``) and cover grazing angles:
 half the pairs take both directions from the hemisphere with ``cos theta`` half uniform and half
 log-uniform in [1e-6, 1]; the other half take ``wi'`` the same way (a quarter of them at the
@@ -23,6 +28,7 @@ from ..results import CheckResult, ReciprocityDetails, Status
 from .base import CheckContext
 from .common import protocol_failed, spherical, vec_list
 from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_TINY, floored_relative_error
+from .transmission import adjoint, describe_transport, ior, reciprocity_scales, refract_macro, transmits
 from .weight import detectable_share, relative_error
 
 DEFAULT_RTOL = 1e-4
@@ -36,9 +42,23 @@ def _cos_from(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.where(y < 0.5, np.maximum(x, MIN_COS), log_uniform)
 
 
+def _side(x: np.ndarray) -> np.ndarray:
+    """A stratified hemisphere sign: -1 where ``x < 0.5``, +1 elsewhere."""
+    return np.where(x < 0.5, -1.0, 1.0)
+
+
 def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` (wi', wo') pairs, half hemisphere x hemisphere and half from the adapter's sampler."""
-    sobol = qmc.Sobol(d=6, scramble=True, seed=seed)
+    """``n`` (wi', wo') pairs, half direction x direction and half from the adapter's sampler.
+
+    A one-sided BSDF gets pairs of the upper hemisphere. A two-sided one also gets ``wi'`` below the
+    horizon (``wo'`` on its side), and a transmitting one ``wi'`` and ``wo'`` on either side,
+    independently stratified, and keeps sampled ``wo'`` of both hemispheres (docs/math.md 10).
+    """
+    from .transmission import transmits, two_sided
+
+    trans = transmits(ctx.adapter)
+    sides = trans or two_sided(ctx.adapter)
+    sobol = qmc.Sobol(d=8 if sides else 6, scramble=True, seed=seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # n need not be a power of 2
         s = sobol.random(n)
@@ -47,12 +67,22 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     a_wo = spherical(_cos_from(s[:n_a, 2], s[:n_a, 5]), 2 * np.pi * s[:n_a, 3])
     b = s[n_a:]
     b_wi = spherical(_cos_from(b[:, 0], b[:, 4]), 2 * np.pi * b[:, 1])
+    if sides:
+        side_i = _side(s[:n_a, 6])
+        a_wi[:, 2] *= side_i
+        a_wo[:, 2] *= _side(s[:n_a, 7]) if trans else side_i
+        b_wi[:, 2] *= _side(b[:, 6])
     b_wi[: len(b) // 4] = ctx.wi_vector
+    # u for the sampler: the 2D sample from dimensions 2-3 and, for sample_dimension 3, the
+    # lobe-selection number u[:, 0] from dimension 5 (unused by the sampled half otherwise).
+    dim = int(getattr(ctx.adapter, "sample_dimension", 2) or 2)
+    u_all = b[:, [5, 2, 3]] if dim == 3 else b[:, 2:4]
     wi_list, wo_list = [a_wi], [a_wo]
     for start in range(0, len(b), CHUNK):
         wi = b_wi[start : start + CHUNK]
-        wo, pdf, weight = ctx.adapter.sample(wi.copy(), b[start : start + CHUNK, 2:4])
-        keep = ~protocol_failed(pdf, weight) & np.all(np.isfinite(wo), axis=1) & (wo[:, 2] > 0.0)
+        wo, pdf, weight = ctx.adapter.sample(wi.copy(), u_all[start : start + CHUNK].copy())
+        keep = ~protocol_failed(pdf, weight) & np.all(np.isfinite(wo), axis=1)
+        keep &= (wo[:, 2] != 0.0) if trans else (wo[:, 2] * np.sign(wi[:, 2]) > 0.0)
         wi_list.append(wi[keep])
         wo_list.append(wo[keep] / np.linalg.norm(wo[keep], axis=1, keepdims=True))
     return np.concatenate(wi_list), np.concatenate(wo_list)
@@ -61,6 +91,19 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
 def _mirror(w: np.ndarray) -> np.ndarray:
     """The mirror direction about the normal, ``(-x, -y, z)``."""
     return w * np.array([-1.0, -1.0, 1.0])
+
+
+def _peak(ctx: CheckContext, w: np.ndarray, trans: bool, ext_ior: float, int_ior: float) -> np.ndarray:
+    """The lobe's peak scale of each direction: ``|f|`` at its mirror direction (where a reflection
+    lobe peaks) and, for a transmitting BSDF, the larger of that and ``|f|`` at its refracted
+    direction (where a transmission lobe peaks); non-finite values count as 0."""
+    s = np.abs(ctx.adapter.eval(w, _mirror(w)))
+    s = np.where(np.isfinite(s), s, 0.0)
+    if trans:
+        t, _ok = refract_macro(w, ext_ior, int_ior)
+        st = np.abs(ctx.adapter.eval(w, t))
+        s = np.fmax(s, np.where(np.isfinite(st), st, 0.0))
+    return s
 
 
 def run_reciprocity(ctx: CheckContext) -> CheckResult:
@@ -73,6 +116,9 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     t0 = time.perf_counter()
     rtol = float(ctx.options.get("reciprocity_rtol", DEFAULT_RTOL))
     floor_rel = float(ctx.options.get("reciprocity_floor", DEFAULT_FLOOR_REL))
+    trans = transmits(ctx.adapter)
+    ext_ior, int_ior = ior(ctx)
+    is_adjoint = adjoint(ctx)
     wi_all, wo_all = stratified_pairs(ctx, ctx.samples, ctx.seed)
     n = len(wi_all)
     f1, f2, scale = np.empty(n), np.empty(n), np.empty(n)
@@ -81,12 +127,13 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
         wi, wo = wi_all[sl], wo_all[sl]
         f1[sl] = ctx.adapter.eval(wi, wo)
         f2[sl] = ctx.adapter.eval(wo, wi)
-        # The lobe's peak scale of each direction: f at its mirror direction (where a reflection lobe peaks).
-        s_i = np.abs(ctx.adapter.eval(wi, _mirror(wi)))
-        s_o = np.abs(ctx.adapter.eval(wo, _mirror(wo)))
-        scale[sl] = np.fmax(np.where(np.isfinite(s_i), s_i, 0.0), np.where(np.isfinite(s_o), s_o, 0.0))
-    wi_scale = np.abs(ctx.adapter.eval(ctx.wi_vector[None, :], _mirror(ctx.wi_vector[None, :])))[0]
-    wi_peak = float(wi_scale) if np.isfinite(wi_scale) else 0.0
+        if trans:
+            # Generalized reciprocity with the indices of refraction (docs/math.md 10): 1 on one side.
+            s1, s2 = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
+            f1[sl] *= s1
+            f2[sl] *= s2
+        scale[sl] = np.fmax(_peak(ctx, wi, trans, ext_ior, int_ior), _peak(ctx, wo, trans, ext_ior, int_ior))
+    wi_peak = float(_peak(ctx, ctx.wi_vector[None, :], trans, ext_ior, int_ior)[0])
     floors = np.maximum(floor_rel * scale, FLOAT32_TINY)
     # Symmetric relative error against the larger magnitude, beyond the pair's floor.
     big = np.abs(f1) >= np.abs(f2)
@@ -117,7 +164,12 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     passed = checked > 0 and violators == 0
     reason = ""
     if not passed:
-        parts = [f"{violators} of {checked} pairs ({share:.3%}) have f(wi,wo) != f(wo,wi) beyond rtol {rtol:g} "
+        rule = "f(wi,wo) != f(wo,wi)"
+        if trans:
+            rule = ("f(wi,wo) / eta(wo)^2 != f(wo,wi) / eta(wi)^2 (adjoint)" if is_adjoint
+                    else "f(wi,wo) / eta(wi)^2 != f(wo,wi) / eta(wo)^2 (radiance)")
+            rule += f" with ext_ior {ext_ior:g}, int_ior {int_ior:g}"
+        parts = [f"{violators} of {checked} pairs ({share:.3%}) have {rule} beyond rtol {rtol:g} "
                  f"+ the floor {floor_rel:.3g} x lobe peak"]
         if nonfinite_n:
             parts.append(f"{nonfinite_n} pairs with NaN/Inf eval()")
@@ -156,5 +208,6 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             abs_floor_range=[float(finite_floors.min()), float(finite_floors.max())],
             floored_pairs=floored,
             max_relative_error_unfloored=float(raw.max()) if n else 0.0,
+            extra={"transport": describe_transport(ctx)} if trans else {},
         ),
     )

@@ -4,7 +4,8 @@ Sweeps, for the model of the material under test (every other key is kept):
 
 - GGX / Beckmann: alpha 1e-4 .. 2 and anisotropy 1000:1; AS-Blinn: exponents -1.9 .. 1e7 and
   anisotropy 1000:1 (other models: the material itself only);
-- cos(theta_i) from 1e-6 to 1 at three azimuths;
+- cos(theta_i) from 1e-6 to 1 at three azimuths (and, for an adapter that transmits or is
+  two-sided, the same directions below the horizon);
 - u1, u2 at 0, 2^-24, 0.25, 0.5, 0.75, 1 - 2^-24 and their neighbours (+-2^-20, +-2^-19), plus
   random u. Continuity is tested at the interior special values (0.25, 0.5, 0.75): u need not be
   periodic (Beckmann VNDF's u1 is not an azimuth), so no stencil wraps around 0 or 1.
@@ -35,6 +36,7 @@ from ..results import CheckResult, StabilityDetails, Status
 from .base import CheckContext
 from .common import protocol_failed, spherical, vec_list
 from .tolerance import EPS, FLOAT64_TINY, adapter_precision
+from .transmission import both_sides
 
 U_SPECIALS = (0.0, 2.0**-24, 0.25, 0.5, 0.75, 1.0 - 2.0**-24)
 DELTA = 2.0**-20
@@ -91,15 +93,23 @@ def sweep_materials(material: dict[str, Any], mode: str = "full") -> list[dict[s
     return out
 
 
-def incident_directions() -> np.ndarray:
-    """The swept incident directions (cos theta_i from 1 down to 2.2e-308 and exactly 0)."""
+def incident_directions(both_sides: bool = False) -> np.ndarray:
+    """The swept incident directions (cos theta_i from 1 down to 2.2e-308 and exactly 0).
+
+    ``both_sides`` (an adapter that transmits or is two-sided): the same directions mirrored below
+    the horizon too (cos theta_i from -2.2e-308 down to -1; docs/math.md 10).
+    """
     dirs = []
     for c in COS_I:
         for p in PHI_I if c < 1.0 else (0.0,):
             dirs.append(spherical(np.array(c), np.array(p)))
     for c in EXTREME_COS_I:
         dirs.append(spherical(np.array(c), np.array(EXTREME_PHI_I)))
-    return np.array(dirs)
+    out = np.array(dirs)
+    if both_sides:
+        below = out[out[:, 2] > 0.0] * np.array([1.0, 1.0, -1.0])
+        out = np.concatenate([out, below])
+    return out
 
 
 def jump_floor(precision: str) -> float:
@@ -210,11 +220,12 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
     phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
     graze = np.concatenate([spherical(np.full(4, c), phis) for c in GRAZE_COS])
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
-    below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5), phis)])
+    side = -1.0 if wi[2] < 0.0 else 1.0  # the other side of the surface than wi's
+    below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5 * side), phis)])
     probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
     n_s = int(np.count_nonzero(live[:n_main]))
     labels = (["sampled wo"] * n_s + [f"grazing wo, cos theta_o = {c:.3g}" for c in GRAZE_COS for _ in phis]
-              + ["mirror wo"] + ["wo below the horizon"] * len(below))
+              + ["mirror wo"] + ["wo below the horizon" if side > 0 else "wo above the horizon"] * len(below))
     pw = np.broadcast_to(wi, probe_wo.shape).copy()
     p2 = adapter.pdf(pw, probe_wo)
     f = adapter.eval(pw, probe_wo)
@@ -346,7 +357,7 @@ def run_stability(ctx: CheckContext) -> CheckResult:
     tally = _Tally()
     rejected = []
     mats = sweep_materials(ctx.material, mode)
-    wis = incident_directions()
+    wis = incident_directions(both_sides(ctx.adapter))
     for i, mat in enumerate(mats):
         if i == 0:
             adapter = ctx.adapter

@@ -174,7 +174,7 @@ def test_energy_gain_fails_the_furnace_even_with_a_consistent_sampler():
 @pytest.mark.parametrize(
     ("args", "name"),
     [
-        (["--wi-theta", "95"], "--wi-theta"),
+        (["--wi-theta", "181"], "--wi-theta"),
         (["--wi-theta", "-1"], "--wi-theta"),
         (["--samples", "0"], "--samples"),
         (["--samples", "-5"], "--samples"),
@@ -190,9 +190,9 @@ def test_bad_input_exits_2_naming_the_parameter(args, name):
     assert name in res.stderr and "allowed" in res.stderr and "Traceback" not in res.stderr
 
 
-def test_plan_with_wi_below_the_horizon_exits_2(tmp_path):
+def test_plan_with_wi_beyond_the_sphere_exits_2(tmp_path):
     plan = tmp_path / "p.toml"
-    plan.write_text('materials = ["ggx:alpha=0.3"]\nchecks = ["weight"]\nwi = [[100, 0]]\n')
+    plan.write_text('materials = ["ggx:alpha=0.3"]\nchecks = ["weight"]\nwi = [[190, 0]]\n')
     res = run_cli("run", str(plan))
     assert res.returncode == 2 and "theta" in res.stderr
 
@@ -200,7 +200,7 @@ def test_plan_with_wi_below_the_horizon_exits_2(tmp_path):
 @pytest.mark.parametrize(
     ("args", "name"),
     [(["--seeds", "0"], "--seeds"), (["--seeds", "x"], "--seeds"), (["--checks", "weight"], "--checks"),
-     (["--samples", "0"], "--samples"), (["--wi-theta", "91"], "--wi-theta")],
+     (["--samples", "0"], "--samples"), (["--wi-theta", "181"], "--wi-theta")],
 )
 def test_calibrate_bad_input_exits_2(args, name):
     res = run_cli("calibrate", "--material", "ggx:alpha=0.3", *args)

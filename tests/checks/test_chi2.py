@@ -352,7 +352,7 @@ def test_cli_module_spec_and_missing_class(cli, adapter_file):
         (["--material", "ggx:alpha_u=0,alpha_v=0.1"], "alpha_u"),
         (["--material", "blinn:exponent_u=-3,exponent_v=1"], "exponent_u"),
         (["--material", "ggx:alpha=0.1", "--samples", "-5"], "--samples"),
-        (["--material", "ggx:alpha=0.1", "--wi-theta", "120"], "--wi-theta"),
+        (["--material", "ggx:alpha=0.1", "--wi-theta", "181"], "--wi-theta"),
         (["--material", "ggx:alpha=0.1", "--checks", "chi2,nope"], "--checks"),
         (["--material", "ggx:alpha=0.1", "--alpha", "1.5"], "--alpha"),
         (["--material", "ggx alpha=0.1"], "--material"),
