@@ -81,10 +81,10 @@ class LambertianTransmitter:
         u = np.asarray(u, dtype=np.float64)
         t = self.t_share(wi)
         through = u[:, 0] < t
-        if u.shape[1] == 2:  # STAND-IN until the harness draws sample_dimension numbers: reuse u[:, 0]
+        if u.shape[1] == 2:  # STAND-IN until stability draws sample_dimension numbers: reuse u[:, 0]
             with np.errstate(divide="ignore", invalid="ignore"):
-                u = np.stack([u[:, 0], np.where(through, u[:, 0] / t, (u[:, 0] - t) / (1.0 - t)), u[:, 1]], -1)
-            u[:, 1] = np.clip(u[:, 1], 0.0, 1.0)
+                u1 = np.where(through, u[:, 0] / t, (u[:, 0] - t) / (1.0 - t))
+            u = np.stack([u[:, 0], np.clip(u1, 0.0, 1.0), u[:, 1]], axis=-1)
         r = np.sqrt(u[:, 1])
         phi = 2.0 * np.pi * u[:, 2]
         z = np.sqrt(np.maximum(1.0 - u[:, 1], 0.0))

@@ -180,9 +180,10 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
     t0 = time.perf_counter()
     wi = ctx.wi_vector
     domain = check_domain(ctx)
-    ext_ior, int_ior = ior(ctx)
-    is_adjoint = adjoint(ctx)
     scaled = both_sides(ctx.adapter)  # a one-sided BSDF has no value across the surface
+    # Its material's `eta` may be a conductor's: the indices are read only for BSDFs of both sides.
+    ext_ior, int_ior = ior(ctx) if scaled else (1.0, 1.0)
+    is_adjoint = adjoint(ctx) if scaled else False
 
     def scale(w: np.ndarray, wo: np.ndarray) -> np.ndarray:
         # The eta-unscaled BSDF over the whole sphere (docs/math.md 10): 1 on wi's side.

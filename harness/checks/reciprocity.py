@@ -26,7 +26,7 @@ from scipy.stats import qmc
 
 from ..results import CheckResult, ReciprocityDetails, Status
 from .base import CheckContext
-from .common import protocol_failed, spherical, vec_list
+from .common import protocol_failed, sample_dimension, spherical, vec_list
 from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_TINY, floored_relative_error
 from .transmission import adjoint, describe_transport, ior, reciprocity_scales, refract_macro, transmits
 from .weight import detectable_share, relative_error
@@ -75,7 +75,7 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     b_wi[: len(b) // 4] = ctx.wi_vector
     # u for the sampler: the 2D sample from dimensions 2-3 and, for sample_dimension 3, the
     # lobe-selection number u[:, 0] from dimension 5 (unused by the sampled half otherwise).
-    dim = int(getattr(ctx.adapter, "sample_dimension", 2) or 2)
+    dim = sample_dimension(ctx)
     u_all = b[:, [5, 2, 3]] if dim == 3 else b[:, 2:4]
     wi_list, wo_list = [a_wi], [a_wo]
     for start in range(0, len(b), CHUNK):
@@ -117,8 +117,9 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     rtol = float(ctx.options.get("reciprocity_rtol", DEFAULT_RTOL))
     floor_rel = float(ctx.options.get("reciprocity_floor", DEFAULT_FLOOR_REL))
     trans = transmits(ctx.adapter)
-    ext_ior, int_ior = ior(ctx)
-    is_adjoint = adjoint(ctx)
+    # Indices only for a transmitting BSDF (a conductor's material may name its own complex `eta`).
+    ext_ior, int_ior = ior(ctx) if trans else (1.0, 1.0)
+    is_adjoint = adjoint(ctx) if trans else False
     wi_all, wo_all = stratified_pairs(ctx, ctx.samples, ctx.seed)
     n = len(wi_all)
     f1, f2, scale = np.empty(n), np.empty(n), np.empty(n)

@@ -3,15 +3,11 @@ its indices of refraction, its transport mode and the eta factors of reciprocity
 (docs/math.md 10).
 
 The declarations are read from the :class:`~bsdfcheck.adapters.protocol.CheckedAdapter` (its
-``transmits``, ``two_sided``, ``ior()`` and ``adjoint``, PROTOCOL11 items 5-7) and, for a wrapper
-that does not expose them, from the wrapped adapter and the material: ``transmits`` / ``two_sided``
-attributes, ``ior = (ext_ior, int_ior)``, material keys ``ext_ior`` / ``int_ior`` / ``eta`` and
-``adjoint``.
+``transmits``, ``two_sided``, ``ior()`` and ``adjoint``, PROTOCOL11 items 5-7).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -22,52 +18,15 @@ from .base import CheckContext
 ONE_SIDED_REASON = ("one-sided BSDF, wi below the horizon (an adapter that transmits or is two-sided declares "
                     "`transmits = True` or `two_sided = True`)")
 
-_TRUE = ("1", "true", "yes", "on")
-_FALSE = ("0", "false", "no", "off", "")
-
-
-def _flag(value: Any) -> bool | None:
-    """A declared boolean (bool, 0/1, ``"true"``/``"false"``...), or None when nothing is declared."""
-    if value is None:
-        return None
-    if isinstance(value, str):
-        v = value.strip().lower()
-        if v in _TRUE:
-            return True
-        if v in _FALSE:
-            return False
-        return None
-    try:
-        return bool(value)
-    except (TypeError, ValueError):
-        return None
-
-
-def _declared(adapter: Any, name: str) -> bool | None:
-    """Attribute ``name`` of the checked adapter, else of the adapter it wraps (None: not declared)."""
-    for obj in (adapter, getattr(adapter, "inner", None)):
-        if obj is None:
-            continue
-        try:
-            value = getattr(obj, name, None)
-        except Exception:  # noqa: BLE001 - a property of adapter code that raises declares nothing
-            value = None
-        if callable(value):
-            continue
-        flag = _flag(value)
-        if flag is not None:
-            return flag
-    return None
-
 
 def transmits(adapter: Any) -> bool:
     """Whether the adapter declares a transmission component (PROTOCOL11 item 5)."""
-    return bool(_declared(adapter, "transmits"))
+    return bool(getattr(adapter, "transmits", False))
 
 
 def two_sided(adapter: Any) -> bool:
     """Whether the adapter declares itself two-sided (PROTOCOL11 item 5)."""
-    return bool(_declared(adapter, "two_sided"))
+    return bool(getattr(adapter, "two_sided", False))
 
 
 def both_sides(adapter: Any) -> bool:
@@ -91,51 +50,16 @@ def wi_not_applicable(ctx: CheckContext) -> str | None:
     return None
 
 
-def _number(value: Any) -> float | None:
-    if value is None or isinstance(value, bool):
-        return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) and v > 0.0 else None
-
-
 def ior(ctx: CheckContext) -> tuple[float, float]:
-    """``(ext_ior, int_ior)``: the indices of refraction of the ``+z`` and ``-z`` sides.
-
-    From ``CheckedAdapter.ior()`` where it exists, else the adapter's ``ior`` attribute, else the
-    material keys ``ext_ior`` / ``int_ior`` (default 1.0) or ``eta = int_ior / ext_ior``
-    (PROTOCOL11 item 6).
-    """
-    fn = getattr(ctx.adapter, "ior", None)
-    if callable(fn):
-        ext, inn = fn()
-        return float(ext), float(inn)
-    declared = getattr(getattr(ctx.adapter, "inner", None), "ior", None)
-    if isinstance(declared, (tuple, list)) and len(declared) == 2:
-        pair = (_number(declared[0]), _number(declared[1]))
-        if pair[0] is not None and pair[1] is not None:
-            return pair[0], pair[1]
-    m = ctx.material
-    ext = _number(m.get("ext_ior")) or 1.0
-    inn = _number(m.get("int_ior"))
-    if inn is None:
-        eta = _number(m.get("eta"))
-        inn = ext * eta if eta is not None else 1.0
-    return ext, inn
+    """``(ext_ior, int_ior)``: the indices of refraction of the ``+z`` and ``-z`` sides
+    (:meth:`bsdfcheck.adapters.protocol.CheckedAdapter.ior`, PROTOCOL11 item 6)."""
+    ext, inn = ctx.adapter.ior()
+    return float(ext), float(inn)
 
 
 def adjoint(ctx: CheckContext) -> bool:
-    """Whether ``eval`` is the adjoint BSDF (importance transport): material key or adapter attribute
-    ``adjoint`` (PROTOCOL11 item 7; default False, radiance)."""
-    value = getattr(ctx.adapter, "adjoint", None)
-    if isinstance(value, bool):
-        return value
-    flag = _flag(ctx.material.get("adjoint"))
-    if flag is not None:
-        return flag
-    return bool(_declared(ctx.adapter, "adjoint"))
+    """Whether ``eval`` is the adjoint BSDF (importance transport; PROTOCOL11 item 7, default radiance)."""
+    return bool(ctx.adapter.adjoint)
 
 
 def eta_of(w: np.ndarray, ext_ior: float, int_ior: float) -> np.ndarray:
