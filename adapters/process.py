@@ -12,6 +12,13 @@ line, so ``exec:'./my_test --lobe 2'`` passes arguments). The protocol, version
 - response: u32 status (0 ok, 1 error), u32 op, u64 count (n, or the message length), then the
   arrays (``wo`` n x 3, ``pdf`` n, ``weight`` n for sample; n values for eval and pdf) or the message.
 
+Optional declarations (the protocol extension; a child that makes none behaves exactly as before):
+the ready message may be the name, a NUL byte and a JSON object, e.g.
+``example\\0{"sample_dimension": 3, "channels": 3, "delta": true}`` (:data:`DECLARATIONS`). Then
+``u`` is n x 3, ``f`` and ``weight`` are n x C, a sample response ends with a delta flag array
+(n float64, 1.0 for delta), and op 4 (``delta_probability``: ``wi`` -> n values) is available.
+They become the adapter's attributes (``sample_dimension``, ``channels``, ``transmits``, ...).
+
 A child that crashes, answers with the wrong op or size, or does not answer within the timeout
 (material key ``exec_timeout`` in seconds, else ``$BSDFCHECK_EXEC_TIMEOUT``, else 60 s) gives an
 :class:`~bsdfcheck.errors.AdapterError` that quotes the tail of its stderr.
@@ -20,6 +27,7 @@ A child that crashes, answers with the wrong op or size, or does not answer with
 from __future__ import annotations
 
 import json
+import math
 import os
 import selectors
 import shlex
@@ -29,6 +37,7 @@ import subprocess
 import tempfile
 import time
 import weakref
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +47,7 @@ from bsdfcheck.errors import AdapterError, BadInputError
 
 PROTOCOL_VERSION = 1
 MAGIC = b"BSDFCHK\x00"
-OPS = {"close": 0, "sample": 1, "eval": 2, "pdf": 3}
+OPS = {"close": 0, "sample": 1, "eval": 2, "pdf": 3, "delta_probability": 4}
 HANDSHAKE_OUT = struct.Struct("<8sII")  # magic, version, json length
 HANDSHAKE_IN = struct.Struct("<8sIII")  # magic, version, status, message length
 HEADER = struct.Struct("<IIQ")  # op / status, reserved / op echo, n / count
@@ -48,6 +57,62 @@ MAX_MESSAGE = 1 << 20
 F64 = np.dtype("<f8")
 #: Keys of the material dict that configure the adapter and are not sent to the child.
 LOCAL_KEYS = ("exec_timeout",)
+#: The declarations a child may make in its ready message, and what each allows.
+DECLARATIONS = {
+    "sample_dimension": "2 or 3: random numbers per sample (u is n x 3, the lobe-selection number first)",
+    "channels": "an integer >= 1: values per f and weight (f and weight are n x C)",
+    "delta": "true: a sample response ends with n delta flags (float64, 1.0 for delta)",
+    "delta_probability": "true: the child answers op 4 (wi -> the probability of a delta sample)",
+    "delta_only": "true: every sample is delta",
+    "transmits": "true: the BSDF transmits (wo below the surface)",
+    "two_sided": "true: wi below the horizon is valid",
+    "adjoint": "true: eval is the adjoint BSDF (importance transport)",
+    "ior": "[ext_ior, int_ior]: finite numbers > 0 (the +z and -z sides)",
+}
+MAX_CHANNELS = 1024
+
+
+def parse_declarations(text: str, program: str) -> dict[str, Any]:
+    """The declarations of a ready message ``name`` or ``name\\0{json}`` (validated).
+
+    Raises
+    ------
+    AdapterError
+        The JSON is not an object, or a key or value is not one :data:`DECLARATIONS` allows.
+    """
+    _name, sep, body = text.partition("\0")
+    if not sep or not body.strip():
+        return {}
+    try:
+        decl = json.loads(body)
+    except ValueError as exc:
+        raise AdapterError(f"adapter program {program}: the declarations after the name in its handshake are not "
+                           f"JSON ({exc}): {body[:200]!r}") from None
+    if not isinstance(decl, dict):
+        raise AdapterError(f"adapter program {program}: the declarations in its handshake must be a JSON object, "
+                           f"got {body[:200]!r}")
+    allowed = "; ".join(f"{k}: {v}" for k, v in DECLARATIONS.items())
+    out: dict[str, Any] = {}
+    for key, value in decl.items():
+        ok = True
+        if key == "sample_dimension":
+            ok = type(value) is int and value in (2, 3)
+        elif key == "channels":
+            ok = type(value) is int and 1 <= value <= MAX_CHANNELS
+        elif key == "ior":
+            ok = (isinstance(value, list) and len(value) == 2
+                  and all(type(v) in (int, float) and math.isfinite(v) and v > 0 for v in value))
+            value = (float(value[0]), float(value[1])) if ok else value
+        elif key in DECLARATIONS:
+            ok = isinstance(value, bool)
+        else:
+            raise AdapterError(f"adapter program {program}: unknown declaration {key!r} in its handshake; "
+                               f"allowed: {allowed}")
+        if not ok:
+            raise AdapterError(f"adapter program {program}: declaration {key}={value!r} is invalid; "
+                               f"allowed: {DECLARATIONS[key]}")
+        out[key] = value
+    return out
 
 
 def _timeout(material: dict[str, Any], timeout_s: float | None) -> float:
@@ -156,7 +221,27 @@ class ProcessAdapter:
         Sent to the child as JSON in the handshake (less :data:`LOCAL_KEYS`).
     timeout_s : float, optional
         Seconds one request may take; overrides the material key and the environment.
+
+    Attributes
+    ----------
+    sample_dimension : int
+        2, or what the child declares (2 or 3).
+    channels : int
+        1, or what the child declares.
+    delta_only, transmits, two_sided, adjoint : bool
+        Set only when the child declares them.
+    ior : tuple of float
+        ``(ext_ior, int_ior)``, set only when the child declares it.
+    delta_probability : callable
+        ``delta_probability(wi) -> (N,)`` (op 4), set only when the child declares it.
     """
+
+    delta_only: bool
+    transmits: bool
+    two_sided: bool
+    adjoint: bool
+    ior: tuple[float, float]
+    delta_probability: Callable[[np.ndarray], np.ndarray]
 
     def __init__(self, command: str, material: dict[str, Any], timeout_s: float | None = None):
         argv = shlex.split(command or "")
@@ -186,6 +271,9 @@ class ProcessAdapter:
         assert self.proc.stdin is not None and self.proc.stdout is not None  # both are pipes
         os.set_blocking(self.proc.stdin.fileno(), False)
         self._dead: str | None = None
+        self.sample_dimension = 2
+        self.channels = 1
+        self._delta = False
         self.name = self._handshake()
 
     # --- plumbing ---------------------------------------------------------------------
@@ -281,7 +369,19 @@ class ProcessAdapter:
             raise BadInputError("material", self.material, f"a material {self.argv[0]} accepts ({text})")
         if status != 0:
             raise self._fail(f"failed to initialize (status {status}): {text}")
-        return text
+        try:
+            decl = parse_declarations(text, self.argv[0])
+        except AdapterError:
+            _kill_group(self.proc)
+            raise
+        self.sample_dimension = decl.pop("sample_dimension", 2)
+        self.channels = decl.pop("channels", 1)
+        self._delta = decl.pop("delta", False)
+        if decl.pop("delta_probability", False):
+            self.delta_probability = self._delta_probability
+        for key, value in decl.items():  # delta_only, transmits, two_sided, adjoint, ior
+            setattr(self, key, value)
+        return text.partition("\0")[0]
 
     def _request(self, op: str, n: int, arrays: list[np.ndarray], out_per_row: int) -> np.ndarray:
         code = OPS[op]
@@ -308,19 +408,35 @@ class ProcessAdapter:
         return np.frombuffer(body, dtype=F64).astype(np.float64)
 
     # --- the protocol -----------------------------------------------------------------
-    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Op 1: ``(wi, u) -> (wo, pdf, weight)``."""
+    def _shaped(self, values: np.ndarray, n: int) -> np.ndarray:
+        return values if self.channels == 1 else values.reshape(n, self.channels)
+
+    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Op 1: ``(wi, u) -> (wo, pdf, weight)``, or ``(wo, pdf, weight, delta)`` for a child that
+        declares ``delta`` (``delta`` a bool array)."""
         n = len(wi)
-        out = self._request("sample", n, [wi, u], 5)
-        return out[: 3 * n].reshape(n, 3), out[3 * n : 4 * n], out[4 * n :]
+        c = self.channels
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (n, self.sample_dimension):
+            raise AdapterError(f"u has shape {u.shape}, expected {(n, self.sample_dimension)}")
+        out = self._request("sample", n, [wi, u], 4 + c + (1 if self._delta else 0))
+        wo, pdf = out[: 3 * n].reshape(n, 3), out[3 * n : 4 * n]
+        weight = self._shaped(out[4 * n : (4 + c) * n], n)
+        if self._delta:
+            return wo, pdf, weight, out[(4 + c) * n :] != 0.0
+        return wo, pdf, weight
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """Op 2: ``(wi, wo) -> f``."""
-        return self._request("eval", len(wi), [wi, wo], 1)
+        """Op 2: ``(wi, wo) -> f``: ``(N,)``, or ``(N, C)`` for C declared channels."""
+        return self._shaped(self._request("eval", len(wi), [wi, wo], self.channels), len(wi))
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Op 3: ``(wi, wo) -> pdf``."""
         return self._request("pdf", len(wi), [wi, wo], 1)
+
+    def _delta_probability(self, wi: np.ndarray) -> np.ndarray:
+        """Op 4: ``wi -> `` the probability of a delta sample (bound as :attr:`delta_probability`)."""
+        return self._request("delta_probability", len(wi), [wi], 1)
 
     def close(self) -> None:
         """Send ``close`` and wait for the child (also done when the adapter is collected)."""
