@@ -2,9 +2,10 @@
 
 Commands (in this order in ``--help``): ``check`` (one adapter, materials and incident
 directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report``,
-``dashboard`` and ``calibrate``. ``check`` and ``run`` build a :class:`~bsdfcheck.plans.Plan`
-and share everything after parsing: :func:`execute_plan` runs it with
-:func:`bsdfcheck.runner.run_plan` and hands the finished run to :data:`OUTPUTS`, in order:
+``dashboard``, ``calibrate`` and ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`).
+``check`` and ``run`` build a :class:`~bsdfcheck.plans.Plan` and share everything after parsing:
+:func:`execute_plan` runs it with :func:`bsdfcheck.runner.run_plan` and hands the finished run to
+:data:`OUTPUTS`, in order:
 
 1. ``budget`` (``--budget``): before the run it chooses the sample count (a new plan and a
    :class:`~bsdfcheck.budget.BudgetRecord`); after it, a new run whose results carry what it bought;
@@ -41,7 +42,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from . import __version__, budget, calibrate, db_cli, gate, github, junit
+from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
 from .cli_args import add_target_arguments, target_wi
 from .console import safe_stdout
 from .errors import (
@@ -435,6 +436,7 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     reports_cli.add_report_command,
     dashboard.add_dashboard_command,
     calibrate.add_calibrate_command,
+    new_adapter.add_new_adapter_command,
 )
 
 

@@ -18,7 +18,8 @@ run            executor, plans, runner                                      foun
                                                                             adapters, math, checks
 outputs        budget, gate, db, db_cli, migrations.*, github, junit,       foundation, data, math, checks,
                reports.*                                                    run
-compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo      everything
+compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo,     everything
+               new_adapter
 ============== ============================================================ ==================================
 
 Besides the table:
@@ -61,7 +62,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                 "bsdfcheck.migrations.*", "bsdfcheck.github", "bsdfcheck.junit", "bsdfcheck.reports",
                 "bsdfcheck.reports.*"),
     "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.calibrate",
-                "bsdfcheck.pytest_plugin", "bsdfcheck.demo"),
+                "bsdfcheck.pytest_plugin", "bsdfcheck.demo", "bsdfcheck.new_adapter"),
 }
 
 #: layer -> the other layers it may import (its own is always allowed).
