@@ -67,8 +67,23 @@ def _harness_has_sample_dimension() -> bool:
     return hasattr(load_adapter("reference", {"model": "ggx", "alpha": 0.3}), "sample_dimension")
 
 
+def _every_check_handles_three_numbers() -> bool:
+    """Whether the rest of helper core's work is on this branch: reciprocity and stability draw
+    ``sample_dimension`` numbers, and diff is not_applicable without a reference model. (A probe of
+    the harness's source, not of the skeleton; drop it, and ``needs_all_checks``, once main has both.)"""
+    import inspect
+
+    from bsdfcheck.checks import diff, reciprocity, stability
+
+    return (all("sample_dimension" in inspect.getsource(m) for m in (reciprocity, stability))
+            and "NotApplicable" in inspect.getsource(diff))
+
+
 needs_core = pytest.mark.skipif(not _harness_has_sample_dimension(),
                                 reason="the harness's third-random-number support (helper core) has not landed")
+needs_all_checks = pytest.mark.skipif(
+    not _every_check_handles_three_numbers(),
+    reason="reciprocity/stability with 3 random numbers and diff's not_applicable (helper core) have not landed")
 
 
 def _run(cli, tmp_path, argv: list[str]):
@@ -83,6 +98,16 @@ def _adapter_spec(argv: list[str]) -> str:
 
 # --- the skeletons pass every check through their README's command ----------------------------
 @needs_core
+@pytest.mark.parametrize("lang", list(LANGUAGES))
+def test_generated_skeleton_passes_the_sampling_checks(cli, tmp_path, skeletons, lang):
+    argv = _readme_command(skeletons[lang])
+    argv[argv.index("--checks") + 1] = "chi2,pdf-integral,weight,furnace"
+    proc, data = _run(cli, tmp_path, argv)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert len(data["results"]) == 8 and all(r["status"] == "passed" for r in data["results"])
+
+
+@needs_all_checks
 @pytest.mark.parametrize("lang", list(LANGUAGES))
 def test_generated_skeleton_passes_every_check(cli, tmp_path, skeletons, lang):
     argv = _readme_command(skeletons[lang])
@@ -102,17 +127,19 @@ def test_planted_pdf_weights_in_the_c_skeleton_fail_chi2(cli, tmp_path, skeleton
     src = d / "skeleton_bsdf.c"
     text = src.read_text()
     assert text.count(PLANTED[0]) == 1
-    subprocess.run(["sed", "-i", f"s/{PLANTED[0]}/{PLANTED[1]}/", str(src)], check=True)
+    pattern = "".join("\\" + ch if ch in "\\*.[]^$/" else ch for ch in PLANTED[0])  # a basic regex
+    subprocess.run(["sed", "-i", f"s/{pattern}/{PLANTED[1]}/", str(src)], check=True)
     assert PLANTED[1] in src.read_text()
     subprocess.run(["make", "-B", "-C", str(d)], check=True, capture_output=True)
-    argv = _readme_command(d)
+    argv = _readme_command(d)  # the copied README names the original library: test the planted one
+    argv[argv.index("--adapter") + 1] = f"lib:{d / 'libskeleton_bsdf.so'}"
     argv[argv.index("--checks") + 1] = "chi2"
     proc, data = _run(cli, tmp_path, argv)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert all(r["check"] == "chi2" and r["status"] == "failed" and r["p_value"] < 1e-6 for r in data["results"])
 
 
-@needs_core
+@needs_all_checks
 def test_generated_plan_runs(cli, tmp_path, skeletons):
     proc = cli("run", str(skeletons["python"] / "plan.toml"), "--samples", "3e4", "--json", str(tmp_path / "r.json"))
     assert proc.returncode == 0, proc.stdout + proc.stderr
