@@ -4,9 +4,9 @@ Usage (from the repository root)::
 
     .venv/bin/python benchmarks/mitsuba_plugins_table.py [--samples N] [--checks a,b] [--json out.json]
 
-One row per material: the plugin, the material string, the checks run, each check's verdict
-(pass / FAIL / n/a / error / inconclusive, worst over the incident directions) and the wall time
-of its tasks (the sum of their ``runtime_s``). The run's exit code is printed below the table.
+One row per material and incident direction: the plugin, the material string, wi, the checks
+run, each check's verdict (pass / FAIL / n/a / error / inconclusive) and the wall time of its
+tasks (the sum of their ``runtime_s``). The run's exit code is printed below the table.
 """
 
 from __future__ import annotations
@@ -45,16 +45,19 @@ def table(data: dict) -> str:
     rows: dict[str, dict] = {}
     for r in data["results"]:
         spec = (r.get("material_spec") or json.dumps(r["material"])).replace(f"@{ROOT}/plans/", "@")
-        row = rows.setdefault(spec, {"plugin": plugin_of(spec, r["material"]), "checks": {}, "time": 0.0})
+        wi = f"({r['wi']['theta_deg']:g}, {r['wi']['phi_deg']:g})"
+        row = rows.setdefault(f"{spec}|{wi}", {"plugin": plugin_of(spec, r["material"]), "spec": spec, "wi": wi,
+                                                "checks": {}, "time": 0.0})
         status = r.get("status") or ("passed" if r["passed"] else "failed")
         prev = row["checks"].get(r["check"])
         if prev is None or list(ORDER).index(status) < list(ORDER).index(prev):
             row["checks"][r["check"]] = status
         row["time"] += float(r.get("runtime_s") or 0.0)
-    lines = ["| plugin | material | checks run | verdicts | wall time (s) |", "|---|---|---|---|---|"]
-    for spec, row in rows.items():
+    lines = ["| plugin | material | wi | checks run | verdicts | wall time (s) |", "|---|---|---|---|---|---|"]
+    for row in rows.values():
         verdicts = ", ".join(f"{c}: {ORDER.get(s, s)}" for c, s in row["checks"].items())
-        lines.append(f"| {row['plugin']} | `{spec}` | {len(row['checks'])} | {verdicts} | {row['time']:.2f} |")
+        lines.append(f"| {row['plugin']} | `{row['spec']}` | {row['wi']} | {len(row['checks'])} | {verdicts} "
+                     f"| {row['time']:.2f} |")
     return "\n".join(lines)
 
 
@@ -62,10 +65,17 @@ def plan_with_checks(checks: str, folder: Path) -> Path:
     """A copy of the plan with other checks (``@file.xml`` paths made absolute), written to ``folder``."""
     import tomllib
 
+    def absolute(materials: list[str]) -> list[str]:
+        return [f"@{(PLAN.parent / m[1:]).resolve()}" if m.startswith("@") else m for m in materials]
+
+    def lines(table: dict) -> str:  # strings, numbers and lists of them: their JSON is TOML
+        return "".join(f"{k} = {json.dumps(v)}\n" for k, v in table.items())
+
     d = tomllib.loads(PLAN.read_text())
     d["checks"] = [c.strip() for c in checks.split(",") if c.strip()]
-    d["materials"] = [f"@{(PLAN.parent / m[1:]).resolve()}" if m.startswith("@") else m for m in d["materials"]]
-    text = "".join(f"{k} = {json.dumps(v)}\n" for k, v in d.items())  # strings, numbers, lists: JSON is TOML here
+    d["materials"] = absolute(d["materials"])
+    cases = d.pop("cases", [])
+    text = lines(d) + "".join("[[cases]]\n" + lines({**c, "materials": absolute(c["materials"])}) for c in cases)
     path = folder / "mitsuba_plugins.toml"
     path.write_text(text)
     return path

@@ -283,6 +283,23 @@ def test_mitsuba_roughplastic_pdf_below_the_horizon():
     assert np.all(conductor.pdf(wis[:2], wo[:2]) == 0)
 
 
+def test_mitsuba_principled_pdf_for_wi_below_the_horizon():
+    # A Mitsuba 3.9.1 defect (docs/adapters.md, "Mitsuba findings"): principled flags its specular
+    # lobe BackSide (so wi below the horizon is tested), and at such a wi (spec_trans = 0) sample()
+    # draws nothing and eval() is 0, but pdf() is positive on the mirrored lobe below the horizon
+    # (1.6 at the mirror direction), integrating to ~0.97: chi2 and pdf-integral fail at wi (135, 30).
+    a = adapter("principled")
+    assert a.two_sided and not a.transmits
+    wi = IncidentDirection(135, 30).vector
+    _, _, _, (_, pdf_s, weight, _) = _batch("principled", 20000, 10, wi=wi)
+    assert not np.any((pdf_s > 0) & np.any(weight > 0, axis=1))
+    wo = np.stack([IncidentDirection(t, p).vector for t in (60, 120, 150) for p in (0, 210)])
+    wis = np.tile(wi, (len(wo), 1))
+    pdf, f = a.pdf(wis, wo), a.eval(wis, wo)
+    assert np.all(f == 0) and np.all(pdf[wo[:, 2] > 0] == 0)
+    assert pdf[(wo[:, 2] < 0)].max() > 1.0
+
+
 def test_blend_delta_fraction_is_the_blend_weight():
     # blendbsdf weight 0.3 picks the conductor (a delta) with probability 0.3 by sample1.
     n = 100_000
@@ -356,12 +373,12 @@ def _has_delta_check() -> bool:
 needs_protocol = pytest.mark.skipif(not _has_protocol_extension(), reason="needs PROTOCOL11's CheckedAdapter")
 
 
-def _run_plan(cli, tmp_path, names, checks, samples=1_000_000):
+def _run_plan(cli, tmp_path, names, checks, samples=1_000_000, wi="[[45, 30]]"):
     mats = [MATERIALS[n][0] for n in names]
     mats = [f"@{_xml_dir() / m[1:]}" if m.startswith("@") else m for m in mats]
     plan = tmp_path / "p.toml"
     plan.write_text(f'adapter = "mitsuba"\nmaterials = {json.dumps(mats)}\nchecks = {json.dumps(checks)}\n'
-                    f"samples = {samples}\nwi = [[45, 30]]\nseed = 1\n")
+                    f"samples = {samples}\nwi = {wi}\nseed = 1\n")
     out = tmp_path / "r.json"
     proc = cli("run", str(plan), "--json", str(out), "--quiet")
     data = json.loads(out.read_text()) if out.exists() else None
@@ -385,6 +402,22 @@ def test_every_smooth_plugin_through_chi2_and_pdf_integral(cli, tmp_path):
             else:
                 assert r["status"] == "passed", (name, check, r["reason"])
     assert by[(spec["plastic"], "chi2")]["details"]["fast_path"]
+
+
+@needs_protocol
+def test_wi_below_the_horizon(cli, tmp_path):
+    # The transmitting and two-sided plugins from below (wi (135, 30)): roughdielectric (both
+    # distributions, eta 1.5 and 1/1.5) and twosided pass; principled fails (its pdf() for wi below,
+    # test_mitsuba_principled_pdf_for_wi_below_the_horizon); one-sided diffuse is not_applicable.
+    names = ["roughdielectric-ggx-1.5", "roughdielectric-beckmann-1/1.5", "twosided.xml", "principled", "diffuse"]
+    checks = ["chi2", "pdf-integral"]
+    proc, by, spec = _run_plan(cli, tmp_path, names, checks, wi="[[135, 30]]")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    expected = {"principled": "failed", "diffuse": "not_applicable"}
+    for name in names:
+        for check in checks:
+            r = by[(spec[name], check)]
+            assert r["status"] == expected.get(name, "passed"), (name, check, r["reason"])
 
 
 @needs_protocol
