@@ -9,6 +9,11 @@ Every adapter gets its material as a :class:`~bsdfcheck.adapters.protocol.Tracke
 "Material keys"). ``model`` and the keys the harness reads itself count as read; for ``file:`` so
 do the reference models' keys (there the material describes the stored samples for the checks).
 ``exec:`` and ``lib:`` hand the whole material to the renderer, so every key counts as read.
+
+The material's renderer convention is resolved first (a bad ``convention`` or knob value is exit
+2); when it has an adapter-side knob (``frame = y-up``, ``eval_includes_cosine = true``) the adapter
+object is wrapped in :class:`~bsdfcheck.adapters.convention_wrapper.ConventionAdapter` before
+CheckedAdapter wraps it, whatever its kind (docs/adapters.md, "Renderer conventions").
 """
 
 from __future__ import annotations
@@ -21,15 +26,24 @@ from pathlib import Path
 from typing import Any
 
 from bsdfcheck.errors import AdapterError, BadInputError, BsdfcheckError
-from bsdfcheck.reference_impl.params import COMMON_KEYS, HARNESS_KEYS, SHAPE_KEYS, MaterialError
+from bsdfcheck.reference_impl.params import (
+    COMMON_KEYS,
+    HARNESS_KEYS,
+    RENDERER_ROUGHNESS_KEYS,
+    SHAPE_KEYS,
+    MaterialError,
+)
+from bsdfcheck.reference_impl.renderer_conventions import resolve_convention
 
+from .convention_wrapper import wrap_for_convention
 from .protocol import CheckedAdapter, TrackedMaterial, describe_exit
 
 #: Material keys that count as read by every adapter: the model, and the keys the harness reads.
 READ_BY_HARNESS = ("model",) + HARNESS_KEYS
 #: Further keys that count as read per scheme: a ``file:`` material describes the stored samples
 #: (the checks read it: lobe domain, diff reference, ``pdf_source=reference``).
-_MODEL_KEYS = (*COMMON_KEYS, *(k for keys in SHAPE_KEYS.values() for k in keys), "shadowing")
+_MODEL_KEYS = (*COMMON_KEYS, *(k for keys in SHAPE_KEYS.values() for k in keys), "shadowing",
+               *(k for keys in RENDERER_ROUGHNESS_KEYS.values() for k in keys))
 SCHEME_READ = {"file": tuple(dict.fromkeys(_MODEL_KEYS))}
 
 #: An adapter factory: ``factory(argument, material) -> adapter`` (the argument follows ``name:``).
@@ -144,6 +158,10 @@ def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
     AdapterError
         The adapter could not be imported or constructed (exit code 3).
     """
+    try:
+        convention = resolve_convention(material)
+    except MaterialError as exc:
+        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
     scheme, _, arg = spec.partition(":")
     path_schemes = ("exec", "lib", "file")  # their argument is a path, which may end in .py
     tracked = TrackedMaterial(material)
@@ -151,7 +169,7 @@ def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
         factory = SCHEMES[scheme]
         exempt = READ_BY_HARNESS + SCHEME_READ.get(scheme, ())
         try:
-            return CheckedAdapter(factory(arg, tracked), spec, tracked, exempt)
+            return CheckedAdapter(wrap_for_convention(factory(arg, tracked), convention), spec, tracked, exempt)
         except MaterialError as exc:
             raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
         except (BsdfcheckError, KeyboardInterrupt):
@@ -167,4 +185,4 @@ def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
         raise
     except BaseException as exc:  # noqa: BLE001 - any exit from the constructor (sys.exit too) is its error
         raise AdapterError(f"adapter '{spec}' failed to construct: it {describe_exit(exc, '__init__()')}") from exc
-    return CheckedAdapter(inner, spec, tracked, READ_BY_HARNESS)
+    return CheckedAdapter(wrap_for_convention(inner, convention), spec, tracked, READ_BY_HARNESS)

@@ -1,84 +1,84 @@
 """Renderer conventions: the reference BSDF a renderer's material string should match.
 
-Renderers name the same microfacet conductor differently. The material keys
+Renderers name the same microfacet conductor differently. The material key ``convention`` is a
+preset (``none``, ``mitsuba``, ``pbrt``, ``sort``) of documented knobs, and each knob given alone
+overrides it (docs/adapters.md, "Renderer conventions"; formulas in docs/math.md section 10):
 
-- ``convention``: ``none`` (default: alphas as given, height-correlated G2), ``pbrt`` (pbrt-v4:
-  ``alpha = sqrt(roughness)`` for the given ``alpha_u`` / ``alpha_v`` unless
-  ``remaproughness=false``; height-correlated G2) or ``mitsuba`` (Mitsuba 3 roughconductor: alpha
-  as given, separable ``G1 G1``, Walter's rational approximation of the Beckmann ``G1``);
-- ``shadowing``: ``correlated`` | ``separable`` (overrides the convention's choice)
+- ``frame`` = ``z-up | y-up`` and ``eval_includes_cosine`` = ``true | false`` convert the adapter's
+  values (:mod:`bsdfcheck.adapters.convention_wrapper`, applied by the loader to every adapter);
+- ``shadowing`` = ``correlated | separable``, ``g1`` = ``exact | walter`` and ``roughness_remap`` =
+  ``none | sqrt | square`` (with the renderer's own roughness keys: pbrt's ``roughness``,
+  ``uroughness``, ``vroughness`` and ``remaproughness``, SORT's ``roughness``, ``roughness_u``,
+  ``roughness_v``) shape the reference :class:`~bsdfcheck.reference_impl.bsdf.ConductorBSDF` that
+  the ``diff`` check compares with (:func:`reference_for`).
 
-map a material to the reference :class:`~bsdfcheck.reference_impl.bsdf.ConductorBSDF` the ``diff`` check
-compares with.
+The tables and the validation live in :mod:`bsdfcheck.reference_impl.renderer_conventions`, which
+the chi2 domain's lobe size reads too.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
-from bsdfcheck.reference_impl.distributions import WalterBeckmann
-from bsdfcheck.reference_impl.params import parse_material
+from bsdfcheck.reference_impl.distributions import WalterBeckmann, make_distribution
+from bsdfcheck.reference_impl.params import MaterialError, parse_material
+from bsdfcheck.reference_impl.renderer_conventions import (
+    CONVENTIONS,
+    KNOBS,
+    PRESETS,
+    Convention,
+    model_material,
+    resolve_convention,
+)
 
 from .errors import BadInputError
 
-__all__ = ["CONVENTIONS", "SHADOWING", "WalterBeckmann", "reference_for"]
+__all__ = ["CONVENTIONS", "KNOBS", "PRESETS", "SHADOWING", "Convention", "WalterBeckmann", "convention_of",
+           "reference_for"]
 
-CONVENTIONS = ("none", "pbrt", "mitsuba")
-SHADOWING = ("correlated", "separable")
+SHADOWING = KNOBS["shadowing"]
 
 
-def _flag(value: Any, name: str) -> bool:
-    text = str(value).strip().lower()
-    if text in ("1", "1.0", "true", "yes", "on"):
-        return True
-    if text in ("0", "0.0", "false", "no", "off"):
-        return False
-    raise BadInputError(name, value, "true | false")
+def convention_of(material: dict[str, Any]) -> Convention:
+    """The resolved knobs of ``material``; a bad value is a :class:`BadInputError` (exit 2)."""
+    try:
+        return resolve_convention(material)
+    except MaterialError as exc:
+        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
 
 
 def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF, dict[str, Any]]:
     """The reference BSDF for ``material`` after its renderer convention.
 
+    The reference takes the model-side knobs: the remapped alphas (or Blinn exponents), the
+    ``shadowing`` and the ``g1`` form. The adapter-side knobs (``frame``, ``eval_includes_cosine``)
+    are undone by the adapter wrapper, so the reference is always z-up and without the cosine.
+
     Returns
     -------
     (ConductorBSDF, dict)
-        The BSDF and a description of what was applied (convention, shadowing, alphas used).
+        The BSDF and a description of what was applied (every knob, the alphas used).
 
     Raises
     ------
     BadInputError
-        Unknown ``convention`` / ``shadowing``, or a model the convention does not have.
+        Unknown ``convention`` or knob value, a bad roughness, or a model the convention does not
+        have (the message names the key and its allowed values).
     """
-    convention = str(material.get("convention", "none")).lower()
-    if convention not in CONVENTIONS:
-        raise BadInputError("convention", material.get("convention"), " | ".join(CONVENTIONS))
-    m = dict(material)
-    applied: dict[str, Any] = {"convention": convention}
-    model = str(m.get("model", "")).lower()
-    if convention == "pbrt":
-        if model != "ggx":
-            raise BadInputError("model", model, "ggx for convention=pbrt (pbrt-v4's microfacets are Trowbridge-Reitz)")
-        if _flag(m.get("remaproughness", True), "remaproughness"):
-            # pbrt-v4 TrowbridgeReitzDistribution::RoughnessToAlpha(roughness) = sqrt(roughness).
-            for key in ("alpha_u", "alpha_v", "alpha"):
-                if key in m:
-                    r = float(m[key])
-                    if not r > 0.0:
-                        raise BadInputError(key, m[key], "finite and > 0 (a pbrt roughness)")
-                    m[key] = float(np.sqrt(r))
-            applied["alpha_remap"] = "sqrt (pbrt-v4 RoughnessToAlpha)"
-    default_shadowing = "separable" if convention == "mitsuba" else "correlated"
-    shadowing = str(m.get("shadowing", default_shadowing)).lower()
-    if shadowing not in SHADOWING:
-        raise BadInputError("shadowing", m.get("shadowing"), " | ".join(SHADOWING))
+    conv = convention_of(material)
+    try:
+        m, applied = model_material(material, conv)
+    except MaterialError as exc:
+        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
     params = parse_material(m)
-    bsdf = ConductorBSDF(params, shadowing=shadowing)
-    if convention == "mitsuba" and params.model == "beckmann":
-        bsdf.dist = WalterBeckmann(params.ax, params.ay)
-        applied["beckmann_g1"] = "Walter 2007 rational approximation"
-    applied.update(shadowing=shadowing, alpha_u=params.ax, alpha_v=params.ay, model=params.model,
-                   sampling=params.sampling)
+    bsdf = ConductorBSDF(params, shadowing=conv.shadowing)
+    bsdf.dist = make_distribution(params, g1=conv.g1)
+    if conv.g1 == "walter" and params.model in ("beckmann", "blinn"):
+        applied[f"{params.model}_g1"] = "Walter 2007 rational approximation"
+    applied.update(shadowing=conv.shadowing, model=params.model, sampling=params.sampling)
+    if params.model == "blinn":
+        applied.update(exponent_u=params.ex, exponent_v=params.ey)
+    else:
+        applied.update(alpha_u=params.ax, alpha_v=params.ay)
     return bsdf, applied

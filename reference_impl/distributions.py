@@ -17,8 +17,11 @@ from scipy.optimize import elementwise
 from .geometry import TWO_PI
 from .params import Material
 
-__all__ = ["TWO_PI", "SQRT_PI", "Distribution", "GGX", "Beckmann", "WalterBeckmann", "Blinn", "h_from_tan2",
-           "make_distribution"]
+__all__ = ["TWO_PI", "SQRT_PI", "Distribution", "GGX", "Beckmann", "WalterBeckmann", "Blinn", "WalterBlinn",
+           "h_from_tan2", "make_distribution", "G1_FORMS"]
+
+#: The forms of the Smith ``G1`` a distribution can be built with (:func:`make_distribution`).
+G1_FORMS = ("exact", "walter")
 
 SQRT_PI = np.sqrt(np.pi)
 
@@ -223,7 +226,9 @@ class WalterBeckmann(Beckmann):
     """Beckmann with Walter et al. 2007's rational ``G1`` (eq. 27), as Mitsuba 3's ``smith_g1``.
 
     ``G1 = (3.535 a + 2.181 a^2) / (1 + 2.276 a + 2.577 a^2)`` for ``a < 1.6``, else 1, with
-    ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (docs/math.md 3).
+    ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (docs/math.md 3). Only ``G1`` (and
+    so the separable ``G1 G1``) changes: the height-correlated ``G2``, written with ``Lambda``, and
+    the visible-normal pdf keep the exact ``Lambda`` (docs/math.md section 10).
     """
 
     def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
@@ -320,6 +325,23 @@ class Blinn(Distribution):
         return self._masking.one_plus_lambda_times_cos(w)
 
 
+class WalterBlinn(Blinn):
+    """AS-Blinn with Walter et al. 2007's Phong ``G1`` (SORT's ``Blinn::G1``).
+
+    Walter et al. 2007 give the Phong ``G1`` as the Beckmann rational approximation (eq. 27) with
+    ``a = sqrt(0.5 e + 1) / tan(theta)``, which is :class:`WalterBeckmann` at the Beckmann-equivalent
+    ``alpha = sqrt(2 / (e + 2))`` (per axis through the stretched ``q``; docs/math.md section 10).
+    """
+
+    def __init__(self, ex: float, ey: float):
+        super().__init__(ex, ey)
+        self._masking = WalterBeckmann(self._masking.ax, self._masking.ay)
+
+    def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
+        # Walter et al. 2007 eq. 27 with a = sqrt(0.5 e + 1) / tan(theta) = 1 / (alpha tan(theta)).
+        return self._masking.G1(w, h)
+
+
 def h_from_tan2(tan2: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray) -> np.ndarray:
     """Unit vector from tan^2(theta) and phi; sin from tan (docs/math.md 7), inf -> horizon."""
     cos_t = 1.0 / np.sqrt(1.0 + tan2)
@@ -327,10 +349,18 @@ def h_from_tan2(tan2: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray) -> n
     return np.stack([sin_t * cos_phi, sin_t * sin_phi, cos_t], axis=-1)
 
 
-def make_distribution(material: Material) -> Distribution:
-    """Build the distribution object of a validated material."""
+def make_distribution(material: Material, g1: str = "exact") -> Distribution:
+    """Build the distribution object of a validated material.
+
+    ``g1 = "walter"`` gives Beckmann and Blinn Walter et al. 2007's rational ``G1``
+    (:class:`WalterBeckmann`, :class:`WalterBlinn`); GGX's ``G1`` is exact in either form (Walter et
+    al. 2007, eq. 34, is the closed form).
+    """
+    if g1 not in G1_FORMS:
+        raise ValueError(f"g1 must be one of {G1_FORMS}, got {g1!r}")
+    walter = g1 == "walter"
     if material.model == "ggx":
         return GGX(material.ax, material.ay)
     if material.model == "beckmann":
-        return Beckmann(material.ax, material.ay)
-    return Blinn(material.ax, material.ay)
+        return (WalterBeckmann if walter else Beckmann)(material.ax, material.ay)
+    return (WalterBlinn if walter else Blinn)(material.ax, material.ay)

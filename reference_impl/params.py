@@ -34,9 +34,16 @@ SHAPE_KEYS = {
 }
 #: Keys every model takes besides its shape keys (:func:`parse_material`).
 COMMON_KEYS = ("model", "sampling", "fresnel")
-#: Keys the harness itself reads from a material, whatever the adapter: the renderer convention of
-#: the diff check's reference and its roughness remapping (``bsdfcheck.conventions``).
-HARNESS_KEYS = ("convention", "remaproughness")
+#: Keys the harness itself reads from a material, whatever the adapter: the renderer convention
+#: (preset, pbrt's ``remaproughness``, and the knobs of ``reference_impl/renderer_conventions.py``
+#: but ``shadowing``, which is also an adapter key).
+HARNESS_KEYS = ("convention", "remaproughness", "frame", "eval_includes_cosine", "g1", "roughness_remap")
+#: The renderer's own roughness keys per convention preset, ``(shared, u axis, v axis)``
+#: (``reference_impl/renderer_conventions.py``).
+RENDERER_ROUGHNESS_KEYS = {
+    "pbrt": ("roughness", "uroughness", "vroughness"),
+    "sort": ("roughness", "roughness_u", "roughness_v"),
+}
 #: Keys that configure one adapter kind (docs/adapters.md); listed so that a misspelling of one of
 #: them can be suggested.
 ADAPTER_KEYS = ("backend", "precision", "shadowing", "mitsuba_variant", "exec_timeout", "pdf_source")
@@ -50,7 +57,8 @@ def model_keys(model: str) -> tuple[str, ...]:
 def known_material_keys() -> tuple[str, ...]:
     """Every material key some part of bsdfcheck reads (the vocabulary of "did you mean")."""
     shape = tuple(k for keys in SHAPE_KEYS.values() for k in keys)
-    return tuple(dict.fromkeys(COMMON_KEYS + shape + HARNESS_KEYS + ADAPTER_KEYS))
+    rough = tuple(k for keys in RENDERER_ROUGHNESS_KEYS.values() for k in keys)
+    return tuple(dict.fromkeys(COMMON_KEYS + shape + HARNESS_KEYS + ADAPTER_KEYS + rough))
 
 
 def closest(word: str, choices: Iterable[str]) -> str | None:

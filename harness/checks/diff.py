@@ -2,9 +2,10 @@
 
 For the same ``(wi, wo)`` pairs, the adapter's ``pdf`` and ``eval`` are compared with the reference
 conductor for the same material after the renderer's conventions (``bsdfcheck.conventions``:
-``convention=none|pbrt|mitsuba``, ``shadowing=correlated|separable``). The pairs are the centres of
-a ``(phi, cos theta)`` grid over the upper hemisphere (they give the relative-error maps) plus
-directions drawn from the adapter's sampler and from the reference sampler (they cover the lobe).
+``convention=none|mitsuba|pbrt|sort`` and its knobs; docs/adapters.md, "Renderer conventions").
+The pairs are the centres of a ``(phi, cos theta)`` grid over the upper hemisphere (they give the
+relative-error maps) plus directions drawn from the adapter's sampler and from the reference
+sampler (they cover the lobe).
 Offline adapters may offer ``diff_grid(wi) -> (wo, phi_edges, z_edges)`` (the directions they
 store values at, one per cell); the check then compares at those directions only.
 

@@ -18,6 +18,7 @@ from bsdfcheck.adapters.loader import load_adapter
 from bsdfcheck.adapters.protocol import TrackedMaterial
 from bsdfcheck.errors import BadInputError
 from bsdfcheck.plans import CASE_KEYS, CHECK_OPTIONS, PLAN_KEYS, load_plan, plan_from_dict, schema_markdown
+from bsdfcheck.reference_impl.renderer_conventions import READ_KEYS
 from tests.conftest import ROOT, run_cli
 
 GOOD = 'materials = ["ggx:alpha=0.3"]\nchecks = ["weight"]\nsamples = 200\nwi = [[45, 0]]\n'
@@ -178,12 +179,15 @@ def test_reference_refuses_an_unknown_material_key_with_the_closest_match():
 
 def test_reference_accepts_the_keys_the_harness_puts_into_materials():
     m = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.1, "sampling": "vndf", "fresnel": 0.9, "convention": "mitsuba",
-         "shadowing": "separable", "backend": "numpy", "precision": "float64", "remaproughness": "false"}
+         "shadowing": "separable", "backend": "numpy", "precision": "float64", "remaproughness": "false",
+         "frame": "z-up", "eval_includes_cosine": "false", "g1": "walter", "roughness_remap": "none"}
     a = load_adapter("reference", m)
     assert a.unused_material_keys() == []
-    conventions = (ROOT / "harness/conventions.py").read_text()
+    conventions = "".join((ROOT / f).read_text() for f in ("harness/conventions.py",
+                                                           "reference_impl/renderer_conventions.py"))
     read_there = set(re.findall(r"""\b(?:m|material)\.get\(\s*["']([a-z_]+)["']""", conventions))
     assert read_there and read_there <= set(m)  # every key the conventions read is accepted above
+    assert set(READ_KEYS) <= set(m)  # ... and every knob
     with pytest.raises(BadInputError) as err:
         load_adapter("reference", {"model": "blinn", "exponent": 10, "alpha_u": 0.2})
     assert err.value.parameter == "alpha_u" and "exponent_u" in err.value.allowed
