@@ -3,7 +3,7 @@
 The loader wraps the adapter object (a Python class, ``lib:``, ``exec:``, ``mitsuba``, ``file:``)
 in :class:`ConventionAdapter` when the material's convention has an adapter-side knob, *before*
 :class:`~bsdfcheck.adapters.protocol.CheckedAdapter` wraps it (docs/adapters.md, "Renderer
-conventions"; docs/math.md section 10):
+conventions"; docs/math.md section 1):
 
 - ``frame = y-up``: the adapter's vectors are ``(tangent u, normal, tangent v)``, i.e. the
   harness's ``(x, y, z)`` is the adapter's ``(x, z, y)``. ``wi`` and ``wo`` are converted on the way
@@ -103,7 +103,7 @@ class ConventionAdapter:
             cos_o = cos_o[..., None]
         elif arr.shape != cos_o.shape:
             return f  # a shape the protocol check reports
-        # f = (f |cos theta_o|) / |cos theta_o| (docs/math.md section 10); 0/0 at the horizon is 0.
+        # f = (f |cos theta_o|) / |cos theta_o| (docs/math.md section 1); 0/0 at the horizon is 0.
         with np.errstate(divide="ignore", invalid="ignore"):
             out = arr / cos_o
         return np.where((cos_o == 0.0) & (arr == 0.0), 0.0, out)

@@ -2,7 +2,7 @@
 
 Renderers name the same microfacet conductor differently. The material key ``convention`` is a
 preset (``none``, ``mitsuba``, ``pbrt``, ``sort``) of documented knobs, and each knob given alone
-overrides it (docs/adapters.md, "Renderer conventions"; formulas in docs/math.md section 10):
+overrides it (docs/adapters.md, "Renderer conventions"; formulas in docs/math.md section 1):
 
 - ``frame`` = ``z-up | y-up`` and ``eval_includes_cosine`` = ``true | false`` convert the adapter's
   values (:mod:`bsdfcheck.adapters.convention_wrapper`, applied by the loader to every adapter);

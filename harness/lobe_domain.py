@@ -42,7 +42,7 @@ def declared_alphas(material: dict[str, Any]) -> tuple[float, float] | None:
     """``(alpha_x, alpha_y)`` a material declares, or None when it cannot be told.
 
     The material is first mapped by its renderer convention (the renderer's roughness keys and
-    ``roughness_remap``; docs/math.md section 10), so the lobe is the one the renderer draws.
+    ``roughness_remap``; docs/math.md section 1), so the lobe is the one the renderer draws.
     GGX/Beckmann style keys ``alpha_u``/``alpha_v``/``alpha`` are then used as they are; Blinn
     exponents map to ``alpha = sqrt(2 / (e + 2))`` per axis (Walter et al. 2007, inverse of
     ``e = 2/alpha^2 - 2``; docs/math.md 2). Non-finite or non-positive values give None.

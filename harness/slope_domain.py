@@ -55,7 +55,7 @@ def lobe_axes(material: dict[str, Any]) -> tuple[float, float, str] | None:
     """``(alpha_x, alpha_y, radial)`` of a material's declared lobe, or None when it cannot be told.
 
     The alphas are the ones after the material's renderer convention
-    (:func:`bsdfcheck.lobe_domain.declared_alphas`; docs/math.md section 10); Blinn exponents map to
+    (:func:`bsdfcheck.lobe_domain.declared_alphas`; docs/math.md section 1); Blinn exponents map to
     ``alpha = sqrt(2 / (e + 2))`` per axis (Walter et al. 2007, inverse of ``e = 2/alpha^2 - 2``;
     docs/math.md 2). ``radial`` is ``"pareto"`` (:data:`RADIAL_MAPS`) for every model: its tail
     covers the visible-normal lobes of grazing incidence as well as the normal ones.

@@ -228,7 +228,7 @@ class WalterBeckmann(Beckmann):
     ``G1 = (3.535 a + 2.181 a^2) / (1 + 2.276 a + 2.577 a^2)`` for ``a < 1.6``, else 1, with
     ``a = 1 / sqrt(q)``; within 0.35% of the exact Smith ``G1`` (docs/math.md 3). Only ``G1`` (and
     so the separable ``G1 G1``) changes: the height-correlated ``G2``, written with ``Lambda``, and
-    the visible-normal pdf keep the exact ``Lambda`` (docs/math.md section 10).
+    the visible-normal pdf keep the exact ``Lambda`` (docs/math.md section 1).
     """
 
     def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
@@ -330,7 +330,7 @@ class WalterBlinn(Blinn):
 
     Walter et al. 2007 give the Phong ``G1`` as the Beckmann rational approximation (eq. 27) with
     ``a = sqrt(0.5 e + 1) / tan(theta)``, which is :class:`WalterBeckmann` at the Beckmann-equivalent
-    ``alpha = sqrt(2 / (e + 2))`` (per axis through the stretched ``q``; docs/math.md section 10).
+    ``alpha = sqrt(2 / (e + 2))`` (per axis through the stretched ``q``; docs/math.md section 1).
     """
 
     def __init__(self, ex: float, ey: float):

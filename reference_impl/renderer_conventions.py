@@ -160,7 +160,7 @@ def resolve_convention(material: Mapping[str, Any]) -> Convention:
 
 
 def remap_roughness(r: float, remap: str) -> float:
-    """``alpha`` of a renderer roughness ``r`` (docs/math.md section 10).
+    """``alpha`` of a renderer roughness ``r`` (docs/math.md section 1).
 
     ``none``: ``alpha = r``; ``sqrt``: ``alpha = sqrt(r)`` (pbrt-v4 ``RoughnessToAlpha``);
     ``square``: ``alpha = r^2`` (SORT).
@@ -196,7 +196,7 @@ def model_material(material: Mapping[str, Any],
     - The preset's own roughness keys (:data:`ROUGHNESS_KEYS`; pbrt: ``roughness``, ``uroughness``,
       ``vroughness``; sort: ``roughness``, ``roughness_u``, ``roughness_v``; an axis's own key
       beats the shared one) become ``alpha_u``/``alpha_v`` through ``roughness_remap``, or for
-      ``model=blinn`` the exponents ``e = 2 / alpha^2 - 2`` (docs/math.md section 10).
+      ``model=blinn`` the exponents ``e = 2 / alpha^2 - 2`` (docs/math.md section 1).
     - Without them, a ``roughness_remap`` other than ``none`` maps the ``alpha``/``alpha_u``/
       ``alpha_v`` values of GGX and Beckmann (they hold the renderer's roughness: the material
       strings of earlier releases, ``ggx:alpha_u=0.04,convention=pbrt``); Blinn exponents are

@@ -65,7 +65,7 @@ def _distribution_of(ctx: CheckContext):
         from bsdfcheck.reference_impl.params import parse_material
         from bsdfcheck.reference_impl.renderer_conventions import model_material
 
-        # The convention's alphas (renderer roughness keys, roughness_remap; docs/math.md section 10) with
+        # The convention's alphas (renderer roughness keys, roughness_remap; docs/math.md section 1) with
         # the exact G1: the weak furnace identity holds for the exact Smith G1 only, and Walter's rational
         # G1 (g1=walter) is off by up to 0.35 %, beyond the tolerance.
         return make_distribution(parse_material(model_material(ctx.material)[0]))
