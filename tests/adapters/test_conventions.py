@@ -206,7 +206,7 @@ class _Declaring:
     ior = (1.0, 1.5)
     precision = "float64"
 
-    def __init__(self):
+    def __init__(self, material=None):
         self.seen: list[np.ndarray] = []
 
     def sample(self, wi, u):
@@ -251,6 +251,20 @@ def test_wrapper_converts_directions_and_values_and_forwards_the_rest():
     z_up = ConventionAdapter(inner, resolve_convention({"eval_includes_cosine": "true"}))
     assert z_up.histogram == inner.histogram and z_up.diff_grid == inner.diff_grid  # z-up: fast paths kept
     np.testing.assert_array_equal(swap_yz(swap_yz(wi)), wi)
+
+
+def test_wrapper_composes_with_the_protocol_checks():
+    a = load_adapter("tests.adapters.test_conventions:_Declaring", {"model": "x", "convention": "sort"})
+    assert isinstance(a.inner, ConventionAdapter)
+    assert a.sample_dimension == 3 and a.channels == 3 and a.transmits and not a.two_sided
+    assert a.ior() == (1.0, 1.5) and not a.is_delta_only(np.array([0.0, 0.0, 1.0]))
+    wi = np.array([[0.1, 0.2, 0.97]])
+    batch = a.sample_full(wi, np.zeros((1, 3)))
+    np.testing.assert_array_equal(batch.wo, [[0.0, 0.6, 0.8]])
+    assert batch.weight.shape == (1, 3) and not batch.delta.any()
+    np.testing.assert_allclose(a.channel(2).eval(wi, np.array([[0.6, 0.0, 0.8]])), [3.0])
+    assert a.has("delta_probability") and a.delta_probability(np.array([[0.0, 0.25, 0.5]]))[0] == 0.25
+    assert not a.has("histogram")
 
 
 def test_loader_wraps_only_when_the_convention_has_an_adapter_side_knob():
