@@ -96,14 +96,18 @@ class ReferenceAdapter:
 
 
 def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 18) -> np.ndarray:
-    """Chunked sample-and-bin (``sampler.sample(wi, u)``, numpy bins); memory does not grow with ``n``."""
+    """Chunked sample-and-bin (``sampler.sample(wi, u)``, numpy bins); memory does not grow with ``n``.
+
+    ``u`` has ``sampler.sample_dimension`` columns (2 when the sampler does not say).
+    """
     rng = np.random.default_rng(seed)
+    dim = int(getattr(sampler, "sample_dimension", 2))
     counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
     wi = np.asarray(wi, dtype=np.float64)
     done = 0
     while done < n:
         m = min(chunk, n - done)
-        wo, pdf, weight = sampler.sample(np.broadcast_to(wi, (m, 3)).copy(), rng.random((m, 2)))
+        wo, pdf, weight = sampler.sample(np.broadcast_to(wi, (m, 3)).copy(), rng.random((m, dim)))[:3]
         failed = (pdf <= 0.0) | (weight <= 0.0)
         counts += domain.histogram(wo, failed)
         done += m

@@ -280,6 +280,8 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
     "diff_input_precision": CheckOption("choice", "the adapter's `input_precision`, else `\"float64\"`", "diff",
                                         "round the compared pairs to float32 first (float32 renderers)",
                                         choices=("float32", "float64")),
+    "delta_unit_tolerance": CheckOption("number", "`1e-5`", "delta",
+                                        "tolerance of `| |wo| - 1 |` for delta samples", 0.0, 1.0),
     "progress": CheckOption("callable", "none", "chi2", "called with each sampled chunk's size (progress display)"),
 }
 

@@ -383,6 +383,11 @@ class WeightDetails(Details):
         Largest pdf slack granted for that rounding.
     floored_samples : int
         Samples that pass only because of the absolute floor or the precision slack.
+    channels : int
+        Channels of the adapter's ``eval`` / ``weight`` (1: scalar); with more, the check ran once
+        per channel and this is the worst channel's result.
+    channel : int or None
+        The channel reported (None for a scalar adapter).
     """
 
     check: ClassVar[str] = "weight"
@@ -404,6 +409,8 @@ class WeightDetails(Details):
     condition_step: float = 0.0
     max_precision_slack_pdf: float = 0.0
     floored_samples: int = 0
+    channels: int = 1
+    channel: int | None = None
 
 
 @dataclass(kw_only=True)
@@ -440,6 +447,11 @@ class ReciprocityDetails(Details):
         Pairs that pass only because of the floor.
     max_relative_error_unfloored : float
         The largest relative error without the floor.
+    channels : int
+        Channels of the adapter's ``eval`` / ``weight`` (1: scalar); with more, the check ran once
+        per channel and this is the worst channel's result.
+    channel : int or None
+        The channel reported (None for a scalar adapter).
     """
 
     check: ClassVar[str] = "reciprocity"
@@ -456,6 +468,8 @@ class ReciprocityDetails(Details):
     abs_floor_range: list[float] = field(default_factory=list)
     floored_pairs: int = 0
     max_relative_error_unfloored: float = 0.0
+    channels: int = 1
+    channel: int | None = None
 
 
 @dataclass(kw_only=True)
@@ -482,6 +496,11 @@ class FurnaceDetails(Details):
         The weak white furnace: ``model``, ``directions`` (rows with ``theta_o``, ``phi_o``,
         ``deviation``, ``error``, ``tolerance``, ``lower_tolerance``, ``passed``, ``is_wi``),
         ``passed`` and possibly ``skipped``; or a sentence saying why it did not run.
+    channels : int
+        Channels of the adapter's ``eval`` / ``weight`` (1: scalar); with more, the check ran once
+        per channel and this is the worst channel's result.
+    channel : int or None
+        The channel reported (None for a scalar adapter).
     """
 
     check: ClassVar[str] = "furnace"
@@ -493,6 +512,8 @@ class FurnaceDetails(Details):
     albedo_quadrature_error: float = math.nan
     domain: dict[str, Any] = field(default_factory=dict)
     weak_furnace: dict[str, Any] | str = ""
+    channels: int = 1
+    channel: int | None = None
 
 
 @dataclass(kw_only=True)
@@ -529,6 +550,11 @@ class StabilityDetails(Details):
         One such probe.
     extreme_cos_theta_i, grazing_cos_theta_o : list
         The extreme probes: cos theta_i down to the smallest normal double and 0; grazing cos theta_o.
+    channels : int
+        Channels of the adapter's ``eval`` / ``weight`` (1: scalar); with more, the check ran once
+        per channel and this is the worst channel's result.
+    channel : int or None
+        The channel reported (None for a scalar adapter).
     """
 
     check: ClassVar[str] = "stability"
@@ -548,6 +574,8 @@ class StabilityDetails(Details):
     float32_overflow_example: dict[str, Any] = field(default_factory=dict)
     extreme_cos_theta_i: list[float] = field(default_factory=list)
     grazing_cos_theta_o: list[float] = field(default_factory=list)
+    channels: int = 1
+    channel: int | None = None
 
 
 @dataclass(kw_only=True)
@@ -581,6 +609,11 @@ class DiffDetails(Details):
     peak_value, abs_floor, floored_pairs : dict
         Per quantity (``pdf``, ``eval``): the reference's peak, the absolute floor, and the pairs that
         pass only because of it.
+    channels : int
+        Channels of the adapter's ``eval`` / ``weight`` (1: scalar); with more, the check ran once
+        per channel and this is the worst channel's result.
+    channel : int or None
+        The channel reported (None for a scalar adapter).
     """
 
     check: ClassVar[str] = "diff"
@@ -600,12 +633,52 @@ class DiffDetails(Details):
     peak_value: dict[str, float] = field(default_factory=dict)
     abs_floor: dict[str, float] = field(default_factory=dict)
     floored_pairs: dict[str, int] = field(default_factory=dict)
+    channels: int = 1
+    channel: int | None = None
+
+
+@dataclass(kw_only=True)
+class DeltaDetails(Details):
+    """Details of the ``delta`` check (delta components: sampled fraction and delta samples).
+
+    Attributes
+    ----------
+    delta_samples : int
+        Samples ``sample`` marked as delta, out of ``samples``.
+    delta_fraction : float
+        ``delta_samples / samples``.
+    declared_probability : float or None
+        ``delta_probability(wi)`` when the adapter declares it (the binomial test's probability).
+    binomial_sd : float or None
+        ``sqrt(P (1 - P) / N)`` of the fraction under the declared probability.
+    weight_violations : int
+        Delta samples with a NaN/Inf or negative weight (any channel).
+    wo_violations : int
+        Delta samples whose ``wo`` is non-finite or off the unit sphere.
+    weight_range : list
+        ``[min, max]`` of the finite delta weights (empty without delta samples).
+    unit_tolerance : float
+        Tolerance of ``| |wo| - 1 |`` (option ``delta_unit_tolerance``).
+    examples : dict
+        The first violating sample of each kind (``weight``, ``wo``): ``u``, ``wo``, ``weight``.
+    """
+
+    check: ClassVar[str] = "delta"
+    delta_samples: int = 0
+    delta_fraction: float = 0.0
+    declared_probability: float | None = None
+    binomial_sd: float | None = None
+    weight_violations: int = 0
+    wo_violations: int = 0
+    weight_range: list[float] = field(default_factory=list)
+    unit_tolerance: float = 0.0
+    examples: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 DETAIL_TYPES: Mapping[str, type[Details]] = {
     cls.check: cls
     for cls in (Chi2Details, PdfIntegralDetails, WeightDetails, ReciprocityDetails, FurnaceDetails,
-                StabilityDetails, DiffDetails)
+                StabilityDetails, DiffDetails, DeltaDetails)
 }
 
 

@@ -7,7 +7,7 @@ correction (docs/math.md section 5); the deterministic tolerance checks set it t
 delta-only adapters (:class:`~bsdfcheck.checks.base.CheckSpec`).
 """
 
-from . import chi2, diff, furnace, pdf_integral, reciprocity, stability, weight
+from . import chi2, delta, diff, furnace, pdf_integral, reciprocity, stability, weight
 from .base import CheckContext, CheckFn, CheckSpec, NotApplicable
 
 #: Every check by name (``list-checks`` sorts them by name).
@@ -16,6 +16,9 @@ REGISTRY: dict[str, CheckSpec] = {
         "chi2", chi2.run_chi2, statistical=True,
         description="Pearson chi-square of sampled directions against the integrated pdf",
         smooth=True),
+    "delta": CheckSpec(
+        "delta", delta.run_delta, statistical=True,
+        description="delta (specular) samples: fraction against delta_probability(), finite weights, unit wo"),
     "diff": CheckSpec(
         "diff", diff.run_diff, statistical=False,
         description="pdf and eval against the reference for the same material (renderer conventions applied)",

@@ -38,6 +38,7 @@ from .common import (
     integrals_disagree,
     iter_samples,
     mass_p_value,
+    zero_weight,
 )
 
 UNIT_TOLERANCE = 1e-5
@@ -68,7 +69,7 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
         bad_pdf = ~np.isfinite(pdf)
         issues["non_finite_pdf"] += int(np.count_nonzero(bad_pdf))
         issues["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
-        failed = bad_pdf | (pdf <= 0.0) | (weight == 0.0)
+        failed = bad_pdf | (pdf <= 0.0) | zero_weight(weight)
         with np.errstate(invalid="ignore", over="ignore"):
             norm2 = np.einsum("ij,ij->i", wo, wo)  # NaN/Inf for a non-finite wo
         finite_wo = np.isfinite(norm2)

@@ -112,14 +112,20 @@ def iter_samples(
         done += m
 
 
+def zero_weight(weight: np.ndarray) -> np.ndarray:
+    """``weight == 0`` per sample; for ``(N, C)`` weights: every channel is 0."""
+    zero = weight == 0.0
+    return zero if zero.ndim == 1 else np.all(zero, axis=1)
+
+
 def failed_mask(wo: np.ndarray, pdf: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Failed samples as chi2 counts them: pdf <= 0 or non-finite, weight == 0, or non-finite wo."""
-    return ~np.isfinite(pdf) | (pdf <= 0.0) | (weight == 0.0) | ~np.all(np.isfinite(wo), axis=1)
+    return ~np.isfinite(pdf) | (pdf <= 0.0) | zero_weight(weight) | ~np.all(np.isfinite(wo), axis=1)
 
 
 def protocol_failed(pdf: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Samples the adapter marked as failed (``pdf == 0`` or ``weight == 0``, the protocol's rule)."""
-    return (pdf == 0.0) | (weight == 0.0)
+    return (pdf == 0.0) | zero_weight(weight)
 
 
 def vec_list(v: np.ndarray) -> list[float]:

@@ -20,6 +20,10 @@ convention or a bug is off by percents) and every value is finite. Options: ``di
 ``diff_input_precision`` (``float32`` rounds every pair before both sides evaluate it; the default is the adapter's
 ``precision`` or ``input_precision`` attribute, else ``float32`` when every value its sampler returned
 is a float32 number, else ``float64``).
+
+A material whose model is none of the reference models (an external model) has nothing to be
+compared with: the check is ``not_applicable`` (:class:`~bsdfcheck.checks.base.NotApplicable`) and
+the run goes on. The adapter's sampler gets ``u`` of ``sample_dimension`` columns.
 """
 
 from __future__ import annotations
@@ -30,12 +34,13 @@ from typing import Any
 import numpy as np
 
 from bsdfcheck.reference_impl.geometry import spherical
-from bsdfcheck.reference_impl.params import MaterialError
+from bsdfcheck.reference_impl.params import MODELS, MaterialError
 
 from ..conventions import reference_for
 from ..errors import BadInputError
 from ..results import CheckResult, DiffDetails, Status
-from .base import CheckContext
+from .base import CheckContext, NotApplicable
+from .common import sample_dimension
 from .tolerance import DEFAULT_FLOOR_REL, abs_floor, adapter_precision, finite_peak
 
 DEFAULT_TOLERANCE = 1e-3
@@ -89,6 +94,28 @@ def peak_of(r: np.ndarray) -> float:
     return finite_peak(r)
 
 
+def _reference(ctx: CheckContext) -> tuple[Any, dict[str, Any]]:
+    """The convention-mapped reference of the material, and what was applied.
+
+    Raises
+    ------
+    NotApplicable
+        The material's model is none of the reference models (an external model): nothing to compare with.
+    BadInputError
+        A reference model with invalid parameters or conventions (exit 2, as before).
+    """
+    try:
+        return reference_for(ctx.material)
+    except (MaterialError, BadInputError) as exc:
+        model = str(ctx.material.get("model", ""))
+        if exc.parameter == "model" and model.lower() not in MODELS:
+            raise NotApplicable(f"no reference model for material model '{model}' (reference models: "
+                                f"{', '.join(MODELS)}): diff has nothing to compare with") from None
+        if isinstance(exc, BadInputError):
+            raise
+        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
+
+
 def run_diff(ctx: CheckContext) -> CheckResult:
     """Compare the adapter's pdf and eval with the convention-mapped reference."""
     t0 = time.perf_counter()
@@ -99,10 +126,7 @@ def run_diff(ctx: CheckContext) -> CheckResult:
     if not (2 <= n_phi <= 4096 and 1 <= n_z <= 4096):
         raise BadInputError("options.diff_grid", (n_phi, n_z), "n_phi in [2, 4096], n_z in [1, 4096]")
     n_sampled = int(_option(ctx, "diff_samples", min(ctx.samples, MAX_SAMPLED), 0.0, 1e8))
-    try:
-        ref, applied = reference_for(ctx.material)
-    except MaterialError as exc:  # the material has no reference counterpart
-        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
+    ref, applied = _reference(ctx)
 
     wi = ctx.wi_vector
     inner: Any = getattr(ctx.adapter, "inner", ctx.adapter)  # the adapter object under the protocol checks
@@ -118,9 +142,9 @@ def run_diff(ctx: CheckContext) -> CheckResult:
         rng = np.random.default_rng(ctx.seed)
         half = max(n_sampled // 2, 1)
         wi_s = np.broadcast_to(wi, (half, 3)).copy()
-        wo_a, pdf_a, w_a = ctx.adapter.sample(wi_s, rng.random((half, 2)))
+        wo_a, pdf_a, w_a = ctx.adapter.sample(wi_s, rng.random((half, sample_dimension(ctx))))
         ok_a = (pdf_a > 0) & (w_a > 0) & np.all(np.isfinite(wo_a), axis=1) & (wo_a[:, 2] > 0)
-        wo_r, pdf_r, _ = ref.sample(wi_s, rng.random((half, 2)))
+        wo_r, pdf_r, _ = ref.sample(wi_s, rng.random((half, int(getattr(ref, "sample_dimension", 2)))))[:3]
         ok_r = (pdf_r > 0) & (wo_r[:, 2] > 0)
         sampled_wo = np.concatenate([wo_a[ok_a], wo_r[ok_r]])
         measured = (wo_a[ok_a], pdf_a[ok_a], w_a[ok_a])

@@ -54,7 +54,11 @@ CHUNK = 1 << 18
 
 
 def _distribution_of(ctx: CheckContext):
-    """The adapter's microfacet distribution object, or the reference one when allowed; else None."""
+    """The adapter's microfacet distribution object, or the reference one when allowed; else None.
+
+    A material the reference cannot build (no reference model, or its roughness under other keys)
+    has none: its weak furnace is not applicable, and the albedo bound still runs.
+    """
     inner = getattr(ctx.adapter, "inner", ctx.adapter)
     for obj in (getattr(inner, "dist", None), getattr(getattr(inner, "bsdf", None), "dist", None)):
         if obj is not None and callable(getattr(obj, "D", None)) and callable(getattr(obj, "G1", None)):
@@ -62,10 +66,21 @@ def _distribution_of(ctx: CheckContext):
     model = str(ctx.material.get("model", "")).lower()
     if model in MODELS and (ctx.adapter_spec == "reference" or ctx.options.get("weak_furnace", False)):
         from bsdfcheck.reference_impl.distributions import make_distribution
-        from bsdfcheck.reference_impl.params import parse_material
+        from bsdfcheck.reference_impl.params import MaterialError, parse_material
 
-        return make_distribution(parse_material(ctx.material))
+        try:
+            return make_distribution(parse_material(ctx.material))
+        except MaterialError:
+            return None
     return None
+
+
+def _weak_furnace_absent(ctx: CheckContext) -> str:
+    """Why the weak furnace did not run (the ``weak_furnace`` detail)."""
+    if ctx.options.get("weak_furnace", False):
+        return (f"not applicable (weak_furnace = true, but material model '{ctx.material.get('model', '')}' has no "
+                f"reference distribution to build from this material)")
+    return "not run (no reference distribution for this adapter)"
 
 
 def blinn_tolerance(ex: float, ey: float, theta_o: float) -> float:
@@ -241,6 +256,6 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
             albedo_quadrature=quad,
             albedo_quadrature_error=quad_err,
             domain=domain.describe(),
-            weak_furnace=weak if weak is not None else "not run (no reference distribution for this adapter)",
+            weak_furnace=weak if weak is not None else _weak_furnace_absent(ctx),
         ),
     )

@@ -21,7 +21,7 @@ from scipy.stats import qmc
 
 from ..results import CheckResult, ReciprocityDetails, Status
 from .base import CheckContext
-from .common import protocol_failed, spherical, vec_list
+from .common import protocol_failed, sample_dimension, spherical, vec_list
 from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_TINY, floored_relative_error
 from .weight import detectable_share, relative_error
 
@@ -37,8 +37,14 @@ def _cos_from(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` (wi', wo') pairs, half hemisphere x hemisphere and half from the adapter's sampler."""
-    sobol = qmc.Sobol(d=6, scramble=True, seed=seed)
+    """``n`` (wi', wo') pairs, half hemisphere x hemisphere and half from the adapter's sampler.
+
+    The sampler's ``u`` are Sobol columns 2 and 3, after column 6 (the lobe-selection number) for an
+    adapter with ``sample_dimension = 3``.
+    """
+    dim = sample_dimension(ctx)
+    sobol = qmc.Sobol(d=4 + dim, scramble=True, seed=seed)
+    u_cols = [2, 3] if dim == 2 else [6, 2, 3]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # n need not be a power of 2
         s = sobol.random(n)
@@ -51,7 +57,7 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     wi_list, wo_list = [a_wi], [a_wo]
     for start in range(0, len(b), CHUNK):
         wi = b_wi[start : start + CHUNK]
-        wo, pdf, weight = ctx.adapter.sample(wi.copy(), b[start : start + CHUNK, 2:4])
+        wo, pdf, weight = ctx.adapter.sample(wi.copy(), b[start : start + CHUNK][:, u_cols])
         keep = ~protocol_failed(pdf, weight) & np.all(np.isfinite(wo), axis=1) & (wo[:, 2] > 0.0)
         wi_list.append(wi[keep])
         wo_list.append(wo[keep] / np.linalg.norm(wo[keep], axis=1, keepdims=True))

@@ -8,6 +8,11 @@ Sweeps, for the model of the material under test (every other key is kept):
 - u1, u2 at 0, 2^-24, 0.25, 0.5, 0.75, 1 - 2^-24 and their neighbours (+-2^-20, +-2^-19), plus
   random u. Continuity is tested at the interior special values (0.25, 0.5, 0.75): u need not be
   periodic (Beckmann VNDF's u1 is not an azimuth), so no stencil wraps around 0 or 1.
+- for an adapter with ``sample_dimension = 3``: that grid over the 2D sample ``u[:,1:3]`` at every
+  lobe-selection number ``u[:,0]`` in the special values and their neighbours at +-2^-20, and
+  random u in all three dimensions. Continuity is tested along ``u[:,1]`` and ``u[:,2]`` only
+  (named ``u2`` and ``u3`` in the examples): ``u[:,0]`` picks a lobe, and a jump of ``wo`` where it
+  crosses a lobe boundary is by design.
 
 It flags NaN/Inf pdf or weight and negative pdf (of samples not marked failed by an exact zero
 weight or pdf), non-finite ``wo`` (of any sample), non-unit ``wo`` (of live samples),
@@ -160,7 +165,30 @@ class _Tally:
                 self.examples[kind] = example(int(np.flatnonzero(mask)[0]))
 
 
+def _lobe_axis() -> np.ndarray:
+    """The lobe-selection numbers ``u[:,0]`` probed for ``sample_dimension = 3``: the special values
+    and their neighbours at +-DELTA (both sides of a lobe boundary at a special value)."""
+    return np.unique(np.array([(s + k * DELTA) % 1.0 for s in U_SPECIALS for k in (-1, 0, 1)]))
+
+
 def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng) -> None:
+    """Probe one (material, wi): the 2D grid of special values, and for ``sample_dimension = 3`` that
+    grid at every lobe-selection number of :func:`_lobe_axis` (random ``u`` and the grazing probes once)."""
+    if int(getattr(adapter, "sample_dimension", 2)) == 2:
+        _probe_slice(adapter, material, wi, tally, rng, None, first=True)
+        return
+    for k, u0 in enumerate(_lobe_axis()):
+        _probe_slice(adapter, material, wi, tally, rng, float(u0), first=k == 0)
+
+
+def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng, u0: float | None,
+                 first: bool) -> None:
+    """The special-value grid over the 2D sample (after the fixed lobe-selection number ``u0``, if any).
+
+    ``first``: also the random ``u`` (all dimensions) and the grazing / mirror / below-horizon
+    ``pdf()`` / ``eval()`` probes, which do not depend on ``u0``. Continuity is tested along the 2D
+    sample only: a jump along ``u[:,0]`` is a change of lobe, by design.
+    """
     ax = _u_axis()
     n_ax = len(ax)
     u1, u2 = np.meshgrid(ax, ax, indexing="ij")
@@ -173,14 +201,22 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
     nudged = []
     for axis in (0, 1):
         pts = grid.reshape(n_ax, n_ax, 2)[outer] if axis == 0 else grid.reshape(n_ax, n_ax, 2)[:, outer]
-        pts = pts.reshape(-1, 2).copy()
+        pts = pts.reshape(-1, 2).copy()  # the 2D sample (u0, if any, is prepended below)
         pts[:, axis] = ulp_step(pts[:, axis])
         nudged.append(pts)
-    u = np.concatenate([grid, rng.random((N_RANDOM, 2)), *nudged])
+    n_random = N_RANDOM if first else 0
+    if u0 is None:
+        u = np.concatenate([grid, rng.random((n_random, 2)), *nudged])
+    else:
+        def lead(a: np.ndarray) -> np.ndarray:
+            return np.column_stack([np.full(len(a), u0), a])
+
+        u = np.concatenate([lead(grid), rng.random((n_random, 3)), *(lead(a) for a in nudged)])
+    col = 0 if u0 is None else 1  # the column of the 2D sample's first number
     w = np.broadcast_to(wi, (len(u), 3)).copy()
     wo, pdf, weight = adapter.sample(w, u)
     tally.samples += len(u)
-    n_main = n_ax * n_ax + N_RANDOM
+    n_main = n_ax * n_ax + n_random
     if tally.precision is None:
         tally.precision = adapter_precision(adapter, wo[:n_main], pdf[:n_main], weight[:n_main])
         tally.jump_floor = jump_floor(tally.precision[0])
@@ -211,10 +247,14 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
     graze = np.concatenate([spherical(np.full(4, c), phis) for c in GRAZE_COS])
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
     below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5), phis)])
-    probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
     n_s = int(np.count_nonzero(live[:n_main]))
-    labels = (["sampled wo"] * n_s + [f"grazing wo, cos theta_o = {c:.3g}" for c in GRAZE_COS for _ in phis]
-              + ["mirror wo"] + ["wo below the horizon"] * len(below))
+    labels = ["sampled wo"] * n_s
+    if first:
+        probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
+        labels += ([f"grazing wo, cos theta_o = {c:.3g}" for c in GRAZE_COS for _ in phis]
+                   + ["mirror wo"] + ["wo below the horizon"] * len(below))
+    else:
+        probe_wo = wo[:n_main][live[:n_main]]
     pw = np.broadcast_to(wi, probe_wo.shape).copy()
     p2 = adapter.pdf(pw, probe_wo)
     f = adapter.eval(pw, probe_wo)
@@ -271,15 +311,18 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
             if np.any(jump):
                 j = int(np.flatnonzero(jump)[0])
                 uu = [float(U_SPECIALS[k]), float(ax[j])] if axis == 0 else [float(ax[j]), float(U_SPECIALS[k])]
+                if u0 is not None:
+                    uu = [u0, *uu]
                 tally.counts["discontinuity"] += int(np.count_nonzero(jump))
                 steps = np.linalg.norm(np.diff(st_wo[j], axis=0), axis=-1)
                 tally.examples.setdefault(
                     "discontinuity",
-                    {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{axis + 1}",
+                    {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{col + axis + 1}",
                      "wo_stencil": [vec_list(v) for v in st_wo[j]], "steps": vec_list(steps),
                      "threshold_abs": float(max(tally.jump_floor, NOISE_RATIO * noise[j])),
                      "precision_noise": float(noise[j]),
-                     "probe": f"continuity along u{axis + 1} at cos theta_i = {cos_i:.3g}"},
+                     "probe": f"continuity along u{col + axis + 1} at cos theta_i = {cos_i:.3g}"
+                              + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")},
                 )
 
 
@@ -353,6 +396,9 @@ def run_stability(ctx: CheckContext) -> CheckResult:
         else:
             try:
                 adapter = load_adapter(ctx.adapter_spec, mat)
+                channel = getattr(ctx.adapter, "channel_index", None)
+                if channel is not None:  # the channel this run tests (executor.run_task, per channel)
+                    adapter = adapter.channel(channel)
             except (BadInputError, AdapterError) as exc:  # a swept material the adapter does not support
                 rejected.append({"material": mat, "reason": str(exc)})
                 continue

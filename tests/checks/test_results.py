@@ -14,6 +14,7 @@ from bsdfcheck.results import (
     DETAIL_TYPES,
     CheckResult,
     Chi2Details,
+    DeltaDetails,
     Details,
     DiffDetails,
     FurnaceDetails,
@@ -27,6 +28,7 @@ from bsdfcheck.results import (
     WeightDetails,
     details_from_dict,
 )
+from tests.lobe_adapters import SPEC
 
 # The ``details`` keys each check wrote into the JSON before the details were typed, in order: a
 # contract (JSON field names do not change), so the typed classes must write exactly these.
@@ -47,22 +49,26 @@ JSON_KEYS = {
                "max_relative_error_pdf", "max_relative_error_weight", "worst_sample",
                # added by the float32-aware tolerances (extensions, not renames)
                "floor_rel", "peak_pdf", "peak_value", "abs_floor_pdf", "abs_floor", "precision", "precision_source",
-               "condition_step", "max_precision_slack_pdf", "floored_samples"],
+               "condition_step", "max_precision_slack_pdf", "floored_samples",
+               "channels", "channel"],
     "reciprocity": ["pairs", "violators", "violator_share", "non_finite_pairs", "max_relative_error", "worst_pair",
                     "floor_rel", "peak_value", "abs_floor", "peak_value_max", "abs_floor_range", "floored_pairs",
-                    "max_relative_error_unfloored"],
+                    "max_relative_error_unfloored", "channels", "channel"],
     "furnace": ["albedo_mc", "albedo_mc_se", "albedo_upper_confidence", "energy_bound", "albedo_quadrature",
-                "albedo_quadrature_error", "domain", "weak_furnace"],
+                "albedo_quadrature_error", "domain", "weak_furnace", "channels", "channel"],
     "stability": ["counts", "examples", "rejected_materials", "sweep", "float32_map", "float32_map_summary",
                   "precision", "precision_source", "jump_ratio", "jump_threshold_abs", "noise_ratio", "precision_noise",
-                  "float32_overflow", "float32_overflow_example", "extreme_cos_theta_i", "grazing_cos_theta_o"],
+                  "float32_overflow", "float32_overflow_example", "extreme_cos_theta_i", "grazing_cos_theta_o",
+                  "channels", "channel"],
     "diff": ["tolerance", "floor", "input_precision", "input_precision_source", "applied", "pairs", "grid_pairs",
              "sampled_pairs", "max_relative_error", "grid", "sampled", "worst_pair",
-             "floor_rel", "peak_value", "abs_floor", "floored_pairs"],
+             "floor_rel", "peak_value", "abs_floor", "floored_pairs", "channels", "channel"],
+    "delta": ["delta_samples", "delta_fraction", "declared_probability", "binomial_sd", "weight_violations",
+              "wo_violations", "weight_range", "unit_tolerance", "examples"],
 }
 CLASSES = {"chi2": Chi2Details, "pdf-integral": PdfIntegralDetails, "weight": WeightDetails,
            "reciprocity": ReciprocityDetails, "furnace": FurnaceDetails, "stability": StabilityDetails,
-           "diff": DiffDetails}
+           "diff": DiffDetails, "delta": DeltaDetails}
 MATERIAL = "ggx:alpha_u=0.3,alpha_v=0.15"
 
 
@@ -79,7 +85,9 @@ def check_results() -> dict[str, CheckResult]:
                "max_level": 6}
     out = {}
     for check in REGISTRY:
-        task = Task("reference", parse_material_string(MATERIAL), MATERIAL, (40.0, 20.0), check, 20_000, 5, 0.01,
+        # the delta check needs delta samples: a plastic (specular delta + Lambertian) of tests/lobe_adapters.py
+        spec = SPEC + "Plastic" if check == "delta" else "reference"
+        task = Task(spec, parse_material_string(MATERIAL), MATERIAL, (40.0, 20.0), check, 20_000, 5, 0.01,
                     dict(options))
         out[check] = run_task(task)
     return out

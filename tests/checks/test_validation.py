@@ -68,7 +68,7 @@ def _assert_bad(res, *needles: str) -> None:
         (GOOD + "[options]\nweight_rtol_typo = 1\n", ("`options.weight_rtol_typo`", "did you mean `weight_rtol`?")),
         (GOOD.replace("samples = 200", 'samples = "abc"'), ("invalid samples = 'abc'", "an integer in [1")),
         (GOOD.replace("wi = [[45, 0]]", "wi = 3"), ("invalid wi = 3", "[theta_deg, phi_deg]")),
-        (GOOD.replace('checks = ["weight"]', "checks = 5"), ("invalid checks = 5", "chi2 | diff")),
+        (GOOD.replace('checks = ["weight"]', "checks = 5"), ("invalid checks = 5", "chi2 | delta | diff")),
         ('alpha = "x"\n' + GOOD, ("invalid alpha = 'x'", "(0, 1)")),
         ("seed = 1.5\n" + GOOD, ("invalid seed = 1.5", "an integer in 0..2**64-1")),
         (GOOD + '[[cases]]\nsamples = 10\n[[cases]]\nsamples = "abc"\n', ("invalid cases[1].samples = 'abc'",)),
