@@ -137,6 +137,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
     a task never ends the run. ``KeyboardInterrupt`` is the user's and propagates.
     """
     from .checks import REGISTRY, CheckContext, NotApplicable
+    from .checks.transmission import wi_not_applicable
 
     t0 = time.perf_counter()
     wi = IncidentDirection(*task.wi)
@@ -154,6 +155,9 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
             options=dict(task.options),
             memo=memo,
         )
+        below = wi_not_applicable(ctx)  # wi below the horizon of a one-sided BSDF (docs/math.md 10)
+        if below is not None:
+            raise NotApplicable(below)
         spec = REGISTRY[task.check]
         if spec.smooth and adapter.is_delta_only(wi.vector):
             raise NotApplicable("every sampled direction is a delta component: the smooth checks do not apply "
