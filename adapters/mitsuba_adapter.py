@@ -365,6 +365,11 @@ class MitsubaAdapter:
         """
         mi = self.mi
         u = np.asarray(u, dtype=np.float32)
+        if len(u) == 0:  # Dr.Jit cannot combine arrays of width 0 with the plugin's literals
+            empty = np.zeros(0)
+            if not self.rich:
+                return np.zeros((0, 3)), empty, empty
+            return np.zeros((0, 3)), empty, np.zeros((0, self.channels)), np.zeros(0, dtype=bool)
         u1 = np.ascontiguousarray(u[:, 0])
         u2 = (u1, np.ascontiguousarray(u[:, 1])) if not self.rich else \
             (np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(u[:, 2]))
@@ -383,6 +388,8 @@ class MitsubaAdapter:
         ``(N,)`` for our roughconductor materials, ``(N, C)`` for plugin and XML materials; 0 where
         ``cos theta_o = 0``. A delta component's eval is 0 (Mitsuba evaluates smooth components only).
         """
+        if len(wo) == 0:  # an empty batch (Dr.Jit cannot combine arrays of width 0 with literals)
+            return np.zeros((0, self.channels)) if self.rich else np.zeros(0)
         raw = self.bsdf.eval(self.ctx, self._si(wi), self._vec3(wo))
         cos_o = np.abs(np.asarray(wo, dtype=np.float64)[:, 2])
         if not self.rich:
@@ -394,7 +401,9 @@ class MitsubaAdapter:
             return np.where(cos_o > 0.0, value / cos_o, 0.0)
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """``bsdf.pdf`` on the batch."""
+        """``bsdf.pdf`` on the batch (an empty batch gives an empty array)."""
+        if len(wo) == 0:
+            return np.zeros(0)
         return self._np(self.bsdf.pdf(self.ctx, self._si(wi), self._vec3(wo)), len(wi) if self.rich else None)
 
     # --- the optional fast path -------------------------------------------------------

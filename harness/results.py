@@ -447,6 +447,14 @@ class ReciprocityDetails(Details):
         Pairs that pass only because of the floor.
     max_relative_error_unfloored : float
         The largest relative error without the floor.
+    precision, precision_source : str
+        The adapter's precision (``float32`` / ``float64``) and where it came from (declared, measured).
+    condition_step : float
+        The relative step of the float32 rounding slack (0 for a float64 adapter; docs/math.md 10).
+    slack_pairs : int
+        Pairs beyond ``rtol`` + floor that pass only because of the float32 rounding slack.
+    max_precision_slack : float
+        The largest rounding slack of those pairs, relative to the larger of the pair's values.
     channels : int
         Channels of the adapter's ``eval`` / ``weight`` (1: scalar); with more, the check ran once
         per channel and this is the worst channel's result.
@@ -468,6 +476,11 @@ class ReciprocityDetails(Details):
     abs_floor_range: list[float] = field(default_factory=list)
     floored_pairs: int = 0
     max_relative_error_unfloored: float = 0.0
+    precision: str = "float64"
+    precision_source: str = ""
+    condition_step: float = 0.0
+    slack_pairs: int = 0
+    max_precision_slack: float = 0.0
     channels: int = 1
     channel: int | None = None
 

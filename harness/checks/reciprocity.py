@@ -12,7 +12,10 @@ check's ``wi``) and ``wo'`` from the adapter's own sampler, so that narrow lobes
 large, are covered too. Deterministic tolerance check; options ``reciprocity_rtol`` (default 1e-4)
 and ``reciprocity_floor`` (the absolute floor relative to the lobe's peak, default float32's
 epsilon 2^-23: float32 underflow such as 9e-42 against 0 is not a violation; see
-``harness/checks/tolerance.py``).
+``harness/checks/tolerance.py``). For a float32 adapter (declared or measured) a pair beyond
+``rtol`` + floor is also allowed the rounding slack of both evaluations: how much each value moves
+when the six input components move by their float32 rounding (docs/math.md 10, "Float32 rounding
+in reciprocity"; large only where ``f`` is ill-conditioned, e.g. near the critical angle).
 """
 
 from __future__ import annotations
@@ -27,9 +30,16 @@ from scipy.stats import qmc
 from ..results import CheckResult, ReciprocityDetails, Status
 from .base import CheckContext
 from .common import protocol_failed, sample_dimension, spherical, vec_list
-from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_TINY, floored_relative_error
+from .tolerance import (
+    DEFAULT_FLOOR_REL,
+    FLOAT32_EPS,
+    FLOAT32_TINY,
+    adapter_precision,
+    floored_relative_error,
+    rounding_slack,
+)
 from .transmission import adjoint, describe_transport, ior, reciprocity_scales, refract_macro, transmits
-from .weight import detectable_share, relative_error
+from .weight import CONDITION_ULPS, detectable_share, relative_error
 
 DEFAULT_RTOL = 1e-4
 CHUNK = 1 << 17
@@ -111,7 +121,10 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
 
     A pair violates when ``|f1 - f2| > rtol max(|f1|, |f2|) + abs_floor`` with the pair's floor
     ``max(floor_rel * s, FLOAT32_TINY)``, ``s = max(f(wi', m(wi')), f(wo', m(wo')))`` the lobe's
-    peak scale of its two directions (``m`` the mirror direction; ``harness/checks/tolerance.py``).
+    peak scale of its two directions (``m`` the mirror direction; ``harness/checks/tolerance.py``),
+    plus, for a float32 adapter, ``slack = s1 R(f, wi', wo') + s2 R(f, wo', wi')`` with ``R`` the
+    :func:`~bsdfcheck.checks.tolerance.rounding_slack` at ``CONDITION_ULPS`` float32 epsilons and
+    ``s1, s2`` the eta scales (docs/math.md 10).
     """
     t0 = time.perf_counter()
     rtol = float(ctx.options.get("reciprocity_rtol", DEFAULT_RTOL))
@@ -122,18 +135,18 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     is_adjoint = adjoint(ctx) if trans else False
     wi_all, wo_all = stratified_pairs(ctx, ctx.samples, ctx.seed)
     n = len(wi_all)
-    f1, f2, scale = np.empty(n), np.empty(n), np.empty(n)
+    e1, e2, scale = np.empty(n), np.empty(n), np.empty(n)
+    s1, s2 = np.ones(n), np.ones(n)
     for start in range(0, n, CHUNK):
         sl = slice(start, start + CHUNK)
         wi, wo = wi_all[sl], wo_all[sl]
-        f1[sl] = ctx.adapter.eval(wi, wo)
-        f2[sl] = ctx.adapter.eval(wo, wi)
+        e1[sl] = ctx.adapter.eval(wi, wo)
+        e2[sl] = ctx.adapter.eval(wo, wi)
         if trans:
             # Generalized reciprocity with the indices of refraction (docs/math.md 10): 1 on one side.
-            s1, s2 = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
-            f1[sl] *= s1
-            f2[sl] *= s2
+            s1[sl], s2[sl] = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
         scale[sl] = np.fmax(_peak(ctx, wi, trans, ext_ior, int_ior), _peak(ctx, wo, trans, ext_ior, int_ior))
+    f1, f2 = e1 * s1, e2 * s2
     wi_peak = float(_peak(ctx, ctx.wi_vector[None, :], trans, ext_ior, int_ior)[0])
     floors = np.maximum(floor_rel * scale, FLOAT32_TINY)
     # Symmetric relative error against the larger magnitude, beyond the pair's floor.
@@ -144,11 +157,29 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     raw = relative_error(other, ref)
     nonfinite = ~(np.isfinite(f1) & np.isfinite(f2))
     err = np.where(nonfinite, np.inf, err)
+    # Float32 adapters: the pairs beyond rtol + floor get the rounding slack of both evaluations
+    # (docs/math.md 10, "Float32 rounding in reciprocity"); a non-finite pair is never excused.
+    precision = adapter_precision(ctx.adapter, e1, e2) if n else ("float64", "no pairs")
+    step = CONDITION_ULPS * FLOAT32_EPS if precision[0] == "float32" else 0.0
+    slack = np.zeros(n)
+    candidates = np.flatnonzero((err > rtol) & ~nonfinite) if step else np.zeros(0, dtype=np.intp)
+    for start in range(0, len(candidates), CHUNK):
+        c = candidates[start : start + CHUNK]
+        wi, wo = wi_all[c], wo_all[c]
+        slack[c] = (s1[c] * rounding_slack(ctx.adapter.eval, wi, wo, e1[c], step)
+                    + s2[c] * rounding_slack(ctx.adapter.eval, wo, wi, e2[c], step))
+    if len(candidates):
+        err[candidates] = floored_relative_error(other[candidates], ref[candidates], floors[candidates],
+                                                 slack[candidates])
     bad = err > rtol
     checked = n
     violators = int(np.count_nonzero(bad))
     nonfinite_n = int(np.count_nonzero(nonfinite))
     floored = int(np.count_nonzero((raw > rtol) & ~bad))
+    excused = int(np.count_nonzero(~bad[candidates]))  # beyond rtol + floor, within the rounding slack
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel_slack = slack[candidates] / np.abs(ref[candidates])
+    max_slack = float(np.max(np.where(np.isfinite(rel_slack), rel_slack, 0.0))) if len(candidates) else 0.0
     max_err = float(err.max()) if n else 0.0
     worst: dict[str, Any] = {}
     if n:
@@ -160,6 +191,7 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             "eval_wo_wi": float(f2[i]),
             "relative_error": float(err[i]),
             "abs_floor": float(floors[i]),
+            "precision_slack": float(slack[i]),
         }
     share = violators / checked if checked else 0.0
     passed = checked > 0 and violators == 0
@@ -171,7 +203,7 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
                     else "f(wi,wo) / eta(wi)^2 != f(wo,wi) / eta(wo)^2 (radiance)")
             rule += f" with ext_ior {ext_ior:g}, int_ior {int_ior:g}"
         parts = [f"{violators} of {checked} pairs ({share:.3%}) have {rule} beyond rtol {rtol:g} "
-                 f"+ the floor {floor_rel:.3g} x lobe peak"]
+                 f"+ the floor {floor_rel:.3g} x lobe peak" + (" + float32 rounding slack" if step else "")]
         if nonfinite_n:
             parts.append(f"{nonfinite_n} pairs with NaN/Inf eval()")
         parts.append(f"max relative error {max_err:.3g}")
@@ -209,6 +241,11 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             abs_floor_range=[float(finite_floors.min()), float(finite_floors.max())],
             floored_pairs=floored,
             max_relative_error_unfloored=float(raw.max()) if n else 0.0,
+            precision=precision[0],
+            precision_source=precision[1],
+            condition_step=step,
+            slack_pairs=excused,
+            max_precision_slack=max_slack,
             extra={"transport": describe_transport(ctx)} if trans else {},
         ),
     )

@@ -16,6 +16,8 @@ the jump threshold of ``stability``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 FLOAT32_EPS = float(np.finfo(np.float32).eps)  # 2^-23 = 1.19e-7
@@ -58,6 +60,30 @@ def floored_relative_error(a: np.ndarray, b: np.ndarray, atol, slack=0.0) -> np.
         e = np.where(excess > 0.0, excess / np.maximum(np.abs(b), 1e-300), 0.0)
     e = np.where(a == b, 0.0, e)
     return np.where(np.isfinite(a) & np.isfinite(b), e, np.inf)
+
+
+def rounding_slack(fn: Callable[[np.ndarray, np.ndarray], np.ndarray], a: np.ndarray, b: np.ndarray,
+                   value: np.ndarray, rel_step: float) -> np.ndarray:
+    """``sum_k |fn(a, b with component k scaled by 1 + rel_step) - value|`` over the six components of both arguments.
+
+    The linearized bound on how much ``fn(a, b) = value`` moves when every input component is
+    rounded by up to ``rel_step`` relative (docs/math.md 10, "Float32 rounding in reciprocity"):
+    the backward error of a float32 evaluation, measured on the adapter itself, so that it grows
+    wherever the adapter's value is ill-conditioned (``1 - F`` near the critical angle, the half
+    vector of almost opposite directions) and steps across a discontinuity within rounding
+    (total internal reflection, a microfacet's horizon) count in full. A perturbed value that is
+    not finite adds nothing (a NaN is the check's to report, not to excuse).
+    """
+    value = np.asarray(value, dtype=np.float64)
+    slack = np.zeros_like(value)
+    for arg in (0, 1):
+        for k in range(3):
+            x = (a if arg == 0 else b).copy()
+            x[:, k] *= 1.0 + rel_step
+            with np.errstate(invalid="ignore", over="ignore"):
+                d = np.abs(np.asarray(fn(x, b) if arg == 0 else fn(a, x), dtype=np.float64) - value)
+            slack = slack + np.where(np.isfinite(d), d, 0.0)
+    return slack
 
 
 def declared_precision(adapter) -> tuple[str, str] | None:

@@ -53,7 +53,10 @@ JSON_KEYS = {
                "channels", "channel"],
     "reciprocity": ["pairs", "violators", "violator_share", "non_finite_pairs", "max_relative_error", "worst_pair",
                     "floor_rel", "peak_value", "abs_floor", "peak_value_max", "abs_floor_range", "floored_pairs",
-                    "max_relative_error_unfloored", "channels", "channel"],
+                    "max_relative_error_unfloored",
+                    # added by the float32 rounding slack (extensions, not renames)
+                    "precision", "precision_source", "condition_step", "slack_pairs", "max_precision_slack",
+                    "channels", "channel"],
     "furnace": ["albedo_mc", "albedo_mc_se", "albedo_upper_confidence", "energy_bound", "albedo_quadrature",
                 "albedo_quadrature_error", "domain", "weak_furnace", "channels", "channel"],
     "stability": ["counts", "examples", "rejected_materials", "sweep", "float32_map", "float32_map_summary",
