@@ -156,11 +156,18 @@ def _read_with_mitsuba(path: Path, defines: dict[str, str]) -> Scene:
             n.props.set_id(f"__bsdfcheck_shape_{i}")
         shape_of_id[n.props.id()] = len(shapes)
         shapes.append(ShapeNode(kind=n.props.plugin_name(), xml_id=n.props.id(), file=file, line=line, bsdf=top))
+    resolver = mi.file_resolver()
+    saved = [str(p) for p in resolver]
+    resolver.prepend(str(scene_dir))  # as mi.load_file does: files named in the scene are found next to it
     try:
         P.transform_all(cfg, state)
         scene = P.instantiate(cfg, state)
     except Exception as exc:  # noqa: BLE001
         raise BadInputError("scene", str(path), f"a Mitsuba 3 scene Mitsuba can load ({exc})") from None
+    finally:  # Mitsuba's resolver is process-wide: leave it as it was
+        resolver.clear()
+        for folder in saved:
+            resolver.append(folder)
     notes = ["directions towards the emitters are not sampled (first-hit directions only)"]
     hit_shape = wi = None
     resolution = (0, 0)

@@ -49,7 +49,7 @@ ONE_SIDED = ("diffuse", "conductor", "roughconductor", "plastic", "roughplastic"
 FLAT_TAGS = ("float", "integer", "boolean", "string")
 #: Mitsuba 3's named indices of refraction (Mitsuba's ``ior.h``, from Hecht's Optics), for references.
 NAMED_IORS = {
-    "vacuum": 1.0, "helium": 1.00004, "hydrogen": 1.00013, "air": 1.00028, "carbon dioxide": 1.00045,
+    "vacuum": 1.0, "helium": 1.00004, "hydrogen": 1.00013, "air": 1.000277, "carbon dioxide": 1.00045,
     "water": 1.3330, "acetone": 1.36, "ethanol": 1.361, "carbon tetrachloride": 1.461, "glycerol": 1.4729,
     "benzene": 1.501, "silicone oil": 1.52045, "bromine": 1.661, "water ice": 1.31, "fused quartz": 1.458,
     "pyrex": 1.470, "acrylic glass": 1.49, "polypropylene": 1.49, "bk7": 1.5046, "sodium chloride": 1.544,
