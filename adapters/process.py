@@ -253,7 +253,8 @@ class ProcessAdapter:
                 raise BadInputError("adapter", f"exec:{command}", f"an existing program (no file at {prog.resolve()})")
             if not os.access(prog, os.X_OK):
                 raise BadInputError("adapter", f"exec:{command}", f"an executable program ({prog} is not executable)")
-            argv[0] = str(prog.resolve())
+            # absolute, symlinks kept: a venv's bin/python is a symlink whose target runs without the venv
+            argv[0] = str(prog.absolute())
         self.argv = argv
         self.timeout_s = _timeout(material, timeout_s)
         self.material = {k: v for k, v in material.items() if k not in LOCAL_KEYS}

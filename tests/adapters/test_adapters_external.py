@@ -233,3 +233,16 @@ def test_exec_of_a_python_script_is_routed_to_the_process_adapter(tmp_path):
     script.chmod(0o755)
     with pytest.raises(AdapterError, match="(?s)during the handshake.*I print text"):
         load_adapter(f"exec:{script}", MAT)
+
+
+def test_exec_keeps_a_symlinked_program_name(tmp_path):
+    """A venv's ``bin/python`` is a symlink: the program must be started under the link's name
+    (its target alone runs without the venv's packages), so the path is made absolute, not resolved."""
+    real = tmp_path / "real_program.sh"
+    real.write_text("#!/bin/sh\necho \"started as $0\" >&2\nexit 1\n")
+    real.chmod(0o755)
+    link = tmp_path / "venv_bin" / "linked_program"
+    link.parent.mkdir()
+    link.symlink_to(real)
+    with pytest.raises(AdapterError, match="started as .*linked_program"):
+        load_adapter(f"exec:{link}", MAT)
