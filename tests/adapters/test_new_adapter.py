@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from bsdfcheck.adapters.clib import SharedLibraryAdapter
-from bsdfcheck.adapters.loader import load_adapter
 from bsdfcheck.checks import REGISTRY
 from bsdfcheck.materials import parse_material_string
 from bsdfcheck.new_adapter import LANGUAGES, MATERIAL, write_skeleton
@@ -63,29 +62,6 @@ def skeletons(tmp_path_factory):
     return out
 
 
-def _harness_has_sample_dimension() -> bool:
-    return hasattr(load_adapter("reference", {"model": "ggx", "alpha": 0.3}), "sample_dimension")
-
-
-def _every_check_handles_three_numbers() -> bool:
-    """Whether the rest of helper core's work is on this branch: reciprocity and stability draw
-    ``sample_dimension`` numbers, and diff is not_applicable without a reference model. (A probe of
-    the harness's source, not of the skeleton; drop it, and ``needs_all_checks``, once main has both.)"""
-    import inspect
-
-    from bsdfcheck.checks import diff, reciprocity, stability
-
-    return (all("sample_dimension" in inspect.getsource(m) for m in (reciprocity, stability))
-            and "NotApplicable" in inspect.getsource(diff))
-
-
-needs_core = pytest.mark.skipif(not _harness_has_sample_dimension(),
-                                reason="the harness's third-random-number support (helper core) has not landed")
-needs_all_checks = pytest.mark.skipif(
-    not _every_check_handles_three_numbers(),
-    reason="reciprocity/stability with 3 random numbers and diff's not_applicable (helper core) have not landed")
-
-
 def _run(cli, tmp_path, argv: list[str]):
     out = tmp_path / "r.json"
     proc = cli(*argv, *CHECK_FLAGS, "--json", str(out))
@@ -97,7 +73,6 @@ def _adapter_spec(argv: list[str]) -> str:
 
 
 # --- the skeletons pass every check through their README's command ----------------------------
-@needs_core
 @pytest.mark.parametrize("lang", list(LANGUAGES))
 def test_generated_skeleton_passes_the_sampling_checks(cli, tmp_path, skeletons, lang):
     argv = _readme_command(skeletons[lang])
@@ -107,7 +82,6 @@ def test_generated_skeleton_passes_the_sampling_checks(cli, tmp_path, skeletons,
     assert len(data["results"]) == 8 and all(r["status"] == "passed" for r in data["results"])
 
 
-@needs_all_checks
 @pytest.mark.parametrize("lang", list(LANGUAGES))
 def test_generated_skeleton_passes_every_check(cli, tmp_path, skeletons, lang):
     argv = _readme_command(skeletons[lang])
@@ -120,7 +94,6 @@ def test_generated_skeleton_passes_every_check(cli, tmp_path, skeletons, lang):
         c for c, s in statuses if s == "passed"}
 
 
-@needs_core
 def test_planted_pdf_weights_in_the_c_skeleton_fail_chi2(cli, tmp_path, skeletons):
     d = tmp_path / "planted"
     shutil.copytree(skeletons["c"], d)
@@ -139,7 +112,6 @@ def test_planted_pdf_weights_in_the_c_skeleton_fail_chi2(cli, tmp_path, skeleton
     assert all(r["check"] == "chi2" and r["status"] == "failed" and r["p_value"] < 1e-6 for r in data["results"])
 
 
-@needs_all_checks
 def test_generated_plan_runs(cli, tmp_path, skeletons):
     proc = cli("run", str(skeletons["python"] / "plan.toml"), "--samples", "3e4", "--json", str(tmp_path / "r.json"))
     assert proc.returncode == 0, proc.stdout + proc.stderr
