@@ -16,6 +16,8 @@ checks         bsdfcheck.checks.*                                           foun
                                                                             adapters, math
 run            executor, plans, runner                                      foundation, data, reference_impl,
                                                                             adapters, math, checks
+scene          bsdfcheck.scenes.* (scene readers, directions, budget,       foundation, data, reference_impl,
+               plan writer)                                                 adapters, math, run
 outputs        budget, gate, db, db_cli, migrations.*, github, junit,       foundation, data, math, checks,
                reports.*                                                    run
 compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo,     everything
@@ -58,6 +60,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
              "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
     "run": ("bsdfcheck.executor", "bsdfcheck.plans", "bsdfcheck.runner"),
+    # scenes: readers of Mitsuba 3 / pbrt-v4 scenes and the plan they imply (the `scene` command is in compose)
+    "scene": ("bsdfcheck.scenes", "bsdfcheck.scenes.*"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
                 "bsdfcheck.migrations.*", "bsdfcheck.github", "bsdfcheck.junit", "bsdfcheck.reports",
                 "bsdfcheck.reports.*"),
@@ -74,12 +78,13 @@ MAY_IMPORT: dict[str, set[str]] = {
     "math": {"foundation", "data", "reference_impl"},
     "checks": {"foundation", "data", "reference_impl", "adapters", "math"},
     "run": {"foundation", "data", "reference_impl", "adapters", "math", "checks"},
+    "scene": {"foundation", "data", "reference_impl", "adapters", "math", "run"},
     "outputs": {"foundation", "data", "reference_impl", "math", "checks", "run"},
-    "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "outputs"},
+    "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "scene", "outputs"},
 }
 
 SUBPACKAGES = ("bsdfcheck.reference_impl", "bsdfcheck.adapters", "bsdfcheck.checks", "bsdfcheck.reports",
-               "bsdfcheck.migrations")
+               "bsdfcheck.migrations", "bsdfcheck.scenes")
 HEAVY = ("sqlalchemy", "pyvista", "vtk", "scipy.stats", "pyopencl", "mitsuba", "matplotlib")
 
 
