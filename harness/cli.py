@@ -2,7 +2,9 @@
 
 Commands (in this order in ``--help``): ``check`` (one adapter, materials and incident
 directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report``,
-``dashboard``, ``calibrate`` and ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`).
+``dashboard``, ``calibrate``, ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`) and
+``scene`` (a plan from a Mitsuba 3 or pbrt-v4 scene, :mod:`bsdfcheck.scenes`; ``--run`` runs it through
+:func:`execute_plan` like ``run``).
 ``check`` and ``run`` build a :class:`~bsdfcheck.plans.Plan` and share everything after parsing:
 :func:`execute_plan` runs it with :func:`bsdfcheck.runner.run_plan` and hands the finished run to
 :data:`OUTPUTS`, in order:
@@ -271,15 +273,19 @@ def exit_code_for(run: RunResult) -> int:
     return EXIT_OK if run.passed else EXIT_FAILED
 
 
-def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
-    """Run a plan, write the outputs, print a summary, return the exit code."""
+def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetRecord | None = None,
+                 extra_outputs: Sequence[Output] = ()) -> int:
+    """Run a plan, write the outputs, print a summary, return the exit code.
+
+    ``budget_record``: a budget already applied to ``plan`` (``scene --budget`` splits it per case);
+    ``extra_outputs`` run after :data:`OUTPUTS` (the scene view of ``scene --run --report``).
+    """
     from .runner import RunInterrupted, preflight, run_plan
 
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
     for line in preflight(plan):
         say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
-    budget_record = None
-    if args.budget is not None:
+    if budget_record is None and args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
     bar: list[Any] = [None]
 
@@ -308,7 +314,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace) -> int:
     finally:
         if bar[0] is not None:
             bar[0].close()
-    code = write_outputs(run, args, budget_record)
+    code = write_outputs(run, args, budget_record, outputs=OUTPUTS + tuple(extra_outputs))
     say(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
     return EXIT_INTERRUPTED if interrupted else code
 
@@ -404,6 +410,143 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
         out.add_arguments(p)
 
 
+# --- scene: a plan from a Mitsuba 3 or pbrt-v4 scene (docs/scenes.md) ---------------------------
+def _defines(items: Sequence[str] | None) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise BadInputError("-D", item, "name=value (a Mitsuba $variable)")
+        out[name.strip()] = value
+    return out
+
+
+def _scene_budget(cases: list, plan: Plan, seconds: float, coverage: dict[str, float], tasks: dict[str, int],
+                  floor: int, lam: float) -> tuple[dict, BudgetRecord]:
+    """``scene --budget``: bsdfcheck.budget's pilot on the floor plan, then the coverage split that fits."""
+    from .scenes.budget import split_for_seconds
+
+    record = budget.choose_samples(plan, seconds)
+    case_ids = [c.bsdf.id for c in cases for _ in range(2 if c.diff else 1)]
+
+    def cost(samples: dict[str, int]) -> float:
+        total = 0.0
+        for key, fit in record.fits.items():
+            ci = int(key.split(":", 1)[0][len("case"):])
+            total += fit["tasks"] * (fit["fixed_s"] + fit["per_sample_s"] * samples[case_ids[ci]])
+        return total
+
+    left = budget.SAFETY * (seconds - record.pilot_s)
+    shares = split_for_seconds(coverage, tasks, left, cost, floor, lam)
+    predicted = cost({i: s.samples for i, s in shares.items()})
+    new = dataclasses.replace(record, samples=sum(s.total for s in shares.values()), predicted_s=predicted,
+                              fits_budget=bool(predicted <= left))
+    return shares, new
+
+
+def _cmd_scene(args: argparse.Namespace) -> int:
+    import tomllib
+
+    from .checks import REGISTRY
+    from .fileio import write_text_atomic
+    from .plans import parse_alpha, parse_checks, parse_samples, plan_from_dict
+    from .scenes.budget import floor_samples, noncentrality, split_budget
+    from .scenes.plan import materials_table, plan_document, scene_cases
+    from .scenes.read import read_scene
+    from .statistics import sidak
+
+    if args.budget is not None and args.samples is not None:
+        raise BadInputError("--budget/--samples", (args.budget, args.samples), "one of them, not both")
+    if not (math.isfinite(args.min_effect) and 0 < args.min_effect < 10):
+        raise BadInputError("--min-effect", args.min_effect, "a Cohen's w in (0, 10)")
+    check_seed(args.seed)
+    alpha = parse_alpha(args.alpha, "--alpha")
+    checks = tuple(parse_checks(args.checks, "--checks"))
+    scene = read_scene(args.scene, _defines(args.define), adapter=args.adapter)
+    cases = scene_cases(scene, checks)
+    tested = [c for c in cases if not c.skipped]
+    n_stat = sum(len(c.wi) * sum(1 for ch in c.checks if REGISTRY[ch].statistical) for c in tested)
+    alpha_test = sidak(alpha, max(n_stat, 1))
+    lam = noncentrality(alpha_test)
+    floor = floor_samples(args.min_effect, alpha_test)
+    coverage = {c.bsdf.id: c.bsdf.coverage for c in tested}
+    tasks = {c.bsdf.id: c.tasks for c in tested}
+    name = f"scene-{os.path.splitext(os.path.basename(args.scene))[0]}"
+    record = None
+    if not tested:
+        say(materials_table(scene, cases, {}))
+        raise BadInputError("scene", args.scene, "a scene with a BSDF bsdfcheck can test (see the table; "
+                                                 "--adapter names your renderer's adapter for its materials)")
+    if args.budget is not None:
+        seconds = budget.parse_budget(args.budget)
+        floor_text = plan_document(scene, cases, split_budget(coverage, tasks, 0, floor, lam), name=name,
+                                   seed=args.seed, alpha=alpha)
+        floor_plan = plan_from_dict(tomllib.loads(floor_text), name=name)
+        shares, record = _scene_budget(tested, floor_plan, seconds, coverage, tasks, floor, lam)
+        note = (f"budget {seconds:g} s: {record.samples:,} samples split by pixel coverage "
+                f"(pilot {record.pilot_s:.1f} s, predicted {record.predicted_s:.1f} s)")
+    else:
+        n_tasks = sum(tasks.values())
+        total = parse_samples(args.samples, "--samples") if args.samples is not None else 2 * floor * n_tasks
+        shares = split_budget(coverage, tasks, total, floor, lam)
+        how = "--samples" if args.samples is not None else "default: twice the floors"
+        note = f"samples: {total:,} over every check and wi ({how}), split by pixel coverage"
+    text = plan_document(scene, cases, shares, name=name, seed=args.seed, alpha=alpha, min_effect=args.min_effect,
+                         budget_note=note)
+    table = materials_table(scene, cases, shares)
+    plan = plan_from_dict(tomllib.loads(text), name=name)  # what `bsdfcheck run` would read
+    if args.output:
+        write_text_atomic(args.output, text)
+        say(table)
+        say(f"bsdfcheck: plan written to {args.output} ({len(plan.cases)} cases; {note})", flush=True)
+    elif args.run:
+        say(table, flush=True)
+    else:  # the table as TOML comments, then the plan: `bsdfcheck scene S > plan.toml` works
+        say("\n".join(f"# {line}" for line in table.splitlines()) + "\n" + text)
+    if not args.run:
+        return EXIT_OK
+    run_args = argparse.Namespace(**{**vars(args), "budget": None, "plan": args.output})
+    view = Output("scene view", lambda p: None, lambda f: _scene_view_output(f, scene, tested, plan))
+    return execute_plan(plan, run_args, budget_record=record, extra_outputs=(view,))
+
+
+def _scene_view_output(f: Finished, scene: Any, cases: list, plan: Plan) -> None:
+    """``scene --run --report DIR``: the id image coloured by each BSDF's verdict (reports.scene_view)."""
+    if not f.args.report or scene.id_image is None:
+        return
+    from .reports.scene_view import SceneEntry, write_scene_view
+    from .scenes.plan import bsdf_verdicts
+
+    verdicts = bsdf_verdicts(cases, plan, f.run)
+    entries = []
+    for b in scene.bsdfs:
+        v, why = verdicts.get(b.id, ("not tested", "not in the plan"))
+        entries.append(SceneEntry(b.id, b.kind, b.coverage, v, why))
+    page = write_scene_view(f.args.report, scene.id_image, entries, title=os.path.basename(scene.path))
+    say(f"bsdfcheck: scene view written to {page}", flush=True)
+
+
+def _add_scene_command(sub: argparse._SubParsersAction) -> None:
+    ps = sub.add_parser("scene", help="a plan from a Mitsuba 3 or pbrt-v4 scene: its BSDFs, from its directions "
+                                      "(docs/scenes.md)")
+    ps.add_argument("scene", help="the scene file (.xml: Mitsuba 3; .pbrt: pbrt-v4)")
+    ps.add_argument("-o", "--output", default=None, metavar="PLAN", help="write the plan here (default: stdout)")
+    ps.add_argument("--samples", default=None, help="total samples over every check and wi, split by coverage")
+    ps.add_argument("-D", dest="define", action="append", default=[], metavar="NAME=VALUE",
+                    help="a Mitsuba $variable (repeatable)")
+    ps.add_argument("--adapter", default=None, metavar="SPEC",
+                    help="the adapter for the materials that are not reference models (pbrt-v4 scenes)")
+    ps.add_argument("--checks", default=",".join(("chi2", "pdf-integral", "weight", "reciprocity")),
+                    help="checks of each case (default chi2,pdf-integral,weight,reciprocity)")
+    ps.add_argument("--min-effect", type=float, default=0.05, metavar="W",
+                    help="floor: every visible BSDF gets the samples for chi2 to detect this Cohen's w (default 0.05)")
+    ps.add_argument("--seed", type=int, default=1, help="the plan's seed")
+    ps.add_argument("--alpha", default=0.01, help="the plan's family-wise significance")
+    ps.add_argument("--run", action="store_true", help="run the plan like `bsdfcheck run` (its output flags below)")
+    _add_run_arguments(ps)
+    ps.set_defaults(func=_cmd_scene)
+
+
 def _add_check_command(sub: argparse._SubParsersAction) -> None:
     pc = sub.add_parser("check", help="check one adapter on materials and incident directions")
     add_target_arguments(pc)
@@ -437,6 +580,7 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     dashboard.add_dashboard_command,
     calibrate.add_calibrate_command,
     new_adapter.add_new_adapter_command,
+    _add_scene_command,
 )
 
 

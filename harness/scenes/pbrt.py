@@ -923,7 +923,8 @@ def read_pbrt_scene(path: str | Path, adapter: str | None = None, max_rays: int 
             id=name, kind=mdef.kind, adapter=res.adapter if not res.untested else "", material=res.material,
             source=mdef.source, coverage=float(sel.sum()) / total if total else 0.0, wi=wi,
             weights=np.ones(len(wi)), used=name in used, notes=tuple(notes), reference=res.reference))
-    notes = [f"directions: one ray through the centre of every {k}-th pixel ({hits.shape_cols} x {hits.shape_rows} "
+    every = "every pixel" if k == 1 else f"every {k}-th pixel in x and y"
+    notes = [f"directions: one ray through the centre of {every} ({hits.shape_cols} x {hits.shape_rows} "
              f"rays of the {parsed.resolution[0]} x {parsed.resolution[1]} film)",
              "occlusion approximate: only spheres, disks and triangle meshes are intersected; textures "
              "(alpha, displacement, normal maps) and lights' own geometry are ignored"]
