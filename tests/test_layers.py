@@ -16,8 +16,8 @@ checks         bsdfcheck.checks.*                                           foun
                                                                             adapters, math
 run            executor, plans, runner                                      foundation, data, reference_impl,
                                                                             adapters, math, checks
-scene          bsdfcheck.scenes.*                                           foundation, data, reference_impl,
-                                                                            adapters, math, run
+scene          bsdfcheck.scenes.* (scene readers, directions, budget,       foundation, data, reference_impl,
+               plan writer)                                                 adapters, math, run
 outputs        budget, gate, db, db_cli, migrations.*, github, junit,       foundation, data, math, checks,
                reports.*                                                    run
 compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo,     everything
@@ -60,7 +60,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
              "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
     "run": ("bsdfcheck.executor", "bsdfcheck.plans", "bsdfcheck.runner"),
-    # scene readers (issue 12): Mitsuba 3 / pbrt-v4 scenes -> the BSDFs they use, their directions
+    # scenes: readers of Mitsuba 3 / pbrt-v4 scenes and the plan they imply (the `scene` command is in compose)
     "scene": ("bsdfcheck.scenes", "bsdfcheck.scenes.*"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
                 "bsdfcheck.migrations.*", "bsdfcheck.github", "bsdfcheck.junit", "bsdfcheck.reports",
