@@ -386,10 +386,17 @@ class CheckedAdapter:
     def channels(self) -> int:
         """``C`` of the ``(N, C)`` eval and weight, 1 for scalar ones: declared, else seen in an
         output so far, else learnt from one ``eval`` of two direction pairs."""
+        return self.channels_at(np.array([0.6, 0.0, 0.8]))
+
+    def channels_at(self, wi: np.ndarray) -> int:
+        """:attr:`channels`, learnt (when neither declared nor seen yet) from one ``eval`` at ``wi``:
+        the pairs ``(wi, mirror of wi)`` and ``(wi, normal)``, so that an adapter that knows only
+        some incident directions (a sample file) is asked about one it knows."""
         if self._channels is None:
-            wi = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
-            wo = np.array([[0.0, 0.0, 1.0], [-0.6, 0.0, 0.8]])
-            self._eval_all(wi, wo)
+            w = np.asarray(wi, dtype=np.float64).reshape(3)
+            pairs_wi = np.array([w, w])
+            pairs_wo = np.array([[-w[0], -w[1], w[2]], [0.0, 0.0, 1.0 if w[2] >= 0.0 else -1.0]])
+            self._eval_all(pairs_wi, pairs_wo)
         return 1 if self._channels is None else self._channels
 
     def channel(self, c: int) -> CheckedAdapter:

@@ -162,7 +162,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
         if spec.smooth and adapter.is_delta_only(wi.vector):
             raise NotApplicable("every sampled direction is a delta component: the smooth checks do not apply "
                                 "(the delta check tests it)")
-        channels = adapter.channels if spec.per_channel else 1
+        channels = adapter.channels_at(ctx.wi_vector) if spec.per_channel else 1
         if channels > 1:
             per = [spec.fn(dataclasses.replace(ctx, adapter=adapter.channel(c))) for c in range(channels)]
             result = worst_channel(per, channels)
