@@ -329,6 +329,47 @@ class MitsubaAdapter:
                     found.add(round(float(v[0]), 6))
         return found.pop() if len(found) == 1 else None
 
+    def reference_material(self) -> dict[str, Any] | str:
+        """The reference material the ``diff`` check compares this plugin with, or why there is none.
+
+        ``roughconductor`` with ``F = 1`` (``material=none``, Mitsuba's default, and no
+        ``specular_reflectance`` or a grey constant one, which becomes the reference's constant
+        ``fresnel``) maps to our ``ggx`` / ``beckmann`` conductor: Mitsuba's ``distribution``
+        (default ``beckmann``), its alphas as they are (read back with ``mi.traverse``) and
+        ``sample_visible`` (default true) as ``sampling=vndf|ndf``, with ``convention=mitsuba``
+        (docs/adapters.md, "Differential check"). Every other plugin, a named conductor (a complex
+        IOR, not a constant F), textured or coloured parameters and XML materials: a reason string.
+        """
+        plugin = (self.plugin or {}).get("type") if self.rich else None
+        if plugin != "roughconductor":
+            return (f"no reference model for Mitsuba's '{plugin or 'XML'}' plugin (the reference covers "
+                    "roughconductor with F = 1)")
+        params = self.mi.traverse(self.bsdf)
+        values: dict[str, np.ndarray] = {}
+        for key in params.keys():
+            try:
+                values[key.removesuffix(".value")] = np.unique(np.asarray(params[key], dtype=np.float64).ravel())
+            except (TypeError, ValueError):
+                return f"Mitsuba's {key} is not a number (a texture): no reference"
+        if values.get("eta", np.zeros(0)).tolist() != [0.0] or values.get("k", np.zeros(0)).tolist() != [1.0]:
+            return ("a conductor with a complex IOR (Mitsuba's 'material' / 'eta' / 'k'): the reference has a "
+                    "constant Fresnel factor (material=none, Mitsuba's default, gives F = 1)")
+        for key, v in values.items():
+            if v.size != 1:
+                return f"Mitsuba's {key} = {v.tolist()} differs per channel: the reference is grey"
+        alpha_u = float(values.get("alpha_u", values.get("alpha", np.zeros(1)))[0])
+        alpha_v = float(values.get("alpha_v", values.get("alpha", np.zeros(1)))[0])
+        material: dict[str, Any] = {
+            "model": str(self.plugin.get("distribution", "beckmann")).lower(),  # type: ignore[union-attr]
+            "alpha_u": alpha_u,
+            "alpha_v": alpha_v,
+            "sampling": "vndf" if self.plugin.get("sample_visible", True) else "ndf",  # type: ignore[union-attr]
+            "convention": "mitsuba",
+        }
+        if "specular_reflectance" in values:
+            material["fresnel"] = float(values["specular_reflectance"][0])
+        return material
+
     # --- conversions ------------------------------------------------------------------
     def _vec3(self, a: np.ndarray):
         a = np.asarray(a, dtype=np.float32)

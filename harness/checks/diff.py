@@ -37,7 +37,7 @@ import numpy as np
 from bsdfcheck.reference_impl.geometry import spherical
 from bsdfcheck.reference_impl.params import MODELS, MaterialError
 
-from ..conventions import reference_for
+from ..conventions import KNOBS, reference_for
 from ..errors import BadInputError
 from ..results import CheckResult, DiffDetails, Status
 from .base import CheckContext, NotApplicable
@@ -105,16 +105,28 @@ def _reference(ctx: CheckContext) -> tuple[Any, dict[str, Any]]:
     BadInputError
         A reference model with invalid parameters or conventions (exit 2, as before).
     """
+    material = ctx.material
+    model = str(material.get("model", ""))
+    inner: Any = getattr(ctx.adapter, "inner", ctx.adapter)
+    if model.lower() not in MODELS and callable(getattr(inner, "reference_material", None)):
+        # The adapter maps its own material to a reference one (e.g. a Mitsuba plugin's parameters);
+        # the material's convention and knobs, where given, override the mapping's.
+        mapped = inner.reference_material()
+        if isinstance(mapped, str):
+            raise NotApplicable(f"no reference for material model '{model}': {mapped}")
+        material = {**mapped, **{k: material[k] for k in ("convention", *KNOBS) if k in dict.keys(material)}}
     try:
-        return reference_for(ctx.material)
+        ref, applied = reference_for(material)
     except (MaterialError, BadInputError) as exc:
-        model = str(ctx.material.get("model", ""))
-        if exc.parameter == "model" and model.lower() not in MODELS:
+        if exc.parameter == "model" and model.lower() not in MODELS and material is ctx.material:
             raise NotApplicable(f"no reference model for material model '{model}' (reference models: "
                                 f"{', '.join(MODELS)}): diff has nothing to compare with") from None
         if isinstance(exc, BadInputError):
             raise
         raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
+    if material is not ctx.material:
+        applied = {**applied, "reference_material": dict(material)}
+    return ref, applied
 
 
 def run_diff(ctx: CheckContext) -> CheckResult:

@@ -106,6 +106,15 @@ def adapter(name: str) -> MitsubaAdapter:
     return MitsubaAdapter(material(name))
 
 
+def pinned(condition, finding: str) -> None:
+    """Assert the signature of a Mitsuba 3.9.1 finding; if it is gone, say what to update."""
+    import mitsuba
+
+    assert condition, (f"Mitsuba {mitsuba.__version__} no longer shows the finding '{finding}' pinned for 3.9.1: "
+                       "if Mitsuba fixed it, update docs/adapters.md ('Findings on Mitsuba 3.9.1'), docs/checks.md "
+                       "and plans/mitsuba_plugins.toml, and turn this test into a passing one")
+
+
 def _batch(name: str, n: int, seed: int, wi=WI):
     a = adapter(name)
     rng = np.random.default_rng(seed)
@@ -275,7 +284,8 @@ def test_mitsuba_roughplastic_pdf_below_the_horizon():
                    IncidentDirection(60, 210).vector])
     wis = np.tile(WI, (3, 1))
     pdf, f = a.pdf(wis, wo), a.eval(wis, wo)
-    assert np.all(pdf[:2] > 0.01) and np.all(f[:2] == 0) and pdf[2] > 0 and np.all(f[2] > 0)
+    assert pdf[2] > 0 and np.all(f[2] > 0) and np.all(f[:2] == 0)
+    pinned(np.all(pdf[:2] > 0.01), "roughplastic's pdf() is positive below the horizon")
     _, _, _, (wo_s, pdf_s, weight, _) = _batch("roughplastic", 20000, 9)
     valid = (pdf_s > 0) & np.any(weight > 0, axis=1)
     assert np.all(wo_s[valid, 2] > 0)
@@ -292,12 +302,14 @@ def test_mitsuba_principled_pdf_for_wi_below_the_horizon():
     assert a.two_sided and not a.transmits
     wi = IncidentDirection(135, 30).vector
     _, _, _, (_, pdf_s, weight, _) = _batch("principled", 20000, 10, wi=wi)
-    assert not np.any((pdf_s > 0) & np.any(weight > 0, axis=1))
+    pinned(not np.any((pdf_s > 0) & np.any(weight > 0, axis=1)), "principled's sample() draws nothing for wi below "
+           "the horizon (spec_trans = 0) while its pdf() is positive there")
     wo = np.stack([IncidentDirection(t, p).vector for t in (60, 120, 150) for p in (0, 210)])
     wis = np.tile(wi, (len(wo), 1))
     pdf, f = a.pdf(wis, wo), a.eval(wis, wo)
     assert np.all(f == 0) and np.all(pdf[wo[:, 2] > 0] == 0)
-    assert pdf[(wo[:, 2] < 0)].max() > 1.0
+    pinned(pdf[(wo[:, 2] < 0)].max() > 1.0, "principled's pdf() is positive for wi below the horizon, where "
+           "sample() draws nothing")
 
 
 def test_blend_delta_fraction_is_the_blend_weight():
@@ -364,13 +376,9 @@ def _has_protocol_extension() -> bool:
     return hasattr(CheckedAdapter, "sample_full")
 
 
-def _has_delta_check() -> bool:
-    from bsdfcheck.checks import REGISTRY
-
-    return "delta" in REGISTRY
-
-
 needs_protocol = pytest.mark.skipif(not _has_protocol_extension(), reason="needs PROTOCOL11's CheckedAdapter")
+#: Samples of the checks other than chi2 and pdf-integral in these runs (stability runs per channel).
+SAMPLES_OTHER = 100_000
 
 
 def _run_plan(cli, tmp_path, names, checks, samples=1_000_000, wi="[[45, 30]]"):
@@ -420,12 +428,98 @@ def test_wi_below_the_horizon(cli, tmp_path):
             assert r["status"] == expected.get(name, "passed"), (name, check, r["reason"])
 
 
+#: The checks other than chi2 and pdf-integral (those run at 1e6 samples above), at fewer samples.
+OTHER_CHECKS = ["weight", "reciprocity", "furnace", "stability", "delta", "diff"]
+#: Plugins whose samples include delta components (the delta check applies; elsewhere not_applicable).
+WITH_DELTA = ("plastic", "blendbsdf.xml")
+
+
+def _expected_other(name: str, check: str) -> str:
+    """The verdict of an OTHER_CHECKS check on a smooth plugin at wi (45, 30)."""
+    if check == "delta":
+        return "passed" if name in WITH_DELTA else "not_applicable"  # no delta sample, no declared probability
+    if check == "diff":
+        return "not_applicable"  # a mitsuba: plugin material has no reference model
+    return "passed"
+
+
 @needs_protocol
-@pytest.mark.skipif(not _has_delta_check(), reason="needs the delta check and not_applicable smooth checks (core)")
+def test_every_smooth_plugin_through_the_other_checks(cli, tmp_path):
+    # weight, reciprocity (with its float32 rounding slack), furnace, stability, delta and diff on every
+    # plugin with a smooth component: all pass (roughplastic too: its defect is in pdf() below the
+    # horizon, which only chi2 and pdf-integral integrate), delta where there are delta samples.
+    proc, by, spec = _run_plan(cli, tmp_path, SMOOTH, OTHER_CHECKS, samples=SAMPLES_OTHER)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for name in SMOOTH:
+        for check in OTHER_CHECKS:
+            r = by[(spec[name], check)]
+            assert r["status"] == _expected_other(name, check), (name, check, r["reason"])
+            if check in ("weight", "reciprocity", "furnace", "stability"):
+                assert r["details"]["channels"] == 3, (name, check)
+    for name in ("roughdielectric-ggx-1.5", "roughdielectric-beckmann-1/1.5"):
+        d = by[(spec[name], "reciprocity")]["details"]
+        assert d["precision"] == "float32" and d["condition_step"] > 0 and d["transport"]["transmits"]
+    for name in WITH_DELTA:
+        assert 0.0 < by[(spec[name], "delta")]["details"]["delta_fraction"] < 1.0
+
+
+@needs_protocol
+def test_reciprocity_float32_slack_is_needed_and_a_missing_eta_still_fails():
+    # Mitsuba's roughdielectric has pairs beyond rtol near the critical angle that only the float32
+    # rounding slack excuses (docs/math.md 10); the same plugin in importance mode declared radiance
+    # (a dielectric missing its eta^2 factor, tests/mitsuba_twins.py) fails on ~30% of the pairs.
+    from bsdfcheck.executor import Task, run_task
+
+    spec = MATERIALS["roughdielectric-ggx-1.5"][0]
+    for wi in ((45.0, 30.0), (135.0, 30.0)):
+        ok = run_task(Task("mitsuba", material("roughdielectric-ggx-1.5"), spec, wi, "reciprocity", 200_000, 1, 0.01,
+                           {}))
+        assert ok.status.value == "passed", ok.reason
+        assert ok.details["slack_pairs"] > 0 and ok.details["floored_pairs"] >= ok.details["slack_pairs"]
+        bad = run_task(Task("tests/mitsuba_twins.py:MitsubaNoEtaFactor", material("roughdielectric-ggx-1.5"), spec,
+                            wi, "reciprocity", 20_000, 1, 0.01, {}))
+        assert bad.status.value == "failed" and "eta(wi)^2" in bad.reason, bad.reason
+        assert bad.details["violator_share"] > 0.2, bad.reason
+
+
+@needs_protocol
+def test_wi_below_the_horizon_other_checks(cli, tmp_path):
+    # The transmitting and two-sided plugins from below, every other check: roughdielectric and
+    # twosided pass; principled fails weight (sample() draws nothing there while pdf() is positive:
+    # test_mitsuba_principled_pdf_for_wi_below_the_horizon) and passes the others; one-sided
+    # diffuse is not_applicable; the delta-only dielectric is not_applicable but for delta.
+    names = ["roughdielectric-ggx-1.5", "roughdielectric-beckmann-1/1.5", "twosided.xml", "principled", "diffuse",
+             "dielectric"]
+    checks = ["weight", "reciprocity", "furnace", "stability", "delta"]
+    proc, by, spec = _run_plan(cli, tmp_path, names, checks, samples=SAMPLES_OTHER, wi="[[135, 30]]")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    for name in names:
+        for check in checks:
+            r = by[(spec[name], check)]
+            expected = "passed" if name != "diffuse" else "not_applicable"
+            if check == "delta":
+                expected = "passed" if name == "dielectric" else "not_applicable"
+            elif name == "dielectric":
+                expected = "not_applicable"
+            elif name == "principled" and check == "weight":
+                expected = "failed"
+                pinned(r["status"] == "failed" and "no valid samples" in r["reason"],
+                       "principled's sample() draws nothing for wi below the horizon")
+            assert r["status"] == expected, (name, check, r["reason"])
+
+
+@needs_protocol
 def test_delta_only_plugins_are_not_applicable_to_smooth_checks(cli, tmp_path):
+    # conductor, dielectric, thindielectric: every smooth check not_applicable, the delta check passes
+    # (finite weights >= 0, unit wo; no declared probability, so the fraction, 1, is reported only).
     names = [n for n in MATERIALS if MATERIALS[n][1][0]]
-    proc, by, spec = _run_plan(cli, tmp_path, names, ["chi2", "pdf-integral", "weight", "delta"], samples=100_000)
+    smooth = ["chi2", "pdf-integral", "weight", "reciprocity", "furnace", "stability", "diff"]
+    proc, by, spec = _run_plan(cli, tmp_path, names, [*smooth, "delta"], samples=100_000)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name in names:
-        assert all(by[(spec[name], c)]["status"] == "not_applicable" for c in ("chi2", "pdf-integral", "weight"))
-        assert by[(spec[name], "delta")]["status"] == "passed"
+        for c in smooth:
+            r = by[(spec[name], c)]
+            assert r["status"] == "not_applicable" and "delta component" in r["reason"], (name, c, r["reason"])
+        d = by[(spec[name], "delta")]
+        assert d["status"] == "passed", (name, d["reason"])
+        assert d["details"]["delta_fraction"] == 1.0 and d["details"]["weight_violations"] == 0
