@@ -416,11 +416,14 @@ class MitsubaAdapter:
             (np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(u[:, 2]))
         bs, weight = self.bsdf.sample(self.ctx, self._si(wi), mi.Float(u1), mi.Point2f(*u2))
         if not self.rich:
+            self.dr.eval(bs.wo, bs.pdf, weight)  # one kernel for every output (each conversion would launch its own)
             wo = np.stack([self._np(bs.wo.x), self._np(bs.wo.y), self._np(bs.wo.z)], axis=-1)
             return wo, self._np(bs.pdf), self._np(weight[0])
         n = len(u)
+        is_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+        self.dr.eval(bs.wo, bs.pdf, weight, is_delta)
         wo = np.stack([self._np(bs.wo.x, n), self._np(bs.wo.y, n), self._np(bs.wo.z, n)], axis=-1)
-        delta = self._np(mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta), n) != 0
+        delta = self._np(is_delta, n) != 0
         return wo, self._np(bs.pdf, n), self._color(weight, n), delta
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:

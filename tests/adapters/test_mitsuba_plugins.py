@@ -312,6 +312,79 @@ def test_mitsuba_principled_pdf_for_wi_below_the_horizon():
            "sample() draws nothing")
 
 
+def test_mitsuba_ggx_vndf_nan_at_sample2_x_zero_through_the_plugins():
+    # Mitsuba 3.9.1's GGX visible-normal sampler returns a NaN direction at sample2.x = 0 exactly
+    # (test_adapters_mitsuba.py::test_mitsuba_ggx_vndf_nan_at_u1_zero): through the plugins it is
+    # what fails stability on roughconductor (GGX), roughplastic and principled (where their
+    # specular lobe is picked) and twosided; roughdielectric keeps a finite wo (weight 0, NaN pdf),
+    # so it passes. sample2.x = 1e-7 is fine everywhere.
+    for name, u0 in (("roughconductor-ggx-vndf", 0.3), ("roughplastic", 0.0), ("principled", 0.9),
+                     ("twosided.xml", 0.3), ("roughdielectric-ggx-1.5", 0.3)):
+        a = adapter(name)
+        wo, _, weight, _ = a.sample(np.tile(WI, (2, 1)), np.array([[u0, 0.0, 0.5], [u0, 1e-7, 0.5]]))
+        assert np.all(np.isfinite(wo[1])) and np.all(weight[0] == 0), name
+        nan_wo = not np.all(np.isfinite(wo[0]))
+        if name == "roughdielectric-ggx-1.5":
+            assert not nan_wo
+        else:
+            pinned(nan_wo, f"GGX VNDF NaN direction at sample2.x = 0 ({name})")
+
+
+def test_mitsuba_beckmann_vndf_nan_direction_at_the_horizon():
+    # A Mitsuba 3.9.1 defect (docs/adapters.md, "Mitsuba findings"): Beckmann visible-normal sampling
+    # at wi exactly on the horizon (cos theta_i = 0: stability's 0 and, in float32, 1e-100) returns a
+    # NaN direction and pdf (weight 0) for every u; at cos theta_i = 1e-30 it returns failed samples
+    # with finite wo, and GGX visible-normal sampling and Beckmann NDF sampling keep wo finite at 0.
+    u = np.array([[0.3, 0.2, 0.7], [0.3, 0.5, 0.5], [0.3, 0.9, 0.1]])
+    horizon = np.tile([0.8253356, 0.5646425, 0.0], (3, 1))
+    near = np.tile([0.8253356, 0.5646425, 1e-30], (3, 1))
+    beck = adapter("roughconductor-beckmann-vndf")
+    wo, pdf, weight, _ = beck.sample(horizon, u)
+    assert np.all(weight == 0)
+    pinned(not np.any(np.all(np.isfinite(wo), axis=1)) and np.all(np.isnan(pdf)),
+           "Beckmann VNDF NaN direction at cos theta_i = 0")
+    assert np.all(np.isfinite(beck.sample(near, u)[0]))
+    for other in ("roughconductor-ggx-vndf", "roughconductor-beckmann-ndf"):
+        assert np.all(np.isfinite(adapter(other).sample(horizon, u)[0])), other
+
+
+def test_mitsuba_beckmann_ndf_quarter_point_flip():
+    # A Mitsuba 3.9.1 defect: the anisotropic NDF sampler draws phi = atan((alpha_v / alpha_u)
+    # tan(2 pi sample2.y)) with a quadrant fix for both distributions, so sample2.y = 0.25 exactly
+    # lands in the wrong half-plane for Beckmann as for GGX (docs/math.md 7; the GGX case is
+    # test_adapters_mitsuba.py::test_mitsuba_ggx_ndf_quarter_point_flip); 0.75 is fine.
+    a = adapter("roughconductor-beckmann-ndf")
+    d = 2.0**-20
+    wi = np.tile(IncidentDirection(40, 0).vector, (3, 1))
+    wo = a.sample(wi, np.array([[0.3, 0.3, 0.25 - d], [0.3, 0.3, 0.25], [0.3, 0.3, 0.25 + d]]))[0]
+    assert np.linalg.norm(wo[0] - wo[2]) < 1e-4
+    pinned(np.linalg.norm(wo[1] - wo[0]) > 0.1 and np.sign(wo[1, 1]) != np.sign(wo[0, 1]),
+           "Beckmann NDF quarter-point flip at sample2.y = 0.25")
+    wo = a.sample(wi, np.array([[0.3, 0.3, 0.75 - d], [0.3, 0.3, 0.75], [0.3, 0.3, 0.75 + d]]))[0]
+    assert np.linalg.norm(wo[1] - wo[0]) < 1e-4 and np.linalg.norm(wo[1] - wo[2]) < 1e-4
+
+
+def test_mitsuba_roughplastic_nan_at_the_horizon():
+    # A Mitsuba 3.9.1 defect (docs/adapters.md, "Mitsuba findings"): roughplastic's pdf() is NaN at
+    # cos theta_i = 0 (it ignores its `active` mask, as below the horizon) where roughconductor's
+    # is 0, and its eval() (Mitsuba's own value, before the adapter's division by cos theta_o) is
+    # NaN at the mirror direction for cos theta_i = cos theta_o = 1e-30 (finite at 1e-20).
+    a, c = adapter("roughplastic"), adapter("roughconductor-ggx-vndf")
+    for z, nan_expected in ((0.0, "pdf"), (1e-30, "eval"), (1e-20, None)):
+        wi = np.array([[0.8253356, 0.5646425, z]] * 2)
+        wo = np.array([[1.0, 0.0, 0.0], [-0.8253356, -0.5646425, z]])
+        pdf = a.pdf(wi, wo)
+        raw = np.asarray(a.bsdf.eval(a.ctx, a._si(wi), a._vec3(wo)), dtype=np.float64)
+        assert np.all(np.isfinite(c.pdf(wi, wo))) and np.all(np.isfinite(c.eval(wi, wo)))
+        if nan_expected == "pdf":
+            pinned(np.all(np.isnan(pdf)), "roughplastic pdf() NaN at cos theta_i = 0")
+        elif nan_expected == "eval":
+            assert np.all(np.isfinite(pdf))
+            pinned(np.all(np.isnan(raw[:, 1])), "roughplastic eval() NaN at cos theta = 1e-30")
+        else:
+            assert np.all(np.isfinite(pdf)) and np.all(np.isfinite(raw))
+
+
 def test_blend_delta_fraction_is_the_blend_weight():
     # blendbsdf weight 0.3 picks the conductor (a delta) with probability 0.3 by sample1.
     n = 100_000
@@ -430,29 +503,51 @@ def test_wi_below_the_horizon(cli, tmp_path):
 
 #: The checks other than chi2 and pdf-integral (those run at 1e6 samples above), at fewer samples.
 OTHER_CHECKS = ["weight", "reciprocity", "furnace", "stability", "delta", "diff"]
+#: Plugins diff compares with a reference (MitsubaAdapter.reference_material); every other one is not_applicable.
+DIFF_APPLIES = ("roughconductor-beckmann-vndf", "roughconductor-beckmann-ndf")
 #: Plugins whose samples include delta components (the delta check applies; elsewhere not_applicable).
 WITH_DELTA = ("plastic", "blendbsdf.xml")
 
 
+#: stability at wi (45, 30): the plugins that fail it and a phrase of each reason (the Mitsuba 3.9.1 findings
+#: pinned above: GGX VNDF NaN at sample2.x = 0, Beckmann VNDF NaN at the horizon, the NDF quarter-point flip,
+#: roughplastic's NaN pdf() and eval() at the horizon).
+STABILITY_FAILS = {
+    "roughconductor-ggx-vndf": ["non-finite wo"],
+    "roughconductor-ggx-ndf": ["discontinuity of wo at a special u"],
+    "roughconductor-beckmann-vndf": ["non-finite wo"],
+    "roughconductor-beckmann-ndf": ["discontinuity of wo at a special u"],
+    "roughplastic": ["non-finite wo", "NaN/Inf pdf()", "NaN/Inf eval()"],
+    "principled": ["non-finite wo"],
+    "twosided.xml": ["non-finite wo"],
+}
+
+
 def _expected_other(name: str, check: str) -> str:
     """The verdict of an OTHER_CHECKS check on a smooth plugin at wi (45, 30)."""
+    if check == "stability" and name in STABILITY_FAILS:
+        return "failed"
     if check == "delta":
         return "passed" if name in WITH_DELTA else "not_applicable"  # no delta sample, no declared probability
-    if check == "diff":
-        return "not_applicable"  # a mitsuba: plugin material has no reference model
+    if check == "diff":  # roughconductor with F = 1 (Mitsuba's default material=none) maps to our conductor
+        return "passed" if name in DIFF_APPLIES else "not_applicable"
     return "passed"
 
 
 @needs_protocol
 def test_every_smooth_plugin_through_the_other_checks(cli, tmp_path):
     # weight, reciprocity (with its float32 rounding slack), furnace, stability, delta and diff on every
-    # plugin with a smooth component: all pass (roughplastic too: its defect is in pdf() below the
-    # horizon, which only chi2 and pdf-integral integrate), delta where there are delta samples.
+    # plugin with a smooth component: all pass (roughplastic too: its pdf() below the horizon is seen
+    # only by chi2 and pdf-integral), delta where there are delta samples, but stability fails on the
+    # plugins with Mitsuba 3.9.1's sampler defects (STABILITY_FAILS, each pinned above).
     proc, by, spec = _run_plan(cli, tmp_path, SMOOTH, OTHER_CHECKS, samples=SAMPLES_OTHER)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.returncode == 1, proc.stdout + proc.stderr
     for name in SMOOTH:
         for check in OTHER_CHECKS:
             r = by[(spec[name], check)]
+            if check == "stability" and name in STABILITY_FAILS:
+                pinned(r["status"] == "failed" and all(k in r["reason"] for k in STABILITY_FAILS[name]),
+                       f"stability on {name}: {STABILITY_FAILS[name]} ({r['reason'][:200]})")
             assert r["status"] == _expected_other(name, check), (name, check, r["reason"])
             if check in ("weight", "reciprocity", "furnace", "stability"):
                 assert r["details"]["channels"] == 3, (name, check)
@@ -484,10 +579,11 @@ def test_reciprocity_float32_slack_is_needed_and_a_missing_eta_still_fails():
 
 @needs_protocol
 def test_wi_below_the_horizon_other_checks(cli, tmp_path):
-    # The transmitting and two-sided plugins from below, every other check: roughdielectric and
-    # twosided pass; principled fails weight (sample() draws nothing there while pdf() is positive:
-    # test_mitsuba_principled_pdf_for_wi_below_the_horizon) and passes the others; one-sided
-    # diffuse is not_applicable; the delta-only dielectric is not_applicable but for delta.
+    # The transmitting and two-sided plugins from below, every other check: roughdielectric passes,
+    # twosided and principled fail stability (STABILITY_FAILS: the sweep is the same from below);
+    # principled fails weight too (sample() draws nothing there while pdf() is positive:
+    # test_mitsuba_principled_pdf_for_wi_below_the_horizon); one-sided diffuse is not_applicable;
+    # the delta-only dielectric is not_applicable but for delta.
     names = ["roughdielectric-ggx-1.5", "roughdielectric-beckmann-1/1.5", "twosided.xml", "principled", "diffuse",
              "dielectric"]
     checks = ["weight", "reciprocity", "furnace", "stability", "delta"]
@@ -501,6 +597,9 @@ def test_wi_below_the_horizon_other_checks(cli, tmp_path):
                 expected = "passed" if name == "dielectric" else "not_applicable"
             elif name == "dielectric":
                 expected = "not_applicable"
+            elif check == "stability" and name in STABILITY_FAILS:  # the sweep is the same from below
+                expected = "failed"
+                pinned(all(k in r["reason"] for k in STABILITY_FAILS[name]), f"stability on {name} from below")
             elif name == "principled" and check == "weight":
                 expected = "failed"
                 pinned(r["status"] == "failed" and "no valid samples" in r["reason"],
@@ -523,3 +622,31 @@ def test_delta_only_plugins_are_not_applicable_to_smooth_checks(cli, tmp_path):
         d = by[(spec[name], "delta")]
         assert d["status"] == "passed", (name, d["reason"])
         assert d["details"]["delta_fraction"] == 1.0 and d["details"]["weight_violations"] == 0
+
+
+@needs_protocol
+def test_diff_maps_roughconductor_to_the_reference():
+    # MitsubaAdapter.reference_material: roughconductor with F = 1 is our conductor under
+    # convention=mitsuba (alphas as Mitsuba holds them, sample_visible -> sampling); diff agrees with
+    # it, and fails it under convention=none (the height-correlated G2 is not Mitsuba's G1 G1). A
+    # named conductor (complex IOR) and other plugins are not_applicable with the reason.
+    from bsdfcheck.executor import Task, run_task
+
+    plain = "mitsuba:roughconductor,distribution=ggx,alpha_u=0.1,alpha_v=0.3"
+    m = MitsubaAdapter(parse_material_string(plain)).reference_material()
+    assert isinstance(m, dict) and m["model"] == "ggx" and m["sampling"] == "vndf" and m["convention"] == "mitsuba"
+    assert m["alpha_u"] == pytest.approx(0.1, rel=1e-6) and m["alpha_v"] == pytest.approx(0.3, rel=1e-6)
+    assert adapter("roughconductor-beckmann-ndf").reference_material()["sampling"] == "ndf"  # type: ignore[index]
+    assert "complex IOR" in str(adapter("roughconductor-ggx-vndf").reference_material())
+    assert "no reference model" in str(adapter("roughdielectric-ggx-1.5").reference_material())
+
+    def diff(spec):
+        return run_task(Task("mitsuba", parse_material_string(spec), spec, (45.0, 30.0), "diff", 20_000, 1, 0.01, {}))
+
+    ok = diff(plain)
+    assert ok.status.value == "passed" and ok.statistic < 1e-5, ok.reason
+    assert ok.details["applied"]["reference_material"]["model"] == "ggx"
+    wrong = diff(plain + ",convention=none")
+    assert wrong.status.value == "failed" and "eval()" in wrong.reason, wrong.reason
+    au = diff(MATERIALS["roughconductor-ggx-vndf"][0])
+    assert au.status.value == "not_applicable" and "complex IOR" in au.reason
