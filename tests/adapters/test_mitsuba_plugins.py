@@ -579,14 +579,15 @@ def test_reciprocity_float32_slack_is_needed_and_a_missing_eta_still_fails():
 
 @needs_protocol
 def test_wi_below_the_horizon_other_checks(cli, tmp_path):
-    # The transmitting and two-sided plugins from below, every other check: roughdielectric passes,
-    # twosided and principled fail stability (STABILITY_FAILS: the sweep is the same from below);
-    # principled fails weight too (sample() draws nothing there while pdf() is positive:
+    # The transmitting and two-sided plugins from below, the other checks: roughdielectric and
+    # twosided pass; principled fails weight (sample() draws nothing there while pdf() is positive:
     # test_mitsuba_principled_pdf_for_wi_below_the_horizon); one-sided diffuse is not_applicable;
-    # the delta-only dielectric is not_applicable but for delta.
+    # the delta-only dielectric is not_applicable but for delta. Stability is left out: its sweep
+    # does not depend on the check's wi (it already covers wi below the horizon for these plugins,
+    # test_every_smooth_plugin_through_the_other_checks).
     names = ["roughdielectric-ggx-1.5", "roughdielectric-beckmann-1/1.5", "twosided.xml", "principled", "diffuse",
              "dielectric"]
-    checks = ["weight", "reciprocity", "furnace", "stability", "delta"]
+    checks = ["weight", "reciprocity", "furnace", "delta"]
     proc, by, spec = _run_plan(cli, tmp_path, names, checks, samples=SAMPLES_OTHER, wi="[[135, 30]]")
     assert proc.returncode == 1, proc.stdout + proc.stderr
     for name in names:
@@ -597,9 +598,6 @@ def test_wi_below_the_horizon_other_checks(cli, tmp_path):
                 expected = "passed" if name == "dielectric" else "not_applicable"
             elif name == "dielectric":
                 expected = "not_applicable"
-            elif check == "stability" and name in STABILITY_FAILS:  # the sweep is the same from below
-                expected = "failed"
-                pinned(all(k in r["reason"] for k in STABILITY_FAILS[name]), f"stability on {name} from below")
             elif name == "principled" and check == "weight":
                 expected = "failed"
                 pinned(r["status"] == "failed" and "no valid samples" in r["reason"],
