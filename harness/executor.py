@@ -301,13 +301,21 @@ class WorkerPool(Executor):
     task_timeout : float, optional
         Seconds one task may run in its worker before the worker is killed (SIGTERM, then SIGKILL
         after :attr:`grace_s`) and the task reported as an error.
+    threads : int, optional
+        Threads each worker's pocl, OpenMP and BLAS may use (default: the usable CPUs divided by
+        ``workers``, at least 1), set in the worker before it loads them
+        (:mod:`bsdfcheck.worker_env`); variables the user set are kept.
     """
 
     grace_s = 2.0
 
-    def __init__(self, workers: int, task_timeout: float | None = None):
+    def __init__(self, workers: int, task_timeout: float | None = None, threads: int | None = None):
+        from .worker_env import thread_limits, threads_per_worker
+
         self.workers = max(1, int(workers))
         self.task_timeout = task_timeout
+        self.threads = threads_per_worker(usable_cpus(), self.workers) if threads is None else max(1, int(threads))
+        self.thread_env = thread_limits(self.threads)
         self._ctx = multiprocessing.get_context("spawn")  # spawn: safe with OpenCL
         self._pool: ProcessPoolExecutor | None = None
         self._starts: Any = None
@@ -316,9 +324,12 @@ class WorkerPool(Executor):
         self._start()
 
     def _start(self) -> None:
+        from .worker_env import init_worker
+
         self._starts = self._ctx.SimpleQueue()
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
-                                         initializer=_init_worker, initargs=(self._starts,))
+        # init_worker sets the thread limits before _init_worker's module (and numpy) is imported.
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx, initializer=init_worker,
+                                         initargs=(self.thread_env, f"{__name__}:_init_worker", self._starts))
         self._procs = {}
         self.generation += 1
 

@@ -1,0 +1,103 @@
+"""Worker processes of ``--jobs N`` run with ``cores // N`` threads of pocl, OpenMP and BLAS, and
+``--jobs`` gives the results of ``--jobs 1``."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from bsdfcheck.executor import WorkerPool, usable_cpus
+from bsdfcheck.worker_env import THREAD_VARS, init_worker, report, thread_limits, threads_per_worker
+from tests.conftest import run_cli
+
+
+def _report_with_numpy() -> dict:
+    """In a worker: load numpy (and its OpenBLAS) the way a check does, then report the limits."""
+    import numpy as np
+
+    np.dot(np.ones((64, 64)), np.ones((64, 64)))
+    return report()
+
+
+def test_threads_per_worker_divides_the_cores():
+    assert threads_per_worker(16, 4) == 4
+    assert threads_per_worker(2, 2) == 1
+    assert threads_per_worker(2, 3) == 1  # never zero
+    assert threads_per_worker(8, 1) == 8
+
+
+def test_thread_limits_keep_what_the_user_set():
+    limits = thread_limits(3, environ={"OMP_NUM_THREADS": "7"})
+    assert "OMP_NUM_THREADS" not in limits
+    assert limits["POCL_MAX_PTHREAD_COUNT"] == limits["OPENBLAS_NUM_THREADS"] == "3"
+    assert set(limits) == set(THREAD_VARS) - {"OMP_NUM_THREADS"}
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_worker_reports_its_thread_limits(monkeypatch, threads):
+    for k in THREAD_VARS:
+        monkeypatch.delenv(k, raising=False)
+    pool = WorkerPool(1, threads=threads)
+    try:
+        got = pool.submit(_report_with_numpy).result(timeout=120)
+    finally:
+        pool.shutdown()
+    assert got["pid"] != os.getpid()
+    assert got["env"] == {k: str(threads) for k in THREAD_VARS}
+    assert got["blas_threads"] and set(got["blas_threads"]) == {threads}
+
+
+def test_the_default_limit_is_the_cores_over_the_workers(monkeypatch):
+    for k in THREAD_VARS:
+        monkeypatch.delenv(k, raising=False)
+    pool = WorkerPool(2)
+    try:
+        assert pool.threads == max(1, usable_cpus() // 2)
+        got = pool.submit(report).result(timeout=120)
+    finally:
+        pool.shutdown()
+    assert got["env"]["POCL_MAX_PTHREAD_COUNT"] == str(max(1, usable_cpus() // 2))
+
+
+def test_a_user_setting_reaches_the_worker_unchanged(monkeypatch):
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
+    monkeypatch.setenv("OMP_NUM_THREADS", "5")
+    pool = WorkerPool(1, threads=2)
+    try:
+        got = pool.submit(report).result(timeout=120)
+    finally:
+        pool.shutdown()
+    assert got["env"]["OMP_NUM_THREADS"] == "5" and got["env"]["POCL_MAX_PTHREAD_COUNT"] == "2"
+
+
+def test_init_worker_limits_an_openblas_loaded_before_it(monkeypatch):
+    import numpy  # noqa: F401 - loaded first, as by a parent __main__ that imports numpy
+
+    from bsdfcheck.worker_env import blas_threads, set_blas_threads
+
+    before = blas_threads()
+    assert before, "numpy's OpenBLAS is mapped into this process"
+    try:
+        monkeypatch.setattr(os, "environ", dict(os.environ))  # init_worker writes the environment
+        init_worker({"OPENBLAS_NUM_THREADS": "1"})
+        assert set(blas_threads()) == {1}
+    finally:
+        set_blas_threads(before[0])
+
+
+def test_jobs_give_the_results_of_one_job(tmp_path):
+    """Same seeds -> the same statistics, p-values and counts on any number of workers."""
+    def run(j: str) -> list[dict]:
+        out = tmp_path / f"r{j}.json"
+        proc = run_cli("check", "--material", "ggx:alpha_u=0.2,alpha_v=0.05", "--material", "beckmann:alpha=0.3",
+                       "--wi-theta", "0,60", "--checks", "chi2,weight", "--samples", "2e4", "--grid", "20x10",
+                       "--no-progress", "--quiet", "--jobs", j, "--json", str(out))
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        return json.loads(out.read_text())["results"]
+
+    one, many = run("1"), run("2")
+    keep = ("check", "material_spec", "wi", "status", "p_value", "statistic", "dof", "seed", "samples")
+    assert [{k: r[k] for k in keep} for r in one] == [{k: r[k] for k in keep} for r in many]
+    assert len(one) == 8
