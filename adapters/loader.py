@@ -50,10 +50,14 @@ SCHEME_READ = {"file": tuple(dict.fromkeys(_MODEL_KEYS))}
 AdapterFactory = Callable[[str, dict[str, Any]], Any]
 
 
-def _reference(_arg: str, material: dict[str, Any]) -> Any:
+def _reference(_arg: str, material: dict[str, Any], device: str | int | None = None) -> Any:
     from .reference import ReferenceAdapter
 
-    return ReferenceAdapter(material)
+    return ReferenceAdapter(material, device=device)
+
+
+#: Schemes whose factory takes the OpenCL ``device`` (``--device``) as a keyword.
+DEVICE_SCHEMES = ("reference",)
 
 
 # The external-renderer adapters: each factory imports its module only when used, so a missing
@@ -148,8 +152,11 @@ def load_class(spec: str) -> type:
     return cls
 
 
-def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
+def load_adapter(spec: str, material: dict[str, Any], device: str | int | None = None) -> CheckedAdapter:
     """Construct the adapter named by ``spec`` for ``material``, wrapped in :class:`CheckedAdapter`.
+
+    ``device`` (``--device``) goes to the adapters that run OpenCL kernels (:data:`DEVICE_SCHEMES`);
+    the others ignore it.
 
     Raises
     ------
@@ -169,7 +176,8 @@ def load_adapter(spec: str, material: dict[str, Any]) -> CheckedAdapter:
         factory = SCHEMES[scheme]
         exempt = READ_BY_HARNESS + SCHEME_READ.get(scheme, ())
         try:
-            return CheckedAdapter(wrap_for_convention(factory(arg, tracked), convention), spec, tracked, exempt)
+            kw = {"device": device} if scheme in DEVICE_SCHEMES and device is not None else {}
+            return CheckedAdapter(wrap_for_convention(factory(arg, tracked, **kw), convention), spec, tracked, exempt)
         except MaterialError as exc:
             raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
         except (BsdfcheckError, KeyboardInterrupt):

@@ -8,6 +8,9 @@ falls back to chunked numpy otherwise. Material keys beyond the protocol's:
 - ``precision``: ``float64`` (default where the device has it) or ``float32`` for the kernel;
 - ``shadowing``: ``correlated`` (default) or ``separable``.
 
+The OpenCL device is not a material key: it is chosen per run (``--device``, the plan's ``device``
+option) and handed to the constructor by value.
+
 Any other key is refused (exit 2, with the allowed keys and the closest one), except the keys the
 harness itself reads (``convention``, ``remaproughness``: the diff check's reference).
 """
@@ -32,8 +35,10 @@ OWN_KEYS = ("backend", "precision", "shadowing")
 class ReferenceAdapter:
     """Adapter for the reference GGX, Beckmann and Blinn conductors."""
 
-    def __init__(self, material: dict[str, Any]):
+    def __init__(self, material: dict[str, Any], device: str | int | None = None):
         self.material_dict = dict(material)
+        #: The OpenCL device (``None``/``auto``, ``cpu``, ``gpu`` or an index: opencl_backend.resolve_device).
+        self.device = device
         self.material = parse_material(material, extra_keys=OWN_KEYS + HARNESS_KEYS)
         shadowing = str(material.get("shadowing", "correlated"))
         if shadowing not in ("correlated", "separable"):
@@ -46,6 +51,7 @@ class ReferenceAdapter:
         if self.precision is not None and self.precision not in ("float32", "float64"):
             raise BadInputError("precision", self.precision, "float32 | float64")
         self._cl: OpenCLSampler | None = None
+        self._cl_unavailable = False
         self.last_backend = ""
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
@@ -61,17 +67,23 @@ class ReferenceAdapter:
         return self.bsdf.eval(wi, wo)
 
     def _opencl(self) -> OpenCLSampler | None:
-        if self._cl is None and self.backend != "numpy":
+        if self._cl is None and self.backend != "numpy" and not self._cl_unavailable:
             try:
-                from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
+                from bsdfcheck.reference_impl.opencl_backend import DeviceError, OpenCLSampler, opencl_available
             except ImportError:
                 available = False
             else:
                 available = opencl_available()
-            if available:
-                self._cl = OpenCLSampler(self.material, precision=self.precision)
+            if available or self.device not in (None, "auto", "cpu"):
+                # A GPU or an index must exist (exit 2); ``cpu`` without an OpenCL CPU device runs numpy.
+                try:
+                    self._cl = OpenCLSampler(self.material, precision=self.precision, device=self.device)
+                except (DeviceError, ImportError) as exc:
+                    if self.device != "cpu" or self.backend == "opencl":
+                        raise BadInputError("--device", self.device, f"an existing OpenCL device ({exc})") from None
             elif self.backend == "opencl":
                 raise BadInputError("backend", "opencl", "auto | numpy (no OpenCL device is available)")
+            self._cl_unavailable = self._cl is None
         return self._cl
 
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:

@@ -282,6 +282,10 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     """
     from .runner import RunInterrupted, preflight, run_plan
 
+    if getattr(args, "device", None) is not None:
+        from .plans import plan_with_device
+
+        plan = plan_with_device(plan, args.device)
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
     for line in preflight(plan):
         say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
@@ -386,6 +390,40 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return execute_plan(plan, args)
 
 
+def _device_arg(text: str) -> str | int:
+    from .plans import parse_device
+
+    try:
+        return parse_device(text, "--device")
+    except BadInputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _cmd_devices(args: argparse.Namespace) -> int:
+    """``bsdfcheck devices``: the OpenCL platforms and devices, with the indexes ``--device`` takes."""
+    import json
+
+    try:
+        from bsdfcheck.reference_impl.opencl_backend import list_devices
+
+        devices = list_devices()
+    except ImportError:
+        devices = []
+    if args.json:
+        say(json.dumps(devices, indent=2))
+        return EXIT_OK
+    if not devices:
+        say("no OpenCL device (pyopencl missing or no platform installed): the reference adapter runs its numpy "
+            "path; --device auto and cpu work, gpu and an index exit 2")
+        return EXIT_OK
+    say(f"{'index':>5}  {'kind':4}  {'fp64':4}  {'units':>5}  {'memory':>9}  platform / device")
+    for d in devices:
+        say(f"{d['index']:>5}  {d['kind']:4}  {'yes' if d['fp64'] else 'no':4}  {d['compute_units']:>5}  "
+            f"{d['global_mem_bytes'] / 2**30:>5.1f} GiB  {d['platform']} / {d['name']}")
+    say("select one with --device INDEX, or --device cpu|gpu (the first of that kind, float64 devices first)")
+    return EXIT_OK
+
+
 def _cmd_list_checks(_args: argparse.Namespace) -> int:
     from .checks import REGISTRY
 
@@ -401,6 +439,9 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
                    help="kill a task running longer and report it as an adapter error (tasks then run in "
                         "worker processes, also with --jobs 1)")
+    p.add_argument("--device", type=_device_arg, default=None, metavar="cpu|gpu|INDEX",
+                   help="OpenCL device of the reference kernels (default auto: a float64 device first; "
+                        "`bsdfcheck devices` lists the indexes; a device that does not exist exits 2)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--strict-material", action="store_true",
@@ -570,11 +611,18 @@ def _add_list_checks_command(sub: argparse._SubParsersAction) -> None:
     pl.set_defaults(func=_cmd_list_checks)
 
 
+def _add_devices_command(sub: argparse._SubParsersAction) -> None:
+    pd = sub.add_parser("devices", help="list the OpenCL platforms and devices (the indexes --device takes)")
+    pd.add_argument("--json", action="store_true", help="print them as JSON")
+    pd.set_defaults(func=_cmd_devices)
+
+
 #: The commands, in the order ``--help`` lists them.
 COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_check_command,
     _add_run_command,
     _add_list_checks_command,
+    _add_devices_command,
     db_cli.add_command,
     reports_cli.add_report_command,
     dashboard.add_dashboard_command,

@@ -75,16 +75,17 @@ def task_seed(run_seed: int, key: str) -> int:
 _ADAPTERS: dict[str, Any] = {}
 
 
-def cached_adapter(spec: str, material: dict[str, Any]):
-    """The adapter for ``(spec, material)``, constructed once per process (the preflight's
-    instance serves the in-process tasks; a worker builds its own)."""
+def cached_adapter(spec: str, material: dict[str, Any], device: str | int | None = None):
+    """The adapter for ``(spec, material)`` on OpenCL device ``device`` (the ``device`` option),
+    constructed once per process (the preflight's instance serves the in-process tasks; a worker
+    builds its own)."""
     from bsdfcheck.adapters.loader import load_adapter
 
-    k = spec + "|" + json.dumps(material, sort_keys=True)
+    k = spec + "|" + json.dumps(material, sort_keys=True) + "|" + str(device)
     if k not in _ADAPTERS:
         if len(_ADAPTERS) > 32:
             _ADAPTERS.clear()
-        _ADAPTERS[k] = load_adapter(spec, material)
+        _ADAPTERS[k] = load_adapter(spec, material, device) if device is not None else load_adapter(spec, material)
     return _ADAPTERS[k]
 
 
@@ -142,7 +143,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
     t0 = time.perf_counter()
     wi = IncidentDirection(*task.wi)
     try:
-        adapter = cached_adapter(task.adapter_spec, task.material)
+        adapter = cached_adapter(task.adapter_spec, task.material, task.options.get("device"))
         ctx = CheckContext(
             adapter=adapter,
             adapter_spec=task.adapter_spec,

@@ -159,7 +159,7 @@ CASE_KEYS: tuple[str, ...] = tuple(k for k, v in PLAN_KEYS.items() if v.in_cases
 class CheckOption:
     """One key of a plan's ``[options]`` table: a setting some check reads from ``ctx.options``.
 
-    ``kind`` is ``number``, ``integer``, ``bool``, ``choice``, ``grid`` or ``callable``; numbers and
+    ``kind`` is ``number``, ``integer``, ``bool``, ``choice``, ``grid``, ``device`` or ``callable``; numbers and
     integers lie in ``low .. high`` (``low_inclusive``/``high_inclusive`` say which ends belong).
     """
 
@@ -189,6 +189,8 @@ class CheckOption:
         if self.kind == "grid":
             z = "an even n_z in [2, 4096]" if self.even_z else "n_z in [1, 4096]"
             return f"[n_phi, n_z] or 'NPHIxNZ', n_phi in [2, 4096] and {z}"
+        if self.kind == "device":
+            return DEVICE_ALLOWED
         return "a callable (Python API only, e.g. bsdf_check(options=...))"
 
     def parse(self, value: Any, name: str) -> Any:
@@ -203,6 +205,8 @@ class CheckOption:
             return value.lower()
         if self.kind == "grid":
             return parse_grid(value, name, even_z=self.even_z)
+        if self.kind == "device":
+            return parse_device(value, name)
         if self.kind == "callable":
             if not callable(value):
                 raise BadInputError(name, value, self.allowed)
@@ -284,7 +288,34 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
     "delta_unit_tolerance": CheckOption("number", "`1e-5`", "delta",
                                         "tolerance of `| |wo| - 1 |` for delta samples", 0.0, 1.0),
     "progress": CheckOption("callable", "none", "chi2", "called with each sampled chunk's size (progress display)"),
+    "device": CheckOption("device", '`"auto"`', "reference adapter, stability", "the OpenCL device of the reference "
+                          "kernels: `auto` (a float64 device first), `cpu`, `gpu` or an index of `bsdfcheck devices` "
+                          "(the command's `--device`; exit 2 when it does not exist)"),
 }
+
+#: The values of ``--device`` and the ``device`` option, in words.
+DEVICE_ALLOWED = "auto | cpu | gpu | an OpenCL device index >= 0 (`bsdfcheck devices` lists them)"
+
+
+def parse_device(value: Any, name: str = "--device") -> str | int:
+    """``auto``, ``cpu``, ``gpu`` (lower-cased) or a device index (an int >= 0, also as digits).
+
+    Only the form is checked here; whether the device exists is checked before a run
+    (:func:`bsdfcheck.runner.check_devices`), so a plan stays valid on machines without it.
+    """
+    if isinstance(value, str) and value.strip().lower() in ("auto", "cpu", "gpu"):
+        return value.strip().lower()
+    if isinstance(value, str) and value.strip().isdigit():
+        return int(value.strip())
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
+        return int(value)
+    raise BadInputError(name, value, DEVICE_ALLOWED + _hint(value, ("auto", "cpu", "gpu")))
+
+
+def plan_with_device(plan: Plan, device: str | int) -> Plan:
+    """``plan`` with the ``device`` option set in every case (the ``--device`` flag)."""
+    return dataclasses.replace(plan, cases=[dataclasses.replace(c, options={**c.options, "device": device})
+                                            for c in plan.cases])
 
 
 def _num(x: float | None) -> str:

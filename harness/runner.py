@@ -97,6 +97,30 @@ def _stop_executor(ex: Executor) -> None:
                 proc.kill()
 
 
+def check_devices(plan: Plan) -> None:
+    """Every ``device`` a case names (``--device``) exists: ``gpu`` on a machine without one is a
+    BadInputError (exit 2) before anything runs, naming ``--device`` and the devices that exist.
+
+    ``auto`` and ``cpu`` always pass (without OpenCL the reference runs its numpy path on the CPU).
+    """
+    from .errors import BadInputError
+
+    wanted = {c.options.get("device") for c in plan.cases} - {None, "auto", "cpu"}
+    if not wanted:
+        return
+    try:
+        from bsdfcheck.reference_impl.opencl_backend import DeviceError, resolve_device
+    except ImportError:  # pragma: no cover - the backend module ships with bsdfcheck
+        raise BadInputError("--device", sorted(map(str, wanted))[0], "auto | cpu (no OpenCL backend)") from None
+    for device in sorted(wanted, key=str):
+        try:
+            resolve_device(device)
+        except ImportError:
+            raise BadInputError("--device", device, "auto | cpu (pyopencl is missing: no OpenCL device)") from None
+        except (DeviceError, ValueError) as exc:
+            raise BadInputError("--device", device, f"auto | cpu | an existing device: {exc}") from None
+
+
 def preflight(plan: Plan) -> list[str]:
     """Construct every adapter of the plan once: bad materials fail fast (exit 2 or 3).
 
@@ -116,13 +140,14 @@ def preflight(plan: Plan) -> list[str]:
     from .plans import check_sample_floor
 
     check_sample_floor(plan)
+    check_devices(plan)
 
     warnings: list[str] = []
     seen: set[tuple[str, str]] = set()
     for case in plan.cases:
         for mat, spec in zip(case.materials, case.material_specs, strict=True):
             try:
-                adapter = cached_adapter(case.adapter, mat)
+                adapter = cached_adapter(case.adapter, mat, case.options.get("device"))
             except AdapterError as exc:  # its tasks become error results: the outputs are still written
                 warnings.append(f"adapter error: {exc} (its checks are reported as adapter errors; exit 3)")
                 continue

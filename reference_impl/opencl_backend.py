@@ -15,7 +15,9 @@ code itself, see sampler.cl) and stores one bin index per sample; ``count_kernel
 :meth:`OpenCLSampler.sample` takes explicit random numbers and is used to test the kernel against
 the oracle.
 
-The OpenCL context, queue and compiled programs are cached per process.
+The OpenCL context, queue and compiled programs are cached per process and device. The device is
+chosen by value (``OpenCLSampler(..., device=...)``, from ``--device`` or a plan's ``device``
+option): ``auto`` (a float64 device first), ``cpu``, ``gpu`` or an index of :func:`list_devices`.
 """
 
 from __future__ import annotations
@@ -49,8 +51,99 @@ MAX_CHUNK = 1 << 24
 READBACK_EVERY = 1 << 31
 
 _lock = threading.Lock()
-_state: dict[str, Any] = {}
-_programs: dict[tuple[str, str, str, bool], Any] = {}
+#: Per device index (``None``: the default device): ``{"cl", "ctx", "queue", "device"}``.
+_state: dict[int | None, dict[str, Any]] = {}
+_programs: dict[tuple[str, str, str, bool, int | None], Any] = {}
+
+#: What ``--device`` accepts (besides ``auto``, the default): a device kind or an index of
+#: :func:`list_devices` (``bsdfcheck devices``).
+DEVICE_KINDS = ("cpu", "gpu")
+
+
+class DeviceError(LookupError):
+    """The requested OpenCL device does not exist; the message names what exists."""
+
+
+def _all_devices() -> list[Any]:
+    """Every OpenCL device of every platform, in platform order (the indexes of :func:`list_devices`)."""
+    import pyopencl as cl
+
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error:  # pocl/ICD loaders raise when no platform is installed
+        return []
+    return [d for p in platforms for d in p.get_devices()]
+
+
+def _kind(device: Any) -> str:
+    import pyopencl as cl
+
+    t = int(device.type)
+    if t & cl.device_type.GPU:
+        return "gpu"
+    if t & cl.device_type.CPU:
+        return "cpu"
+    if t & cl.device_type.ACCELERATOR:
+        return "accelerator"
+    return "other"
+
+
+def list_devices() -> list[dict[str, Any]]:
+    """The OpenCL devices, one dict each: ``index`` (what ``--device INDEX`` takes), ``platform``,
+    ``name``, ``kind`` (``cpu``, ``gpu``, ...), ``compute_units``, ``fp64``, ``global_mem_bytes``.
+
+    Empty when pyopencl is missing or no platform is installed.
+    """
+    try:
+        devices = _all_devices()
+    except ImportError:
+        return []
+    return [{"index": i, "platform": d.platform.name.strip(), "name": d.name.strip(), "kind": _kind(d),
+             "compute_units": int(d.max_compute_units), "fp64": bool(d.double_fp_config),
+             "global_mem_bytes": int(d.global_mem_size)} for i, d in enumerate(devices)]
+
+
+def describe_devices(devices: list[dict[str, Any]] | None = None) -> str:
+    """``0: cpu 'pthread-Intel(R) Xeon(R)' (Portable Computing Language, 2 units, fp64)``; ``;``-joined."""
+    devices = list_devices() if devices is None else devices
+    if not devices:
+        return "no OpenCL device"
+    return "; ".join(f"{d['index']}: {d['kind']} '{d['name']}' ({d['platform']}, {d['compute_units']} units"
+                     f"{', fp64' if d['fp64'] else ''})" for d in devices)
+
+
+def resolve_device(device: str | int | None = None) -> int | None:
+    """The index (into :func:`list_devices`) of the device ``device`` names.
+
+    ``None`` or ``"auto"``: the default, returned as ``None`` (the first device with float64, else
+    the first device). ``"cpu"``/``"gpu"``: the first device of that kind, float64 ones first. An
+    int (or a string of digits): that index.
+
+    Raises
+    ------
+    DeviceError
+        No such device; the message lists the devices that exist.
+    ValueError
+        ``device`` is none of the above.
+    """
+    if device is None or device == "auto":
+        return None
+    if isinstance(device, str) and device.strip().isdigit():
+        device = int(device)
+    if isinstance(device, bool) or not isinstance(device, (int, str)):
+        raise ValueError(f"device must be auto, cpu, gpu or an index, not {device!r}")
+    devices = list_devices()
+    if isinstance(device, int):
+        if 0 <= device < len(devices):
+            return device
+        raise DeviceError(f"there is no OpenCL device {device}; devices: {describe_devices(devices)}")
+    kind = device.strip().lower()
+    if kind not in DEVICE_KINDS:
+        raise ValueError(f"device must be auto, cpu, gpu or an index, not {device!r}")
+    found = sorted((d for d in devices if d["kind"] == kind), key=lambda d: (not d["fp64"], d["index"]))
+    if not found:
+        raise DeviceError(f"there is no OpenCL {kind.upper()} device; devices: {describe_devices(devices)}")
+    return int(found[0]["index"])
 
 
 @functools.cache
@@ -68,26 +161,46 @@ def opencl_available() -> bool:
     return True
 
 
-def _context() -> tuple[Any, Any, Any]:
-    """The process-wide ``(pyopencl module, context, queue)``; created on first use."""
+def _device_state(device: int | None = None) -> dict[str, Any]:
+    """``{"cl", "ctx", "queue", "device"}`` of device index ``device`` (``None``: the default
+    device, see :func:`resolve_device`), created on first use; one per physical device."""
     with _lock:
-        if "ctx" not in _state:
+        if device not in _state:
             import pyopencl as cl
 
-            devices = [d for p in cl.get_platforms() for d in p.get_devices()]
+            devices = _all_devices()
             if not devices:
                 raise RuntimeError("no OpenCL device")
-            # Prefer a device with float64 support.
-            devices.sort(key=lambda d: 0 if d.double_fp_config else 1)
-            ctx = cl.Context([devices[0]])
-            _state.update(cl=cl, ctx=ctx, queue=cl.CommandQueue(ctx), device=devices[0])
-        return _state["cl"], _state["ctx"], _state["queue"]
+            if device is None:
+                # Prefer a device with float64 support (a stable sort keeps the platform order).
+                index = sorted(range(len(devices)), key=lambda i: 0 if devices[i].double_fp_config else 1)[0]
+            elif 0 <= device < len(devices):
+                index = device
+            else:
+                raise DeviceError(f"there is no OpenCL device {device}; devices: {describe_devices()}")
+            if index not in _state:
+                ctx = cl.Context([devices[index]])
+                _state[index] = {"cl": cl, "ctx": ctx, "queue": cl.CommandQueue(ctx), "device": devices[index],
+                                 "index": index}
+            _state[device] = _state[index]
+        return _state[device]
 
 
-def device_has_fp64() -> bool:
-    """Whether the cached OpenCL device supports double precision."""
-    _context()
-    return bool(_state["device"].double_fp_config)
+def _context(device: int | None = None) -> tuple[Any, Any, Any]:
+    """The process-wide ``(pyopencl module, context, queue)`` of device index ``device`` (``None``:
+    the default device)."""
+    st = _device_state(device)
+    return st["cl"], st["ctx"], st["queue"]
+
+
+def device_has_fp64(device: int | None = None) -> bool:
+    """Whether OpenCL device ``device`` (index; ``None``: the default one) supports double precision."""
+    return bool(_device_state(device)["device"].double_fp_config)
+
+
+def device_name(device: int | None = None) -> str:
+    """The name of OpenCL device ``device`` (index; ``None``: the default one)."""
+    return str(_device_state(device)["device"].name).strip()
 
 
 def vector_width(model: str, precision: str) -> int:
@@ -118,14 +231,14 @@ def _kernel_source(path: Path = KERNEL_PATH) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _program(model: str, sampling: str, precision: str) -> Any:
-    """Compile (once per process) the kernel for a model, sampling mode and precision."""
-    key = (model, sampling, precision, True)
+def _program(model: str, sampling: str, precision: str, device: int | None = None) -> Any:
+    """Compile (once per process and device) the kernel for a model, sampling mode and precision."""
+    key = (model, sampling, precision, True, _device_state(device)["index"])
     with _lock:
         prog = _programs.get(key)
     if prog is not None:
         return prog
-    cl, ctx, _ = _context()
+    cl, ctx, _ = _context(device)
     double = precision == "float64"
     options = [
         f"-DREAL={'double' if double else 'float'}",
@@ -174,25 +287,32 @@ class OpenCLSampler:
         Whether :meth:`histogram` uses the vector bin kernel (``VW`` samples per work-item, the
         fast path, the default ``None``) or the scalar one (``False``), which gives the same counts
         and is used to test the vector one.
+    device : None, "auto", "cpu", "gpu" or int
+        The OpenCL device (:func:`resolve_device`; ``bsdfcheck devices`` lists the indexes);
+        ``None`` or ``"auto"``: the default device.
 
     Raises
     ------
     RuntimeError
         If no OpenCL device is available or float64 is asked of a device without it.
+    DeviceError
+        If ``device`` names a device that does not exist.
     """
 
-    def __init__(self, material: Material | dict, precision: str | None = None, vector: bool | None = None):
+    def __init__(self, material: Material | dict, precision: str | None = None, vector: bool | None = None,
+                 device: str | int | None = None):
         self.material = material if isinstance(material, Material) else parse_material(material)
+        self.device = resolve_device(device)
         if precision is None:
-            precision = "float64" if device_has_fp64() else "float32"
+            precision = "float64" if device_has_fp64(self.device) else "float32"
         if precision not in ("float32", "float64"):
             raise ValueError(f"precision must be 'float32' or 'float64', got {precision!r}")
-        if precision == "float64" and not device_has_fp64():
+        if precision == "float64" and not device_has_fp64(self.device):
             raise RuntimeError("the OpenCL device has no float64 support")
         self.precision = precision
         self.dtype = np.dtype(np.float64 if precision == "float64" else np.float32)
-        self._cl, self._ctx, self._queue = _context()
-        self._prog = _program(self.material.model, self.material.sampling, precision)
+        self._cl, self._ctx, self._queue = _context(self.device)
+        self._prog = _program(self.material.model, self.material.sampling, precision, self.device)
         self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
         self._vector = True if vector is None else bool(vector)

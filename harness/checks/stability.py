@@ -337,8 +337,9 @@ def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tall
                 )
 
 
-def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
-    """float32 OpenCL sampler vs the float64 oracle over alpha x cos(theta_i), or 'unavailable'."""
+def float32_map(material: dict[str, Any], device: str | int | None = None) -> dict[str, Any] | str:
+    """float32 OpenCL sampler (on OpenCL device ``device``, the ``device`` option) vs the float64
+    oracle over alpha x cos(theta_i), or 'unavailable'."""
     try:
         from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
     except ImportError:
@@ -355,7 +356,7 @@ def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
     for mat in sweep_materials(material):
         try:
             ref = ConductorBSDF(mat)
-            cl = OpenCLSampler(ref.material, precision="float32")
+            cl = OpenCLSampler(ref.material, precision="float32", device=device)
         except Exception as exc:  # noqa: BLE001
             rows.append({"material": mat, "error": f"{type(exc).__name__}: {exc}"})
             continue
@@ -440,9 +441,8 @@ def run_stability(ctx: CheckContext) -> CheckResult:
             where = f" (first: {e.get('probe', '')}, material {e.get('material')}, wi {wi_first}, u {e.get('u')})"
             parts.append(f"{labels[k]}: {v}{where}")
         reason = "; ".join(parts)
-    f32 = float32_map(ctx.material) if ctx.adapter_spec == "reference" and ctx.options.get("float32_map", True) else (
-        "not applicable (reference adapter only)"
-    )
+    mapped = ctx.adapter_spec == "reference" and ctx.options.get("float32_map", True)
+    f32 = float32_map(ctx.material, ctx.options.get("device")) if mapped else "not applicable (reference adapter only)"
     return ctx.result(
         "stability",
         status=Status.from_passed(passed),
