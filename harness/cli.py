@@ -309,6 +309,8 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     from .executor import cap_jobs
 
     jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
+    if jobs <= 1 and args.task_timeout is None:
+        crash_tracebacks()
     interrupted = False
     try:
         run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, check_adapters=False,
@@ -321,6 +323,25 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     code = write_outputs(run, args, budget_record, outputs=OUTPUTS + tuple(extra_outputs))
     say(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
     return EXIT_INTERRUPTED if interrupted else code
+
+
+def crash_tracebacks() -> None:
+    """In-process runs (``--jobs 1``): a crash in native adapter code (a segfault in a ``lib:``
+    library, Mitsuba, a C extension) prints the Python stack of every thread (:mod:`faulthandler`),
+    which names the adapter call and the check that made it.
+
+    Such a crash cannot be contained in the process it happens in (after SIGSEGV the interpreter's
+    state is undefined): ``--jobs 2`` or ``--task-timeout`` run the tasks in worker processes, where a
+    crash turns only its own task into an adapter error (docs/adapters.md, "Crashes").
+    """
+    import faulthandler
+
+    if faulthandler.is_enabled():  # e.g. under pytest, which installs its own
+        return
+    try:
+        faulthandler.enable(file=sys.stderr, all_threads=True)
+    except (AttributeError, ValueError, OSError):  # stderr without a file descriptor
+        pass
 
 
 # --- commands -----------------------------------------------------------------------------------

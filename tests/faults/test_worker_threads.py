@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+from pathlib import Path
 
 import pytest
 
@@ -101,3 +103,33 @@ def test_jobs_give_the_results_of_one_job(tmp_path):
     keep = ("check", "material_spec", "wi", "status", "p_value", "statistic", "dof", "seed", "samples")
     assert [{k: r[k] for k in keep} for r in one] == [{k: r[k] for k in keep} for r in many]
     assert len(one) == 8
+
+
+FAULTY = f"{Path(__file__).with_name('fault_adapter.py')}:Faulty"
+
+
+def _segv(tmp_path, *extra: str):
+    out = tmp_path / "r.json"
+    proc = run_cli("check", "--adapter", FAULTY, "--material", "ggx:alpha=0.3", "--material", "ggx:alpha=0.5",
+                   "--samples", "1e4", "--no-progress", "--json", str(out), *extra,
+                   env={"FAULT": "sample-segv", "FAULT_ALPHA": "0.3"})
+    return proc, (json.loads(out.read_text()) if out.exists() else None)
+
+
+def test_an_in_process_segfault_ends_the_run_with_the_python_stack(tmp_path):
+    """--jobs 1 runs adapters in-process: a segfault there cannot be contained (documented); the
+    process dies of SIGSEGV and faulthandler prints the stack, naming the adapter call."""
+    proc, data = _segv(tmp_path)
+    assert proc.returncode == -signal.SIGSEGV, proc.stdout + proc.stderr
+    assert data is None
+    assert "Segmentation fault" in proc.stderr and "fault_adapter.py" in proc.stderr and "in sample" in proc.stderr
+
+
+@pytest.mark.parametrize("isolate", [("--jobs", "2"), ("--task-timeout", "600")])
+def test_workers_contain_a_segfault(tmp_path, isolate):
+    """--jobs >= 2 (or --task-timeout, which runs even one job in a worker) isolates the adapter."""
+    proc, data = _segv(tmp_path, *isolate)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    status = {r["material_spec"]: (r["status"], r["reason"]) for r in data["results"]}
+    assert status["ggx:alpha=0.5"][0] == "passed"
+    assert status["ggx:alpha=0.3"][0] == "error" and "signal 11" in status["ggx:alpha=0.3"][1]

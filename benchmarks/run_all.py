@@ -1,0 +1,265 @@
+"""Every figure of issue 13's goals, next to its goal and Mitsuba 3's, in one run (``make bench``).
+
+Run from the repository root::
+
+    PYTHONPATH=. python benchmarks/run_all.py [--repeat 5] [--skip-1e9] [--skip-main] [--skip-jobs]
+        [--skip-mitsuba] [--skip-gpu] [--json out.json]
+
+Whole-process figures are wall seconds of a fresh ``python -m bsdfcheck ...`` process (start-up,
+imports, kernel builds or their cache, the check, the outputs), median of ``--repeat``; Mitsuba
+3's are the same for a fresh process that imports Mitsuba and runs ``mitsuba.chi2.ChiSquareTest``
+on the same BSDF (roughconductor GGX 0.2/0.05, visible normals), incident direction (45, 30) and
+grid (bsdfcheck ``--grid 50x100``, Mitsuba ``res=100``; ``ires=64``, the resolution at which its
+quadrature stops failing correct BSDFs: docs/benchmarks.md). In-process figures time the check
+call only, warm (benchmarks/bench_mitsuba.py). The load average is printed with the figures: on
+the shared 2-core machine each figure is only as good as the cores were free.
+
+Figures that other benchmarks own are called, not copied: benchmarks/bench_checks.py (each check at
+1e6) when it exists, else the fallback here; benchmarks/bench_jobs.py (``--jobs 2``);
+benchmarks/bench_gpu.py (one ``no GPU`` line without a GPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(BENCH))
+
+MATERIAL = "ggx:alpha_u=0.2,alpha_v=0.05,sampling=vndf"
+MATERIAL_DICT = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}
+WI = (45.0, 30.0)
+#: 1e9 samples, every model and sampling mode (goal <= 10 s each).
+MODELS_1E9 = ("ggx:alpha_u=0.2,alpha_v=0.05", "ggx:alpha_u=0.2,alpha_v=0.05,sampling=vndf",
+              "beckmann:alpha_u=0.3,alpha_v=0.1", "beckmann:alpha_u=0.3,alpha_v=0.1,sampling=vndf",
+              "blinn:exponent_u=10,exponent_v=100")
+CHECKS = ("weight", "reciprocity", "furnace", "stability", "pdf-integral", "chi2")
+
+MITSUBA_SCRIPT = """
+import math, sys
+import mitsuba as mi
+mi.set_variant("llvm_ad_rgb")
+try:
+    from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
+except ImportError:
+    from mitsuba.python.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
+n, ires = int(float(sys.argv[1])), int(sys.argv[2])
+theta, phi = math.radians(float(sys.argv[3])), math.radians(float(sys.argv[4]))
+plugin = {"type": "roughconductor", "distribution": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sample_visible": True,
+          "material": "none"}
+wi = [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)]
+sample, pdf = BSDFAdapter("roughconductor", plugin, wi=wi)
+t = ChiSquareTest(domain=SphericalDomain(), sample_func=sample, pdf_func=pdf, sample_dim=3, sample_count=n, res=100,
+                  ires=ires, seed=0)
+print("PASS" if t.run(significance_level=0.01, quiet=True) else "FAIL")
+"""
+
+
+def mitsuba_cmd(n: str, ires: int = 64) -> list[str]:
+    """A fresh process that imports Mitsuba 3 and runs its ChiSquareTest (the whole-process figure)."""
+    return [sys.executable, "-c", MITSUBA_SCRIPT, n, str(ires), f"{WI[0]:g}", f"{WI[1]:g}"]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def wall(cmd: list[str], repeat: int, env: dict[str, str] | None = None) -> tuple[float, str]:
+    """Median wall seconds of ``cmd`` over ``repeat`` runs, and the last run's output."""
+    times, out = [], ""
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=ROOT, env=env or _env(), capture_output=True, text=True)
+        times.append(time.perf_counter() - t0)
+        out = (proc.stdout + proc.stderr).strip()
+        if proc.returncode not in (0, 1):
+            raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {out[-1500:]}")
+    return statistics.median(times), out
+
+
+def bsdfcheck(*args: str) -> list[str]:
+    """``python -m bsdfcheck ARGS``."""
+    return [sys.executable, "-m", "bsdfcheck", *args]
+
+
+def chi2_cmd(n: str, material: str = MATERIAL, grid: str = "50x100") -> list[str]:
+    """The whole-process chi2 command of the side-by-side figures."""
+    return bsdfcheck("check", "--material", material, "--samples", n, "--wi-theta", f"{WI[0]:g}", "--wi-phi",
+                     f"{WI[1]:g}", "--grid", grid, "--quiet", "--no-progress")
+
+
+def mitsuba_env() -> dict[str, str] | None:
+    """The environment a Mitsuba process needs (``DRJIT_LIBLLVM_PATH``), or None without Mitsuba."""
+    if importlib.util.find_spec("mitsuba") is None:
+        return None
+    from bsdfcheck.adapters.mitsuba_adapter import ensure_libllvm
+
+    env = _env()
+    env["DRJIT_LIBLLVM_PATH"] = ensure_libllvm()
+    return env
+
+
+class Table:
+    """The printed figures: name, bsdfcheck, goal, Mitsuba 3, ratio, whether the goal is met."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+        print(f"{'figure':46s} {'bsdfcheck':>11s} {'goal':>14s} {'Mitsuba 3':>11s} {'ratio':>6s}  met")
+
+    def add(self, figure: str, value: float | None, goal: str = "", mitsuba: float | None = None,
+            met: bool | None = None, unit: str = "s", note: str = "") -> None:
+        """Print and keep one row (``value`` None: not measured, ``note`` says why)."""
+        ratio = value / mitsuba if value is not None and mitsuba else None
+        row = {"figure": figure, "value": value, "unit": unit, "goal": goal, "mitsuba": mitsuba, "ratio": ratio,
+               "met": met, "note": note}
+        self.rows.append(row)
+
+        def fmt(x: float | None) -> str:
+            if x is None:
+                return "-"
+            return f"{x:.3g} {unit}" if unit == "s" else f"{x:.3g}{unit}"
+
+        mark = {True: "yes", False: "NO", None: ""}[met]
+        print(f"{figure:46s} {fmt(value):>11s} {goal:>14s} {fmt(mitsuba):>11s} "
+              f"{'-' if ratio is None else f'{ratio:.2f}':>6s}  {mark} {note}".rstrip(), flush=True)
+
+
+def each_check_fallback(n: int) -> dict[str, float]:
+    """In-process seconds of each check at ``n`` on the reference (used while bench_checks.py is missing)."""
+    from bsdfcheck.executor import Task, run_task
+
+    out = {}
+    for check in CHECKS:
+        task = Task("reference", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}, "ggx:alpha_u=0.2,alpha_v=0.05",
+                    WI, check, n, 1, 0.01, {})
+        run_task(task)  # warm (kernel builds, adapter)
+        t0 = time.perf_counter()
+        run_task(task)
+        out[check] = time.perf_counter() - t0
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per figure
+    """Measure and print every figure (and write them as JSON with ``--json``)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeat", type=int, default=5, help="runs per whole-process figure, median (default 5)")
+    ap.add_argument("--skip-1e9", action="store_true", help="skip the 1e9-sample runs (about a minute)")
+    ap.add_argument("--skip-main", action="store_true", help="skip the main plan (plans/reference.toml)")
+    ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 2 scaling (two 30-task runs)")
+    ap.add_argument("--skip-mitsuba", action="store_true", help="skip Mitsuba 3's side of the table")
+    ap.add_argument("--skip-gpu", action="store_true", help="skip benchmarks/bench_gpu.py")
+    ap.add_argument("--json", help="write the figures as JSON")
+    args = ap.parse_args(argv)
+    r = max(1, args.repeat)
+    load0 = os.getloadavg()
+    print(f"bsdfcheck benchmark suite: {os.cpu_count()} CPUs, load {load0[0]:.2f}, median of {r} "
+          f"(whole process: a fresh `python -m bsdfcheck` each run)")
+    tab = Table()
+    menv = None if args.skip_mitsuba else mitsuba_env()
+
+    # --- start-up
+    t, _ = wall(bsdfcheck("--version"), r)
+    tab.add("--version (whole process)", t, "<= 0.15 s", met=t <= 0.15)
+
+    # --- chi2, whole process, side by side
+    for n, goal in (("1e6", 1.0), ("1e8", 0.5)):
+        t, _ = wall(chi2_cmd(n), r)
+        m = None
+        if menv is not None:
+            m, _ = wall(mitsuba_cmd(n), r, menv)
+        tab.add(f"chi2 {n} (whole process)", t, f"<= {goal:g}x Mitsuba", m, met=None if m is None else t <= goal * m)
+
+    # --- chi2 1e8, in-process
+    from bench_mitsuba import bsdfcheck_chi2, mitsuba_chi2, overhead
+
+    from bsdfcheck.results import IncidentDirection
+
+    wi = IncidentDirection(*WI)
+    ref = {**MATERIAL_DICT, "shadowing": "separable"}
+    bsdfcheck_chi2("reference", ref, wi, 10**5)  # warm-up
+    t = statistics.median(bsdfcheck_chi2("reference", ref, wi, 10**8)["time_s"] for _ in range(min(r, 3)))
+    m = None
+    if menv is not None:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", menv["DRJIT_LIBLLVM_PATH"])
+        mitsuba_chi2(wi.vector, 10**5, 64)  # warm-up (Dr.Jit kernels)
+        m = statistics.median(mitsuba_chi2(wi.vector, 10**8, 64)["time_s"] for _ in range(min(r, 3)))
+    tab.add("chi2 1e8 (in-process)", t, "<= 0.3x Mitsuba", m, met=None if m is None else t <= 0.3 * m)
+
+    # --- 1e9 per model and mode
+    if not args.skip_1e9:
+        for mat in MODELS_1E9:
+            t, _ = wall(chi2_cmd("1e9", mat, "100x50"), 1)
+            tab.add(f"1e9 {mat[:38]}", t, "<= 10 s", met=t <= 10.0)
+    else:
+        tab.add("1e9 samples per model and mode", None, "<= 10 s", note="(skipped: --skip-1e9)")
+
+    # --- Beckmann VNDF float32 kernel rate
+    try:
+        from bench_gpu import rate
+
+        from bsdfcheck.reference_impl.opencl_backend import opencl_available
+
+        if opencl_available():
+            v = rate({"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1, "sampling": "vndf"}, "float32", 0, 10**7)
+            tab.add("Beckmann VNDF float32 (OpenCL CPU)", v, ">= 1e8 /s", met=v >= 1e8, unit=" /s")
+    except ImportError:
+        tab.add("Beckmann VNDF float32", None, ">= 1e8 /s", note="(no pyopencl)")
+
+    # --- each check at 1e6
+    if (BENCH / "bench_checks.py").exists():
+        proc = subprocess.run([sys.executable, str(BENCH / "bench_checks.py")], cwd=ROOT, env=_env(),
+                              capture_output=True, text=True)
+        print("benchmarks/bench_checks.py (each check at 1e6):\n" + proc.stdout.rstrip())
+    else:
+        # HOOK(speed1): benchmarks/bench_checks.py owns this figure; until it is merged, a fallback.
+        for check, t in each_check_fallback(10**6).items():
+            goal = "<= 0.3 s" if check != "chi2" else ""
+            tab.add(f"{check} 1e6 (in-process, fallback)", t, goal, met=t <= 0.3 if goal else None)
+
+    # --- the main plan
+    if not args.skip_main:
+        t, _ = wall(bsdfcheck("run", "plans/reference.toml", "--quiet", "--no-progress"), 1)
+        tab.add("main plan, 90 checks (whole process)", t, "<= 20 s", met=t <= 20.0)
+
+    # --- harness overhead on an external adapter at 1e7
+    if menv is not None:
+        o = overhead("mitsuba", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}, wi, 10**7)
+        share, own = o["overhead_ratio"], o["adapter_sampling_s"]
+        tab.add("overhead, mitsuba adapter 1e7", share * 100, "<= 10 %", met=share <= 0.10, unit=" %",
+                note=f"(adapter {own:.2f} s, harness {o['total_s'] - own:.2f} s)")
+
+    # --- --jobs 2
+    if not args.skip_jobs:
+        from bench_jobs import measure
+
+        j = measure(repeat=1)
+        tab.add("--jobs 2 speed-up, 30-task plan", j["speedup"], ">= 1.6x", met=j["speedup"] >= 1.6, unit="x",
+                note=f"({j['median_s']['jobs1']:.1f} s -> {j['median_s']['jobs2']:.1f} s)")
+
+    # --- GPU
+    if not args.skip_gpu:
+        proc = subprocess.run([sys.executable, str(BENCH / "bench_gpu.py")], cwd=ROOT, env=_env(),
+                              capture_output=True, text=True)
+        print("benchmarks/bench_gpu.py: " + (proc.stdout.strip() or proc.stderr.strip()[-500:]))
+
+    load1 = os.getloadavg()
+    print(f"load average {load0[0]:.2f} -> {load1[0]:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"load": [load0, load1], "repeat": r, "rows": tab.rows}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
