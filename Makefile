@@ -21,3 +21,10 @@ lint:
 
 typecheck:
 	bash scripts/typecheck.sh
+
+# Every figure of the speed goals next to its goal and Mitsuba 3's (docs/benchmarks.md); several
+# minutes. BENCH_ARGS passes flags: make bench BENCH_ARGS='--skip-1e9 --skip-main --repeat 3'.
+BENCH_ARGS ?=
+
+bench: setup
+	PYTHONPATH=. .venv/bin/python benchmarks/run_all.py $(BENCH_ARGS)

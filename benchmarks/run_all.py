@@ -76,12 +76,19 @@ def _env() -> dict[str, str]:
     return env
 
 
-def wall(cmd: list[str], repeat: int, env: dict[str, str] | None = None) -> tuple[float, str]:
-    """Median wall seconds of ``cmd`` over ``repeat`` runs, and the last run's output."""
+def wall(cmd: list[str], repeat: int, env: dict[str, str] | None = None,
+         timeout: float | None = None) -> tuple[float, str]:
+    """Median wall seconds of ``cmd`` over ``repeat`` runs, and the last run's output.
+
+    A run past ``timeout`` seconds is stopped and returns ``(inf, "timed out")``.
+    """
     times, out = [], ""
     for _ in range(repeat):
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=ROOT, env=env or _env(), capture_output=True, text=True)
+        try:
+            proc = subprocess.run(cmd, cwd=ROOT, env=env or _env(), capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return float("inf"), "timed out"
         times.append(time.perf_counter() - t0)
         out = (proc.stdout + proc.stderr).strip()
         if proc.returncode not in (0, 1):
@@ -156,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=5, help="runs per whole-process figure, median (default 5)")
     ap.add_argument("--skip-1e9", action="store_true", help="skip the 1e9-sample runs (about a minute)")
+    ap.add_argument("--timeout-1e9", type=float, default=120.0,
+                    help="stop a 1e9 run after this many seconds (default 120; Beckmann VNDF in float64 is slow)")
     ap.add_argument("--skip-main", action="store_true", help="skip the main plan (plans/reference.toml)")
     ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 2 scaling (two 30-task runs)")
     ap.add_argument("--skip-mitsuba", action="store_true", help="skip Mitsuba 3's side of the table")
@@ -200,8 +209,10 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
     # --- 1e9 per model and mode
     if not args.skip_1e9:
         for mat in MODELS_1E9:
-            t, _ = wall(chi2_cmd("1e9", mat, "100x50"), 1)
-            tab.add(f"1e9 {mat[:38]}", t, "<= 10 s", met=t <= 10.0)
+            t, _ = wall(chi2_cmd("1e9", mat, "100x50"), 1, timeout=args.timeout_1e9)
+            late = t == float("inf")
+            tab.add(f"1e9 {mat[:38]}", None if late else t, "<= 10 s", met=t <= 10.0,
+                    note=f"(stopped after {args.timeout_1e9:g} s)" if late else "")
     else:
         tab.add("1e9 samples per model and mode", None, "<= 10 s", note="(skipped: --skip-1e9)")
 
