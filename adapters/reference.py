@@ -2,10 +2,13 @@
 
 ``sample``/``pdf``/``eval`` use the numpy float64 oracle. ``histogram`` (the harness's fast
 path) samples and bins inside an OpenCL kernel when pyopencl and a device are available, and
-falls back to chunked numpy otherwise. Material keys beyond the protocol's:
+falls back to chunked numpy otherwise. ``bsdf=dielectric`` selects the rough dielectric
+(docs/math.md 10): it declares ``sample_dimension = 3``, ``transmits = True`` and
+``ior = (ext_ior, int_ior)``, and its histogram always takes the numpy path (the OpenCL kernels
+cover the conductor). Material keys beyond the protocol's:
 
-- ``backend``: ``auto`` (default: OpenCL when available), ``opencl`` (required) or ``numpy``;
-- ``precision``: ``float64`` (default where the device has it) or ``float32`` for the kernel;
+- ``backend``: ``auto`` (default: OpenCL when available), ``opencl`` (required; conductor only) or ``numpy``;
+- ``precision``: ``float64`` (default where the device has it) or ``float32`` for the kernel (conductor only);
 - ``shadowing``: ``correlated`` (default) or ``separable``.
 
 Any other key is refused (exit 2, with the allowed keys and the closest one), except the keys the
@@ -19,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bsdfcheck.errors import BadInputError
-from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
 from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
 
 if TYPE_CHECKING:
@@ -30,7 +33,10 @@ OWN_KEYS = ("backend", "precision", "shadowing")
 
 
 class ReferenceAdapter:
-    """Adapter for the reference GGX, Beckmann and Blinn conductors."""
+    """Adapter for the reference GGX, Beckmann and Blinn conductors and rough dielectrics."""
+
+    #: ``sample``'s ``u`` has 2 columns (conductor) or 3 (dielectric: the instance attribute).
+    sample_dimension = 2
 
     def __init__(self, material: dict[str, Any]):
         self.material_dict = dict(material)
@@ -38,13 +44,23 @@ class ReferenceAdapter:
         shadowing = str(material.get("shadowing", "correlated"))
         if shadowing not in ("correlated", "separable"):
             raise BadInputError("shadowing", shadowing, "correlated | separable")
-        self.bsdf = ConductorBSDF(self.material, shadowing=shadowing)
+        self.bsdf: ConductorBSDF | DielectricBSDF = make_bsdf(self.material, shadowing=shadowing)
         self.backend = str(material.get("backend", "auto")).lower()
         if self.backend not in ("auto", "opencl", "numpy"):
             raise BadInputError("backend", self.backend, "auto | opencl | numpy")
         self.precision = material.get("precision")
         if self.precision is not None and self.precision not in ("float32", "float64"):
             raise BadInputError("precision", self.precision, "float32 | float64")
+        if isinstance(self.bsdf, DielectricBSDF):
+            if self.backend == "opencl":
+                raise BadInputError("backend", "opencl", "auto | numpy for bsdf=dielectric (the OpenCL kernels "
+                                    "cover the conductor only)")
+            if self.precision == "float32":
+                raise BadInputError("precision", "float32", "float64 for bsdf=dielectric (numpy float64 only)")
+            self.sample_dimension = 3
+            self.transmits = True
+            self.ior = self.bsdf.ior
+            self.adjoint = self.bsdf.adjoint
         self._cl: OpenCLSampler | None = None
         self.last_backend = ""
 
@@ -61,7 +77,7 @@ class ReferenceAdapter:
         return self.bsdf.eval(wi, wo)
 
     def _opencl(self) -> OpenCLSampler | None:
-        if self._cl is None and self.backend != "numpy":
+        if self._cl is None and self.backend != "numpy" and isinstance(self.bsdf, ConductorBSDF):
             try:
                 from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
             except ImportError:
@@ -96,14 +112,18 @@ class ReferenceAdapter:
 
 
 def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 18) -> np.ndarray:
-    """Chunked sample-and-bin (``sampler.sample(wi, u)``, numpy bins); memory does not grow with ``n``."""
+    """Chunked sample-and-bin (``sampler.sample(wi, u)``, numpy bins); memory does not grow with ``n``.
+
+    ``u`` has ``sampler.sample_dimension`` columns (2 when the sampler does not say).
+    """
     rng = np.random.default_rng(seed)
+    dim = int(getattr(sampler, "sample_dimension", 2))
     counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
     wi = np.asarray(wi, dtype=np.float64)
     done = 0
     while done < n:
         m = min(chunk, n - done)
-        wo, pdf, weight = sampler.sample(np.broadcast_to(wi, (m, 3)).copy(), rng.random((m, 2)))
+        wo, pdf, weight = sampler.sample(np.broadcast_to(wi, (m, 3)).copy(), rng.random((m, dim)))
         failed = (pdf <= 0.0) | (weight <= 0.0)
         counts += domain.histogram(wo, failed)
         done += m

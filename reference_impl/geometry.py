@@ -32,3 +32,15 @@ def half_vector(wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(h, axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 0.0, h / n, 0.0)
+
+
+def refract(wi: np.ndarray, m: np.ndarray, eta: np.ndarray, cos_t: np.ndarray) -> np.ndarray:
+    """Refraction of ``wi`` through the microfacet ``m`` (``wi . m > 0``) into the other medium (docs/math.md 10).
+
+    ``eta = eta_t / eta_i`` is the relative index (the far side over ``wi``'s side) and
+    ``cos_t = sqrt(1 - (1 - (wi.m)^2) / eta^2) >= 0`` the cosine of the refracted angle; the result
+    ``wt = -wi / eta + ((wi.m) / eta - cos_t) m`` is a unit vector on the far side of ``m``.
+    """
+    c = np.sum(wi * m, axis=-1, keepdims=True)
+    eta = np.asarray(eta)[..., None]
+    return -wi / eta + (c / eta - np.asarray(cos_t)[..., None]) * m

@@ -4,6 +4,11 @@ A material is a plain dict as the adapter protocol defines it::
 
     {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "ndf"}
     {"model": "blinn", "exponent_u": 10, "exponent_v": 100}
+    {"model": "ggx", "bsdf": "dielectric", "alpha": 0.3, "int_ior": 1.5}
+
+``bsdf`` selects the reference BSDF built on the model's distribution: ``conductor`` (default) or
+``dielectric`` (Walter et al. 2007, docs/math.md 10), which takes the indices of refraction instead of
+``fresnel``.
 
 Validation raises :class:`MaterialError`, which names the parameter and the range it allows.
 """
@@ -33,7 +38,15 @@ SHAPE_KEYS = {
     "blinn": ("exponent", "exponent_u", "exponent_v"),
 }
 #: Keys every model takes besides its shape keys (:func:`parse_material`).
-COMMON_KEYS = ("model", "sampling", "fresnel")
+COMMON_KEYS = ("model", "sampling", "fresnel", "bsdf")
+#: The reference BSDFs a material's ``bsdf`` key selects (docs/math.md sections 2 and 10).
+BSDF_KINDS = ("conductor", "dielectric")
+#: Keys of ``bsdf=dielectric`` besides ``model``, ``bsdf``, the shape keys and ``sampling`` (it has no
+#: ``fresnel``: its Fresnel term follows from the indices of refraction).
+DIELECTRIC_KEYS = ("int_ior", "ext_ior", "eta", "adjoint")
+#: Default indices of refraction of the dielectric: ``int_ior`` on the -z side, ``ext_ior`` on the +z side.
+DEFAULT_INT_IOR = 1.5
+DEFAULT_EXT_IOR = 1.0
 #: Keys the harness itself reads from a material, whatever the adapter: the renderer convention of
 #: the diff check's reference and its roughness remapping (``bsdfcheck.conventions``).
 HARNESS_KEYS = ("convention", "remaproughness")
@@ -42,15 +55,19 @@ HARNESS_KEYS = ("convention", "remaproughness")
 ADAPTER_KEYS = ("backend", "precision", "shadowing", "mitsuba_variant", "exec_timeout", "pdf_source")
 
 
-def model_keys(model: str) -> tuple[str, ...]:
-    """The keys :func:`parse_material` reads for ``model`` (shape keys, ``sampling``, ``fresnel``)."""
-    return COMMON_KEYS[:1] + SHAPE_KEYS.get(str(model).lower(), ()) + COMMON_KEYS[1:]
+def model_keys(model: str, bsdf: str = "conductor") -> tuple[str, ...]:
+    """The keys :func:`parse_material` reads for ``model`` and ``bsdf`` (shape keys, ``sampling``,
+    ``fresnel`` for the conductor, :data:`DIELECTRIC_KEYS` for the dielectric)."""
+    shape = SHAPE_KEYS.get(str(model).lower(), ())
+    if str(bsdf).lower() == "dielectric":
+        return ("model", "bsdf") + shape + ("sampling",) + DIELECTRIC_KEYS
+    return COMMON_KEYS[:1] + shape + COMMON_KEYS[1:]
 
 
 def known_material_keys() -> tuple[str, ...]:
     """Every material key some part of bsdfcheck reads (the vocabulary of "did you mean")."""
     shape = tuple(k for keys in SHAPE_KEYS.values() for k in keys)
-    return tuple(dict.fromkeys(COMMON_KEYS + shape + HARNESS_KEYS + ADAPTER_KEYS))
+    return tuple(dict.fromkeys(COMMON_KEYS + shape + DIELECTRIC_KEYS + HARNESS_KEYS + ADAPTER_KEYS))
 
 
 def closest(word: str, choices: Iterable[str]) -> str | None:
@@ -82,6 +99,8 @@ class Material:
     """A validated reference material.
 
     ``ax, ay`` are the GGX/Beckmann roughnesses; for Blinn they hold the exponents ``ex, ey``.
+    ``bsdf`` is ``conductor`` or ``dielectric``; ``ext_ior`` (+z side), ``int_ior`` (-z side) and
+    ``adjoint`` (importance transport) mean something for the dielectric only.
     """
 
     model: str
@@ -89,6 +108,15 @@ class Material:
     ay: float
     sampling: str = "ndf"
     fresnel: float = 1.0
+    bsdf: str = "conductor"
+    ext_ior: float = DEFAULT_EXT_IOR
+    int_ior: float = DEFAULT_INT_IOR
+    adjoint: bool = False
+
+    @property
+    def eta(self) -> float:
+        """Relative index ``int_ior / ext_ior`` (the dielectric's)."""
+        return self.int_ior / self.ext_ior
 
     @property
     def ex(self) -> float:
@@ -108,7 +136,11 @@ class Material:
         else:
             d.update(alpha_u=self.ax, alpha_v=self.ay)
         d["sampling"] = self.sampling
-        if self.fresnel != 1.0:
+        if self.bsdf == "dielectric":
+            d.update(bsdf=self.bsdf, ext_ior=self.ext_ior, int_ior=self.int_ior)
+            if self.adjoint:
+                d["adjoint"] = True
+        elif self.fresnel != 1.0:
             d["fresnel"] = self.fresnel
         return d
 
@@ -151,13 +183,15 @@ def check_material_keys(
     MaterialError
         Naming the first unknown key, the allowed keys and the closest of them.
     """
-    allowed = tuple(dict.fromkeys(model_keys(str(material.get("model", ""))) + tuple(extra)))
+    bsdf = str(material.get("bsdf", "conductor"))
+    allowed = tuple(dict.fromkeys(model_keys(str(material.get("model", "")), bsdf) + tuple(extra)))
     for key in material:
         if key not in allowed:
             hint = closest(key, allowed) or closest(key, known_material_keys())
             suggestion = f"; did you mean `{hint}`?" if hint else ""
+            kind = f" (bsdf={bsdf})" if bsdf.lower() != "conductor" else ""
             raise MaterialError(key, material[key], f"the keys {owner} reads for model "
-                                f"{material.get('model')!s}: {', '.join(allowed)}{suggestion}")
+                                f"{material.get('model')!s}{kind}: {', '.join(allowed)}{suggestion}")
 
 
 def parse_material(material: dict[str, Any], extra_keys: Collection[str] | None = None) -> Material:
@@ -170,7 +204,10 @@ def parse_material(material: dict[str, Any], extra_keys: Collection[str] | None 
         ``alpha_v`` (or ``alpha`` for both), each in :data:`ALPHA_RANGE`. Blinn takes ``exponent_u``
         and ``exponent_v`` (or ``exponent``), each in :data:`EXPONENT_RANGE`. Optional ``sampling`` is ``ndf``
         (default) or ``vndf`` (GGX and Beckmann only); optional ``fresnel`` in [0, 1] is a constant
-        reflectance (default 1).
+        reflectance (default 1). ``bsdf`` is ``conductor`` (default) or ``dielectric``; the dielectric
+        takes ``int_ior`` (-z side, default 1.5) and ``ext_ior`` (+z side, default 1), or ``eta`` =
+        int_ior / ext_ior, each finite and > 0 with int_ior != ext_ior, and ``adjoint`` (true | false,
+        default false: radiance transport), instead of ``fresnel``.
     extra_keys : collection of str, optional
         When given, the material may hold only its model's keys and these
         (:func:`check_material_keys`); by default other keys are ignored (they configure an adapter
@@ -213,7 +250,57 @@ def parse_material(material: dict[str, Any], extra_keys: Collection[str] | None 
         raise MaterialError("sampling", material.get("sampling"), " | ".join(SAMPLING_MODES))
     if sampling == "vndf" and model not in VNDF_MODELS:
         raise MaterialError("sampling", sampling, f"'ndf' for model '{model}' (vndf exists for ggx, beckmann)")
+    bsdf = str(material.get("bsdf", "conductor")).lower()
+    if bsdf not in BSDF_KINDS:
+        raise MaterialError("bsdf", material.get("bsdf"), " | ".join(BSDF_KINDS))
+    if bsdf == "dielectric":
+        if "fresnel" in material:
+            raise MaterialError("fresnel", material["fresnel"], "no `fresnel` for bsdf=dielectric (its Fresnel "
+                                "term is the exact dielectric one of int_ior / ext_ior)")
+        ext_ior, int_ior = _iors(material)
+        return Material(model=model, ax=values[0], ay=values[1], sampling=sampling, bsdf=bsdf,
+                        ext_ior=ext_ior, int_ior=int_ior, adjoint=parse_flag(material.get("adjoint", False), "adjoint"))
     fresnel = _number(material, "fresnel", 1.0)
     if not (0.0 <= fresnel <= 1.0):
         raise MaterialError("fresnel", material.get("fresnel"), "a number in [0, 1]")
     return Material(model=model, ax=values[0], ay=values[1], sampling=sampling, fresnel=fresnel)
+
+
+def parse_flag(value: Any, name: str) -> bool:
+    """A boolean material value: ``true``/``false`` (any case), ``1``/``0``, or a bool."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("1", "1.0", "true"):
+        return True
+    if text in ("0", "0.0", "false"):
+        return False
+    raise MaterialError(name, value, "true | false")
+
+
+def _iors(material: dict[str, Any]) -> tuple[float, float]:
+    """``(ext_ior, int_ior)`` of a dielectric material: from ``int_ior`` / ``ext_ior`` (defaults
+    :data:`DEFAULT_INT_IOR`, :data:`DEFAULT_EXT_IOR`) or ``eta`` (then ``int_ior = eta * ext_ior``).
+
+    Each is finite and > 0, and ``int_ior != ext_ior``: an index-matched interface (eta = 1) does not
+    bend light, its transmission is the delta ``wo = -wi`` that a rough BTDF cannot represent.
+    """
+    if "eta" in material and "int_ior" in material:
+        raise MaterialError("eta", material["eta"], "either `eta` (= int_ior / ext_ior) or `int_ior`, not both")
+    positive = "a finite number > 0"
+    ext_ior = _number(material, "ext_ior", DEFAULT_EXT_IOR)
+    if not (math.isfinite(ext_ior) and ext_ior > 0.0):
+        raise MaterialError("ext_ior", material.get("ext_ior"), positive)
+    if "eta" in material:
+        eta = _number(material, "eta")
+        if not (math.isfinite(eta) and eta > 0.0):
+            raise MaterialError("eta", material.get("eta"), positive)
+        int_ior, name = eta * ext_ior, "eta"
+    else:
+        int_ior, name = _number(material, "int_ior", DEFAULT_INT_IOR), "int_ior"
+        if not (math.isfinite(int_ior) and int_ior > 0.0):
+            raise MaterialError("int_ior", material.get("int_ior"), positive)
+    if int_ior == ext_ior:
+        raise MaterialError(name, material.get(name, int_ior), "a value with int_ior != ext_ior (eta = 1 is an "
+                            "index-matched interface: light passes straight through, a delta, not a rough BTDF)")
+    return ext_ior, int_ior
