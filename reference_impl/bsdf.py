@@ -198,11 +198,13 @@ class DielectricBSDF:
         is_r = u[:, 0] < f_r
         with np.errstate(divide="ignore", invalid="ignore"):
             wo_up = np.where(is_r[:, None], reflect(wi_up, h), refract(wi_up, h, eta_t / eta_i, cos_t))
-            pdf, f = self._lobe(wi_up, wo_up, h, is_r, eta_i, eta_t)
+            pdf, _, f_cos = self._lobe(wi_up, wo_up, h, is_r, eta_i, eta_t)
         ok = (wi[:, 2] != 0.0) & (cos_ih > 0.0) & np.all(np.isfinite(wo_up), axis=-1)
         ok &= np.where(is_r, wo_up[:, 2] > 0.0, wo_up[:, 2] < 0.0) & (pdf > 0.0) & np.isfinite(pdf)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            weight = np.where(ok, f * np.abs(wo_up[:, 2]) / np.where(ok, pdf, 1.0), 0.0)
+            weight = np.where(ok, f_cos / np.where(ok, pdf, 1.0), 0.0)
+        ok &= np.isfinite(weight)
+        weight = np.where(ok, weight, 0.0)
         pdf = np.where(ok, pdf, 0.0)
         wo = np.where(ok[:, None], wo_up * s[:, None], np.stack([-wi[:, 0], -wi[:, 1], wi[:, 2]], axis=-1))
         return wo, pdf, weight
@@ -211,14 +213,14 @@ class DielectricBSDF:
         """Solid-angle density of :meth:`sample` at ``wo``, both lobes (Walter et al. 2007, eq. 14 and 17)."""
         wi_up, wo_up, h, is_r, eta_i, eta_t = self._pair(wi, wo)
         with np.errstate(divide="ignore", invalid="ignore"):
-            pdf, _ = self._lobe(wi_up, wo_up, h, is_r, eta_i, eta_t)
+            pdf, _, _ = self._lobe(wi_up, wo_up, h, is_r, eta_i, eta_t)
         return np.where(np.isfinite(pdf), pdf, 0.0)
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """BSDF value ``f`` (no cosine): reflection where wi and wo are on the same side, else transmission."""
         wi_up, wo_up, h, is_r, eta_i, eta_t = self._pair(wi, wo)
         with np.errstate(divide="ignore", invalid="ignore"):
-            _, f = self._lobe(wi_up, wo_up, h, is_r, eta_i, eta_t)
+            _, f, _ = self._lobe(wi_up, wo_up, h, is_r, eta_i, eta_t)
         return np.where(np.isfinite(f), f, 0.0)
 
     # --- shared pieces ----------------------------------------------------------------
@@ -247,8 +249,8 @@ class DielectricBSDF:
         wi_up = np.where((wi[..., 2] != 0.0)[..., None], wi_up, 0.0)  # wi_z = 0: no lobe (pdf = f = 0)
         return wi_up, wo_up, h, is_r, eta_i, eta_t
 
-    def _lobe(self, wi_up, wo_up, h, is_r, eta_i, eta_t) -> tuple[np.ndarray, np.ndarray]:
-        """``(pdf, f)`` of the reflection (``is_r``) or transmission through ``h``; wi_up is above the surface."""
+    def _lobe(self, wi_up, wo_up, h, is_r, eta_i, eta_t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(pdf, f, f |cos_o|)`` of the reflection (``is_r``) or transmission through ``h``; wi_up is above."""
         cos_ih, cos_oh = _dot(wi_up, h), _dot(wo_up, h)
         cos_i, cos_o = np.abs(wi_up[..., 2]), np.abs(wo_up[..., 2])
         fr, _ = fresnel_dielectric(cos_ih, eta_t / eta_i)
@@ -260,7 +262,8 @@ class DielectricBSDF:
         g2 = self.dist.G2 if self.shadowing == "correlated" else self.dist.G2_separable
         g_r = g2(wi_up, wo_up, h)
         pdf_r = fr * p_h / (4.0 * np.abs(cos_oh))
-        f_r = fr * d * g_r / (4.0 * cos_i * cos_o)
+        # G / |cos_i| first: finite at grazing wi, where |cos_i| |cos_o| underflows (docs/math.md 7).
+        fc_r = fr * d * (g_r / cos_i) / 4.0
         # Transmission: p = (1 - F) p(h) eta_o^2 |wo.h| / (eta_i wi.h + eta_o wo.h)^2 (Walter 2007 eq. 17);
         # f = |wi.h| |wo.h| / (|cos_i| |cos_o|) eta^2 (1 - F) G D / (eta_i wi.h + eta_o wo.h)^2 with
         # eta = eta_i (radiance, wi the camera side) or eta_o (adjoint) (Walter 2007 eq. 21, docs/math.md 10).
@@ -268,12 +271,14 @@ class DielectricBSDF:
         denom = (eta_i * cos_ih + eta_t * cos_oh) ** 2
         pdf_t = (1.0 - fr) * p_h * eta_t**2 * np.abs(cos_oh) / denom
         eta_f = eta_t if self.adjoint else eta_i
-        f_t = (np.abs(cos_ih) * np.abs(cos_oh) / (cos_i * cos_o)
-               * eta_f**2 * (1.0 - fr) * self._g_transmit(wi_up, wo_up, h) * d / denom)
+        g_t = self._g_transmit(wi_up, wo_up, h)
+        fc_t = np.abs(cos_ih) * np.abs(cos_oh) * (g_t / cos_i) * eta_f**2 * (1.0 - fr) * d / denom
         ok = np.where(is_r, ok_r, ok_t)
         pdf = np.where(ok, np.where(is_r, pdf_r, pdf_t), 0.0)
-        f = np.where(ok, np.where(is_r, f_r, f_t), 0.0)
-        return pdf, f
+        # G is NaN where Lambda overflows (w_z^2 underflows): no throughput there, as for the conductor.
+        shadowed = ~(np.where(is_r, g_r, g_t) > 0.0)
+        f_cos = np.where(ok & ~shadowed, np.where(is_r, fc_r, fc_t), 0.0)
+        return pdf, f_cos / cos_o, f_cos
 
     def _g_transmit(self, wi_up: np.ndarray, wo_up: np.ndarray, h: np.ndarray) -> np.ndarray:
         """Shadowing-masking of a refraction, wi_up above and wo_up below the surface (docs/math.md 10).

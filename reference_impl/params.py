@@ -267,39 +267,51 @@ def parse_material(material: dict[str, Any], extra_keys: Collection[str] | None 
 
 
 def parse_flag(value: Any, name: str) -> bool:
-    """A boolean material value: ``true``/``false`` (any case), ``1``/``0``, or a bool."""
+    """A boolean material value: ``true``/``false``, ``yes``/``no``, ``on``/``off`` (any case), ``1``/``0``, a bool."""
     if isinstance(value, bool):
         return value
     text = str(value).strip().lower()
-    if text in ("1", "1.0", "true"):
+    if text in ("1", "1.0", "true", "yes", "on"):
         return True
-    if text in ("0", "0.0", "false"):
+    if text in ("0", "0.0", "false", "no", "off"):
         return False
     raise MaterialError(name, value, "true | false")
 
 
 def _iors(material: dict[str, Any]) -> tuple[float, float]:
-    """``(ext_ior, int_ior)`` of a dielectric material: from ``int_ior`` / ``ext_ior`` (defaults
-    :data:`DEFAULT_INT_IOR`, :data:`DEFAULT_EXT_IOR`) or ``eta`` (then ``int_ior = eta * ext_ior``).
+    """``(ext_ior, int_ior)`` of a dielectric material (docs/plans.md, "Material keys").
 
-    Each is finite and > 0, and ``int_ior != ext_ior``: an index-matched interface (eta = 1) does not
-    bend light, its transmission is the delta ``wo = -wi`` that a rough BTDF cannot represent.
+    None of ``int_ior``, ``ext_ior``, ``eta`` given: (:data:`DEFAULT_EXT_IOR`, :data:`DEFAULT_INT_IOR`).
+    Otherwise ``int_ior`` or ``eta`` (then ``int_ior = eta * ext_ior``; both only when they agree) is
+    required, ``ext_ior`` defaults to 1: the harness (``CheckedAdapter.ior``) reads the same keys and
+    takes a missing ``int_ior`` as 1, so ``ext_ior`` alone would be ambiguous. Each index is finite
+    and > 0, and ``int_ior != ext_ior``: an index-matched interface (eta = 1) does not bend light, its
+    transmission is the delta ``wo = -wi`` that a rough BTDF cannot represent.
     """
-    if "eta" in material and "int_ior" in material:
-        raise MaterialError("eta", material["eta"], "either `eta` (= int_ior / ext_ior) or `int_ior`, not both")
     positive = "a finite number > 0"
+    if not any(k in material for k in ("int_ior", "ext_ior", "eta")):
+        return DEFAULT_EXT_IOR, DEFAULT_INT_IOR
+    if "int_ior" not in material and "eta" not in material:
+        raise MaterialError("ext_ior", material["ext_ior"], "ext_ior together with int_ior or eta (= int_ior / "
+                            "ext_ior); alone it leaves int_ior ambiguous (default 1.5 here, 1 in the harness)")
     ext_ior = _number(material, "ext_ior", DEFAULT_EXT_IOR)
     if not (math.isfinite(ext_ior) and ext_ior > 0.0):
         raise MaterialError("ext_ior", material.get("ext_ior"), positive)
+    eta = None
     if "eta" in material:
         eta = _number(material, "eta")
         if not (math.isfinite(eta) and eta > 0.0):
             raise MaterialError("eta", material.get("eta"), positive)
-        int_ior, name = eta * ext_ior, "eta"
-    else:
-        int_ior, name = _number(material, "int_ior", DEFAULT_INT_IOR), "int_ior"
+    if "int_ior" in material:
+        int_ior, name = _number(material, "int_ior"), "int_ior"
         if not (math.isfinite(int_ior) and int_ior > 0.0):
             raise MaterialError("int_ior", material.get("int_ior"), positive)
+        if eta is not None and not math.isclose(eta, int_ior / ext_ior, rel_tol=1e-9):
+            raise MaterialError("eta", material["eta"], f"int_ior / ext_ior = {int_ior / ext_ior:g} "
+                                "(or leave one of them out)")
+    else:
+        assert eta is not None  # "int_ior" or "eta" is in the material (checked above)
+        int_ior, name = eta * ext_ior, "eta"
     if int_ior == ext_ior:
         raise MaterialError(name, material.get(name, int_ior), "a value with int_ior != ext_ior (eta = 1 is an "
                             "index-matched interface: light passes straight through, a delta, not a rough BTDF)")

@@ -285,6 +285,8 @@ def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng
 
 def float32_map(material: dict[str, Any]) -> dict[str, Any] | str:
     """float32 OpenCL sampler vs the float64 oracle over alpha x cos(theta_i), or 'unavailable'."""
+    if str(material.get("bsdf", "conductor")).lower() == "dielectric":
+        return "unavailable (bsdf=dielectric has no OpenCL kernel)"
     try:
         from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, opencl_available
     except ImportError:

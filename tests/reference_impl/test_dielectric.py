@@ -228,8 +228,8 @@ def test_generalized_reciprocity(material, shadowing):
     refl = (wi[:, 2] * wo[:, 2] > 0) & (f_io > 0)
     assert trans.sum() > 1000 and refl.sum() > 1000
     # rtol 1e-6: near the critical angle the Fresnel term from the two sides is ill-conditioned (~1e-8).
-    np.testing.assert_allclose(f_io / eta_i**2, f_oi / eta_o**2, rtol=1e-6)
-    np.testing.assert_allclose(a_io / eta_o**2, a_oi / eta_i**2, rtol=1e-6)
+    np.testing.assert_allclose(f_io / eta_i**2, f_oi / eta_o**2, rtol=1e-6, atol=1e-300)
+    np.testing.assert_allclose(a_io / eta_o**2, a_oi / eta_i**2, rtol=1e-6, atol=1e-300)
     # The two transport modes differ in the transmission by (eta_i / eta_o)^2 and agree in reflection.
     np.testing.assert_allclose(f_io[trans], a_io[trans] * (eta_i[trans] / eta_o[trans]) ** 2, rtol=1e-12,
                                atol=1e-300)  # Beckmann tails are denormal
@@ -296,6 +296,8 @@ def test_material_keys_and_defaults():
     m = parse_material({"model": "ggx", "bsdf": "dielectric", "alpha": 0.2, "eta": 1.33, "ext_ior": 1.1})
     assert m.int_ior == pytest.approx(1.33 * 1.1) and m.eta == pytest.approx(1.33)
     assert parse_material(m.to_dict()) == m
+    assert parse_material({**GGX_A, "eta": 1.5, "int_ior": 1.5}).int_ior == 1.5  # both, agreeing
+    assert parse_material({**GGX_A, "adjoint": "yes"}).adjoint
     assert parse_material({"model": "ggx", "alpha": 0.2}).bsdf == "conductor"
     assert "int_ior" in model_keys("ggx", "dielectric") and "fresnel" not in model_keys("ggx", "dielectric")
     assert "int_ior" not in model_keys("ggx")
@@ -308,7 +310,8 @@ def test_material_keys_and_defaults():
     ({"ext_ior": -1.0}, "ext_ior"),
     ({"int_ior": float("inf")}, "int_ior"),
     ({"eta": float("nan")}, "eta"),
-    ({"eta": 1.5, "int_ior": 1.5}, "eta"),
+    ({"eta": 1.4, "int_ior": 1.5}, "eta"),
+    ({"ext_ior": 1.33}, "ext_ior"),                # ambiguous: the harness would read int_ior = 1
     ({"fresnel": 0.5}, "fresnel"),
     ({"adjoint": "maybe"}, "adjoint"),
     ({"bsdf": "plastic"}, "bsdf"),
@@ -362,3 +365,32 @@ def test_reference_adapter_names_the_dielectric_keys():
         ReferenceAdapter({**GGX_A, "int_iro": 1.5})
     with pytest.raises(MaterialError, match="fresnel"):
         ReferenceAdapter({**GGX_A, "fresnel": 1.0})
+
+
+# --- stability -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("material", [
+    {"model": "ggx", "alpha_u": 1e-6, "alpha_v": 100.0},
+    {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.1, "sampling": "vndf", "eta": 1 / 1.5},
+    {"model": "beckmann", "alpha": 1.0, "sampling": "vndf"},
+    {"model": "beckmann", "alpha_u": 1e-6, "alpha_v": 1e-6},
+    {"model": "blinn", "exponent_u": -1.999, "exponent_v": 1e12},
+], ids=lambda m: "-".join(str(v) for v in m.values()))
+def test_extremes_stay_finite(material):
+    # Grazing wi down to the smallest normal double and exactly 0, on both sides, and special u.
+    import itertools
+
+    bsdf = DielectricBSDF({**material, "bsdf": "dielectric"})
+    special = [0.0, 0.25, 0.5, 0.75, 1.0 - 2.0**-53, 1e-300, 1.0 - 1e-9]
+    u = np.vstack([np.array(list(itertools.product(special, repeat=3))), np.random.default_rng(1).random((500, 3))])
+    for cos_i in (1.0, 0.5, 1e-8, 1e-300, 2.2250738585072014e-308, 0.0):
+        for side in (1.0, -1.0):
+            wi1 = np.array([np.sqrt(1 - cos_i**2) * 0.8, np.sqrt(1 - cos_i**2) * 0.6, side * cos_i])
+            wi = np.broadcast_to(wi1, u.shape).copy()
+            with np.errstate(all="ignore"):  # extremes raise floating-point warnings by design
+                wo, pdf, weight = bsdf.sample(wi, u)
+                p_eval, f_eval = bsdf.pdf(wi, wo), bsdf.eval(wi, wo)
+            for a in (pdf, weight, p_eval, f_eval):
+                assert np.all(np.isfinite(a)) and np.all(a >= 0.0), (cos_i, side)
+            assert np.all(np.isfinite(wo)) and np.allclose(np.linalg.norm(wo, axis=1), 1.0, atol=1e-9)
+            if cos_i == 0.0:
+                assert np.all(pdf == 0.0) and np.all(weight == 0.0)
