@@ -3,7 +3,7 @@
 ``sample``/``pdf``/``eval`` use the numpy float64 oracle. ``histogram`` (the harness's fast
 path) samples and bins inside an OpenCL kernel when pyopencl and a device are available, and
 falls back to chunked numpy otherwise. ``bsdf=dielectric`` selects the rough dielectric
-(docs/math.md 10): it declares ``sample_dimension = 3``, ``transmits = True`` and
+(docs/math.md 11): it declares ``sample_dimension = 3``, ``transmits = True`` and
 ``ior = (ext_ior, int_ior)``, and its histogram always takes the numpy path (the OpenCL kernels
 cover the conductor). Material keys beyond the protocol's:
 

@@ -5,7 +5,7 @@ G2), reflection ``wo = 2 (wi.h) h - wi`` and ``p(wo) = p(h) / (4 |wi.h|)`` (docs
 Samples with ``wo_z <= 0`` (or ``wi_z <= 0``) are failed samples: ``pdf = weight = 0``.
 
 Dielectric (:class:`DielectricBSDF`): reflection and refraction through the same microfacets with the
-exact unpolarized Fresnel term, wi on either side of the surface (docs/math.md 10).
+exact unpolarized Fresnel term, wi on either side of the surface (docs/math.md 11).
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ def make_bsdf(material: Material | dict, shadowing: str = "correlated") -> Condu
 
 
 def fresnel_dielectric(cos_i: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unpolarized Fresnel reflectance of a smooth dielectric interface (docs/math.md 10).
+    """Unpolarized Fresnel reflectance of a smooth dielectric interface (docs/math.md 11).
 
     Parameters
     ----------
@@ -135,7 +135,7 @@ def fresnel_dielectric(cos_i: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, 
     tir = sin2_t >= 1.0
     cos_t = np.where(tir, 0.0, np.sqrt(np.maximum(1.0 - sin2_t, 0.0)))
     with np.errstate(divide="ignore", invalid="ignore"):
-        # r_s = (c - eta cos_t) / (c + eta cos_t), r_p = (eta c - cos_t) / (eta c + cos_t)  (docs/math.md 10).
+        # r_s = (c - eta cos_t) / (c + eta cos_t), r_p = (eta c - cos_t) / (eta c + cos_t)  (docs/math.md 11).
         r_s = (c - eta * cos_t) / (c + eta * cos_t)
         r_p = (eta * c - cos_t) / (eta * c + cos_t)
         f = 0.5 * (r_s * r_s + r_p * r_p)
@@ -148,14 +148,14 @@ class DielectricBSDF:
     ``wi`` is the fixed direction (the camera side, Mitsuba's ``si.wi``, pbrt's ``wo``), ``wo`` the
     sampled one (towards the light). ``eval`` is the radiance BSDF, or the adjoint (importance) one
     when the material sets ``adjoint``; the two differ in the transmission by ``(eta_i / eta_o)^2``
-    (docs/math.md 10). ``int_ior`` is the index on the -z side, ``ext_ior`` on the +z side.
+    (docs/math.md 11). ``int_ior`` is the index on the -z side, ``ext_ior`` on the +z side.
 
     Parameters
     ----------
     material : Material or dict
         A validated material with ``bsdf == "dielectric"``, or a protocol dict.
     shadowing : {"correlated", "separable"}
-        Height-correlated (default; docs/math.md 10 for the transmission form) or separable
+        Height-correlated (default; docs/math.md 11 for the transmission form) or separable
         ``G1(wi) G1(wo)`` (Mitsuba's roughdielectric).
     """
 
@@ -182,7 +182,7 @@ class DielectricBSDF:
     def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sample ``wo``; returns ``(wo, pdf, weight)`` with ``weight = f |cos_o| / pdf``.
 
-        ``u[:, 0] < F(wi . m)`` reflects, otherwise the sample refracts (docs/math.md 10); failed
+        ``u[:, 0] < F(wi . m)`` reflects, otherwise the sample refracts (docs/math.md 11); failed
         samples (a back-facing or horizon microfacet, a reflection below or a refraction above the
         surface, ``wi_z = 0``) have ``pdf = weight = 0`` and the finite ``wo`` of the conductor.
         """
@@ -266,7 +266,7 @@ class DielectricBSDF:
         fc_r = fr * d * (g_r / cos_i) / 4.0
         # Transmission: p = (1 - F) p(h) eta_o^2 |wo.h| / (eta_i wi.h + eta_o wo.h)^2 (Walter 2007 eq. 17);
         # f = |wi.h| |wo.h| / (|cos_i| |cos_o|) eta^2 (1 - F) G D / (eta_i wi.h + eta_o wo.h)^2 with
-        # eta = eta_i (radiance, wi the camera side) or eta_o (adjoint) (Walter 2007 eq. 21, docs/math.md 10).
+        # eta = eta_i (radiance, wi the camera side) or eta_o (adjoint) (Walter 2007 eq. 21, docs/math.md 11).
         ok_t = front & (wo_up[..., 2] < 0.0) & (cos_oh < 0.0) & (fr < 1.0)
         denom = (eta_i * cos_ih + eta_t * cos_oh) ** 2
         pdf_t = (1.0 - fr) * p_h * eta_t**2 * np.abs(cos_oh) / denom
@@ -281,11 +281,11 @@ class DielectricBSDF:
         return pdf, f_cos / cos_o, f_cos
 
     def _g_transmit(self, wi_up: np.ndarray, wo_up: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """Shadowing-masking of a refraction, wi_up above and wo_up below the surface (docs/math.md 10).
+        """Shadowing-masking of a refraction, wi_up above and wo_up below the surface (docs/math.md 11).
 
         Separable: ``G1(wi, h) G1(wo, h)``, ``G1`` of the lower ``wo`` taken as that of ``-wo``
         (Lambda depends on ``w_z^2``; Walter 2007 eq. 23's ``chi+(wo.h / wo.n)``). Height-correlated:
-        ``B(1 + Lambda(wi), 1 + Lambda(wo))``, the Beta function (docs/math.md 10).
+        ``B(1 + Lambda(wi), 1 + Lambda(wo))``, the Beta function (docs/math.md 11).
         """
         if self.shadowing == "separable":
             return self.dist.G1(wi_up, h) * self.dist.G1(-wo_up, h)

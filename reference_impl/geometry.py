@@ -35,7 +35,7 @@ def half_vector(wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
 
 
 def refract(wi: np.ndarray, m: np.ndarray, eta: np.ndarray, cos_t: np.ndarray) -> np.ndarray:
-    """Refraction of ``wi`` through the microfacet ``m`` (``wi . m > 0``) into the other medium (docs/math.md 10).
+    """Refraction of ``wi`` through the microfacet ``m`` (``wi . m > 0``) into the other medium (docs/math.md 11).
 
     ``eta = eta_t / eta_i`` is the relative index (the far side over ``wi``'s side) and
     ``cos_t = sqrt(1 - (1 - (wi.m)^2) / eta^2) >= 0`` the cosine of the refracted angle; the result

@@ -7,7 +7,7 @@ A material is a plain dict as the adapter protocol defines it::
     {"model": "ggx", "bsdf": "dielectric", "alpha": 0.3, "int_ior": 1.5}
 
 ``bsdf`` selects the reference BSDF built on the model's distribution: ``conductor`` (default) or
-``dielectric`` (Walter et al. 2007, docs/math.md 10), which takes the indices of refraction instead of
+``dielectric`` (Walter et al. 2007, docs/math.md 11), which takes the indices of refraction instead of
 ``fresnel``.
 
 Validation raises :class:`MaterialError`, which names the parameter and the range it allows.

@@ -1,4 +1,4 @@
-"""The reference rough dielectric (Walter et al. 2007; docs/math.md 10): Fresnel, pdf, chi2, weight,
+"""The reference rough dielectric (Walter et al. 2007; docs/math.md 11): Fresnel, pdf, chi2, weight,
 reciprocity, energy, the smooth limit, material keys and the reference adapter."""
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def test_fresnel_known_values():
 
 
 def test_fresnel_is_the_same_from_both_sides():
-    # F(theta_i, eta) = F(theta_t, 1/eta): the reflectance of a refraction pair (docs/math.md 10).
+    # F(theta_i, eta) = F(theta_t, 1/eta): the reflectance of a refraction pair (docs/math.md 11).
     c = np.linspace(0.01, 1.0, 200)
     for eta in (1.5, 1 / 1.5, 2.4):
         f, cos_t = fresnel_dielectric(c, np.full_like(c, eta))
@@ -216,7 +216,7 @@ def _random_pairs(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("material", [m for m, _ in CASES[::2]], ids=lambda m: _id((m, 0)))
 def test_generalized_reciprocity(material, shadowing):
     # Radiance BSDF with wi the camera side: f(wi, wo) / eta(wi)^2 == f(wo, wi) / eta(wo)^2; the
-    # adjoint: f(wi, wo) / eta(wo)^2 == f(wo, wi) / eta(wi)^2 (Veach 1997, 5.2; docs/math.md 10).
+    # adjoint: f(wi, wo) / eta(wo)^2 == f(wo, wi) / eta(wi)^2 (Veach 1997, 5.2; docs/math.md 10 and 11).
     wi, wo = _random_pairs(40_000, 8)
     rad = DielectricBSDF(material, shadowing=shadowing)
     adj = DielectricBSDF({**material, "adjoint": "true"}, shadowing=shadowing)
@@ -262,7 +262,7 @@ def _close_to(wo: np.ndarray, target: np.ndarray) -> None:
                                         (45.0, 1 / 1.5), (160.0, 1 / 1.5)])
 def test_smooth_limit_is_the_fresnel_split(model, theta, eta):
     # alpha -> 0: the reflected fraction is F(cos theta_i), wo the mirror or Snell direction, the adjoint
-    # albedo 1 and the radiance transmission weight (eta_i / eta_t)^2 (docs/math.md 10).
+    # albedo 1 and the radiance transmission weight (eta_i / eta_t)^2 (docs/math.md 11).
     n = 100_000
     material = {"model": model, "bsdf": "dielectric", "alpha_u": 2e-4, "alpha_v": 1e-4, "eta": eta,
                 "sampling": "vndf"}
