@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
 from bsdfcheck.reference_impl.distributions import WalterBeckmann
 from bsdfcheck.reference_impl.params import parse_material
 
@@ -39,13 +39,14 @@ def _flag(value: Any, name: str) -> bool:
     raise BadInputError(name, value, "true | false")
 
 
-def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF, dict[str, Any]]:
+def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF | DielectricBSDF, dict[str, Any]]:
     """The reference BSDF for ``material`` after its renderer convention.
 
     Returns
     -------
-    (ConductorBSDF, dict)
-        The BSDF and a description of what was applied (convention, shadowing, alphas used).
+    (ConductorBSDF or DielectricBSDF, dict)
+        The BSDF (the material's ``bsdf`` key: conductor or dielectric) and a description of what was
+        applied (convention, shadowing, alphas used).
 
     Raises
     ------
@@ -75,7 +76,7 @@ def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF, dict[str, An
     if shadowing not in SHADOWING:
         raise BadInputError("shadowing", m.get("shadowing"), " | ".join(SHADOWING))
     params = parse_material(m)
-    bsdf = ConductorBSDF(params, shadowing=shadowing)
+    bsdf = make_bsdf(params, shadowing=shadowing)
     if convention == "mitsuba" and params.model == "beckmann":
         bsdf.dist = WalterBeckmann(params.ax, params.ay)
         applied["beckmann_g1"] = "Walter 2007 rational approximation"

@@ -3,6 +3,9 @@ reciprocity, energy, the smooth limit, material keys and the reference adapter."
 
 from __future__ import annotations
 
+import itertools
+import json
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -12,6 +15,7 @@ from bsdfcheck.errors import BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, fresnel_dielectric, make_bsdf
 from bsdfcheck.reference_impl.geometry import reflect, refract
 from bsdfcheck.reference_impl.params import MaterialError, model_keys, parse_material
+from tests.conftest import run_cli
 
 GGX_A = {"model": "ggx", "bsdf": "dielectric", "alpha_u": 0.3, "alpha_v": 0.15}
 # (material, theta_i in degrees): eta 1.5 and 1/1.5, wi above and below the horizon, every model.
@@ -377,8 +381,6 @@ def test_reference_adapter_names_the_dielectric_keys():
 ], ids=lambda m: "-".join(str(v) for v in m.values()))
 def test_extremes_stay_finite(material):
     # Grazing wi down to the smallest normal double and exactly 0, on both sides, and special u.
-    import itertools
-
     bsdf = DielectricBSDF({**material, "bsdf": "dielectric"})
     special = [0.0, 0.25, 0.5, 0.75, 1.0 - 2.0**-53, 1e-300, 1.0 - 1e-9]
     u = np.vstack([np.array(list(itertools.product(special, repeat=3))), np.random.default_rng(1).random((500, 3))])
@@ -394,3 +396,22 @@ def test_extremes_stay_finite(material):
             assert np.all(np.isfinite(wo)) and np.allclose(np.linalg.norm(wo, axis=1), 1.0, atol=1e-9)
             if cos_i == 0.0:
                 assert np.all(pdf == 0.0) and np.all(weight == 0.0)
+
+
+# --- the harness's checks on the reference dielectric ----------------------------------------------
+HARNESS_CHECKS = "chi2,pdf-integral,weight,reciprocity,furnace"
+
+
+@pytest.mark.parametrize("material", [
+    "ggx:bsdf=dielectric,alpha_u=0.3,alpha_v=0.1,int_ior=1.5",
+    "beckmann:bsdf=dielectric,alpha_u=0.2,alpha_v=0.4,eta=0.6666666666666666,sampling=vndf,shadowing=separable",
+])
+def test_harness_checks_pass_from_both_sides(material, tmp_path):
+    out = tmp_path / "r.json"
+    r = run_cli("check", "--adapter", "reference", "--material", material, "--checks", HARNESS_CHECKS,
+                "--wi-theta", "45,135", "--samples", "200000", "--seed", "7", "--no-progress", "--quiet",
+                "--json", str(out))
+    results = json.loads(out.read_text())["results"]
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert len(results) == 2 * len(HARNESS_CHECKS.split(","))
+    assert all(x["status"] == "passed" for x in results), [(x["check"], x["wi"], x["reason"]) for x in results]
