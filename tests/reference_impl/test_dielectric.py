@@ -415,3 +415,29 @@ def test_harness_checks_pass_from_both_sides(material, tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert len(results) == 2 * len(HARNESS_CHECKS.split(","))
     assert all(x["status"] == "passed" for x in results), [(x["check"], x["wi"], x["reason"]) for x in results]
+
+
+@pytest.mark.parametrize("model", ["ggx", "beckmann"])
+@pytest.mark.parametrize("int_ior", [1.5, 1 / 1.5])
+def test_agrees_with_mitsuba_roughdielectric(model, int_ior):
+    # Mitsuba 3's roughdielectric (radiance mode, visible-normal sampling, separable G1 G1, Walter's
+    # Beckmann G1) against the reference under the same convention, on random pairs over the sphere.
+    pytest.importorskip("mitsuba")
+    from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.reference_impl.distributions import WalterBeckmann
+
+    mi = load_adapter("mitsuba", {"model": "mitsuba", "plugin": "roughdielectric", "distribution": model,
+                                  "alpha_u": 0.3, "alpha_v": 0.1, "int_ior": int_ior, "ext_ior": 1.0})
+    ref = DielectricBSDF({"model": model, "bsdf": "dielectric", "alpha_u": 0.3, "alpha_v": 0.1, "int_ior": int_ior,
+                          "sampling": "vndf"}, shadowing="separable")
+    if model == "beckmann":
+        ref.dist = WalterBeckmann(0.3, 0.1)
+    wi, wo = _random_pairs(20_000, 1)
+    f_mi = np.asarray(mi.eval(wi, wo), dtype=np.float64).reshape(len(wi), -1)[:, 0]
+    p_mi = np.asarray(mi.pdf(wi, wo), dtype=np.float64)
+    f_ref, p_ref = ref.eval(wi, wo), ref.pdf(wi, wo)
+    big_f, big_p = f_ref > 1e-3, p_ref > 1e-3
+    assert np.count_nonzero(big_f & (wi[:, 2] * wo[:, 2] < 0)) > 200  # transmission pairs from both sides
+    np.testing.assert_allclose(f_mi[big_f], f_ref[big_f], rtol=1e-3)  # Mitsuba runs in float32
+    # Beckmann: Mitsuba's VNDF pdf uses Walter's rational G1 for the projected area, 0.35 % off (docs/math.md 3).
+    np.testing.assert_allclose(p_mi[big_p], p_ref[big_p], rtol=1e-3 if model == "ggx" else 5e-3)
