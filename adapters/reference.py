@@ -123,7 +123,7 @@ def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: i
     done = 0
     while done < n:
         m = min(chunk, n - done)
-        wo, pdf, weight = sampler.sample(np.broadcast_to(wi, (m, 3)).copy(), rng.random((m, dim)))
+        wo, pdf, weight = sampler.sample(np.broadcast_to(wi, (m, 3)).copy(), rng.random((m, dim)))[:3]
         failed = (pdf <= 0.0) | (weight <= 0.0)
         counts += domain.histogram(wo, failed)
         done += m
