@@ -399,22 +399,31 @@ def test_extremes_stay_finite(material):
 
 
 # --- the harness's checks on the reference dielectric ----------------------------------------------
-HARNESS_CHECKS = "chi2,pdf-integral,weight,reciprocity,furnace"
+def _harness(material: str, checks: str, tmp_path) -> None:
+    """``bsdfcheck check`` from wi 45 and 135 degrees: exit 0, every result passed."""
+    out = tmp_path / "r.json"
+    r = run_cli("check", "--adapter", "reference", "--material", material, "--checks", checks,
+                "--wi-theta", "45,135", "--samples", "200000", "--seed", "7", "--no-progress", "--quiet",
+                "--json", str(out))
+    results = json.loads(out.read_text())["results"]
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert len(results) == 2 * len(checks.split(","))
+    assert all(x["status"] == "passed" for x in results), [(x["check"], x["wi"], x["reason"]) for x in results]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("material", [
     "ggx:bsdf=dielectric,alpha_u=0.3,alpha_v=0.1,int_ior=1.5",
     "beckmann:bsdf=dielectric,alpha_u=0.2,alpha_v=0.4,eta=0.6666666666666666,sampling=vndf,shadowing=separable",
 ])
 def test_harness_checks_pass_from_both_sides(material, tmp_path):
-    out = tmp_path / "r.json"
-    r = run_cli("check", "--adapter", "reference", "--material", material, "--checks", HARNESS_CHECKS,
-                "--wi-theta", "45,135", "--samples", "200000", "--seed", "7", "--no-progress", "--quiet",
-                "--json", str(out))
-    results = json.loads(out.read_text())["results"]
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert len(results) == 2 * len(HARNESS_CHECKS.split(","))
-    assert all(x["status"] == "passed" for x in results), [(x["check"], x["wi"], x["reason"]) for x in results]
+    _harness(material, "chi2,pdf-integral,weight,reciprocity,furnace,diff", tmp_path)
+
+
+@pytest.mark.slow
+def test_harness_stability_passes_from_both_sides(tmp_path):
+    # The full sweep (alphas 1e-6..100, grazing wi on both sides, special u per dimension): ~100 s.
+    _harness("ggx:bsdf=dielectric,alpha_u=0.3,alpha_v=0.1,int_ior=1.5", "stability", tmp_path)
 
 
 @pytest.mark.parametrize("model", ["ggx", "beckmann"])
