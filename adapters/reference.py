@@ -77,17 +77,34 @@ class ReferenceAdapter:
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
         """Sample ``n`` directions and bin them into ``domain`` (+1 absorbed cell).
 
-        The uniform sphere grid is sampled and binned inside the OpenCL kernel; other domains
-        (lobe-adapted ones) are sampled by the OpenCL ``sample`` kernel and binned with numpy;
-        without OpenCL, numpy does both. :attr:`last_backend` says which ran.
+        The uniform sphere grid and the (unrotated) lobe-adapted grids are sampled and binned
+        inside the OpenCL kernel (lobe grids by a branch-free search on their edges); other
+        domains (the slope chart) are sampled by the OpenCL ``sample`` kernel and binned with
+        numpy; without OpenCL, numpy does both. :attr:`last_backend` says which ran.
         """
         cl = self._opencl()
         wi = np.asarray(wi, dtype=np.float64)
-        if cl is not None and domain.frame is None and domain.kind == "sphere":
-            self.last_backend = "opencl-histogram"
+        if cl is not None and domain.frame is None and domain.kind in ("sphere", "lobe"):
+            # Lobe-adapted cells: the same kernel samples, binned by a search on the edges.
+            self.last_backend = "opencl-histogram" if domain.kind == "sphere" else "opencl-histogram-edges"
             return cl.histogram(wi, int(n), int(seed), domain)
         self.last_backend = "opencl-sample+numpy-bins" if cl is not None else "numpy"
         return numpy_histogram(cl if cl is not None else self.bsdf, wi, n, seed, domain)
+
+    def integrate_regions(self, wi: np.ndarray, regions: np.ndarray, order: int) -> np.ndarray | None:
+        """The integrator's Gauss-Legendre sums of :meth:`pdf` on ``regions`` in the OpenCL kernel.
+
+        See :meth:`bsdfcheck.reference_impl.opencl_backend.OpenCLSampler.integrate_regions`;
+        ``None`` without OpenCL or float64 on the device (the harness then evaluates :meth:`pdf`).
+        """
+        cl = self._opencl()
+        if cl is None:
+            return None
+        from bsdfcheck.reference_impl.opencl_backend import device_has_fp64
+
+        if not device_has_fp64():
+            return None
+        return cl.integrate_regions(wi, regions, order)
 
     @property
     def fast_path(self) -> str:

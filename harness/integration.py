@@ -36,6 +36,10 @@ from numpy.polynomial.legendre import leggauss
 from .domain import Domain
 
 PdfFn = Callable[[np.ndarray], np.ndarray]
+#: Optional fast path: regions ``(R, 5)`` and the rule's order -> the rule's value per region (the
+#: same tensor Gauss-Legendre sums :class:`_Evaluator` computes, e.g. in an OpenCL kernel), or
+#: ``None`` when it cannot (the numpy path then takes over).
+RegionFn = Callable[[np.ndarray, int], "np.ndarray | None"]
 
 
 @dataclass
@@ -159,16 +163,24 @@ def _rule_on(regions: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, n
 class _Evaluator:
     """Evaluates the pdf on the nodes of many regions, in bounded batches."""
 
-    def __init__(self, pdf_fn: PdfFn, domain: Domain, order: int, batch_points: int):
+    def __init__(self, pdf_fn: PdfFn, domain: Domain, order: int, batch_points: int,
+                 region_fn: RegionFn | None = None):
         self.pdf_fn = pdf_fn
         self.domain = domain
         self.order = order
         self.batch_points = batch_points
+        self.region_fn = region_fn
         self.evaluations = 0
 
     def integrate(self, regions: np.ndarray) -> np.ndarray:
-        out = np.empty(len(regions))
         per = self.order**2
+        if self.region_fn is not None:
+            fast = self.region_fn(regions, self.order)
+            if fast is not None:
+                self.evaluations += per * len(regions)
+                return np.asarray(fast, dtype=np.float64).reshape(len(regions))
+            self.region_fn = None  # not available: numpy from now on
+        out = np.empty(len(regions))
         step = max(1, self.batch_points // per)
         for start in range(0, len(regions), step):
             part = regions[start : start + step]
@@ -230,6 +242,7 @@ def integrate_cells(
     max_evaluations: int = MAX_EVALUATIONS,
     label: str = "",
     notify_after_s: float | None = NOTIFY_AFTER_S,
+    region_fn: RegionFn | None = None,
 ) -> CellIntegrals:
     """Integrate ``pdf_fn`` over every cell of ``domain`` to the accuracy ``n_samples`` needs.
 
@@ -262,6 +275,11 @@ def integrate_cells(
         What is being integrated, for the progress lines on stderr.
     notify_after_s : float or None
         Report progress on stderr once the integration has run this long (None: never).
+    region_fn : callable or None
+        Fast path for the rule's sums on whole regions (:data:`RegionFn`, e.g. the reference
+        adapter's OpenCL kernel): the same nodes, weights and pdf, so the refinement and the error
+        bound are computed exactly as on the numpy path; ``None`` (or a call returning ``None``):
+        ``pdf_fn`` on the nodes.
 
     Returns
     -------
@@ -272,7 +290,7 @@ def integrate_cells(
 
     t0 = time.perf_counter()
     next_note = None if notify_after_s is None else t0 + float(notify_after_s)
-    ev = _Evaluator(pdf_fn, domain, order, batch_points)
+    ev = _Evaluator(pdf_fn, domain, order, batch_points, region_fn)
     k = domain.n_cells
     n = float(n_samples)
 

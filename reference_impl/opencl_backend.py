@@ -144,6 +144,37 @@ def _program(model: str, sampling: str, precision: str) -> Any:
     return prog
 
 
+def _edges_ok(domain) -> bool:
+    """Whether a domain's edges suit the search kernels: increasing, from 0 to 2 pi and -1 to 1."""
+    p, z = domain.phi_edges, domain.z_edges
+    return bool(
+        len(p) >= 2 and len(z) >= 2 and np.all(np.diff(p) > 0.0) and np.all(np.diff(z) > 0.0)
+        and p[0] == 0.0 and abs(p[-1] - 2.0 * np.pi) <= 1e-12 and z[0] == -1.0 and z[-1] == 1.0
+    )
+
+
+#: Fine bins per axis of the lookup table of non-uniform cells (``edge_index`` in sampler.cl).
+EDGE_LUT_BINS = 1 << 13
+
+
+def _edge_lut(edges: np.ndarray, n_lut: int = EDGE_LUT_BINS) -> tuple[np.ndarray, float, int]:
+    """Lookup table of ``edge_index`` (sampler.cl): the cell of each fine bin's start, the scale
+    ``n_lut / (e[-1] - e[0])`` and the step count ``fix`` (1 + the most edges inside one fine bin).
+
+    Computed in the edges' own precision, so the kernel's ``(x - e[0]) * scale`` and the table
+    agree on which fine bin a value starts; ``fix`` adds one step of slack for rounding.
+    """
+    e = np.asarray(edges)
+    real = e.dtype.type
+    scale = real(n_lut) / (e[-1] - e[0])
+    starts = e[0] + np.arange(n_lut, dtype=e.dtype) / scale
+    lut = np.clip(np.searchsorted(e, starts, side="right") - 1, 0, len(e) - 2).astype(np.uint32)
+    # Edges per fine bin: by the fine bin each interior edge falls in.
+    pos = np.clip(((e[1:-1] - e[0]) * scale).astype(np.int64), 0, n_lut - 1)
+    most = int(np.bincount(pos, minlength=n_lut).max()) if len(pos) else 0
+    return lut, float(scale), most + 2
+
+
 def _round_up(n: int, m: int) -> int:
     return max(m, (n + m - 1) // m * m)
 
@@ -198,7 +229,9 @@ class OpenCLSampler:
         self._vector = True if vector is None else bool(vector)
         self._width = vector_width(self.material.model, precision) if self._vector else 1
         self._k_bin = self._cl.Kernel(self._prog, "bin_kernel_vec" if self._vector else "bin_kernel")
+        self._k_bin_edges = self._cl.Kernel(self._prog, "bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")
+        self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel and its parameters
         self._params = self._cl.Buffer(
             self._ctx,
             self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
@@ -223,6 +256,16 @@ class OpenCLSampler:
             # Rounding may reach 1.0; keep random numbers in [0, 1) like the kernel's generator.
             out = np.minimum(out, np.float32(1.0 - 2.0**-24))
         return out
+
+    def _edge_args(self, edges: np.ndarray) -> tuple:
+        """Kernel arguments of one axis of non-uniform cells (``EDGE_ARGS`` in sampler.cl)."""
+        cl = self._cl
+        mf = cl.mem_flags
+        e = np.ascontiguousarray(edges, dtype=self.dtype)
+        lut, scale, fix = _edge_lut(e)
+        return (cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=e), np.uint32(len(e)),
+                cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lut), np.uint32(len(lut)),
+                self.dtype.type(scale), np.uint32(fix))
 
     def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sample outgoing directions for explicit random numbers.
@@ -303,8 +346,9 @@ class OpenCLSampler:
         """
         if domain.frame is not None:
             raise ValueError("OpenCL histogram needs an unrotated domain")
-        if not (_is_uniform(domain.phi_edges, 0.0, 2.0 * np.pi) and _is_uniform(domain.z_edges, -1.0, 1.0)):
-            raise ValueError("OpenCL histogram needs uniform phi edges on [0, 2 pi] and z edges on [-1, 1]")
+        uniform = _is_uniform(domain.phi_edges, 0.0, 2.0 * np.pi) and _is_uniform(domain.z_edges, -1.0, 1.0)
+        if not uniform and not _edges_ok(domain):
+            raise ValueError("OpenCL histogram needs increasing phi edges on [0, 2 pi] and z edges on [-1, 1]")
         cl = self._cl
         n = int(n)
         if n < 0:
@@ -325,14 +369,19 @@ class OpenCLSampler:
         host = np.zeros((COUNT_LANES, n_bins), dtype=np.uint32)
         d_hist = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
         key = np.uint64(_seed_key(seed))
+        if uniform:
+            k_bin, cells = self._k_bin, (np.uint32(domain.n_phi), np.uint32(domain.n_z))
+        else:
+            # Non-uniform (lobe-adapted) cells: the same samples, binned by a search on the edges.
+            k_bin = self._k_bin_edges
+            cells = self._edge_args(domain.phi_edges) + self._edge_args(domain.z_edges)
         done = 0
         pending = 0
         while done < n:
             m = min(chunk, n - done)
-            self._k_bin(
+            k_bin(
                 self._queue, (_round_up(-(-m // width), local),), (local,),
-                wx, wy, wz, self._params, key, np.uint64(done),
-                np.uint32(domain.n_phi), np.uint32(domain.n_z), d_bins,
+                wx, wy, wz, self._params, key, np.uint64(done), *cells, d_bins,
             )  # fmt: skip
             self._k_count(
                 self._queue, (COUNT_LANES,), (1,),
@@ -348,3 +397,63 @@ class OpenCLSampler:
                     cl.enqueue_fill_buffer(self._queue, d_hist, np.uint32(0), 0, host.nbytes)
         self._queue.finish()
         return total
+
+    def integrate_regions(self, wi: np.ndarray, regions: np.ndarray, order: int) -> np.ndarray:
+        """The integrator's tensor Gauss-Legendre rule of ``pdf(wi, .)`` on regions of the ``(phi, s)`` chart.
+
+        The kernel counterpart of :class:`bsdfcheck.integration._Evaluator` for the chart of
+        :meth:`bsdfcheck.domain.Domain.points` without a frame rotation (``z = tag (1 - s^2)``,
+        measure ``2 s``): the same nodes, weights and pdf (:meth:`ConductorBSDF.pdf`'s formulas), in
+        float64 whatever :attr:`precision` is, so the sums agree with the numpy path to rounding
+        (docs/math.md 5; tests/reference_impl/test_opencl.py measures it).
+
+        Parameters
+        ----------
+        wi : (3,) array
+            Incident direction.
+        regions : (R, 5) array
+            Rows ``(u0, u1, v0, v1, tag)`` (:meth:`~bsdfcheck.domain.Domain.integration_regions`).
+        order : int
+            Gauss-Legendre points per dimension.
+
+        Returns
+        -------
+        (R,) float64 array
+            The rule's value per region.
+
+        Raises
+        ------
+        RuntimeError
+            If the device has no float64.
+        """
+        from numpy.polynomial.legendre import leggauss
+
+        if not device_has_fp64():
+            raise RuntimeError("the OpenCL device has no float64 support")
+        cl = self._cl
+        if self._region is None:
+            prog = _program(self.material.model, self.material.sampling, "float64")
+            params = self._param_array().astype(np.float64)
+            mf = cl.mem_flags
+            self._region = (cl.Kernel(prog, "pdf_region_kernel"),
+                            cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=params))
+        kernel, d_params = self._region
+        reg = np.ascontiguousarray(regions, dtype=np.float64).reshape(-1, 5)
+        r = len(reg)
+        out = np.empty(r, dtype=np.float64)
+        if r == 0:
+            return out
+        x, w = leggauss(int(order))
+        gl = np.ascontiguousarray(np.concatenate([0.5 * (x + 1.0), 0.5 * w]), dtype=np.float64)
+        mf = cl.mem_flags
+        d_reg = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=reg)
+        d_gl = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=gl)
+        d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
+        wx, wy, wz = (np.float64(v) for v in np.asarray(wi, dtype=np.float64).reshape(3))
+        kernel(
+            self._queue, (_round_up(r, LOCAL_SIZE_VEC),), (LOCAL_SIZE_VEC,),
+            wx, wy, wz, d_params, d_reg, np.uint32(r), np.uint32(order), d_gl, d_out,
+        )  # fmt: skip
+        cl.enqueue_copy(self._queue, out, d_out)
+        self._queue.finish()
+        return out

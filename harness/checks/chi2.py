@@ -93,7 +93,8 @@ def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
 
     def integrate():
         return integrate_cells(bound_pdf(ctx), domain, ctx.samples, tau=tau, max_level=max_level,
-                               label=_label(ctx, "chi2"), max_evaluations=evaluation_budget(ctx))
+                               label=_label(ctx, "chi2"), max_evaluations=evaluation_budget(ctx),
+                               region_fn=region_integrator(ctx, domain))
 
     if ctx.memo is None:
         return integrate()
@@ -114,6 +115,28 @@ def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
     if key not in ctx.memo:
         ctx.memo[key] = integrate()
     return ctx.memo[key]
+
+
+def region_integrator(ctx: CheckContext, domain: Domain):
+    """The adapter's fast path for the integrator's region sums, bound to ``wi``, or ``None``.
+
+    An adapter may offer ``integrate_regions(wi, regions, order)``: the tensor Gauss-Legendre sums
+    of its pdf over regions of the ``(phi, s)`` chart of :meth:`Domain.points` (the reference
+    adapter runs them in an OpenCL kernel; it returns ``None`` where it cannot). Only domains
+    that use that chart unrotated qualify (the sphere and lobe-adapted grids, not the slope
+    chart); option ``no_fast_path`` turns it off, as it does the histogram fast path.
+    """
+    if ctx.options.get("no_fast_path", False) or not ctx.adapter.has("integrate_regions"):
+        return None
+    if domain.frame is not None or type(domain).points is not Domain.points:
+        return None
+    fn = ctx.adapter.inner.integrate_regions
+    wi = np.asarray(ctx.wi_vector, dtype=np.float64)
+
+    def region_fn(regions: np.ndarray, order: int):
+        return fn(wi, regions, order)
+
+    return region_fn
 
 
 def _label(ctx: CheckContext, check: str) -> str:
@@ -210,7 +233,8 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
             alt_integ = integrate_cells(bound_pdf(ctx), alt, n, tau=tau,
                                         max_level=int(ctx.options.get("max_level", 10)),
                                         max_evaluations=evaluation_budget(ctx),
-                                        label=_label(ctx, f"chi2 cross-check on the {alt.kind} domain"))
+                                        label=_label(ctx, f"chi2 cross-check on the {alt.kind} domain"),
+                                        region_fn=region_integrator(ctx, alt))
             cross.update(alternative_domain=alt.describe(), alternative_integral=alt_integ.total,
                          alternative_error=alt_integ.total_error, alternative_converged=alt_integ.converged,
                          time_s=time.perf_counter() - t_alt)

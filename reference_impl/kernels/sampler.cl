@@ -308,3 +308,133 @@ __kernel void count_kernel(__global const uint *bins, const uint n, const uint p
     for (uint j = lo; j < hi; ++j)
         h[bins[j]] += 1u;
 }
+
+/* ---------------------------------------------------------------- non-uniform cells --------- */
+/* Cell of x among the increasing edges e[0 .. n_edges - 1]: numpy's searchsorted(e, x, 'right') - 1
+ * clipped to [0, n_edges - 2] (bsdfcheck.domain.Domain.cell_index), by a branch-free binary search
+ * whose step count depends only on n_edges (Khuong & Morin 2017, "Array layouts for
+ * comparison-based searching": the branch-free form): base + (e[base] <= x) counts the edges <= x. */
+/* Cell of x among the increasing edges e[0 .. n_edges - 1] (n_edges - 1 cells): numpy's
+ * searchsorted(e, x, 'right') - 1 clipped to [0, n_edges - 2] (bsdfcheck.domain.Domain.cell_index),
+ * without a data-dependent search: lut[j] is the cell of the start of fine bin j of a uniform
+ * partition of [e[0], e[n_edges - 1]] into n_lut bins (host: OpenCLSampler._edge_lut), and at most
+ * `fix` - 1 edges fall inside one fine bin, so one step down (x rounded into the next fine bin) and
+ * a search among the next `fix` cells reach it (a bucketed lookup, as in a uniform hash grid). */
+INLINE uint edge_index(REAL x, __global const REAL *e, uint n_edges, __global const uint *lut,
+                       uint n_lut, REAL scale, uint fix)
+{
+    REAL t = (x - e[0]) * scale;
+    int j = (int)CLAMPR(t, R(0.0), (REAL)(n_lut - 1u));
+    uint last = n_edges - 2u;
+    uint c = lut[j];
+    c = (c > 0u && e[c] > x) ? c - 1u : c;
+    /* the last cell in [c, c + fix] whose left edge is <= x: a branch-free binary search of
+     * ceil(log2(fix + 1)) steps (fix is uniform, so every lane takes the same steps) */
+    for (uint len = fix + 1u; len > 1u;) {
+        uint step = len >> 1, cand = c + step;
+        c = (cand <= last && e[cand] <= x) ? cand : c;
+        len -= step;
+    }
+    return c;
+}
+
+#define EDGE_ARGS(p) __global const REAL *p##_e, const uint n_##p##_e, __global const uint *p##_lut, \
+    const uint n_##p##_lut, const REAL p##_scale, const uint p##_fix
+#define EDGE_INDEX(x, p) edge_index((x), p##_e, n_##p##_e, p##_lut, n_##p##_lut, p##_scale, p##_fix)
+
+/* bin_kernel for non-uniform (lobe-adapted) cells: the same sample (sample_dir), phi and z as
+ * bin_of (phi_of, z clamped to [-1, 1]), cells by edge_index (flat index iz * n_phi + iphi). */
+__kernel void bin_edges_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                               const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
+                               __global uint *bins)
+{
+    uint i = get_global_id(0);
+    REAL vx, vy, vz;
+    int ok = sample_dir(wx, wy, wz, P, key, first + (ulong)i, &vx, &vy, &vz);
+    uint n_phi = n_phi_e - 1u;
+    uint c = EDGE_INDEX(CLAMPR(vz, R(-1.0), R(1.0)), z) * n_phi + EDGE_INDEX(phi_of(vx, vy), phi);
+    bins[i] = ok ? c : n_phi * (n_z_e - 1u);
+}
+
+/* bin_edges_kernel with VW samples per work-item: the samples in the vector lanes (bin_kernel_vec),
+ * then the lookup lane by lane (edge_index: a few gathers; the tables are small and stay in cache). */
+__kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                                   const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
+                                   __global BV *bins)
+{
+    uint i = get_global_id(0);
+    UV idx = (UV)(first + (ulong)VW * (ulong)i) + LANES;
+    RV vx, vy, vz;
+    IV ok = sample_dir(wx, wy, wz, P, key, idx, &vx, &vy, &vz);
+    RV phi = phi_of(vx, vy);
+    RV zc = CLAMPR(vz, R(-1.0), R(1.0));
+    uint n_phi = n_phi_e - 1u, failed = n_phi * (n_z_e - 1u);
+    BV out;
+    for (int l = 0; l < VW; ++l) {
+        uint c = EDGE_INDEX(zc[l], z) * n_phi + EDGE_INDEX(phi[l], phi);
+        out[l] = ok[l] ? c : failed;
+    }
+    bins[i] = out;
+}
+
+/* ---------------------------------------------------------------- pdf over cells ------------ */
+/* pdf(wi, wo) as bsdf.ConductorBSDF.pdf: h = normalize(wi + wo) (0 where wi = -wo); 0 unless
+ * wi_z > 0, wo_z > 0 and wi.h > 0; p(wo) = p(h) / (4 wi.h) with p(h) = D(h) h_z (NDF; Blinn as
+ * norm h_z^(B+1) in one power, distributions.AshikhminShirley.pdf_h) or wi.h D(h) / ((1 + Lambda(wi))
+ * wi_z) (VNDF, Heitz 2014) (docs/math.md 2).  `denom` is (1 + Lambda(wi)) wi_z, uniform. */
+INLINE REAL pdf_wo(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, __constant REAL *P, REAL denom)
+{
+    REAL hx = wx + ox, hy = wy + oy, hz = wz + oz;
+    REAL nn = SQRTR(hx * hx + hy * hy + hz * hz);
+    hx = nn > R(0.0) ? hx / nn : R(0.0);
+    hy = nn > R(0.0) ? hy / nn : R(0.0);
+    hz = nn > R(0.0) ? hz / nn : R(0.0);
+    REAL c = wx * hx + wy * hy + wz * hz;
+    int ok = wz > R(0.0) && oz > R(0.0) && c > R(0.0);
+#if SAMPLING_VNDF
+    REAL ph = denom > R(0.0) ? c * D_of(hx, hy, hz, P[0], P[1]) / denom : R(0.0);
+#elif MODEL_BLINN
+    REAL hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
+    REAL b = s > R(0.0) ? (P[0] * hx2 + P[1] * hy2) / s : R(0.5) * (P[0] + P[1]);
+    REAL norm = SQRTR((P[0] + R(2.0)) * (P[1] + R(2.0))) / TWO_PI_R;
+    REAL ph = hz > R(0.0) ? norm * exp((b + R(1.0)) * log(hz)) : R(0.0);
+#else
+    REAL ph = D_of(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
+#endif
+    return ok ? ph / (R(4.0) * FABSR(c)) : R(0.0);
+}
+
+/* The tensor Gauss-Legendre rule of harness/integration.py on regions (u0, u1, v0, v1, tag) of the
+ * (phi, s) chart of Domain.points: z = tag (1 - s^2), wo = (sqrt(1 - z^2) cos phi, sqrt(1 - z^2)
+ * sin phi, z), measure d omega = 2 s dphi ds (docs/math.md 5).  One work-item per region: out[r] =
+ * sum_ij w_i w_j du dv 2 v_j pdf(wi, wo(u_i, v_j)), nodes x and weights w on [0, 1] (GL[0 .. order-1]
+ * and GL[order .. 2 order - 1]), summed in the integrator's node order (i-major). */
+__kernel void pdf_region_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                                __global const REAL *regions, const uint n, const uint order,
+                                __constant REAL *GL, __global REAL *out)
+{
+    uint r = get_global_id(0);
+    if (r >= n) return;
+    __global const REAL *g = regions + 5 * (size_t)r;
+    REAL u0 = g[0], du = g[1] - g[0], v0 = g[2], dv = g[3] - g[2], tag = g[4];
+#if SAMPLING_VNDF
+    REAL denom = one_plus_lambda_cos(wx, wy, wz, P[4], P[5]);
+#else
+    REAL denom = R(1.0);
+#endif
+    REAL acc = R(0.0);
+    for (uint i = 0; i < order; ++i) {
+        REAL u = u0 + du * GL[i];
+        REAL cu = cos(u), su = sin(u);
+        for (uint j = 0; j < order; ++j) {
+            REAL v = v0 + dv * GL[j];
+            REAL z = tag * (R(1.0) - v * v);
+            REAL st = SQRTR(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
+            REAL jac = R(2.0) * v;
+            REAL p = pdf_wo(wx, wy, wz, st * cu, st * su, z, P, denom);
+            REAL val = jac > R(0.0) ? p * jac : R(0.0);
+            acc += val * (GL[order + i] * GL[order + j] * (du * dv));
+        }
+    }
+    out[r] = acc;
+}

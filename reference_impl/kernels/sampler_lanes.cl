@@ -309,17 +309,25 @@ INLINE OVL TI bin_of(T ox, T oy, T oz, uint n_phi, uint n_z)
 }
 
 /* The histogram path: sample `idx` of the generator `key` (u1, u2 its stream values 2 idx + 1,
- * 2 idx + 2), reflected and binned; n_phi n_z for a failed sample: wi_z <= 0, wo_z <= 0,
+ * 2 idx + 2), reflected (sample_dir: the direction and whether it is valid) and binned
+ * (bin_sample, uniform cells; the edge kernels of sampler.cl bin by search); n_phi n_z for a failed sample: wi_z <= 0, wo_z <= 0,
  * wi.h <= 0, non-finite wo, or h_z <= 0 (where D(h) = 0; D > 0 elsewhere because the sampled h
  * never underflows D, so pdf > 0 exactly where this says valid). */
-INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong key, TU idx,
-                         uint n_phi, uint n_z)
+INLINE OVL TI sample_dir(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong key, TU idx,
+                         T *vx, T *vy, T *vz)
 {
     T u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * GAMMA));
     T u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * GAMMA));
-    T hx, hy, hz, cos_ih, vx, vy, vz;
+    T hx, hy, hz, cos_ih;
     sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], &hx, &hy, &hz);
-    TI ok = reflect_h(wx, wy, wz, hx, hy, hz, &cos_ih, &vx, &vy, &vz) & (hz > R(0.0));
+    return reflect_h(wx, wy, wz, hx, hy, hz, &cos_ih, vx, vy, vz) & (hz > R(0.0));
+}
+
+INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong key, TU idx,
+                         uint n_phi, uint n_z)
+{
+    T vx, vy, vz;
+    TI ok = sample_dir(wx, wy, wz, P, key, idx, &vx, &vy, &vz);
     TI b = bin_of(vx, vy, vz, n_phi, n_z);
     return ok ? b : (TI)(n_phi * n_z);
 }

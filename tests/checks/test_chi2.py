@@ -420,7 +420,8 @@ def test_domain_choice_keeps_the_kernel_fast_path_where_the_grid_resolves_the_lo
     tiny = {"model": "ggx", "alpha": 1e-3}
     r = run_chi2("reference", tiny, theta=30.0, n=200_000)
     assert r.passed and r.details["domain"]["kind"] == "lobe"
-    assert r.details["histogram_backend"] == "opencl-sample+numpy-bins"
+    # lobe grids keep the in-kernel histogram (binned by a search on their edges)
+    assert r.details["histogram_backend"] == "opencl-histogram-edges"
     r = run_chi2("reference", {**tiny, "backend": "numpy"}, theta=30.0, n=100_000)
     assert r.passed and r.details["histogram_backend"] == "numpy"
 
