@@ -15,7 +15,18 @@ code itself, see sampler.cl) and stores one bin index per sample; ``count_kernel
 :meth:`OpenCLSampler.sample` takes explicit random numbers and is used to test the kernel against
 the oracle.
 
-The OpenCL context, queue and compiled programs are cached per process.
+The OpenCL context, queue and compiled programs are cached per process. Across processes, the
+build is cached by the OpenCL implementation: pyopencl hands pocl (and NVIDIA's driver) the source
+and relies on their own caches (pocl: ``~/.cache/pocl/kcache``, or ``POCL_CACHE_DIR``; keyed by
+source, build options and device), and keeps its own binary cache (``PYOPENCL_CACHE_DIR``) for
+implementations without one; ``POCL_KERNEL_CACHE=0`` or ``PYOPENCL_NO_CACHE=1`` turn them off.
+On pocl's CPU device a cold build takes ~1.5 s and a cached one ~0.05-0.15 s
+(benchmarks/bench_kernels.py; tests/reference_impl/test_opencl_speed.py checks that a second
+process compiles nothing).
+
+:meth:`OpenCLSampler.integrate_regions` runs the integrator's Gauss-Legendre region sums of the
+pdf in a kernel (float64), and :meth:`OpenCLSampler.histogram` also bins into non-uniform
+(lobe-adapted) cells, by a lookup table and a branch-free search on the edges.
 """
 
 from __future__ import annotations

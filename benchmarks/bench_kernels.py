@@ -1,0 +1,208 @@
+"""Figures of the OpenCL paths (issue 13, speed2's part), each printed next to its goal.
+
+Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_kernels.py [--n-big 1e8]``;
+:func:`figures` returns the same figures as a dict (for the side-by-side suite). Timings are wall
+seconds, best of ``repeat``, on whatever OpenCL device :mod:`bsdfcheck.reference_impl.opencl_backend`
+picks; on a shared machine state the load (printed first).
+
+- program build: a cold build (empty pocl cache) and a second process (cache hit), in subprocesses;
+- the integrator's fixed cost at 1e6 and 1e8 (GGX 0.2/0.05 VNDF, wi 45/30, 50 x 100 grid): numpy
+  pdf against the OpenCL region kernel (same evaluations, same bound);
+- chi2 in-process at 1e6 and 1e8 (the harness API, as benchmarks/bench_mitsuba.py);
+- kernel samples/s per model, sampling mode and precision, with the 1e9 time they imply;
+- lobe-adapted grid: in-kernel histogram against kernel samples + numpy bins;
+- external adapters: the harness's binning (``Domain.histogram``) per 1e7 samples.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+WI = (45.0, 30.0)
+GGX = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}
+MODELS = {
+    "ggx ndf": {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},
+    "ggx vndf": GGX,
+    "beckmann ndf": {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.05},
+    "beckmann vndf": {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"},
+    "blinn ndf": {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
+}
+
+
+def _best(fn, repeat: int) -> float:
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return min(ts)
+
+
+def build_times() -> dict:
+    """Seconds to build one program in a fresh process: cold (empty cache) and warm (cache hit)."""
+    code = ("import time; from bsdfcheck.reference_impl import opencl_backend as ob; ob._context(); "
+            "t = time.perf_counter(); ob._program('ggx', 'vndf', 'float64'); print(time.perf_counter() - t)")
+    with tempfile.TemporaryDirectory() as d:
+        env = {**os.environ, "POCL_CACHE_DIR": d, "PYTHONPATH": str(ROOT)}
+        run = [sys.executable, "-c", code]
+        cold = float(subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout)
+        warm = float(subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout)
+    return {"build_cold_s": cold, "build_warm_s": warm}
+
+
+def integration_times(repeat: int = 3) -> dict:
+    """The integrator at 1e6 and 1e8: numpy pdf against the OpenCL region kernel."""
+    from bsdfcheck.domain import sphere_domain
+    from bsdfcheck.integration import integrate_cells
+    from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+    from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler
+    from bsdfcheck.reference_impl.params import parse_material
+    from bsdfcheck.results import IncidentDirection
+
+    mat = parse_material(GGX)
+    bsdf, cl = ConductorBSDF(mat), OpenCLSampler(mat)
+    wi = IncidentDirection(*WI).vector
+    dom = sphere_domain(50, 100)
+
+    def pdf(wo):
+        return bsdf.pdf(np.broadcast_to(wi, wo.shape).copy(), wo)
+
+    def region(r, o):
+        return cl.integrate_regions(wi, r, o)
+
+    region(dom.integration_regions()[0][:10], 4)  # program build / cache load
+    out = {}
+    for n in (10**6, 10**8):
+        out[f"integration_numpy_{n:.0e}_s"] = _best(lambda n=n: integrate_cells(pdf, dom, n), repeat)
+        out[f"integration_opencl_{n:.0e}_s"] = _best(lambda n=n: integrate_cells(pdf, dom, n, region_fn=region),
+                                                     repeat)
+    return out
+
+
+def chi2_times(n_big: int, repeat: int = 3) -> dict:
+    """chi2 in-process (harness API) at 1e6 and ``n_big``."""
+    from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.checks import REGISTRY, CheckContext
+    from bsdfcheck.results import IncidentDirection
+
+    mat = {**GGX, "shadowing": "separable"}
+    ad = load_adapter("reference", mat)
+
+    def run(n):
+        ctx = CheckContext(adapter=ad, adapter_spec="reference", material=mat, material_spec="",
+                           wi=IncidentDirection(*WI), samples=int(n), seed=1, alpha=0.01,
+                           options={"grid": (50, 100), "keep_histograms": False})
+        return REGISTRY["chi2"].fn(ctx)
+
+    run(10**5)
+    return {f"chi2_inprocess_{n:.0e}_s": _best(lambda n=n: run(n), repeat) for n in (10**6, int(n_big))}
+
+
+def kernel_rates(n: int, repeat: int = 2) -> dict:
+    """Kernel samples/s (histogram fast path, 100 x 50 grid) and the implied 1e9 time."""
+    from bsdfcheck.domain import sphere_domain
+    from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler
+    from bsdfcheck.results import IncidentDirection
+
+    wi = IncidentDirection(*WI).vector
+    dom = sphere_domain()
+    out = {}
+    for name, m in MODELS.items():
+        for prec in ("float32", "float64"):
+            s = OpenCLSampler(m, precision=prec)
+            s.histogram(wi, 1000, 1, dom)
+            m_n = n if "beckmann vndf" not in name else max(n // 20, 10**5)
+            out[f"{name} {prec} samples_per_s"] = m_n / _best(lambda s=s, m_n=m_n: s.histogram(wi, m_n, 1, dom), repeat)
+    return out
+
+
+def lobe_rates(n: int, repeat: int = 2) -> dict:
+    """Lobe-adapted grid (GGX 0.01): in-kernel histogram against kernel samples + numpy bins."""
+    from bsdfcheck.adapters.reference import numpy_histogram
+    from bsdfcheck.lobe_domain import lobe_domain
+    from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler
+    from bsdfcheck.results import IncidentDirection
+
+    wi = IncidentDirection(*WI).vector
+    dom = lobe_domain(wi, 0.01, 0.01)
+    s = OpenCLSampler({"model": "ggx", "alpha_u": 0.01, "alpha_v": 0.01})
+    s.histogram(wi, 1000, 1, dom)
+    k = n / _best(lambda: s.histogram(wi, n, 1, dom), repeat)
+    m = min(n, 10**6)
+    b = m / _best(lambda: numpy_histogram(s, wi, m, 1, dom), repeat)
+    return {"lobe_kernel_samples_per_s": k, "lobe_sample+numpy_bins_samples_per_s": b}
+
+
+def binning_cost(n: int = 10**7) -> dict:
+    """Seconds of ``Domain.histogram`` (the external-adapter path) per ``n`` samples, 1e6 chunks."""
+    from bsdfcheck.domain import sphere_domain
+    from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+    from bsdfcheck.reference_impl.params import parse_material
+    from bsdfcheck.results import IncidentDirection
+
+    bsdf = ConductorBSDF(parse_material(GGX))
+    m = 10**6
+    wi = np.tile(IncidentDirection(*WI).vector, (m, 1))
+    u = np.random.default_rng(1).random((m, 2))
+    t0 = time.perf_counter()
+    wo, pdf, _ = bsdf.sample(wi, u)
+    t_sample = time.perf_counter() - t0
+    dom = sphere_domain()
+    t_bin = _best(lambda: dom.histogram(wo, pdf <= 0.0), 3)
+    return {"binning_per_1e7_s": t_bin * n / m, "numpy_oracle_sampling_per_1e7_s": t_sample * n / m}
+
+
+GOALS = {
+    "build_warm_s": "a second process does not recompile (cold build for comparison)",
+    "chi2_inprocess_1e+08_s": "<= 0.3 x Mitsuba ChiSquareTest in-process at 1e8 (~1.0 s there: <= 0.3 s)",
+    "chi2_inprocess_1e+06_s": "whole process <= Mitsuba's (~0.30 s): start-up is speed1's part",
+    "beckmann vndf float32 samples_per_s": ">= 1e8 samples/s",
+    "1e9": "<= 10 s for every model and sampling mode",
+    "lobe_kernel_samples_per_s": "lobe grids keep the in-kernel histogram (was ~20x slower)",
+    "binning_per_1e7_s": "<= 10% of the adapter's own sampling time at 1e7",
+}
+
+
+def figures(n_big: float = 1e8, n_rate: float = 1e7, repeat: int = 3) -> dict:
+    """All figures as a dict (keys as printed by :func:`main`)."""
+    out = {"load": os.getloadavg(), "cpus": os.cpu_count()}
+    out.update(build_times())
+    out.update(integration_times(repeat))
+    out.update(chi2_times(int(n_big), repeat))
+    out.update(kernel_rates(int(n_rate), max(1, repeat - 1)))
+    out.update(lobe_rates(int(n_rate), max(1, repeat - 1)))
+    out.update(binning_cost())
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the figures next to the goals."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n-big", type=float, default=1e8)
+    ap.add_argument("--n-rate", type=float, default=1e7)
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args(argv)
+    f = figures(a.n_big, a.n_rate, a.repeat)
+    print(f"# load average {f['load'][0]:.2f} on {f['cpus']} CPUs")
+    for k, v in f.items():
+        if k in ("load", "cpus"):
+            continue
+        extra = ""
+        if k.endswith("samples_per_s") and "lobe" not in k:
+            extra = f"  (1e9 in {1e9 / v:.1f} s; goal {GOALS['1e9']})"
+        goal = GOALS.get(k, "")
+        print(f"{k:42s} {v:12.4g}  {goal}{extra}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
