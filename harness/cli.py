@@ -2,7 +2,8 @@
 
 Commands (in this order in ``--help``): ``check`` (one adapter, materials and incident
 directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report``,
-``dashboard``, ``calibrate``, ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`) and
+``dashboard``, ``calibrate``, ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`),
+``serve``, ``token``, ``project`` (the verification service, :mod:`bsdfcheck.service`) and
 ``scene`` (a plan from a Mitsuba 3 or pbrt-v4 scene, :mod:`bsdfcheck.scenes`; ``--run`` runs it through
 :func:`execute_plan` like ``run``).
 ``check`` and ``run`` build a :class:`~bsdfcheck.plans.Plan` and share everything after parsing:
@@ -18,7 +19,10 @@ directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report
 4. ``db`` (``--db``, ``--commit``, ``--branch``; stores the gate report);
 5. ``github`` (annotations and step summary on GitHub Actions, ``--summary-md``);
 6. ``junit`` (``--junit``);
-7. ``report`` (``--report``; a failure is a warning and never changes the exit code).
+7. ``report`` (``--report``; a failure is a warning and never changes the exit code);
+8. ``upload`` (``--upload URL``, ``--upload-id``; :mod:`bsdfcheck.service.client`): the run, and the
+   report folder written just before, sent to ``bsdfcheck serve``; a failed upload exits 2 after the
+   other outputs, as ``--db`` does.
 
 Each output is a function ``write(finished) -> Outcome | None`` of a frozen :class:`Finished`
 (the run, the parsed options, and what the earlier outputs returned); nothing is mutated to pass
@@ -64,6 +68,7 @@ from .reports import dashboard
 from .results import CheckResult, RunResult, Status
 from .runner import interrupt_signals
 from .safetext import safe_line, say
+from .service import commands as service_commands
 
 if TYPE_CHECKING:
     from .budget import BudgetRecord
@@ -175,6 +180,10 @@ def _report_output(f: Finished) -> None:
         reports_cli.write_report_output(f.run, f.args.report)
 
 
+def _upload_output(f: Finished) -> None:
+    service_commands.upload_output(f.run, f.args)
+
+
 #: The outputs of ``check`` and ``run``, in the order their flags appear and they run.
 OUTPUTS: tuple[Output, ...] = (
     Output("budget", budget.add_arguments, _budget_output),
@@ -184,6 +193,7 @@ OUTPUTS: tuple[Output, ...] = (
     Output("github", github.add_arguments, _github_output),
     Output("junit", junit.add_arguments, _junit_output),
     Output("report", reports_cli.add_arguments, _report_output),
+    Output("upload", service_commands.add_upload_arguments, _upload_output),
 )
 
 
@@ -283,6 +293,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     from .runner import RunInterrupted, preflight, run_plan
 
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
+    service_commands.check_upload_before_run(args)
     for line in preflight(plan):
         say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
     if budget_record is None and args.budget is not None:
@@ -581,6 +592,9 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     calibrate.add_calibrate_command,
     new_adapter.add_new_adapter_command,
     _add_scene_command,
+    service_commands.add_serve_command,
+    service_commands.add_token_command,
+    service_commands.add_project_command,
 )
 
 

@@ -7,8 +7,8 @@ bare ``--db`` for ``results.sqlite``), PostgreSQL by URL for a team
 Tables (schema versioned with Alembic; the migrations ship in :mod:`bsdfcheck.migrations` and run
 programmatically before every write, or with ``bsdfcheck db upgrade --db URL``):
 
-- ``runs``: commit, branch, time, machine, harness version, plan hash (SHA-256 of the plan
-  without its seed), plan, alpha, pass/fail, gate findings;
+- ``runs``: project (``bsdfcheck serve``), commit, commit message, author, branch, time, machine,
+  harness version, plan hash (SHA-256 of the plan without its seed), plan, alpha, pass/fail, gate findings;
 - ``checks``: adapter, material, incident direction, check and settings (the check options);
   one row per distinct (key, settings);
 - ``results``: statistic, dof, p-value, corrected alpha, passed, N, detectable effect, runtime,
@@ -40,10 +40,10 @@ import json
 import os
 import platform
 import random
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +57,7 @@ from sqlalchemy import (
     Integer,
     String,
     Text,
+    UniqueConstraint,
     create_engine,
     event,
     func,
@@ -67,6 +68,7 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 
 from .errors import EXIT_BAD_INPUT, BadInputError, BsdfcheckError, mask_credentials
+from .provenance import detect_branch, detect_commit  # noqa: F401 - re-exported: db.detect_commit
 from .results import CheckResult, RunResult, _plain
 
 MIGRATIONS = Path(__file__).with_name("migrations")
@@ -109,6 +111,10 @@ class RunRow(Base):
     passed: Mapped[bool] = mapped_column(Boolean)
     runtime_s: Mapped[float | None] = mapped_column(Float)
     gate: Mapped[Any] = mapped_column(JSON, nullable=True)
+    #: The service's project (``NULL``: recorded with ``--db``, shown under :data:`DEFAULT_PROJECT`).
+    project_id: Mapped[int | None] = mapped_column(ForeignKey("projects.id"), nullable=True, index=True)
+    commit_message: Mapped[str | None] = mapped_column(Text, nullable=True)
+    author: Mapped[str | None] = mapped_column(String(255), nullable=True)
     results: Mapped[list[ResultRow]] = relationship(back_populates="run", cascade="all, delete-orphan")
 
 
@@ -152,6 +158,85 @@ class ResultRow(Base):
     details: Mapped[Any] = mapped_column(JSON, nullable=True)
     run: Mapped[RunRow] = relationship(back_populates="results")
     check: Mapped[CheckRow] = relationship()
+
+
+class ProjectRow(Base):
+    """A project of ``bsdfcheck serve``: its runs, tokens and jobs; ``public``: anyone may read it."""
+
+    __tablename__ = "projects"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    public: Mapped[bool] = mapped_column(Boolean, default=False)
+    created: Mapped[_dt.datetime] = mapped_column(DateTime(timezone=True))
+
+
+class TokenRow(Base):
+    """An API token: a project, a role, a lookup prefix and the argon2 hash of the whole token."""
+
+    __tablename__ = "tokens"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    project_id: Mapped[int] = mapped_column(ForeignKey("projects.id"), index=True)
+    role: Mapped[str] = mapped_column(String(16))
+    prefix: Mapped[str] = mapped_column(String(32), unique=True)
+    hash: Mapped[str] = mapped_column(Text)
+    name: Mapped[str | None] = mapped_column(String(255), nullable=True)
+    created: Mapped[_dt.datetime] = mapped_column(DateTime(timezone=True))
+    revoked: Mapped[_dt.datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+class UploadRow(Base):
+    """An upload of a run to the service, keyed by the client's run id (idempotency)."""
+
+    __tablename__ = "uploads"
+    __table_args__ = (UniqueConstraint("project_id", "client_id", name="uq_uploads_project_client"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    project_id: Mapped[int] = mapped_column(ForeignKey("projects.id"))
+    client_id: Mapped[str] = mapped_column(String(128))
+    body_sha256: Mapped[str] = mapped_column(String(64))
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    report_dir: Mapped[str | None] = mapped_column(Text, nullable=True)
+    created: Mapped[_dt.datetime] = mapped_column(DateTime(timezone=True))
+
+
+class JobRow(Base):
+    """A plan run on the server (``POST /api/v1/jobs``): its request, status, progress and run."""
+
+    __tablename__ = "jobs"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    project_id: Mapped[int] = mapped_column(ForeignKey("projects.id"), index=True)
+    status: Mapped[str] = mapped_column(String(16))
+    request: Mapped[Any] = mapped_column(JSON)
+    done: Mapped[int] = mapped_column(Integer, default=0)
+    total: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"), nullable=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    created: Mapped[_dt.datetime] = mapped_column(DateTime(timezone=True))
+    started: Mapped[_dt.datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    finished: Mapped[_dt.datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+#: The project of the runs recorded with ``--db`` (``runs.project_id`` NULL); migration 0002 creates it.
+DEFAULT_PROJECT = "default"
+
+
+@dataclass(frozen=True)
+class UploadKey:
+    """What makes an upload idempotent: written with the run, in the same transaction."""
+
+    project_id: int
+    client_id: str
+    body_sha256: str
+    report_dir: str | None = None
+
+
+class DuplicateUpload(Exception):  # noqa: N818 - a signal to the caller, not an error
+    """The client's run id is already recorded: ``run_id`` and the body hash it was recorded with."""
+
+    def __init__(self, run_id: int, body_sha256: str, report_dir: str | None) -> None:
+        super().__init__(f"run id already recorded as run #{run_id}")
+        self.run_id = run_id
+        self.body_sha256 = body_sha256
+        self.report_dir = report_dir
 
 
 # --- connection ----------------------------------------------------------------------------
@@ -299,29 +384,6 @@ def dispose_engines() -> None:
 
 
 # --- provenance ----------------------------------------------------------------------------
-def _git(*args: str) -> str | None:
-    try:
-        out = subprocess.run(["git", *args], capture_output=True, text=True, timeout=10, check=False)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
-
-
-def detect_commit(flag: str | None = None) -> str | None:
-    """The commit: ``--commit``, else ``GITHUB_SHA``/``CI_COMMIT_SHA``, else ``git rev-parse HEAD``."""
-    return flag or os.environ.get("GITHUB_SHA") or os.environ.get("CI_COMMIT_SHA") or _git("rev-parse", "HEAD")
-
-
-def detect_branch(flag: str | None = None) -> str | None:
-    """The branch: ``--branch``, else the CI's variables, else ``git rev-parse --abbrev-ref HEAD``."""
-    for v in (flag, os.environ.get("GITHUB_HEAD_REF"), os.environ.get("GITHUB_REF_NAME"),
-              os.environ.get("CI_COMMIT_BRANCH"), os.environ.get("CI_COMMIT_REF_NAME")):
-        if v:
-            return v
-    b = _git("rev-parse", "--abbrev-ref", "HEAD")
-    return None if b == "HEAD" else b
-
-
 def plan_hash(plan: dict[str, Any]) -> str:
     """SHA-256 of the plan's canonical JSON without its seed (same plan, any seed -> same hash)."""
     d = {k: v for k, v in _plain(plan).items() if k != "seed"}
@@ -448,8 +510,16 @@ def record_run(
     report_path: str | None = None,
     on_row: Callable[[int], None] | None = None,
     gate: dict[str, Any] | None = None,
+    project_id: int | None = None,
+    commit_message: str | None = None,
+    author: str | None = None,
+    upload: UploadKey | None = None,
 ) -> int:
     """Write a run with all its results in one transaction; returns the run's id.
+
+    ``project_id``, ``commit_message``, ``author`` and ``upload`` come from ``bsdfcheck serve``:
+    with ``upload``, the upload row is written in the same transaction, and a client run id that
+    is already recorded raises :class:`DuplicateUpload` (nothing new is written).
 
     ``gate`` is the gate's report as plain data (``GateReport.to_dict()``), stored with the run.
     A transaction that hits a transient conflict with a concurrent writer is rolled back and tried
@@ -469,7 +539,9 @@ def record_run(
     with database_errors(url, "record the run in"):
         for attempt in range(1, WRITE_TRIES + 1):
             try:
-                return _write_run(engine, run, checks, commit, branch, machine[:255], report_path, gate, on_row)
+                return _write_run(engine, run, checks, commit, branch, machine[:255], report_path, gate, on_row,
+                                  {"project_id": project_id, "commit_message": _no_nul(commit_message),
+                                   "author": (_no_nul(author) or "")[:255] or None}, upload)
             except (sa_exc.IntegrityError, sa_exc.OperationalError) as exc:
                 if attempt == WRITE_TRIES or not _transient(exc):
                     raise
@@ -479,10 +551,17 @@ def record_run(
 
 def _write_run(engine: Engine, run: RunResult, checks: list[dict[str, Any]], commit: str | None,
                branch: str | None, machine: str, report_path: str | None, gate: Any,
-               on_row: Callable[[int], None] | None) -> int:
+               on_row: Callable[[int], None] | None, extra: dict[str, Any] | None = None,
+               upload: UploadKey | None = None) -> int:
     with engine.connect().execution_options(bsdfcheck_write=True) as conn, \
             Session(bind=conn) as session, session.begin():
+        if upload is not None:
+            prev = session.scalar(select(UploadRow).where(UploadRow.project_id == upload.project_id,
+                                                          UploadRow.client_id == upload.client_id))
+            if prev is not None:
+                raise DuplicateUpload(prev.run_id, prev.body_sha256, prev.report_dir)
         run_row = RunRow(
+            **(extra or {}),
             created=_created(run),
             commit=commit,
             branch=branch,
@@ -499,6 +578,12 @@ def _write_run(engine: Engine, run: RunResult, checks: list[dict[str, Any]], com
             gate=_plain(gate) if gate is not None else None,
         )
         session.add(run_row)
+        if upload is not None:  # first, so that a concurrent upload of the same id conflicts early
+            session.flush()
+            session.add(UploadRow(project_id=upload.project_id, client_id=upload.client_id,
+                                  body_sha256=upload.body_sha256, run_id=run_row.id, report_dir=upload.report_dir,
+                                  created=_dt.datetime.now(_dt.UTC)))
+            session.flush()
         cache: dict[str, int] = {}
         for i, (r, values) in enumerate(zip(run.results, checks, strict=True)):
             check_id = cache.get(values["identity"])
@@ -600,23 +685,44 @@ def baseline_rows(url: str, branch: str | None = None) -> tuple[list[dict[str, A
     return entries, f"{safe_url(normalize_url(url))} {where}"
 
 
-def load_history(url: str, limit_runs: int | None = None) -> dict[str, Any]:
-    """Every run and result as plain data, oldest run first (for the dashboard)."""
+def project_clause(project_id: int, is_default: bool) -> Any:
+    """The runs of a project; the default project also holds the runs recorded with ``--db`` (NULL)."""
+    from sqlalchemy import or_
+
+    return or_(RunRow.project_id == project_id, RunRow.project_id.is_(None)) if is_default \
+        else RunRow.project_id == project_id
+
+
+def load_history(url: str, limit_runs: int | None = None, project: tuple[int, bool] | None = None,
+                 branch: str | None = None, check_id: int | None = None) -> dict[str, Any]:
+    """Every run and result as plain data, oldest run first (for the dashboard).
+
+    ``project`` (id, is the default project), ``branch`` and ``check_id`` restrict it (``bsdfcheck
+    serve``'s pages per project, branch and check): runs, then their results of that check.
+    """
     engine = get_engine(url)
     with database_errors(url, "read the history from"), Session(engine) as s:
         q = select(RunRow).order_by(RunRow.created.desc(), RunRow.id.desc())
+        if project is not None:
+            q = q.where(project_clause(*project))
+        if branch is not None:
+            q = q.where(RunRow.branch == branch)
+        if check_id is not None:
+            q = q.where(RunRow.id.in_(select(ResultRow.run_id).where(ResultRow.check_id == check_id)))
         if limit_runs:
             q = q.limit(limit_runs)
         runs = list(reversed(s.scalars(q).all()))
         ids = [r.id for r in runs]
-        rows = s.execute(
-            select(ResultRow, CheckRow).join(ResultRow.check).where(ResultRow.run_id.in_(ids))
-        ).all() if ids else []
+        rq = select(ResultRow, CheckRow).join(ResultRow.check).where(ResultRow.run_id.in_(ids))
+        if check_id is not None:
+            rq = rq.where(ResultRow.check_id == check_id)
+        rows = s.execute(rq).all() if ids else []
         out_runs = [
             {"id": r.id, "created": r.created.isoformat() if r.created else "", "commit": r.commit,
              "branch": r.branch, "machine": r.machine, "harness_version": r.harness_version,
              "plan_hash": r.plan_hash, "plan_name": r.plan_name, "passed": r.passed, "n_results": r.n_results,
-             "alpha": r.alpha, "runtime_s": r.runtime_s}
+             "alpha": r.alpha, "runtime_s": r.runtime_s, "project_id": r.project_id,
+             "commit_message": r.commit_message, "author": r.author}
             for r in runs
         ]
         checks: dict[int, dict[str, Any]] = {}

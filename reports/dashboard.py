@@ -23,6 +23,7 @@ import datetime as _dt
 import html
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -291,8 +292,38 @@ def _check_label(c: dict[str, Any]) -> str:
     return f"{c['check']} {c['material']} wi=({c['theta_deg']:g},{c['phi_deg']:g}) [{_short_adapter(c['adapter'])}]"
 
 
-def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
-    """The dashboard HTML for :func:`bsdfcheck.db.load_history` data."""
+@dataclass(frozen=True)
+class Links:
+    """The live dashboard's hyperlinks (``bsdfcheck serve``); the static dashboard has none.
+
+    ``run(run)`` and ``check(check)`` give the URL of a run's and a check's page (for the dicts of
+    :func:`bsdfcheck.db.load_history`); ``nav`` is HTML (built by the caller, escaped there) shown
+    under the header. With links the page also lists the runs, newest first, with their commit
+    message, author and, where a run dict has a ``report_url``, a link to its report.
+    """
+
+    run: Callable[[dict[str, Any]], str]
+    check: Callable[[dict[str, Any]], str]
+    nav: str = ""
+
+
+def _runs_table(runs: list[dict[str, Any]], links: Links) -> list[str]:
+    esc = html.escape
+    out = ["<section id='runs'><h2>Runs</h2><table class='cal'><tr><th>run</th><th>created</th><th>commit</th>"
+           "<th>branch</th><th>author</th><th>message</th><th>verdict</th><th>report</th></tr>"]
+    for r in reversed(runs):
+        verdict = "<span class='ok'>passed</span>" if r.get("passed") else "<span class='bad'>failed</span>"
+        report = f"<a href='{esc(r['report_url'])}'>report</a>" if r.get("report_url") else ""
+        out.append(f"<tr data-run='{r['id']}'><td><a href='{esc(links.run(r))}'>#{r['id']}</a></td>"
+                   f"<td>{esc((r.get('created') or '')[:19])}</td><td><code>{esc((r.get('commit') or '')[:12])}</code>"
+                   f"</td><td>{esc(r.get('branch') or '')}</td><td>{esc(r.get('author') or '')}</td>"
+                   f"<td>{esc((r.get('commit_message') or '')[:200])}</td><td>{verdict}</td><td>{report}</td></tr>")
+    out.append("</table></section>")
+    return out
+
+
+def render(history: dict[str, Any], title: str = "bsdfcheck dashboard", links: Links | None = None) -> str:
+    """The dashboard HTML for :func:`bsdfcheck.db.load_history` data (``links``: see :class:`Links`)."""
     runs = history["runs"]
     checks = {c["id"]: c for c in history["checks"]}
     by_cell = {(r["check_id"], r["run_id"]): r for r in history["results"]}
@@ -307,6 +338,8 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
            f"<meta name='viewport' content='width=device-width,initial-scale=1'><style>{CSS}</style></head><body>",
            f"<header><h1>{esc(title)}</h1><p>{len(runs)} runs, {len(checks)} checks; generated {now}</p></header>",
            "<div id='tip'></div><main>"]
+    if links is not None:
+        out.append(links.nav)
     # summary cards
     if latest:
         n_ok = sum(r["status"] == "passed" for r in latest_results)  # inconclusive is not a pass
@@ -339,13 +372,20 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
             "<span class='legend'>"
             + "".join(f"<span style='background:{COLORS[k]}'></span>{w}" for k, w in LEGEND) + "</span></div>",
             "<div style='overflow-x:auto'><table class='matrix'><thead><tr><th></th>"]
-    out += [f"<th class='run' title='{esc(r.get('created', ''))} {esc(r.get('branch') or '')}'>"
-            f"{esc(_run_label(r))}</th>" for r in runs]
+    def run_head(r: dict[str, Any]) -> str:
+        label = esc(_run_label(r))
+        return f"<a href='{esc(links.run(r))}'>{label}</a>" if links is not None else label
+
+    out += [f"<th class='run' title='{esc(r.get('created', ''))} {esc(r.get('branch') or '')}"
+            f"{esc(' ' + r['commit_message'][:200]) if r.get('commit_message') else ''}'>{run_head(r)}</th>"
+            for r in runs]
     out.append("</tr></thead><tbody>")
     for cid, c in checks.items():
         label = _check_label(c)
+        href = esc(links.check(c)) if links else f"#check-{cid}"
         out.append(f"<tr data-key='{esc(label)}' data-everfailed='{int(ever_failed[cid])}'>"
-                   f"<td class='lbl' title='{esc(c['key'])}'><a href='#check-{cid}'>{esc(label)}</a></td>")
+                   f"<td class='lbl' title='{esc(c['key'])}'><a href='{href}'>"
+                   f"{esc(label)}</a></td>")
         for r in runs:
             res = by_cell.get((cid, r["id"]))
             if res is None:
@@ -360,6 +400,8 @@ def render(history: dict[str, Any], title: str = "bsdfcheck dashboard") -> str:
                        f"<a href='#check-{cid}' aria-label='{esc(tip)}'></a></td>")
         out.append("</tr>")
     out.append("</tbody></table></div></section>")
+    if links is not None:
+        out += _runs_table(runs, links)
     # calibration
     out += ["<section><h2>Calibration monitor</h2>",
             "<p>Under the null hypothesis p-values are uniform, so the p-values of passing checks are uniform on "

@@ -7,7 +7,8 @@ layer and of the layers listed for it, nothing else; imports inside functions an
 ============== ============================================================ ==================================
 layer          modules                                                      may import
 ============== ============================================================ ==================================
-foundation     bsdfcheck (``__version__``), bsdfcheck.errors, console       --
+foundation     bsdfcheck (``__version__``), bsdfcheck.errors, console,      --
+               provenance
 reference_impl bsdfcheck.reference_impl.*                                   foundation
 data           bsdfcheck.results, bsdfcheck.materials                       foundation
 adapters       bsdfcheck.adapters.*, bsdfcheck.conventions                  foundation, data, reference_impl
@@ -20,6 +21,8 @@ scene          bsdfcheck.scenes.* (scene readers, directions, budget,       foun
                plan writer)                                                 adapters, math, run
 outputs        budget, gate, db, db_cli, migrations.*, github, junit,       foundation, data, math, checks,
                reports.*                                                    run
+service        bsdfcheck.service.* (serve, tokens, jobs, --upload client)   foundation, data, reference_impl,
+                                                                            math, checks, run, outputs
 compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo,     everything
                new_adapter
 ============== ============================================================ ==================================
@@ -51,7 +54,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: layer -> module patterns (fnmatch on dotted names, relative to ``bsdfcheck``), lowest layer first.
 LAYERS: dict[str, tuple[str, ...]] = {
     "foundation": ("bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio", "bsdfcheck.safetext",
-                   "bsdfcheck.console"),
+                   "bsdfcheck.console", "bsdfcheck.provenance"),
     "reference_impl": ("bsdfcheck.reference_impl", "bsdfcheck.reference_impl.*"),
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
@@ -65,6 +68,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
                 "bsdfcheck.migrations.*", "bsdfcheck.github", "bsdfcheck.junit", "bsdfcheck.reports",
                 "bsdfcheck.reports.*"),
+    # service: bsdfcheck serve (FastAPI app, tokens, jobs, live dashboard) and the --upload client
+    "service": ("bsdfcheck.service", "bsdfcheck.service.*"),
     "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.calibrate",
                 "bsdfcheck.pytest_plugin", "bsdfcheck.demo", "bsdfcheck.new_adapter"),
 }
@@ -80,12 +85,15 @@ MAY_IMPORT: dict[str, set[str]] = {
     "run": {"foundation", "data", "reference_impl", "adapters", "math", "checks"},
     "scene": {"foundation", "data", "reference_impl", "adapters", "math", "run"},
     "outputs": {"foundation", "data", "reference_impl", "math", "checks", "run"},
-    "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "scene", "outputs"},
+    "service": {"foundation", "data", "reference_impl", "math", "checks", "run", "outputs"},
+    "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "scene", "outputs",
+                "service"},
 }
 
 SUBPACKAGES = ("bsdfcheck.reference_impl", "bsdfcheck.adapters", "bsdfcheck.checks", "bsdfcheck.reports",
-               "bsdfcheck.migrations", "bsdfcheck.scenes")
-HEAVY = ("sqlalchemy", "pyvista", "vtk", "scipy.stats", "pyopencl", "mitsuba", "matplotlib")
+               "bsdfcheck.migrations", "bsdfcheck.scenes", "bsdfcheck.service")
+HEAVY = ("sqlalchemy", "pyvista", "vtk", "scipy.stats", "pyopencl", "mitsuba", "matplotlib", "fastapi", "uvicorn",
+         "argon2", "starlette")
 
 
 def _modules() -> dict[str, Path]:

@@ -80,10 +80,10 @@ def test_concurrent_upgrades_of_a_fresh_database(fresh_db):
     procs = [popen_cli("db", "upgrade", "--db", fresh_db) for _ in range(UPGRADERS)]
     results = _wait_all(procs)
     assert [code for code, _, _ in results] == [0] * UPGRADERS, [err for _, _, err in results]
-    assert all("at schema revision 0001" in out for _, out, _ in results)
+    assert all("at schema revision 0002" in out for _, out, _ in results)
     eng = create_engine(fresh_db)
     try:
-        assert db.current_revision(eng) == "0001"
+        assert db.current_revision(eng) == "0002"
         with eng.connect() as c:
             assert c.execute(text("SELECT count(*) FROM alembic_version")).scalar() == 1
     finally:

@@ -27,11 +27,12 @@ def _run(*results: CheckResult) -> RunResult:
 
 
 def test_outputs_run_in_the_documented_order():
-    assert [o.name for o in cli.OUTPUTS] == ["budget", "gate", "json", "db", "github", "junit", "report"]
+    assert [o.name for o in cli.OUTPUTS] == ["budget", "gate", "json", "db", "github", "junit", "report",
+                                           "upload"]
     p = argparse.ArgumentParser()
     cli._add_run_arguments(p)
     flags = [a.option_strings[-1] for a in p._actions if a.option_strings]
-    order = ["--budget", "--retest-failures", "--json", "--branch", "--summary-md", "--junit", "--report"]
+    order = ["--budget", "--retest-failures", "--json", "--branch", "--summary-md", "--junit", "--report", "--upload"]
     assert [flags.index(f) for f in order] == sorted(flags.index(f) for f in order)
 
 

@@ -49,7 +49,7 @@ def _small_run(materials=(ISO, ANISO), adapter="reference", seed=1) -> RunResult
 def test_schema_is_versioned_and_has_the_three_tables(db_url):
     p = run_cli("db", "upgrade", "--db", db_url)
     assert p.returncode == 0, p.stderr
-    assert "schema revision 0001" in p.stdout
+    assert "schema revision 0002" in p.stdout
     eng = create_engine(db_url)
     try:
         insp = inspect(eng)
@@ -59,7 +59,7 @@ def test_schema_is_versioned_and_has_the_three_tables(db_url):
         assert {"adapter", "material", "theta_deg", "phi_deg", "check", "settings"} <= cols["checks"]
         assert {"statistic", "dof", "p_value", "alpha", "passed", "samples", "min_detectable_effect",
                 "runtime_s", "report_path"} <= cols["results"]
-        assert db.current_revision(eng) == "0001"
+        assert db.current_revision(eng) == "0002"
     finally:
         eng.dispose()
     assert run_cli("db", "upgrade", "--db", db_url).returncode == 0  # idempotent
