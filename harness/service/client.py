@@ -4,7 +4,8 @@
 folder as a ``.tar.gz`` when there is one, and the commit, branch, commit message, author and a
 run id chosen here (``--upload-id``, else ``$BSDFCHECK_UPLOAD_ID``, else a fresh UUID), so a retried
 upload is recorded once. The token is ``$BSDFCHECK_TOKEN``. Network errors, timeouts, 429 and 5xx
-answers are retried with exponential backoff (0.5 s, doubling, with jitter; :data:`TRIES` tries);
+answers are retried with exponential backoff (0.5 s, doubling, with jitter; :data:`TRIES` tries,
+``$BSDFCHECK_UPLOAD_TRIES``);
 any other answer is final. Failing raises :class:`UploadError` (exit 2, after the other outputs).
 """
 
@@ -29,6 +30,18 @@ from ..errors import EXIT_BAD_INPUT, BadInputError, BsdfcheckError, mask_credent
 TRIES = 5
 TIMEOUT_S = 60.0
 TOKEN_ENV = "BSDFCHECK_TOKEN"
+#: Environment variable overriding :data:`TRIES` (an integer >= 1).
+TRIES_ENV = "BSDFCHECK_UPLOAD_TRIES"
+
+
+def tries_from_env() -> int:
+    """``$BSDFCHECK_UPLOAD_TRIES``, else :data:`TRIES` (exit 2 for a value that is not an integer >= 1)."""
+    text = os.environ.get(TRIES_ENV, "").strip()
+    if not text:
+        return TRIES
+    if not text.isdigit() or int(text) < 1:
+        raise UploadError(f"invalid ${TRIES_ENV} = {text!r}; allowed: an integer >= 1")
+    return int(text)
 
 
 class UploadError(BsdfcheckError):
@@ -120,7 +133,7 @@ def post(url: str, body: bytes, content_type: str, token: str, tries: int = TRIE
 
 
 def upload(results_json: bytes, url: str, meta: dict[str, str | None], report_dir: str | Path | None = None,
-           token: str | None = None, tries: int = TRIES, timeout: float = TIMEOUT_S,
+           token: str | None = None, tries: int | None = None, timeout: float = TIMEOUT_S,
            sleep: Callable[[float], None] = time.sleep) -> dict[str, Any]:
     """Upload a run (``results_json``: the ``--json`` text); returns the server's answer.
 
@@ -137,7 +150,7 @@ def upload(results_json: bytes, url: str, meta: dict[str, str | None], report_di
     fields = {k: v for k, v in meta.items() if v}
     body, ctype = multipart(fields, files)
     query = urlencode({"run_id": meta["run_id"]}) if meta.get("run_id") else ""
-    status, answer = post(f"{endpoint}?{query}" if query else endpoint, body, ctype, token.strip(), tries, timeout,
-                          sleep)
+    status, answer = post(f"{endpoint}?{query}" if query else endpoint, body, ctype, token.strip(),
+                          tries_from_env() if tries is None else tries, timeout, sleep)
     answer["status"] = status
     return answer
