@@ -14,7 +14,7 @@
 
     [adapters]                       # name -> adapter spec; a job request names one, never a spec
     reference = "reference"
-    mylib = "clib:/opt/renderer/libbsdf.so"
+    mylib = "lib:/opt/renderer/libbsdf.so"
 
     [server]
     reports_dir = "reports"          # where uploaded reports are kept (relative to the config file)
