@@ -1,7 +1,7 @@
-"""``python -m bsdfcheck`` runs the bsdfcheck CLI."""
+"""``python -m bsdfcheck`` runs the bsdfcheck CLI (through :mod:`bsdfcheck.entry`)."""
 
 import sys
 
-from .cli import main
+from .entry import main
 
 sys.exit(main())

@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 MIN_EXPECTED = 5.0
 
@@ -93,6 +92,8 @@ def sidak(alpha: float, n_tests: int) -> float:
 
 def chi2_sf(statistic: float, dof: int) -> float:
     """Upper-tail p-value of the chi-square distribution (``scipy.stats.chi2.sf``)."""
+    from scipy import stats  # imported where used: plans import this module (start-up, docs/architecture.md)
+
     return float(stats.chi2.sf(statistic, dof))
 
 
@@ -102,6 +103,7 @@ def min_detectable_effect(n_samples: int, dof: int, alpha: float, power: float =
     Solves ``ncx2.sf(chi2.isf(alpha, dof), dof, N w^2) = power`` (docs/math.md 5) with
     ``scipy.optimize.brentq``; the answer scales as ``1 / sqrt(N)``.
     """
+    from scipy import stats
     from scipy.optimize import brentq
 
     if n_samples <= 0 or dof <= 0:

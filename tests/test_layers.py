@@ -20,8 +20,8 @@ scene          bsdfcheck.scenes.* (scene readers, directions, budget,       foun
                plan writer)                                                 adapters, math, run
 outputs        budget, gate, db, db_cli, migrations.*, github, junit,       foundation, data, math, checks,
                reports.*                                                    run
-compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo,     everything
-               new_adapter
+compose        cli, cli_args, __main__, entry, calibrate, pytest_plugin,    everything
+               demo, new_adapter
 ============== ============================================================ ==================================
 
 Besides the table:
@@ -30,7 +30,8 @@ Besides the table:
 - the graph between packages has no cycle, where the packages are ``reference_impl``,
   ``adapters``, ``checks``, ``reports``, ``migrations`` and the top-level modules of ``bsdfcheck``
   split by layer (``bsdfcheck[foundation]``, ``bsdfcheck[math]``, ``bsdfcheck[run]``...);
-- only ``bsdfcheck.__main__`` imports ``bsdfcheck.cli`` (the CLI composes; nothing composes it);
+- only ``bsdfcheck.entry`` (the console script, which ``bsdfcheck.__main__`` calls) imports ``bsdfcheck.cli``
+  (the CLI composes; nothing composes it);
 - building the parser imports no heavy library (``bsdfcheck --version`` stays fast).
 """
 
@@ -65,7 +66,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
                 "bsdfcheck.migrations.*", "bsdfcheck.github", "bsdfcheck.junit", "bsdfcheck.reports",
                 "bsdfcheck.reports.*"),
-    "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.calibrate",
+    "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.entry", "bsdfcheck.calibrate",
                 "bsdfcheck.pytest_plugin", "bsdfcheck.demo", "bsdfcheck.new_adapter"),
 }
 
@@ -221,9 +222,10 @@ def test_the_cycle_detector_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": set()}) is None
 
 
-def test_only_main_imports_the_cli():
+def test_only_the_entry_point_imports_the_cli():
     users = sorted(m for m, targets in GRAPH.items() if "bsdfcheck.cli" in targets)
-    assert users == ["bsdfcheck.__main__"]
+    assert users == ["bsdfcheck.entry"]
+    assert "bsdfcheck.entry" in GRAPH["bsdfcheck.__main__"]
 
 
 def _called_name(node: ast.expr) -> str:

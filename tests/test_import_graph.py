@@ -1,0 +1,94 @@
+"""The import graph of the console script's entry point: which modules each command line loads.
+
+Start-up time is what a user waits for on every call (CI runs many small ones); the graph, not a
+time, is asserted: a fresh interpreter runs :func:`bsdfcheck.entry.main` (the ``bsdfcheck``
+script, :mod:`bsdfcheck.__main__`) on a command line and reports ``sys.modules`` at the end.
+
+- ``--version`` loads nothing beyond the standard library and ``bsdfcheck`` / ``bsdfcheck.entry``
+  (no numpy, not the CLI);
+- parsing ``check`` (``--help``) loads the CLI and numpy, but no heavy library (scipy, pyopencl,
+  pyvista, SQLAlchemy, Mitsuba, tqdm);
+- a ``check --checks chi2`` run of the reference loads what chi2 needs (scipy.stats for the p-value,
+  pyopencl for the in-kernel histogram when a device is there), and none of the output libraries.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Imported by a command only when it needs them (docs/architecture.md).
+HEAVY = ("numpy", "scipy", "scipy.stats", "scipy.optimize", "pyopencl", "pyvista", "vtk", "sqlalchemy", "alembic",
+         "psycopg", "mitsuba", "drjit", "matplotlib", "tqdm", "tomlkit", "plyfile")
+
+DRIVER = """
+import json, sys
+from bsdfcheck.entry import main
+try:
+    code = main(sys.argv[2:])
+except SystemExit as exc:
+    code = exc.code
+with open(sys.argv[1], "w") as fh:
+    json.dump({"code": code, "modules": sorted(sys.modules)}, fh)
+"""
+
+
+def loaded(tmp_path: Path, *argv: str) -> tuple[int, set[str]]:
+    """Exit code and ``sys.modules`` after ``bsdfcheck ARGV`` in a fresh interpreter."""
+    out = tmp_path / "modules.json"
+    proc = subprocess.run([sys.executable, "-c", DRIVER, str(out), *argv], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+    assert out.exists(), proc.stderr
+    data = json.loads(out.read_text())
+    return data["code"], set(data["modules"])
+
+
+def heavy(modules: set[str]) -> set[str]:
+    return {m for m in HEAVY if m in modules}
+
+
+def test_version_loads_no_numpy_and_not_the_cli(tmp_path):
+    code, modules = loaded(tmp_path, "--version")
+    assert code == 0
+    assert heavy(modules) == set()
+    ours = {m for m in modules if m == "bsdfcheck" or m.startswith("bsdfcheck.")}
+    assert ours == {"bsdfcheck", "bsdfcheck.entry"}
+
+
+def test_version_line_is_the_parsers(capsys):
+    from bsdfcheck.cli import build_parser
+    from bsdfcheck.entry import main
+
+    assert main(["--version"]) == 0
+    fast = capsys.readouterr().out
+    try:
+        build_parser().parse_args(["--version"])
+    except SystemExit:
+        pass
+    assert capsys.readouterr().out == fast == f"bsdfcheck {__import__('bsdfcheck').__version__}\n"
+
+
+def test_parsing_check_loads_no_heavy_library(tmp_path):
+    code, modules = loaded(tmp_path, "check", "--checks", "chi2", "--help")
+    assert code == 0
+    assert "bsdfcheck.cli" in modules
+    assert heavy(modules) == {"numpy"}
+    # nothing of a check, an adapter or the reference implementation before a run needs it
+    assert not {m for m in modules if m.startswith(("bsdfcheck.checks", "bsdfcheck.reference_impl",
+                                                    "bsdfcheck.adapters."))}
+
+
+def test_chi2_run_loads_only_what_chi2_needs(tmp_path):
+    code, modules = loaded(tmp_path, "check", "--adapter", "reference", "--material", "ggx:alpha_u=0.2,alpha_v=0.05",
+                           "--samples", "20000", "--checks", "chi2", "--no-progress", "--quiet")
+    assert code == 0
+    assert heavy(modules) - {"pyopencl"} == {"numpy", "scipy", "scipy.stats", "scipy.optimize"}
+    # of the outputs only the modules that add their commands to the parser
+    reports = {m for m in modules if m.startswith("bsdfcheck.reports")}
+    assert reports == {"bsdfcheck.reports", "bsdfcheck.reports.cli", "bsdfcheck.reports.dashboard"}
+    assert "bsdfcheck.db" not in modules and not {m for m in modules if m.startswith("bsdfcheck.scenes")}
+    assert "bsdfcheck.checks.chi2" in modules
