@@ -1,6 +1,8 @@
 """The built-in ``reference`` adapter: bsdfcheck's own samplers under the protocol.
 
-``sample``/``pdf``/``eval`` use the numpy float64 oracle. ``histogram`` (the harness's fast
+``sample``/``pdf``/``eval`` use the numpy float64 oracle, through
+:class:`~bsdfcheck.reference_impl.fast_conductor.FastConductor` (the same formulas, each evaluated
+once: bitwise the oracle's results, about twice as fast). ``histogram`` (the harness's fast
 path) samples and bins inside an OpenCL kernel when pyopencl and a device are available, and
 falls back to chunked numpy otherwise. Material keys beyond the protocol's:
 
@@ -20,6 +22,7 @@ import numpy as np
 
 from bsdfcheck.errors import BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
 from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
 
 if TYPE_CHECKING:
@@ -39,6 +42,8 @@ class ReferenceAdapter:
         if shadowing not in ("correlated", "separable"):
             raise BadInputError("shadowing", shadowing, "correlated | separable")
         self.bsdf = ConductorBSDF(self.material, shadowing=shadowing)
+        # The protocol calls: the oracle's formulas evaluated once (reference_impl/fast_conductor.py).
+        self._calls: ConductorBSDF | FastConductor = FastConductor(self.bsdf) if supports(self.bsdf) else self.bsdf
         self.backend = str(material.get("backend", "auto")).lower()
         if self.backend not in ("auto", "opencl", "numpy"):
             raise BadInputError("backend", self.backend, "auto | opencl | numpy")
@@ -50,15 +55,15 @@ class ReferenceAdapter:
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
         """Protocol ``sample`` (numpy float64)."""
-        return self.bsdf.sample(wi, u)
+        return self._calls.sample(wi, u)
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Protocol ``pdf`` (numpy float64)."""
-        return self.bsdf.pdf(wi, wo)
+        return self._calls.pdf(wi, wo)
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Protocol ``eval`` (numpy float64)."""
-        return self.bsdf.eval(wi, wo)
+        return self._calls.eval(wi, wo)
 
     def _opencl(self) -> OpenCLSampler | None:
         if self._cl is None and self.backend != "numpy":
@@ -87,7 +92,7 @@ class ReferenceAdapter:
             self.last_backend = "opencl-histogram"
             return cl.histogram(wi, int(n), int(seed), domain)
         self.last_backend = "opencl-sample+numpy-bins" if cl is not None else "numpy"
-        return numpy_histogram(cl if cl is not None else self.bsdf, wi, n, seed, domain)
+        return numpy_histogram(cl if cl is not None else self._calls, wi, n, seed, domain)
 
     @property
     def fast_path(self) -> str:

@@ -1,0 +1,112 @@
+"""The reference adapter's fast protocol calls (reference_impl/fast_conductor.py) against the oracle.
+
+:class:`FastConductor` evaluates the oracle's formulas once each, in the oracle's operation order:
+its ``sample``, ``pdf`` and ``eval`` must equal :class:`ConductorBSDF`'s bit for bit, for every model,
+sampling mode and shadowing form, on directions all over the sphere and at the special ones
+(normal incidence, grazing, ``wo = -wi``, ``wo = wi``); and the checks must report the same
+statistics through either (fixed seeds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from bsdfcheck.adapters.loader import load_adapter
+from bsdfcheck.checks import REGISTRY, CheckContext
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.distributions import WalterBeckmann, make_distribution
+from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
+from bsdfcheck.reference_impl.geometry import spherical
+from bsdfcheck.reference_impl.params import parse_material
+from bsdfcheck.results import IncidentDirection
+
+MATERIALS = [
+    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},
+    {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.6, "sampling": "vndf"},
+    {"model": "ggx", "alpha_u": 0.001, "alpha_v": 0.001, "fresnel": 0.7},
+    {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1},
+    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf"},
+    {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
+    {"model": "blinn", "exponent_u": 2000, "exponent_v": 3},
+]
+
+
+def _directions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Random directions on the whole sphere plus the special ones."""
+    w = spherical(rng.uniform(-1.0, 1.0, n), rng.uniform(0.0, 2.0 * np.pi, n))
+    special = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.6, 0.0, 0.8], [0.0, 0.0, -1.0],
+                        [np.sqrt(0.5), np.sqrt(0.5), 0.0], [1e-9, 0.0, 1.0]])
+    special /= np.linalg.norm(special, axis=1, keepdims=True)
+    return np.concatenate([w, special])
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+
+
+@pytest.mark.parametrize("shadowing", ["correlated", "separable"])
+@pytest.mark.parametrize("material", MATERIALS, ids=lambda m: ",".join(f"{k}={v}" for k, v in m.items()))
+def test_bitwise_the_oracle(material: dict, shadowing: str) -> None:
+    oracle = ConductorBSDF(parse_material(material), shadowing=shadowing)
+    fast = FastConductor(oracle)
+    rng = np.random.default_rng(7)
+    n = 2000 if material.get("sampling") == "vndf" and material["model"] == "beckmann" else 20000
+    wi = _directions(rng, n)
+    m = len(wi)
+    wo = np.concatenate([_directions(rng, n), -wi[:100], wi[100:200]])
+    wi_pairs = np.concatenate([wi, wi[:100], wi[100:200]])
+    u = rng.random((m, 2))
+    u[:4] = [[0.0, 0.0], [0.25, 0.5], [0.5, 1.0 - 2.0**-53], [0.75, 1e-300]]
+    wi_s = np.broadcast_to(wi[3], (m, 3)).copy()  # one wi, as the checks draw
+    for w in (wi, wi_s):
+        for a, b in zip(oracle.sample(w, u), fast.sample(w, u), strict=True):
+            assert _same(a, b)
+    assert _same(oracle.pdf(wi_pairs, wo), fast.pdf(wi_pairs, wo))
+    assert _same(oracle.eval(wi_pairs, wo), fast.eval(wi_pairs, wo))
+    assert _same(oracle.pdf(wo, wi_pairs), fast.pdf(wo, wi_pairs))
+    assert _same(oracle.eval(wo, wi_pairs), fast.eval(wo, wi_pairs))
+
+
+def test_covers_only_the_exact_masking() -> None:
+    mat = parse_material({"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.3})
+    walter = ConductorBSDF(mat)
+    walter.dist = make_distribution(mat, g1="walter")
+    assert isinstance(walter.dist, WalterBeckmann) and not supports(walter)
+    with pytest.raises(ValueError):
+        FastConductor(walter)
+    assert supports(ConductorBSDF(mat))
+
+
+def test_the_reference_adapter_answers_with_it() -> None:
+    adapter = load_adapter("reference", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05})
+    assert isinstance(adapter.inner._calls, FastConductor)
+
+
+def _ctx(adapter, material: dict, n: int) -> CheckContext:
+    return CheckContext(adapter, "reference", material, "", IncidentDirection(45, 30), n, 11, 0.01, {})
+
+
+def _comparable(result) -> dict:
+    """The result without its timings (``runtime_s``, ``details.time_*_s``)."""
+    d = dataclasses.asdict(result)
+    d.pop("runtime_s")
+    d["details"] = {k: v for k, v in d["details"].items() if not (k.startswith("time_") and k.endswith("_s"))}
+    return d
+
+
+@pytest.mark.parametrize("check", ["weight", "reciprocity", "furnace", "stability", "pdf-integral"])
+@pytest.mark.parametrize("material", [MATERIALS[0], MATERIALS[4], MATERIALS[5]],
+                         ids=lambda m: ",".join(f"{k}={v}" for k, v in m.items()))
+def test_checks_report_the_same_through_either(check: str, material: dict) -> None:
+    """Same seeds, same statistics: each check through the fast calls and through the oracle's."""
+    fast = load_adapter("reference", dict(material, backend="numpy"))
+    slow = load_adapter("reference", dict(material, backend="numpy"))
+    slow.inner._calls = slow.inner.bsdf
+    n = 4000 if material.get("sampling") == "vndf" else 20000
+    a = REGISTRY[check].fn(_ctx(fast, material, n))
+    b = REGISTRY[check].fn(_ctx(slow, material, n))
+    assert a.status == b.status
+    assert _comparable(a) == _comparable(b)
