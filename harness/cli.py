@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
 from .cli_args import add_target_arguments, target_wi
-from .console import safe_stdout
+from .console import SampleProgress, safe_stdout
 from .errors import (
     EXIT_ADAPTER,
     EXIT_BAD_INPUT,
@@ -225,14 +225,16 @@ def write_outputs(
 
 
 # --- running a plan -----------------------------------------------------------------------------
-def _progress(total: int, enabled: bool) -> Any:
+def _progress(planned: list[int], enabled: bool) -> SampleProgress | None:
+    """The run's progress bar in samples (``planned``: each task's samples), on a terminal only."""
     if not enabled or not sys.stderr.isatty():
         return None
     try:
         from tqdm import tqdm
     except ImportError:
         return None
-    return tqdm(total=total, unit="check", file=sys.stderr, leave=False)
+    bar = tqdm(total=sum(planned), unit="sample", unit_scale=True, file=sys.stderr, leave=False)
+    return SampleProgress(bar, planned)
 
 
 #: The tag of each status on a result line (never PASS for anything but ``passed``).
@@ -287,14 +289,18 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
         say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
     if budget_record is None and args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
-    bar: list[Any] = [None]
+    bar: list[SampleProgress | None] = [None]
 
     def on_start(total: int) -> None:
-        bar[0] = _progress(total, not args.no_progress)
+        bar[0] = _progress([t.samples for t in plan.tasks()], not args.no_progress)
+
+    def on_progress(m: int) -> None:
+        if bar[0] is not None:
+            bar[0].advance(m)
 
     def on_result(r: CheckResult) -> None:
         if bar[0] is not None:
-            bar[0].update(1)
+            bar[0].finished()
         if not args.quiet:
             line = _fmt(r)
             if bar[0] is not None:
@@ -307,8 +313,8 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
     interrupted = False
     try:
-        run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, check_adapters=False,
-                       task_timeout=args.task_timeout)
+        run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, on_progress=on_progress,
+                       check_adapters=False, task_timeout=args.task_timeout)
     except RunInterrupted as exc:
         run, interrupted = exc.partial, True
     finally:

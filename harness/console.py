@@ -99,3 +99,50 @@ def echo(text: str = "", file: TextIO | None = None) -> None:
             if stream is sys.stdout:
                 sys.stdout = PipeSafeStream(stream)
                 sys.stdout.closed_pipe = True
+
+
+class SampleProgress:
+    """A progress bar in samples over the tasks of a run: it advances within a check and shows samples/s.
+
+    ``bar`` is a tqdm-like object (``update``, ``set_postfix_str``, ``write``, ``close``, ``n``,
+    ``refresh``) whose ``total`` is ``sum(planned)``; ``planned[i]`` is the sample count of task
+    ``i``. :meth:`advance` (the checks' ``progress`` callback, through
+    :attr:`bsdfcheck.checks.CheckContext.progress`) moves the bar by the samples drawn, never past
+    the current task's share (a check may draw more or fewer than planned); :meth:`finished` (each
+    result, in task order) moves it to the end of that task's share and counts the check.
+    """
+
+    def __init__(self, bar: Any, planned: list[int]):
+        self.bar = bar
+        self.planned = [max(0, int(n)) for n in planned]
+        self.done_tasks = 0
+        self.base = 0  # samples of the finished tasks
+        self.within = 0  # samples reported for the current task
+
+    def advance(self, m: int) -> None:
+        """``m`` more samples drawn by the current task."""
+        if self.done_tasks >= len(self.planned):
+            return
+        step = min(int(m), self.planned[self.done_tasks] - self.within)
+        if step > 0:
+            self.within += step
+            self.bar.update(step)
+
+    def finished(self) -> None:
+        """The current task has its result: the bar jumps to the end of its share."""
+        if self.done_tasks < len(self.planned):
+            rest = self.planned[self.done_tasks] - self.within
+            if rest > 0:
+                self.bar.update(rest)
+            self.base += self.planned[self.done_tasks]
+        self.done_tasks += 1
+        self.within = 0
+        self.bar.set_postfix_str(f"{self.done_tasks}/{len(self.planned)} checks", refresh=False)
+
+    def write(self, line: str) -> None:
+        """Print a line above the bar."""
+        self.bar.write(line)
+
+    def close(self) -> None:
+        """Remove the bar."""
+        self.bar.close()

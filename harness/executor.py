@@ -124,12 +124,15 @@ def describe_task(task: Task) -> str:
     return f"{task.check} for {m} wi=({task.wi[0]:g},{task.wi[1]:g}) (adapter '{task.adapter_spec}')"
 
 
-def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
+def run_task(task: Task, memo: dict[Any, Any] | None = None,
+             progress: Callable[[int], None] | None = None) -> CheckResult:
     """Run one task; adapter failures become a result with ``status == 'error'``, a check that
     raises :class:`~bsdfcheck.checks.base.NotApplicable` one with ``status == 'not_applicable'``.
 
     ``memo`` is handed to the check as :attr:`CheckContext.memo <bsdfcheck.checks.CheckContext>`
-    (a dict shared across in-process tasks for work that does not depend on the seed).
+    (a dict shared across in-process tasks for work that does not depend on the seed), ``progress``
+    as :attr:`CheckContext.progress <bsdfcheck.checks.CheckContext>` (``progress(m)`` per chunk of
+    ``m`` samples drawn).
 
     Adapter code is called through :class:`~bsdfcheck.adapters.protocol.CheckedAdapter`, which
     turns any exit from it (``SystemExit`` too) into an :class:`AdapterError`; a ``SystemExit``
@@ -154,6 +157,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
             alpha=task.alpha,
             options=dict(task.options),
             memo=memo,
+            progress=progress,
         )
         below = wi_not_applicable(ctx)  # wi below the horizon of a one-sided BSDF (docs/math.md 10)
         if below is not None:
@@ -406,11 +410,13 @@ def run_tasks(
     on_result: Callable[[CheckResult], None] | None = None,
     memo: dict[Any, Any] | None = None,
     window: int | None = None,
+    on_progress: Callable[[int], None] | None = None,
 ) -> list[CheckResult]:
     """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
 
     ``memo`` (see :func:`run_task`) is used by the in-process :class:`SerialExecutor` only: worker
-    processes could not share it.
+    processes could not share it. So is ``on_progress`` (``on_progress(m)`` per chunk of ``m``
+    samples a check draws, :func:`run_task`'s ``progress``); other executors report whole tasks.
 
     On other executors at most ``window`` tasks (default twice the workers) are submitted and not
     yet finished at any time, so memory does not grow with the plan. ``on_result`` is called in
@@ -428,7 +434,7 @@ def run_tasks(
         if isinstance(executor, SerialExecutor):
             results = []
             for t in tasks:  # one at a time, for progress
-                r = executor.submit(run_task, t, memo).result()
+                r = executor.submit(run_task, t, memo, on_progress).result()
                 if on_result is not None:
                     on_result(r)
                 results.append(r)

@@ -145,6 +145,7 @@ def run_plan(
     jobs: int = 1,
     on_start: Callable[[int], None] | None = None,
     on_result: Callable[[CheckResult], None] | None = None,
+    on_progress: Callable[[int], None] | None = None,
     tasks: Sequence[Task] | None = None,
     check_adapters: bool = True,
     memo: dict[Any, Any] | None = None,
@@ -165,6 +166,9 @@ def run_plan(
         ``on_start(n_tasks)`` before the first task runs (e.g. to size a progress bar).
     on_result : callable, optional
         ``on_result(result)`` as each result arrives (progress, printing).
+    on_progress : callable, optional
+        ``on_progress(m)`` per chunk of ``m`` samples a check draws, within the tasks (in-process
+        runs: ``jobs == 1``; :func:`bsdfcheck.executor.run_tasks`).
     tasks : sequence of Task, optional
         The tasks to run instead of ``plan.tasks()`` (``calibrate`` repeats each task over seeds).
     check_adapters : bool
@@ -206,7 +210,7 @@ def run_plan(
 
     stopped = False
     try:
-        run_tasks(todo, ex, collect, memo=memo)
+        run_tasks(todo, ex, collect, memo=memo, on_progress=on_progress)
     except KeyboardInterrupt as exc:
         if own:
             _stop_executor(ex)

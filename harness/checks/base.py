@@ -66,6 +66,10 @@ class CheckContext:
         A dict the caller shares across the tasks of one process for work that does not depend on
         the seed (``calibrate`` passes one, so chi2's cell integrals are computed once per
         material, wi and N); ``None``: nothing is reused.
+    progress : callable or None
+        ``progress(m)`` after each chunk of ``m`` samples the check has drawn
+        (:func:`bsdfcheck.checks.common.iter_samples`, chi2's histogram): the caller's progress bar
+        (``bsdfcheck check``/``run`` on a terminal); ``None``: nothing is reported.
     """
 
     adapter: CheckedAdapter
@@ -78,6 +82,7 @@ class CheckContext:
     alpha: float
     options: dict[str, Any] = field(default_factory=dict)
     memo: dict[Any, Any] | None = None
+    progress: Callable[[int], None] | None = None
 
     @property
     def wi_vector(self) -> np.ndarray:

@@ -61,7 +61,10 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
     wi = ctx.wi_vector
     n = ctx.samples
     if adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
-        return adapter.histogram(wi, n, ctx.seed, domain), {}
+        counts = adapter.histogram(wi, n, ctx.seed, domain)
+        if ctx.progress is not None:
+            ctx.progress(n)  # the fast path is one call
+        return counts, {}
     counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
     issues = {"non_finite_pdf": 0, "negative_pdf": 0, "non_unit_wo": 0, "non_finite_wo": 0}
     progress = ctx.options.get("progress")

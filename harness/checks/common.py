@@ -115,6 +115,7 @@ def iter_samples(
 
     ``u`` has ``ctx.adapter.sample_dimension`` columns (2 or 3); ``(wo, pdf, weight)`` is the smooth
     view: delta samples are failed samples (``bsdfcheck.adapters.protocol.CheckedAdapter.sample``).
+    Each chunk is reported to ``ctx.progress`` (when set) as it is drawn.
     """
     rng = np.random.default_rng(ctx.seed if seed is None else seed)
     wi = ctx.wi_vector if wi is None else wi
@@ -125,6 +126,8 @@ def iter_samples(
         u = rng.random((m, dim))
         w = np.broadcast_to(wi, (m, 3)).copy()
         wo, pdf, weight = ctx.adapter.sample(w, u)
+        if ctx.progress is not None:
+            ctx.progress(m)
         yield w, u, wo, pdf, weight
         done += m
 

@@ -81,6 +81,8 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     for start in range(0, len(b), CHUNK):
         wi = b_wi[start : start + CHUNK]
         wo, pdf, weight = ctx.adapter.sample(wi.copy(), u_all[start : start + CHUNK].copy())
+        if ctx.progress is not None:
+            ctx.progress(len(wi))
         keep = ~protocol_failed(pdf, weight) & np.all(np.isfinite(wo), axis=1)
         keep &= (wo[:, 2] != 0.0) if trans else (wo[:, 2] * np.sign(wi[:, 2]) > 0.0)
         wi_list.append(wi[keep])

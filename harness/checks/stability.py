@@ -415,7 +415,10 @@ def run_stability(ctx: CheckContext) -> CheckResult:
                 continue
         with np.errstate(all="ignore"):  # extremes raise floating-point warnings by design
             for wi in wis:
+                before = tally.samples
                 _probe(adapter, mat, wi, tally, rng)
+                if ctx.progress is not None:
+                    ctx.progress(tally.samples - before)
     bad = {k: v for k, v in tally.counts.items() if v}
     prec, prec_source = tally.precision or ("float64", "no samples")
     passed = not bad

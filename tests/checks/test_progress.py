@@ -1,0 +1,111 @@
+"""Progress within checks: ``CheckContext.progress`` is called per chunk of samples, the run passes
+``on_progress`` to in-process tasks, and the CLI's bar (:class:`bsdfcheck.console.SampleProgress`)
+advances in samples within a task and jumps to the task's end with its result."""
+
+from __future__ import annotations
+
+import pytest
+
+from bsdfcheck.adapters.loader import load_adapter
+from bsdfcheck.checks import REGISTRY, CheckContext
+from bsdfcheck.console import SampleProgress
+from bsdfcheck.plans import plan_from_dict
+from bsdfcheck.results import IncidentDirection
+from bsdfcheck.runner import run_plan
+
+MATERIAL = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}
+
+
+def _ctx(n: int, calls: list[int], **material) -> CheckContext:
+    mat = dict(MATERIAL, **material)
+    return CheckContext(load_adapter("reference", mat), "reference", mat, "", IncidentDirection(45, 30), n, 5, 0.01,
+                        {}, progress=calls.append)
+
+
+@pytest.mark.parametrize("check", ["weight", "stability", "reciprocity"])
+def test_sampling_checks_report_each_chunk(check: str) -> None:
+    calls: list[int] = []
+    n = 600_000  # three chunks of iter_samples
+    result = REGISTRY[check].fn(_ctx(n, calls))
+    assert len(calls) >= 2 and all(m > 0 for m in calls)
+    assert sum(calls) >= 0.5 * n
+    assert result.status.value == "passed"
+
+
+def test_weight_reports_exactly_its_samples() -> None:
+    calls: list[int] = []
+    REGISTRY["weight"].fn(_ctx(600_000, calls))
+    assert calls == [1 << 18, 1 << 18, 600_000 - (2 << 18)]
+
+
+@pytest.mark.parametrize("fast_path", [True, False])
+def test_chi2_reports_its_histogram(fast_path: bool) -> None:
+    calls: list[int] = []
+    ctx = _ctx(300_000, calls)
+    ctx.options["no_fast_path"] = not fast_path
+    assert REGISTRY["chi2"].fn(ctx).status.value == "passed"
+    # the adapter's histogram is one call; sample() + numpy bins report each chunk
+    assert calls == ([300_000] if fast_path else [1 << 18, 300_000 - (1 << 18)])
+
+
+def test_no_callback_no_calls() -> None:
+    mat = dict(MATERIAL)
+    ctx = CheckContext(load_adapter("reference", mat), "reference", mat, "", IncidentDirection(45, 30), 1000, 5, 0.01)
+    assert ctx.progress is None
+    assert REGISTRY["weight"].fn(ctx).status.value == "passed"
+
+
+def test_run_plan_passes_progress_to_in_process_tasks() -> None:
+    plan = plan_from_dict({"adapter": "reference", "samples": 300_000, "seed": 1,
+                           "materials": ["ggx:alpha_u=0.2,alpha_v=0.05"], "wi": [[45, 30]],
+                           "checks": ["weight", "chi2"]})
+    calls: list[int] = []
+    order: list[str] = []
+    run = run_plan(plan, jobs=1, on_progress=lambda m: (calls.append(m), order.append("p")),
+                   on_result=lambda r: order.append("r"), check_adapters=False)
+    assert run.passed
+    assert sum(calls) == 2 * 300_000
+    assert order[-1] == "r" and order.count("r") == 2 and order.index("r") > 0  # progress before each result
+
+
+class FakeBar:
+    def __init__(self) -> None:
+        self.n = 0
+        self.postfix = ""
+        self.lines: list[str] = []
+        self.closed = False
+
+    def update(self, k: int) -> None:
+        assert k > 0
+        self.n += k
+
+    def set_postfix_str(self, s: str, refresh: bool = True) -> None:
+        self.postfix = s
+
+    def write(self, line: str) -> None:
+        self.lines.append(line)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_sample_progress_advances_within_and_caps_at_each_task() -> None:
+    bar = FakeBar()
+    p = SampleProgress(bar, [100, 50, 0])
+    p.advance(30)
+    assert bar.n == 30
+    p.advance(200)  # a check drawing more than planned stays within its share
+    assert bar.n == 100
+    p.finished()
+    assert bar.n == 100 and bar.postfix == "1/3 checks"
+    p.advance(10)
+    p.finished()  # drew fewer than planned: the result completes the share
+    assert bar.n == 150 and bar.postfix == "2/3 checks"
+    p.advance(5)  # a task without samples (an integration-only check)
+    p.finished()
+    assert bar.n == 150 and bar.postfix == "3/3 checks"
+    p.advance(5)  # after the last task: ignored
+    assert bar.n == 150
+    p.write("PASS ...")
+    p.close()
+    assert bar.lines == ["PASS ..."] and bar.closed
