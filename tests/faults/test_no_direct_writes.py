@@ -26,6 +26,7 @@ RENAMES = {"os.replace", "os.rename", "os.renames", "shutil.copy", "shutil.copyf
 #: (file, the call's function as source text) -> why it may stay outside fileio.py.
 ALLOWED = {
     ("harness/cli.py", "bar[0].write"): "tqdm's write: a line to the terminal (stderr), not a file",
+    ("harness/console.py", "self.bar.write"): "SampleProgress: tqdm's write, a terminal line (stderr)",
     ("harness/cli.py", "out.write"): "an output of the composer (Output.write), which writes through fileio",
     ("adapters/process.py", "proc.stdin.write"): "the exec: adapter's stdin pipe, not a file",
     ("adapters/process.py", "os.write"): "the exec: adapter's stdin pipe (file descriptor of a pipe)",
