@@ -1,6 +1,8 @@
 """The built-in ``reference`` adapter: bsdfcheck's own samplers under the protocol.
 
-``sample``/``pdf``/``eval`` use the numpy float64 oracle. ``histogram`` (the harness's fast
+``sample``/``pdf``/``eval`` use the numpy float64 oracle, through
+:class:`~bsdfcheck.reference_impl.fast_conductor.FastConductor` (the same formulas, each evaluated
+once: bitwise the oracle's results, about twice as fast). ``histogram`` (the harness's fast
 path) samples and bins inside an OpenCL kernel when pyopencl and a device are available, and
 falls back to chunked numpy otherwise. ``bsdf=dielectric`` selects the rough dielectric
 (docs/math.md 11): it declares ``sample_dimension = 3``, ``transmits = True`` and
@@ -23,6 +25,7 @@ import numpy as np
 
 from bsdfcheck.errors import BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
+from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
 from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
 
 if TYPE_CHECKING:
@@ -45,6 +48,10 @@ class ReferenceAdapter:
         if shadowing not in ("correlated", "separable"):
             raise BadInputError("shadowing", shadowing, "correlated | separable")
         self.bsdf: ConductorBSDF | DielectricBSDF = make_bsdf(self.material, shadowing=shadowing)
+        # The protocol calls: the oracle's formulas evaluated once (reference_impl/fast_conductor.py);
+        # the dielectric (and anything FastConductor does not cover) calls the oracle itself.
+        self._calls: ConductorBSDF | DielectricBSDF | FastConductor = (
+            FastConductor(self.bsdf) if isinstance(self.bsdf, ConductorBSDF) and supports(self.bsdf) else self.bsdf)
         self.backend = str(material.get("backend", "auto")).lower()
         if self.backend not in ("auto", "opencl", "numpy"):
             raise BadInputError("backend", self.backend, "auto | opencl | numpy")
@@ -66,15 +73,15 @@ class ReferenceAdapter:
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
         """Protocol ``sample`` (numpy float64)."""
-        return self.bsdf.sample(wi, u)
+        return self._calls.sample(wi, u)
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Protocol ``pdf`` (numpy float64)."""
-        return self.bsdf.pdf(wi, wo)
+        return self._calls.pdf(wi, wo)
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Protocol ``eval`` (numpy float64)."""
-        return self.bsdf.eval(wi, wo)
+        return self._calls.eval(wi, wo)
 
     def _opencl(self) -> OpenCLSampler | None:
         if self._cl is None and self.backend != "numpy" and isinstance(self.bsdf, ConductorBSDF):
@@ -105,7 +112,7 @@ class ReferenceAdapter:
             self.last_backend = "opencl-histogram" if domain.kind == "sphere" else "opencl-histogram-edges"
             return cl.histogram(wi, int(n), int(seed), domain)
         self.last_backend = "opencl-sample+numpy-bins" if cl is not None else "numpy"
-        return numpy_histogram(cl if cl is not None else self.bsdf, wi, n, seed, domain)
+        return numpy_histogram(cl if cl is not None else self._calls, wi, n, seed, domain)
 
     def integrate_regions(self, wi: np.ndarray, regions: np.ndarray, order: int) -> np.ndarray | None:
         """The integrator's Gauss-Legendre sums of :meth:`pdf` on ``regions`` in the OpenCL kernel.

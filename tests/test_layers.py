@@ -23,8 +23,8 @@ outputs        budget, gate, db, db_cli, migrations.*, github, junit,       foun
                reports.*                                                    run
 service        bsdfcheck.service.* (serve, tokens, jobs, --upload client)   foundation, data, reference_impl,
                                                                             math, checks, run, outputs
-compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo,     everything
-               new_adapter
+compose        cli, cli_args, __main__, entry, calibrate, pytest_plugin,    everything
+               demo, new_adapter
 ============== ============================================================ ==================================
 
 Besides the table:
@@ -33,7 +33,8 @@ Besides the table:
 - the graph between packages has no cycle, where the packages are ``reference_impl``,
   ``adapters``, ``checks``, ``reports``, ``migrations`` and the top-level modules of ``bsdfcheck``
   split by layer (``bsdfcheck[foundation]``, ``bsdfcheck[math]``, ``bsdfcheck[run]``...);
-- only ``bsdfcheck.__main__`` imports ``bsdfcheck.cli`` (the CLI composes; nothing composes it);
+- only ``bsdfcheck.entry`` (the console script, which ``bsdfcheck.__main__`` calls) imports ``bsdfcheck.cli``
+  (the CLI composes; nothing composes it);
 - building the parser imports no heavy library (``bsdfcheck --version`` stays fast).
 """
 
@@ -70,7 +71,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                 "bsdfcheck.reports.*"),
     # service: bsdfcheck serve (FastAPI app, tokens, jobs, live dashboard) and the --upload client
     "service": ("bsdfcheck.service", "bsdfcheck.service.*"),
-    "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.calibrate",
+    "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.entry", "bsdfcheck.calibrate",
                 "bsdfcheck.pytest_plugin", "bsdfcheck.demo", "bsdfcheck.new_adapter"),
 }
 
@@ -229,9 +230,10 @@ def test_the_cycle_detector_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": set()}) is None
 
 
-def test_only_main_imports_the_cli():
+def test_only_the_entry_point_imports_the_cli():
     users = sorted(m for m, targets in GRAPH.items() if "bsdfcheck.cli" in targets)
-    assert users == ["bsdfcheck.__main__"]
+    assert users == ["bsdfcheck.entry"]
+    assert "bsdfcheck.entry" in GRAPH["bsdfcheck.__main__"]
 
 
 def _called_name(node: ast.expr) -> str:
