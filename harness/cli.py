@@ -324,8 +324,10 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
     interrupted = False
     try:
+        # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
+        # furnace's integrals per material and direction: CheckContext.memo); workers cannot share one.
         run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, on_progress=on_progress,
-                       check_adapters=False, task_timeout=args.task_timeout)
+                       check_adapters=False, task_timeout=args.task_timeout, memo={} if jobs <= 1 else None)
     except RunInterrupted as exc:
         run, interrupted = exc.partial, True
     finally:

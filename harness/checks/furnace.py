@@ -34,6 +34,7 @@ option ``weak_furnace = true`` is set.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from typing import Any
@@ -99,8 +100,15 @@ def blinn_tolerance(ex: float, ey: float, theta_o: float) -> float:
     return WEAK_TOL + 0.75 * a2 * (theta_o / 1.5) ** 2
 
 
-def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: int = 10**6) -> dict[str, Any]:
-    """Weak white furnace ``W(wo) / wo_z - 1`` over a set of ``wo`` with per-direction tolerances."""
+def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: int = 10**6,
+                       memo: dict[Any, Any] | None = None, memo_key: tuple | None = None) -> dict[str, Any]:
+    """Weak white furnace ``W(wo) / wo_z - 1`` over a set of ``wo`` with per-direction tolerances.
+
+    ``memo`` with ``memo_key`` (what identifies ``dist``: the adapter and its material): the
+    integral of each direction is computed once per process and reused. It depends on the
+    distribution and ``wo`` only (not on ``wi``, the seed or the sample count), so the fixed
+    directions are shared by every ``wi`` of a material: the same numbers, computed once.
+    """
     name = getattr(dist, "name", str(material.get("model", "")))
     alphas = lobe_alphas(material)
     narrow = alphas is not None and alphas[0] < 0.05
@@ -129,9 +137,16 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
         else:  # pole at wo: the kink of max(0, wo.h) is the edge z = 0 of the domain
             frame = mirror_frame(np.array([-wo[0], -wo[1], wo[2]]))
             domain = Domain(np.linspace(0.0, 2 * math.pi, 65), np.linspace(-1.0, 1.0, 33), kind="grid", frame=frame)
-        integ = integrate_cells(integrand, domain, n_acc, max_level=6)
-        dev = integ.total / wo[2] - 1.0
-        err = integ.total_error / wo[2]
+        key = None if memo is None or memo_key is None else ("furnace.weak", *memo_key, theta_o, phi_o, n_acc)
+        if key is not None and key in memo:
+            total, total_error = memo[key]
+        else:
+            integ = integrate_cells(integrand, domain, n_acc, max_level=6)
+            total, total_error = integ.total, integ.total_error
+            if key is not None:
+                memo[key] = (total, total_error)
+        dev = total / wo[2] - 1.0
+        err = total_error / wo[2]
         upper = (blinn_tolerance(dist.ex, dist.ey, theta_o) if blinn else WEAK_TOL) + err
         lower = WEAK_TOL + err
         rows.append(
@@ -227,7 +242,9 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
     bound = 1.0
     dist = None if ctx.options.get("weak_furnace") is False else _distribution_of(ctx)
     if dist is not None:
-        weak = weak_white_furnace(dist, ctx.material, wi)
+        weak = weak_white_furnace(dist, ctx.material, wi, memo=ctx.memo,
+                                  memo_key=(ctx.adapter_spec, json.dumps(ctx.material, sort_keys=True, default=str),
+                                            getattr(ctx.adapter, "channel_index", None)))
         if weak.get("model") == "blinn":
             rows = [r for r in weak["directions"] if r["is_wi"]]
             if rows:
