@@ -137,13 +137,13 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
         else:  # pole at wo: the kink of max(0, wo.h) is the edge z = 0 of the domain
             frame = mirror_frame(np.array([-wo[0], -wo[1], wo[2]]))
             domain = Domain(np.linspace(0.0, 2 * math.pi, 65), np.linspace(-1.0, 1.0, 33), kind="grid", frame=frame)
-        key = None if memo is None or memo_key is None else ("furnace.weak", *memo_key, theta_o, phi_o, n_acc)
-        if key is not None and key in memo:
+        key = ("furnace.weak", *(memo_key or ()), theta_o, phi_o, n_acc)
+        if memo is not None and memo_key is not None and key in memo:
             total, total_error = memo[key]
         else:
             integ = integrate_cells(integrand, domain, n_acc, max_level=6)
             total, total_error = integ.total, integ.total_error
-            if key is not None:
+            if memo is not None and memo_key is not None:
                 memo[key] = (total, total_error)
         dev = total / wo[2] - 1.0
         err = total_error / wo[2]
