@@ -29,6 +29,7 @@ informs, it does not fail the check. Option ``stability_sweep``: ``full`` (defau
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from typing import Any
@@ -181,6 +182,35 @@ def _lobe_axis() -> np.ndarray:
     return np.unique(np.array([(s + k * DELTA) % 1.0 for s in U_SPECIALS for k in (-1, 0, 1)]))
 
 
+@functools.lru_cache(maxsize=1)
+def _probe_grid() -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], np.ndarray, tuple[str, ...]]:
+    """The parts of a probe that do not depend on the material or ``wi`` (built once per process).
+
+    The u axis of special values, its 2D grid, the stencil points (not their centres: a defect at
+    exactly s must not count as jitter) moved by one float32 ulp along the stencil's axis (the
+    jitter measures precision noise), and the grazing ``wo`` probes with their labels. Callers
+    must not modify the arrays (they are read-only).
+    """
+    ax = _u_axis()
+    n_ax = len(ax)
+    u1, u2 = np.meshgrid(ax, ax, indexing="ij")
+    grid = np.stack([u1.ravel(), u2.ravel()], -1)
+    outer = np.array([5 * k + j for k in range(len(U_SPECIALS)) for j in (0, 1, 3, 4)
+                      if 2 * DELTA <= U_SPECIALS[k] <= 1.0 - 2 * DELTA])
+    nudged = []
+    for axis in (0, 1):
+        pts = grid.reshape(n_ax, n_ax, 2)[outer] if axis == 0 else grid.reshape(n_ax, n_ax, 2)[:, outer]
+        pts = pts.reshape(-1, 2).copy()  # the 2D sample (u0, if any, is prepended by the caller)
+        pts[:, axis] = ulp_step(pts[:, axis])
+        nudged.append(pts)
+    phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
+    graze = np.concatenate([spherical(np.full(4, c), phis) for c in GRAZE_COS])
+    labels = tuple(f"grazing wo, cos theta_o = {c:.3g}" for c in GRAZE_COS for _ in phis)
+    for a in (ax, grid, outer, graze, *nudged):
+        a.setflags(write=False)
+    return ax, grid, outer, nudged, graze, labels
+
+
 def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng) -> None:
     """Probe one (material, wi): the 2D grid of special values, and for ``sample_dimension = 3`` that
     grid at every lobe-selection number of :func:`_lobe_axis` (random ``u`` and the grazing probes once)."""
@@ -199,21 +229,9 @@ def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tall
     ``pdf()`` / ``eval()`` probes, which do not depend on ``u0``. Continuity is tested along the 2D
     sample only: a jump along ``u[:,0]`` is a change of lobe, by design.
     """
-    ax = _u_axis()
+    ax, grid, outer, nudged, graze, graze_labels = _probe_grid()
     n_ax = len(ax)
-    u1, u2 = np.meshgrid(ax, ax, indexing="ij")
-    grid = np.stack([u1.ravel(), u2.ravel()], -1)
-    # The stencil points (not their centres: a defect at exactly s must not count as jitter),
-    # moved by one float32 ulp along the stencil's axis: the jitter measures precision noise.
-    outer = np.array([5 * k + j for k in range(len(U_SPECIALS)) for j in (0, 1, 3, 4)
-                      if 2 * DELTA <= U_SPECIALS[k] <= 1.0 - 2 * DELTA])
     n_out = len(outer) * n_ax
-    nudged = []
-    for axis in (0, 1):
-        pts = grid.reshape(n_ax, n_ax, 2)[outer] if axis == 0 else grid.reshape(n_ax, n_ax, 2)[:, outer]
-        pts = pts.reshape(-1, 2).copy()  # the 2D sample (u0, if any, is prepended below)
-        pts[:, axis] = ulp_step(pts[:, axis])
-        nudged.append(pts)
     n_random = N_RANDOM if first else 0
     if u0 is None:
         u = np.concatenate([grid, rng.random((n_random, 2)), *nudged])
@@ -254,18 +272,25 @@ def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tall
     # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
     # mirror directions and below the horizon.
     phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
-    graze = np.concatenate([spherical(np.full(4, c), phis) for c in GRAZE_COS])
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
     side = -1.0 if wi[2] < 0.0 else 1.0  # the other side of the surface than wi's
     below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5 * side), phis)])
     n_s = int(np.count_nonzero(live[:n_main]))
-    labels = ["sampled wo"] * n_s
     if first:
         probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
-        labels += ([f"grazing wo, cos theta_o = {c:.3g}" for c in GRAZE_COS for _ in phis]
-                   + ["mirror wo"] + ["wo below the horizon" if side > 0 else "wo above the horizon"] * len(below))
     else:
         probe_wo = wo[:n_main][live[:n_main]]
+
+    def label(i: int) -> str:
+        # What probe row i is (only the rows of an example are named).
+        if i < n_s:
+            return "sampled wo"
+        i -= n_s
+        if i < len(graze_labels):
+            return graze_labels[i]
+        if i == len(graze_labels):
+            return "mirror wo"
+        return "wo below the horizon" if side > 0 else "wo above the horizon"
     pw = np.broadcast_to(wi, probe_wo.shape).copy()
     p2 = adapter.pdf(pw, probe_wo)
     f = adapter.eval(pw, probe_wo)
@@ -273,7 +298,7 @@ def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tall
     def ex2(i):
         return {"material": material, "wi": vec_list(wi), "wo": vec_list(probe_wo[i]),
                 "pdf_eval": float(p2[i]), "eval": float(f[i]),
-                "probe": f"{labels[i]} at cos theta_i = {cos_i:.3g}"}
+                "probe": f"{label(i)} at cos theta_i = {cos_i:.3g}"}
 
     # float32 overflow: +Inf is the correctly rounded float32 value of an f or pdf above 3.4e38, which
     # f ~ 1 / cos theta reaches at grazing mirror pairs; reported, not a failure (NaN and -Inf are).
