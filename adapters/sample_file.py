@@ -43,6 +43,9 @@ def _vec(wi: np.ndarray) -> np.ndarray:
 class SampleFileAdapter:
     """Serves stored samples (and an optional pdf/eval grid) through the adapter protocol."""
 
+    #: The samples do not depend on the seed: chi2 never splits them into chunks (docs/distributed.md).
+    fixed_samples = True
+
     def __init__(self, path: str, material: dict[str, Any]):
         if not path:
             raise BadInputError("adapter", "file:", "file:path/to/samples.npz")

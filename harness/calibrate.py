@@ -14,7 +14,8 @@ are both above ``--consistency-level`` (default 0.01). ``furnace`` has a composi
 <= 1), so its p-values are not expected to be uniform and only its rate is judged.
 The integral of the pdf does not depend on the seed, so chi2's expected counts are computed once
 per (material, wi, N) and reused across seeds when running in-process (``--jobs 1``): the run
-gets a shared ``memo`` (:attr:`bsdfcheck.checks.CheckContext.memo`), nothing is patched.
+gets a shared ``memo`` (:attr:`bsdfcheck.checks.CheckContext.memo`), nothing is patched; on
+``--executor dask`` each worker process keeps one (:mod:`bsdfcheck.dask_executor`).
 
 Exit code 0 when consistent, 1 when not, 2 bad input, 3 adapter error.
 """
@@ -29,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .cli_args import add_target_arguments, target_wi
+from .cli_args import add_executor_arguments, add_target_arguments, apply_chunk_samples, open_executor, target_wi
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .executor import Task, task_seed
 from .safetext import say
@@ -114,9 +115,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             if not REGISTRY[c].statistical:
                 stat = " | ".join(sorted(n for n, s in REGISTRY.items() if s.statistical))
                 raise BadInputError("--checks", c, f"statistical checks only: {stat}")
+    plan = apply_chunk_samples(plan, args)
     tasks = seed_tasks(plan, k)
     t0 = time.perf_counter()
-    run = run_plan(plan, tasks=tasks, jobs=args.jobs, memo={} if args.jobs <= 1 else None)
+    jobs = args.jobs or 1
+    with open_executor(args) as executor:
+        run = run_plan(plan, tasks=tasks, executor=executor, jobs=jobs,
+                       memo={} if executor is None and jobs <= 1 else None)
     results = run.results
     wall = time.perf_counter() - t0
     if any(r.status == "error" for r in results):
@@ -177,6 +182,9 @@ def add_calibrate_command(sub: argparse._SubParsersAction) -> None:
                              alpha_help="nominal significance of each run (default 0.01)")
     p.add_argument("--seeds", default="100", help="number of seeds K (default 100)")
     p.add_argument("--consistency-level", default="0.01", help="level of the binomial and KS tests (default 0.01)")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (default 1; with --executor dask the LocalCluster's workers, default one "
+                        "per CPU)")
+    add_executor_arguments(p)
     p.add_argument("--json", metavar="PATH", help="write the calibration as JSON")
     p.set_defaults(func=cmd_calibrate)

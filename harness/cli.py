@@ -45,7 +45,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
-from .cli_args import add_target_arguments, target_wi
+from .cli_args import add_executor_arguments, add_target_arguments, apply_chunk_samples, open_executor, target_wi
 from .console import safe_stdout
 from .errors import (
     EXIT_ADAPTER,
@@ -304,11 +304,14 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
 
     from .executor import cap_jobs
 
-    jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
+    plan = apply_chunk_samples(plan, args)
     interrupted = False
     try:
-        run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, check_adapters=False,
-                       task_timeout=args.task_timeout)
+        with open_executor(args) as executor:
+            jobs = 1 if executor is not None else cap_jobs(
+                args.jobs or 1, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
+            run = run_plan(plan, executor=executor, jobs=jobs, on_start=on_start, on_result=on_result,
+                           check_adapters=False, task_timeout=None if executor is not None else args.task_timeout)
     except RunInterrupted as exc:
         run, interrupted = exc.partial, True
     finally:
@@ -396,8 +399,9 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The flags ``check`` and ``run`` share: execution, then every output's, in :data:`OUTPUTS` order."""
-    p.add_argument("--jobs", type=int, default=1,
-                   help="worker processes (default 1: in-process; at most the usable CPUs)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (default 1: in-process; at most the usable CPUs; with --executor dask "
+                        "the LocalCluster's workers, default one per CPU)")
     p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
                    help="kill a task running longer and report it as an adapter error (tasks then run in "
                         "worker processes, also with --jobs 1)")
@@ -406,6 +410,7 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strict-material", action="store_true",
                    help="material keys the adapter does not read are an error (exit 2, before the run) "
                         "instead of a warning")
+    add_executor_arguments(p)
     for out in OUTPUTS:
         out.add_arguments(p)
 

@@ -419,12 +419,17 @@ def run_tasks(
     resubmitted. A worker death that cannot be charged to one task puts the tasks it may have
     hit on probation: they are retried one at a time, and a task that crashes its worker twice
     is reported as an error (no task is retried more than once). On a plain executor a broken pool
-    turns each lost task into an error result.
+    turns each lost task into an error result. An executor with a ``run_tasks(tasks, on_result,
+    window)`` method of its own (:class:`bsdfcheck.dask_executor.DaskExecutor`) runs the list itself,
+    with the same order and result contract.
     """
     tasks = list(tasks)
     own = executor is None
     executor = executor or SerialExecutor()
     try:
+        own_loop = getattr(executor, "run_tasks", None)
+        if callable(own_loop):  # an executor with its own loop (bsdfcheck.dask_executor.DaskExecutor)
+            return own_loop(tasks, on_result, window)
         if isinstance(executor, SerialExecutor):
             results = []
             for t in tasks:  # one at a time, for progress

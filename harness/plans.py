@@ -247,6 +247,11 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
                                                low_inclusive=True),
     "no_fast_path": CheckOption("bool", "`false`", "chi2, pdf-integral",
                                 "ignore the adapter's `histogram` fast path and sample through `sample()`"),
+    "chunk_samples": CheckOption("integer", "none (one stream)", "chi2",
+                                 "draw chi2's samples in chunks of this size, each from its own seed (SeedSequence "
+                                 "spawn by chunk index), and add the histograms: the same numbers on any executor, "
+                                 "and `--executor dask` spreads the chunks (the command's `--chunk-samples`; "
+                                 "docs/distributed.md)", 1000, 1e15, low_inclusive=True, high_inclusive=True),
     "keep_histograms": CheckOption("bool", "`true`", "chi2, diff",
                                    "keep the histograms and error maps in the result's `data` (reports draw them)"),
     "weight_rtol": CheckOption("number", "`1e-3`", "weight",

@@ -14,7 +14,7 @@ adapters       bsdfcheck.adapters.*, bsdfcheck.conventions                  foun
 math           domain, lobe_domain, integration, statistics                 foundation, data
 checks         bsdfcheck.checks.*                                           foundation, data, reference_impl,
                                                                             adapters, math
-run            executor, plans, runner                                      foundation, data, reference_impl,
+run            executor, dask_executor, plans, runner                       foundation, data, reference_impl,
                                                                             adapters, math, checks
 scene          bsdfcheck.scenes.* (scene readers, directions, budget,       foundation, data, reference_impl,
                plan writer)                                                 adapters, math, run
@@ -59,7 +59,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration",
              "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
-    "run": ("bsdfcheck.executor", "bsdfcheck.plans", "bsdfcheck.runner"),
+    # dask_executor: the executor seam on a Dask cluster (--executor dask); imports Dask inside its functions
+    "run": ("bsdfcheck.executor", "bsdfcheck.dask_executor", "bsdfcheck.plans", "bsdfcheck.runner"),
     # scenes: readers of Mitsuba 3 / pbrt-v4 scenes and the plan they imply (the `scene` command is in compose)
     "scene": ("bsdfcheck.scenes", "bsdfcheck.scenes.*"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
@@ -85,7 +86,7 @@ MAY_IMPORT: dict[str, set[str]] = {
 
 SUBPACKAGES = ("bsdfcheck.reference_impl", "bsdfcheck.adapters", "bsdfcheck.checks", "bsdfcheck.reports",
                "bsdfcheck.migrations", "bsdfcheck.scenes")
-HEAVY = ("sqlalchemy", "pyvista", "vtk", "scipy.stats", "pyopencl", "mitsuba", "matplotlib")
+HEAVY = ("sqlalchemy", "pyvista", "vtk", "scipy.stats", "pyopencl", "mitsuba", "matplotlib", "dask", "distributed")
 
 
 def _modules() -> dict[str, Path]:

@@ -18,6 +18,7 @@ The verdict separates the BSDF's errors from the harness's own (docs/math.md 5):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from typing import Any
@@ -26,7 +27,7 @@ import numpy as np
 
 from ..domain import Domain
 from ..integration import integrate_cells
-from ..results import CheckResult, Chi2Details, Status
+from ..results import CheckResult, Chi2Details, Status, with_details
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
 from .base import CheckContext
 from .common import (
@@ -83,6 +84,78 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
     return counts, {k: v for k, v in issues.items() if v}
 
 
+# --- chunked sample streams (docs/distributed.md) ---------------------------------------------
+def chunk_samples(ctx: CheckContext) -> int | None:
+    """The chunk size of ``ctx``'s histogram (option ``chunk_samples``), ``None`` when it is drawn
+    in one stream: without the option, when ``N`` fits one chunk (then the result is the unchunked
+    one, bit for bit), or for an adapter whose samples do not depend on the seed (a sample file:
+    ``fixed_samples = True``; its chunks would repeat the same samples)."""
+    chunk = ctx.options.get("chunk_samples")
+    if chunk is None or ctx.samples <= int(chunk) or bool(getattr(ctx.adapter.inner, "fixed_samples", False)):
+        return None
+    return int(chunk)
+
+
+def chunk_sizes(n: int, chunk: int) -> list[int]:
+    """``n`` samples as chunks of ``chunk`` (the last one shorter): ``ceil(n / chunk)`` entries."""
+    return [min(chunk, n - start) for start in range(0, n, chunk)]
+
+
+def chunk_seed(seed: int, index: int) -> int:
+    """Seed of chunk ``index`` of a task seeded ``seed``: child ``index`` of ``SeedSequence(seed).spawn``
+    (numpy SeedSequence, O'Neill 2015; it does not depend on how many chunks there are or where they run)."""
+    ss = np.random.SeedSequence(int(seed), spawn_key=(int(index),))
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def _domain_key(domain: Domain) -> tuple:
+    return (json.dumps(domain.describe(), sort_keys=True, default=str), domain.phi_edges.tobytes(),
+            domain.z_edges.tobytes(), None if domain.frame is None else domain.frame.tobytes())
+
+
+def chunk_key(ctx: CheckContext, domain: Domain, index: int) -> tuple:
+    """The memo key of chunk ``index`` of ``ctx``'s histogram: everything its counts depend on.
+
+    A distributed run computes the chunks on workers and hands them to the task that finishes the
+    check through :attr:`CheckContext.memo` under these keys (:mod:`bsdfcheck.dask_executor`).
+    """
+    return ("chi2.chunk", ctx.adapter_spec, json.dumps(ctx.material, sort_keys=True), tuple(ctx.wi_vector.tolist()),
+            ctx.samples, ctx.seed, chunk_samples(ctx), bool(ctx.options.get("no_fast_path", False)), index,
+            *_domain_key(domain))
+
+
+def histogram_chunk(ctx: CheckContext, domain: Domain, index: int) -> tuple[np.ndarray, dict[str, int]]:
+    """Counts and protocol issues of chunk ``index`` alone: :func:`sample_histogram` of its size with
+    :func:`chunk_seed` (the adapter's ``histogram(wi, n_chunk, chunk_seed, domain)`` on the fast path)."""
+    chunk = chunk_samples(ctx)
+    if chunk is None:
+        raise ValueError("histogram_chunk: this check is not chunked")
+    sizes = chunk_sizes(ctx.samples, chunk)
+    sub = dataclasses.replace(ctx, samples=sizes[index], seed=chunk_seed(ctx.seed, index))
+    return sample_histogram(sub, domain)
+
+
+def sample_counts(ctx: CheckContext, domain: Domain) -> tuple[np.ndarray, dict[str, int]]:
+    """The histogram of chi2: :func:`sample_histogram` in one stream, or the sum of the chunks of
+    option ``chunk_samples`` (each from :attr:`CheckContext.memo` when a worker computed it there).
+
+    Counts add exactly (int64), so the sum does not depend on where or in which order the chunks ran.
+    """
+    chunk = chunk_samples(ctx)
+    if chunk is None:
+        return sample_histogram(ctx, domain)
+    counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
+    issues: dict[str, int] = {}
+    memo = ctx.memo if ctx.memo is not None else {}
+    for i in range(len(chunk_sizes(ctx.samples, chunk))):
+        part = memo.get(chunk_key(ctx, domain, i))
+        c, found = part if part is not None else histogram_chunk(ctx, domain, i)
+        counts += c
+        for k, v in found.items():
+            issues[k] = issues.get(k, 0) + int(v)
+    return counts, issues
+
+
 def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
     """Integrate the adapter's pdf over the domain's cells for ``ctx.samples`` samples.
 
@@ -106,10 +179,7 @@ def expected_probabilities(ctx: CheckContext, domain: Domain, tau: float):
         tau,
         max_level,
         evaluation_budget(ctx),
-        json.dumps(domain.describe(), sort_keys=True, default=str),
-        domain.phi_edges.tobytes(),
-        domain.z_edges.tobytes(),
-        None if domain.frame is None else domain.frame.tobytes(),
+        *_domain_key(domain),
     )
     if key not in ctx.memo:
         ctx.memo[key] = integrate()
@@ -151,7 +221,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
     t0 = time.perf_counter()
     domain = select_domain(ctx)
     tau = float(ctx.options.get("integration_tau", 0.1))
-    counts, issues = sample_histogram(ctx, domain)
+    counts, issues = sample_counts(ctx, domain)
     t_sample = time.perf_counter() - t0
     integ = expected_probabilities(ctx, domain, tau)
     t_integrate = time.perf_counter() - t0 - t_sample
@@ -296,7 +366,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
         # Rows below n_low are true z bands; the others are chart bands in s' (see slope_domain).
         data["chart"] = {"lower_bands": int(getattr(domain, "n_low", 0)),
                          "row_coordinate": "s' (stretched slope chart)"}
-    return ctx.result(
+    result = ctx.result(
         "chi2",
         status=status,
         p_value=p_value,
@@ -310,3 +380,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
         details=details,
         data=data if ctx.options.get("keep_histograms", True) else {},
     )
+    chunk = chunk_samples(ctx)
+    if chunk is None:
+        return result
+    return with_details(result, chunk_samples=chunk, chunks=len(chunk_sizes(n, chunk)))
