@@ -12,8 +12,9 @@ hands it the whole task list (:meth:`DaskExecutor.run_tasks`), so that it can
 - keep a memo per worker process (chi2's cell integrals, reused across ``calibrate``'s seeds);
 - survive lost workers: Dask reschedules the tasks (and recomputes the chunk results) a dead
   worker held; a task that kills ``distributed.scheduler.allowed-failures`` workers
-  (``KilledWorker``) is resubmitted once, then reported as an adapter error like a task that
-  crashes a :class:`~bsdfcheck.executor.WorkerPool` worker twice.
+  (``KilledWorker``; Dask blames every task the dead worker held) is resubmitted once, alone,
+  then reported as an adapter error like a task that crashes a
+  :class:`~bsdfcheck.executor.WorkerPool` worker twice.
 
 Tasks are deterministic functions of their seeds, so a retried or recomputed task gives the
 same result. Dask is imported inside the functions (the optional extra ``bsdfcheck[dask]``).
@@ -216,10 +217,16 @@ class DaskExecutor(Executor):
         todo = iter(range(n))
         inflight: dict[Any, int] = {}
         kills: dict[int, int] = {}
+        probation: list[int] = []  # KilledWorker: Dask blames every task a dead worker held; retried alone
         results: dict[int, CheckResult] = {}
         emitted = 0
 
         def fill() -> None:
+            if probation:
+                if not inflight:
+                    k = probation.pop(0)
+                    inflight[self._submit_task(tasks[k])] = k
+                return
             while len(inflight) < width:
                 i = next(todo, None)
                 if i is None:
@@ -229,6 +236,8 @@ class DaskExecutor(Executor):
         try:
             fill()
             while emitted < n:
+                if not inflight:
+                    raise RuntimeError("DaskExecutor.run_tasks: tasks without results and nothing to run")
                 done, _ = wait(list(inflight), return_when="FIRST_COMPLETED")
                 for fut in done:
                     i = inflight.pop(fut)
@@ -240,7 +249,7 @@ class DaskExecutor(Executor):
                             results[i] = error_result(tasks[i], f"adapter error: Dask workers died while running "
                                                       f"this task ({exc}); the other results are kept")
                         else:
-                            inflight[self._submit_task(tasks[i])] = i
+                            probation.append(i)
                 fill()
                 while emitted in results:
                     if on_result is not None:
@@ -294,7 +303,7 @@ def make_dask_executor(choice: ExecutorChoice, workers: int | None = None,
                                                        "'bsdfcheck[dask]')") from None
     if choice.address is None:
         cluster = LocalCluster(n_workers=max(1, int(workers or usable_cpus())), threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address=None, silence_logs=logging.CRITICAL)
         return DaskExecutor(Client(cluster), cluster)
     try:
         client = Client(choice.address, timeout=f"{timeout}s")
