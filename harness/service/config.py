@@ -11,6 +11,7 @@
     [jobs]
     workers = 1                      # jobs run at once (threads of the server process)
     jobs = 1                         # --jobs of each job's run (worker processes)
+    executor = "local"               # or "dask" (a LocalCluster per job) or "dask://HOST:PORT" (docs/distributed.md)
 
     [adapters]                       # name -> adapter spec; a job request names one, never a spec
     reference = "reference"
@@ -42,6 +43,7 @@ class ServiceConfig:
     max_job_samples: int = 100_000_000
     job_workers: int = 1
     job_jobs: int = 1
+    job_executor: str = "local"
     adapters: dict[str, str] = field(default_factory=lambda: {"reference": "reference"})
     reports_dir: Path = Path("bsdfcheck-reports")
 
@@ -66,10 +68,19 @@ def config_from_dict(d: dict[str, Any], base: Path = Path(".")) -> ServiceConfig
             raise BadInputError(f"serve.toml:{section}", section, f"one of {sorted(known)}")
     for sec in ("limits", "jobs"):
         for key, value in (d.get(sec) or {}).items():
+            if (sec, key) == ("jobs", "executor"):
+                from ..dask_executor import parse_executor
+
+                try:
+                    parse_executor(str(value))
+                except BadInputError as exc:
+                    raise BadInputError("serve.toml:jobs.executor", value, exc.allowed) from None
+                kw["job_executor"] = str(value)
+                continue
             name = _INTS.get((sec, key))
             if name is None:
-                raise BadInputError(f"serve.toml:{sec}.{key}", key,
-                                    f"one of {sorted(k for s, k in _INTS if s == sec)}")
+                keys = sorted([k for s, k in _INTS if s == sec] + (["executor"] if sec == "jobs" else []))
+                raise BadInputError(f"serve.toml:{sec}.{key}", key, f"one of {keys}")
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise BadInputError(f"serve.toml:{sec}.{key}", value, "an integer >= 1")
             kw[name] = value

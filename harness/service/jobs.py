@@ -145,7 +145,16 @@ class JobRunner:
                 done[0] += 1
                 self._update(job_id, done=done[0])
 
-            run = run_plan(plan, jobs=self.cfg.job_jobs, on_start=on_start, on_result=on_result)
+            if self.cfg.job_executor == "local":
+                run = run_plan(plan, jobs=self.cfg.job_jobs, on_start=on_start, on_result=on_result)
+            else:  # the same seam as --executor on the command line (docs/distributed.md)
+                from ..dask_executor import make_dask_executor, parse_executor
+
+                ex = make_dask_executor(parse_executor(self.cfg.job_executor), workers=self.cfg.job_jobs)
+                try:
+                    run = run_plan(plan, executor=ex, jobs=1, on_start=on_start, on_result=on_result)
+                finally:
+                    ex.shutdown()
             run_id = db.record_run(self.url, run, branch=req.get("branch"), project_id=project_id,
                                    commit_message=f"job #{job_id}", author="bsdfcheck serve")
             self._update(job_id, status="done", run_id=run_id, finished=_now())
