@@ -325,6 +325,41 @@ class OpenCLSampler:
         self._queue.finish()
         return wo.astype(np.float64), pdf.astype(np.float64), weight.astype(np.float64)
 
+    def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray) -> np.ndarray:
+        """The visible standard-Beckmann slopes ``(x~, y~)`` of the kernel's VNDF sampler (``slope_kernel``).
+
+        For a stretched incident direction with ``(cos theta_i, sin theta_i)`` and random numbers
+        ``u`` (N, 2): ``x~`` solves the visible x-slope CDF at ``u[:, 0]``, ``y~ = erfinv(2 u[:, 1] - 1)``
+        (docs/math.md 2), as :func:`bsdfcheck.reference_impl.distributions._beckmann_visible_slope_x`.
+
+        Returns
+        -------
+        (N, 2) float64 array
+
+        Raises
+        ------
+        ValueError
+            If the material is not Beckmann with visible-normal sampling.
+        """
+        m = self.material
+        if m.model != "beckmann" or m.sampling != "vndf":
+            raise ValueError("beckmann_slopes needs a Beckmann material with sampling=vndf")
+        cl = self._cl
+        u_r = self._to_real(np.asarray(u, dtype=np.float64).reshape(-1, 2), unit=True)
+        n = len(u_r)
+        out = np.empty((n, 2), dtype=self.dtype)
+        if n == 0:
+            return out.astype(np.float64)
+        mf = cl.mem_flags
+        d_u = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=u_r)
+        d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
+        kernel = cl.Kernel(self._prog, "slope_kernel")
+        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,),
+               self.dtype.type(cos_i), self.dtype.type(sin_i), d_u, d_out, np.uint32(n))
+        cl.enqueue_copy(self._queue, out, d_out)
+        self._queue.finish()
+        return out.astype(np.float64)
+
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain, chunk: int = CHUNK) -> np.ndarray:
         """Sample ``n`` directions for one ``wi`` in the kernel and bin them into ``domain``.
 

@@ -4,7 +4,7 @@
  *
  * The formulas mirror the numpy oracle (reference_impl/distributions.py, bsdf.py) line by line,
  * except where a comment gives an algebraically equal form with fewer divisions (NDF theta and
- * phi normalization) or a different root finder (Beckmann visible slope: Newton instead of
+ * phi normalization) or a different root finder (Beckmann visible slope: fixed Newton steps on the slope instead of
  * scipy's bracketing); each cites its source (docs/math.md section or paper).
  *
  * One body, two lane types: the per-sample formulas (random numbers, D, Lambda, sample_h, the
@@ -58,12 +58,16 @@
 
 #if USE_DOUBLE
 #define EPS_R R(2.220446049250313e-16)
-#define SLOPE_MAXIT 100
-#define ERFINV_NEWTON 3
+#define SLOPE_NEWTON 6
+#define SLOPE_XMAX R(6.0)
+#define SLOPE_XMIN R(-6.2)
+#define ERFINV_NEWTON 4
 #else
 #define EPS_R R(1.1920929e-7)
-#define SLOPE_MAXIT 60
-#define ERFINV_NEWTON 2
+#define SLOPE_NEWTON 4
+#define SLOPE_XMAX R(4.0)
+#define SLOPE_XMIN R(-4.3)
+#define ERFINV_NEWTON 0
 #endif
 
 /* ---------------------------------------------------------------- polynomial coefficients -- */
@@ -273,6 +277,20 @@ __kernel void sample_kernel(__global const REAL *wi, __global const REAL *u, __c
     pdf[i] = p;
     weight[i] = w;
 }
+
+#if MODEL_BECKMANN && SAMPLING_VNDF
+/* The visible standard-Beckmann slopes of sample_h for one stretched (cos_i, sin_i) and u (N, 2):
+ * slope[2 i] = beckmann_slope_x(u[2 i]), slope[2 i + 1] = erfinv_r(2 u[2 i + 1] - 1); tests the
+ * slope solve against distributions._beckmann_visible_slope_x (OpenCLSampler.beckmann_slopes). */
+__kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const REAL *u, __global REAL *slope,
+                           const uint n)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    slope[2 * i] = beckmann_slope_x(cos_i, sin_i, u[2 * i]);
+    slope[2 * i + 1] = erfinv_r(R(2.0) * u[2 * i + 1] - R(1.0));
+}
+#endif
 
 /* One sample per work-item (bin_sample with T = REAL), its bin stored (failed samples: n_cells).
  * No atomics and no bounds check (the caller pads `bins` to the global size and counts only the

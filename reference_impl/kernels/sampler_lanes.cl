@@ -155,63 +155,108 @@ INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
 
 /* ---------------------------------------------------------------- Beckmann visible slopes --- */
 #if MODEL_BECKMANN && SAMPLING_VNDF
-/* erfinv(b): Giles 2010, "Approximating the erfinv function" (single-precision polynomial) as a
- * start, refined by Newton steps on erf(x) = b with a tail-accurate residual (1 + b and 1 - b are
- * exact for |b| >= 1/2, so the residual is taken against erfc there).  Both polynomials and all
- * three residual forms are evaluated and selected per lane (erfc of -x or x in one call). */
-INLINE OVL T erfinv_r(T b)
+/* erfc and erf of the slope solve.  float64: the library's.  float32: pocl's erfc and erf are
+ * 5-7x the cost of its vectorized exp (docs/math.md 8), so erfc(z) = t exp(-z^2 + P(t)), t = 1 / (1 +
+ * |z|/2), with P the Chebyshev fit of Press et al., "Numerical Recipes" (2nd ed., 6.2, erfcc): fractional
+ * error < 1.2e-7 for all z (a relative error, so the tails stay accurate), erfc(-z) = 2 - erfc(z);
+ * erf = 1 - erfc (absolute error 1.2e-7: only Jakob's start uses it). */
+#if USE_DOUBLE
+#define ERFC_S(x) erfc(x)
+#define ERF_S(x) erf(x)
+#else
+INLINE OVL T erfc_nr(T z)
+{
+    T a = FABS_T(z);
+    T t = R(1.0) / (R(1.0) + R(0.5) * a);
+    T p = R(-1.26551223) + t * (R(1.00002368) + t * (R(0.37409196) + t * (R(0.09678418) + t * (R(-0.18628806) +
+          t * (R(0.27886807) + t * (R(-1.13520398) + t * (R(1.48851587) + t * (R(-0.82215223) + t * R(0.17087277)))))))));
+    T r = t * exp(p - a * a);
+    return z < R(0.0) ? R(2.0) - r : r;
+}
+#define ERFC_S(x) erfc_nr(x)
+#define ERF_S(x) (R(1.0) - erfc_nr(x))
+#endif
+
+/* Giles 2010, "Approximating the erfinv function": the single-precision polynomial (relative error
+ * ~4e-7), unrefined; the start of erfinv_r and of beckmann_slope_x. */
+INLINE OVL T erfinv_poly(T b)
 {
     T w = -log((R(1.0) - b) * (R(1.0) + b));
     T p = (w < R(5.0)) ? ERFINV_CENTRAL(w - R(2.5)) : ERFINV_TAIL(SQRT_T(w) - R(3.0));
-    T x = p * b;
+    return p * b;
+}
+
+/* erfinv(b): erfinv_poly refined by ERFINV_NEWTON Newton steps on erf(x) = b with a tail-accurate
+ * residual: 1 + b and 1 - b are exact for |b| >= 1/2, so there the step solves log erfc(-+x) =
+ * log(1 -+ b) (erfc of -x or x in one call; the log form converges from Giles' start even at
+ * 1 - |b| = 2^-53, where the polynomial, fitted for float, is 0.3 off), and erf(x) = b between.
+ * Both forms are evaluated and selected per lane. */
+INLINE OVL T erfinv_r(T b)
+{
+    T x = erfinv_poly(b);
+    TI lo = b < R(-0.5), hi = b > R(0.5);
+    T tail = lo ? R(1.0) + b : R(1.0) - b;
     for (int k = 0; k < ERFINV_NEWTON; ++k) {
-        /* Newton on erf(x) - b, d/dx erf = 2/sqrt(pi) exp(-x^2). */
-        T ec = erfc((b < R(-0.5)) ? -x : x);
-        T r = (b < R(-0.5)) ? ec - (R(1.0) + b) : ((b > R(0.5)) ? (R(1.0) - b) - ec : erf(x) - b);
+        /* d/dx erf = 2/sqrt(pi) exp(-x^2); d/dx log erfc(-x) = that / erfc(-x) */
+        T ec = ERFC_S(lo ? -x : x);
         T d = TWO_OVER_SQRT_PI_R * exp(-x * x);
-        x = (d > R(0.0)) ? x - r / d : x;
+        T lr = log(ec / tail) * ec;
+        T r = lo ? lr : (hi ? -lr : ERF_S(x) - b);
+        T xn = x - r / d;
+        x = FIN(xn) ? xn : x;
     }
     x = (b <= R(-1.0)) ? (T)(-INFINITY) : x;
     return (b >= R(1.0)) ? (T)(INFINITY) : x;
 }
 
 /* Visible standard-Beckmann x-slope (Jakob 2014, "An Improved Visible Normal Sampling Routine for
- * the Beckmann Distribution"): solve CDF(b) = u for b = erf(x) on [-1, erf(cot theta_i)],
- * CDF(b) = (1 + b + t exp(-erfinv(b)^2)/sqrt(pi)) / norm, by Newton (dCDF/db = (1 - t x)/norm)
- * safeguarded by bisection of the bracket, as distributions._beckmann_visible_slope_x.  The wi
- * terms are uniform; each lane iterates until it has converged and then freezes. */
+ * the Beckmann Distribution"; docs/math.md 2): with c = cot theta_i, t = tan theta_i, s = t/sqrt(pi),
+ * the density ~ (c - x) exp(-x^2) on x < c has the (unnormalized) CDF
+ * N(x) = erfc(-x) + s exp(-x^2), total norm = N(c) = 1 + erf(c) + s exp(-c^2), N'(x) =
+ * 2/sqrt(pi) exp(-x^2) (1 - t x).  Solve N(x) = u norm for the slope x itself by SLOPE_NEWTON
+ * Newton steps, a fixed count (every lane takes the same steps: no data-dependent loop):
+ *  - u <= 1/2 on log N(x) = log(u norm), u > 1/2 on log Q(x) = log((1 - u) norm) with the upper
+ *    tail Q = norm - N = (erfc(x) - erfc(c)) + (s exp(-c^2) - s exp(-x^2)), both from one erfc call
+ *    (exact tails: Q = erfc(x) at normal incidence).  N and Q are log-concave (the CDF and
+ *    survival function of a log-concave density), so Newton on their logs converges monotonically
+ *    after at most one overshoot, and quadratically; a step at or past c goes half way to c.
+ *  - start: Jakob's b0 = erf(c) - (1 + erf(c)) erf(sqrt(-log u)) (exact at grazing), x0 =
+ *    erfinv_poly(b0); for u > 1/2 at least c - sqrt((1 - u) norm / (s exp(-c^2))), the root of Q's
+ *    quadratic lower bound s exp(-c^2) (c - x)^2 (exp(-z^2) >= exp(-c^2) on [x, c] for x >= -c),
+ *    and within the bounds of the root for u in [2^-53, 1 - 2^-53] (float: 2^-24): Q(x) < erfc(x)
+ *    and norm >= 1 give x < erfcinv(2^-53) = 5.86 (float: erfcinv(2^-24) = 3.80) = SLOPE_XMAX;
+ *    N(x) / norm <= 2.7 exp(-x^2) for x <= -1 gives x > -sqrt(ln 2.7 + 53 ln 2) = -6.14 (float:
+ *    -4.19) > SLOPE_XMIN.
+ * Exact grazing (t infinite) takes t = s = 0, as distributions._beckmann_visible_slope_x; u = 0
+ * gives -inf (a failed sample). */
 INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
 {
     REAL tan_i = cos_i > R(0.0) ? sin_i / cos_i : INFINITY;
     REAL cot_i = sin_i > R(0.0) ? cos_i / sin_i : INFINITY;
-    REAL ts = isfinite(tan_i) ? tan_i / SQRT_PI_R : R(0.0);
-    REAL upper = erf(cot_i);
-    REAL norm = R(1.0) + upper + ts * exp(-(cot_i * cot_i));
-    T lo = R(-1.0), hi = upper;
-    /* start: the exact solution for t = 0 (normal incidence), b = u (1 + upper) - 1 */
-    T b = clamp(u * (R(1.0) + upper) - R(1.0), R(-1.0), upper);
-    TI active = TRUE_T;
-    for (int it = 0; it < SLOPE_MAXIT && ANY_T(active); ++it) {
-        T x = erfinv_r(b);
-        T F = (R(1.0) + b + ts * exp(-x * x)) / norm - u;
-        TI go = active & (F != R(0.0));
-        TI pos = F > R(0.0);
-        hi = (go & pos) ? b : hi;
-        lo = (go & !pos) ? b : lo;
-        T d = (R(1.0) - SQRT_PI_R * ts * x) / norm;
-        T bn = b - F / d;
-        T tol = R(2.0) * EPS_R * MAXR(FABS_T(b), R(0.5));
-        /* A Newton step below the tolerance is convergence, tested before the bracket: b has
-         * just become a bracket end, so a converged step that rounds onto or past it would
-         * otherwise bisect the whole bracket again (up to ~50 more iterations). */
-        TI conv = FABS_T(bn - b) <= tol;
-        bn = (conv | ((bn > lo) & (bn < hi))) ? bn : R(0.5) * (lo + hi);
-        TI done = conv | (FABS_T(bn - b) <= tol) | !(hi > lo);
-        b = go ? bn : b;
-        active = go & !done;
+    REAL tt = isfinite(tan_i) ? tan_i : R(0.0);
+    REAL ts = tt / SQRT_PI_R;
+    REAL upper = erf(cot_i), erfc_c = erfc(cot_i);
+    REAL ec = ts * exp(-(cot_i * cot_i));
+    REAL norm = R(1.0) + upper + ec;
+    TI lower = u <= R(0.5);
+    T tgt = (lower ? u : R(1.0) - u) * norm;
+    T b0 = upper - (R(1.0) + upper) * ERF_S(SQRT_T(-log(u)));
+    T x = erfinv_poly(b0);
+    /* within the bounds of the root (below); b0 = -1 (u < ~1e-16, erfinv_poly(-1) is inf or NaN) -> XMIN */
+    x = MINR(((b0 > R(-1.0)) & (x > SLOPE_XMIN)) ? x : SLOPE_XMIN, SLOPE_XMAX);
+    T xl = cot_i - SQRT_T(tgt / ec);  /* not finite where ec = 0 (then unused) */
+    x = (!lower & FIN(xl) & ((xl > x) | (x >= cot_i))) ? xl : x;
+    for (int k = 0; k < SLOPE_NEWTON; ++k) {
+        T e = exp(-x * x);
+        T ef = ERFC_S(lower ? -x : x);
+        T m = lower ? ef + ts * e : (ef - erfc_c) + (ec - ts * e);
+        T d = TWO_OVER_SQRT_PI_R * e * (R(1.0) - tt * x);
+        T g = log(m / tgt);
+        T xn = x - (lower ? g : -g) * m / d;
+        xn = (xn < cot_i) ? xn : R(0.5) * (x + cot_i);
+        x = FIN(xn) ? xn : x;
     }
-    b = clamp(b, R(-1.0), upper);
-    return erfinv_r(b);
+    return (u > R(0.0)) ? x : (T)(-INFINITY);
 }
 #endif
 
