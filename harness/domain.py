@@ -17,6 +17,9 @@ import numpy as np
 
 from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 
+#: Rows per block of :meth:`Domain.histogram` (its temporaries, ~10 arrays of 8 bytes a row, stay in cache).
+HISTOGRAM_BLOCK = 1 << 15
+
 
 @dataclass
 class Domain:
@@ -70,19 +73,38 @@ class Domain:
         return v if self.frame is None else v @ self.frame
 
     def cell_index(self, wo: np.ndarray) -> np.ndarray:
-        """Flat cell index of each direction; ``n_cells`` (the absorbed cell) is not returned here."""
-        v = self.to_local(wo)
+        """Flat cell index of each direction; ``n_cells`` (the absorbed cell) is not returned here.
+
+        ``phi = atan2(y, x)`` mapped to [0, 2 pi), ``z`` clipped to [-1, 1]; the cell by arithmetic on
+        uniform edges (``kind == "sphere"``, as the OpenCL kernel computes it), else by
+        ``searchsorted(edges, ., "right") - 1``; both clipped to the grid (NaN -> cell 0 of its axis).
+        Written with in-place operations (the same operations in the same order as the plain
+        expressions, so the same values).
+        """
+        return self._local_index(self.to_local(wo))
+
+    def _local_index(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`cell_index` of directions already in the domain's frame."""
         z = np.clip(v[:, 2], -1.0, 1.0)
         phi = np.arctan2(v[:, 1], v[:, 0])
-        phi = np.where(phi < 0.0, phi + TWO_PI, phi)
+        np.add(phi, TWO_PI, out=phi, where=phi < 0.0)
         if self.kind == "sphere":
-            # Uniform edges: the index by arithmetic, as the OpenCL kernel computes it.
-            ip = (phi * (self.n_phi / TWO_PI)).astype(np.int64)
-            iz = ((z + 1.0) * (0.5 * self.n_z)).astype(np.int64)
+            # Uniform edges: (phi * (n_phi / 2 pi)) and ((z + 1) * (n_z / 2)), truncated.
+            phi *= self.n_phi / TWO_PI
+            ip = phi.astype(np.int64)
+            z += 1.0
+            z *= 0.5 * self.n_z
+            iz = z.astype(np.int64)
         else:
-            iz = np.searchsorted(self.z_edges, z, side="right") - 1
-            ip = np.searchsorted(self.phi_edges, phi, side="right") - 1
-        return np.clip(iz, 0, self.n_z - 1) * self.n_phi + np.clip(ip, 0, self.n_phi - 1)
+            iz = np.searchsorted(self.z_edges, z, side="right")
+            iz -= 1
+            ip = np.searchsorted(self.phi_edges, phi, side="right")
+            ip -= 1
+        np.clip(iz, 0, self.n_z - 1, out=iz)
+        np.clip(ip, 0, self.n_phi - 1, out=ip)
+        iz *= self.n_phi
+        iz += ip
+        return iz
 
     def direction(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Unit directions (world frame) at domain coordinates ``(phi, z)``."""
@@ -130,12 +152,29 @@ class Domain:
     def histogram(self, wo: np.ndarray, failed: np.ndarray) -> np.ndarray:
         """Counts of length ``n_cells + 1``; the last entry counts failed samples.
 
-        ``wo`` of failed samples may hold anything (NaN included): they are not binned.
+        ``wo`` of failed samples may hold anything (NaN included): they are not binned. Binned in
+        blocks of :data:`HISTOGRAM_BLOCK` rows: the temporaries of a block stay in cache and are
+        reused, where those of a whole 1e6-sample batch (8 MB each) are fresh pages every call (3x
+        the time; benchmarks/bench_overhead.py). The counts do not depend on the block size.
         """
+        failed = np.asarray(failed)
+        if failed.dtype != bool:  # indices of failed samples: as a mask
+            mask = np.zeros(len(wo), dtype=bool)
+            mask[failed] = True
+            failed = mask
+        # A subclass with its own cell_index bins block by block with it; the base class rotates
+        # once (one matrix product over all rows, as before) and indexes the blocks.
+        own = type(self).cell_index is not Domain.cell_index
         with np.errstate(invalid="ignore"):
-            idx = self.cell_index(wo)
-        idx[failed] = self.n_cells
-        return np.bincount(idx, minlength=self.n_cells + 1).astype(np.int64)
+            v = np.asarray(wo) if own else self.to_local(np.asarray(wo))
+        index = self.cell_index if own else self._local_index
+        counts = np.zeros(self.n_cells + 1, dtype=np.int64)
+        for s in range(0, len(v), HISTOGRAM_BLOCK):
+            with np.errstate(invalid="ignore"):
+                idx = index(v[s:s + HISTOGRAM_BLOCK])
+            idx[failed[s:s + HISTOGRAM_BLOCK]] = self.n_cells
+            counts += np.bincount(idx, minlength=self.n_cells + 1)
+        return counts
 
     def describe(self) -> dict:
         """Plain-data description for results and reports."""
