@@ -550,6 +550,9 @@ def _scene_view_output(f: Finished, scene: Any, cases: list, plan: Plan) -> None
         v, why = verdicts.get(b.id, ("not tested", "not in the plan"))
         entries.append(SceneEntry(b.id, b.kind, b.coverage, v, why))
     page = write_scene_view(f.args.report, scene.id_image, entries, title=os.path.basename(scene.path))
+    from .reports.report import link_scene_view
+
+    link_scene_view(f.args.report, page.name)
     say(f"bsdfcheck: scene view written to {page}", flush=True)
 
 

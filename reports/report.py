@@ -186,3 +186,25 @@ def _index_html(model: ReportModel, page_of: dict[str, str]) -> str:
         page.summary_table(model.entries, href),
     ])
     return page.page_html(model, f"bsdfcheck report: {model.title}", body, [], None)
+
+
+def link_scene_view(outdir: str | Path, href: str = "scene.html") -> bool:
+    """Add a link to the scene view (``bsdfcheck scene --run --report``) to an existing report's
+    ``index.html``, above its materials table (below its heading for a one-material report);
+    returns whether the index links to it now."""
+    index = Path(outdir) / "index.html"
+    if not index.is_file():
+        return False
+    text = index.read_text(encoding="utf-8")
+    link = (f"<h2>Scene</h2>\n<p><a href='{page.esc(href)}'>Scene view</a>: the first-hit image, each "
+            "pixel coloured by the verdict of the BSDF it rests on.</p>\n")
+    if link in text:
+        return True
+    # above the materials table (several materials), else right after the report's heading block
+    anchor = "<h2>Materials</h2>" if "<h2>Materials</h2>" in text else "</h1>"
+    if anchor not in text:
+        return False
+    at = text.index(anchor) + (0 if anchor.startswith("<h2>") else len(anchor))
+    write_text_atomic(index, text[:at] + ("" if anchor.startswith("<h2>") else "\n") + link + text[at:])
+    return True
+

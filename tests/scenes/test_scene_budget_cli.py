@@ -92,6 +92,7 @@ def test_scene_run_end_to_end_with_json_and_scene_view(tmp_path, capsys):
     assert (rep / "scene.png").stat().st_size > 0
     html = (rep / "scene.html").read_text()
     assert "metal" in html and "passed" in html
+    assert "<a href='scene.html'>Scene view</a>" in (rep / "index.html").read_text()  # linked from the report
 
 
 @pytest.mark.parametrize("argv, words", [
