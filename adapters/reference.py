@@ -1,11 +1,16 @@
 """The built-in ``reference`` adapter: bsdfcheck's own samplers under the protocol.
 
-``sample``/``pdf``/``eval`` use the numpy float64 oracle. ``histogram`` (the harness's fast
+``sample``/``pdf``/``eval`` use the numpy float64 oracle, through
+:class:`~bsdfcheck.reference_impl.fast_conductor.FastConductor` (the same formulas, each evaluated
+once: bitwise the oracle's results, about twice as fast). ``histogram`` (the harness's fast
 path) samples and bins inside an OpenCL kernel when pyopencl and a device are available, and
-falls back to chunked numpy otherwise. Material keys beyond the protocol's:
+falls back to chunked numpy otherwise. ``bsdf=dielectric`` selects the rough dielectric
+(docs/math.md 11): it declares ``sample_dimension = 3``, ``transmits = True`` and
+``ior = (ext_ior, int_ior)``, and its histogram always takes the numpy path (the OpenCL kernels
+cover the conductor). Material keys beyond the protocol's:
 
-- ``backend``: ``auto`` (default: OpenCL when available), ``opencl`` (required) or ``numpy``;
-- ``precision``: ``float64`` (default where the device has it) or ``float32`` for the kernel;
+- ``backend``: ``auto`` (default: OpenCL when available), ``opencl`` (required; conductor only) or ``numpy``;
+- ``precision``: ``float64`` (default where the device has it) or ``float32`` for the kernel (conductor only);
 - ``shadowing``: ``correlated`` (default) or ``separable``.
 
 The OpenCL device is not a material key: it is chosen per run (``--device``, the plan's ``device``
@@ -22,7 +27,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bsdfcheck.errors import BadInputError
-from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
+from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
 from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
 
 if TYPE_CHECKING:
@@ -33,7 +39,10 @@ OWN_KEYS = ("backend", "precision", "shadowing")
 
 
 class ReferenceAdapter:
-    """Adapter for the reference GGX, Beckmann and Blinn conductors."""
+    """Adapter for the reference GGX, Beckmann and Blinn conductors and rough dielectrics."""
+
+    #: ``sample``'s ``u`` has 2 columns (conductor) or 3 (dielectric: the instance attribute).
+    sample_dimension = 2
 
     def __init__(self, material: dict[str, Any], device: str | int | None = None):
         self.material_dict = dict(material)
@@ -43,31 +52,46 @@ class ReferenceAdapter:
         shadowing = str(material.get("shadowing", "correlated"))
         if shadowing not in ("correlated", "separable"):
             raise BadInputError("shadowing", shadowing, "correlated | separable")
-        self.bsdf = ConductorBSDF(self.material, shadowing=shadowing)
+        self.bsdf: ConductorBSDF | DielectricBSDF = make_bsdf(self.material, shadowing=shadowing)
+        # The protocol calls: the oracle's formulas evaluated once (reference_impl/fast_conductor.py);
+        # the dielectric (and anything FastConductor does not cover) calls the oracle itself.
+        self._calls: ConductorBSDF | DielectricBSDF | FastConductor = (
+            FastConductor(self.bsdf) if isinstance(self.bsdf, ConductorBSDF) and supports(self.bsdf) else self.bsdf)
         self.backend = str(material.get("backend", "auto")).lower()
         if self.backend not in ("auto", "opencl", "numpy"):
             raise BadInputError("backend", self.backend, "auto | opencl | numpy")
         self.precision = material.get("precision")
         if self.precision is not None and self.precision not in ("float32", "float64"):
             raise BadInputError("precision", self.precision, "float32 | float64")
+        if isinstance(self.bsdf, DielectricBSDF):
+            if self.backend == "opencl":
+                raise BadInputError("backend", "opencl", "auto | numpy for bsdf=dielectric (the OpenCL kernels "
+                                    "cover the conductor only)")
+            if self.precision == "float32":
+                raise BadInputError("precision", "float32", "float64 for bsdf=dielectric (numpy float64 only)")
+            self.sample_dimension = 3
+            self.transmits = True
+            self.ior = self.bsdf.ior
+            self.adjoint = self.bsdf.adjoint
         self._cl: OpenCLSampler | None = None
         self._cl_unavailable = False
         self.last_backend = ""
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
         """Protocol ``sample`` (numpy float64)."""
-        return self.bsdf.sample(wi, u)
+        return self._calls.sample(wi, u)
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Protocol ``pdf`` (numpy float64)."""
-        return self.bsdf.pdf(wi, wo)
+        return self._calls.pdf(wi, wo)
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Protocol ``eval`` (numpy float64)."""
-        return self.bsdf.eval(wi, wo)
+        return self._calls.eval(wi, wo)
 
     def _opencl(self) -> OpenCLSampler | None:
-        if self._cl is None and self.backend != "numpy" and not self._cl_unavailable:
+        if (self._cl is None and self.backend != "numpy" and not self._cl_unavailable
+                and isinstance(self.bsdf, ConductorBSDF)):
             try:
                 from bsdfcheck.reference_impl.opencl_backend import DeviceError, OpenCLSampler, opencl_available
             except ImportError:
@@ -89,17 +113,34 @@ class ReferenceAdapter:
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
         """Sample ``n`` directions and bin them into ``domain`` (+1 absorbed cell).
 
-        The uniform sphere grid is sampled and binned inside the OpenCL kernel; other domains
-        (lobe-adapted ones) are sampled by the OpenCL ``sample`` kernel and binned with numpy;
-        without OpenCL, numpy does both. :attr:`last_backend` says which ran.
+        The uniform sphere grid and the (unrotated) lobe-adapted grids are sampled and binned
+        inside the OpenCL kernel (lobe grids by a branch-free search on their edges); other
+        domains (the slope chart) are sampled by the OpenCL ``sample`` kernel and binned with
+        numpy; without OpenCL, numpy does both. :attr:`last_backend` says which ran.
         """
         cl = self._opencl()
         wi = np.asarray(wi, dtype=np.float64)
-        if cl is not None and domain.frame is None and domain.kind == "sphere":
-            self.last_backend = "opencl-histogram"
+        if cl is not None and domain.frame is None and domain.kind in ("sphere", "lobe"):
+            # Lobe-adapted cells: the same kernel samples, binned by a search on the edges.
+            self.last_backend = "opencl-histogram" if domain.kind == "sphere" else "opencl-histogram-edges"
             return cl.histogram(wi, int(n), int(seed), domain)
         self.last_backend = "opencl-sample+numpy-bins" if cl is not None else "numpy"
-        return numpy_histogram(cl if cl is not None else self.bsdf, wi, n, seed, domain)
+        return numpy_histogram(cl if cl is not None else self._calls, wi, n, seed, domain)
+
+    def integrate_regions(self, wi: np.ndarray, regions: np.ndarray, order: int) -> np.ndarray | None:
+        """The integrator's Gauss-Legendre sums of :meth:`pdf` on ``regions`` in the OpenCL kernel.
+
+        See :meth:`bsdfcheck.reference_impl.opencl_backend.OpenCLSampler.integrate_regions`;
+        ``None`` without OpenCL or float64 on the device (the harness then evaluates :meth:`pdf`).
+        """
+        cl = self._opencl()
+        if cl is None:
+            return None
+        from bsdfcheck.reference_impl.opencl_backend import device_has_fp64
+
+        if not device_has_fp64(cl.device):
+            return None
+        return cl.integrate_regions(wi, regions, order)
 
     @property
     def fast_path(self) -> str:

@@ -2,7 +2,8 @@
 
 Commands (in this order in ``--help``): ``check`` (one adapter, materials and incident
 directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report``,
-``dashboard``, ``calibrate``, ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`) and
+``dashboard``, ``calibrate``, ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`),
+``serve``, ``token``, ``project`` (the verification service, :mod:`bsdfcheck.service`) and
 ``scene`` (a plan from a Mitsuba 3 or pbrt-v4 scene, :mod:`bsdfcheck.scenes`; ``--run`` runs it through
 :func:`execute_plan` like ``run``).
 ``check`` and ``run`` build a :class:`~bsdfcheck.plans.Plan` and share everything after parsing:
@@ -18,7 +19,10 @@ directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report
 4. ``db`` (``--db``, ``--commit``, ``--branch``; stores the gate report);
 5. ``github`` (annotations and step summary on GitHub Actions, ``--summary-md``);
 6. ``junit`` (``--junit``);
-7. ``report`` (``--report``; a failure is a warning and never changes the exit code).
+7. ``report`` (``--report``; a failure is a warning and never changes the exit code);
+8. ``upload`` (``--upload URL``, ``--upload-id``; :mod:`bsdfcheck.service.client`): the run, and the
+   report folder written just before, sent to ``bsdfcheck serve``; a failed upload exits 2 after the
+   other outputs, as ``--db`` does.
 
 Each output is a function ``write(finished) -> Outcome | None`` of a frozen :class:`Finished`
 (the run, the parsed options, and what the earlier outputs returned); nothing is mutated to pass
@@ -45,8 +49,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
-from .cli_args import add_target_arguments, target_wi
-from .console import safe_stdout
+from .cli_args import add_executor_arguments, add_target_arguments, apply_chunk_samples, open_executor, target_wi
+from .console import SampleProgress, safe_stdout
 from .errors import (
     EXIT_ADAPTER,
     EXIT_BAD_INPUT,
@@ -64,6 +68,7 @@ from .reports import dashboard
 from .results import CheckResult, RunResult, Status
 from .runner import interrupt_signals
 from .safetext import safe_line, say
+from .service import commands as service_commands
 
 if TYPE_CHECKING:
     from .budget import BudgetRecord
@@ -175,6 +180,10 @@ def _report_output(f: Finished) -> None:
         reports_cli.write_report_output(f.run, f.args.report)
 
 
+def _upload_output(f: Finished) -> None:
+    service_commands.upload_output(f.run, f.args)
+
+
 #: The outputs of ``check`` and ``run``, in the order their flags appear and they run.
 OUTPUTS: tuple[Output, ...] = (
     Output("budget", budget.add_arguments, _budget_output),
@@ -184,6 +193,7 @@ OUTPUTS: tuple[Output, ...] = (
     Output("github", github.add_arguments, _github_output),
     Output("junit", junit.add_arguments, _junit_output),
     Output("report", reports_cli.add_arguments, _report_output),
+    Output("upload", service_commands.add_upload_arguments, _upload_output),
 )
 
 
@@ -225,14 +235,16 @@ def write_outputs(
 
 
 # --- running a plan -----------------------------------------------------------------------------
-def _progress(total: int, enabled: bool) -> Any:
+def _progress(planned: list[int], enabled: bool) -> SampleProgress | None:
+    """The run's progress bar in samples (``planned``: each task's samples), on a terminal only."""
     if not enabled or not sys.stderr.isatty():
         return None
     try:
         from tqdm import tqdm
     except ImportError:
         return None
-    return tqdm(total=total, unit="check", file=sys.stderr, leave=False)
+    bar = tqdm(total=sum(planned), unit="sample", unit_scale=True, file=sys.stderr, leave=False)
+    return SampleProgress(bar, planned)
 
 
 #: The tag of each status on a result line (never PASS for anything but ``passed``).
@@ -287,18 +299,23 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
 
         plan = plan_with_device(plan, args.device)
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
+    service_commands.check_upload_before_run(args)
     for line in preflight(plan):
         say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
     if budget_record is None and args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
-    bar: list[Any] = [None]
+    bar: list[SampleProgress | None] = [None]
 
     def on_start(total: int) -> None:
-        bar[0] = _progress(total, not args.no_progress)
+        bar[0] = _progress([t.samples for t in plan.tasks()], not args.no_progress)
+
+    def on_progress(m: int) -> None:
+        if bar[0] is not None:
+            bar[0].advance(m)
 
     def on_result(r: CheckResult) -> None:
         if bar[0] is not None:
-            bar[0].update(1)
+            bar[0].finished()
         if not args.quiet:
             line = _fmt(r)
             if bar[0] is not None:
@@ -308,13 +325,21 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
 
     from .executor import cap_jobs
 
-    jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
-    if jobs <= 1 and args.task_timeout is None:
-        crash_tracebacks()
+    plan = apply_chunk_samples(plan, args)
     interrupted = False
     try:
-        run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, check_adapters=False,
-                       task_timeout=args.task_timeout)
+        with open_executor(args) as executor:
+            jobs = 1 if executor is not None else cap_jobs(
+                args.jobs or 1, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
+            # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
+            # furnace's integrals per material and direction: CheckContext.memo); workers cannot share one.
+            in_process = executor is None and jobs <= 1
+            if in_process and args.task_timeout is None:
+                crash_tracebacks()
+            run = run_plan(plan, executor=executor, jobs=jobs, on_start=on_start, on_result=on_result,
+                           on_progress=on_progress, check_adapters=False,
+                           task_timeout=None if executor is not None else args.task_timeout,
+                           memo={} if in_process else None)
     except RunInterrupted as exc:
         run, interrupted = exc.partial, True
     finally:
@@ -455,8 +480,9 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The flags ``check`` and ``run`` share: execution, then every output's, in :data:`OUTPUTS` order."""
-    p.add_argument("--jobs", type=int, default=1,
-                   help="worker processes (default 1: in-process; at most the usable CPUs)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (default 1: in-process; at most the usable CPUs; with --executor dask "
+                        "the LocalCluster's workers, default one per CPU)")
     p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
                    help="kill a task running longer and report it as an adapter error (tasks then run in "
                         "worker processes, also with --jobs 1)")
@@ -468,6 +494,7 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strict-material", action="store_true",
                    help="material keys the adapter does not read are an error (exit 2, before the run) "
                         "instead of a warning")
+    add_executor_arguments(p)
     for out in OUTPUTS:
         out.add_arguments(p)
 
@@ -585,6 +612,9 @@ def _scene_view_output(f: Finished, scene: Any, cases: list, plan: Plan) -> None
         v, why = verdicts.get(b.id, ("not tested", "not in the plan"))
         entries.append(SceneEntry(b.id, b.kind, b.coverage, v, why))
     page = write_scene_view(f.args.report, scene.id_image, entries, title=os.path.basename(scene.path))
+    from .reports.report import link_scene_view
+
+    link_scene_view(f.args.report, page.name)
     say(f"bsdfcheck: scene view written to {page}", flush=True)
 
 
@@ -650,6 +680,9 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     calibrate.add_calibrate_command,
     new_adapter.add_new_adapter_command,
     _add_scene_command,
+    service_commands.add_serve_command,
+    service_commands.add_token_command,
+    service_commands.add_project_command,
 )
 
 

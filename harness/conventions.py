@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
 from bsdfcheck.reference_impl.distributions import WalterBeckmann, make_distribution
 from bsdfcheck.reference_impl.params import MaterialError, parse_material
 from bsdfcheck.reference_impl.renderer_conventions import (
@@ -48,7 +48,7 @@ def convention_of(material: dict[str, Any]) -> Convention:
         raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
 
 
-def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF, dict[str, Any]]:
+def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF | DielectricBSDF, dict[str, Any]]:
     """The reference BSDF for ``material`` after its renderer convention.
 
     The reference takes the model-side knobs: the remapped alphas (or Blinn exponents), the
@@ -57,8 +57,9 @@ def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF, dict[str, An
 
     Returns
     -------
-    (ConductorBSDF, dict)
-        The BSDF and a description of what was applied (every knob, the alphas used).
+    (ConductorBSDF or DielectricBSDF, dict)
+        The BSDF (the material's ``bsdf`` key: conductor or dielectric) and a description of what
+        was applied (every knob, the alphas used).
 
     Raises
     ------
@@ -72,7 +73,7 @@ def reference_for(material: dict[str, Any]) -> tuple[ConductorBSDF, dict[str, An
     except MaterialError as exc:
         raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
     params = parse_material(m)
-    bsdf = ConductorBSDF(params, shadowing=conv.shadowing)
+    bsdf = make_bsdf(params, shadowing=conv.shadowing)
     bsdf.dist = make_distribution(params, g1=conv.g1)
     if conv.g1 == "walter" and params.model in ("beckmann", "blinn"):
         applied[f"{params.model}_g1"] = "Walter 2007 rational approximation"

@@ -125,12 +125,15 @@ def describe_task(task: Task) -> str:
     return f"{task.check} for {m} wi=({task.wi[0]:g},{task.wi[1]:g}) (adapter '{task.adapter_spec}')"
 
 
-def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
+def run_task(task: Task, memo: dict[Any, Any] | None = None,
+             progress: Callable[[int], None] | None = None) -> CheckResult:
     """Run one task; adapter failures become a result with ``status == 'error'``, a check that
     raises :class:`~bsdfcheck.checks.base.NotApplicable` one with ``status == 'not_applicable'``.
 
     ``memo`` is handed to the check as :attr:`CheckContext.memo <bsdfcheck.checks.CheckContext>`
-    (a dict shared across in-process tasks for work that does not depend on the seed).
+    (a dict shared across in-process tasks for work that does not depend on the seed), ``progress``
+    as :attr:`CheckContext.progress <bsdfcheck.checks.CheckContext>` (``progress(m)`` per chunk of
+    ``m`` samples drawn).
 
     Adapter code is called through :class:`~bsdfcheck.adapters.protocol.CheckedAdapter`, which
     turns any exit from it (``SystemExit`` too) into an :class:`AdapterError`; a ``SystemExit``
@@ -155,6 +158,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
             alpha=task.alpha,
             options=dict(task.options),
             memo=memo,
+            progress=progress,
         )
         below = wi_not_applicable(ctx)  # wi below the horizon of a one-sided BSDF (docs/math.md 10)
         if below is not None:
@@ -163,7 +167,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
         if spec.smooth and adapter.is_delta_only(wi.vector):
             raise NotApplicable("every sampled direction is a delta component: the smooth checks do not apply "
                                 "(the delta check tests it)")
-        channels = adapter.channels if spec.per_channel else 1
+        channels = adapter.channels_at(ctx.wi_vector) if spec.per_channel else 1
         if channels > 1:
             per = [spec.fn(dataclasses.replace(ctx, adapter=adapter.channel(c))) for c in range(channels)]
             result = worst_channel(per, channels)
@@ -418,11 +422,13 @@ def run_tasks(
     on_result: Callable[[CheckResult], None] | None = None,
     memo: dict[Any, Any] | None = None,
     window: int | None = None,
+    on_progress: Callable[[int], None] | None = None,
 ) -> list[CheckResult]:
     """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
 
     ``memo`` (see :func:`run_task`) is used by the in-process :class:`SerialExecutor` only: worker
-    processes could not share it.
+    processes could not share it. So is ``on_progress`` (``on_progress(m)`` per chunk of ``m``
+    samples a check draws, :func:`run_task`'s ``progress``); other executors report whole tasks.
 
     On other executors at most ``window`` tasks (default twice the workers) are submitted and not
     yet finished at any time, so memory does not grow with the plan. ``on_result`` is called in
@@ -431,16 +437,21 @@ def run_tasks(
     resubmitted. A worker death that cannot be charged to one task puts the tasks it may have
     hit on probation: they are retried one at a time, and a task that crashes its worker twice
     is reported as an error (no task is retried more than once). On a plain executor a broken pool
-    turns each lost task into an error result.
+    turns each lost task into an error result. An executor with a ``run_tasks(tasks, on_result,
+    window)`` method of its own (:class:`bsdfcheck.dask_executor.DaskExecutor`) runs the list itself,
+    with the same order and result contract.
     """
     tasks = list(tasks)
     own = executor is None
     executor = executor or SerialExecutor()
     try:
+        own_loop = getattr(executor, "run_tasks", None)
+        if callable(own_loop):  # an executor with its own loop (bsdfcheck.dask_executor.DaskExecutor)
+            return own_loop(tasks, on_result, window)
         if isinstance(executor, SerialExecutor):
             results = []
             for t in tasks:  # one at a time, for progress
-                r = executor.submit(run_task, t, memo).result()
+                r = executor.submit(run_task, t, memo, on_progress).result()
                 if on_result is not None:
                     on_result(r)
                 results.append(r)
