@@ -2,7 +2,8 @@
 
 Commands (in this order in ``--help``): ``check`` (one adapter, materials and incident
 directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report``,
-``dashboard``, ``calibrate``, ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`) and
+``dashboard``, ``calibrate``, ``new-adapter`` (an adapter skeleton, :mod:`bsdfcheck.new_adapter`),
+``serve``, ``token``, ``project`` (the verification service, :mod:`bsdfcheck.service`) and
 ``scene`` (a plan from a Mitsuba 3 or pbrt-v4 scene, :mod:`bsdfcheck.scenes`; ``--run`` runs it through
 :func:`execute_plan` like ``run``).
 ``check`` and ``run`` build a :class:`~bsdfcheck.plans.Plan` and share everything after parsing:
@@ -18,7 +19,10 @@ directions from flags), ``run`` (a TOML plan), ``list-checks``, ``db``, ``report
 4. ``db`` (``--db``, ``--commit``, ``--branch``; stores the gate report);
 5. ``github`` (annotations and step summary on GitHub Actions, ``--summary-md``);
 6. ``junit`` (``--junit``);
-7. ``report`` (``--report``; a failure is a warning and never changes the exit code).
+7. ``report`` (``--report``; a failure is a warning and never changes the exit code);
+8. ``upload`` (``--upload URL``, ``--upload-id``; :mod:`bsdfcheck.service.client`): the run, and the
+   report folder written just before, sent to ``bsdfcheck serve``; a failed upload exits 2 after the
+   other outputs, as ``--db`` does.
 
 Each output is a function ``write(finished) -> Outcome | None`` of a frozen :class:`Finished`
 (the run, the parsed options, and what the earlier outputs returned); nothing is mutated to pass
@@ -45,8 +49,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
-from .cli_args import add_target_arguments, target_wi
-from .console import safe_stdout
+from .cli_args import add_executor_arguments, add_target_arguments, apply_chunk_samples, open_executor, target_wi
+from .console import SampleProgress, safe_stdout
 from .errors import (
     EXIT_ADAPTER,
     EXIT_BAD_INPUT,
@@ -64,6 +68,7 @@ from .reports import dashboard
 from .results import CheckResult, RunResult, Status
 from .runner import interrupt_signals
 from .safetext import safe_line, say
+from .service import commands as service_commands
 
 if TYPE_CHECKING:
     from .budget import BudgetRecord
@@ -175,6 +180,10 @@ def _report_output(f: Finished) -> None:
         reports_cli.write_report_output(f.run, f.args.report)
 
 
+def _upload_output(f: Finished) -> None:
+    service_commands.upload_output(f.run, f.args)
+
+
 #: The outputs of ``check`` and ``run``, in the order their flags appear and they run.
 OUTPUTS: tuple[Output, ...] = (
     Output("budget", budget.add_arguments, _budget_output),
@@ -184,6 +193,7 @@ OUTPUTS: tuple[Output, ...] = (
     Output("github", github.add_arguments, _github_output),
     Output("junit", junit.add_arguments, _junit_output),
     Output("report", reports_cli.add_arguments, _report_output),
+    Output("upload", service_commands.add_upload_arguments, _upload_output),
 )
 
 
@@ -225,14 +235,16 @@ def write_outputs(
 
 
 # --- running a plan -----------------------------------------------------------------------------
-def _progress(total: int, enabled: bool) -> Any:
+def _progress(planned: list[int], enabled: bool) -> SampleProgress | None:
+    """The run's progress bar in samples (``planned``: each task's samples), on a terminal only."""
     if not enabled or not sys.stderr.isatty():
         return None
     try:
         from tqdm import tqdm
     except ImportError:
         return None
-    return tqdm(total=total, unit="check", file=sys.stderr, leave=False)
+    bar = tqdm(total=sum(planned), unit="sample", unit_scale=True, file=sys.stderr, leave=False)
+    return SampleProgress(bar, planned)
 
 
 #: The tag of each status on a result line (never PASS for anything but ``passed``).
@@ -282,19 +294,28 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     """
     from .runner import RunInterrupted, preflight, run_plan
 
+    if getattr(args, "device", None) is not None:
+        from .plans import plan_with_device
+
+        plan = plan_with_device(plan, args.device)
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
+    service_commands.check_upload_before_run(args)
     for line in preflight(plan):
         say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
     if budget_record is None and args.budget is not None:
         plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
-    bar: list[Any] = [None]
+    bar: list[SampleProgress | None] = [None]
 
     def on_start(total: int) -> None:
-        bar[0] = _progress(total, not args.no_progress)
+        bar[0] = _progress([t.samples for t in plan.tasks()], not args.no_progress)
+
+    def on_progress(m: int) -> None:
+        if bar[0] is not None:
+            bar[0].advance(m)
 
     def on_result(r: CheckResult) -> None:
         if bar[0] is not None:
-            bar[0].update(1)
+            bar[0].finished()
         if not args.quiet:
             line = _fmt(r)
             if bar[0] is not None:
@@ -304,11 +325,21 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
 
     from .executor import cap_jobs
 
-    jobs = cap_jobs(args.jobs, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
+    plan = apply_chunk_samples(plan, args)
     interrupted = False
     try:
-        run = run_plan(plan, jobs=jobs, on_start=on_start, on_result=on_result, check_adapters=False,
-                       task_timeout=args.task_timeout)
+        with open_executor(args) as executor:
+            jobs = 1 if executor is not None else cap_jobs(
+                args.jobs or 1, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
+            # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
+            # furnace's integrals per material and direction: CheckContext.memo); workers cannot share one.
+            in_process = executor is None and jobs <= 1
+            if in_process and args.task_timeout is None:
+                crash_tracebacks()
+            run = run_plan(plan, executor=executor, jobs=jobs, on_start=on_start, on_result=on_result,
+                           on_progress=on_progress, check_adapters=False,
+                           task_timeout=None if executor is not None else args.task_timeout,
+                           memo={} if in_process else None)
     except RunInterrupted as exc:
         run, interrupted = exc.partial, True
     finally:
@@ -317,6 +348,25 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     code = write_outputs(run, args, budget_record, outputs=OUTPUTS + tuple(extra_outputs))
     say(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
     return EXIT_INTERRUPTED if interrupted else code
+
+
+def crash_tracebacks() -> None:
+    """In-process runs (``--jobs 1``): a crash in native adapter code (a segfault in a ``lib:``
+    library, Mitsuba, a C extension) prints the Python stack of every thread (:mod:`faulthandler`),
+    which names the adapter call and the check that made it.
+
+    Such a crash cannot be contained in the process it happens in (after SIGSEGV the interpreter's
+    state is undefined): ``--jobs 2`` or ``--task-timeout`` run the tasks in worker processes, where a
+    crash turns only its own task into an adapter error (docs/adapters.md, "Crashes").
+    """
+    import faulthandler
+
+    if faulthandler.is_enabled():  # e.g. under pytest, which installs its own
+        return
+    try:
+        faulthandler.enable(file=sys.stderr, all_threads=True)
+    except (AttributeError, ValueError, OSError):  # stderr without a file descriptor
+        pass
 
 
 # --- commands -----------------------------------------------------------------------------------
@@ -386,6 +436,40 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return execute_plan(plan, args)
 
 
+def _device_arg(text: str) -> str | int:
+    from .plans import parse_device
+
+    try:
+        return parse_device(text, "--device")
+    except BadInputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _cmd_devices(args: argparse.Namespace) -> int:
+    """``bsdfcheck devices``: the OpenCL platforms and devices, with the indexes ``--device`` takes."""
+    import json
+
+    try:
+        from bsdfcheck.reference_impl.opencl_backend import list_devices
+
+        devices = list_devices()
+    except ImportError:
+        devices = []
+    if args.json:
+        say(json.dumps(devices, indent=2))
+        return EXIT_OK
+    if not devices:
+        say("no OpenCL device (pyopencl missing or no platform installed): the reference adapter runs its numpy "
+            "path; --device auto and cpu work, gpu and an index exit 2")
+        return EXIT_OK
+    say(f"{'index':>5}  {'kind':4}  {'fp64':4}  {'units':>5}  {'memory':>9}  platform / device")
+    for d in devices:
+        say(f"{d['index']:>5}  {d['kind']:4}  {'yes' if d['fp64'] else 'no':4}  {d['compute_units']:>5}  "
+            f"{d['global_mem_bytes'] / 2**30:>5.1f} GiB  {d['platform']} / {d['name']}")
+    say("select one with --device INDEX, or --device cpu|gpu (the first of that kind, float64 devices first)")
+    return EXIT_OK
+
+
 def _cmd_list_checks(_args: argparse.Namespace) -> int:
     from .checks import REGISTRY
 
@@ -396,16 +480,21 @@ def _cmd_list_checks(_args: argparse.Namespace) -> int:
 
 def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The flags ``check`` and ``run`` share: execution, then every output's, in :data:`OUTPUTS` order."""
-    p.add_argument("--jobs", type=int, default=1,
-                   help="worker processes (default 1: in-process; at most the usable CPUs)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (default 1: in-process; at most the usable CPUs; with --executor dask "
+                        "the LocalCluster's workers, default one per CPU)")
     p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
                    help="kill a task running longer and report it as an adapter error (tasks then run in "
                         "worker processes, also with --jobs 1)")
+    p.add_argument("--device", type=_device_arg, default=None, metavar="cpu|gpu|INDEX",
+                   help="OpenCL device of the reference kernels (default auto: a float64 device first; "
+                        "`bsdfcheck devices` lists the indexes; a device that does not exist exits 2)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--strict-material", action="store_true",
                    help="material keys the adapter does not read are an error (exit 2, before the run) "
                         "instead of a warning")
+    add_executor_arguments(p)
     for out in OUTPUTS:
         out.add_arguments(p)
 
@@ -523,6 +612,9 @@ def _scene_view_output(f: Finished, scene: Any, cases: list, plan: Plan) -> None
         v, why = verdicts.get(b.id, ("not tested", "not in the plan"))
         entries.append(SceneEntry(b.id, b.kind, b.coverage, v, why))
     page = write_scene_view(f.args.report, scene.id_image, entries, title=os.path.basename(scene.path))
+    from .reports.report import link_scene_view
+
+    link_scene_view(f.args.report, page.name)
     say(f"bsdfcheck: scene view written to {page}", flush=True)
 
 
@@ -570,17 +662,27 @@ def _add_list_checks_command(sub: argparse._SubParsersAction) -> None:
     pl.set_defaults(func=_cmd_list_checks)
 
 
+def _add_devices_command(sub: argparse._SubParsersAction) -> None:
+    pd = sub.add_parser("devices", help="list the OpenCL platforms and devices (the indexes --device takes)")
+    pd.add_argument("--json", action="store_true", help="print them as JSON")
+    pd.set_defaults(func=_cmd_devices)
+
+
 #: The commands, in the order ``--help`` lists them.
 COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_check_command,
     _add_run_command,
     _add_list_checks_command,
+    _add_devices_command,
     db_cli.add_command,
     reports_cli.add_report_command,
     dashboard.add_dashboard_command,
     calibrate.add_calibrate_command,
     new_adapter.add_new_adapter_command,
     _add_scene_command,
+    service_commands.add_serve_command,
+    service_commands.add_token_command,
+    service_commands.add_project_command,
 )
 
 

@@ -75,16 +75,17 @@ def task_seed(run_seed: int, key: str) -> int:
 _ADAPTERS: dict[str, Any] = {}
 
 
-def cached_adapter(spec: str, material: dict[str, Any]):
-    """The adapter for ``(spec, material)``, constructed once per process (the preflight's
-    instance serves the in-process tasks; a worker builds its own)."""
+def cached_adapter(spec: str, material: dict[str, Any], device: str | int | None = None):
+    """The adapter for ``(spec, material)`` on OpenCL device ``device`` (the ``device`` option),
+    constructed once per process (the preflight's instance serves the in-process tasks; a worker
+    builds its own)."""
     from bsdfcheck.adapters.loader import load_adapter
 
-    k = spec + "|" + json.dumps(material, sort_keys=True)
+    k = spec + "|" + json.dumps(material, sort_keys=True) + "|" + str(device)
     if k not in _ADAPTERS:
         if len(_ADAPTERS) > 32:
             _ADAPTERS.clear()
-        _ADAPTERS[k] = load_adapter(spec, material)
+        _ADAPTERS[k] = load_adapter(spec, material, device) if device is not None else load_adapter(spec, material)
     return _ADAPTERS[k]
 
 
@@ -124,12 +125,15 @@ def describe_task(task: Task) -> str:
     return f"{task.check} for {m} wi=({task.wi[0]:g},{task.wi[1]:g}) (adapter '{task.adapter_spec}')"
 
 
-def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
+def run_task(task: Task, memo: dict[Any, Any] | None = None,
+             progress: Callable[[int], None] | None = None) -> CheckResult:
     """Run one task; adapter failures become a result with ``status == 'error'``, a check that
     raises :class:`~bsdfcheck.checks.base.NotApplicable` one with ``status == 'not_applicable'``.
 
     ``memo`` is handed to the check as :attr:`CheckContext.memo <bsdfcheck.checks.CheckContext>`
-    (a dict shared across in-process tasks for work that does not depend on the seed).
+    (a dict shared across in-process tasks for work that does not depend on the seed), ``progress``
+    as :attr:`CheckContext.progress <bsdfcheck.checks.CheckContext>` (``progress(m)`` per chunk of
+    ``m`` samples drawn).
 
     Adapter code is called through :class:`~bsdfcheck.adapters.protocol.CheckedAdapter`, which
     turns any exit from it (``SystemExit`` too) into an :class:`AdapterError`; a ``SystemExit``
@@ -142,7 +146,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
     t0 = time.perf_counter()
     wi = IncidentDirection(*task.wi)
     try:
-        adapter = cached_adapter(task.adapter_spec, task.material)
+        adapter = cached_adapter(task.adapter_spec, task.material, task.options.get("device"))
         ctx = CheckContext(
             adapter=adapter,
             adapter_spec=task.adapter_spec,
@@ -154,6 +158,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None) -> CheckResult:
             alpha=task.alpha,
             options=dict(task.options),
             memo=memo,
+            progress=progress,
         )
         below = wi_not_applicable(ctx)  # wi below the horizon of a one-sided BSDF (docs/math.md 10)
         if below is not None:
@@ -301,13 +306,21 @@ class WorkerPool(Executor):
     task_timeout : float, optional
         Seconds one task may run in its worker before the worker is killed (SIGTERM, then SIGKILL
         after :attr:`grace_s`) and the task reported as an error.
+    threads : int, optional
+        Threads each worker's pocl, OpenMP and BLAS may use (default: the usable CPUs divided by
+        ``workers``, at least 1), set in the worker before it loads them
+        (:mod:`bsdfcheck.worker_env`); variables the user set are kept.
     """
 
     grace_s = 2.0
 
-    def __init__(self, workers: int, task_timeout: float | None = None):
+    def __init__(self, workers: int, task_timeout: float | None = None, threads: int | None = None):
+        from .worker_env import thread_limits, threads_per_worker
+
         self.workers = max(1, int(workers))
         self.task_timeout = task_timeout
+        self.threads = threads_per_worker(usable_cpus(), self.workers) if threads is None else max(1, int(threads))
+        self.thread_env = thread_limits(self.threads)
         self._ctx = multiprocessing.get_context("spawn")  # spawn: safe with OpenCL
         self._pool: ProcessPoolExecutor | None = None
         self._starts: Any = None
@@ -316,9 +329,12 @@ class WorkerPool(Executor):
         self._start()
 
     def _start(self) -> None:
+        from .worker_env import init_worker
+
         self._starts = self._ctx.SimpleQueue()
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
-                                         initializer=_init_worker, initargs=(self._starts,))
+        # init_worker sets the thread limits before _init_worker's module (and numpy) is imported.
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx, initializer=init_worker,
+                                         initargs=(self.thread_env, f"{__name__}:_init_worker", self._starts))
         self._procs = {}
         self.generation += 1
 
@@ -406,11 +422,13 @@ def run_tasks(
     on_result: Callable[[CheckResult], None] | None = None,
     memo: dict[Any, Any] | None = None,
     window: int | None = None,
+    on_progress: Callable[[int], None] | None = None,
 ) -> list[CheckResult]:
     """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
 
     ``memo`` (see :func:`run_task`) is used by the in-process :class:`SerialExecutor` only: worker
-    processes could not share it.
+    processes could not share it. So is ``on_progress`` (``on_progress(m)`` per chunk of ``m``
+    samples a check draws, :func:`run_task`'s ``progress``); other executors report whole tasks.
 
     On other executors at most ``window`` tasks (default twice the workers) are submitted and not
     yet finished at any time, so memory does not grow with the plan. ``on_result`` is called in
@@ -419,16 +437,21 @@ def run_tasks(
     resubmitted. A worker death that cannot be charged to one task puts the tasks it may have
     hit on probation: they are retried one at a time, and a task that crashes its worker twice
     is reported as an error (no task is retried more than once). On a plain executor a broken pool
-    turns each lost task into an error result.
+    turns each lost task into an error result. An executor with a ``run_tasks(tasks, on_result,
+    window)`` method of its own (:class:`bsdfcheck.dask_executor.DaskExecutor`) runs the list itself,
+    with the same order and result contract.
     """
     tasks = list(tasks)
     own = executor is None
     executor = executor or SerialExecutor()
     try:
+        own_loop = getattr(executor, "run_tasks", None)
+        if callable(own_loop):  # an executor with its own loop (bsdfcheck.dask_executor.DaskExecutor)
+            return own_loop(tasks, on_result, window)
         if isinstance(executor, SerialExecutor):
             results = []
             for t in tasks:  # one at a time, for progress
-                r = executor.submit(run_task, t, memo).result()
+                r = executor.submit(run_task, t, memo, on_progress).result()
                 if on_result is not None:
                     on_result(r)
                 results.append(r)

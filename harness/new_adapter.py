@@ -29,6 +29,7 @@ from importlib import resources
 from pathlib import Path
 
 from .errors import EXIT_OK, BadInputError
+from .fileio import write_text_atomic
 from .safetext import say
 
 MODEL = "skeleton"
@@ -152,7 +153,7 @@ def write_skeleton(lang: str, directory: str | Path, force: bool = False) -> lis
     written = []
     for name, text in files.items():
         path = d / name
-        path.write_text(text, encoding="utf-8")
+        write_text_atomic(path, text)
         written.append(path)
     return written
 

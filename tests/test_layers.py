@@ -7,21 +7,24 @@ layer and of the layers listed for it, nothing else; imports inside functions an
 ============== ============================================================ ==================================
 layer          modules                                                      may import
 ============== ============================================================ ==================================
-foundation     bsdfcheck (``__version__``), bsdfcheck.errors, console       --
+foundation     bsdfcheck (``__version__``), bsdfcheck.errors, console,      --
+               provenance
 reference_impl bsdfcheck.reference_impl.*                                   foundation
 data           bsdfcheck.results, bsdfcheck.materials                       foundation
 adapters       bsdfcheck.adapters.*, bsdfcheck.conventions                  foundation, data, reference_impl
 math           domain, lobe_domain, integration, statistics                 foundation, data
 checks         bsdfcheck.checks.*                                           foundation, data, reference_impl,
                                                                             adapters, math
-run            executor, plans, runner                                      foundation, data, reference_impl,
+run            executor, dask_executor, plans, runner                       foundation, data, reference_impl,
                                                                             adapters, math, checks
 scene          bsdfcheck.scenes.* (scene readers, directions, budget,       foundation, data, reference_impl,
                plan writer)                                                 adapters, math, run
 outputs        budget, gate, db, db_cli, migrations.*, github, junit,       foundation, data, math, checks,
                reports.*                                                    run
-compose        cli, cli_args, __main__, calibrate, pytest_plugin, demo,     everything
-               new_adapter
+service        bsdfcheck.service.* (serve, tokens, jobs, --upload client)   foundation, data, reference_impl,
+                                                                            math, checks, run, outputs
+compose        cli, cli_args, __main__, entry, calibrate, pytest_plugin,    everything
+               demo, new_adapter
 ============== ============================================================ ==================================
 
 Besides the table:
@@ -30,7 +33,8 @@ Besides the table:
 - the graph between packages has no cycle, where the packages are ``reference_impl``,
   ``adapters``, ``checks``, ``reports``, ``migrations`` and the top-level modules of ``bsdfcheck``
   split by layer (``bsdfcheck[foundation]``, ``bsdfcheck[math]``, ``bsdfcheck[run]``...);
-- only ``bsdfcheck.__main__`` imports ``bsdfcheck.cli`` (the CLI composes; nothing composes it);
+- only ``bsdfcheck.entry`` (the console script, which ``bsdfcheck.__main__`` calls) imports ``bsdfcheck.cli``
+  (the CLI composes; nothing composes it);
 - building the parser imports no heavy library (``bsdfcheck --version`` stays fast).
 """
 
@@ -51,7 +55,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: layer -> module patterns (fnmatch on dotted names, relative to ``bsdfcheck``), lowest layer first.
 LAYERS: dict[str, tuple[str, ...]] = {
     "foundation": ("bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio", "bsdfcheck.safetext",
-                   "bsdfcheck.console"),
+                   "bsdfcheck.console", "bsdfcheck.provenance"),
     "reference_impl": ("bsdfcheck.reference_impl", "bsdfcheck.reference_impl.*"),
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
@@ -59,13 +63,16 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration",
              "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
-    "run": ("bsdfcheck.executor", "bsdfcheck.plans", "bsdfcheck.runner"),
+    # dask_executor: the executor seam on a Dask cluster (--executor dask); imports Dask inside its functions
+    "run": ("bsdfcheck.executor", "bsdfcheck.dask_executor", "bsdfcheck.plans", "bsdfcheck.runner"),
     # scenes: readers of Mitsuba 3 / pbrt-v4 scenes and the plan they imply (the `scene` command is in compose)
     "scene": ("bsdfcheck.scenes", "bsdfcheck.scenes.*"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
                 "bsdfcheck.migrations.*", "bsdfcheck.github", "bsdfcheck.junit", "bsdfcheck.reports",
                 "bsdfcheck.reports.*"),
-    "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.calibrate",
+    # service: bsdfcheck serve (FastAPI app, tokens, jobs, live dashboard) and the --upload client
+    "service": ("bsdfcheck.service", "bsdfcheck.service.*"),
+    "compose": ("bsdfcheck.cli", "bsdfcheck.cli_args", "bsdfcheck.__main__", "bsdfcheck.entry", "bsdfcheck.calibrate",
                 "bsdfcheck.pytest_plugin", "bsdfcheck.demo", "bsdfcheck.new_adapter"),
 }
 
@@ -80,12 +87,15 @@ MAY_IMPORT: dict[str, set[str]] = {
     "run": {"foundation", "data", "reference_impl", "adapters", "math", "checks"},
     "scene": {"foundation", "data", "reference_impl", "adapters", "math", "run"},
     "outputs": {"foundation", "data", "reference_impl", "math", "checks", "run"},
-    "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "scene", "outputs"},
+    "service": {"foundation", "data", "reference_impl", "math", "checks", "run", "outputs"},
+    "compose": {"foundation", "data", "reference_impl", "adapters", "math", "checks", "run", "scene", "outputs",
+                "service"},
 }
 
 SUBPACKAGES = ("bsdfcheck.reference_impl", "bsdfcheck.adapters", "bsdfcheck.checks", "bsdfcheck.reports",
-               "bsdfcheck.migrations", "bsdfcheck.scenes")
-HEAVY = ("sqlalchemy", "pyvista", "vtk", "scipy.stats", "pyopencl", "mitsuba", "matplotlib")
+               "bsdfcheck.migrations", "bsdfcheck.scenes", "bsdfcheck.service")
+HEAVY = ("sqlalchemy", "pyvista", "vtk", "scipy.stats", "pyopencl", "mitsuba", "matplotlib", "fastapi", "uvicorn",
+         "argon2", "starlette", "dask", "distributed")
 
 
 def _modules() -> dict[str, Path]:
@@ -221,9 +231,10 @@ def test_the_cycle_detector_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": set()}) is None
 
 
-def test_only_main_imports_the_cli():
+def test_only_the_entry_point_imports_the_cli():
     users = sorted(m for m, targets in GRAPH.items() if "bsdfcheck.cli" in targets)
-    assert users == ["bsdfcheck.__main__"]
+    assert users == ["bsdfcheck.entry"]
+    assert "bsdfcheck.entry" in GRAPH["bsdfcheck.__main__"]
 
 
 def _called_name(node: ast.expr) -> str:

@@ -26,6 +26,7 @@ RENAMES = {"os.replace", "os.rename", "os.renames", "shutil.copy", "shutil.copyf
 #: (file, the call's function as source text) -> why it may stay outside fileio.py.
 ALLOWED = {
     ("harness/cli.py", "bar[0].write"): "tqdm's write: a line to the terminal (stderr), not a file",
+    ("harness/console.py", "self.bar.write"): "SampleProgress: tqdm's write, a terminal line (stderr)",
     ("harness/cli.py", "out.write"): "an output of the composer (Output.write), which writes through fileio",
     ("adapters/process.py", "proc.stdin.write"): "the exec: adapter's stdin pipe, not a file",
     ("adapters/process.py", "os.write"): "the exec: adapter's stdin pipe (file descriptor of a pipe)",
@@ -39,6 +40,12 @@ ALLOWED = {
     ("adapters/sample_file.py", "np.savez_compressed"): "numpy writes the temporary path of fileio.replacing",
     ("harness/console.py", "os.open"): "opens os.devnull to silence a closed stdout (EPIPE), writes no file",
     ("harness/console.py", "self.inner.write"): "forwards to sys.stdout (the terminal or a pipe), not a file",
+    ("reports/scene_view.py", "fig.savefig"): "matplotlib renders the scene view PNG into an io.BytesIO",
+    ("harness/service/client.py", "tarfile.open"): "tars the report folder into an io.BytesIO (the upload body)",
+    ("harness/service/client.py", "out.write"): "builds the multipart body in an io.BytesIO, not a file",
+    ("harness/service/archive.py", "os.open"): "extracts an upload into a new folder (O_EXCL | O_NOFOLLOW, "
+                                               "size-capped) that is removed whole on any failure",
+    ("harness/service/archive.py", "out.write"): "the size-capped copy of one member into that new folder",
 }
 
 
