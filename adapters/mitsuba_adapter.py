@@ -341,9 +341,9 @@ class MitsubaAdapter:
         IOR, not a constant F), textured or coloured parameters and XML materials: a reason string.
         """
         plugin = (self.plugin or {}).get("type") if self.rich else None
-        if plugin != "roughconductor":
+        if plugin not in ("roughconductor", "roughdielectric"):
             return (f"no reference model for Mitsuba's '{plugin or 'XML'}' plugin (the reference covers "
-                    "roughconductor with F = 1)")
+                    "roughconductor with F = 1 and roughdielectric)")
         params = self.mi.traverse(self.bsdf)
         values: dict[str, np.ndarray] = {}
         for key in params.keys():
@@ -351,6 +351,8 @@ class MitsubaAdapter:
                 values[key.removesuffix(".value")] = np.unique(np.asarray(params[key], dtype=np.float64).ravel())
             except (TypeError, ValueError):
                 return f"Mitsuba's {key} is not a number (a texture): no reference"
+        if plugin == "roughdielectric":
+            return self._dielectric_reference(values)
         if values.get("eta", np.zeros(0)).tolist() != [0.0] or values.get("k", np.zeros(0)).tolist() != [1.0]:
             return ("a conductor with a complex IOR (Mitsuba's 'material' / 'eta' / 'k'): the reference has a "
                     "constant Fresnel factor (material=none, Mitsuba's default, gives F = 1)")
@@ -369,6 +371,30 @@ class MitsubaAdapter:
         if "specular_reflectance" in values:
             material["fresnel"] = float(values["specular_reflectance"][0])
         return material
+
+    def _dielectric_reference(self, values: dict[str, np.ndarray]) -> dict[str, Any] | str:
+        """``roughdielectric`` -> the reference rough dielectric (docs/math.md 11): Mitsuba's relative
+        ``eta`` (interior over exterior, read back with ``mi.traverse``) as ``int_ior`` with
+        ``ext_ior = 1``, its alphas, ``distribution`` and ``sample_visible``, ``convention=mitsuba``;
+        only with the default white ``specular_reflectance`` / ``specular_transmittance`` (the
+        reference has no scale factors)."""
+        for key in ("specular_reflectance", "specular_transmittance"):
+            if key in values and values[key].tolist() != [1.0]:
+                return f"Mitsuba's {key} = {values[key].tolist()}: the reference dielectric has no scale factor"
+        for key, v in values.items():
+            if v.size != 1:
+                return f"Mitsuba's {key} = {v.tolist()} differs per channel: the reference is grey"
+        alpha = values.get("alpha", np.zeros(1))
+        return {
+            "model": str(self.plugin.get("distribution", "beckmann")).lower(),  # type: ignore[union-attr]
+            "bsdf": "dielectric",
+            "alpha_u": float(values.get("alpha_u", alpha)[0]),
+            "alpha_v": float(values.get("alpha_v", alpha)[0]),
+            "int_ior": float(values["eta"][0]),
+            "ext_ior": 1.0,
+            "sampling": "vndf" if self.plugin.get("sample_visible", True) else "ndf",  # type: ignore[union-attr]
+            "convention": "mitsuba",
+        }
 
     # --- conversions ------------------------------------------------------------------
     def _vec3(self, a: np.ndarray):

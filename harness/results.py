@@ -622,6 +622,11 @@ class DiffDetails(Details):
     peak_value, abs_floor, floored_pairs : dict
         Per quantity (``pdf``, ``eval``): the reference's peak, the absolute floor, and the pairs that
         pass only because of it.
+    condition_step : float
+        For a float32 adapter, the relative step of each input component with which the float32
+        rounding slack of a pair beyond the tolerance is measured (0: float64, no slack).
+    slack_pairs : dict
+        Per quantity, the pairs beyond tolerance + floor that lie within that rounding slack.
     channels : int
         Channels of the adapter's ``eval`` / ``weight`` (1: scalar); with more, the check ran once
         per channel and this is the worst channel's result.
@@ -646,6 +651,8 @@ class DiffDetails(Details):
     peak_value: dict[str, float] = field(default_factory=dict)
     abs_floor: dict[str, float] = field(default_factory=dict)
     floored_pairs: dict[str, int] = field(default_factory=dict)
+    condition_step: float = 0.0
+    slack_pairs: dict[str, int] = field(default_factory=dict)
     channels: int = 1
     channel: int | None = None
 

@@ -42,7 +42,8 @@ from ..errors import BadInputError
 from ..results import CheckResult, DiffDetails, Status
 from .base import CheckContext, NotApplicable
 from .common import sample_dimension
-from .tolerance import DEFAULT_FLOOR_REL, abs_floor, adapter_precision, finite_peak
+from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_EPS, abs_floor, adapter_precision, finite_peak, rounding_slack
+from .weight import CONDITION_ULPS
 
 DEFAULT_TOLERANCE = 1e-3
 DEFAULT_FLOOR = 1e-6
@@ -61,13 +62,15 @@ def _option(ctx: CheckContext, key: str, default: float, lo: float, hi: float) -
     return value
 
 
-def hemisphere_grid(n_phi: int, n_z: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cell-centre directions of an ``n_z x n_phi`` grid in ``(phi, z)`` over ``z in (0, 1)``.
+def hemisphere_grid(n_phi: int, n_z: int, upper: bool = True, lower: bool = False
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell-centre directions of an ``n_z x n_phi`` grid in ``(phi, z)`` over ``z in (0, 1)``
+    (``upper``), ``z in (-1, 0)`` (``lower``) or, with both, ``2 n_z`` bands over ``z in (-1, 1)``.
 
-    Returns ``(wo (n_z*n_phi, 3), phi_edges, z_edges)``; rows run over z bands, then phi.
+    Returns ``(wo (bands*n_phi, 3), phi_edges, z_edges)``; rows run over z bands, then phi.
     """
     phi_edges = np.linspace(0.0, 2.0 * np.pi, n_phi + 1)
-    z_edges = np.linspace(0.0, 1.0, n_z + 1)
+    z_edges = np.linspace(-1.0 if lower else 0.0, 1.0 if upper else 0.0, n_z * (int(upper) + int(lower)) + 1)
     pc = 0.5 * (phi_edges[:-1] + phi_edges[1:])
     zc = 0.5 * (z_edges[:-1] + z_edges[1:])
     zz, pp = np.meshgrid(zc, pc, indexing="ij")
@@ -143,7 +146,15 @@ def run_diff(ctx: CheckContext) -> CheckResult:
 
     wi = ctx.wi_vector
     inner: Any = getattr(ctx.adapter, "inner", ctx.adapter)  # the adapter object under the protocol checks
-    grid_wo, phi_edges, z_edges = hemisphere_grid(n_phi, n_z)
+    # The sides compared: both hemispheres where the BSDF transmits, else wi's side (a two-sided BSDF
+    # seen from below is compared below the surface).
+    transmits = bool(getattr(ref, "transmits", False)) or bool(getattr(ctx.adapter, "transmits", False))
+    upper, lower = transmits or wi[2] >= 0.0, transmits or wi[2] < 0.0
+
+    def on_sides(w: np.ndarray) -> np.ndarray:
+        return ((w[:, 2] > 0) & upper) | ((w[:, 2] < 0) & lower)
+
+    grid_wo, phi_edges, z_edges = hemisphere_grid(n_phi, n_z, upper, lower)
     if callable(getattr(inner, "diff_grid", None)):
         # Offline adapters (sample files) compare only at the directions they store values at:
         # anywhere else their values are interpolated, and interpolation error is not the renderer's.
@@ -156,9 +167,9 @@ def run_diff(ctx: CheckContext) -> CheckResult:
         half = max(n_sampled // 2, 1)
         wi_s = np.broadcast_to(wi, (half, 3)).copy()
         wo_a, pdf_a, w_a = ctx.adapter.sample(wi_s, rng.random((half, sample_dimension(ctx))))
-        ok_a = (pdf_a > 0) & (w_a > 0) & np.all(np.isfinite(wo_a), axis=1) & (wo_a[:, 2] > 0)
+        ok_a = (pdf_a > 0) & (w_a > 0) & np.all(np.isfinite(wo_a), axis=1) & on_sides(wo_a)
         wo_r, pdf_r, _ = ref.sample(wi_s, rng.random((half, int(getattr(ref, "sample_dimension", 2)))))[:3]
-        ok_r = (pdf_r > 0) & (wo_r[:, 2] > 0)
+        ok_r = (pdf_r > 0) & on_sides(wo_r)
         sampled_wo = np.concatenate([wo_a[ok_a], wo_r[ok_r]])
         measured = (wo_a[ok_a], pdf_a[ok_a], w_a[ok_a])
         sampled_wo /= np.linalg.norm(sampled_wo, axis=1, keepdims=True)
@@ -184,6 +195,26 @@ def run_diff(ctx: CheckContext) -> CheckResult:
     k = len(grid_wo)
     rel = {q: relative_error(a, r, floor, floor_rel) for q, (a, r) in values.items()}
     unfloored = {q: relative_error(a, r, floor) for q, (a, r) in values.items()}
+    # A float32 adapter: the pairs beyond tolerance + floor get the rounding slack of its evaluation
+    # (the backward error measured on the adapter, as in reciprocity; docs/math.md 10, "Float32
+    # rounding in reciprocity"): near the critical angle and at grazing refraction a float32 f moves
+    # by percents within its inputs' rounding. A non-finite value is never excused.
+    step = CONDITION_ULPS * FLOAT32_EPS if precision == "float32" else 0.0
+    slack_pairs = {q: 0 for q in values}
+    fns = {"pdf": ctx.adapter.pdf, "eval": ctx.adapter.eval}
+    for q, (a, r) in values.items():
+        c = np.flatnonzero((rel[q] > tol) & np.isfinite(rel[q])) if step else np.zeros(0, dtype=np.intp)
+        if not len(c):
+            continue
+        slack = rounding_slack(fns[q], wi_all[c], wo[c], a[c], step)
+        rel_c = relative_error(a[c], r[c], floor, floor_rel)
+        scale = peak_of(r)
+        denom = np.maximum(np.abs(r[c]), floor * scale)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            excused = np.maximum(rel_c * denom - slack, 0.0) / np.where(denom > 0.0, denom, np.inf)
+        rel[q] = rel[q].copy()
+        rel[q][c] = np.where(np.isfinite(rel_c), excused, rel_c)
+        slack_pairs[q] = int(np.count_nonzero(rel[q][c] <= tol))
     hard: list[str] = []
     for q, (a, _r) in values.items():
         bad = int(np.count_nonzero(~np.isfinite(a)))
@@ -240,13 +271,15 @@ def run_diff(ctx: CheckContext) -> CheckResult:
         peak_value={q: peak_of(r) for q, (_a, r) in values.items()},
         abs_floor={q: abs_floor(peak_of(r), floor_rel) if floor_rel > 0 else 0.0 for q, (_a, r) in values.items()},
         floored_pairs={q: int(np.count_nonzero((unfloored[q] > tol) & (rel[q] <= tol))) for q in values},
+        condition_step=step,
+        slack_pairs=slack_pairs,
     )
     data = {
-        "shape": [n_z, n_phi],
+        "shape": [len(z_edges) - 1, n_phi],
         "phi_edges": phi_edges.tolist(),
         "z_edges": z_edges.tolist(),
-        "relative_error_pdf": np.minimum(rel["pdf"][:k], 1e300).reshape(n_z, n_phi).tolist(),
-        "relative_error_eval": np.minimum(rel["eval"][:k], 1e300).reshape(n_z, n_phi).tolist(),
+        "relative_error_pdf": np.minimum(rel["pdf"][:k], 1e300).reshape(len(z_edges) - 1, n_phi).tolist(),
+        "relative_error_eval": np.minimum(rel["eval"][:k], 1e300).reshape(len(z_edges) - 1, n_phi).tolist(),
     }
     return ctx.result(
         "diff",

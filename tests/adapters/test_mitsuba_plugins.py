@@ -504,7 +504,8 @@ def test_wi_below_the_horizon(cli, tmp_path):
 #: The checks other than chi2 and pdf-integral (those run at 1e6 samples above), at fewer samples.
 OTHER_CHECKS = ["weight", "reciprocity", "furnace", "stability", "delta", "diff"]
 #: Plugins diff compares with a reference (MitsubaAdapter.reference_material); every other one is not_applicable.
-DIFF_APPLIES = ("roughconductor-beckmann-vndf", "roughconductor-beckmann-ndf")
+DIFF_APPLIES = ("roughconductor-beckmann-vndf", "roughconductor-beckmann-ndf", "roughdielectric-ggx-1.5",
+                "roughdielectric-ggx-1/1.5", "roughdielectric-beckmann-1.5", "roughdielectric-beckmann-1/1.5")
 #: Plugins whose samples include delta components (the delta check applies; elsewhere not_applicable).
 WITH_DELTA = ("plastic", "blendbsdf.xml")
 
@@ -529,7 +530,7 @@ def _expected_other(name: str, check: str) -> str:
         return "failed"
     if check == "delta":
         return "passed" if name in WITH_DELTA else "not_applicable"  # no delta sample, no declared probability
-    if check == "diff":  # roughconductor with F = 1 (Mitsuba's default material=none) maps to our conductor
+    if check == "diff":  # roughconductor with F = 1 (material=none) and roughdielectric map to the reference
         return "passed" if name in DIFF_APPLIES else "not_applicable"
     return "passed"
 
@@ -636,7 +637,9 @@ def test_diff_maps_roughconductor_to_the_reference():
     assert m["alpha_u"] == pytest.approx(0.1, rel=1e-6) and m["alpha_v"] == pytest.approx(0.3, rel=1e-6)
     assert adapter("roughconductor-beckmann-ndf").reference_material()["sampling"] == "ndf"  # type: ignore[index]
     assert "complex IOR" in str(adapter("roughconductor-ggx-vndf").reference_material())
-    assert "no reference model" in str(adapter("roughdielectric-ggx-1.5").reference_material())
+    assert "no reference model" in str(adapter("roughplastic").reference_material())
+    rd = adapter("roughdielectric-ggx-1/1.5").reference_material()  # Mitsuba's relative eta, ext_ior = 1
+    assert isinstance(rd, dict) and rd["bsdf"] == "dielectric" and rd["int_ior"] == pytest.approx(1 / 1.5, rel=1e-6)
 
     def diff(spec):
         return run_task(Task("mitsuba", parse_material_string(spec), spec, (45.0, 30.0), "diff", 20_000, 1, 0.01, {}))
@@ -648,3 +651,24 @@ def test_diff_maps_roughconductor_to_the_reference():
     assert wrong.status.value == "failed" and "eval()" in wrong.reason, wrong.reason
     au = diff(MATERIALS["roughconductor-ggx-vndf"][0])
     assert au.status.value == "not_applicable" and "complex IOR" in au.reason
+
+
+@needs_protocol
+@pytest.mark.parametrize("name", ["roughdielectric-ggx-1.5", "roughdielectric-beckmann-1/1.5"])
+def test_roughdielectric_agrees_with_the_reference_dielectric_under_mitsubas_convention(name):
+    # Mitsuba's roughdielectric against the reference rough dielectric (Walter 2007, docs/math.md 11),
+    # reflection and transmission, from above and below: the diff check passes with the mapping's
+    # convention=mitsuba (separable shadowing) and fails with the height-correlated one.
+    from bsdfcheck.executor import Task, run_task
+
+    spec = MATERIALS[name][0]
+    for wi in ((45.0, 30.0), (135.0, 30.0)):
+        r = run_task(Task("mitsuba", material(name), spec, wi, "diff", 50_000, 1, 0.01, {}))
+        assert r.status.value == "passed", (name, wi, r.reason)
+        d = r.details
+        assert d["applied"]["reference_material"]["bsdf"] == "dielectric"
+        assert d["grid_pairs"] == 2 * 64 * 32  # the default diff grid over both hemispheres: it transmits
+    bad = run_task(Task("mitsuba", {**material(name), "convention": "none"}, spec + ",convention=none", (45.0, 30.0),
+                        "diff", 50_000, 1, 0.01, {}))
+    assert bad.status.value == "failed" and "correlated shadowing" in bad.reason, bad.reason
+

@@ -65,7 +65,8 @@ JSON_KEYS = {
                   "channels", "channel"],
     "diff": ["tolerance", "floor", "input_precision", "input_precision_source", "applied", "pairs", "grid_pairs",
              "sampled_pairs", "max_relative_error", "grid", "sampled", "worst_pair",
-             "floor_rel", "peak_value", "abs_floor", "floored_pairs", "channels", "channel"],
+             "floor_rel", "peak_value", "abs_floor", "floored_pairs", "condition_step", "slack_pairs", "channels",
+             "channel"],
     "delta": ["delta_samples", "delta_fraction", "declared_probability", "binomial_sd", "weight_violations",
               "wo_violations", "weight_range", "unit_tolerance", "examples"],
 }
