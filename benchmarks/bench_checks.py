@@ -1,4 +1,4 @@
-"""In-process time of each check at 1e6 samples on the reference adapter, next to its goal (issue 13).
+"""In-process time of each check at 1e6 samples on the reference adapter, next to its goal.
 
 Run from the repository root: ``PYTHONPATH=. .venv/bin/python benchmarks/bench_checks.py [--samples 1e6]
 [--repeat 3] [--material ggx:alpha_u=0.2,alpha_v=0.05] [--oracle]``. Each check runs through

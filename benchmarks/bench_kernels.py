@@ -1,4 +1,4 @@
-"""Figures of the OpenCL paths (issue 13, speed2's part), each printed next to its goal.
+"""Figures of the OpenCL paths each printed next to its goal.
 
 Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_kernels.py [--n-big 1e8]``;
 :func:`figures` returns the same figures as a dict (for the side-by-side suite). Timings are wall
@@ -164,7 +164,7 @@ def binning_cost(n: int = 10**7) -> dict:
 GOALS = {
     "build_warm_s": "a second process does not recompile (cold build for comparison)",
     "chi2_inprocess_1e+08_s": "<= 0.3 x Mitsuba ChiSquareTest in-process at 1e8 (~1.0 s there: <= 0.3 s)",
-    "chi2_inprocess_1e+06_s": "whole process <= Mitsuba's (~0.30 s): start-up is speed1's part",
+    "chi2_inprocess_1e+06_s": "whole process <= Mitsuba's (~0.30 s): the rest is start-up",
     "beckmann vndf float32 samples_per_s": ">= 1e8 samples/s",
     "1e9": "<= 10 s for every model and sampling mode",
     "lobe_kernel_samples_per_s": "lobe grids keep the in-kernel histogram (was ~20x slower)",

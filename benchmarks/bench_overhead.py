@@ -1,4 +1,4 @@
-"""External adapters: the harness's binning cost next to the adapter's own sampling time (issue 13).
+"""External adapters: the harness's binning cost next to the adapter's own sampling time.
 
 Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_overhead.py [--n 1e7]``;
 :func:`figures` returns the same figures as a dict (for the side-by-side suite). Goal: harness

@@ -1,4 +1,4 @@
-"""Every figure of issue 13's goals, next to its goal and Mitsuba 3's, in one run (``make bench``).
+"""Every speed goal's figure, next to its goal and Mitsuba 3's, in one run (``make bench``).
 
 Run from the repository root::
 
@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
                               capture_output=True, text=True)
         print("benchmarks/bench_checks.py (each check at 1e6):\n" + proc.stdout.rstrip())
     else:
-        # HOOK(speed1): benchmarks/bench_checks.py owns this figure; until it is merged, a fallback.
+        # benchmarks/bench_checks.py owns this figure; the fallback serves a tree without it.
         for check, t in each_check_fallback(10**6).items():
             goal = "<= 0.3 s" if check != "chi2" else ""
             tab.add(f"{check} 1e6 (in-process, fallback)", t, goal, met=t <= 0.3 if goal else None)

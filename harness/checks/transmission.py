@@ -3,7 +3,7 @@ its indices of refraction, its transport mode and the eta factors of reciprocity
 (docs/math.md 10).
 
 The declarations are read from the :class:`~bsdfcheck.adapters.protocol.CheckedAdapter` (its
-``transmits``, ``two_sided``, ``ior()`` and ``adjoint``, PROTOCOL11 items 5-7).
+``transmits``, ``two_sided``, ``ior()`` and ``adjoint``, docs/adapters.md, "Optional declarations").
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ ONE_SIDED_REASON = ("one-sided BSDF, wi below the horizon (an adapter that trans
 
 
 def transmits(adapter: Any) -> bool:
-    """Whether the adapter declares a transmission component (PROTOCOL11 item 5)."""
+    """Whether the adapter declares a transmission component (docs/adapters.md, "Optional declarations")."""
     return bool(getattr(adapter, "transmits", False))
 
 
 def two_sided(adapter: Any) -> bool:
-    """Whether the adapter declares itself two-sided (PROTOCOL11 item 5)."""
+    """Whether the adapter declares itself two-sided (docs/adapters.md, "Optional declarations")."""
     return bool(getattr(adapter, "two_sided", False))
 
 
@@ -52,13 +52,13 @@ def wi_not_applicable(ctx: CheckContext) -> str | None:
 
 def ior(ctx: CheckContext) -> tuple[float, float]:
     """``(ext_ior, int_ior)``: the indices of refraction of the ``+z`` and ``-z`` sides
-    (:meth:`bsdfcheck.adapters.protocol.CheckedAdapter.ior`, PROTOCOL11 item 6)."""
+    (:meth:`bsdfcheck.adapters.protocol.CheckedAdapter.ior`)."""
     ext, inn = ctx.adapter.ior()
     return float(ext), float(inn)
 
 
 def adjoint(ctx: CheckContext) -> bool:
-    """Whether ``eval`` is the adjoint BSDF (importance transport; PROTOCOL11 item 7, default radiance)."""
+    """Whether ``eval`` is the adjoint BSDF (importance transport; default radiance)."""
     return bool(ctx.adapter.adjoint)
 
 

@@ -251,7 +251,7 @@ def test_smooth_samples_are_consistent(name):
 @pytest.mark.parametrize("name", [n for n in SMOOTH if n != "roughplastic"])  # roughplastic: pinned below
 def test_pdf_integrates_to_the_smooth_fraction(name):
     # The integral of pdf() over the sphere equals the fraction of valid (non-delta, non-failed)
-    # samples: what chi2's failed-sample bin tests (PROTOCOL11, 2). Midpoint rule in (phi, cos theta);
+    # samples: what chi2's failed-sample bin tests (docs/adapters.md, "Optional declarations"). Midpoint rule in (phi, cos theta);
     # its error is estimated from a grid of half the resolution.
     a = adapter(name)
 
@@ -442,14 +442,14 @@ def test_kernel_histogram_agrees_with_numpy_binning(name):
     assert chi2_contingency(table)[1] > 1e-4
 
 
-# --- through the harness (PROTOCOL11's CheckedAdapter: sample_dimension, delta, RGB) ------------------
+# --- through the harness (CheckedAdapter's optional declarations: sample_dimension, delta, RGB) ------------------
 def _has_protocol_extension() -> bool:
     from bsdfcheck.adapters.protocol import CheckedAdapter
 
     return hasattr(CheckedAdapter, "sample_full")
 
 
-needs_protocol = pytest.mark.skipif(not _has_protocol_extension(), reason="needs PROTOCOL11's CheckedAdapter")
+needs_protocol = pytest.mark.skipif(not _has_protocol_extension(), reason="needs the protocol's optional declarations")
 #: Samples of the checks other than chi2 and pdf-integral in these runs (stability runs per channel).
 SAMPLES_OTHER = 100_000
 

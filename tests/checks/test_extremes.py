@@ -1,4 +1,4 @@
-"""chi2 and pdf-integral on extreme lobes (issue 10): no false failures, bugs still caught, honest claims."""
+"""chi2 and pdf-integral on extreme lobes: no false failures, bugs still caught, honest claims."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def run(adapter: str, material: str, check: str, theta: float, samples: int = 20
     return run_task(task)
 
 
-# --- the named false failures of issue 10 now pass ---------------------------------------------
+# --- known false failures of extreme lobes pass ---------------------------------------------
 NAMED = [
     ("beckmann:alpha_u=0.0001,alpha_v=0.1", 0.0),
     ("beckmann:alpha_u=0.0001,alpha_v=0.1", 89.0),

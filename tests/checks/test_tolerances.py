@@ -1,4 +1,4 @@
-"""Issue 10: float32 adapters do not false-fail weight, reciprocity, diff, stability, furnace; real bugs still fail."""
+"""Float32 adapters do not false-fail weight, reciprocity, diff, stability, furnace; real bugs still fail."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The OpenCL fast paths added for speed (issue 13) against the paths they replace.
+"""The OpenCL fast paths against the paths they replace.
 
 - Lobe-adapted (non-uniform) cells are binned in the kernel (lookup table + branch-free search,
   ``edge_index`` in sampler.cl): the counts equal ``Domain.histogram`` of ``sample()`` at the
