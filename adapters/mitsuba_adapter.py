@@ -17,8 +17,9 @@ Three kinds of material (docs/adapters.md, "Mitsuba"):
 - our roughconductor materials (``ggx:...`` / ``beckmann:...``), mapped as below: two random
   numbers, scalar values, exactly as before the plugin forms existed.
 
-A plugin or XML material declares the protocol's optional attributes (docs/adapters.md, "Optional declarations"): ``sample_dimension
-= 3`` (``u[:,0]`` is Mitsuba's ``sample1``, the lobe choice; ``u[:,1:]`` its ``sample2``), a fourth
+A plugin or XML material declares the protocol's optional attributes (docs/adapters.md,
+"Optional declarations"): ``sample_dimension = 3`` (``u[:,0]`` is Mitsuba's ``sample1``, the lobe
+choice; ``u[:,1:]`` its ``sample2``), a fourth
 ``delta`` array from ``sample`` (``bs.sampled_type`` has a ``Delta`` flag: delta reflection or
 transmission, or a ``Null`` pass-through), RGB ``eval`` / ``weight`` as ``(N, 3)`` (Mitsuba's
 ``Color3f``; ``(N, 1)`` in the ``mono`` variants), and from the plugin's flags ``delta_only`` (every
@@ -516,8 +517,8 @@ class MitsubaAdapter:
 
     def _kernel_histogram_rich(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
         """:meth:`histogram`'s kernel for plugin and XML materials: three PCG32 numbers per sample
-        (``sample1``, then ``sample2``); a delta sample counts as failed (docs/adapters.md, "Optional declarations"), as does a
-        sample whose weight is 0 in every channel."""
+        (``sample1``, then ``sample2``); a delta sample counts as failed (docs/adapters.md,
+        "Optional declarations"), as does a sample whose weight is 0 in every channel."""
         mi, dr = self.mi, self.dr
         n_phi, n_z, n_cells = domain.n_phi, domain.n_z, domain.n_cells
         wi32 = [float(x) for x in np.asarray(wi, dtype=np.float64)]
@@ -551,7 +552,8 @@ class MitsubaAdapter:
         return counts
 
     def _numpy_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20) -> np.ndarray:
-        """Bin :meth:`sample` batches in numpy; delta samples count as failed (docs/adapters.md, "Optional declarations")."""
+        """Bin :meth:`sample` batches in numpy; delta samples count as failed (docs/adapters.md,
+        "Optional declarations")."""
         rng = np.random.default_rng(seed)
         counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
         done = 0

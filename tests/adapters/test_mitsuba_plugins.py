@@ -251,7 +251,8 @@ def test_smooth_samples_are_consistent(name):
 @pytest.mark.parametrize("name", [n for n in SMOOTH if n != "roughplastic"])  # roughplastic: pinned below
 def test_pdf_integrates_to_the_smooth_fraction(name):
     # The integral of pdf() over the sphere equals the fraction of valid (non-delta, non-failed)
-    # samples: what chi2's failed-sample bin tests (docs/adapters.md, "Optional declarations"). Midpoint rule in (phi, cos theta);
+    # samples: what chi2's failed-sample bin tests (docs/adapters.md, "Optional declarations").
+    # Midpoint rule in (phi, cos theta);
     # its error is estimated from a grid of half the resolution.
     a = adapter(name)
 
