@@ -8,14 +8,12 @@ shared ``checks`` rows. Then concurrent ``bsdfcheck db upgrade`` on a fresh data
 
 from __future__ import annotations
 
-import uuid
-
 import pytest
 from sqlalchemy import create_engine, text
 
 from bsdfcheck import db
 from tests.faults.helpers import FAST, ISO, cli_env, popen_cli
-from tests.pg_server import postgres_url  # noqa: F401  (fixture)
+from tests.pg_server import postgres_url, scratch_database  # noqa: F401  (postgres_url: a fixture)
 
 ANISO = "ggx:alpha_u=0.2,alpha_v=0.05"
 WRITERS = 8
@@ -30,16 +28,8 @@ def fresh_db(request, tmp_path):
         yield f"sqlite:///{tmp_path / 'shared.sqlite'}"
         db.dispose_engines()
         return
-    server = request.getfixturevalue("postgres_url")
-    name = f"f_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(server, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'CREATE DATABASE "{name}"'))
-    yield server.replace("/postgres?", f"/{name}?")
-    db.dispose_engines()
-    with admin.connect() as c:
-        c.execute(text(f'DROP DATABASE "{name}" WITH (FORCE)'))
-    admin.dispose()
+    with scratch_database(request.getfixturevalue("postgres_url"), "f") as url:
+        yield url
 
 
 def _wait_all(procs, timeout: float = 420):

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import json
-import uuid
 
 import pytest
-from sqlalchemy import create_engine, inspect, select, text
+from sqlalchemy import create_engine, inspect, select
 from sqlalchemy.orm import Session
 
 from bsdfcheck import db
@@ -15,7 +14,7 @@ from bsdfcheck.plans import plan_from_dict
 from bsdfcheck.results import RunResult
 from tests.conftest import run_cli
 from tests.gate_helpers import ANISO, FAST, ISO, adapter_file
-from tests.pg_server import postgres_url  # noqa: F401  (fixture)
+from tests.pg_server import postgres_url, scratch_database  # noqa: F401  (postgres_url: a fixture)
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -25,17 +24,8 @@ def db_url(request, tmp_path):
         yield f"sqlite:///{tmp_path / 'results.sqlite'}"
         db.dispose_engines()
         return
-    server = request.getfixturevalue("postgres_url")
-    name = f"t_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(server, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'CREATE DATABASE "{name}"'))
-    url = server.replace("/postgres?", f"/{name}?")
-    yield url
-    db.dispose_engines()
-    with admin.connect() as c:
-        c.execute(text(f'DROP DATABASE "{name}" WITH (FORCE)'))
-    admin.dispose()
+    with scratch_database(request.getfixturevalue("postgres_url"), "t") as url:
+        yield url
 
 
 def _small_run(materials=(ISO, ANISO), adapter="reference", seed=1) -> RunResult:

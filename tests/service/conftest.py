@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import uuid
 
 import pytest
 
 from bsdfcheck import db
-from tests.pg_server import postgres_url  # noqa: F401  (fixture)
+from tests.pg_server import postgres_url, scratch_database  # noqa: F401  (postgres_url: a fixture)
 from tests.service.server import Server
 
 #: Small limits, so the tests can exceed them cheaply.
@@ -34,18 +33,9 @@ def backend_url(request, tmp_path_factory):
         yield f"sqlite:///{tmp_path_factory.mktemp('db') / 'results.sqlite'}"
         db.dispose_engines()
         return
-    from sqlalchemy import create_engine, text
 
-    server = request.getfixturevalue("postgres_url")
-    name = f"s_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(server, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'CREATE DATABASE "{name}"'))
-    yield server.replace("/postgres?", f"/{name}?")
-    db.dispose_engines()
-    with admin.connect() as c:
-        c.execute(text(f'DROP DATABASE "{name}" WITH (FORCE)'))
-    admin.dispose()
+    with scratch_database(request.getfixturevalue("postgres_url"), "s") as url:
+        yield url
 
 
 @pytest.fixture(scope="module")
