@@ -487,38 +487,9 @@ class MitsubaAdapter:
         """
         if not _uniform(domain):
             return self._numpy_histogram(wi, n, seed, domain)
-        if self.rich:
-            return self._kernel_histogram_rich(wi, n, seed, domain)
-        mi, dr = self.mi, self.dr
-        n_phi, n_z, n_cells = domain.n_phi, domain.n_z, domain.n_cells
-        wi32 = [float(x) for x in np.asarray(wi, dtype=np.float64)]
-        counts = np.zeros(n_cells + 1, dtype=np.int64)
-        done = 0
-        while done < n:
-            m = min(HISTOGRAM_CHUNK, n - done)
-            idx = dr.arange(mi.UInt64, done, done + m)
-            v0, v1 = mi.sample_tea_32(idx, int(seed) & 0xFFFFFFFF)
-            rng = mi.PCG32(initstate=v0, initseq=v1)
-            u1, u2 = rng.next_float32(), rng.next_float32()
-            si = dr.zeros(mi.SurfaceInteraction3f, m)
-            si.wi = mi.Vector3f(*wi32)
-            bs, weight = self.bsdf.sample(self.ctx, si, u1, mi.Point2f(u1, u2))
-            failed = (bs.pdf <= 0) | (weight[0] == 0) | ~dr.isfinite(bs.pdf)
-            phi = dr.atan2(bs.wo.y, bs.wo.x)
-            phi = dr.select(phi < 0, phi + TWO_PI, phi)
-            ip = dr.clip(mi.Int32(phi * (n_phi / TWO_PI)), 0, n_phi - 1)
-            iz = dr.clip(mi.Int32((bs.wo.z + 1.0) * (0.5 * n_z)), 0, n_z - 1)
-            cell = dr.select(failed, n_cells, iz * n_phi + ip)
-            hist = dr.zeros(mi.UInt32, n_cells + 1)
-            dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), mi.UInt32(cell))
-            counts += np.asarray(hist, dtype=np.int64)
-            done += m
-        return counts
-
-    def _kernel_histogram_rich(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
-        """:meth:`histogram`'s kernel for plugin and XML materials: three PCG32 numbers per sample
-        (``sample1``, then ``sample2``); a delta sample counts as failed (docs/adapters.md,
-        "Optional declarations"), as does a sample whose weight is 0 in every channel."""
+        # Plugin and XML materials: three PCG32 numbers per sample (sample1, then sample2); a delta
+        # sample counts as failed (docs/adapters.md, "Optional declarations"), as does a sample whose
+        # weight is 0 in every channel. Legacy materials: two numbers, u1 also as sample1 (as before).
         mi, dr = self.mi, self.dr
         n_phi, n_z, n_cells = domain.n_phi, domain.n_z, domain.n_cells
         wi32 = [float(x) for x in np.asarray(wi, dtype=np.float64)]
@@ -531,14 +502,19 @@ class MitsubaAdapter:
             rng = mi.PCG32(initstate=v0, initseq=v1)
             u1 = rng.next_float32()
             u2 = rng.next_float32()
-            u3 = rng.next_float32()
             si = dr.zeros(mi.SurfaceInteraction3f, m)
             si.wi = mi.Vector3f(*wi32)
-            bs, weight = self.bsdf.sample(self.ctx, si, u1, mi.Point2f(u2, u3))
-            zero = weight[0] == 0
-            for c in range(1, self.channels):
-                zero &= weight[c] == 0
-            failed = (bs.pdf <= 0) | zero | ~dr.isfinite(bs.pdf) | mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+            if self.rich:
+                u3 = rng.next_float32()
+                bs, weight = self.bsdf.sample(self.ctx, si, u1, mi.Point2f(u2, u3))
+                zero = weight[0] == 0
+                for c in range(1, self.channels):
+                    zero &= weight[c] == 0
+                failed = (bs.pdf <= 0) | zero | ~dr.isfinite(bs.pdf) | mi.has_flag(bs.sampled_type,
+                                                                                   mi.BSDFFlags.Delta)
+            else:
+                bs, weight = self.bsdf.sample(self.ctx, si, u1, mi.Point2f(u1, u2))
+                failed = (bs.pdf <= 0) | (weight[0] == 0) | ~dr.isfinite(bs.pdf)
             phi = dr.atan2(bs.wo.y, bs.wo.x)
             phi = dr.select(phi < 0, phi + TWO_PI, phi)
             ip = dr.clip(mi.Int32(phi * (n_phi / TWO_PI)), 0, n_phi - 1)
