@@ -15,7 +15,7 @@ adapters       bsdfcheck.adapters.*, bsdfcheck.conventions                  foun
 math           domain, lobe_domain, integration, statistics                 foundation, data
 checks         bsdfcheck.checks.*                                           foundation, data, reference_impl,
                                                                             adapters, math
-run            executor, dask_executor, plans, runner                       foundation, data, reference_impl,
+run            executor, dask_executor, plans, runner, worker_env           foundation, data, reference_impl,
                                                                             adapters, math, checks
 scene          bsdfcheck.scenes.* (scene readers, directions, budget,       foundation, data, reference_impl,
                plan writer)                                                 adapters, math, run
@@ -64,7 +64,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
              "bsdfcheck.statistics"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
     # dask_executor: the executor seam on a Dask cluster (--executor dask); imports Dask inside its functions
-    "run": ("bsdfcheck.executor", "bsdfcheck.dask_executor", "bsdfcheck.plans", "bsdfcheck.runner"),
+    "run": ("bsdfcheck.executor", "bsdfcheck.dask_executor", "bsdfcheck.plans", "bsdfcheck.runner",
+            "bsdfcheck.worker_env"),
     # scenes: readers of Mitsuba 3 / pbrt-v4 scenes and the plan they imply (the `scene` command is in compose)
     "scene": ("bsdfcheck.scenes", "bsdfcheck.scenes.*"),
     "outputs": ("bsdfcheck.budget", "bsdfcheck.gate", "bsdfcheck.db", "bsdfcheck.db_cli", "bsdfcheck.migrations",
