@@ -25,7 +25,12 @@ def _job_results(server: Server, token: str) -> list[tuple]:
     assert r.status_code == 202, r.text
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
-        job = httpx.get(f"{server.url}/api/v1/jobs/{r.json()['id']}", headers=headers, timeout=30).json()
+        try:
+            job = httpx.get(f"{server.url}/api/v1/jobs/{r.json()['id']}", headers=headers, timeout=30).json()
+        except httpx.ReadTimeout:
+            # The server may answer slowly while the job starts its Dask client on a loaded machine
+            # (seen once in a full-suite run on 2 cores); the job's outcome is what this test checks.
+            continue
         if job["status"] in ("done", "failed"):
             break
         time.sleep(0.3)
