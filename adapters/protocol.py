@@ -50,7 +50,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from bsdfcheck.errors import AdapterError, BadInputError
-from bsdfcheck.reference_impl.params import closest, known_material_keys
+from bsdfcheck.reference_impl.params import MaterialError, closest, known_material_keys, parse_flag
 
 
 def describe_exit(exc: BaseException, call: str) -> str:
@@ -120,15 +120,12 @@ def _as_delta(value: Any, n: int, name: str) -> np.ndarray:
 
 
 def _flag(value: Any, what: str) -> bool:
-    """A boolean declaration or material value (``true``/``false``, ``1``/``0``, ``yes``/``no``)."""
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    text = str(value).strip().lower()
-    if text in ("1", "1.0", "true", "yes", "on"):
-        return True
-    if text in ("0", "0.0", "false", "no", "off"):
-        return False
-    raise BadInputError(what, value, "true | false")
+    """A boolean declaration or material value (:func:`~bsdfcheck.reference_impl.params.parse_flag`),
+    refused as bad input (exit 2)."""
+    try:
+        return parse_flag(bool(value) if isinstance(value, np.bool_) else value, what)
+    except MaterialError as exc:
+        raise BadInputError(exc.parameter, exc.value, exc.allowed) from None
 
 
 def _is_number(value: Any) -> bool:

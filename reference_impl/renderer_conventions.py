@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from .params import RENDERER_ROUGHNESS_KEYS, MaterialError
+from .params import RENDERER_ROUGHNESS_KEYS, MaterialError, parse_flag
 
 __all__ = ["CONVENTIONS", "KNOBS", "PRESETS", "ROUGHNESS_KEYS", "Convention", "model_material", "remap_roughness",
            "resolve_convention"]
@@ -60,8 +60,6 @@ PRESETS: dict[str, dict[str, str]] = {
 ROUGHNESS_KEYS: dict[str, tuple[str, str, str]] = RENDERER_ROUGHNESS_KEYS
 #: Every key this module reads, besides ``model`` and the shape keys.
 READ_KEYS = ("convention", "remaproughness", *KNOBS)
-_TRUE = ("1", "1.0", "true", "yes", "on")
-_FALSE = ("0", "0.0", "false", "no", "off")
 
 
 def _plain(material: Mapping[str, Any]) -> dict[str, Any]:
@@ -69,15 +67,6 @@ def _plain(material: Mapping[str, Any]) -> dict[str, Any]:
     if isinstance(material, dict):
         return {k: dict.__getitem__(material, k) for k in dict.keys(material)}
     return dict(material)
-
-
-def _flag(value: Any, name: str) -> bool:
-    text = str(value).strip().lower()
-    if text in _TRUE:
-        return True
-    if text in _FALSE:
-        return False
-    raise MaterialError(name, value, "true | false")
 
 
 @dataclass(frozen=True)
@@ -138,7 +127,7 @@ def resolve_convention(material: Mapping[str, Any]) -> Convention:
         raise MaterialError("convention", m.get("convention"), " | ".join(CONVENTIONS))
     knobs = dict(PRESETS[name])
     if "remaproughness" in m:
-        remap = _flag(m["remaproughness"], "remaproughness")
+        remap = parse_flag(m["remaproughness"], "remaproughness")
         if name == "pbrt" and not remap:
             knobs["roughness_remap"] = "none"
     given = []
@@ -147,7 +136,7 @@ def resolve_convention(material: Mapping[str, Any]) -> Convention:
             continue
         raw = m[key]
         if key == "eval_includes_cosine":
-            value = "true" if _flag(raw, key) else "false"
+            value = "true" if parse_flag(raw, key) else "false"
         else:
             value = str(raw).strip().lower()
             if value not in allowed:
