@@ -118,8 +118,12 @@ class ReferenceAdapter:
         domains (the slope chart) are sampled by the OpenCL ``sample`` kernel and binned with
         numpy; without OpenCL, numpy does both. :attr:`last_backend` says which ran.
         """
-        cl = self._opencl()
         wi = np.asarray(wi, dtype=np.float64)
+        if self._replaced("sample"):
+            # A subclass's (or the instance's) own sampler: the kernel would sample the parent's lobe.
+            self.last_backend = "numpy"
+            return numpy_histogram(self, wi, n, seed, domain)
+        cl = self._opencl()
         if cl is not None and domain.frame is None and domain.kind in ("sphere", "lobe"):
             # Lobe-adapted cells: the same kernel samples, binned by a search on the edges.
             self.last_backend = "opencl-histogram" if domain.kind == "sphere" else "opencl-histogram-edges"
@@ -131,8 +135,11 @@ class ReferenceAdapter:
         """The integrator's Gauss-Legendre sums of :meth:`pdf` on ``regions`` in the OpenCL kernel.
 
         See :meth:`bsdfcheck.reference_impl.opencl_backend.OpenCLSampler.integrate_regions`;
-        ``None`` without OpenCL or float64 on the device (the harness then evaluates :meth:`pdf`).
+        ``None`` without OpenCL or float64 on the device, or where a subclass (or the instance) replaced
+        :meth:`pdf`: the harness then evaluates the adapter's own :meth:`pdf`.
         """
+        if self._replaced("pdf"):
+            return None
         cl = self._opencl()
         if cl is None:
             return None
@@ -142,9 +149,20 @@ class ReferenceAdapter:
             return None
         return cl.integrate_regions(wi, regions, order)
 
+    def _replaced(self, method: str) -> bool:
+        """Whether ``method`` is not this class's own: overridden by a subclass or set on the instance.
+
+        The fast paths (:meth:`histogram`, :meth:`integrate_regions`) compute what the reference's
+        ``sample`` and ``pdf`` would give; an adapter built on this class that replaces one of them
+        (a renderer's variant, a planted bug) must get its own method's answers instead.
+        """
+        return method in vars(self) or getattr(type(self), method) is not getattr(ReferenceAdapter, method)
+
     @property
     def fast_path(self) -> str:
         """Which backend ``histogram`` uses."""
+        if self._replaced("sample"):
+            return "numpy"
         return "opencl" if self._opencl() is not None else "numpy"
 
 

@@ -448,3 +448,41 @@ def test_cli_jobs_give_the_same_results_as_serial(cli, tmp_path):
     ra = json.loads((tmp_path / "a.json").read_text())["results"]
     rb = json.loads((tmp_path / "b.json").read_text())["results"]
     assert [(r["key"], r["seed"], r["statistic"]) for r in ra] == [(r["key"], r["seed"], r["statistic"]) for r in rb]
+
+
+def _swapped_bsdf():
+    from bsdfcheck.reference_impl.params import parse_material
+
+    return ConductorBSDF(parse_material({**GGX, "alpha_u": GGX["alpha_v"], "alpha_v": GGX["alpha_u"]}))
+
+
+def test_the_fast_paths_stand_aside_for_an_overridden_sample_or_pdf():
+    """A ReferenceAdapter subclass that replaces only ``sample`` (or only ``pdf``) is tested as itself.
+
+    The OpenCL histogram samples the parent's lobe and the OpenCL region integration integrates the
+    parent's pdf; a subclass with swapped roughness axes in one of the two must still fail chi2.
+    """
+    from bsdfcheck.adapters.protocol import CheckedAdapter
+    from bsdfcheck.adapters.reference import ReferenceAdapter
+
+    wrong = _swapped_bsdf()
+
+    class OwnSampler(ReferenceAdapter):
+        def sample(self, wi, u):
+            return wrong.sample(wi, u)
+
+    class OwnPdf(ReferenceAdapter):
+        def pdf(self, wi, wo):
+            return wrong.pdf(wi, wo)
+
+    for cls in (OwnSampler, OwnPdf):
+        adapter = CheckedAdapter(cls(GGX), cls.__name__)
+        r = run_chi2(adapter, GGX, n=300_000, seed=5)
+        assert not r.passed and r.p_value is not None and r.p_value < 1e-6, (cls.__name__, r.reason)
+    correct = CheckedAdapter(ReferenceAdapter(GGX), "reference")
+    assert run_chi2(correct, GGX, n=300_000, seed=5).passed
+    # Set on the instance instead of the class: the same.
+    patched = ReferenceAdapter(GGX)
+    patched.sample = wrong.sample
+    assert patched._replaced("sample") and not patched._replaced("pdf") and patched.fast_path == "numpy"
+    assert not run_chi2(CheckedAdapter(patched, "patched"), GGX, n=300_000, seed=5).passed
