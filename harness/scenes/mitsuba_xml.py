@@ -646,12 +646,9 @@ def fallback_hits(xs: XmlScene) -> tuple[np.ndarray, np.ndarray, list[str]]:
             notes.append(f"shape {shape.kind} ({shape.file}:{shape.line}) is not ray cast by the fallback: "
                          "its pixels are missing and it may fail to occlude others")
             continue
-        closer = hits.t < best
-        best = np.where(closer, hits.t, best)
-        hit_shape = np.where(closer, k, hit_shape)
         flip = -1.0 if shape.params.get("flip_normals") is True else 1.0
-        normal = np.where(closer[:, None], hits.n * flip, normal)
-        dp_du = np.where(closer[:, None], hits.dp_du, dp_du)
+        best, (hit_shape, normal, dp_du) = raycast.keep_nearest(best, hits.t, (hit_shape, normal, dp_du),
+                                                                (k, hits.n * flip, hits.dp_du))
     wi = np.zeros((n_pix, 3))
     hit = hit_shape >= 0
     if np.any(hit):

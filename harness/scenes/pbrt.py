@@ -37,6 +37,7 @@ import numpy as np
 
 from .errors import SceneError
 from .model import Scene, SceneBSDF
+from .raycast import coordinate_system, keep_nearest
 
 #: The material types read (each becomes a case, or for ``mix`` its components do).
 MATERIALS = ("conductor", "dielectric", "thindielectric", "diffuse", "diffusetransmission", "coateddiffuse",
@@ -607,12 +608,9 @@ def _triangle_hits(p: np.ndarray, idx: np.ndarray, o: np.ndarray, d: np.ndarray,
         t = np.where(ok, t, np.inf)
         j = np.argmin(t, axis=1)
         rows = np.arange(len(j))
-        tj = t[rows, j]
-        better = tj < t_best[s:s + step]
-        t_best[s:s + step] = np.where(better, tj, t_best[s:s + step])
-        tri_best[s:s + step] = np.where(better, j, tri_best[s:s + step])
-        b1_best[s:s + step] = np.where(better, u[rows, j], b1_best[s:s + step])
-        b2_best[s:s + step] = np.where(better, v[rows, j], b2_best[s:s + step])
+        sl = slice(s, s + step)
+        t_best[sl], (tri_best[sl], b1_best[sl], b2_best[sl]) = keep_nearest(
+            t_best[sl], t[rows, j], (tri_best[sl], b1_best[sl], b2_best[sl]), (j, u[rows, j], v[rows, j]))
     return t_best, tri_best, b1_best, b2_best
 
 
@@ -621,20 +619,12 @@ def _normalize(v: np.ndarray) -> np.ndarray:
     return v / np.where(n > 0, n, 1.0)
 
 
-def _fallback_tangent(n: np.ndarray) -> np.ndarray:
-    """pbrt-v4 CoordinateSystem(n): the first vector of Duff et al. 2017's orthonormal basis."""
-    sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    return np.stack([1 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
-
-
 def _local(w: np.ndarray, n: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``w`` in pbrt-v4's Frame::FromXZ(s, n): x = s (orthogonalized against n), y = n x s, z = n."""
     s = s - np.sum(s * n, axis=1, keepdims=True) * n
     bad = np.linalg.norm(s, axis=1) < 1e-12
     if bad.any():
-        s[bad] = _fallback_tangent(n[bad])
+        s[bad] = coordinate_system(n[bad])[0]  # pbrt-v4 CoordinateSystem(n) is Duff et al. 2017's basis too
     s = _normalize(s)
     t = np.cross(n, s)
     return np.stack([np.sum(w * s, axis=1), np.sum(w * t, axis=1), np.sum(w * n, axis=1)], axis=1)
@@ -700,11 +690,7 @@ def first_hits(scene: ParsedScene, max_rays: int = MAX_RAYS) -> tuple[Hits, int,
         else:
             skipped[shape.kind] = skipped.get(shape.kind, 0) + 1
             continue
-        better = t < t_best
-        t_best = np.where(better, t, t_best)
-        shape_best = np.where(better, si, shape_best)
-        n_best = np.where(better[:, None], n, n_best)
-        s_best = np.where(better[:, None], s, s_best)
+        t_best, (shape_best, n_best, s_best) = keep_nearest(t_best, t, (shape_best, n_best, s_best), (si, n, s))
     for kind, count in sorted(skipped.items()):
         notes.append(f"{count} {kind!r} shape(s) not supported: ignored (they neither cover pixels nor occlude)")
     hit = shape_best >= 0

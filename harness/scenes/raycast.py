@@ -26,6 +26,32 @@ class Hits:
     dp_du: np.ndarray
 
 
+def keep_nearest(t_best: np.ndarray, t: np.ndarray, kept: tuple[np.ndarray, ...],
+                 new: tuple[np.ndarray, ...]) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """One step of the nearest-hit accumulation over shapes (or chunks of a mesh's faces).
+
+    Parameters
+    ----------
+    t_best : ndarray (N,)
+        The nearest ray parameter so far (``inf``: no hit yet).
+    t : ndarray (N,)
+        This shape's hit parameter per ray (``inf``: miss).
+    kept : tuple of ndarray
+        Per-ray fields of the nearest hit so far (first axis N: shape index, normal, ...).
+    new : tuple of ndarray
+        The same fields for this shape (arrays or scalars that broadcast against ``kept``).
+
+    Returns
+    -------
+    (ndarray, tuple of ndarray)
+        The new ``t_best`` and fields: this shape's where it is strictly closer, the old ones elsewhere.
+    """
+    closer = t < t_best
+    fields = tuple(np.where(closer.reshape(closer.shape + (1,) * (np.ndim(k) - 1)), v, k)
+                   for k, v in zip(kept, new, strict=True))
+    return np.where(closer, t, t_best), fields
+
+
 def _normalize(v: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(v, axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -135,10 +161,7 @@ def triangles(vertices: np.ndarray, faces: np.ndarray, o: np.ndarray, d: np.ndar
         ok = (np.abs(det) > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > T_MIN)
         t = np.where(ok, t, np.inf)
         j = np.argmin(t, axis=1)
-        tj = t[np.arange(n_rays), j]
-        closer = tj < best
-        best = np.where(closer, tj, best)
-        best_face = np.where(closer, j + start, best_face)
+        best, (best_face,) = keep_nearest(best, t[np.arange(n_rays), j], (best_face,), (j + start,))
     face_n = _normalize(np.cross(e1, e2))
     n = np.where(best_face[:, None] >= 0, face_n[np.maximum(best_face, 0)], 0.0)
     du, _ = coordinate_system(np.where(best_face[:, None] >= 0, n, np.array([0.0, 0.0, 1.0])))
