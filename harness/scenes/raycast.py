@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 #: Rays whose hit lies closer than this (scene units) are misses (self-intersection at the camera).
 T_MIN = 1e-6
@@ -27,7 +28,7 @@ class Hits:
 
 
 def keep_nearest(t_best: np.ndarray, t: np.ndarray, kept: tuple[np.ndarray, ...],
-                 new: tuple[np.ndarray, ...]) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+                 new: tuple[npt.ArrayLike, ...]) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """One step of the nearest-hit accumulation over shapes (or chunks of a mesh's faces).
 
     Parameters
