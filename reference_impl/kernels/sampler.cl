@@ -236,10 +236,19 @@ INLINE int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant RE
                       REAL *ox, REAL *oy, REAL *oz, REAL *pdf_out, REAL *w_out)
 {
     REAL ax = P[0], ay = P[1];
-    REAL hx, hy, hz, cos_ih, vx, vy, vz;
+    REAL hx, hy, hz, vx, vy, vz;
     sample_h(wx, wy, wz, u1, u2, ax, ay, P[2], P[3], &hx, &hy, &hz);
-    int ok = reflect_h(wx, wy, wz, hx, hy, hz, &cos_ih, &vx, &vy, &vz);
+    /* wo from the unnormalized normal, as the histogram path (sample_dir) computes it */
+    int ok = reflect_v(wx, wy, wz, hx, hy, hz, &vx, &vy, &vz);
     *ox = vx; *oy = vy; *oz = vz;
+#if !MODEL_BLINN
+    /* the unit normal for D, the pdf and G2 (v = 0 stays 0: hz = 0, D = 0, a failed sample); Blinn's
+     * sample_h is unit already (renormalizing would round h_z, which D ~ h_z^B amplifies by B) */
+    REAL nh = SQRTR(hx * hx + hy * hy + hz * hz);
+    REAL inh = nh > R(0.0) ? R(1.0) / nh : R(0.0);
+    hx *= inh; hy *= inh; hz *= inh;
+#endif
+    REAL cos_ih = wx * hx + wy * hy + wz * hz;
     REAL d = D_of(hx, hy, hz, ax, ay);
 #if SAMPLING_VNDF
     /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z with (1 + Lambda) wi_z finite (Heitz 2014);

@@ -261,8 +261,11 @@ INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
 #endif
 
 /* ---------------------------------------------------------------- microfacet normal --------- */
-/* Sample a microfacet normal h for incident (wx, wy, wz) and (u1, u2); ax, ay: roughness (Blinn:
- * exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array). */
+/* Sample a microfacet normal for incident (wx, wy, wz) and (u1, u2); ax, ay: roughness (Blinn:
+ * exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array).  Returns a positive
+ * multiple v = |v| h of the unit normal h (GGX and Beckmann: not normalized, which saves a square
+ * root and a division per sample; reflect_v takes v as it is, sample_one normalizes it for D and
+ * the pdf).  v_z > 0 exactly where h_z > 0; a failed normal (infinite slope) is v = 0. */
 INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
                          REAL phx, REAL phy, T *hx, T *hy, T *hz)
 {
@@ -276,9 +279,8 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     T z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
     T st = SQRT_T(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
     T hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
-    T vx = ax * hsx, vy = ay * hsy, vz = MAXR(hsz, R(0.0));
-    T in2 = R(1.0) / SQRT_T(vx * vx + vy * vy + vz * vz);
-    *hx = vx * in2; *hy = vy * in2; *hz = vz * in2;
+    /* unstretched normal (ax hs_x, ay hs_y, max(hs_z, 0)), not normalized */
+    *hx = ax * hsx; *hy = ay * hsy; *hz = MAXR(hsz, R(0.0));
 #elif SAMPLING_VNDF && MODEL_BECKMANN
     /* Jakob 2014: stretch wi, sample the visible standard-Beckmann slopes, rotate, unstretch. */
     REAL wsx, wsy, wsz;
@@ -290,54 +292,58 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
     T mx = -(cphi * slope_x - sphi * slope_y) * ax;
     T my = -(sphi * slope_x + cphi * slope_y) * ay;
-    T in2 = R(1.0) / SQRT_T(mx * mx + my * my + R(1.0));
-    T vx = mx * in2, vy = my * in2, vz = in2;
-    TI fin = FIN(vx) & FIN(vy) & FIN(vz);
+    /* h = normalize(-slope_x, -slope_y, 1) (Heitz 2014, section 5), left as (mx, my, 1) */
+    TI fin = FIN(mx) & FIN(my);
     /* infinite slope: a horizon microfacet, pdf 0 (failed sample), as the oracle */
-    *hx = fin ? vx : R(0.0); *hy = fin ? vy : R(0.0); *hz = fin ? vz : R(0.0);
-#else
+    *hx = fin ? mx : R(0.0); *hy = fin ? my : R(0.0); *hz = fin ? R(1.0) : R(0.0);
+#elif MODEL_BLINN
     /* phi from the marginal, vector form (cos phi, sin phi) = normalize(phx cos psi, phy sin psi)
-     * (docs/math.md 2: phx, phy = ax, ay for GGX/Beckmann, sqrt(ey+2), sqrt(ex+2) for Blinn). */
+     * (docs/math.md 2: phx, phy = sqrt(ey+2), sqrt(ex+2) for Blinn). */
     T c, s;
     sincos_2pi(u1, &c, &s);
     T cx = phx * c, cy = phy * s;
     T inv_r = R(1.0) / SQRT_T(cx * cx + cy * cy);  /* one division for both components */
     T cp = cx * inv_r, sp = cy * inv_r;
-#if MODEL_BLINN
     /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1
      * (docs/math.md 2, 7) */
     T b = ax * cp * cp + ay * sp * sp;
     T log_cos = log1p(-u2) / (b + R(2.0));
     T ct = exp(log_cos);
     T st = SQRT_T(-expm1(R(2.0) * log_cos));
-#else
-    /* A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 (docs/math.md 2) */
-    T a = cp * cp * (R(1.0) / (ax * ax)) + sp * sp * (R(1.0) / (ay * ay));
-    /* tan^2(theta) = t / A with t = u2 / (1 - u2) (GGX) or -log(1 - u2) (Beckmann, log1p)
-     * (docs/math.md 2, 7); the unit vector cos = 1/sqrt(1 + tan^2), sin = tan cos written with
-     * one division: cos^2 = A n / (A n + m), sin^2 = m / (A n + m) for t = m / n. */
-#if MODEL_GGX
-    T an = (R(1.0) - u2) * a, m = u2;
-#else
-    T an = a, m = -log1p(-u2);
-#endif
-    T d = R(1.0) / (an + m);
-    T ct = SQRT_T(an * d);
-    T st = FIN(m) ? SQRT_T(m * d) : R(1.0);  /* m = inf (u2 = 1, Beckmann): the horizon */
-#endif
     *hx = st * cp; *hy = st * sp; *hz = ct;
+#else
+    /* GGX and Beckmann NDF: with (cos phi, sin phi) = normalize(ax cos psi, ay sin psi) and
+     * A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 = 1 / (ax^2 cos^2 psi + ay^2 sin^2 psi), the slope
+     * tan(theta) (cos phi, sin phi) = sqrt(t / A) (cos phi, sin phi) is sqrt(t) (ax cos psi, ay sin psi),
+     * t = tan^2(theta) A = u2 / (1 - u2) (GGX) or -log(1 - u2) (Beckmann, log1p) (docs/math.md 2), and
+     * h = normalize(tan(theta) cos phi, tan(theta) sin phi, 1), left unnormalized:
+     * GGX (sqrt(u2) ax cos psi, sqrt(u2) ay sin psi, sqrt(1 - u2)), Beckmann (sqrt(t) ax cos psi,
+     * sqrt(t) ay sin psi, 1). */
+    T c, s;
+    sincos_2pi(u1, &c, &s);
+#if MODEL_GGX
+    T r = SQRT_T(u2);
+    *hx = r * (ax * c); *hy = r * (ay * s); *hz = SQRT_T(R(1.0) - u2);
+#else
+    T t = -log1p(-u2);
+    T r = SQRT_T(t);
+    TI fin = FIN(t);  /* t = inf (u2 = 1): the horizon, a failed sample */
+    *hx = fin ? r * (ax * c) : R(0.0); *hy = fin ? r * (ay * s) : R(0.0); *hz = fin ? R(1.0) : R(0.0);
+#endif
 #endif
 }
 
 /* ---------------------------------------------------------------- reflection and bins ------- */
-/* wo = 2 (wi.h) h - wi (docs/math.md 2), and whether the sample is valid as far as the
- * directions go: wi_z > 0, wo_z > 0, wi.h > 0 and wo finite. */
-INLINE OVL TI reflect_h(REAL wx, REAL wy, REAL wz, T hx, T hy, T hz, T *cos_ih, T *ox, T *oy, T *oz)
+/* wo = 2 (wi.h) h - wi (docs/math.md 2) for h = v / |v|, written for the unnormalized v of sample_h
+ * as wo = (2 (wi.v) / (v.v)) v - wi (one division, no square root), and whether the sample is valid
+ * as far as the directions go: wi_z > 0, wo_z > 0, wi.h > 0 (wi.v > 0) and wo finite. */
+INLINE OVL TI reflect_v(REAL wx, REAL wy, REAL wz, T hx, T hy, T hz, T *ox, T *oy, T *oz)
 {
     T c = wx * hx + wy * hy + wz * hz;
-    T vx = R(2.0) * c * hx - wx, vy = R(2.0) * c * hy - wy, vz = R(2.0) * c * hz - wz;
+    T k = R(2.0) * c / (hx * hx + hy * hy + hz * hz);
+    T vx = k * hx - wx, vy = k * hy - wy, vz = k * hz - wz;
     TI ok = (vz > R(0.0)) & (c > R(0.0)) & FIN(vx) & FIN(vy) & FIN(vz);
-    *cos_ih = c; *ox = vx; *oy = vy; *oz = vz;
+    *ox = vx; *oy = vy; *oz = vz;
     return wz > R(0.0) ? ok : (TI)0;
 }
 
@@ -363,9 +369,9 @@ INLINE OVL TI sample_dir(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong ke
 {
     T u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * GAMMA));
     T u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * GAMMA));
-    T hx, hy, hz, cos_ih;
+    T hx, hy, hz;
     sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], &hx, &hy, &hz);
-    return reflect_h(wx, wy, wz, hx, hy, hz, &cos_ih, vx, vy, vz) & (hz > R(0.0));
+    return reflect_v(wx, wy, wz, hx, hy, hz, vx, vy, vz) & (hz > R(0.0));
 }
 
 INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong key, TU idx,
