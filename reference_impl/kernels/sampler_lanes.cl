@@ -263,9 +263,10 @@ INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
 /* ---------------------------------------------------------------- microfacet normal --------- */
 /* Sample a microfacet normal for incident (wx, wy, wz) and (u1, u2); ax, ay: roughness (Blinn:
  * exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array).  Returns a positive
- * multiple v = |v| h of the unit normal h (GGX and Beckmann: not normalized, which saves a square
- * root and a division per sample; reflect_v takes v as it is, sample_one normalizes it for D and
- * the pdf).  v_z > 0 exactly where h_z > 0; a failed normal (infinite slope) is v = 0. */
+ * multiple v = |v| h of the unit normal h: GGX and Beckmann leave it unnormalized, which saves a
+ * square root and a division per sample (reflect_v takes v as it is, sample_one normalizes it for D
+ * and the pdf); Blinn returns h itself.  v_z > 0 exactly where h_z > 0; a failed normal (infinite
+ * slope) is v = 0. */
 INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
                          REAL phx, REAL phy, T *hx, T *hy, T *hz)
 {
@@ -340,7 +341,11 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
 INLINE OVL TI reflect_v(REAL wx, REAL wy, REAL wz, T hx, T hy, T hz, T *ox, T *oy, T *oz)
 {
     T c = wx * hx + wy * hy + wz * hz;
+#if MODEL_BLINN
+    T k = R(2.0) * c;  /* Blinn's sample_h is unit: wo = 2 (wi.h) h - wi, no division */
+#else
     T k = R(2.0) * c / (hx * hx + hy * hy + hz * hz);
+#endif
     T vx = k * hx - wx, vy = k * hy - wy, vz = k * hz - wz;
     TI ok = (vz > R(0.0)) & (c > R(0.0)) & FIN(vx) & FIN(vy) & FIN(vz);
     *ox = vx; *oy = vy; *oz = vz;
