@@ -139,6 +139,32 @@ def test_quarter_points(material: dict, precision: str) -> None:
         assert wo[0, 1] > 0.0 and wo[1, 0] < 0.0 and wo[2, 1] < 0.0
 
 
+TAIL_U2 = [0.0, 2.0**-53, 1e-12, 1e-6, 0.5, 1.0 - 1e-6, 1.0 - 1e-12, 1.0 - 2.0**-53]
+
+
+@pytest.mark.parametrize(
+    "material", [m for m in MATERIALS if m["model"] == "beckmann" or m.get("sampling") != "vndf"], ids=_mid
+)
+def test_unnormalized_normal_tails(material: dict) -> None:
+    """float64, u2 at both ends: the kernel's unnormalized microfacet normal (GGX NDF
+    (sqrt(u2) ax cos psi, sqrt(u2) ay sin psi, sqrt(1 - u2)), Beckmann NDF (sqrt(t) ax cos psi, ..., 1),
+    Beckmann VNDF (-slope, 1)) and its reflection wo = (2 wi.v / v.v) v - wi give the oracle's wo and
+    the same failed-sample mask (the pole u2 = 0, the horizon u2 -> 1).  GGX VNDF is left out: at
+    u2 -> 0 its cap point sqrt(1 - z^2), z -> 1, amplifies the rounding of z to ~2e-9 in wo, with the
+    normalized and the unnormalized normal alike (measured equal)."""
+    mat = parse_material(material)
+    ref = ConductorBSDF(mat)
+    cl = OpenCLSampler(mat, "float64")
+    u = np.array([(a, b) for a in (0.0, 0.1, 0.3, 0.55, 0.8) for b in TAIL_U2])
+    for theta in THETAS:
+        wi = _wi(theta, n=len(u))
+        wo0, p0, _ = ref.sample(wi, u)
+        wo, p, _ = cl.sample(wi, u)
+        assert np.array_equal(p0 > 0, p > 0), f"theta {theta}"
+        both = (p0 > 0) & (p > 0)
+        assert np.max(np.abs(wo - wo0)[both]) <= WO_ATOL_F64, f"theta {theta}"
+
+
 def _chi2(adapter, material: dict, n: int, seed: int = 101):
     ctx = CheckContext(adapter, "reference", material, "", IncidentDirection(45, 30), n, seed, 0.01, {})
     return REGISTRY["chi2"].fn(ctx)
