@@ -11,7 +11,11 @@ picks; on a shared machine state the load (printed first).
 - chi2 in-process at 1e6 and 1e8 (the harness API, as benchmarks/bench_mitsuba.py);
 - kernel samples/s per model, sampling mode and precision, with the 1e9 time they imply;
 - lobe-adapted grid: in-kernel histogram against kernel samples + numpy bins;
-- external adapters: the harness's binning (``Domain.histogram``) per 1e7 samples.
+- external adapters: the harness's binning (``Domain.histogram``) per 1e7 samples;
+- with ``--baseline-kernels DIR`` (a directory holding another version's ``sampler.cl`` and
+  ``sampler_lanes.cl``, e.g. ``git archive HEAD~1 reference_impl/kernels | tar -x -C /tmp/old``):
+  that version's kernel against this one's, interleaved in one process (before/after on a
+  shared machine), samples/s per model, mode and precision and their ratio.
 """
 
 from __future__ import annotations
@@ -125,6 +129,43 @@ def kernel_rates(n: int, repeat: int = 2) -> dict:
     return out
 
 
+def kernel_ab(n: int, baseline: Path, repeat: int = 3) -> dict:
+    """Samples/s of the histogram path with the kernel source in ``baseline`` against this tree's,
+    the two runs alternating (best of ``repeat`` each), and the ratio new / baseline."""
+    from bsdfcheck.domain import sphere_domain
+    from bsdfcheck.reference_impl import opencl_backend as ob
+    from bsdfcheck.results import IncidentDirection
+
+    wi = IncidentDirection(*WI).vector
+    dom = sphere_domain(50, 100)
+    own = ob._kernel_source
+    out = {}
+    for name, m in MODELS.items():
+        for prec in ("float64", "float32"):
+            samplers = {}
+            for tag, path in (("baseline", baseline / "sampler.cl"), ("new", ob.KERNEL_PATH)):
+                # the baseline's source for this sampler's program (its #include resolves next to it)
+                ob._kernel_source = lambda p=None, path=path: own(path if p is None else p)
+                ob._programs.clear()
+                try:
+                    samplers[tag] = ob.OpenCLSampler(m, precision=prec)
+                finally:
+                    ob._kernel_source = own
+                samplers[tag].histogram(wi, 1000, 1, dom)
+            ob._programs.clear()
+            m_n = n if "beckmann vndf" not in name else max(n // (20 if prec == "float64" else 4), 10**5)
+            best = {tag: float("inf") for tag in samplers}
+            for _ in range(repeat):
+                for tag, s in samplers.items():
+                    t0 = time.perf_counter()
+                    s.histogram(wi, m_n, 1, dom)
+                    best[tag] = min(best[tag], time.perf_counter() - t0)
+            for tag in samplers:
+                out[f"{name} {prec} {tag} samples_per_s"] = m_n / best[tag]
+            out[f"{name} {prec} new/baseline"] = best["baseline"] / best["new"]
+    return out
+
+
 def lobe_rates(n: int, repeat: int = 2) -> dict:
     """Lobe-adapted grid (GGX 0.01): in-kernel histogram against kernel samples + numpy bins."""
     from bsdfcheck.adapters.reference import numpy_histogram
@@ -190,7 +231,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-big", type=float, default=1e8)
     ap.add_argument("--n-rate", type=float, default=1e7)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--baseline-kernels", type=Path, help="only compare this kernel source directory with the tree's")
     a = ap.parse_args(argv)
+    if a.baseline_kernels is not None:
+        print(f"# load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+        for k, v in kernel_ab(int(a.n_rate), a.baseline_kernels, a.repeat).items():
+            print(f"{k:48s} {v:12.4g}")
+        print(f"# load average {os.getloadavg()[0]:.2f} after")
+        return 0
     f = figures(a.n_big, a.n_rate, a.repeat)
     print(f"# load average {f['load'][0]:.2f} on {f['cpus']} CPUs")
     for k, v in f.items():
