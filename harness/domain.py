@@ -19,6 +19,25 @@ from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 
 #: Rows per block of :meth:`Domain.histogram` (its temporaries, ~10 arrays of 8 bytes a row, stay in cache).
 HISTOGRAM_BLOCK = 1 << 15
+#: Rows per block of :func:`rotate`: small enough for BLAS's small-matrix kernel (OpenBLAS takes its
+#: threaded general GEMM path from about 1e5 rows, 3x to 300x slower for K = 3 on a loaded machine).
+ROTATE_BLOCK = 1 << 14
+
+
+def rotate(v: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``v @ m`` for ``(N, 3)`` directions and a ``(3, 3)`` matrix, in blocks of :data:`ROTATE_BLOCK` rows.
+
+    Each row of the product is computed by the same BLAS kernel from the same operands whatever
+    the block, so the result is bitwise ``v @ m`` (tests/test_domain.py asserts it on the BLAS in
+    use); only the time changes (benchmarks/bench_checks.py).
+    """
+    v = np.asarray(v)
+    if v.ndim != 2 or len(v) <= ROTATE_BLOCK:
+        return v @ m
+    out = np.empty((len(v), m.shape[1]), dtype=np.result_type(v, m))
+    for s in range(0, len(v), ROTATE_BLOCK):
+        np.matmul(v[s:s + ROTATE_BLOCK], m, out=out[s:s + ROTATE_BLOCK])
+    return out
 
 
 @dataclass
@@ -66,11 +85,11 @@ class Domain:
 
     def to_local(self, wo: np.ndarray) -> np.ndarray:
         """Rotate directions into the domain's frame (identity unless the domain is rotated)."""
-        return wo if self.frame is None else wo @ self.frame.T
+        return wo if self.frame is None else rotate(wo, self.frame.T)
 
     def from_local(self, v: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`to_local`."""
-        return v if self.frame is None else v @ self.frame
+        return v if self.frame is None else rotate(v, self.frame)
 
     def cell_index(self, wo: np.ndarray) -> np.ndarray:
         """Flat cell index of each direction; ``n_cells`` (the absorbed cell) is not returned here.

@@ -23,6 +23,21 @@ from .distributions import GGX, SQRT_PI, Beckmann, Blinn
 
 Components = tuple[np.ndarray, np.ndarray, np.ndarray]
 
+#: Rows per block of :meth:`FastConductor.sample` / ``pdf`` / ``eval``: the ~40 temporaries of a block
+#: stay in cache (every formula is per row, so the block size does not change a bit of the results).
+BLOCK = 1 << 15
+
+
+def _blocked(fn, n_out: int, a: np.ndarray, b: np.ndarray):
+    """``fn(a, b)`` on blocks of :data:`BLOCK` rows, the outputs concatenated (``n_out`` arrays)."""
+    n = len(a)
+    if n <= BLOCK:
+        return fn(a, b)
+    parts = [fn(a[s:s + BLOCK], b[s:s + BLOCK]) for s in range(0, n, BLOCK)]
+    if n_out == 1:
+        return np.concatenate(parts)
+    return tuple(np.concatenate([p[k] for p in parts]) for k in range(n_out))
+
 
 def _xyz(v: np.ndarray) -> Components:
     """The components of ``(N, 3)`` directions as contiguous 1-D arrays (one copy; strided operands are slower)."""
@@ -156,8 +171,17 @@ class FastConductor:
     # --- the adapter protocol ----------------------------------------------------------------------
     def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`ConductorBSDF.sample`: ``(wo, pdf, weight)``, failed samples ``pdf = weight = 0``."""
-        wi = np.asarray(wi, dtype=np.float64)
-        u = np.asarray(u, dtype=np.float64)
+        return _blocked(self._sample, 3, np.asarray(wi, dtype=np.float64), np.asarray(u, dtype=np.float64))
+
+    def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """:meth:`ConductorBSDF.pdf`: the solid-angle density of :meth:`sample` at ``wo``."""
+        return _blocked(self._pdf, 1, np.asarray(wi, dtype=np.float64), np.asarray(wo, dtype=np.float64))
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """:meth:`ConductorBSDF.eval`: the BRDF value ``f`` (no cosine)."""
+        return _blocked(self._eval, 1, np.asarray(wi, dtype=np.float64), np.asarray(wo, dtype=np.float64))
+
+    def _sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h = self.dist.sample_vndf(wi, u) if self.vndf else self.dist.sample_h(u)
         wi_c, h_c = _xyz(wi), _xyz(h)
         cos_ih = wi_c[0] * h_c[0] + wi_c[1] * h_c[1] + wi_c[2] * h_c[2]
@@ -181,9 +205,8 @@ class FastConductor:
         wo[:, 2] = np.where(ok, wo_c[2], wi_c[2])
         return wo, pdf, weight
 
-    def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """:meth:`ConductorBSDF.pdf`: the solid-angle density of :meth:`sample` at ``wo``."""
-        wi_c, wo_c = _xyz(np.asarray(wi, dtype=np.float64)), _xyz(np.asarray(wo, dtype=np.float64))
+    def _pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        wi_c, wo_c = _xyz(wi), _xyz(wo)
         h_c = self._half(wi_c, wo_c)
         cos_ih = wi_c[0] * h_c[0] + wi_c[1] * h_c[1] + wi_c[2] * h_c[2]
         ok = (wi_c[2] > 0.0) & (wo_c[2] > 0.0) & (cos_ih > 0.0)
@@ -192,9 +215,8 @@ class FastConductor:
             p = self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h)
         return np.where(ok, p, 0.0)
 
-    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """:meth:`ConductorBSDF.eval`: the BRDF value ``f`` (no cosine)."""
-        wi_c, wo_c = _xyz(np.asarray(wi, dtype=np.float64)), _xyz(np.asarray(wo, dtype=np.float64))
+    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        wi_c, wo_c = _xyz(wi), _xyz(wo)
         h_c = self._half(wi_c, wo_c)
         ok = (wi_c[2] > 0.0) & (wo_c[2] > 0.0)
         cos_ih = wi_c[0] * h_c[0] + wi_c[1] * h_c[1] + wi_c[2] * h_c[2]

@@ -211,38 +211,70 @@ def _probe_grid() -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray],
     return ax, grid, outer, nudged, graze, labels
 
 
-def _probe(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng) -> None:
-    """Probe one (material, wi): the 2D grid of special values, and for ``sample_dimension = 3`` that
-    grid at every lobe-selection number of :func:`_lobe_axis` (random ``u`` and the grazing probes once)."""
+def _slices(adapter) -> list[tuple[float | None, bool]]:
+    """The ``(u0, first)`` slices of one ``wi``: the 2D grid of special values, and for
+    ``sample_dimension = 3`` that grid at every lobe-selection number of :func:`_lobe_axis`
+    (random ``u`` and the grazing probes with the first one only)."""
     if int(getattr(adapter, "sample_dimension", 2)) == 2:
-        _probe_slice(adapter, material, wi, tally, rng, None, first=True)
-        return
-    for k, u0 in enumerate(_lobe_axis()):
-        _probe_slice(adapter, material, wi, tally, rng, float(u0), first=k == 0)
+        return [(None, True)]
+    return [(float(u0), k == 0) for k, u0 in enumerate(_lobe_axis())]
 
 
-def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, rng, u0: float | None,
-                 first: bool) -> None:
-    """The special-value grid over the 2D sample (after the fixed lobe-selection number ``u0``, if any).
+def _slice_u(u0: float | None, first: bool, rng) -> np.ndarray:
+    """The ``u`` of one slice: the grid, the random ``u`` (``first`` only) and the stencils moved by one ulp."""
+    _ax, grid, _outer, nudged, _graze, _labels = _probe_grid()
+    n_random = N_RANDOM if first else 0
+    if u0 is None:
+        return np.concatenate([grid, rng.random((n_random, 2)), *nudged])
+
+    def lead(a: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.full(len(a), u0), a])
+
+    return np.concatenate([lead(grid), rng.random((n_random, 3)), *(lead(a) for a in nudged)])
+
+
+def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tally: _Tally, rng,
+                    progress=None) -> None:
+    """Probe one material at every ``wi`` of ``wis``: each ``(wi, slice)`` of :func:`_slices` as
+    :func:`_probe_sampled` and :func:`_probe_evaluated` describe, with one ``sample``, one ``pdf`` and
+    one ``eval`` call for all of them (the rows are independent, so the values are those of one call
+    per slice; the tally sees the slices in the order of one call each). ``progress(m)`` after each
+    ``wi`` with its sample count."""
+    specs = [(wi, u0, first) for wi in wis for u0, first in _slices(adapter)]
+    us = [_slice_u(u0, first, rng) for _wi, u0, first in specs]  # the rng's draws in slice order
+    w = np.concatenate([np.broadcast_to(wi, (len(u), 3)) for (wi, _u0, _f), u in zip(specs, us, strict=True)])
+    wo_all, pdf_all, weight_all = adapter.sample(w, np.concatenate(us))
+    cuts = np.cumsum([0] + [len(u) for u in us])
+    states = [_probe_sampled(adapter, material, wi, tally, u, u0, first,
+                             wo_all[a:b], pdf_all[a:b], weight_all[a:b])
+              for (wi, u0, first), u, a, b in zip(specs, us, cuts[:-1], cuts[1:], strict=True)]
+    probe_wo = np.concatenate([st["probe_wo"] for st in states])
+    pw = np.concatenate([np.broadcast_to(st["wi"], st["probe_wo"].shape) for st in states])
+    p2_all = adapter.pdf(pw, probe_wo)
+    f_all = adapter.eval(pw, probe_wo)
+    cuts = np.cumsum([0] + [len(st["probe_wo"]) for st in states])
+    per_wi = len(specs) // max(len(wis), 1)
+    for k, (st, a, b) in enumerate(zip(states, cuts[:-1], cuts[1:], strict=True)):
+        _probe_evaluated(st, tally, p2_all[a:b], f_all[a:b])
+        if progress is not None and (k + 1) % per_wi == 0:
+            progress(sum(len(u) for u in us[k + 1 - per_wi:k + 1]))
+
+
+def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, u: np.ndarray,
+                   u0: float | None, first: bool, wo: np.ndarray, pdf: np.ndarray,
+                   weight: np.ndarray) -> dict[str, Any]:
+    """The first half of one slice: the special-value grid over the 2D sample (after the fixed
+    lobe-selection number ``u0``, if any), as ``sample`` answered it at ``u``.
 
     ``first``: also the random ``u`` (all dimensions) and the grazing / mirror / below-horizon
     ``pdf()`` / ``eval()`` probes, which do not depend on ``u0``. Continuity is tested along the 2D
-    sample only: a jump along ``u[:,0]`` is a change of lobe, by design.
+    sample only: a jump along ``u[:,0]`` is a change of lobe, by design. Returns the slice's state:
+    the ``wo`` to probe with ``pdf()`` / ``eval()`` and the tallies of the samples, applied by
+    :func:`_probe_evaluated` (in slice order).
     """
     ax, grid, outer, nudged, graze, graze_labels = _probe_grid()
     n_ax = len(ax)
-    n_out = len(outer) * n_ax
     n_random = N_RANDOM if first else 0
-    if u0 is None:
-        u = np.concatenate([grid, rng.random((n_random, 2)), *nudged])
-    else:
-        def lead(a: np.ndarray) -> np.ndarray:
-            return np.column_stack([np.full(len(a), u0), a])
-
-        u = np.concatenate([lead(grid), rng.random((n_random, 3)), *(lead(a) for a in nudged)])
-    col = 0 if u0 is None else 1  # the column of the 2D sample's first number
-    w = np.broadcast_to(wi, (len(u), 3)).copy()
-    wo, pdf, weight = adapter.sample(w, u)
     tally.samples += len(u)
     n_main = n_ax * n_ax + n_random
     if tally.precision is None:
@@ -259,15 +291,16 @@ def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tall
 
     # A sample marked failed by an exact zero weight or pdf (the protocol) carries no usable value;
     # everything else must be finite and non-negative.
+    events = []
     marked_failed = protocol_failed(pdf, weight)
-    tally.add("nan_inf_pdf", ~np.isfinite(pdf) & ~marked_failed, ex)
-    tally.add("nan_inf_weight", ~np.isfinite(weight) & ~marked_failed, ex)
-    tally.add("negative_pdf", (pdf < 0.0) & ~marked_failed, ex)
+    events.append(("nan_inf_pdf", ~np.isfinite(pdf) & ~marked_failed, ex))
+    events.append(("nan_inf_weight", ~np.isfinite(weight) & ~marked_failed, ex))
+    events.append(("negative_pdf", (pdf < 0.0) & ~marked_failed, ex))
     live = ~protocol_failed(pdf, weight) & np.isfinite(pdf) & np.isfinite(weight)
     fin = np.all(np.isfinite(wo), axis=1)
-    tally.add("non_finite_wo", ~fin, ex)  # even for failed samples: renderers may touch wo first
+    events.append(("non_finite_wo", ~fin, ex))  # even for failed samples: renderers may touch wo first
     norm = np.linalg.norm(np.where(fin[:, None], wo, 0.0), axis=1)
-    tally.add("non_unit_wo", live & fin & (np.abs(norm - 1.0) > UNIT_TOL), ex)
+    events.append(("non_unit_wo", live & fin & (np.abs(norm - 1.0) > UNIT_TOL), ex))
     live &= fin
     # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
     # mirror directions and below the horizon.
@@ -275,11 +308,27 @@ def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tall
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
     side = -1.0 if wi[2] < 0.0 else 1.0  # the other side of the surface than wi's
     below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5 * side), phis)])
-    n_s = int(np.count_nonzero(live[:n_main]))
     if first:
         probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
     else:
         probe_wo = wo[:n_main][live[:n_main]]
+    return {"material": material, "wi": wi, "u0": u0, "wo": wo, "live": live, "events": events,
+            "probe_wo": probe_wo, "n_s": int(np.count_nonzero(live[:n_main])), "side": side,
+            "n_main": n_main}
+
+
+def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.ndarray) -> None:
+    """The second half of one slice (:func:`_probe_sampled`): its sample tallies, then ``pdf()`` and
+    ``eval()`` at its probe directions and the continuity of ``wo`` at the special values."""
+    ax, grid, outer, nudged, graze, graze_labels = _probe_grid()
+    for kind, mask, example in st["events"]:
+        tally.add(kind, mask, example)
+    material, wi, u0, wo, live = st["material"], st["wi"], st["u0"], st["wo"], st["live"]
+    probe_wo, n_s, side, n_main = st["probe_wo"], st["n_s"], st["side"], st["n_main"]
+    n_ax = len(ax)
+    n_out = len(outer) * n_ax
+    col = 0 if u0 is None else 1  # the column of the 2D sample's first number
+    cos_i = float(wi[2])
 
     def label(i: int) -> str:
         # What probe row i is (only the rows of an example are named).
@@ -291,9 +340,6 @@ def _probe_slice(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tall
         if i == len(graze_labels):
             return "mirror wo"
         return "wo below the horizon" if side > 0 else "wo above the horizon"
-    pw = np.broadcast_to(wi, probe_wo.shape).copy()
-    p2 = adapter.pdf(pw, probe_wo)
-    f = adapter.eval(pw, probe_wo)
 
     def ex2(i):
         return {"material": material, "wi": vec_list(wi), "wo": vec_list(probe_wo[i]),
@@ -442,11 +488,7 @@ def run_stability(ctx: CheckContext) -> CheckResult:
                 rejected.append({"material": mat, "reason": str(exc)})
                 continue
         with np.errstate(all="ignore"):  # extremes raise floating-point warnings by design
-            for wi in wis:
-                before = tally.samples
-                _probe(adapter, mat, wi, tally, rng)
-                if ctx.progress is not None:
-                    ctx.progress(tally.samples - before)
+            _probe_material(adapter, mat, wis, tally, rng, ctx.progress)
     bad = {k: v for k, v in tally.counts.items() if v}
     prec, prec_source = tally.precision or ("float64", "no samples")
     passed = not bad

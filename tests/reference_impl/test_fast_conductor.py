@@ -110,3 +110,26 @@ def test_checks_report_the_same_through_either(check: str, material: dict) -> No
     b = REGISTRY[check].fn(_ctx(slow, material, n))
     assert a.status == b.status
     assert _comparable(a) == _comparable(b)
+
+
+@pytest.mark.parametrize("material", MATERIALS, ids=lambda m: ",".join(f"{k}={v}" for k, v in m.items()))
+def test_blocks_do_not_change_a_bit(material: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The calls run in blocks of ``BLOCK`` rows (cache-sized): with blocks of 997 rows (not a divisor
+    of the batch) the results are still bitwise the oracle's on the whole batch."""
+    import bsdfcheck.reference_impl.fast_conductor as fc_mod
+
+    monkeypatch.setattr(fc_mod, "BLOCK", 997)
+    oracle = ConductorBSDF(parse_material(material))
+    fast = FastConductor(oracle)
+    rng = np.random.default_rng(11)
+    n = 3000 if material.get("sampling") == "vndf" and material["model"] == "beckmann" else 12000
+    wi = _directions(rng, n)
+    wo = _directions(rng, n)
+    u = rng.random((len(wi), 2))
+    wi_s = np.broadcast_to(wi[3], wi.shape).copy()
+    for w in (wi, wi_s):
+        for a, b in zip(oracle.sample(w, u), fast.sample(w, u), strict=True):
+            assert _same(a, b)
+    assert _same(oracle.pdf(wi, wo), fast.pdf(wi, wo))
+    assert _same(oracle.eval(wi, wo), fast.eval(wi, wo))
+    assert _same(fast.pdf(wi[:5], wo[:5]), oracle.pdf(wi[:5], wo[:5]))  # below one block
