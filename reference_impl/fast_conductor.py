@@ -45,6 +45,15 @@ def _xyz(v: np.ndarray) -> Components:
     return c[0], c[1], c[2]
 
 
+def _fill(mask: np.ndarray, a: np.ndarray, other: float = 0.0) -> np.ndarray:
+    """``np.where(mask, a, other)`` for a freshly computed array ``a`` (overwritten in place; not a view
+    of an input): the same values, without the copy where ``mask`` holds everywhere (``np.where``
+    costs ~5x an arithmetic operation)."""
+    if not mask.all():
+        a[~mask] = other
+    return a
+
+
 def supports(bsdf: object) -> bool:
     """Whether :class:`FastConductor` covers ``bsdf``: a :class:`ConductorBSDF` with the exact Smith
     masking of GGX, Beckmann or AS-Blinn (the distributions :func:`make_distribution` builds by default)."""
@@ -90,7 +99,7 @@ class FastConductor:
             # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
             a = 1.0 / np.sqrt(q)
             lam = -0.5 * special.erfc(a) + np.exp(-a * a) / (2.0 * a * SQRT_PI)
-        return np.where(q > 0.0, np.maximum(lam, 0.0), 0.0)
+        return _fill(q > 0.0, np.maximum(lam, 0.0))
 
     def _one_plus_lambda_times_cos(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         if self.model == "ggx":
@@ -100,8 +109,8 @@ class FastConductor:
         # (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2) / (2 sqrt(pi)), s = sqrt(q) wz (Heitz 2014, eq. 84).
         s = np.hypot(self.mx * x, self.my * y)
         with np.errstate(divide="ignore", invalid="ignore"):
-            a = np.where(s > 0.0, z / s, np.inf)
-            tail = np.where(s > 0.0, s * np.exp(-a * a) / (2.0 * SQRT_PI), 0.0)
+            a = _fill(s > 0.0, z / s, np.inf)
+            tail = _fill(s > 0.0, s * np.exp(-a * a) / (2.0 * SQRT_PI))
         return z * 0.5 * (1.0 + special.erf(a)) + tail
 
     def _d_and_pdf_h(self, hx: np.ndarray, hy: np.ndarray, hz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -112,35 +121,35 @@ class FastConductor:
             # D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2)  (Walter et al. 2007).
             t = (hx / ax) ** 2 + (hy / ay) ** 2 + hz**2
             with np.errstate(divide="ignore"):
-                d = np.where(pos, 1.0 / (np.pi * ax * ay * t**2), 0.0)
+                d = _fill(pos, 1.0 / (np.pi * ax * ay * t**2))
             return d, d * np.maximum(hz, 0.0)
         if self.model == "beckmann":
             # D = exp(-(hx^2/ax^2 + hy^2/ay^2) / hz^2) / (pi ax ay hz^4)  (Walter et al. 2007).
-            hz_safe = np.where(pos, hz, 1.0)
+            hz_safe = _fill(pos, hz.copy(), 1.0)
             e = ((hx / ax) ** 2 + (hy / ay) ** 2) / hz_safe**2
             pos &= hz_safe**4 > 0.0
             with np.errstate(divide="ignore", invalid="ignore"):
-                d = np.where(pos, np.exp(-e) / (np.pi * ax * ay * hz_safe**4), 0.0)
+                d = _fill(pos, np.exp(-e) / (np.pi * ax * ay * hz_safe**4))
             return d, d * np.maximum(hz, 0.0)
         # AS-Blinn: D = norm hz^B, p(h) = norm hz^(B + 1) in one power (Ashikhmin & Shirley 2000).
         hx2, hy2 = hx**2, hy**2
         s = hx2 + hy2
         with np.errstate(divide="ignore", invalid="ignore"):
             b = (self.ex * hx2 + self.ey * hy2) / s
-        b = np.where(s > 0.0, b, 0.5 * (self.ex + self.ey))
+        b = _fill(s > 0.0, b, 0.5 * (self.ex + self.ey))
         with np.errstate(divide="ignore", over="ignore"):
-            logz = np.log(np.where(pos, hz, 1.0))
-            d = np.where(pos, self.blinn_norm * np.exp(b * logz), 0.0)
-            p = np.where(pos, self.blinn_norm * np.exp((b + 1.0) * logz), 0.0)
+            logz = np.log(_fill(pos, hz.copy(), 1.0))
+            d = _fill(pos, self.blinn_norm * np.exp(b * logz))
+            p = _fill(pos, self.blinn_norm * np.exp((b + 1.0) * logz))
         return d, p
 
     def _g2(self, wi: Components, wo: Components, cos_ih: np.ndarray, cos_oh: np.ndarray) -> np.ndarray:
         """Height-correlated ``G2`` or separable ``G1 G1`` (Heitz 2014), ``Lambda`` once per direction."""
         lam_i, lam_o = self._lambda(*wi), self._lambda(*wo)
         if self.correlated:
-            return np.where((cos_ih > 0.0) & (cos_oh > 0.0), 1.0 / (1.0 + lam_i + lam_o), 0.0)
-        g1_i = np.where(cos_ih > 0.0, 1.0 / (1.0 + lam_i), 0.0)
-        g1_o = np.where(cos_oh > 0.0, 1.0 / (1.0 + lam_o), 0.0)
+            return _fill((cos_ih > 0.0) & (cos_oh > 0.0), 1.0 / (1.0 + lam_i + lam_o))
+        g1_i = _fill(cos_ih > 0.0, 1.0 / (1.0 + lam_i))
+        g1_o = _fill(cos_oh > 0.0, 1.0 / (1.0 + lam_o))
         return g1_i * g1_o
 
     def _pdf_wo(self, wi: Components, h: Components, cos_ih: np.ndarray, d: np.ndarray,
@@ -149,15 +158,15 @@ class FastConductor:
         with np.errstate(divide="ignore", invalid="ignore"):
             if self.vndf:
                 denom = self._one_plus_lambda_times_cos(*wi)
-                p = np.where(cos_ih > 0.0, cos_ih * d / denom, 0.0)
-                p = np.where(denom > 0.0, p, 0.0)
+                p = _fill(cos_ih > 0.0, cos_ih * d / denom)
+                p = _fill(denom > 0.0, p)
                 return p / (4.0 * np.abs(cos_ih))
             return pdf_h / (4.0 * np.abs(cos_ih))
 
     def _f(self, wi: Components, wo: Components, d: np.ndarray, g: np.ndarray) -> np.ndarray:
         # f = F D G2 / (4 |cos_i| |cos_o|)  (Walter et al. 2007, eq. 20).
         f = self.fresnel * d * g / (4.0 * np.abs(wi[2]) * np.abs(wo[2]))
-        return np.where(g > 0.0, f, 0.0)
+        return _fill(g > 0.0, f)
 
     @staticmethod
     def _half(wi: Components, wo: Components) -> Components:
@@ -166,7 +175,7 @@ class FastConductor:
         n = np.sqrt(hx * hx + hy * hy + hz * hz)
         with np.errstate(invalid="ignore", divide="ignore"):
             pos = n > 0.0
-            return np.where(pos, hx / n, 0.0), np.where(pos, hy / n, 0.0), np.where(pos, hz / n, 0.0)
+            return _fill(pos, hx / n), _fill(pos, hy / n), _fill(pos, hz / n)
 
     # --- the adapter protocol ----------------------------------------------------------------------
     def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -191,18 +200,21 @@ class FastConductor:
         ok = (wi_c[2] > 0.0) & (wo_c[2] > 0.0) & (cos_ih > 0.0)
         ok &= np.isfinite(wo_c[0]) & np.isfinite(wo_c[1]) & np.isfinite(wo_c[2])
         d, pdf_h = self._d_and_pdf_h(*h_c)
-        pdf = np.where(ok, self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h), 0.0)
+        pdf = _fill(ok, self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h))
         ok &= pdf > 0.0
-        pdf = np.where(ok, pdf, 0.0)
+        pdf = _fill(ok, pdf)
         cos_oh = wo_c[0] * h_c[0] + wo_c[1] * h_c[1] + wo_c[2] * h_c[2]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             f = self._f(wi_c, wo_c, d, self._g2(wi_c, wo_c, cos_ih, cos_oh))
-            weight = np.where(ok, f * np.abs(wo_c[2]) / pdf, 0.0)
+            weight = _fill(ok, f * np.abs(wo_c[2]) / pdf)
         # Failed samples still return a unit direction (the mirror of wi about the normal).
         wo = np.empty_like(wi)
-        wo[:, 0] = np.where(ok, wo_c[0], -wi_c[0])
-        wo[:, 1] = np.where(ok, wo_c[1], -wi_c[1])
-        wo[:, 2] = np.where(ok, wo_c[2], wi_c[2])
+        wo[:, 0], wo[:, 1], wo[:, 2] = wo_c
+        if not ok.all():
+            bad = ~ok
+            wo[bad, 0] = -wi_c[0][bad]
+            wo[bad, 1] = -wi_c[1][bad]
+            wo[bad, 2] = wi_c[2][bad]
         return wo, pdf, weight
 
     def _pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
@@ -213,7 +225,7 @@ class FastConductor:
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             d, pdf_h = self._d_and_pdf_h(*h_c)
             p = self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h)
-        return np.where(ok, p, 0.0)
+        return _fill(ok, p)
 
     def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         wi_c, wo_c = _xyz(wi), _xyz(wo)
@@ -224,4 +236,4 @@ class FastConductor:
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             d, _ = self._d_and_pdf_h(*h_c)
             f = self._f(wi_c, wo_c, d, self._g2(wi_c, wo_c, cos_ih, cos_oh))
-        return np.where(ok, f, 0.0)
+        return _fill(ok, f)

@@ -132,6 +132,19 @@ def iter_samples(
         done += m
 
 
+def finite_rows(v: np.ndarray) -> np.ndarray:
+    """``np.all(np.isfinite(v), axis=1)`` for ``(N, 3)`` directions, by columns (a reduction over an
+    axis of length 3 costs ~7x the three column tests)."""
+    return np.isfinite(v[:, 0]) & np.isfinite(v[:, 1]) & np.isfinite(v[:, 2])
+
+
+def row_norms(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=1)`` for ``(N, 3)`` directions: ``sqrt((x^2 + y^2) + z^2)``, numpy's own
+    summation order (bitwise its result; tests/checks/test_check_speed_paths.py), by columns."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
 def zero_weight(weight: np.ndarray) -> np.ndarray:
     """``weight == 0`` per sample; for ``(N, C)`` weights: every channel is 0."""
     zero = weight == 0.0
@@ -140,7 +153,7 @@ def zero_weight(weight: np.ndarray) -> np.ndarray:
 
 def failed_mask(wo: np.ndarray, pdf: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Failed samples as chi2 counts them: pdf <= 0 or non-finite, weight == 0, or non-finite wo."""
-    return ~np.isfinite(pdf) | (pdf <= 0.0) | zero_weight(weight) | ~np.all(np.isfinite(wo), axis=1)
+    return ~np.isfinite(pdf) | (pdf <= 0.0) | zero_weight(weight) | ~finite_rows(wo)
 
 
 def protocol_failed(pdf: np.ndarray, weight: np.ndarray) -> np.ndarray:

@@ -29,7 +29,7 @@ from scipy.stats import qmc
 
 from ..results import CheckResult, ReciprocityDetails, Status
 from .base import CheckContext
-from .common import protocol_failed, sample_dimension, spherical, vec_list
+from .common import finite_rows, protocol_failed, row_norms, sample_dimension, spherical, vec_list
 from .tolerance import (
     DEFAULT_FLOOR_REL,
     FLOAT32_EPS,
@@ -93,10 +93,12 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
         wo, pdf, weight = ctx.adapter.sample(wi.copy(), u_all[start : start + CHUNK].copy())
         if ctx.progress is not None:
             ctx.progress(len(wi))
-        keep = ~protocol_failed(pdf, weight) & np.all(np.isfinite(wo), axis=1)
+        keep = ~protocol_failed(pdf, weight) & finite_rows(wo)
         keep &= (wo[:, 2] != 0.0) if trans else (wo[:, 2] * np.sign(wi[:, 2]) > 0.0)
-        wi_list.append(wi[keep])
-        wo_list.append(wo[keep] / np.linalg.norm(wo[keep], axis=1, keepdims=True))
+        if not keep.all():
+            wi, wo = wi[keep], wo[keep]
+        wi_list.append(wi)
+        wo_list.append(wo / row_norms(wo)[:, None])
     return np.concatenate(wi_list), np.concatenate(wo_list)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..results import CheckResult, Status, WeightDetails
 from .base import CheckContext
-from .common import iter_samples, protocol_failed, vec_list
+from .common import finite_rows, iter_samples, protocol_failed, vec_list
 from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_EPS, abs_floor, adapter_precision, finite_peak, floored_relative_error
 
 DEFAULT_RTOL = 1e-3
@@ -84,7 +84,8 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         live = ~protocol_failed(pdf, weight)
         if not np.any(live):
             continue
-        wi, u, wo, pdf, weight = wi[live], u[live], wo[live], pdf[live], weight[live]
+        if not live.all():  # (no copies where every sample is live)
+            wi, u, wo, pdf, weight = wi[live], u[live], wo[live], pdf[live], weight[live]
         p2 = ctx.adapter.pdf(wi, wo)
         f = ctx.adapter.eval(wi, wo)
         if precision is None:
@@ -103,7 +104,7 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         e_w = floored_relative_error(wp, fc, atol_w)
         with np.errstate(invalid="ignore", divide="ignore"):
             max_slack = max(max_slack, float(np.max(np.where(p2 > 0, slack / p2, 0.0))))
-        nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & np.all(np.isfinite(wo), axis=1))
+        nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & finite_rows(wo))
         nonfinite |= ~(np.isfinite(p2) & np.isfinite(f))
         bad = (e_pdf > rtol) | (e_w > rtol) | nonfinite
         raw_bad = (relative_error(pdf, p2) > rtol) | (relative_error(weight, w_exp) > rtol)
