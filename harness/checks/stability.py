@@ -464,6 +464,22 @@ def float32_map(material: dict[str, Any], device: str | int | None = None) -> di
     return {"rows": rows, "ran_out": [r for r in rows if r.get("precision_ran_out")]}
 
 
+def _float32_map_memo(ctx: CheckContext) -> dict[str, Any] | str:
+    """:func:`float32_map` of the context's material and device, once per process with ``ctx.memo``:
+    it depends on neither ``wi`` nor the seed (its random numbers have a fixed seed), so every
+    ``wi`` of a material shares one map (a deep copy each, as results must not share objects)."""
+    import copy
+    import json
+
+    device = ctx.options.get("device")
+    if ctx.memo is None:
+        return float32_map(ctx.material, device)
+    key = ("stability.float32_map", json.dumps(ctx.material, sort_keys=True, default=str), str(device))
+    if key not in ctx.memo:
+        ctx.memo[key] = float32_map(ctx.material, device)
+    return copy.deepcopy(ctx.memo[key])
+
+
 def run_stability(ctx: CheckContext) -> CheckResult:
     """Sweep materials, incident directions and special random numbers through the adapter."""
     from bsdfcheck.adapters.loader import load_adapter
@@ -514,7 +530,7 @@ def run_stability(ctx: CheckContext) -> CheckResult:
             parts.append(f"{labels[k]}: {v}{where}")
         reason = "; ".join(parts)
     mapped = ctx.adapter_spec == "reference" and ctx.options.get("float32_map", True)
-    f32 = float32_map(ctx.material, ctx.options.get("device")) if mapped else "not applicable (reference adapter only)"
+    f32 = _float32_map_memo(ctx) if mapped else "not applicable (reference adapter only)"
     return ctx.result(
         "stability",
         status=Status.from_passed(passed),
