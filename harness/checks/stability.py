@@ -349,7 +349,7 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
     # float32 overflow: +Inf is the correctly rounded float32 value of an f or pdf above 3.4e38, which
     # f ~ 1 / cos theta reaches at grazing mirror pairs; reported, not a failure (NaN and -Inf are).
     overflow = np.zeros(len(probe_wo), dtype=bool)
-    if tally.precision[0] == "float32":
+    if tally.precision is not None and tally.precision[0] == "float32":
         extreme = np.minimum(abs(cos_i), np.abs(probe_wo[:, 2])) < OVERFLOW_COS
         overflow = extreme & ((p2 == np.inf) | (f == np.inf))
         n_over = int(np.count_nonzero(overflow))
