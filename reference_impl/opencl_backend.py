@@ -480,6 +480,31 @@ class OpenCLSampler:
         self._queue.finish()
         return out.astype(np.float64)
 
+    def kernel_math(self, x: np.ndarray) -> np.ndarray:
+        """The kernel's inline math at ``x`` in this sampler's precision (``math_kernel``, for tests).
+
+        Returns
+        -------
+        (N, 5) float64 array
+            Columns ``exp(x)``, ``expm1(min(x, 0))``, ``log(x)``, ``log1p(-x)`` and ``erfinv(2 x - 1)``
+            as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
+            ``slope_y_of``; docs/math.md 8).
+        """
+        cl = self._cl
+        x_r = np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel(), dtype=self.dtype)
+        n = len(x_r)
+        out = np.empty((n, 5), dtype=self.dtype)
+        if n == 0:
+            return out.astype(np.float64)
+        mf = cl.mem_flags
+        d_x = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=x_r)
+        d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
+        kernel = cl.Kernel(self._prog, "math_kernel")
+        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), d_x, d_out, np.uint32(n))
+        cl.enqueue_copy(self._queue, out, d_out)
+        self._queue.finish()
+        return out.astype(np.float64)
+
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain, chunk: int = CHUNK) -> np.ndarray:
         """Sample ``n`` directions for one ``wi`` in the kernel and bin them into ``domain``.
 

@@ -21,7 +21,8 @@
  *   VW              samples per work-item of bin_kernel_vec (vector fast path)
  * Per docs/math.md section 8 the per-sample path avoids library transcendentals where it can:
  * sin/cos of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant
- * reduction (log1p/exp/expm1/erf of Beckmann and Blinn are pocl's vectorized SLEEF functions).
+ * reduction, and exp/expm1/log/log1p of the NDF and Blinn sampling paths and of the Beckmann VNDF start
+ * and y-slope are inline (sampler_lanes.cl; the Beckmann VNDF Newton steps keep pocl's library functions).
  */
 #if USE_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
@@ -61,13 +62,11 @@
 #define SLOPE_NEWTON 6
 #define SLOPE_XMAX R(6.0)
 #define SLOPE_XMIN R(-6.2)
-#define ERFINV_NEWTON 4
 #else
 #define EPS_R R(1.1920929e-7)
 #define SLOPE_NEWTON 4
 #define SLOPE_XMAX R(4.0)
 #define SLOPE_XMIN R(-4.3)
-#define ERFINV_NEWTON 0
 #endif
 
 /* ---------------------------------------------------------------- polynomial coefficients -- */
@@ -141,6 +140,8 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #define CONVERT_IV convert_long8
 #define CONVERT_BV convert_uint8
 #define FABSV(x) as_double8(as_ulong8(x) & (ulong8)0x7FFFFFFFFFFFFFFFUL)
+#define AS_IV(x) as_long8(x)
+#define AS_RV(x) as_double8(x)
 #define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7)
 #if defined(__AVX512F__)
 #define SQRTV(x) __builtin_ia32_sqrtpd512((x), 4)  /* _mm512_sqrt_pd, current rounding mode */
@@ -154,6 +155,8 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #define CONVERT_IV convert_long16
 #define CONVERT_BV convert_uint16
 #define FABSV(x) as_double16(as_ulong16(x) & (ulong16)0x7FFFFFFFFFFFFFFFUL)
+#define AS_IV(x) as_long16(x)
+#define AS_RV(x) as_double16(x)
 #define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
 #if defined(__AVX512F__)
 #define SQRTV(x) ((double16)(__builtin_ia32_sqrtpd512((x).lo, 4), __builtin_ia32_sqrtpd512((x).hi, 4)))
@@ -167,6 +170,8 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #define CONVERT_IV convert_int16
 #define CONVERT_BV convert_uint16
 #define FABSV(x) as_float16(as_uint16(x) & (uint16)0x7FFFFFFFu)
+#define AS_IV(x) as_int16(x)
+#define AS_RV(x) as_float16(x)
 #define LANES (UV)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
 #if defined(__AVX512F__)
 #define SQRTV(x) __builtin_ia32_sqrtps512((x), 4)  /* _mm512_sqrt_ps */
@@ -191,6 +196,17 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #define FABS_T(x) FABSR(x)
 #define ANY_T(m) (m)
 #define TRUE_T 1
+#if USE_DOUBLE
+#define TW long
+#define CVT_TW(x) ((long)(x))
+#define AS_TW(x) as_long(x)
+#define AS_T(x) as_double(x)
+#else
+#define TW int
+#define CVT_TW(x) ((int)(x))
+#define AS_TW(x) as_int(x)
+#define AS_T(x) as_float(x)
+#endif
 #include "sampler_lanes.cl"
 #undef T
 #undef TI
@@ -202,6 +218,10 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #undef FABS_T
 #undef ANY_T
 #undef TRUE_T
+#undef TW
+#undef CVT_TW
+#undef AS_TW
+#undef AS_T
 
 /* ... and VW samples per lane type RV (bin_kernel_vec). */
 #define T RV
@@ -214,6 +234,10 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #define FABS_T(x) FABSV(x)
 #define ANY_T(m) any(m)
 #define TRUE_T ((IV)(-1))
+#define TW IV
+#define CVT_TW(x) CONVERT_IV(x)
+#define AS_TW(x) AS_IV(x)
+#define AS_T(x) AS_RV(x)
 #include "sampler_lanes.cl"
 #undef T
 #undef TI
@@ -225,6 +249,10 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #undef FABS_T
 #undef ANY_T
 #undef TRUE_T
+#undef TW
+#undef CVT_TW
+#undef AS_TW
+#undef AS_T
 
 /* ---------------------------------------------------------------- kernels ------------------- */
 /* P layout: [0] ax (ex), [1] ay (ey), [2], [3] phi scales, [4], [5] masking roughness, [6] F. */
@@ -289,7 +317,7 @@ __kernel void sample_kernel(__global const REAL *wi, __global const REAL *u, __c
 
 #if MODEL_BECKMANN && SAMPLING_VNDF
 /* The visible standard-Beckmann slopes of sample_h for one stretched (cos_i, sin_i) and u (N, 2):
- * slope[2 i] = beckmann_slope_x(u[2 i]), slope[2 i + 1] = erfinv_r(2 u[2 i + 1] - 1); tests the
+ * slope[2 i] = beckmann_slope_x(u[2 i]), slope[2 i + 1] = slope_y_of(u[2 i + 1]) = erfinv(2 u - 1); tests the
  * slope solve against distributions._beckmann_visible_slope_x (OpenCLSampler.beckmann_slopes). */
 __kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const REAL *u, __global REAL *slope,
                            const uint n)
@@ -297,9 +325,27 @@ __kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const RE
     uint i = get_global_id(0);
     if (i >= n) return;
     slope[2 * i] = beckmann_slope_x(cos_i, sin_i, u[2 * i]);
-    slope[2 * i + 1] = erfinv_r(R(2.0) * u[2 * i + 1] - R(1.0));
+    slope[2 * i + 1] = slope_y_of(u[2 * i + 1]);
 }
 #endif
+
+/* The inline math of sampler_lanes.cl on x (n values) for its tests (OpenCLSampler.kernel_math):
+ * out[5 i ...] = exp_i(x), expm1_neg_i(min(x, 0)), log_i(x), log1m_i(x), slope_y_of(x) (Beckmann VNDF, else NaN). */
+__kernel void math_kernel(__global const REAL *x, __global REAL *out, const uint n)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    REAL v = x[i];
+    out[5 * i] = exp_i(v);
+    out[5 * i + 1] = expm1_neg_i(MINR(v, R(0.0)));
+    out[5 * i + 2] = log_i(v);
+    out[5 * i + 3] = log1m_i(v);
+#if MODEL_BECKMANN && SAMPLING_VNDF
+    out[5 * i + 4] = slope_y_of(v);
+#else
+    out[5 * i + 4] = NAN;  /* Beckmann VNDF only */
+#endif
+}
 
 /* One sample per work-item (bin_sample with T = REAL), its bin stored (failed samples: n_cells).
  * No atomics and no bounds check (the caller pads `bins` to the global size and counts only the

@@ -87,6 +87,129 @@ INLINE OVL T phi_of(T x, T y)
     return a;
 }
 
+/* ---------------------------------------------------------------- inline exp / log --------- */
+/* pocl calls its exp/log/log1p/expm1 out of line (docs/math.md 8): one call halves the throughput
+ * of an otherwise vectorized kernel.  These inline forms use only arithmetic, bit casts and
+ * selects, so they vectorize.  Error bounds over the stated domain are tested against numpy in
+ * tests/reference_impl/test_kernel_math.py (math_kernel in sampler.cl).
+ *
+ * exp_parts(x, &scale): x = n ln2 + r, |r| <= ln2/2 (Cody & Waite reduction, n rounded to nearest
+ * by adding and subtracting 1.5 2^52 (float: 1.5 2^23)), scale = 2^n from the exponent bits, and
+ * returns q = expm1(r): double the Taylor polynomial of degree 13 (truncation < 5e-18), float the
+ * Cephes expf minimax polynomial (Moshier, Cephes Math Library, expf.c).  Then exp(x) = scale +
+ * scale q and expm1(x) = (scale - 1) + scale q (both terms exact or of the result's sign).
+ * x is clamped to [EXP_LO, EXP_HI], inside which 2^n is a normal number. */
+#if USE_DOUBLE
+#define EXP_LO R(-708.0)
+#define EXP_HI R(709.0)
+#else
+#define EXP_LO R(-87.0)
+#define EXP_HI R(88.0)
+#endif
+INLINE OVL T exp_parts(T x, T *scale)
+{
+    T xc = CLAMPR(x, EXP_LO, EXP_HI);
+#if USE_DOUBLE
+    T n = (xc * R(1.4426950408889634) + R(6755399441055744.0)) - R(6755399441055744.0);
+    T r = (xc - n * R(6.93147180369123816490e-01)) - n * R(1.90821492927058770002e-10);
+    T q = r + r * r * (R(0.5) + r * (R(1.6666666666666666e-01) + r * (R(4.1666666666666664e-02) +
+          r * (R(8.3333333333333332e-03) + r * (R(1.3888888888888889e-03) + r * (R(1.9841269841269841e-04) +
+          r * (R(2.4801587301587302e-05) + r * (R(2.7557319223985893e-06) + r * (R(2.7557319223985888e-07) +
+          r * (R(2.5052108385441720e-08) + r * (R(2.0876756987868100e-09) + r * R(1.6059043836821613e-10))))))))))));
+    *scale = AS_T((CVT_TW(n) + (TW)1023) << 52);
+#else
+    T n = (xc * R(1.44269504088896341) + R(12582912.0)) - R(12582912.0);
+    T r = (xc - n * R(0.693359375)) + n * R(2.12194440e-4);
+    T q = r + r * r * (R(5.0000001201e-1) + r * (R(1.6666665459e-1) + r * (R(4.1665795894e-2) +
+          r * (R(8.3334519073e-3) + r * (R(1.3981999507e-3) + r * R(1.9875691500e-4))))));
+    *scale = AS_T((CVT_TW(n) + (TW)127) << 23);
+#endif
+    return q;
+}
+
+/* exp(x): 0 below EXP_LO (true value < 1.7e-38 float, 3.3e-308 double), inf above EXP_HI. */
+INLINE OVL T exp_i(T x)
+{
+    T sc;
+    T q = exp_parts(x, &sc);
+    T y = sc + sc * q;
+    y = (x < EXP_LO) ? R(0.0) : y;
+    return (x > EXP_HI) ? (T)(INFINITY) : y;
+}
+
+/* expm1(x) for x <= 0 (Blinn's theta): (2^n - 1) + 2^n q; -1 below EXP_LO. */
+INLINE OVL T expm1_neg_i(T x)
+{
+    T sc;
+    T q = exp_parts(x, &sc);
+    T y = (sc - R(1.0)) + sc * q;
+    return (x < EXP_LO) ? R(-1.0) : y;
+}
+
+/* log(x): x = 2^k m, m in [sqrt(1/2), sqrt(2)) from the bits (subnormals scaled by 2^54, float
+ * 2^24, first), f = m - 1.  Double: fdlibm e_log.c (Sun Microsystems 1993): s = f / (2 + f),
+ * log(1 + f) = f - (f^2/2 - s (f^2/2 + R(s^2))), R the Remez polynomial Lg1..Lg7 (error < 1 ulp).
+ * Float: Cephes logf.c: log(1 + f) = f - f^2/2 + f^3 P(f), P of degree 8.  log(0) = -inf,
+ * log(inf) = inf, NaN for x < 0 or NaN. */
+INLINE OVL T log_i(T x)
+{
+#if USE_DOUBLE
+    TI sub = x < R(2.2250738585072014e-308);
+    T xs = sub ? x * R(18014398509481984.0) : x;
+    TW hx = AS_TW(xs);
+    TW k = (hx >> 52) - (TW)1023;
+    k = sub ? k - (TW)54 : k;
+    T m = AS_T((hx & (TW)0x000FFFFFFFFFFFFFL) | (TW)0x3FF0000000000000L);
+#else
+    TI sub = x < R(1.17549435e-38);
+    T xs = sub ? x * R(16777216.0) : x;
+    TW hx = AS_TW(xs);
+    TW k = (hx >> 23) - (TW)127;
+    k = sub ? k - (TW)24 : k;
+    T m = AS_T((hx & (TW)0x007FFFFF) | (TW)0x3F800000);
+#endif
+    TI big = m > R(1.41421356237309504880);
+    m = big ? R(0.5) * m : m;
+    k = big ? k + (TW)1 : k;
+    T f = m - R(1.0);
+    T dk = CVT_T(k);
+#if USE_DOUBLE
+    T hfsq = R(0.5) * f * f;
+    T s = f / (R(2.0) + f);
+    T z = s * s, w = z * z;
+    T t1 = w * (R(3.999999999940941908e-01) + w * (R(2.222219843214978396e-01) + w * R(1.531383769920937332e-01)));
+    T t2 = z * (R(6.666666666666735130e-01) + w * (R(2.857142874366239149e-01) + w * (R(1.818357216161805012e-01) +
+          w * R(1.479819860511658591e-01))));
+    T rr = t2 + t1;
+    T y = dk * R(6.93147180369123816490e-01) - ((hfsq - (s * (hfsq + rr) + dk * R(1.90821492927058770002e-10))) - f);
+#else
+    T z = f * f;
+    T p = R(7.0376836292e-2) * f + R(-1.1514610310e-1);
+    p = p * f + R(1.1676998740e-1);
+    p = p * f + R(-1.2420140846e-1);
+    p = p * f + R(1.4249322787e-1);
+    p = p * f + R(-1.6668057665e-1);
+    p = p * f + R(2.0000714765e-1);
+    p = p * f + R(-2.4999993993e-1);
+    p = p * f + R(3.3333331174e-1);
+    T y = f * z * p + dk * R(-2.12194440e-4) - R(0.5) * z;
+    y = f + y + dk * R(0.693359375);
+#endif
+    y = (x == R(0.0)) ? (T)(-INFINITY) : y;
+    y = (x == (T)(INFINITY)) ? (T)(INFINITY) : y;
+    return ((x < R(0.0)) | (x != x)) ? (T)(NAN) : y;
+}
+
+/* log1p(-u) for u in [0, 1]: log(w), w = 1 - u, plus the first-order correction ((1 - w) - u) / w
+ * of w's rounding (zero where u is on the generator's lattice k 2^-53, float 2^-24, where w is
+ * exact); -inf at u = 1. */
+INLINE OVL T log1m_i(T u)
+{
+    T w = R(1.0) - u;
+    T corr = ((R(1.0) - w) - u) / w;
+    return log_i(w) + (w > R(0.0) ? corr : R(0.0));
+}
+
 /* ---------------------------------------------------------------- distributions ------------- */
 /* D(h) and Smith Lambda(w) of each model; the histogram path needs neither (it only bins), the
  * full sample (sample_one in sampler.cl) uses them for pdf and weight. */
@@ -181,32 +304,60 @@ INLINE OVL T erfc_nr(T z)
  * ~4e-7), unrefined; the start of erfinv_r and of beckmann_slope_x. */
 INLINE OVL T erfinv_poly(T b)
 {
-    T w = -log((R(1.0) - b) * (R(1.0) + b));
+    T w = -log_i((R(1.0) - b) * (R(1.0) + b));
     T p = (w < R(5.0)) ? ERFINV_CENTRAL(w - R(2.5)) : ERFINV_TAIL(SQRT_T(w) - R(3.0));
     return p * b;
 }
 
-/* erfinv(b): erfinv_poly refined by ERFINV_NEWTON Newton steps on erf(x) = b with a tail-accurate
- * residual: 1 + b and 1 - b are exact for |b| >= 1/2, so there the step solves log erfc(-+x) =
- * log(1 -+ b) (erfc of -x or x in one call; the log form converges from Giles' start even at
- * 1 - |b| = 2^-53, where the polynomial, fitted for float, is 0.3 off), and erf(x) = b between.
- * Both forms are evaluated and selected per lane. */
-INLINE OVL T erfinv_r(T b)
+/* The y-slope erfinv(2 u - 1) of u in [0, 1] (-inf at u = 0, inf at u = 1).
+ * Double: Phi^-1(u) / sqrt(2) by Wichura 1988, "Algorithm AS 241: The Percentage Points of the
+ * Normal Distribution" (PPND16, relative error about 1e-16): a rational function of q = u - 1/2 for
+ * |q| <= 0.425, else of r = sqrt(-log(min(u, 1 - u))) - 1.6 (r <= 5) or r - 5, all from b = 2 u - 1
+ * (q = b / 2, min(u, 1 - u) = (1 -+ b) / 2, exact), so the tails keep their relative accuracy down to
+ * u = 2^-53 and the result is erfinv of the same b as the oracle's.  The three rationals share one
+ * division (numerator and denominator selected per lane).
+ * Float: Giles 2010, "Approximating the erfinv function", the single-precision polynomial of
+ * b = 2 u - 1 (relative error ~4e-7; b is exact on the generator's lattice). */
+#if USE_DOUBLE
+#define AS241_A(r) (R(3.3871328727963666080e0) + (r) * (R(1.3314166789178437745e+2) + (r) * \
+    (R(1.9715909503065514427e+3) + (r) * (R(1.3731693765509461125e+4) + (r) * (R(4.5921953931549871457e+4) + \
+    (r) * (R(6.7265770927008700853e+4) + (r) * (R(3.3430575583588128105e+4) + (r) * R(2.5090809287301226727e+3))))))))
+#define AS241_B(r) (R(1.0) + (r) * (R(4.2313330701600911252e+1) + (r) * (R(6.8718700749205790830e+2) + (r) * \
+    (R(5.3941960214247511077e+3) + (r) * (R(2.1213794301586595867e+4) + (r) * (R(3.9307895800092710610e+4) + \
+    (r) * (R(2.8729085735721942674e+4) + (r) * R(5.2264952788528545610e+3))))))))
+#define AS241_C(r) (R(1.42343711074968357734e0) + (r) * (R(4.63033784615654529590e0) + (r) * \
+    (R(5.76949722146069140550e0) + (r) * (R(3.64784832476320460504e0) + (r) * (R(1.27045825245236838258e0) + \
+    (r) * (R(2.41780725177450611770e-1) + (r) * (R(2.27238449892691845833e-2) + (r) * R(7.74545014278341407640e-4))))))))
+#define AS241_D(r) (R(1.0) + (r) * (R(2.05319162663775882187e0) + (r) * (R(1.67638483018380384940e0) + (r) * \
+    (R(6.89767334985100004550e-1) + (r) * (R(1.48103976427480074590e-1) + (r) * (R(1.51986665636164571966e-2) + \
+    (r) * (R(5.47593808499534494600e-4) + (r) * R(1.05075007164441684324e-9))))))))
+#define AS241_E(r) (R(6.65790464350110377720e0) + (r) * (R(5.46378491116411436990e0) + (r) * \
+    (R(1.78482653991729133580e0) + (r) * (R(2.96560571828504891230e-1) + (r) * (R(2.65321895265761230930e-2) + \
+    (r) * (R(1.24266094738807843860e-3) + (r) * (R(2.71155556874348757815e-5) + (r) * R(2.01033439929228813265e-7))))))))
+#define AS241_F(r) (R(1.0) + (r) * (R(5.99832206555887937690e-1) + (r) * (R(1.36929880922735805310e-1) + (r) * \
+    (R(1.48753612908506148525e-2) + (r) * (R(7.86869131145613259100e-4) + (r) * (R(1.84631831751005468180e-5) + \
+    (r) * (R(1.42151175831644588870e-7) + (r) * R(2.04426310338993978564e-15))))))))
+#endif
+INLINE OVL T slope_y_of(T u)
 {
+#if USE_DOUBLE
+    T b = R(2.0) * u - R(1.0);   /* rounded as the oracle's erfinv(2 u - 1); exact on the generator's lattice */
+    T q = R(0.5) * b;
+    T rc = R(0.180625) - q * q;
+    T rt = SQRT_T(-log_i(R(0.5) * (q < R(0.0) ? R(1.0) + b : R(1.0) - b)));  /* 1 -+ b exact for |b| >= 1/2 */
+    TI mid = FABS_T(q) <= R(0.425), far = rt > R(5.0);
+    T r1 = rt - R(1.6), r2 = rt - R(5.0);
+    T num = mid ? q * AS241_A(rc) : (far ? AS241_E(r2) : AS241_C(r1));
+    T den = mid ? AS241_B(rc) : (far ? AS241_F(r2) : AS241_D(r1));
+    T x = num / den;
+    x = (!mid & (q < R(0.0))) ? -x : x;
+    x = x * R(0.70710678118654752440);
+#else
+    T b = R(2.0) * u - R(1.0);
     T x = erfinv_poly(b);
-    TI lo = b < R(-0.5), hi = b > R(0.5);
-    T tail = lo ? R(1.0) + b : R(1.0) - b;
-    for (int k = 0; k < ERFINV_NEWTON; ++k) {
-        /* d/dx erf = 2/sqrt(pi) exp(-x^2); d/dx log erfc(-x) = that / erfc(-x) */
-        T ec = ERFC_S(lo ? -x : x);
-        T d = TWO_OVER_SQRT_PI_R * exp(-x * x);
-        T lr = log(ec / tail) * ec;
-        T r = lo ? lr : (hi ? -lr : ERF_S(x) - b);
-        T xn = x - r / d;
-        x = FIN(xn) ? xn : x;
-    }
-    x = (b <= R(-1.0)) ? (T)(-INFINITY) : x;
-    return (b >= R(1.0)) ? (T)(INFINITY) : x;
+#endif
+    x = (u <= R(0.0)) ? (T)(-INFINITY) : x;
+    return (u >= R(1.0)) ? (T)(INFINITY) : x;
 }
 
 /* Visible standard-Beckmann x-slope (Jakob 2014, "An Improved Visible Normal Sampling Routine for
@@ -240,12 +391,14 @@ INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
     REAL norm = R(1.0) + upper + ec;
     TI lower = u <= R(0.5);
     T tgt = (lower ? u : R(1.0) - u) * norm;
-    T b0 = upper - (R(1.0) + upper) * ERF_S(SQRT_T(-log(u)));
+    T b0 = upper - (R(1.0) + upper) * ERF_S(SQRT_T(-log_i(u)));
     T x = erfinv_poly(b0);
     /* within the bounds of the root (below); b0 = -1 (u < ~1e-16, erfinv_poly(-1) is inf or NaN) -> XMIN */
     x = MINR(((b0 > R(-1.0)) & (x > SLOPE_XMIN)) ? x : SLOPE_XMIN, SLOPE_XMAX);
     T xl = cot_i - SQRT_T(tgt / ec);  /* not finite where ec = 0 (then unused) */
     x = (!lower & FIN(xl) & ((xl > x) | (x >= cot_i))) ? xl : x;
+    /* The Newton steps keep pocl's library exp/log (and erfc): the inline forms measured no faster
+     * in float64 and 0.7x in float32 here (docs/math.md 8). */
     for (int k = 0; k < SLOPE_NEWTON; ++k) {
         T e = exp(-x * x);
         T ef = ERFC_S(lower ? -x : x);
@@ -288,7 +441,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
     REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
     T slope_x = beckmann_slope_x(cos_i, sin_i, u1);
-    T slope_y = erfinv_r(R(2.0) * u2 - R(1.0));
+    T slope_y = slope_y_of(u2);
     REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
     REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
     T mx = -(cphi * slope_x - sphi * slope_y) * ax;
@@ -308,9 +461,10 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1
      * (docs/math.md 2, 7) */
     T b = ax * cp * cp + ay * sp * sp;
-    T log_cos = log1p(-u2) / (b + R(2.0));
-    T ct = exp(log_cos);
-    T st = SQRT_T(-expm1(R(2.0) * log_cos));
+    T log_cos = log1m_i(u2) / (b + R(2.0));
+    T em1 = expm1_neg_i(log_cos);             /* cos(theta) - 1 */
+    T ct = R(1.0) + em1;
+    T st = SQRT_T(-em1 * (R(2.0) + em1));     /* sin^2 = 1 - cos^2 = -(cos - 1)(cos + 1) */
     *hx = st * cp; *hy = st * sp; *hz = ct;
 #else
     /* GGX and Beckmann NDF: with (cos phi, sin phi) = normalize(ax cos psi, ay sin psi) and
@@ -326,7 +480,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     T r = SQRT_T(u2);
     *hx = r * (ax * c); *hy = r * (ay * s); *hz = SQRT_T(R(1.0) - u2);
 #else
-    T t = -log1p(-u2);
+    T t = -log1m_i(u2);
     T r = SQRT_T(t);
     TI fin = FIN(t);  /* t = inf (u2 = 1): the horizon, a failed sample */
     *hx = fin ? r * (ax * c) : R(0.0); *hy = fin ? r * (ay * s) : R(0.0); *hz = fin ? R(1.0) : R(0.0);

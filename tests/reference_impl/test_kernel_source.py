@@ -11,8 +11,8 @@ from bsdfcheck.reference_impl import opencl_backend as ob
 
 KERNELS = ob.KERNEL_PATH.parent
 # The per-sample functions of the sampler (sampler_lanes.cl): each must be defined once.
-LANE_FUNCTIONS = ("splitmix64", "to_unit", "sincos_2pi", "phi_of", "erfinv_r", "beckmann_slope_x", "sample_h",
-                  "reflect_v", "bin_of", "bin_sample")
+LANE_FUNCTIONS = ("splitmix64", "to_unit", "sincos_2pi", "phi_of", "exp_i", "log_i", "log1m_i", "slope_y_of",
+                  "beckmann_slope_x", "sample_h", "reflect_v", "bin_of", "bin_sample")
 
 
 def _definitions(text: str, name: str) -> int:

@@ -1,0 +1,99 @@
+"""The inline exp / expm1 / log / log1p(-u) / erfinv(2u - 1) of the OpenCL kernel (sampler_lanes.cl)
+against numpy and scipy in float64, over the whole input range the kernel uses, tails included.
+
+Bounds in ulps (eps = 2^-52 float64, 2^-23 float32) of the reference's magnitude; measured on pocl's
+CPU device: exp, expm1, log, log1p(-u) <= 1.0 (float64) / 0.7 (float32); erfinv(2u - 1) <= 3.5
+(float64, Wichura's AS 241) / 2.0 (float32, Giles 2010; relative to the float64 erfinv of the same
+float32 input) (docs/math.md 8).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import special
+
+ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
+if not ob.opencl_available():
+    pytest.skip("no OpenCL device", allow_module_level=True)
+
+EPS = {"float64": 2.0**-52, "float32": 2.0**-23}
+ELEMENTARY_ULPS = 2.0
+ERFINV_ULPS = {"float64": 6.0, "float32": 4.0}
+#: the domain where exp_i is accurate (EXP_LO, EXP_HI in sampler_lanes.cl)
+EXP_RANGE = {"float64": (-708.0, 709.0), "float32": (-87.0, 88.0)}
+
+
+def _sampler(precision: str):
+    if precision == "float64" and not ob.device_has_fp64():
+        pytest.skip("device has no float64")
+    return ob.OpenCLSampler({"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.3, "sampling": "vndf"}, precision)
+
+
+def _in(precision: str, x: np.ndarray) -> np.ndarray:
+    """x as the kernel sees it (rounded to the precision), back in float64."""
+    return x.astype(np.float32).astype(np.float64) if precision == "float32" else x
+
+
+def _ulps(got: np.ndarray, ref: np.ndarray, eps: float) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(got == ref, 0.0, np.abs(got - ref) / (eps * np.abs(ref)))
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_exp_and_expm1(precision: str) -> None:
+    """exp_i within 2 ulps on [EXP_LO, EXP_HI] (0 below, inf above); expm1_neg_i within 2 ulps on [EXP_LO, 0]."""
+    cl, eps = _sampler(precision), EPS[precision]
+    lo, hi = EXP_RANGE[precision]
+    x = _in(precision, np.concatenate([np.linspace(lo, hi, 200_001), -np.geomspace(1e-30, 1.0, 2001),
+                                       np.geomspace(1e-30, 1.0, 2001), [0.0]]))
+    out = cl.kernel_math(x)
+    assert np.max(_ulps(out[:, 0], np.exp(x), eps)) <= ELEMENTARY_ULPS
+    neg = x <= 0.0
+    assert np.max(_ulps(out[neg, 1], np.expm1(x[neg]), eps)) <= ELEMENTARY_ULPS
+    edge = cl.kernel_math(np.array([lo - 1.0, hi + 1.0, -np.inf, np.inf]))
+    assert edge[0, 0] == 0.0 and edge[1, 0] == np.inf and edge[2, 0] == 0.0 and edge[3, 0] == np.inf
+    assert edge[0, 1] == -1.0 and edge[2, 1] == -1.0
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_log(precision: str) -> None:
+    """log_i within 2 ulps of |log x| over all positive numbers, subnormals and x near 1 included."""
+    cl, eps = _sampler(precision), EPS[precision]
+    tiny, big = (5e-324, 1e308) if precision == "float64" else (1.5e-45, 3e38)
+    x = _in(precision, np.concatenate([np.geomspace(tiny, big, 400_001), np.linspace(0.5, 2.0, 200_001),
+                                       1.0 + np.geomspace(eps, 1e-3, 1001), 1.0 - np.geomspace(eps, 1e-3, 1001)]))
+    x = x[x > 0.0]
+    out = cl.kernel_math(x)
+    ref = np.log(x)
+    err = np.where(ref == 0.0, np.abs(out[:, 2]), _ulps(out[:, 2], ref, eps))
+    assert np.max(err) <= ELEMENTARY_ULPS, f"worst x {x[np.argmax(err)]}: {err.max():.3g} ulps"
+    special_x = cl.kernel_math(np.array([0.0, np.inf, -1.0, np.nan]))[:, 2]
+    assert special_x[0] == -np.inf and special_x[1] == np.inf and np.all(np.isnan(special_x[2:]))
+
+
+def _lattice(precision: str) -> np.ndarray:
+    bits = 53 if precision == "float64" else 24
+    k = np.arange(1, bits + 1)
+    u = np.concatenate([2.0**-k, np.linspace(0.0, 1.0, 200_001), 1.0 - 2.0**-k])
+    return np.unique(np.round(u * 2.0**bits) / 2.0**bits)
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_log1m_and_slope_y(precision: str) -> None:
+    """On the generator's lattice, both tails down to 2^-53 (float 2^-24): log1p(-u) within 2 ulps;
+    erfinv(2u - 1) within ERFINV_ULPS; u = 0 and 1 give -inf and inf; u = 1/2 gives 0."""
+    cl, eps = _sampler(precision), EPS[precision]
+    u = _lattice(precision)
+    assert u[1] == EPS[precision] / 2.0 and u[-2] == 1.0 - EPS[precision] / 2.0  # both tails
+    out = cl.kernel_math(u)
+    inner = (u > 0.0) & (u < 1.0)
+    with np.errstate(divide="ignore"):
+        l1 = np.log1p(-u)
+    assert np.max(_ulps(out[inner, 3], l1[inner], eps)) <= ELEMENTARY_ULPS
+    assert out[u == 1.0, 3][0] == -np.inf and out[u == 0.0, 3][0] == 0.0
+    y = special.erfinv(2.0 * u - 1.0)
+    nz = inner & (y != 0.0)
+    err = _ulps(out[nz, 4], y[nz], eps)
+    assert np.max(err) <= ERFINV_ULPS[precision], f"worst u {u[nz][np.argmax(err)]}: {err.max():.3g} ulps"
+    assert out[u == 0.0, 4][0] == -np.inf and out[u == 1.0, 4][0] == np.inf and out[u == 0.5, 4][0] == 0.0
