@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from ..binning import KERNEL_MIN_SAMPLES, Binner, opencl_started
+from ..binning import UNIT_TOLERANCE as UNIT_TOLERANCE  # chi2's tolerance of | |wo| - 1 |, defined there
 from ..domain import Domain
 from ..integration import integrate_cells
 from ..results import CheckResult, Chi2Details, Status, with_details
@@ -37,12 +39,9 @@ from .common import (
     chi2_domain,
     evaluation_budget,
     integrals_disagree,
-    iter_samples,
     mass_p_value,
-    zero_weight,
+    sample_dimension,
 )
-
-UNIT_TOLERANCE = 1e-5
 
 
 def select_domain(ctx: CheckContext) -> Domain:
@@ -57,6 +56,10 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
 
     Returns the counts (``n_cells + 1``, last = failed samples) and a dict of protocol violations
     found in the samples (non-finite or negative pdf, non-unit ``wo``), each a sample count.
+    Without the adapter's own ``histogram``, each chunk of :meth:`CheckedAdapter.sample` is
+    validated and binned by :class:`bsdfcheck.binning.Binner` (option ``binning``: the OpenCL
+    kernel or numpy, the same counts); the random numbers are those of
+    :func:`~bsdfcheck.checks.common.iter_samples`, drawn into one reused buffer.
     """
     adapter = ctx.adapter
     wi = ctx.wi_vector
@@ -66,25 +69,48 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
         if ctx.progress is not None:
             ctx.progress(n)  # the fast path is one call
         return counts, {}
-    counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
-    issues = {"non_finite_pdf": 0, "negative_pdf": 0, "non_unit_wo": 0, "non_finite_wo": 0}
+    binner = Binner(domain, **binner_options(ctx, n))
     progress = ctx.options.get("progress")
-    for _wi, u, wo, pdf, weight in iter_samples(ctx, n, chunk=chunk):
-        bad_pdf = ~np.isfinite(pdf)
-        issues["non_finite_pdf"] += int(np.count_nonzero(bad_pdf))
-        issues["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
-        failed = bad_pdf | (pdf <= 0.0) | zero_weight(weight)
-        with np.errstate(invalid="ignore", over="ignore"):
-            norm2 = np.einsum("ij,ij->i", wo, wo)  # NaN/Inf for a non-finite wo
-        finite_wo = np.isfinite(norm2)
-        issues["non_finite_wo"] += int(np.count_nonzero(~finite_wo & ~failed))
-        off = ~failed & finite_wo & (np.abs(np.sqrt(norm2) - 1.0) > UNIT_TOLERANCE)
-        issues["non_unit_wo"] += int(np.count_nonzero(off))
-        failed |= ~finite_wo
-        counts += domain.histogram(wo, failed)
+    rng = np.random.default_rng(ctx.seed)
+    dim = sample_dimension(ctx)
+    size = min(chunk, n)
+    u_buf = np.empty((size, dim))
+    w_buf = np.empty((size, 3))
+    done = 0
+    while done < n:
+        m = min(chunk, n - done)
+        u = u_buf[:m]
+        rng.random(out=u)  # the numbers of rng.random((m, dim)), into the buffer
+        w = w_buf[:m]
+        w[:] = wi  # refilled every chunk: an adapter may have written to it
+        wo, pdf, weight = adapter.sample(w, u)
+        if ctx.progress is not None:
+            ctx.progress(m)
+        binner.add(wo, pdf, weight)
         if progress is not None:
-            progress(len(u))
+            progress(m)
+        done += m
+    counts, issues = binner.result()
     return counts, {k: v for k, v in issues.items() if v}
+
+
+def binner_options(ctx: CheckContext, n: int) -> dict[str, Any]:
+    """:class:`~bsdfcheck.binning.Binner` arguments for option ``binning``: ``numpy``, ``opencl`` (the
+    kernel where a float64 OpenCL device is there) or ``auto`` (default: the kernel from
+    :data:`~bsdfcheck.binning.KERNEL_MIN_SAMPLES` samples on, or whenever OpenCL is already up in this
+    process; below that its one-time start costs more than it saves), on the device of option ``device``."""
+    mode = str(ctx.options.get("binning", "auto")).lower()
+    if mode == "numpy":
+        return {"use_kernel": False}
+    try:
+        from bsdfcheck.reference_impl.opencl_backend import resolve_device
+
+        device = resolve_device(ctx.options.get("device"))
+    except (LookupError, ValueError, ImportError):
+        return {"use_kernel": False}
+    if mode == "auto" and n < KERNEL_MIN_SAMPLES and not opencl_started(device):
+        return {"use_kernel": False}
+    return {"device": device}
 
 
 # --- chunked sample streams (docs/distributed.md) ---------------------------------------------
@@ -228,11 +254,13 @@ def statistic_range(statistic: float, bound: float) -> tuple[float, float]:
     return float(max(r - b, 0.0) ** 2), float((r + b) ** 2)
 
 
-def _backend(ctx: CheckContext) -> str:
-    """How the histogram was made: the adapter's fast path (as it names it) or sample() + numpy bins."""
+def _backend(ctx: CheckContext, domain: Domain) -> str:
+    """How the histogram was made: the adapter's fast path (as it names it) or sample() and the
+    harness's bins (``sample+opencl-bins`` by the kernel, ``sample+numpy-bins``)."""
     if ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
         return str(getattr(ctx.adapter.inner, "last_backend", "") or "adapter-histogram")
-    return "sample+numpy-bins"
+    n = chunk_samples(ctx) or ctx.samples
+    return f"sample+{Binner.backend_for(domain, **binner_options(ctx, n))}-bins"
 
 
 def _noise_note(integ, n: int) -> str:
@@ -378,7 +406,7 @@ def run_chi2(ctx: CheckContext) -> CheckResult:
         time_sampling_s=t_sample,
         time_integration_s=t_integrate,
         fast_path=bool(ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False)),
-        histogram_backend=_backend(ctx),
+        histogram_backend=_backend(ctx, domain),
     )
     data = {
         "shape": list(domain.shape),
