@@ -74,6 +74,9 @@ LLVM_GLOBS = (
 )
 #: Largest batch of one Dr.Jit histogram kernel launch (bounds memory at ~1 GB).
 HISTOGRAM_CHUNK = 1 << 25
+#: From this many samples on, the domains the Dr.Jit kernel does not bin (lobe grids) are binned by the
+#: harness's OpenCL kernel (bsdfcheck.binning.KERNEL_MIN_SAMPLES: below it, starting OpenCL costs more).
+KERNEL_BINNING_SAMPLES = 1 << 24
 #: The model of the plugin and XML materials (``mitsuba:PLUGIN,...``, ``@bsdf.xml``).
 MITSUBA_MODEL = "mitsuba"
 #: Material keys of a plugin material that are not Mitsuba plugin parameters: the plugin itself,
@@ -528,8 +531,10 @@ class MitsubaAdapter:
         return counts
 
     def _numpy_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20) -> np.ndarray:
-        """Bin :meth:`sample` batches in numpy; delta samples count as failed (docs/adapters.md,
-        "Optional declarations")."""
+        """Bin :meth:`sample` batches with the harness's binning (``domain.histogram``: the OpenCL
+        kernel of bsdfcheck.binning from :data:`KERNEL_BINNING_SAMPLES` samples on, else numpy; the same
+        counts); delta samples count as failed (docs/adapters.md, "Optional declarations")."""
+        kernel = True if n >= KERNEL_BINNING_SAMPLES else None
         rng = np.random.default_rng(seed)
         counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
         done = 0
@@ -541,7 +546,7 @@ class MitsubaAdapter:
             failed = ~np.isfinite(pdf) | (pdf <= 0.0) | zero | ~np.all(np.isfinite(wo), axis=1)
             if len(out) == 4:
                 failed |= np.asarray(out[3], dtype=bool)
-            counts += domain.histogram(np.where(failed[:, None], 0.0, wo), failed)
+            counts += domain.histogram(np.where(failed[:, None], 0.0, wo), failed, kernel=kernel)
             done += m
         return counts
 

@@ -1,82 +1,200 @@
-"""External adapters: the harness's binning cost next to the adapter's own sampling time.
+"""External adapters: the harness's overhead next to the adapter's own time, before and after, in one run.
 
-Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_overhead.py [--n 1e7]``;
-:func:`figures` returns the same figures as a dict (for the side-by-side suite). Goal: harness
-overhead <= 10% of the adapter's own time at 1e7 samples.
+Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_overhead.py [--n 1e7] [--repeat 3]``;
+:func:`figures` returns the same figures as a dict (for the side-by-side suite). Goal (issue 13):
+harness overhead <= 10 % of the adapter's own time at 1e7 samples.
 
 The adapter is Mitsuba 3's ``roughconductor`` (GGX 0.2/0.05, the legacy ``ggx`` material through
-``--adapter mitsuba``), sampled in batches of 1e6 as the chi2 check does when it bins an adapter's
-samples itself (harness/checks/chi2.py). Figures, seconds per ``n`` samples (median of
-``repeat``), the load average printed first (timings on a shared machine are noisy):
+``--adapter mitsuba``). chi2's sample-and-bin step (harness/checks/chi2.py ``sample_histogram``,
+``chunk`` samples per ``sample`` call) runs on two grids, the default 100 x 50 sphere grid and a
+lobe-adapted grid (non-uniform edges), along these paths:
 
-- ``adapter_sample_s``: the adapter's ``sample`` calls (through the protocol's CheckedAdapter);
-- ``binning_s``: ``Domain.histogram`` of those directions (the blocked in-place path);
-- ``binning_plain_s``: the same counts by the plain one-pass expressions (the path before);
-- ``binning_fraction``: binning_s / adapter_sample_s (goal <= 0.10).
+- ``before``: the loop as it was (``iter_samples``, numpy validation, ``Domain.histogram`` in numpy);
+- ``numpy``: the generic path now (used by ``lib:`` / ``exec:`` / Python adapters and by Mitsuba with
+  ``no_fast_path``), option ``binning=numpy``;
+- ``opencl``: the same with ``binning=opencl`` (bsdfcheck.binning's kernel: one pass, exact);
+- ``mitsuba``: the adapter's own ``histogram`` fast path (Mitsuba samples with its PCG32 and bins in
+  Dr.Jit on the sphere grid; lobe grids: ``sample`` batches binned by ``Domain.histogram``, the
+  kernel once loaded).
+
+Per path (median of ``repeat``): ``adapter_s``, the adapter's own time (its ``sample`` calls; on the
+fast path its ``histogram`` call less the harness's ``Domain.histogram`` inside it); ``loop_s``, the
+rest of the sample-and-bin step (random numbers, ``wi``, CheckedAdapter, validation, binning);
+``fraction = loop_s / adapter_s`` (the goal). The load average is printed first: timings on a
+shared machine are noisy, and Dr.Jit's LLVM backend is multi-threaded while numpy is not, so the
+fraction grows with the load. ``check_fraction`` adds the rest of a whole chi2 check (integration of
+the adapter's pdf, statistics; one run at ``n`` per grid and path, ``before`` excluded) to the loop.
+``kernel_start_s`` is the one-time cost of the kernel in a fresh process (import pyopencl, context,
+cached build, first launch), which option ``binning=auto`` weighs (bsdfcheck.binning.KERNEL_MIN_SAMPLES).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
+import subprocess
+import sys
 import time
+from typing import Any
 
 import numpy as np
 
 WI = (45.0, 30.0)
 MATERIAL = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}
 GOAL = 0.10
+PATHS = ("before", "numpy", "opencl", "mitsuba")
+
+START_SCRIPT = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from bsdfcheck.binning import Binner
+from bsdfcheck.domain import sphere_domain
+b = Binner(sphere_domain(), use_kernel=True)
+v = np.zeros((4096, 3)); v[:, 2] = 1.0
+b.add(v, np.ones(4096), np.ones(4096))
+b.result()
+print(time.perf_counter() - t0, b.backend)
+"""
 
 
-def _median_time(fn, repeat: int) -> float:
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+def _before_sample_histogram(ctx, domain, chunk: int) -> tuple[np.ndarray, dict[str, int]]:
+    """chi2's generic sample-and-bin loop as it was before bsdfcheck.binning (for the before/after figure)."""
+    from bsdfcheck.checks.common import iter_samples, zero_weight
+
+    counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
+    issues = {"non_finite_pdf": 0, "negative_pdf": 0, "non_unit_wo": 0, "non_finite_wo": 0}
+    for _wi, _u, wo, pdf, weight in iter_samples(ctx, ctx.samples, chunk=chunk):
+        bad_pdf = ~np.isfinite(pdf)
+        issues["non_finite_pdf"] += int(np.count_nonzero(bad_pdf))
+        issues["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
+        failed = bad_pdf | (pdf <= 0.0) | zero_weight(weight)
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm2 = np.einsum("ij,ij->i", wo, wo)
+        finite_wo = np.isfinite(norm2)
+        issues["non_finite_wo"] += int(np.count_nonzero(~finite_wo & ~failed))
+        off = ~failed & finite_wo & (np.abs(np.sqrt(norm2) - 1.0) > 1e-5)
+        issues["non_unit_wo"] += int(np.count_nonzero(off))
+        failed |= ~finite_wo
+        counts += domain.numpy_histogram(wo, failed)
+    return counts, {k: v for k, v in issues.items() if v}
 
 
-def _plain_histogram(dom, wo: np.ndarray, failed: np.ndarray) -> np.ndarray:
-    """The one-pass binning of a uniform sphere grid as written before (for the before/after figure)."""
-    from bsdfcheck.reference_impl.geometry import TWO_PI
+class _Timers:
+    """Wall time spent in the adapter's ``sample`` / ``histogram`` and in the harness's ``Domain.histogram``."""
 
-    with np.errstate(invalid="ignore"):
-        z = np.clip(wo[:, 2], -1.0, 1.0)
-        phi = np.arctan2(wo[:, 1], wo[:, 0])
-        phi = np.where(phi < 0.0, phi + TWO_PI, phi)
-        ip = (phi * (dom.n_phi / TWO_PI)).astype(np.int64)
-        iz = ((z + 1.0) * (0.5 * dom.n_z)).astype(np.int64)
-        idx = np.clip(iz, 0, dom.n_z - 1) * dom.n_phi + np.clip(ip, 0, dom.n_phi - 1)
-    idx[failed] = dom.n_cells
-    return np.bincount(idx, minlength=dom.n_cells + 1).astype(np.int64)
+    def __init__(self, inner: Any, domain: Any):
+        self.inner, self.domain = inner, domain
+        self.sample_s = self.histogram_s = self.domain_s = 0.0
+        self._sample, self._histogram = inner.sample, inner.histogram
+        self._dom_histogram = domain.histogram
+
+    def __enter__(self):
+        def timed(store: str, fn):
+            def call(*a, **k):
+                t0 = time.perf_counter()
+                try:
+                    return fn(*a, **k)
+                finally:
+                    setattr(self, store, getattr(self, store) + time.perf_counter() - t0)
+            return call
+
+        self.inner.sample = timed("sample_s", self._sample)
+        self.inner.histogram = timed("histogram_s", self._histogram)
+        self.domain.histogram = timed("domain_s", self._dom_histogram)
+        return self
+
+    def __exit__(self, *exc):
+        for obj, name in ((self.inner, "sample"), (self.inner, "histogram"), (self.domain, "histogram")):
+            del obj.__dict__[name]
+
+    def adapter_s(self, fast: bool) -> float:
+        """The adapter's own time: its sample calls, or on the fast path its histogram call less the harness's bins."""
+        return self.histogram_s - self.domain_s if fast else self.sample_s
 
 
-def figures(n: float = 1e7, batch: int = 10**6, repeat: int = 3, adapter: str = "mitsuba") -> dict:
-    """Figures as a dict (keys as printed by :func:`main`); ``n`` samples in batches of ``batch``."""
-    from bsdfcheck.adapters.loader import load_adapter
-    from bsdfcheck.domain import sphere_domain
+def _context(ad, n: int, path: str):
+    from bsdfcheck.checks.base import CheckContext
     from bsdfcheck.results import IncidentDirection
 
+    options: dict[str, Any] = {"no_fast_path": path != "mitsuba"}
+    if path in ("numpy", "opencl"):
+        options["binning"] = path
+    return CheckContext(ad, "mitsuba", MATERIAL, "", IncidentDirection(*WI), int(n), 1, 0.01, options)
+
+
+def _run_loop(ad, domain, n: int, path: str, chunk: int) -> tuple[float, float, np.ndarray]:
+    """One sample-and-bin step: (wall s, adapter's own s, counts)."""
+    from bsdfcheck.checks.chi2 import sample_histogram
+
+    ctx = _context(ad, n, path)
+    with _Timers(ad.inner, domain) as t:
+        t0 = time.perf_counter()
+        if path == "before":
+            counts, _ = _before_sample_histogram(ctx, domain, chunk)
+        else:
+            counts, _ = sample_histogram(ctx, domain, chunk=chunk)
+        wall = time.perf_counter() - t0
+    return wall, t.adapter_s(path == "mitsuba"), counts
+
+
+def _check_rest(ad, domain, n: int, path: str) -> float:
+    """Seconds of a whole chi2 check outside its sample-and-bin step (integration, statistics)."""
+    from bsdfcheck.checks import chi2
+
+    ctx = _context(ad, n, path)
+    saved = chi2.select_domain
+    chi2.select_domain = lambda _ctx: domain
+    try:
+        r = chi2.run_chi2(ctx)
+    finally:
+        chi2.select_domain = saved
+    return float(r.runtime_s - r.details["time_sampling_s"])
+
+
+def kernel_start_s() -> tuple[float, str]:
+    """The kernel's one-time cost in a fresh process (seconds, backend)."""
+    out = subprocess.run([sys.executable, "-c", START_SCRIPT], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", ".")})
+    t, backend = out.stdout.split()
+    return float(t), backend
+
+
+def figures(n: float = 1e7, repeat: int = 3, chunk: int | None = None, adapter: str = "mitsuba") -> dict:
+    """Figures as a dict (keys as printed by :func:`main`)."""
+    from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.checks.common import CHUNK
+    from bsdfcheck.domain import sphere_domain
+    from bsdfcheck.lobe_domain import lobe_domain
+    from bsdfcheck.results import IncidentDirection
+
+    chunk = CHUNK if chunk is None else int(chunk)
+    n = int(n)
     ad = load_adapter(adapter, MATERIAL)
-    wi = np.tile(IncidentDirection(*WI).vector, (batch, 1))
-    u = np.random.default_rng(1).random((batch, int(getattr(ad, "sample_dimension", 2))))
-    ad.sample(wi[:1000], u[:1000])  # JIT / first-call costs out of the timing
-    out = ad.sample(wi, u)
-    wo, pdf, weight = np.asarray(out[0]), np.asarray(out[1]), np.asarray(out[2])
-    failed = (pdf <= 0.0) | np.all(np.reshape(weight, (batch, -1)) <= 0.0, axis=1)
-    dom = sphere_domain()
-    if not np.array_equal(dom.histogram(wo, failed), _plain_histogram(dom, wo, failed)):
-        raise AssertionError("the blocked binning differs from the plain one")
-    scale = float(n) / batch
-    t_sample = _median_time(lambda: ad.sample(wi, u), repeat) * scale
-    t_bin = _median_time(lambda: dom.histogram(wo, failed), repeat) * scale
-    t_plain = _median_time(lambda: _plain_histogram(dom, wo, failed), repeat) * scale
-    return {
-        "load": os.getloadavg(), "cpus": os.cpu_count(), "n": float(n), "adapter": adapter,
-        "adapter_sample_s": t_sample, "binning_s": t_bin, "binning_plain_s": t_plain,
-        "binning_fraction": t_bin / t_sample, "binning_plain_fraction": t_plain / t_sample,
-    }
+    grids = {"sphere": sphere_domain(), "lobe": lobe_domain(IncidentDirection(*WI).vector, 0.05, 0.2)}
+    start, start_backend = kernel_start_s()
+    out: dict[str, Any] = {"load": os.getloadavg(), "cpus": os.cpu_count(), "n": float(n), "adapter": adapter,
+                           "chunk": chunk, "kernel_start_s": start, "kernel_backend": start_backend, "paths": {}}
+    for grid, dom in grids.items():
+        counts = {}
+        for path in PATHS:  # warm-up: Dr.Jit kernels, the OpenCL program, first-call costs
+            counts[path] = _run_loop(ad, dom, 1 << 16, path, chunk)[2]
+        if not all(np.array_equal(counts["before"], counts[p]) for p in ("numpy", "opencl")):
+            raise AssertionError(f"{grid}: the binning paths disagree")
+        for path in PATHS:
+            runs = [_run_loop(ad, dom, n, path, chunk) for _ in range(repeat)]
+            walls, owns = [r[0] for r in runs], [r[1] for r in runs]
+            fractions = [(w - o) / o for w, o in zip(walls, owns, strict=True)]
+            rest = _check_rest(ad, dom, n, path) if path != "before" else float("nan")
+            own = statistics.median(owns)
+            out["paths"][(grid, path)] = {
+                "wall_s": statistics.median(walls), "adapter_s": own,
+                "loop_s": statistics.median([w - o for w, o in zip(walls, owns, strict=True)]),
+                "fraction": statistics.median(fractions), "check_rest_s": rest,
+                "check_fraction": statistics.median(fractions) + rest / own,
+            }
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,14 +202,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=float, default=1e7)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--chunk", type=int, default=None, help="samples per sample() call (default: chi2's CHUNK)")
     ap.add_argument("--adapter", default="mitsuba")
     a = ap.parse_args(argv)
-    f = figures(a.n, repeat=a.repeat, adapter=a.adapter)
-    print(f"# load average {f['load'][0]:.2f} on {f['cpus']} CPUs; {f['adapter']} adapter, {f['n']:.0e} samples")
-    for k in ("adapter_sample_s", "binning_s", "binning_plain_s"):
-        print(f"{k:24s} {f[k]:8.3f} s")
-    print(f"{'binning_fraction':24s} {f['binning_fraction']:8.3f}    goal <= {GOAL} (plain path: "
-          f"{f['binning_plain_fraction']:.3f})")
+    f = figures(a.n, repeat=a.repeat, chunk=a.chunk, adapter=a.adapter)
+    print(f"# load average {f['load'][0]:.2f} on {f['cpus']} CPUs; {f['adapter']} adapter, {f['n']:.0e} samples in "
+          f"sample() calls of {f['chunk']}; median of {a.repeat}")
+    print(f"# kernel start (fresh process: pyopencl, context, cached build, first launch): "
+          f"{f['kernel_start_s']:.2f} s ({f['kernel_backend']})")
+    print(f"{'grid':7s} {'path':8s} {'adapter s':>10s} {'harness s':>10s} {'overhead':>9s} {'goal':>7s} {'met':>4s}"
+          f" {'+ check s':>10s} {'whole check':>12s}")
+    for (grid, path), r in f["paths"].items():
+        rest = "" if np.isnan(r["check_rest_s"]) else f"{r['check_rest_s']:10.3f} {100 * r['check_fraction']:11.1f}%"
+        print(f"{grid:7s} {path:8s} {r['adapter_s']:10.3f} {r['loop_s']:10.3f} {100 * r['fraction']:8.1f}% "
+              f"{'<= 10%':>7s} {'yes' if r['fraction'] <= GOAL else 'no':>4s} {rest}")
+    print("# overhead = harness time of chi2's sample-and-bin step / the adapter's own time; whole check adds the "
+          "integration of the adapter's pdf and the statistics")
     return 0
 
 

@@ -27,8 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from .domain import Domain
-
 #: Unit tolerance of chi2's non-unit ``wo`` check (harness/checks/chi2.py ``UNIT_TOLERANCE``).
 UNIT_TOLERANCE = 1e-5
 #: Issue names of :func:`check_and_bin`, in the kernel's counter order.
@@ -57,7 +55,7 @@ def _zero_weight(weight: np.ndarray) -> np.ndarray:
     return zero if zero.ndim == 1 else np.all(zero, axis=1)
 
 
-def check_and_bin(domain: Domain, wo: np.ndarray, pdf: np.ndarray, weight: np.ndarray,
+def check_and_bin(domain: Any, wo: np.ndarray, pdf: np.ndarray, weight: np.ndarray,
                   unit_tol: float = UNIT_TOLERANCE) -> tuple[np.ndarray, dict[str, int]]:
     """Counts (``n_cells + 1``, last = failed) and protocol issues of one batch, in numpy.
 
@@ -75,12 +73,14 @@ def check_and_bin(domain: Domain, wo: np.ndarray, pdf: np.ndarray, weight: np.nd
     off = ~failed & finite_wo & (np.abs(np.sqrt(norm2) - 1.0) > unit_tol)
     issues["non_unit_wo"] = int(np.count_nonzero(off))
     failed |= ~finite_wo
-    return domain.histogram(wo, failed), issues
+    return domain.numpy_histogram(wo, failed), issues
 
 
-def kernel_bins(domain: Domain) -> bool:
-    """Whether :class:`Binner` bins ``domain`` in the kernel (else it bins with numpy)."""
-    if type(domain).cell_index is not Domain.cell_index or domain.frame is not None:
+def kernel_bins(domain: Any) -> bool:
+    """Whether :class:`Binner` bins ``domain`` (a :class:`~bsdfcheck.domain.Domain`) in the kernel (else
+    it bins with numpy): plain cells (:attr:`~bsdfcheck.domain.Domain.plain_cells`), the sphere grid's
+    arithmetic or increasing edges from 0 to 2 pi and -1 to 1."""
+    if not getattr(domain, "plain_cells", False):
         return False
     if domain.n_cells + 1 > MAX_CELLS:
         return False
@@ -128,14 +128,14 @@ class Binner:
 
     Parameters
     ----------
-    domain : Domain
+    domain : bsdfcheck.domain.Domain
     device : int or None
         OpenCL device index (``None``: the default device).
     use_kernel : bool or None
         ``None``: the kernel where available; ``False``: numpy only.
     """
 
-    def __init__(self, domain: Domain, device: int | None = None, use_kernel: bool | None = None,
+    def __init__(self, domain: Any, device: int | None = None, use_kernel: bool | None = None,
                  unit_tol: float = UNIT_TOLERANCE):
         self.domain = domain
         self.unit_tol = float(unit_tol)
@@ -149,7 +149,7 @@ class Binner:
             self._setup(device)
 
     @staticmethod
-    def backend_for(domain: Domain, device: int | None = None, use_kernel: bool | None = None) -> str:
+    def backend_for(domain: Any, device: int | None = None, use_kernel: bool | None = None) -> str:
         """``opencl`` or ``numpy``: how a :class:`Binner` with these arguments bins."""
         ok = use_kernel is not False and kernel_bins(domain) and opencl_binning_available(device)
         return "opencl" if ok else "numpy"
@@ -267,7 +267,7 @@ class Binner:
             failed = mask
         n = len(wo) // VW * VW
         if not self.kernel or n == 0:
-            self.counts += self.domain.histogram(wo, failed)
+            self.counts += self.domain.numpy_histogram(wo, failed)
             return
         wo = np.ascontiguousarray(wo, dtype=np.float64)
         flags = np.ascontiguousarray(failed).view(np.uint8)
@@ -276,7 +276,7 @@ class Binner:
             rec = np.concatenate([rec, np.arange(n, len(wo))])
         if len(rec):
             self.rechecked += len(rec)
-            self.counts += self.domain.histogram(wo[rec], failed[rec])
+            self.counts += self.domain.numpy_histogram(wo[rec], failed[rec])
 
     def result(self) -> tuple[np.ndarray, dict[str, int]]:
         """``(counts, issues)`` of every batch so far (issues with a count of 0 included)."""
@@ -285,8 +285,17 @@ class Binner:
         return self.counts.copy(), dict(self.issues)
 
 
-def histogram(domain: Domain, wo: np.ndarray, failed: np.ndarray, use_kernel: bool | None = None) -> np.ndarray:
+def histogram(domain: Any, wo: np.ndarray, failed: np.ndarray, use_kernel: bool | None = None) -> np.ndarray:
     """:meth:`Domain.histogram` through :class:`Binner` (the kernel where it applies): the same counts."""
     b = Binner(domain, use_kernel=use_kernel)
     b.add_failed(wo, failed)
     return b.result()[0]
+
+
+def kernel_histogram(domain: Any, wo: np.ndarray, failed: np.ndarray, start: bool = False) -> np.ndarray | None:
+    """:meth:`Domain.histogram` in the kernel, or None where it does not run: a domain
+    :func:`kernel_bins` refuses, no float64 OpenCL device, or (``start=False``) OpenCL binning not
+    loaded in this process yet."""
+    if not kernel_bins(domain) or (not start and not opencl_started()) or not opencl_binning_available():
+        return None
+    return histogram(domain, wo, failed)

@@ -17,8 +17,10 @@ import numpy as np
 
 from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 
-#: Rows per block of :meth:`Domain.histogram` (its temporaries, ~10 arrays of 8 bytes a row, stay in cache).
+#: Rows per block of :meth:`Domain.numpy_histogram` (its temporaries, ~10 arrays of 8 bytes a row, stay in cache).
 HISTOGRAM_BLOCK = 1 << 15
+#: Smallest batch :meth:`Domain.histogram` hands to an already loaded OpenCL kernel (a launch costs ~0.1 ms).
+KERNEL_MIN_BATCH = 1 << 14
 
 
 @dataclass
@@ -149,12 +151,34 @@ class Domain:
         zz1, pp1 = np.meshgrid(z1, p1, indexing="ij")
         return np.stack([pp0.ravel(), pp1.ravel(), zz0.ravel(), zz1.ravel()], axis=-1)
 
-    def histogram(self, wo: np.ndarray, failed: np.ndarray) -> np.ndarray:
+    @property
+    def plain_cells(self) -> bool:
+        """Whether the cells are :class:`Domain`'s own (this class's :meth:`cell_index`, no frame): the
+        domains :mod:`bsdfcheck.binning`'s kernel bins (with uniform or increasing edges)."""
+        return type(self).cell_index is Domain.cell_index and self.frame is None
+
+    def histogram(self, wo: np.ndarray, failed: np.ndarray, kernel: bool | None = None) -> np.ndarray:
         """Counts of length ``n_cells + 1``; the last entry counts failed samples.
 
-        ``wo`` of failed samples may hold anything (NaN included): they are not binned. Binned in
-        blocks of :data:`HISTOGRAM_BLOCK` rows: the temporaries of a block stay in cache and are
-        reused, where those of a whole 1e6-sample batch (8 MB each) are fresh pages every call (3x
+        ``wo`` of failed samples may hold anything (NaN included): they are not binned. ``kernel``:
+        ``False`` bins in numpy (:meth:`numpy_histogram`); ``True`` in :mod:`bsdfcheck.binning`'s OpenCL
+        kernel where it applies (starting OpenCL if needed); ``None`` (default) in the kernel only when
+        this process has it loaded already and the batch is at least :data:`KERNEL_MIN_BATCH` rows.
+        The counts are the same.
+        """
+        if kernel is not False and self.plain_cells and len(wo) >= (1 if kernel else KERNEL_MIN_BATCH):
+            from .binning import kernel_histogram
+
+            counts = kernel_histogram(self, wo, failed, start=bool(kernel))
+            if counts is not None:
+                return counts
+        return self.numpy_histogram(wo, failed)
+
+    def numpy_histogram(self, wo: np.ndarray, failed: np.ndarray) -> np.ndarray:
+        """:meth:`histogram` in numpy.
+
+        Binned in blocks of :data:`HISTOGRAM_BLOCK` rows: the temporaries of a block stay in cache and
+        are reused, where those of a whole 1e6-sample batch (8 MB each) are fresh pages every call (3x
         the time; benchmarks/bench_overhead.py). The counts do not depend on the block size.
         """
         failed = np.asarray(failed)

@@ -178,3 +178,25 @@ def test_chi2_counts_are_the_same_with_either_binning() -> None:
     for _wi, _u, wo, pdf, weight in iter_samples(ctx, ctx.samples, chunk=1 << 16):
         ref += check_and_bin(sphere_domain(), wo, pdf, weight)[0]
     assert np.array_equal(out["numpy"][0], ref)
+
+
+def test_domain_histogram_uses_the_kernel_only_when_asked_or_loaded(monkeypatch) -> None:
+    """Domain.histogram: kernel=True bins in the kernel, kernel=False in numpy, the default only
+    once the kernel is loaded (and from KERNEL_MIN_BATCH rows on); every way the same counts."""
+    from bsdfcheck import domain as domain_mod
+
+    dom = lobe_domain(WI, 0.02, 0.05)
+    rng = np.random.default_rng(8)
+    wo = rng.normal(size=(domain_mod.KERNEL_MIN_BATCH + 5, 3))
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    failed = rng.random(len(wo)) < 0.2
+    ref = dom.numpy_histogram(wo, failed)
+    calls = []
+    real = binning.histogram
+    monkeypatch.setattr(binning, "histogram", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert np.array_equal(dom.histogram(wo, failed, kernel=False), ref) and not calls
+    assert np.array_equal(dom.histogram(wo, failed, kernel=True), ref) and len(calls) == 1
+    assert binning.opencl_started()
+    assert np.array_equal(dom.histogram(wo, failed), ref) and len(calls) == 2
+    assert np.array_equal(dom.histogram(wo[:100], failed[:100]), dom.numpy_histogram(wo[:100], failed[:100]))
+    assert len(calls) == 2  # a small batch stays in numpy

@@ -74,16 +74,17 @@ def test_histogram_equals_plain_binning(dom: Domain, monkeypatch) -> None:
     wo = np.concatenate([edges, wo, edges])
     failed = rng.random(len(wo)) < 0.1
     ref = _reference_histogram(dom, wo, failed)
-    fast = dom.histogram(wo, failed)
+    fast = dom.numpy_histogram(wo, failed)
     assert fast.dtype == np.int64 and fast.sum() == len(wo)
     assert np.array_equal(fast, ref)
+    assert np.array_equal(dom.histogram(wo, failed), ref)  # the OpenCL kernel where it is loaded, else numpy
     # the edge-exact and special directions alone, none failed
     none = np.zeros(len(edges), dtype=bool)
     assert np.array_equal(dom.histogram(edges, none), _reference_histogram(dom, edges, none))
     # indices of failed samples instead of a mask, and another block size: the same counts
     assert np.array_equal(dom.histogram(wo, np.nonzero(failed)[0]), ref)
     monkeypatch.setattr(domain_mod, "HISTOGRAM_BLOCK", 1000)
-    assert np.array_equal(dom.histogram(wo, failed), ref)
+    assert np.array_equal(dom.numpy_histogram(wo, failed), ref)
 
 
 def test_cell_index_unchanged_on_edges() -> None:
