@@ -74,9 +74,9 @@ LLVM_GLOBS = (
 )
 #: Largest batch of one Dr.Jit histogram kernel launch (bounds memory at ~1 GB).
 HISTOGRAM_CHUNK = 1 << 25
-#: From this many samples on, the domains the Dr.Jit kernel does not bin (lobe grids) are binned by the
-#: harness's OpenCL kernel (bsdfcheck.binning.KERNEL_MIN_SAMPLES: below it, starting OpenCL costs more).
-KERNEL_BINNING_SAMPLES = 1 << 24
+#: :meth:`MitsubaAdapter._edges_histogram` trusts Dr.Jit's float64 phi this far (rad) from a cell edge
+#: (far above the few-ulp differences between its atan2 and numpy's arctan2).
+PHI_MARGIN = 1e-9
 #: The model of the plugin and XML materials (``mitsuba:PLUGIN,...``, ``@bsdf.xml``).
 MITSUBA_MODEL = "mitsuba"
 #: Material keys of a plugin material that are not Mitsuba plugin parameters: the plugin itself,
@@ -441,10 +441,7 @@ class MitsubaAdapter:
             if not self.rich:
                 return np.zeros((0, 3)), empty, empty
             return np.zeros((0, 3)), empty, np.zeros((0, self.channels)), np.zeros(0, dtype=bool)
-        u1 = np.ascontiguousarray(u[:, 0])
-        u2 = (u1, np.ascontiguousarray(u[:, 1])) if not self.rich else \
-            (np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(u[:, 2]))
-        bs, weight = self.bsdf.sample(self.ctx, self._si(wi), mi.Float(u1), mi.Point2f(*u2))
+        bs, weight = self._dr_sample(wi, u)
         if not self.rich:
             self.dr.eval(bs.wo, bs.pdf, weight)  # one kernel for every output (each conversion would launch its own)
             wo = np.stack([self._np(bs.wo.x), self._np(bs.wo.y), self._np(bs.wo.z)], axis=-1)
@@ -455,6 +452,15 @@ class MitsubaAdapter:
         wo = np.stack([self._np(bs.wo.x, n), self._np(bs.wo.y, n), self._np(bs.wo.z, n)], axis=-1)
         delta = self._np(is_delta, n) != 0
         return wo, self._np(bs.pdf, n), self._color(weight, n), delta
+
+    def _dr_sample(self, wi: np.ndarray, u: np.ndarray):
+        """``bsdf.sample`` on a non-empty batch: Mitsuba's ``(BSDFSample3f, weight)`` (see :meth:`sample`)."""
+        mi = self.mi
+        u = np.asarray(u, dtype=np.float32)
+        u1 = np.ascontiguousarray(u[:, 0])
+        u2 = (u1, np.ascontiguousarray(u[:, 1])) if not self.rich else \
+            (np.ascontiguousarray(u[:, 1]), np.ascontiguousarray(u[:, 2]))
+        return self.bsdf.sample(self.ctx, self._si(wi), mi.Float(u1), mi.Point2f(*u2))
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """``bsdf.eval`` divided by ``|cos theta_o|`` (Mitsuba's eval includes the cosine).
@@ -484,11 +490,15 @@ class MitsubaAdapter:
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
         """Sample with Mitsuba's own PCG32 and bin inside one Dr.Jit kernel per chunk.
 
-        Only the uniform unrotated ``(phi, cos theta)`` grid is binned in the kernel; any other
-        domain falls back to numpy binning of :meth:`sample` batches. Random numbers are
-        ``PCG32`` streams seeded by TEA from ``(index, seed)``, as in Mitsuba's ChiSquareTest.
+        The uniform unrotated ``(phi, cos theta)`` grid is sampled and binned in the kernel, with
+        ``PCG32`` streams seeded by TEA from ``(index, seed)`` as in Mitsuba's ChiSquareTest. Other
+        unrotated grids with increasing edges (the lobe-adapted ones) are binned inside Dr.Jit too
+        (:meth:`_edges_histogram`: numpy's random numbers, the counts of :meth:`_numpy_histogram`
+        exactly); any other domain falls back to numpy binning of :meth:`sample` batches.
         """
         if not _uniform(domain):
+            if _plain_edges(domain):
+                return self._edges_histogram(wi, n, seed, domain)
             return self._numpy_histogram(wi, n, seed, domain)
         # Plugin and XML materials: three PCG32 numbers per sample (sample1, then sample2); a delta
         # sample counts as failed (docs/adapters.md, "Optional declarations"), as does a sample whose
@@ -530,11 +540,68 @@ class MitsubaAdapter:
             done += m
         return counts
 
+    def _edges_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20) -> np.ndarray:
+        """:meth:`_numpy_histogram`'s counts, exactly, with the binning inside Dr.Jit (lobe grids).
+
+        The same random numbers (numpy's, per chunk) and the same :meth:`sample` kernel; the failed
+        samples as there, then ``wo`` in float64 (exact from float32), ``z`` clamped and both cells by
+        a branch-free binary search on the edges (``searchsorted(e, x, 'right') - 1``, clipped) and
+        ``phi`` by Dr.Jit's float64 ``atan2``. Its ``phi`` is trusted only :data:`PHI_MARGIN` away
+        from an edge (numpy's arctan2 rounds differently): those samples are binned on the host with
+        ``domain.numpy_histogram``. Only the counts leave Dr.Jit.
+        """
+        mi, dr = self.mi, self.dr
+        rng = np.random.default_rng(seed)
+        phi_e, z_e = mi.Float64(domain.phi_edges), mi.Float64(domain.z_edges)
+        counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
+        done = 0
+        while done < n:
+            m = min(chunk, n - done)
+            u = rng.random((m, self.sample_dimension))
+            bs, weight = self._dr_sample(np.broadcast_to(wi, (m, 3)), u)
+            width = dr.zeros(mi.Float64, m)  # literals of width 1 (a conductor's pdf) -> width m
+            x, y, z = (mi.Float64(c) + width for c in (bs.wo.x, bs.wo.y, bs.wo.z))
+            pdf = mi.Float64(bs.pdf) + width
+            zero = mi.Float64(weight[0]) + width == 0
+            for c in range(1, self.channels if self.rich else 1):
+                zero &= weight[c] == 0
+            failed = ~dr.isfinite(pdf) | (pdf <= 0) | zero | ~(dr.isfinite(x) & dr.isfinite(y) & dr.isfinite(z))
+            if self.rich:
+                failed |= mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+            counts += self._dr_bin(x, y, z, failed, domain, phi_e, z_e)[0]
+            done += m
+        return counts
+
+    def _dr_bin(self, x, y, z, failed, domain, phi_e=None, z_e=None) -> tuple[np.ndarray, int]:
+        """Counts (``n_cells + 1``) of Dr.Jit float64 directions ``x, y, z`` (``failed``: the absorbed
+        cell) over ``domain``'s edges, equal to ``domain.numpy_histogram`` of the same directions, and
+        how many were binned on the host (within :data:`PHI_MARGIN` of a phi edge); see
+        :meth:`_edges_histogram`."""
+        mi, dr = self.mi, self.dr
+        phi_e = mi.Float64(domain.phi_edges) if phi_e is None else phi_e
+        z_e = mi.Float64(domain.z_edges) if z_e is None else z_e
+        n_phi, n_cells = domain.n_phi, domain.n_cells
+        iz = _dr_search(mi, dr, z_e, dr.clip(z, -1.0, 1.0), len(domain.z_edges))
+        phi = dr.atan2(y, x)
+        phi = dr.select(phi < 0, phi + TWO_PI, phi)
+        ip = _dr_search(mi, dr, phi_e, phi, len(domain.phi_edges))
+        near = (phi - dr.gather(mi.Float64, phi_e, ip) < PHI_MARGIN) | \
+            (dr.gather(mi.Float64, phi_e, ip + 1) - phi < PHI_MARGIN)
+        again = near & ~failed
+        cell = dr.select(failed, n_cells, dr.select(again, n_cells + 1, iz * n_phi + ip))
+        hist = dr.zeros(mi.UInt32, n_cells + 2)
+        dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), mi.UInt32(cell))
+        dr.eval(hist)
+        counts = np.asarray(hist, dtype=np.int64)[:-1]
+        idx = dr.compress(again)
+        if dr.width(idx):
+            v = np.stack([np.asarray(dr.gather(mi.Float64, c, idx), dtype=np.float64) for c in (x, y, z)], -1)
+            counts = counts + domain.numpy_histogram(v, np.zeros(len(v), dtype=bool))
+        return counts, int(dr.width(idx))
+
     def _numpy_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20) -> np.ndarray:
-        """Bin :meth:`sample` batches with the harness's binning (``domain.histogram``: the OpenCL
-        kernel of bsdfcheck.binning from :data:`KERNEL_BINNING_SAMPLES` samples on, else numpy; the same
-        counts); delta samples count as failed (docs/adapters.md, "Optional declarations")."""
-        kernel = True if n >= KERNEL_BINNING_SAMPLES else None
+        """Bin :meth:`sample` batches with ``domain.histogram`` (rotated grids, the slope chart); delta
+        samples count as failed (docs/adapters.md, "Optional declarations")."""
         rng = np.random.default_rng(seed)
         counts = np.zeros(domain.n_cells + 1, dtype=np.int64)
         done = 0
@@ -546,9 +613,34 @@ class MitsubaAdapter:
             failed = ~np.isfinite(pdf) | (pdf <= 0.0) | zero | ~np.all(np.isfinite(wo), axis=1)
             if len(out) == 4:
                 failed |= np.asarray(out[3], dtype=bool)
-            counts += domain.histogram(np.where(failed[:, None], 0.0, wo), failed, kernel=kernel)
+            counts += domain.histogram(np.where(failed[:, None], 0.0, wo), failed)
             done += m
         return counts
+
+
+def _plain_edges(domain) -> bool:
+    """Whether :meth:`MitsubaAdapter._edges_histogram` bins ``domain``: :class:`Domain`'s own cells
+    (no frame) with increasing edges from 0 to 2 pi and -1 to 1 (the lobe-adapted grids)."""
+    if not getattr(domain, "plain_cells", False):
+        return False
+    p, z = np.asarray(domain.phi_edges), np.asarray(domain.z_edges)
+    return bool(len(p) >= 2 and len(z) >= 2 and np.all(np.diff(p) > 0.0) and np.all(np.diff(z) > 0.0)
+                and p[0] == 0.0 and p[-1] == TWO_PI and z[0] == -1.0 and z[-1] == 1.0)
+
+
+def _dr_search(mi, dr, edges, x, n_edges: int):
+    """``searchsorted(edges, x, 'right') - 1`` clipped to ``[0, n_edges - 2]`` for ``x >= edges[0]``,
+    as a branch-free binary search in Dr.Jit (Khuong & Morin 2017, "Array layouts for
+    comparison-based searching": the largest ``c <= n_edges - 2`` with ``edges[c] <= x``)."""
+    last = n_edges - 2
+    c = dr.zeros(mi.UInt32, dr.width(x))
+    step = 1 << max(last.bit_length() - 1, 0)
+    while step >= 1:
+        cand = c + step
+        ok = (cand <= last) & (dr.gather(mi.Float64, edges, dr.minimum(cand, last)) <= x)
+        c = dr.select(ok, cand, c)
+        step >>= 1
+    return c
 
 
 def _uniform(domain) -> bool:

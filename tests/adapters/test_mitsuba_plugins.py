@@ -673,3 +673,56 @@ def test_roughdielectric_agrees_with_the_reference_dielectric_under_mitsubas_con
                         "diff", 50_000, 1, 0.01, {}))
     assert bad.status.value == "failed" and "correlated shadowing" in bad.reason, bad.reason
 
+
+
+# --- lobe grids binned inside Dr.Jit (MitsubaAdapter._edges_histogram) ----------------------------------------------
+@pytest.mark.parametrize("name", ["roughconductor-ggx-vndf", "plastic", "roughdielectric-ggx-1.5"])
+def test_lobe_grid_histogram_in_drjit_equals_numpy_binning(name):
+    # The same random numbers and sample kernel as _numpy_histogram, binned in Dr.Jit: the same counts exactly
+    # (delta samples and zero weights failed, as there), over several chunks and a partial one.
+    from bsdfcheck.lobe_domain import lobe_domain
+
+    a = adapter(name)
+    dom = lobe_domain(WI, 0.05, 0.1)
+    n = 3 * (1 << 15) + 17
+    k = a._edges_histogram(WI, n, 3, dom, chunk=1 << 15)
+    assert np.array_equal(k, a._numpy_histogram(WI, n, 3, dom, chunk=1 << 15))
+    assert np.array_equal(a.histogram(WI, n, 3, dom), a._numpy_histogram(WI, n, 3, dom))  # the path histogram takes
+
+
+def test_legacy_lobe_grid_histogram_in_drjit_equals_numpy_binning():
+    from bsdfcheck.lobe_domain import lobe_domain
+
+    a = MitsubaAdapter({"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05})
+    dom = lobe_domain(WI, 0.05, 0.2)
+    assert np.array_equal(a.histogram(WI, 100_003, 9, dom), a._numpy_histogram(WI, 100_003, 9, dom))
+
+
+def test_drjit_edge_binning_on_edges_poles_and_wrap():
+    # Float32 directions on and one float32 ulp next to every edge, the poles, signed zeros at the phi = 0 / 2 pi
+    # wrap: Dr.Jit's cells equal numpy's (Domain.numpy_histogram) on the same directions; some go to the host.
+    from bsdfcheck.lobe_domain import lobe_domain
+
+    a = adapter("roughconductor-ggx-vndf")
+    mi = a.mi
+    dom = lobe_domain(WI, 0.02, 0.05)
+    phi = np.concatenate([dom.phi_edges, 0.5 * (dom.phi_edges[1:] + dom.phi_edges[:-1])])
+    z = np.concatenate([dom.z_edges, 0.5 * (dom.z_edges[1:] + dom.z_edges[:-1])])
+    pp, zz = np.meshgrid(phi, z)
+    s = np.sqrt(np.clip(1.0 - zz.ravel() ** 2, 0.0, 1.0))
+    w = np.stack([s * np.cos(pp.ravel()), s * np.sin(pp.ravel()), zz.ravel()], -1).astype(np.float32)
+    moved = [w]
+    for axis in range(3):
+        for to in (np.float32(np.inf), np.float32(-np.inf)):
+            m = w.copy()
+            m[:, axis] = np.nextafter(m[:, axis], to)
+            moved.append(m)
+    special = np.array([[0, 0, 1], [0, 0, -1], [-0.0, -0.0, 1], [1, 0, 0], [1, -0.0, 0], [-1, 0, 0], [-1, -0.0, 0],
+                        [1, 1e-30, 0], [1, -1e-30, 0], [1, -1e-45, 0], [0, 0, 0]], dtype=np.float32)
+    v = np.concatenate([*moved, special]).astype(np.float64)
+    failed = np.zeros(len(v), dtype=bool)
+    failed[::11] = True
+    x, y, zc = (mi.Float64(np.ascontiguousarray(v[:, i])) for i in range(3))
+    counts, host = a._dr_bin(x, y, zc, mi.Bool(failed), dom)
+    assert np.array_equal(counts, dom.numpy_histogram(v, failed))
+    assert 0 < host < len(v) // 2
