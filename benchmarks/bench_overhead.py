@@ -22,8 +22,9 @@ fast path its ``histogram`` call less the harness's ``Domain.histogram`` inside 
 rest of the sample-and-bin step (random numbers, ``wi``, CheckedAdapter, validation, binning);
 ``fraction = loop_s / adapter_s`` (the goal). The load average is printed first: timings on a
 shared machine are noisy, and Dr.Jit's LLVM backend is multi-threaded while numpy is not, so the
-fraction grows with the load. ``check_fraction`` adds the rest of a whole chi2 check (integration of
-the adapter's pdf, statistics; one run at ``n`` per grid and path, ``before`` excluded) to the loop.
+fraction grows with the load. ``check_fraction`` is the same for a whole chi2 check (one run at ``n``
+per grid and path, ``before`` excluded): the integration and the statistics added to the harness's
+time (``check_rest_s``), the adapter's ``pdf`` calls of the integration to its own (``check_pdf_s``).
 ``kernel_start_s`` is the one-time cost of the kernel in a fresh process (import pyopencl, context,
 cached build, first launch), which option ``binning=auto`` weighs (bsdfcheck.binning.KERNEL_MIN_SAMPLES).
 """
@@ -139,18 +140,30 @@ def _run_loop(ad, domain, n: int, path: str, chunk: int) -> tuple[float, float, 
     return wall, t.adapter_s(path == "mitsuba"), counts
 
 
-def _check_rest(ad, domain, n: int, path: str) -> float:
-    """Seconds of a whole chi2 check outside its sample-and-bin step (integration, statistics)."""
+def _check_rest(ad, domain, n: int, path: str) -> tuple[float, float]:
+    """A whole chi2 check outside its sample-and-bin step (integration, statistics): (harness s, adapter s),
+    the adapter's share being its ``pdf`` calls of the integration."""
     from bsdfcheck.checks import chi2
 
     ctx = _context(ad, n, path)
-    saved = chi2.select_domain
+    saved, saved_pdf = chi2.select_domain, ad.inner.pdf
+    spent = [0.0]
+
+    def pdf(*a):
+        t0 = time.perf_counter()
+        try:
+            return saved_pdf(*a)
+        finally:
+            spent[0] += time.perf_counter() - t0
+
     chi2.select_domain = lambda _ctx: domain
+    ad.inner.pdf = pdf
     try:
         r = chi2.run_chi2(ctx)
     finally:
         chi2.select_domain = saved
-    return float(r.runtime_s - r.details["time_sampling_s"])
+        del ad.inner.__dict__["pdf"]
+    return float(r.runtime_s - r.details["time_sampling_s"]) - spent[0], spent[0]
 
 
 def kernel_start_s() -> tuple[float, str]:
@@ -186,13 +199,13 @@ def figures(n: float = 1e7, repeat: int = 3, chunk: int | None = None, adapter: 
             runs = [_run_loop(ad, dom, n, path, chunk) for _ in range(repeat)]
             walls, owns = [r[0] for r in runs], [r[1] for r in runs]
             fractions = [(w - o) / o for w, o in zip(walls, owns, strict=True)]
-            rest = _check_rest(ad, dom, n, path) if path != "before" else float("nan")
+            rest, rest_own = _check_rest(ad, dom, n, path) if path != "before" else (float("nan"), 0.0)
             own = statistics.median(owns)
+            loop = statistics.median([w - o for w, o in zip(walls, owns, strict=True)])
             out["paths"][(grid, path)] = {
-                "wall_s": statistics.median(walls), "adapter_s": own,
-                "loop_s": statistics.median([w - o for w, o in zip(walls, owns, strict=True)]),
-                "fraction": statistics.median(fractions), "check_rest_s": rest,
-                "check_fraction": statistics.median(fractions) + rest / own,
+                "wall_s": statistics.median(walls), "adapter_s": own, "loop_s": loop,
+                "fraction": statistics.median(fractions), "check_rest_s": rest, "check_pdf_s": rest_own,
+                "check_fraction": (loop + rest) / (own + rest_own),
             }
     return out
 
@@ -211,13 +224,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# kernel start (fresh process: pyopencl, context, cached build, first launch): "
           f"{f['kernel_start_s']:.2f} s ({f['kernel_backend']})")
     print(f"{'grid':7s} {'path':8s} {'adapter s':>10s} {'harness s':>10s} {'overhead':>9s} {'goal':>7s} {'met':>4s}"
-          f" {'+ check s':>10s} {'whole check':>12s}")
+          f" {'+ check s':>10s} {'+ pdf s':>8s} {'whole check':>12s}")
     for (grid, path), r in f["paths"].items():
-        rest = "" if np.isnan(r["check_rest_s"]) else f"{r['check_rest_s']:10.3f} {100 * r['check_fraction']:11.1f}%"
+        rest = "" if np.isnan(r["check_rest_s"]) else \
+            f"{r['check_rest_s']:10.3f} {r['check_pdf_s']:8.3f} {100 * r['check_fraction']:11.1f}%"
         print(f"{grid:7s} {path:8s} {r['adapter_s']:10.3f} {r['loop_s']:10.3f} {100 * r['fraction']:8.1f}% "
               f"{'<= 10%':>7s} {'yes' if r['fraction'] <= GOAL else 'no':>4s} {rest}")
-    print("# overhead = harness time of chi2's sample-and-bin step / the adapter's own time; whole check adds the "
-          "integration of the adapter's pdf and the statistics")
+    print("# overhead = harness time of chi2's sample-and-bin step / the adapter's own time; whole check: the same "
+          "with the integration and statistics (+ check s, harness) and the adapter's pdf calls (+ pdf s, adapter)")
     return 0
 
 

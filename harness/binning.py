@@ -91,20 +91,35 @@ def kernel_bins(domain: Any) -> bool:
                 and p[0] == 0.0 and p[-1] == 2.0 * np.pi and z[0] == -1.0 and z[-1] == 1.0)
 
 
+def binning_device() -> int | None:
+    """The OpenCL device the kernel runs on: the first CPU device (float64 ones first; the samples
+    are in host memory), whatever ``--device`` chose for the reference kernels; None without one."""
+    try:
+        from bsdfcheck.reference_impl.opencl_backend import resolve_device
+
+        return resolve_device("cpu")
+    except Exception:  # noqa: BLE001 - no pyopencl, no platform, no CPU device
+        return None
+
+
 def opencl_binning_available(device: int | None = None) -> bool:
-    """Whether an OpenCL device with float64 is there for the kernel (False without pyopencl)."""
-    from bsdfcheck.reference_impl.opencl_backend import device_has_fp64, opencl_available
+    """Whether the kernel can run: an OpenCL CPU device with float64 (``device``: an index of
+    ``bsdfcheck devices`` instead); False without pyopencl."""
+    device = binning_device() if device is None else device
+    if device is None:
+        return False
+    from bsdfcheck.reference_impl.opencl_backend import device_has_fp64
 
     try:
-        return opencl_available() and device_has_fp64(device)
+        return device_has_fp64(device)
     except Exception:  # noqa: BLE001 - no usable device
         return False
 
 
-def opencl_started(device: int | None = None) -> bool:
-    """Whether this process has the binning kernel of ``device`` loaded already (then it costs nothing more)."""
+def opencl_started() -> bool:
+    """Whether this process has the binning kernel loaded already (then it costs nothing more)."""
     with _lock:
-        return device in _programs
+        return bool(_programs)
 
 
 def _program(device: int | None):
@@ -130,7 +145,7 @@ class Binner:
     ----------
     domain : bsdfcheck.domain.Domain
     device : int or None
-        OpenCL device index (``None``: the default device).
+        OpenCL device index (``None``: :func:`binning_device`, the CPU device).
     use_kernel : bool or None
         ``None``: the kernel where available; ``False``: numpy only.
     """
@@ -146,7 +161,7 @@ class Binner:
         #: How the batches are binned: ``opencl`` or ``numpy``.
         self.backend = "opencl" if self.kernel else "numpy"
         if self.kernel:
-            self._setup(device)
+            self._setup(binning_device() if device is None else device)
 
     @staticmethod
     def backend_for(domain: Any, device: int | None = None, use_kernel: bool | None = None) -> str:

@@ -76,13 +76,15 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
     size = min(chunk, n)
     u_buf = np.empty((size, dim))
     w_buf = np.empty((size, 3))
+    w_all = np.empty((size, 3))
+    w_all[:] = wi
     done = 0
     while done < n:
         m = min(chunk, n - done)
         u = u_buf[:m]
         rng.random(out=u)  # the numbers of rng.random((m, dim)), into the buffer
         w = w_buf[:m]
-        w[:] = wi  # refilled every chunk: an adapter may have written to it
+        np.copyto(w, w_all[:m])  # refilled every chunk (an adapter may write to it); a copy is 3x a broadcast
         wo, pdf, weight = adapter.sample(w, u)
         if ctx.progress is not None:
             ctx.progress(m)
@@ -96,21 +98,13 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
 
 def binner_options(ctx: CheckContext, n: int) -> dict[str, Any]:
     """:class:`~bsdfcheck.binning.Binner` arguments for option ``binning``: ``numpy``, ``opencl`` (the
-    kernel where a float64 OpenCL device is there) or ``auto`` (default: the kernel from
-    :data:`~bsdfcheck.binning.KERNEL_MIN_SAMPLES` samples on, or whenever OpenCL is already up in this
-    process; below that its one-time start costs more than it saves), on the device of option ``device``."""
+    kernel where a float64 OpenCL CPU device is there) or ``auto`` (default: the kernel from
+    :data:`~bsdfcheck.binning.KERNEL_MIN_SAMPLES` samples on, or whenever it is loaded in this
+    process already; below that its one-time start costs more than it saves)."""
     mode = str(ctx.options.get("binning", "auto")).lower()
-    if mode == "numpy":
+    if mode == "numpy" or (mode == "auto" and n < KERNEL_MIN_SAMPLES and not opencl_started()):
         return {"use_kernel": False}
-    try:
-        from bsdfcheck.reference_impl.opencl_backend import resolve_device
-
-        device = resolve_device(ctx.options.get("device"))
-    except (LookupError, ValueError, ImportError):
-        return {"use_kernel": False}
-    if mode == "auto" and n < KERNEL_MIN_SAMPLES and not opencl_started(device):
-        return {"use_kernel": False}
-    return {"device": device}
+    return {}
 
 
 # --- chunked sample streams (docs/distributed.md) ---------------------------------------------
