@@ -241,17 +241,20 @@ INLINE UV failed_codes(uint i, __global const double *wo, __global const uchar *
     n_rec[l] = r;
 
 #define SUM8(v) ((v).s0 + (v).s1 + (v).s2 + (v).s3 + (v).s4 + (v).s5 + (v).s6 + (v).s7)
-#define COUNT_ARGS const uint n_vec, const uint per_lane, const uint n_bins, __global uint *hist, \
-    __global uint *issues, __global uint *rec, __global uint *n_rec
+#define COUNT_ARGS const uint n_vec, const uint per_lane, const uint n_bins, __global uint *restrict hist, \
+    __global uint *restrict issues, __global uint *restrict rec, __global uint *restrict n_rec
 
-__kernel void count_checked_kernel(__global const double *wo, __global const double *pdf, __global const double *w,
+/* restrict: the buffers never alias (the counting loop then keeps no reloads) */
+__kernel void count_checked_kernel(__global const double *restrict wo, __global const double *restrict pdf,
+                                   __global const double *restrict w,
                                    const uint channels, const uint w_stride, const double unit_tol, GRID_ARGS,
                                    COUNT_ARGS)
 {
     COUNT_LOOP(checked_codes(i, wo, pdf, w, channels, w_stride, unit_tol, GRID_PASS))
 }
 
-__kernel void count_failed_kernel(__global const double *wo, __global const uchar *failed, GRID_ARGS, COUNT_ARGS)
+__kernel void count_failed_kernel(__global const double *restrict wo, __global const uchar *restrict failed, GRID_ARGS,
+                                  COUNT_ARGS)
 {
     COUNT_LOOP(failed_codes(i, wo, failed, GRID_PASS))
 }

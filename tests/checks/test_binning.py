@@ -200,3 +200,39 @@ def test_domain_histogram_uses_the_kernel_only_when_asked_or_loaded(monkeypatch)
     assert np.array_equal(dom.histogram(wo, failed), ref) and len(calls) == 2
     assert np.array_equal(dom.histogram(wo[:100], failed[:100]), dom.numpy_histogram(wo[:100], failed[:100]))
     assert len(calls) == 2  # a small batch stays in numpy
+
+
+def test_kernel_phi_polynomial_error_is_well_inside_the_margin() -> None:
+    """The kernel's phi (binning.cl: octant reduction and the ATAN_P polynomial) redone in numpy
+    float64 stays within a third of PHI_MARGIN of numpy's arctan2, so the margin covers it."""
+    import re
+
+    from bsdfcheck.reference_impl.opencl_backend import KERNEL_PATH
+
+    src = KERNEL_PATH.with_name("binning.cl").read_text()
+    body = src.split("#define ATAN_P(s)", 1)[1].split("\n\n", 1)[0]
+    coef = [float(c) for c in re.findall(r"-?\d+\.\d+(?:e-?\d+)?", body)]
+    margin = float(re.search(r"#define PHI_MARGIN (\S+)", src).group(1))
+    assert len(coef) == 5 and margin > 0
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(size=(2, 1_000_000))
+    x[:1000], y[1000:2000] = 0.0, 0.0  # the axes
+    ax, ay = np.abs(x), np.abs(y)
+    mx, mn = np.maximum(ax, ay), np.minimum(ax, ay)
+    big = mn > np.tan(np.pi / 8) * mx
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tr = np.where(big, mn - mx, mn) / np.where(big, mn + mx, mx)
+    tr = np.where(mx > 0, tr, 0.0)
+    s = tr * tr
+    p = coef[-1]
+    for c in coef[-2::-1]:
+        p = c + s * p
+    a = np.where(big, np.pi / 4, 0.0) + (tr + tr * s * p)
+    a = np.where(ay > ax, np.pi / 2 - a, a)
+    a = np.where(x < 0, np.pi - a, a)
+    a = np.where(y < 0, 2 * np.pi - a, a)
+    ref = np.arctan2(y, x)
+    ref = np.where(ref < 0, ref + 2 * np.pi, ref)
+    err = np.abs(a - ref)
+    err = np.minimum(err, 2 * np.pi - err)  # the same angle across the wrap
+    assert err.max() < margin / 3
