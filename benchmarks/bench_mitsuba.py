@@ -105,16 +105,18 @@ class TimedAdapter:
         return self.inner.eval(wi, wo)
 
 
-def overhead(spec: str, material: dict, wi: IncidentDirection, n: int) -> dict:
-    """chi2 without a fast path: the adapter's own sampling time against bsdfcheck's share."""
+def overhead(spec: str, material: dict, wi: IncidentDirection, n: int, binning: str = "auto") -> dict:
+    """chi2 without a fast path: the adapter's own sampling time against bsdfcheck's share (option
+    ``binning`` of chi2: ``auto``, ``opencl`` or ``numpy``; benchmarks/bench_overhead.py has the breakdown)."""
     from bsdfcheck.adapters.protocol import CheckedAdapter
 
     base = load_adapter(spec, material)
     timed = TimedAdapter(base.inner)
     adapter = CheckedAdapter(timed, spec)
-    bsdfcheck_chi2(spec, material, wi, min(n, 10**5), options={"no_fast_path": True}, adapter=adapter)  # warm-up
+    options = {"no_fast_path": True, "binning": binning}
+    bsdfcheck_chi2(spec, material, wi, min(n, 10**5), options=options, adapter=adapter)  # warm-up
     timed.sample_s = 0.0
-    r = bsdfcheck_chi2(spec, material, wi, n, options={"no_fast_path": True}, adapter=adapter)
+    r = bsdfcheck_chi2(spec, material, wi, n, options=options, adapter=adapter)
     hist = r["time_sampling_s"] - timed.sample_s
     stats = r["time_s"] - r["time_sampling_s"] - r["time_integration_s"]
     return {"adapter_sampling_s": timed.sample_s, "histogram_s": hist, "integration_s": r["time_integration_s"],

@@ -246,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
 
     # --- harness overhead on an external adapter at 1e7
     if menv is not None:
-        o = overhead("mitsuba", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}, wi, 10**7)
+        o = overhead("mitsuba", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}, wi, 10**7,
+                     binning="opencl")  # the generic path's kernel binning (bench_overhead.py: every path)
         share, own = o["overhead_ratio"], o["adapter_sampling_s"]
         tab.add("overhead, mitsuba adapter 1e7", share * 100, "<= 10 %", met=share <= 0.10, unit=" %",
                 note=f"(adapter {own:.2f} s, harness {o['total_s'] - own:.2f} s)")
