@@ -91,32 +91,34 @@ def sidak(alpha: float, n_tests: int) -> float:
 
 
 def chi2_sf(statistic: float, dof: int) -> float:
-    """Upper-tail p-value of the chi-square distribution (``scipy.stats.chi2.sf``)."""
-    from scipy import stats  # imported where used: plans import this module (start-up, docs/architecture.md)
+    """Upper-tail p-value of the chi-square distribution, ``Q(dof / 2, statistic / 2)``.
 
-    return float(stats.chi2.sf(statistic, dof))
+    ``scipy.special.chdtrc``, the ufunc behind ``scipy.stats.chi2.sf`` (same values); a statistic
+    below the support (``< 0``) has p-value 1, as in ``scipy.stats``. ``scipy.special`` rather than
+    ``scipy.stats``: a chi2 run does not pay for importing ``scipy.stats`` (start-up,
+    docs/architecture.md).
+    """
+    from scipy import special  # imported where used: plans import this module
+
+    if statistic < 0.0:
+        return 1.0
+    return float(special.chdtrc(dof, statistic))
 
 
 def min_detectable_effect(n_samples: int, dof: int, alpha: float, power: float = 0.8) -> float:
     """Smallest Cohen's ``w`` detected with probability ``power`` at ``n_samples`` and ``alpha``.
 
-    Solves ``ncx2.sf(chi2.isf(alpha, dof), dof, N w^2) = power`` (docs/math.md 5) with
-    ``scipy.optimize.brentq``; the answer scales as ``1 / sqrt(N)``.
+    Solves ``ncx2.sf(chi2.isf(alpha, dof), dof, N w^2) = power`` (docs/math.md 5) for the
+    noncentrality ``N w^2`` with ``scipy.special.chndtrinc`` (the inverse of the noncentral
+    chi-square CDF in its noncentrality; ``chi2.isf`` is ``scipy.special.chdtri``); the answer
+    scales as ``1 / sqrt(N)``.
     """
-    from scipy import stats
-    from scipy.optimize import brentq
+    from scipy import special
 
     if n_samples <= 0 or dof <= 0:
         return float("inf")
-    crit = stats.chi2.isf(alpha, dof)
-
-    def gap(lam: float) -> float:
-        return stats.ncx2.sf(crit, dof, lam) - power
-
-    hi = 1.0
-    while gap(hi) < 0.0:
-        hi *= 2.0
-    lam = brentq(gap, 1e-9, hi, xtol=1e-10, rtol=1e-10)
+    crit = special.chdtri(dof, alpha)
+    lam = special.chndtrinc(crit, dof, 1.0 - power)
     return float(np.sqrt(lam / n_samples))
 
 

@@ -11,7 +11,6 @@ exact unpolarized Fresnel term, wi on either side of the surface (docs/math.md 1
 from __future__ import annotations
 
 import numpy as np
-from scipy import special
 
 from .distributions import Distribution, make_distribution
 from .geometry import half_vector, reflect, refract
@@ -289,6 +288,8 @@ class DielectricBSDF:
         """
         if self.shadowing == "separable":
             return self.dist.G1(wi_up, h) * self.dist.G1(-wo_up, h)
+        from scipy import special  # imported where used (start-up, docs/architecture.md)
+
         visible = (_dot(wi_up, h) > 0.0) & (_dot(wo_up, h) < 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
             lam_i, lam_o = self.dist.Lambda(wi_up), self.dist.Lambda(wo_up)

@@ -11,8 +11,6 @@ numerically robust forms that docs/math.md section 7 asks for.
 from __future__ import annotations
 
 import numpy as np
-from scipy import special
-from scipy.optimize import elementwise
 
 from .geometry import TWO_PI
 from .params import Material
@@ -185,6 +183,8 @@ class Beckmann(Distribution):
 
     def Lambda(self, w: np.ndarray) -> np.ndarray:  # noqa: N802
         # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
+        from scipy import special  # imported where used (start-up, docs/architecture.md)
+
         q = self._stretched_q(w)
         with np.errstate(divide="ignore", invalid="ignore"):
             a = 1.0 / np.sqrt(q)
@@ -193,6 +193,8 @@ class Beckmann(Distribution):
 
     def one_plus_lambda_times_cos(self, w: np.ndarray) -> np.ndarray:
         # (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2) / (2 sqrt(pi)), s = sqrt(q) wz.
+        from scipy import special
+
         s = np.hypot(self.ax * w[..., 0], self.ay * w[..., 1])
         wz = w[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -205,6 +207,8 @@ class Beckmann(Distribution):
         # stretch wi, sample the slope (x~, y~) of the visible standard Beckmann distribution,
         # whose density is proportional to max(0, cot(theta_i) - x~) exp(-x~^2) exp(-y~^2), rotate
         # and unstretch. The x~ marginal CDF is inverted in b = erf(x~) by a bracketed solver.
+        from scipy import special
+
         ws = _unit(np.stack([self.ax * wi[:, 0], self.ay * wi[:, 1], wi[:, 2]], axis=-1))
         sin_i = np.hypot(ws[:, 0], ws[:, 1])
         cos_i = ws[:, 2]
@@ -248,6 +252,9 @@ def _beckmann_visible_slope_x(cos_i: np.ndarray, sin_i: np.ndarray, u: np.ndarra
     ``CDF(b) = (1 + b + t exp(-erfinv(b)^2) / sqrt(pi)) / (1 + erf(c) + t exp(-c^2) / sqrt(pi))``,
     increasing in b on [-1, erf(c)].
     """
+    from scipy import special
+    from scipy.optimize import elementwise
+
     with np.errstate(divide="ignore", invalid="ignore"):
         tan_i = np.where(cos_i > 0.0, sin_i / cos_i, np.inf)
         cot_i = np.where(sin_i > 0.0, cos_i / sin_i, np.inf)

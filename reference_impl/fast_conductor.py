@@ -16,7 +16,6 @@ Formulas: docs/math.md sections 2, 3 and 7 (Walter et al. 2007, Heitz 2014, Ashi
 from __future__ import annotations
 
 import numpy as np
-from scipy import special
 
 from .bsdf import ConductorBSDF
 from .distributions import GGX, SQRT_PI, Beckmann, Blinn
@@ -73,6 +72,8 @@ class FastConductor:
                 # Lambda = q / (2 (sqrt(1 + q) + 1))  (Heitz 2014, eq. 86).
                 return q / (2.0 * (np.sqrt(1.0 + q) + 1.0))
             # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
+            from scipy import special  # imported where used (start-up, docs/architecture.md)
+
             a = 1.0 / np.sqrt(q)
             lam = -0.5 * special.erfc(a) + np.exp(-a * a) / (2.0 * a * SQRT_PI)
         return np.where(q > 0.0, np.maximum(lam, 0.0), 0.0)
@@ -83,6 +84,8 @@ class FastConductor:
             s2 = (self.mx * x) ** 2 + (self.my * y) ** 2
             return 0.5 * (z + np.sqrt(z**2 + s2))
         # (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2) / (2 sqrt(pi)), s = sqrt(q) wz (Heitz 2014, eq. 84).
+        from scipy import special
+
         s = np.hypot(self.mx * x, self.my * y)
         with np.errstate(divide="ignore", invalid="ignore"):
             a = np.where(s > 0.0, z / s, np.inf)

@@ -8,8 +8,10 @@ script, :mod:`bsdfcheck.__main__`) on a command line and reports ``sys.modules``
   (no numpy, not the CLI);
 - parsing ``check`` (``--help``) loads the CLI and numpy, but no heavy library (scipy, pyopencl,
   pyvista, SQLAlchemy, Mitsuba, tqdm);
-- a ``check --checks chi2`` run of the reference loads what chi2 needs (scipy.stats for the p-value,
-  pyopencl for the in-kernel histogram when a device is there), and none of the output libraries.
+- a ``check --checks chi2`` run of the reference loads what chi2 needs (scipy.special for the
+  p-value and the detectable effect, pyopencl for the in-kernel histogram when a device is there):
+  not scipy.stats, scipy.optimize or any other check's module, and none of the output libraries;
+- naming checks (``bsdfcheck.checks.REGISTRY``, ``plans.parse_checks``) imports no check module.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Imported by a command only when it needs them (docs/architecture.md).
-HEAVY = ("numpy", "scipy", "scipy.stats", "scipy.optimize", "pyopencl", "pyvista", "vtk", "sqlalchemy", "alembic",
+HEAVY = ("numpy", "scipy", "scipy.special", "scipy.stats", "scipy.optimize", "scipy.linalg", "scipy.integrate",
+         "pyopencl", "pyvista", "vtk", "sqlalchemy", "alembic",
          "psycopg", "mitsuba", "drjit", "matplotlib", "tqdm", "tomlkit", "plyfile")
 
 DRIVER = """
@@ -86,9 +89,42 @@ def test_chi2_run_loads_only_what_chi2_needs(tmp_path):
     code, modules = loaded(tmp_path, "check", "--adapter", "reference", "--material", "ggx:alpha_u=0.2,alpha_v=0.05",
                            "--samples", "20000", "--checks", "chi2", "--no-progress", "--quiet")
     assert code == 0
-    assert heavy(modules) - {"pyopencl"} == {"numpy", "scipy", "scipy.stats", "scipy.optimize"}
+    # the p-value and the detectable effect come from scipy.special's ufuncs: no scipy.stats, no scipy.optimize
+    assert heavy(modules) - {"pyopencl"} == {"numpy", "scipy", "scipy.special"}
+    assert not {m for m in modules if m.startswith(("scipy.stats", "scipy.optimize", "scipy.integrate"))}
     # of the outputs only the modules that add their commands to the parser
     reports = {m for m in modules if m.startswith("bsdfcheck.reports")}
     assert reports == {"bsdfcheck.reports", "bsdfcheck.reports.cli", "bsdfcheck.reports.dashboard"}
     assert "bsdfcheck.db" not in modules and not {m for m in modules if m.startswith("bsdfcheck.scenes")}
+    # of the checks only chi2 (and the helpers it imports); the renderer conventions of diff are not loaded
     assert "bsdfcheck.checks.chi2" in modules
+    other = {f"bsdfcheck.checks.{m}" for m in ("delta", "diff", "furnace", "pdf_integral", "reciprocity", "stability",
+                                                "weight")}
+    assert not other & modules
+    assert "bsdfcheck.conventions" not in modules
+
+
+def test_naming_checks_imports_no_check_module():
+    script = (
+        "import json, sys\n"
+        "from bsdfcheck.checks import REGISTRY\n"
+        "from bsdfcheck.plans import parse_checks\n"
+        "names = parse_checks('chi2,furnace')\n"
+        "stat = sorted(n for n, s in REGISTRY.items() if s.statistical)\n"
+        "print(json.dumps([names, stat, sorted(sys.modules)]))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    names, stat, modules = json.loads(proc.stdout)
+    assert names == ["chi2", "furnace"] and stat == ["chi2", "delta", "furnace", "pdf-integral"]
+    assert {m for m in modules if m.startswith("bsdfcheck.checks.")} == {"bsdfcheck.checks.base"}
+    assert not {m for m in modules if m == "scipy" or m.startswith("scipy.")}
+
+
+def test_registry_functions_import_their_module_when_called():
+    from bsdfcheck import checks
+    from bsdfcheck.checks.chi2 import run_chi2
+
+    spec = checks.REGISTRY["chi2"]
+    assert callable(spec.fn) and spec.fn.load() is run_chi2
+    assert checks.furnace.run_furnace is checks.REGISTRY["furnace"].fn.load()  # modules reachable as attributes

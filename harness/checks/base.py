@@ -9,6 +9,7 @@ into a result with status ``not_applicable`` and the reason, and the run goes on
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -112,6 +113,33 @@ class CheckContext:
 
 
 CheckFn = Callable[[CheckContext], CheckResult]
+
+
+@dataclass(frozen=True)
+class LazyCheck:
+    """A check function named by its module and attribute, imported on the first call.
+
+    :data:`bsdfcheck.checks.REGISTRY` lists the checks with these, so naming or counting checks
+    imports no check module and a run imports only the checks it runs (start-up,
+    docs/architecture.md). Calling it calls the function; :meth:`load` returns the function itself.
+
+    Parameters
+    ----------
+    module : str
+        The module's full name (``bsdfcheck.checks.chi2``).
+    attribute : str
+        The function's name in it (``run_chi2``).
+    """
+
+    module: str
+    attribute: str
+
+    def load(self) -> CheckFn:
+        """The check function (importing its module if it is not imported yet)."""
+        return getattr(importlib.import_module(self.module), self.attribute)
+
+    def __call__(self, ctx: CheckContext) -> CheckResult:
+        return self.load()(ctx)
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,6 @@ import time
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from ..domain import Domain
 from ..integration import integrate_cells
@@ -257,6 +256,8 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
                 f"weak white furnace of {weak['model']}: deviation {worst['deviation']:+.4f} at theta_o "
                 f"{worst['theta_o']:.2f} rad, phi_o {worst['phi_o']:.2f} beyond tolerance {worst['tolerance']:.4f}"
             )
+    from scipy import stats  # imported where used (start-up, docs/architecture.md)
+
     if quad - quad_err > bound + 1e-3:
         hard.append(f"quadrature albedo {quad:.5f} (+- {quad_err:.1e}) exceeds {bound:.4g}: energy gain")
     if se > 0:

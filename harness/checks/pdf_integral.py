@@ -18,7 +18,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy import stats
 
 from ..domain import sphere_domain
 from ..integration import integrate_cells
@@ -59,6 +58,8 @@ def smallest_mass_error(n: int, p: float, integration_error: float, alpha: float
 
     Normal approximation of the binomial: ``delta = err + (z_{1-alpha/2} + z_power) sqrt(p (1-p) / N)``.
     """
+    from scipy import stats  # imported where used (start-up, docs/architecture.md)
+
     p = min(max(p, 1.0 / n), 1.0 - 1.0 / n) if n > 1 else 0.5
     z = stats.norm.isf(alpha / 2.0) + stats.norm.ppf(power)
     return float(integration_error + z * np.sqrt(p * (1.0 - p) / n))

@@ -25,7 +25,6 @@ import warnings
 from typing import Any
 
 import numpy as np
-from scipy.stats import qmc
 
 from ..results import CheckResult, ReciprocityDetails, Status
 from .base import CheckContext
@@ -64,6 +63,8 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     horizon (``wo'`` on its side), and a transmitting one ``wi'`` and ``wo'`` on either side,
     independently stratified, and keeps sampled ``wo'`` of both hemispheres (docs/math.md 10).
     """
+    from scipy.stats import qmc  # imported where used (start-up, docs/architecture.md)
+
     from .transmission import transmits, two_sided
 
     trans = transmits(ctx.adapter)

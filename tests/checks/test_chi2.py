@@ -264,6 +264,39 @@ def test_sidak_and_power():
     assert min_detectable_effect(10**6, 8000, 0.01) > w6
 
 
+
+@pytest.mark.parametrize("dof", [1, 2, 7, 199, 4999, 100_000])
+def test_chi2_sf_is_scipy_stats_chi2_sf(dof):
+    # scipy.special.chdtrc is the ufunc behind scipy.stats.chi2.sf: the same values, bitwise, including the edges
+    from scipy import stats
+
+    for x in (-1.0, 0.0, 1e-300, 0.5, float(dof), 3.0 * dof + 10.0, 1e7, float("inf")):
+        assert chi2_sf(x, dof) == float(stats.chi2.sf(x, dof))
+
+
+def test_min_detectable_effect_solves_the_power_equation():
+    # The definition (docs/math.md 5), solved the old way: ncx2.sf(chi2.isf(alpha, dof), dof, N w^2) = power by
+    # bracketing; scipy.special.chndtrinc agrees to ~1e-11 (the bracketing's own tolerance is 1e-10).
+    from scipy import stats
+    from scipy.optimize import brentq
+
+    for dof in (1, 3, 99, 2000, 4999, 10**5):
+        for alpha in (0.05, 0.01, 1e-4, 1e-8):
+            for power in (0.5, 0.8, 0.95):
+                crit = stats.chi2.isf(alpha, dof)
+
+                def gap(lam, crit=crit, dof=dof, power=power):
+                    return stats.ncx2.sf(crit, dof, lam) - power
+
+                hi = 1.0
+                while gap(hi) < 0.0:
+                    hi *= 2.0
+                lam = brentq(gap, 1e-9, hi, xtol=1e-10, rtol=1e-10)
+                w = min_detectable_effect(10**6, dof, alpha, power)
+                assert w == pytest.approx(np.sqrt(lam / 10**6), rel=1e-9)
+                assert stats.ncx2.sf(crit, dof, 10**6 * w * w) == pytest.approx(power, abs=1e-9)
+    assert min_detectable_effect(0, 10, 0.01) == min_detectable_effect(10, 0, 0.01) == float("inf")
+
 def test_g_test_option():
     r = run_chi2("reference", {**GGX, "backend": "numpy"}, n=200_000, statistic="g")
     assert r.passed and r.details["statistic_name"] == "g"
