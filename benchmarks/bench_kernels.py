@@ -5,7 +5,7 @@ Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_kernels.py 
 seconds, best of ``repeat``, on whatever OpenCL device :mod:`bsdfcheck.reference_impl.opencl_backend`
 picks; on a shared machine state the load (printed first).
 
-- program build: a cold build (empty pocl cache) and a second process (cache hit), in subprocesses;
+- program build: a cold build (empty pocl and binary caches) and a second process (cache hits), in subprocesses;
 - the integrator's fixed cost at 1e6 and 1e8 (GGX 0.2/0.05 VNDF, wi 45/30, 50 x 100 grid): numpy
   pdf against the OpenCL region kernel (same evaluations, same bound);
 - chi2 in-process at 1e6 and 1e8 (the harness API, as benchmarks/bench_mitsuba.py);
@@ -52,7 +52,9 @@ def build_times() -> dict:
     code = ("import time; from bsdfcheck.reference_impl import opencl_backend as ob; ob._context(); "
             "t = time.perf_counter(); ob._program('ggx', 'vndf', 'float64'); print(time.perf_counter() - t)")
     with tempfile.TemporaryDirectory() as d:
-        env = {**os.environ, "POCL_CACHE_DIR": d, "PYTHONPATH": str(ROOT)}
+        # cold: empty pocl cache and binary cache (bsdfcheck.reference_impl.program_cache); warm: both hit
+        env = {**os.environ, "POCL_CACHE_DIR": d, "BSDFCHECK_KERNEL_CACHE_DIR": os.path.join(d, "binaries"),
+               "PYTHONPATH": str(ROOT)}
         run = [sys.executable, "-c", code]
         cold = float(subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout)
         warm = float(subprocess.run(run, env=env, capture_output=True, text=True, check=True).stdout)

@@ -13,20 +13,22 @@ import contextlib
 import dataclasses
 import itertools
 import json
-import multiprocessing
 import os
 import signal
 import time
 import zlib
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future, wait
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import AdapterError
 from .results import CheckResult, IncidentDirection, Status, with_details
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
 
 
 @dataclass(frozen=True)
@@ -315,6 +317,8 @@ class WorkerPool(Executor):
     grace_s = 2.0
 
     def __init__(self, workers: int, task_timeout: float | None = None, threads: int | None = None):
+        import multiprocessing  # imported where used: a --jobs 1 run starts no pool (start-up)
+
         from .worker_env import thread_limits, threads_per_worker
 
         self.workers = max(1, int(workers))
@@ -329,6 +333,8 @@ class WorkerPool(Executor):
         self._start()
 
     def _start(self) -> None:
+        from concurrent.futures import ProcessPoolExecutor
+
         from .worker_env import init_worker
 
         self._starts = self._ctx.SimpleQueue()

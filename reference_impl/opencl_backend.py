@@ -22,9 +22,10 @@ build is cached by the OpenCL implementation: pyopencl hands pocl (and NVIDIA's 
 and relies on their own caches (pocl: ``~/.cache/pocl/kcache``, or ``POCL_CACHE_DIR``; keyed by
 source, build options and device), and keeps its own binary cache (``PYOPENCL_CACHE_DIR``) for
 implementations without one; ``POCL_KERNEL_CACHE=0`` or ``PYOPENCL_NO_CACHE=1`` turn them off.
-On pocl's CPU device a cold build takes ~1.5 s and a cached one ~0.05-0.15 s
-(benchmarks/bench_kernels.py; tests/reference_impl/test_opencl_speed.py checks that a second
-process compiles nothing).
+On pocl's CPU device a cold build takes ~1.5 s and a build from pocl's cache ~0.05 s; on top,
+:mod:`bsdfcheck.reference_impl.program_cache` keeps the built binaries, from which a later process
+builds in ~0.01 s (benchmarks/bench_kernels.py; tests/reference_impl/test_opencl_speed.py checks that
+a second process compiles nothing).
 
 :meth:`OpenCLSampler.integrate_regions` runs the integrator's Gauss-Legendre region sums of the
 pdf in a kernel (float64), and :meth:`OpenCLSampler.histogram` also bins into non-uniform
@@ -43,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from .params import Material, parse_material
+from .program_cache import build_program
 
 KERNEL_PATH = Path(__file__).with_name("kernels") / "sampler.cl"
 #: ``#include "name"`` lines of the kernel source (files next to it), inlined by :func:`_kernel_source`.
@@ -262,7 +264,7 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
     ]
     if not double:
         options.append("-cl-single-precision-constant")
-    prog = cl.Program(ctx, _kernel_source()).build(options=options)
+    prog = build_program(cl, ctx, _device_state(device)["device"], _kernel_source(), options)
     with _lock:
         _programs[key] = prog
     return prog

@@ -157,19 +157,22 @@ ob._program("blinn", "ndf", "float32")
 
 
 def test_programs_are_cached_across_processes(tmp_path: Path) -> None:
-    """A second process builds from pocl's kernel cache: it writes no file there."""
+    """A second process builds from the caches (pocl's kernel cache, bsdfcheck's binaries): it writes no file there."""
     import pyopencl as cl
 
     if not any("Portable Computing Language" in p.name for p in cl.get_platforms()):
         pytest.skip("the cross-process cache is the ICD's own (pocl here); other ICDs have theirs")
-    env = {**os.environ, "POCL_CACHE_DIR": str(tmp_path), "POCL_KERNEL_CACHE": "1"}
+    env = {**os.environ, "POCL_CACHE_DIR": str(tmp_path / "pocl"), "POCL_KERNEL_CACHE": "1",
+           "BSDFCHECK_KERNEL_CACHE_DIR": str(tmp_path / "binaries")}
+    env.pop("BSDFCHECK_KERNEL_CACHE", None)
     root = Path(__file__).resolve().parents[2]
     subprocess.run([sys.executable, "-c", _BUILD], check=True, env=env, cwd=root)
 
     def built() -> dict[Path, int]:  # compiled programs and kernels (not pocl's access stamps, temp files)
-        return {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.suffix in (".bc", ".so")}
+        return {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.suffix in (".bc", ".so", ".bin")}
 
     first = built()
     assert any(p.suffix == ".bc" for p in first), "pocl wrote no program to its cache"
+    assert any(p.suffix == ".bin" for p in first), "no program binary was kept"
     subprocess.run([sys.executable, "-c", _BUILD], check=True, env=env, cwd=root)
     assert built() == first

@@ -1,0 +1,114 @@
+"""Compiled OpenCL programs cached across processes, as device binaries.
+
+pyopencl hands pocl (and NVIDIA's driver) the source and relies on their own caches; on pocl's CPU
+device a build that hits pocl's cache still costs ~40-50 ms per process (the source is hashed and
+the cached LLVM module loaded again), a large part of a short ``bsdfcheck check`` run. Here the
+built program's binary (``CL_PROGRAM_BINARIES``) is kept in a file named by a SHA-256 of
+everything the build depends on (the source, the build options, the platform and device names and
+versions, the driver and pyopencl versions), and a later process builds from that binary
+(~5-10 ms on pocl). A binary that is missing, unreadable or refused by the implementation is
+rebuilt from the source and stored again; the cache never changes what a program computes.
+
+The directory is ``$BSDFCHECK_KERNEL_CACHE_DIR``, else ``$XDG_CACHE_HOME/bsdfcheck/kernels``, else
+``~/.cache/bsdfcheck/kernels``. ``BSDFCHECK_KERNEL_CACHE=0`` (or ``PYOPENCL_NO_CACHE=1``) turns it
+off. Files are written to a temporary name and renamed, so concurrent workers (``--jobs N``) never
+read a partial binary; a directory that cannot be written just means the next process builds
+from the source again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+#: Bumped when the file format or the key changes.
+FORMAT = "1"
+
+
+def cache_dir() -> Path | None:
+    """The binary cache's directory, or ``None`` when the cache is turned off."""
+    if os.environ.get("BSDFCHECK_KERNEL_CACHE", "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if os.environ.get("PYOPENCL_NO_CACHE", "").strip().lower() not in ("", "0", "false", "no"):
+        return None
+    explicit = os.environ.get("BSDFCHECK_KERNEL_CACHE_DIR")
+    if explicit:
+        return Path(explicit)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "bsdfcheck" / "kernels"
+
+
+def cache_key(cl: Any, device: Any, source: str, options: Sequence[str]) -> str:
+    """SHA-256 (hex) of the source, the options and the identity of the device, driver and pyopencl."""
+    h = hashlib.sha256()
+    platform = device.platform
+    for part in (FORMAT, str(getattr(cl, "VERSION_TEXT", "")), platform.name, platform.version, device.name,
+                 device.version, device.driver_version, device.vendor, *options, source):
+        h.update(str(part).encode("utf-8", "surrogatepass"))
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def _store(path: Path, binary: bytes) -> None:
+    """Write ``binary`` to ``path`` through a temporary file and a rename; errors are ignored."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(binary)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass
+
+
+def build_program(cl: Any, ctx: Any, device: Any, source: str, options: Sequence[str]) -> Any:
+    """``cl.Program(ctx, source).build(options)`` for one device, from the binary cache when it can.
+
+    Parameters
+    ----------
+    cl : module
+        pyopencl.
+    ctx : pyopencl.Context
+        A context of ``device`` alone.
+    device : pyopencl.Device
+        The device to build for.
+    source : str
+        The program's source.
+    options : sequence of str
+        Build options.
+
+    Returns
+    -------
+    pyopencl.Program
+        The built program (the same kernels as a source build).
+    """
+    options = list(options)
+    directory = cache_dir()
+    path = None if directory is None else directory / f"{cache_key(cl, device, source, options)}.bin"
+    if path is not None:
+        try:
+            binary = path.read_bytes()
+        except OSError:
+            binary = b""
+        if binary:
+            try:
+                return cl.Program(ctx, [device], [binary]).build(options=options)
+            except Exception:  # noqa: BLE001 - a stale or foreign binary: build from the source below
+                pass
+    prog = cl.Program(ctx, source).build(options=options)
+    if path is not None:
+        try:
+            binaries = prog.get_info(cl.program_info.BINARIES)
+        except Exception:  # noqa: BLE001 - an implementation without binaries: nothing to keep
+            binaries = []
+        if binaries and binaries[0]:
+            _store(path, bytes(binaries[0]))
+    return prog
