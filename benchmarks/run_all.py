@@ -3,7 +3,7 @@
 Run from the repository root::
 
     PYTHONPATH=. python benchmarks/run_all.py [--repeat 5] [--skip-1e9] [--skip-main] [--skip-jobs]
-        [--skip-mitsuba] [--skip-gpu] [--json out.json]
+        [--skip-mitsuba] [--skip-gpu] [--only-chi2] [--no-bytecode-cache] [--json out.json]
 
 Whole-process figures are wall seconds of a fresh ``python -m bsdfcheck ...`` process (start-up,
 imports, kernel builds or their cache, the check, the outputs), median of ``--repeat``; Mitsuba
@@ -11,8 +11,18 @@ imports, kernel builds or their cache, the check, the outputs), median of ``--re
 on the same BSDF (roughconductor GGX 0.2/0.05, visible normals), incident direction (45, 30) and
 grid (bsdfcheck ``--grid 50x100``, Mitsuba ``res=100``; ``ires=64``, the resolution at which its
 quadrature stops failing correct BSDFs: docs/benchmarks.md). In-process figures time the check
-call only, warm (benchmarks/bench_mitsuba.py). The load average is printed with the figures: on
-the shared 2-core machine each figure is only as good as the cores were free.
+call only, warm (benchmarks/bench_mitsuba.py). ``--only-chi2`` measures the ``--version`` and chi2 rows
+alone.
+
+Python bytecode: an installed package has its ``.pyc`` files (pip compiles them), but an editable
+checkout run with ``PYTHONDONTWRITEBYTECODE=1`` compiles every bsdfcheck module from source in each
+process (~50-90 ms here), while numpy, SciPy and Mitsuba load their installed ``.pyc``. So the
+whole-process runs of both tools get one bytecode cache (``PYTHONPYCACHEPREFIX`` in the temporary
+directory, ``PYTHONDONTWRITEBYTECODE`` dropped) and one untimed warm-up run each, which measures
+both as installed; ``--no-bytecode-cache`` keeps the caller's environment as it is.
+
+The load average is printed with the figures: on the shared 2-core machine each figure is only as
+good as the cores were free.
 
 Figures that other benchmarks own are called, not copied: benchmarks/bench_checks.py (each check at
 1e6) when it exists, else the fallback here; benchmarks/bench_jobs.py (``--jobs 2``);
@@ -28,6 +38,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -70,9 +81,21 @@ def mitsuba_cmd(n: str, ires: int = 64) -> list[str]:
     return [sys.executable, "-c", MITSUBA_SCRIPT, n, str(ires), f"{WI[0]:g}", f"{WI[1]:g}"]
 
 
+#: Whole-process runs share a bytecode cache (module docstring); ``--no-bytecode-cache`` clears it.
+BYTECODE_CACHE: str | None = os.path.join(tempfile.gettempdir(), "bsdfcheck-bench-pycache")
+
+
 def _env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return _with_bytecode_cache(env)
+
+
+def _with_bytecode_cache(env: dict[str, str]) -> dict[str, str]:
+    """``env`` with the shared bytecode cache (:data:`BYTECODE_CACHE`), unless it is turned off."""
+    if BYTECODE_CACHE is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = BYTECODE_CACHE
     return env
 
 
@@ -80,16 +103,19 @@ def wall(cmd: list[str], repeat: int, env: dict[str, str] | None = None,
          timeout: float | None = None) -> tuple[float, str]:
     """Median wall seconds of ``cmd`` over ``repeat`` runs, and the last run's output.
 
+    With the bytecode cache on, one untimed run first writes the cache (and warms the kernel caches).
     A run past ``timeout`` seconds is stopped and returns ``(inf, "timed out")``.
     """
     times, out = [], ""
-    for _ in range(repeat):
+    warmup = BYTECODE_CACHE is not None and timeout is None
+    for i in range(repeat + warmup):
         t0 = time.perf_counter()
         try:
             proc = subprocess.run(cmd, cwd=ROOT, env=env or _env(), capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:
             return float("inf"), "timed out"
-        times.append(time.perf_counter() - t0)
+        if i >= warmup:
+            times.append(time.perf_counter() - t0)
         out = (proc.stdout + proc.stderr).strip()
         if proc.returncode not in (0, 1):
             raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {out[-1500:]}")
@@ -113,7 +139,7 @@ def mitsuba_env() -> dict[str, str] | None:
         return None
     from bsdfcheck.adapters.mitsuba_adapter import ensure_libllvm
 
-    env = _env()
+    env = _env()  # with the same bytecode cache as bsdfcheck's runs
     env["DRJIT_LIBLLVM_PATH"] = ensure_libllvm()
     return env
 
@@ -169,12 +195,23 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
     ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 2 scaling (two 30-task runs)")
     ap.add_argument("--skip-mitsuba", action="store_true", help="skip Mitsuba 3's side of the table")
     ap.add_argument("--skip-gpu", action="store_true", help="skip benchmarks/bench_gpu.py")
+    ap.add_argument("--only-chi2", action="store_true",
+                    help="only the --version and chi2 rows (whole process at 1e6 and 1e8, in-process at 1e8)")
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="run the whole-process figures in the caller's environment as it is (no shared bytecode "
+                         "cache, no warm-up run)")
     ap.add_argument("--json", help="write the figures as JSON")
     args = ap.parse_args(argv)
+    global BYTECODE_CACHE
+    if args.no_bytecode_cache:
+        BYTECODE_CACHE = None
+    if args.only_chi2:
+        args.skip_1e9 = args.skip_main = args.skip_jobs = args.skip_gpu = True
     r = max(1, args.repeat)
     load0 = os.getloadavg()
     print(f"bsdfcheck benchmark suite: {os.cpu_count()} CPUs, load {load0[0]:.2f}, median of {r} "
-          f"(whole process: a fresh `python -m bsdfcheck` each run)")
+          f"(whole process: a fresh `python -m bsdfcheck` each run; bytecode "
+          f"{'cached in ' + BYTECODE_CACHE if BYTECODE_CACHE else 'as the environment has it'})")
     tab = Table()
     menv = None if args.skip_mitsuba else mitsuba_env()
 
@@ -205,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
         mitsuba_chi2(wi.vector, 10**5, 64)  # warm-up (Dr.Jit kernels)
         m = statistics.median(mitsuba_chi2(wi.vector, 10**8, 64)["time_s"] for _ in range(min(r, 3)))
     tab.add("chi2 1e8 (in-process)", t, "<= 0.3x Mitsuba", m, met=None if m is None else t <= 0.3 * m)
+    if args.only_chi2:
+        return _finish(args, tab, load0, r)
 
     # --- 1e9 per model and mode
     if not args.skip_1e9:
@@ -265,10 +304,16 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
                               capture_output=True, text=True)
         print("benchmarks/bench_gpu.py: " + (proc.stdout.strip() or proc.stderr.strip()[-500:]))
 
+    return _finish(args, tab, load0, r)
+
+
+def _finish(args: argparse.Namespace, tab: Table, load0: tuple[float, float, float], r: int) -> int:
+    """Print the load average at the end and write ``--json``."""
     load1 = os.getloadavg()
     print(f"load average {load0[0]:.2f} -> {load1[0]:.2f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"load": [load0, load1], "repeat": r, "rows": tab.rows}, indent=2))
+        Path(args.json).write_text(json.dumps({"load": [load0, load1], "repeat": r, "rows": tab.rows,
+                                               "bytecode_cache": BYTECODE_CACHE is not None}, indent=2))
     return 0
 
 
