@@ -128,3 +128,31 @@ def test_registry_functions_import_their_module_when_called():
     spec = checks.REGISTRY["chi2"]
     assert callable(spec.fn) and spec.fn.load() is run_chi2
     assert checks.furnace.run_furnace is checks.REGISTRY["furnace"].fn.load()  # modules reachable as attributes
+
+
+def test_the_process_entry_freezes_the_heap_at_exit(monkeypatch, capsys):
+    # Called as the process's entry (no argv) main registers gc.freeze at exit (a quick shutdown); called with argv
+    # (tests, a longer-lived process) it registers nothing.
+    import atexit
+    import gc
+
+    from bsdfcheck.entry import main
+
+    registered = []
+    monkeypatch.setattr(atexit, "register", lambda fn, *a, **kw: registered.append(fn))
+    assert main(["list-checks"]) == 0 and registered == []
+    monkeypatch.setattr(sys, "argv", ["bsdfcheck", "list-checks"])
+    assert main() == 0 and registered == [gc.freeze]
+    assert "chi2" in capsys.readouterr().out
+
+
+def test_outputs_and_exit_codes_survive_the_quick_shutdown(tmp_path):
+    out = tmp_path / "run.json"
+    proc = subprocess.run([sys.executable, "-m", "bsdfcheck", "check", "--material", "ggx:alpha_u=0.2,alpha_v=0.05",
+                           "--samples", "20000", "--checks", "chi2", "--no-progress", "--quiet", "--json", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert [r["check"] for r in json.loads(out.read_text())["results"]] == ["chi2"]
+    bad = subprocess.run([sys.executable, "-m", "bsdfcheck", "check", "--material", "ggx:alpha_u=0.2",
+                          "--checks", "no-such-check"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "no-such-check" in bad.stderr
