@@ -10,10 +10,11 @@ each command line loads.
 Called as the process's entry (no ``argv``: the console script, ``python -m bsdfcheck``), it also
 registers :func:`gc.freeze` to run at exit: the interpreter's shutdown then skips its last garbage
 collections over the objects numpy, SciPy and pyopencl leave (~50 k; that walk took ~50-60 ms of a
-~0.4 s ``check --checks chi2`` process, after the command had returned). The exit handlers still run, the modules are still torn down (reference counts
-free what they hold) and the command's outputs are closed before it returns; only objects in
-reference cycles are left to the operating system, which reclaims the process's memory anyway.
-Called with ``argv`` (tests, other code in a longer-lived process) it registers nothing.
+~0.4 s ``check --checks chi2`` process, after the command had returned). The exit handlers still
+run, the modules are still torn down (reference counts free what they hold) and the command's
+outputs are closed before it returns; only objects in reference cycles are left to the operating
+system, which reclaims the process's memory anyway. Called with ``argv`` (tests, other code in a
+longer-lived process) it registers nothing.
 """
 
 from __future__ import annotations
