@@ -49,7 +49,14 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
-from .cli_args import add_executor_arguments, add_target_arguments, apply_chunk_samples, open_executor, target_wi
+from .cli_args import (
+    add_executor_arguments,
+    add_target_arguments,
+    apply_chunk_samples,
+    is_local_executor,
+    open_executor,
+    target_wi,
+)
 from .console import SampleProgress, safe_stdout
 from .errors import (
     EXIT_ADAPTER,
@@ -292,7 +299,8 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     ``budget_record``: a budget already applied to ``plan`` (``scene --budget`` splits it per case);
     ``extra_outputs`` run after :data:`OUTPUTS` (the scene view of ``scene --run --report``).
     """
-    from .runner import RunInterrupted, preflight, run_plan
+    from .executor import cap_jobs
+    from .runner import RunInterrupted, local_pool, preflight, run_plan, stop_executor
 
     if getattr(args, "device", None) is not None:
         from .plans import plan_with_device
@@ -300,51 +308,54 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
         plan = plan_with_device(plan, args.device)
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
     service_commands.check_upload_before_run(args)
-    for line in preflight(plan):
-        say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
-    if budget_record is None and args.budget is not None:
-        plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
+    local = is_local_executor(args)
+    jobs = 1 if not local else cap_jobs(
+        args.jobs or 1, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
     bar: list[SampleProgress | None] = [None]
-
-    def on_start(total: int) -> None:
-        bar[0] = _progress([t.samples for t in plan.tasks()], not args.no_progress)
-
-    def on_progress(m: int) -> None:
-        if bar[0] is not None:
-            bar[0].advance(m)
-
-    def on_result(r: CheckResult) -> None:
-        if bar[0] is not None:
-            bar[0].finished()
-        if not args.quiet:
-            line = _fmt(r)
-            if bar[0] is not None:
-                bar[0].write(safe_line(line))
-            else:
-                say(line, flush=True)
-
-    from .executor import cap_jobs
-
-    plan = apply_chunk_samples(plan, args)
     interrupted = False
-    try:
-        with open_executor(args) as executor:
-            jobs = 1 if executor is not None else cap_jobs(
-                args.jobs or 1, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
-            # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
-            # furnace's integrals per material and direction: CheckContext.memo); workers cannot share one.
-            in_process = executor is None and jobs <= 1
-            if in_process and args.task_timeout is None:
-                crash_tracebacks()
-            run = run_plan(plan, executor=executor, jobs=jobs, on_start=on_start, on_result=on_result,
-                           on_progress=on_progress, check_adapters=False,
-                           task_timeout=None if executor is not None else args.task_timeout,
-                           memo={} if in_process else None)
-    except RunInterrupted as exc:
-        run, interrupted = exc.partial, True
-    finally:
-        if bar[0] is not None:
-            bar[0].close()
+    # The worker pool (--jobs N, --task-timeout) is made before the preflight: its fork server
+    # imports the modules while this process constructs the adapters.
+    with local_pool(jobs if local else 1, args.task_timeout if local else None) as pool:
+        for line in preflight(plan):
+            say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
+        if budget_record is None and args.budget is not None:
+            plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
+
+        def on_start(total: int) -> None:
+            bar[0] = _progress([t.samples for t in plan.tasks()], not args.no_progress)
+
+        def on_task_progress(i: int, m: int) -> None:
+            if bar[0] is not None:
+                bar[0].advance(m, task=i)
+
+        def on_result(r: CheckResult) -> None:
+            if bar[0] is not None:
+                bar[0].finished()
+            if not args.quiet:
+                line = _fmt(r)
+                if bar[0] is not None:
+                    bar[0].write(safe_line(line))
+                else:
+                    say(line, flush=True)
+
+        plan = apply_chunk_samples(plan, args)
+        try:
+            with open_executor(args) as executor:
+                # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
+                # furnace's integrals per material and direction: CheckContext.memo); workers cannot share one.
+                in_process = executor is None and pool is None
+                if in_process:
+                    crash_tracebacks()
+                run = run_plan(plan, executor=executor if pool is None else pool, jobs=jobs, on_start=on_start,
+                               on_result=on_result, on_task_progress=on_task_progress, check_adapters=False,
+                               memo={} if in_process else None)
+        except RunInterrupted as exc:
+            run, interrupted = exc.partial, True
+            if pool is not None:  # stop the workers now, not when their tasks end
+                stop_executor(pool)
+        finally:
+            if bar[0] is not None:
+                bar[0].close()
     code = write_outputs(run, args, budget_record, outputs=OUTPUTS + tuple(extra_outputs))
     say(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
     return EXIT_INTERRUPTED if interrupted else code

@@ -116,6 +116,15 @@ def apply_chunk_samples(plan: Plan, args: argparse.Namespace) -> Plan:
     return dataclasses.replace(plan, cases=cases)
 
 
+def is_local_executor(args: argparse.Namespace) -> bool:
+    """Whether ``--executor`` is ``local`` (the default): the runner's own worker processes."""
+    from .dask_executor import ExecutorChoice, parse_executor
+
+    given = getattr(args, "executor", None) or "local"
+    choice = given if isinstance(given, ExecutorChoice) else parse_executor(str(given))
+    return choice.kind == "local"
+
+
 @contextlib.contextmanager
 def open_executor(args: argparse.Namespace) -> Iterator[Executor | None]:
     """The executor ``--executor`` names, closed on exit; ``None`` for ``local`` (the runner makes

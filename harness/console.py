@@ -108,8 +108,10 @@ class SampleProgress:
     ``refresh``) whose ``total`` is ``sum(planned)``; ``planned[i]`` is the sample count of task
     ``i``. :meth:`advance` (the checks' ``progress`` callback, through
     :attr:`bsdfcheck.checks.CheckContext.progress`) moves the bar by the samples drawn, never past
-    the current task's share (a check may draw more or fewer than planned); :meth:`finished` (each
-    result, in task order) moves it to the end of that task's share and counts the check.
+    the task's share (a check may draw more or fewer than planned); :meth:`finished` (each
+    result, in task order) moves it to the end of that task's share and counts the check. With
+    ``--jobs N`` several tasks draw at once: ``advance(m, task=i)`` names the task (default: the
+    next one to finish, as in-process).
     """
 
     def __init__(self, bar: Any, planned: list[int]):
@@ -117,26 +119,32 @@ class SampleProgress:
         self.planned = [max(0, int(n)) for n in planned]
         self.done_tasks = 0
         self.base = 0  # samples of the finished tasks
-        self.within = 0  # samples reported for the current task
+        self.drawn: dict[int, int] = {}  # samples reported per unfinished task
 
-    def advance(self, m: int) -> None:
-        """``m`` more samples drawn by the current task."""
-        if self.done_tasks >= len(self.planned):
+    @property
+    def within(self) -> int:
+        """Samples reported for the next task to finish."""
+        return self.drawn.get(self.done_tasks, 0)
+
+    def advance(self, m: int, task: int | None = None) -> None:
+        """``m`` more samples drawn by task ``task`` (default: the next one to finish)."""
+        i = self.done_tasks if task is None else int(task)
+        if not self.done_tasks <= i < len(self.planned):  # finished already, or past the last
             return
-        step = min(int(m), self.planned[self.done_tasks] - self.within)
+        got = self.drawn.get(i, 0)
+        step = min(int(m), self.planned[i] - got)
         if step > 0:
-            self.within += step
+            self.drawn[i] = got + step
             self.bar.update(step)
 
     def finished(self) -> None:
-        """The current task has its result: the bar jumps to the end of its share."""
+        """The next task has its result: the bar moves to the end of its share."""
         if self.done_tasks < len(self.planned):
-            rest = self.planned[self.done_tasks] - self.within
+            rest = self.planned[self.done_tasks] - self.drawn.pop(self.done_tasks, 0)
             if rest > 0:
                 self.bar.update(rest)
             self.base += self.planned[self.done_tasks]
         self.done_tasks += 1
-        self.within = 0
         self.bar.set_postfix_str(f"{self.done_tasks}/{len(self.planned)} checks", refresh=False)
 
     def write(self, line: str) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import functools
 import itertools
 import json
 import multiprocessing
@@ -249,11 +250,42 @@ def cap_jobs(jobs: int, warn: Callable[[str], None] | None = None) -> int:
 
 
 # --- worker processes that may die -------------------------------------------------------------
-_STARTS: Any = None  # in a worker of a WorkerPool: the queue that tells the parent which task it runs
+_STARTS: Any = None  # in a worker of a WorkerPool: the queue of its reports to the parent (starts, progress)
+
+#: Modules the fork server of a :class:`WorkerPool` imports once, before any worker exists: each
+#: worker is forked from it with them loaded, instead of importing them itself (about 1 s of CPU per
+#: worker). Only imports: no OpenCL platform is opened and no thread pool but OpenBLAS's is started
+#: there (a worker limits OpenBLAS at run time, :func:`bsdfcheck.worker_env.init_worker`; pocl
+#: reads its limits when a worker first opens the platform). A module missing here is skipped.
+WORKER_PRELOAD = (
+    "numpy", "scipy.special", "scipy.optimize", "scipy.integrate", "scipy.stats", "pyopencl",
+    "bsdfcheck.worker_env", "bsdfcheck.executor", "bsdfcheck.checks", "bsdfcheck.integration",
+    "bsdfcheck.statistics", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.adapters.loader",
+    "bsdfcheck.adapters.reference", "bsdfcheck.reference_impl.fast_conductor",
+    "bsdfcheck.reference_impl.opencl_backend",
+)
+
+
+def worker_context(method: str | None = None) -> Any:
+    """The multiprocessing context of :class:`WorkerPool` workers.
+
+    ``forkserver`` where the platform has it (Linux, macOS): a server process started once per
+    parent imports :data:`WORKER_PRELOAD`, and every worker is forked from that clean process
+    (never from the parent, whose OpenCL and thread state a fork would copy); else ``spawn``.
+    ``method`` forces one of the two.
+    """
+    if method is None:
+        method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    if method not in ("forkserver", "spawn"):
+        raise ValueError(f"worker start method must be forkserver or spawn, not {method!r}")
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    return ctx
 
 
 def _init_worker(starts: Any) -> None:
-    """Initializer of a :class:`WorkerPool` worker: remember the start queue, ignore SIGINT
+    """Initializer of a :class:`WorkerPool` worker: remember the report queue, ignore SIGINT
     (:func:`ignore_sigint`); on SIGTERM (sent by a timeout, by the pool when another worker died, or
     by the parent when it is interrupted) stop the ``exec:`` programs it started and exit."""
     global _STARTS
@@ -273,11 +305,19 @@ def _init_worker(starts: Any) -> None:
     signal.signal(signal.SIGTERM, on_term)
 
 
-def _run_in_worker(task: Task, token: int) -> CheckResult:
-    """Tell the parent that this worker starts ``token``, then run the task."""
+def _run_in_worker(task: Task, token: int, progress: bool = False) -> CheckResult:
+    """Tell the parent that this worker starts ``token``, then run the task; with ``progress``,
+    report each chunk of samples it draws (``(token, pid, m)`` on the same queue)."""
+    report = None
     if _STARTS is not None:
-        _STARTS.put((token, os.getpid()))
-    return run_task(task)
+        starts = _STARTS
+        starts.put((token, os.getpid()))
+        if progress:
+            pid = os.getpid()
+
+            def report(m: int) -> None:
+                starts.put((token, pid, int(m)))
+    return run_task(task, progress=report)
 
 
 def _death(exitcode: int | None) -> str:
@@ -293,11 +333,15 @@ def _death(exitcode: int | None) -> str:
 
 
 class WorkerPool(Executor):
-    """A spawned process pool that :func:`run_tasks` can replace when a worker dies.
+    """A process pool that :func:`run_tasks` can replace when a worker dies.
 
+    Workers are forked from a fork server that has the heavy modules loaded
+    (:func:`worker_context`; ``spawn`` where there is none); the server is started when the pool is
+    made, so its imports overlap with the parent's own work (the preflight) before the first task.
     It knows which worker runs which task (each worker reports ``(token, pid)`` on a queue when it
-    starts one), so a crash (a segfault, ``os._exit``, the OOM killer) or a timeout is charged to
-    the task that caused it and the other tasks are resubmitted to a fresh pool.
+    starts one, and ``(token, pid, samples)`` as a task draws samples), so a crash (a segfault,
+    ``os._exit``, the OOM killer) or a timeout is charged to the task that caused it and the other
+    tasks are resubmitted to a fresh pool.
 
     Parameters
     ----------
@@ -310,31 +354,50 @@ class WorkerPool(Executor):
         Threads each worker's pocl, OpenMP and BLAS may use (default: the usable CPUs divided by
         ``workers``, at least 1), set in the worker before it loads them
         (:mod:`bsdfcheck.worker_env`); variables the user set are kept.
+    start_method : str, optional
+        ``forkserver`` or ``spawn`` (default: :func:`worker_context`'s choice).
+
+    Workers see the parent's environment as it was when the pool was made (a forked worker gets it
+    set over the fork server's older one: :func:`bsdfcheck.worker_env.init_forked_worker`), with
+    the thread limits added.
     """
 
     grace_s = 2.0
 
-    def __init__(self, workers: int, task_timeout: float | None = None, threads: int | None = None):
+    def __init__(self, workers: int, task_timeout: float | None = None, threads: int | None = None,
+                 start_method: str | None = None):
         from .worker_env import thread_limits, threads_per_worker
 
         self.workers = max(1, int(workers))
         self.task_timeout = task_timeout
         self.threads = threads_per_worker(usable_cpus(), self.workers) if threads is None else max(1, int(threads))
         self.thread_env = thread_limits(self.threads)
-        self._ctx = multiprocessing.get_context("spawn")  # spawn: safe with OpenCL
+        self._environ = dict(os.environ)
+        self._ctx = worker_context(start_method)
+        self.start_method = self._ctx.get_start_method()
         self._pool: ProcessPoolExecutor | None = None
         self._starts: Any = None
         self._procs: dict[int, Any] = {}
         self.generation = 0
+        if self.start_method == "forkserver":
+            # Start the server now (it does not wait for it): its imports run while the caller works on.
+            from multiprocessing import forkserver
+
+            forkserver.ensure_running()
         self._start()
 
     def _start(self) -> None:
-        from .worker_env import init_worker
+        from .worker_env import init_forked_worker, init_worker
 
         self._starts = self._ctx.SimpleQueue()
         # init_worker sets the thread limits before _init_worker's module (and numpy) is imported.
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx, initializer=init_worker,
-                                         initargs=(self.thread_env, f"{__name__}:_init_worker", self._starts))
+        then = (f"{__name__}:_init_worker", self._starts)
+        if self.start_method == "forkserver":
+            init, args = init_forked_worker, (self._environ, self.thread_env, *then)
+        else:
+            init, args = init_worker, (self.thread_env, *then)
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx, initializer=init,
+                                         initargs=args)
         self._procs = {}
         self.generation += 1
 
@@ -344,8 +407,9 @@ class WorkerPool(Executor):
         self._procs.update(getattr(self._pool, "_processes", None) or {})
         return fut
 
-    def started(self) -> list[tuple[int, int]]:
-        """The ``(token, pid)`` start reports received since the last call."""
+    def reports(self) -> list[tuple[int, ...]]:
+        """The reports received since the last call, in order: ``(token, pid)`` when a worker starts
+        task ``token``, ``(token, pid, m)`` when it has drawn ``m`` more samples of it."""
         out = []
         try:
             while not self._starts.empty():
@@ -353,6 +417,10 @@ class WorkerPool(Executor):
         except (OSError, EOFError, ValueError):
             pass
         return out
+
+    def started(self) -> list[tuple[int, int]]:
+        """The ``(token, pid)`` start reports received since the last call (progress reports dropped)."""
+        return [r for r in self.reports() if len(r) == 2]
 
     def exitcode(self, pid: int) -> int | None:
         """Exit code of worker ``pid`` (negative: the signal), ``None`` while it runs or if unknown."""
@@ -411,6 +479,23 @@ def make_executor(jobs: int = 1, task_timeout: float | None = None,
     return WorkerPool(jobs, task_timeout=task_timeout)
 
 
+#: Run time per sample of a check relative to the others, for the order in which a pool hands tasks
+#: out: chi2 bins in the adapter's (kernel) histogram, the others call the protocol per sample; at 1e6
+#: on the reference chi2 took 0.03-0.6 s, weight 0.5-3 s (benchmarks/plans/jobs30.toml, one worker).
+CHECK_COST = {"chi2": 0.2}
+
+
+def task_cost(task: Task) -> float:
+    """The expected run time of ``task`` in arbitrary units: its samples times :data:`CHECK_COST`."""
+    return float(task.samples) * CHECK_COST.get(task.check, 1.0)
+
+
+def longest_first(tasks: list[Task]) -> list[int]:
+    """The indexes of ``tasks`` by :func:`task_cost`, largest first, ties in task order (so the
+    short tasks fill the workers at the end instead of one long task running alone)."""
+    return sorted(range(len(tasks)), key=lambda i: -task_cost(tasks[i]))
+
+
 def _window_for(executor: Executor) -> int:
     workers = getattr(executor, "workers", None) or getattr(executor, "_max_workers", None) or usable_cpus()
     return 2 * int(workers)
@@ -423,23 +508,27 @@ def run_tasks(
     memo: dict[Any, Any] | None = None,
     window: int | None = None,
     on_progress: Callable[[int], None] | None = None,
+    on_task_progress: Callable[[int, int], None] | None = None,
 ) -> list[CheckResult]:
     """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
 
     ``memo`` (see :func:`run_task`) is used by the in-process :class:`SerialExecutor` only: worker
-    processes could not share it. So is ``on_progress`` (``on_progress(m)`` per chunk of ``m``
-    samples a check draws, :func:`run_task`'s ``progress``); other executors report whole tasks.
+    processes could not share it. ``on_progress(m)`` is called per chunk of ``m`` samples a check
+    draws (:func:`run_task`'s ``progress``), and ``on_task_progress(i, m)`` with the index ``i`` of
+    the task in ``tasks`` (several run at once on a pool): in-process, and from the workers of a
+    :class:`WorkerPool` (reported on its queue, delivered while the loop polls, about every
+    ``0.1 s``); other executors report whole tasks only.
 
-    On other executors at most ``window`` tasks (default twice the workers) are submitted and not
-    yet finished at any time, so memory does not grow with the plan. ``on_result`` is called in
-    task order. On a :class:`WorkerPool` a worker that dies (or a task that exceeds its timeout)
-    turns only its own task into an error result; the pool is replaced and the unfinished tasks are
-    resubmitted. A worker death that cannot be charged to one task puts the tasks it may have
-    hit on probation: they are retried one at a time, and a task that crashes its worker twice
-    is reported as an error (no task is retried more than once). On a plain executor a broken pool
-    turns each lost task into an error result. An executor with a ``run_tasks(tasks, on_result,
-    window)`` method of its own (:class:`bsdfcheck.dask_executor.DaskExecutor`) runs the list itself,
-    with the same order and result contract.
+    On other executors at most ``window`` tasks (default twice the workers) are submitted and not yet
+    finished at any time, so memory does not grow with the plan; they are handed out longest first
+    (:func:`longest_first`). ``on_result`` is called in task order. On a :class:`WorkerPool` a worker that
+    dies (or a task that exceeds its timeout) turns only its own task into an error result; the pool is
+    replaced and the unfinished tasks are resubmitted. A worker death that cannot be charged to one task
+    puts the tasks it may have hit on probation: they are retried one at a time, and a task that crashes its
+    worker twice is reported as an error (no task is retried more than once). On a plain executor a broken
+    pool turns each lost task into an error result. An executor with a ``run_tasks(tasks, on_result,
+    window)`` method of its own (:class:`bsdfcheck.dask_executor.DaskExecutor`) runs the list itself, with
+    the same order and result contract.
     """
     tasks = list(tasks)
     own = executor is None
@@ -450,16 +539,27 @@ def run_tasks(
             return own_loop(tasks, on_result, window)
         if isinstance(executor, SerialExecutor):
             results = []
-            for t in tasks:  # one at a time, for progress
-                r = executor.submit(run_task, t, memo, on_progress).result()
+            for i, t in enumerate(tasks):  # one at a time, for progress
+                progress = on_progress
+                if on_task_progress is not None:
+                    progress = functools.partial(_both, on_progress, on_task_progress, i)
+                r = executor.submit(run_task, t, memo, progress).result()
                 if on_result is not None:
                     on_result(r)
                 results.append(r)
             return results
-        return _Scheduler(tasks, executor, on_result, window or _window_for(executor)).run()
+        return _Scheduler(tasks, executor, on_result, window or _window_for(executor), on_progress,
+                          on_task_progress).run()
     finally:
         if own:
             executor.shutdown()
+
+
+def _both(on_progress: Callable[[int], None] | None, on_task_progress: Callable[[int, int], None], i: int,
+          m: int) -> None:
+    if on_progress is not None:
+        on_progress(m)
+    on_task_progress(i, m)
 
 
 class _Scheduler:
@@ -468,16 +568,20 @@ class _Scheduler:
     poll_s = 0.1
 
     def __init__(self, tasks: list[Task], executor: Executor, on_result: Callable[[CheckResult], None] | None,
-                 window: int):
+                 window: int, on_progress: Callable[[int], None] | None = None,
+                 on_task_progress: Callable[[int, int], None] | None = None):
         self.tasks = tasks
         self.ex = executor
         self.pool = executor if isinstance(executor, WorkerPool) else None
         self.on_result = on_result
+        self.on_progress = on_progress
+        self.on_task_progress = on_task_progress
         self.window = max(1, int(window))
-        self.todo: collections.deque[int] = collections.deque(range(len(tasks)))
+        self.todo: collections.deque[int] = collections.deque(longest_first(tasks))
         self.probation: collections.deque[int] = collections.deque()  # retried alone after an unattributed crash
         self.strikes: dict[int, int] = {}
         self.inflight: dict[Future, tuple[int, int]] = {}  # future -> (task index, token)
+        self.index_of: dict[int, int] = {}  # token -> task index, while it is in flight
         self.running: dict[int, tuple[int, float]] = {}  # token -> (worker pid, start time)
         self.timed_out: set[int] = set()
         self.results: dict[int, CheckResult] = {}
@@ -491,12 +595,14 @@ class _Scheduler:
         token = next(self.tokens)
         try:
             if self.pool is not None:
-                fut = self.pool.submit(_run_in_worker, self.tasks[i], token)
+                progress = self.on_progress is not None or self.on_task_progress is not None
+                fut = self.pool.submit(_run_in_worker, self.tasks[i], token, progress)
             else:
                 fut = self.ex.submit(run_task, self.tasks[i])
         except BrokenExecutor:
             return False
         self.inflight[fut] = (i, token)
+        self.index_of[token] = i
         self.max_inflight = max(self.max_inflight, len(self.inflight))
         return True
 
@@ -528,8 +634,19 @@ class _Scheduler:
         if self.pool is None:
             return
         now = time.monotonic()
-        for token, pid in self.pool.started():
-            self.running[token] = (pid, now)
+        for report in self.pool.reports():
+            if len(report) == 2:
+                token, pid = report
+                self.running[token] = (pid, now)
+                continue
+            token, _pid, m = report
+            i = self.index_of.get(token)
+            if i is None:  # a late report of a task that has its result
+                continue
+            if self.on_progress is not None:
+                self.on_progress(m)
+            if self.on_task_progress is not None:
+                self.on_task_progress(i, m)
 
     def _check_timeouts(self) -> None:
         pool = self.pool
@@ -547,6 +664,7 @@ class _Scheduler:
         lost = []
         for fut in done:
             i, token = self.inflight.pop(fut)
+            self.index_of.pop(token, None)
             try:
                 r = fut.result()
             except BrokenExecutor:

@@ -79,7 +79,7 @@ def _interrupt_reason(exc: BaseException, done: int, total: int) -> str:
     return f"run interrupted by {name} after {done} of {total} checks"
 
 
-def _stop_executor(ex: Executor) -> None:
+def stop_executor(ex: Executor) -> None:
     """Stop an executor at once after an interrupt: cancel the pending futures and terminate the
     worker processes (their running tasks are abandoned) instead of waiting for them."""
     procs: dict[Any, Any] = {}  # read before shutdown(), which forgets them
@@ -171,6 +171,7 @@ def run_plan(
     on_start: Callable[[int], None] | None = None,
     on_result: Callable[[CheckResult], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
+    on_task_progress: Callable[[int, int], None] | None = None,
     tasks: Sequence[Task] | None = None,
     check_adapters: bool = True,
     memo: dict[Any, Any] | None = None,
@@ -193,7 +194,10 @@ def run_plan(
         ``on_result(result)`` as each result arrives (progress, printing).
     on_progress : callable, optional
         ``on_progress(m)`` per chunk of ``m`` samples a check draws, within the tasks (in-process
-        runs: ``jobs == 1``; :func:`bsdfcheck.executor.run_tasks`).
+        and on worker pools: :func:`bsdfcheck.executor.run_tasks`).
+    on_task_progress : callable, optional
+        ``on_task_progress(i, m)``: the same with the index ``i`` of the task (several tasks run at
+        once on a pool).
     tasks : sequence of Task, optional
         The tasks to run instead of ``plan.tasks()`` (``calibrate`` repeats each task over seeds).
     check_adapters : bool
@@ -212,41 +216,69 @@ def run_plan(
         On Ctrl-C (or a :class:`SignalInterrupt`); it carries the partial run, marked
         ``interrupted``. Worker processes of an executor made here are terminated, not waited for.
     """
-    if check_adapters:
-        preflight(plan)
-    todo = list(plan.tasks() if tasks is None else tasks)
-    if on_start is not None:
-        on_start(len(todo))
-    done: list[CheckResult] = []
-
-    def collect(r: CheckResult) -> None:
-        done.append(r)
-        if on_result is not None:
-            on_result(r)
-
-    t0 = time.perf_counter()
-    created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     own = executor is None
+    # Made before the preflight: a worker pool's fork server imports the modules meanwhile.
     ex = make_executor(jobs, task_timeout) if executor is None else executor
-
-    def result() -> RunResult:
-        return RunResult(results=list(done), alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict(),
-                         harness_version=__version__, runtime_s=time.perf_counter() - t0, created=created)
-
+    done: list[CheckResult] = []
     stopped = False
     try:
-        run_tasks(todo, ex, collect, memo=memo, on_progress=on_progress)
-    except KeyboardInterrupt as exc:
-        if own:
-            _stop_executor(ex)
+        if check_adapters:
+            preflight(plan)
+        todo = list(plan.tasks() if tasks is None else tasks)
+        if on_start is not None:
+            on_start(len(todo))
+
+        def collect(r: CheckResult) -> None:
+            done.append(r)
+            if on_result is not None:
+                on_result(r)
+
+        t0 = time.perf_counter()
+        created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+        def result() -> RunResult:
+            return RunResult(results=list(done), alpha=plan.alpha, n_tests=plan.n_statistical, plan=plan.to_dict(),
+                             harness_version=__version__, runtime_s=time.perf_counter() - t0, created=created)
+
+        try:
+            run_tasks(todo, ex, collect, memo=memo, on_progress=on_progress, on_task_progress=on_task_progress)
+        except KeyboardInterrupt as exc:
+            if own:
+                stop_executor(ex)
+                stopped = True
+            partial = dataclasses.replace(result(), interrupted=True,
+                                          interrupt_reason=_interrupt_reason(exc, len(done), len(todo)))
+            raise RunInterrupted(partial) from None
+    except BaseException:
+        if own and not stopped:  # bad input in the preflight, an interrupt before the tasks: do not wait
+            stop_executor(ex)
             stopped = True
-        partial = dataclasses.replace(result(), interrupted=True,
-                                      interrupt_reason=_interrupt_reason(exc, len(done), len(todo)))
-        raise RunInterrupted(partial) from None
+        raise
     finally:
         if own and not stopped:
             ex.shutdown(cancel_futures=True)
     return result()
+
+
+@contextlib.contextmanager
+def local_pool(jobs: int, task_timeout: float | None = None) -> Iterator[Executor | None]:
+    """The worker pool of a local run of ``jobs`` workers (``--jobs``, ``--task-timeout``), made at
+    once, so that its fork server imports while the caller does its own work (the preflight), and
+    handed to :func:`run_plan` as its ``executor``; ``None`` where the run is in-process (one job
+    and no timeout). On an exception (an interrupt, bad input) the workers are stopped at once
+    (:func:`stop_executor`), else shut down; a caller that catches :class:`RunInterrupted` inside
+    calls :func:`stop_executor` itself.
+    """
+    if jobs <= 1 and task_timeout is None:
+        yield None
+        return
+    ex = make_executor(jobs, task_timeout)
+    try:
+        yield ex
+    except BaseException:
+        stop_executor(ex)
+        raise
+    ex.shutdown(cancel_futures=True)
 
 
 def options_for_result(plan: dict[str, Any], r: CheckResult) -> dict[str, Any]:

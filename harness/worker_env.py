@@ -8,7 +8,9 @@ loaded, pocl when the first OpenCL call initializes the platform.
 
 This module imports nothing heavy on purpose: :func:`init_worker` is the process pool's
 initializer, and unpickling it in a freshly spawned worker imports only this module, so the
-limits are set before numpy or pyopencl load there. A library that the spawn bootstrap already
+limits are set before numpy or pyopencl load there. A worker forked from the pool's fork server
+(:func:`init_forked_worker`) has numpy and pyopencl imported already, but pocl reads its limits
+only when the worker first opens the OpenCL platform, after the initializer. A library that the spawn bootstrap already
 loaded (a parent ``__main__`` that imports numpy at its top is re-imported in the child) is
 limited at run time where it has an entry point for it (OpenBLAS's ``*_set_num_threads``).
 """
@@ -56,6 +58,21 @@ def init_worker(limits: Mapping[str, str], then: str | None = None, *args: Any) 
     if then is not None:
         module, _, name = then.partition(":")
         getattr(importlib.import_module(module), name)(*args)
+
+
+def init_forked_worker(environ: Mapping[str, str], limits: Mapping[str, str], then: str | None = None,
+                       *args: Any) -> None:
+    """Process-pool initializer of a worker forked from a fork server: set ``environ`` (the
+    parent's environment when it made the pool) over this process's one, then :func:`init_worker`
+    (``limits``, ``then``, ``args``).
+
+    The server's environment dates from when it was started, plus what its imports set there
+    (pyopencl sets ``PYOPENCL_HOME``, which its OpenCL loader needs): those are kept, and every
+    variable the parent has now wins. The server has numpy loaded already, so :func:`init_worker`
+    limits its OpenBLAS at run time.
+    """
+    os.environ.update(environ)
+    init_worker(limits, then, *args)
 
 
 def _openblas_libs() -> list[str]:
