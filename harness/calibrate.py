@@ -30,7 +30,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .cli_args import add_executor_arguments, add_target_arguments, apply_chunk_samples, open_executor, target_wi
+from .cli_args import (
+    add_device_argument,
+    add_executor_arguments,
+    add_target_arguments,
+    apply_chunk_samples,
+    open_executor,
+    target_wi,
+)
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .executor import Task, task_seed
 from .safetext import say
@@ -115,6 +122,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             if not REGISTRY[c].statistical:
                 stat = " | ".join(sorted(n for n, s in REGISTRY.items() if s.statistical))
                 raise BadInputError("--checks", c, f"statistical checks only: {stat}")
+    if getattr(args, "device", None) is not None:
+        from .plans import plan_with_device
+
+        plan = plan_with_device(plan, args.device)
     plan = apply_chunk_samples(plan, args)
     tasks = seed_tasks(plan, k)
     t0 = time.perf_counter()
@@ -185,6 +196,7 @@ def add_calibrate_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="worker processes (default 1; with --executor dask the LocalCluster's workers, default one "
                         "per CPU)")
+    add_device_argument(p)
     add_executor_arguments(p)
     p.add_argument("--json", metavar="PATH", help="write the calibration as JSON")
     p.set_defaults(func=cmd_calibrate)

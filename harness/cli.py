@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
 from .cli_args import (
+    add_device_argument,
     add_executor_arguments,
     add_target_arguments,
     apply_chunk_samples,
@@ -447,15 +448,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return execute_plan(plan, args)
 
 
-def _device_arg(text: str) -> str | int:
-    from .plans import parse_device
-
-    try:
-        return parse_device(text, "--device")
-    except BadInputError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def _cmd_devices(args: argparse.Namespace) -> int:
     """``bsdfcheck devices``: the OpenCL platforms and devices, with the indexes ``--device`` takes."""
     import json
@@ -497,9 +489,7 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
                    help="kill a task running longer and report it as an adapter error (tasks then run in "
                         "worker processes, also with --jobs 1)")
-    p.add_argument("--device", type=_device_arg, default=None, metavar="cpu|gpu|INDEX",
-                   help="OpenCL device of the reference kernels (default auto: a float64 device first; "
-                        "`bsdfcheck devices` lists the indexes; a device that does not exist exits 2)")
+    add_device_argument(p)
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--strict-material", action="store_true",

@@ -116,6 +116,23 @@ def apply_chunk_samples(plan: Plan, args: argparse.Namespace) -> Plan:
     return dataclasses.replace(plan, cases=cases)
 
 
+def _device_arg(text: str) -> str | int:
+    from .plans import parse_device
+
+    try:
+        return parse_device(text, "--device")
+    except BadInputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_device_argument(p: argparse.ArgumentParser) -> None:
+    """``--device cpu|gpu|INDEX``: the OpenCL device of the reference kernels (``check``, ``run``,
+    ``calibrate``); the command sets it in every case (:func:`bsdfcheck.plans.plan_with_device`)."""
+    p.add_argument("--device", type=_device_arg, default=None, metavar="cpu|gpu|INDEX",
+                   help="OpenCL device of the reference kernels (default auto: a float64 device first; "
+                        "`bsdfcheck devices` lists the indexes; a device that does not exist exits 2)")
+
+
 def is_local_executor(args: argparse.Namespace) -> bool:
     """Whether ``--executor`` is ``local`` (the default): the runner's own worker processes."""
     from .dask_executor import ExecutorChoice, parse_executor

@@ -149,3 +149,30 @@ def test_cpu_without_opencl_runs_numpy_and_gpu_is_bad_input(monkeypatch):
     assert ReferenceAdapter({"model": "ggx", "alpha": 0.3}, device="cpu").fast_path == "numpy"
     with pytest.raises(BadInputError, match="--device"):
         _ = ReferenceAdapter({"model": "ggx", "alpha": 0.3}, device="gpu").fast_path
+
+
+@pytest.mark.parametrize("value", ["99", "tpu"] + ([] if _has("gpu") else ["gpu"]))
+def test_calibrate_takes_device_and_exits_2_for_one_that_does_not_exist(value, tmp_path):
+    proc = run_cli("calibrate", "--material", GGX, "--samples", "1e4", "--seeds", "2", "--device", value,
+                   "--json", str(tmp_path / "c.json"))
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "--device" in proc.stderr
+    if value != "tpu":
+        assert ("no OpenCL device 99" if value == "99" else "no OpenCL GPU device") in proc.stderr
+    assert not (tmp_path / "c.json").exists()  # nothing ran
+
+
+@pytest.mark.skipif(not ob.list_devices(), reason="no OpenCL device")
+def test_calibrate_on_cpu_and_an_index_gives_the_default_p_values(tmp_path):
+    def run(*extra: str) -> list[float]:
+        out = tmp_path / "c.json"
+        proc = run_cli("calibrate", "--material", GGX, "--samples", "1e5", "--seeds", "3", "--json", str(out), *extra)
+        assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+        return json.loads(out.read_text())["calibration"][0]["p_values"]
+
+    default = run()
+    assert len(default) == 3
+    index = next(d["index"] for d in ob.list_devices() if d["fp64"])
+    assert run("--device", str(index)) == default
+    if _has("cpu"):
+        assert run("--device", "cpu") == default
