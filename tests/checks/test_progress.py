@@ -109,3 +109,44 @@ def test_sample_progress_advances_within_and_caps_at_each_task() -> None:
     p.write("PASS ...")
     p.close()
     assert bar.lines == ["PASS ..."] and bar.closed
+
+
+def test_sample_progress_counts_each_task_when_several_run_at_once() -> None:
+    bar = FakeBar()
+    p = SampleProgress(bar, [100, 50, 80])
+    p.advance(40, task=2)  # a worker draws for task 2 while task 0 runs elsewhere
+    p.advance(30, task=0)
+    p.advance(500, task=2)  # capped at task 2's share
+    assert bar.n == 30 + 80
+    p.finished()  # task 0: the rest of its share
+    assert bar.n == 100 + 80 and bar.postfix == "1/3 checks"
+    p.advance(10, task=0)  # a late report of a finished task: ignored
+    p.advance(20, task=1)
+    p.finished()
+    assert bar.n == 150 + 80
+    p.finished()  # task 2 drew its share already: nothing more to add
+    assert bar.n == 230 and bar.postfix == "3/3 checks"
+
+
+def test_workers_report_progress_per_task() -> None:
+    """``--jobs 2``: the workers report the samples of each task as they draw them (weight per
+    chunk), before the task's result, and ``on_progress`` gets the same samples."""
+    plan = plan_from_dict({"adapter": "reference", "samples": 600_000, "seed": 1,
+                           "materials": ["ggx:alpha_u=0.2,alpha_v=0.05"], "wi": [[45, 30], [0, 0]],
+                           "checks": ["weight", "chi2"]})
+    per_task: dict[int, list[int]] = {}
+    plain: list[int] = []
+    finished: list[int] = []
+
+    def on_task_progress(i: int, m: int) -> None:
+        assert i not in finished  # reports come before the task's result
+        per_task.setdefault(i, []).append(m)
+
+    run = run_plan(plan, jobs=2, on_progress=plain.append, on_task_progress=on_task_progress,
+                   on_result=lambda r: finished.append(len(finished)), check_adapters=False)
+    assert run.passed and len(run.results) == 4
+    checks = [t.check for t in plan.tasks()]
+    weights = [i for i, c in enumerate(checks) if c == "weight"]
+    for i in weights:  # weight reports every chunk (test_weight_reports_exactly_its_samples)
+        assert per_task[i] == [1 << 18, 1 << 18, 600_000 - (2 << 18)]
+    assert sum(plain) == sum(sum(v) for v in per_task.values())

@@ -133,3 +133,78 @@ def test_workers_contain_a_segfault(tmp_path, isolate):
     status = {r["material_spec"]: (r["status"], r["reason"]) for r in data["results"]}
     assert status["ggx:alpha=0.5"][0] == "passed"
     assert status["ggx:alpha=0.3"][0] == "error" and "signal 11" in status["ggx:alpha=0.3"][1]
+
+
+def _getenv(name: str) -> str | None:
+    return os.environ.get(name)
+
+
+def test_workers_fork_from_a_preloaded_server_and_see_the_parents_environment(monkeypatch):
+    """Where the platform has a fork server, workers are forked from it; a variable the parent sets
+    after the server started (it keeps its first environment) still reaches a new pool's workers."""
+    import multiprocessing
+
+    from bsdfcheck.executor import WORKER_PRELOAD, worker_context
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork server on this platform")
+    assert worker_context().get_start_method() == "forkserver"
+    assert "bsdfcheck.checks" in WORKER_PRELOAD and "numpy" in WORKER_PRELOAD
+    first = WorkerPool(1)
+    try:
+        assert first.start_method == "forkserver"
+        assert first.submit(_getenv, "BSDFCHECK_TEST_LATE").result(timeout=120) is None
+    finally:
+        first.shutdown()
+    monkeypatch.setenv("BSDFCHECK_TEST_LATE", "set after the server started")
+    second = WorkerPool(1)
+    try:
+        assert second.submit(_getenv, "BSDFCHECK_TEST_LATE").result(timeout=120) == "set after the server started"
+    finally:
+        second.shutdown()
+
+
+def test_spawn_is_still_available():
+    pool = WorkerPool(1, threads=1, start_method="spawn")
+    try:
+        got = pool.submit(report).result(timeout=120)
+    finally:
+        pool.shutdown()
+    assert pool.start_method == "spawn" and got["pid"] != os.getpid()
+    with pytest.raises(ValueError, match="forkserver or spawn"):
+        WorkerPool(1, start_method="fork")
+
+
+def test_bad_input_in_the_preflight_stops_the_pool(monkeypatch):
+    """The pool is made before the preflight; a material the adapter refuses (exit 2) shuts it down."""
+    from bsdfcheck import runner
+    from bsdfcheck.errors import BadInputError
+    from bsdfcheck.plans import plan_from_dict
+
+    made = []
+
+    def make(*args, **kwargs):
+        made.append(WorkerPool(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(runner, "make_executor", make)
+    plan = plan_from_dict({"adapter": "reference", "materials": ["ggx:alpha=0.3,backend=cuda"], "wi": [[45, 30]],
+                           "checks": ["chi2"], "samples": 10_000})
+    with pytest.raises(BadInputError, match="backend"):
+        runner.run_plan(plan, jobs=2)
+    assert len(made) == 1
+    with pytest.raises(RuntimeError, match="shutdown"):
+        made[0].submit(report)
+
+
+def test_longest_tasks_are_handed_out_first():
+    from bsdfcheck.executor import Task, longest_first, task_cost
+
+    def task(check: str, samples: int) -> Task:
+        return Task("reference", {"model": "ggx", "alpha": 0.3}, "ggx:alpha=0.3", (45.0, 30.0), check, samples, 1,
+                    0.01)
+
+    tasks = [task("chi2", 10**6), task("weight", 10**6), task("chi2", 10**7), task("weight", 10**5),
+             task("weight", 10**6)]
+    assert task_cost(tasks[1]) > task_cost(tasks[0])  # chi2 bins in the kernel: cheaper per sample
+    assert longest_first(tasks) == [2, 1, 4, 0, 3]  # ties keep the task order
