@@ -3,7 +3,7 @@
 Run from the repository root::
 
     PYTHONPATH=. python benchmarks/bench_jobs.py [--plan benchmarks/plans/jobs30.toml] [--jobs 2]
-        [--repeat 3] [--oversubscribed] [--json out.json]
+        [--repeat 3] [--oversubscribed] [--baseline REV] [--json out.json]
 
 Each repeat runs ``bsdfcheck run PLAN --jobs 1`` and ``--jobs N`` back to back (alternating, so a
 change of the machine's load hits both) and reports the median wall time of each and the speed-up
@@ -11,17 +11,28 @@ change of the machine's load hits both) and reports the median wall time of each
 every worker allowed all the cores' threads (``POCL_MAX_PTHREAD_COUNT`` etc. set to the CPU count:
 the behaviour before the per-worker thread limits of :mod:`bsdfcheck.worker_env`). The load average
 (``os.getloadavg``) before and after is printed with the figures: on a shared machine a speed-up
-is only meaningful when the cores are not taken by others.
+is only meaningful when the cores are not taken by others. Each run's CPU seconds (user + system of
+the process and its workers) are printed too: ``cpu(N) - cpu(1)`` is what the workers cost on top of
+the checks (start-up, imports, kernel builds), a figure the other sessions' load disturbs less.
+
+``--baseline REV`` times the same plan on the code of git revision ``REV`` as well, in the same
+repeats (its package tree is exported to a temporary directory, laid out as pyproject.toml's
+``package-dir`` says, and put first on ``PYTHONPATH``): before/after in one command.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
+import resource
+import shutil
 import statistics
 import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,46 +47,109 @@ def bsdfcheck_cmd() -> list[str]:
     return [sys.executable, "-m", "bsdfcheck"]
 
 
-def env_for(threads: int | None = None) -> dict[str, str]:
-    """This checkout on ``PYTHONPATH``; with ``threads``, every thread variable set to it."""
+def env_for(threads: int | None = None, src: Path | None = None) -> dict[str, str]:
+    """This checkout (or the package tree ``src``) first on ``PYTHONPATH``; with ``threads``, every
+    thread variable set to it."""
     env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = str(src or ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     if threads is not None:
         env.update({k: str(threads) for k in THREAD_VARS})
     return env
 
 
-def timed_run(plan: Path, jobs: int, env: dict[str, str], json_out: Path | None = None) -> float:
-    """Wall seconds of ``bsdfcheck run PLAN --jobs JOBS`` (whole process)."""
+def export_revision(rev: str, dest: Path) -> Path:
+    """The ``bsdfcheck`` package of git revision ``rev`` under ``dest`` (the layout of
+    pyproject.toml's ``package-dir``), for :func:`env_for`'s ``src``."""
+    import tomllib
+
+    tar = subprocess.run(["git", "archive", "--format=tar", rev], cwd=ROOT, capture_output=True, check=True).stdout
+    tree = dest / "tree"
+    with tarfile.open(fileobj=io.BytesIO(tar)) as tf:
+        tf.extractall(tree, filter="data")
+    dirs = tomllib.loads((tree / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    pkg = dest / "src"
+    for name, folder in sorted(dirs.items()):  # "bsdfcheck" first, then its subpackages
+        shutil.copytree(tree / folder, pkg / Path(*name.split(".")), dirs_exist_ok=True)
+    return pkg
+
+
+def _become_subreaper() -> bool:
+    """Adopt this process's orphaned descendants (Linux ``PR_SET_CHILD_SUBREAPER``), so that the
+    CPU time of a fork server (it outlives the run, and its workers are its children, not the run's)
+    counts in ``RUSAGE_CHILDREN`` once :func:`_reap_orphans` has waited for it."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+    except (OSError, AttributeError):
+        return False
+
+
+def _reap_orphans(timeout: float = 10.0) -> None:
+    """Wait (up to ``timeout`` seconds) for the adopted descendants of a finished run to exit."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            time.sleep(0.02)
+
+
+def timed_run(plan: Path, jobs: int, env: dict[str, str], json_out: Path | None = None) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system, with the workers and the fork server where this
+    process can adopt them: :func:`_become_subreaper`) of ``bsdfcheck run PLAN --jobs JOBS`` (whole
+    process)."""
     cmd = [*bsdfcheck_cmd(), "run", str(plan), "--jobs", str(jobs), "--quiet", "--no-progress"]
     if json_out is not None:
         cmd += ["--json", str(json_out)]
+    _become_subreaper()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     dt = time.perf_counter() - t0
+    _reap_orphans()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode not in (0, 1):
         raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr[-2000:]}")
-    return dt
+    return dt, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def measure(plan: Path = PLAN, jobs: int = 2, repeat: int = 3, oversubscribed: bool = False) -> dict:
-    """Median wall times of ``--jobs 1`` and ``--jobs N`` (and the oversubscribed run) and the speed-ups."""
+def measure(plan: Path = PLAN, jobs: int = 2, repeat: int = 3, oversubscribed: bool = False,
+            baseline: str | None = None) -> dict:
+    """Median wall times of ``--jobs 1`` and ``--jobs N`` (and the oversubscribed run, and the
+    same two on the code of git revision ``baseline``) and the speed-ups."""
     cpus = os.cpu_count() or 1
-    runs: dict[str, list[float]] = {"jobs1": [], f"jobs{jobs}": []}
+    tmp = tempfile.TemporaryDirectory(prefix="bench_jobs_") if baseline else None
+    variants: list[tuple[str, int, dict[str, str]]] = [("jobs1", 1, env_for()), (f"jobs{jobs}", jobs, env_for())]
     if oversubscribed:
-        runs[f"jobs{jobs}_oversubscribed"] = []
+        variants.append((f"jobs{jobs}_oversubscribed", jobs, env_for(cpus)))
+    if tmp is not None:
+        src = export_revision(baseline, Path(tmp.name))
+        variants += [("baseline_jobs1", 1, env_for(src=src)), (f"baseline_jobs{jobs}", jobs, env_for(src=src))]
+    runs: dict[str, list[float]] = {k: [] for k, _, _ in variants}
+    cpu: dict[str, list[float]] = {k: [] for k, _, _ in variants}
     load_before = os.getloadavg()
-    for _ in range(repeat):
-        runs["jobs1"].append(timed_run(plan, 1, env_for()))
-        runs[f"jobs{jobs}"].append(timed_run(plan, jobs, env_for()))
-        if oversubscribed:
-            runs[f"jobs{jobs}_oversubscribed"].append(timed_run(plan, jobs, env_for(cpus)))
+    try:
+        for _ in range(repeat):
+            for key, j, env in variants:  # alternating: a change of the load hits every variant
+                wall, cpu_s = timed_run(plan, j, env)
+                runs[key].append(wall)
+                cpu[key].append(cpu_s)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
     med = {k: statistics.median(v) for k, v in runs.items()}
     out = {"plan": str(plan.relative_to(ROOT) if plan.is_relative_to(ROOT) else plan), "jobs": jobs, "cpus": cpus,
-           "repeat": repeat, "runs_s": runs, "median_s": med, "speedup": med["jobs1"] / med[f"jobs{jobs}"],
-           "load_before": load_before, "load_after": os.getloadavg()}
+           "repeat": repeat, "runs_s": runs, "median_s": med, "cpu_s": cpu,
+           "median_cpu_s": {k: statistics.median(v) for k, v in cpu.items()},
+           "speedup": med["jobs1"] / med[f"jobs{jobs}"], "load_before": load_before, "load_after": os.getloadavg()}
     if oversubscribed:
         out["speedup_oversubscribed"] = med["jobs1"] / med[f"jobs{jobs}_oversubscribed"]
+    if baseline:
+        out["baseline"] = baseline
+        out["speedup_baseline"] = med["baseline_jobs1"] / med[f"baseline_jobs{jobs}"]
     return out
 
 
@@ -87,16 +161,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="repeats; medians are reported (default 3)")
     ap.add_argument("--oversubscribed", action="store_true",
                     help="also run --jobs N with every worker allowed all the cores' threads")
+    ap.add_argument("--baseline", metavar="REV", help="also time git revision REV (before/after in one run)")
     ap.add_argument("--json", help="write the figures as JSON")
     args = ap.parse_args(argv)
-    res = measure(args.plan.resolve(), args.jobs, args.repeat, args.oversubscribed)
+    res = measure(args.plan.resolve(), args.jobs, args.repeat, args.oversubscribed, args.baseline)
     print(f"plan {res['plan']}, {res['cpus']} CPUs, median of {res['repeat']}, load "
           f"{res['load_before'][0]:.2f} -> {res['load_after'][0]:.2f}")
     for k, v in res["median_s"].items():
-        print(f"  {k:24s} {v:7.2f} s   (runs: {', '.join(f'{x:.2f}' for x in res['runs_s'][k])})")
+        print(f"  {k:24s} {v:7.2f} s wall, {res['median_cpu_s'][k]:6.2f} s CPU   "
+              f"(runs: {', '.join(f'{x:.2f}' for x in res['runs_s'][k])})")
     print(f"  speed-up --jobs {args.jobs}: {res['speedup']:.2f}x (goal >= 1.6x)")
     if "speedup_oversubscribed" in res:
         print(f"  speed-up --jobs {args.jobs}, oversubscribed threads: {res['speedup_oversubscribed']:.2f}x")
+    if "speedup_baseline" in res:
+        print(f"  speed-up --jobs {args.jobs} at {res['baseline']}: {res['speedup_baseline']:.2f}x")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
     return 0

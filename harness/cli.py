@@ -707,6 +707,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def start_workers_early(args: argparse.Namespace) -> None:
+    """A command that will run worker processes (``--jobs N`` with N > 1, or ``--task-timeout``, on
+    the local executor): start their fork server now (:func:`bsdfcheck.executor.start_worker_server`),
+    so its imports overlap with loading the plan and the preflight instead of following them."""
+    jobs = getattr(args, "jobs", None) or 1
+    timeout = getattr(args, "task_timeout", None)
+    if jobs <= 1 and timeout is None:
+        return
+    from .executor import cap_jobs, start_worker_server
+
+    try:
+        local = is_local_executor(args)
+    except BsdfcheckError:  # a bad --executor: the command reports it
+        return
+    if local and (cap_jobs(jobs) > 1 or timeout is not None):
+        start_worker_server()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bsdfcheck`` console script; returns the exit code."""
     parser = build_parser()
@@ -717,6 +735,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         with safe_stdout(), interrupt_signals():  # | head -1 loses nothing; SIGTERM is handled like Ctrl-C
+            start_workers_early(args)
             return int(func(args))
     except BadInputError as exc:
         say(f"bsdfcheck: error: {exc}", file=sys.stderr)

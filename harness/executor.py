@@ -284,6 +284,19 @@ def worker_context(method: str | None = None) -> Any:
     return ctx
 
 
+def start_worker_server(method: str | None = None) -> str:
+    """Start the fork server of :class:`WorkerPool` workers now, without waiting for its imports
+    (:data:`WORKER_PRELOAD`), so that they run while this process works on; returns the start
+    method (``spawn``: nothing to start). One server serves every pool of this process; a call when
+    it runs does nothing. The CLI calls this as soon as it has parsed ``--jobs N``."""
+    ctx = worker_context(method)
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
+    return ctx.get_start_method()
+
+
 def _init_worker(starts: Any) -> None:
     """Initializer of a :class:`WorkerPool` worker: remember the report queue, ignore SIGINT
     (:func:`ignore_sigint`); on SIGTERM (sent by a timeout, by the pool when another worker died, or
@@ -374,16 +387,12 @@ class WorkerPool(Executor):
         self.thread_env = thread_limits(self.threads)
         self._environ = dict(os.environ)
         self._ctx = worker_context(start_method)
-        self.start_method = self._ctx.get_start_method()
+        # The fork server starts now (it does not wait for it): its imports run while the caller works on.
+        self.start_method = start_worker_server(self._ctx.get_start_method())
         self._pool: ProcessPoolExecutor | None = None
         self._starts: Any = None
         self._procs: dict[int, Any] = {}
         self.generation = 0
-        if self.start_method == "forkserver":
-            # Start the server now (it does not wait for it): its imports run while the caller works on.
-            from multiprocessing import forkserver
-
-            forkserver.ensure_running()
         self._start()
 
     def _start(self) -> None:

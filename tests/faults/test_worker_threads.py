@@ -208,3 +208,20 @@ def test_longest_tasks_are_handed_out_first():
              task("weight", 10**6)]
     assert task_cost(tasks[1]) > task_cost(tasks[0])  # chi2 bins in the kernel: cheaper per sample
     assert longest_first(tasks) == [2, 1, 4, 0, 3]  # ties keep the task order
+
+
+@pytest.mark.parametrize(("flags", "starts"), [
+    ({"jobs": 1}, False), ({"jobs": None}, False), ({"jobs": 2}, usable_cpus() > 1),
+    ({"jobs": 1, "task_timeout": 5.0}, True), ({"jobs": 2, "executor": "dask"}, False),
+    ({"jobs": 2, "executor": "nonsense://x"}, False),
+])
+def test_the_cli_starts_the_fork_server_as_soon_as_it_knows_it_needs_workers(monkeypatch, flags, starts):
+    import argparse
+
+    from bsdfcheck import cli, executor
+
+    calls = []
+    monkeypatch.setattr(executor, "start_worker_server", lambda method=None: calls.append(method) or "forkserver")
+    args = argparse.Namespace(**{"executor": "local", "task_timeout": None, **flags})
+    cli.start_workers_early(args)
+    assert bool(calls) == starts
