@@ -436,6 +436,12 @@ class WorkerPool(Executor):
         proc = self._procs.get(pid)
         if proc is None:
             return None
+        if self.start_method == "forkserver":
+            # A forked worker's status is one message on a pipe from the fork server: polling it here
+            # while the pool's manager thread joins the workers of a broken pool can lose it (the
+            # thread that reads second gets EOF and stores 255). Read what that join stored instead.
+            popen = getattr(proc, "_popen", None)
+            return None if popen is None else popen.returncode
         try:
             return proc.exitcode
         except ValueError:
