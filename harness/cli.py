@@ -49,7 +49,15 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from . import __version__, budget, calibrate, db_cli, gate, github, junit, new_adapter
-from .cli_args import add_executor_arguments, add_target_arguments, apply_chunk_samples, open_executor, target_wi
+from .cli_args import (
+    add_device_argument,
+    add_executor_arguments,
+    add_target_arguments,
+    apply_chunk_samples,
+    is_local_executor,
+    open_executor,
+    target_wi,
+)
 from .console import SampleProgress, safe_stdout
 from .errors import (
     EXIT_ADAPTER,
@@ -292,7 +300,8 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     ``budget_record``: a budget already applied to ``plan`` (``scene --budget`` splits it per case);
     ``extra_outputs`` run after :data:`OUTPUTS` (the scene view of ``scene --run --report``).
     """
-    from .runner import RunInterrupted, preflight, run_plan
+    from .executor import cap_jobs
+    from .runner import RunInterrupted, local_pool, preflight, run_plan, stop_executor
 
     if getattr(args, "device", None) is not None:
         from .plans import plan_with_device
@@ -300,51 +309,54 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
         plan = plan_with_device(plan, args.device)
     db_cli.check_before_run(args, plan)  # values the database would refuse: exit 2 before the run
     service_commands.check_upload_before_run(args)
-    for line in preflight(plan):
-        say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
-    if budget_record is None and args.budget is not None:
-        plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
+    local = is_local_executor(args)
+    jobs = 1 if not local else cap_jobs(
+        args.jobs or 1, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
     bar: list[SampleProgress | None] = [None]
-
-    def on_start(total: int) -> None:
-        bar[0] = _progress([t.samples for t in plan.tasks()], not args.no_progress)
-
-    def on_progress(m: int) -> None:
-        if bar[0] is not None:
-            bar[0].advance(m)
-
-    def on_result(r: CheckResult) -> None:
-        if bar[0] is not None:
-            bar[0].finished()
-        if not args.quiet:
-            line = _fmt(r)
-            if bar[0] is not None:
-                bar[0].write(safe_line(line))
-            else:
-                say(line, flush=True)
-
-    from .executor import cap_jobs
-
-    plan = apply_chunk_samples(plan, args)
     interrupted = False
-    try:
-        with open_executor(args) as executor:
-            jobs = 1 if executor is not None else cap_jobs(
-                args.jobs or 1, warn=lambda msg: print(f"bsdfcheck: {msg}", file=sys.stderr, flush=True))
-            # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
-            # furnace's integrals per material and direction: CheckContext.memo); workers cannot share one.
-            in_process = executor is None and jobs <= 1
-            if in_process and args.task_timeout is None:
-                crash_tracebacks()
-            run = run_plan(plan, executor=executor, jobs=jobs, on_start=on_start, on_result=on_result,
-                           on_progress=on_progress, check_adapters=False,
-                           task_timeout=None if executor is not None else args.task_timeout,
-                           memo={} if in_process else None)
-    except RunInterrupted as exc:
-        run, interrupted = exc.partial, True
-    finally:
-        if bar[0] is not None:
-            bar[0].close()
+    # The worker pool (--jobs N, --task-timeout) is made before the preflight: its fork server
+    # imports the modules while this process constructs the adapters.
+    with local_pool(jobs if local else 1, args.task_timeout if local else None) as pool:
+        for line in preflight(plan):
+            say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
+        if budget_record is None and args.budget is not None:
+            plan, budget_record = budget.budget_plan(plan, budget.parse_budget(args.budget), quiet=args.quiet)
+
+        def on_start(total: int) -> None:
+            bar[0] = _progress([t.samples for t in plan.tasks()], not args.no_progress)
+
+        def on_task_progress(i: int, m: int) -> None:
+            if bar[0] is not None:
+                bar[0].advance(m, task=i)
+
+        def on_result(r: CheckResult) -> None:
+            if bar[0] is not None:
+                bar[0].finished()
+            if not args.quiet:
+                line = _fmt(r)
+                if bar[0] is not None:
+                    bar[0].write(safe_line(line))
+                else:
+                    say(line, flush=True)
+
+        plan = apply_chunk_samples(plan, args)
+        try:
+            with open_executor(args) as executor:
+                # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
+                # furnace's integrals per material and direction: CheckContext.memo); workers cannot share one.
+                in_process = executor is None and pool is None
+                if in_process:
+                    crash_tracebacks()
+                run = run_plan(plan, executor=executor if pool is None else pool, jobs=jobs, on_start=on_start,
+                               on_result=on_result, on_task_progress=on_task_progress, check_adapters=False,
+                               memo={} if in_process else None)
+        except RunInterrupted as exc:
+            run, interrupted = exc.partial, True
+            if pool is not None:  # stop the workers now, not when their tasks end
+                stop_executor(pool)
+        finally:
+            if bar[0] is not None:
+                bar[0].close()
     code = write_outputs(run, args, budget_record, outputs=OUTPUTS + tuple(extra_outputs))
     say(summary_line(run, plan.alpha, plan.n_statistical), flush=True)
     return EXIT_INTERRUPTED if interrupted else code
@@ -436,15 +448,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return execute_plan(plan, args)
 
 
-def _device_arg(text: str) -> str | int:
-    from .plans import parse_device
-
-    try:
-        return parse_device(text, "--device")
-    except BadInputError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def _cmd_devices(args: argparse.Namespace) -> int:
     """``bsdfcheck devices``: the OpenCL platforms and devices, with the indexes ``--device`` takes."""
     import json
@@ -486,9 +489,7 @@ def _add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task-timeout", type=_task_timeout, default=None, metavar="SECONDS",
                    help="kill a task running longer and report it as an adapter error (tasks then run in "
                         "worker processes, also with --jobs 1)")
-    p.add_argument("--device", type=_device_arg, default=None, metavar="cpu|gpu|INDEX",
-                   help="OpenCL device of the reference kernels (default auto: a float64 device first; "
-                        "`bsdfcheck devices` lists the indexes; a device that does not exist exits 2)")
+    add_device_argument(p)
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--strict-material", action="store_true",
@@ -706,6 +707,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def start_workers_early(args: argparse.Namespace) -> None:
+    """A command that will run worker processes (``--jobs N`` with N > 1, or ``--task-timeout``, on
+    the local executor): start their fork server now (:func:`bsdfcheck.executor.start_worker_server`),
+    so its imports overlap with loading the plan and the preflight instead of following them."""
+    jobs = getattr(args, "jobs", None) or 1
+    timeout = getattr(args, "task_timeout", None)
+    if jobs <= 1 and timeout is None:
+        return
+    from .executor import cap_jobs, start_worker_server
+
+    try:
+        local = is_local_executor(args)
+    except BsdfcheckError:  # a bad --executor: the command reports it
+        return
+    if local and (cap_jobs(jobs) > 1 or timeout is not None):
+        start_worker_server()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bsdfcheck`` console script; returns the exit code."""
     parser = build_parser()
@@ -716,6 +735,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         with safe_stdout(), interrupt_signals():  # | head -1 loses nothing; SIGTERM is handled like Ctrl-C
+            start_workers_early(args)
             return int(func(args))
     except BadInputError as exc:
         say(f"bsdfcheck: error: {exc}", file=sys.stderr)
