@@ -151,6 +151,10 @@ def kernel_ab(n: int, baseline: Path, repeat: int = 3) -> dict:
                     samplers[tag] = ob.OpenCLSampler(m, precision=prec)
                 finally:
                     ob._kernel_source = own
+                # a baseline older than the Beckmann VNDF x-slope table has no table argument (ST) in its
+                # bin kernels; the new sampler builds its table in the first (warm-up) call
+                has_table = "__global const REAL *ST" in path.read_text()
+                samplers[tag]._slope_arg = tag == "new" or has_table
                 samplers[tag].histogram(wi, 1000, 1, dom)
             ob._programs.clear()
             m_n = n if "beckmann vndf" not in name else max(n // (20 if prec == "float64" else 4), 10**5)

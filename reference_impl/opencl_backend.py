@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from .params import Material, parse_material
+from .slope_table import LAYOUT as SLOPE_LAYOUT
 
 KERNEL_PATH = Path(__file__).with_name("kernels") / "sampler.cl"
 #: ``#include "name"`` lines of the kernel source (files next to it), inlined by :func:`_kernel_source`.
@@ -259,6 +260,10 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
         f"-DMODEL_BLINN={int(model == 'blinn')}",
         f"-DSAMPLING_VNDF={int(sampling == 'vndf')}",
         f"-DVW={vector_width(model, precision)}",
+        # the Beckmann VNDF x-slope table's layout (reference_impl/slope_table.py)
+        f"-DSLOPE_E={SLOPE_LAYOUT[precision][0]}",
+        f"-DSLOPE_M={SLOPE_LAYOUT[precision][1]}",
+        f"-DSLOPE_K={SLOPE_LAYOUT[precision][2]}",
     ]
     if not double:
         options.append("-cl-single-precision-constant")
@@ -363,6 +368,12 @@ class OpenCLSampler:
         self._k_bin_edges = self._cl.Kernel(self._prog, "bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel and its parameters
+        # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
+        # placeholder). False only for kernel sources older than the table (benchmarks/bench_kernels.py's
+        # baseline), whose bin kernels have no such argument.
+        self._slope_arg = True
+        self._slope_buffers: dict[tuple[float, float], Any] = {}
+        self._no_table = self._cl.Buffer(self._ctx, self._cl.mem_flags.READ_ONLY, self.dtype.itemsize)
         self._params = self._cl.Buffer(
             self._ctx,
             self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
@@ -380,6 +391,42 @@ class OpenCLSampler:
         else:
             phx, phy, mx, my = m.ax, m.ay, m.ax, m.ay
         return np.array([m.ax, m.ay, phx, phy, mx, my, m.fresnel, 0.0], dtype=self.dtype)
+
+    def stretched_angles(self, wi: np.ndarray) -> tuple[float, float]:
+        """``(cos theta_i, sin theta_i)`` of ``wi`` stretched to unit roughness, as ``stretch_wi`` in
+        sampler.cl (``normalize(ax wx, ay wy, wz)``; Heitz 2014, section 5), in float64 from ``wi``
+        rounded to the kernel's precision: the direction the x-slope table is built for."""
+        m = self.material
+        wx, wy, wz = (float(self.dtype.type(v)) for v in np.asarray(wi, dtype=np.float64).reshape(3))
+        sx, sy = m.ax * wx, m.ay * wy
+        inv = 1.0 / math.sqrt(sx * sx + sy * sy + wz * wz)
+        wsx, wsy = sx * inv, sy * inv
+        return wz * inv, math.sqrt(wsx * wsx + wsy * wsy)
+
+    def _slope_table(self, cos_i: float, sin_i: float) -> Any:
+        """The device buffer of the x-slope table of a stretched ``wi`` (:func:`slope_table.slope_table`),
+        kept per direction (a few; a check samples one ``wi`` many times)."""
+        from .slope_table import slope_table
+
+        key = (float(cos_i), float(sin_i))
+        buf = self._slope_buffers.get(key)
+        if buf is None:
+            table = np.ascontiguousarray(slope_table(key[0], key[1], self.precision), dtype=self.dtype)
+            mf = self._cl.mem_flags
+            buf = self._cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
+            if len(self._slope_buffers) >= 16:
+                self._slope_buffers.pop(next(iter(self._slope_buffers)))
+            self._slope_buffers[key] = buf
+        return buf
+
+    def _table_args(self, wi: np.ndarray) -> tuple:
+        """The ``ST`` argument of the bin kernels for ``wi``: the table (Beckmann VNDF) or a placeholder."""
+        if not self._slope_arg:
+            return ()
+        m = self.material
+        if m.model == "beckmann" and m.sampling == "vndf":
+            return (self._slope_table(*self.stretched_angles(wi)),)
+        return (self._no_table,)
 
     def _to_real(self, a: np.ndarray, unit: bool = False) -> np.ndarray:
         out = np.ascontiguousarray(a, dtype=self.dtype)
@@ -445,12 +492,14 @@ class OpenCLSampler:
         self._queue.finish()
         return wo.astype(np.float64), pdf.astype(np.float64), weight.astype(np.float64)
 
-    def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray) -> np.ndarray:
+    def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray, table: bool = True) -> np.ndarray:
         """The visible standard-Beckmann slopes ``(x~, y~)`` of the kernel's VNDF sampler (``slope_kernel``).
 
         For a stretched incident direction with ``(cos theta_i, sin theta_i)`` and random numbers
         ``u`` (N, 2): ``x~`` solves the visible x-slope CDF at ``u[:, 0]``, ``y~ = erfinv(2 u[:, 1] - 1)``
         (docs/math.md 2), as :func:`bsdfcheck.reference_impl.distributions._beckmann_visible_slope_x`.
+        ``table``: ``x~`` from the table of ``(cos_i, sin_i)`` as the histogram kernels read it
+        (:mod:`bsdfcheck.reference_impl.slope_table`), else by the Newton solve of :meth:`sample`.
 
         Returns
         -------
@@ -474,8 +523,10 @@ class OpenCLSampler:
         d_u = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=u_r)
         d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
         kernel = cl.Kernel(self._prog, "slope_kernel")
+        real = self.dtype.type
+        st = self._slope_table(float(real(cos_i)), float(real(sin_i))) if table else self._no_table
         kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,),
-               self.dtype.type(cos_i), self.dtype.type(sin_i), d_u, d_out, np.uint32(n))
+               self.dtype.type(cos_i), self.dtype.type(sin_i), d_u, d_out, np.uint32(n), st, np.uint32(bool(table)))
         cl.enqueue_copy(self._queue, out, d_out)
         self._queue.finish()
         return out.astype(np.float64)
@@ -560,6 +611,7 @@ class OpenCLSampler:
         host = np.zeros((COUNT_LANES, n_bins), dtype=np.uint32)
         d_hist = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
         key = np.uint64(_seed_key(seed))
+        st = self._table_args(wi)
         if uniform:
             k_bin, cells = self._k_bin, (np.uint32(domain.n_phi), np.uint32(domain.n_z))
         else:
@@ -572,7 +624,7 @@ class OpenCLSampler:
             m = min(chunk, n - done)
             k_bin(
                 self._queue, (_round_up(-(-m // width), local),), (local,),
-                wx, wy, wz, self._params, key, np.uint64(done), *cells, d_bins,
+                wx, wy, wz, self._params, *st, key, np.uint64(done), *cells, d_bins,
             )  # fmt: skip
             self._k_count(
                 self._queue, (COUNT_LANES,), (1,),

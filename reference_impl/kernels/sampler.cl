@@ -23,6 +23,9 @@
  * sin/cos of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant
  * reduction, and exp/expm1/log/log1p of the NDF and Blinn sampling paths and of the Beckmann VNDF start
  * and y-slope are inline (sampler_lanes.cl; the Beckmann VNDF Newton steps keep pocl's library functions).
+ * The histogram kernels take the Beckmann VNDF x-slope from a table the host builds for their fixed wi
+ * (ST, beckmann_slope_x_tab): a polynomial per interval of u, no transcendental; sample_kernel, whose wi
+ * varies per sample, keeps the Newton solve (beckmann_slope_x).
  */
 #if USE_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
@@ -56,6 +59,23 @@
 #define SQRT_PI_R R(1.77245385090551602730)
 #define TWO_OVER_SQRT_PI_R R(1.12837916709551257390)
 #define TAN_PI_8_R R(0.41421356237309504880)
+
+/* The Beckmann VNDF x-slope table (beckmann_slope_x_tab; host: reference_impl/slope_table.py LAYOUT, which
+ * passes SLOPE_E, SLOPE_M and SLOPE_K as build options): SLOPE_J rows per side; SLOPE_MANT and SLOPE_BIAS are
+ * REAL's mantissa bits and exponent bias. */
+#ifndef SLOPE_E
+#define SLOPE_E 1
+#define SLOPE_M 0
+#define SLOPE_K 1
+#endif
+#define SLOPE_J ((SLOPE_E - 1) << SLOPE_M)
+#if USE_DOUBLE
+#define SLOPE_MANT 52
+#define SLOPE_BIAS 1023
+#else
+#define SLOPE_MANT 23
+#define SLOPE_BIAS 127
+#endif
 
 #if USE_DOUBLE
 #define EPS_R R(2.220446049250313e-16)
@@ -207,6 +227,7 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #define AS_TW(x) as_int(x)
 #define AS_T(x) as_float(x)
 #endif
+#define GATHER_T(p, i) ((p)[i])
 #include "sampler_lanes.cl"
 #undef T
 #undef TI
@@ -222,8 +243,36 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #undef CVT_TW
 #undef AS_TW
 #undef AS_T
+#undef GATHER_T
 
-/* ... and VW samples per lane type RV (bin_kernel_vec). */
+/* ... and VW samples per lane type RV (bin_kernel_vec).
+ * gather_rv(p, i): the vector (p[i.s0], p[i.s1], ...), the table reads of beckmann_slope_x_tab.  With AVX-512
+ * one vgatherdps/vgatherqpd instruction (the clang builtins of _mm512_i32gather_ps/_mm512_i64gather_pd); the
+ * builtin takes a plain pointer, so p goes through an integer: pocl's CPU device has one flat address space
+ * (__AVX512F__ is defined only when compiling for such a CPU).  Measured (float32 Beckmann VNDF, load ~4):
+ * the vector literal of VW scalar loads 7e7 samples/s, the gather instruction 1.5e8, a loop over the lanes
+ * (r[l] = p[i[l]], which goes through memory) 2.2e7.  Elsewhere (GPUs): the vector literal. */
+#if VW == 8
+#define GATHER_LIT(p, i) ((RV)((p)[(i).s0], (p)[(i).s1], (p)[(i).s2], (p)[(i).s3], (p)[(i).s4], (p)[(i).s5], \
+    (p)[(i).s6], (p)[(i).s7]))
+#else
+#define GATHER_LIT(p, i) ((RV)((p)[(i).s0], (p)[(i).s1], (p)[(i).s2], (p)[(i).s3], (p)[(i).s4], (p)[(i).s5], \
+    (p)[(i).s6], (p)[(i).s7], (p)[(i).s8], (p)[(i).s9], (p)[(i).sa], (p)[(i).sb], (p)[(i).sc], (p)[(i).sd], \
+    (p)[(i).se], (p)[(i).sf]))
+#endif
+INLINE RV gather_rv(__global const REAL *p, IV i)
+{
+#if defined(__AVX512F__) && !USE_DOUBLE
+    return __builtin_ia32_gathersiv16sf((RV)(0.0f), (const void *)(ulong)p, i, (ushort)0xFFFF, 4);
+#elif defined(__AVX512F__) && VW == 8
+    return __builtin_ia32_gatherdiv8df((RV)(0.0), (const void *)(ulong)p, i, (uchar)0xFF, 8);
+#elif defined(__AVX512F__)
+    return (RV)(__builtin_ia32_gatherdiv8df((double8)(0.0), (const void *)(ulong)p, i.lo, (uchar)0xFF, 8),
+                __builtin_ia32_gatherdiv8df((double8)(0.0), (const void *)(ulong)p, i.hi, (uchar)0xFF, 8));
+#else
+    return GATHER_LIT(p, i);
+#endif
+}
 #define T RV
 #define TI IV
 #define TU UV
@@ -238,6 +287,7 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #define CVT_TW(x) CONVERT_IV(x)
 #define AS_TW(x) AS_IV(x)
 #define AS_T(x) AS_RV(x)
+#define GATHER_T(p, i) gather_rv((p), (i))
 #include "sampler_lanes.cl"
 #undef T
 #undef TI
@@ -253,9 +303,12 @@ INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, R
 #undef CVT_TW
 #undef AS_TW
 #undef AS_T
+#undef GATHER_T
 
 /* ---------------------------------------------------------------- kernels ------------------- */
-/* P layout: [0] ax (ex), [1] ay (ey), [2], [3] phi scales, [4], [5] masking roughness, [6] F. */
+/* P layout: [0] ax (ex), [1] ay (ey), [2], [3] phi scales, [4], [5] masking roughness, [6] F.
+ * ST (bin kernels, slope_kernel): the Beckmann VNDF x-slope table of the kernel's wi (host:
+ * reference_impl/slope_table.py; beckmann_slope_x_tab); unused by the other models. */
 
 /* Full conductor sample (bsdf.ConductorBSDF.sample): h, wo = 2 (wi.h) h - wi, pdf and weight =
  * f |cos_o| / pdf, f = F D G2 / (4 |cos_i| |cos_o|) (Walter et al. 2007, eq. 20; height-correlated
@@ -265,7 +318,7 @@ INLINE int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant RE
 {
     REAL ax = P[0], ay = P[1];
     REAL hx, hy, hz, vx, vy, vz;
-    sample_h(wx, wy, wz, u1, u2, ax, ay, P[2], P[3], &hx, &hy, &hz);
+    sample_h(wx, wy, wz, u1, u2, ax, ay, P[2], P[3], (__global const REAL *)0, 0, &hx, &hy, &hz);
     /* wo from the unnormalized normal, as the histogram path (sample_dir) computes it */
     int ok = reflect_v(wx, wy, wz, hx, hy, hz, &vx, &vy, &vz);
     *ox = vx; *oy = vy; *oz = vz;
@@ -317,14 +370,16 @@ __kernel void sample_kernel(__global const REAL *wi, __global const REAL *u, __c
 
 #if MODEL_BECKMANN && SAMPLING_VNDF
 /* The visible standard-Beckmann slopes of sample_h for one stretched (cos_i, sin_i) and u (N, 2):
- * slope[2 i] = beckmann_slope_x(u[2 i]), slope[2 i + 1] = slope_y_of(u[2 i + 1]) = erfinv(2 u - 1); tests the
- * slope solve against distributions._beckmann_visible_slope_x (OpenCLSampler.beckmann_slopes). */
+ * slope[2 i] = the x-slope of u[2 i] (use_table: beckmann_slope_x_tab from ST, the table of this (cos_i,
+ * sin_i), as the histogram kernels; else beckmann_slope_x, as sample_kernel), slope[2 i + 1] =
+ * slope_y_of(u[2 i + 1]) = erfinv(2 u - 1); tests the slope solve against
+ * distributions._beckmann_visible_slope_x (OpenCLSampler.beckmann_slopes). */
 __kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const REAL *u, __global REAL *slope,
-                           const uint n)
+                           const uint n, __global const REAL *ST, const uint use_table)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
-    slope[2 * i] = beckmann_slope_x(cos_i, sin_i, u[2 * i]);
+    slope[2 * i] = use_table ? beckmann_slope_x_tab(ST, u[2 * i]) : beckmann_slope_x(cos_i, sin_i, u[2 * i]);
     slope[2 * i + 1] = slope_y_of(u[2 * i + 1]);
 }
 #endif
@@ -351,22 +406,22 @@ __kernel void math_kernel(__global const REAL *x, __global REAL *out, const uint
  * No atomics and no bounds check (the caller pads `bins` to the global size and counts only the
  * first n entries, count_kernel).  The reference for bin_kernel_vec (OpenCLSampler(vector=False)). */
 __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
-                         const ulong key, const ulong first, const uint n_phi, const uint n_z,
+                         __global const REAL *ST, const ulong key, const ulong first, const uint n_phi, const uint n_z,
                          __global uint *bins)
 {
     uint i = get_global_id(0);
-    bins[i] = (uint)bin_sample(wx, wy, wz, P, key, first + (ulong)i, n_phi, n_z);
+    bins[i] = (uint)bin_sample(wx, wy, wz, P, ST, key, first + (ulong)i, n_phi, n_z);
 }
 
 /* VW samples per work-item (bin_sample with T = RV): work-item i takes the samples first + VW i +
  * lane, each with the random numbers of bin_kernel, and stores their bins. */
 __kernel void bin_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
-                             const ulong key, const ulong first, const uint n_phi, const uint n_z,
+                             __global const REAL *ST, const ulong key, const ulong first, const uint n_phi, const uint n_z,
                              __global BV *bins)
 {
     uint i = get_global_id(0);
     UV idx = (UV)(first + (ulong)VW * (ulong)i) + LANES;
-    bins[i] = CONVERT_BV(bin_sample(wx, wy, wz, P, key, idx, n_phi, n_z));
+    bins[i] = CONVERT_BV(bin_sample(wx, wy, wz, P, ST, key, idx, n_phi, n_z));
 }
 
 /* Counting: lane l (one work-item per work-group) adds bins[l * per_lane ...] (at most n in all)
@@ -418,12 +473,12 @@ INLINE uint edge_index(REAL x, __global const REAL *e, uint n_edges, __global co
 /* bin_kernel for non-uniform (lobe-adapted) cells: the same sample (sample_dir), phi and z as
  * bin_of (phi_of, z clamped to [-1, 1]), cells by edge_index (flat index iz * n_phi + iphi). */
 __kernel void bin_edges_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
-                               const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
+                               __global const REAL *ST, const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
                                __global uint *bins)
 {
     uint i = get_global_id(0);
     REAL vx, vy, vz;
-    int ok = sample_dir(wx, wy, wz, P, key, first + (ulong)i, &vx, &vy, &vz);
+    int ok = sample_dir(wx, wy, wz, P, ST, key, first + (ulong)i, &vx, &vy, &vz);
     uint n_phi = n_phi_e - 1u;
     uint c = EDGE_INDEX(CLAMPR(vz, R(-1.0), R(1.0)), z) * n_phi + EDGE_INDEX(phi_of(vx, vy), phi);
     bins[i] = ok ? c : n_phi * (n_z_e - 1u);
@@ -432,13 +487,13 @@ __kernel void bin_edges_kernel(const REAL wx, const REAL wy, const REAL wz, __co
 /* bin_edges_kernel with VW samples per work-item: the samples in the vector lanes (bin_kernel_vec),
  * then the lookup lane by lane (edge_index: a few gathers; the tables are small and stay in cache). */
 __kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
-                                   const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
+                                   __global const REAL *ST, const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
                                    __global BV *bins)
 {
     uint i = get_global_id(0);
     UV idx = (UV)(first + (ulong)VW * (ulong)i) + LANES;
     RV vx, vy, vz;
-    IV ok = sample_dir(wx, wy, wz, P, key, idx, &vx, &vy, &vz);
+    IV ok = sample_dir(wx, wy, wz, P, ST, key, idx, &vx, &vy, &vz);
     RV phi = phi_of(vx, vy);
     RV zc = CLAMPR(vz, R(-1.0), R(1.0));
     uint n_phi = n_phi_e - 1u, failed = n_phi * (n_z_e - 1u);

@@ -411,6 +411,30 @@ INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
     }
     return (u > R(0.0)) ? x : (T)(-INFINITY);
 }
+
+/* The same x-slope from the host's table ST for this wi (reference_impl/slope_table.py; docs/math.md 8):
+ * v = u (u <= 1/2, rows 0 .. SLOPE_J - 1) or 1 - u (exact; rows SLOPE_J .. 2 SLOPE_J - 1); the row is
+ * v's octave e = -SLOPE_E .. -2 and its top SLOPE_M mantissa bits, t in [0, 1) the remaining mantissa
+ * bits as a fraction (exact, no logarithm), and x = sum_k ST[row SLOPE_K + k] (t - 1/2)^k by Horner
+ * (a gather per coefficient).  v = 1/2 is t = 1 of the last row; v < 2^-SLOPE_E (never drawn by the
+ * generator, whose u > 0 are >= 2^-SLOPE_E) takes the first row's start; u = 0 gives -inf. */
+INLINE OVL T beckmann_slope_x_tab(__global const REAL *ST, T u)
+{
+    TI lower = u <= R(0.5);
+    T v = lower ? u : R(1.0) - u;  /* 1 - u exact for u >= 1/2 */
+    TW bits = AS_TW(v);
+    TW j = (bits >> (SLOPE_MANT - SLOPE_M)) - (TW)(((long)SLOPE_BIAS - SLOPE_E) << SLOPE_M);
+    T t = CVT_T(bits & (TW)((1L << (SLOPE_MANT - SLOPE_M)) - 1L)) * (R(1.0) / (REAL)(1L << (SLOPE_MANT - SLOPE_M)));
+    t = (j >= (TW)SLOPE_J) ? R(1.0) : t;
+    t = (j < (TW)0) ? R(0.0) : t;
+    j = CLAMPR(j, (TW)0, (TW)(SLOPE_J - 1));
+    TW row = (j + (lower ? (TW)0 : (TW)SLOPE_J)) * (TW)SLOPE_K;
+    T s = t - R(0.5);
+    T x = GATHER_T(ST, row + (TW)(SLOPE_K - 1));
+    for (int k = SLOPE_K - 2; k >= 0; --k)
+        x = x * s + GATHER_T(ST, row + (TW)k);
+    return (u > R(0.0)) ? x : (T)(-INFINITY);
+}
 #endif
 
 /* ---------------------------------------------------------------- microfacet normal --------- */
@@ -421,7 +445,8 @@ INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
  * and the pdf); Blinn returns h itself.  v_z > 0 exactly where h_z > 0; a failed normal (infinite
  * slope) is v = 0. */
 INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
-                         REAL phx, REAL phy, T *hx, T *hy, T *hz)
+                         REAL phx, REAL phy, __global const REAL *ST, const int use_table,
+                         T *hx, T *hy, T *hz)
 {
 #if SAMPLING_VNDF && MODEL_GGX
     /* Dupuy & Benyoub 2023, "Sampling Visible GGX Normals with Spherical Caps": stretch wi, sample
@@ -440,7 +465,13 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     REAL wsx, wsy, wsz;
     stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
     REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
-    T slope_x = beckmann_slope_x(cos_i, sin_i, u1);
+    /* the histogram path (use_table, a literal at each call) reads the host's table for its fixed wi;
+     * sample_one (wi per sample) solves by Newton */
+    T slope_x;
+    if (use_table)
+        slope_x = beckmann_slope_x_tab(ST, u1);
+    else
+        slope_x = beckmann_slope_x(cos_i, sin_i, u1);
     T slope_y = slope_y_of(u2);
     REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
     REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
@@ -523,21 +554,21 @@ INLINE OVL TI bin_of(T ox, T oy, T oz, uint n_phi, uint n_z)
  * (bin_sample, uniform cells; the edge kernels of sampler.cl bin by search); n_phi n_z for a failed sample: wi_z <= 0, wo_z <= 0,
  * wi.h <= 0, non-finite wo, or h_z <= 0 (where D(h) = 0; D > 0 elsewhere because the sampled h
  * never underflows D, so pdf > 0 exactly where this says valid). */
-INLINE OVL TI sample_dir(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong key, TU idx,
-                         T *vx, T *vy, T *vz)
+INLINE OVL TI sample_dir(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, ulong key,
+                         TU idx, T *vx, T *vy, T *vz)
 {
     T u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * GAMMA));
     T u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * GAMMA));
     T hx, hy, hz;
-    sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], &hx, &hy, &hz);
+    sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], ST, 1, &hx, &hy, &hz);
     return reflect_v(wx, wy, wz, hx, hy, hz, vx, vy, vz) & (hz > R(0.0));
 }
 
-INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, ulong key, TU idx,
-                         uint n_phi, uint n_z)
+INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, ulong key,
+                         TU idx, uint n_phi, uint n_z)
 {
     T vx, vy, vz;
-    TI ok = sample_dir(wx, wy, wz, P, key, idx, &vx, &vy, &vz);
+    TI ok = sample_dir(wx, wy, wz, P, ST, key, idx, &vx, &vy, &vz);
     TI b = bin_of(vx, vy, vz, n_phi, n_z);
     return ok ? b : (TI)(n_phi * n_z);
 }

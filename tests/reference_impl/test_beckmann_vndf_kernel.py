@@ -1,7 +1,9 @@
 """The Beckmann visible-normal slope solve of the OpenCL kernel against the numpy oracle.
 
-The kernel (``beckmann_slope_x`` in kernels/sampler_lanes.cl) solves Jakob 2014's CDF for the slope
-``x`` by a fixed number of Newton steps; the oracle
+The kernel solves Jakob 2014's CDF for the slope ``x`` by a fixed number of Newton steps
+(``beckmann_slope_x`` in kernels/sampler_lanes.cl, the path of ``sample``) or reads it from the host's
+piecewise-polynomial table of the incident direction (``beckmann_slope_x_tab``, the histogram path;
+reference_impl/slope_table.py); both are held to the same bounds. The oracle
 (:func:`bsdfcheck.reference_impl.distributions._beckmann_visible_slope_x`) brackets the root in
 ``b = erf(x)``. Tolerances, derived from the conditioning of the inversion (docs/math.md 2):
 
@@ -36,66 +38,18 @@ if not ob.opencl_available():
 from bsdfcheck.adapters.loader import load_adapter  # noqa: E402
 from bsdfcheck.checks import REGISTRY, CheckContext  # noqa: E402
 from bsdfcheck.results import IncidentDirection  # noqa: E402
+from tests.slope_reference import EPS, SQRT_PI  # noqa: E402
+from tests.slope_reference import bisect_slope as _bisect_slope  # noqa: E402
+from tests.slope_reference import kernel_bound as _kernel_bound  # noqa: E402
+from tests.slope_reference import terms as _terms  # noqa: E402
+from tests.slope_reference import u_grid as _u_grid  # noqa: E402
 
-SQRT_PI = np.sqrt(np.pi)
-EPS = {"float64": 2.0**-52, "float32": 2.0**-23}
 #: ulps of the conditioning bound the kernel may be off by (measured: <= 4 in float64, <= 6 in float32)
 KERNEL_ULPS = 16.0
 #: the oracle's resolution in b = erf(x): find_root's xatol plus a few roundings of b
 ORACLE_DB = 2e-15
-#: theta_i of the stretched incident direction (rad): normal, moderate, grazing and exact grazing
-THETAS = [0.0, 0.05, 0.2, 0.3, 0.5, np.pi / 4, 1.0, 1.3, 1.5, 1.57, np.pi / 2 - 1e-6, np.pi / 2]
-
-
-def _u_grid(precision: str) -> np.ndarray:
-    """Fixed u: both tails down to the generator's resolution, and the bulk."""
-    bits = 53 if precision == "float64" else 24
-    k = np.arange(1, bits + 1)
-    u = np.concatenate([2.0**-k, np.linspace(1e-6, 1 - 1e-6, 4001), 1.0 - 2.0**-k])
-    u = np.round(u * 2.0**bits) / 2.0**bits  # on the generator's lattice k 2^-bits (2u - 1 is exact)
-    return np.unique(u[(u > 0.0) & (u < 1.0)])
-
-
-def _terms(cos_i: float, sin_i: float):
-    """(c, t, s, erfc(c), s exp(-c^2), norm) of the slope CDF, t = s = 0 at exact grazing (as the oracle)."""
-    tan_i = sin_i / cos_i if cos_i > 0.0 else np.inf
-    c = cos_i / sin_i if sin_i > 0.0 else np.inf
-    t = tan_i if np.isfinite(tan_i) else 0.0
-    s = t / SQRT_PI
-    ec = s * np.exp(-c * c) if np.isfinite(c) else 0.0
-    return c, t, s, special.erfc(c), ec, 1.0 + special.erf(c) + ec
-
-
-def _residual(x, lower, s, erfc_c, ec):
-    """The kernel's two-sided residual terms: (N or Q, sum of magnitudes of its terms)."""
-    e = np.exp(-x * x)
-    ef = special.erfc(np.where(lower, -x, x))
-    m = np.where(lower, ef + s * e, (ef - erfc_c) + (ec - s * e))
-    size = np.where(lower, ef + s * e, ef + erfc_c + ec + s * e)
-    return m, size
-
-
-def _bisect_slope(cos_i: float, sin_i: float, u: np.ndarray) -> np.ndarray:
-    """Accurate reference: bisection in x of N(x) = u norm (u <= 1/2) or Q(x) = (1 - u) norm."""
-    c, t, s, erfc_c, ec, norm = _terms(cos_i, sin_i)
-    lower = u <= 0.5
-    target = np.where(lower, u, 1.0 - u) * norm
-    lo, hi = np.full_like(u, -40.0), np.full_like(u, min(c, 40.0))
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        m, _ = _residual(mid, lower, s, erfc_c, ec)
-        right = np.where(lower, m > target, m < target)
-        hi, lo = np.where(right, mid, hi), np.where(right, lo, mid)
-    return 0.5 * (lo + hi)
-
-
-def _kernel_bound(cos_i: float, sin_i: float, u: np.ndarray, x: np.ndarray, eps: float) -> np.ndarray:
-    """eps (1 + |x| + S(x) / N'(x)): the slope error that rounding the residual at x causes."""
-    c, t, s, erfc_c, ec, _ = _terms(cos_i, sin_i)
-    _, size = _residual(x, u <= 0.5, s, erfc_c, ec)
-    with np.errstate(divide="ignore", over="ignore"):
-        dn = 2.0 / SQRT_PI * np.exp(-x * x) * (1.0 - t * x)
-        return eps * (1.0 + np.abs(x) + size / dn)
+#: theta_i of the stretched incident direction (rad): normal, near normal, moderate, grazing and exact grazing
+THETAS = [0.0, 1e-6, 1e-3, 0.05, 0.2, 0.3, 0.5, np.pi / 4, 1.0, 1.3, 1.5, 1.57, np.pi / 2 - 1e-6, np.pi / 2]
 
 
 def _sampler(precision: str):
@@ -104,8 +58,9 @@ def _sampler(precision: str):
     return ob.OpenCLSampler({"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.3, "sampling": "vndf"}, precision)
 
 
+@pytest.mark.parametrize("table", [True, False], ids=["table", "newton"])
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-def test_slope_x_matches_bisection_and_oracle(precision: str) -> None:
+def test_slope_x_matches_bisection_and_oracle(precision: str, table: bool) -> None:
     """Kernel x-slope vs the accurate bisection (conditioning bound) and the oracle (plus its b resolution)."""
     cl = _sampler(precision)
     u = _u_grid(precision)
@@ -114,7 +69,7 @@ def test_slope_x_matches_bisection_and_oracle(precision: str) -> None:
         cos_i, sin_i = np.cos(theta), np.sin(theta)
         if precision == "float32":
             cos_i, sin_i = float(np.float32(cos_i)), float(np.float32(sin_i))
-        k = cl.beckmann_slopes(cos_i, sin_i, np.stack([u, np.full_like(u, 0.5)], -1))[:, 0]
+        k = cl.beckmann_slopes(cos_i, sin_i, np.stack([u, np.full_like(u, 0.5)], -1), table=table)[:, 0]
         assert np.all(np.isfinite(k)), f"theta {theta}"
         ref = _bisect_slope(cos_i, sin_i, u)
         bound = KERNEL_ULPS * _kernel_bound(cos_i, sin_i, u, ref, eps)
