@@ -219,10 +219,11 @@ def vector_width(model: str, precision: str) -> int:
     """Samples per work-item of the vector bin kernel (``VW`` in sampler.cl).
 
     float32: 16 (one AVX-512 register). float64: 16 (two registers, whose independent chains
-    overlap: ~8-13% faster for GGX and Blinn on pocl's CPU device) except Beckmann, 8 (5% faster:
-    its erf/log1p calls and the Newton solve of VNDF, where a vector waits for its slowest lane).
+    overlap: ~8-13% faster for GGX and Blinn on pocl's CPU device; Beckmann VNDF, whose slopes come
+    from the table of :mod:`bsdfcheck.reference_impl.slope_table`, 1.2x against 8). ``model`` and
+    ``precision`` stay arguments for the host's callers (8 was Beckmann's while its VNDF solved by Newton).
     """
-    return 8 if (precision == "float64" and model == "beckmann") else 16
+    return 16
 
 
 def _kernel_source(path: Path = KERNEL_PATH) -> str:

@@ -1,4 +1,4 @@
-"""Piecewise-polynomial table of the visible Beckmann x-slope for one incident direction (host side).
+"""Piecewise-polynomial table of the visible Beckmann slopes for one incident direction (host side).
 
 The OpenCL kernel's Beckmann VNDF sampler (``kernels/sampler_lanes.cl``, ``beckmann_slope_x_tab``)
 inverts Jakob 2014's x-slope CDF. ``wi`` is fixed for a whole histogram call, so the inverse is
@@ -26,6 +26,8 @@ tabulated here once per call, in numpy float64, and the kernel only evaluates a 
   ``Q = 2/sqrt(pi) int_x^c (1 - t z) exp(-z^2) dz`` by Gauss-Legendre quadrature where the difference
   ``(erfc(x) - erfc(c)) + s (exp(-c^2) - exp(-x^2))`` cancels: the table is accurate to the
   conditioning of the inversion itself (tests/reference_impl/test_slope_table.py).
+- The y-slope ``erfinv(2 u - 1)`` (a standard normal over ``sqrt(2)``, independent of ``wi``) has rows of
+  the same layout, so the kernel's VNDF sampler evaluates two polynomials and nothing else.
 """
 
 from __future__ import annotations
@@ -151,33 +153,54 @@ def slope_table(cos_i: float, sin_i: float, precision: str) -> np.ndarray:
 
     Returns
     -------
-    (2 J, K) float64 array, read-only
+    (3 J, K) float64 array, read-only
         Row ``j`` (lower side, ``u <= 1/2``) and row ``J + j`` (upper side): the coefficients
-        ``a_0 .. a_(K-1)`` of ``x = sum a_k (t - 1/2)^k`` on interval ``j`` (``J = n_intervals``).
-        Cached per direction and precision (a histogram of one ``wi`` builds it once).
+        ``a_0 .. a_(K-1)`` of ``x = sum a_k (t - 1/2)^k`` on interval ``j`` (``J = n_intervals``);
+        row ``2 J + j``: those of the y-slope ``erfinv(2 v - 1)`` (:func:`_erfinv_rows`, the same for
+        every direction). Cached per direction and precision (a histogram of one ``wi`` builds it once).
     """
     _, _, k = LAYOUT[precision]
     start, width = interval_starts(precision)
-    t = chebyshev_t(k)
-    v = (start[:, None] + t[None, :] * width[:, None]).ravel()
-    inv = np.linalg.inv(np.vander(t - 0.5, k, increasing=True))
-    rows = []
-    for lower in (True, False):
-        x = solve(float(cos_i), float(sin_i), v, np.full(v.size, lower)).reshape(-1, k)
-        mean = x.mean(axis=1, keepdims=True)
-        coef = (x - mean) @ inv.T
-        coef[:, 0] += mean[:, 0]
-        rows.append(coef)
-    table = np.concatenate(rows)
+    v = (start[:, None] + chebyshev_t(k)[None, :] * width[:, None]).ravel()
+    rows = [_fit(solve(float(cos_i), float(sin_i), v, np.full(v.size, lower)).reshape(-1, k), k)
+            for lower in (True, False)]
+    table = np.concatenate(rows + [_erfinv_rows(precision)])
     table.setflags(write=False)
     return table
 
 
-def evaluate(table: np.ndarray, u: np.ndarray, precision: str) -> np.ndarray:
+def _fit(v_nodes_x: np.ndarray, k: int) -> np.ndarray:
+    """Monomial coefficients in ``t - 1/2`` of the interpolants through ``x`` at the Chebyshev points
+    (rows: intervals), computed from ``x - mean(x)`` so that the conversion rounds at the variation's scale."""
+    t = chebyshev_t(k)
+    inv = np.linalg.inv(np.vander(t - 0.5, k, increasing=True))
+    mean = v_nodes_x.mean(axis=1, keepdims=True)
+    coef = (v_nodes_x - mean) @ inv.T
+    coef[:, 0] += mean[:, 0]
+    return coef
+
+
+@functools.lru_cache(maxsize=2)
+def _erfinv_rows(precision: str) -> np.ndarray:
+    """Rows ``2J .. 3J - 1`` of the table: the y-slope ``erfinv(2 v - 1) = Phi^-1(v) / sqrt(2)`` on the
+    intervals of ``v`` in ``[2^-E, 1/2]`` (the same for every ``wi``; ``u > 1/2`` is its odd mirror).
+    Node values: scipy's ``ndtri`` and one Newton step on ``erfc(-y) = 2 v`` (tail-accurate)."""
+    from scipy import special
+
+    _, _, k = LAYOUT[precision]
+    start, width = interval_starts(precision)
+    v = start[:, None] + chebyshev_t(k)[None, :] * width[:, None]
+    y = special.ndtri(v) / math.sqrt(2.0)
+    y = y - (special.erfc(-y) - 2.0 * v) / (2.0 / SQRT_PI * np.exp(-y * y))
+    return _fit(y, k)
+
+
+def evaluate(table: np.ndarray, u: np.ndarray, precision: str, slope: str = "x") -> np.ndarray:
     """The kernel's evaluation of ``table`` at ``u`` in numpy (same index, ``t`` and Horner order).
 
-    ``u`` on ``(0, 1)``; the result is in ``precision`` (returned as float64). ``u = 0`` gives ``-inf``
-    as the kernel; ``v < 2^-E`` (off the generator's lattice) takes the first interval's start.
+    ``u`` on ``(0, 1)``; ``slope``: ``"x"`` (``beckmann_slope_x_tab``) or ``"y"`` (``slope_y_tab``). The
+    result is in ``precision`` (returned as float64). ``u = 0`` gives ``-inf`` as the kernel; ``v < 2^-E``
+    (off the generator's lattice) takes the first interval's start.
     """
     e_bits, m, k = LAYOUT[precision]
     real = np.float64 if precision == "float64" else np.float32
@@ -191,10 +214,13 @@ def evaluate(table: np.ndarray, u: np.ndarray, precision: str) -> np.ndarray:
     t = q - i
     n = n_intervals(precision)
     t = np.where(j >= n, 1.0, np.where(j < 0, 0.0, t))
-    j = np.clip(j, 0, n - 1) + np.where(lower, 0, n)
+    j = np.clip(j, 0, n - 1) + (np.where(lower, 0, n) if slope == "x" else 2 * n)
     s = (t - 0.5).astype(real)
     a = table.astype(real)[j]
     x = a[:, k - 1]
     for c in range(k - 2, -1, -1):
         x = x * s + a[:, c]
-    return np.where(u > 0.0, x.astype(np.float64), -np.inf)
+    x = x.astype(np.float64)
+    if slope == "y":
+        x = np.where(lower, x, -x)
+    return np.where(u > 0.0, x, -np.inf)

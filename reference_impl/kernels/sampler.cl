@@ -307,7 +307,7 @@ INLINE RV gather_rv(__global const REAL *p, IV i)
 
 /* ---------------------------------------------------------------- kernels ------------------- */
 /* P layout: [0] ax (ex), [1] ay (ey), [2], [3] phi scales, [4], [5] masking roughness, [6] F.
- * ST (bin kernels, slope_kernel): the Beckmann VNDF x-slope table of the kernel's wi (host:
+ * ST (bin kernels, slope_kernel): the Beckmann VNDF slope table of the kernel's wi (host:
  * reference_impl/slope_table.py; beckmann_slope_x_tab); unused by the other models. */
 
 /* Full conductor sample (bsdf.ConductorBSDF.sample): h, wo = 2 (wi.h) h - wi, pdf and weight =
@@ -372,7 +372,7 @@ __kernel void sample_kernel(__global const REAL *wi, __global const REAL *u, __c
 /* The visible standard-Beckmann slopes of sample_h for one stretched (cos_i, sin_i) and u (N, 2):
  * slope[2 i] = the x-slope of u[2 i] (use_table: beckmann_slope_x_tab from ST, the table of this (cos_i,
  * sin_i), as the histogram kernels; else beckmann_slope_x, as sample_kernel), slope[2 i + 1] =
- * slope_y_of(u[2 i + 1]) = erfinv(2 u - 1); tests the slope solve against
+ * erfinv(2 u[2 i + 1] - 1) (use_table: slope_y_tab, else slope_y_of); tests the slope solve against
  * distributions._beckmann_visible_slope_x (OpenCLSampler.beckmann_slopes). */
 __kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const REAL *u, __global REAL *slope,
                            const uint n, __global const REAL *ST, const uint use_table)
@@ -380,7 +380,7 @@ __kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const RE
     uint i = get_global_id(0);
     if (i >= n) return;
     slope[2 * i] = use_table ? beckmann_slope_x_tab(ST, u[2 * i]) : beckmann_slope_x(cos_i, sin_i, u[2 * i]);
-    slope[2 * i + 1] = slope_y_of(u[2 * i + 1]);
+    slope[2 * i + 1] = use_table ? slope_y_tab(ST, u[2 * i + 1]) : slope_y_of(u[2 * i + 1]);
 }
 #endif
 

@@ -412,28 +412,47 @@ INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
     return (u > R(0.0)) ? x : (T)(-INFINITY);
 }
 
-/* The same x-slope from the host's table ST for this wi (reference_impl/slope_table.py; docs/math.md 8):
- * v = u (u <= 1/2, rows 0 .. SLOPE_J - 1) or 1 - u (exact; rows SLOPE_J .. 2 SLOPE_J - 1); the row is
- * v's octave e = -SLOPE_E .. -2 and its top SLOPE_M mantissa bits, t in [0, 1) the remaining mantissa
- * bits as a fraction (exact, no logarithm), and x = sum_k ST[row SLOPE_K + k] (t - 1/2)^k by Horner
- * (a gather per coefficient).  v = 1/2 is t = 1 of the last row; v < 2^-SLOPE_E (never drawn by the
- * generator, whose u > 0 are >= 2^-SLOPE_E) takes the first row's start; u = 0 gives -inf. */
-INLINE OVL T beckmann_slope_x_tab(__global const REAL *ST, T u)
+/* The slopes from the host's table ST for this wi (reference_impl/slope_table.py; docs/math.md 8).  A row
+ * per interval of v = min(u, 1 - u) (1 - u exact for u >= 1/2): v's octave e = -SLOPE_E .. -2 and its top
+ * SLOPE_M mantissa bits give the row j, the remaining mantissa bits as a fraction t in [0, 1) (exact, no
+ * logarithm), and the slope is sum_k ST[row SLOPE_K + k] (t - 1/2)^k by Horner (a gather per coefficient).
+ * v = 1/2 is t = 1 of the last row; v < 2^-SLOPE_E (never drawn by the generator, whose u > 0 are >=
+ * 2^-SLOPE_E) takes the first row's start.  Rows 0 .. J - 1: the x-slope for u <= 1/2 (N(x) = v norm),
+ * J .. 2J - 1: for u > 1/2 (Q(x) = v norm), 2J .. 3J - 1: the y-slope erfinv(2 v - 1), odd about u = 1/2
+ * (J = SLOPE_J). */
+INLINE OVL T slope_tab(__global const REAL *ST, T u, TW side, TI lower)
 {
-    TI lower = u <= R(0.5);
-    T v = lower ? u : R(1.0) - u;  /* 1 - u exact for u >= 1/2 */
+    T v = lower ? u : R(1.0) - u;
     TW bits = AS_TW(v);
     TW j = (bits >> (SLOPE_MANT - SLOPE_M)) - (TW)(((long)SLOPE_BIAS - SLOPE_E) << SLOPE_M);
     T t = CVT_T(bits & (TW)((1L << (SLOPE_MANT - SLOPE_M)) - 1L)) * (R(1.0) / (REAL)(1L << (SLOPE_MANT - SLOPE_M)));
     t = (j >= (TW)SLOPE_J) ? R(1.0) : t;
     t = (j < (TW)0) ? R(0.0) : t;
     j = CLAMPR(j, (TW)0, (TW)(SLOPE_J - 1));
-    TW row = (j + (lower ? (TW)0 : (TW)SLOPE_J)) * (TW)SLOPE_K;
+    TW row = (j + side) * (TW)SLOPE_K;
     T s = t - R(0.5);
     T x = GATHER_T(ST, row + (TW)(SLOPE_K - 1));
     for (int k = SLOPE_K - 2; k >= 0; --k)
         x = x * s + GATHER_T(ST, row + (TW)k);
+    return x;
+}
+
+/* x-slope (as beckmann_slope_x); u = 0 gives -inf. */
+INLINE OVL T beckmann_slope_x_tab(__global const REAL *ST, T u)
+{
+    TI lower = u <= R(0.5);
+    T x = slope_tab(ST, u, lower ? (TW)0 : (TW)SLOPE_J, lower);
     return (u > R(0.0)) ? x : (T)(-INFINITY);
+}
+
+/* y-slope erfinv(2 u - 1) (as slope_y_of); -inf at u = 0, inf at u = 1. */
+INLINE OVL T slope_y_tab(__global const REAL *ST, T u)
+{
+    TI lower = u <= R(0.5);
+    T y = slope_tab(ST, u, (TW)(2 * SLOPE_J), lower);
+    y = lower ? y : -y;
+    y = (u <= R(0.0)) ? (T)(-INFINITY) : y;
+    return (u >= R(1.0)) ? (T)(INFINITY) : y;
 }
 #endif
 
@@ -465,14 +484,16 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     REAL wsx, wsy, wsz;
     stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
     REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
-    /* the histogram path (use_table, a literal at each call) reads the host's table for its fixed wi;
-     * sample_one (wi per sample) solves by Newton */
-    T slope_x;
-    if (use_table)
+    /* the histogram path (use_table, a literal at each call) reads both slopes from the host's table for
+     * its fixed wi; sample_one (wi per sample) solves by Newton and AS 241 */
+    T slope_x, slope_y;
+    if (use_table) {
         slope_x = beckmann_slope_x_tab(ST, u1);
-    else
+        slope_y = slope_y_tab(ST, u2);
+    } else {
         slope_x = beckmann_slope_x(cos_i, sin_i, u1);
-    T slope_y = slope_y_of(u2);
+        slope_y = slope_y_of(u2);
+    }
     REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
     REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
     T mx = -(cphi * slope_x - sphi * slope_y) * ax;

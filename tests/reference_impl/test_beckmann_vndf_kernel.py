@@ -3,7 +3,8 @@
 The kernel solves Jakob 2014's CDF for the slope ``x`` by a fixed number of Newton steps
 (``beckmann_slope_x`` in kernels/sampler_lanes.cl, the path of ``sample``) or reads it from the host's
 piecewise-polynomial table of the incident direction (``beckmann_slope_x_tab``, the histogram path;
-reference_impl/slope_table.py); both are held to the same bounds. The oracle
+reference_impl/slope_table.py, which also holds the y-slope: ``slope_y_tab`` against AS 241's
+``slope_y_of``); both are held to the same bounds. The oracle
 (:func:`bsdfcheck.reference_impl.distributions._beckmann_visible_slope_x`) brackets the root in
 ``b = erf(x)``. Tolerances, derived from the conditioning of the inversion (docs/math.md 2):
 
@@ -91,12 +92,13 @@ def test_slope_x_matches_bisection_and_oracle(precision: str, table: bool) -> No
         assert np.all(np.abs(k - orc)[fin] <= obound[fin]), f"theta {theta}: oracle {np.abs(k - orc)[fin].max():.3g}"
 
 
+@pytest.mark.parametrize("table", [True, False], ids=["table", "as241"])
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-def test_slope_y_and_limits(precision: str) -> None:
+def test_slope_y_and_limits(precision: str, table: bool) -> None:
     """y-slope = erfinv(2 u - 1) to a few ulps of its conditioning; u = 0 gives -inf (a failed sample)."""
     cl = _sampler(precision)
     u = _u_grid(precision)
-    out = cl.beckmann_slopes(np.cos(0.7), np.sin(0.7), np.stack([u, u], -1))
+    out = cl.beckmann_slopes(np.cos(0.7), np.sin(0.7), np.stack([u, u], -1), table=table)
     y_ref = special.erfinv(2.0 * u - 1.0)
     # b = 2u - 1 is exact; the residual (erf(y) - b, or erfc against 1 -+ b in the tails) is rounded at
     # the scale m = min(|b|, 1 - |b|), which moves y by m eps d erfinv/db = m eps sqrt(pi)/2 exp(y^2)
@@ -106,7 +108,7 @@ def test_slope_y_and_limits(precision: str) -> None:
     err = np.abs(out[:, 1] - y_ref)
     ratio = err / bound
     assert np.all(ratio <= 1.0), f"worst u {u[np.argmax(ratio)]}: {err.max():.3g}, ratio {ratio.max():.3g}"
-    zero = cl.beckmann_slopes(np.cos(0.7), np.sin(0.7), np.array([[0.0, 0.0]]))
+    zero = cl.beckmann_slopes(np.cos(0.7), np.sin(0.7), np.array([[0.0, 0.0]]), table=table)
     assert zero[0, 0] == -np.inf and zero[0, 1] == -np.inf
 
 

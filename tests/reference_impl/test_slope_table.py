@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import special
 
 from bsdfcheck.reference_impl import slope_table as st
 from tests.slope_reference import EPS, bisect_slope, kernel_bound, u_grid
@@ -60,6 +61,27 @@ def test_table_matches_bisection(precision: str) -> None:
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_y_rows_match_erfinv(precision: str) -> None:
+    """The y-slope rows: erfinv(2 u - 1) at both tails and through u = 1/2, within TABLE_ULPS of the
+    kernel test's bound (the residual rounded at m = min(|b|, 1 - |b|), b = 2 u - 1 exact)."""
+    u = _dense_u(precision)
+    y = st.evaluate(st.slope_table(0.6, 0.8, precision), u, precision, "y")
+    ref = special.erfinv(2.0 * u - 1.0)
+    b = 2.0 * u - 1.0
+    m = np.minimum(np.abs(b), 1.0 - np.abs(b))
+    bound = TABLE_ULPS * EPS[precision] * (1.0 + np.abs(ref) + m * np.sqrt(np.pi) / 2.0 * np.exp(ref**2))
+    ratio = np.abs(y - ref) / bound
+    assert np.all(ratio <= 1.0), f"u {u[np.argmax(ratio)]!r}: ratio {ratio.max():.3g}"
+    assert np.all(np.diff(y) >= -8.0 * EPS[precision] * (1.0 + np.abs(y[1:])))
+    # odd about u = 1/2 exactly (the upper side is the mirror of the lower), -inf at u = 0
+    lattice = 2.0 ** -(53 if precision == "float64" else 24)
+    inner = u[(u >= 0.5 + lattice) & (u < 1.0)]
+    mirror = st.evaluate(st.slope_table(0.6, 0.8, precision), 1.0 - inner, precision, "y")
+    assert np.array_equal(st.evaluate(st.slope_table(0.6, 0.8, precision), inner, precision, "y"), -mirror)
+    assert st.evaluate(st.slope_table(0.6, 0.8, precision), np.array([0.0]), precision, "y")[0] == -np.inf
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
 def test_table_ends_and_order(precision: str) -> None:
     """u = 0 is -inf; the smallest and largest u of the generator are finite, below resp. at most c;
     both sides meet at u = 1/2; the table is increasing in u (to rounding)."""
@@ -69,7 +91,7 @@ def test_table_ends_and_order(precision: str) -> None:
     for theta in THETAS:
         cos_i, sin_i = _angles(theta, precision)
         table = st.slope_table(cos_i, sin_i, precision)
-        assert table.shape == (2 * st.n_intervals(precision), st.LAYOUT[precision][2])
+        assert table.shape == (3 * st.n_intervals(precision), st.LAYOUT[precision][2])
         c = st.cdf_terms(cos_i, sin_i)[0]
         lo, half, below_half, hi = st.evaluate(table, np.array([lattice, 0.5, 0.5 - lattice, 1.0 - lattice]), precision)
         assert st.evaluate(table, np.array([0.0]), precision)[0] == -np.inf
@@ -85,7 +107,7 @@ def test_table_ends_and_order(precision: str) -> None:
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
 def test_kernel_reads_table_as_numpy(precision: str) -> None:
-    """The kernel's table path (slope_kernel) gives slope_table.evaluate to a few ulps (FMA contraction)."""
+    """The kernel's table path (slope_kernel, both slopes) is slope_table.evaluate to a few ulps (FMA contraction)."""
     ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
     if not ob.opencl_available():
         pytest.skip("no OpenCL device")
@@ -96,9 +118,12 @@ def test_kernel_reads_table_as_numpy(precision: str) -> None:
     eps = EPS[precision]
     for theta in (0.0, 1e-6, 0.7, 1.5, np.pi / 2):
         cos_i, sin_i = _angles(theta, precision)
-        k = cl.beckmann_slopes(cos_i, sin_i, np.stack([u, np.full_like(u, 0.5)], -1))[:, 0]
-        x = st.evaluate(st.slope_table(cos_i, sin_i, precision), u, precision)
-        assert np.all(np.abs(k - x) <= 4.0 * eps * (1.0 + np.abs(x))), f"theta {theta}: {np.max(np.abs(k - x)):.3g}"
+        k = cl.beckmann_slopes(cos_i, sin_i, np.stack([u, u], -1))
+        table = st.slope_table(cos_i, sin_i, precision)
+        for col, slope in ((0, "x"), (1, "y")):
+            x = st.evaluate(table, u, precision, slope)
+            err = np.abs(k[:, col] - x)
+            assert np.all(err <= 4.0 * eps * (1.0 + np.abs(x))), f"theta {theta} {slope}: {err.max():.3g}"
 
 
 def test_stretched_angles_match_the_kernel_direction() -> None:
