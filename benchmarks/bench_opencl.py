@@ -7,7 +7,7 @@ and float64, at 1e6, 1e7 and 1e8 samples (best of ``--repeat`` runs; kernel comp
 a warm-up call; ``--cpu``: per CPU second / cores, steadier on a shared machine), numpy float64
 sample + bincount for comparison (wall), and the wall time of the chi2 check through the CLI
 path (``REGISTRY['chi2']``) with its sampling and integration times.
-Beckmann VNDF (a Newton solve per sample) stops at ``--max-slow`` samples.
+Materials in ``SLOW`` (none now) stop at ``--max-slow`` samples.
 """
 
 from __future__ import annotations
@@ -34,7 +34,9 @@ MATERIALS = {
     "ggx vndf 0.2/0.05": {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"},
     "beckmann vndf 0.2/0.05": {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"},
 }
-SLOW = {"beckmann vndf 0.2/0.05"}  # a Newton solve per sample: ~4e6/s in float64
+#: Materials capped at ``--max-slow`` samples: none since the Beckmann VNDF slopes come from a table
+#: (docs/math.md 8; it solved by Newton per sample at ~4e6/s in float64 before).
+SLOW: set[str] = set()
 WI = IncidentDirection(45.0, 30.0)
 
 
