@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
     ap.add_argument("--repeat", type=int, default=5, help="runs per whole-process figure, median (default 5)")
     ap.add_argument("--skip-1e9", action="store_true", help="skip the 1e9-sample runs (about a minute)")
     ap.add_argument("--timeout-1e9", type=float, default=120.0,
-                    help="stop a 1e9 run after this many seconds (default 120; Beckmann VNDF in float64 is slow)")
+                    help="stop a 1e9 run after this many seconds (default 120)")
     ap.add_argument("--skip-main", action="store_true", help="skip the main plan (plans/reference.toml)")
     ap.add_argument("--skip-jobs", action="store_true", help="skip the --jobs 2 scaling (two 30-task runs)")
     ap.add_argument("--skip-mitsuba", action="store_true", help="skip Mitsuba 3's side of the table")
