@@ -219,8 +219,8 @@ def vector_width(model: str, precision: str) -> int:
     """Samples per work-item of the vector bin kernel (``VW`` in sampler.cl).
 
     float32: 16 (one AVX-512 register). float64: 16 (two registers, whose independent chains
-    overlap: ~8-13% faster for GGX and Blinn on pocl's CPU device; Beckmann VNDF, whose slopes come
-    from the table of :mod:`bsdfcheck.reference_impl.slope_table`, 1.2x against 8). ``model`` and
+    overlap: ~8-13% faster for GGX and Blinn on pocl's CPU device; Beckmann NDF and VNDF, whose slopes
+    now come from the table of :mod:`bsdfcheck.reference_impl.slope_table`, 1.2-1.4x against 8). ``model`` and
     ``precision`` stay arguments for the host's callers (8 was Beckmann's while its VNDF solved by Newton).
     """
     return 16
