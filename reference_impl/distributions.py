@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import special
-from scipy.optimize import elementwise
 
 from .geometry import TWO_PI
 from .params import Material
@@ -204,7 +203,7 @@ class Beckmann(Distribution):
         # Jakob 2014, "An Improved Visible Normal Sampling Routine for the Beckmann Distribution":
         # stretch wi, sample the slope (x~, y~) of the visible standard Beckmann distribution,
         # whose density is proportional to max(0, cot(theta_i) - x~) exp(-x~^2) exp(-y~^2), rotate
-        # and unstretch. The x~ marginal CDF is inverted in b = erf(x~) by a bracketed solver.
+        # and unstretch. The x~ marginal CDF is inverted in b = erf(x~) by a safeguarded Newton solve.
         ws = _unit(np.stack([self.ax * wi[:, 0], self.ay * wi[:, 1], wi[:, 2]], axis=-1))
         sin_i = np.hypot(ws[:, 0], ws[:, 1])
         cos_i = ws[:, 2]
@@ -241,34 +240,92 @@ class WalterBeckmann(Beckmann):
         return np.where(np.sum(w * h, axis=-1) * w[..., 2] > 0.0, g, 0.0)
 
 
+#: Tolerances of the slope solve in ``b = erf(x)`` (absolute, relative): the root is located to
+#: ``SLOPE_XATOL + SLOPE_XRTOL |b|`` (the tolerances of the bracketing solve this one replaced).
+SLOPE_XATOL, SLOPE_XRTOL = 1e-15, 4e-16
+#: Iterations of the slope solve at most (bisection alone would need ~52 to reach SLOPE_XATOL).
+SLOPE_MAXITER = 100
+
+
 def _beckmann_visible_slope_x(cos_i: np.ndarray, sin_i: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Invert the CDF of the visible standard-Beckmann x-slope (Jakob 2014).
 
     With ``c = cot(theta_i)``, ``t = tan(theta_i)`` and ``b = erf(x)``:
     ``CDF(b) = (1 + b + t exp(-erfinv(b)^2) / sqrt(pi)) / (1 + erf(c) + t exp(-c^2) / sqrt(pi))``,
-    increasing in b on [-1, erf(c)].
+    increasing and concave in b on [-1, erf(c)], with ``CDF'(b) = (1 - t erfinv(b)) / norm``
+    (d erfinv/db = sqrt(pi)/2 exp(x^2)). Solved by Halley's method safeguarded by bisection
+    (:func:`_halley_bisect`) from the start of Jakob's revised routine (pbrt-v3, microfacet.cpp
+    ``BeckmannSample11``): ``b0 = erf(c) - (1 + erf(c)) (1 - u)^fit(theta_i)``,
+    ``fit = 1 + theta_i (-0.876 + theta_i (0.4265 - 0.0594 theta_i))``, exact at normal incidence.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         tan_i = np.where(cos_i > 0.0, sin_i / cos_i, np.inf)
         cot_i = np.where(sin_i > 0.0, cos_i / sin_i, np.inf)
-    tan_over_sqrtpi = np.where(np.isfinite(tan_i), tan_i / SQRT_PI, 0.0)
+    finite = np.isfinite(tan_i)
+    tan_or_0 = np.where(finite, tan_i, 0.0)
+    tan_over_sqrtpi = np.where(finite, tan_i / SQRT_PI, 0.0)
     # Normalization written to stay finite at tan_i -> inf (grazing): divide through by t.
     upper = special.erf(cot_i)
     norm = 1.0 + upper + tan_over_sqrtpi * np.exp(-(cot_i**2))
 
-    def cdf_minus_u(b, uu, ts, nn):
+    def cdf_minus_u(b, uu, ts, tt, nn):
+        # CDF(b) - u, CDF'(b) and CDF''(b) = -t (sqrt(pi)/2) exp(x^2) / norm; t x = 0 (-inf) is NaN at
+        # b = -1, normal incidence: the solver bisects there.
         x = special.erfinv(b)
-        return (1.0 + b + ts * np.exp(-x * x)) / nn - uu
+        e = np.exp(-x * x)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (1.0 + b + ts * e) / nn - uu, (1.0 - tt * x) / nn, -tt * (0.5 * SQRT_PI) / (e * nn)
 
-    res = elementwise.find_root(
-        cdf_minus_u,
-        (np.full_like(u, -1.0), upper),
-        args=(u, tan_over_sqrtpi, norm),
-        tolerances=dict(xatol=1e-15, xrtol=4e-16, fatol=0.0, frtol=0.0),
-        maxiter=200,
-    )
-    b = np.clip(res.x, -1.0, upper)
-    return special.erfinv(b)
+    theta_i = np.arctan2(sin_i, cos_i)
+    fit = 1.0 + theta_i * (-0.876 + theta_i * (0.4265 - 0.0594 * theta_i))
+    b0 = np.clip(upper - (1.0 + upper) * (1.0 - u) ** fit, -1.0, upper)
+    b = _halley_bisect(cdf_minus_u, b0, np.full_like(u, -1.0), upper, (u, tan_over_sqrtpi, tan_or_0, norm))
+    return special.erfinv(np.clip(b, -1.0, upper))
+
+
+def _halley_bisect(fun, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, args: tuple) -> np.ndarray:
+    """Roots of an increasing ``f`` on ``[lo, hi]``, elementwise, by Halley's method safeguarded by bisection.
+
+    The safeguard of Press et al., Numerical Recipes (3rd ed.), section 9.4 (``rtsafe``), around
+    Halley's step ``s = (f/f') / (1 - f f'' / (2 f'^2))`` (docs/math.md 2): a step that leaves
+    the bracket or is not at most half the step before last is replaced by bisection; every
+    evaluated point narrows the bracket; an element is done once its step is below ``SLOPE_XATOL +
+    SLOPE_XRTOL |x|`` or ``f`` is exactly 0. ``fun(x, *args)`` returns ``(f, f', f'')``; ``args``
+    are arrays of ``x``'s shape. Each element's result is that of its own iterations up to the one
+    that finishes it, whatever the other elements of the call (finished elements may iterate on,
+    unread, until enough have finished to take them out).
+    """
+    out, all_args = x.copy(), args
+    todo = np.arange(len(x))  # the elements still iterated; `live`: those of them not finished
+    live = np.ones(len(x), dtype=bool)
+    f, df, d2f = fun(x, *args)
+    lo, hi = np.where(f < 0.0, x, lo), np.where(f > 0.0, x, hi)
+    step_old = step = hi - lo
+    for _ in range(SLOPE_MAXITER):
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            newton = f / df
+            halley = newton / (1.0 - 0.5 * newton * d2f / df)
+            x_halley = x - halley
+            ok = (x_halley >= lo) & (x_halley <= hi) & (2.0 * np.abs(halley) <= np.abs(step_old))
+            step_old, step = step, np.where(ok, halley, x - 0.5 * (lo + hi))
+            x_next = x - step
+            done = live & ((np.abs(step) <= SLOPE_XATOL + SLOPE_XRTOL * np.abs(x_next)) | (f == 0.0))
+        if done.any():
+            out[todo[done]] = np.where(f == 0.0, x, x_next)[done]
+            live &= ~done
+            n_live = np.count_nonzero(live)
+            if n_live == 0:
+                break
+            if 2 * n_live <= len(live):  # take the finished elements out
+                todo, live, x_next, lo, hi, step, step_old = (
+                    todo[live], live[live], x_next[live], lo[live], hi[live], step[live], step_old[live])
+                args = tuple(a[todo] for a in all_args)
+        x = x_next
+        f, df, d2f = fun(x, *args)
+        lo, hi = np.where(f < 0.0, x, lo), np.where(f > 0.0, x, hi)
+    else:
+        out[todo[live]] = x[live]  # the last iterate, inside the bracket
+    return out
 
 
 class Blinn(Distribution):

@@ -2,8 +2,9 @@
 
 The kernel (``beckmann_slope_x`` in kernels/sampler_lanes.cl) solves Jakob 2014's CDF for the slope
 ``x`` by a fixed number of Newton steps; the oracle
-(:func:`bsdfcheck.reference_impl.distributions._beckmann_visible_slope_x`) brackets the root in
-``b = erf(x)``. Tolerances, derived from the conditioning of the inversion (docs/math.md 2):
+(:func:`bsdfcheck.reference_impl.distributions._beckmann_visible_slope_x`) solves for the root in
+``b = erf(x)`` to ``1e-15`` (safeguarded Halley). Tolerances, derived from the conditioning of the
+inversion (docs/math.md 2):
 
 - The kernel evaluates ``N(x) = erfc(-x) + s exp(-x^2)`` (u <= 1/2) or the upper tail
   ``Q(x) = (erfc(x) - erfc(c)) + (s exp(-c^2) - s exp(-x^2))`` (u > 1/2) with a rounding error of
@@ -41,7 +42,7 @@ SQRT_PI = np.sqrt(np.pi)
 EPS = {"float64": 2.0**-52, "float32": 2.0**-23}
 #: ulps of the conditioning bound the kernel may be off by (measured: <= 4 in float64, <= 6 in float32)
 KERNEL_ULPS = 16.0
-#: the oracle's resolution in b = erf(x): find_root's xatol plus a few roundings of b
+#: the oracle's resolution in b = erf(x): its xatol (distributions.SLOPE_XATOL) plus a few roundings of b
 ORACLE_DB = 2e-15
 #: theta_i of the stretched incident direction (rad): normal, moderate, grazing and exact grazing
 THETAS = [0.0, 0.05, 0.2, 0.3, 0.5, np.pi / 4, 1.0, 1.3, 1.5, 1.57, np.pi / 2 - 1e-6, np.pi / 2]
