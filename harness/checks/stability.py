@@ -378,6 +378,7 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
     centres = [5 * k + 2 for k in range(len(U_SPECIALS))]
     pos = {int(o): i for i, o in enumerate(outer)}
     for axis in (0, 1):
+        stencils = []  # (k, wo (M, 5, 3), live (M, 5), noise (M,)) of the special values u = U_SPECIALS[k]
         for k, c in enumerate(centres):
             if not (2 * DELTA <= U_SPECIALS[k] <= 1.0 - 2 * DELTA):
                 continue  # u need not be periodic (e.g. Beckmann VNDF): no stencil wraps around 0 or 1
@@ -389,7 +390,14 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
             else:
                 st_wo, st_live = g_wo[:, sl], g_live[:, sl]
                 noise = np.nanmax(np.where(np.isfinite(jitter[1][:, cols]), jitter[1][:, cols], 0.0), axis=1)
-            jump = _jumps(st_wo, st_live, tally.jump_floor, noise)
+            stencils.append((k, st_wo, st_live, noise))
+        if not stencils:
+            continue
+        # One _jumps call for all special values of the axis (its flags are per stencil row).
+        jumps = np.split(_jumps(np.concatenate([t[1] for t in stencils]), np.concatenate([t[2] for t in stencils]),
+                                tally.jump_floor, np.concatenate([t[3] for t in stencils])),
+                         np.cumsum([len(t[1]) for t in stencils])[:-1])
+        for (k, st_wo, _, noise), jump in zip(stencils, jumps, strict=True):
             if np.any(jump):
                 j = int(np.flatnonzero(jump)[0])
                 uu = [float(U_SPECIALS[k]), float(ax[j])] if axis == 0 else [float(ax[j]), float(U_SPECIALS[k])]
