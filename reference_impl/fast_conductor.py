@@ -26,6 +26,8 @@ Components = tuple[np.ndarray, np.ndarray, np.ndarray]
 #: Rows per block of :meth:`FastConductor.sample` / ``pdf`` / ``eval``: the ~40 temporaries of a block
 #: stay in cache (every formula is per row, so the block size does not change a bit of the results).
 BLOCK = 1 << 15
+#: Beckmann's ``Lambda`` is below ``2^-53`` for ``q <= 1/36`` (``a = 1/sqrt(q) >= 6``): :meth:`FastConductor._lambda`.
+LAMBDA_ZERO_Q = 1.0 / 36.0
 
 
 def _blocked(fn, n_out: int, a: np.ndarray, b: np.ndarray):
@@ -89,6 +91,7 @@ class FastConductor:
 
     # --- formulas on components ------------------------------------------------------------------
     def _lambda(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Smith ``Lambda`` for :meth:`_g2`; Beckmann's is 0 where it is below ``2^-53`` (see below)."""
         # q = (mx^2 x^2 + my^2 y^2) / z^2 (docs/math.md 3).
         s2 = (self.mx * x) ** 2 + (self.my * y) ** 2
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -96,10 +99,23 @@ class FastConductor:
             if self.model == "ggx":
                 # Lambda = q / (2 (sqrt(1 + q) + 1))  (Heitz 2014, eq. 86).
                 return q / (2.0 * (np.sqrt(1.0 + q) + 1.0))
-            # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
+            # For q <= 1/36 (a >= 6) the oracle's Lambda below is at most 1.5e-19 < 2^-53 (its maximum over
+            # q in (0, 1/36], tests/reference_impl/test_fast_conductor.py), so 1 + Lambda rounds to 1 and
+            # Lambda added to 1 + Lambda(other) changes nothing: G2 and G1 are bit for bit those of
+            # Lambda = 0 there, which skips erfc and exp for the directions near the normal.
+            need = q > LAMBDA_ZERO_Q
+            if need.all():
+                return np.maximum(self._beckmann_lambda(q), 0.0)
+            lam = np.zeros_like(q)
+            lam[need] = np.maximum(self._beckmann_lambda(q[need]), 0.0)
+            return lam
+
+    @staticmethod
+    def _beckmann_lambda(q: np.ndarray) -> np.ndarray:
+        # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
+        with np.errstate(divide="ignore", invalid="ignore"):
             a = 1.0 / np.sqrt(q)
-            lam = -0.5 * special.erfc(a) + np.exp(-a * a) / (2.0 * a * SQRT_PI)
-        return _fill(q > 0.0, np.maximum(lam, 0.0))
+            return -0.5 * special.erfc(a) + np.exp(-a * a) / (2.0 * a * SQRT_PI)
 
     def _one_plus_lambda_times_cos(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         if self.model == "ggx":

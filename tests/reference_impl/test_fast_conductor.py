@@ -17,8 +17,8 @@ import pytest
 from bsdfcheck.adapters.loader import load_adapter
 from bsdfcheck.checks import REGISTRY, CheckContext
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
-from bsdfcheck.reference_impl.distributions import WalterBeckmann, make_distribution
-from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
+from bsdfcheck.reference_impl.distributions import Beckmann, WalterBeckmann, make_distribution
+from bsdfcheck.reference_impl.fast_conductor import LAMBDA_ZERO_Q, FastConductor, supports
 from bsdfcheck.reference_impl.geometry import spherical
 from bsdfcheck.reference_impl.params import parse_material
 from bsdfcheck.results import IncidentDirection
@@ -53,7 +53,7 @@ def test_bitwise_the_oracle(material: dict, shadowing: str) -> None:
     oracle = ConductorBSDF(parse_material(material), shadowing=shadowing)
     fast = FastConductor(oracle)
     rng = np.random.default_rng(7)
-    n = 2000 if material.get("sampling") == "vndf" and material["model"] == "beckmann" else 20000
+    n = 20000
     wi = _directions(rng, n)
     m = len(wi)
     wo = np.concatenate([_directions(rng, n), -wi[:100], wi[100:200]])
@@ -68,6 +68,19 @@ def test_bitwise_the_oracle(material: dict, shadowing: str) -> None:
     assert _same(oracle.eval(wi_pairs, wo), fast.eval(wi_pairs, wo))
     assert _same(oracle.pdf(wo, wi_pairs), fast.pdf(wo, wi_pairs))
     assert _same(oracle.eval(wo, wi_pairs), fast.eval(wo, wi_pairs))
+
+
+def test_beckmann_lambda_below_half_an_ulp_of_one_where_skipped() -> None:
+    """The oracle's Beckmann Lambda is < 2^-53 for q <= LAMBDA_ZERO_Q, where FastConductor takes it as 0."""
+    q = np.concatenate([np.linspace(0.0, LAMBDA_ZERO_Q, 200001)[1:], np.geomspace(1e-300, LAMBDA_ZERO_Q, 20000)])
+    t = np.sqrt(q)  # unit roughness: q = tan^2 theta
+    w = np.stack([t, np.zeros_like(t), np.ones_like(t)], axis=-1) / np.sqrt(1.0 + q)[:, None]
+    lam = Beckmann(1.0, 1.0).Lambda(w)
+    assert np.max(lam) < 2.0**-53
+    assert 1.0 + np.max(lam) == 1.0
+    # and the skip matters: just above the threshold Lambda is not 0
+    w_above = np.array([[np.sqrt(0.05), 0.0, 1.0]]) / np.sqrt(1.05)
+    assert Beckmann(1.0, 1.0).Lambda(w_above)[0] > 2.0**-53
 
 
 def test_covers_only_the_exact_masking() -> None:
