@@ -47,7 +47,7 @@ from ..integration import integrate_cells
 from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
 from .base import CheckContext
-from .common import check_domain
+from .common import GuideSearch, check_domain
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
 
 MODELS = ("ggx", "beckmann", "blinn")
@@ -179,6 +179,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         q = q + (1.0 - DEFENSIVE) * v / v.sum()
     q /= q.sum()
     cdf = np.cumsum(q)
+    search = GuideSearch(cdf)  # np.searchsorted(cdf, x, side="right"), exactly
     rng = np.random.default_rng(seed)
     wi = ctx.wi_vector
     s1 = s2 = 0.0
@@ -186,7 +187,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     done = 0
     while done < n:
         m = min(CHUNK, n - done)
-        c = np.minimum(np.searchsorted(cdf, rng.random(m) * cdf[-1], side="right"), len(q) - 1)
+        c = np.minimum(search(rng.random(m) * cdf[-1]), len(q) - 1)
         r = rng.random((m, 2))
         b = bounds[c]
         phi = b[:, 0] + (b[:, 1] - b[:, 0]) * r[:, 0]

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from bsdfcheck.checks.common import finite_rows, row_norms
+from bsdfcheck.checks.common import GuideSearch, finite_rows, row_norms
 
 
 def _rows(n: int) -> np.ndarray:
@@ -27,3 +28,19 @@ def test_finite_rows_is_all_isfinite():
     v[100:200, 1] = np.nan
     v[300:310, 2] = -np.inf
     assert np.array_equal(finite_rows(v), np.all(np.isfinite(v), axis=1))
+
+
+@pytest.mark.parametrize("n_cells,concentration", [(3, 1.0), (100, 1.0), (5000, 0.3), (20000, 0.05), (4000, 1e-3)])
+def test_guide_search_is_searchsorted(n_cells: int, concentration: float) -> None:
+    """GuideSearch gives np.searchsorted(cdf, x, side='right') for every x: random, at and next to the entries."""
+    rng = np.random.default_rng(n_cells)
+    q = 0.1 / n_cells + 0.9 * rng.dirichlet(np.full(n_cells, concentration))  # the furnace's defensive mixture
+    cdf = np.cumsum(q / q.sum())
+    cdf[n_cells // 2: n_cells // 2 + 2] = cdf[n_cells // 2]  # a zero-mass cell: a tie
+    x = np.concatenate([rng.random(1 << 16) * cdf[-1], cdf, np.nextafter(cdf, 0.0), np.nextafter(cdf, 2.0),
+                        [0.0, -1.0, cdf[-1], 2.0, np.nextafter(cdf[0], 0.0)]])
+    search = GuideSearch(cdf)
+    assert np.array_equal(search(x), np.searchsorted(cdf, x, side="right"))
+    # and the table answers most of them (not the searchsorted fallback), where the cdf is long enough
+    if n_cells >= GuideSearch.MIN_ENTRIES and concentration >= 0.05:
+        assert search.steps <= GuideSearch.MAX_STEPS
