@@ -1,7 +1,7 @@
 """External adapters: the harness's overhead next to the adapter's own time, before and after, in one run.
 
 Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_overhead.py [--n 1e7] [--repeat 3]``;
-:func:`figures` returns the same figures as a dict (for the side-by-side suite). Goal (issue 13):
+:func:`figures` returns the same figures as a dict (for the side-by-side suite). Goal:
 harness overhead <= 10 % of the adapter's own time at 1e7 samples.
 
 The adapter is Mitsuba 3's ``roughconductor`` (GGX 0.2/0.05, the legacy ``ggx`` material through
