@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -54,18 +53,13 @@ def cache_key(cl: Any, device: Any, source: str, options: Sequence[str]) -> str:
 
 
 def _store(path: Path, binary: bytes) -> None:
-    """Write ``binary`` to ``path`` through a temporary file and a rename; errors are ignored."""
+    """Write ``binary`` to ``path`` atomically (:func:`bsdfcheck.fileio.write_bytes_atomic`); errors are
+    ignored: a binary that cannot be kept is built from source again next time."""
+    from bsdfcheck.fileio import write_bytes_atomic
+
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(binary)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-    except OSError:
+        write_bytes_atomic(path, binary)
+    except OSError:  # fileio's OutputWriteError is an OSError
         pass
 
 

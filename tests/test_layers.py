@@ -201,10 +201,12 @@ def test_layers_import_only_what_the_table_allows():
 
 
 def test_reference_impl_needs_only_errors():
+    # The oracle stands alone: besides itself only the version, the errors and the atomic file
+    # writes (the kernel binary cache, reference_impl/program_cache.py), all standard library.
     for m, targets in GRAPH.items():
         if layer_of(m) == "reference_impl":
             outside = {t for t in targets if layer_of(t) != "reference_impl"}
-            assert outside <= {"bsdfcheck", "bsdfcheck.errors"}, (m, outside)
+            assert outside <= {"bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio"}, (m, outside)
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
