@@ -46,6 +46,23 @@ def _xyz(v: np.ndarray) -> Components:
     return c[0], c[1], c[2]
 
 
+def _one_row(c: Components) -> Components | None:
+    """The first row of ``c`` as length-1 arrays where every row equals it bit for bit, else ``None``.
+
+    A check that holds ``wi`` fixed (weight, furnace, chi2's integrals) passes the same direction in
+    every row: the terms of ``wi`` alone (``Lambda(wi)``, ``(1 + Lambda(wi)) wi_z``) are then
+    evaluated once. Every formula is per row and numpy's and scipy's float64 ufuncs give the same
+    bits for an element alone as within an array, so the values do not change (tested).
+    """
+    if len(c[0]) < 2:
+        return None
+    for a in c:
+        b = a.view(np.uint64)
+        if not (b == b[0]).all():
+            return None
+    return c[0][:1], c[1][:1], c[2][:1]
+
+
 def _fill(mask: np.ndarray, a: np.ndarray, other: float = 0.0) -> np.ndarray:
     """``np.where(mask, a, other)`` for a freshly computed array ``a`` (overwritten in place; not a view
     of an input): the same values, without the copy where ``mask`` holds everywhere (``np.where``
@@ -162,9 +179,16 @@ class FastConductor:
             p = _fill(pos, self.blinn_norm * np.exp((b + 1.0) * logz))
         return d, p
 
-    def _g2(self, wi: Components, wo: Components, cos_ih: np.ndarray, cos_oh: np.ndarray) -> np.ndarray:
+    def _per_wi(self, fn, wi: Components, wi1: Components | None) -> np.ndarray:
+        """``fn(*wi)``, on the single row ``wi1`` and broadcast where every row is ``wi1`` (:func:`_one_row`)."""
+        if wi1 is None:
+            return fn(*wi)
+        return np.broadcast_to(fn(*wi1), wi[0].shape)
+
+    def _g2(self, wi: Components, wo: Components, cos_ih: np.ndarray, cos_oh: np.ndarray,
+            wi1: Components | None = None) -> np.ndarray:
         """Height-correlated ``G2`` or separable ``G1 G1`` (Heitz 2014), ``Lambda`` once per direction."""
-        lam_i, lam_o = self._lambda(*wi), self._lambda(*wo)
+        lam_i, lam_o = self._per_wi(self._lambda, wi, wi1), self._lambda(*wo)
         if self.correlated:
             return _fill((cos_ih > 0.0) & (cos_oh > 0.0), 1.0 / (1.0 + lam_i + lam_o))
         g1_i = _fill(cos_ih > 0.0, 1.0 / (1.0 + lam_i))
@@ -172,11 +196,11 @@ class FastConductor:
         return g1_i * g1_o
 
     def _pdf_wo(self, wi: Components, h: Components, cos_ih: np.ndarray, d: np.ndarray,
-                pdf_h: np.ndarray) -> np.ndarray:
+                pdf_h: np.ndarray, wi1: Components | None = None) -> np.ndarray:
         # p(wo) = p(h) / (4 |wi.h|); visible normals: G1(wi) D(h) (wi.h) / wi_z / (4 |wi.h|)  (docs/math.md 2).
         with np.errstate(divide="ignore", invalid="ignore"):
             if self.vndf:
-                denom = self._one_plus_lambda_times_cos(*wi)
+                denom = self._per_wi(self._one_plus_lambda_times_cos, wi, wi1)
                 p = _fill(cos_ih > 0.0, cos_ih * d / denom)
                 p = _fill(denom > 0.0, p)
                 return p / (4.0 * np.abs(cos_ih))
@@ -212,6 +236,7 @@ class FastConductor:
     def _sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h = self.dist.sample_vndf(wi, u) if self.vndf else self.dist.sample_h(u)
         wi_c, h_c = _xyz(wi), _xyz(h)
+        wi1 = _one_row(wi_c)
         cos_ih = wi_c[0] * h_c[0] + wi_c[1] * h_c[1] + wi_c[2] * h_c[2]
         # wo = 2 (wi.h) h - wi  (docs/math.md 2)
         two_c = 2.0 * cos_ih
@@ -219,12 +244,12 @@ class FastConductor:
         ok = (wi_c[2] > 0.0) & (wo_c[2] > 0.0) & (cos_ih > 0.0)
         ok &= np.isfinite(wo_c[0]) & np.isfinite(wo_c[1]) & np.isfinite(wo_c[2])
         d, pdf_h = self._d_and_pdf_h(*h_c)
-        pdf = _fill(ok, self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h))
+        pdf = _fill(ok, self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h, wi1))
         ok &= pdf > 0.0
         pdf = _fill(ok, pdf)
         cos_oh = wo_c[0] * h_c[0] + wo_c[1] * h_c[1] + wo_c[2] * h_c[2]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            f = self._f(wi_c, wo_c, d, self._g2(wi_c, wo_c, cos_ih, cos_oh))
+            f = self._f(wi_c, wo_c, d, self._g2(wi_c, wo_c, cos_ih, cos_oh, wi1))
             weight = _fill(ok, f * np.abs(wo_c[2]) / pdf)
         # Failed samples still return a unit direction (the mirror of wi about the normal).
         wo = np.empty_like(wi)
@@ -243,7 +268,7 @@ class FastConductor:
         ok = (wi_c[2] > 0.0) & (wo_c[2] > 0.0) & (cos_ih > 0.0)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             d, pdf_h = self._d_and_pdf_h(*h_c)
-            p = self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h)
+            p = self._pdf_wo(wi_c, h_c, cos_ih, d, pdf_h, _one_row(wi_c) if self.vndf else None)
         return _fill(ok, p)
 
     def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
@@ -254,5 +279,5 @@ class FastConductor:
         cos_oh = wo_c[0] * h_c[0] + wo_c[1] * h_c[1] + wo_c[2] * h_c[2]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             d, _ = self._d_and_pdf_h(*h_c)
-            f = self._f(wi_c, wo_c, d, self._g2(wi_c, wo_c, cos_ih, cos_oh))
+            f = self._f(wi_c, wo_c, d, self._g2(wi_c, wo_c, cos_ih, cos_oh, _one_row(wi_c)))
         return _fill(ok, f)

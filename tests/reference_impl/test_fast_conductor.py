@@ -146,3 +146,34 @@ def test_blocks_do_not_change_a_bit(material: dict, monkeypatch: pytest.MonkeyPa
     assert _same(oracle.pdf(wi, wo), fast.pdf(wi, wo))
     assert _same(oracle.eval(wi, wo), fast.eval(wi, wo))
     assert _same(fast.pdf(wi[:5], wo[:5]), oracle.pdf(wi[:5], wo[:5]))  # below one block
+
+
+@pytest.mark.parametrize("shadowing", ["correlated", "separable"])
+@pytest.mark.parametrize("material", MATERIALS, ids=lambda m: ",".join(f"{k}={v}" for k, v in m.items()))
+def test_one_wi_terms_once_do_not_change_a_bit(material: dict, shadowing: str) -> None:
+    """Where every row holds the same ``wi`` (weight, furnace) its ``Lambda`` and ``(1 + Lambda) cos``
+    are evaluated once and broadcast: sample, pdf and eval stay bitwise the oracle's, for the special
+    directions (normal, grazing, below the horizon) and random ones."""
+    oracle = ConductorBSDF(parse_material(material), shadowing=shadowing)
+    fast = FastConductor(oracle)
+    rng = np.random.default_rng(5)
+    wo = _directions(rng, 3000)
+    u = rng.random((len(wo), 2))
+    for w1 in np.concatenate([_directions(rng, 6)[-7:], _directions(rng, 6)[:6]]):
+        wi = np.broadcast_to(w1, wo.shape).copy()
+        assert _same(oracle.pdf(wi, wo), fast.pdf(wi, wo))
+        assert _same(oracle.eval(wi, wo), fast.eval(wi, wo))
+        for a, b in zip(oracle.sample(wi, u), fast.sample(wi, u), strict=True):
+            assert _same(a, b)
+
+
+def test_one_row_only_where_every_row_is_the_same_bits() -> None:
+    from bsdfcheck.reference_impl.fast_conductor import _one_row
+
+    c = (np.zeros(5), np.zeros(5), np.ones(5))
+    one = _one_row(c)
+    assert one is not None and [a.tolist() for a in one] == [[0.0], [0.0], [1.0]]
+    signed = (np.array([0.0, 0.0, -0.0, 0.0, 0.0]), np.zeros(5), np.ones(5))  # -0.0 == 0.0, not the same bits
+    assert _one_row(signed) is None
+    assert _one_row((np.array([np.nan] * 3), np.zeros(3), np.ones(3))) is not None  # the same NaN bits
+    assert _one_row((np.zeros(1), np.zeros(1), np.ones(1))) is None  # one row: nothing to share
