@@ -29,6 +29,7 @@ informs, it does not fail the check. Option ``stability_sweep``: ``full`` (defau
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import time
@@ -234,28 +235,69 @@ def _slice_u(u0: float | None, first: bool, rng) -> np.ndarray:
 
 
 def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tally: _Tally, rng,
-                    progress=None) -> None:
+                    progress=None, cache: dict[Any, Any] | None = None) -> None:
     """Probe one material at every ``wi`` of ``wis``: each ``(wi, slice)`` of :func:`_slices` as
     :func:`_probe_sampled` and :func:`_probe_evaluated` describe, with one ``sample``, one ``pdf`` and
     one ``eval`` call for all of them (the rows are independent, so the values are those of one call
     per slice; the tally sees the slices in the order of one call each). ``progress(m)`` after each
-    ``wi`` with its sample count."""
+    ``wi`` with its sample count.
+
+    ``cache`` (a dict kept by the caller for this adapter and material, or ``None``): what a slice's
+    seed-independent rows gave, stored on the first probe and reused after: ``sample`` at the grid
+    and the nudged stencils, ``pdf``/``eval`` at the grid's live ``wo`` and at the fixed probes, and
+    the continuity outcome (:func:`_continuity`, at the same jump floor). Only the random ``u`` (the seed's) is sampled
+    again, so the tally is what the full probe gives (the rows are independent; the same rows give
+    the same values).
+    """
+    ax = _probe_grid()[0]
+    n_grid = len(ax) * len(ax)
     specs = [(wi, u0, first) for wi in wis for u0, first in _slices(adapter)]
     us = [_slice_u(u0, first, rng) for _wi, u0, first in specs]  # the rng's draws in slice order
-    w = np.concatenate([np.broadcast_to(wi, (len(u), 3)) for (wi, _u0, _f), u in zip(specs, us, strict=True)])
-    wo_all, pdf_all, weight_all = adapter.sample(w, np.concatenate(us))
-    cuts = np.cumsum([0] + [len(u) for u in us])
-    states = [_probe_sampled(adapter, material, wi, tally, u, u0, first,
-                             wo_all[a:b], pdf_all[a:b], weight_all[a:b])
-              for (wi, u0, first), u, a, b in zip(specs, us, cuts[:-1], cuts[1:], strict=True)]
-    probe_wo = np.concatenate([st["probe_wo"] for st in states])
-    pw = np.concatenate([np.broadcast_to(st["wi"], st["probe_wo"].shape) for st in states])
+    keys = [(np.asarray(wi, dtype=np.float64).tobytes(), u0) for wi, u0, _f in specs]
+    hits = [None if cache is None else cache.get(k) for k in keys]
+    n_rand = [N_RANDOM if first else 0 for _wi, _u0, first in specs]
+    # Rows to sample: every row of a new slice, the random rows of a cached one.
+    fresh = [u if hit is None else u[n_grid:n_grid + nr] for u, hit, nr in zip(us, hits, n_rand, strict=True)]
+    w = np.concatenate([np.broadcast_to(wi, (len(u), 3)) for (wi, _u0, _f), u in zip(specs, fresh, strict=True)])
+    wo_all, pdf_all, weight_all = adapter.sample(w, np.concatenate(fresh))
+    cuts = np.cumsum([0] + [len(u) for u in fresh])
+    states = []
+    for (wi, u0, first), u, hit, nr, a, b in zip(specs, us, hits, n_rand, cuts[:-1], cuts[1:], strict=True):
+        wo, pdf, weight = wo_all[a:b], pdf_all[a:b], weight_all[a:b]
+        if hit is not None:  # the grid rows, the fresh random rows, the nudged rows (the order of u)
+            wo, pdf, weight = (np.concatenate([c[:n_grid], x, c[n_grid:]])
+                               for c, x in zip(hit["sampled"], (wo, pdf, weight), strict=True))
+        st = _probe_sampled(adapter, material, wi, tally, u, u0, first, wo, pdf, weight)
+        st["n_grid_live"] = int(np.count_nonzero(st["live"][:n_grid]))
+        st["n_random"] = nr
+        states.append(st)
+
+    def probed(st: dict[str, Any], hit) -> np.ndarray:
+        # The probe rows to evaluate: all of a new slice, the sampled random ones of a cached slice.
+        return st["probe_wo"] if hit is None else st["probe_wo"][st["n_grid_live"]:st["n_s"]]
+
+    probe_wo = np.concatenate([probed(st, hit) for st, hit in zip(states, hits, strict=True)])
+    pw = np.concatenate([np.broadcast_to(st["wi"], probed(st, hit).shape)
+                         for st, hit in zip(states, hits, strict=True)])
     p2_all = adapter.pdf(pw, probe_wo)
     f_all = adapter.eval(pw, probe_wo)
-    cuts = np.cumsum([0] + [len(st["probe_wo"]) for st in states])
+    cuts = np.cumsum([0] + [len(probed(st, hit)) for st, hit in zip(states, hits, strict=True)])
     per_wi = len(specs) // max(len(wis), 1)
-    for k, (st, a, b) in enumerate(zip(states, cuts[:-1], cuts[1:], strict=True)):
-        _probe_evaluated(st, tally, p2_all[a:b], f_all[a:b])
+    for k, (st, hit, key, a, b) in enumerate(zip(states, hits, keys, cuts[:-1], cuts[1:], strict=True)):
+        p2, f = p2_all[a:b], f_all[a:b]
+        if hit is not None:  # the grid's probes, the fresh random ones, the fixed probes
+            p2, f = (np.concatenate([c[0], x, c[1]]) for c, x in zip(hit["probed"], (p2, f), strict=True))
+        reuse = hit is not None and hit["jump_floor"] == tally.jump_floor  # the outcome's floor
+        outcome = _probe_evaluated(st, tally, p2, f, hit["continuity"] if reuse else None)
+        if cache is not None and hit is None:
+            g, n_s, nr = st["n_grid_live"], st["n_s"], st["n_random"]
+            cache[key] = {
+                "sampled": tuple(np.concatenate([c[:n_grid], c[n_grid + nr:]])
+                                 for c in (st["wo"], st["pdf"], st["weight"])),
+                "probed": tuple((c[:g].copy(), c[n_s:].copy()) for c in (p2, f)),
+                "continuity": outcome,
+                "jump_floor": tally.jump_floor,
+            }
         if progress is not None and (k + 1) % per_wi == 0:
             progress(sum(len(u) for u in us[k + 1 - per_wi:k + 1]))
 
@@ -312,22 +354,23 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
         probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
     else:
         probe_wo = wo[:n_main][live[:n_main]]
-    return {"material": material, "wi": wi, "u0": u0, "wo": wo, "live": live, "events": events,
+    return {"material": material, "wi": wi, "u0": u0, "wo": wo, "pdf": pdf, "weight": weight, "live": live,
+            "events": events,
             "probe_wo": probe_wo, "n_s": int(np.count_nonzero(live[:n_main])), "side": side,
             "n_main": n_main}
 
 
-def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.ndarray) -> None:
+def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.ndarray,
+                     continuity: dict[str, Any] | None = None) -> dict[str, Any]:
     """The second half of one slice (:func:`_probe_sampled`): its sample tallies, then ``pdf()`` and
-    ``eval()`` at its probe directions and the continuity of ``wo`` at the special values."""
-    ax, grid, outer, nudged, graze, graze_labels = _probe_grid()
+    ``eval()`` at its probe directions and the continuity of ``wo`` at the special values
+    (:func:`_continuity`; ``continuity``: its outcome for these rows, computed before). Returns
+    the continuity outcome."""
+    graze_labels = _probe_grid()[5]
     for kind, mask, example in st["events"]:
         tally.add(kind, mask, example)
-    material, wi, u0, wo, live = st["material"], st["wi"], st["u0"], st["wo"], st["live"]
-    probe_wo, n_s, side, n_main = st["probe_wo"], st["n_s"], st["side"], st["n_main"]
-    n_ax = len(ax)
-    n_out = len(outer) * n_ax
-    col = 0 if u0 is None else 1  # the column of the 2D sample's first number
+    material, wi = st["material"], st["wi"]
+    probe_wo, n_s, side = st["probe_wo"], st["n_s"], st["side"]
     cos_i = float(wi[2])
 
     def label(i: int) -> str:
@@ -361,6 +404,30 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
     tally.add("negative_pdf_eval", p2 < 0.0, ex2)
     tally.add("nan_inf_eval", ~np.isfinite(f) & ~(overflow & (f == np.inf)), ex2)
     tally.add("negative_eval", f < 0.0, ex2)
+    if continuity is None:
+        continuity = _continuity(st, tally.jump_floor)
+    for noise in continuity["noise"]:
+        tally.noise = max(tally.noise, noise)
+    for n_jumps, example in continuity["discontinuities"]:
+        tally.counts["discontinuity"] += n_jumps
+        if "discontinuity" not in tally.examples:
+            tally.examples["discontinuity"] = copy.deepcopy(example)  # results share no objects
+    return continuity
+
+
+def _continuity(st: dict[str, Any], jump_floor: float) -> dict[str, Any]:
+    """The continuity of one slice's ``wo`` (:func:`_probe_evaluated`): the precision noise of its
+    stencils (``noise``: the largest jitter per axis) and its discontinuities (``discontinuities``:
+    ``(count, example)`` per special value and axis with jumps), in the order the tally takes them.
+    A function of the grid and nudged rows and ``jump_floor`` alone."""
+    ax, _grid, outer, _nudged, _graze, _labels = _probe_grid()
+    material, wi, u0, wo, live, n_main = st["material"], st["wi"], st["u0"], st["wo"], st["live"], st["n_main"]
+    n_ax = len(ax)
+    n_out = len(outer) * n_ax
+    col = 0 if u0 is None else 1  # the column of the 2D sample's first number
+    cos_i = float(wi[2])
+    noises: list[float] = []
+    found: list[tuple[int, dict[str, Any]]] = []
     # Precision noise: how far wo moves when u moves by one float32 ulp (stencil points only).
     g_wo = wo[: n_ax * n_ax].reshape(n_ax, n_ax, 3)
     g_live = live[: n_ax * n_ax].reshape(n_ax, n_ax)
@@ -373,7 +440,7 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
         j = np.where(base_live & live[sl], j, np.nan)
         jitter.append(j.reshape((len(outer), n_ax) if axis == 0 else (n_ax, len(outer))))
         if np.any(np.isfinite(j)):
-            tally.noise = max(tally.noise, float(np.nanmax(j)))
+            noises.append(float(np.nanmax(j)))
     # Continuity at the special values, along u1 (u2 fixed) and along u2 (u1 fixed).
     centres = [5 * k + 2 for k in range(len(U_SPECIALS))]
     pos = {int(o): i for i, o in enumerate(outer)}
@@ -395,7 +462,7 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
             continue
         # One _jumps call for all special values of the axis (its flags are per stencil row).
         jumps = np.split(_jumps(np.concatenate([t[1] for t in stencils]), np.concatenate([t[2] for t in stencils]),
-                                tally.jump_floor, np.concatenate([t[3] for t in stencils])),
+                                jump_floor, np.concatenate([t[3] for t in stencils])),
                          np.cumsum([len(t[1]) for t in stencils])[:-1])
         for (k, st_wo, _, noise), jump in zip(stencils, jumps, strict=True):
             if np.any(jump):
@@ -403,17 +470,15 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
                 uu = [float(U_SPECIALS[k]), float(ax[j])] if axis == 0 else [float(ax[j]), float(U_SPECIALS[k])]
                 if u0 is not None:
                     uu = [u0, *uu]
-                tally.counts["discontinuity"] += int(np.count_nonzero(jump))
                 steps = np.linalg.norm(np.diff(st_wo[j], axis=0), axis=-1)
-                tally.examples.setdefault(
-                    "discontinuity",
+                found.append((int(np.count_nonzero(jump)),
                     {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{col + axis + 1}",
                      "wo_stencil": [vec_list(v) for v in st_wo[j]], "steps": vec_list(steps),
-                     "threshold_abs": float(max(tally.jump_floor, NOISE_RATIO * noise[j])),
+                     "threshold_abs": float(max(jump_floor, NOISE_RATIO * noise[j])),
                      "precision_noise": float(noise[j]),
                      "probe": f"continuity along u{col + axis + 1} at cos theta_i = {cos_i:.3g}"
-                              + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")},
-                )
+                              + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")}))
+    return {"noise": noises, "discontinuities": found}
 
 
 def float32_map(material: dict[str, Any], device: str | int | None = None) -> dict[str, Any] | str:
@@ -488,6 +553,24 @@ def _float32_map_memo(ctx: CheckContext) -> dict[str, Any] | str:
     return copy.deepcopy(ctx.memo[key])
 
 
+def _rows_cache(ctx: CheckContext, mat: dict[str, Any]) -> dict[Any, Any] | None:
+    """The :func:`_probe_material` cache of swept material ``mat`` in ``ctx.memo`` (``None`` without a
+    memo): the tasks of one plan material at other ``wi`` or seeds probe the same materials and
+    directions, and share the seed-independent rows. Only the latest plan material's caches are kept
+    (a plan's tasks come material by material), which bounds the memory to one sweep."""
+    import json
+
+    if ctx.memo is None:
+        return None
+    owner = (ctx.adapter_spec, json.dumps(ctx.material, sort_keys=True, default=str),
+             getattr(ctx.adapter, "channel_index", None), str(ctx.options.get("stability_sweep", "full")))
+    held = ctx.memo.get("stability.rows")
+    if held is None or held[0] != owner:
+        held = (owner, {})
+        ctx.memo["stability.rows"] = held
+    return held[1].setdefault(json.dumps(mat, sort_keys=True, default=str), {})
+
+
 def run_stability(ctx: CheckContext) -> CheckResult:
     """Sweep materials, incident directions and special random numbers through the adapter."""
     from bsdfcheck.adapters.loader import load_adapter
@@ -512,7 +595,7 @@ def run_stability(ctx: CheckContext) -> CheckResult:
                 rejected.append({"material": mat, "reason": str(exc)})
                 continue
         with np.errstate(all="ignore"):  # extremes raise floating-point warnings by design
-            _probe_material(adapter, mat, wis, tally, rng, ctx.progress)
+            _probe_material(adapter, mat, wis, tally, rng, ctx.progress, _rows_cache(ctx, mat))
     bad = {k: v for k, v in tally.counts.items() if v}
     prec, prec_source = tally.precision or ("float64", "no samples")
     passed = not bad

@@ -1,0 +1,64 @@
+"""Stability's shared rows (``CheckContext.memo``): the tasks of one plan material at other ``wi`` and
+seeds reuse the seed-independent rows of the probes, and report what they report without a memo."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from bsdfcheck.executor import Task, run_task
+from bsdfcheck.materials import parse_material_string
+from tests.lobe_adapters import SPEC as LOBES
+
+GGX = "ggx:alpha_u=0.2,alpha_v=0.05"
+CASES = [
+    ("reference", GGX, {}),
+    ("reference", "beckmann:alpha_u=0.2,alpha_v=0.4,sampling=vndf", {"stability_sweep": "material"}),
+    ("tests/planted_bugs.py:QuarterPointFlip", GGX, {}),  # discontinuities (counts, examples)
+    ("tests/planted_bugs.py:HorizonNaN", GGX, {}),  # NaN samples
+    ("tests/planted_bugs.py:NaNAtGrazing", GGX, {}),  # NaN eval at the fixed probes
+    (f"{LOBES}TwoLobeTwoNumbers", "twolobe:alpha=0.2", {"stability_sweep": "material"}),  # u (N, 3), slices by u0
+]
+
+
+def _comparable(result) -> str:
+    """The result without its timing, as JSON text: NaN compares equal to NaN, and key order counts."""
+    d = dataclasses.asdict(result)
+    d.pop("runtime_s")
+    return json.dumps(d, default=str)
+
+
+@pytest.mark.parametrize(("adapter", "material", "options"), CASES, ids=[c[0].rsplit(":", 1)[-1] for c in CASES])
+def test_shared_rows_report_the_same(adapter: str, material: str, options: dict) -> None:
+    memo: dict = {}
+    for k, (wi, seed) in enumerate([((0.0, 0.0), 3), ((45.0, 30.0), 4), ((80.0, 120.0), 5), ((45.0, 30.0), 4)]):
+        task = Task(adapter, parse_material_string(material), material, wi, "stability", 1000, seed, 0.01, options)
+        shared, alone = run_task(task, memo=memo), run_task(task)
+        assert shared.status == alone.status != "error", alone.reason
+        assert _comparable(shared) == _comparable(alone)
+        rows = memo["stability.rows"][1]
+        assert rows and all(rows.values())  # the rows were stored (and reused after the first task)
+        if k == 0:
+            first = {m: set(c) for m, c in rows.items()}
+        else:
+            assert {m: set(c) for m, c in rows.items()} == first  # reused, nothing new stored
+    if "QuarterPointFlip" in adapter:
+        assert shared.details.counts["discontinuity"] > 0
+
+
+def test_rows_of_one_plan_material_only() -> None:
+    """A new plan material replaces the rows held for the one before (the memory of one sweep)."""
+    memo: dict = {}
+    owners, held = [], []
+    for material in (GGX, "ggx:alpha_u=0.3,alpha_v=0.6"):
+        task = Task("reference", parse_material_string(material), material, (45.0, 30.0), "stability", 1000, 1, 0.01,
+                    {"stability_sweep": "material"})
+        run_task(task, memo=memo)
+        owner, rows = memo["stability.rows"]
+        owners.append(owner)
+        held.append(rows)
+        assert all(json.loads(m)["model"] == "ggx" for m in rows)
+        assert json.dumps(task.material, sort_keys=True) in owner
+    assert owners[0] != owners[1] and held[0] is not held[1]  # the first material's rows are dropped
