@@ -99,6 +99,15 @@ def blinn_tolerance(ex: float, ey: float, theta_o: float) -> float:
     return WEAK_TOL + 0.75 * a2 * (theta_o / 1.5) ** 2
 
 
+def _broadcasts_w(dist) -> bool:
+    """Whether ``dist`` is one of the reference distributions, whose ``G1(w, h)`` takes ``w`` as one
+    ``(1, 3)`` row broadcast against ``h`` (elementwise formulas: the values of ``w`` repeated per row,
+    bit for bit; tests/checks/test_checks.py). Another object (an adapter's own) gets ``w`` per row."""
+    from bsdfcheck.reference_impl.distributions import GGX, Beckmann, Blinn, WalterBeckmann, WalterBlinn
+
+    return type(dist) in (GGX, Beckmann, Blinn, WalterBeckmann, WalterBlinn)
+
+
 def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: int = 10**6,
                        memo: dict[Any, Any] | None = None, memo_key: tuple | None = None) -> dict[str, Any]:
     """Weak white furnace ``W(wo) / wo_z - 1`` over a set of ``wo`` with per-direction tolerances.
@@ -121,12 +130,14 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
     if blinn and min(dist.ex, dist.ey) < 0.0:
         return {"model": name, "directions": [], "passed": True, "skipped": "Blinn exponent < 0: D singular at horizon"}
     rows = []
+    one_row = _broadcasts_w(dist)
     for k, (theta_o, phi_o) in enumerate(dirs):
         wo = np.array([math.sin(theta_o) * math.cos(phi_o), math.sin(theta_o) * math.sin(phi_o), math.cos(theta_o)])
 
         def integrand(h: np.ndarray, wo=wo) -> np.ndarray:
             # G1(wo, h) max(0, wo.h) D(h) (Heitz 2014, eq. 12); h below the horizon has D = 0.
-            w = np.broadcast_to(wo, h.shape)
+            # A reference distribution gets wo as one row (its Lambda(wo) once, broadcast: the same values).
+            w = wo[None, :] if one_row else np.broadcast_to(wo, h.shape)
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
                 return dist.G1(w, h) * np.maximum(0.0, h @ wo) * dist.D(h)
 

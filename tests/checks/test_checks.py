@@ -152,6 +152,38 @@ def test_weak_white_furnace_catches_a_wrong_normalization():
     assert not r.passed and "weak white furnace" in r.reason
 
 
+@pytest.mark.parametrize("cls", ["GGX", "Beckmann", "Blinn", "WalterBeckmann", "WalterBlinn"])
+def test_reference_g1_of_one_row_is_that_of_every_row(cls):
+    """The weak furnace passes ``wo`` to a reference distribution's ``G1`` as one ``(1, 3)`` row: the
+    values of the broadcast ``(N, 3)`` form, bit for bit (normal, grazing, below the horizon, random)."""
+    from bsdfcheck.checks.furnace import _broadcasts_w
+    from bsdfcheck.reference_impl import distributions as dm
+
+    dist = getattr(dm, cls)(*((10.0, 100.0) if "Blinn" in cls else (0.3, 0.1)))
+    assert _broadcasts_w(dist)
+    rng = np.random.default_rng(3)
+    h = rng.normal(size=(5000, 3))
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    for wo in ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.6, 0.0, 0.8], [0.0, 0.6, -0.8], *rng.normal(size=(6, 3))):
+        wo = np.asarray(wo, dtype=float) / np.linalg.norm(wo)
+        with np.errstate(all="ignore"):
+            one, every = dist.G1(wo[None, :], h), dist.G1(np.broadcast_to(wo, h.shape), h)
+        assert one.shape == every.shape and np.array_equal(one, every, equal_nan=True)
+
+
+def test_weak_furnace_the_same_with_and_without_the_one_row(monkeypatch):
+    from bsdfcheck.checks import furnace
+    from bsdfcheck.reference_impl.distributions import make_distribution
+    from bsdfcheck.reference_impl.params import parse_material
+
+    material = {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1}
+    wi = np.array([0.6, 0.0, 0.8])
+    dist = make_distribution(parse_material(material))
+    fast = furnace.weak_white_furnace(dist, material, wi, n_acc=20_000)
+    monkeypatch.setattr(furnace, "_broadcasts_w", lambda d: False)
+    assert json.dumps(furnace.weak_white_furnace(dist, material, wi, n_acc=20_000)) == json.dumps(fast)
+
+
 def test_blinn_furnace_uses_the_model_aware_bound():
     # Beckmann masking on AS-Blinn over-estimates the projected area at grazing (docs/math.md 3):
     # the albedo exceeds 1 there, within the bound W(wi) / wi_z that the weak furnace computes.
