@@ -58,7 +58,7 @@ def _one_row(c: Components) -> Components | None:
         return None
     for a in c:
         b = a.view(np.uint64)
-        if not (b == b[0]).all():
+        if b[-1] != b[0] or not (b == b[0]).all():  # (the last row first: most varying rows stop there)
             return None
     return c[0][:1], c[1][:1], c[2][:1]
 
