@@ -190,6 +190,10 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     q /= q.sum()
     cdf = np.cumsum(q)
     search = GuideSearch(cdf)  # np.searchsorted(cdf, x, side="right"), exactly
+    # The cells' corners and widths as 1-D arrays (a 1-D gather per column: ~3x faster than rows of
+    # bounds; the widths are the same differences, so the same values).
+    phi0, dphi = bounds[:, 0].copy(), bounds[:, 1] - bounds[:, 0]
+    z0, dz = bounds[:, 2].copy(), bounds[:, 3] - bounds[:, 2]
     rng = np.random.default_rng(seed)
     wi = ctx.wi_vector
     s1 = s2 = 0.0
@@ -199,9 +203,8 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         m = min(CHUNK, n - done)
         c = np.minimum(search(rng.random(m) * cdf[-1]), len(q) - 1)
         r = rng.random((m, 2))
-        b = bounds[c]
-        phi = b[:, 0] + (b[:, 1] - b[:, 0]) * r[:, 0]
-        z = b[:, 2] + (b[:, 3] - b[:, 2]) * r[:, 1]
+        phi = phi0[c] + dphi[c] * r[:, 0]
+        z = z0[c] + dz[c] * r[:, 1]
         wo = domain.direction(phi, z)
         w = np.broadcast_to(wi, wo.shape).copy()
         f = ctx.adapter.eval(w, wo)
