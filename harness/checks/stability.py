@@ -288,7 +288,7 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tally: _
         if hit is not None:  # the grid's probes, the fresh random ones, the fixed probes
             p2, f = (np.concatenate([c[0], x, c[1]]) for c, x in zip(hit["probed"], (p2, f), strict=True))
         reuse = hit is not None and hit["jump_floor"] == tally.jump_floor  # the outcome's floor
-        outcome = _probe_evaluated(st, tally, p2, f, hit["continuity"] if reuse else None)
+        outcome = _probe_evaluated(st, tally, p2, f, hit["continuity"] if hit is not None and reuse else None)
         if cache is not None and hit is None:
             g, n_s, nr = st["n_grid_live"], st["n_s"], st["n_random"]
             cache[key] = {
@@ -564,11 +564,12 @@ def _rows_cache(ctx: CheckContext, mat: dict[str, Any]) -> dict[Any, Any] | None
         return None
     owner = (ctx.adapter_spec, json.dumps(ctx.material, sort_keys=True, default=str),
              getattr(ctx.adapter, "channel_index", None), str(ctx.options.get("stability_sweep", "full")))
-    held = ctx.memo.get("stability.rows")
+    held: tuple[Any, dict[str, dict[Any, Any]]] | None = ctx.memo.get("stability.rows")
     if held is None or held[0] != owner:
         held = (owner, {})
         ctx.memo["stability.rows"] = held
-    return held[1].setdefault(json.dumps(mat, sort_keys=True, default=str), {})
+    rows: dict[Any, Any] = held[1].setdefault(json.dumps(mat, sort_keys=True, default=str), {})
+    return rows
 
 
 def run_stability(ctx: CheckContext) -> CheckResult:
