@@ -301,7 +301,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     ``extra_outputs`` run after :data:`OUTPUTS` (the scene view of ``scene --run --report``).
     """
     from .executor import cap_jobs
-    from .runner import RunInterrupted, local_pool, preflight, run_plan, stop_executor
+    from .runner import RunInterrupted, local_pool, plan_checks, preflight, run_plan, stop_executor
 
     if getattr(args, "device", None) is not None:
         from .plans import plan_with_device
@@ -316,7 +316,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
     interrupted = False
     # The worker pool (--jobs N, --task-timeout) is made before the preflight: its fork server
     # imports the modules while this process constructs the adapters.
-    with local_pool(jobs if local else 1, args.task_timeout if local else None) as pool:
+    with local_pool(jobs if local else 1, args.task_timeout if local else None, plan_checks(plan)) as pool:
         for line in preflight(plan):
             say(f"bsdfcheck: {line}", file=sys.stderr, flush=True)
         if budget_record is None and args.budget is not None:
@@ -711,7 +711,8 @@ def build_parser() -> argparse.ArgumentParser:
 def start_workers_early(args: argparse.Namespace) -> None:
     """A command that will run worker processes (``--jobs N`` with N > 1, or ``--task-timeout``, on
     the local executor): start their fork server now (:func:`bsdfcheck.executor.start_worker_server`),
-    so its imports overlap with loading the plan and the preflight instead of following them."""
+    so its imports overlap with the preflight instead of following them; with the imports of the
+    checks the command will run where that is known from its flags or plan file (:func:`planned_checks`)."""
     jobs = getattr(args, "jobs", None) or 1
     timeout = getattr(args, "task_timeout", None)
     if jobs <= 1 and timeout is None:
@@ -723,7 +724,27 @@ def start_workers_early(args: argparse.Namespace) -> None:
     except BsdfcheckError:  # a bad --executor: the command reports it
         return
     if local and (cap_jobs(jobs) > 1 or timeout is not None):
-        start_worker_server()
+        start_worker_server(checks=planned_checks(args))
+
+
+def planned_checks(args: argparse.Namespace) -> set[str] | None:
+    """The checks of a ``check`` command (``--checks``) or of ``run``'s plan file (read here, and
+    read again by the command), for the fork server's imports; ``None`` for other commands and
+    where the flags or the file are bad (the command reports that)."""
+    from .plans import parse_checks
+
+    func = getattr(args, "func", None)
+    try:
+        if func is _cmd_check:
+            return set(parse_checks(args.checks, "--checks"))
+        if func is _cmd_run:
+            from .plans import load_plan
+            from .runner import plan_checks
+
+            return plan_checks(load_plan(args.plan))
+    except Exception:  # noqa: BLE001 - only a guess for the imports: the command reports bad input
+        return None
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -259,22 +259,43 @@ _STARTS: Any = None  # in a worker of a WorkerPool: the queue of its reports to 
 #: worker). Only imports: no OpenCL platform is opened and no thread pool but OpenBLAS's is started
 #: there (a worker limits OpenBLAS at run time, :func:`bsdfcheck.worker_env.init_worker`; pocl
 #: reads its limits when a worker first opens the platform). A module missing here is skipped.
+#: These are what every check's task imports; :data:`CHECK_PRELOAD` adds the modules of some checks.
 WORKER_PRELOAD = (
-    "numpy", "scipy.special", "scipy.optimize", "scipy.integrate", "scipy.stats", "pyopencl",
+    "numpy", "scipy.special", "pyopencl",
     "bsdfcheck.worker_env", "bsdfcheck.executor", "bsdfcheck.checks", "bsdfcheck.integration",
     "bsdfcheck.statistics", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.adapters.loader",
     "bsdfcheck.adapters.reference", "bsdfcheck.reference_impl.fast_conductor",
     "bsdfcheck.reference_impl.opencl_backend",
 )
 
+#: Modules the fork server imports as well when the run has one of these checks: ``scipy.stats``
+#: (with the ``scipy.optimize``, ``scipy.integrate`` and ``scipy.linalg`` it loads: about 0.4 s, on
+#: the path to the first task, since no worker exists before the server has imported everything) is
+#: imported by these checks only; chi2, weight, stability and diff never load it. A check missing
+#: here still runs: its worker imports what it needs on its first task.
+CHECK_PRELOAD: dict[str, tuple[str, ...]] = {
+    "reciprocity": ("scipy.stats",), "furnace": ("scipy.stats",), "pdf-integral": ("scipy.stats",),
+    "delta": ("scipy.stats",),
+}
 
-def worker_context(method: str | None = None) -> Any:
+
+def worker_preload(checks: Iterable[str] | None = None) -> list[str]:
+    """The fork server's imports for a run of ``checks``: :data:`WORKER_PRELOAD` and the
+    :data:`CHECK_PRELOAD` entries of ``checks`` (``None``: of every check, for a pool that does not
+    know its tasks)."""
+    wanted = CHECK_PRELOAD.keys() if checks is None else set(checks)
+    extra = sorted({m for c in wanted for m in CHECK_PRELOAD.get(c, ())})
+    return [*WORKER_PRELOAD, *(m for m in extra if m not in WORKER_PRELOAD)]
+
+
+def worker_context(method: str | None = None, checks: Iterable[str] | None = None) -> Any:
     """The multiprocessing context of :class:`WorkerPool` workers.
 
     ``forkserver`` where the platform has it (Linux, macOS): a server process started once per
-    parent imports :data:`WORKER_PRELOAD`, and every worker is forked from that clean process
-    (never from the parent, whose OpenCL and thread state a fork would copy); else ``spawn``.
-    ``method`` forces one of the two.
+    parent imports :func:`worker_preload` of ``checks``, and every worker is forked from that clean
+    process (never from the parent, whose OpenCL and thread state a fork would copy); else ``spawn``.
+    ``method`` forces one of the two. The imports are fixed when the server starts: a server that
+    runs already keeps its own.
     """
     import multiprocessing  # imported where used: a --jobs 1 run starts no pool (start-up)
 
@@ -284,16 +305,16 @@ def worker_context(method: str | None = None) -> Any:
         raise ValueError(f"worker start method must be forkserver or spawn, not {method!r}")
     ctx = multiprocessing.get_context(method)
     if method == "forkserver":
-        ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+        ctx.set_forkserver_preload(worker_preload(checks))
     return ctx
 
 
-def start_worker_server(method: str | None = None) -> str:
+def start_worker_server(method: str | None = None, checks: Iterable[str] | None = None) -> str:
     """Start the fork server of :class:`WorkerPool` workers now, without waiting for its imports
-    (:data:`WORKER_PRELOAD`), so that they run while this process works on; returns the start
-    method (``spawn``: nothing to start). One server serves every pool of this process; a call when
-    it runs does nothing. The CLI calls this as soon as it has parsed ``--jobs N``."""
-    ctx = worker_context(method)
+    (:func:`worker_preload` of ``checks``), so that they run while this process works on; returns
+    the start method (``spawn``: nothing to start). One server serves every pool of this process; a
+    call when it runs does nothing. The CLI calls this as soon as it has parsed ``--jobs N``."""
+    ctx = worker_context(method, checks)
     if ctx.get_start_method() == "forkserver":
         from multiprocessing import forkserver
 
@@ -373,6 +394,9 @@ class WorkerPool(Executor):
         (:mod:`bsdfcheck.worker_env`); variables the user set are kept.
     start_method : str, optional
         ``forkserver`` or ``spawn`` (default: :func:`worker_context`'s choice).
+    checks : iterable of str, optional
+        The checks the pool will run, for the fork server's imports (:func:`worker_preload`;
+        default: every check's) when this pool starts it.
 
     Workers see the parent's environment as it was when the pool was made (a forked worker gets it
     set over the fork server's older one: :func:`bsdfcheck.worker_env.init_forked_worker`), with
@@ -382,7 +406,7 @@ class WorkerPool(Executor):
     grace_s = 2.0
 
     def __init__(self, workers: int, task_timeout: float | None = None, threads: int | None = None,
-                 start_method: str | None = None):
+                 start_method: str | None = None, checks: Iterable[str] | None = None):
         from .worker_env import thread_limits, threads_per_worker
 
         self.workers = max(1, int(workers))
@@ -390,9 +414,10 @@ class WorkerPool(Executor):
         self.threads = threads_per_worker(usable_cpus(), self.workers) if threads is None else max(1, int(threads))
         self.thread_env = thread_limits(self.threads)
         self._environ = dict(os.environ)
-        self._ctx = worker_context(start_method)
+        checks = None if checks is None else sorted(set(checks))
+        self._ctx = worker_context(start_method, checks)
         # The fork server starts now (it does not wait for it): its imports run while the caller works on.
-        self.start_method = start_worker_server(self._ctx.get_start_method())
+        self.start_method = start_worker_server(self._ctx.get_start_method(), checks)
         self._pool: ProcessPoolExecutor | None = None
         self._starts: Any = None
         self._procs: dict[int, Any] = {}
@@ -484,20 +509,21 @@ class WorkerPool(Executor):
 
 
 def make_executor(jobs: int = 1, task_timeout: float | None = None,
-                  warn: Callable[[str], None] | None = None) -> Executor:
+                  warn: Callable[[str], None] | None = None, checks: Iterable[str] | None = None) -> Executor:
     """The executor for ``jobs`` workers.
 
     ``SerialExecutor`` (in-process) for one job without a timeout; otherwise a :class:`WorkerPool`
     of ``jobs`` spawned workers, capped to the usable CPUs (:func:`cap_jobs`, ``warn`` gets the
     message). With ``task_timeout`` even ``jobs == 1`` runs in a worker process: a hung task can
-    only be stopped by killing the process it runs in.
+    only be stopped by killing the process it runs in. ``checks``: the checks the pool will run
+    (its fork server's imports: :func:`worker_preload`).
     """
     if task_timeout is not None and not (task_timeout > 0):
         raise ValueError(f"task_timeout must be > 0 seconds, not {task_timeout!r}")
     jobs = cap_jobs(jobs, warn)
     if jobs <= 1 and task_timeout is None:
         return SerialExecutor()
-    return WorkerPool(jobs, task_timeout=task_timeout)
+    return WorkerPool(jobs, task_timeout=task_timeout, checks=checks)
 
 
 #: Run time per sample of a check relative to the others, for the order in which a pool hands tasks

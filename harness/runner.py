@@ -14,7 +14,7 @@ import datetime as _dt
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor
 from typing import TYPE_CHECKING, Any
 
@@ -218,7 +218,8 @@ def run_plan(
     """
     own = executor is None
     # Made before the preflight: a worker pool's fork server imports the modules meanwhile.
-    ex = make_executor(jobs, task_timeout) if executor is None else executor
+    checks = {t.check for t in tasks} if tasks is not None else plan_checks(plan)
+    ex = make_executor(jobs, task_timeout, checks=checks) if executor is None else executor
     done: list[CheckResult] = []
     stopped = False
     try:
@@ -260,19 +261,26 @@ def run_plan(
     return result()
 
 
+def plan_checks(plan: Plan) -> set[str]:
+    """The names of the checks ``plan`` runs (for a worker pool's imports:
+    :func:`bsdfcheck.executor.worker_preload`)."""
+    return {c for case in plan.cases for c in case.checks}
+
+
 @contextlib.contextmanager
-def local_pool(jobs: int, task_timeout: float | None = None) -> Iterator[Executor | None]:
+def local_pool(jobs: int, task_timeout: float | None = None,
+               checks: Iterable[str] | None = None) -> Iterator[Executor | None]:
     """The worker pool of a local run of ``jobs`` workers (``--jobs``, ``--task-timeout``), made at
     once, so that its fork server imports while the caller does its own work (the preflight), and
     handed to :func:`run_plan` as its ``executor``; ``None`` where the run is in-process (one job
     and no timeout). On an exception (an interrupt, bad input) the workers are stopped at once
     (:func:`stop_executor`), else shut down; a caller that catches :class:`RunInterrupted` inside
-    calls :func:`stop_executor` itself.
+    calls :func:`stop_executor` itself. ``checks``: the checks it will run (:func:`plan_checks`).
     """
     if jobs <= 1 and task_timeout is None:
         yield None
         return
-    ex = make_executor(jobs, task_timeout)
+    ex = make_executor(jobs, task_timeout, checks=checks)
     try:
         yield ex
     except BaseException:

@@ -221,7 +221,68 @@ def test_the_cli_starts_the_fork_server_as_soon_as_it_knows_it_needs_workers(mon
     from bsdfcheck import cli, executor
 
     calls = []
-    monkeypatch.setattr(executor, "start_worker_server", lambda method=None: calls.append(method) or "forkserver")
+    monkeypatch.setattr(executor, "start_worker_server",
+                        lambda method=None, checks=None: calls.append(method) or "forkserver")
     args = argparse.Namespace(**{"executor": "local", "task_timeout": None, **flags})
     cli.start_workers_early(args)
     assert bool(calls) == starts
+
+
+def test_the_fork_servers_imports_follow_the_checks():
+    """scipy.stats (and what it loads) is preloaded only for the checks that import it."""
+    from bsdfcheck.checks import REGISTRY
+    from bsdfcheck.executor import CHECK_PRELOAD, WORKER_PRELOAD, worker_preload
+
+    assert set(CHECK_PRELOAD) <= set(REGISTRY)
+    light = worker_preload({"chi2", "weight"})
+    assert light == list(WORKER_PRELOAD) and "scipy.stats" not in light and "bsdfcheck.checks" in light
+    assert "scipy.stats" in worker_preload({"chi2", "reciprocity"})
+    assert worker_preload(None) == worker_preload(REGISTRY)
+    assert worker_preload({"no-such-check"}) == list(WORKER_PRELOAD)
+
+
+_IMPORTS_OF_CHECKS = """
+import json, sys
+from bsdfcheck.executor import Task, run_task
+out = {}
+for check in sys.argv[1:]:
+    t = Task("reference", {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.2}, "ggx:alpha_u=0.3,alpha_v=0.2",
+             (30.0, 20.0), check, 20_000, 1, 0.01)
+    r = run_task(t, memo={})
+    out[check] = [r.status.value, "scipy.stats" in sys.modules]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.parametrize("checks", [("chi2", "weight", "stability", "diff"), ("reciprocity",), ("furnace",),
+                                    ("pdf-integral",)])
+def test_check_preload_names_the_checks_that_import_scipy_stats(checks):
+    """The checks without a CHECK_PRELOAD entry run without scipy.stats; the ones with it import it (in a fresh
+    process, one after the other), so the fork server's lighter imports cost those checks nothing."""
+    import json
+    import subprocess
+    import sys
+
+    from bsdfcheck.executor import CHECK_PRELOAD
+
+    proc = subprocess.run([sys.executable, "-c", _IMPORTS_OF_CHECKS, *checks], capture_output=True, text=True,
+                          timeout=300, check=True)
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    for check in checks:
+        assert got[check][0] != "error", got
+    assert got[checks[-1]][1] == ("scipy.stats" in CHECK_PRELOAD.get(checks[-1], ())), got
+    assert not any(got[c][1] for c in checks[:-1]), got
+
+
+def test_the_cli_preloads_the_checks_of_the_command(tmp_path):
+    from bsdfcheck import cli
+
+    plan = tmp_path / "p.toml"
+    plan.write_text('adapter = "reference"\nmaterials = ["ggx:alpha=0.3"]\nwi = [[45, 30]]\n'
+                    'checks = ["chi2", "reciprocity"]\nsamples = 10000\n')
+    parser = cli.build_parser()
+    assert cli.planned_checks(parser.parse_args(["run", str(plan), "--jobs", "2"])) == {"chi2", "reciprocity"}
+    assert cli.planned_checks(parser.parse_args(["run", str(tmp_path / "missing.toml")])) is None
+    args = parser.parse_args(["check", "--adapter", "reference", "--material", "ggx:alpha=0.3", "--checks",
+                              "chi2,weight", "--jobs", "2"])
+    assert cli.planned_checks(args) == {"chi2", "weight"}
