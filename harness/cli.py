@@ -344,7 +344,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace, budget_record: BudgetReco
             with open_executor(args) as executor:
                 # In-process runs share a memo of seed-independent work (chi2's cell integrals, the weak
                 # furnace's integrals per material and direction, stability's fixed probe rows per plan
-                # material: CheckContext.memo); workers cannot share one.
+                # material: CheckContext.memo); workers cannot share one, each keeps its own (executor.worker_memo).
                 in_process = executor is None and pool is None
                 if in_process:
                     crash_tracebacks()

@@ -343,9 +343,24 @@ def _init_worker(starts: Any) -> None:
     signal.signal(signal.SIGTERM, on_term)
 
 
+#: A worker's memo (:attr:`bsdfcheck.checks.CheckContext.memo`): the seed-independent work of its tasks
+#: (chi2's cell integrals, the weak furnace's integrals, stability's probe rows), kept across the tasks it
+#: runs as the in-process run keeps its own; cleared past :data:`_WORKER_MEMO_MAX` entries.
+_WORKER_MEMO: dict[Any, Any] = {}
+_WORKER_MEMO_MAX = 256
+
+
+def worker_memo() -> dict[Any, Any]:
+    """This worker process's memo (:data:`_WORKER_MEMO`), bounded."""
+    if len(_WORKER_MEMO) > _WORKER_MEMO_MAX:
+        _WORKER_MEMO.clear()
+    return _WORKER_MEMO
+
+
 def _run_in_worker(task: Task, token: int, progress: bool = False) -> CheckResult:
-    """Tell the parent that this worker starts ``token``, then run the task; with ``progress``,
-    report each chunk of samples it draws (``(token, pid, m)`` on the same queue)."""
+    """Tell the parent that this worker starts ``token``, then run the task with this worker's memo
+    (:func:`worker_memo`); with ``progress``, report each chunk of samples it draws (``(token, pid, m)``
+    on the same queue)."""
     report = None
     if _STARTS is not None:
         starts = _STARTS
@@ -355,7 +370,7 @@ def _run_in_worker(task: Task, token: int, progress: bool = False) -> CheckResul
 
             def report(m: int) -> None:
                 starts.put((token, pid, int(m)))
-    return run_task(task, progress=report)
+    return run_task(task, worker_memo(), progress=report)
 
 
 def _death(exitcode: int | None) -> str:
@@ -560,7 +575,8 @@ def run_tasks(
     """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
 
     ``memo`` (see :func:`run_task`) is used by the in-process :class:`SerialExecutor` only: worker
-    processes could not share it. ``on_progress(m)`` is called per chunk of ``m`` samples a check
+    processes cannot share it; each worker of a :class:`WorkerPool` keeps a memo of its own
+    (:func:`worker_memo`). ``on_progress(m)`` is called per chunk of ``m`` samples a check
     draws (:func:`run_task`'s ``progress``), and ``on_task_progress(i, m)`` with the index ``i`` of
     the task in ``tasks`` (several run at once on a pool): in-process, and from the workers of a
     :class:`WorkerPool` (reported on its queue, delivered while the loop polls, about every

@@ -286,3 +286,33 @@ def test_the_cli_preloads_the_checks_of_the_command(tmp_path):
     args = parser.parse_args(["check", "--adapter", "reference", "--material", "ggx:alpha=0.3", "--checks",
                               "chi2,weight", "--jobs", "2"])
     assert cli.planned_checks(args) == {"chi2", "weight"}
+
+
+def _memo_keys() -> list[str]:
+    from bsdfcheck.executor import worker_memo
+
+    return sorted(str(k[0]) for k in worker_memo())
+
+
+def test_a_worker_keeps_its_memo_across_tasks_with_the_same_results():
+    """A pool's worker keeps the seed-independent work of its tasks (chi2's cell integrals) for the
+    next ones, as the in-process run does: the results equal those of separate in-process runs."""
+    import dataclasses
+
+    from bsdfcheck.executor import Task, _run_in_worker, run_task
+
+    task = Task("reference", {"model": "ggx", "alpha": 0.3}, "ggx:alpha=0.3", (45.0, 30.0), "chi2", 20_000, 1, 0.01)
+    again = dataclasses.replace(task, seed=2)
+    pool = WorkerPool(1)
+    try:
+        assert pool.submit(_memo_keys).result(timeout=120) == []
+        first = pool.submit(_run_in_worker, task, 0).result(timeout=120)
+        keys = pool.submit(_memo_keys).result(timeout=120)
+        second = pool.submit(_run_in_worker, again, 1).result(timeout=120)
+    finally:
+        pool.shutdown()
+    assert keys, "the worker kept nothing of its chi2 task"
+    for got, t in ((first, task), (second, again)):
+        want = run_task(t)
+        assert (got.status, got.p_value, got.statistic, got.dof) == (want.status, want.p_value, want.statistic,
+                                                                     want.dof)
