@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .errors import BadInputError
-from .executor import Task, error_result, run_task, usable_cpus
+from .executor import Task, error_result, run_task, usable_cpus, worker_memo
 from .results import CheckResult
 
 #: How ``--executor`` may be spelled (the message of a bad value).
@@ -74,20 +74,12 @@ def parse_executor(text: str) -> ExecutorChoice:
 
 
 # --- what runs on the workers -------------------------------------------------------------------
-_MEMO: dict[Any, Any] = {}
-_MEMO_MAX = 256
-
-
-def _worker_memo() -> dict[Any, Any]:
-    """This worker process's memo (:attr:`bsdfcheck.checks.CheckContext.memo`), bounded."""
-    if len(_MEMO) > _MEMO_MAX:
-        _MEMO.clear()
-    return _MEMO
+# A worker's memo is :func:`bsdfcheck.executor.worker_memo`, the one a local pool's workers keep.
 
 
 def dask_run_task(task: Task) -> CheckResult:
     """A whole task on a worker (:func:`bsdfcheck.executor.run_task` with the worker's memo)."""
-    return run_task(task, _worker_memo())
+    return run_task(task, worker_memo())
 
 
 def _chunk_context(task: Task):
@@ -121,7 +113,7 @@ def dask_chunk(task: Task, index: int) -> tuple[tuple, Any] | None:
 def dask_finish(task: Task, *chunks: tuple[tuple, Any] | None) -> CheckResult:
     """Add the chunks and compute the statistic once: :func:`bsdfcheck.executor.run_task` with the
     chunks in the memo (chi2 reads them instead of sampling; :func:`bsdfcheck.checks.chi2.sample_counts`)."""
-    memo = _worker_memo()
+    memo = worker_memo()
     keys = []
     for part in chunks:
         if part is not None:

@@ -516,23 +516,11 @@ class OpenCLSampler:
         m = self.material
         if m.model != "beckmann" or m.sampling != "vndf":
             raise ValueError("beckmann_slopes needs a Beckmann material with sampling=vndf")
-        cl = self._cl
         u_r = self._to_real(np.asarray(u, dtype=np.float64).reshape(-1, 2), unit=True)
-        n = len(u_r)
-        out = np.empty((n, 2), dtype=self.dtype)
-        if n == 0:
-            return out.astype(np.float64)
-        mf = cl.mem_flags
-        d_u = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=u_r)
-        d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
-        kernel = cl.Kernel(self._prog, "slope_kernel")
         real = self.dtype.type
         st = self._slope_table(float(real(cos_i)), float(real(sin_i))) if table else self._no_table
-        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,),
-               self.dtype.type(cos_i), self.dtype.type(sin_i), d_u, d_out, np.uint32(n), st, np.uint32(bool(table)))
-        cl.enqueue_copy(self._queue, out, d_out)
-        self._queue.finish()
-        return out.astype(np.float64)
+        return self._rows_kernel("slope_kernel", u_r, 2, before=(real(cos_i), real(sin_i)),
+                                 after=(st, np.uint32(bool(table))))
 
     def kernel_math(self, x: np.ndarray) -> np.ndarray:
         """The kernel's inline math at ``x`` in this sampler's precision (``math_kernel``, for tests).
@@ -544,17 +532,22 @@ class OpenCLSampler:
             as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
             ``slope_y_of``; docs/math.md 8).
         """
-        cl = self._cl
         x_r = np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel(), dtype=self.dtype)
-        n = len(x_r)
-        out = np.empty((n, 5), dtype=self.dtype)
+        return self._rows_kernel("math_kernel", x_r, 5)
+
+    def _rows_kernel(self, name: str, rows: np.ndarray, width: int, before: tuple = (),
+                     after: tuple = ()) -> np.ndarray:
+        """Run the one-row-per-work-item kernel ``name(*before, rows, out, n, *after)``; ``(n, width)`` float64."""
+        cl = self._cl
+        n = len(rows)
+        out = np.empty((n, width), dtype=self.dtype)
         if n == 0:
             return out.astype(np.float64)
         mf = cl.mem_flags
-        d_x = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=x_r)
+        d_in = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rows)
         d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
-        kernel = cl.Kernel(self._prog, "math_kernel")
-        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), d_x, d_out, np.uint32(n))
+        kernel = cl.Kernel(self._prog, name)
+        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), *before, d_in, d_out, np.uint32(n), *after)
         cl.enqueue_copy(self._queue, out, d_out)
         self._queue.finish()
         return out.astype(np.float64)
