@@ -62,7 +62,7 @@ def parse_seeds(value: Any) -> int:
 
 def seed_tasks(plan: Plan, k: int) -> list[Task]:
     """Each task of ``plan`` ``k`` times, with independent seeds, at the nominal (uncorrected) alpha."""
-    return [dataclasses.replace(t, alpha=plan.alpha, seed=task_seed(plan.seed + i, t.key))
+    return [dataclasses.replace(t, alpha=plan.alpha, seed=task_seed(plan.seed + i, t.seed_key))
             for t in plan.tasks() for i in range(k)]
 
 

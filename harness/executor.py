@@ -15,6 +15,7 @@ import functools
 import itertools
 import json
 import os
+import re
 import signal
 import time
 import zlib
@@ -48,9 +49,23 @@ class Task:
 
     @property
     def key(self) -> str:
-        """Identity of the task (used to derive its seed)."""
+        """Identity of the task: adapter spec, material, wi and check."""
         m = self.material_spec or json.dumps(self.material, sort_keys=True)
         return f"{self.adapter_spec}|{m}|{self.wi[0]},{self.wi[1]}|{self.check}"
+
+    @property
+    def seed_key(self) -> str:
+        """:attr:`key` with the folders of the adapter spec's paths left out: what :func:`task_seed`
+        derives the task's seed from, so that the same adapter file run from another checkout or a
+        temporary copy (``/tmp/x/adapter.py:Cls`` and ``src/adapter.py:Cls``) draws the same streams."""
+        m = self.material_spec or json.dumps(self.material, sort_keys=True)
+        return f"{spec_without_folders(self.adapter_spec)}|{m}|{self.wi[0]},{self.wi[1]}|{self.check}"
+
+
+def spec_without_folders(spec: str) -> str:
+    """An adapter spec with each path's folders removed (``exec:/opt/r/prog`` -> ``exec:prog``,
+    ``C:\\a\\b.py:Cls`` -> ``C:b.py:Cls``); specs without a path (``reference``, ``pkg.mod:Cls``) unchanged."""
+    return re.sub(r"[^:\s]*[/\\]", "", spec)
 
 
 #: The run seeds ``--seed`` and plans accept: the full unsigned 64-bit range.

@@ -80,7 +80,7 @@ class Plan:
                 for wi in case.wi:
                     for check in case.checks:
                         t = Task(case.adapter, mat, spec, wi, check, case.samples, 0, corrected, dict(case.options))
-                        tasks.append(dataclasses.replace(t, seed=task_seed(self.seed, t.key)))
+                        tasks.append(dataclasses.replace(t, seed=task_seed(self.seed, t.seed_key)))
         return tasks
 
     @property

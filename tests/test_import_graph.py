@@ -130,23 +130,22 @@ def test_registry_functions_import_their_module_when_called():
     assert checks.furnace.run_furnace is checks.REGISTRY["furnace"].fn.load()  # modules reachable as attributes
 
 
-def test_the_process_entry_freezes_the_heap_at_exit(monkeypatch, capsys):
-    # Called as the process's entry (no argv) main registers gc.freeze at exit (a quick shutdown); called with argv
-    # (tests, a longer-lived process) it registers nothing.
-    import atexit
-    import gc
+def test_the_process_shutdown_prints_nothing(tmp_path):
+    # A failing run's report loads libraries with nanobind bindings; a shutdown that leaves objects
+    # uncollected (gc.freeze at exit) makes them print leak warnings on stderr.
+    from tests.report_fixtures import write_swapped_adapter
 
-    from bsdfcheck.entry import main
+    spec = write_swapped_adapter(tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "bsdfcheck", "check", "--adapter", spec,
+                           "--material", "ggx:alpha_u=0.3,alpha_v=0.3", "--material", "ggx:alpha_u=0.2,alpha_v=0.05",
+                           "--samples", "1e5", "--checks", "chi2", "--no-progress", "--quiet",
+                           "--report", str(tmp_path / "report")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 1, proc.stderr
+    assert "leaked" not in proc.stderr and "nanobind" not in proc.stderr, proc.stderr
 
-    registered = []
-    monkeypatch.setattr(atexit, "register", lambda fn, *a, **kw: registered.append(fn))
-    assert main(["list-checks"]) == 0 and registered == []
-    monkeypatch.setattr(sys, "argv", ["bsdfcheck", "list-checks"])
-    assert main() == 0 and registered == [gc.freeze]
-    assert "chi2" in capsys.readouterr().out
 
-
-def test_outputs_and_exit_codes_survive_the_quick_shutdown(tmp_path):
+def test_outputs_and_exit_codes_of_a_process(tmp_path):
     out = tmp_path / "run.json"
     proc = subprocess.run([sys.executable, "-m", "bsdfcheck", "check", "--material", "ggx:alpha_u=0.2,alpha_v=0.05",
                            "--samples", "20000", "--checks", "chi2", "--no-progress", "--quiet", "--json", str(out)],

@@ -277,3 +277,23 @@ def test_the_range_edges_pass_the_reference(material):
     proc = run_cli("check", "--material", material, "--samples", "2e4", "--checks",
                    "chi2,weight,pdf-integral,furnace,stability,reciprocity")
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_task_seeds_do_not_depend_on_the_adapter_files_folder(tmp_path):
+    """The same adapter file run from two folders (a checkout elsewhere, a temporary copy) gets the
+    same task seeds; the reference adapter's seeds are those of the plain key (earlier releases)."""
+    from bsdfcheck.executor import spec_without_folders
+    from bsdfcheck.plans import plan_from_dict
+
+    def seeds(adapter: str) -> list[int]:
+        plan = plan_from_dict({"adapter": adapter, "materials": ["ggx:alpha_u=0.2,alpha_v=0.05"], "wi": [[45, 30]],
+                               "checks": ["chi2", "weight"], "samples": 1000, "seed": 7})
+        return [t.seed for t in plan.tasks()]
+
+    assert seeds(str(tmp_path / "a" / "bsdf.py:Cls")) == seeds("/elsewhere/src/bsdf.py:Cls") == seeds("bsdf.py:Cls")
+    assert seeds("other.py:Cls") != seeds("bsdf.py:Cls")
+    key = "reference|ggx:alpha_u=0.2,alpha_v=0.05|45.0,30.0|chi2"
+    assert seeds("reference")[0] == task_seed(7, key)
+    assert spec_without_folders("exec:/opt/r/prog") == "exec:prog"
+    assert spec_without_folders("lib:./libfoo.so") == "lib:libfoo.so"
+    assert spec_without_folders("pkg.mod:Cls") == "pkg.mod:Cls"
