@@ -107,3 +107,19 @@ def scratch_database(server_url: str, prefix: str) -> Iterator[str]:
             c.execute(text(f'DROP DATABASE "{name}" WITH (FORCE)'))
         admin.dispose()
 
+
+
+@contextlib.contextmanager
+def backend_database(request, backend: str, sqlite_file: Path, prefix: str) -> Iterator[str]:
+    """A fresh, empty database of ``backend`` (its URL): the SQLite file ``sqlite_file``, or a
+    :func:`scratch_database` on the ``postgres_url`` fixture's server (named ``prefix_...``)."""
+    from bsdfcheck import db
+
+    if backend == "sqlite":
+        try:
+            yield f"sqlite:///{sqlite_file}"
+        finally:
+            db.dispose_engines()
+        return
+    with scratch_database(request.getfixturevalue("postgres_url"), prefix) as url:
+        yield url

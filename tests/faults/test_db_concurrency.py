@@ -13,7 +13,7 @@ from sqlalchemy import create_engine, text
 
 from bsdfcheck import db
 from tests.faults.helpers import FAST, ISO, cli_env, popen_cli
-from tests.pg_server import postgres_url, scratch_database  # noqa: F401  (postgres_url: a fixture)
+from tests.pg_server import backend_database, postgres_url  # noqa: F401  (postgres_url: a fixture)
 
 ANISO = "ggx:alpha_u=0.2,alpha_v=0.05"
 WRITERS = 8
@@ -24,11 +24,7 @@ CHECKS_PER_RUN = 4  # 2 materials x 2 directions x chi2
 @pytest.fixture(params=["postgresql", "sqlite"])
 def fresh_db(request, tmp_path):
     """URL of a fresh, empty database (no schema yet) of each backend."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'shared.sqlite'}"
-        db.dispose_engines()
-        return
-    with scratch_database(request.getfixturevalue("postgres_url"), "f") as url:
+    with backend_database(request, request.param, tmp_path / "shared.sqlite", "f") as url:
         yield url
 
 

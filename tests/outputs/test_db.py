@@ -14,17 +14,13 @@ from bsdfcheck.plans import plan_from_dict
 from bsdfcheck.results import RunResult
 from tests.conftest import run_cli
 from tests.gate_helpers import ANISO, FAST, ISO, adapter_file
-from tests.pg_server import postgres_url, scratch_database  # noqa: F401  (postgres_url: a fixture)
+from tests.pg_server import backend_database, postgres_url  # noqa: F401  (postgres_url: a fixture)
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
 def db_url(request, tmp_path):
     """A fresh, empty database of each backend."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'results.sqlite'}"
-        db.dispose_engines()
-        return
-    with scratch_database(request.getfixturevalue("postgres_url"), "t") as url:
+    with backend_database(request, request.param, tmp_path / "results.sqlite", "t") as url:
         yield url
 
 

@@ -6,8 +6,7 @@ import json
 
 import pytest
 
-from bsdfcheck import db
-from tests.pg_server import postgres_url, scratch_database  # noqa: F401  (postgres_url: a fixture)
+from tests.pg_server import backend_database, postgres_url  # noqa: F401  (postgres_url: a fixture)
 from tests.service.server import Server
 
 #: Small limits, so the tests can exceed them cheaply.
@@ -29,12 +28,7 @@ reports_dir = "reports"
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
 def backend_url(request, tmp_path_factory):
     """A fresh, empty database of each backend (for one test module)."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path_factory.mktemp('db') / 'results.sqlite'}"
-        db.dispose_engines()
-        return
-
-    with scratch_database(request.getfixturevalue("postgres_url"), "s") as url:
+    with backend_database(request, request.param, tmp_path_factory.mktemp("db") / "results.sqlite", "s") as url:
         yield url
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import http.server
 import json
 import threading
@@ -94,16 +95,15 @@ def test_no_token_and_a_bad_url(tmp_path, sqlite_server):
     assert not (tmp_path / "b.json").exists()  # refused before the run
 
 
-def test_network_errors_and_5xx_are_retried_with_backoff():
-    answers = [503, 500, 201]
-    seen: list[str] = []
+@contextlib.contextmanager
+def scripted_server(answer):
+    """A local HTTP server whose every POST is answered by ``answer(headers) -> (status, body bytes)``;
+    yields its URL."""
 
     class Handler(http.server.BaseHTTPRequestHandler):
         def do_POST(self):  # noqa: N802 - http.server's name
             self.rfile.read(int(self.headers["Content-Length"]))
-            seen.append(self.headers["Authorization"])
-            code = answers.pop(0)
-            body = json.dumps({"id": 7, "created": True} if code == 201 else {"detail": "busy"}).encode()
+            code, body = answer(self.headers)
             self.send_response(code)
             self.send_header("Content-Type", "application/json")
             self.send_header("Content-Length", str(len(body)))
@@ -114,14 +114,25 @@ def test_network_errors_and_5xx_are_retried_with_backoff():
             pass
 
     httpd = http.server.HTTPServer(("127.0.0.1", 0), Handler)
-    t = threading.Thread(target=httpd.serve_forever, daemon=True)
-    t.start()
-    waits: list[float] = []
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
     try:
-        out = client.upload(b'{"results": []}', f"http://127.0.0.1:{httpd.server_port}", {"run_id": "r1"},
-                            token="tok", tries=4, sleep=waits.append)
+        yield f"http://127.0.0.1:{httpd.server_port}"
     finally:
         httpd.shutdown()
+
+
+def test_network_errors_and_5xx_are_retried_with_backoff():
+    answers = [503, 500, 201]
+    seen: list[str] = []
+
+    def answer(headers):
+        seen.append(headers["Authorization"])
+        code = answers.pop(0)
+        return code, json.dumps({"id": 7, "created": True} if code == 201 else {"detail": "busy"}).encode()
+
+    waits: list[float] = []
+    with scripted_server(answer) as url:
+        out = client.upload(b'{"results": []}', url, {"run_id": "r1"}, token="tok", tries=4, sleep=waits.append)
     assert out["id"] == 7 and out["status"] == 201
     assert seen == ["Bearer tok"] * 3
     assert len(waits) == 2 and 0.5 <= waits[0] <= 1.0 and 1.0 <= waits[1] <= 2.0  # doubling, with jitter
@@ -134,27 +145,12 @@ def test_network_errors_and_5xx_are_retried_with_backoff():
 
 
 def test_a_4xx_answer_is_not_retried():
-    class Handler(http.server.BaseHTTPRequestHandler):
-        calls = 0
+    calls: list[int] = []
 
-        def do_POST(self):  # noqa: N802
-            Handler.calls += 1
-            self.rfile.read(int(self.headers["Content-Length"]))
-            body = b'{"detail": "this token\'s role is read; write is needed"}'
-            self.send_response(403)
-            self.send_header("Content-Length", str(len(body)))
-            self.end_headers()
-            self.wfile.write(body)
+    def answer(_headers):
+        calls.append(1)
+        return 403, b'{"detail": "this token\'s role is read; write is needed"}'
 
-        def log_message(self, *args):
-            pass
-
-    httpd = http.server.HTTPServer(("127.0.0.1", 0), Handler)
-    threading.Thread(target=httpd.serve_forever, daemon=True).start()
-    try:
-        with pytest.raises(client.UploadError, match="HTTP 403: this token's role is read"):
-            client.upload(b"{}", f"http://127.0.0.1:{httpd.server_port}/", {"run_id": "x"}, token="t", tries=5,
-                          sleep=lambda s: None)
-    finally:
-        httpd.shutdown()
-    assert Handler.calls == 1
+    with scripted_server(answer) as url, pytest.raises(client.UploadError, match="HTTP 403: this token's role is read"):
+        client.upload(b"{}", url + "/", {"run_id": "x"}, token="t", tries=5, sleep=lambda s: None)
+    assert len(calls) == 1
