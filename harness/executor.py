@@ -50,16 +50,18 @@ class Task:
     @property
     def key(self) -> str:
         """Identity of the task: adapter spec, material, wi and check."""
-        m = self.material_spec or json.dumps(self.material, sort_keys=True)
-        return f"{self.adapter_spec}|{m}|{self.wi[0]},{self.wi[1]}|{self.check}"
+        return self._key(self.adapter_spec)
 
     @property
     def seed_key(self) -> str:
         """:attr:`key` with the folders of the adapter spec's paths left out: what :func:`task_seed`
         derives the task's seed from, so that the same adapter file run from another checkout or a
         temporary copy (``/tmp/x/adapter.py:Cls`` and ``src/adapter.py:Cls``) draws the same streams."""
+        return self._key(spec_without_folders(self.adapter_spec))
+
+    def _key(self, adapter_spec: str) -> str:
         m = self.material_spec or json.dumps(self.material, sort_keys=True)
-        return f"{spec_without_folders(self.adapter_spec)}|{m}|{self.wi[0]},{self.wi[1]}|{self.check}"
+        return f"{adapter_spec}|{m}|{self.wi[0]},{self.wi[1]}|{self.check}"
 
 
 def spec_without_folders(spec: str) -> str:
