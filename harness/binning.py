@@ -123,13 +123,17 @@ def opencl_started() -> bool:
 
 
 def _program(device: int | None):
-    from bsdfcheck.reference_impl.opencl_backend import KERNEL_PATH, _context
+    """The binning program on ``device``, built once per process (from the kept device binary of
+    :func:`bsdfcheck.reference_impl.program_cache.build_program` where there is one)."""
+    from bsdfcheck.reference_impl.opencl_backend import KERNEL_PATH, _context, _device_state
+    from bsdfcheck.reference_impl.program_cache import build_program
 
     with _lock:
         prog = _programs.get(device)
         if prog is None:
             cl, ctx, _ = _context(device)
-            prog = cl.Program(ctx, KERNEL_PATH.with_name("binning.cl").read_text()).build()
+            prog = build_program(cl, ctx, _device_state(device)["device"],
+                                 KERNEL_PATH.with_name("binning.cl").read_text(), [])
             _programs[device] = prog
     return prog
 
