@@ -41,7 +41,7 @@ from ..conventions import KNOBS, reference_for
 from ..errors import BadInputError
 from ..results import CheckResult, DiffDetails, Status
 from .base import CheckContext, NotApplicable
-from .common import sample_dimension
+from .common import finite_rows, sample_dimension
 from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_EPS, abs_floor, adapter_precision, finite_peak, rounding_slack
 from .weight import CONDITION_ULPS
 
@@ -167,7 +167,7 @@ def run_diff(ctx: CheckContext) -> CheckResult:
         half = max(n_sampled // 2, 1)
         wi_s = np.broadcast_to(wi, (half, 3)).copy()
         wo_a, pdf_a, w_a = ctx.adapter.sample(wi_s, rng.random((half, sample_dimension(ctx))))
-        ok_a = (pdf_a > 0) & (w_a > 0) & np.all(np.isfinite(wo_a), axis=1) & on_sides(wo_a)
+        ok_a = (pdf_a > 0) & (w_a > 0) & finite_rows(wo_a) & on_sides(wo_a)
         wo_r, pdf_r, _ = ref.sample(wi_s, rng.random((half, int(getattr(ref, "sample_dimension", 2)))))[:3]
         ok_r = (pdf_r > 0) & on_sides(wo_r)
         sampled_wo = np.concatenate([wo_a[ok_a], wo_r[ok_r]])

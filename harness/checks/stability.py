@@ -41,7 +41,7 @@ from bsdfcheck.errors import AdapterError, BadInputError
 
 from ..results import CheckResult, StabilityDetails, Status
 from .base import CheckContext
-from .common import protocol_failed, spherical, vec_list
+from .common import finite_rows, protocol_failed, row_norms, spherical, vec_list
 from .tolerance import EPS, FLOAT64_TINY, adapter_precision
 from .transmission import both_sides
 
@@ -338,10 +338,10 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
     events.append(("nan_inf_pdf", ~np.isfinite(pdf) & ~marked_failed, ex))
     events.append(("nan_inf_weight", ~np.isfinite(weight) & ~marked_failed, ex))
     events.append(("negative_pdf", (pdf < 0.0) & ~marked_failed, ex))
-    live = ~protocol_failed(pdf, weight) & np.isfinite(pdf) & np.isfinite(weight)
-    fin = np.all(np.isfinite(wo), axis=1)
+    live = ~marked_failed & np.isfinite(pdf) & np.isfinite(weight)
+    fin = finite_rows(wo)
     events.append(("non_finite_wo", ~fin, ex))  # even for failed samples: renderers may touch wo first
-    norm = np.linalg.norm(np.where(fin[:, None], wo, 0.0), axis=1)
+    norm = row_norms(np.where(fin[:, None], wo, 0.0))
     events.append(("non_unit_wo", live & fin & (np.abs(norm - 1.0) > UNIT_TOL), ex))
     live &= fin
     # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
