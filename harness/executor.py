@@ -54,13 +54,20 @@ class Task:
 
     @property
     def seed_key(self) -> str:
-        """:attr:`key` with the folders of the adapter spec's paths left out: what :func:`task_seed`
-        derives the task's seed from, so that the same adapter file run from another checkout or a
-        temporary copy (``/tmp/x/adapter.py:Cls`` and ``src/adapter.py:Cls``) draws the same streams."""
-        return self._key(spec_without_folders(self.adapter_spec))
+        """:attr:`key` with the folders of the paths in the adapter spec and in an ``@file.xml``
+        material left out: what :func:`task_seed` derives the task's seed from, so that the same
+        adapter or material file run from another checkout or a temporary copy
+        (``/tmp/x/adapter.py:Cls`` and ``src/adapter.py:Cls``, ``@/tmp/x/bsdf.xml`` and ``@bsdf.xml``)
+        draws the same streams."""
+        m = self._material_key()
+        return self._key(spec_without_folders(self.adapter_spec),
+                         "@" + spec_without_folders(m[1:]) if m.startswith("@") else m)
 
-    def _key(self, adapter_spec: str) -> str:
-        m = self.material_spec or json.dumps(self.material, sort_keys=True)
+    def _material_key(self) -> str:
+        return self.material_spec or json.dumps(self.material, sort_keys=True)
+
+    def _key(self, adapter_spec: str, material_key: str | None = None) -> str:
+        m = self._material_key() if material_key is None else material_key
         return f"{adapter_spec}|{m}|{self.wi[0]},{self.wi[1]}|{self.check}"
 
 

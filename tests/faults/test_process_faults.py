@@ -297,3 +297,18 @@ def test_task_seeds_do_not_depend_on_the_adapter_files_folder(tmp_path):
     assert spec_without_folders("exec:/opt/r/prog") == "exec:prog"
     assert spec_without_folders("lib:./libfoo.so") == "lib:libfoo.so"
     assert spec_without_folders("pkg.mod:Cls") == "pkg.mod:Cls"
+
+
+def test_task_seeds_do_not_depend_on_the_material_files_folder(tmp_path):
+    """An ``@file.xml`` material named by an absolute path (a CI runner's checkout folder) draws the
+    streams of the same file named relatively; other files and the plain materials keep their own."""
+    from bsdfcheck.executor import Task
+
+    def seed(material_spec: str) -> int:
+        t = Task("mitsuba", {}, material_spec, (45.0, 30.0), "chi2", 1000, 0, 0.01)
+        return task_seed(7, t.seed_key)
+
+    assert seed(f"@{tmp_path}/a/bsdf.xml") == seed("@/ci/run/plans/bsdf.xml") == seed("@bsdf.xml")
+    assert seed("@other.xml") != seed("@bsdf.xml")
+    plain = Task("reference", {}, "ggx:alpha=0.2", (45.0, 30.0), "chi2", 1000, 0, 0.01)
+    assert plain.seed_key == plain.key == "reference|ggx:alpha=0.2|45.0,30.0|chi2"
