@@ -179,7 +179,8 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
 
     ``scale(wi, wo)`` (optional) multiplies ``f``: the eta factor of a transmitting BSDF
     (:func:`bsdfcheck.checks.transmission.energy_scale`). Returns ``(mean, standard error,
-    non-finite count)``.
+    non-finite count)``: the same bits in any process (every sum is numpy's, in chunks of
+    :data:`CHUNK` taken in order, whatever the threads of the process's BLAS).
     """
     bounds = domain.cell_bounds()
     area = (bounds[:, 1] - bounds[:, 0]) * (bounds[:, 3] - bounds[:, 2])
@@ -215,8 +216,10 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         fin = np.isfinite(y)
         bad += int(np.count_nonzero(~fin))
         y = np.where(fin, y, 0.0)
+        # numpy's pairwise sums, not BLAS's dot: a threaded ddot splits the sum by its thread count (the
+        # cores a process may use, fewer in a --jobs worker), which changes the last bits of se.
         s1 += float(y.sum())
-        s2 += float(np.dot(y, y))
+        s2 += float(np.sum(y * y))
         done += m
     mean = s1 / n
     var = max(s2 / n - mean * mean, 0.0) * n / max(n - 1, 1)

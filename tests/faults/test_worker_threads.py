@@ -105,6 +105,75 @@ def test_jobs_give_the_results_of_one_job(tmp_path):
     assert len(one) == 8
 
 
+#: A small plan with every check of the suite, Beckmann VNDF and AS-Blinn among its materials.
+SMALL_PLAN = """
+name = "jobs determinism"
+adapter = "reference"
+samples = 30_000
+seed = 3
+alpha = 0.01
+checks = ["chi2", "pdf-integral", "weight", "reciprocity", "furnace", "stability"]
+materials = ["beckmann:alpha_u=0.2,alpha_v=0.4,sampling=vndf", "blinn:exponent_u=10,exponent_v=100"]
+wi = [[45, 30]]
+"""
+#: Fields that measure the run rather than the plan's results.
+TIMING_FIELDS = frozenset({"created", "runtime_s", "time_sampling_s", "time_integration_s"})
+
+
+def _without_timing(value):
+    if isinstance(value, dict):
+        return {k: _without_timing(v) for k, v in value.items() if k not in TIMING_FIELDS}
+    if isinstance(value, list):
+        return [_without_timing(v) for v in value]
+    return value
+
+
+def test_a_plan_gives_the_same_bits_with_one_and_two_jobs(tmp_path):
+    """Every value of a plan's results JSON (all but the timings) is the same text, so the same
+    float bits, in-process with the machine's threads and in --jobs 2 workers limited to one thread."""
+    plan = tmp_path / "plan.toml"
+    plan.write_text(SMALL_PLAN)
+    many_threads = str(max(2, usable_cpus()))
+
+    def run(jobs: str, threads: str) -> str:
+        out = tmp_path / f"r{jobs}.json"
+        proc = run_cli("run", str(plan), "--jobs", jobs, "--no-progress", "--quiet", "--json", str(out),
+                       env={k: threads for k in THREAD_VARS})
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        data = json.loads(out.read_text())
+        assert len(data["results"]) == 12 and {r["check"] for r in data["results"]} >= {"furnace", "stability"}
+        return json.dumps(_without_timing(data), sort_keys=True)
+
+    assert run("1", many_threads) == run("2", "1")
+
+
+def test_the_furnace_gives_the_same_bits_with_any_blas_threads():
+    """The furnace's Monte Carlo albedo and its standard error do not depend on the threads of the
+    process's OpenBLAS (a threaded BLAS dot splits its sum by the thread count)."""
+    from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.checks import REGISTRY, CheckContext
+    from bsdfcheck.results import IncidentDirection
+    from bsdfcheck.worker_env import blas_threads, set_blas_threads
+
+    material = {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf"}
+
+    def furnace(threads: int) -> dict:
+        set_blas_threads(threads)
+        if set(blas_threads()) != {threads}:
+            pytest.skip(f"this OpenBLAS does not run {threads} threads")
+        ctx = CheckContext(load_adapter("reference", material), "reference", material, "", IncidentDirection(45, 30),
+                           100_000, 7, 0.01, {})
+        return _without_timing(REGISTRY["furnace"].fn(ctx).to_dict())
+
+    before = blas_threads()
+    try:
+        one, two, four = furnace(1), furnace(2), furnace(4)
+    finally:
+        set_blas_threads(before[0] if before else 1)
+    assert one["details"]["albedo_mc_se"] > 0
+    assert json.dumps(one, sort_keys=True) == json.dumps(two, sort_keys=True) == json.dumps(four, sort_keys=True)
+
+
 FAULTY = f"{Path(__file__).with_name('fault_adapter.py')}:Faulty"
 
 
