@@ -755,6 +755,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return EXIT_BAD_INPUT
+    code = run_command(func, args)
+    if code not in (EXIT_OK, EXIT_FAILED) and "multiprocessing.forkserver" in sys.modules:
+        # Ended early: a fork server still importing would hold stdout/stderr open until it is done.
+        from .executor import stop_worker_server
+
+        stop_worker_server()
+    return code
+
+
+def run_command(func: Any, args: argparse.Namespace) -> int:
+    """Run a parsed command; its exit code, with errors reported on stderr (``EXIT_*`` of :mod:`bsdfcheck.errors`)."""
     try:
         with safe_stdout(), interrupt_signals():  # | head -1 loses nothing; SIGTERM is handled like Ctrl-C
             start_workers_early(args)

@@ -339,6 +339,28 @@ def start_worker_server(method: str | None = None, checks: Iterable[str] | None 
     return ctx.get_start_method()
 
 
+def stop_worker_server() -> bool:
+    """Stop this process's fork server now, if one runs (SIGTERM, then reap it); returns whether one ran.
+
+    The server shares this process's stdout and stderr, and until its imports
+    (:func:`worker_preload`) are done it does not notice that this process has exited: a command
+    that ends early (bad input found after :func:`start_worker_server`) would keep a pipe that reads
+    its output open for as long as the imports take. A later pool starts a new server.
+    """
+    import sys
+
+    server = getattr(sys.modules.get("multiprocessing.forkserver"), "_forkserver", None)
+    pid = getattr(server, "_forkserver_pid", None)
+    stop = getattr(server, "_stop", None)  # closes its alive pipe, waits for it, forgets its address
+    if pid is None or stop is None:
+        return False
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGTERM)
+    with contextlib.suppress(OSError):
+        stop()
+    return True
+
+
 def _init_worker(starts: Any) -> None:
     """Initializer of a :class:`WorkerPool` worker: remember the report queue, ignore SIGINT
     (:func:`ignore_sigint`); on SIGTERM (sent by a timeout, by the pool when another worker died, or

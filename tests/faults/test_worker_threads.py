@@ -233,6 +233,35 @@ def test_workers_fork_from_a_preloaded_server_and_see_the_parents_environment(mo
         second.shutdown()
 
 
+def test_a_command_that_ends_on_bad_input_stops_the_fork_server(capsys):
+    """Bad input found after the fork server started (``--samples 0``): the command stops the server
+    before it returns, so a server still importing does not hold stdout/stderr open after the exit;
+    the next pool starts a new one."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    from bsdfcheck.cli import main
+    from bsdfcheck.executor import start_worker_server
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork server on this platform")
+    start_worker_server()
+    pid = forkserver._forkserver._forkserver_pid
+    assert pid is not None
+    plan = str(Path(__file__).parents[2] / "plans" / "reference.toml")
+    assert main(["run", plan, "--jobs", "2", "--task-timeout", "600", "--samples", "0"]) == 2
+    assert "invalid --samples" in capsys.readouterr().err
+    assert forkserver._forkserver._forkserver_pid is None
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # reaped: gone
+    pool = WorkerPool(1, threads=1)
+    try:
+        assert pool.submit(report).result(timeout=120)["pid"] != os.getpid()
+    finally:
+        pool.shutdown()
+    assert forkserver._forkserver._forkserver_pid not in (None, pid)
+
+
 def test_spawn_is_still_available():
     pool = WorkerPool(1, threads=1, start_method="spawn")
     try:
