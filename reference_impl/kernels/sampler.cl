@@ -413,6 +413,14 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
     bins[i] = (uint)bin_sample(wx, wy, wz, P, ST, key, first + (ulong)i, n_phi, n_z);
 }
 
+/* The generator positions z1 = key + (2 idx + 1) gamma (sample_dir) of work-item i's samples idx = first +
+ * VW i + lane, as one scalar multiply per work-item plus the constant lane offsets 2 lane gamma: the
+ * same values mod 2^64, without the per-lane 64-bit multiplies (vpmullq, 3 uops each on AVX-512). */
+INLINE UV lane_z1(ulong key, ulong first, uint i)
+{
+    return (UV)(key + (2UL * first + 1UL) * GAMMA + (ulong)i * (2UL * (ulong)VW * GAMMA)) + LANES * (UV)(2UL * GAMMA);
+}
+
 /* VW samples per work-item (bin_sample with T = RV): work-item i takes the samples first + VW i +
  * lane, each with the random numbers of bin_kernel, and stores their bins. */
 __kernel void bin_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
@@ -420,8 +428,7 @@ __kernel void bin_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __cons
                              __global BV *bins)
 {
     uint i = get_global_id(0);
-    UV idx = (UV)(first + (ulong)VW * (ulong)i) + LANES;
-    bins[i] = CONVERT_BV(bin_sample(wx, wy, wz, P, ST, key, idx, n_phi, n_z));
+    bins[i] = CONVERT_BV(bin_sample_z(wx, wy, wz, P, ST, lane_z1(key, first, i), n_phi, n_z));
 }
 
 /* Counting: lane l (one work-item per work-group) adds bins[l * per_lane ...] (at most n in all)
@@ -491,9 +498,8 @@ __kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, 
                                    __global BV *bins)
 {
     uint i = get_global_id(0);
-    UV idx = (UV)(first + (ulong)VW * (ulong)i) + LANES;
     RV vx, vy, vz;
-    IV ok = sample_dir(wx, wy, wz, P, ST, key, idx, &vx, &vy, &vz);
+    IV ok = sample_dir_z(wx, wy, wz, P, ST, lane_z1(key, first, i), &vx, &vy, &vz);
     RV phi = phi_of(vx, vy);
     RV zc = CLAMPR(vz, R(-1.0), R(1.0));
     uint n_phi = n_phi_e - 1u, failed = n_phi * (n_z_e - 1u);

@@ -571,25 +571,39 @@ INLINE OVL TI bin_of(T ox, T oy, T oz, uint n_phi, uint n_z)
 }
 
 /* The histogram path: sample `idx` of the generator `key` (u1, u2 its stream values 2 idx + 1,
- * 2 idx + 2), reflected (sample_dir: the direction and whether it is valid) and binned
+ * 2 idx + 2: splitmix64 of z1 = key + (2 idx + 1) gamma and of z1 + gamma; the _z forms take z1, which
+ * the vector kernels step from lane to lane by constants instead of two 64-bit multiplies per lane), reflected (sample_dir: the direction and whether it is valid) and binned
  * (bin_sample, uniform cells; the edge kernels of sampler.cl bin by search); n_phi n_z for a failed sample: wi_z <= 0, wo_z <= 0,
  * wi.h <= 0, non-finite wo, or h_z <= 0 (where D(h) = 0; D > 0 elsewhere because the sampled h
  * never underflows D, so pdf > 0 exactly where this says valid). */
-INLINE OVL TI sample_dir(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, ulong key,
-                         TU idx, T *vx, T *vy, T *vz)
+INLINE OVL TI sample_dir_z(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, TU z1,
+                           T *vx, T *vy, T *vz)
 {
-    T u1 = to_unit(splitmix64(key + (2UL * idx + 1UL) * GAMMA));
-    T u2 = to_unit(splitmix64(key + (2UL * idx + 2UL) * GAMMA));
+    T u1 = to_unit(splitmix64(z1));
+    T u2 = to_unit(splitmix64(z1 + GAMMA));
     T hx, hy, hz;
     sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], ST, 1, &hx, &hy, &hz);
     return reflect_v(wx, wy, wz, hx, hy, hz, vx, vy, vz) & (hz > R(0.0));
 }
 
+/* sample_dir_z with the generator position from the sample index: z1 = key + (2 idx + 1) gamma. */
+INLINE OVL TI sample_dir(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, ulong key,
+                         TU idx, T *vx, T *vy, T *vz)
+{
+    return sample_dir_z(wx, wy, wz, P, ST, key + (2UL * idx + 1UL) * GAMMA, vx, vy, vz);
+}
+
+INLINE OVL TI bin_sample_z(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, TU z1,
+                           uint n_phi, uint n_z)
+{
+    T vx, vy, vz;
+    TI ok = sample_dir_z(wx, wy, wz, P, ST, z1, &vx, &vy, &vz);
+    TI b = bin_of(vx, vy, vz, n_phi, n_z);
+    return ok ? b : (TI)(n_phi * n_z);
+}
+
 INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, ulong key,
                          TU idx, uint n_phi, uint n_z)
 {
-    T vx, vy, vz;
-    TI ok = sample_dir(wx, wy, wz, P, ST, key, idx, &vx, &vy, &vz);
-    TI b = bin_of(vx, vy, vz, n_phi, n_z);
-    return ok ? b : (TI)(n_phi * n_z);
+    return bin_sample_z(wx, wy, wz, P, ST, key + (2UL * idx + 1UL) * GAMMA, n_phi, n_z);
 }
