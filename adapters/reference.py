@@ -2,7 +2,10 @@
 
 ``sample``/``pdf``/``eval`` use the numpy float64 oracle, through
 :class:`~bsdfcheck.reference_impl.fast_conductor.FastConductor` (the same formulas, each evaluated
-once: bitwise the oracle's results, about twice as fast). ``histogram`` (the harness's fast
+once: bitwise the oracle's results, about twice as fast), or, where the OpenCL device has float64
+and the call has at least :data:`KERNEL_MIN_ROWS` rows, the float64 kernels of the same formulas
+for the calls of :data:`KERNEL_CALLS` (equal to the oracle to float64 rounding: the tolerances of
+tests/reference_impl/test_protocol_kernels.py, docs/math.md 8). ``histogram`` (the harness's fast
 path) samples and bins inside an OpenCL kernel when pyopencl and a device are available, and
 falls back to chunked numpy otherwise. ``bsdf=dielectric`` selects the rough dielectric
 (docs/math.md 11): it declares ``sample_dimension = 3``, ``transmits = True`` and
@@ -36,6 +39,21 @@ if TYPE_CHECKING:
 
 #: The reference adapter's own material keys, beyond the model's (module docstring).
 OWN_KEYS = ("backend", "precision", "shadowing")
+#: The protocol calls that the float64 OpenCL kernels (``sample_kernel``, ``pdf_kernel``, ``eval_kernel``
+#: of reference_impl/kernels/sampler.cl) answer faster than FastConductor, per (model, sampling).
+#: Measured at 1e6 rows on pocl's CPU device (2 cores, load ~1.5; seconds kernel / numpy): GGX NDF
+#: sample 0.053 / 0.146, pdf 0.009 / 0.027, eval 0.010 / 0.042; GGX VNDF 0.041 / 0.176, 0.009 / 0.032,
+#: 0.012 / 0.043; Beckmann NDF pdf 0.014 / 0.037. Not listed, slower in the kernel: what needs the
+#: library's erfc, erf, exp or log per row (pocl calls them one lane at a time, docs/math.md 8):
+#: Beckmann and Blinn eval (Lambda) 0.19-0.25 / 0.07-0.08, Beckmann VNDF pdf 0.096 / 0.043 and
+#: sample 1.36 / 0.43 (Newton on the slope CDF), Blinn pdf 0.044 / 0.036 and sample 0.32 / 0.17.
+KERNEL_CALLS: dict[tuple[str, str], frozenset[str]] = {
+    ("ggx", "ndf"): frozenset({"sample", "pdf", "eval"}),
+    ("ggx", "vndf"): frozenset({"sample", "pdf", "eval"}),
+    ("beckmann", "ndf"): frozenset({"pdf"}),
+}
+#: Fewest rows for which a protocol call takes the kernel (below, a launch's overhead does not pay).
+KERNEL_MIN_ROWS = 4096
 
 
 class ReferenceAdapter:
@@ -75,19 +93,46 @@ class ReferenceAdapter:
             self.adjoint = self.bsdf.adjoint
         self._cl: OpenCLSampler | None = None
         self._cl_unavailable = False
+        self._kernel_calls: frozenset[str] | None = None  # the calls _kernel_for may send to the kernel
         self.last_backend = ""
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
-        """Protocol ``sample`` (numpy float64)."""
-        return self._calls.sample(wi, u)
+        """Protocol ``sample`` (float64: the kernel or numpy, :meth:`_kernel_for`)."""
+        cl = self._kernel_for("sample", len(u))
+        return self._calls.sample(wi, u) if cl is None else cl.sample(wi, u)
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """Protocol ``pdf`` (numpy float64)."""
-        return self._calls.pdf(wi, wo)
+        """Protocol ``pdf`` (float64: the kernel or numpy, :meth:`_kernel_for`)."""
+        cl = self._kernel_for("pdf", len(wo))
+        return self._calls.pdf(wi, wo) if cl is None else cl.pdf(_one_wi(wi), wo)
 
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """Protocol ``eval`` (numpy float64)."""
-        return self._calls.eval(wi, wo)
+        """Protocol ``eval`` (float64: the kernel or numpy, :meth:`_kernel_for`)."""
+        cl = self._kernel_for("eval", len(wo))
+        return self._calls.eval(wi, wo) if cl is None else cl.eval(_one_wi(wi), wo)
+
+    def _kernel_for(self, call: str, rows: int) -> OpenCLSampler | None:
+        """The float64 OpenCL sampler that answers protocol ``call`` of ``rows`` rows, or ``None`` (numpy).
+
+        The kernel answers where the call is in :data:`KERNEL_CALLS` for this model and sampling, the
+        call has at least :data:`KERNEL_MIN_ROWS` rows, the adapter answers with its own
+        :class:`FastConductor` (not the oracle, a subclass's calls or another ``_calls``), the
+        shadowing is height-correlated (the kernels' G2), ``backend`` is not ``numpy`` and the device
+        (``device``) has float64 (a ``precision=float32`` material's kernel is its histogram's only).
+        """
+        if rows < KERNEL_MIN_ROWS or self.backend == "numpy" or self._cl_unavailable:
+            return None
+        calls = self._kernel_calls
+        if calls is None:
+            calls = frozenset()
+            if (isinstance(self._calls, FastConductor) and isinstance(self.bsdf, ConductorBSDF)
+                    and self.bsdf.shadowing == "correlated" and self.precision != "float32"):
+                calls = KERNEL_CALLS.get((self.material.model, self.material.sampling), frozenset())
+            self._kernel_calls = calls
+        if call not in calls or not isinstance(self._calls, FastConductor):
+            return None
+        cl = self._opencl()
+        return cl if cl is not None and cl.precision == "float64" else None
 
     def _opencl(self) -> OpenCLSampler | None:
         if (self._cl is None and self.backend != "numpy" and not self._cl_unavailable
@@ -164,6 +209,16 @@ class ReferenceAdapter:
         if self._replaced("sample"):
             return "numpy"
         return "opencl" if self._opencl() is not None else "numpy"
+
+
+def _one_wi(wi: np.ndarray) -> np.ndarray:
+    """``wi``'s first row where every row equals it bit for bit (the kernel then reads one row), else ``wi``."""
+    wi = np.asarray(wi, dtype=np.float64)
+    if wi.ndim == 2 and len(wi) > 1:
+        b = wi.view(np.uint64) if wi.flags.c_contiguous else None
+        if b is not None and (b[-1] == b[0]).all() and (b == b[0]).all():
+            return wi[:1]
+    return wi
 
 
 def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 18) -> np.ndarray:

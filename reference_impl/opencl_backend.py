@@ -371,6 +371,7 @@ class OpenCLSampler:
         self._k_bin_edges = self._cl.Kernel(self._prog, "bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel and its parameters
+        self._pair_kernels: dict[str, Any] = {}  # pdf_kernel, eval_kernel (per-row pdf and eval)
         # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
         # placeholder). False only for kernel sources older than the table (benchmarks/bench_kernels.py's
         # baseline), whose bin kernels have no such argument.
@@ -468,7 +469,6 @@ class OpenCLSampler:
         pdf : (N,) float64 array
         weight : (N,) float64 array
         """
-        cl = self._cl
         wi_r = self._to_real(np.asarray(wi, dtype=np.float64).reshape(-1, 3))
         u_r = self._to_real(np.asarray(u, dtype=np.float64).reshape(-1, 2), unit=True)
         n = len(wi_r)
@@ -476,24 +476,72 @@ class OpenCLSampler:
             raise ValueError(f"wi has {n} rows, u has {len(u_r)}")
         if n == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
-        mf = cl.mem_flags
-        d_wi = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=wi_r)
-        d_u = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=u_r)
         wo = np.empty((n, 3), dtype=self.dtype)
         pdf = np.empty(n, dtype=self.dtype)
         weight = np.empty(n, dtype=self.dtype)
-        d_wo = cl.Buffer(self._ctx, mf.WRITE_ONLY, wo.nbytes)
-        d_pdf = cl.Buffer(self._ctx, mf.WRITE_ONLY, pdf.nbytes)
-        d_w = cl.Buffer(self._ctx, mf.WRITE_ONLY, weight.nbytes)
+        d_wo, d_pdf, d_w = (self._host_buffer(a, write=True) for a in (wo, pdf, weight))
         self._k_sample(
             self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,),
-            d_wi, d_u, self._params, d_wo, d_pdf, d_w, np.uint32(n),
+            self._host_buffer(wi_r), self._host_buffer(u_r), self._params, d_wo, d_pdf, d_w, np.uint32(n),
         )  # fmt: skip
-        cl.enqueue_copy(self._queue, wo, d_wo)
-        cl.enqueue_copy(self._queue, pdf, d_pdf)
-        cl.enqueue_copy(self._queue, weight, d_w)
+        for d, a in ((d_wo, wo), (d_pdf, pdf), (d_w, weight)):
+            self._read_back(d, a)
+        return tuple(a.astype(np.float64, copy=False) for a in (wo, pdf, weight))  # type: ignore[return-value]
+
+    def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """:meth:`ConductorBSDF.pdf <bsdfcheck.reference_impl.bsdf.ConductorBSDF.pdf>` per row in the kernel
+        (``pdf_kernel``: ``pdf_wo`` of sampler.cl, the pdf of :meth:`integrate_regions` too).
+
+        Parameters
+        ----------
+        wi, wo : (N, 3) arrays
+            Incident and outgoing directions; ``wi`` may also be one ``(3,)`` direction for every row.
+
+        Returns
+        -------
+        (N,) float64 array
+        """
+        return self._pair_kernel("pdf_kernel", wi, wo)
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """:meth:`ConductorBSDF.eval <bsdfcheck.reference_impl.bsdf.ConductorBSDF.eval>` (height-correlated
+        G2, ``F = material.fresnel``) per row in the kernel (``eval_kernel``: ``brdf_of`` of sampler.cl,
+        which :meth:`sample`'s weight uses too). Arguments as :meth:`pdf`."""
+        return self._pair_kernel("eval_kernel", wi, wo)
+
+    def _host_buffer(self, a: np.ndarray, write: bool = False) -> Any:
+        """A device buffer over the host array ``a`` (``USE_HOST_PTR``: on a CPU device no copy, on a GPU
+        the driver's transfer); ``write``: the kernel's output, synchronized into ``a`` by :meth:`_read_back`.
+        ``a`` must stay alive until then."""
+        mf = self._cl.mem_flags
+        return self._cl.Buffer(self._ctx, (mf.WRITE_ONLY if write else mf.READ_ONLY) | mf.USE_HOST_PTR, hostbuf=a)
+
+    def _read_back(self, d_out: Any, out: np.ndarray) -> None:
+        """Make the kernel's writes to the ``USE_HOST_PTR`` buffer ``d_out`` visible in ``out`` (map, unmap)."""
+        mapped, _ev = self._cl.enqueue_map_buffer(self._queue, d_out, self._cl.map_flags.READ, 0, out.shape, out.dtype)
+        mapped.base.release(self._queue)
         self._queue.finish()
-        return wo.astype(np.float64), pdf.astype(np.float64), weight.astype(np.float64)
+
+    def _pair_kernel(self, name: str, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        """``name(wi, wi_stride, wo, P, out, n)`` on rows of ``wo`` (``wi``: rows, or one row: stride 0)."""
+        cl = self._cl
+        wo_r = self._to_real(np.asarray(wo, dtype=np.float64).reshape(-1, 3))
+        wi_r = self._to_real(np.asarray(wi, dtype=np.float64).reshape(-1, 3))
+        n = len(wo_r)
+        if len(wi_r) not in (1, n):
+            raise ValueError(f"wi has {len(wi_r)} rows, wo has {n}")
+        out = np.empty(n, dtype=self.dtype)
+        if n == 0:
+            return out.astype(np.float64)
+        kernel = self._pair_kernels.get(name)
+        if kernel is None:
+            kernel = self._pair_kernels[name] = cl.Kernel(self._prog, name)
+        stride = np.uint32(3 if len(wi_r) == n and n > 1 else 0)
+        d_wi, d_wo, d_out = self._host_buffer(wi_r), self._host_buffer(wo_r), self._host_buffer(out, write=True)
+        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), d_wi, stride, d_wo, self._params, d_out,
+               np.uint32(n))
+        self._read_back(d_out, out)
+        return out.astype(np.float64, copy=False)
 
     def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray, table: bool = True) -> np.ndarray:
         """The visible standard-Beckmann slopes ``(x~, y~)`` of the kernel's VNDF sampler (``slope_kernel``).

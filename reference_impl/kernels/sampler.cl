@@ -310,6 +310,29 @@ INLINE RV gather_rv(__global const REAL *p, IV i)
  * ST (bin kernels, slope_kernel): the Beckmann VNDF slope table of the kernel's wi (host:
  * reference_impl/slope_table.py; beckmann_slope_x_tab); unused by the other models. */
 
+/* The BRDF at (wi, wo) with unit half vector h and d = D(h) (bsdf.ConductorBSDF.eval before its
+ * wi_z > 0, wo_z > 0 mask): f = F D G2 / (4 |cos_i| |cos_o|) (Walter et al. 2007, eq. 20) with the
+ * height-correlated G2 = chi+(wi.h) chi+(wo.h) / (1 + Lambda(wi) + Lambda(wo)) (Heitz 2014), 0 where
+ * G2 = 0; F = P[6].  sample_one and eval_kernel share it. */
+INLINE REAL brdf_of(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, REAL hx, REAL hy, REAL hz, REAL d,
+                    __constant REAL *P)
+{
+    int vis = (wx * hx + wy * hy + wz * hz) > R(0.0) && (ox * hx + oy * hy + oz * hz) > R(0.0);
+    REAL g = vis ? R(1.0) / (R(1.0) + lambda_of(wx, wy, wz, P[4], P[5]) + lambda_of(ox, oy, oz, P[4], P[5])) : R(0.0);
+    REAL f = P[6] * d * g / (R(4.0) * FABSR(wz) * FABSR(oz));
+    return g > R(0.0) ? f : R(0.0);
+}
+
+/* h = normalize(wi + wo), 0 where wi = -wo (docs/math.md 2): pdf_wo and eval_kernel. */
+INLINE void half_of(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, REAL *hx, REAL *hy, REAL *hz)
+{
+    REAL sx = wx + ox, sy = wy + oy, sz = wz + oz;
+    REAL nn = SQRTR(sx * sx + sy * sy + sz * sz);
+    *hx = nn > R(0.0) ? sx / nn : R(0.0);
+    *hy = nn > R(0.0) ? sy / nn : R(0.0);
+    *hz = nn > R(0.0) ? sz / nn : R(0.0);
+}
+
 /* Full conductor sample (bsdf.ConductorBSDF.sample): h, wo = 2 (wi.h) h - wi, pdf and weight =
  * f |cos_o| / pdf, f = F D G2 / (4 |cos_i| |cos_o|) (Walter et al. 2007, eq. 20; height-correlated
  * G2, Heitz 2014); returns ok.  Failed samples: pdf = weight = 0, wo the mirror of wi. */
@@ -345,11 +368,7 @@ INLINE int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant RE
     pdf = ok ? pdf : R(0.0);
     ok = ok && pdf > R(0.0);
     pdf = ok ? pdf : R(0.0);
-    /* height-correlated G2 = chi+ chi+ / (1 + Lambda(wi) + Lambda(wo)) (Heitz 2014) */
-    int vis = cos_ih > R(0.0) && (vx * hx + vy * hy + vz * hz) > R(0.0);
-    REAL g = vis ? R(1.0) / (R(1.0) + lambda_of(wx, wy, wz, P[4], P[5]) + lambda_of(vx, vy, vz, P[4], P[5])) : R(0.0);
-    REAL f = P[6] * d * g / (R(4.0) * FABSR(wz) * FABSR(vz));
-    f = g > R(0.0) ? f : R(0.0);
+    REAL f = brdf_of(wx, wy, wz, vx, vy, vz, hx, hy, hz, d, P);
     *pdf_out = pdf;
     *w_out = ok ? f * FABSR(vz) / pdf : R(0.0);
     if (!ok) { *ox = -wx; *oy = -wy; *oz = wz; }  /* failed: mirror of wi, as the oracle */
@@ -512,11 +531,8 @@ __kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, 
  * wi_z) (VNDF, Heitz 2014) (docs/math.md 2).  `denom` is (1 + Lambda(wi)) wi_z, uniform. */
 INLINE REAL pdf_wo(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, __constant REAL *P, REAL denom)
 {
-    REAL hx = wx + ox, hy = wy + oy, hz = wz + oz;
-    REAL nn = SQRTR(hx * hx + hy * hy + hz * hz);
-    hx = nn > R(0.0) ? hx / nn : R(0.0);
-    hy = nn > R(0.0) ? hy / nn : R(0.0);
-    hz = nn > R(0.0) ? hz / nn : R(0.0);
+    REAL hx, hy, hz;
+    half_of(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
     REAL c = wx * hx + wy * hy + wz * hz;
     int ok = wz > R(0.0) && oz > R(0.0) && c > R(0.0);
 #if SAMPLING_VNDF
@@ -530,6 +546,38 @@ INLINE REAL pdf_wo(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, __const
     REAL ph = D_of(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
 #endif
     return ok ? ph / (R(4.0) * FABSR(c)) : R(0.0);
+}
+
+/* Per-row pdf and eval (bsdf.ConductorBSDF.pdf and .eval; the reference adapter's protocol calls):
+ * wi[3 i ..], wo[3 i ..] -> out[i].  wi_stride 0: every row takes wi[0 .. 2] (one wi for all rows). */
+__kernel void pdf_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
+                         __constant REAL *P, __global REAL *out, const uint n)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    size_t k = (size_t)wi_stride * i;
+    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
+#if SAMPLING_VNDF
+    REAL denom = one_plus_lambda_cos(wx, wy, wz, P[4], P[5]);
+#else
+    REAL denom = R(1.0);
+#endif
+    out[i] = pdf_wo(wx, wy, wz, wo[3 * i], wo[3 * i + 1], wo[3 * i + 2], P, denom);
+}
+
+/* f(wi, wo) = brdf_of at h = normalize(wi + wo), 0 unless wi_z > 0 and wo_z > 0 (bsdf.ConductorBSDF.eval). */
+__kernel void eval_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
+                          __constant REAL *P, __global REAL *out, const uint n)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    size_t k = (size_t)wi_stride * i;
+    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
+    REAL ox = wo[3 * i], oy = wo[3 * i + 1], oz = wo[3 * i + 2];
+    REAL hx, hy, hz;
+    half_of(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
+    REAL f = brdf_of(wx, wy, wz, ox, oy, oz, hx, hy, hz, D_of(hx, hy, hz, P[0], P[1]), P);
+    out[i] = (wz > R(0.0) && oz > R(0.0)) ? f : R(0.0);
 }
 
 /* The tensor Gauss-Legendre rule of harness/integration.py on regions (u0, u1, v0, v1, tag) of the
