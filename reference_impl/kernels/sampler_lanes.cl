@@ -221,13 +221,16 @@ INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
     return hz > R(0.0) ? R(1.0) / (PI_R * ax * ay * t * t) : R(0.0);
 }
 #elif MODEL_BECKMANN
-/* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (docs/math.md 2). */
+/* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (docs/math.md 2); 0 where hz^4
+ * underflows (exp(-e) is 0 there too), as the oracle's guard (docs/math.md 7). */
 INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
 {
     TI pos = hz > R(0.0);
     T hzs = pos ? hz : R(1.0);
+    T hz4 = hzs * hzs * hzs * hzs;
+    pos = pos & (hz4 > R(0.0));
     T e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
-    return pos ? exp(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
+    return pos ? exp(-e) / (PI_R * ax * ay * hz4) : R(0.0);
 }
 #else
 /* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit

@@ -1,0 +1,175 @@
+"""The float64 kernels of the reference adapter's protocol calls against the oracle (ConductorBSDF, numpy).
+
+``OpenCLSampler.sample`` / ``.pdf`` / ``.eval`` (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` of
+reference_impl/kernels/sampler.cl) per model and sampling mode, on random rows (per-row ``wi``, both
+hemispheres, cosines uniform and log-uniform down to 1e-6) and on extreme rows (the stability check's
+materials: roughness 1e-4 and 2, Blinn exponents -1.9 and 1e7, anisotropy 1000:1; ``cos theta`` of 0,
+1e-6, 1e-100, the smallest normal and subnormal float64, and 1: stability's probes). Stated tolerances
+(measured on pocl's CPU device; docs/math.md 8, "The protocol calls in float64 kernels"):
+
+- the zero masks (``pdf > 0``, ``eval > 0``, failed samples) are equal, and the kernels give no NaN,
+  Inf or negative value where the oracle's is finite;
+- ``pdf`` and ``eval``: relative error <= :data:`RTOL` = 1e-9 wherever the oracle's value is a normal
+  number (above 1e-290; the max measured 1.6e-11, Beckmann VNDF, from the library's ``erf``/``erfc`` in
+  ``(1 + Lambda) cos``); below, where a value underflows, an absolute 1e-300;
+- ``sample``: the tolerances of tests/reference_impl/test_opencl.py (``wo`` 1e-11, pdf 1e-9,
+  weight 1e-8; measured <= 2e-14, 3e-13, 4e-12), here with per-row ``wi``; except ``wo``, pdf and weight of
+  the VNDF sampler at the special ``u`` (``u2`` at 0, ``2^-53``, ``1e-12``): 1e-7 (measured 2.3e-8; the spherical
+  cap's ``sqrt(1 - z^2)`` at ``z -> 1`` amplifies the rounding of ``z``, in the oracle and the kernel alike).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+from bsdfcheck.reference_impl.geometry import spherical
+from bsdfcheck.reference_impl.params import parse_material
+
+ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
+if not ob.opencl_available() or not ob.device_has_fp64():
+    pytest.skip("no OpenCL device with float64", allow_module_level=True)
+
+RTOL = 1e-9
+TINY = 1e-290
+ATOL_TINY = 1e-300
+WO_ATOL = 1e-11
+VNDF_SPECIAL_U_TOL = 1e-7
+PDF_RTOL = 1e-9
+WEIGHT_RTOL = 1e-8
+
+MATERIALS = [
+    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},
+    {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.6, "sampling": "vndf"},
+    {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1},
+    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf"},
+    {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
+]
+#: The stability sweep's extremes (harness/checks/stability.py sweep_materials): tiny and large
+#: roughness, strong anisotropy, Blinn near -2 and at 1e7.
+EXTREME = [
+    {"model": "ggx", "alpha_u": 1e-4, "alpha_v": 1e-4},
+    {"model": "ggx", "alpha_u": 2.0, "alpha_v": 2.0, "sampling": "vndf"},
+    {"model": "ggx", "alpha_u": 1e-3, "alpha_v": 1.0, "sampling": "vndf"},
+    {"model": "beckmann", "alpha_u": 1e-4, "alpha_v": 1e-4},
+    {"model": "beckmann", "alpha_u": 2.0, "alpha_v": 2.0, "sampling": "vndf"},
+    {"model": "beckmann", "alpha_u": 1e-3, "alpha_v": 1.0, "sampling": "vndf"},
+    {"model": "blinn", "exponent_u": -1.9, "exponent_v": -1.9},
+    {"model": "blinn", "exponent_u": 1e7, "exponent_v": 1e7},
+]
+
+
+def _mid(m: dict) -> str:
+    return "-".join(str(v) for v in m.values())
+
+
+def _random_dirs(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Both hemispheres (1 in 10 below), cos theta half uniform, half log-uniform in [1e-6, 1]."""
+    c = np.where(rng.random(n) < 0.5, rng.random(n), np.exp(np.log(1e-6) * rng.random(n)))
+    return spherical(c * np.where(rng.random(n) < 0.1, -1.0, 1.0), 2.0 * np.pi * rng.random(n))
+
+
+def _extreme_dirs() -> np.ndarray:
+    """Grazing, exactly horizontal, normal and below-horizon directions at a few azimuths."""
+    cos = np.array([1.0, 0.5, 1e-3, 1e-6, 1e-100, 2.2250738585072014e-308, 5e-324, 0.0, -1e-6, -0.5])
+    phi = np.array([0.0, 0.3, np.pi / 2, 2.0])
+    c, p = np.meshgrid(cos, phi, indexing="ij")
+    return spherical(c.ravel(), p.ravel())
+
+
+def _pairs(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Random pairs, every pair of extreme directions, mirror pairs (wo = mirror of wi) and wo = -wi."""
+    e = _extreme_dirs()
+    a, b = np.meshgrid(np.arange(len(e)), np.arange(len(e)), indexing="ij")
+    r_wi, r_wo = _random_dirs(rng, 20_000), _random_dirs(rng, 20_000)
+    mirror = r_wi * np.array([-1.0, -1.0, 1.0])
+    wi = np.concatenate([r_wi, e[a.ravel()], r_wi, e])
+    wo = np.concatenate([r_wo, e[b.ravel()], mirror, -e])
+    return wi, wo
+
+
+def _assert_close(name: str, got: np.ndarray, ref: np.ndarray) -> None:
+    fin = np.isfinite(ref)
+    assert np.all(np.isfinite(got[fin])), f"{name}: NaN/Inf where the oracle is finite"
+    assert np.all(got[fin] >= 0.0), f"{name}: negative values"
+    assert np.array_equal(got > 0.0, ref > 0.0), f"{name}: zero masks differ on {np.sum((got > 0) != (ref > 0))}"
+    normal = fin & (np.abs(ref) > TINY)
+    rel = np.abs(got[normal] / ref[normal] - 1.0)
+    assert rel.max(initial=0.0) <= RTOL, f"{name}: relative error {rel.max():.3g}"
+    sub = fin & ~normal
+    assert np.all(np.abs(got[sub] - ref[sub]) <= ATOL_TINY), f"{name}: below {TINY:g}"
+
+
+@pytest.mark.parametrize("material", MATERIALS + EXTREME, ids=_mid)
+def test_pdf_and_eval_agree_with_oracle(material: dict) -> None:
+    """pdf and eval per row: equal zero masks and RTOL on random and extreme (wi, wo) pairs."""
+    mat = parse_material(material)
+    ref = ConductorBSDF(mat)
+    cl = ob.OpenCLSampler(mat, "float64")
+    wi, wo = _pairs(np.random.default_rng(7))
+    with np.errstate(all="ignore"):
+        _assert_close("pdf", cl.pdf(wi, wo), ref.pdf(wi, wo))
+        _assert_close("eval", cl.eval(wi, wo), ref.eval(wi, wo))
+        # One wi for every row (stride 0), as the adapter passes a fixed wi.
+        w1 = wi[:1]
+        _assert_close("pdf (one wi)", cl.pdf(w1, wo), ref.pdf(np.broadcast_to(w1, wo.shape).copy(), wo))
+        _assert_close("eval (one wi)", cl.eval(w1, wo), ref.eval(np.broadcast_to(w1, wo.shape).copy(), wo))
+
+
+@pytest.mark.parametrize("material", [m for m in MATERIALS + EXTREME if m["model"] == "ggx"], ids=_mid)
+def test_sample_with_per_row_wi_agrees_with_oracle(material: dict) -> None:
+    """sample per row (the calls the adapter sends to the kernel: GGX): equal failed masks, wo, pdf, weight."""
+    mat = parse_material(material)
+    ref = ConductorBSDF(mat)
+    cl = ob.OpenCLSampler(mat, "float64")
+    rng = np.random.default_rng(9)
+    wi = np.concatenate([_random_dirs(rng, 20_000), np.repeat(_extreme_dirs(), 50, axis=0)])
+    u = rng.random((len(wi), 2))
+    u[:12] = [[0.0, 0.0], [0.0, 0.5], [0.5, 0.0], [0.25, 1.0 - 2.0**-53], [1.0 - 2.0**-53, 0.5], [0.75, 2.0**-53],
+              [0.5, 0.5], [0.1, 1e-12], [0.9, 1.0 - 1e-12], [0.3, 0.7], [0.6, 0.2], [0.0, 1.0 - 2.0**-53]]
+    with np.errstate(all="ignore"):
+        wo0, p0, w0 = ref.sample(wi, u)
+        wo, p, w = cl.sample(wi, u)
+    assert np.all(np.isfinite(wo)) and np.all(np.isfinite(p)) and np.all(np.isfinite(w))
+    assert np.all(p >= 0.0) and np.all(w >= 0.0)
+    ok0, ok = p0 > 0, p > 0
+    assert np.array_equal(ok0, ok), f"failed masks differ on {np.sum(ok0 != ok)}"
+    special = np.arange(len(wi)) < 12
+    tol = VNDF_SPECIAL_U_TOL if mat.sampling == "vndf" else 0.0
+    dwo = np.max(np.abs(wo - wo0), axis=1)
+    rp = np.abs(p / np.where(ok0, p0, 1.0) - 1.0)
+    live = ok & (w0 > TINY)
+    rw = np.abs(w / np.where(live, w0, 1.0) - 1.0)
+    cases = (("wo", dwo, ok, WO_ATOL), ("pdf", rp, ok, PDF_RTOL), ("weight", rw, live, WEIGHT_RTOL))
+    for name, err, mask, bound in cases:
+        e, es = np.max(err[mask & ~special]), np.max(err[mask & special])
+        assert e <= bound, f"{name}: {e:.3g}"
+        assert es <= max(bound, tol), f"{name} (special u): {es:.3g}"
+    assert np.all(wo[~ok] == wo0[~ok])  # the mirror of wi
+
+
+def test_the_adapter_takes_the_kernel_only_where_listed() -> None:
+    """GGX's calls from KERNEL_MIN_ROWS rows go to the kernel (values within RTOL of the oracle); small
+    calls, backend=numpy and a replaced ``_calls`` (the oracle) stay bitwise numpy."""
+    from bsdfcheck.adapters.reference import KERNEL_MIN_ROWS, ReferenceAdapter
+
+    material = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}
+    rng = np.random.default_rng(5)
+    n = KERNEL_MIN_ROWS
+    wi, wo = _random_dirs(rng, n), _random_dirs(rng, n)
+    oracle = ConductorBSDF(parse_material(material))
+    fast = ReferenceAdapter(material)
+    assert fast._kernel_for("eval", n) is not None and fast._kernel_for("eval", n - 1) is None
+    with np.errstate(all="ignore"):
+        _assert_close("adapter eval", fast.eval(wi, wo), oracle.eval(wi, wo))
+        np.testing.assert_array_equal(fast.eval(wi[:100], wo[:100]), oracle.eval(wi[:100], wo[:100]))
+        numpy_only = ReferenceAdapter(dict(material, backend="numpy"))
+        assert numpy_only._kernel_for("eval", n) is None
+        slow = ReferenceAdapter(material)
+        slow._calls = slow.bsdf
+        assert slow._kernel_for("eval", n) is None
+        np.testing.assert_array_equal(slow.pdf(wi, wo), oracle.pdf(wi, wo))
+    separable = ReferenceAdapter(dict(material, shadowing="separable"))
+    assert separable._kernel_for("eval", n) is None
+    assert ReferenceAdapter({"model": "blinn", "exponent_u": 10, "exponent_v": 100})._kernel_for("eval", n) is None
