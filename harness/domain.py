@@ -159,7 +159,8 @@ class Domain:
         """
         z = tag * (1.0 - v * v)
         s = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
-        w = np.stack([s * np.cos(u), s * np.sin(u), z], axis=-1)
+        w = np.empty(np.shape(z) + (3,))
+        w[..., 0], w[..., 1], w[..., 2] = s * np.cos(u), s * np.sin(u), z  # np.stack(..., -1), column by column
         return Domain.from_local(self, w), 2.0 * v
 
     def cell_bounds(self) -> np.ndarray:
