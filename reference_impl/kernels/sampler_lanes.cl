@@ -227,10 +227,9 @@ INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
 {
     TI pos = hz > R(0.0);
     T hzs = pos ? hz : R(1.0);
-    T hz4 = hzs * hzs * hzs * hzs;
-    pos = pos & (hz4 > R(0.0));
+    pos = pos & (hzs * hzs * hzs * hzs > R(0.0));
     T e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
-    return pos ? exp(-e) / (PI_R * ax * ay * hz4) : R(0.0);
+    return pos ? exp(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);  /* (the old operation order) */
 }
 #else
 /* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
