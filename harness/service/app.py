@@ -190,7 +190,13 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
 
     def who(request: Request, need: str, project: Project | None, html_page: bool = False,
             named: str | None = None) -> tuple[Principal, Project]:
-        """Authorize ``need`` on ``project`` (None: the token's own project; ``named``: asked-for name)."""
+        """Authorize ``need`` on ``project`` (None: the token's own project; ``named``: asked-for name).
+
+        Never call it inside an open session: the token is looked up on a connection of its own, and on
+        SQLite a read transaction still open on another connection of the same thread keeps the shared
+        lock that a committing writer (a job's progress) waits for, while the lookup waits for that
+        writer: both stall for the busy timeout (docs/service.md, "Jobs").
+        """
         text = token_of(request)
         if text:
             p = auth.authenticate(text)
@@ -257,11 +263,16 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
         with Session(engine) as s:
             r = s.get(db.RunRow, run_id)
             proj = project_by_id(s, r.project_id) if r is not None else None
-            if r is None or proj is None:
-                who(request, "read", None, html_page)  # 401 without a (good) token; then: not there
-                raise HTTPException(404, "not found")
-            who(request, "read", proj, html_page, named=project)
-            if project is not None and project != proj.name:
+        # authorized with no session open (see who)
+        if proj is None:
+            who(request, "read", None, html_page)  # 401 without a (good) token; then: not there
+            raise HTTPException(404, "not found")
+        who(request, "read", proj, html_page, named=project)
+        if project is not None and project != proj.name:
+            raise HTTPException(404, "not found")
+        with Session(engine) as s:
+            r = s.get(db.RunRow, run_id)
+            if r is None:
                 raise HTTPException(404, "not found")
             up = s.scalar(select(db.UploadRow).where(db.UploadRow.run_id == r.id))
             summary = run_summary(r, proj.name, up)
@@ -413,16 +424,18 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
         with Session(engine) as s:
             j = s.get(db.JobRow, job_id)
             proj = project_by_id(s, j.project_id) if j is not None else None
-            if j is None or proj is None:
-                who(request, "read", None)
-                raise HTTPException(404, "not found")
-            who(request, "read", proj)
-            return {"id": j.id, "project": proj.name, "status": j.status, "done": j.done, "total": j.total,
-                    "run": j.run_id, "run_url": pages.run_url(proj.name, j.run_id) if j.run_id else None,
-                    "error": j.error, "request": j.request,
-                    "created": j.created.isoformat() if j.created else None,
-                    "started": j.started.isoformat() if j.started else None,
-                    "finished": j.finished.isoformat() if j.finished else None}
+            job = None if j is None or proj is None else {
+                "id": j.id, "project": proj.name, "status": j.status, "done": j.done, "total": j.total,
+                "run": j.run_id, "run_url": pages.run_url(proj.name, j.run_id) if j.run_id else None,
+                "error": j.error, "request": j.request, "created": j.created.isoformat() if j.created else None,
+                "started": j.started.isoformat() if j.started else None,
+                "finished": j.finished.isoformat() if j.finished else None}
+        # authorized with no session open (see who)
+        if job is None or proj is None:
+            who(request, "read", None)
+            raise HTTPException(404, "not found")
+        who(request, "read", proj)
+        return job
 
     # --- pages --------------------------------------------------------------------------
     def html(text: str, csp: str | None = None) -> HTMLResponse:
