@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import AdapterError
-from .results import CheckResult, IncidentDirection, Status, with_details
+from .results import CheckResult, IncidentDirection, Status, worst_channel
 
 if TYPE_CHECKING:
     from concurrent.futures import ProcessPoolExecutor
@@ -194,7 +194,7 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None,
         if spec.smooth and adapter.is_delta_only(wi.vector):
             raise NotApplicable("every sampled direction is a delta component: the smooth checks do not apply "
                                 "(the delta check tests it)")
-        channels = adapter.channels_at(ctx.wi_vector) if spec.per_channel else 1
+        channels = adapter.channels_at(ctx.wi_vector) if spec.per_channel and not spec.one_pass else 1
         if channels > 1:
             per = [spec.fn(dataclasses.replace(ctx, adapter=adapter.channel(c))) for c in range(channels)]
             result = worst_channel(per, channels)
@@ -209,28 +209,6 @@ def run_task(task: Task, memo: dict[Any, Any] | None = None,
     except SystemExit as exc:
         return error_result(task, f"adapter error: adapter '{task.adapter_spec}' called sys.exit({exc.code!r}) "
                                   f"during {task.check}", time.perf_counter() - t0)
-
-
-#: The order of :func:`worst_channel`: a higher rank is worse.
-_CHANNEL_RANK = {Status.NOT_APPLICABLE: 0, Status.PASSED: 1, Status.INCONCLUSIVE: 2, Status.ERROR: 3, Status.FAILED: 4}
-
-
-def worst_channel(results: list[CheckResult], channels: int) -> CheckResult:
-    """The result of the worst channel (failed > error > inconclusive > passed), with ``details.channels``
-    and ``details.channel`` set and the channel named in the reason.
-
-    Among channels of the same status the one with the largest statistic is reported (the figure
-    each check reports as its ``statistic`` grows with the defect); ``runtime_s`` is the sum.
-    """
-    def key(item: tuple[int, CheckResult]) -> tuple[int, float, int]:
-        c, r = item
-        stat = r.statistic if r.statistic is not None and np.isfinite(r.statistic) else -np.inf
-        return _CHANNEL_RANK[r.status], float(stat), -c
-
-    c, worst = max(enumerate(results), key=key)
-    reason = f"channel {c} of {channels}: {worst.reason}" if worst.reason else ""
-    out = dataclasses.replace(worst, reason=reason, runtime_s=float(sum(r.runtime_s for r in results)))
-    return with_details(out, channels=channels, channel=c)
 
 
 class SerialExecutor(Executor):

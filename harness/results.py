@@ -819,6 +819,30 @@ def with_details(result: CheckResult, **extra: Any) -> CheckResult:
     return replace(result, details=details_from_dict(result.check, {**result.details, **extra}))
 
 
+#: The order of :func:`worst_channel`: a higher rank is worse.
+_CHANNEL_RANK = {Status.NOT_APPLICABLE: 0, Status.PASSED: 1, Status.INCONCLUSIVE: 2, Status.ERROR: 3, Status.FAILED: 4}
+
+
+def worst_channel(results: list[CheckResult], channels: int) -> CheckResult:
+    """The result of the worst channel (failed > error > inconclusive > passed), with ``details.channels``
+    and ``details.channel`` set and the channel named in the reason (``channel c of C: ...``).
+
+    Among channels of the same status the one with the largest statistic is reported (the figure
+    each check reports as its ``statistic`` grows with the defect), among equal ones the lowest
+    channel; ``runtime_s`` is the sum. ``executor.run_task`` applies it to the per-channel runs of a
+    ``per_channel`` check, a ``one_pass`` check (stability) to the per-channel results of its one pass.
+    """
+    def key(item: tuple[int, CheckResult]) -> tuple[int, float, int]:
+        c, r = item
+        stat = r.statistic if r.statistic is not None and np.isfinite(r.statistic) else -np.inf
+        return _CHANNEL_RANK[r.status], float(stat), -c
+
+    c, worst = max(enumerate(results), key=key)
+    reason = f"channel {c} of {channels}: {worst.reason}" if worst.reason else ""
+    out = replace(worst, reason=reason, runtime_s=float(sum(r.runtime_s for r in results)))
+    return with_details(out, channels=channels, channel=c)
+
+
 @dataclass
 class RunResult:
     """All results of one ``check`` or ``run`` invocation.

@@ -122,6 +122,38 @@ class RgbWrongGreen(Rgb):
         return wo, pdf, weight * np.array([1.0, 1.1, 1.0])
 
 
+class RgbNanBlueGrazing(Rgb):
+    """Planted bug at an extreme: the blue channel of ``eval`` (and so of the sample weight) is NaN
+    for ``cos theta_o < 1e-9`` (red and green are right)."""
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        f = super().eval(wi, wo)
+        f[np.abs(wo[:, 2]) < 1e-9, 2] = np.nan
+        return f
+
+
+class RgbNanGreenWeight(Rgb):
+    """Planted bug at an extreme: the green channel of the sample weight is NaN for
+    ``cos theta_i < 1e-9`` and the blue one 0 (a failed sample in blue only); ``eval`` is right.
+    Every channel then has its own live samples."""
+
+    def sample(self, wi: np.ndarray, u: np.ndarray):
+        wo, pdf, weight = super().sample(wi, u)
+        weight[wi[:, 2] < 1e-9, 1] = np.nan
+        weight[wi[:, 2] < 1e-9, 2] = 0.0
+        return wo, pdf, weight
+
+
+class RgbCounted(RgbNanBlueGrazing):
+    """:class:`RgbNanBlueGrazing` counting its ``sample`` calls (class attribute ``SAMPLE_CALLS``)."""
+
+    SAMPLE_CALLS = 0
+
+    def sample(self, wi: np.ndarray, u: np.ndarray):
+        type(self).SAMPLE_CALLS += 1
+        return super().sample(wi, u)
+
+
 class Plastic:
     """A specular delta reflection picked with probability ``P(wi)`` plus a Lambertian.
 

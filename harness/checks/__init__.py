@@ -3,8 +3,8 @@
 
 ``statistical=True`` marks a check that produces a p-value and counts in the run's Sidak
 correction (docs/math.md section 5); the deterministic tolerance checks set it to ``False``.
-``per_channel`` and ``smooth`` say how ``executor.run_task`` runs a check on multi-channel and on
-delta-only adapters (:class:`~bsdfcheck.checks.base.CheckSpec`).
+``per_channel``, ``one_pass`` and ``smooth`` say how ``executor.run_task`` runs a check on multi-channel
+and on delta-only adapters (:class:`~bsdfcheck.checks.base.CheckSpec`).
 
 The table is static: a check's function is named by module and attribute
 (:class:`~bsdfcheck.checks.base.LazyCheck`) and its module is imported on the first call, so
@@ -49,7 +49,7 @@ REGISTRY: dict[str, CheckSpec] = {
     "stability": CheckSpec(
         "stability", LazyCheck("bsdfcheck.checks.stability", "run_stability"), statistical=False,
         description="no NaN/Inf, pdf >= 0, unit wo, continuity, over the extremes",
-        per_channel=True, smooth=True),
+        per_channel=True, smooth=True, one_pass=True),
     "weight": CheckSpec(
         "weight", LazyCheck("bsdfcheck.checks.weight", "run_weight"), statistical=False,
         description="sample weight == f |cos_o| / pdf() and sample pdf == pdf()",

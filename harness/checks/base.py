@@ -149,8 +149,11 @@ class CheckSpec:
 
     ``per_channel``: the check depends on the values of ``eval`` / ``weight``; on an adapter with
     ``C > 1`` channels it runs once per channel (through ``adapter.channel(c)``) and reports the
-    worst. ``smooth``: the check tests the smooth (non-delta) part of the BSDF; on a delta-only
-    adapter it is ``not_applicable``.
+    worst. ``one_pass`` (with ``per_channel``): the check takes every channel from one pass over the
+    whole adapter (one ``sample`` / ``pdf`` / ``eval`` call where the per-channel runs made ``C``) and
+    reports the worst channel itself, as the per-channel runs would (``executor.run_task`` hands it
+    the whole adapter; docs/checks.md, "Channels"). ``smooth``: the check tests the smooth
+    (non-delta) part of the BSDF; on a delta-only adapter it is ``not_applicable``.
     """
 
     name: str
@@ -159,3 +162,4 @@ class CheckSpec:
     description: str = ""
     per_channel: bool = False
     smooth: bool = False
+    one_pass: bool = False

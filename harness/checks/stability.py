@@ -30,6 +30,7 @@ informs, it does not fail the check. Option ``stability_sweep``: ``full`` (defau
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import math
 import time
@@ -39,7 +40,7 @@ import numpy as np
 
 from bsdfcheck.errors import AdapterError, BadInputError
 
-from ..results import CheckResult, StabilityDetails, Status
+from ..results import CheckResult, StabilityDetails, Status, worst_channel
 from .base import CheckContext
 from .common import finite_rows, protocol_failed, row_norms, spherical, vec_list
 from .tolerance import EPS, FLOAT64_TINY, adapter_precision
@@ -234,7 +235,25 @@ def _slice_u(u0: float | None, first: bool, rng) -> np.ndarray:
     return np.concatenate([lead(grid), rng.random((n_random, 3)), *(lead(a) for a in nudged)])
 
 
-def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tally: _Tally, rng,
+def _channel_of(values: np.ndarray, c: int, channels: int) -> np.ndarray:
+    """Channel ``c`` of ``eval`` / ``weight`` values: ``(N,)`` for ``(N,)`` values (one value for every
+    channel) and column ``c`` of ``(N, channels)`` ones.
+
+    Raises
+    ------
+    AdapterError
+        ``(N, C)`` values with ``C`` other than ``channels`` (a swept material's adapter with another
+        channel count than the material under test's).
+    """
+    if values.ndim == 1:
+        return values
+    if values.shape[1] != channels:
+        raise AdapterError(f"stability: a swept material's adapter returned {values.shape[1]} channel(s), "
+                           f"the material under test {channels}")
+    return values[:, c]
+
+
+def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies: list[_Tally], rng,
                     progress=None, cache: dict[Any, Any] | None = None) -> None:
     """Probe one material at every ``wi`` of ``wis``: each ``(wi, slice)`` of :func:`_slices` as
     :func:`_probe_sampled` and :func:`_probe_evaluated` describe, with one ``sample``, one ``pdf`` and
@@ -242,15 +261,24 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tally: _
     per slice; the tally sees the slices in the order of one call each). ``progress(m)`` after each
     ``wi`` with its sample count.
 
+    ``tallies``: one :class:`_Tally` per channel of the adapter's ``eval`` / ``weight`` values (one for
+    a scalar adapter or a channel view). Channel ``c``'s tally sees what a run on
+    ``adapter.channel(c)`` saw: the same ``wo`` and ``pdf``, column ``c`` of the weight, ``pdf()`` and
+    column ``c`` of ``eval()`` at the probe directions of that channel's live samples (a sample is
+    live per channel: its weight there is finite and not exactly 0). The calls are made once at the
+    union of the channels' probe directions (in row order), and each channel takes its own rows of
+    it, in the same order.
+
     ``cache`` (a dict kept by the caller for this adapter and material, or ``None``): what a slice's
     seed-independent rows gave, stored on the first probe and reused after: ``sample`` at the grid
     and the nudged stencils, ``pdf``/``eval`` at the grid's live ``wo`` and at the fixed probes, and
-    the continuity outcome (:func:`_continuity`, at the same jump floor). Only the random ``u`` (the seed's) is sampled
-    again, so the tally is what the full probe gives (the rows are independent; the same rows give
-    the same values).
+    the continuity outcome (:func:`_continuity`, at the same jump floor) per channel. Only the random
+    ``u`` (the seed's) is sampled again, so the tally is what the full probe gives (the rows are
+    independent; the same rows give the same values).
     """
     ax = _probe_grid()[0]
     n_grid = len(ax) * len(ax)
+    n_ch = len(tallies)
     specs = [(wi, u0, first) for wi in wis for u0, first in _slices(adapter)]
     us = [_slice_u(u0, first, rng) for _wi, u0, first in specs]  # the rng's draws in slice order
     keys = [(np.asarray(wi, dtype=np.float64).tobytes(), u0) for wi, u0, _f in specs]
@@ -261,42 +289,56 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tally: _
     w = np.concatenate([np.broadcast_to(wi, (len(u), 3)) for (wi, _u0, _f), u in zip(specs, fresh, strict=True)])
     wo_all, pdf_all, weight_all = adapter.sample(w, np.concatenate(fresh))
     cuts = np.cumsum([0] + [len(u) for u in fresh])
-    states = []
+    slices = []  # per slice: its per-channel states and the union of their probe rows
     for (wi, u0, first), u, hit, nr, a, b in zip(specs, us, hits, n_rand, cuts[:-1], cuts[1:], strict=True):
         wo, pdf, weight = wo_all[a:b], pdf_all[a:b], weight_all[a:b]
         if hit is not None:  # the grid rows, the fresh random rows, the nudged rows (the order of u)
             wo, pdf, weight = (np.concatenate([c[:n_grid], x, c[n_grid:]])
                                for c, x in zip(hit["sampled"], (wo, pdf, weight), strict=True))
-        st = _probe_sampled(adapter, material, wi, tally, u, u0, first, wo, pdf, weight)
-        st["n_grid_live"] = int(np.count_nonzero(st["live"][:n_grid]))
-        st["n_random"] = nr
-        states.append(st)
+        sts = [_probe_sampled(adapter, material, wi, tally, u, u0, first, wo, pdf, _channel_of(weight, c, n_ch))
+               for c, tally in enumerate(tallies)]
+        n_main = sts[0]["n_main"]
+        if n_ch == 1:  # the channel's own probe rows
+            live, probe_wo, sel = sts[0]["live"][:n_main], sts[0]["probe_wo"], None
+        else:  # the sampled wo live in any channel, then the fixed probes (the same for every channel)
+            live = np.logical_or.reduce([st["live"][:n_main] for st in sts])
+            fixed = sts[0]["probe_wo"][sts[0]["n_s"]:]
+            probe_wo = np.concatenate([wo[:n_main][live], fixed])
+            sel = [np.concatenate([st["live"][:n_main][live], np.ones(len(fixed), dtype=bool)]) for st in sts]
+        slices.append({"sts": sts, "wi": wi, "probe_wo": probe_wo, "sel": sel, "n_random": nr,
+                       "n_grid_live": int(np.count_nonzero(live[:n_grid])), "n_s": int(np.count_nonzero(live)),
+                       "wo": wo, "pdf": pdf, "weight": weight})
 
-    def probed(st: dict[str, Any], hit) -> np.ndarray:
+    def probed(sl: dict[str, Any], hit) -> np.ndarray:
         # The probe rows to evaluate: all of a new slice, the sampled random ones of a cached slice.
-        return st["probe_wo"] if hit is None else st["probe_wo"][st["n_grid_live"]:st["n_s"]]
+        return sl["probe_wo"] if hit is None else sl["probe_wo"][sl["n_grid_live"]:sl["n_s"]]
 
-    probe_wo = np.concatenate([probed(st, hit) for st, hit in zip(states, hits, strict=True)])
-    pw = np.concatenate([np.broadcast_to(st["wi"], probed(st, hit).shape)
-                         for st, hit in zip(states, hits, strict=True)])
+    probe_wo = np.concatenate([probed(sl, hit) for sl, hit in zip(slices, hits, strict=True)])
+    pw = np.concatenate([np.broadcast_to(sl["wi"], probed(sl, hit).shape)
+                         for sl, hit in zip(slices, hits, strict=True)])
     p2_all = adapter.pdf(pw, probe_wo)
     f_all = adapter.eval(pw, probe_wo)
-    cuts = np.cumsum([0] + [len(probed(st, hit)) for st, hit in zip(states, hits, strict=True)])
+    cuts = np.cumsum([0] + [len(probed(sl, hit)) for sl, hit in zip(slices, hits, strict=True)])
     per_wi = len(specs) // max(len(wis), 1)
-    for k, (st, hit, key, a, b) in enumerate(zip(states, hits, keys, cuts[:-1], cuts[1:], strict=True)):
+    for k, (sl, hit, key, a, b) in enumerate(zip(slices, hits, keys, cuts[:-1], cuts[1:], strict=True)):
         p2, f = p2_all[a:b], f_all[a:b]
         if hit is not None:  # the grid's probes, the fresh random ones, the fixed probes
             p2, f = (np.concatenate([c[0], x, c[1]]) for c, x in zip(hit["probed"], (p2, f), strict=True))
-        reuse = hit is not None and hit["jump_floor"] == tally.jump_floor  # the outcome's floor
-        outcome = _probe_evaluated(st, tally, p2, f, hit["continuity"] if hit is not None and reuse else None)
+        outcomes = []
+        for c, (st, tally) in enumerate(zip(sl["sts"], tallies, strict=True)):
+            p2_c, f_c = p2, _channel_of(f, c, n_ch)
+            if sl["sel"] is not None:
+                p2_c, f_c = p2_c[sl["sel"][c]], f_c[sl["sel"][c]]
+            reuse = hit is not None and hit["jump_floor"][c] == tally.jump_floor  # the outcome's floor
+            outcomes.append(_probe_evaluated(st, tally, p2_c, f_c, hit["continuity"][c] if reuse else None))
         if cache is not None and hit is None:
-            g, n_s, nr = st["n_grid_live"], st["n_s"], st["n_random"]
+            g, n_s, nr = sl["n_grid_live"], sl["n_s"], sl["n_random"]
             cache[key] = {
                 "sampled": tuple(np.concatenate([c[:n_grid], c[n_grid + nr:]])
-                                 for c in (st["wo"], st["pdf"], st["weight"])),
+                                 for c in (sl["wo"], sl["pdf"], sl["weight"])),
                 "probed": tuple((c[:g].copy(), c[n_s:].copy()) for c in (p2, f)),
-                "continuity": outcome,
-                "jump_floor": tally.jump_floor,
+                "continuity": outcomes,
+                "jump_floor": [tally.jump_floor for tally in tallies],
             }
         if progress is not None and (k + 1) % per_wi == 0:
             progress(sum(len(u) for u in us[k + 1 - per_wi:k + 1]))
@@ -572,14 +614,46 @@ def _rows_cache(ctx: CheckContext, mat: dict[str, Any]) -> dict[Any, Any] | None
     return rows
 
 
+#: What each issue kind is called in a result's reason.
+_LABELS = {
+    "nan_inf_pdf": "NaN/Inf pdf from sample()",
+    "nan_inf_weight": "NaN/Inf weight from sample()",
+    "negative_pdf": "negative pdf from sample()",
+    "non_finite_wo": "non-finite wo",
+    "non_unit_wo": "wo off the unit sphere",
+    "nan_inf_pdf_eval": "NaN/Inf pdf()",
+    "negative_pdf_eval": "negative pdf()",
+    "nan_inf_eval": "NaN/Inf eval()",
+    "negative_eval": "negative eval()",
+    "discontinuity": "discontinuity of wo at a special u",
+}
+
+
+def _channels(adapter, wi: np.ndarray) -> int:
+    """The channels one pass of the sweep tallies: 1 for a channel view (``adapter.channel(c)``) or a
+    scalar adapter, else the ``C`` of the adapter's ``(N, C)`` eval / weight values."""
+    if getattr(adapter, "channel_index", None) is not None or not hasattr(adapter, "channels_at"):
+        return 1
+    return int(adapter.channels_at(wi))
+
+
 def run_stability(ctx: CheckContext) -> CheckResult:
-    """Sweep materials, incident directions and special random numbers through the adapter."""
+    """Sweep materials, incident directions and special random numbers through the adapter.
+
+    On an adapter with ``C > 1`` channels (``eval`` / ``weight`` values ``(N, C)``) one pass tallies
+    every channel: each ``sample`` / ``pdf`` / ``eval`` call is made once, where a run per channel
+    (``adapter.channel(c)``) made it ``C`` times; each channel's tally is what its own run gave
+    (:func:`_probe_material`), and the result is the worst channel's
+    (:func:`~bsdfcheck.results.worst_channel`: ``details.channels``, ``details.channel``, the reason
+    prefixed ``channel c of C:``), the run of ``executor.run_task`` for a ``per_channel`` check.
+    """
     from bsdfcheck.adapters.loader import load_adapter
 
     t0 = time.perf_counter()
     mode = str(ctx.options.get("stability_sweep", "full"))
     rng = np.random.default_rng(ctx.seed)
-    tally = _Tally()
+    n_ch = _channels(ctx.adapter, ctx.wi_vector)
+    tallies = [_Tally() for _ in range(n_ch)]
     rejected = []
     mats = sweep_materials(ctx.material, mode)
     wis = incident_directions(both_sides(ctx.adapter))
@@ -590,28 +664,30 @@ def run_stability(ctx: CheckContext) -> CheckResult:
             try:
                 adapter = load_adapter(ctx.adapter_spec, mat)
                 channel = getattr(ctx.adapter, "channel_index", None)
-                if channel is not None:  # the channel this run tests (executor.run_task, per channel)
+                if channel is not None:  # the channel this run tests (a channel view of the adapter)
                     adapter = adapter.channel(channel)
             except (BadInputError, AdapterError) as exc:  # a swept material the adapter does not support
                 rejected.append({"material": mat, "reason": str(exc)})
                 continue
         with np.errstate(all="ignore"):  # extremes raise floating-point warnings by design
-            _probe_material(adapter, mat, wis, tally, rng, ctx.progress, _rows_cache(ctx, mat))
+            _probe_material(adapter, mat, wis, tallies, rng, ctx.progress, _rows_cache(ctx, mat))
+    mapped = ctx.adapter_spec == "reference" and ctx.options.get("float32_map", True)
+    f32 = _float32_map_memo(ctx) if mapped else "not applicable (reference adapter only)"
+    results = [_result(ctx, tally, mode, len(mats), rejected if c == 0 else copy.deepcopy(rejected), len(wis),
+                       f32 if c == 0 else copy.deepcopy(f32), time.perf_counter() - t0)
+               for c, tally in enumerate(tallies)]
+    if n_ch == 1:
+        return results[0]
+    worst = worst_channel(results, n_ch)  # sums the runtimes: the pass's own is the one to report
+    return dataclasses.replace(worst, runtime_s=time.perf_counter() - t0)
+
+
+def _result(ctx: CheckContext, tally: _Tally, mode: str, n_mats: int, rejected: list[dict[str, Any]], n_wis: int,
+            f32: dict[str, Any] | str, runtime_s: float) -> CheckResult:
+    """The stability result of one channel's tally."""
     bad = {k: v for k, v in tally.counts.items() if v}
     prec, prec_source = tally.precision or ("float64", "no samples")
     passed = not bad
-    labels = {
-        "nan_inf_pdf": "NaN/Inf pdf from sample()",
-        "nan_inf_weight": "NaN/Inf weight from sample()",
-        "negative_pdf": "negative pdf from sample()",
-        "non_finite_wo": "non-finite wo",
-        "non_unit_wo": "wo off the unit sphere",
-        "nan_inf_pdf_eval": "NaN/Inf pdf()",
-        "negative_pdf_eval": "negative pdf()",
-        "nan_inf_eval": "NaN/Inf eval()",
-        "negative_eval": "negative eval()",
-        "discontinuity": "discontinuity of wo at a special u",
-    }
     reason = ""
     if not passed:
         parts = []
@@ -619,10 +695,8 @@ def run_stability(ctx: CheckContext) -> CheckResult:
             e = tally.examples.get(k, {})
             wi_first = np.round(e.get("wi", []), 7).tolist()
             where = f" (first: {e.get('probe', '')}, material {e.get('material')}, wi {wi_first}, u {e.get('u')})"
-            parts.append(f"{labels[k]}: {v}{where}")
+            parts.append(f"{_LABELS[k]}: {v}{where}")
         reason = "; ".join(parts)
-    mapped = ctx.adapter_spec == "reference" and ctx.options.get("float32_map", True)
-    f32 = _float32_map_memo(ctx) if mapped else "not applicable (reference adapter only)"
     return ctx.result(
         "stability",
         status=Status.from_passed(passed),
@@ -630,11 +704,11 @@ def run_stability(ctx: CheckContext) -> CheckResult:
         statistic=float(sum(bad.values())),
         dof=None,
         samples=tally.samples,
-        runtime_s=time.perf_counter() - t0,
+        runtime_s=runtime_s,
         reason=reason,
         detectable={
-            "materials": len(mats) - len(rejected),
-            "incident_directions": len(wis),
+            "materials": n_mats - len(rejected),
+            "incident_directions": n_wis,
             "u_specials": list(U_SPECIALS),
             "neighbour_step": DELTA,
             "samples": tally.samples,
