@@ -330,7 +330,12 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
             if sl["sel"] is not None:
                 p2_c, f_c = p2_c[sl["sel"][c]], f_c[sl["sel"][c]]
             reuse = hit is not None and hit["jump_floor"][c] == tally.jump_floor  # the outcome's floor
-            outcomes.append(_probe_evaluated(st, tally, p2_c, f_c, hit["continuity"][c] if reuse else None))
+            continuity = hit["continuity"][c] if reuse else None
+            if continuity is None:  # a channel before with the same live samples and floor has the same outcome
+                continuity = next((o for o, prev, t in zip(outcomes, sl["sts"][:c], tallies[:c], strict=True)
+                                   if t.jump_floor == tally.jump_floor and np.array_equal(prev["live"], st["live"])),
+                                  None)
+            outcomes.append(_probe_evaluated(st, tally, p2_c, f_c, continuity))
         if cache is not None and hit is None:
             g, n_s, nr = sl["n_grid_live"], sl["n_s"], sl["n_random"]
             cache[key] = {
