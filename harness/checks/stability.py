@@ -295,14 +295,15 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
         if hit is not None:  # the grid rows, the fresh random rows, the nudged rows (the order of u)
             wo, pdf, weight = (np.concatenate([c[:n_grid], x, c[n_grid:]])
                                for c, x in zip(hit["sampled"], (wo, pdf, weight), strict=True))
-        sts = [_probe_sampled(adapter, material, wi, tally, u, u0, first, wo, pdf, _channel_of(weight, c, n_ch))
-               for c, tally in enumerate(tallies)]
+        geometry = _sample_geometry(wi, wo, first)  # the same for every channel
+        sts = [_probe_sampled(adapter, material, wi, tally, u, u0, first, wo, pdf, _channel_of(weight, c, n_ch),
+                              geometry) for c, tally in enumerate(tallies)]
         n_main = sts[0]["n_main"]
         if n_ch == 1:  # the channel's own probe rows
             live, probe_wo, sel = sts[0]["live"][:n_main], sts[0]["probe_wo"], None
         else:  # the sampled wo live in any channel, then the fixed probes (the same for every channel)
             live = np.logical_or.reduce([st["live"][:n_main] for st in sts])
-            fixed = sts[0]["probe_wo"][sts[0]["n_s"]:]
+            fixed = geometry["fixed"]
             probe_wo = np.concatenate([wo[:n_main][live], fixed])
             sel = [np.concatenate([st["live"][:n_main][live], np.ones(len(fixed), dtype=bool)]) for st in sts]
         slices.append({"sts": sts, "wi": wi, "probe_wo": probe_wo, "sel": sel, "n_random": nr,
@@ -349,9 +350,27 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
             progress(sum(len(u) for u in us[k + 1 - per_wi:k + 1]))
 
 
+def _sample_geometry(wi: np.ndarray, wo: np.ndarray, first: bool) -> dict[str, Any]:
+    """What :func:`_probe_sampled` takes from ``wi`` and the sampled ``wo`` alone (the same for every
+    channel): the rows with finite ``wo`` (``fin``), those off the unit sphere (``off_unit``), the side
+    of the surface opposite ``wi`` (``side``) and the fixed ``pdf()`` / ``eval()`` probe directions
+    (``fixed``: grazing, mirror and below the horizon for the ``first`` slice of a ``wi``, else none)."""
+    graze = _probe_grid()[4]
+    fin = finite_rows(wo)
+    norm = row_norms(np.where(fin[:, None], wo, 0.0))
+    # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
+    # mirror directions and below the horizon.
+    phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
+    mirror = np.array([[-wi[0], -wi[1], wi[2]]])
+    side = -1.0 if wi[2] < 0.0 else 1.0  # the other side of the surface than wi's
+    below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5 * side), phis)])
+    fixed = np.concatenate([graze, mirror, below]) if first else np.zeros((0, 3))
+    return {"fin": fin, "off_unit": fin & (np.abs(norm - 1.0) > UNIT_TOL), "side": side, "fixed": fixed}
+
+
 def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, u: np.ndarray,
                    u0: float | None, first: bool, wo: np.ndarray, pdf: np.ndarray,
-                   weight: np.ndarray) -> dict[str, Any]:
+                   weight: np.ndarray, geometry: dict[str, Any] | None = None) -> dict[str, Any]:
     """The first half of one slice: the special-value grid over the 2D sample (after the fixed
     lobe-selection number ``u0``, if any), as ``sample`` answered it at ``u``.
 
@@ -359,10 +378,10 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
     ``pdf()`` / ``eval()`` probes, which do not depend on ``u0``. Continuity is tested along the 2D
     sample only: a jump along ``u[:,0]`` is a change of lobe, by design. Returns the slice's state:
     the ``wo`` to probe with ``pdf()`` / ``eval()`` and the tallies of the samples, applied by
-    :func:`_probe_evaluated` (in slice order).
+    :func:`_probe_evaluated` (in slice order). ``geometry``: :func:`_sample_geometry` of ``wi``,
+    ``wo`` and ``first`` (computed here when ``None``; the channels of one slice share it).
     """
-    ax, grid, outer, nudged, graze, graze_labels = _probe_grid()
-    n_ax = len(ax)
+    n_ax = len(_probe_grid()[0])
     n_random = N_RANDOM if first else 0
     tally.samples += len(u)
     n_main = n_ax * n_ax + n_random
@@ -386,24 +405,15 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
     events.append(("nan_inf_weight", ~np.isfinite(weight) & ~marked_failed, ex))
     events.append(("negative_pdf", (pdf < 0.0) & ~marked_failed, ex))
     live = ~marked_failed & np.isfinite(pdf) & np.isfinite(weight)
-    fin = finite_rows(wo)
+    geo = _sample_geometry(wi, wo, first) if geometry is None else geometry
+    fin = geo["fin"]
     events.append(("non_finite_wo", ~fin, ex))  # even for failed samples: renderers may touch wo first
-    norm = row_norms(np.where(fin[:, None], wo, 0.0))
-    events.append(("non_unit_wo", live & fin & (np.abs(norm - 1.0) > UNIT_TOL), ex))
+    events.append(("non_unit_wo", live & geo["off_unit"], ex))
     live &= fin
-    # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
-    # mirror directions and below the horizon.
-    phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
-    mirror = np.array([[-wi[0], -wi[1], wi[2]]])
-    side = -1.0 if wi[2] < 0.0 else 1.0  # the other side of the surface than wi's
-    below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5 * side), phis)])
-    if first:
-        probe_wo = np.concatenate([wo[:n_main][live[:n_main]], graze, mirror, below])
-    else:
-        probe_wo = wo[:n_main][live[:n_main]]
+    probe_wo = np.concatenate([wo[:n_main][live[:n_main]], geo["fixed"]])
     return {"material": material, "wi": wi, "u0": u0, "wo": wo, "pdf": pdf, "weight": weight, "live": live,
             "events": events,
-            "probe_wo": probe_wo, "n_s": int(np.count_nonzero(live[:n_main])), "side": side,
+            "probe_wo": probe_wo, "n_s": int(np.count_nonzero(live[:n_main])), "side": geo["side"],
             "n_main": n_main}
 
 
