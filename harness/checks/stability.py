@@ -325,13 +325,14 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
         p2, f = p2_all[a:b], f_all[a:b]
         if hit is not None:  # the grid's probes, the fresh random ones, the fixed probes
             p2, f = (np.concatenate([c[0], x, c[1]]) for c, x in zip(hit["probed"], (p2, f), strict=True))
-        outcomes = []
+        outcomes: list[dict[str, Any]] = []
         for c, (st, tally) in enumerate(zip(sl["sts"], tallies, strict=True)):
             p2_c, f_c = p2, _channel_of(f, c, n_ch)
             if sl["sel"] is not None:
                 p2_c, f_c = p2_c[sl["sel"][c]], f_c[sl["sel"][c]]
-            reuse = hit is not None and hit["jump_floor"][c] == tally.jump_floor  # the outcome's floor
-            continuity = hit["continuity"][c] if reuse else None
+            continuity: dict[str, Any] | None = None
+            if hit is not None and hit["jump_floor"][c] == tally.jump_floor:  # the outcome's floor
+                continuity = hit["continuity"][c]
             if continuity is None:  # a channel before with the same live samples and floor has the same outcome
                 continuity = next((o for o, prev, t in zip(outcomes, sl["sts"][:c], tallies[:c], strict=True)
                                    if t.jump_floor == tally.jump_floor and np.array_equal(prev["live"], st["live"])),

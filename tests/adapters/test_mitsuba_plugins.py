@@ -451,7 +451,7 @@ def _has_protocol_extension() -> bool:
 
 
 needs_protocol = pytest.mark.skipif(not _has_protocol_extension(), reason="needs the protocol's optional declarations")
-#: Samples of the checks other than chi2 and pdf-integral in these runs (stability runs per channel).
+#: Samples of the checks other than chi2 and pdf-integral in these runs.
 SAMPLES_OTHER = 100_000
 
 
