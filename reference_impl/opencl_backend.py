@@ -34,6 +34,7 @@ pdf in a kernel (float64), and :meth:`OpenCLSampler.histogram` also bins into no
 
 from __future__ import annotations
 
+import collections
 import functools
 import math
 import re
@@ -63,6 +64,12 @@ MAX_CHUNK = 1 << 24
 #: Counts are read back (and the device counters reset) at most every this many samples, so a
 #: uint32 counter never overflows.
 READBACK_EVERY = 1 << 31
+#: Samples of :meth:`OpenCLSampler.histogram` queued on the device at most: before enqueueing a
+#: launch the host waits for the oldest ones until at most this many remain ahead (~0.05-0.1 s
+#: of pocl's CPU device, a few ms of a GPU; still several launches, so the device never idles).
+#: The host returns to Python between waits, where a SIGINT/SIGTERM handler runs, so an
+#: interrupt stops a 1e10-sample run within about that time, and leaves little queued to drain.
+IN_FLIGHT_SAMPLES = 1 << 23
 
 _lock = threading.Lock()
 #: Per device index (``None``: the default device): ``{"cl", "ctx", "queue", "device"}``.
@@ -616,21 +623,32 @@ class OpenCLSampler:
             cells = self._edge_args(domain.phi_edges) + self._edge_args(domain.z_edges)
         done = 0
         pending = 0
+        # Launches on the device not yet waited for: (event of its count kernel, samples).
+        queued: collections.deque[tuple[Any, int]] = collections.deque()
+        ahead = 0
         while done < n:
             m = min(chunk, n - done)
+            while queued and ahead + m > IN_FLIGHT_SAMPLES:
+                event, k = queued.popleft()
+                event.wait()  # returns to Python: a pending signal handler runs here
+                ahead -= k
             k_bin(
                 self._queue, (_round_up(-(-m // width), local),), (local,),
                 wx, wy, wz, self._params, *st, key, np.uint64(done), *cells, d_bins,
             )  # fmt: skip
-            self._k_count(
+            event = self._k_count(
                 self._queue, (COUNT_LANES,), (1,),
                 d_bins, np.uint32(m), np.uint32(-(-m // COUNT_LANES)), np.uint32(n_bins), d_hist,
             )  # fmt: skip
+            queued.append((event, m))
+            ahead += m
             done += m
             pending += m
             if pending + chunk > READBACK_EVERY or done >= n:
-                cl.enqueue_copy(self._queue, host, d_hist)
+                cl.enqueue_copy(self._queue, host, d_hist)  # blocking: every launch so far is done
                 total += host.sum(axis=0, dtype=np.int64)
+                queued.clear()
+                ahead = 0
                 pending = 0
                 if done < n:
                     cl.enqueue_fill_buffer(self._queue, d_hist, np.uint32(0), 0, host.nbytes)
