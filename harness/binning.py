@@ -41,6 +41,10 @@ VW = 8
 MAX_CELLS = (1 << 27) - 1
 #: Samples per lane between two read-backs of the device counters (uint32 never overflows).
 READBACK_EVERY = 1 << 31
+#: Samples of one kernel launch (a multiple of :data:`VW`; ~0.04 s on pocl's CPU device): a larger
+#: batch is binned in launches of this size, each waited for, so the host returns to Python (where
+#: a SIGINT/SIGTERM handler runs) between them, and the recheck buffer stays this small.
+LAUNCH_SAMPLES = 1 << 22
 #: Option ``binning = auto`` uses the kernel from this many samples of a check on (or when OpenCL is
 #: already up): below it, importing pyopencl and loading the kernel (~0.3-0.5 s once per process)
 #: costs more than the kernel saves over numpy (~0.03 s per 1e6 samples; benchmarks/bench_overhead.py).
@@ -215,8 +219,21 @@ class Binner:
         return self._cl.Buffer(self._ctx, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=a)
 
     def _run(self, kernel, arrays: list[np.ndarray], scalars: list[Any], n: int) -> np.ndarray:
-        """Bin and count the first ``n`` (a multiple of :data:`VW`) samples of a batch in one
-        launch of :data:`LANES` work-items; the indices to recheck."""
+        """Bin and count the first ``n`` (a multiple of :data:`VW`) samples of a batch in launches of
+        at most :data:`LAUNCH_SAMPLES`; the indices to recheck (the counts are sums, the same
+        whatever the launches)."""
+        step = max(VW, LAUNCH_SAMPLES // VW * VW)
+        parts = []
+        for start in range(0, n, step):
+            m = min(step, n - start)
+            rec = self._launch(kernel, [a[start:start + m] for a in arrays], scalars, m)
+            if len(rec):
+                parts.append(rec + start)
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+    def _launch(self, kernel, arrays: list[np.ndarray], scalars: list[Any], n: int) -> np.ndarray:
+        """Bin and count the first ``n`` (a multiple of :data:`VW`) samples of ``arrays`` in one
+        launch of :data:`LANES` work-items, and wait for it; the indices to recheck."""
         cl, queue = self._cl, self._queue
         self._scratch(n)
         bufs = [self._host_buffer(a) for a in arrays]

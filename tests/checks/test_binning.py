@@ -123,6 +123,31 @@ def test_kernel_histogram_with_failed_mask_equals_domain_histogram(dom: Domain) 
         assert np.array_equal(binning.histogram(dom, wo, none), dom.histogram(wo, none))  # NaN wo binned as numpy does
 
 
+@pytest.mark.parametrize("launch", [8 * 101, 1001], ids=["multiple-of-vw", "rounded-down-to-vw"])
+def test_a_batch_binned_in_several_launches_gives_the_same_counts(monkeypatch, launch: int) -> None:
+    """A batch longer than LAUNCH_SAMPLES is binned in launches (each waited for, so a signal handler
+    runs between them): the same counts, issues and rechecked samples as numpy and as one launch."""
+    dom = lobe_domain(WI, 0.02, 0.05)
+    rng = np.random.default_rng(5)
+    wo, pdf, weight = _batch(dom, rng, channels=3)
+    failed = rng.random(len(wo)) < 0.1
+    ref_counts, ref_issues = check_and_bin(dom, wo, pdf, weight)
+    one = Binner(dom)
+    one.add(wo, pdf, weight)
+    monkeypatch.setattr(binning, "LAUNCH_SAMPLES", launch)
+    launches = []
+    original = Binner._launch
+    monkeypatch.setattr(Binner, "_launch", lambda self, *a: launches.append(a[-1]) or original(self, *a))
+    b = Binner(dom)
+    b.add(wo, pdf, weight)
+    counts, issues = b.result()
+    assert len(launches) == -(-(len(wo) // 8 * 8) // (launch // 8 * 8)) > 10
+    assert set(launches[:-1]) == {launch // 8 * 8}
+    assert np.array_equal(counts, ref_counts) and issues == ref_issues
+    assert np.array_equal(counts, one.result()[0]) and b.rechecked == one.rechecked > 0
+    assert np.array_equal(binning.histogram(dom, wo, failed), dom.numpy_histogram(wo, failed))
+
+
 def test_domains_the_kernel_does_not_bin_go_through_numpy() -> None:
     rotated = Domain(sphere_domain(36, 18).phi_edges, sphere_domain(36, 18).z_edges, kind="grid",
                      frame=mirror_frame(WI))
