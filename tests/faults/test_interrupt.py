@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import junitparser
@@ -105,6 +106,74 @@ def test_interrupted_run_writes_what_finished_marked_interrupted(tmp_path, sig, 
     assert reason in md and ":white_check_mark:" not in md
     summary = stdout.strip().splitlines()[-1]
     assert summary.startswith("bsdfcheck: ") and reason in summary
+
+
+# A quick chi2, then one of 1e10 samples in the OpenCL histogram kernel (40-90 s on pocl's CPU device
+# here; the CPU device, so that a GPU does not finish it before the signal).
+LONG_PLAN = """name = "interrupt-the-kernel"
+adapter = "reference"
+seed = 5
+checks = ["chi2"]
+options = { device = "cpu" }
+
+[[cases]]
+materials = ["ggx:alpha=0.2"]
+samples = 100000
+wi = [[10, 0]]
+
+[[cases]]
+materials = ["ggx:alpha=0.2"]
+samples = 10000000000
+wi = [[45, 30]]
+"""
+#: Seconds from the signal to the exit that the test allows: measured 0.1-0.25 s here (the kernel queue
+#: holds ~0.1 s of work, opencl_backend.IN_FLIGHT_SAMPLES), so generous for a loaded machine; a queue of
+#: every launch up to the next read-back (2^31 samples, 6-20 s here) is over it.
+PROMPT_EXIT_S = 4.0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_a_signal_stops_a_long_opencl_histogram_promptly(tmp_path, sig):
+    """In-process (``--jobs 1``): the signal lands inside a 1e10-sample kernel histogram and the
+    run exits 130 within seconds, not after the queued launches, with the first check written."""
+    from bsdfcheck.reference_impl.opencl_backend import opencl_available, resolve_device
+
+    try:
+        if not opencl_available() or resolve_device("cpu") is None:
+            pytest.skip("no OpenCL CPU device")
+    except LookupError:
+        pytest.skip("no OpenCL CPU device")
+    plan = tmp_path / "plan.toml"
+    plan.write_text(LONG_PLAN)
+    out = tmp_path / "r.json"
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "GITHUB_ACTIONS": ""}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bsdfcheck", "run", str(plan), "--no-progress", "--jobs", "1", "--json", str(out)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("PASS"), first + proc.stderr.read()
+        time.sleep(0.5)  # the long check's kernels are running
+        assert proc.poll() is None
+        proc.send_signal(sig)
+        sent = time.monotonic()
+        rest, err = proc.communicate(timeout=120)
+        waited = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, first + rest + err
+    assert waited < PROMPT_EXIT_S, f"exited {waited:.1f} s after {sig.name}"
+    assert "Traceback" not in err, err
+    d = json.loads(out.read_text())
+    assert d["interrupted"] is True and d["passed"] is False
+    assert d["interrupt_reason"] == f"run interrupted by {sig.name} after 1 of 2 checks"
+    (done,) = d["results"]
+    assert done["samples"] == 100000 and "theta=10.0,phi=0.0" in done["key"] and done["status"] == "passed"
 
 
 def test_interrupt_signals_raise_and_restore():

@@ -233,6 +233,31 @@ def test_histogram_counts_and_chunking(precision: str) -> None:
     assert int(cl.histogram(np.array([0.0, 0.0, -1.0]), 1000, 1, domain)[-1]) == 1000
 
 
+def test_histogram_keeps_a_bounded_queue(monkeypatch) -> None:
+    """At most IN_FLIGHT_SAMPLES are queued (the host waits for the oldest launches and returns to
+    Python between waits, where a SIGINT/SIGTERM handler runs); the counts stay the same."""
+    cl = OpenCLSampler(parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3}))
+    domain = sphere_domain(20, 10)
+    wi = IncidentDirection(30, 0).vector
+    chunk, launches = 1 << 16, 48
+    reference = cl.histogram(wi, chunk * launches, 9, domain)
+    monkeypatch.setattr(ob, "IN_FLIGHT_SAMPLES", 3 * chunk)
+    events, not_done = [], []
+    count = cl._k_count
+
+    def recording_count(*args):
+        # launches before the last 3 queued must be done before another one is enqueued
+        not_done.append(sum(e.command_execution_status != cl._cl.command_execution_status.COMPLETE
+                            for e in events[:-3]))
+        events.append(count(*args))
+        return events[-1]
+
+    monkeypatch.setattr(cl, "_k_count", recording_count)
+    counts = cl.histogram(wi, chunk * launches, 9, domain, chunk=chunk)
+    assert len(events) == launches and not_done == [0] * launches
+    assert np.array_equal(counts, reference)
+
+
 def test_histogram_matches_numpy_binning() -> None:
     """The kernel's binning (polynomial atan2, arithmetic z index) equals Domain.histogram."""
     mat = parse_material({"model": "ggx", "alpha_u": 0.5, "alpha_v": 0.3, "sampling": "vndf"})
