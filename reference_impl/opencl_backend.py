@@ -363,7 +363,6 @@ class OpenCLSampler:
         self.dtype = np.dtype(np.float64 if precision == "float64" else np.float32)
         self._cl, self._ctx, self._queue = _context(self.device)
         self._prog = _program(self.material.model, self.material.sampling, precision, self.device)
-        self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
         self._vector = True if vector is None else bool(vector)
         self._width = vector_width(self.material.model, precision) if self._vector else 1
@@ -371,7 +370,7 @@ class OpenCLSampler:
         self._k_bin_edges = self._cl.Kernel(self._prog, "bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel and its parameters
-        self._pair_kernels: dict[str, Any] = {}  # pdf_kernel, eval_kernel (per-row pdf and eval)
+        self._pair_kernels: dict[str, Any] = {}  # the per-row kernels (sample, pdf, eval; _rows_launch)
         # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
         # placeholder). False only for kernel sources older than the table (benchmarks/bench_kernels.py's
         # baseline), whose bin kernels have no such argument.
@@ -459,7 +458,7 @@ class OpenCLSampler:
         Parameters
         ----------
         wi : (N, 3) array
-            Incident directions (local frame).
+            Incident directions (local frame); or one ``(3,)`` direction for every row.
         u : (N, 2) array
             Random numbers in [0, 1).
 
@@ -471,20 +470,21 @@ class OpenCLSampler:
         """
         wi_r = self._to_real(np.asarray(wi, dtype=np.float64).reshape(-1, 3))
         u_r = self._to_real(np.asarray(u, dtype=np.float64).reshape(-1, 2), unit=True)
-        n = len(wi_r)
-        if len(u_r) != n:
-            raise ValueError(f"wi has {n} rows, u has {len(u_r)}")
+        n = len(u_r)
+        if len(wi_r) not in (1, n):
+            raise ValueError(f"wi has {len(wi_r)} rows, u has {n}")
         if n == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
         wo = np.empty((n, 3), dtype=self.dtype)
         pdf = np.empty(n, dtype=self.dtype)
         weight = np.empty(n, dtype=self.dtype)
-        d_wo, d_pdf, d_w = (self._host_buffer(a, write=True) for a in (wo, pdf, weight))
-        self._k_sample(
-            self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,),
-            self._host_buffer(wi_r), self._host_buffer(u_r), self._params, d_wo, d_pdf, d_w, np.uint32(n),
-        )  # fmt: skip
-        for d, a in ((d_wo, wo), (d_pdf, pdf), (d_w, weight)):
+        one = len(wi_r) == 1
+        # One wi (stride 0): Beckmann VNDF reads its slopes from the table of that wi, as the histogram.
+        st = self._table_args(wi_r[0])[0] if one and self._slope_arg else self._no_table
+        outs = [self._host_buffer(a, write=True) for a in (wo, pdf, weight)]
+        self._rows_launch("sample_kernel", n, (self._host_buffer(wi_r), np.uint32(0 if one else 3),
+                                               self._host_buffer(u_r), self._params, *outs), (st,))
+        for d, a in zip(outs, (wo, pdf, weight)):
             self._read_back(d, a)
         return tuple(a.astype(np.float64, copy=False) for a in (wo, pdf, weight))  # type: ignore[return-value]
 
@@ -523,8 +523,7 @@ class OpenCLSampler:
         self._queue.finish()
 
     def _pair_kernel(self, name: str, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """``name(wi, wi_stride, wo, P, out, n)`` on rows of ``wo`` (``wi``: rows, or one row: stride 0)."""
-        cl = self._cl
+        """``name(wi, wi_stride, wo, P, out, ...)`` on rows of ``wo`` (``wi``: rows, or one row: stride 0)."""
         wo_r = self._to_real(np.asarray(wo, dtype=np.float64).reshape(-1, 3))
         wi_r = self._to_real(np.asarray(wi, dtype=np.float64).reshape(-1, 3))
         n = len(wo_r)
@@ -533,15 +532,27 @@ class OpenCLSampler:
         out = np.empty(n, dtype=self.dtype)
         if n == 0:
             return out.astype(np.float64)
-        kernel = self._pair_kernels.get(name)
-        if kernel is None:
-            kernel = self._pair_kernels[name] = cl.Kernel(self._prog, name)
         stride = np.uint32(3 if len(wi_r) == n and n > 1 else 0)
         d_wi, d_wo, d_out = self._host_buffer(wi_r), self._host_buffer(wo_r), self._host_buffer(out, write=True)
-        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), d_wi, stride, d_wo, self._params, d_out,
-               np.uint32(n))
+        self._rows_launch(name, n, (d_wi, stride, d_wo, self._params, d_out))
         self._read_back(d_out, out)
         return out.astype(np.float64, copy=False)
+
+    def _rows_launch(self, name: str, n: int, args: tuple, after: tuple = ()) -> None:
+        """Launch the per-row kernel pair of ``name`` on ``n`` rows (sampler.cl, "per-row protocol calls"):
+        ``name_vec(*args, nv, *after)`` on the ``nv = n // VW`` full vectors of rows, then the scalar
+        ``name(*args, n, *after, first)`` on the ``n % VW`` rows left, from ``first = VW nv``."""
+        width = vector_width(self.material.model, self.precision)
+        nv = n // width
+        for kname, rows, tail in ((name + "_vec", nv, (np.uint32(nv), *after)),
+                                  (name, n - nv * width, (np.uint32(n), *after, np.uint32(nv * width)))):
+            if rows == 0:
+                continue
+            kernel = self._pair_kernels.get(kname)
+            if kernel is None:
+                kernel = self._pair_kernels[kname] = self._cl.Kernel(self._prog, kname)
+            local = LOCAL_SIZE_VEC if kname.endswith("_vec") else LOCAL_SIZE
+            kernel(self._queue, (_round_up(rows, local),), (local,), *args, *tail)
 
     def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray, table: bool = True) -> np.ndarray:
         """The visible standard-Beckmann slopes ``(x~, y~)`` of the kernel's VNDF sampler (``slope_kernel``).

@@ -310,20 +310,7 @@ INLINE RV gather_rv(__global const REAL *p, IV i)
  * ST (bin kernels, slope_kernel): the Beckmann VNDF slope table of the kernel's wi (host:
  * reference_impl/slope_table.py; beckmann_slope_x_tab); unused by the other models. */
 
-/* The BRDF at (wi, wo) with unit half vector h and d = D(h) (bsdf.ConductorBSDF.eval before its
- * wi_z > 0, wo_z > 0 mask): f = F D G2 / (4 |cos_i| |cos_o|) (Walter et al. 2007, eq. 20) with the
- * height-correlated G2 = chi+(wi.h) chi+(wo.h) / (1 + Lambda(wi) + Lambda(wo)) (Heitz 2014), 0 where
- * G2 = 0; F = P[6].  sample_one and eval_kernel share it. */
-INLINE REAL brdf_of(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, REAL hx, REAL hy, REAL hz, REAL d,
-                    __constant REAL *P)
-{
-    int vis = (wx * hx + wy * hy + wz * hz) > R(0.0) && (ox * hx + oy * hy + oz * hz) > R(0.0);
-    REAL g = vis ? R(1.0) / (R(1.0) + lambda_of(wx, wy, wz, P[4], P[5]) + lambda_of(ox, oy, oz, P[4], P[5])) : R(0.0);
-    REAL f = P[6] * d * g / (R(4.0) * FABSR(wz) * FABSR(oz));
-    return g > R(0.0) ? f : R(0.0);
-}
-
-/* h = normalize(wi + wo), 0 where wi = -wo (docs/math.md 2): pdf_wo and eval_kernel. */
+/* h = normalize(wi + wo), 0 where wi = -wo (docs/math.md 2): pdf_wo (pdf_region_kernel). */
 INLINE void half_of(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, REAL *hx, REAL *hy, REAL *hz)
 {
     REAL sx = wx + ox, sy = wy + oy, sz = wz + oz;
@@ -333,58 +320,175 @@ INLINE void half_of(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, REAL *
     *hz = nn > R(0.0) ? sz / nn : R(0.0);
 }
 
-/* Full conductor sample (bsdf.ConductorBSDF.sample): h, wo = 2 (wi.h) h - wi, pdf and weight =
- * f |cos_o| / pdf, f = F D G2 / (4 |cos_i| |cos_o|) (Walter et al. 2007, eq. 20; height-correlated
- * G2, Heitz 2014); returns ok.  Failed samples: pdf = weight = 0, wo the mirror of wi. */
-INLINE int sample_one(REAL wx, REAL wy, REAL wz, REAL u1, REAL u2, __constant REAL *P,
-                      REAL *ox, REAL *oy, REAL *oz, REAL *pdf_out, REAL *w_out)
+/* ---------------------------------------------------------------- per-row protocol calls ---- */
+/* OpenCLSampler.sample / .pdf / .eval (the reference adapter's protocol calls): rows i of wi (3 i ..;
+ * wi_stride 0: every row takes wi[0 .. 2]), wo, u (2 i ..) -> out[i] by the row functions of
+ * sampler_lanes.cl.  The *_vec kernels take VW rows per work-item (work-item i: rows VW i .. VW i + VW - 1,
+ * loaded as vectors and transposed into one vector per component), the scalar kernels one row per
+ * work-item from row `first` on: the host gives them the n % VW rows that do not fill a vector. */
+#if VW == 16
+#define VLOAD_RV vload16
+#define VSTORE_RV vstore16
+/* rows 16 i .. 16 i + 15 of a (n, 3) array: three vector loads, one shuffle per component */
+INLINE void load3_rv(__global const REAL *p, uint i, RV *x, RV *y, RV *z)
 {
-    REAL ax = P[0], ay = P[1];
-    REAL hx, hy, hz, vx, vy, vz;
-    sample_h(wx, wy, wz, u1, u2, ax, ay, P[2], P[3], (__global const REAL *)0, 0, &hx, &hy, &hz);
-    /* wo from the unnormalized normal, as the histogram path (sample_dir) computes it */
-    int ok = reflect_v(wx, wy, wz, hx, hy, hz, &vx, &vy, &vz);
-    *ox = vx; *oy = vy; *oz = vz;
-#if !MODEL_BLINN
-    /* the unit normal for D, the pdf and G2 (v = 0 stays 0: hz = 0, D = 0, a failed sample); Blinn's
-     * sample_h is unit already (renormalizing would round h_z, which D ~ h_z^B amplifies by B) */
-    REAL nh = SQRTR(hx * hx + hy * hy + hz * hz);
-    REAL inh = nh > R(0.0) ? R(1.0) / nh : R(0.0);
-    hx *= inh; hy *= inh; hz *= inh;
-#endif
-    REAL cos_ih = wx * hx + wy * hy + wz * hz;
-    REAL d = D_of(hx, hy, hz, ax, ay);
-#if SAMPLING_VNDF
-    /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z with (1 + Lambda) wi_z finite (Heitz 2014);
-     * p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
-    REAL denom = one_plus_lambda_cos(wx, wy, wz, P[4], P[5]);
-    REAL ph = cos_ih > R(0.0) ? cos_ih * d / denom : R(0.0);
-    ph = denom > R(0.0) ? ph : R(0.0);
-#else
-    /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
-    REAL ph = d * MAXR(hz, R(0.0));
-#endif
-    REAL pdf = ph / (R(4.0) * FABSR(cos_ih));
-    pdf = ok ? pdf : R(0.0);
-    ok = ok && pdf > R(0.0);
-    pdf = ok ? pdf : R(0.0);
-    REAL f = brdf_of(wx, wy, wz, vx, vy, vz, hx, hy, hz, d, P);
-    *pdf_out = pdf;
-    *w_out = ok ? f * FABSR(vz) / pdf : R(0.0);
-    if (!ok) { *ox = -wx; *oy = -wy; *oz = wz; }  /* failed: mirror of wi, as the oracle */
-    return ok;
+    __global const REAL *q = p + 48 * (size_t)i;
+    RV a = vload16(0, q), b = vload16(1, q), c = vload16(2, q);
+    *x = (RV)(a.s0, a.s3, a.s6, a.s9, a.sc, a.sf, b.s2, b.s5, b.s8, b.sb, b.se, c.s1, c.s4, c.s7, c.sa, c.sd);
+    *y = (RV)(a.s1, a.s4, a.s7, a.sa, a.sd, b.s0, b.s3, b.s6, b.s9, b.sc, b.sf, c.s2, c.s5, c.s8, c.sb, c.se);
+    *z = (RV)(a.s2, a.s5, a.s8, a.sb, a.se, b.s1, b.s4, b.s7, b.sa, b.sd, c.s0, c.s3, c.s6, c.s9, c.sc, c.sf);
 }
+INLINE void store3_rv(__global REAL *p, uint i, RV x, RV y, RV z)
+{
+    __global REAL *q = p + 48 * (size_t)i;
+    vstore16((RV)(x.s0, y.s0, z.s0, x.s1, y.s1, z.s1, x.s2, y.s2, z.s2, x.s3, y.s3, z.s3, x.s4, y.s4, z.s4, x.s5), 0, q);
+    vstore16((RV)(y.s5, z.s5, x.s6, y.s6, z.s6, x.s7, y.s7, z.s7, x.s8, y.s8, z.s8, x.s9, y.s9, z.s9, x.sa, y.sa), 1, q);
+    vstore16((RV)(z.sa, x.sb, y.sb, z.sb, x.sc, y.sc, z.sc, x.sd, y.sd, z.sd, x.se, y.se, z.se, x.sf, y.sf, z.sf), 2, q);
+}
+INLINE void load2_rv(__global const REAL *p, uint i, RV *x, RV *y)
+{
+    __global const REAL *q = p + 32 * (size_t)i;
+    RV a = vload16(0, q), b = vload16(1, q);
+    *x = (RV)(a.even, b.even);
+    *y = (RV)(a.odd, b.odd);
+}
+#else
+#define VLOAD_RV vload8
+#define VSTORE_RV vstore8
+/* VW = 8: lane by lane (slower, correct) */
+INLINE void load3_rv(__global const REAL *p, uint i, RV *x, RV *y, RV *z)
+{
+    __global const REAL *q = p + 3 * VW * (size_t)i;
+    for (int l = 0; l < VW; ++l) { (*x)[l] = q[3 * l]; (*y)[l] = q[3 * l + 1]; (*z)[l] = q[3 * l + 2]; }
+}
+INLINE void store3_rv(__global REAL *p, uint i, RV x, RV y, RV z)
+{
+    __global REAL *q = p + 3 * VW * (size_t)i;
+    for (int l = 0; l < VW; ++l) { q[3 * l] = x[l]; q[3 * l + 1] = y[l]; q[3 * l + 2] = z[l]; }
+}
+INLINE void load2_rv(__global const REAL *p, uint i, RV *x, RV *y)
+{
+    __global const REAL *q = p + 2 * VW * (size_t)i;
+    for (int l = 0; l < VW; ++l) { (*x)[l] = q[2 * l]; (*y)[l] = q[2 * l + 1]; }
+}
+#endif
 
-__kernel void sample_kernel(__global const REAL *wi, __global const REAL *u, __constant REAL *P,
-                            __global REAL *wo, __global REAL *pdf, __global REAL *weight, const uint n)
+/* (1 + Lambda(wi)) wi_z for the VNDF pdf (1 elsewhere) */
+#if SAMPLING_VNDF
+#define DENOM_ROW(x, y, z) olc_row((x), (y), (z), P[4], P[5])
+#else
+#define DENOM_ROW(x, y, z) R(1.0)
+#endif
+
+/* With one wi (wi_stride 0) what depends on wi alone (Lambda(wi), the VNDF denominator) is computed once per
+ * work-item, in the scalar instantiation, and broadcast. */
+__kernel void pdf_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
+                             __constant REAL *P, __global REAL *out, const uint nv)
 {
     uint i = get_global_id(0);
-    if (i >= n) return;
-    REAL ox, oy, oz, p = R(0.0), w = R(0.0);
-    sample_one(wi[3 * i], wi[3 * i + 1], wi[3 * i + 2], u[2 * i], u[2 * i + 1], P, &ox, &oy, &oz, &p, &w);
-    wo[3 * i] = ox; wo[3 * i + 1] = oy; wo[3 * i + 2] = oz;
-    pdf[i] = p;
-    weight[i] = w;
+    if (i >= nv) return;
+    RV wx, wy, wz, den;
+    if (wi_stride) {
+        load3_rv(wi, i, &wx, &wy, &wz);
+        den = DENOM_ROW(wx, wy, wz);
+    } else {
+        REAL w0 = wi[0], w1 = wi[1], w2 = wi[2];
+        wx = (RV)(w0); wy = (RV)(w1); wz = (RV)(w2);
+        den = (RV)(DENOM_ROW(w0, w1, w2));
+    }
+    RV ox, oy, oz;
+    load3_rv(wo, i, &ox, &oy, &oz);
+    VSTORE_RV(pdf_row(wx, wy, wz, ox, oy, oz, P, den), i, out);
+}
+
+__kernel void pdf_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
+                         __constant REAL *P, __global REAL *out, const uint n, const uint first)
+{
+    uint j = first + get_global_id(0);
+    if (j >= n) return;
+    size_t k = (size_t)wi_stride * j;
+    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
+    out[j] = pdf_row(wx, wy, wz, wo[3 * j], wo[3 * j + 1], wo[3 * j + 2], P, DENOM_ROW(wx, wy, wz));
+}
+
+__kernel void eval_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
+                              __constant REAL *P, __global REAL *out, const uint nv)
+{
+    uint i = get_global_id(0);
+    if (i >= nv) return;
+    RV wx, wy, wz, lam;
+    if (wi_stride) {
+        load3_rv(wi, i, &wx, &wy, &wz);
+        lam = lambda_row(wx, wy, wz, P[4], P[5]);
+    } else {
+        REAL w0 = wi[0], w1 = wi[1], w2 = wi[2];
+        wx = (RV)(w0); wy = (RV)(w1); wz = (RV)(w2);
+        lam = (RV)(lambda_row(w0, w1, w2, P[4], P[5]));
+    }
+    RV ox, oy, oz;
+    load3_rv(wo, i, &ox, &oy, &oz);
+    VSTORE_RV(eval_row(wx, wy, wz, ox, oy, oz, P, lam), i, out);
+}
+
+__kernel void eval_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
+                          __constant REAL *P, __global REAL *out, const uint n, const uint first)
+{
+    uint j = first + get_global_id(0);
+    if (j >= n) return;
+    size_t k = (size_t)wi_stride * j;
+    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
+    out[j] = eval_row(wx, wy, wz, wo[3 * j], wo[3 * j + 1], wo[3 * j + 2], P, lambda_row(wx, wy, wz, P[4], P[5]));
+}
+
+/* sample: wi per row (wi_stride 3: sample_h_row, the Beckmann VNDF slopes by Newton) or one wi (wi_stride 0:
+ * sample_h on the uniform wi; Beckmann VNDF reads its slopes from the table ST of that wi, as the histogram
+ * kernels). */
+__kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *u,
+                                __constant REAL *P, __global REAL *wo, __global REAL *pdf, __global REAL *weight,
+                                const uint nv, __global const REAL *ST)
+{
+    uint i = get_global_id(0);
+    if (i >= nv) return;
+    RV u1, u2, wx, wy, wz, lam, den, hx, hy, hz;
+    load2_rv(u, i, &u1, &u2);
+    if (wi_stride) {
+        load3_rv(wi, i, &wx, &wy, &wz);
+        lam = lambda_row(wx, wy, wz, P[4], P[5]);
+        den = DENOM_ROW(wx, wy, wz);
+        sample_h_row(wx, wy, wz, u1, u2, P, &hx, &hy, &hz);
+    } else {
+        REAL w0 = wi[0], w1 = wi[1], w2 = wi[2];
+        wx = (RV)(w0); wy = (RV)(w1); wz = (RV)(w2);
+        lam = (RV)(lambda_row(w0, w1, w2, P[4], P[5]));
+        den = (RV)(DENOM_ROW(w0, w1, w2));
+        sample_h(w0, w1, w2, u1, u2, P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF, &hx, &hy, &hz);
+    }
+    RV ox, oy, oz, p, w;
+    sample_row(wx, wy, wz, hx, hy, hz, P, lam, den, &ox, &oy, &oz, &p, &w);
+    store3_rv(wo, i, ox, oy, oz);
+    VSTORE_RV(p, i, pdf);
+    VSTORE_RV(w, i, weight);
+}
+
+__kernel void sample_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *u,
+                            __constant REAL *P, __global REAL *wo, __global REAL *pdf, __global REAL *weight,
+                            const uint n, __global const REAL *ST, const uint first)
+{
+    uint j = first + get_global_id(0);
+    if (j >= n) return;
+    size_t k = (size_t)wi_stride * j;
+    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
+    REAL hx, hy, hz, ox, oy, oz, p, w;
+    if (wi_stride)
+        sample_h_row(wx, wy, wz, u[2 * j], u[2 * j + 1], P, &hx, &hy, &hz);
+    else
+        sample_h(wx, wy, wz, u[2 * j], u[2 * j + 1], P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF,
+                 &hx, &hy, &hz);
+    sample_row(wx, wy, wz, hx, hy, hz, P, lambda_row(wx, wy, wz, P[4], P[5]), DENOM_ROW(wx, wy, wz),
+               &ox, &oy, &oz, &p, &w);
+    wo[3 * j] = ox; wo[3 * j + 1] = oy; wo[3 * j + 2] = oz;
+    pdf[j] = p;
+    weight[j] = w;
 }
 
 #if MODEL_BECKMANN && SAMPLING_VNDF
@@ -404,21 +508,23 @@ __kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const RE
 #endif
 
 /* The inline math of sampler_lanes.cl on x (n values) for its tests (OpenCLSampler.kernel_math):
- * out[5 i ...] = exp_i(x), expm1_neg_i(min(x, 0)), log_i(x), log1m_i(x), slope_y_of(x) (Beckmann VNDF, else NaN). */
+ * out[6 i ...] = exp_i(x), expm1_neg_i(min(x, 0)), log_i(x), log1m_i(x), slope_y_of(x) (Beckmann VNDF, else NaN),
+ * erfc_i(x). */
 __kernel void math_kernel(__global const REAL *x, __global REAL *out, const uint n)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
     REAL v = x[i];
-    out[5 * i] = exp_i(v);
-    out[5 * i + 1] = expm1_neg_i(MINR(v, R(0.0)));
-    out[5 * i + 2] = log_i(v);
-    out[5 * i + 3] = log1m_i(v);
+    out[6 * i] = exp_i(v);
+    out[6 * i + 1] = expm1_neg_i(MINR(v, R(0.0)));
+    out[6 * i + 2] = log_i(v);
+    out[6 * i + 3] = log1m_i(v);
 #if MODEL_BECKMANN && SAMPLING_VNDF
-    out[5 * i + 4] = slope_y_of(v);
+    out[6 * i + 4] = slope_y_of(v);
 #else
-    out[5 * i + 4] = NAN;  /* Beckmann VNDF only */
+    out[6 * i + 4] = NAN;  /* Beckmann VNDF only */
 #endif
+    out[6 * i + 5] = erfc_i(v);
 }
 
 /* One sample per work-item (bin_sample with T = REAL), its bin stored (failed samples: n_cells).
@@ -552,38 +658,6 @@ INLINE REAL pdf_wo(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, __const
     REAL ph = D_of(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
 #endif
     return ok ? ph / (R(4.0) * FABSR(c)) : R(0.0);
-}
-
-/* Per-row pdf and eval (bsdf.ConductorBSDF.pdf and .eval; the reference adapter's protocol calls):
- * wi[3 i ..], wo[3 i ..] -> out[i].  wi_stride 0: every row takes wi[0 .. 2] (one wi for all rows). */
-__kernel void pdf_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
-                         __constant REAL *P, __global REAL *out, const uint n)
-{
-    uint i = get_global_id(0);
-    if (i >= n) return;
-    size_t k = (size_t)wi_stride * i;
-    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
-#if SAMPLING_VNDF
-    REAL denom = one_plus_lambda_cos(wx, wy, wz, P[4], P[5]);
-#else
-    REAL denom = R(1.0);
-#endif
-    out[i] = pdf_wo(wx, wy, wz, wo[3 * i], wo[3 * i + 1], wo[3 * i + 2], P, denom);
-}
-
-/* f(wi, wo) = brdf_of at h = normalize(wi + wo), 0 unless wi_z > 0 and wo_z > 0 (bsdf.ConductorBSDF.eval). */
-__kernel void eval_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
-                          __constant REAL *P, __global REAL *out, const uint n)
-{
-    uint i = get_global_id(0);
-    if (i >= n) return;
-    size_t k = (size_t)wi_stride * i;
-    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
-    REAL ox = wo[3 * i], oy = wo[3 * i + 1], oz = wo[3 * i + 2];
-    REAL hx, hy, hz;
-    half_of(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
-    REAL f = brdf_of(wx, wy, wz, ox, oy, oz, hx, hy, hz, D_of(hx, hy, hz, P[0], P[1]), P);
-    out[i] = (wz > R(0.0) && oz > R(0.0)) ? f : R(0.0);
 }
 
 /* The tensor Gauss-Legendre rule of harness/integration.py on regions (u0, u1, v0, v1, tag) of the

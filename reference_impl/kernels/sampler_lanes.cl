@@ -210,6 +210,78 @@ INLINE OVL T log1m_i(T u)
     return log_i(w) + (w > R(0.0) ? corr : R(0.0));
 }
 
+/* exp(x) with gradual underflow: below EXP_LO (where exp_i gives 0) exp(x/2)^2 (x/2 exact), so a
+ * subnormal result stays nonzero as the library's (D of Beckmann and Blinn: a value that the division by
+ * pi ax ay hz^4 or the cosines can bring back to a normal one); 0 below about -1416 (true value < 1e-615). */
+INLINE OVL T exp_u_i(T x)
+{
+    TI low = x < EXP_LO;
+    T e = exp_i(low ? R(0.5) * x : x);
+    return low ? e * e : e;
+}
+
+/* erfc(x) for all x, inline (pocl's erfc is out of line, docs/math.md 8).  Double: Sun's fdlibm
+ * s_erf.c (Sun Microsystems 1993; error < 1 ulp there), its four rational approximations all
+ * evaluated and the one of |x|'s interval selected (|x| < 0.84375: 1 - erf with erf = x + x P/Q in
+ * x^2; < 1.25: erx + P/Q in |x| - 1; < 1/0.35 and < 28: exp(-z^2 - 0.5625) exp((z - |x|)(z + |x|) +
+ * R/S) / |x| in 1/x^2, z = |x| with its low 32 bits cleared), exp by exp_i; erfc(-x) = 2 - erfc(x).
+ * Below about 1e-308 (|x| > 26.5) it gives 0 where the library gives a subnormal.  Float: the
+ * Numerical Recipes erfcc (Press et al., 2nd ed., 6.2; fractional error < 1.2e-7).  Tested against
+ * scipy.special.erfc (tests/reference_impl/test_kernel_math.py). */
+#if USE_DOUBLE
+INLINE OVL T erfc_i(T x)
+{
+    T ax = FABS_T(x);
+    T z = x * x;
+    T s1 = ax - R(1.0);
+    T s2 = R(1.0) / z;
+    T p0 = R(1.28379167095512558561e-01) + z * (R(-3.25042107247001499370e-01) + z * (R(-2.84817495755985104766e-02) +
+           z * (R(-5.77027029648944159157e-03) + z * R(-2.37630166566501626084e-05))));
+    T q0 = R(1.0) + z * (R(3.97917223959155352819e-01) + z * (R(6.50222499887672944485e-02) +
+           z * (R(5.08130628187576562776e-03) + z * (R(1.32494738004321644526e-04) + z * R(-3.96022827877536812320e-06)))));
+    T p1 = R(-2.36211856075265944077e-03) + s1 * (R(4.14856118683748331666e-01) + s1 * (R(-3.72207876035701323847e-01) +
+           s1 * (R(3.18346619901161753674e-01) + s1 * (R(-1.10894694282396677476e-01) + s1 * (R(3.54783043256182359371e-02) +
+           s1 * R(-2.16637559486879084300e-03))))));
+    T q1 = R(1.0) + s1 * (R(1.06420880400844228286e-01) + s1 * (R(5.40397917702171048937e-01) +
+           s1 * (R(7.18286544141962662868e-02) + s1 * (R(1.26171219808761642112e-01) + s1 * (R(1.36370839120290507362e-02) +
+           s1 * R(1.19844998467991074170e-02))))));
+    T p2 = R(-9.86494403484714822705e-03) + s2 * (R(-6.93858572707181764372e-01) + s2 * (R(-1.05586262253232909814e+01) +
+           s2 * (R(-6.23753324503260060396e+01) + s2 * (R(-1.62396669462573470355e+02) + s2 * (R(-1.84605092906711035994e+02) +
+           s2 * (R(-8.12874355063065934246e+01) + s2 * R(-9.81432934416914548592e+00)))))));
+    T q2 = R(1.0) + s2 * (R(1.96512716674392571292e+01) + s2 * (R(1.37657754143519042600e+02) +
+           s2 * (R(4.34565877475229228821e+02) + s2 * (R(6.45387271733267880336e+02) + s2 * (R(4.29008140027567833386e+02) +
+           s2 * (R(1.08635005541779435134e+02) + s2 * (R(6.57024977031928170135e+00) + s2 * R(-6.04244152148580987438e-02))))))));
+    T p3 = R(-9.86494292470009928597e-03) + s2 * (R(-7.99283237680523006574e-01) + s2 * (R(-1.77579549177547519889e+01) +
+           s2 * (R(-1.60636384855821916062e+02) + s2 * (R(-6.37566443368389627722e+02) + s2 * (R(-1.02509513161107724954e+03) +
+           s2 * R(-4.83519191608651397019e+02))))));
+    T q3 = R(1.0) + s2 * (R(3.03380607434824582924e+01) + s2 * (R(3.25792512996573918826e+02) +
+           s2 * (R(1.53672958608443695994e+03) + s2 * (R(3.19985821950859553908e+03) + s2 * (R(2.55305040643316442583e+03) +
+           s2 * (R(4.74528541206955367215e+02) + s2 * R(-2.24409524465858183362e+01)))))));
+    TI c0 = ax < R(0.84375), c1 = ax < R(1.25);
+    TI c2 = ax < AS_T((TW)0x4006DB6D00000000L);  /* fdlibm's 1/0.35 (high word 0x4006DB6D) */
+    T y = (c0 ? p0 : (c1 ? p1 : (c2 ? p2 : p3))) / (c0 ? q0 : (c1 ? q1 : (c2 ? q2 : q3)));
+    T e0 = (x < R(0.25)) ? R(1.0) - (x + x * y) : R(0.5) - (x * y + (x - R(0.5)));
+    T erx = R(8.45062911510467529297e-01);
+    T e1 = (x >= R(0.0)) ? (R(1.0) - erx) - y : R(1.0) + (erx + y);
+    T zt = AS_T(AS_TW(ax) & (TW)0xFFFFFFFF00000000L);
+    T ra = exp_i(-zt * zt - R(0.5625)) * exp_i((zt - ax) * (zt + ax) + y) / ax;
+    T e2 = (x > R(0.0)) ? ra : R(2.0) - ra;
+    e2 = (x < R(-6.0)) ? R(2.0) : e2;
+    e2 = (ax >= R(28.0)) ? ((x > R(0.0)) ? R(0.0) : R(2.0)) : e2;
+    return c0 ? e0 : (c1 ? e1 : e2);
+}
+#else
+INLINE OVL T erfc_i(T z)
+{
+    T a = FABS_T(z);
+    T t = R(1.0) / (R(1.0) + R(0.5) * a);
+    T p = R(-1.26551223) + t * (R(1.00002368) + t * (R(0.37409196) + t * (R(0.09678418) + t * (R(-0.18628806) +
+          t * (R(0.27886807) + t * (R(-1.13520398) + t * (R(1.48851587) + t * (R(-0.82215223) + t * R(0.17087277)))))))));
+    T r = t * exp_i(p - a * a);
+    return z < R(0.0) ? R(2.0) - r : r;
+}
+#endif
+
 /* ---------------------------------------------------------------- distributions ------------- */
 /* D(h) and Smith Lambda(w) of each model; the histogram path needs neither (it only bins), the
  * full sample (sample_one in sampler.cl) uses them for pdf and weight. */
@@ -608,4 +680,235 @@ INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global
                          TU idx, uint n_phi, uint n_z)
 {
     return bin_sample_z(wx, wy, wz, P, ST, key + (2UL * idx + 1UL) * GAMMA, n_phi, n_z);
+}
+
+/* ---------------------------------------------------------------- per-row protocol calls ---- */
+/* sample / pdf / eval of rows that each have their own wi (OpenCLSampler.sample, .pdf, .eval: the
+ * reference adapter's protocol calls; bsdf.ConductorBSDF.sample, .pdf, .eval), written for lanes of
+ * rows: wi is a T here, not a uniform REAL, and every transcendental is inline (exp_i, exp_u_i, log_i,
+ * erfc_i), so the vector instantiation (VW rows per work-item: the *_vec kernels of sampler.cl) does
+ * not fall back to pocl's one-lane-at-a-time library calls (docs/math.md 8); the scalar instantiation
+ * (T = REAL) takes the rows that do not fill a vector, with the same expressions. */
+
+/* D(h) of the rows (D_of with exp_u_i / log_i instead of the library exp / log). */
+INLINE OVL T D_row(T hx, T hy, T hz, REAL ax, REAL ay)
+{
+#if MODEL_GGX
+    return D_of(hx, hy, hz, ax, ay);
+#elif MODEL_BECKMANN
+    /* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (docs/math.md 2), as D_of */
+    TI pos = hz > R(0.0);
+    T hzs = pos ? hz : R(1.0);
+    pos = pos & (hzs * hzs * hzs * hzs > R(0.0));
+    T e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
+    return pos ? exp_u_i(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
+#else
+    /* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B (Ashikhmin & Shirley 2000; docs/math.md 2), as D_of */
+    T hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
+    T b = s > R(0.0) ? (ax * hx2 + ay * hy2) / s : R(0.5) * (ax + ay);
+    TI pos = hz > R(0.0);
+    REAL norm = SQRTR((ax + R(2.0)) * (ay + R(2.0))) / TWO_PI_R;
+    return pos ? norm * exp_u_i(b * log_i(pos ? hz : R(1.0))) : R(0.0);
+#endif
+}
+
+/* Smith Lambda(w) and (1 + Lambda(w)) w_z of the rows (lambda_of, one_plus_lambda_cos; GGX: the same
+ * functions, Beckmann and Blinn with erfc_i and exp_i). */
+INLINE OVL T lambda_row(T wx, T wy, T wz, REAL ax, REAL ay)
+{
+#if MODEL_GGX
+    return lambda_of(wx, wy, wz, ax, ay);
+#else
+    /* a = 1/sqrt(q), Lambda = -erfc(a)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014, eq. 84; docs/math.md 3) */
+    T q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
+    T a = R(1.0) / SQRT_T(q);
+    T lam = R(-0.5) * erfc_i(a) + exp_i(-a * a) / (R(2.0) * a * SQRT_PI_R);
+    return q > R(0.0) ? MAXR(lam, R(0.0)) : R(0.0);
+#endif
+}
+
+INLINE OVL T olc_row(T wx, T wy, T wz, REAL ax, REAL ay)
+{
+#if MODEL_GGX
+    return one_plus_lambda_cos(wx, wy, wz, ax, ay);
+#else
+    /* (1 + Lambda) wz = wz erfc(-a)/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84; 1 + erf(a) =
+     * erfc(-a)) */
+    T s = SQRT_T((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
+    T a = s > R(0.0) ? wz / s : (T)(INFINITY);
+    T tail = s > R(0.0) ? s * exp_i(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
+    return wz * R(0.5) * erfc_i(-a) + tail;
+#endif
+}
+
+/* h = normalize(wi + wo), 0 where wi = -wo (docs/math.md 2), as half_of. */
+INLINE OVL void half_row(T wx, T wy, T wz, T ox, T oy, T oz, T *hx, T *hy, T *hz)
+{
+    T sx = wx + ox, sy = wy + oy, sz = wz + oz;
+    T nn = SQRT_T(sx * sx + sy * sy + sz * sz);
+    TI pos = nn > R(0.0);
+    *hx = pos ? sx / nn : R(0.0);
+    *hy = pos ? sy / nn : R(0.0);
+    *hz = pos ? sz / nn : R(0.0);
+}
+
+/* The BRDF at unit h with d = D(h) and lam_i = Lambda(wi), as brdf_of: f = F D G2 / (4 |cos_i| |cos_o|)
+ * (Walter et al. 2007, eq. 20), G2 = chi+(wi.h) chi+(wo.h) / (1 + Lambda(wi) + Lambda(wo)) (Heitz 2014);
+ * 0 where G2 = 0. */
+INLINE OVL T brdf_row(T wx, T wy, T wz, T ox, T oy, T oz, T hx, T hy, T hz, T d, T lam_i, __constant REAL *P)
+{
+    TI vis = ((wx * hx + wy * hy + wz * hz) > R(0.0)) & ((ox * hx + oy * hy + oz * hz) > R(0.0));
+    T g = vis ? R(1.0) / (R(1.0) + lam_i + lambda_row(ox, oy, oz, P[4], P[5])) : R(0.0);
+    T f = P[6] * d * g / (R(4.0) * FABS_T(wz) * FABS_T(oz));
+    return g > R(0.0) ? f : R(0.0);
+}
+
+/* pdf(wi, wo) as pdf_wo (bsdf.ConductorBSDF.pdf; docs/math.md 2); denom = (1 + Lambda(wi)) wi_z (VNDF). */
+INLINE OVL T pdf_row(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T denom)
+{
+    T hx, hy, hz;
+    half_row(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
+    T c = wx * hx + wy * hy + wz * hz;
+    TI ok = (wz > R(0.0)) & (oz > R(0.0)) & (c > R(0.0));
+#if SAMPLING_VNDF
+    T ph = denom > R(0.0) ? c * D_row(hx, hy, hz, P[0], P[1]) / denom : R(0.0);
+#elif MODEL_BLINN
+    /* p(h) = norm h_z^(B+1) in one power (distributions.AshikhminShirley.pdf_h) */
+    T hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
+    T b = s > R(0.0) ? (P[0] * hx2 + P[1] * hy2) / s : R(0.5) * (P[0] + P[1]);
+    REAL norm = SQRTR((P[0] + R(2.0)) * (P[1] + R(2.0))) / TWO_PI_R;
+    T ph = hz > R(0.0) ? norm * exp_u_i((b + R(1.0)) * log_i(hz > R(0.0) ? hz : R(1.0))) : R(0.0);
+#else
+    T ph = D_row(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
+#endif
+    return ok ? ph / (R(4.0) * FABS_T(c)) : R(0.0);
+}
+
+/* f(wi, wo), 0 unless wi_z > 0 and wo_z > 0 (bsdf.ConductorBSDF.eval); lam_i = Lambda(wi). */
+INLINE OVL T eval_row(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T lam_i)
+{
+    T hx, hy, hz;
+    half_row(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
+    T f = brdf_row(wx, wy, wz, ox, oy, oz, hx, hy, hz, D_row(hx, hy, hz, P[0], P[1]), lam_i, P);
+    return ((wz > R(0.0)) & (oz > R(0.0))) ? f : R(0.0);
+}
+
+#if MODEL_BECKMANN && SAMPLING_VNDF
+/* beckmann_slope_x for a stretched (cos_i, sin_i) per row: the same start and SLOPE_NEWTON Newton steps
+ * (Jakob 2014; docs/math.md 2), with erfc_i, exp_i and log_i (erf = 1 - erfc: only the start and the
+ * normalization 1 + erf(c), where its absolute error of 1 ulp of 1 is that of the sum). */
+INLINE OVL T beckmann_slope_x_row(T cos_i, T sin_i, T u)
+{
+    T tan_i = cos_i > R(0.0) ? sin_i / cos_i : (T)(INFINITY);
+    T cot_i = sin_i > R(0.0) ? cos_i / sin_i : (T)(INFINITY);
+    T tt = FIN(tan_i) ? tan_i : R(0.0);
+    T ts = tt / SQRT_PI_R;
+    T erfc_c = erfc_i(cot_i);
+    T upper = R(1.0) - erfc_c;
+    T ec = ts * exp_i(-(cot_i * cot_i));
+    T norm = R(1.0) + upper + ec;
+    TI lower = u <= R(0.5);
+    T tgt = (lower ? u : R(1.0) - u) * norm;
+    T b0 = upper - (R(1.0) + upper) * (R(1.0) - erfc_i(SQRT_T(-log_i(u))));
+    T x = erfinv_poly(b0);
+    x = MINR(((b0 > R(-1.0)) & (x > SLOPE_XMIN)) ? x : SLOPE_XMIN, SLOPE_XMAX);
+    T xl = cot_i - SQRT_T(tgt / ec);
+    x = (!lower & FIN(xl) & ((xl > x) | (x >= cot_i))) ? xl : x;
+    for (int k = 0; k < SLOPE_NEWTON; ++k) {
+        T e = exp_i(-x * x);
+        T ef = erfc_i(lower ? -x : x);
+        T m = lower ? ef + ts * e : (ef - erfc_c) + (ec - ts * e);
+        T d = TWO_OVER_SQRT_PI_R * e * (R(1.0) - tt * x);
+        T g = log_i(m / tgt);
+        T xn = x - (lower ? g : -g) * m / d;
+        xn = (xn < cot_i) ? xn : R(0.5) * (x + cot_i);
+        x = FIN(xn) ? xn : x;
+    }
+    return (u > R(0.0)) ? x : (T)(-INFINITY);
+}
+#endif
+
+/* sample_h for a wi per row (the same formulas; NDF and Blinn do not depend on wi). */
+INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T *hx, T *hy, T *hz)
+{
+    REAL ax = P[0], ay = P[1];
+#if SAMPLING_VNDF
+    /* wi stretched to unit roughness (stretch_wi; Heitz 2014, section 5) */
+    T sx = ax * wx, sy = ay * wy;
+    T inv = R(1.0) / SQRT_T(sx * sx + sy * sy + wz * wz);
+    T wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
+#if MODEL_GGX
+    /* Dupuy & Benyoub 2023, as sample_h */
+    T c, s;
+    sincos_2pi(u1, &c, &s);
+    T z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
+    T st = SQRT_T(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
+    T hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
+    *hx = ax * hsx; *hy = ay * hsy; *hz = MAXR(hsz, R(0.0));
+#else
+    /* Jakob 2014, as sample_h (the Newton slope solve) */
+    T sin_i = SQRT_T(wsx * wsx + wsy * wsy), cos_i = wsz;
+    T slope_x = beckmann_slope_x_row(cos_i, sin_i, u1);
+    T slope_y = slope_y_of(u2);
+    TI sp = sin_i > R(0.0);
+    T cphi = sp ? wsx / sin_i : R(1.0);
+    T sphi = sp ? wsy / sin_i : R(0.0);
+    T mx = -(cphi * slope_x - sphi * slope_y) * ax;
+    T my = -(sphi * slope_x + cphi * slope_y) * ay;
+    TI fin = FIN(mx) & FIN(my);
+    *hx = fin ? mx : R(0.0); *hy = fin ? my : R(0.0); *hz = fin ? R(1.0) : R(0.0);
+#endif
+#else
+    sample_h(R(0.0), R(0.0), R(1.0), u1, u2, ax, ay, P[2], P[3], (__global const REAL *)0, 0, hx, hy, hz);
+#endif
+}
+
+/* reflect_v for a wi per row. */
+INLINE OVL TI reflect_row(T wx, T wy, T wz, T hx, T hy, T hz, T *ox, T *oy, T *oz)
+{
+    T c = wx * hx + wy * hy + wz * hz;
+#if MODEL_BLINN
+    T k = R(2.0) * c;
+#else
+    T k = R(2.0) * c / (hx * hx + hy * hy + hz * hz);
+#endif
+    T vx = k * hx - wx, vy = k * hy - wy, vz = k * hz - wz;
+    TI ok = (vz > R(0.0)) & (c > R(0.0)) & FIN(vx) & FIN(vy) & FIN(vz);
+    *ox = vx; *oy = vy; *oz = vz;
+    return (wz > R(0.0)) & ok;
+}
+
+/* The full conductor sample from the sampled normal v (sample_h / sample_h_row), as sample_one of the
+ * scalar kernels did: wo = 2 (wi.h) h - wi, pdf and weight = f |cos_o| / pdf (Walter et al. 2007, eq. 20;
+ * height-correlated G2, Heitz 2014); lam_i = Lambda(wi), denom = (1 + Lambda(wi)) wi_z (VNDF).  Failed
+ * samples: pdf = weight = 0, wo the mirror of wi. */
+INLINE OVL void sample_row(T wx, T wy, T wz, T hx, T hy, T hz, __constant REAL *P, T lam_i, T denom,
+                           T *ox, T *oy, T *oz, T *pdf_out, T *w_out)
+{
+    T vx, vy, vz;
+    TI ok = reflect_row(wx, wy, wz, hx, hy, hz, &vx, &vy, &vz);
+#if !MODEL_BLINN
+    /* the unit normal for D, the pdf and G2 (Blinn's sample_h is unit already) */
+    T nh = SQRT_T(hx * hx + hy * hy + hz * hz);
+    T inh = nh > R(0.0) ? R(1.0) / nh : R(0.0);
+    hx *= inh; hy *= inh; hz *= inh;
+#endif
+    T cos_ih = wx * hx + wy * hy + wz * hz;
+    T d = D_row(hx, hy, hz, P[0], P[1]);
+#if SAMPLING_VNDF
+    /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z (Heitz 2014); p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
+    T ph = cos_ih > R(0.0) ? cos_ih * d / denom : R(0.0);
+    ph = denom > R(0.0) ? ph : R(0.0);
+#else
+    /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
+    T ph = d * MAXR(hz, R(0.0));
+#endif
+    T pdf = ph / (R(4.0) * FABS_T(cos_ih));
+    pdf = ok ? pdf : R(0.0);
+    ok = ok & (pdf > R(0.0));
+    pdf = ok ? pdf : R(0.0);
+    T f = brdf_row(wx, wy, wz, vx, vy, vz, hx, hy, hz, d, lam_i, P);
+    *pdf_out = pdf;
+    *w_out = ok ? f * FABS_T(vz) / pdf : R(0.0);
+    *ox = ok ? vx : -wx; *oy = ok ? vy : -wy; *oz = ok ? vz : wz;
 }
