@@ -39,18 +39,35 @@ if TYPE_CHECKING:
 
 #: The reference adapter's own material keys, beyond the model's (module docstring).
 OWN_KEYS = ("backend", "precision", "shadowing")
-#: The protocol calls that the float64 OpenCL kernels (``sample_kernel``, ``pdf_kernel``, ``eval_kernel``
-#: of reference_impl/kernels/sampler.cl) answer faster than FastConductor, per (model, sampling).
-#: Measured at 1e6 rows on pocl's CPU device (2 cores, load ~1.5; seconds kernel / numpy): GGX NDF
-#: sample 0.053 / 0.146, pdf 0.009 / 0.027, eval 0.010 / 0.042; GGX VNDF 0.041 / 0.176, 0.009 / 0.032,
-#: 0.012 / 0.043; Beckmann NDF pdf 0.014 / 0.037. Not listed, slower in the kernel: what needs the
-#: library's erfc, erf, exp or log per row (pocl calls them one lane at a time, docs/math.md 8):
-#: Beckmann and Blinn eval (Lambda) 0.19-0.25 / 0.07-0.08, Beckmann VNDF pdf 0.096 / 0.043 and
-#: sample 1.36 / 0.43 (Newton on the slope CDF), Blinn pdf 0.044 / 0.036 and sample 0.32 / 0.17.
+#: The protocol calls that the float64 OpenCL kernels (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` and their
+#: ``_vec`` forms of reference_impl/kernels/sampler.cl: VW rows per work-item, inline exp/log/erfc) answer faster
+#: than FastConductor, per (model, sampling). Measured at 1e6 rows on pocl's CPU device (2 cores, load 4-5;
+#: seconds kernel / numpy, medians of 3 interleaved runs; "1": one wi for every row, as the weight and furnace
+#: checks pass it):
+#:
+#: ============== =========== =========== =========== =========== =========== ===========
+#: model          sample      sample 1    pdf         pdf 1       eval        eval 1
+#: ============== =========== =========== =========== =========== =========== ===========
+#: GGX NDF        0.090/0.376 0.057/0.537 0.017/0.073 0.020/0.127 0.035/0.109 0.026/0.254
+#: GGX VNDF       0.068/0.537 0.063/0.680 0.026/0.102 0.021/0.168 0.032/0.117 0.027/0.252
+#: Beckmann NDF   0.103/0.493 0.073/0.563 0.025/0.089 0.023/0.138 0.060/0.252 0.058/0.346
+#: Beckmann VNDF  0.343/1.718 0.043/0.664 0.030/0.122 0.018/0.094 0.028/0.156 0.035/0.230
+#: Blinn          0.077/0.462 0.058/0.475 0.011/0.046 0.018/0.135 0.051/0.244 0.046/0.286
+#: ============== =========== =========== =========== =========== =========== ===========
+#:
+#: Every call is faster in the kernel (Beckmann VNDF sample with one wi reads the histogram's slope table,
+#: per-row wi solves by Newton in the lanes). Not listed although faster, because they miss
+#: tests/reference_impl/test_protocol_kernels.py's sample tolerances on its extreme rows: Beckmann VNDF sample
+#: (wi_z of 5e-324 and 2.2e-308: wo off by up to 0.02; the table at the special u: pdf 2e-5) and Blinn sample
+#: (exponent -1.9 at wi_z 1e-100: 5 failed samples that the oracle takes; exponent 1e7: pdf 1.1e-9, one ulp of
+#: the sampled h_z raised to the power 1e7).
+_ALL_CALLS = frozenset({"sample", "pdf", "eval"})
 KERNEL_CALLS: dict[tuple[str, str], frozenset[str]] = {
-    ("ggx", "ndf"): frozenset({"sample", "pdf", "eval"}),
-    ("ggx", "vndf"): frozenset({"sample", "pdf", "eval"}),
-    ("beckmann", "ndf"): frozenset({"pdf"}),
+    ("ggx", "ndf"): _ALL_CALLS,
+    ("ggx", "vndf"): _ALL_CALLS,
+    ("beckmann", "ndf"): _ALL_CALLS,
+    ("beckmann", "vndf"): frozenset({"pdf", "eval"}),
+    ("blinn", "ndf"): frozenset({"pdf", "eval"}),
 }
 #: Fewest rows for which a protocol call takes the kernel (below, a launch's overhead does not pay).
 KERNEL_MIN_ROWS = 4096
@@ -99,7 +116,7 @@ class ReferenceAdapter:
     def sample(self, wi: np.ndarray, u: np.ndarray):
         """Protocol ``sample`` (float64: the kernel or numpy, :meth:`_kernel_for`)."""
         cl = self._kernel_for("sample", len(u))
-        return self._calls.sample(wi, u) if cl is None else cl.sample(wi, u)
+        return self._calls.sample(wi, u) if cl is None else cl.sample(_one_wi(wi), u)
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """Protocol ``pdf`` (float64: the kernel or numpy, :meth:`_kernel_for`)."""

@@ -60,6 +60,9 @@ LOCAL_SIZE_VEC = 64
 COUNT_LANES = 16
 #: Largest ``chunk``: the bin buffer of a launch holds 4 bytes per sample.
 MAX_CHUNK = 1 << 24
+#: Fewest rows of a one-``wi`` Beckmann VNDF :meth:`OpenCLSampler.sample` that build the slope table of that
+#: ``wi`` (about 12 ms in numpy; the per-row Newton solve costs about 0.3 us per row more than the table).
+TABLE_MIN_ROWS = 1 << 16
 #: Counts are read back (and the device counters reset) at most every this many samples, so a
 #: uint32 counter never overflows.
 READBACK_EVERY = 1 << 31
@@ -479,12 +482,17 @@ class OpenCLSampler:
         pdf = np.empty(n, dtype=self.dtype)
         weight = np.empty(n, dtype=self.dtype)
         one = len(wi_r) == 1
+        m = self.material
+        if (one and n > 1 and n < TABLE_MIN_ROWS and m.model == "beckmann" and m.sampling == "vndf"
+                and self.stretched_angles(wi_r[0]) not in self._slope_buffers):
+            # building the table does not pay for few rows: the per-row Newton solve
+            wi_r, one = np.ascontiguousarray(np.broadcast_to(wi_r, (n, 3))), False
         # One wi (stride 0): Beckmann VNDF reads its slopes from the table of that wi, as the histogram.
         st = self._table_args(wi_r[0])[0] if one and self._slope_arg else self._no_table
         outs = [self._host_buffer(a, write=True) for a in (wo, pdf, weight)]
         self._rows_launch("sample_kernel", n, (self._host_buffer(wi_r), np.uint32(0 if one else 3),
                                                self._host_buffer(u_r), self._params, *outs), (st,))
-        for d, a in zip(outs, (wo, pdf, weight)):
+        for d, a in zip(outs, (wo, pdf, weight), strict=True):
             self._read_back(d, a)
         return tuple(a.astype(np.float64, copy=False) for a in (wo, pdf, weight))  # type: ignore[return-value]
 
@@ -586,13 +594,13 @@ class OpenCLSampler:
 
         Returns
         -------
-        (N, 5) float64 array
-            Columns ``exp(x)``, ``expm1(min(x, 0))``, ``log(x)``, ``log1p(-x)`` and ``erfinv(2 x - 1)``
-            as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
-            ``slope_y_of``; docs/math.md 8).
+        (N, 6) float64 array
+            Columns ``exp(x)``, ``expm1(min(x, 0))``, ``log(x)``, ``log1p(-x)``, ``erfinv(2 x - 1)`` and
+            ``erfc(x)`` as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
+            ``slope_y_of``, ``erfc_i``; docs/math.md 8).
         """
         x_r = np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel(), dtype=self.dtype)
-        return self._rows_kernel("math_kernel", x_r, 5)
+        return self._rows_kernel("math_kernel", x_r, 6)
 
     def _rows_kernel(self, name: str, rows: np.ndarray, width: int, before: tuple = (),
                      after: tuple = ()) -> np.ndarray:

@@ -1,10 +1,11 @@
-"""The inline exp / expm1 / log / log1p(-u) / erfinv(2u - 1) of the OpenCL kernel (sampler_lanes.cl)
+"""The inline exp / expm1 / log / log1p(-u) / erfinv(2u - 1) / erfc of the OpenCL kernel (sampler_lanes.cl)
 against numpy and scipy in float64, over the whole input range the kernel uses, tails included.
 
 Bounds in ulps (eps = 2^-52 float64, 2^-23 float32) of the reference's magnitude; measured on pocl's
 CPU device: exp, expm1, log, log1p(-u) <= 1.0 (float64) / 0.7 (float32); erfinv(2u - 1) <= 3.5
 (float64, Wichura's AS 241) / 2.0 (float32, Giles 2010; relative to the float64 erfinv of the same
-float32 input) (docs/math.md 8).
+float32 input) (docs/math.md 8); erfc (fdlibm s_erf.c, float64) <= ERFC_ULPS over the range Lambda and the
+Beckmann VNDF slope solve use.
 """
 
 from __future__ import annotations
@@ -20,6 +21,11 @@ if not ob.opencl_available():
 EPS = {"float64": 2.0**-52, "float32": 2.0**-23}
 ELEMENTARY_ULPS = 2.0
 ERFINV_ULPS = {"float64": 6.0, "float32": 4.0}
+#: erfc_i (float64, fdlibm s_erf.c with exp_i) in ulps of a reference accurate to ~1 ulp (_erfc_ref) where the
+#: value is a normal number (measured 3.9, at x = 1.31, the reference's own error included); and its relative error against scipy.special.erfc itself, whose own error grows to
+#: ~260 ulps (6e-14) in the far tail (Cephes' exp(-x*x) with x*x rounded; measured 5.7e-14)
+ERFC_ULPS = 5.0
+ERFC_SCIPY_RTOL = 1e-13
 #: the domain where exp_i is accurate (EXP_LO, EXP_HI in sampler_lanes.cl)
 EXP_RANGE = {"float64": (-708.0, 709.0), "float32": (-87.0, 88.0)}
 
@@ -97,3 +103,34 @@ def test_log1m_and_slope_y(precision: str) -> None:
     err = _ulps(out[nz, 4], y[nz], eps)
     assert np.max(err) <= ERFINV_ULPS[precision], f"worst u {u[nz][np.argmax(err)]}: {err.max():.3g} ulps"
     assert out[u == 0.0, 4][0] == -np.inf and out[u == 1.0, 4][0] == np.inf and out[u == 0.5, 4][0] == 0.0
+
+
+def _erfc_ref(x: np.ndarray) -> np.ndarray:
+    """erfc to ~1 ulp: scipy's erfc for x <= 1/2 (values >= 0.47, from 1 - erf or its negative-side sum), else
+    erfcx(x) exp(-x^2) with x^2 = h^2 + (x - h)(x + h), h = x with its low 32 bits cleared (h^2 exact)."""
+    h = (x.view(np.uint64) & np.uint64(0xFFFFFFFF00000000)).view(np.float64)
+    with np.errstate(all="ignore"):
+        tail = special.erfcx(x) * np.exp(-h * h) * np.exp(-(x - h) * (x + h))
+    return np.where(x > 0.5, tail, special.erfc(x))
+
+
+def test_erfc() -> None:
+    """erfc_i (float64) within ERFC_ULPS of _erfc_ref and ERFC_SCIPY_RTOL of scipy.special.erfc on [-30, 30]
+    (dense, both signs, every interval boundary of fdlibm's rationals, tiny |x|: the range of Lambda's erfc(a)
+    and (1 + Lambda) cos's erfc(-a)) where the value is a normal number; below, in [0, the value]; exact 0 from
+    28 on, 2 below -6, 1 at 0, and 0 / 2 at +-inf."""
+    cl, eps = _sampler("float64"), EPS["float64"]
+    edges = np.array([0.25, 0.84375, 1.25, 2.857142857142857, 6.0, 26.5, 28.0])
+    near = (edges[:, None] * (1.0 + np.array([-4, -1, 0, 1, 4])[None, :] * eps)).ravel()
+    x = np.concatenate([np.linspace(-30.0, 30.0, 600_001), np.geomspace(1e-300, 30.0, 20_001), near])
+    x = np.concatenate([x, -x])
+    out = cl.kernel_math(x)[:, 5]
+    ref = _erfc_ref(x)
+    normal = ref > 2.2250738585072014e-308
+    err = _ulps(out[normal], ref[normal], eps)
+    assert np.max(err) <= ERFC_ULPS, f"worst x {x[normal][np.argmax(err)]}: {err.max():.3g} ulps"
+    rel = np.abs(out[normal] / special.erfc(x[normal]) - 1.0)
+    assert np.max(rel) <= ERFC_SCIPY_RTOL, f"against scipy: {rel.max():.3g}"
+    assert np.all(out[~normal] >= 0.0) and np.all(out[~normal] <= ref[~normal] + 1e-300)
+    edge = cl.kernel_math(np.array([0.0, 28.0, 40.0, -6.5, -40.0, np.inf, -np.inf]))[:, 5]
+    assert list(edge) == [1.0, 0.0, 0.0, 2.0, 2.0, 0.0, 2.0]

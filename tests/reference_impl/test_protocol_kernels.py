@@ -1,7 +1,7 @@
 """The float64 kernels of the reference adapter's protocol calls against the oracle (ConductorBSDF, numpy).
 
-``OpenCLSampler.sample`` / ``.pdf`` / ``.eval`` (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` of
-reference_impl/kernels/sampler.cl) per model and sampling mode, on random rows (per-row ``wi``, both
+``OpenCLSampler.sample`` / ``.pdf`` / ``.eval`` (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` and their
+``_vec`` forms, VW rows per work-item, of reference_impl/kernels/sampler.cl) per model and sampling mode, on random rows (per-row ``wi``, both
 hemispheres, cosines uniform and log-uniform down to 1e-6) and on extreme rows (the stability check's
 materials: roughness 1e-4 and 2, Blinn exponents -1.9 and 1e7, anisotropy 1000:1; ``cos theta`` of 0,
 1e-6, 1e-100, the smallest normal and subnormal float64, and 1: stability's probes). Stated tolerances
@@ -117,20 +117,31 @@ def test_pdf_and_eval_agree_with_oracle(material: dict) -> None:
         _assert_close("eval (one wi)", cl.eval(w1, wo), ref.eval(np.broadcast_to(w1, wo.shape).copy(), wo))
 
 
-@pytest.mark.parametrize("material", [m for m in MATERIALS + EXTREME if m["model"] == "ggx"], ids=_mid)
-def test_sample_with_per_row_wi_agrees_with_oracle(material: dict) -> None:
-    """sample per row (the calls the adapter sends to the kernel: GGX): equal failed masks, wo, pdf, weight."""
+def _kernel_sample(m: dict) -> bool:
+    from bsdfcheck.adapters.reference import KERNEL_CALLS
+
+    return "sample" in KERNEL_CALLS.get((m["model"], m.get("sampling", "ndf")), frozenset())
+
+
+@pytest.mark.parametrize("one_wi", [False, True], ids=["per-row-wi", "one-wi"])
+@pytest.mark.parametrize("material", [m for m in MATERIALS + EXTREME if _kernel_sample(m)], ids=_mid)
+def test_sample_agrees_with_oracle(material: dict, one_wi: bool) -> None:
+    """sample per row (the models whose sample the adapter sends to the kernel), with a wi per row or one wi for
+    every row (stride 0; Beckmann VNDF then reads the slope table of that wi, as the histogram kernels):
+    equal failed masks, wo, pdf, weight."""
     mat = parse_material(material)
     ref = ConductorBSDF(mat)
     cl = ob.OpenCLSampler(mat, "float64")
     rng = np.random.default_rng(9)
     wi = np.concatenate([_random_dirs(rng, 20_000), np.repeat(_extreme_dirs(), 50, axis=0)])
+    if one_wi:
+        wi = np.repeat(_random_dirs(rng, 1), 1 << 16, axis=0)  # >= TABLE_MIN_ROWS rows: the table path
     u = rng.random((len(wi), 2))
     u[:12] = [[0.0, 0.0], [0.0, 0.5], [0.5, 0.0], [0.25, 1.0 - 2.0**-53], [1.0 - 2.0**-53, 0.5], [0.75, 2.0**-53],
               [0.5, 0.5], [0.1, 1e-12], [0.9, 1.0 - 1e-12], [0.3, 0.7], [0.6, 0.2], [0.0, 1.0 - 2.0**-53]]
     with np.errstate(all="ignore"):
         wo0, p0, w0 = ref.sample(wi, u)
-        wo, p, w = cl.sample(wi, u)
+        wo, p, w = cl.sample(wi[:1] if one_wi else wi, u)
     assert np.all(np.isfinite(wo)) and np.all(np.isfinite(p)) and np.all(np.isfinite(w))
     assert np.all(p >= 0.0) and np.all(w >= 0.0)
     ok0, ok = p0 > 0, p > 0
@@ -149,9 +160,10 @@ def test_sample_with_per_row_wi_agrees_with_oracle(material: dict) -> None:
     assert np.all(wo[~ok] == wo0[~ok])  # the mirror of wi
 
 
-def test_the_adapter_takes_the_kernel_only_where_listed() -> None:
+def test_the_adapter_takes_the_kernel_only_where_listed(monkeypatch: pytest.MonkeyPatch) -> None:
     """GGX's calls from KERNEL_MIN_ROWS rows go to the kernel (values within RTOL of the oracle); small
-    calls, backend=numpy and a replaced ``_calls`` (the oracle) stay bitwise numpy."""
+    calls, backend=numpy, a replaced ``_calls`` (the oracle) and a call not in KERNEL_CALLS stay numpy."""
+    from bsdfcheck.adapters import reference
     from bsdfcheck.adapters.reference import KERNEL_MIN_ROWS, ReferenceAdapter
 
     material = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05}
@@ -172,4 +184,8 @@ def test_the_adapter_takes_the_kernel_only_where_listed() -> None:
         np.testing.assert_array_equal(slow.pdf(wi, wo), oracle.pdf(wi, wo))
     separable = ReferenceAdapter(dict(material, shadowing="separable"))
     assert separable._kernel_for("eval", n) is None
-    assert ReferenceAdapter({"model": "blinn", "exponent_u": 10, "exponent_v": 100})._kernel_for("eval", n) is None
+    blinn = {"model": "blinn", "exponent_u": 10, "exponent_v": 100}
+    assert ReferenceAdapter(blinn)._kernel_for("eval", n) is not None
+    monkeypatch.setitem(reference.KERNEL_CALLS, ("blinn", "ndf"), frozenset({"pdf"}))
+    listed = ReferenceAdapter(blinn)
+    assert listed._kernel_for("eval", n) is None and listed._kernel_for("pdf", n) is not None
