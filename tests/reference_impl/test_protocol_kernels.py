@@ -1,7 +1,8 @@
 """The float64 kernels of the reference adapter's protocol calls against the oracle (ConductorBSDF, numpy).
 
 ``OpenCLSampler.sample`` / ``.pdf`` / ``.eval`` (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` and their
-``_vec`` forms, VW rows per work-item, of reference_impl/kernels/sampler.cl) per model and sampling mode, on random rows (per-row ``wi``, both
+``_vec`` forms, VW rows per work-item, of reference_impl/kernels/sampler.cl) per model and sampling mode, on
+random rows (per-row ``wi``, both
 hemispheres, cosines uniform and log-uniform down to 1e-6) and on extreme rows (the stability check's
 materials: roughness 1e-4 and 2, Blinn exponents -1.9 and 1e7, anisotropy 1000:1; ``cos theta`` of 0,
 1e-6, 1e-100, the smallest normal and subnormal float64, and 1: stability's probes). Stated tolerances
