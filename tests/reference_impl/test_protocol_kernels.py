@@ -11,7 +11,7 @@ materials: roughness 1e-4 and 2, Blinn exponents -1.9 and 1e7, anisotropy 1000:1
 - the zero masks (``pdf > 0``, ``eval > 0``, failed samples) are equal, and the kernels give no NaN,
   Inf or negative value where the oracle's is finite;
 - ``pdf`` and ``eval``: relative error <= :data:`RTOL` = 1e-9 wherever the oracle's value is a normal
-  number (above 1e-290; the max measured 1.6e-11, Beckmann VNDF, from the library's ``erf``/``erfc`` in
+  number (above 1e-290; the max measured 3.4e-13, Beckmann VNDF 0.001/1.0, inline ``erfc_i`` in
   ``(1 + Lambda) cos``); below, where a value underflows, an absolute 1e-300;
 - ``sample``: the tolerances of tests/reference_impl/test_opencl.py (``wo`` 1e-11, pdf 1e-9,
   weight 1e-8; measured <= 2e-14, 3e-13, 4e-12), here with per-row ``wi``; except ``wo``, pdf and weight of
