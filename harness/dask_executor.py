@@ -27,11 +27,14 @@ import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import BadInputError
-from .executor import Task, error_result, run_task, usable_cpus, worker_memo
+from .executor import StopRequested, Task, error_result, run_task, usable_cpus, worker_memo
 from .results import CheckResult
+
+if TYPE_CHECKING:
+    from threading import Event
 
 #: How ``--executor`` may be spelled (the message of a bad value).
 EXECUTOR_FORMS = "local | dask | dask://HOST:PORT"
@@ -196,10 +199,11 @@ class DaskExecutor(Executor):
         return self.client.submit(dask_finish, task, *parts, key=self._key("finish"), pure=False)
 
     def run_tasks(self, tasks: Sequence[Task], on_result: Callable[[CheckResult], None] | None = None,
-                  window: int | None = None) -> list[CheckResult]:
+                  window: int | None = None, stop: Event | None = None) -> list[CheckResult]:
         """Run ``tasks``; results (and ``on_result`` calls) keep their order, as in
         :func:`bsdfcheck.executor.run_tasks`. At most ``window`` tasks (default 4 per worker) are
-        submitted and unfinished at once; on Ctrl-C the finished results are handed over in order
+        submitted and unfinished at once; on Ctrl-C (or once ``stop`` is set, polled every 0.1 s:
+        :class:`~bsdfcheck.executor.StopRequested`) the finished results are handed over in order
         and the outstanding ones are cancelled."""
         from distributed import KilledWorker, wait
 
@@ -230,7 +234,13 @@ class DaskExecutor(Executor):
             while emitted < n:
                 if not inflight:
                     raise RuntimeError("DaskExecutor.run_tasks: tasks without results and nothing to run")
-                done, _ = wait(list(inflight), return_when="FIRST_COMPLETED")
+                if stop is not None and stop.is_set():
+                    raise StopRequested()
+                try:
+                    done, _ = wait(list(inflight), timeout=None if stop is None else 0.1,
+                                   return_when="FIRST_COMPLETED")
+                except TimeoutError:  # only with a stop event: poll it again
+                    continue
                 for fut in done:
                     i = inflight.pop(fut)
                     try:

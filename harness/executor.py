@@ -31,6 +31,7 @@ from .results import CheckResult, IncidentDirection, Status, with_details
 
 if TYPE_CHECKING:
     from concurrent.futures import ProcessPoolExecutor
+    from threading import Event
 
 
 @dataclass(frozen=True)
@@ -609,6 +610,17 @@ def _window_for(executor: Executor) -> int:
     return 2 * int(workers)
 
 
+class StopRequested(KeyboardInterrupt):
+    """The ``stop`` event of :func:`run_tasks` was set: the run stops at a task boundary, as on Ctrl-C
+    (:func:`bsdfcheck.runner.run_plan` raises :class:`~bsdfcheck.runner.RunInterrupted` with the partial run)."""
+
+    #: How :func:`bsdfcheck.runner.run_plan` names the cause in ``interrupt_reason``.
+    signal_name = "a stop request"
+
+    def __init__(self) -> None:
+        super().__init__("stop requested")
+
+
 def run_tasks(
     tasks: Iterable[Task],
     executor: Executor | None = None,
@@ -617,6 +629,7 @@ def run_tasks(
     window: int | None = None,
     on_progress: Callable[[int], None] | None = None,
     on_task_progress: Callable[[int, int], None] | None = None,
+    stop: Event | None = None,
 ) -> list[CheckResult]:
     """Run tasks on ``executor`` (serial by default); results keep the order of ``tasks``.
 
@@ -638,6 +651,11 @@ def run_tasks(
     pool turns each lost task into an error result. An executor with a ``run_tasks(tasks, on_result,
     window)`` method of its own (:class:`bsdfcheck.dask_executor.DaskExecutor`) runs the list itself, with
     the same order and result contract.
+
+    ``stop``: once the event is set the loop raises :class:`StopRequested` (a ``KeyboardInterrupt``,
+    handled as Ctrl-C is) at the next task boundary: in-process before the next task starts, on a
+    pool or Dask at the next poll; the finished results are handed to ``on_result`` first and the
+    pending tasks are dropped (the service's job cancel and shutdown: docs/service.md, "Jobs").
     """
     tasks = list(tasks)
     own = executor is None
@@ -645,10 +663,13 @@ def run_tasks(
     try:
         own_loop = getattr(executor, "run_tasks", None)
         if callable(own_loop):  # an executor with its own loop (bsdfcheck.dask_executor.DaskExecutor)
-            return own_loop(tasks, on_result, window)
+            return own_loop(tasks, on_result, window) if stop is None else own_loop(tasks, on_result, window,
+                                                                                    stop=stop)
         if isinstance(executor, SerialExecutor):
             results = []
             for i, t in enumerate(tasks):  # one at a time, for progress
+                if stop is not None and stop.is_set():
+                    raise StopRequested()
                 progress = on_progress
                 if on_task_progress is not None:
                     progress = functools.partial(_both, on_progress, on_task_progress, i)
@@ -658,7 +679,7 @@ def run_tasks(
                 results.append(r)
             return results
         return _Scheduler(tasks, executor, on_result, window or _window_for(executor), on_progress,
-                          on_task_progress).run()
+                          on_task_progress, stop).run()
     finally:
         if own:
             executor.shutdown()
@@ -678,8 +699,10 @@ class _Scheduler:
 
     def __init__(self, tasks: list[Task], executor: Executor, on_result: Callable[[CheckResult], None] | None,
                  window: int, on_progress: Callable[[int], None] | None = None,
-                 on_task_progress: Callable[[int, int], None] | None = None):
+                 on_task_progress: Callable[[int, int], None] | None = None,
+                 stop: Event | None = None):
         self.tasks = tasks
+        self.stop = stop
         self.ex = executor
         self.pool = executor if isinstance(executor, WorkerPool) else None
         self.on_result = on_result
@@ -840,6 +863,8 @@ class _Scheduler:
         n = len(self.tasks)
         try:
             while self.emitted < n:
+                if self.stop is not None and self.stop.is_set():
+                    raise StopRequested()
                 if not self._fill():
                     self._recover([])
                     continue

@@ -176,6 +176,7 @@ def run_plan(
     check_adapters: bool = True,
     memo: dict[Any, Any] | None = None,
     task_timeout: float | None = None,
+    stop: threading.Event | None = None,
 ) -> RunResult:
     """Run every task of ``plan`` and return the :class:`RunResult` (results in task order).
 
@@ -209,12 +210,15 @@ def run_plan(
         Seconds one task may run when no ``executor`` is given; the tasks then run in worker
         processes (even for ``jobs == 1``) and a task past its time is killed and reported as an
         error (:class:`bsdfcheck.executor.WorkerPool`).
+    stop : threading.Event, optional
+        Set from another thread to stop the run at the next task boundary, as Ctrl-C does
+        (:func:`bsdfcheck.executor.run_tasks`; the service's job cancel and shutdown).
 
     Raises
     ------
     RunInterrupted
-        On Ctrl-C (or a :class:`SignalInterrupt`); it carries the partial run, marked
-        ``interrupted``. Worker processes of an executor made here are terminated, not waited for.
+        On Ctrl-C (or a :class:`SignalInterrupt`, or once ``stop`` is set); it carries the partial run,
+        marked ``interrupted``. Worker processes of an executor made here are terminated, not waited for.
     """
     own = executor is None
     # Made before the preflight: a worker pool's fork server imports the modules meanwhile.
@@ -242,7 +246,8 @@ def run_plan(
                              harness_version=__version__, runtime_s=time.perf_counter() - t0, created=created)
 
         try:
-            run_tasks(todo, ex, collect, memo=memo, on_progress=on_progress, on_task_progress=on_task_progress)
+            run_tasks(todo, ex, collect, memo=memo, on_progress=on_progress, on_task_progress=on_task_progress,
+                      stop=stop)
         except KeyboardInterrupt as exc:
             if own:
                 stop_executor(ex)

@@ -136,7 +136,7 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
     from ..results import RunResult
     from . import pages
     from .archive import ArchiveRefused, extract_report
-    from .jobs import JobRequestError, JobRunner, parse_job_request
+    from .jobs import STATUSES, JobCancelError, JobRequestError, JobRunner, parse_job_request
 
     cfg = config or ServiceConfig()
     url = db.normalize_url(db_url)
@@ -418,24 +418,76 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
         job_id = await run_in_threadpool(jobs.submit, p.project_id, req)
         return JSONResponse({"id": job_id, "status": "queued", "url": f"/api/v1/jobs/{job_id}"}, status_code=202)
 
-    @app.get("/api/v1/jobs/{job_id}", tags=["jobs"])
-    def get_job(request: Request, job_id: int) -> dict[str, Any]:
-        """A job's status (queued, running, done, failed), progress and, when done, its run."""
+    def job_json(j: Any, project: str) -> dict[str, Any]:
+        return {"id": j.id, "project": project, "status": j.status, "done": j.done, "total": j.total,
+                "run": j.run_id, "run_url": pages.run_url(project, j.run_id) if j.run_id else None,
+                "error": j.error, "request": j.request, "created": j.created.isoformat() if j.created else None,
+                "started": j.started.isoformat() if j.started else None,
+                "finished": j.finished.isoformat() if j.finished else None,
+                "cancel_requested": jobs.cancel_requested(j.id), "url": f"/api/v1/jobs/{j.id}"}
+
+    def load_job(request: Request, job_id: int, need: str) -> tuple[Principal, Project]:
+        """Authorize ``need`` on the job's project (404: no such job, or another project's)."""
         with Session(engine) as s:
             j = s.get(db.JobRow, job_id)
             proj = project_by_id(s, j.project_id) if j is not None else None
-            job = None if j is None or proj is None else {
-                "id": j.id, "project": proj.name, "status": j.status, "done": j.done, "total": j.total,
-                "run": j.run_id, "run_url": pages.run_url(proj.name, j.run_id) if j.run_id else None,
-                "error": j.error, "request": j.request, "created": j.created.isoformat() if j.created else None,
-                "started": j.started.isoformat() if j.started else None,
-                "finished": j.finished.isoformat() if j.finished else None}
         # authorized with no session open (see who)
-        if job is None or proj is None:
+        if proj is None:
             who(request, "read", None)
             raise HTTPException(404, "not found")
-        who(request, "read", proj)
+        return who(request, need, proj)
+
+    @app.get("/api/v1/jobs", tags=["jobs"])
+    def list_jobs(request: Request, project: str | None = None, status: str | None = None, limit: int = 50,
+                  offset: int = 0) -> dict[str, Any]:
+        """The project's jobs, newest first; ``status``: one or several (comma-separated) of queued,
+        running, done, failed, cancelled. ``limit``/``offset`` and ``project`` as for ``/api/v1/runs``."""
+        wanted = None if status is None else sorted({x.strip() for x in status.split(",") if x.strip()})
+        if wanted is not None and (not wanted or set(wanted) - set(STATUSES)):
+            raise HTTPException(422, f"status {status!r}: one or several (comma-separated) of {', '.join(STATUSES)}")
+        proj = read_project(request, project) if project is not None else who(request, "read", None)[1]
+        limit = max(1, min(limit, 1000))
+        where = [db.JobRow.project_id == proj.id]
+        if wanted is not None:
+            where.append(db.JobRow.status.in_(wanted))
+        with Session(engine) as s:
+            rows = s.scalars(select(db.JobRow).where(*where).order_by(db.JobRow.created.desc(), db.JobRow.id.desc())
+                             .limit(limit).offset(max(offset, 0))).all()
+            total = s.scalar(select(func.count()).select_from(db.JobRow).where(*where)) or 0
+            listed = [job_json(j, proj.name) for j in rows]
+        return {"project": proj.name, "total": total, "jobs": listed}
+
+    @app.get("/api/v1/jobs/{job_id}", tags=["jobs"])
+    def get_job(request: Request, job_id: int) -> dict[str, Any]:
+        """A job's status (queued, running, done, failed, cancelled), progress and, when done, its run."""
+        _, proj = load_job(request, job_id, "read")
+        with Session(engine) as s:
+            j = s.get(db.JobRow, job_id)
+            job = None if j is None else job_json(j, proj.name)
+        if job is None:
+            raise HTTPException(404, "not found")
         return job
+
+    @app.post("/api/v1/jobs/{job_id}/cancel", tags=["jobs"], responses={
+        200: {"description": "the job was queued: it is cancelled and never runs"},
+        202: {"description": "the job is running: it stops at its next check boundary and becomes cancelled"},
+        409: {"description": "the job has ended (done, failed or cancelled)"}})
+    def cancel_job(request: Request, job_id: int) -> Any:
+        """Cancel a job (admin): a queued job becomes ``cancelled`` at once; a running one stops at its next
+        check boundary (``cancel_requested`` meanwhile), keeps its ``done`` count and records no run."""
+        _, proj = load_job(request, job_id, "admin")
+        try:
+            now = jobs.cancel(job_id)
+        except JobCancelError as exc:
+            raise HTTPException(409, str(exc)) from None
+        except KeyError:
+            raise HTTPException(404, "not found") from None
+        with Session(engine) as s:
+            j = s.get(db.JobRow, job_id)
+            job = None if j is None else job_json(j, proj.name)
+        if job is None:
+            raise HTTPException(404, "not found")
+        return JSONResponse(job, status_code=200 if now == "cancelled" else 202)
 
     # --- pages --------------------------------------------------------------------------
     def html(text: str, csp: str | None = None) -> HTMLResponse:
