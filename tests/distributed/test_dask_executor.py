@@ -210,3 +210,35 @@ def test_task_timeout_and_bad_chunk_sizes_are_bad_input():
     for bad in ("10", "abc", "0"):
         r = run_cli("check", "--material", "ggx:alpha=0.3", "--samples", "1000", "--chunk-samples", bad)
         assert r.returncode == 2 and "--chunk-samples" in r.stderr, r.stderr
+
+
+def test_a_stop_event_stops_a_run_on_the_cluster_and_cancels_the_outstanding_tasks(cluster):
+    """``run_plan(stop=...)`` (the service's job cancel and shutdown) on a Dask executor."""
+    import threading
+
+    from bsdfcheck.dask_executor import make_dask_executor, parse_executor
+    from bsdfcheck.plans import plan_from_dict
+    from bsdfcheck.runner import RunInterrupted, run_plan
+
+    n = 40
+    plan = plan_from_dict({"name": "stop-me", "adapter": "reference", "materials": ["ggx:alpha_u=0.3,alpha_v=0.3"],
+                           "wi": [[i * 2, 7 * i] for i in range(n)], "checks": ["pdf-integral"], "samples": 2000,
+                           "seed": 4})
+    stop, seen, set_at = threading.Event(), [], []
+
+    def on_result(r):
+        seen.append(r)
+        if len(seen) == 2:
+            set_at.append(time.monotonic())
+            stop.set()
+
+    ex = make_dask_executor(parse_executor(cluster.url))
+    try:
+        with pytest.raises(RunInterrupted) as info:
+            run_plan(plan, executor=ex, on_result=on_result, stop=stop)
+        latency = time.monotonic() - set_at[0]
+    finally:
+        ex.shutdown()
+    partial = info.value.partial
+    assert partial.interrupted and 2 <= len(partial.results) == len(seen) < n, len(partial.results)
+    assert latency < 5.0, latency
