@@ -4,7 +4,8 @@
   dashboard, uploaded reports;
 - :mod:`.auth`: project-scoped tokens (roles ``read``, ``write``, ``admin``; argon2 hashes);
 - :mod:`.archive`: safe extraction of uploaded report archives;
-- :mod:`.jobs`: plans run on the server (``POST /api/v1/jobs``) through :func:`bsdfcheck.runner.run_plan`;
+- :mod:`.jobs`: plans run on the server (``POST /api/v1/jobs``) through :func:`bsdfcheck.runner.run_plan`,
+  listed and cancelled;
 - :mod:`.pages`: the dashboard pages, rendered from the database on each request;
 - :mod:`.config`: ``serve.toml`` (limits, the adapters jobs may name);
 - :mod:`.client`: the ``--upload`` client (standard library only);

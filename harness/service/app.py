@@ -424,7 +424,8 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
                 "error": j.error, "request": j.request, "created": j.created.isoformat() if j.created else None,
                 "started": j.started.isoformat() if j.started else None,
                 "finished": j.finished.isoformat() if j.finished else None,
-                "cancel_requested": jobs.cancel_requested(j.id), "url": f"/api/v1/jobs/{j.id}"}
+                "cancel_requested": j.status == "running" and jobs.cancel_requested(j.id),
+                "url": f"/api/v1/jobs/{j.id}"}
 
     def load_job(request: Request, job_id: int, need: str) -> tuple[Principal, Project]:
         """Authorize ``need`` on the job's project (404: no such job, or another project's)."""

@@ -82,12 +82,17 @@ def test_no_thread_checks_out_a_second_connection(tmp_path, results_json):
             check_id = (await get(f"/api/v1/checks/{key}/history")).json()["history"][0]["check_id"]
             for path in ("/api/v1/health", "/api/v1/runs", f"/api/v1/runs/{run_id}", "/api/v1/jobs/999999",
                          "/api/v1/runs/999999", "/", "/p/alpha/", f"/p/alpha/runs/{run_id}",
-                         f"/p/alpha/checks/{check_id}"):
+                         f"/p/alpha/checks/{check_id}", "/api/v1/jobs", "/api/v1/jobs?status=done,cancelled"):
                 r = await get(path)
                 assert r.status_code == (404 if "999999" in path else 200), (path, r.status_code)
+            for job_id, code in ((job.json()["id"], 409), (999999, 404)):  # cancel: ended, no such job
+                before = len(nested)
+                r = await client.post(f"/api/v1/jobs/{job_id}/cancel")
+                nested_by_path[f"cancel {job_id}"] = len(nested) - before
+                assert r.status_code == code, r.text
             unauthorized = await get(f"/api/v1/runs/{run_id}", headers={"Authorization": "Bearer nope"})
             assert unauthorized.status_code == 401
 
     asyncio.run(requests())
-    assert len(nested_by_path) >= 12
+    assert len(nested_by_path) >= 16
     assert not nested, (nested, {p: n for p, n in nested_by_path.items() if n})

@@ -102,6 +102,7 @@ def test_cancel_a_queued_and_a_running_job_and_list_them(server, tokens):
     assert done["status"] == "done", done
     never = _get(server, read, queued_id)
     assert never["status"] == "cancelled" and never["started"] is None and never["done"] == 0 and never["run"] is None
+    assert never["error"] == "cancelled before it started" and never["cancel_requested"] is False
 
     # a finished job cannot be cancelled: 409 with the reason
     for job_id, status in ((after_id, "done"), (queued_id, "cancelled"), (long_id, "cancelled")):
