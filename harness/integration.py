@@ -27,6 +27,7 @@ check can tell "the harness could not reach its accuracy" from "the BSDF is wron
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -125,10 +126,15 @@ class CellIntegrals:
         }
 
 
+@functools.lru_cache(maxsize=8)
 def _gl_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1] (computed once per order; read-only arrays)."""
     x, w = leggauss(order)
     # Map to [0, 1].
-    return 0.5 * (x + 1.0), 0.5 * w
+    x, w = 0.5 * (x + 1.0), 0.5 * w
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
 
 
 def _quarters(regions: np.ndarray) -> np.ndarray:
@@ -182,17 +188,49 @@ class _Evaluator:
             self.region_fn = None  # not available: numpy from now on
         out = np.empty(len(regions))
         step = max(1, self.batch_points // per)
+        tensor = type(self.domain).points is Domain.points  # the (phi, s) grids: nodes by axis
         for start in range(0, len(regions), step):
             part = regions[start : start + step]
-            ux, vx, tags, ww = _rule_on(part, self.order)
-            wo, jac = self.domain.points(ux.ravel(), vx.ravel(), tags.ravel())
-            vals = np.asarray(self.pdf_fn(wo), dtype=np.float64)
+            if tensor:
+                wo, jac, ww = _tensor_points(self.domain, part, self.order)
+            else:
+                ux, vx, tags, ww = _rule_on(part, self.order)
+                wo, jac = self.domain.points(ux.ravel(), vx.ravel(), tags.ravel())
+            vals = np.asarray(self.pdf_fn(wo), dtype=np.float64).reshape(jac.shape)
             with np.errstate(invalid="ignore", over="ignore"):
                 # A zero measure (a degenerate node) contributes nothing, whatever the pdf says there.
-                vals = np.where(jac > 0.0, vals * jac, 0.0).reshape(ux.shape)
+                vals = np.where(jac > 0.0, vals * jac, 0.0).reshape(ww.shape)
             self.evaluations += vals.size
             out[start : start + step] = np.sum(vals * ww, axis=1)
         return out
+
+
+def _tensor_points(domain: Domain, regions: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_rule_on` and :meth:`Domain.points` of the ``(phi, s)`` grids, axis by axis.
+
+    The tensor rule's nodes of a region take ``order`` values along each axis, and the point of
+    node ``(i, j)`` is ``(s_j cos u_i, s_j sin u_i, z_j)`` with ``z_j = tag (1 - v_j^2)``: the
+    cosines, sines, ``z`` and ``s`` are computed once per axis value and repeated out to the nodes
+    (the same operations on the same operands, so the same values as :meth:`Domain.points` on every
+    node; tests/test_integration.py). Flat arrays throughout: numpy's broadcasting over axes of
+    length ``order`` costs ~10x a flat operation. Returns the world directions ``(R order^2, 3)``,
+    the measure ``2 v`` and the weights ``du dv``, both ``(R, order^2)``.
+    """
+    x, w = _gl_rule(order)
+    r = len(regions)
+    u0, u1, v0, v1, tag = regions.T
+    du = (u1 - u0)[:, None]
+    dv = (v1 - v0)[:, None]
+    uu = u0[:, None] + du * x[None, :]  # (R, order): the u of node (i, .)
+    vv = v0[:, None] + dv * x[None, :]  # (R, order): the v of node (., j)
+    ww = ((w[:, None] * w[None, :])[None] * (du * dv)[:, :, None]).reshape(r, -1)
+    z = tag[:, None] * (1.0 - vv * vv)  # Domain.points, per v
+    s = np.tile(np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0)), (1, order)).ravel()  # node (i, j): s_j
+    pts = np.empty((r * order * order, 3))
+    np.multiply(s, np.repeat(np.cos(uu).ravel(), order), out=pts[:, 0])  # node (i, j): u_i
+    np.multiply(s, np.repeat(np.sin(uu).ravel(), order), out=pts[:, 1])
+    pts[:, 2] = np.tile(z, (1, order)).ravel()
+    return Domain.from_local(domain, pts), np.tile(2.0 * vv, (1, order)), ww
 
 
 def _contributions(values, errors, n: float) -> tuple[np.ndarray, float]:

@@ -57,6 +57,10 @@ WI_MAX_THETA = 1.56  # rad; beyond it W(wi) / wi_z is not computed (the bound us
 POWER = 0.8
 DEFENSIVE = 0.1
 CHUNK = 1 << 18
+#: Nodes per call of the weak furnace's numpy integrand: its ~20 temporaries of a batch stay in the
+#: allocator's reused memory (the integrator's default 2^19 nodes take fresh pages every call, ~1.5x
+#: the time); the values do not depend on the batch (elementwise formulas, per-region sums).
+WEAK_BATCH = 1 << 15
 
 
 def _distribution_of(ctx: CheckContext):
@@ -151,7 +155,7 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
         if memo is not None and memo_key is not None and key in memo:
             total, total_error = memo[key]
         else:
-            integ = integrate_cells(integrand, domain, n_acc, max_level=6)
+            integ = integrate_cells(integrand, domain, n_acc, max_level=6, batch_points=WEAK_BATCH)
             total, total_error = integ.total, integ.total_error
             if memo is not None and memo_key is not None:
                 memo[key] = (total, total_error)

@@ -283,12 +283,15 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tally: _
     f_all = adapter.eval(pw, probe_wo)
     cuts = np.cumsum([0] + [len(probed(st, hit)) for st, hit in zip(states, hits, strict=True)])
     per_wi = len(specs) // max(len(wis), 1)
+    # The continuity of every slice without a cached outcome at this floor, in one batch (the same outcomes).
+    reused = [hit is not None and hit["jump_floor"] == tally.jump_floor for hit in hits]  # the outcome's floor
+    need = [k for k, r in enumerate(reused) if not r]
+    fresh_cont = dict(zip(need, _continuity_all([states[k] for k in need], tally.jump_floor), strict=True))
     for k, (st, hit, key, a, b) in enumerate(zip(states, hits, keys, cuts[:-1], cuts[1:], strict=True)):
         p2, f = p2_all[a:b], f_all[a:b]
         if hit is not None:  # the grid's probes, the fresh random ones, the fixed probes
             p2, f = (np.concatenate([c[0], x, c[1]]) for c, x in zip(hit["probed"], (p2, f), strict=True))
-        reuse = hit is not None and hit["jump_floor"] == tally.jump_floor  # the outcome's floor
-        outcome = _probe_evaluated(st, tally, p2, f, hit["continuity"] if hit is not None and reuse else None)
+        outcome = _probe_evaluated(st, tally, p2, f, hit["continuity"] if reused[k] else fresh_cont[k])
         if cache is not None and hit is None:
             g, n_s, nr = st["n_grid_live"], st["n_s"], st["n_random"]
             cache[key] = {
@@ -479,6 +482,88 @@ def _continuity(st: dict[str, Any], jump_floor: float) -> dict[str, Any]:
                      "probe": f"continuity along u{col + axis + 1} at cos theta_i = {cos_i:.3g}"
                               + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")}))
     return {"noise": noises, "discontinuities": found}
+
+
+def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[str, Any]]:
+    """:func:`_continuity` of many slices at once: ``[_continuity(st, jump_floor) for st in sts]``.
+
+    The grids of all slices are stacked and the jitter, the stencils' steps and their jump flags
+    (:func:`_jumps`'s formula) are computed in a few array operations over a leading slice axis
+    instead of ~30 small ones per slice; the same operations on the same rows, so the same outcomes
+    (tests/checks/test_stability_memo.py compares them). Examples are built as there.
+    """
+    if not sts:
+        return []
+    ax, _grid, outer, _nudged, _graze, _labels = _probe_grid()
+    n_ax, n_sl = len(ax), len(sts)
+    n_g, n_out = n_ax * n_ax, len(outer) * n_ax
+    g_wo = np.stack([st["wo"][:n_g] for st in sts]).reshape(n_sl, n_ax, n_ax, 3)
+    g_live = np.stack([st["live"][:n_g] for st in sts]).reshape(n_sl, n_ax, n_ax)
+    # Precision noise: how far wo moves when u moves by one float32 ulp (stencil points only), per axis.
+    jitter = []
+    noises: list[list[float]] = [[] for _ in sts]
+    for axis in (0, 1):
+        rows = [slice(st["n_main"] + axis * n_out, st["n_main"] + (axis + 1) * n_out) for st in sts]
+        nud = np.stack([st["wo"][r] for st, r in zip(sts, rows, strict=True)])
+        nud_live = np.stack([st["live"][r] for st, r in zip(sts, rows, strict=True)])
+        base = (g_wo[:, outer] if axis == 0 else g_wo[:, :, outer]).reshape(n_sl, n_out, 3)
+        base_live = (g_live[:, outer] if axis == 0 else g_live[:, :, outer]).reshape(n_sl, n_out)
+        j = np.linalg.norm(nud - base, axis=-1)
+        j = np.where(base_live & nud_live, j, np.nan)
+        jitter.append(j.reshape((n_sl, len(outer), n_ax) if axis == 0 else (n_sl, n_ax, len(outer))))
+        has = np.any(np.isfinite(j), axis=1)
+        top = np.fmax.reduce(j, axis=1)  # np.nanmax where a value is finite
+        for i in np.flatnonzero(has):
+            noises[i].append(float(top[i]))
+    # Continuity at the interior special values, along u1 (u2 fixed) and along u2 (u1 fixed):
+    # stencils (slice, axis, special, row, 5, 3) with their noise (slice, axis, special, row).
+    ks = [k for k in range(len(U_SPECIALS)) if 2 * DELTA <= U_SPECIALS[k] <= 1.0 - 2 * DELTA]
+    pos = {int(o): i for i, o in enumerate(outer)}
+    st_wo = np.empty((n_sl, 2, len(ks), n_ax, 5, 3))
+    st_live = np.empty((n_sl, 2, len(ks), n_ax, 5), dtype=bool)
+    noise = np.empty((n_sl, 2, len(ks), n_ax))
+    for m, k in enumerate(ks):
+        c = 5 * k + 2
+        sl = slice(c - 2, c + 3)
+        cols = [pos[c + o] for o in (-2, -1, 1, 2)]
+        st_wo[:, 0, m] = g_wo[:, sl].transpose(0, 2, 1, 3)
+        st_live[:, 0, m] = g_live[:, sl].transpose(0, 2, 1)
+        j0 = jitter[0][:, cols]
+        noise[:, 0, m] = np.nanmax(np.where(np.isfinite(j0), j0, 0.0), axis=1)
+        st_wo[:, 1, m] = g_wo[:, :, sl]
+        st_live[:, 1, m] = g_live[:, :, sl]
+        j1 = jitter[1][:, :, cols]
+        noise[:, 1, m] = np.nanmax(np.where(np.isfinite(j1), j1, 0.0), axis=2)
+    flat = (n_sl * 2 * len(ks) * n_ax,)
+    jumps = _jumps(st_wo.reshape(flat + (5, 3)), st_live.reshape(flat + (5,)), jump_floor,
+                   noise.reshape(flat)).reshape(noise.shape)
+    out = []
+    for i, st in enumerate(sts):
+        material, wi, u0 = st["material"], st["wi"], st["u0"]
+        col = 0 if u0 is None else 1  # the column of the 2D sample's first number
+        cos_i = float(wi[2])
+        found: list[tuple[int, dict[str, Any]]] = []
+        for axis in (0, 1):
+            for m, k in enumerate(ks):
+                jump = jumps[i, axis, m]
+                if not np.any(jump):
+                    continue
+                j = int(np.flatnonzero(jump)[0])
+                uu = [float(U_SPECIALS[k]), float(ax[j])] if axis == 0 else [float(ax[j]), float(U_SPECIALS[k])]
+                if u0 is not None:
+                    uu = [u0, *uu]
+                stencil = st_wo[i, axis, m, j]
+                nz = noise[i, axis, m]
+                steps = np.linalg.norm(np.diff(stencil, axis=0), axis=-1)
+                found.append((int(np.count_nonzero(jump)),
+                    {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{col + axis + 1}",
+                     "wo_stencil": [vec_list(v) for v in stencil], "steps": vec_list(steps),
+                     "threshold_abs": float(max(jump_floor, NOISE_RATIO * nz[j])),
+                     "precision_noise": float(nz[j]),
+                     "probe": f"continuity along u{col + axis + 1} at cos theta_i = {cos_i:.3g}"
+                              + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")}))
+        out.append({"noise": noises[i], "discontinuities": found})
+    return out
 
 
 def float32_map(material: dict[str, Any], device: str | int | None = None) -> dict[str, Any] | str:

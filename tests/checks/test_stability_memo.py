@@ -62,3 +62,30 @@ def test_rows_of_one_plan_material_only() -> None:
         assert all(json.loads(m)["model"] == "ggx" for m in rows)
         assert json.dumps(task.material, sort_keys=True) in owner
     assert owners[0] != owners[1] and held[0] is not held[1]  # the first material's rows are dropped
+
+
+@pytest.mark.parametrize(("adapter", "material", "options"), CASES, ids=[c[0].rsplit(":", 1)[-1] for c in CASES])
+def test_batched_continuity_is_per_slice_continuity(adapter: str, material: str, options: dict,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """``_continuity_all`` (every slice of a material in one batch) gives, slice by slice, what
+    ``_continuity`` gives: noise, counts and examples, bit for bit (as JSON text, key order included)."""
+    from bsdfcheck.checks import stability
+
+    calls = []
+    batched = stability._continuity_all
+
+    def spy(sts, jump_floor):
+        out = batched(sts, jump_floor)
+        calls.append((sts, jump_floor, out))
+        return out
+
+    monkeypatch.setattr(stability, "_continuity_all", spy)
+    task = Task(adapter, parse_material_string(material), material, (45.0, 30.0), "stability", 1000, 2, 0.01,
+                {**options, "stability_sweep": "material", "float32_map": False})
+    result = run_task(task)
+    assert result.status != "error", result.reason
+    assert calls and sum(len(c[0]) for c in calls) > 1
+    for sts, floor, out in calls:
+        assert json.dumps(out, default=str) == json.dumps([stability._continuity(st, floor) for st in sts], default=str)
+    if "QuarterPointFlip" in adapter:
+        assert any(o["discontinuities"] for _s, _f, out in calls for o in out)
