@@ -35,10 +35,11 @@ from .tolerance import (
     FLOAT32_TINY,
     adapter_precision,
     floored_relative_error,
+    relative_errors,
     rounding_slack,
 )
 from .transmission import adjoint, describe_transport, ior, reciprocity_scales, refract_macro, transmits
-from .weight import CONDITION_ULPS, detectable_share, relative_error
+from .weight import CONDITION_ULPS, detectable_share
 
 DEFAULT_RTOL = 1e-4
 CHUNK = 1 << 17
@@ -104,8 +105,13 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
 
 
 def _mirror(w: np.ndarray) -> np.ndarray:
-    """The mirror direction about the normal, ``(-x, -y, z)``."""
-    return w * np.array([-1.0, -1.0, 1.0])
+    """The mirror direction about the normal, ``(-x, -y, z)``: ``w * (-1, -1, 1)``, column by column
+    (the same products; a broadcast over rows of 3 costs several times the three column products)."""
+    out = np.empty(np.shape(w))
+    np.multiply(w[:, 0], -1.0, out=out[:, 0])
+    np.multiply(w[:, 1], -1.0, out=out[:, 1])
+    np.multiply(w[:, 2], 1.0, out=out[:, 2])
+    return out
 
 
 def _peak(ctx: CheckContext, w: np.ndarray, trans: bool, ext_ior: float, int_ior: float) -> np.ndarray:
@@ -151,15 +157,14 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             # Generalized reciprocity with the indices of refraction (docs/math.md 10): 1 on one side.
             s1[sl], s2[sl] = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
         scale[sl] = np.fmax(_peak(ctx, wi, trans, ext_ior, int_ior), _peak(ctx, wo, trans, ext_ior, int_ior))
-    f1, f2 = e1 * s1, e2 * s2
+    f1, f2 = (e1 * s1, e2 * s2) if trans else (e1, e2)  # s1 = s2 = 1 on one side: the same values
     wi_peak = float(_peak(ctx, ctx.wi_vector[None, :], trans, ext_ior, int_ior)[0])
     floors = np.maximum(floor_rel * scale, FLOAT32_TINY)
     # Symmetric relative error against the larger magnitude, beyond the pair's floor.
     big = np.abs(f1) >= np.abs(f2)
     ref = np.where(big, f1, f2)
     other = np.where(big, f2, f1)
-    err = floored_relative_error(other, ref, floors)
-    raw = relative_error(other, ref)
+    err, raw = relative_errors(other, ref, floors)
     nonfinite = ~(np.isfinite(f1) & np.isfinite(f2))
     err = np.where(nonfinite, np.inf, err)
     # Float32 adapters: the pairs beyond rtol + floor get the rounding slack of both evaluations

@@ -40,9 +40,8 @@ def finite_peak(*arrays: np.ndarray) -> float:
     best = 0.0
     for a in arrays:
         a = np.abs(np.asarray(a, dtype=np.float64))
-        a = a[np.isfinite(a)]
-        if a.size:
-            best = max(best, float(a.max()))
+        if a.size:  # the max over the finite entries, without gathering them (max is exact: the same value)
+            best = max(best, float(np.max(a, where=np.isfinite(a), initial=0.0)))
     return best
 
 
@@ -60,6 +59,31 @@ def floored_relative_error(a: np.ndarray, b: np.ndarray, atol, slack=0.0) -> np.
         e = np.where(excess > 0.0, excess / np.maximum(np.abs(b), 1e-300), 0.0)
     e = np.where(a == b, 0.0, e)
     return np.where(np.isfinite(a) & np.isfinite(b), e, np.inf)
+
+
+def relative_errors(a: np.ndarray, b: np.ndarray, atol) -> tuple[np.ndarray, np.ndarray]:
+    """``(floored_relative_error(a, b, atol), weight.relative_error(a, b))`` from one pass over the pair.
+
+    The shared parts (``|a - b|``, ``max(|b|, 1e-300)``, ``a == b``, finiteness) are computed once
+    and each result is written in place; every element is the same operation on the same operands
+    as in the two functions, so the same values (tests/checks/test_tolerances.py).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        diff = np.abs(a - b)
+        denom = np.maximum(np.abs(b), 1e-300)
+        raw = diff / denom
+        excess = np.subtract(diff, atol, out=diff)
+        pos = excess > 0.0
+        floored = np.zeros_like(raw)
+        np.divide(excess, denom, out=floored, where=pos)
+    same = a == b
+    bad = ~(np.isfinite(a) & np.isfinite(b))
+    for e in (floored, raw):
+        np.copyto(e, 0.0, where=same)
+        np.copyto(e, np.inf, where=bad)
+    return floored, raw
 
 
 def rounding_slack(fn: Callable[[np.ndarray, np.ndarray], np.ndarray], a: np.ndarray, b: np.ndarray,

@@ -20,7 +20,15 @@ import numpy as np
 from ..results import CheckResult, Status, WeightDetails
 from .base import CheckContext
 from .common import finite_rows, iter_samples, protocol_failed, vec_list
-from .tolerance import DEFAULT_FLOOR_REL, FLOAT32_EPS, abs_floor, adapter_precision, finite_peak, floored_relative_error
+from .tolerance import (
+    DEFAULT_FLOOR_REL,
+    FLOAT32_EPS,
+    abs_floor,
+    adapter_precision,
+    finite_peak,
+    floored_relative_error,
+    relative_errors,
+)
 
 DEFAULT_RTOL = 1e-3
 TINY = 1e-300
@@ -90,7 +98,7 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         f = ctx.adapter.eval(wi, wo)
         if precision is None:
             precision = adapter_precision(ctx.adapter, wo, pdf, weight, p2, f)
-        slack = np.zeros_like(p2)
+        slack = None  # float64: no slack (0 everywhere)
         if precision[0] == "float32":
             slack = pdf_slack(ctx, wi, wo, p2, CONDITION_ULPS * FLOAT32_EPS)
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -100,19 +108,23 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         peak_pdf = max(peak_pdf, finite_peak(p2))
         peak_fc = max(peak_fc, finite_peak(fc))
         atol_pdf, atol_w = abs_floor(peak_pdf, floor_rel), abs_floor(peak_fc, floor_rel)
-        e_pdf = floored_relative_error(pdf, p2, atol_pdf, slack)
+        if slack is None:  # the floored and the plain error of (pdf, pdf()) share their parts
+            e_pdf, raw_pdf = relative_errors(pdf, p2, atol_pdf)
+        else:
+            e_pdf, raw_pdf = floored_relative_error(pdf, p2, atol_pdf, slack), relative_error(pdf, p2)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                max_slack = max(max_slack, float(np.max(np.where(p2 > 0, slack / p2, 0.0))))
         e_w = floored_relative_error(wp, fc, atol_w)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            max_slack = max(max_slack, float(np.max(np.where(p2 > 0, slack / p2, 0.0))))
         nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & finite_rows(wo))
         nonfinite |= ~(np.isfinite(p2) & np.isfinite(f))
-        bad = (e_pdf > rtol) | (e_w > rtol) | nonfinite
-        raw_bad = (relative_error(pdf, p2) > rtol) | (relative_error(weight, w_exp) > rtol)
+        pdf_bad, w_bad = e_pdf > rtol, e_w > rtol
+        bad = pdf_bad | w_bad | nonfinite
+        raw_bad = (raw_pdf > rtol) | (relative_error(weight, w_exp) > rtol)
         checked += len(pdf)
         violators += int(np.count_nonzero(bad))
         floored += int(np.count_nonzero(raw_bad & ~bad))
-        counts["pdf_mismatch"] += int(np.count_nonzero(e_pdf > rtol))
-        counts["weight_mismatch"] += int(np.count_nonzero(e_w > rtol))
+        counts["pdf_mismatch"] += int(np.count_nonzero(pdf_bad))
+        counts["weight_mismatch"] += int(np.count_nonzero(w_bad))
         counts["non_finite"] += int(np.count_nonzero(nonfinite))
         max_pdf_err = max(max_pdf_err, float(e_pdf.max()))
         max_w_err = max(max_w_err, float(e_w.max()))
@@ -131,7 +143,7 @@ def run_weight(ctx: CheckContext) -> CheckResult:
                 "eval": float(f[i]),
                 "relative_error_pdf": float(e_pdf[i]),
                 "relative_error_weight": float(e_w[i]),
-                "precision_slack_pdf": float(slack[i]),
+                "precision_slack_pdf": 0.0 if slack is None else float(slack[i]),
             }
     share = violators / checked if checked else 0.0
     hard: list[str] = []

@@ -44,3 +44,74 @@ def test_guide_search_is_searchsorted(n_cells: int, concentration: float) -> Non
     # and the table answers most of them (not the searchsorted fallback), where the cdf is long enough
     if n_cells >= GuideSearch.MIN_ENTRIES and concentration >= 0.05:
         assert search.steps <= GuideSearch.MAX_STEPS
+
+
+def _bits_equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """Same shape and the same bits in every element (-0.0 is not 0.0, NaN is NaN)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8))
+
+
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(n + 1)
+    b = rng.standard_normal(n) * np.exp(rng.uniform(-40.0, 40.0, n))
+    a = b * (1.0 + rng.choice([0.0, 1e-12, 1e-6, 1e-3, 1.0], n) * rng.standard_normal(n))
+    a[:12] = [0.0, -0.0, np.nan, np.inf, -np.inf, 1.0, 1e-300, 5e-324, 1.0, np.inf, 0.0, 2.0]
+    b[:12] = [0.0, 0.0, 1.0, np.inf, 1.0, np.nan, 0.0, 0.0, -1.0, 1.0, 1e-310, 2.0]
+    return a, b
+
+
+@pytest.mark.parametrize("atol", ["scalar", "array"])
+def test_relative_errors_is_both_functions_bit_for_bit(atol: str) -> None:
+    from bsdfcheck.checks.tolerance import floored_relative_error, relative_errors
+    from bsdfcheck.checks.weight import relative_error
+
+    a, b = _pairs(1 << 16)
+    floor = 1e-7 if atol == "scalar" else np.abs(b) * 1e-5 + 1e-30
+    floored, raw = relative_errors(a, b, floor)
+    assert _bits_equal(floored, floored_relative_error(a, b, floor))
+    assert _bits_equal(raw, relative_error(a, b))
+
+
+def test_finite_peak_is_the_max_of_the_finite_magnitudes() -> None:
+    from bsdfcheck.checks.tolerance import finite_peak
+
+    a, b = _pairs(5000)
+    for arrays in ((a,), (a, b), (np.array([np.nan, np.inf]),), (np.zeros(0),), (np.array([-0.0]),)):
+        expected = 0.0
+        for x in arrays:
+            x = np.abs(x)
+            x = x[np.isfinite(x)]
+            if x.size:
+                expected = max(expected, float(x.max()))
+        assert finite_peak(*arrays) == expected
+
+
+def test_mirror_is_the_product_with_minus_one_minus_one_one() -> None:
+    from bsdfcheck.checks.reciprocity import _mirror
+
+    v = _rows(1 << 12)
+    assert _bits_equal(_mirror(v), v * np.array([-1.0, -1.0, 1.0]))
+    assert _bits_equal(_mirror(v[:1]), v[:1] * np.array([-1.0, -1.0, 1.0]))
+
+
+def test_tensor_points_are_domain_points_bit_for_bit() -> None:
+    """The integrator's axis-by-axis nodes of the (phi, s) grids are :meth:`Domain.points` at the
+    nodes of :func:`_rule_on`: directions, measure and weights, bit for bit (rotated, plain, lobe)."""
+    from bsdfcheck.domain import Domain, sphere_domain
+    from bsdfcheck.integration import _quarters, _rule_on, _tensor_points
+    from bsdfcheck.lobe_domain import lobe_domain, mirror_frame
+
+    axis = np.array([-0.3, -0.2, 0.93]) / np.linalg.norm([-0.3, -0.2, 0.93])
+    domains = [sphere_domain(100, 50),
+               Domain(np.linspace(0.0, 2 * np.pi, 65), np.linspace(-1.0, 1.0, 33), frame=mirror_frame(axis)),
+               lobe_domain(np.array([0.0, 0.0, 1.0]), 0.01, 0.03)]
+    for domain in domains:
+        regions = domain.integration_regions()[0]
+        for r in (regions, _quarters(regions).reshape(-1, 5), _quarters(_quarters(regions[:50])).reshape(-1, 5)):
+            for order in (3, 4):
+                ux, vx, tags, ww = _rule_on(r, order)
+                wo, jac = domain.points(ux.ravel(), vx.ravel(), tags.ravel())
+                wo2, jac2, ww2 = _tensor_points(domain, r, order)
+                assert _bits_equal(wo2, wo) and _bits_equal(ww2, ww)
+                assert _bits_equal(jac2, jac.reshape(ww.shape))
