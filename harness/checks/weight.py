@@ -115,8 +115,7 @@ def run_weight(ctx: CheckContext) -> CheckResult:
             with np.errstate(invalid="ignore", divide="ignore"):
                 max_slack = max(max_slack, float(np.max(np.where(p2 > 0, slack / p2, 0.0))))
         e_w = floored_relative_error(wp, fc, atol_w)
-        nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & finite_rows(wo))
-        nonfinite |= ~(np.isfinite(p2) & np.isfinite(f))
+        nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & finite_rows(wo) & np.isfinite(p2) & np.isfinite(f))
         pdf_bad, w_bad = e_pdf > rtol, e_w > rtol
         bad = pdf_bad | w_bad | nonfinite
         raw_bad = (raw_pdf > rtol) | (relative_error(weight, w_exp) > rtol)
@@ -126,11 +125,14 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         counts["pdf_mismatch"] += int(np.count_nonzero(pdf_bad))
         counts["weight_mismatch"] += int(np.count_nonzero(w_bad))
         counts["non_finite"] += int(np.count_nonzero(nonfinite))
-        max_pdf_err = max(max_pdf_err, float(e_pdf.max()))
-        max_w_err = max(max_w_err, float(e_w.max()))
-        score = np.maximum(e_pdf, e_w)
-        i = int(np.argmax(score))
-        if score[i] > worst_err:
+        top_pdf, top_w = float(e_pdf.max()), float(e_w.max())
+        max_pdf_err = max(max_pdf_err, top_pdf)
+        max_w_err = max(max_w_err, top_w)
+        # The chunk's worst sample, only where it beats the worst so far: the largest score max(e_pdf, e_w)
+        # is max(top_pdf, top_w) (the errors are never NaN: non-finite pairs are inf).
+        if max(top_pdf, top_w) > worst_err:
+            score = np.maximum(e_pdf, e_w)
+            i = int(np.argmax(score))
             worst_err = float(score[i])
             worst = {
                 "wi": vec_list(wi[i]),
