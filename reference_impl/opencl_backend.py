@@ -34,6 +34,7 @@ pdf in a kernel (float64), and :meth:`OpenCLSampler.histogram` also bins into no
 
 from __future__ import annotations
 
+import collections
 import functools
 import math
 import re
@@ -60,9 +61,18 @@ LOCAL_SIZE_VEC = 64
 COUNT_LANES = 16
 #: Largest ``chunk``: the bin buffer of a launch holds 4 bytes per sample.
 MAX_CHUNK = 1 << 24
+#: Fewest rows of a one-``wi`` Beckmann VNDF :meth:`OpenCLSampler.sample` that build the slope table of that
+#: ``wi`` (about 12 ms in numpy; the per-row Newton solve costs about 0.3 us per row more than the table).
+TABLE_MIN_ROWS = 1 << 16
 #: Counts are read back (and the device counters reset) at most every this many samples, so a
 #: uint32 counter never overflows.
 READBACK_EVERY = 1 << 31
+#: Samples of :meth:`OpenCLSampler.histogram` queued on the device at most: before enqueueing a
+#: launch the host waits for the oldest ones until at most this many remain ahead (~0.05-0.1 s
+#: of pocl's CPU device, a few ms of a GPU; still several launches, so the device never idles).
+#: The host returns to Python between waits, where a SIGINT/SIGTERM handler runs, so an
+#: interrupt stops a 1e10-sample run within about that time, and leaves little queued to drain.
+IN_FLIGHT_SAMPLES = 1 << 23
 
 _lock = threading.Lock()
 #: Per device index (``None``: the default device): ``{"cl", "ctx", "queue", "device"}``.
@@ -363,7 +373,6 @@ class OpenCLSampler:
         self.dtype = np.dtype(np.float64 if precision == "float64" else np.float32)
         self._cl, self._ctx, self._queue = _context(self.device)
         self._prog = _program(self.material.model, self.material.sampling, precision, self.device)
-        self._k_sample = self._cl.Kernel(self._prog, "sample_kernel")
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
         self._vector = True if vector is None else bool(vector)
         self._width = vector_width(self.material.model, precision) if self._vector else 1
@@ -371,7 +380,7 @@ class OpenCLSampler:
         self._k_bin_edges = self._cl.Kernel(self._prog, "bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel and its parameters
-        self._pair_kernels: dict[str, Any] = {}  # pdf_kernel, eval_kernel (per-row pdf and eval)
+        self._pair_kernels: dict[str, Any] = {}  # the per-row kernels (sample, pdf, eval; _rows_launch)
         # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
         # placeholder). False only for kernel sources older than the table (benchmarks/bench_kernels.py's
         # baseline), whose bin kernels have no such argument.
@@ -459,7 +468,7 @@ class OpenCLSampler:
         Parameters
         ----------
         wi : (N, 3) array
-            Incident directions (local frame).
+            Incident directions (local frame); or one ``(3,)`` direction for every row.
         u : (N, 2) array
             Random numbers in [0, 1).
 
@@ -471,20 +480,26 @@ class OpenCLSampler:
         """
         wi_r = self._to_real(np.asarray(wi, dtype=np.float64).reshape(-1, 3))
         u_r = self._to_real(np.asarray(u, dtype=np.float64).reshape(-1, 2), unit=True)
-        n = len(wi_r)
-        if len(u_r) != n:
-            raise ValueError(f"wi has {n} rows, u has {len(u_r)}")
+        n = len(u_r)
+        if len(wi_r) not in (1, n):
+            raise ValueError(f"wi has {len(wi_r)} rows, u has {n}")
         if n == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
         wo = np.empty((n, 3), dtype=self.dtype)
         pdf = np.empty(n, dtype=self.dtype)
         weight = np.empty(n, dtype=self.dtype)
-        d_wo, d_pdf, d_w = (self._host_buffer(a, write=True) for a in (wo, pdf, weight))
-        self._k_sample(
-            self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,),
-            self._host_buffer(wi_r), self._host_buffer(u_r), self._params, d_wo, d_pdf, d_w, np.uint32(n),
-        )  # fmt: skip
-        for d, a in ((d_wo, wo), (d_pdf, pdf), (d_w, weight)):
+        one = len(wi_r) == 1
+        m = self.material
+        if (one and n > 1 and n < TABLE_MIN_ROWS and m.model == "beckmann" and m.sampling == "vndf"
+                and self.stretched_angles(wi_r[0]) not in self._slope_buffers):
+            # building the table does not pay for few rows: the per-row Newton solve
+            wi_r, one = np.ascontiguousarray(np.broadcast_to(wi_r, (n, 3))), False
+        # One wi (stride 0): Beckmann VNDF reads its slopes from the table of that wi, as the histogram.
+        st = self._table_args(wi_r[0])[0] if one and self._slope_arg else self._no_table
+        outs = [self._host_buffer(a, write=True) for a in (wo, pdf, weight)]
+        self._rows_launch("sample_kernel", n, (self._host_buffer(wi_r), np.uint32(0 if one else 3),
+                                               self._host_buffer(u_r), self._params, *outs), (st,))
+        for d, a in zip(outs, (wo, pdf, weight), strict=True):
             self._read_back(d, a)
         return tuple(a.astype(np.float64, copy=False) for a in (wo, pdf, weight))  # type: ignore[return-value]
 
@@ -523,8 +538,7 @@ class OpenCLSampler:
         self._queue.finish()
 
     def _pair_kernel(self, name: str, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        """``name(wi, wi_stride, wo, P, out, n)`` on rows of ``wo`` (``wi``: rows, or one row: stride 0)."""
-        cl = self._cl
+        """``name(wi, wi_stride, wo, P, out, ...)`` on rows of ``wo`` (``wi``: rows, or one row: stride 0)."""
         wo_r = self._to_real(np.asarray(wo, dtype=np.float64).reshape(-1, 3))
         wi_r = self._to_real(np.asarray(wi, dtype=np.float64).reshape(-1, 3))
         n = len(wo_r)
@@ -533,15 +547,27 @@ class OpenCLSampler:
         out = np.empty(n, dtype=self.dtype)
         if n == 0:
             return out.astype(np.float64)
-        kernel = self._pair_kernels.get(name)
-        if kernel is None:
-            kernel = self._pair_kernels[name] = cl.Kernel(self._prog, name)
         stride = np.uint32(3 if len(wi_r) == n and n > 1 else 0)
         d_wi, d_wo, d_out = self._host_buffer(wi_r), self._host_buffer(wo_r), self._host_buffer(out, write=True)
-        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), d_wi, stride, d_wo, self._params, d_out,
-               np.uint32(n))
+        self._rows_launch(name, n, (d_wi, stride, d_wo, self._params, d_out))
         self._read_back(d_out, out)
         return out.astype(np.float64, copy=False)
+
+    def _rows_launch(self, name: str, n: int, args: tuple, after: tuple = ()) -> None:
+        """Launch the per-row kernel pair of ``name`` on ``n`` rows (sampler.cl, "per-row protocol calls"):
+        ``name_vec(*args, nv, *after)`` on the ``nv = n // VW`` full vectors of rows, then the scalar
+        ``name(*args, n, *after, first)`` on the ``n % VW`` rows left, from ``first = VW nv``."""
+        width = vector_width(self.material.model, self.precision)
+        nv = n // width
+        for kname, rows, tail in ((name + "_vec", nv, (np.uint32(nv), *after)),
+                                  (name, n - nv * width, (np.uint32(n), *after, np.uint32(nv * width)))):
+            if rows == 0:
+                continue
+            kernel = self._pair_kernels.get(kname)
+            if kernel is None:
+                kernel = self._pair_kernels[kname] = self._cl.Kernel(self._prog, kname)
+            local = LOCAL_SIZE_VEC if kname.endswith("_vec") else LOCAL_SIZE
+            kernel(self._queue, (_round_up(rows, local),), (local,), *args, *tail)
 
     def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray, table: bool = True) -> np.ndarray:
         """The visible standard-Beckmann slopes ``(x~, y~)`` of the kernel's VNDF sampler (``slope_kernel``).
@@ -575,13 +601,13 @@ class OpenCLSampler:
 
         Returns
         -------
-        (N, 5) float64 array
-            Columns ``exp(x)``, ``expm1(min(x, 0))``, ``log(x)``, ``log1p(-x)`` and ``erfinv(2 x - 1)``
-            as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
-            ``slope_y_of``; docs/math.md 8).
+        (N, 6) float64 array
+            Columns ``exp(x)``, ``expm1(min(x, 0))``, ``log(x)``, ``log1p(-x)``, ``erfinv(2 x - 1)`` and
+            ``erfc(x)`` as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
+            ``slope_y_of``, ``erfc_i``; docs/math.md 8).
         """
         x_r = np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel(), dtype=self.dtype)
-        return self._rows_kernel("math_kernel", x_r, 5)
+        return self._rows_kernel("math_kernel", x_r, 6)
 
     def _rows_kernel(self, name: str, rows: np.ndarray, width: int, before: tuple = (),
                      after: tuple = ()) -> np.ndarray:
@@ -664,21 +690,32 @@ class OpenCLSampler:
             cells = self._edge_args(domain.phi_edges) + self._edge_args(domain.z_edges)
         done = 0
         pending = 0
+        # Launches on the device not yet waited for: (event of its count kernel, samples).
+        queued: collections.deque[tuple[Any, int]] = collections.deque()
+        ahead = 0
         while done < n:
             m = min(chunk, n - done)
+            while queued and ahead + m > IN_FLIGHT_SAMPLES:
+                event, k = queued.popleft()
+                event.wait()  # returns to Python: a pending signal handler runs here
+                ahead -= k
             k_bin(
                 self._queue, (_round_up(-(-m // width), local),), (local,),
                 wx, wy, wz, self._params, *st, key, np.uint64(done), *cells, d_bins,
             )  # fmt: skip
-            self._k_count(
+            event = self._k_count(
                 self._queue, (COUNT_LANES,), (1,),
                 d_bins, np.uint32(m), np.uint32(-(-m // COUNT_LANES)), np.uint32(n_bins), d_hist,
             )  # fmt: skip
+            queued.append((event, m))
+            ahead += m
             done += m
             pending += m
             if pending + chunk > READBACK_EVERY or done >= n:
-                cl.enqueue_copy(self._queue, host, d_hist)
+                cl.enqueue_copy(self._queue, host, d_hist)  # blocking: every launch so far is done
                 total += host.sum(axis=0, dtype=np.int64)
+                queued.clear()
+                ahead = 0
                 pending = 0
                 if done < n:
                     cl.enqueue_fill_buffer(self._queue, d_hist, np.uint32(0), 0, host.nbytes)
