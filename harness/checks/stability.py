@@ -586,8 +586,8 @@ def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[s
         jitter.append(j.reshape((n_sl, len(outer), n_ax) if axis == 0 else (n_sl, n_ax, len(outer))))
         has = np.any(np.isfinite(j), axis=1)
         top = np.fmax.reduce(j, axis=1)  # np.nanmax where a value is finite
-        for i in np.flatnonzero(has):
-            noises[i].append(float(top[i]))
+        for r in np.flatnonzero(has):
+            noises[r].append(float(top[r]))
     # Continuity at the interior special values, along u1 (u2 fixed) and along u2 (u1 fixed):
     # stencils (slice, axis, special, row, 5, 3) with their noise (slice, axis, special, row).
     ks = [k for k in range(len(U_SPECIALS)) if 2 * DELTA <= U_SPECIALS[k] <= 1.0 - 2 * DELTA]
