@@ -1,7 +1,5 @@
-"""``python -m bsdfcheck`` runs the bsdfcheck CLI (through :mod:`bsdfcheck.entry`)."""
+"""``python -m bsdfcheck`` runs the bsdfcheck CLI (through :func:`bsdfcheck.entry.console_main`)."""
 
-import sys
+from .entry import console_main
 
-from .entry import main
-
-sys.exit(main())
+console_main()

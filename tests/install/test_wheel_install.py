@@ -151,7 +151,7 @@ def test_wheel_has_one_top_level_name_and_every_package_file(wheel):
         assert data in packaged
     assert f"{dist_info}/licenses/LICENSE" in names
     entry_points = zipfile.ZipFile(wheel).read(f"{dist_info}/entry_points.txt").decode()
-    assert "bsdfcheck = bsdfcheck.entry:main" in entry_points  # --version without the CLI imports (entry.py)
+    assert "bsdfcheck = bsdfcheck.entry:console_main" in entry_points  # --version without the CLI imports (entry.py)
     assert "[pytest11]\nbsdfcheck = bsdfcheck.pytest_plugin" in entry_points
 
 
