@@ -44,7 +44,7 @@ def exit_now(code: int) -> NoReturn:
 
     After a command's outputs are written (atomically, closed: :mod:`bsdfcheck.fileio`) and its
     worker processes stopped, the interpreter's finalization only tears down modules and collects
-    the objects of numpy, SciPy, pyopencl and pocl: about 0.1 s of a 0.4 s chi2 run on the 2-core
+    the objects of numpy, SciPy, pyopencl and pocl: 0.03-0.1 s of a 0.5 s chi2 run on the 2-core
     CI machine (docs/benchmarks.md, start-up). So this flushes stdout and stderr, runs the
     :mod:`atexit` handlers (multiprocessing's child clean-up, logging's flush, temporary
     directories' finalizers) and leaves with :func:`os._exit`. It falls back to ``sys.exit`` where
