@@ -35,12 +35,10 @@ from bsdfcheck.checks import REGISTRY, CheckContext  # noqa: E402
 from bsdfcheck.domain import sphere_domain  # noqa: E402
 from bsdfcheck.results import IncidentDirection  # noqa: E402
 from tests.planted_bugs import swapped  # noqa: E402
+from tests.reference_impl.kernel_tolerances import PDF_RTOL_F64, WEIGHT_RTOL_F64, WO_ATOL_F64  # noqa: E402
 
 OpenCLSampler = ob.OpenCLSampler
 
-WO_ATOL_F64 = 1e-11
-PDF_RTOL_F64 = 1e-9
-WEIGHT_RTOL_F64 = 1e-8
 WO_Q999_F32 = 1e-4
 WO_MAX_F32 = 1e-2
 PDF_Q999_F32 = 1e-2

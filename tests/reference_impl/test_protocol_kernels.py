@@ -27,6 +27,8 @@ import pytest
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 from bsdfcheck.reference_impl.geometry import spherical
 from bsdfcheck.reference_impl.params import parse_material
+from tests.materials import MATERIALS
+from tests.reference_impl.kernel_tolerances import PDF_RTOL_F64, WEIGHT_RTOL_F64, WO_ATOL_F64
 
 ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
 if not ob.opencl_available() or not ob.device_has_fp64():
@@ -35,18 +37,8 @@ if not ob.opencl_available() or not ob.device_has_fp64():
 RTOL = 1e-9
 TINY = 1e-290
 ATOL_TINY = 1e-300
-WO_ATOL = 1e-11
 VNDF_SPECIAL_U_TOL = 1e-7
-PDF_RTOL = 1e-9
-WEIGHT_RTOL = 1e-8
 
-MATERIALS = [
-    {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05},
-    {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.6, "sampling": "vndf"},
-    {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1},
-    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf"},
-    {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
-]
 #: The stability sweep's extremes (harness/checks/stability.py sweep_materials): tiny and large
 #: roughness, strong anisotropy, Blinn near -2 and at 1e7.
 EXTREME = [
@@ -153,7 +145,7 @@ def test_sample_agrees_with_oracle(material: dict, one_wi: bool) -> None:
     rp = np.abs(p / np.where(ok0, p0, 1.0) - 1.0)
     live = ok & (w0 > TINY)
     rw = np.abs(w / np.where(live, w0, 1.0) - 1.0)
-    cases = (("wo", dwo, ok, WO_ATOL), ("pdf", rp, ok, PDF_RTOL), ("weight", rw, live, WEIGHT_RTOL))
+    cases = (("wo", dwo, ok, WO_ATOL_F64), ("pdf", rp, ok, PDF_RTOL_F64), ("weight", rw, live, WEIGHT_RTOL_F64))
     for name, err, mask, bound in cases:
         e, es = np.max(err[mask & ~special]), np.max(err[mask & special])
         assert e <= bound, f"{name}: {e:.3g}"
