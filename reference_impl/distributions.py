@@ -28,6 +28,17 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.sum(a * b, axis=-1)`` for directions, component by component: ``(a0 b0 + a1 b1) + a2 b2``.
+
+    numpy sums a length-3 axis in that order, so these are its values (bit for bit but for the sign of
+    a zero sum, which numpy's sum of long arrays may give as +0.0; tests/reference_impl/test_geometry.py).
+    With ``a`` one ``(1, 3)`` row against ``(N, 3)`` the broadcast product over rows of 3 costs several
+    times the column products.
+    """
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 class Distribution:
     """Common interface of an anisotropic microfacet distribution ``D(h)``.
 
@@ -61,7 +72,7 @@ class Distribution:
 
     def G1(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
         """``G1(w, h) = chi+(w.h) / (1 + Lambda(w))`` (Heitz 2014)."""
-        return np.where(np.sum(w * h, axis=-1) > 0.0, 1.0 / (1.0 + self.Lambda(w)), 0.0)
+        return np.where(_dot(w, h) > 0.0, 1.0 / (1.0 + self.Lambda(w)), 0.0)
 
     def G2(self, wi: np.ndarray, wo: np.ndarray, h: np.ndarray) -> np.ndarray:  # noqa: N802
         """Height-correlated ``G2 = chi+ chi+ / (1 + Lambda(wi) + Lambda(wo))`` (Heitz 2014)."""
@@ -242,7 +253,7 @@ class WalterBeckmann(Beckmann):
             a = 1.0 / np.sqrt(q)
             g = np.where(a >= 1.6, 1.0, (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a))
         g = np.where(q > 0.0, g, 1.0)
-        return np.where(np.sum(w * h, axis=-1) * w[..., 2] > 0.0, g, 0.0)
+        return np.where(_dot(w, h) * w[..., 2] > 0.0, g, 0.0)
 
 
 #: Tolerances of the slope solve in ``b = erf(x)`` (absolute, relative): the root is located to
