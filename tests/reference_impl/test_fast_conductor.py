@@ -177,3 +177,34 @@ def test_one_row_only_where_every_row_is_the_same_bits() -> None:
     assert _one_row(signed) is None
     assert _one_row((np.array([np.nan] * 3), np.zeros(3), np.ones(3))) is not None  # the same NaN bits
     assert _one_row((np.zeros(1), np.zeros(1), np.ones(1))) is None  # one row: nothing to share
+
+
+def test_reference_adapter_one_wi_is_the_first_row_only_where_every_row_has_its_bits() -> None:
+    """``adapters.reference._one_wi``: ``wi[:1]`` exactly where every row equals the first bit for bit
+    (the rows-against-the-first-row test it replaced), else ``wi`` itself."""
+    from bsdfcheck.adapters.reference import _one_wi
+
+    def rows_against_first(w: np.ndarray) -> bool:
+        b = w.view(np.uint64)
+        return bool((b == b[0]).all())
+
+    w1 = np.array([0.6123724356957945, 0.3535533905932737, 0.7071067811865476])
+    same = np.broadcast_to(w1, (1000, 3)).copy()
+    cases = [same, same[:2], np.broadcast_to([np.nan, 0.0, 1.0], (7, 3)).copy(), np.zeros((5, 3)), np.zeros((4, 0)),
+             np.broadcast_to(np.append(w1, 0.5), (9, 4)).copy()]
+    for k, value in ((0, np.nextafter(w1[2], 2.0)), (999, -0.0), (500, np.nan), (1, w1[1] * (1 + 2**-52))):
+        w = same.copy()
+        w[k, k % 3] = value
+        cases.append(w)
+    w = np.zeros((6, 3))
+    w[3, 1] = -0.0  # -0.0 == 0.0 as numbers, not as bits
+    cases.append(w)
+    for w in cases:
+        got = _one_wi(w)
+        if rows_against_first(w):
+            assert got.shape == (1,) + w.shape[1:] and np.array_equal(got.view(np.uint64), w[:1].view(np.uint64))
+        else:
+            assert got is w
+    strided = np.broadcast_to(w1, (8, 3)).copy()[::2]  # not contiguous: no shortcut (as before)
+    assert _one_wi(strided) is strided
+    assert _one_wi(same[:1]) is not None and _one_wi(w1).shape == (3,)
