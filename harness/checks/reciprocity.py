@@ -43,6 +43,8 @@ from .weight import CONDITION_ULPS, detectable_share
 
 DEFAULT_RTOL = 1e-4
 CHUNK = 1 << 17
+#: Rows per block of the stratified directions (their temporaries stay in cache).
+BLOCK = 1 << 14
 MIN_COS = 1e-6
 
 
@@ -57,12 +59,30 @@ def _side(x: np.ndarray) -> np.ndarray:
     return np.where(x < 0.5, -1.0, 1.0)
 
 
+def _directions_into(out: np.ndarray, s: np.ndarray, cols: tuple[int, int, int], flip: np.ndarray | None) -> None:
+    """``out[k] = spherical(_cos_from(s[k, c], s[k, y]), 2 pi s[k, p])`` for ``cols = (c, p, y)``, its z
+    multiplied by ``flip[k]`` (a hemisphere sign; ``None``: none), in blocks of :data:`BLOCK` rows.
+
+    Elementwise formulas on the same operands (the columns of ``s`` as strided views, as before), so
+    the same values as on the whole columns at once; the blocks' temporaries stay in cache.
+    """
+    c, p, y = cols
+    for k in range(0, len(s), BLOCK):
+        b = s[k : k + BLOCK]
+        w = spherical(_cos_from(b[:, c], b[:, y]), 2 * np.pi * b[:, p])
+        if flip is not None:
+            w[:, 2] *= flip[k : k + BLOCK]
+        out[k : k + len(b)] = w
+
+
 def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``n`` (wi', wo') pairs, half direction x direction and half from the adapter's sampler.
 
     A one-sided BSDF gets pairs of the upper hemisphere. A two-sided one also gets ``wi'`` below the
     horizon (``wo'`` on its side), and a transmitting one ``wi'`` and ``wo'`` on either side,
     independently stratified, and keeps sampled ``wo'`` of both hemispheres (docs/math.md 10).
+    The pairs are written in place into two ``(n, 3)`` arrays (the returned leading rows), block by
+    block: the same values as computing each half whole and concatenating.
     """
     from scipy.stats import qmc  # imported where used (start-up, docs/architecture.md)
 
@@ -75,21 +95,20 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
         warnings.simplefilter("ignore", UserWarning)  # n need not be a power of 2
         s = sobol.random(n)
     n_a = n // 2
-    a_wi = spherical(_cos_from(s[:n_a, 0], s[:n_a, 4]), 2 * np.pi * s[:n_a, 1])
-    a_wo = spherical(_cos_from(s[:n_a, 2], s[:n_a, 5]), 2 * np.pi * s[:n_a, 3])
-    b = s[n_a:]
-    b_wi = spherical(_cos_from(b[:, 0], b[:, 4]), 2 * np.pi * b[:, 1])
-    if sides:
-        side_i = _side(s[:n_a, 6])
-        a_wi[:, 2] *= side_i
-        a_wo[:, 2] *= _side(s[:n_a, 7]) if trans else side_i
-        b_wi[:, 2] *= _side(b[:, 6])
-    b_wi[: len(b) // 4] = ctx.wi_vector
+    wi_all, wo_all = np.empty((n, 3)), np.empty((n, 3))
+    a, b = s[:n_a], s[n_a:]
+    n_wi = len(b) // 4  # these wi' are the check's wi
+    side_i = _side(a[:, 6]) if sides else None
+    _directions_into(wi_all[:n_a], a, (0, 1, 4), side_i)
+    _directions_into(wo_all[:n_a], a, (2, 3, 5), _side(a[:, 7]) if trans else side_i)
+    b_wi = np.empty((len(b), 3))
+    b_wi[:n_wi] = ctx.wi_vector
+    _directions_into(b_wi[n_wi:], b[n_wi:], (0, 1, 4), _side(b[n_wi:, 6]) if sides else None)
     # u for the sampler: the 2D sample from dimensions 2-3 and, for sample_dimension 3, the
     # lobe-selection number u[:, 0] from dimension 5 (unused by the sampled half otherwise).
     dim = sample_dimension(ctx)
     u_all = b[:, [5, 2, 3]] if dim == 3 else b[:, 2:4]
-    wi_list, wo_list = [a_wi], [a_wo]
+    pos = n_a
     for start in range(0, len(b), CHUNK):
         wi = b_wi[start : start + CHUNK]
         wo, pdf, weight = ctx.adapter.sample(wi.copy(), u_all[start : start + CHUNK].copy())
@@ -99,9 +118,13 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
         keep &= (wo[:, 2] != 0.0) if trans else (wo[:, 2] * np.sign(wi[:, 2]) > 0.0)
         if not keep.all():
             wi, wo = wi[keep], wo[keep]
-        wi_list.append(wi)
-        wo_list.append(wo / row_norms(wo)[:, None])
-    return np.concatenate(wi_list), np.concatenate(wo_list)
+        m = len(wi)
+        wi_all[pos : pos + m] = wi
+        norms = row_norms(wo)
+        for k in range(3):  # wo / row_norms(wo)[:, None], column by column (the same quotients)
+            np.divide(wo[:, k], norms, out=wo_all[pos : pos + m, k])
+        pos += m
+    return wi_all[:pos], wo_all[:pos]
 
 
 def _mirror(w: np.ndarray) -> np.ndarray:

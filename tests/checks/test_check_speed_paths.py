@@ -115,3 +115,80 @@ def test_tensor_points_are_domain_points_bit_for_bit() -> None:
                 wo2, jac2, ww2 = _tensor_points(domain, r, order)
                 assert _bits_equal(wo2, wo) and _bits_equal(ww2, ww)
                 assert _bits_equal(jac2, jac.reshape(ww.shape))
+
+
+def _plain_stratified_pairs(ctx, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """reciprocity.stratified_pairs as whole columns and one concatenation (the form the blocks replaced)."""
+    import warnings
+
+    from scipy.stats import qmc
+
+    from bsdfcheck.checks.common import protocol_failed, row_norms, sample_dimension, spherical
+    from bsdfcheck.checks.reciprocity import _cos_from, _side
+    from bsdfcheck.checks.transmission import transmits, two_sided
+
+    trans = transmits(ctx.adapter)
+    sides = trans or two_sided(ctx.adapter)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        s = qmc.Sobol(d=8 if sides else 6, scramble=True, seed=seed).random(n)
+    n_a = n // 2
+    a_wi = spherical(_cos_from(s[:n_a, 0], s[:n_a, 4]), 2 * np.pi * s[:n_a, 1])
+    a_wo = spherical(_cos_from(s[:n_a, 2], s[:n_a, 5]), 2 * np.pi * s[:n_a, 3])
+    b = s[n_a:]
+    b_wi = spherical(_cos_from(b[:, 0], b[:, 4]), 2 * np.pi * b[:, 1])
+    if sides:
+        side_i = _side(s[:n_a, 6])
+        a_wi[:, 2] *= side_i
+        a_wo[:, 2] *= _side(s[:n_a, 7]) if trans else side_i
+        b_wi[:, 2] *= _side(b[:, 6])
+    b_wi[: len(b) // 4] = ctx.wi_vector
+    u = b[:, [5, 2, 3]] if sample_dimension(ctx) == 3 else b[:, 2:4]
+    wo, pdf, weight = ctx.adapter.sample(b_wi.copy(), u.copy())
+    keep = ~protocol_failed(pdf, weight) & finite_rows(wo)
+    keep &= (wo[:, 2] != 0.0) if trans else (wo[:, 2] * np.sign(b_wi[:, 2]) > 0.0)
+    wi, wo = b_wi[keep], wo[keep]
+    return np.concatenate([a_wi, wi]), np.concatenate([a_wo, wo / row_norms(wo)[:, None]])
+
+
+class _TwoSided:
+    """An adapter declaring itself two-sided around the reference conductor (only what the pairs use)."""
+
+    two_sided = True
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.sample_dimension = 2
+
+    def sample(self, wi, u):
+        flip = np.where(wi[:, 2] < 0.0, -1.0, 1.0)
+        up = wi.copy()
+        up[:, 2] *= flip
+        wo, pdf, weight = self.inner.sample(up, u)
+        wo = wo.copy()
+        wo[:, 2] *= flip
+        return wo, pdf, weight
+
+
+@pytest.mark.parametrize("kind", ["conductor", "dielectric", "two-sided"])
+def test_stratified_pairs_in_blocks_are_the_whole_column_form_bit_for_bit(kind: str, monkeypatch) -> None:
+    """The reciprocity pairs written block by block into two arrays are the whole-column pairs and their
+    concatenation, bit for bit: one-sided, transmitting (both sides, 3 random numbers) and two-sided,
+    with blocks that do not divide the count and more than one sampling chunk (the chunk stays: the
+    reference answers small calls in numpy, large ones in its kernel)."""
+    from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.checks import CheckContext, reciprocity
+    from bsdfcheck.results import IncidentDirection
+
+    material = ({"model": "ggx", "bsdf": "dielectric", "alpha_u": 0.3, "alpha_v": 0.15} if kind == "dielectric"
+                else {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05})
+    adapter = load_adapter("reference", material)
+    if kind == "two-sided":
+        adapter = _TwoSided(adapter)
+    for n, wi in ((300007, (45, 30)), (3, (80, 120)), (6000, (0, 0))):
+        ctx = CheckContext(adapter, "reference", material, "", IncidentDirection(*wi), n, 1, 0.01, {})
+        expected = _plain_stratified_pairs(ctx, n, 7)
+        for block in (1000, reciprocity.BLOCK):
+            monkeypatch.setattr(reciprocity, "BLOCK", block)
+            got = reciprocity.stratified_pairs(ctx, n, 7)
+            assert all(_bits_equal(g, e) for g, e in zip(got, expected, strict=True))
