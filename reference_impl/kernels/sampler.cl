@@ -310,16 +310,6 @@ INLINE RV gather_rv(__global const REAL *p, IV i)
  * ST (bin kernels, slope_kernel): the Beckmann VNDF slope table of the kernel's wi (host:
  * reference_impl/slope_table.py; beckmann_slope_x_tab); unused by the other models. */
 
-/* h = normalize(wi + wo), 0 where wi = -wo (docs/math.md 2): pdf_wo (pdf_region_kernel). */
-INLINE void half_of(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, REAL *hx, REAL *hy, REAL *hz)
-{
-    REAL sx = wx + ox, sy = wy + oy, sz = wz + oz;
-    REAL nn = SQRTR(sx * sx + sy * sy + sz * sz);
-    *hx = nn > R(0.0) ? sx / nn : R(0.0);
-    *hy = nn > R(0.0) ? sy / nn : R(0.0);
-    *hz = nn > R(0.0) ? sz / nn : R(0.0);
-}
-
 /* ---------------------------------------------------------------- per-row protocol calls ---- */
 /* OpenCLSampler.sample / .pdf / .eval (the reference adapter's protocol calls): rows i of wi (3 i ..;
  * wi_stride 0: every row takes wi[0 .. 2]), wo, u (2 i ..) -> out[i] by the row functions of
@@ -375,69 +365,74 @@ INLINE void load2_rv(__global const REAL *p, uint i, RV *x, RV *y)
 
 /* (1 + Lambda(wi)) wi_z for the VNDF pdf (1 elsewhere) */
 #if SAMPLING_VNDF
-#define DENOM_ROW(x, y, z) olc_row((x), (y), (z), P[4], P[5])
+#define DENOM_OF(x, y, z) one_plus_lambda_cos((x), (y), (z), P[4], P[5])
 #else
-#define DENOM_ROW(x, y, z) R(1.0)
+#define DENOM_OF(x, y, z) R(1.0)
 #endif
 
-/* With one wi (wi_stride 0) what depends on wi alone (Lambda(wi), the VNDF denominator) is computed once per
- * work-item, in the scalar instantiation, and broadcast. */
+/* wi of work-item i's VW rows (wi_stride 3) or the one wi of every row (wi_stride 0) and what depends on wi
+ * alone, Lambda(wi) and the VNDF denominator: with one wi computed once per work-item, in the scalar
+ * instantiation, and broadcast.  (What a kernel leaves unused the compiler removes.) */
+INLINE void wi_rv(__global const REAL *wi, uint wi_stride, uint i, __constant REAL *P, RV *wx, RV *wy, RV *wz,
+                  RV *lam, RV *den)
+{
+    if (wi_stride) {
+        load3_rv(wi, i, wx, wy, wz);
+        *lam = lambda_of(*wx, *wy, *wz, P[4], P[5]);
+        *den = DENOM_OF(*wx, *wy, *wz);
+    } else {
+        REAL w0 = wi[0], w1 = wi[1], w2 = wi[2];
+        *wx = (RV)(w0); *wy = (RV)(w1); *wz = (RV)(w2);
+        *lam = (RV)(lambda_of(w0, w1, w2, P[4], P[5]));
+        *den = (RV)(DENOM_OF(w0, w1, w2));
+    }
+}
+
+/* pdf (eval = 0) or f (eval = 1; a literal at each call) of work-item i's VW rows, and of row j (the tail). */
+INLINE void wo_rows_vec(__global const REAL *wi, uint wi_stride, __global const REAL *wo, __constant REAL *P,
+                        __global REAL *out, uint i, const int eval)
+{
+    RV wx, wy, wz, lam, den, ox, oy, oz;
+    wi_rv(wi, wi_stride, i, P, &wx, &wy, &wz, &lam, &den);
+    load3_rv(wo, i, &ox, &oy, &oz);
+    VSTORE_RV(eval ? eval_wo(wx, wy, wz, ox, oy, oz, P, lam) : pdf_wo(wx, wy, wz, ox, oy, oz, P, den), i, out);
+}
+
+INLINE void wo_row(__global const REAL *wi, uint wi_stride, __global const REAL *wo, __constant REAL *P,
+                   __global REAL *out, uint j, const int eval)
+{
+    size_t k = (size_t)wi_stride * j;
+    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2], ox = wo[3 * j], oy = wo[3 * j + 1], oz = wo[3 * j + 2];
+    out[j] = eval ? eval_wo(wx, wy, wz, ox, oy, oz, P, lambda_of(wx, wy, wz, P[4], P[5]))
+                  : pdf_wo(wx, wy, wz, ox, oy, oz, P, DENOM_OF(wx, wy, wz));
+}
+
 __kernel void pdf_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
                              __constant REAL *P, __global REAL *out, const uint nv)
 {
     uint i = get_global_id(0);
-    if (i >= nv) return;
-    RV wx, wy, wz, den;
-    if (wi_stride) {
-        load3_rv(wi, i, &wx, &wy, &wz);
-        den = DENOM_ROW(wx, wy, wz);
-    } else {
-        REAL w0 = wi[0], w1 = wi[1], w2 = wi[2];
-        wx = (RV)(w0); wy = (RV)(w1); wz = (RV)(w2);
-        den = (RV)(DENOM_ROW(w0, w1, w2));
-    }
-    RV ox, oy, oz;
-    load3_rv(wo, i, &ox, &oy, &oz);
-    VSTORE_RV(pdf_row(wx, wy, wz, ox, oy, oz, P, den), i, out);
+    if (i < nv) wo_rows_vec(wi, wi_stride, wo, P, out, i, 0);
 }
 
 __kernel void pdf_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
                          __constant REAL *P, __global REAL *out, const uint n, const uint first)
 {
     uint j = first + get_global_id(0);
-    if (j >= n) return;
-    size_t k = (size_t)wi_stride * j;
-    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
-    out[j] = pdf_row(wx, wy, wz, wo[3 * j], wo[3 * j + 1], wo[3 * j + 2], P, DENOM_ROW(wx, wy, wz));
+    if (j < n) wo_row(wi, wi_stride, wo, P, out, j, 0);
 }
 
 __kernel void eval_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
                               __constant REAL *P, __global REAL *out, const uint nv)
 {
     uint i = get_global_id(0);
-    if (i >= nv) return;
-    RV wx, wy, wz, lam;
-    if (wi_stride) {
-        load3_rv(wi, i, &wx, &wy, &wz);
-        lam = lambda_row(wx, wy, wz, P[4], P[5]);
-    } else {
-        REAL w0 = wi[0], w1 = wi[1], w2 = wi[2];
-        wx = (RV)(w0); wy = (RV)(w1); wz = (RV)(w2);
-        lam = (RV)(lambda_row(w0, w1, w2, P[4], P[5]));
-    }
-    RV ox, oy, oz;
-    load3_rv(wo, i, &ox, &oy, &oz);
-    VSTORE_RV(eval_row(wx, wy, wz, ox, oy, oz, P, lam), i, out);
+    if (i < nv) wo_rows_vec(wi, wi_stride, wo, P, out, i, 1);
 }
 
 __kernel void eval_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
                           __constant REAL *P, __global REAL *out, const uint n, const uint first)
 {
     uint j = first + get_global_id(0);
-    if (j >= n) return;
-    size_t k = (size_t)wi_stride * j;
-    REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
-    out[j] = eval_row(wx, wy, wz, wo[3 * j], wo[3 * j + 1], wo[3 * j + 2], P, lambda_row(wx, wy, wz, P[4], P[5]));
+    if (j < n) wo_row(wi, wi_stride, wo, P, out, j, 1);
 }
 
 /* sample: wi per row (wi_stride 3: sample_h_row, the Beckmann VNDF slopes by Newton) or one wi (wi_stride 0:
@@ -451,18 +446,12 @@ __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, _
     if (i >= nv) return;
     RV u1, u2, wx, wy, wz, lam, den, hx, hy, hz;
     load2_rv(u, i, &u1, &u2);
-    if (wi_stride) {
-        load3_rv(wi, i, &wx, &wy, &wz);
-        lam = lambda_row(wx, wy, wz, P[4], P[5]);
-        den = DENOM_ROW(wx, wy, wz);
+    wi_rv(wi, wi_stride, i, P, &wx, &wy, &wz, &lam, &den);
+    if (wi_stride)
         sample_h_row(wx, wy, wz, u1, u2, P, &hx, &hy, &hz);
-    } else {
-        REAL w0 = wi[0], w1 = wi[1], w2 = wi[2];
-        wx = (RV)(w0); wy = (RV)(w1); wz = (RV)(w2);
-        lam = (RV)(lambda_row(w0, w1, w2, P[4], P[5]));
-        den = (RV)(DENOM_ROW(w0, w1, w2));
-        sample_h(w0, w1, w2, u1, u2, P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF, &hx, &hy, &hz);
-    }
+    else
+        sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF,
+                 &hx, &hy, &hz);
     RV ox, oy, oz, p, w;
     sample_row(wx, wy, wz, hx, hy, hz, P, lam, den, &ox, &oy, &oz, &p, &w);
     store3_rv(wo, i, ox, oy, oz);
@@ -484,7 +473,7 @@ __kernel void sample_kernel(__global const REAL *wi, const uint wi_stride, __glo
     else
         sample_h(wx, wy, wz, u[2 * j], u[2 * j + 1], P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF,
                  &hx, &hy, &hz);
-    sample_row(wx, wy, wz, hx, hy, hz, P, lambda_row(wx, wy, wz, P[4], P[5]), DENOM_ROW(wx, wy, wz),
+    sample_row(wx, wy, wz, hx, hy, hz, P, lambda_of(wx, wy, wz, P[4], P[5]), DENOM_OF(wx, wy, wz),
                &ox, &oy, &oz, &p, &w);
     wo[3 * j] = ox; wo[3 * j + 1] = oy; wo[3 * j + 2] = oz;
     pdf[j] = p;
@@ -637,29 +626,6 @@ __kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, 
 }
 
 /* ---------------------------------------------------------------- pdf over cells ------------ */
-/* pdf(wi, wo) as bsdf.ConductorBSDF.pdf: h = normalize(wi + wo) (0 where wi = -wo); 0 unless
- * wi_z > 0, wo_z > 0 and wi.h > 0; p(wo) = p(h) / (4 wi.h) with p(h) = D(h) h_z (NDF; Blinn as
- * norm h_z^(B+1) in one power, distributions.AshikhminShirley.pdf_h) or wi.h D(h) / ((1 + Lambda(wi))
- * wi_z) (VNDF, Heitz 2014) (docs/math.md 2).  `denom` is (1 + Lambda(wi)) wi_z, uniform. */
-INLINE REAL pdf_wo(REAL wx, REAL wy, REAL wz, REAL ox, REAL oy, REAL oz, __constant REAL *P, REAL denom)
-{
-    REAL hx, hy, hz;
-    half_of(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
-    REAL c = wx * hx + wy * hy + wz * hz;
-    int ok = wz > R(0.0) && oz > R(0.0) && c > R(0.0);
-#if SAMPLING_VNDF
-    REAL ph = denom > R(0.0) ? c * D_of(hx, hy, hz, P[0], P[1]) / denom : R(0.0);
-#elif MODEL_BLINN
-    REAL hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
-    REAL b = s > R(0.0) ? (P[0] * hx2 + P[1] * hy2) / s : R(0.5) * (P[0] + P[1]);
-    REAL norm = SQRTR((P[0] + R(2.0)) * (P[1] + R(2.0))) / TWO_PI_R;
-    REAL ph = hz > R(0.0) ? norm * exp((b + R(1.0)) * log(hz)) : R(0.0);
-#else
-    REAL ph = D_of(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
-#endif
-    return ok ? ph / (R(4.0) * FABSR(c)) : R(0.0);
-}
-
 /* The tensor Gauss-Legendre rule of harness/integration.py on regions (u0, u1, v0, v1, tag) of the
  * (phi, s) chart of Domain.points: z = tag (1 - s^2), wo = (sqrt(1 - z^2) cos phi, sqrt(1 - z^2)
  * sin phi, z), measure d omega = 2 s dphi ds (docs/math.md 5).  One work-item per region: out[r] =
@@ -687,7 +653,7 @@ __kernel void pdf_region_kernel(const REAL wx, const REAL wy, const REAL wz, __c
             REAL z = tag * (R(1.0) - v * v);
             REAL st = SQRTR(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
             REAL jac = R(2.0) * v;
-            REAL p = pdf_wo(wx, wy, wz, st * cu, st * su, z, P, denom);
+            REAL p = pdf_wo(wx, wy, wz, st * cu, st * su, z, P, denom);  /* sampler_lanes.cl */
             REAL val = jac > R(0.0) ? p * jac : R(0.0);
             acc += val * (GL[order + i] * GL[order + j] * (du * dv));
         }

@@ -283,8 +283,11 @@ INLINE OVL T erfc_i(T z)
 #endif
 
 /* ---------------------------------------------------------------- distributions ------------- */
-/* D(h) and Smith Lambda(w) of each model; the histogram path needs neither (it only bins), the
- * full sample (sample_one in sampler.cl) uses them for pdf and weight. */
+/* D(h), Smith Lambda(w) and (1 + Lambda(w)) w_z of each model, one definition for every kernel: the full
+ * sample, pdf and eval of the rows (sample_row, pdf_wo, eval_wo) and the pdf of the chi2 / pdf-integral
+ * integration (pdf_region_kernel in sampler.cl); the histogram path needs none of them (it only bins).  Every
+ * transcendental is inline (exp_u_i, log_i, exp_i, erfc_i), so the vector instantiation does not fall back to
+ * pocl's one-lane-at-a-time library calls (docs/math.md 8). */
 #if MODEL_GGX
 /* GGX D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (docs/math.md 2, 7). */
 INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
@@ -294,14 +297,15 @@ INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
 }
 #elif MODEL_BECKMANN
 /* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (docs/math.md 2); 0 where hz^4
- * underflows (exp(-e) is 0 there too), as the oracle's guard (docs/math.md 7). */
+ * underflows (exp(-e) is 0 there too), as the oracle's guard (docs/math.md 7); exp_u_i keeps a subnormal
+ * exp(-e) nonzero, as the library's. */
 INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
 {
     TI pos = hz > R(0.0);
     T hzs = pos ? hz : R(1.0);
     pos = pos & (hzs * hzs * hzs * hzs > R(0.0));
     T e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
-    return pos ? exp(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);  /* (the old operation order) */
+    return pos ? exp_u_i(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
 }
 #else
 /* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
@@ -312,7 +316,7 @@ INLINE OVL T D_of(T hx, T hy, T hz, REAL ex, REAL ey)
     T b = s > R(0.0) ? (ex * hx2 + ey * hy2) / s : R(0.5) * (ex + ey);
     TI pos = hz > R(0.0);
     REAL norm = SQRTR((ex + R(2.0)) * (ey + R(2.0))) / TWO_PI_R;
-    return pos ? norm * exp(b * log(pos ? hz : R(1.0))) : R(0.0);
+    return pos ? norm * exp_u_i(b * log_i(pos ? hz : R(1.0))) : R(0.0);
 }
 #endif
 
@@ -331,51 +335,30 @@ INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
     return R(0.5) * (wz + SQRT_T(wz * wz + s2));
 }
 #else
-/* Beckmann Lambda: a = 1/sqrt(q), Lambda = (erf(a) - 1)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014,
+/* Beckmann Lambda: a = 1/sqrt(q), Lambda = -erfc(a)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014,
  * eq. 84); AS-Blinn uses it with ax,y = sqrt(2/(e+2)) (docs/math.md 3). */
 INLINE OVL T lambda_of(T wx, T wy, T wz, REAL ax, REAL ay)
 {
     T q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
     T a = R(1.0) / SQRT_T(q);
-    T lam = R(-0.5) * erfc(a) + exp(-a * a) / (R(2.0) * a * SQRT_PI_R);
-    return q > R(0.0) ? fmax(lam, R(0.0)) : R(0.0);
+    T lam = R(-0.5) * erfc_i(a) + exp_i(-a * a) / (R(2.0) * a * SQRT_PI_R);
+    return q > R(0.0) ? MAXR(lam, R(0.0)) : R(0.0);
 }
-/* (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84). */
+/* (1 + Lambda) wz = wz erfc(-a)/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84; 1 + erf(a) =
+ * erfc(-a)). */
 INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
 {
     T s = SQRT_T((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
     T a = s > R(0.0) ? wz / s : (T)(INFINITY);
-    T tail = s > R(0.0) ? s * exp(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
-    return wz * R(0.5) * (R(1.0) + erf(a)) + tail;
+    T tail = s > R(0.0) ? s * exp_i(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
+    return wz * R(0.5) * erfc_i(-a) + tail;
 }
 #endif
 
 /* ---------------------------------------------------------------- Beckmann visible slopes --- */
 #if MODEL_BECKMANN && SAMPLING_VNDF
-/* erfc and erf of the slope solve.  float64: the library's.  float32: pocl's erfc and erf are
- * 5-7x the cost of its vectorized exp (docs/math.md 8), so erfc(z) = t exp(-z^2 + P(t)), t = 1 / (1 +
- * |z|/2), with P the Chebyshev fit of Press et al., "Numerical Recipes" (2nd ed., 6.2, erfcc): fractional
- * error < 1.2e-7 for all z (a relative error, so the tails stay accurate), erfc(-z) = 2 - erfc(z);
- * erf = 1 - erfc (absolute error 1.2e-7: only Jakob's start uses it). */
-#if USE_DOUBLE
-#define ERFC_S(x) erfc(x)
-#define ERF_S(x) erf(x)
-#else
-INLINE OVL T erfc_nr(T z)
-{
-    T a = FABS_T(z);
-    T t = R(1.0) / (R(1.0) + R(0.5) * a);
-    T p = R(-1.26551223) + t * (R(1.00002368) + t * (R(0.37409196) + t * (R(0.09678418) + t * (R(-0.18628806) +
-          t * (R(0.27886807) + t * (R(-1.13520398) + t * (R(1.48851587) + t * (R(-0.82215223) + t * R(0.17087277)))))))));
-    T r = t * exp(p - a * a);
-    return z < R(0.0) ? R(2.0) - r : r;
-}
-#define ERFC_S(x) erfc_nr(x)
-#define ERF_S(x) (R(1.0) - erfc_nr(x))
-#endif
-
 /* Giles 2010, "Approximating the erfinv function": the single-precision polynomial (relative error
- * ~4e-7), unrefined; the start of erfinv_r and of beckmann_slope_x. */
+ * ~4e-7), unrefined; the float32 slope_y_of and the start of beckmann_slope_x. */
 INLINE OVL T erfinv_poly(T b)
 {
     T w = -log_i((R(1.0) - b) * (R(1.0) + b));
@@ -453,32 +436,33 @@ INLINE OVL T slope_y_of(T u)
  *    N(x) / norm <= 2.7 exp(-x^2) for x <= -1 gives x > -sqrt(ln 2.7 + 53 ln 2) = -6.14 (float:
  *    -4.19) > SLOPE_XMIN.
  * Exact grazing (t infinite) takes t = s = 0, as distributions._beckmann_visible_slope_x; u = 0
- * gives -inf (a failed sample). */
-INLINE OVL T beckmann_slope_x(REAL cos_i, REAL sin_i, T u)
+ * gives -inf (a failed sample).  erfc, exp and log are the inline erfc_i, exp_i, log_i (erf = 1 - erfc: only
+ * in the start and the normalization 1 + erf(c), where its absolute error of 1 ulp of 1 is that of the sum).
+ * cos_i, sin_i are per lane (a wi per row: sample_h_row) or one value broadcast (sample_h, slope_kernel). */
+INLINE OVL T beckmann_slope_x(T cos_i, T sin_i, T u)
 {
-    REAL tan_i = cos_i > R(0.0) ? sin_i / cos_i : INFINITY;
-    REAL cot_i = sin_i > R(0.0) ? cos_i / sin_i : INFINITY;
-    REAL tt = isfinite(tan_i) ? tan_i : R(0.0);
-    REAL ts = tt / SQRT_PI_R;
-    REAL upper = erf(cot_i), erfc_c = erfc(cot_i);
-    REAL ec = ts * exp(-(cot_i * cot_i));
-    REAL norm = R(1.0) + upper + ec;
+    T tan_i = cos_i > R(0.0) ? sin_i / cos_i : (T)(INFINITY);
+    T cot_i = sin_i > R(0.0) ? cos_i / sin_i : (T)(INFINITY);
+    T tt = FIN(tan_i) ? tan_i : R(0.0);
+    T ts = tt / SQRT_PI_R;
+    T erfc_c = erfc_i(cot_i);
+    T upper = R(1.0) - erfc_c;
+    T ec = ts * exp_i(-(cot_i * cot_i));
+    T norm = R(1.0) + upper + ec;
     TI lower = u <= R(0.5);
     T tgt = (lower ? u : R(1.0) - u) * norm;
-    T b0 = upper - (R(1.0) + upper) * ERF_S(SQRT_T(-log_i(u)));
+    T b0 = upper - (R(1.0) + upper) * (R(1.0) - erfc_i(SQRT_T(-log_i(u))));
     T x = erfinv_poly(b0);
-    /* within the bounds of the root (below); b0 = -1 (u < ~1e-16, erfinv_poly(-1) is inf or NaN) -> XMIN */
+    /* within the bounds of the root (above); b0 = -1 (u < ~1e-16, erfinv_poly(-1) is inf or NaN) -> XMIN */
     x = MINR(((b0 > R(-1.0)) & (x > SLOPE_XMIN)) ? x : SLOPE_XMIN, SLOPE_XMAX);
     T xl = cot_i - SQRT_T(tgt / ec);  /* not finite where ec = 0 (then unused) */
     x = (!lower & FIN(xl) & ((xl > x) | (x >= cot_i))) ? xl : x;
-    /* The Newton steps keep pocl's library exp/log (and erfc): the inline forms measured no faster
-     * in float64 and 0.7x in float32 here (docs/math.md 8). */
     for (int k = 0; k < SLOPE_NEWTON; ++k) {
-        T e = exp(-x * x);
-        T ef = ERFC_S(lower ? -x : x);
+        T e = exp_i(-x * x);
+        T ef = erfc_i(lower ? -x : x);
         T m = lower ? ef + ts * e : (ef - erfc_c) + (ec - ts * e);
         T d = TWO_OVER_SQRT_PI_R * e * (R(1.0) - tt * x);
-        T g = log(m / tgt);
+        T g = log_i(m / tgt);
         T xn = x - (lower ? g : -g) * m / d;
         xn = (xn < cot_i) ? xn : R(0.5) * (x + cot_i);
         x = FIN(xn) ? xn : x;
@@ -565,7 +549,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
         slope_x = beckmann_slope_x_tab(ST, u1);
         slope_y = slope_y_tab(ST, u2);
     } else {
-        slope_x = beckmann_slope_x(cos_i, sin_i, u1);
+        slope_x = beckmann_slope_x((T)(cos_i), (T)(sin_i), u1);
         slope_y = slope_y_of(u2);
     }
     REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
@@ -617,8 +601,9 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
 /* ---------------------------------------------------------------- reflection and bins ------- */
 /* wo = 2 (wi.h) h - wi (docs/math.md 2) for h = v / |v|, written for the unnormalized v of sample_h
  * as wo = (2 (wi.v) / (v.v)) v - wi (one division, no square root), and whether the sample is valid
- * as far as the directions go: wi_z > 0, wo_z > 0, wi.h > 0 (wi.v > 0) and wo finite. */
-INLINE OVL TI reflect_v(REAL wx, REAL wy, REAL wz, T hx, T hy, T hz, T *ox, T *oy, T *oz)
+ * as far as the directions go: wi_z > 0, wo_z > 0, wi.h > 0 (wi.v > 0) and wo finite.  wi per lane (sample_row)
+ * or one wi broadcast (sample_dir_z). */
+INLINE OVL TI reflect_v(T wx, T wy, T wz, T hx, T hy, T hz, T *ox, T *oy, T *oz)
 {
     T c = wx * hx + wy * hy + wz * hz;
 #if MODEL_BLINN
@@ -629,7 +614,7 @@ INLINE OVL TI reflect_v(REAL wx, REAL wy, REAL wz, T hx, T hy, T hz, T *ox, T *o
     T vx = k * hx - wx, vy = k * hy - wy, vz = k * hz - wz;
     TI ok = (vz > R(0.0)) & (c > R(0.0)) & FIN(vx) & FIN(vy) & FIN(vz);
     *ox = vx; *oy = vy; *oz = vz;
-    return wz > R(0.0) ? ok : (TI)0;
+    return (wz > R(0.0)) & ok;
 }
 
 /* Uniform (phi, z) bin of a direction (flat index iz * n_phi + iphi as Domain.cell_index). */
@@ -657,7 +642,7 @@ INLINE OVL TI sample_dir_z(REAL wx, REAL wy, REAL wz, __constant REAL *P, __glob
     T u2 = to_unit(splitmix64(z1 + GAMMA));
     T hx, hy, hz;
     sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], ST, 1, &hx, &hy, &hz);
-    return reflect_v(wx, wy, wz, hx, hy, hz, vx, vy, vz) & (hz > R(0.0));
+    return reflect_v((T)(wx), (T)(wy), (T)(wz), hx, hy, hz, vx, vy, vz) & (hz > R(0.0));
 }
 
 /* sample_dir_z with the generator position from the sample index: z1 = key + (2 idx + 1) gamma. */
@@ -682,67 +667,14 @@ INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global
     return bin_sample_z(wx, wy, wz, P, ST, key + (2UL * idx + 1UL) * GAMMA, n_phi, n_z);
 }
 
-/* ---------------------------------------------------------------- per-row protocol calls ---- */
-/* sample / pdf / eval of rows that each have their own wi (OpenCLSampler.sample, .pdf, .eval: the
- * reference adapter's protocol calls; bsdf.ConductorBSDF.sample, .pdf, .eval), written for lanes of
- * rows: wi is a T here, not a uniform REAL, and every transcendental is inline (exp_i, exp_u_i, log_i,
- * erfc_i), so the vector instantiation (VW rows per work-item: the *_vec kernels of sampler.cl) does
- * not fall back to pocl's one-lane-at-a-time library calls (docs/math.md 8); the scalar instantiation
- * (T = REAL) takes the rows that do not fill a vector, with the same expressions. */
+/* ---------------------------------------------------------------- pdf, eval, sample --------- */
+/* pdf, eval and the full sample with wi a T (bsdf.ConductorBSDF.pdf, .eval, .sample): the reference adapter's
+ * protocol calls of rows that each have their own wi (OpenCLSampler.sample, .pdf, .eval: VW rows per work-item
+ * in the *_vec kernels of sampler.cl, the rows that do not fill a vector in the scalar instantiation, with the
+ * same expressions) and, with T = REAL, the pdf of the chi2 / pdf-integral integration (pdf_region_kernel). */
 
-/* D(h) of the rows (D_of with exp_u_i / log_i instead of the library exp / log). */
-INLINE OVL T D_row(T hx, T hy, T hz, REAL ax, REAL ay)
-{
-#if MODEL_GGX
-    return D_of(hx, hy, hz, ax, ay);
-#elif MODEL_BECKMANN
-    /* Beckmann D = exp(-(hx^2/ax^2 + hy^2/ay^2)/hz^2) / (pi ax ay hz^4) (docs/math.md 2), as D_of */
-    TI pos = hz > R(0.0);
-    T hzs = pos ? hz : R(1.0);
-    pos = pos & (hzs * hzs * hzs * hzs > R(0.0));
-    T e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
-    return pos ? exp_u_i(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
-#else
-    /* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B (Ashikhmin & Shirley 2000; docs/math.md 2), as D_of */
-    T hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
-    T b = s > R(0.0) ? (ax * hx2 + ay * hy2) / s : R(0.5) * (ax + ay);
-    TI pos = hz > R(0.0);
-    REAL norm = SQRTR((ax + R(2.0)) * (ay + R(2.0))) / TWO_PI_R;
-    return pos ? norm * exp_u_i(b * log_i(pos ? hz : R(1.0))) : R(0.0);
-#endif
-}
-
-/* Smith Lambda(w) and (1 + Lambda(w)) w_z of the rows (lambda_of, one_plus_lambda_cos; GGX: the same
- * functions, Beckmann and Blinn with erfc_i and exp_i). */
-INLINE OVL T lambda_row(T wx, T wy, T wz, REAL ax, REAL ay)
-{
-#if MODEL_GGX
-    return lambda_of(wx, wy, wz, ax, ay);
-#else
-    /* a = 1/sqrt(q), Lambda = -erfc(a)/2 + exp(-a^2)/(2 a sqrt(pi)) (Heitz 2014, eq. 84; docs/math.md 3) */
-    T q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
-    T a = R(1.0) / SQRT_T(q);
-    T lam = R(-0.5) * erfc_i(a) + exp_i(-a * a) / (R(2.0) * a * SQRT_PI_R);
-    return q > R(0.0) ? MAXR(lam, R(0.0)) : R(0.0);
-#endif
-}
-
-INLINE OVL T olc_row(T wx, T wy, T wz, REAL ax, REAL ay)
-{
-#if MODEL_GGX
-    return one_plus_lambda_cos(wx, wy, wz, ax, ay);
-#else
-    /* (1 + Lambda) wz = wz erfc(-a)/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84; 1 + erf(a) =
-     * erfc(-a)) */
-    T s = SQRT_T((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
-    T a = s > R(0.0) ? wz / s : (T)(INFINITY);
-    T tail = s > R(0.0) ? s * exp_i(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
-    return wz * R(0.5) * erfc_i(-a) + tail;
-#endif
-}
-
-/* h = normalize(wi + wo), 0 where wi = -wo (docs/math.md 2), as half_of. */
-INLINE OVL void half_row(T wx, T wy, T wz, T ox, T oy, T oz, T *hx, T *hy, T *hz)
+/* h = normalize(wi + wo), 0 where wi = -wo (docs/math.md 2). */
+INLINE OVL void half_of(T wx, T wy, T wz, T ox, T oy, T oz, T *hx, T *hy, T *hz)
 {
     T sx = wx + ox, sy = wy + oy, sz = wz + oz;
     T nn = SQRT_T(sx * sx + sy * sy + sz * sz);
@@ -752,26 +684,29 @@ INLINE OVL void half_row(T wx, T wy, T wz, T ox, T oy, T oz, T *hx, T *hy, T *hz
     *hz = pos ? sz / nn : R(0.0);
 }
 
-/* The BRDF at unit h with d = D(h) and lam_i = Lambda(wi), as brdf_of: f = F D G2 / (4 |cos_i| |cos_o|)
+/* The BRDF at unit h with d = D(h) and lam_i = Lambda(wi): f = F D G2 / (4 |cos_i| |cos_o|)
  * (Walter et al. 2007, eq. 20), G2 = chi+(wi.h) chi+(wo.h) / (1 + Lambda(wi) + Lambda(wo)) (Heitz 2014);
  * 0 where G2 = 0. */
-INLINE OVL T brdf_row(T wx, T wy, T wz, T ox, T oy, T oz, T hx, T hy, T hz, T d, T lam_i, __constant REAL *P)
+INLINE OVL T brdf_of(T wx, T wy, T wz, T ox, T oy, T oz, T hx, T hy, T hz, T d, T lam_i, __constant REAL *P)
 {
     TI vis = ((wx * hx + wy * hy + wz * hz) > R(0.0)) & ((ox * hx + oy * hy + oz * hz) > R(0.0));
-    T g = vis ? R(1.0) / (R(1.0) + lam_i + lambda_row(ox, oy, oz, P[4], P[5])) : R(0.0);
+    T g = vis ? R(1.0) / (R(1.0) + lam_i + lambda_of(ox, oy, oz, P[4], P[5])) : R(0.0);
     T f = P[6] * d * g / (R(4.0) * FABS_T(wz) * FABS_T(oz));
     return g > R(0.0) ? f : R(0.0);
 }
 
-/* pdf(wi, wo) as pdf_wo (bsdf.ConductorBSDF.pdf; docs/math.md 2); denom = (1 + Lambda(wi)) wi_z (VNDF). */
-INLINE OVL T pdf_row(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T denom)
+/* pdf(wi, wo) as bsdf.ConductorBSDF.pdf: h = normalize(wi + wo) (0 where wi = -wo); 0 unless
+ * wi_z > 0, wo_z > 0 and wi.h > 0; p(wo) = p(h) / (4 wi.h) with p(h) = D(h) h_z (NDF; Blinn as
+ * norm h_z^(B+1) in one power, distributions.AshikhminShirley.pdf_h) or wi.h D(h) / ((1 + Lambda(wi))
+ * wi_z) (VNDF, Heitz 2014) (docs/math.md 2).  denom = (1 + Lambda(wi)) wi_z (VNDF; unused otherwise). */
+INLINE OVL T pdf_wo(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T denom)
 {
     T hx, hy, hz;
-    half_row(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
+    half_of(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
     T c = wx * hx + wy * hy + wz * hz;
     TI ok = (wz > R(0.0)) & (oz > R(0.0)) & (c > R(0.0));
 #if SAMPLING_VNDF
-    T ph = denom > R(0.0) ? c * D_row(hx, hy, hz, P[0], P[1]) / denom : R(0.0);
+    T ph = denom > R(0.0) ? c * D_of(hx, hy, hz, P[0], P[1]) / denom : R(0.0);
 #elif MODEL_BLINN
     /* p(h) = norm h_z^(B+1) in one power (distributions.AshikhminShirley.pdf_h) */
     T hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
@@ -779,54 +714,19 @@ INLINE OVL T pdf_row(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T d
     REAL norm = SQRTR((P[0] + R(2.0)) * (P[1] + R(2.0))) / TWO_PI_R;
     T ph = hz > R(0.0) ? norm * exp_u_i((b + R(1.0)) * log_i(hz > R(0.0) ? hz : R(1.0))) : R(0.0);
 #else
-    T ph = D_row(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
+    T ph = D_of(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
 #endif
     return ok ? ph / (R(4.0) * FABS_T(c)) : R(0.0);
 }
 
 /* f(wi, wo), 0 unless wi_z > 0 and wo_z > 0 (bsdf.ConductorBSDF.eval); lam_i = Lambda(wi). */
-INLINE OVL T eval_row(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T lam_i)
+INLINE OVL T eval_wo(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T lam_i)
 {
     T hx, hy, hz;
-    half_row(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
-    T f = brdf_row(wx, wy, wz, ox, oy, oz, hx, hy, hz, D_row(hx, hy, hz, P[0], P[1]), lam_i, P);
+    half_of(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
+    T f = brdf_of(wx, wy, wz, ox, oy, oz, hx, hy, hz, D_of(hx, hy, hz, P[0], P[1]), lam_i, P);
     return ((wz > R(0.0)) & (oz > R(0.0))) ? f : R(0.0);
 }
-
-#if MODEL_BECKMANN && SAMPLING_VNDF
-/* beckmann_slope_x for a stretched (cos_i, sin_i) per row: the same start and SLOPE_NEWTON Newton steps
- * (Jakob 2014; docs/math.md 2), with erfc_i, exp_i and log_i (erf = 1 - erfc: only the start and the
- * normalization 1 + erf(c), where its absolute error of 1 ulp of 1 is that of the sum). */
-INLINE OVL T beckmann_slope_x_row(T cos_i, T sin_i, T u)
-{
-    T tan_i = cos_i > R(0.0) ? sin_i / cos_i : (T)(INFINITY);
-    T cot_i = sin_i > R(0.0) ? cos_i / sin_i : (T)(INFINITY);
-    T tt = FIN(tan_i) ? tan_i : R(0.0);
-    T ts = tt / SQRT_PI_R;
-    T erfc_c = erfc_i(cot_i);
-    T upper = R(1.0) - erfc_c;
-    T ec = ts * exp_i(-(cot_i * cot_i));
-    T norm = R(1.0) + upper + ec;
-    TI lower = u <= R(0.5);
-    T tgt = (lower ? u : R(1.0) - u) * norm;
-    T b0 = upper - (R(1.0) + upper) * (R(1.0) - erfc_i(SQRT_T(-log_i(u))));
-    T x = erfinv_poly(b0);
-    x = MINR(((b0 > R(-1.0)) & (x > SLOPE_XMIN)) ? x : SLOPE_XMIN, SLOPE_XMAX);
-    T xl = cot_i - SQRT_T(tgt / ec);
-    x = (!lower & FIN(xl) & ((xl > x) | (x >= cot_i))) ? xl : x;
-    for (int k = 0; k < SLOPE_NEWTON; ++k) {
-        T e = exp_i(-x * x);
-        T ef = erfc_i(lower ? -x : x);
-        T m = lower ? ef + ts * e : (ef - erfc_c) + (ec - ts * e);
-        T d = TWO_OVER_SQRT_PI_R * e * (R(1.0) - tt * x);
-        T g = log_i(m / tgt);
-        T xn = x - (lower ? g : -g) * m / d;
-        xn = (xn < cot_i) ? xn : R(0.5) * (x + cot_i);
-        x = FIN(xn) ? xn : x;
-    }
-    return (u > R(0.0)) ? x : (T)(-INFINITY);
-}
-#endif
 
 /* sample_h for a wi per row (the same formulas; NDF and Blinn do not depend on wi). */
 INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T *hx, T *hy, T *hz)
@@ -848,7 +748,7 @@ INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T
 #else
     /* Jakob 2014, as sample_h (the Newton slope solve) */
     T sin_i = SQRT_T(wsx * wsx + wsy * wsy), cos_i = wsz;
-    T slope_x = beckmann_slope_x_row(cos_i, sin_i, u1);
+    T slope_x = beckmann_slope_x(cos_i, sin_i, u1);
     T slope_y = slope_y_of(u2);
     TI sp = sin_i > R(0.0);
     T cphi = sp ? wsx / sin_i : R(1.0);
@@ -863,21 +763,6 @@ INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T
 #endif
 }
 
-/* reflect_v for a wi per row. */
-INLINE OVL TI reflect_row(T wx, T wy, T wz, T hx, T hy, T hz, T *ox, T *oy, T *oz)
-{
-    T c = wx * hx + wy * hy + wz * hz;
-#if MODEL_BLINN
-    T k = R(2.0) * c;
-#else
-    T k = R(2.0) * c / (hx * hx + hy * hy + hz * hz);
-#endif
-    T vx = k * hx - wx, vy = k * hy - wy, vz = k * hz - wz;
-    TI ok = (vz > R(0.0)) & (c > R(0.0)) & FIN(vx) & FIN(vy) & FIN(vz);
-    *ox = vx; *oy = vy; *oz = vz;
-    return (wz > R(0.0)) & ok;
-}
-
 /* The full conductor sample from the sampled normal v (sample_h / sample_h_row), as sample_one of the
  * scalar kernels did: wo = 2 (wi.h) h - wi, pdf and weight = f |cos_o| / pdf (Walter et al. 2007, eq. 20;
  * height-correlated G2, Heitz 2014); lam_i = Lambda(wi), denom = (1 + Lambda(wi)) wi_z (VNDF).  Failed
@@ -886,7 +771,7 @@ INLINE OVL void sample_row(T wx, T wy, T wz, T hx, T hy, T hz, __constant REAL *
                            T *ox, T *oy, T *oz, T *pdf_out, T *w_out)
 {
     T vx, vy, vz;
-    TI ok = reflect_row(wx, wy, wz, hx, hy, hz, &vx, &vy, &vz);
+    TI ok = reflect_v(wx, wy, wz, hx, hy, hz, &vx, &vy, &vz);
 #if !MODEL_BLINN
     /* the unit normal for D, the pdf and G2 (Blinn's sample_h is unit already) */
     T nh = SQRT_T(hx * hx + hy * hy + hz * hz);
@@ -894,7 +779,7 @@ INLINE OVL void sample_row(T wx, T wy, T wz, T hx, T hy, T hz, __constant REAL *
     hx *= inh; hy *= inh; hz *= inh;
 #endif
     T cos_ih = wx * hx + wy * hy + wz * hz;
-    T d = D_row(hx, hy, hz, P[0], P[1]);
+    T d = D_of(hx, hy, hz, P[0], P[1]);
 #if SAMPLING_VNDF
     /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z (Heitz 2014); p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
     T ph = cos_ih > R(0.0) ? cos_ih * d / denom : R(0.0);
@@ -907,7 +792,7 @@ INLINE OVL void sample_row(T wx, T wy, T wz, T hx, T hy, T hz, __constant REAL *
     pdf = ok ? pdf : R(0.0);
     ok = ok & (pdf > R(0.0));
     pdf = ok ? pdf : R(0.0);
-    T f = brdf_row(wx, wy, wz, vx, vy, vz, hx, hy, hz, d, lam_i, P);
+    T f = brdf_of(wx, wy, wz, vx, vy, vz, hx, hy, hz, d, lam_i, P);
     *pdf_out = pdf;
     *w_out = ok ? f * FABS_T(vz) / pdf : R(0.0);
     *ox = ok ? vx : -wx; *oy = ok ? vy : -wy; *oz = ok ? vz : wz;
