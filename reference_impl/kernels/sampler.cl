@@ -19,13 +19,14 @@
  *   MODEL_GGX | MODEL_BECKMANN | MODEL_BLINN
  *   SAMPLING_VNDF   visible normals (GGX and Beckmann only), else NDF
  *   VW              samples per work-item of bin_kernel_vec (vector fast path)
- * Per docs/math.md section 8 the per-sample path avoids library transcendentals where it can:
+ * Per docs/math.md section 8 the per-sample and per-row formulas avoid library transcendentals:
  * sin/cos of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant
- * reduction, and exp/expm1/log/log1p of the NDF and Blinn sampling paths and of the Beckmann VNDF start
- * and y-slope are inline (sampler_lanes.cl; the Beckmann VNDF Newton steps keep pocl's library functions).
+ * reduction, and exp/expm1/log/log1p/erfc are inline (exp_i, log_i, erfc_i, ... in sampler_lanes.cl), in
+ * the sampling paths, D, Lambda, the pdf and the BRDF, and the Beckmann VNDF slope solve; each formula is
+ * written once there, and every kernel (histogram, protocol rows, pdf_region_kernel, slope_kernel) calls it.
  * The histogram kernels take the Beckmann VNDF x-slope from a table the host builds for their fixed wi
- * (ST, beckmann_slope_x_tab): a polynomial per interval of u, no transcendental; sample_kernel, whose wi
- * varies per sample, keeps the Newton solve (beckmann_slope_x).
+ * (ST, beckmann_slope_x_tab): a polynomial per interval of u, no transcendental; sample_kernel with a wi
+ * per row keeps the Newton solve (beckmann_slope_x).
  */
 #if USE_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
@@ -407,33 +408,23 @@ INLINE void wo_row(__global const REAL *wi, uint wi_stride, __global const REAL 
                   : pdf_wo(wx, wy, wz, ox, oy, oz, P, DENOM_OF(wx, wy, wz));
 }
 
-__kernel void pdf_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
-                             __constant REAL *P, __global REAL *out, const uint nv)
-{
-    uint i = get_global_id(0);
-    if (i < nv) wo_rows_vec(wi, wi_stride, wo, P, out, i, 0);
+/* The kernels pdf_kernel_vec, eval_kernel_vec (work-item i: VW rows) and pdf_kernel, eval_kernel (one row per
+ * work-item from `first` on), the same four lines each but for the name and the eval literal. */
+#define WO_KERNELS(name, eval) \
+__kernel void name##_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo, \
+                                __constant REAL *P, __global REAL *out, const uint nv) \
+{ \
+    uint i = get_global_id(0); \
+    if (i < nv) wo_rows_vec(wi, wi_stride, wo, P, out, i, (eval)); \
+} \
+__kernel void name##_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo, \
+                            __constant REAL *P, __global REAL *out, const uint n, const uint first) \
+{ \
+    uint j = first + get_global_id(0); \
+    if (j < n) wo_row(wi, wi_stride, wo, P, out, j, (eval)); \
 }
-
-__kernel void pdf_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
-                         __constant REAL *P, __global REAL *out, const uint n, const uint first)
-{
-    uint j = first + get_global_id(0);
-    if (j < n) wo_row(wi, wi_stride, wo, P, out, j, 0);
-}
-
-__kernel void eval_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
-                              __constant REAL *P, __global REAL *out, const uint nv)
-{
-    uint i = get_global_id(0);
-    if (i < nv) wo_rows_vec(wi, wi_stride, wo, P, out, i, 1);
-}
-
-__kernel void eval_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo,
-                          __constant REAL *P, __global REAL *out, const uint n, const uint first)
-{
-    uint j = first + get_global_id(0);
-    if (j < n) wo_row(wi, wi_stride, wo, P, out, j, 1);
-}
+WO_KERNELS(pdf, 0)
+WO_KERNELS(eval, 1)
 
 /* sample: wi per row (wi_stride 3: sample_h_row, the Beckmann VNDF slopes by Newton) or one wi (wi_stride 0:
  * sample_h on the uniform wi; Beckmann VNDF reads its slopes from the table ST of that wi, as the histogram

@@ -518,7 +518,7 @@ INLINE OVL T slope_y_tab(__global const REAL *ST, T u)
 /* Sample a microfacet normal for incident (wx, wy, wz) and (u1, u2); ax, ay: roughness (Blinn:
  * exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array).  Returns a positive
  * multiple v = |v| h of the unit normal h: GGX and Beckmann leave it unnormalized, which saves a
- * square root and a division per sample (reflect_v takes v as it is, sample_one normalizes it for D
+ * square root and a division per sample (reflect_v takes v as it is, sample_row normalizes it for D
  * and the pdf); Blinn returns h itself.  v_z > 0 exactly where h_z > 0; a failed normal (infinite
  * slope) is v = 0. */
 INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
@@ -543,7 +543,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
     REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
     /* the histogram path (use_table, a literal at each call) reads both slopes from the host's table for
-     * its fixed wi; sample_one (wi per sample) solves by Newton and AS 241 */
+     * its fixed wi (every caller now); else Newton and AS 241, as sample_h_row */
     T slope_x, slope_y;
     if (use_table) {
         slope_x = beckmann_slope_x_tab(ST, u1);
@@ -763,10 +763,10 @@ INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T
 #endif
 }
 
-/* The full conductor sample from the sampled normal v (sample_h / sample_h_row), as sample_one of the
- * scalar kernels did: wo = 2 (wi.h) h - wi, pdf and weight = f |cos_o| / pdf (Walter et al. 2007, eq. 20;
- * height-correlated G2, Heitz 2014); lam_i = Lambda(wi), denom = (1 + Lambda(wi)) wi_z (VNDF).  Failed
- * samples: pdf = weight = 0, wo the mirror of wi. */
+/* The full conductor sample from the sampled normal v (sample_h / sample_h_row): wo = 2 (wi.h) h - wi,
+ * pdf and weight = f |cos_o| / pdf (Walter et al. 2007, eq. 20; height-correlated G2, Heitz 2014);
+ * lam_i = Lambda(wi), denom = (1 + Lambda(wi)) wi_z (VNDF).  Failed samples: pdf = weight = 0, wo the mirror
+ * of wi. */
 INLINE OVL void sample_row(T wx, T wy, T wz, T hx, T hy, T hz, __constant REAL *P, T lam_i, T denom,
                            T *ox, T *oy, T *oz, T *pdf_out, T *w_out)
 {
