@@ -12,7 +12,11 @@ from bsdfcheck.reference_impl import opencl_backend as ob
 KERNELS = ob.KERNEL_PATH.parent
 # The per-sample functions of the sampler (sampler_lanes.cl): each must be defined once.
 LANE_FUNCTIONS = ("splitmix64", "to_unit", "sincos_2pi", "phi_of", "exp_i", "log_i", "log1m_i", "slope_y_of",
-                  "beckmann_slope_x", "sample_h", "reflect_v", "bin_of", "bin_sample")
+                  "beckmann_slope_x", "sample_h", "reflect_v", "bin_of", "bin_sample", "half_of", "brdf_of", "pdf_wo",
+                  "eval_wo", "sample_row")
+# The second copies of the formulas that the per-row kernels once had (inline math next to library math).
+OLD_COPIES = ("D_row", "lambda_row", "olc_row", "half_row", "brdf_row", "pdf_row", "eval_row", "reflect_row",
+              "beckmann_slope_x_row", "erfc_nr")
 
 
 def _definitions(text: str, name: str) -> int:
@@ -20,7 +24,7 @@ def _definitions(text: str, name: str) -> int:
 
 
 def test_lane_functions_written_once():
-    """Each per-sample function has one definition, in sampler_lanes.cl, none in sampler.cl."""
+    """Each per-sample / per-row formula has one definition, in sampler_lanes.cl, none in sampler.cl."""
     lanes = (KERNELS / "sampler_lanes.cl").read_text()
     main = (KERNELS / "sampler.cl").read_text()
     for name in LANE_FUNCTIONS:
@@ -28,6 +32,12 @@ def test_lane_functions_written_once():
         assert _definitions(main, name) == 0, name
     # D, Lambda and (1 + Lambda) cos: once per model (three #if branches for D, two for Lambda).
     assert _definitions(lanes, "D_of") == 3 and _definitions(lanes, "lambda_of") == 2
+    assert _definitions(lanes, "one_plus_lambda_cos") == 2 and _definitions(lanes, "erfc_i") == 2  # float64, float32
+    for name in OLD_COPIES:
+        assert not re.search(rf"\b{name}\b", lanes + main), name
+    # no library transcendental in the formulas: every exp/log/erf/erfc call is an inline one (..._i)
+    code = re.sub(r"/\*.*?\*/", "", lanes, flags=re.DOTALL)
+    assert not re.search(r"(?<![\w.])(exp|log|erfc|erf)\(", code), "library call in sampler_lanes.cl"
     assert main.count('#include "sampler_lanes.cl"') == 2
 
 
