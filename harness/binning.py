@@ -46,9 +46,11 @@ READBACK_EVERY = 1 << 31
 #: a SIGINT/SIGTERM handler runs) between them, and the recheck buffer stays this small.
 LAUNCH_SAMPLES = 1 << 22
 #: Option ``binning = auto`` uses the kernel from this many samples of a check on (or when OpenCL is
-#: already up): below it, importing pyopencl and loading the kernel (~0.3-0.5 s once per process)
-#: costs more than the kernel saves over numpy (~0.03 s per 1e6 samples; benchmarks/bench_overhead.py).
-KERNEL_MIN_SAMPLES = 1 << 24
+#: already up): below it, importing pyopencl and loading the kernel from the binary cache (~0.07-0.09 s
+#: once per process) costs more than the kernel saves over numpy (~0.035 s per 1e6 samples). Measured in
+#: fresh processes (a Binner over unit directions, 100 x 50 grid, batches of 2^18): numpy / kernel
+#: 0.04 / 0.10 s at 1e6, 0.15-0.19 / 0.15-0.17 s at 4e6, 0.72-0.80 / 0.18-0.21 s at 1.6e7 (docs/benchmarks.md).
+KERNEL_MIN_SAMPLES = 1 << 22
 
 _lock = threading.Lock()
 _programs: dict[int | None, Any] = {}

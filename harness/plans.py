@@ -294,7 +294,7 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
                                         "tolerance of `| |wo| - 1 |` for delta samples", 0.0, 1.0),
     "progress": CheckOption("callable", "none", "chi2", "called with each sampled chunk's size (progress display)"),
     "binning": CheckOption("choice", '`"auto"`', "chi2", "how chi2 validates and bins an adapter's `sample()` "
-                           "directions: `opencl` (one kernel pass, exact), `numpy`, or `auto` (the kernel from 2^24 "
+                           "directions: `opencl` (one kernel pass, exact), `numpy`, or `auto` (the kernel from 2^22 "
                            "samples on or once OpenCL is up); the counts are the same", choices=("auto", "opencl",
                                                                                                  "numpy")),
     "device": CheckOption("device", '`"auto"`', "reference adapter, stability", "the OpenCL device of the reference "
