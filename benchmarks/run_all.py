@@ -22,7 +22,8 @@ directory, ``PYTHONDONTWRITEBYTECODE`` dropped) and one untimed warm-up run each
 both as installed; ``--no-bytecode-cache`` keeps the caller's environment as it is.
 
 The load average is printed with the figures: on the shared 2-core machine each figure is only as
-good as the cores were free.
+good as the cores were free. So is a speed probe (:func:`speed_probe`, a fixed numpy workload) at the
+start and the end: the VM's speed drifts within minutes at the same load average.
 
 Figures that other benchmarks own are called, not copied: benchmarks/bench_checks.py (each check at
 1e6) when it exists, else the fallback here; benchmarks/bench_jobs.py (``--jobs 2``);
@@ -209,7 +210,9 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
         args.skip_1e9 = args.skip_main = args.skip_jobs = args.skip_gpu = True
     r = max(1, args.repeat)
     load0 = os.getloadavg()
-    print(f"bsdfcheck benchmark suite: {os.cpu_count()} CPUs, load {load0[0]:.2f}, median of {r} "
+    probe0 = speed_probe()
+    print(f"bsdfcheck benchmark suite: {os.cpu_count()} CPUs, load {load0[0]:.2f}, speed probe {probe0 * 1e3:.1f} ms, "
+          f"median of {r} "
           f"(whole process: a fresh `python -m bsdfcheck` each run; bytecode "
           f"{'cached in ' + BYTECODE_CACHE if BYTECODE_CACHE else 'as the environment has it'})")
     tab = Table()
@@ -243,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
         m = statistics.median(mitsuba_chi2(wi.vector, 10**8, 64)["time_s"] for _ in range(min(r, 3)))
     tab.add("chi2 1e8 (in-process)", t, "<= 0.3x Mitsuba", m, met=None if m is None else t <= 0.3 * m)
     if args.only_chi2:
-        return _finish(args, tab, load0, r)
+        return _finish(args, tab, load0, r, probe0)
 
     # --- 1e9 per model and mode
     if not args.skip_1e9:
@@ -305,15 +308,37 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
                               capture_output=True, text=True)
         print("benchmarks/bench_gpu.py: " + (proc.stdout.strip() or proc.stderr.strip()[-500:]))
 
-    return _finish(args, tab, load0, r)
+    return _finish(args, tab, load0, r, probe0)
 
 
-def _finish(args: argparse.Namespace, tab: Table, load0: tuple[float, float, float], r: int) -> int:
-    """Print the load average at the end and write ``--json``."""
+def speed_probe(repeat: int = 5) -> float:
+    """Seconds of a fixed single-threaded numpy workload (sin and cos of 2^22 float64 values and their
+    products), the smallest of ``repeat``: the machine's speed of the moment.
+
+    On a shared VM the cores' speed drifts by up to a third within minutes at the same load average,
+    which the load average does not show; the probe printed at the start and the end of a run tells
+    two runs' figures apart (docs/benchmarks.md).
+    """
+    import numpy as np
+
+    x = np.linspace(0.0, 100.0, 1 << 22)
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        float(np.dot(np.sin(x), np.cos(x)))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _finish(args: argparse.Namespace, tab: Table, load0: tuple[float, float, float], r: int,
+            probe0: float) -> int:
+    """Print the load average and the speed probe at the end and write ``--json``."""
     load1 = os.getloadavg()
-    print(f"load average {load0[0]:.2f} -> {load1[0]:.2f}")
+    probe1 = speed_probe()
+    print(f"load average {load0[0]:.2f} -> {load1[0]:.2f}; speed probe {probe0 * 1e3:.1f} -> {probe1 * 1e3:.1f} ms")
     if args.json:
-        Path(args.json).write_text(json.dumps({"load": [load0, load1], "repeat": r, "rows": tab.rows,
+        Path(args.json).write_text(json.dumps({"load": [load0, load1], "speed_probe_s": [probe0, probe1],
+                                               "repeat": r, "rows": tab.rows,
                                                "bytecode_cache": BYTECODE_CACHE is not None}, indent=2))
     return 0
 
