@@ -272,7 +272,7 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
     ``cache`` (a dict kept by the caller for this adapter and material, or ``None``): what a slice's
     seed-independent rows gave, stored on the first probe and reused after: ``sample`` at the grid
     and the nudged stencils, ``pdf``/``eval`` at the grid's live ``wo`` and at the fixed probes, and
-    the continuity outcome (:func:`_continuity`, at the same jump floor) per channel. Only the random
+    the continuity outcome (:func:`_continuity_all`, at the same jump floor) per channel. Only the random
     ``u`` (the seed's) is sampled again, so the tally is what the full probe gives (the rows are
     independent; the same rows give the same values).
     """
@@ -321,22 +321,28 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
     f_all = adapter.eval(pw, probe_wo)
     cuts = np.cumsum([0] + [len(probed(sl, hit)) for sl, hit in zip(slices, hits, strict=True)])
     per_wi = len(specs) // max(len(wis), 1)
-    # The continuity of every (slice, channel) that neither has a cached outcome at its floor nor an earlier
-    # channel with the same live samples and floor, in one batch per channel (the same outcomes).
-    todo: list[tuple[int, int]] = []
+    # The continuity outcome of each (slice, channel): the cached one at its floor, else that of an earlier
+    # channel with the same live samples and floor (the same function of the same rows), else computed, in
+    # one batch per channel.
+    continuity: dict[tuple[int, int], dict[str, Any]] = {}
+    twins: dict[tuple[int, int], int] = {}
+    todo: list[list[int]] = [[] for _ in tallies]
     for k, (sl, hit) in enumerate(zip(slices, hits, strict=True)):
         for c, (st, tally) in enumerate(zip(sl["sts"], tallies, strict=True)):
-            if hit is not None and hit["jump_floor"][c] == tally.jump_floor:
+            if hit is not None and hit["jump_floor"][c] == tally.jump_floor:  # the outcome's floor
+                continuity[(k, c)] = hit["continuity"][c]
                 continue
-            if any(t.jump_floor == tally.jump_floor and np.array_equal(prev["live"], st["live"])
-                   for prev, t in zip(sl["sts"][:c], tallies[:c], strict=True)):
-                continue
-            todo.append((k, c))
-    fresh_cont: dict[tuple[int, int], dict[str, Any]] = {}
-    for c, tally in enumerate(tallies):
-        ks = [k for k, cc in todo if cc == c]
+            twin = next((e for e, (prev, t) in enumerate(zip(sl["sts"][:c], tallies[:c], strict=True))
+                         if t.jump_floor == tally.jump_floor and np.array_equal(prev["live"], st["live"])), None)
+            if twin is None:
+                todo[c].append(k)
+            else:
+                twins[(k, c)] = twin
+    for c, (ks, tally) in enumerate(zip(todo, tallies, strict=True)):
         outs = _continuity_all([slices[k]["sts"][c] for k in ks], tally.jump_floor)
-        fresh_cont.update({(k, c): o for k, o in zip(ks, outs, strict=True)})
+        continuity.update({(k, c): o for k, o in zip(ks, outs, strict=True)})
+    for (k, c), twin in sorted(twins.items()):  # an earlier channel's outcome is resolved first
+        continuity[(k, c)] = continuity[(k, twin)]
     for k, (sl, hit, key, a, b) in enumerate(zip(slices, hits, keys, cuts[:-1], cuts[1:], strict=True)):
         p2, f = p2_all[a:b], f_all[a:b]
         if hit is not None:  # the grid's probes, the fresh random ones, the fixed probes
@@ -346,16 +352,7 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
             p2_c, f_c = p2, _channel_of(f, c, n_ch)
             if sl["sel"] is not None:
                 p2_c, f_c = p2_c[sl["sel"][c]], f_c[sl["sel"][c]]
-            continuity: dict[str, Any] | None = None
-            if hit is not None and hit["jump_floor"][c] == tally.jump_floor:  # the outcome's floor
-                continuity = hit["continuity"][c]
-            if continuity is None:  # a channel before with the same live samples and floor has the same outcome
-                continuity = next((o for o, prev, t in zip(outcomes, sl["sts"][:c], tallies[:c], strict=True)
-                                   if t.jump_floor == tally.jump_floor and np.array_equal(prev["live"], st["live"])),
-                                  None)
-            if continuity is None:
-                continuity = fresh_cont[(k, c)]
-            outcomes.append(_probe_evaluated(st, tally, p2_c, f_c, continuity))
+            outcomes.append(_probe_evaluated(st, tally, p2_c, f_c, continuity[(k, c)]))
         if cache is not None and hit is None:
             g, n_s, nr = sl["n_grid_live"], sl["n_s"], sl["n_random"]
             cache[key] = {
@@ -437,11 +434,10 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
 
 
 def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.ndarray,
-                     continuity: dict[str, Any] | None = None) -> dict[str, Any]:
+                     continuity: dict[str, Any]) -> dict[str, Any]:
     """The second half of one slice (:func:`_probe_sampled`): its sample tallies, then ``pdf()`` and
     ``eval()`` at its probe directions and the continuity of ``wo`` at the special values
-    (:func:`_continuity`; ``continuity``: its outcome for these rows, computed before). Returns
-    the continuity outcome."""
+    (``continuity``: its outcome for these rows, :func:`_continuity_all`). Returns the continuity outcome."""
     graze_labels = _probe_grid()[5]
     for kind, mask, example in st["events"]:
         tally.add(kind, mask, example)
@@ -480,8 +476,6 @@ def _probe_evaluated(st: dict[str, Any], tally: _Tally, p2: np.ndarray, f: np.nd
     tally.add("negative_pdf_eval", p2 < 0.0, ex2)
     tally.add("nan_inf_eval", ~np.isfinite(f) & ~(overflow & (f == np.inf)), ex2)
     tally.add("negative_eval", f < 0.0, ex2)
-    if continuity is None:
-        continuity = _continuity(st, tally.jump_floor)
     for noise in continuity["noise"]:
         tally.noise = max(tally.noise, noise)
     for n_jumps, example in continuity["discontinuities"]:
@@ -495,13 +489,14 @@ def _continuity(st: dict[str, Any], jump_floor: float) -> dict[str, Any]:
     """The continuity of one slice's ``wo`` (:func:`_probe_evaluated`): the precision noise of its
     stencils (``noise``: the largest jitter per axis) and its discontinuities (``discontinuities``:
     ``(count, example)`` per special value and axis with jumps), in the order the tally takes them.
-    A function of the grid and nudged rows and ``jump_floor`` alone."""
+    A function of the grid and nudged rows and ``jump_floor`` alone.
+
+    The readable per-slice form: the check runs :func:`_continuity_all`, its batch over many slices,
+    which tests/checks/test_stability_memo.py holds to this, bit for bit."""
     ax, _grid, outer, _nudged, _graze, _labels = _probe_grid()
-    material, wi, u0, wo, live, n_main = st["material"], st["wi"], st["u0"], st["wo"], st["live"], st["n_main"]
+    wo, live, n_main = st["wo"], st["live"], st["n_main"]
     n_ax = len(ax)
     n_out = len(outer) * n_ax
-    col = 0 if u0 is None else 1  # the column of the 2D sample's first number
-    cos_i = float(wi[2])
     noises: list[float] = []
     found: list[tuple[int, dict[str, Any]]] = []
     # Precision noise: how far wo moves when u moves by one float32 ulp (stencil points only).
@@ -543,18 +538,27 @@ def _continuity(st: dict[str, Any], jump_floor: float) -> dict[str, Any]:
         for (k, st_wo, _, noise), jump in zip(stencils, jumps, strict=True):
             if np.any(jump):
                 j = int(np.flatnonzero(jump)[0])
-                uu = [float(U_SPECIALS[k]), float(ax[j])] if axis == 0 else [float(ax[j]), float(U_SPECIALS[k])]
-                if u0 is not None:
-                    uu = [u0, *uu]
-                steps = np.linalg.norm(np.diff(st_wo[j], axis=0), axis=-1)
                 found.append((int(np.count_nonzero(jump)),
-                    {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{col + axis + 1}",
-                     "wo_stencil": [vec_list(v) for v in st_wo[j]], "steps": vec_list(steps),
-                     "threshold_abs": float(max(jump_floor, NOISE_RATIO * noise[j])),
-                     "precision_noise": float(noise[j]),
-                     "probe": f"continuity along u{col + axis + 1} at cos theta_i = {cos_i:.3g}"
-                              + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")}))
+                              _jump_example(st, axis, k, float(ax[j]), st_wo[j], float(noise[j]), jump_floor)))
     return {"noise": noises, "discontinuities": found}
+
+
+def _jump_example(st: dict[str, Any], axis: int, k: int, u_other: float, stencil: np.ndarray, noise: float,
+                  jump_floor: float) -> dict[str, Any]:
+    """The example of a discontinuity of slice ``st`` along ``axis`` at ``U_SPECIALS[k]`` (the other
+    number ``u_other``): its stencil of five ``wo``, their steps and the threshold they crossed."""
+    material, wi, u0 = st["material"], st["wi"], st["u0"]
+    col = 0 if u0 is None else 1  # the column of the 2D sample's first number
+    uu = [float(U_SPECIALS[k]), u_other] if axis == 0 else [u_other, float(U_SPECIALS[k])]
+    if u0 is not None:
+        uu = [u0, *uu]
+    steps = np.linalg.norm(np.diff(stencil, axis=0), axis=-1)
+    return {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{col + axis + 1}",
+            "wo_stencil": [vec_list(v) for v in stencil], "steps": vec_list(steps),
+            "threshold_abs": float(max(jump_floor, NOISE_RATIO * noise)),
+            "precision_noise": noise,
+            "probe": f"continuity along u{col + axis + 1} at cos theta_i = {float(wi[2]):.3g}"
+                     + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")}
 
 
 def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[str, Any]]:
@@ -612,9 +616,6 @@ def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[s
                    noise.reshape(flat)).reshape(noise.shape)
     out = []
     for i, st in enumerate(sts):
-        material, wi, u0 = st["material"], st["wi"], st["u0"]
-        col = 0 if u0 is None else 1  # the column of the 2D sample's first number
-        cos_i = float(wi[2])
         found: list[tuple[int, dict[str, Any]]] = []
         for axis in (0, 1):
             for m, k in enumerate(ks):
@@ -622,19 +623,8 @@ def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[s
                 if not np.any(jump):
                     continue
                 j = int(np.flatnonzero(jump)[0])
-                uu = [float(U_SPECIALS[k]), float(ax[j])] if axis == 0 else [float(ax[j]), float(U_SPECIALS[k])]
-                if u0 is not None:
-                    uu = [u0, *uu]
-                stencil = st_wo[i, axis, m, j]
-                nz = noise[i, axis, m]
-                steps = np.linalg.norm(np.diff(stencil, axis=0), axis=-1)
-                found.append((int(np.count_nonzero(jump)),
-                    {"material": material, "wi": vec_list(wi), "u": uu, "axis": f"u{col + axis + 1}",
-                     "wo_stencil": [vec_list(v) for v in stencil], "steps": vec_list(steps),
-                     "threshold_abs": float(max(jump_floor, NOISE_RATIO * nz[j])),
-                     "precision_noise": float(nz[j]),
-                     "probe": f"continuity along u{col + axis + 1} at cos theta_i = {cos_i:.3g}"
-                              + ("" if u0 is None else f", lobe selection u1 = {u0:.9g}")}))
+                found.append((int(np.count_nonzero(jump)), _jump_example(
+                    st, axis, k, float(ax[j]), st_wo[i, axis, m, j], float(noise[i, axis, m, j]), jump_floor)))
         out.append({"noise": noises[i], "discontinuities": found})
     return out
 
