@@ -110,7 +110,6 @@ class ReferenceAdapter:
             self.adjoint = self.bsdf.adjoint
         self._cl: OpenCLSampler | None = None
         self._cl_unavailable = False
-        self._kernel_calls: frozenset[str] | None = None  # the calls _kernel_for may send to the kernel
         self.last_backend = ""
 
     def sample(self, wi: np.ndarray, u: np.ndarray):
@@ -137,16 +136,10 @@ class ReferenceAdapter:
         shadowing is height-correlated (the kernels' G2), ``backend`` is not ``numpy`` and the device
         (``device``) has float64 (a ``precision=float32`` material's kernel is its histogram's only).
         """
-        if rows < KERNEL_MIN_ROWS or self.backend == "numpy" or self._cl_unavailable:
-            return None
-        calls = self._kernel_calls
-        if calls is None:
-            calls = frozenset()
-            if (isinstance(self._calls, FastConductor) and isinstance(self.bsdf, ConductorBSDF)
-                    and self.bsdf.shadowing == "correlated" and self.precision != "float32"):
-                calls = KERNEL_CALLS.get((self.material.model, self.material.sampling), frozenset())
-            self._kernel_calls = calls
-        if call not in calls or not isinstance(self._calls, FastConductor):
+        if (rows < KERNEL_MIN_ROWS or self.backend == "numpy" or self._cl_unavailable
+                or not isinstance(self._calls, FastConductor) or not isinstance(self.bsdf, ConductorBSDF)
+                or self.bsdf.shadowing != "correlated" or self.precision == "float32"
+                or call not in KERNEL_CALLS.get((self.material.model, self.material.sampling), frozenset())):
             return None
         cl = self._opencl()
         return cl if cl is not None and cl.precision == "float64" else None

@@ -152,13 +152,19 @@ class Domain:
             owner.append(np.nonzero(part)[0])
         return np.concatenate(rows), np.concatenate(owner)
 
+    @staticmethod
+    def chart_z(v: np.ndarray, tag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``z = tag (1 - v^2)`` at the integration coordinate ``v`` of the ``(phi, z)`` grids and
+        ``sqrt(1 - z^2)`` (:meth:`points`; the solid angle in ``(phi, z)``: docs/math.md 1)."""
+        z = tag * (1.0 - v * v)
+        return z, np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
+
     def points(self, u: np.ndarray, v: np.ndarray, tag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World directions at integration coordinates and the measure ``d omega / (du dv)``.
 
         For the ``(phi, z)`` grids: ``z = tag (1 - v^2)``, ``d omega = 2 v du dv``.
         """
-        z = tag * (1.0 - v * v)
-        s = np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0))
+        z, s = Domain.chart_z(v, tag)
         w = np.empty(np.shape(z) + (3,))
         w[..., 0], w[..., 1], w[..., 2] = s * np.cos(u), s * np.sin(u), z  # np.stack(..., -1), column by column
         return Domain.from_local(self, w), 2.0 * v

@@ -641,8 +641,7 @@ def run_tasks(
     try:
         own_loop = getattr(executor, "run_tasks", None)
         if callable(own_loop):  # an executor with its own loop (bsdfcheck.dask_executor.DaskExecutor)
-            return own_loop(tasks, on_result, window) if stop is None else own_loop(tasks, on_result, window,
-                                                                                    stop=stop)
+            return own_loop(tasks, on_result, window, stop=stop)
         if isinstance(executor, SerialExecutor):
             results = []
             for i, t in enumerate(tasks):  # one at a time, for progress

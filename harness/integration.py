@@ -212,7 +212,7 @@ def _tensor_points(domain: Domain, regions: np.ndarray, order: int) -> tuple[np.
     node ``(i, j)`` is ``(s_j cos u_i, s_j sin u_i, z_j)`` with ``z_j = tag (1 - v_j^2)``: the
     cosines, sines, ``z`` and ``s`` are computed once per axis value and repeated out to the nodes
     (the same operations on the same operands, so the same values as :meth:`Domain.points` on every
-    node; tests/test_integration.py). Flat arrays throughout: numpy's broadcasting over axes of
+    node; tests/checks/test_check_speed_paths.py). Flat arrays throughout: numpy's broadcasting over axes of
     length ``order`` costs ~10x a flat operation. Returns the world directions ``(R order^2, 3)``,
     the measure ``2 v`` and the weights ``du dv``, both ``(R, order^2)``.
     """
@@ -224,8 +224,8 @@ def _tensor_points(domain: Domain, regions: np.ndarray, order: int) -> tuple[np.
     uu = u0[:, None] + du * x[None, :]  # (R, order): the u of node (i, .)
     vv = v0[:, None] + dv * x[None, :]  # (R, order): the v of node (., j)
     ww = ((w[:, None] * w[None, :])[None] * (du * dv)[:, :, None]).reshape(r, -1)
-    z = tag[:, None] * (1.0 - vv * vv)  # Domain.points, per v
-    s = np.tile(np.sqrt(np.clip(1.0 - z * z, 0.0, 1.0)), (1, order)).ravel()  # node (i, j): s_j
+    z, s_v = Domain.chart_z(vv, tag[:, None])  # Domain.points, per v
+    s = np.tile(s_v, (1, order)).ravel()  # node (i, j): s_j
     pts = np.empty((r * order * order, 3))
     np.multiply(s, np.repeat(np.cos(uu).ravel(), order), out=pts[:, 0])  # node (i, j): u_i
     np.multiply(s, np.repeat(np.sin(uu).ravel(), order), out=pts[:, 1])

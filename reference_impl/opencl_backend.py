@@ -380,7 +380,7 @@ class OpenCLSampler:
         self._k_bin_edges = self._cl.Kernel(self._prog, "bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
         self._k_count = self._cl.Kernel(self._prog, "count_kernel")
         self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel and its parameters
-        self._pair_kernels: dict[str, Any] = {}  # the per-row kernels (sample, pdf, eval; _rows_launch)
+        self._kernels: dict[str, Any] = {}  # the per-row and test kernels, by name (_kernel)
         # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
         # placeholder). False only for kernel sources older than the table (benchmarks/bench_kernels.py's
         # baseline), whose bin kernels have no such argument.
@@ -563,11 +563,15 @@ class OpenCLSampler:
                                   (name, n - nv * width, (np.uint32(n), *after, np.uint32(nv * width)))):
             if rows == 0:
                 continue
-            kernel = self._pair_kernels.get(kname)
-            if kernel is None:
-                kernel = self._pair_kernels[kname] = self._cl.Kernel(self._prog, kname)
             local = LOCAL_SIZE_VEC if kname.endswith("_vec") else LOCAL_SIZE
-            kernel(self._queue, (_round_up(rows, local),), (local,), *args, *tail)
+            self._kernel(kname)(self._queue, (_round_up(rows, local),), (local,), *args, *tail)
+
+    def _kernel(self, name: str) -> Any:
+        """Kernel ``name`` of this sampler's program, made once."""
+        kernel = self._kernels.get(name)
+        if kernel is None:
+            kernel = self._kernels[name] = self._cl.Kernel(self._prog, name)
+        return kernel
 
     def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray, table: bool = True) -> np.ndarray:
         """The visible standard-Beckmann slopes ``(x~, y~)`` of the kernel's VNDF sampler (``slope_kernel``).
@@ -620,8 +624,8 @@ class OpenCLSampler:
         mf = cl.mem_flags
         d_in = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rows)
         d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
-        kernel = cl.Kernel(self._prog, name)
-        kernel(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), *before, d_in, d_out, np.uint32(n), *after)
+        self._kernel(name)(self._queue, (_round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), *before, d_in, d_out,
+                           np.uint32(n), *after)
         cl.enqueue_copy(self._queue, out, d_out)
         self._queue.finish()
         return out.astype(np.float64)

@@ -458,16 +458,20 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
             listed = [job_json(j, proj.name) for j in rows]
         return {"project": proj.name, "total": total, "jobs": listed}
 
+    def job_now(job_id: int, project: str) -> dict[str, Any]:
+        """:func:`job_json` of the job's row as it is now (404 if it is gone)."""
+        with Session(engine) as s:
+            j = s.get(db.JobRow, job_id)
+            job = None if j is None else job_json(j, project)
+        if job is None:
+            raise HTTPException(404, "not found")
+        return job
+
     @app.get("/api/v1/jobs/{job_id}", tags=["jobs"])
     def get_job(request: Request, job_id: int) -> dict[str, Any]:
         """A job's status (queued, running, done, failed, cancelled), progress and, when done, its run."""
         _, proj = load_job(request, job_id, "read")
-        with Session(engine) as s:
-            j = s.get(db.JobRow, job_id)
-            job = None if j is None else job_json(j, proj.name)
-        if job is None:
-            raise HTTPException(404, "not found")
-        return job
+        return job_now(job_id, proj.name)
 
     @app.post("/api/v1/jobs/{job_id}/cancel", tags=["jobs"], responses={
         200: {"description": "the job was queued: it is cancelled and never runs"},
@@ -483,12 +487,7 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
             raise HTTPException(409, str(exc)) from None
         except KeyError:
             raise HTTPException(404, "not found") from None
-        with Session(engine) as s:
-            j = s.get(db.JobRow, job_id)
-            job = None if j is None else job_json(j, proj.name)
-        if job is None:
-            raise HTTPException(404, "not found")
-        return JSONResponse(job, status_code=200 if now == "cancelled" else 202)
+        return JSONResponse(job_now(job_id, proj.name), status_code=200 if now == "cancelled" else 202)
 
     # --- pages --------------------------------------------------------------------------
     def html(text: str, csp: str | None = None) -> HTMLResponse:

@@ -128,32 +128,27 @@ class JobRunner:
                 for k, v in values.items():
                     setattr(row, k, v)
 
-    def _transition(self, job_ids: list[int], before: tuple[str, ...], **values: Any) -> int:
-        """Set ``values`` on those of ``job_ids`` whose status is one of ``before``, atomically; returns how many."""
+    def _transition(self, job_ids: list[int] | None, before: tuple[str, ...], **values: Any) -> int:
+        """Set ``values`` on those of ``job_ids`` (``None``: every job) whose status is one of ``before``,
+        atomically; returns how many."""
         from sqlalchemy import update
         from sqlalchemy.orm import Session
 
         from .. import db
 
-        if not job_ids:
+        if job_ids is not None and not job_ids:
             return 0
+        where = [db.JobRow.status.in_(before)]
+        if job_ids is not None:
+            where.append(db.JobRow.id.in_(job_ids))
         engine = db.get_engine(self.url)
         with engine.connect().execution_options(bsdfcheck_write=True) as conn, Session(bind=conn) as s, s.begin():
-            res = s.execute(update(db.JobRow).where(db.JobRow.id.in_(job_ids), db.JobRow.status.in_(before))
-                            .values(**values))
+            res = s.execute(update(db.JobRow).where(*where).values(**values))
             return int(res.rowcount or 0)  # type: ignore[attr-defined]
 
     def fail_abandoned(self) -> None:
         """Mark the jobs a previous server left queued or running as failed."""
-        from sqlalchemy import update
-        from sqlalchemy.orm import Session
-
-        from .. import db
-
-        engine = db.get_engine(self.url)
-        with engine.connect().execution_options(bsdfcheck_write=True) as conn, Session(bind=conn) as s, s.begin():
-            s.execute(update(db.JobRow).where(db.JobRow.status.in_(("queued", "running")))
-                      .values(status="failed", error=SERVER_STOPPED, finished=_now()))
+        self._transition(None, ("queued", "running"), status="failed", error=SERVER_STOPPED, finished=_now())
 
     def submit(self, project_id: int, req: dict[str, Any]) -> int:
         """Queue a checked request (:func:`parse_job_request`); returns the job's id."""
