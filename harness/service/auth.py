@@ -104,9 +104,13 @@ def list_tokens(url: str, project: str | None = None) -> list[dict[str, Any]]:
         return [_token_info(t, p) for t, p in s.execute(q.order_by(db.TokenRow.id)).all()]
 
 
+#: The largest token id (``tokens.id`` is a 32-bit integer column on PostgreSQL).
+TOKEN_ID_MAX = 2**31 - 1
+
+
 def revoke_token(url: str, ident: str) -> dict[str, Any]:
     """Revoke the token with id or prefix ``ident``; returns its row. Exit 2 when there is none."""
-    from sqlalchemy import or_, select
+    from sqlalchemy import select
     from sqlalchemy.orm import Session
 
     from .. import db
@@ -114,10 +118,11 @@ def revoke_token(url: str, ident: str) -> dict[str, Any]:
     engine = db.get_engine(url)
     with db.database_errors(url, "revoke a token in"), \
             engine.connect().execution_options(bsdfcheck_write=True) as conn, Session(bind=conn) as s, s.begin():
-        cond = db.TokenRow.prefix == ident
-        if ident.isdigit():
-            cond = or_(cond, db.TokenRow.id == int(ident))
-        row = s.scalar(select(db.TokenRow).where(cond))
+        # The prefix first: 12 hex digits can be all decimal digits, a number beyond the id column's range
+        # (PostgreSQL's integer: an error, not a miss); then the id.
+        row = s.scalar(select(db.TokenRow).where(db.TokenRow.prefix == ident))
+        if row is None and ident.isdigit() and int(ident) <= TOKEN_ID_MAX:
+            row = s.get(db.TokenRow, int(ident))
         if row is None:
             raise BadInputError("token", ident, "the id or prefix of a token (bsdfcheck token list)")
         if row.revoked is None:

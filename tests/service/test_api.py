@@ -258,3 +258,21 @@ def test_jobs_run_configured_adapters_only_and_record_the_run(server, tokens):
                 {**req, "code": "import os"}, {**req, "checks": ["nosuch"]}, ["not", "an", "object"]):
         refused = httpx.post(f"{server.url}/api/v1/jobs", json=bad, headers=_auth(admin), timeout=30)
         assert refused.status_code == 422, (bad, refused.text)
+
+
+def test_a_token_is_revoked_by_an_all_digit_prefix_or_by_its_id(backend_url):
+    """A prefix (12 hex digits) may be all decimal digits, beyond the id column's range: it is looked up as a
+    prefix (on PostgreSQL the number used to go into an integer comparison: a DataError); an id still works."""
+    from sqlalchemy import update
+    from sqlalchemy.orm import Session
+
+    from bsdfcheck import db
+    from bsdfcheck.service.auth import create_token, revoke_token
+
+    url = db.normalize_url(backend_url)
+    _, info = create_token(url, "digits", "read", name="digits")
+    with Session(db.get_engine(url)) as s, s.begin():
+        s.execute(update(db.TokenRow).where(db.TokenRow.id == info["id"]).values(prefix="987654321098"))
+    assert revoke_token(url, "987654321098")["revoked"] is not None
+    _, other = create_token(url, "digits", "read", name="by-id")
+    assert revoke_token(url, str(other["id"]))["prefix"] == other["prefix"]
