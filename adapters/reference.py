@@ -32,6 +32,7 @@ import numpy as np
 from bsdfcheck.errors import BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
 from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
+from bsdfcheck.reference_impl.geometry import same_rows
 from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
 
 if TYPE_CHECKING:
@@ -224,13 +225,8 @@ class ReferenceAdapter:
 def _one_wi(wi: np.ndarray) -> np.ndarray:
     """``wi``'s first row where every row equals it bit for bit (the kernel then reads one row), else ``wi``."""
     wi = np.asarray(wi, dtype=np.float64)
-    if wi.ndim == 2 and len(wi) > 1 and wi.flags.c_contiguous:
-        # Every row equals the one before it: the flat bits against themselves one row later (a
-        # contiguous comparison, ~5x faster than rows against a broadcast first row; the same answer).
-        b = wi.reshape(-1).view(np.uint64)
-        c = wi.shape[1]
-        if (wi[-1].view(np.uint64) == b[:c]).all() and np.array_equal(b[c:], b[: len(b) - c]):
-            return wi[:1]
+    if wi.ndim == 2 and len(wi) > 1 and wi.flags.c_contiguous and same_rows(wi):
+        return wi[:1]
     return wi
 
 

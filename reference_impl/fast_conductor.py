@@ -19,6 +19,7 @@ import numpy as np
 
 from .bsdf import ConductorBSDF
 from .distributions import GGX, SQRT_PI, Beckmann, Blinn
+from .geometry import same_rows
 
 Components = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -54,12 +55,8 @@ def _one_row(c: Components) -> Components | None:
     evaluated once. Every formula is per row and numpy's and scipy's float64 ufuncs give the same
     bits for an element alone as within an array, so the values do not change (tested).
     """
-    if len(c[0]) < 2:
+    if len(c[0]) < 2 or not all(same_rows(a) for a in c):
         return None
-    for a in c:
-        b = a.view(np.uint64)
-        if b[-1] != b[0] or not (b == b[0]).all():  # (the last row first: most varying rows stop there)
-            return None
     return c[0][:1], c[1][:1], c[2][:1]
 
 

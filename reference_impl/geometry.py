@@ -11,6 +11,24 @@ import numpy as np
 TWO_PI = 2.0 * np.pi
 
 
+def same_rows(a: np.ndarray) -> bool:
+    """Whether every row (along axis 0) of the float64 array ``a`` equals its first row bit for bit.
+
+    A check that holds ``wi`` fixed passes the same direction in every row; its callers then evaluate
+    the terms of ``wi`` once. Bits, not values: ``-0.0`` differs from ``0.0``, equal NaNs match.
+    """
+    b = a.view(np.uint64)
+    if len(b) < 2:
+        return True
+    if b.flags.c_contiguous:
+        # The flat bits against themselves one row later: a contiguous comparison, ~5x faster than
+        # rows against a broadcast first row (the same answer); the last row first, where most differ.
+        flat = b.reshape(-1)
+        c = flat.size // len(b)
+        return bool((flat[-c:] == flat[:c]).all() and np.array_equal(flat[c:], flat[:-c]))
+    return bool((b[-1] == b[0]).all() and (b == b[0]).all())
+
+
 def spherical(cos_theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Unit vectors ``(sin theta cos phi, sin theta sin phi, cos theta)`` (docs/math.md 1).
 

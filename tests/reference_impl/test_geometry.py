@@ -9,7 +9,7 @@ import numpy as np
 from bsdfcheck.checks import common
 from bsdfcheck.domain import sphere_domain
 from bsdfcheck.reference_impl import bsdf, distributions
-from bsdfcheck.reference_impl.geometry import half_vector, reflect, spherical
+from bsdfcheck.reference_impl.geometry import half_vector, reflect, same_rows, spherical
 
 
 def test_spherical_reflect_and_half_vector_agree():
@@ -22,6 +22,20 @@ def test_spherical_reflect_and_half_vector_agree():
     assert np.array_equal(half_vector(wi, -wi), np.zeros_like(wi))
     # cos theta = 1 + rounding: sin theta is clipped to 0, not NaN
     assert np.array_equal(spherical(np.array(1.0 + 1e-16), np.array(0.3)), np.array([0.0, 0.0, 1.0 + 1e-16]))
+
+
+def test_same_rows_compares_bits_on_contiguous_and_strided_rows():
+    w = np.tile([0.6, 0.0, 0.8], (1000, 1))
+    assert same_rows(w) and same_rows(w[:, 0]) and same_rows(w[:1])  # (N, 3), a strided column, one row
+    for row, col in ((0, 1), (999, 2), (500, 0)):
+        v = w.copy()
+        v[row, col] = np.nextafter(v[row, col], 1.0)
+        assert not same_rows(v) and not same_rows(v[:, col])
+    signed = w.copy()
+    signed[7, 1] = -0.0  # equal values, other bits
+    assert not same_rows(signed) and not same_rows(signed[:, 1])
+    assert same_rows(np.full((5, 3), np.nan))  # the same NaN bits
+    assert not same_rows(np.array([[1.0, 2.0], [2.0, 1.0], [1.0, 2.0]]))  # first and last rows alike
 
 
 def test_users_share_the_one_definition():
