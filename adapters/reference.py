@@ -58,16 +58,17 @@ OWN_KEYS = ("backend", "precision", "shadowing")
 #: Every call is faster in the kernel (Beckmann VNDF sample with one wi reads the histogram's slope table,
 #: per-row wi solves by Newton in the lanes). Not listed although faster, because they miss
 #: tests/reference_impl/test_protocol_kernels.py's sample tolerances on its extreme rows: Beckmann VNDF sample
-#: (wi_z of 5e-324 and 2.2e-308: wo off by up to 0.02; the table at the special u: pdf 2e-5) and Blinn sample
-#: (exponent -1.9 at wi_z 1e-100: 5 failed samples that the oracle takes; exponent 1e7: pdf 1.1e-9, one ulp of
-#: the sampled h_z raised to the power 1e7).
+#: (wi_z of 5e-324 and 2.2e-308: wo off by up to 0.02; the table at the special u: pdf 2e-5). Blinn sample is
+#: listed since its kernel takes cos(theta) = exp(log_cos) to its own rounding (blinn_h in sampler_lanes.cl; it
+#: was 1 + expm1, 0 below 1e-16, which failed samples at wi_z 1e-100 that the oracle takes) and its pdf bound is
+#: the conditioning of h_z^(B+1) (tests/reference_impl/kernel_tolerances.py pdf_rtol_f64, docs/math.md 8).
 _ALL_CALLS = frozenset({"sample", "pdf", "eval"})
 KERNEL_CALLS: dict[tuple[str, str], frozenset[str]] = {
     ("ggx", "ndf"): _ALL_CALLS,
     ("ggx", "vndf"): _ALL_CALLS,
     ("beckmann", "ndf"): _ALL_CALLS,
     ("beckmann", "vndf"): frozenset({"pdf", "eval"}),
-    ("blinn", "ndf"): frozenset({"pdf", "eval"}),
+    ("blinn", "ndf"): _ALL_CALLS,
 }
 #: Fewest rows for which a protocol call takes the kernel (below, a launch's overhead does not pay).
 KERNEL_MIN_ROWS = 4096

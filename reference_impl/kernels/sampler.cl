@@ -428,7 +428,7 @@ WO_KERNELS(eval, 1)
 
 /* sample: wi per row (wi_stride 3: sample_h_row, the Beckmann VNDF slopes by Newton) or one wi (wi_stride 0:
  * sample_h on the uniform wi; Beckmann VNDF reads its slopes from the table ST of that wi, as the histogram
- * kernels). */
+ * kernels; Blinn takes sample_h_row either way, its cos to its own rounding, blinn_h). */
 __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *u,
                                 __constant REAL *P, __global REAL *wo, __global REAL *pdf, __global REAL *weight,
                                 const uint nv, __global const REAL *ST)
@@ -438,7 +438,7 @@ __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, _
     RV u1, u2, wx, wy, wz, lam, den, hx, hy, hz;
     load2_rv(u, i, &u1, &u2);
     wi_rv(wi, wi_stride, i, P, &wx, &wy, &wz, &lam, &den);
-    if (wi_stride)
+    if (wi_stride || MODEL_BLINN)  /* Blinn's normal does not depend on wi: sample_h_row's exact cos */
         sample_h_row(wx, wy, wz, u1, u2, P, &hx, &hy, &hz);
     else
         sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF,
@@ -459,7 +459,7 @@ __kernel void sample_kernel(__global const REAL *wi, const uint wi_stride, __glo
     size_t k = (size_t)wi_stride * j;
     REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
     REAL hx, hy, hz, ox, oy, oz, p, w;
-    if (wi_stride)
+    if (wi_stride || MODEL_BLINN)  /* Blinn's normal does not depend on wi: sample_h_row's exact cos */
         sample_h_row(wx, wy, wz, u[2 * j], u[2 * j + 1], P, &hx, &hy, &hz);
     else
         sample_h(wx, wy, wz, u[2 * j], u[2 * j + 1], P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF,

@@ -515,6 +515,44 @@ INLINE OVL T slope_y_tab(__global const REAL *ST, T u)
 #endif
 
 /* ---------------------------------------------------------------- microfacet normal --------- */
+#if MODEL_BLINN
+/* The AS-Blinn normal for (u1, u2), exponents ex, ey, phi scales phx, phy = sqrt(ey+2), sqrt(ex+2)
+ * (docs/math.md 2): (cos phi, sin phi) = normalize(phx cos psi, phy sin psi) (the marginal, vector form);
+ * cos(theta) = (1 - u2)^(1/(B+2)) = exp(log_cos), B = ex cos^2 phi + ey sin^2 phi, and sin from -expm1:
+ * sin^2 = 1 - cos^2 = -(cos - 1)(cos + 1) (docs/math.md 7).  Both exp and expm1 of log_cos from one
+ * exp_parts.  exact_cos (a literal at each call): cos = exp(log_cos) to its own rounding, with gradual
+ * underflow as exp_u_i (the protocol sample: bsdf.ConductorBSDF.sample's np.exp, whose cos down to
+ * subnormals decides wo_z = 2 (wi.h) h_z - wi_z > 0 at wi_z -> 0, docs/math.md 8); else cos = 1 + expm1,
+ * absolute error 1e-16 (the histogram path, kept bit for bit: its cos below 1e-16 gives wo_z < 0 for any
+ * wi_z >= 1e-16 either way). */
+INLINE OVL void blinn_h(T u1, T u2, REAL ex, REAL ey, REAL phx, REAL phy, const int exact_cos,
+                        T *hx, T *hy, T *hz)
+{
+    T c, s;
+    sincos_2pi(u1, &c, &s);
+    T cx = phx * c, cy = phy * s;
+    T inv_r = R(1.0) / SQRT_T(cx * cx + cy * cy);  /* one division for both components */
+    T cp = cx * inv_r, sp = cy * inv_r;
+    T b = ex * cp * cp + ey * sp * sp;
+    T log_cos = log1m_i(u2) / (b + R(2.0));
+    T em1, ct;
+    if (exact_cos) {
+        TI low = log_cos < EXP_LO;
+        T xl = low ? R(0.5) * log_cos : log_cos;  /* exp(x) = exp(x/2)^2 below EXP_LO (exp_u_i) */
+        T sc;
+        T q = exp_parts(xl, &sc);
+        T e = (xl < EXP_LO) ? R(0.0) : sc + sc * q;
+        ct = low ? e * e : e;
+        em1 = low ? R(-1.0) : (sc - R(1.0)) + sc * q;  /* expm1_neg_i(log_cos) */
+    } else {
+        em1 = expm1_neg_i(log_cos);            /* cos(theta) - 1 */
+        ct = R(1.0) + em1;
+    }
+    T st = SQRT_T(-em1 * (R(2.0) + em1));
+    *hx = st * cp; *hy = st * sp; *hz = ct;
+}
+#endif
+
 /* Sample a microfacet normal for incident (wx, wy, wz) and (u1, u2); ax, ay: roughness (Blinn:
  * exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array).  Returns a positive
  * multiple v = |v| h of the unit normal h: GGX and Beckmann leave it unnormalized, which saves a
@@ -561,21 +599,7 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     /* infinite slope: a horizon microfacet, pdf 0 (failed sample), as the oracle */
     *hx = fin ? mx : R(0.0); *hy = fin ? my : R(0.0); *hz = fin ? R(1.0) : R(0.0);
 #elif MODEL_BLINN
-    /* phi from the marginal, vector form (cos phi, sin phi) = normalize(phx cos psi, phy sin psi)
-     * (docs/math.md 2: phx, phy = sqrt(ey+2), sqrt(ex+2) for Blinn). */
-    T c, s;
-    sincos_2pi(u1, &c, &s);
-    T cx = phx * c, cy = phy * s;
-    T inv_r = R(1.0) / SQRT_T(cx * cx + cy * cy);  /* one division for both components */
-    T cp = cx * inv_r, sp = cy * inv_r;
-    /* cos(theta) = (1 - u2)^(1/(B+2)), B = ex cos^2 phi + ey sin^2 phi; sin from -expm1
-     * (docs/math.md 2, 7) */
-    T b = ax * cp * cp + ay * sp * sp;
-    T log_cos = log1m_i(u2) / (b + R(2.0));
-    T em1 = expm1_neg_i(log_cos);             /* cos(theta) - 1 */
-    T ct = R(1.0) + em1;
-    T st = SQRT_T(-em1 * (R(2.0) + em1));     /* sin^2 = 1 - cos^2 = -(cos - 1)(cos + 1) */
-    *hx = st * cp; *hy = st * sp; *hz = ct;
+    blinn_h(u1, u2, ax, ay, phx, phy, 0, hx, hy, hz);
 #else
     /* GGX and Beckmann NDF: with (cos phi, sin phi) = normalize(ax cos psi, ay sin psi) and
      * A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 = 1 / (ax^2 cos^2 psi + ay^2 sin^2 psi), the slope
@@ -758,6 +782,8 @@ INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T
     TI fin = FIN(mx) & FIN(my);
     *hx = fin ? mx : R(0.0); *hy = fin ? my : R(0.0); *hz = fin ? R(1.0) : R(0.0);
 #endif
+#elif MODEL_BLINN
+    blinn_h(u1, u2, ax, ay, P[2], P[3], 1, hx, hy, hz);  /* cos to its own rounding, as the oracle's exp */
 #else
     sample_h(R(0.0), R(0.0), R(1.0), u1, u2, ax, ay, P[2], P[3], (__global const REAL *)0, 0, hx, hy, hz);
 #endif
@@ -779,12 +805,24 @@ INLINE OVL void sample_row(T wx, T wy, T wz, T hx, T hy, T hz, __constant REAL *
     hx *= inh; hy *= inh; hz *= inh;
 #endif
     T cos_ih = wx * hx + wy * hy + wz * hz;
+#if MODEL_BLINN
+    /* p(h) = norm h_z^(B+1) in one power, as distributions.Blinn.pdf_h (D h_z overflows in D for B -> -2),
+     * and D = p(h) / h_z (p(h) >= min(1, 2^-53) for a sampled h: no underflow; docs/math.md 2) */
+    T hx2 = hx * hx, hy2 = hy * hy, s2 = hx2 + hy2;
+    T b = s2 > R(0.0) ? (P[0] * hx2 + P[1] * hy2) / s2 : R(0.5) * (P[0] + P[1]);
+    REAL norm = SQRTR((P[0] + R(2.0)) * (P[1] + R(2.0))) / TWO_PI_R;
+    TI hpos = hz > R(0.0);
+    T hzs = hpos ? hz : R(1.0);
+    T ph = hpos ? norm * exp_u_i((b + R(1.0)) * log_i(hzs)) : R(0.0);
+    T d = ph / hzs;
+#else
     T d = D_of(hx, hy, hz, P[0], P[1]);
+#endif
 #if SAMPLING_VNDF
     /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z (Heitz 2014); p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
     T ph = cos_ih > R(0.0) ? cos_ih * d / denom : R(0.0);
     ph = denom > R(0.0) ? ph : R(0.0);
-#else
+#elif !MODEL_BLINN
     /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
     T ph = d * MAXR(hz, R(0.0));
 #endif

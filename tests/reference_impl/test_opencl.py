@@ -35,7 +35,7 @@ from bsdfcheck.checks import REGISTRY, CheckContext  # noqa: E402
 from bsdfcheck.domain import sphere_domain  # noqa: E402
 from bsdfcheck.results import IncidentDirection  # noqa: E402
 from tests.planted_bugs import swapped  # noqa: E402
-from tests.reference_impl.kernel_tolerances import PDF_RTOL_F64, WEIGHT_RTOL_F64, WO_ATOL_F64  # noqa: E402
+from tests.reference_impl.kernel_tolerances import WEIGHT_RTOL_F64, WO_ATOL_F64, pdf_rtol_f64  # noqa: E402
 
 OpenCLSampler = ob.OpenCLSampler
 
@@ -97,7 +97,7 @@ def test_sample_agrees_with_oracle(material: dict, precision: str) -> None:
         if precision == "float64":
             assert np.array_equal(ok0, ok), f"theta {theta}: masks differ on {np.sum(ok0 != ok)}"
             assert dwo.max() <= WO_ATOL_F64, f"theta {theta}: wo {dwo.max():.3g}"
-            assert rp.max() <= PDF_RTOL_F64, f"theta {theta}: pdf {rp.max():.3g}"
+            assert rp.max() <= pdf_rtol_f64(mat), f"theta {theta}: pdf {rp.max():.3g}"
             assert rw.max() <= WEIGHT_RTOL_F64, f"theta {theta}: weight {rw.max():.3g}"
         else:
             assert np.mean(ok0 != ok) <= MASK_FRACTION_F32

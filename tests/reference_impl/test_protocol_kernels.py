@@ -28,7 +28,7 @@ from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 from bsdfcheck.reference_impl.geometry import spherical
 from bsdfcheck.reference_impl.params import parse_material
 from tests.materials import MATERIALS
-from tests.reference_impl.kernel_tolerances import PDF_RTOL_F64, WEIGHT_RTOL_F64, WO_ATOL_F64
+from tests.reference_impl.kernel_tolerances import WEIGHT_RTOL_F64, WO_ATOL_F64, pdf_rtol_f64
 
 ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
 if not ob.opencl_available() or not ob.device_has_fp64():
@@ -145,7 +145,7 @@ def test_sample_agrees_with_oracle(material: dict, one_wi: bool) -> None:
     rp = np.abs(p / np.where(ok0, p0, 1.0) - 1.0)
     live = ok & (w0 > TINY)
     rw = np.abs(w / np.where(live, w0, 1.0) - 1.0)
-    cases = (("wo", dwo, ok, WO_ATOL_F64), ("pdf", rp, ok, PDF_RTOL_F64), ("weight", rw, live, WEIGHT_RTOL_F64))
+    cases = (("wo", dwo, ok, WO_ATOL_F64), ("pdf", rp, ok, pdf_rtol_f64(mat)), ("weight", rw, live, WEIGHT_RTOL_F64))
     for name, err, mask, bound in cases:
         e, es = np.max(err[mask & ~special]), np.max(err[mask & special])
         assert e <= bound, f"{name}: {e:.3g}"
