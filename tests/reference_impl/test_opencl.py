@@ -3,9 +3,10 @@
 Tolerances (measured on pocl's CPU device, 20,000 random ``u`` per case; stated as constants):
 
 - float64: ``max |wo - wo_ref| <= 1e-11`` (measured <= 4e-12, Beckmann VNDF at 85 deg);
-  relative pdf error <= 1e-9 (measured <= 1.2e-10, Beckmann VNDF at 85 deg; the Newton solve of
-  Jakob's CDF ends at a slightly different b than scipy's bracketed solver); relative weight error
-  <= 1e-8 (measured <= 7e-10: at grazing ``wo`` the weight depends on Lambda(wo) with
+  relative pdf error <= 1e-9 (kernel_tolerances.pdf_rtol_f64: for Blinn ``max(1e-9, 2 (e + 2) 2^-53)``, the
+  conditioning of ``h_z^(B+1)``, which is 1e-9 for these exponents; measured <= 1.2e-10, Beckmann VNDF at
+  85 deg; the Newton solve of Jakob's CDF ends at a slightly different b than scipy's bracketed solver);
+  relative weight error <= 1e-8 (measured <= 7e-10: at grazing ``wo`` the weight depends on Lambda(wo) with
   ``wo_z -> 0``, which amplifies the 1e-16 differences of ``wo``). The failed-sample masks agree
   exactly.
 - float32: element-wise errors are dominated by the conditioning of the formulas near grazing, so

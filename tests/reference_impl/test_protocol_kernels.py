@@ -16,7 +16,11 @@ materials: roughness 1e-4 and 2, Blinn exponents -1.9 and 1e7, anisotropy 1000:1
 - ``sample``: the tolerances of tests/reference_impl/test_opencl.py (``wo`` 1e-11, pdf 1e-9,
   weight 1e-8; measured <= 2e-14, 3e-13, 4e-12), here with per-row ``wi``; except ``wo``, pdf and weight of
   the VNDF sampler at the special ``u`` (``u2`` at 0, ``2^-53``, ``1e-12``): 1e-7 (measured 2.3e-8; the spherical
-  cap's ``sqrt(1 - z^2)`` at ``z -> 1`` amplifies the rounding of ``z``, in the oracle and the kernel alike).
+  cap's ``sqrt(1 - z^2)`` at ``z -> 1`` amplifies the rounding of ``z``, in the oracle and the kernel alike), and
+  Blinn's pdf: ``max(1e-9, 2 (e + 2) 2^-53)`` (kernel_tolerances.pdf_rtol_f64: one ulp of the sampled ``h_z``
+  raised to ``B + 1``; measured 1.11e-9 = 1.0 ``(e + 2) 2^-53`` at 1e7, 3.2e-13 at -1.9 with ``wi_z`` down to
+  5e-324, weight 5.2e-11). Sample is tested for the models the adapter routes to the kernel (``KERNEL_CALLS``):
+  GGX, Beckmann NDF and Blinn.
 """
 
 from __future__ import annotations
