@@ -16,7 +16,11 @@ materials: roughness 1e-4 and 2, Blinn exponents -1.9 and 1e7, anisotropy 1000:1
 - ``sample``: the tolerances of tests/reference_impl/test_opencl.py (``wo`` 1e-11, pdf 1e-9,
   weight 1e-8; measured <= 2e-14, 3e-13, 4e-12), here with per-row ``wi``; except ``wo``, pdf and weight of
   the VNDF sampler at the special ``u`` (``u2`` at 0, ``2^-53``, ``1e-12``): 1e-7 (measured 2.3e-8; the spherical
-  cap's ``sqrt(1 - z^2)`` at ``z -> 1`` amplifies the rounding of ``z``, in the oracle and the kernel alike).
+  cap's ``sqrt(1 - z^2)`` at ``z -> 1`` amplifies the rounding of ``z``, in the oracle and the kernel alike), and
+  Blinn's pdf: ``max(1e-9, 2 (e + 2) 2^-53)`` (kernel_tolerances.pdf_rtol_f64: one ulp of the sampled ``h_z``
+  raised to ``B + 1``; measured 1.11e-9 = 1.0 ``(e + 2) 2^-53`` at 1e7, 3.2e-13 at -1.9 with ``wi_z`` down to
+  5e-324, weight 5.2e-11). Sample is tested for the models the adapter routes to the kernel (``KERNEL_CALLS``):
+  GGX, Beckmann NDF and Blinn.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 from bsdfcheck.reference_impl.geometry import spherical
 from bsdfcheck.reference_impl.params import parse_material
 from tests.materials import MATERIALS
-from tests.reference_impl.kernel_tolerances import PDF_RTOL_F64, WEIGHT_RTOL_F64, WO_ATOL_F64
+from tests.reference_impl.kernel_tolerances import WEIGHT_RTOL_F64, WO_ATOL_F64, pdf_rtol_f64
 
 ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
 if not ob.opencl_available() or not ob.device_has_fp64():
@@ -145,7 +149,7 @@ def test_sample_agrees_with_oracle(material: dict, one_wi: bool) -> None:
     rp = np.abs(p / np.where(ok0, p0, 1.0) - 1.0)
     live = ok & (w0 > TINY)
     rw = np.abs(w / np.where(live, w0, 1.0) - 1.0)
-    cases = (("wo", dwo, ok, WO_ATOL_F64), ("pdf", rp, ok, PDF_RTOL_F64), ("weight", rw, live, WEIGHT_RTOL_F64))
+    cases = (("wo", dwo, ok, WO_ATOL_F64), ("pdf", rp, ok, pdf_rtol_f64(mat)), ("weight", rw, live, WEIGHT_RTOL_F64))
     for name, err, mask, bound in cases:
         e, es = np.max(err[mask & ~special]), np.max(err[mask & special])
         assert e <= bound, f"{name}: {e:.3g}"
