@@ -66,7 +66,7 @@ KERNEL_CALLS: dict[tuple[str, str], frozenset[str]] = {
     ("ggx", "ndf"): _ALL_CALLS,
     ("ggx", "vndf"): _ALL_CALLS,
     ("beckmann", "ndf"): _ALL_CALLS,
-    ("beckmann", "vndf"): frozenset({"pdf", "eval"}),
+    ("beckmann", "vndf"): _ALL_CALLS,
     ("blinn", "ndf"): frozenset({"pdf", "eval"}),
 }
 #: Fewest rows for which a protocol call takes the kernel (below, a launch's overhead does not pay).

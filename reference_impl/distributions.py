@@ -288,11 +288,14 @@ def _beckmann_visible_slope_x(cos_i: np.ndarray, sin_i: np.ndarray, u: np.ndarra
 
     def cdf_minus_u(b, uu, ts, tt, nn):
         # CDF(b) - u, CDF'(b) and CDF''(b) = -t (sqrt(pi)/2) exp(x^2) / norm; t x = 0 (-inf) is NaN at
-        # b = -1, normal incidence: the solver bisects there.
+        # b = -1, normal incidence: the solver bisects there. t x overflows for t > 1.8e308 / |x| (cos theta_i
+        # below ~1e-307; CDF' = inf stopped the solve at its start): there CDF' = 1/norm - (t/norm) x.
         x = special.erfinv(b)
         e = np.exp(-x * x)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return (1.0 + b + ts * e) / nn - uu, (1.0 - tt * x) / nn, -tt * (0.5 * SQRT_PI) / (e * nn)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            d1 = (1.0 - tt * x) / nn
+            d1 = np.where(np.isinf(d1), 1.0 / nn - (tt / nn) * x, d1)
+            return (1.0 + b + ts * e) / nn - uu, d1, -tt * (0.5 * SQRT_PI) / (e * nn)
 
     theta_i = np.arctan2(sin_i, cos_i)
     fit = 1.0 + theta_i * (-0.876 + theta_i * (0.4265 - 0.0594 * theta_i))

@@ -427,8 +427,8 @@ WO_KERNELS(pdf, 0)
 WO_KERNELS(eval, 1)
 
 /* sample: wi per row (wi_stride 3: sample_h_row, the Beckmann VNDF slopes by Newton) or one wi (wi_stride 0:
- * sample_h on the uniform wi; Beckmann VNDF reads its slopes from the table ST of that wi, as the histogram
- * kernels). */
+ * sample_h on the uniform wi; Beckmann VNDF reads its x-slope from the table ST of that wi, as the histogram
+ * kernels, and takes the y-slope from slope_y_of, as the oracle rounds it: use_table 2). */
 __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *u,
                                 __constant REAL *P, __global REAL *wo, __global REAL *pdf, __global REAL *weight,
                                 const uint nv, __global const REAL *ST)
@@ -441,7 +441,7 @@ __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, _
     if (wi_stride)
         sample_h_row(wx, wy, wz, u1, u2, P, &hx, &hy, &hz);
     else
-        sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF,
+        sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, 2 * (MODEL_BECKMANN && SAMPLING_VNDF),
                  &hx, &hy, &hz);
     RV ox, oy, oz, p, w;
     sample_row(wx, wy, wz, hx, hy, hz, P, lam, den, &ox, &oy, &oz, &p, &w);
@@ -462,7 +462,8 @@ __kernel void sample_kernel(__global const REAL *wi, const uint wi_stride, __glo
     if (wi_stride)
         sample_h_row(wx, wy, wz, u[2 * j], u[2 * j + 1], P, &hx, &hy, &hz);
     else
-        sample_h(wx, wy, wz, u[2 * j], u[2 * j + 1], P[0], P[1], P[2], P[3], ST, MODEL_BECKMANN && SAMPLING_VNDF,
+        sample_h(wx, wy, wz, u[2 * j], u[2 * j + 1], P[0], P[1], P[2], P[3], ST,
+                 2 * (MODEL_BECKMANN && SAMPLING_VNDF),
                  &hx, &hy, &hz);
     sample_row(wx, wy, wz, hx, hy, hz, P, lambda_of(wx, wy, wz, P[4], P[5]), DENOM_OF(wx, wy, wz),
                &ox, &oy, &oz, &p, &w);

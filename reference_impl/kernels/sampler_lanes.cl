@@ -436,8 +436,13 @@ INLINE OVL T slope_y_of(T u)
  *    N(x) / norm <= 2.7 exp(-x^2) for x <= -1 gives x > -sqrt(ln 2.7 + 53 ln 2) = -6.14 (float:
  *    -4.19) > SLOPE_XMIN.
  * Exact grazing (t infinite) takes t = s = 0, as distributions._beckmann_visible_slope_x; u = 0
- * gives -inf (a failed sample).  erfc, exp and log are the inline erfc_i, exp_i, log_i (erf = 1 - erfc: only
- * in the start and the normalization 1 + erf(c), where its absolute error of 1 ulp of 1 is that of the sum).
+ * gives -inf (a failed sample).  With t = 0 and c finite (tan theta_i overflowed: c < 1e-307) the density
+ * exp(-x^2) does not vanish at c, so Q is linear in c - x there and Newton on log Q crawls away from c
+ * (~1e-3 left after the fixed steps): every u takes the lower side, where N is smooth up to c and no tail
+ * is lost (N(c) = norm = 1).  N and N' are scaled by w = 1/(1 + t) (t x overflows for t > 1.8e308/6.2,
+ * cos theta_i below ~3e-308; the Newton step and log(N/target) are ratios, unchanged).
+ * erfc, exp and log are the inline erfc_i, exp_i, log_i (erf = 1 - erfc: only in the start and the
+ * normalization 1 + erf(c), where its absolute error of 1 ulp of 1 is that of the sum).
  * cos_i, sin_i are per lane (a wi per row: sample_h_row) or one value broadcast (sample_h, slope_kernel). */
 INLINE OVL T beckmann_slope_x(T cos_i, T sin_i, T u)
 {
@@ -449,8 +454,10 @@ INLINE OVL T beckmann_slope_x(T cos_i, T sin_i, T u)
     T upper = R(1.0) - erfc_c;
     T ec = ts * exp_i(-(cot_i * cot_i));
     T norm = R(1.0) + upper + ec;
-    TI lower = u <= R(0.5);
+    TI lower = (u <= R(0.5)) | ((tt == R(0.0)) & (cot_i < R(1.0)));
     T tgt = (lower ? u : R(1.0) - u) * norm;
+    T w = R(1.0) / (R(1.0) + tt), tw = tt * w, tsw = ts * w;  /* the scale w = 1/(1 + t) (above) */
+    T tgtw = tgt * w, ecw = ec * w, erfc_cw = erfc_c * w;
     T b0 = upper - (R(1.0) + upper) * (R(1.0) - erfc_i(SQRT_T(-log_i(u))));
     T x = erfinv_poly(b0);
     /* within the bounds of the root (above); b0 = -1 (u < ~1e-16, erfinv_poly(-1) is inf or NaN) -> XMIN */
@@ -460,9 +467,9 @@ INLINE OVL T beckmann_slope_x(T cos_i, T sin_i, T u)
     for (int k = 0; k < SLOPE_NEWTON; ++k) {
         T e = exp_i(-x * x);
         T ef = erfc_i(lower ? -x : x);
-        T m = lower ? ef + ts * e : (ef - erfc_c) + (ec - ts * e);
-        T d = TWO_OVER_SQRT_PI_R * e * (R(1.0) - tt * x);
-        T g = log_i(m / tgt);
+        T m = lower ? ef * w + tsw * e : (ef * w - erfc_cw) + (ecw - tsw * e);
+        T d = TWO_OVER_SQRT_PI_R * e * (w - tw * x);
+        T g = log_i(m / tgtw);
         T xn = x - (lower ? g : -g) * m / d;
         xn = (xn < cot_i) ? xn : R(0.5) * (x + cot_i);
         x = FIN(xn) ? xn : x;
@@ -542,12 +549,14 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     REAL wsx, wsy, wsz;
     stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
     REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
-    /* the histogram path (use_table, a literal at each call) reads both slopes from the host's table for
-     * its fixed wi (every caller now); else Newton and AS 241, as sample_h_row */
+    /* use_table (a literal at each call): 1, the histogram path, reads both slopes from the host's table for
+     * its fixed wi; 2, the protocol sample with one wi, the x-slope from the table and the y-slope by AS 241
+     * (slope_y_of rounds b = 2 u - 1 as the oracle's erfinv(2 u - 1) does: the table's exact y-slope differs
+     * from it by that rounding, 2e-6 at u = 1e-12); 0: Newton and AS 241, as sample_h_row */
     T slope_x, slope_y;
     if (use_table) {
         slope_x = beckmann_slope_x_tab(ST, u1);
-        slope_y = slope_y_tab(ST, u2);
+        slope_y = use_table == 2 ? slope_y_of(u2) : slope_y_tab(ST, u2);
     } else {
         slope_x = beckmann_slope_x((T)(cos_i), (T)(sin_i), u1);
         slope_y = slope_y_of(u2);

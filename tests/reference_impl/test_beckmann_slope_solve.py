@@ -145,6 +145,29 @@ def test_limits() -> None:
         assert np.array_equal(alone, full[part])
 
 
+
+@pytest.mark.parametrize("cos_i", [2.2250738585072014e-308, 1.1125369292536007e-308, 5e-309, 1e-323, 0.0])
+def test_tiny_cos_theta(cos_i: float) -> None:
+    """cos theta_i below ~3e-308 (sin theta_i = 1): t x overflowed in CDF' (the solve stopped at its start, 0.14
+    off the root), or tan theta_i overflows (t = 0 from 1e-323 down): the accurate bisection, to the bound of
+    test_matches_the_accurate_bisection (its norm / (d CDF norm / dx) divided through by t, which overflows)."""
+    from tests.slope_reference import bisect_slope, terms
+
+    u = _u_grid()
+    with np.errstate(over="ignore"):  # tan_i = sin_i / cos_i overflows: t = 0
+        new = _beckmann_visible_slope_x(np.full_like(u, cos_i), np.full_like(u, 1.0), u)
+    ref = bisect_slope(cos_i, 1.0, u)
+    _, t, _, _, _, norm = terms(cos_i, 1.0)
+    w = 1.0 / (1.0 + t)
+    fin = np.isfinite(new)
+    with np.errstate(over="ignore", divide="ignore"):
+        dn = 2.0 / SQRT_PI * np.exp(-ref * ref) * (w - t * w * ref)  # d CDF norm / dx, times w
+        bound = ((SLOPE_XATOL + 4.0 * EPS) * SQRT_PI / 2.0 * np.exp(ref * ref) + RESIDUAL_ULPS * EPS * norm * w / dn
+                 + 4.0 * EPS * (1.0 + np.abs(ref)))
+    ratio = np.abs(new - ref)[fin] / bound[fin]
+    assert np.all(ratio <= 1.0), f"ratio {ratio.max():.3g}, worst u {u[fin][np.argmax(ratio)]}"
+    assert np.mean(fin) > 0.99
+
 CASES = [
     ({"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf", "backend": "numpy"}, (45.0, 30.0)),
     ({"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf", "backend": "numpy"}, (80.0, 120.0)),

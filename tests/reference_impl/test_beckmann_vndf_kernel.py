@@ -52,6 +52,10 @@ KERNEL_ULPS = 16.0
 ORACLE_DB = 2e-15
 #: theta_i of the stretched incident direction (rad): normal, near normal, moderate, grazing and exact grazing
 THETAS = [0.0, 1e-6, 1e-3, 0.05, 0.2, 0.3, 0.5, np.pi / 4, 1.0, 1.3, 1.5, 1.57, np.pi / 2 - 1e-6, np.pi / 2]
+#: cos theta_i beyond THETAS (sin theta_i = 1), the Newton path's (the protocol sample's extreme wi rows): t x
+#: overflows (1.1e-308, the smallest normal), tan theta_i overflows to t = 0 with c > 0 (1e-323) and exact
+#: grazing (0)
+TINY_COS = [2.2250738585072014e-308, 1.1125369292536007e-308, 1e-323, 0.0]
 
 
 def _sampler(precision: str):
@@ -67,30 +71,33 @@ def test_slope_x_matches_bisection_and_oracle(precision: str, table: bool) -> No
     cl = _sampler(precision)
     u = _u_grid(precision)
     eps = EPS[precision]
-    for theta in THETAS:
-        cos_i, sin_i = np.cos(theta), np.sin(theta)
+    angles = [(f"theta {theta}", np.cos(theta), np.sin(theta)) for theta in THETAS]
+    if not table:  # (the table's host solve misses by up to 0.04 at u ~ 1e-15 for cos_i ~ 1e-308)
+        angles += [(f"cos_i {c!r}", c, 1.0) for c in TINY_COS]
+    for label, cos_i, sin_i in angles:
         if precision == "float32":
             cos_i, sin_i = float(np.float32(cos_i)), float(np.float32(sin_i))
         k = cl.beckmann_slopes(cos_i, sin_i, np.stack([u, np.full_like(u, 0.5)], -1), table=table)[:, 0]
-        assert np.all(np.isfinite(k)), f"theta {theta}"
+        assert np.all(np.isfinite(k)), f"{label}"
         ref = _bisect_slope(cos_i, sin_i, u)
         bound = KERNEL_ULPS * _kernel_bound(cos_i, sin_i, u, ref, eps)
         err = np.abs(k - ref)
         assert np.all(err <= bound), (
-            f"theta {theta}: worst u {u[np.argmax(err / bound)]}, error {err.max():.3g}, "
+            f"{label}: worst u {u[np.argmax(err / bound)]}, error {err.max():.3g}, "
             f"ratio {np.max(err / bound):.3g}")
         if precision == "float64":
             # ~1e-12 in the slope wherever the inversion is that well conditioned (u <= 1 - 1e-10)
             bulk = u <= 1.0 - 1e-10
-            assert np.max(err[bulk]) <= 1e-11, f"theta {theta}: {np.max(err[bulk]):.3g}"
-        orc = _beckmann_visible_slope_x(np.full_like(u, cos_i), np.full_like(u, sin_i), u)
+            assert np.max(err[bulk]) <= 1e-11, f"{label}: {np.max(err[bulk]):.3g}"
+        with np.errstate(over="ignore"):  # tan_i = sin_i / cos_i overflows (t = 0)
+            orc = _beckmann_visible_slope_x(np.full_like(u, cos_i), np.full_like(u, sin_i), u)
         fin = np.isfinite(orc)
         assert np.mean(fin) > 0.95
         c, t, _, _, _, norm = _terms(cos_i, sin_i)
         with np.errstate(over="ignore", divide="ignore"):
             dn = 2.0 / SQRT_PI * np.exp(-ref * ref) * (1.0 - t * ref)
             obound = bound + ORACLE_DB * SQRT_PI / 2.0 * np.exp(ref * ref) + KERNEL_ULPS * eps * norm / dn
-        assert np.all(np.abs(k - orc)[fin] <= obound[fin]), f"theta {theta}: oracle {np.abs(k - orc)[fin].max():.3g}"
+        assert np.all(np.abs(k - orc)[fin] <= obound[fin]), f"{label}: oracle {np.abs(k - orc)[fin].max():.3g}"
 
 
 @pytest.mark.parametrize("table", [True, False], ids=["table", "as241"])
