@@ -551,8 +551,9 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
     /* use_table (a literal at each call): 1, the histogram path, reads both slopes from the host's table for
      * its fixed wi; 2, the protocol sample with one wi, the x-slope from the table and the y-slope by AS 241
-     * (slope_y_of rounds b = 2 u - 1 as the oracle's erfinv(2 u - 1) does: the table's exact y-slope differs
-     * from it by that rounding, 2e-6 at u = 1e-12); 0: Newton and AS 241, as sample_h_row */
+     * (slope_y_of rounds b = 2 u - 1 as the oracle's erfinv(2 u - 1) does; the table's y-slope, that of the exact
+     * 2 u - 1, differs by that rounding off the generator's lattice: 2e-6 at u = 1e-12; docs/math.md 8);
+     * 0: Newton and AS 241, as sample_h_row */
     T slope_x, slope_y;
     if (use_table) {
         slope_x = beckmann_slope_x_tab(ST, u1);

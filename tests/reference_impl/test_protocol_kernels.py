@@ -17,6 +17,10 @@ materials: roughness 1e-4 and 2, Blinn exponents -1.9 and 1e7, anisotropy 1000:1
   weight 1e-8; measured <= 2e-14, 3e-13, 4e-12), here with per-row ``wi``; except ``wo``, pdf and weight of
   the VNDF sampler at the special ``u`` (``u2`` at 0, ``2^-53``, ``1e-12``): 1e-7 (measured 2.3e-8; the spherical
   cap's ``sqrt(1 - z^2)`` at ``z -> 1`` amplifies the rounding of ``z``, in the oracle and the kernel alike).
+  Beckmann VNDF (the Newton slope solve per row; with one ``wi`` the x-slope table and AS 241's y-slope, which
+  rounds ``2 u2 - 1`` as the oracle: the table's exact y-slope was 2e-6 off at ``u2 = 1e-12``) measured
+  ``wo`` <= 9.7e-14, pdf <= 3.4e-12, weight <= 1.8e-9 (0.001/1.0 at ``cos theta_o = 1.3e-7``: the absolute
+  rounding of the reflected ``wo`` relative to its ``z``), <= 2.2e-14 at the special ``u``.
 """
 
 from __future__ import annotations
