@@ -56,19 +56,17 @@ OWN_KEYS = ("backend", "precision", "shadowing")
 #: Blinn          0.077/0.462 0.058/0.475 0.011/0.046 0.018/0.135 0.051/0.244 0.046/0.286
 #: ============== =========== =========== =========== =========== =========== ===========
 #:
-#: Every call is faster in the kernel (Beckmann VNDF sample with one wi reads the histogram's slope table,
-#: per-row wi solves by Newton in the lanes). Not listed although faster, because they miss
-#: tests/reference_impl/test_protocol_kernels.py's sample tolerances on its extreme rows: Beckmann VNDF sample
-#: (wi_z of 5e-324 and 2.2e-308: wo off by up to 0.02; the table at the special u: pdf 2e-5). Blinn sample is
-#: listed since its kernel takes cos(theta) = exp(log_cos) to its own rounding (blinn_h in sampler_lanes.cl; it
-#: was 1 + expm1, 0 below 1e-16, which failed samples at wi_z 1e-100 that the oracle takes) and its pdf bound is
-#: the conditioning of h_z^(B+1) (tests/reference_impl/kernel_tolerances.py pdf_rtol_f64, docs/math.md 8).
+#: Every call is faster in the kernel (Beckmann VNDF sample with one wi reads the histogram's x-slope table,
+#: per-row wi solves by Newton in the lanes), and every call of every model is listed: each agrees with the
+#: oracle within tests/reference_impl/test_protocol_kernels.py's tolerances on its extreme rows (docs/math.md 8:
+#: Blinn's cos(theta) to its own rounding and its pdf's conditioning bound; Beckmann VNDF's Newton solve at
+#: grazing wi and its one-wi y-slope, rounded as the oracle's).
 _ALL_CALLS = frozenset({"sample", "pdf", "eval"})
 KERNEL_CALLS: dict[tuple[str, str], frozenset[str]] = {
     ("ggx", "ndf"): _ALL_CALLS,
     ("ggx", "vndf"): _ALL_CALLS,
     ("beckmann", "ndf"): _ALL_CALLS,
-    ("beckmann", "vndf"): frozenset({"pdf", "eval"}),
+    ("beckmann", "vndf"): _ALL_CALLS,
     ("blinn", "ndf"): _ALL_CALLS,
 }
 #: Fewest rows for which a protocol call takes the kernel (below, a launch's overhead does not pay).
