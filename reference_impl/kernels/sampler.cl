@@ -131,15 +131,6 @@
 /* Stream increment of the splitmix64 generator (sampler_lanes.cl, splitmix64). */
 #define GAMMA 0x9E3779B97F4A7C15UL
 
-/* wi stretched to the configuration of unit roughness, ws = normalize(ax wx, ay wy, wz) (Heitz
- * 2014, section 5; docs/math.md 2): the first step of both VNDF samplers; uniform over the lanes. */
-INLINE void stretch_wi(REAL wx, REAL wy, REAL wz, REAL ax, REAL ay, REAL *wsx, REAL *wsy, REAL *wsz)
-{
-    REAL sx = ax * wx, sy = ay * wy;
-    REAL inv = R(1.0) / SQRTR(sx * sx + sy * sy + wz * wz);
-    *wsx = sx * inv; *wsy = sy * inv; *wsz = wz * inv;
-}
-
 /* ---------------------------------------------------------------- lane types ---------------- */
 /* pocl's implicit vectorization of the work-item loop fails for scalar per-sample code: its
  * pre-work-group optimizations SLP-pack pairs of scalar operations of one work-item into 2-wide
@@ -426,10 +417,8 @@ __kernel void name##_kernel(__global const REAL *wi, const uint wi_stride, __glo
 WO_KERNELS(pdf, 0)
 WO_KERNELS(eval, 1)
 
-/* sample: wi per row (wi_stride 3: sample_h_row, the Beckmann VNDF slopes by Newton) or one wi (wi_stride 0:
- * sample_h on the uniform wi; Beckmann VNDF reads its x-slope from the table ST of that wi, as the histogram
- * kernels, and takes the y-slope from slope_y_of, as the oracle rounds it: use_table 2; Blinn takes sample_h_row
- * either way, its cos to its own rounding, blinn_h). */
+/* sample: wi per row (wi_stride 3) or one wi (wi_stride 0), the normal by protocol_h (sampler_lanes.cl), then
+ * sample_row. */
 __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *u,
                                 __constant REAL *P, __global REAL *wo, __global REAL *pdf, __global REAL *weight,
                                 const uint nv, __global const REAL *ST)
@@ -439,11 +428,7 @@ __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, _
     RV u1, u2, wx, wy, wz, lam, den, hx, hy, hz;
     load2_rv(u, i, &u1, &u2);
     wi_rv(wi, wi_stride, i, P, &wx, &wy, &wz, &lam, &den);
-    if (wi_stride || MODEL_BLINN)  /* Blinn's normal does not depend on wi: sample_h_row's exact cos */
-        sample_h_row(wx, wy, wz, u1, u2, P, &hx, &hy, &hz);
-    else
-        sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, 2 * (MODEL_BECKMANN && SAMPLING_VNDF),
-                 &hx, &hy, &hz);
+    protocol_h(wi, wi_stride, wx, wy, wz, u1, u2, P, ST, &hx, &hy, &hz);
     RV ox, oy, oz, p, w;
     sample_row(wx, wy, wz, hx, hy, hz, P, lam, den, &ox, &oy, &oz, &p, &w);
     store3_rv(wo, i, ox, oy, oz);
@@ -460,12 +445,7 @@ __kernel void sample_kernel(__global const REAL *wi, const uint wi_stride, __glo
     size_t k = (size_t)wi_stride * j;
     REAL wx = wi[k], wy = wi[k + 1], wz = wi[k + 2];
     REAL hx, hy, hz, ox, oy, oz, p, w;
-    if (wi_stride || MODEL_BLINN)  /* Blinn's normal does not depend on wi: sample_h_row's exact cos */
-        sample_h_row(wx, wy, wz, u[2 * j], u[2 * j + 1], P, &hx, &hy, &hz);
-    else
-        sample_h(wx, wy, wz, u[2 * j], u[2 * j + 1], P[0], P[1], P[2], P[3], ST,
-                 2 * (MODEL_BECKMANN && SAMPLING_VNDF),
-                 &hx, &hy, &hz);
+    protocol_h(wi, wi_stride, wx, wy, wz, u[2 * j], u[2 * j + 1], P, ST, &hx, &hy, &hz);
     sample_row(wx, wy, wz, hx, hy, hz, P, lambda_of(wx, wy, wz, P[4], P[5]), DENOM_OF(wx, wy, wz),
                &ox, &oy, &oz, &p, &w);
     wo[3 * j] = ox; wo[3 * j + 1] = oy; wo[3 * j + 2] = oz;

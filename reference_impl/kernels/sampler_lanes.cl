@@ -560,64 +560,65 @@ INLINE OVL void blinn_h(T u1, T u2, REAL ex, REAL ey, REAL phx, REAL phy, const 
 }
 #endif
 
-/* Sample a microfacet normal for incident (wx, wy, wz) and (u1, u2); ax, ay: roughness (Blinn:
- * exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array).  Returns a positive
- * multiple v = |v| h of the unit normal h: GGX and Beckmann leave it unnormalized, which saves a
- * square root and a division per sample (reflect_v takes v as it is, sample_row normalizes it for D
- * and the pdf); Blinn returns h itself.  v_z > 0 exactly where h_z > 0; a failed normal (infinite
- * slope) is v = 0. */
-INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
-                         REAL phx, REAL phy, __global const REAL *ST, const int use_table,
-                         T *hx, T *hy, T *hz)
+#if SAMPLING_VNDF
+/* wi stretched to the configuration of unit roughness, ws = normalize(ax wx, ay wy, wz) (Heitz 2014,
+ * section 5; docs/math.md 2), and its sin theta and (cos phi, sin phi) ((1, 0) at normal incidence): the
+ * per-wi quantities of vndf_h.  One wi (sample_h): REAL, once, broadcast; a wi per row (sample_h_row): T. */
+INLINE OVL void stretch_wi(T wx, T wy, T wz, REAL ax, REAL ay, T *wsx, T *wsy, T *wsz)
 {
-#if SAMPLING_VNDF && MODEL_GGX
-    /* Dupuy & Benyoub 2023, "Sampling Visible GGX Normals with Spherical Caps": stretch wi, sample
-     * the spherical cap z in [-ws_z, 1], add ws, unstretch. */
-    REAL wsx, wsy, wsz;
-    stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
+    T sx = ax * wx, sy = ay * wy;
+    T inv = R(1.0) / SQRT_T(sx * sx + sy * sy + wz * wz);
+    *wsx = sx * inv; *wsy = sy * inv; *wsz = wz * inv;
+}
+
+INLINE OVL void stretched_azimuth(T wsx, T wsy, T *sin_i, T *cphi, T *sphi)
+{
+    T st = SQRT_T(wsx * wsx + wsy * wsy);
+    TI sp = st > R(0.0);
+    *sin_i = st; *cphi = sp ? wsx / st : R(1.0); *sphi = sp ? wsy / st : R(0.0);
+}
+
+/* The visible normal for the stretched wi (ws; Beckmann: sin_i, cphi, sphi of stretched_azimuth) and (u1, u2),
+ * per lane or broadcast, returned unnormalized (sample_h).
+ * slopes (Beckmann; a literal at each call): 0, a wi per row (sample_h_row): the x-slope by Newton
+ * (beckmann_slope_x), the y-slope by AS 241 (slope_y_of); 1, the histogram path: both slopes from the host's
+ * table ST for its fixed wi; 2, the protocol sample with one wi: the x-slope from the table, the y-slope by
+ * AS 241 (slope_y_of rounds b = 2 u - 1 as the oracle's erfinv(2 u - 1) does; the table's y-slope, that of the
+ * exact 2 u - 1, differs by that rounding off the generator's lattice: 2e-6 at u = 1e-12; docs/math.md 8). */
+INLINE OVL void vndf_h(T wsx, T wsy, T wsz, T sin_i, T cphi, T sphi, T u1, T u2, REAL ax, REAL ay,
+                       __global const REAL *ST, const int slopes, T *hx, T *hy, T *hz)
+{
+#if MODEL_GGX
+    /* Dupuy & Benyoub 2023, "Sampling Visible GGX Normals with Spherical Caps": the spherical cap
+     * z in [-ws_z, 1], plus ws, unstretched to (ax hs_x, ay hs_y, max(hs_z, 0)), not normalized */
     T c, s;
     sincos_2pi(u1, &c, &s);
     T z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
     T st = SQRT_T(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
     T hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
-    /* unstretched normal (ax hs_x, ay hs_y, max(hs_z, 0)), not normalized */
     *hx = ax * hsx; *hy = ay * hsy; *hz = MAXR(hsz, R(0.0));
-#elif SAMPLING_VNDF && MODEL_BECKMANN
-    /* Jakob 2014: stretch wi, sample the visible standard-Beckmann slopes, rotate, unstretch. */
-    REAL wsx, wsy, wsz;
-    stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
-    REAL sin_i = SQRTR(wsx * wsx + wsy * wsy), cos_i = wsz;
-    /* use_table (a literal at each call): 1, the histogram path, reads both slopes from the host's table for
-     * its fixed wi; 2, the protocol sample with one wi, the x-slope from the table and the y-slope by AS 241
-     * (slope_y_of rounds b = 2 u - 1 as the oracle's erfinv(2 u - 1) does; the table's y-slope, that of the exact
-     * 2 u - 1, differs by that rounding off the generator's lattice: 2e-6 at u = 1e-12; docs/math.md 8);
-     * 0: Newton and AS 241, as sample_h_row */
-    T slope_x, slope_y;
-    if (use_table) {
-        slope_x = beckmann_slope_x_tab(ST, u1);
-        slope_y = use_table == 2 ? slope_y_of(u2) : slope_y_tab(ST, u2);
-    } else {
-        slope_x = beckmann_slope_x((T)(cos_i), (T)(sin_i), u1);
-        slope_y = slope_y_of(u2);
-    }
-    REAL cphi = sin_i > R(0.0) ? wsx / sin_i : R(1.0);
-    REAL sphi = sin_i > R(0.0) ? wsy / sin_i : R(0.0);
+#else
+    /* Jakob 2014: the visible standard-Beckmann slopes, rotated by wi's phi and unstretched */
+    T slope_x = slopes ? beckmann_slope_x_tab(ST, u1) : beckmann_slope_x(wsz, sin_i, u1);
+    T slope_y = slopes == 1 ? slope_y_tab(ST, u2) : slope_y_of(u2);
     T mx = -(cphi * slope_x - sphi * slope_y) * ax;
     T my = -(sphi * slope_x + cphi * slope_y) * ay;
     /* h = normalize(-slope_x, -slope_y, 1) (Heitz 2014, section 5), left as (mx, my, 1) */
     TI fin = FIN(mx) & FIN(my);
     /* infinite slope: a horizon microfacet, pdf 0 (failed sample), as the oracle */
     *hx = fin ? mx : R(0.0); *hy = fin ? my : R(0.0); *hz = fin ? R(1.0) : R(0.0);
-#elif MODEL_BLINN
-    blinn_h(u1, u2, ax, ay, phx, phy, 0, hx, hy, hz);
-#else
-    /* GGX and Beckmann NDF: with (cos phi, sin phi) = normalize(ax cos psi, ay sin psi) and
-     * A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 = 1 / (ax^2 cos^2 psi + ay^2 sin^2 psi), the slope
-     * tan(theta) (cos phi, sin phi) = sqrt(t / A) (cos phi, sin phi) is sqrt(t) (ax cos psi, ay sin psi),
-     * t = tan^2(theta) A = u2 / (1 - u2) (GGX) or -log(1 - u2) (Beckmann, log1p) (docs/math.md 2), and
-     * h = normalize(tan(theta) cos phi, tan(theta) sin phi, 1), left unnormalized:
-     * GGX (sqrt(u2) ax cos psi, sqrt(u2) ay sin psi, sqrt(1 - u2)), Beckmann (sqrt(t) ax cos psi,
-     * sqrt(t) ay sin psi, 1). */
+#endif
+}
+#elif !MODEL_BLINN
+/* GGX and Beckmann NDF normal: with (cos phi, sin phi) = normalize(ax cos psi, ay sin psi) and
+ * A(phi) = cos^2 phi / ax^2 + sin^2 phi / ay^2 = 1 / (ax^2 cos^2 psi + ay^2 sin^2 psi), the slope
+ * tan(theta) (cos phi, sin phi) = sqrt(t / A) (cos phi, sin phi) is sqrt(t) (ax cos psi, ay sin psi),
+ * t = tan^2(theta) A = u2 / (1 - u2) (GGX) or -log(1 - u2) (Beckmann, log1p) (docs/math.md 2), and
+ * h = normalize(tan(theta) cos phi, tan(theta) sin phi, 1), left unnormalized:
+ * GGX (sqrt(u2) ax cos psi, sqrt(u2) ay sin psi, sqrt(1 - u2)), Beckmann (sqrt(t) ax cos psi,
+ * sqrt(t) ay sin psi, 1). */
+INLINE OVL void ndf_h(T u1, T u2, REAL ax, REAL ay, T *hx, T *hy, T *hz)
+{
     T c, s;
     sincos_2pi(u1, &c, &s);
 #if MODEL_GGX
@@ -629,6 +630,29 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     TI fin = FIN(t);  /* t = inf (u2 = 1): the horizon, a failed sample */
     *hx = fin ? r * (ax * c) : R(0.0); *hy = fin ? r * (ay * s) : R(0.0); *hz = fin ? R(1.0) : R(0.0);
 #endif
+}
+#endif
+
+/* Sample a microfacet normal for one incident (wx, wy, wz), uniform over the lanes, and (u1, u2); ax, ay:
+ * roughness (Blinn: exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array); slopes: of
+ * vndf_h (1 or 2; other models ignore it).  Returns a positive multiple v = |v| h of the unit normal h: GGX
+ * and Beckmann leave it unnormalized, which saves a square root and a division per sample (reflect_v takes v
+ * as it is, sample_row normalizes it for D and the pdf); Blinn returns h itself.  v_z > 0 exactly where
+ * h_z > 0; a failed normal (infinite slope) is v = 0.  VNDF: the per-wi quantities in REAL, once. */
+INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
+                         REAL phx, REAL phy, __global const REAL *ST, const int slopes,
+                         T *hx, T *hy, T *hz)
+{
+#if SAMPLING_VNDF
+    REAL wsx, wsy, wsz, sin_i, cphi, sphi;
+    stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
+    stretched_azimuth(wsx, wsy, &sin_i, &cphi, &sphi);
+    vndf_h((T)(wsx), (T)(wsy), (T)(wsz), (T)(sin_i), (T)(cphi), (T)(sphi), u1, u2, ax, ay, ST, slopes,
+           hx, hy, hz);
+#elif MODEL_BLINN
+    blinn_h(u1, u2, ax, ay, phx, phy, 0, hx, hy, hz);
+#else
+    ndf_h(u1, u2, ax, ay, hx, hy, hz);
 #endif
 }
 
@@ -762,41 +786,34 @@ INLINE OVL T eval_wo(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T l
     return ((wz > R(0.0)) & (oz > R(0.0))) ? f : R(0.0);
 }
 
-/* sample_h for a wi per row (the same formulas; NDF and Blinn do not depend on wi). */
+/* sample_h for a wi per row (NDF and Blinn do not depend on wi; VNDF: the per-wi quantities per lane). */
 INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T *hx, T *hy, T *hz)
 {
     REAL ax = P[0], ay = P[1];
 #if SAMPLING_VNDF
-    /* wi stretched to unit roughness (stretch_wi; Heitz 2014, section 5) */
-    T sx = ax * wx, sy = ay * wy;
-    T inv = R(1.0) / SQRT_T(sx * sx + sy * sy + wz * wz);
-    T wsx = sx * inv, wsy = sy * inv, wsz = wz * inv;
-#if MODEL_GGX
-    /* Dupuy & Benyoub 2023, as sample_h */
-    T c, s;
-    sincos_2pi(u1, &c, &s);
-    T z = (R(1.0) - u2) * (R(1.0) + wsz) - wsz;
-    T st = SQRT_T(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
-    T hsx = st * c + wsx, hsy = st * s + wsy, hsz = z + wsz;
-    *hx = ax * hsx; *hy = ay * hsy; *hz = MAXR(hsz, R(0.0));
-#else
-    /* Jakob 2014, as sample_h (the Newton slope solve) */
-    T sin_i = SQRT_T(wsx * wsx + wsy * wsy), cos_i = wsz;
-    T slope_x = beckmann_slope_x(cos_i, sin_i, u1);
-    T slope_y = slope_y_of(u2);
-    TI sp = sin_i > R(0.0);
-    T cphi = sp ? wsx / sin_i : R(1.0);
-    T sphi = sp ? wsy / sin_i : R(0.0);
-    T mx = -(cphi * slope_x - sphi * slope_y) * ax;
-    T my = -(sphi * slope_x + cphi * slope_y) * ay;
-    TI fin = FIN(mx) & FIN(my);
-    *hx = fin ? mx : R(0.0); *hy = fin ? my : R(0.0); *hz = fin ? R(1.0) : R(0.0);
-#endif
+    T wsx, wsy, wsz, sin_i, cphi, sphi;
+    stretch_wi(wx, wy, wz, ax, ay, &wsx, &wsy, &wsz);
+    stretched_azimuth(wsx, wsy, &sin_i, &cphi, &sphi);
+    vndf_h(wsx, wsy, wsz, sin_i, cphi, sphi, u1, u2, ax, ay, (__global const REAL *)0, 0, hx, hy, hz);
 #elif MODEL_BLINN
     blinn_h(u1, u2, ax, ay, P[2], P[3], 1, hx, hy, hz);  /* cos to its own rounding, as the oracle's exp */
 #else
-    sample_h(R(0.0), R(0.0), R(1.0), u1, u2, ax, ay, P[2], P[3], (__global const REAL *)0, 0, hx, hy, hz);
+    ndf_h(u1, u2, ax, ay, hx, hy, hz);
 #endif
+}
+
+/* The normal of the protocol sample (sample_kernel, sample_kernel_vec): a wi per row (wi_stride 3) by
+ * sample_h_row; one wi (wi_stride 0: wi[0 .. 2], equal to every lane of wx, wy, wz) by sample_h, whose Beckmann
+ * VNDF x-slope comes from the table ST of that wi, as the histogram kernels, and the y-slope from slope_y_of, as
+ * the oracle rounds it (slopes 2); Blinn by sample_h_row either way (its normal does not depend on wi:
+ * sample_h_row's exact cos, blinn_h). */
+INLINE OVL void protocol_h(__global const REAL *wi, uint wi_stride, T wx, T wy, T wz, T u1, T u2,
+                           __constant REAL *P, __global const REAL *ST, T *hx, T *hy, T *hz)
+{
+    if (wi_stride || MODEL_BLINN)
+        sample_h_row(wx, wy, wz, u1, u2, P, hx, hy, hz);
+    else
+        sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, 2, hx, hy, hz);
 }
 
 /* The full conductor sample from the sampled normal v (sample_h / sample_h_row): wo = 2 (wi.h) h - wi,
