@@ -308,16 +308,19 @@ INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
     return pos ? exp_u_i(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
 }
 #else
-/* AS-Blinn D = sqrt((ex+2)(ey+2)) / (2 pi) hz^B, B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
- * (ex+ey)/2 at the pole (Ashikhmin & Shirley 2000; docs/math.md 2). */
-INLINE OVL T D_of(T hx, T hy, T hz, REAL ex, REAL ey)
+/* AS-Blinn norm hz^(B + k), norm = sqrt((ex+2)(ey+2)) / (2 pi), B = (ex hx^2 + ey hy^2)/(hx^2 + hy^2), limit
+ * (ex+ey)/2 at the pole (Ashikhmin & Shirley 2000; docs/math.md 2), in one power: k = 0 (a literal at each
+ * call) is D, k = 1 the NDF's p(h) = D hz (D hz overflows in D for B -> -2; distributions.AshikhminShirley.pdf_h). */
+INLINE OVL T blinn_pow(T hx, T hy, T hz, REAL ex, REAL ey, const int k)
 {
     T hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
     T b = s > R(0.0) ? (ex * hx2 + ey * hy2) / s : R(0.5) * (ex + ey);
     TI pos = hz > R(0.0);
     REAL norm = SQRTR((ex + R(2.0)) * (ey + R(2.0))) / TWO_PI_R;
-    return pos ? norm * exp_u_i(b * log_i(pos ? hz : R(1.0))) : R(0.0);
+    return pos ? norm * exp_u_i((k ? b + R(1.0) : b) * log_i(pos ? hz : R(1.0))) : R(0.0);
 }
+
+INLINE OVL T D_of(T hx, T hy, T hz, REAL ex, REAL ey) { return blinn_pow(hx, hy, hz, ex, ey, 0); }
 #endif
 
 #if MODEL_GGX
@@ -753,28 +756,36 @@ INLINE OVL T brdf_of(T wx, T wy, T wz, T ox, T oy, T oz, T hx, T hy, T hz, T d, 
     return g > R(0.0) ? f : R(0.0);
 }
 
+/* p(wo) = p(h) / (4 |wi.h|) at the unit normal h, c = wi.h, with p(h) = D(h) h_z (NDF; Blinn as norm
+ * h_z^(B+1) in one power, blinn_pow) or max(0, wi.h) D(h) / ((1 + Lambda(wi)) wi_z) (VNDF, Heitz 2014)
+ * (docs/math.md 2); denom = (1 + Lambda(wi)) wi_z (VNDF; unused otherwise); *d = D(h) (Blinn: p(h) / h_z,
+ * p(h) >= min(1, 2^-53) for a sampled h: no underflow; docs/math.md 2).  pdf_wo and sample_row. */
+INLINE OVL T pdf_of_h(T c, T hx, T hy, T hz, __constant REAL *P, T denom, T *d)
+{
+#if MODEL_BLINN
+    T ph = blinn_pow(hx, hy, hz, P[0], P[1], 1);
+    *d = ph / (hz > R(0.0) ? hz : R(1.0));
+#else
+    *d = D_of(hx, hy, hz, P[0], P[1]);
+#if SAMPLING_VNDF
+    T ph = ((c > R(0.0)) & (denom > R(0.0))) ? c * *d / denom : R(0.0);
+#else
+    T ph = *d * MAXR(hz, R(0.0));
+#endif
+#endif
+    return ph / (R(4.0) * FABS_T(c));
+}
+
 /* pdf(wi, wo) as bsdf.ConductorBSDF.pdf: h = normalize(wi + wo) (0 where wi = -wo); 0 unless
- * wi_z > 0, wo_z > 0 and wi.h > 0; p(wo) = p(h) / (4 wi.h) with p(h) = D(h) h_z (NDF; Blinn as
- * norm h_z^(B+1) in one power, distributions.AshikhminShirley.pdf_h) or wi.h D(h) / ((1 + Lambda(wi))
- * wi_z) (VNDF, Heitz 2014) (docs/math.md 2).  denom = (1 + Lambda(wi)) wi_z (VNDF; unused otherwise). */
+ * wi_z > 0, wo_z > 0 and wi.h > 0; p(wo) by pdf_of_h. */
 INLINE OVL T pdf_wo(T wx, T wy, T wz, T ox, T oy, T oz, __constant REAL *P, T denom)
 {
-    T hx, hy, hz;
+    T hx, hy, hz, d;
     half_of(wx, wy, wz, ox, oy, oz, &hx, &hy, &hz);
     T c = wx * hx + wy * hy + wz * hz;
     TI ok = (wz > R(0.0)) & (oz > R(0.0)) & (c > R(0.0));
-#if SAMPLING_VNDF
-    T ph = denom > R(0.0) ? c * D_of(hx, hy, hz, P[0], P[1]) / denom : R(0.0);
-#elif MODEL_BLINN
-    /* p(h) = norm h_z^(B+1) in one power (distributions.AshikhminShirley.pdf_h) */
-    T hx2 = hx * hx, hy2 = hy * hy, s = hx2 + hy2;
-    T b = s > R(0.0) ? (P[0] * hx2 + P[1] * hy2) / s : R(0.5) * (P[0] + P[1]);
-    REAL norm = SQRTR((P[0] + R(2.0)) * (P[1] + R(2.0))) / TWO_PI_R;
-    T ph = hz > R(0.0) ? norm * exp_u_i((b + R(1.0)) * log_i(hz > R(0.0) ? hz : R(1.0))) : R(0.0);
-#else
-    T ph = D_of(hx, hy, hz, P[0], P[1]) * MAXR(hz, R(0.0));
-#endif
-    return ok ? ph / (R(4.0) * FABS_T(c)) : R(0.0);
+    T p = pdf_of_h(c, hx, hy, hz, P, denom, &d);
+    return ok ? p : R(0.0);
 }
 
 /* f(wi, wo), 0 unless wi_z > 0 and wo_z > 0 (bsdf.ConductorBSDF.eval); lam_i = Lambda(wi). */
@@ -832,28 +843,8 @@ INLINE OVL void sample_row(T wx, T wy, T wz, T hx, T hy, T hz, __constant REAL *
     hx *= inh; hy *= inh; hz *= inh;
 #endif
     T cos_ih = wx * hx + wy * hy + wz * hz;
-#if MODEL_BLINN
-    /* p(h) = norm h_z^(B+1) in one power, as distributions.Blinn.pdf_h (D h_z overflows in D for B -> -2),
-     * and D = p(h) / h_z (p(h) >= min(1, 2^-53) for a sampled h: no underflow; docs/math.md 2) */
-    T hx2 = hx * hx, hy2 = hy * hy, s2 = hx2 + hy2;
-    T b = s2 > R(0.0) ? (P[0] * hx2 + P[1] * hy2) / s2 : R(0.5) * (P[0] + P[1]);
-    REAL norm = SQRTR((P[0] + R(2.0)) * (P[1] + R(2.0))) / TWO_PI_R;
-    TI hpos = hz > R(0.0);
-    T hzs = hpos ? hz : R(1.0);
-    T ph = hpos ? norm * exp_u_i((b + R(1.0)) * log_i(hzs)) : R(0.0);
-    T d = ph / hzs;
-#else
-    T d = D_of(hx, hy, hz, P[0], P[1]);
-#endif
-#if SAMPLING_VNDF
-    /* p(h) = G1(wi,h) max(0, wi.h) D(h) / wi_z (Heitz 2014); p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
-    T ph = cos_ih > R(0.0) ? cos_ih * d / denom : R(0.0);
-    ph = denom > R(0.0) ? ph : R(0.0);
-#elif !MODEL_BLINN
-    /* p(h) = D(h) h_z; p(wo) = p(h) / (4 |wi.h|) (docs/math.md 2) */
-    T ph = d * MAXR(hz, R(0.0));
-#endif
-    T pdf = ph / (R(4.0) * FABS_T(cos_ih));
+    T d;
+    T pdf = pdf_of_h(cos_ih, hx, hy, hz, P, denom, &d);
     pdf = ok ? pdf : R(0.0);
     ok = ok & (pdf > R(0.0));
     pdf = ok ? pdf : R(0.0);
