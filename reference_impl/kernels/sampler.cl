@@ -500,12 +500,12 @@ __kernel void bin_kernel(const REAL wx, const REAL wy, const REAL wz, __constant
     bins[i] = (uint)bin_sample(wx, wy, wz, P, ST, key, first + (ulong)i, n_phi, n_z);
 }
 
-/* The generator positions z1 = key + (2 idx + 1) gamma (sample_dir) of work-item i's samples idx = first +
+/* The generator positions z1 = key + (2 idx + 1) gamma (stream_z1) of work-item i's samples idx = first +
  * VW i + lane, as one scalar multiply per work-item plus the constant lane offsets 2 lane gamma: the
  * same values mod 2^64, without the per-lane 64-bit multiplies (vpmullq, 3 uops each on AVX-512). */
 INLINE UV lane_z1(ulong key, ulong first, uint i)
 {
-    return (UV)(key + (2UL * first + 1UL) * GAMMA + (ulong)i * (2UL * (ulong)VW * GAMMA)) + LANES * (UV)(2UL * GAMMA);
+    return (UV)(stream_z1(key, first) + (ulong)i * (2UL * (ulong)VW * GAMMA)) + LANES * (UV)(2UL * GAMMA);
 }
 
 /* VW samples per work-item (bin_sample with T = RV): work-item i takes the samples first + VW i +
@@ -612,11 +612,7 @@ __kernel void pdf_region_kernel(const REAL wx, const REAL wy, const REAL wz, __c
     if (r >= n) return;
     __global const REAL *g = regions + 5 * (size_t)r;
     REAL u0 = g[0], du = g[1] - g[0], v0 = g[2], dv = g[3] - g[2], tag = g[4];
-#if SAMPLING_VNDF
-    REAL denom = one_plus_lambda_cos(wx, wy, wz, P[4], P[5]);
-#else
-    REAL denom = R(1.0);
-#endif
+    REAL denom = DENOM_OF(wx, wy, wz);
     REAL acc = R(0.0);
     for (uint i = 0; i < order; ++i) {
         REAL u = u0 + du * GL[i];

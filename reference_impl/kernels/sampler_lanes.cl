@@ -30,6 +30,9 @@ INLINE OVL TU splitmix64(TU z)
     return z ^ (z >> 31);
 }
 
+/* The stream position z1 = key + (2 idx + 1) gamma of sample idx's u1 (u2: z1 + gamma; sample_dir_z). */
+INLINE OVL TU stream_z1(ulong key, TU idx) { return key + (2UL * idx + 1UL) * GAMMA; }
+
 /* Uniform in [0, 1): the top 53 (double) or 24 (float) bits times 2^-53 / 2^-24, exact. */
 INLINE OVL T to_unit(TU z)
 {
@@ -288,11 +291,16 @@ INLINE OVL T erfc_i(T z)
  * integration (pdf_region_kernel in sampler.cl); the histogram path needs none of them (it only bins).  Every
  * transcendental is inline (exp_u_i, log_i, exp_i, erfc_i), so the vector instantiation does not fall back to
  * pocl's one-lane-at-a-time library calls (docs/math.md 8). */
+/* hz^2 times the stretched squared slope of h, (hx/ax)^2 + (hy/ay)^2: the ellipse term of D (GGX and Beckmann,
+ * docs/math.md 2); and (ax wx)^2 + (ay wy)^2, wz^2 times Lambda's q (Heitz 2014, eqs. 84, 86). */
+INLINE OVL T slope_sq(T hx, T hy, REAL ax, REAL ay) { return (hx / ax) * (hx / ax) + (hy / ay) * (hy / ay); }
+INLINE OVL T proj_sq(T wx, T wy, REAL ax, REAL ay) { return (ax * wx) * (ax * wx) + (ay * wy) * (ay * wy); }
+
 #if MODEL_GGX
 /* GGX D = 1 / (pi ax ay (hx^2/ax^2 + hy^2/ay^2 + hz^2)^2), component form (docs/math.md 2, 7). */
 INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
 {
-    T t = (hx / ax) * (hx / ax) + (hy / ay) * (hy / ay) + hz * hz;
+    T t = slope_sq(hx, hy, ax, ay) + hz * hz;
     return hz > R(0.0) ? R(1.0) / (PI_R * ax * ay * t * t) : R(0.0);
 }
 #elif MODEL_BECKMANN
@@ -304,7 +312,7 @@ INLINE OVL T D_of(T hx, T hy, T hz, REAL ax, REAL ay)
     TI pos = hz > R(0.0);
     T hzs = pos ? hz : R(1.0);
     pos = pos & (hzs * hzs * hzs * hzs > R(0.0));
-    T e = ((hx / ax) * (hx / ax) + (hy / ay) * (hy / ay)) / (hzs * hzs);
+    T e = slope_sq(hx, hy, ax, ay) / (hzs * hzs);
     return pos ? exp_u_i(-e) / (PI_R * ax * ay * hzs * hzs * hzs * hzs) : R(0.0);
 }
 #else
@@ -328,13 +336,13 @@ INLINE OVL T D_of(T hx, T hy, T hz, REAL ex, REAL ey) { return blinn_pow(hx, hy,
  * (Heitz 2014, eq. 86; docs/math.md 3). */
 INLINE OVL T lambda_of(T wx, T wy, T wz, REAL ax, REAL ay)
 {
-    T q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
+    T q = proj_sq(wx, wy, ax, ay) / (wz * wz);
     return q / (R(2.0) * (SQRT_T(R(1.0) + q) + R(1.0)));
 }
 /* (1 + Lambda) wz = (wz + sqrt(wz^2 + ax^2 wx^2 + ay^2 wy^2)) / 2 (Heitz 2014, eq. 86). */
 INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
 {
-    T s2 = (ax * wx) * (ax * wx) + (ay * wy) * (ay * wy);
+    T s2 = proj_sq(wx, wy, ax, ay);
     return R(0.5) * (wz + SQRT_T(wz * wz + s2));
 }
 #else
@@ -342,7 +350,7 @@ INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
  * eq. 84); AS-Blinn uses it with ax,y = sqrt(2/(e+2)) (docs/math.md 3). */
 INLINE OVL T lambda_of(T wx, T wy, T wz, REAL ax, REAL ay)
 {
-    T q = ((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy)) / (wz * wz);
+    T q = proj_sq(wx, wy, ax, ay) / (wz * wz);
     T a = R(1.0) / SQRT_T(q);
     T lam = R(-0.5) * erfc_i(a) + exp_i(-a * a) / (R(2.0) * a * SQRT_PI_R);
     return q > R(0.0) ? MAXR(lam, R(0.0)) : R(0.0);
@@ -351,7 +359,7 @@ INLINE OVL T lambda_of(T wx, T wy, T wz, REAL ax, REAL ay)
  * erfc(-a)). */
 INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
 {
-    T s = SQRT_T((ax * wx) * (ax * wx) + (ay * wy) * (ay * wy));
+    T s = SQRT_T(proj_sq(wx, wy, ax, ay));
     T a = s > R(0.0) ? wz / s : (T)(INFINITY);
     T tail = s > R(0.0) ? s * exp_i(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
     return wz * R(0.5) * erfc_i(-a) + tail;
@@ -710,7 +718,7 @@ INLINE OVL TI sample_dir_z(REAL wx, REAL wy, REAL wz, __constant REAL *P, __glob
 INLINE OVL TI sample_dir(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, ulong key,
                          TU idx, T *vx, T *vy, T *vz)
 {
-    return sample_dir_z(wx, wy, wz, P, ST, key + (2UL * idx + 1UL) * GAMMA, vx, vy, vz);
+    return sample_dir_z(wx, wy, wz, P, ST, stream_z1(key, idx), vx, vy, vz);
 }
 
 INLINE OVL TI bin_sample_z(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, TU z1,
@@ -725,7 +733,7 @@ INLINE OVL TI bin_sample_z(REAL wx, REAL wy, REAL wz, __constant REAL *P, __glob
 INLINE OVL TI bin_sample(REAL wx, REAL wy, REAL wz, __constant REAL *P, __global const REAL *ST, ulong key,
                          TU idx, uint n_phi, uint n_z)
 {
-    return bin_sample_z(wx, wy, wz, P, ST, key + (2UL * idx + 1UL) * GAMMA, n_phi, n_z);
+    return bin_sample_z(wx, wy, wz, P, ST, stream_z1(key, idx), n_phi, n_z);
 }
 
 /* ---------------------------------------------------------------- pdf, eval, sample --------- */
