@@ -407,7 +407,7 @@ class OpenCLSampler:
 
     def stretched_angles(self, wi: np.ndarray) -> tuple[float, float]:
         """``(cos theta_i, sin theta_i)`` of ``wi`` stretched to unit roughness, as ``stretch_wi`` in
-        sampler.cl (``normalize(ax wx, ay wy, wz)``; Heitz 2014, section 5), in float64 from ``wi``
+        sampler_lanes.cl (``normalize(ax wx, ay wy, wz)``; Heitz 2014, section 5), in float64 from ``wi``
         rounded to the kernel's precision: the direction the x-slope table is built for."""
         m = self.material
         wx, wy, wz = (float(self.dtype.type(v)) for v in np.asarray(wi, dtype=np.float64).reshape(3))
@@ -505,7 +505,7 @@ class OpenCLSampler:
 
     def pdf(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """:meth:`ConductorBSDF.pdf <bsdfcheck.reference_impl.bsdf.ConductorBSDF.pdf>` per row in the kernel
-        (``pdf_kernel``: ``pdf_wo`` of sampler.cl, the pdf of :meth:`integrate_regions` too).
+        (``pdf_kernel``: ``pdf_wo`` of sampler_lanes.cl, the pdf of :meth:`integrate_regions` too).
 
         Parameters
         ----------
