@@ -454,7 +454,7 @@ INLINE OVL T slope_y_of(T u)
  * cos theta_i below ~3e-308; the Newton step and log(N/target) are ratios, unchanged).
  * erfc, exp and log are the inline erfc_i, exp_i, log_i (erf = 1 - erfc: only in the start and the
  * normalization 1 + erf(c), where its absolute error of 1 ulp of 1 is that of the sum).
- * cos_i, sin_i are per lane (a wi per row: sample_h_row) or one value broadcast (sample_h, slope_kernel). */
+ * cos_i, sin_i are per lane (a wi per row: sample_h_row, through vndf_h) or one value (slope_kernel). */
 INLINE OVL T beckmann_slope_x(T cos_i, T sin_i, T u)
 {
     T tan_i = cos_i > R(0.0) ? sin_i / cos_i : (T)(INFINITY);
