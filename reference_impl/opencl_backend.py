@@ -39,6 +39,7 @@ import functools
 import math
 import re
 import threading
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,8 @@ _lock = threading.Lock()
 #: Per device index (``None``: the default device): ``{"cl", "ctx", "queue", "device"}``.
 _state: dict[int | None, dict[str, Any]] = {}
 _programs: dict[tuple[str, str, str, bool, int | None], Any] = {}
+#: This thread's kernel objects of the per-row and test kernels, per program and kernel name (:func:`_thread_kernel`).
+_thread_kernels = threading.local()
 
 #: What ``--device`` accepts (besides ``auto``, the default): a device kind or an index of
 #: :func:`list_devices` (``bsdfcheck devices``).
@@ -286,6 +289,29 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
     return prog
 
 
+def _thread_kernel(cl: Any, prog: Any, name: str) -> Any:
+    """Kernel ``name`` of ``prog``, one object per thread and program, shared by this thread's samplers.
+
+    A new ``cl.Kernel`` object looks up its argument-setting code in pyopencl's on-disk invoker cache on its
+    first call (about 0.2 ms; the stability check's ~30 samplers made ~190 such lookups per run); samplers
+    of one program (one model, sampling mode, precision and device: the materials a check sweeps) share
+    one object instead. Per thread, not per process: a kernel object holds its arguments between
+    ``set_args`` and the enqueue that captures them, so two threads calling one object could enqueue each
+    other's arguments; within one thread each call sets every argument and enqueues at once. Entries go with
+    their program (weak keys: a program rebuilt from another source gets its own kernels).
+    """
+    per_prog = getattr(_thread_kernels, "by_program", None)
+    if per_prog is None:
+        per_prog = _thread_kernels.by_program = weakref.WeakKeyDictionary()
+    kernels = per_prog.get(prog)
+    if kernels is None:
+        kernels = per_prog[prog] = {}
+    kernel = kernels.get(name)
+    if kernel is None:
+        kernel = kernels[name] = cl.Kernel(prog, name)
+    return kernel
+
+
 def _edges_ok(domain) -> bool:
     """Whether a domain's edges suit the search kernels: increasing, from 0 to 2 pi and -1 to 1."""
     p, z = domain.phi_edges, domain.z_edges
@@ -376,11 +402,8 @@ class OpenCLSampler:
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
         self._vector = True if vector is None else bool(vector)
         self._width = vector_width(self.material.model, precision) if self._vector else 1
-        self._k_bin = self._cl.Kernel(self._prog, "bin_kernel_vec" if self._vector else "bin_kernel")
-        self._k_bin_edges = self._cl.Kernel(self._prog, "bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
-        self._k_count = self._cl.Kernel(self._prog, "count_kernel")
-        self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel and its parameters
-        self._kernels: dict[str, Any] = {}  # the per-row and test kernels, by name (_kernel)
+        # The kernels are the calling thread's objects, made on first use (_kernel, _k_bin, _k_count, ...).
+        self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel's program and parameters
         # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
         # placeholder). False only for kernel sources older than the table (benchmarks/bench_kernels.py's
         # baseline), whose bin kernels have no such argument.
@@ -392,6 +415,21 @@ class OpenCLSampler:
             self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
             hostbuf=self._param_array(),
         )
+
+    @property
+    def _k_bin(self) -> Any:
+        """The bin kernel of :meth:`histogram` on uniform cells (vector or scalar, :attr:`_vector`)."""
+        return self._kernel("bin_kernel_vec" if self._vector else "bin_kernel")
+
+    @property
+    def _k_bin_edges(self) -> Any:
+        """The bin kernel of :meth:`histogram` on non-uniform cells (a search on the edges)."""
+        return self._kernel("bin_edges_kernel_vec" if self._vector else "bin_edges_kernel")
+
+    @property
+    def _k_count(self) -> Any:
+        """The kernel that adds a launch's bin indices into the histogram rows."""
+        return self._kernel("count_kernel")
 
     def _param_array(self) -> np.ndarray:
         """Kernel parameters: ax, ay, phi scales, masking roughness, Fresnel (see sampler.cl)."""
@@ -567,11 +605,8 @@ class OpenCLSampler:
             self._kernel(kname)(self._queue, (_round_up(rows, local),), (local,), *args, *tail)
 
     def _kernel(self, name: str) -> Any:
-        """Kernel ``name`` of this sampler's program, made once."""
-        kernel = self._kernels.get(name)
-        if kernel is None:
-            kernel = self._kernels[name] = self._cl.Kernel(self._prog, name)
-        return kernel
+        """Kernel ``name`` of this sampler's program: the calling thread's object (:func:`_thread_kernel`)."""
+        return _thread_kernel(self._cl, self._prog, name)
 
     def beckmann_slopes(self, cos_i: float, sin_i: float, u: np.ndarray, table: bool = True) -> np.ndarray:
         """The visible standard-Beckmann slopes ``(x~, y~)`` of the kernel's VNDF sampler (``slope_kernel``).
@@ -763,9 +798,9 @@ class OpenCLSampler:
             prog = _program(self.material.model, self.material.sampling, "float64", self.device)
             params = self._param_array().astype(np.float64)
             mf = cl.mem_flags
-            self._region = (cl.Kernel(prog, "pdf_region_kernel"),
-                            cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=params))
-        kernel, d_params = self._region
+            self._region = (prog, cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=params))
+        prog, d_params = self._region
+        kernel = _thread_kernel(cl, prog, "pdf_region_kernel")
         reg = np.ascontiguousarray(regions, dtype=np.float64).reshape(-1, 5)
         r = len(reg)
         out = np.empty(r, dtype=np.float64)

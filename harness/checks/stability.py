@@ -72,6 +72,8 @@ EXP_SWEEP = [(e, e) for e in (-1.9, -1.0, 0.0, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 
     (1e7, 1e4),
 ]
 N_RANDOM = 2048
+#: cos(theta_i) of the float32 map's cells (:func:`float32_map`, at phi_i = 0.6).
+F32_MAP_COS = (1e-4, 1e-2, 0.5, 1.0)
 ISSUE_KINDS = (
     "nan_inf_pdf",
     "nan_inf_weight",
@@ -253,6 +255,17 @@ def _channel_of(values: np.ndarray, c: int, channels: int) -> np.ndarray:
     return values[:, c]
 
 
+def _repeat_rows(rows: list[np.ndarray], counts: list[int]) -> np.ndarray:
+    """``rows[k]`` repeated ``counts[k]`` times, in order, as one C-ordered ``(sum(counts), 3)`` array (a
+    concatenation of broadcast rows is Fortran-ordered, which the kernels' calls copy; ``np.repeat`` is slower)."""
+    out = np.empty((sum(counts), 3))
+    start = 0
+    for row, n in zip(rows, counts, strict=True):
+        out[start:start + n] = row
+        start += n
+    return out
+
+
 def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies: list[_Tally], rng,
                     progress=None, cache: dict[Any, Any] | None = None) -> None:
     """Probe one material at every ``wi`` of ``wis``: each ``(wi, slice)`` of :func:`_slices` as
@@ -286,7 +299,7 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
     n_rand = [N_RANDOM if first else 0 for _wi, _u0, first in specs]
     # Rows to sample: every row of a new slice, the random rows of a cached one.
     fresh = [u if hit is None else u[n_grid:n_grid + nr] for u, hit, nr in zip(us, hits, n_rand, strict=True)]
-    w = np.concatenate([np.broadcast_to(wi, (len(u), 3)) for (wi, _u0, _f), u in zip(specs, fresh, strict=True)])
+    w = _repeat_rows([wi for wi, _u0, _f in specs], [len(u) for u in fresh])
     wo_all, pdf_all, weight_all = adapter.sample(w, np.concatenate(fresh))
     cuts = np.cumsum([0] + [len(u) for u in fresh])
     slices = []  # per slice: its per-channel states and the union of their probe rows
@@ -315,8 +328,7 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
         return sl["probe_wo"] if hit is None else sl["probe_wo"][sl["n_grid_live"]:sl["n_s"]]
 
     probe_wo = np.concatenate([probed(sl, hit) for sl, hit in zip(slices, hits, strict=True)])
-    pw = np.concatenate([np.broadcast_to(sl["wi"], probed(sl, hit).shape)
-                         for sl, hit in zip(slices, hits, strict=True)])
+    pw = _repeat_rows([sl["wi"] for sl in slices], [len(probed(sl, hit)) for sl, hit in zip(slices, hits, strict=True)])
     p2_all = adapter.pdf(pw, probe_wo)
     f_all = adapter.eval(pw, probe_wo)
     cuts = np.cumsum([0] + [len(probed(sl, hit)) for sl, hit in zip(slices, hits, strict=True)])
@@ -644,9 +656,11 @@ def float32_map(material: dict[str, Any], device: str | int | None = None) -> di
     except Exception as exc:  # noqa: BLE001 - optional backend
         return f"unavailable ({type(exc).__name__}: {exc})"
     from bsdfcheck.reference_impl.bsdf import ConductorBSDF
+    from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
 
     rng = np.random.default_rng(12345)
     rows: list[dict[str, Any]] = []
+    n_u = 4096
     for mat in sweep_materials(material):
         try:
             ref = ConductorBSDF(mat)
@@ -654,29 +668,33 @@ def float32_map(material: dict[str, Any], device: str | int | None = None) -> di
         except Exception as exc:  # noqa: BLE001
             rows.append({"material": mat, "error": f"{type(exc).__name__}: {exc}"})
             continue
-        for c in (1e-4, 1e-2, 0.5, 1.0):
-            wi1 = spherical(np.array(c), np.array(0.6))
-            u = rng.random((4096, 2))
-            wi = np.broadcast_to(wi1, (len(u), 3)).copy()
-            wo64, p64, w64 = ref.sample(wi, u)
-            wo32, p32, w32 = (np.asarray(a, dtype=np.float64) for a in cl.sample(wi, u))
-            ok64, ok32 = p64 > 0, p32 > 0
+        # The cells of one material in one call each: the oracle's values (FastConductor: its bits, faster) and
+        # the kernel's, per row, so the same as one call per cell; the rng's draws in cell order.
+        oracle = FastConductor(ref) if supports(ref) else ref
+        u = rng.random((len(F32_MAP_COS), n_u, 2)).reshape(-1, 2)
+        wi = np.repeat(np.stack([spherical(np.array(c), np.array(0.6)) for c in F32_MAP_COS]), n_u, axis=0)
+        wo64, p64, w64 = oracle.sample(wi, u)
+        wo32, p32, w32 = (np.asarray(a, dtype=np.float64) for a in cl.sample(wi, u))
+        ok64_all, ok32_all = p64 > 0, p32 > 0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ang_all = np.arccos(np.clip(np.sum(wo64 * wo32, axis=1), -1.0, 1.0))
+            rp_all = np.abs(p32 - p64) / p64
+            rw_all = np.abs(w32 - w64) / np.abs(w64)
+        for k, c in enumerate(F32_MAP_COS):
+            cell = slice(k * n_u, (k + 1) * n_u)
+            ok64, ok32 = ok64_all[cell], ok32_all[cell]
             both = ok64 & ok32
-            with np.errstate(invalid="ignore", divide="ignore"):
-                ang = np.arccos(np.clip(np.sum(wo64 * wo32, axis=1), -1.0, 1.0))
-                rp = np.abs(p32 - p64) / p64
-                rw = np.abs(w32 - w64) / np.abs(w64)
 
-            def med(a: np.ndarray, both=both) -> float | None:
-                return float(np.nanmedian(a[both])) if both.any() else None
+            def med(a: np.ndarray, both=both, cell=cell) -> float | None:
+                return float(np.nanmedian(a[cell][both])) if both.any() else None
 
             row: dict[str, Any] = {
                 "material": mat,
                 "cos_theta_i": c,
                 "status_mismatch_share": float(np.mean(ok64 != ok32)),
-                "median_angle_error_rad": med(ang),
-                "median_pdf_rel_error": med(rp),
-                "median_weight_rel_error": med(rw),
+                "median_angle_error_rad": med(ang_all),
+                "median_pdf_rel_error": med(rp_all),
+                "median_weight_rel_error": med(rw_all),
             }
             row["precision_ran_out"] = bool(
                 row["status_mismatch_share"] > 0.01 or (row["median_pdf_rel_error"] or 0.0) > 1e-3

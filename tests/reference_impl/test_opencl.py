@@ -251,7 +251,7 @@ def test_histogram_keeps_a_bounded_queue(monkeypatch) -> None:
         events.append(count(*args))
         return events[-1]
 
-    monkeypatch.setattr(cl, "_k_count", recording_count)
+    monkeypatch.setattr(OpenCLSampler, "_k_count", property(lambda self: recording_count))
     counts = cl.histogram(wi, chunk * launches, 9, domain, chunk=chunk)
     assert len(events) == launches and not_done == [0] * launches
     assert np.array_equal(counts, reference)
