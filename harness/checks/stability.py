@@ -257,13 +257,8 @@ def _channel_of(values: np.ndarray, c: int, channels: int) -> np.ndarray:
 
 def _repeat_rows(rows: list[np.ndarray], counts: list[int]) -> np.ndarray:
     """``rows[k]`` repeated ``counts[k]`` times, in order, as one C-ordered ``(sum(counts), 3)`` array (a
-    concatenation of broadcast rows is Fortran-ordered, which the kernels' calls copy; ``np.repeat`` is slower)."""
-    out = np.empty((sum(counts), 3))
-    start = 0
-    for row, n in zip(rows, counts, strict=True):
-        out[start:start + n] = row
-        start += n
-    return out
+    concatenation of broadcast rows is Fortran-ordered, which the kernels' calls would copy)."""
+    return np.repeat(np.array(rows, dtype=np.float64).reshape(-1, 3), counts, axis=0)
 
 
 def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies: list[_Tally], rng,
@@ -302,15 +297,26 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
     w = _repeat_rows([wi for wi, _u0, _f in specs], [len(u) for u in fresh])
     wo_all, pdf_all, weight_all = adapter.sample(w, np.concatenate(fresh))
     cuts = np.cumsum([0] + [len(u) for u in fresh])
+    if any(hit is not None for hit in hits):
+        # Every slice's rows, in slice order: a cached slice's grid rows, its fresh random rows, its nudged rows.
+        def assembled(k: int, part: np.ndarray) -> np.ndarray:
+            pieces = []
+            for hit, a, b in zip(hits, cuts[:-1], cuts[1:], strict=True):
+                held = None if hit is None else hit["sampled"][k]
+                pieces += [part[a:b]] if held is None else [held[:n_grid], part[a:b], held[n_grid:]]
+            return np.concatenate(pieces)
+
+        wo_all, pdf_all, weight_all = (assembled(k, part) for k, part in enumerate((wo_all, pdf_all, weight_all)))
+        cuts = np.cumsum([0] + [len(u) for u in us])
+    # The per-row tests of every slice at once (elementwise: a slice's rows of them are its own tests' values).
+    rows_geo = _row_geometry(wo_all)
+    masks = [_sample_masks(pdf_all, _channel_of(weight_all, c, n_ch), *rows_geo) for c in range(n_ch)]
     slices = []  # per slice: its per-channel states and the union of their probe rows
-    for (wi, u0, first), u, hit, nr, a, b in zip(specs, us, hits, n_rand, cuts[:-1], cuts[1:], strict=True):
+    for (wi, u0, first), u, nr, a, b in zip(specs, us, n_rand, cuts[:-1], cuts[1:], strict=True):
         wo, pdf, weight = wo_all[a:b], pdf_all[a:b], weight_all[a:b]
-        if hit is not None:  # the grid rows, the fresh random rows, the nudged rows (the order of u)
-            wo, pdf, weight = (np.concatenate([c[:n_grid], x, c[n_grid:]])
-                               for c, x in zip(hit["sampled"], (wo, pdf, weight), strict=True))
-        geometry = _sample_geometry(wi, wo, first)  # the same for every channel
+        geometry = _sample_geometry(wi, wo, first, (rows_geo[0][a:b], rows_geo[1][a:b]))  # the same for every channel
         sts = [_probe_sampled(adapter, material, wi, tally, u, u0, first, wo, pdf, _channel_of(weight, c, n_ch),
-                              geometry) for c, tally in enumerate(tallies)]
+                              geometry, {k: v[a:b] for k, v in masks[c].items()}) for c, tally in enumerate(tallies)]
         n_main = sts[0]["n_main"]
         if n_ch == 1:  # the channel's own probe rows
             live, probe_wo, sel = sts[0]["live"][:n_main], sts[0]["probe_wo"], None
@@ -378,27 +384,63 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
             progress(sum(len(u) for u in us[k + 1 - per_wi:k + 1]))
 
 
-def _sample_geometry(wi: np.ndarray, wo: np.ndarray, first: bool) -> dict[str, Any]:
+def _row_geometry(wo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows with finite ``wo`` and those of them off the unit sphere (by more than ``UNIT_TOL``), per row."""
+    fin = finite_rows(wo)
+    norm = row_norms(wo if fin.all() else np.where(fin[:, None], wo, 0.0))  # (np.where copies even where all hold)
+    return fin, fin & (np.abs(norm - 1.0) > UNIT_TOL)
+
+
+@functools.lru_cache(maxsize=2)
+def _below_probes(side: float) -> np.ndarray:
+    """The four fixed probes on the other side of the surface than ``wi`` (``side``: +1 above, -1 below),
+    at ``cos theta_o = -0.5 side`` (read-only; built once per process)."""
+    phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
+    out = spherical(np.full(4, -0.5 * side), phis)
+    out.setflags(write=False)
+    return out
+
+
+def _sample_geometry(wi: np.ndarray, wo: np.ndarray, first: bool,
+                     rows: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """What :func:`_probe_sampled` takes from ``wi`` and the sampled ``wo`` alone (the same for every
     channel): the rows with finite ``wo`` (``fin``), those off the unit sphere (``off_unit``), the side
     of the surface opposite ``wi`` (``side``) and the fixed ``pdf()`` / ``eval()`` probe directions
-    (``fixed``: grazing, mirror and below the horizon for the ``first`` slice of a ``wi``, else none)."""
+    (``fixed``: grazing, mirror and below the horizon for the ``first`` slice of a ``wi``, else none).
+    ``rows``: :func:`_row_geometry` of ``wo`` if already computed (e.g. its rows of a longer array's)."""
     graze = _probe_grid()[4]
-    fin = finite_rows(wo)
-    norm = row_norms(np.where(fin[:, None], wo, 0.0))
+    fin, off_unit = _row_geometry(wo) if rows is None else rows
     # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
     # mirror directions and below the horizon.
-    phis = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
     side = -1.0 if wi[2] < 0.0 else 1.0  # the other side of the surface than wi's
-    below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), spherical(np.full(4, -0.5 * side), phis)])
+    below = np.concatenate([mirror * np.array([1.0, 1.0, -1.0]), _below_probes(side)])
     fixed = np.concatenate([graze, mirror, below]) if first else np.zeros((0, 3))
-    return {"fin": fin, "off_unit": fin & (np.abs(norm - 1.0) > UNIT_TOL), "side": side, "fixed": fixed}
+    return {"fin": fin, "off_unit": off_unit, "side": side, "fixed": fixed}
+
+
+def _sample_masks(pdf: np.ndarray, weight: np.ndarray, fin: np.ndarray, off_unit: np.ndarray) -> dict[str, np.ndarray]:
+    """The per-row tests of ``sample``'s answers (one channel's ``(N,)`` weight; ``fin``, ``off_unit``:
+    :func:`_row_geometry` of its ``wo``): the rows of each sampled issue kind, and ``live``, the samples
+    not marked failed with finite pdf, weight and ``wo``.
+
+    A sample marked failed by an exact zero weight or pdf (the protocol) carries no usable value;
+    everything else must be finite and non-negative. ``non_finite_wo`` counts failed samples too:
+    renderers may touch ``wo`` first."""
+    marked_failed = protocol_failed(pdf, weight)
+    live = ~marked_failed & np.isfinite(pdf) & np.isfinite(weight)
+    return {"nan_inf_pdf": ~np.isfinite(pdf) & ~marked_failed,
+            "nan_inf_weight": ~np.isfinite(weight) & ~marked_failed,
+            "negative_pdf": (pdf < 0.0) & ~marked_failed,
+            "non_finite_wo": ~fin,
+            "non_unit_wo": live & off_unit,
+            "live": live & fin}
 
 
 def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, u: np.ndarray,
                    u0: float | None, first: bool, wo: np.ndarray, pdf: np.ndarray,
-                   weight: np.ndarray, geometry: dict[str, Any] | None = None) -> dict[str, Any]:
+                   weight: np.ndarray, geometry: dict[str, Any] | None = None,
+                   masks: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
     """The first half of one slice: the special-value grid over the 2D sample (after the fixed
     lobe-selection number ``u0``, if any), as ``sample`` answered it at ``u``.
 
@@ -407,7 +449,9 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
     sample only: a jump along ``u[:,0]`` is a change of lobe, by design. Returns the slice's state:
     the ``wo`` to probe with ``pdf()`` / ``eval()`` and the tallies of the samples, applied by
     :func:`_probe_evaluated` (in slice order). ``geometry``: :func:`_sample_geometry` of ``wi``,
-    ``wo`` and ``first`` (computed here when ``None``; the channels of one slice share it).
+    ``wo`` and ``first`` (computed here when ``None``; the channels of one slice share it). ``masks``:
+    :func:`_sample_masks` of these rows (computed here when ``None``; the caller's rows of a longer array's:
+    read, not modified).
     """
     n_ax = len(_probe_grid()[0])
     n_random = N_RANDOM if first else 0
@@ -425,19 +469,12 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
             d.update(extra)
         return d
 
-    # A sample marked failed by an exact zero weight or pdf (the protocol) carries no usable value;
-    # everything else must be finite and non-negative.
-    events = []
-    marked_failed = protocol_failed(pdf, weight)
-    events.append(("nan_inf_pdf", ~np.isfinite(pdf) & ~marked_failed, ex))
-    events.append(("nan_inf_weight", ~np.isfinite(weight) & ~marked_failed, ex))
-    events.append(("negative_pdf", (pdf < 0.0) & ~marked_failed, ex))
-    live = ~marked_failed & np.isfinite(pdf) & np.isfinite(weight)
     geo = _sample_geometry(wi, wo, first) if geometry is None else geometry
-    fin = geo["fin"]
-    events.append(("non_finite_wo", ~fin, ex))  # even for failed samples: renderers may touch wo first
-    events.append(("non_unit_wo", live & geo["off_unit"], ex))
-    live &= fin
+    if masks is None:
+        masks = _sample_masks(pdf, weight, geo["fin"], geo["off_unit"])
+    events = [(kind, masks[kind], ex) for kind in ("nan_inf_pdf", "nan_inf_weight", "negative_pdf", "non_finite_wo",
+                                                   "non_unit_wo")]
+    live = masks["live"]
     probe_wo = np.concatenate([wo[:n_main][live[:n_main]], geo["fixed"]])
     return {"material": material, "wi": wi, "u0": u0, "wo": wo, "pdf": pdf, "weight": weight, "live": live,
             "events": events,
@@ -627,13 +664,14 @@ def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[s
     jumps = _jumps(st_wo.reshape(flat + (5, 3)), st_live.reshape(flat + (5,)), jump_floor,
                    noise.reshape(flat)).reshape(noise.shape)
     out = []
+    has_jump = np.any(jumps, axis=-1).tolist()  # (slice, axis, special): whether any row of its stencils jumps
     for i, st in enumerate(sts):
         found: list[tuple[int, dict[str, Any]]] = []
         for axis in (0, 1):
             for m, k in enumerate(ks):
-                jump = jumps[i, axis, m]
-                if not np.any(jump):
+                if not has_jump[i][axis][m]:
                     continue
+                jump = jumps[i, axis, m]
                 j = int(np.flatnonzero(jump)[0])
                 found.append((int(np.count_nonzero(jump)), _jump_example(
                     st, axis, k, float(ax[j]), st_wo[i, axis, m, j], float(noise[i, axis, m, j]), jump_floor)))
