@@ -292,15 +292,16 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
 def _thread_kernel(cl: Any, prog: Any, name: str) -> Any:
     """Kernel ``name`` of ``prog``, one object per thread and program, shared by this thread's samplers.
 
-    A new ``cl.Kernel`` object looks up its argument-setting code in pyopencl's on-disk invoker cache on its
-    first call (about 0.2 ms; the stability check's ~30 samplers made ~190 such lookups per run); samplers
+    A new ``cl.Kernel`` object looks up its argument-setting code in pyopencl's on-disk invoker cache, which
+    keeps nothing in memory (about 0.2 ms each; the stability check's ~30 samplers made ~190 such lookups per
+    run, 0.03-0.04 s); samplers
     of one program (one model, sampling mode, precision and device: the materials a check sweeps) share
     one object instead. Per thread, not per process: a kernel object holds its arguments between
     ``set_args`` and the enqueue that captures them, so two threads calling one object could enqueue each
     other's arguments; within one thread each call sets every argument and enqueues at once. Entries go with
     their program (weak keys: a program rebuilt from another source gets its own kernels).
     """
-    per_prog = getattr(_thread_kernels, "by_program", None)
+    per_prog: weakref.WeakKeyDictionary[Any, dict[str, Any]] | None = getattr(_thread_kernels, "by_program", None)
     if per_prog is None:
         per_prog = _thread_kernels.by_program = weakref.WeakKeyDictionary()
     kernels = per_prog.get(prog)

@@ -325,3 +325,37 @@ def test_histogram_equals_sample_then_bin(material: dict) -> None:
         h = cl.histogram(wi[0], n, 5, domain)
         assert h[-1] == ref[-1], f"theta {theta}: failed {h[-1]} vs {ref[-1]}"
         assert np.sum(np.abs(h - ref)) <= 4, f"theta {theta}: {np.sum(np.abs(h - ref)) // 2} samples moved"
+
+
+def test_kernel_objects_are_shared_per_thread_and_program() -> None:
+    """Samplers of one program share one kernel object per thread (no invoker lookup per sampler); another
+    thread gets its own objects (a kernel object holds its arguments until the enqueue), and a sampler
+    called from two threads at once gives the values it gives alone."""
+    import threading
+
+    a = OpenCLSampler(parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.1}), "float64")
+    b = OpenCLSampler(parse_material({"model": "ggx", "alpha_u": 0.05, "alpha_v": 0.7}), "float64")
+    other = OpenCLSampler(parse_material({"model": "blinn", "exponent_u": 10, "exponent_v": 100}), "float64")
+    assert a._kernel("pdf_kernel_vec") is b._kernel("pdf_kernel_vec")
+    assert a._k_count is b._k_count and a._kernel("pdf_kernel_vec") is not other._kernel("pdf_kernel_vec")
+    rng = np.random.default_rng(3)
+    wo = rng.normal(size=(5000, 3))
+    wo /= np.linalg.norm(wo, axis=1)[:, None]
+    wi = _wi(40, n=len(wo))
+    alone = {s: (s.pdf(wi, wo), s.eval(wi, wo)) for s in (a, b)}
+    seen: dict[str, object] = {}
+    got: list[bool] = []
+
+    def work(s: OpenCLSampler) -> None:
+        seen.setdefault(threading.current_thread().name, s._kernel("pdf_kernel_vec"))
+        for _ in range(20):
+            got.append(all(np.array_equal(x, y) for x, y in zip((s.pdf(wi, wo), s.eval(wi, wo)), alone[s],
+                                                                 strict=True)))
+
+    threads = [threading.Thread(target=work, args=(s,), name=f"t{k}") for k, s in enumerate((a, b))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(got) == 40 and all(got)
+    assert seen["t0"] is not seen["t1"] and seen["t0"] is not a._kernel("pdf_kernel_vec")
