@@ -21,10 +21,10 @@ NaN/Inf/negative ``pdf()`` / ``eval()`` (at the sampled ``wo``, at grazing ``wo`
 discontinuities of ``wo`` at the special u values (a jump more than ``JUMP_RATIO`` times the
 neighbouring steps, e.g. the ``atan(tan)`` quarter-point flip). Deterministic: no p-value.
 
-For the reference adapter it also maps the float32 OpenCL sampler against the float64 oracle
-(``bsdfcheck.reference_impl.opencl_backend``, when present) and reports where precision runs out; the map
-informs, it does not fail the check. Option ``stability_sweep``: ``full`` (default) or
-``material`` (only the material under test).
+For the reference adapter it also maps the float32 OpenCL sampler against the float64 reference
+(its float64 kernel or the oracle; ``bsdfcheck.reference_impl.opencl_backend``, when present) and
+reports where precision runs out; the map informs, it does not fail the check. Option
+``stability_sweep``: ``full`` (default) or ``material`` (only the material under test).
 """
 
 from __future__ import annotations
@@ -679,9 +679,32 @@ def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[s
     return out
 
 
+def _map_reference(ref, cl) -> Any:
+    """The float64 side of :func:`float32_map` for oracle ``ref`` (a ``ConductorBSDF``) against the float32
+    sampler ``cl``: the float64 kernel of the same device where the reference adapter's protocol calls take it
+    (``KERNEL_CALLS``' ``sample`` of the model and sampling, a distribution :class:`FastConductor` covers, the
+    device with float64), else :class:`FastConductor` (the oracle's bits) or the oracle itself.
+
+    The float64 kernel agrees with the oracle to float64 rounding, with the same zero masks (the stated tolerances
+    of tests/reference_impl/test_protocol_kernels.py: ``wo`` 1e-11, pdf 1e-9 relative (Blinn ``2 (e + 2) 2^-53``),
+    weight 1e-8), far below the float32 errors the map reports (~1e-7) and its 1e-3 flag, and it is ~5x faster
+    than numpy on the Beckmann VNDF slope solve; docs/checks.md (float32 map) states the measured change of the
+    medians against the oracle as reference."""
+    from bsdfcheck.adapters.reference import KERNEL_CALLS
+    from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
+    from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, device_has_fp64
+
+    if not supports(ref):
+        return ref
+    m = ref.material
+    if "sample" in KERNEL_CALLS.get((m.model, m.sampling), frozenset()) and device_has_fp64(cl.device):
+        return OpenCLSampler(m, precision="float64", device=cl.device)
+    return FastConductor(ref)
+
+
 def float32_map(material: dict[str, Any], device: str | int | None = None) -> dict[str, Any] | str:
     """float32 OpenCL sampler (on OpenCL device ``device``, the ``device`` option) vs the float64
-    oracle over alpha x cos(theta_i), or 'unavailable'."""
+    reference (:func:`_map_reference`) over alpha x cos(theta_i), or 'unavailable'."""
     if str(material.get("bsdf", "conductor")).lower() == "dielectric":
         return "unavailable (bsdf=dielectric has no OpenCL kernel)"
     try:
@@ -694,7 +717,6 @@ def float32_map(material: dict[str, Any], device: str | int | None = None) -> di
     except Exception as exc:  # noqa: BLE001 - optional backend
         return f"unavailable ({type(exc).__name__}: {exc})"
     from bsdfcheck.reference_impl.bsdf import ConductorBSDF
-    from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
 
     rng = np.random.default_rng(12345)
     rows: list[dict[str, Any]] = []
@@ -703,12 +725,12 @@ def float32_map(material: dict[str, Any], device: str | int | None = None) -> di
         try:
             ref = ConductorBSDF(mat)
             cl = OpenCLSampler(ref.material, precision="float32", device=device)
+            oracle = _map_reference(ref, cl)
         except Exception as exc:  # noqa: BLE001
             rows.append({"material": mat, "error": f"{type(exc).__name__}: {exc}"})
             continue
-        # The cells of one material in one call each: the oracle's values (FastConductor: its bits, faster) and
-        # the kernel's, per row, so the same as one call per cell; the rng's draws in cell order.
-        oracle = FastConductor(ref) if supports(ref) else ref
+        # The cells of one material in one call each: the float64 reference's values and the float32 kernel's,
+        # per row, so the same as one call per cell; the rng's draws in cell order.
         u = rng.random((len(F32_MAP_COS), n_u, 2)).reshape(-1, 2)
         wi = np.repeat(np.stack([spherical(np.array(c), np.array(0.6)) for c in F32_MAP_COS]), n_u, axis=0)
         wo64, p64, w64 = oracle.sample(wi, u)
