@@ -237,6 +237,22 @@ def _slice_u(u0: float | None, first: bool, rng) -> np.ndarray:
     return np.concatenate([lead(grid), rng.random((n_random, 3)), *(lead(a) for a in nudged)])
 
 
+def _slices_u(slices: list[tuple[float | None, bool]], rng) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """``[_slice_u(u0, first, rng) for u0, first in slices]`` and, where every slice is a 2D ``first`` one
+    (``u0`` None: a ``sample_dimension = 2`` adapter), the rows of all of them as one array, whose views the
+    slices' ``u`` are (else ``None``). The same numbers: one draw of ``k n`` random rows is the ``k`` draws of
+    ``n`` rows in order (a Generator's ``random`` takes one double of the stream per number)."""
+    if not slices or any(u0 is not None or not first for u0, first in slices):
+        return [_slice_u(u0, first, rng) for u0, first in slices], None
+    _ax, grid, _outer, nudged, _graze, _labels = _probe_grid()
+    n_g, n_sl = len(grid), len(slices)
+    out = np.empty((n_sl, n_g + N_RANDOM + sum(len(a) for a in nudged), 2))
+    out[:, :n_g] = grid
+    out[:, n_g:n_g + N_RANDOM] = rng.random((n_sl * N_RANDOM, 2)).reshape(n_sl, N_RANDOM, 2)
+    out[:, n_g + N_RANDOM:] = np.concatenate(nudged)
+    return list(out), out.reshape(-1, 2)
+
+
 def _channel_of(values: np.ndarray, c: int, channels: int) -> np.ndarray:
     """Channel ``c`` of ``eval`` / ``weight`` values: ``(N,)`` for ``(N,)`` values (one value for every
     channel) and column ``c`` of ``(N, channels)`` ones.
@@ -288,14 +304,15 @@ def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies:
     n_grid = len(ax) * len(ax)
     n_ch = len(tallies)
     specs = [(wi, u0, first) for wi in wis for u0, first in _slices(adapter)]
-    us = [_slice_u(u0, first, rng) for _wi, u0, first in specs]  # the rng's draws in slice order
+    us, u_all = _slices_u([(u0, first) for _wi, u0, first in specs], rng)  # the rng's draws in slice order
     keys = [(np.asarray(wi, dtype=np.float64).tobytes(), u0) for wi, u0, _f in specs]
     hits = [None if cache is None else cache.get(k) for k in keys]
     n_rand = [N_RANDOM if first else 0 for _wi, _u0, first in specs]
     # Rows to sample: every row of a new slice, the random rows of a cached one.
     fresh = [u if hit is None else u[n_grid:n_grid + nr] for u, hit, nr in zip(us, hits, n_rand, strict=True)]
     w = _repeat_rows([wi for wi, _u0, _f in specs], [len(u) for u in fresh])
-    wo_all, pdf_all, weight_all = adapter.sample(w, np.concatenate(fresh))
+    fresh_all = u_all if u_all is not None and all(hit is None for hit in hits) else np.concatenate(fresh)
+    wo_all, pdf_all, weight_all = adapter.sample(w, fresh_all)
     cuts = np.cumsum([0] + [len(u) for u in fresh])
     if any(hit is not None for hit in hits):
         # Every slice's rows, in slice order: a cached slice's grid rows, its fresh random rows, its nudged rows.

@@ -89,3 +89,21 @@ def test_batched_continuity_is_per_slice_continuity(adapter: str, material: str,
         assert json.dumps(out, default=str) == json.dumps([stability._continuity(st, floor) for st in sts], default=str)
     if "QuarterPointFlip" in adapter:
         assert any(o["discontinuities"] for _s, _f, out in calls for o in out)
+
+
+def test_slices_u_are_the_per_slice_draws() -> None:
+    """``_slices_u`` (one array for a 2D adapter's slices) gives each slice's ``_slice_u`` rows and the rng's
+    state after them; 3D slices (lobe selection numbers) keep the per-slice path."""
+    import numpy as np
+
+    from bsdfcheck.checks import stability
+
+    for slices in ([(None, True)] * 5, [(0.25, True), (0.5, False), (0.75, False)]):
+        rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+        us, whole = stability._slices_u(slices, rng_a)
+        ref = [stability._slice_u(u0, first, rng_b) for u0, first in slices]
+        assert len(us) == len(ref) and all(np.array_equal(a, b) for a, b in zip(us, ref, strict=True))
+        assert (whole is None) == (slices[0][0] is not None)
+        if whole is not None:
+            assert np.array_equal(whole, np.concatenate(ref))
+        assert rng_a.random() == rng_b.random()
