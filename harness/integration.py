@@ -186,23 +186,34 @@ class _Evaluator:
                 self.evaluations += per * len(regions)
                 return np.asarray(fast, dtype=np.float64).reshape(len(regions))
             self.region_fn = None  # not available: numpy from now on
-        out = np.empty(len(regions))
-        step = max(1, self.batch_points // per)
-        tensor = type(self.domain).points is Domain.points  # the (phi, s) grids: nodes by axis
-        for start in range(0, len(regions), step):
-            part = regions[start : start + step]
-            if tensor:
-                wo, jac, ww = _tensor_points(self.domain, part, self.order)
-            else:
-                ux, vx, tags, ww = _rule_on(part, self.order)
-                wo, jac = self.domain.points(ux.ravel(), vx.ravel(), tags.ravel())
-            vals = np.asarray(self.pdf_fn(wo), dtype=np.float64).reshape(jac.shape)
-            with np.errstate(invalid="ignore", over="ignore"):
-                # A zero measure (a degenerate node) contributes nothing, whatever the pdf says there.
-                vals = np.where(jac > 0.0, vals * jac, 0.0).reshape(ww.shape)
-            self.evaluations += vals.size
-            out[start : start + step] = np.sum(vals * ww, axis=1)
-        return out
+        self.evaluations += per * len(regions)
+        return rule_sums(self.pdf_fn, self.domain, regions, self.order, self.batch_points)
+
+
+def rule_sums(pdf_fn: PdfFn, domain: Domain, regions: np.ndarray, order: int, batch_points: int) -> np.ndarray:
+    """The tensor Gauss-Legendre rule of ``pdf_fn`` per region, ``pdf_fn`` called on at most
+    ``batch_points`` nodes at a time (whole regions): the numpy path of :func:`integrate_cells`.
+
+    Each region's value is the sum over its own nodes only, so it does not depend on the batches or
+    on the other regions of the call (a :data:`RegionFn` may hand this a subset of its regions).
+    """
+    per = order**2
+    out = np.empty(len(regions))
+    step = max(1, batch_points // per)
+    tensor = type(domain).points is Domain.points  # the (phi, s) grids: nodes by axis
+    for start in range(0, len(regions), step):
+        part = regions[start : start + step]
+        if tensor:
+            wo, jac, ww = _tensor_points(domain, part, order)
+        else:
+            ux, vx, tags, ww = _rule_on(part, order)
+            wo, jac = domain.points(ux.ravel(), vx.ravel(), tags.ravel())
+        vals = np.asarray(pdf_fn(wo), dtype=np.float64).reshape(jac.shape)
+        with np.errstate(invalid="ignore", over="ignore"):
+            # A zero measure (a degenerate node) contributes nothing, whatever the pdf says there.
+            vals = np.where(jac > 0.0, vals * jac, 0.0).reshape(ww.shape)
+        out[start : start + step] = np.sum(vals * ww, axis=1)
+    return out
 
 
 def _tensor_points(domain: Domain, regions: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -57,10 +57,12 @@ WI_MAX_THETA = 1.56  # rad; beyond it W(wi) / wi_z is not computed (the bound us
 POWER = 0.8
 DEFENSIVE = 0.1
 CHUNK = 1 << 18
+#: Rows per block of :func:`albedo_mc`'s elementwise work within a chunk (the temporaries of a block stay in cache).
+MC_BLOCK = 1 << 14
 #: Nodes per call of the weak furnace's numpy integrand: its ~20 temporaries of a batch stay in the
 #: allocator's reused memory (the integrator's default 2^19 nodes take fresh pages every call, ~1.5x
 #: the time); the values do not depend on the batch (elementwise formulas, per-region sums).
-WEAK_BATCH = 1 << 15
+WEAK_BATCH = 1 << 13
 
 
 def _distribution_of(ctx: CheckContext):
@@ -112,6 +114,29 @@ def _broadcasts_w(dist) -> bool:
     return type(dist) in (GGX, Beckmann, Blinn, WalterBeckmann, WalterBlinn)
 
 
+def _near_side_sums(integrand, domain: Domain):
+    """A :data:`bsdfcheck.integration.RegionFn` of the weak furnace on the domain whose pole is ``wo``.
+
+    Its regions of ``tag = -1`` are the hemisphere ``wo.h < 0`` (the chart's ``z = -(1 - v^2) < 0``;
+    its nodes have ``z <= -4e-3``: Gauss-Legendre nodes are interior, and those regions are never
+    refined, their error being 0), where ``max(0, wo.h) = 0``; a reference distribution's ``G1(wo, .)``
+    and ``D`` are finite there, so its integrand is exactly ``+0.0`` at every node and the rule's sum
+    of such a region is ``+0.0``. Those regions get 0 without being evaluated; the others get
+    :func:`bsdfcheck.integration.rule_sums`, the numpy path's own values (each region's sum is its
+    own nodes', whatever the batch): the integrator's result bit for bit
+    (tests/checks/test_checks.py compares it with the full evaluation).
+    """
+    from ..integration import rule_sums
+
+    def sums(regions: np.ndarray, order: int) -> np.ndarray:
+        out = np.zeros(len(regions))
+        near = regions[:, 4] > 0.0
+        out[near] = rule_sums(integrand, domain, regions[near], order, WEAK_BATCH)
+        return out
+
+    return sums
+
+
 def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: int = 10**6,
                        memo: dict[Any, Any] | None = None, memo_key: tuple | None = None) -> dict[str, Any]:
     """Weak white furnace ``W(wo) / wo_z - 1`` over a set of ``wo`` with per-direction tolerances.
@@ -155,7 +180,11 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
         if memo is not None and memo_key is not None and key in memo:
             total, total_error = memo[key]
         else:
-            integ = integrate_cells(integrand, domain, n_acc, max_level=6, batch_points=WEAK_BATCH)
+            # A reference distribution's integrand is exactly 0 on the far hemisphere of the domain
+            # around wo (_near_side_sums): only the near one is evaluated, the same rule sums.
+            region_fn = _near_side_sums(integrand, domain) if (one_row and not narrow) else None
+            integ = integrate_cells(integrand, domain, n_acc, max_level=6, batch_points=WEAK_BATCH,
+                                    region_fn=region_fn)
             total, total_error = integ.total, integ.total_error
             if memo is not None and memo_key is not None:
                 memo[key] = (total, total_error)
@@ -208,20 +237,26 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         m = min(CHUNK, n - done)
         c = np.minimum(search(rng.random(m) * cdf[-1]), len(q) - 1)
         r = rng.random((m, 2))
-        phi = phi0[c] + dphi[c] * r[:, 0]
-        z = z0[c] + dz[c] * r[:, 1]
-        wo = domain.direction(phi, z)
+        # The directions and the terms in blocks of MC_BLOCK rows (their temporaries stay in cache): every
+        # operation is elementwise, so each row's values are those of the whole chunk's expressions.
+        wo = np.empty((m, 3))
+        for b in range(0, m, MC_BLOCK):
+            cb, rb = c[b:b + MC_BLOCK], r[b:b + MC_BLOCK]
+            wo[b:b + MC_BLOCK] = domain.direction(phi0[cb] + dphi[cb] * rb[:, 0], z0[cb] + dz[cb] * rb[:, 1])
         w = np.broadcast_to(wi, wo.shape).copy()
         f = ctx.adapter.eval(w, wo)
         if scale is not None:
             f = f * scale(w, wo)
-        # Y = f |cos_o| / p(wo), p(wo) = q_c / area_c over solid angle (d omega = dz dphi).
-        y = f * np.abs(wo[:, 2]) * area[c] / q[c]
-        fin = np.isfinite(y)
-        bad += int(np.count_nonzero(~fin))
-        y = np.where(fin, y, 0.0)
-        # numpy's pairwise sums, not BLAS's dot: a threaded ddot splits the sum by its thread count (the
-        # cores a process may use, fewer in a --jobs worker), which changes the last bits of se.
+        y = np.empty(m)
+        for b in range(0, m, MC_BLOCK):
+            cb = c[b:b + MC_BLOCK]
+            # Y = f |cos_o| / p(wo), p(wo) = q_c / area_c over solid angle (d omega = dz dphi).
+            yb = f[b:b + MC_BLOCK] * np.abs(wo[b:b + MC_BLOCK, 2]) * area[cb] / q[cb]
+            fin = np.isfinite(yb)
+            bad += int(np.count_nonzero(~fin))
+            y[b:b + MC_BLOCK] = np.where(fin, yb, 0.0)
+        # numpy's pairwise sums of the whole chunk, not BLAS's dot: a threaded ddot splits the sum by its
+        # thread count (the cores a process may use, fewer in a --jobs worker), which changes the last bits of se.
         s1 += float(y.sum())
         s2 += float(np.sum(y * y))
         done += m
