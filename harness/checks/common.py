@@ -166,15 +166,15 @@ class GuideSearch:
 
     A table of ``BUCKETS * len(cdf)`` buckets over ``[cdf[0], cdf[-1]]`` holds, per bucket, the count of
     ``cdf`` entries <= its left edge (the guide table of Chen & Asau 1974, "On generating random
-    variates from an empirical distribution"); an ``x`` starts from its bucket's count (one bucket
-    lower where rounding put the bucket's edge above ``x``) and adds the entries up to ``x``, a fixed
-    ``steps`` times. The answer is the searchsorted count by construction (every step adds
-    ``cdf[r] <= x`` for the next entry; an ``x`` whose bucket edge is above it or whose steps did not
-    reach past it is searchsorted); where a bucket holds too many entries, all are searchsorted.
+    variates from an empirical distribution"); an ``x`` starts from its bucket's count and adds the
+    entries up to ``x``, a fixed ``steps`` times. The answer is the searchsorted count by
+    construction (every step adds ``cdf[r] <= x`` for the next entry; an ``x`` whose bucket edge is
+    above it, by rounding or below ``cdf[0]``, or whose steps did not reach past it is searchsorted);
+    where a bucket holds too many entries, all are searchsorted.
     """
 
-    #: buckets per cdf entry (a cdf whose steps are >= 1 / BUCKETS of the mean needs 3 steps at most)
-    BUCKETS = 8
+    #: buckets per cdf entry (the furnace's defensive mixture, every entry >= 1/10 of the mean, takes 2 or 3 steps)
+    BUCKETS = 16
     #: the most linear steps a search may take before :meth:`__call__` calls searchsorted instead
     MAX_STEPS = 6
     #: below this many entries searchsorted's binary search stays in cache and is the faster
@@ -188,22 +188,25 @@ class GuideSearch:
         self.edges = lo + np.arange(k + 1) / self.scale if self.scale > 0.0 else np.full(k + 1, lo)
         self.start = np.searchsorted(self.cdf, self.edges, side="right")  # entries <= each bucket's left edge
         self.padded = np.append(self.cdf, np.inf)  # cdf[r] for r = len(cdf): never <= x
-        # from bucket j - 1's count to the count of any x below bucket j + 1's left edge
-        reach = self.start[np.minimum(np.arange(k) + 2, k)] - self.start[np.maximum(np.arange(k) - 1, 0)]
-        self.steps = int(reach.max()) + 1 if k else 0
+        # from bucket j's count to the count of any x below bucket j + 2's left edge (one bucket of rounding)
+        reach = self.start[np.minimum(np.arange(k) + 2, k)] - self.start[np.arange(k)]
+        self.steps = int(reach.max()) if k else 0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         if self.scale == 0.0 or self.steps > self.MAX_STEPS or len(self.cdf) < self.MIN_ENTRIES:
             return np.searchsorted(self.cdf, x, side="right")
-        j = np.clip(((x - self.lo) * self.scale).astype(np.intp), 0, self.k - 1)
-        j -= (self.edges[j] > x) & (j > 0)
+        with np.errstate(invalid="ignore"):  # NaN: any bucket, searchsorted below
+            j = ((x - self.lo) * self.scale).astype(np.intp)
+        np.clip(j, 0, self.k - 1, out=j)
+        ok = self.edges[j] <= x
         r = self.start[j]  # every entry <= edges[j] <= x counts
         for _ in range(self.steps):
             r += self.padded[r] <= x
         # Exact by construction where edges[j] <= x and the steps reached the first entry above x;
-        # elsewhere (x below cdf[0], NaN, a rounding the table did not foresee) searchsorted answers.
-        redo = ~((self.edges[j] <= x) & (self.padded[r] > x))
-        if redo.any():
+        # elsewhere (x below cdf[0], NaN, a rounding that put the bucket's edge above x) searchsorted answers.
+        ok &= self.padded[r] > x
+        if not ok.all():
+            redo = ~ok
             r[redo] = np.searchsorted(self.cdf, x[redo], side="right")
         return r
 

@@ -233,21 +233,32 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     s1 = s2 = 0.0
     bad = 0
     done = 0
+    # One set of chunk buffers for every chunk (fresh arrays of a chunk's size take fresh pages each time);
+    # the random numbers drawn into them are those of rng.random(m) and rng.random((m, 2)).
+    rows = min(CHUNK, n)
+    x_buf, r_buf, wo_buf, w_buf, y_buf = (np.empty(rows), np.empty((rows, 2)), np.empty((rows, 3)),
+                                          np.empty((rows, 3)), np.empty(rows))
     while done < n:
         m = min(CHUNK, n - done)
-        c = np.minimum(search(rng.random(m) * cdf[-1]), len(q) - 1)
-        r = rng.random((m, 2))
+        x = x_buf[:m]
+        rng.random(out=x)
+        x *= cdf[-1]
+        c = search(x)
+        np.minimum(c, len(q) - 1, out=c)
+        r = r_buf[:m]
+        rng.random(out=r)
         # The directions and the terms in blocks of MC_BLOCK rows (their temporaries stay in cache): every
         # operation is elementwise, so each row's values are those of the whole chunk's expressions.
-        wo = np.empty((m, 3))
+        wo = wo_buf[:m]
         for b in range(0, m, MC_BLOCK):
             cb, rb = c[b:b + MC_BLOCK], r[b:b + MC_BLOCK]
             wo[b:b + MC_BLOCK] = domain.direction(phi0[cb] + dphi[cb] * rb[:, 0], z0[cb] + dz[cb] * rb[:, 1])
-        w = np.broadcast_to(wi, wo.shape).copy()
+        w = w_buf[:m]
+        w[...] = wi  # every row wi again, whatever the adapter did with the last chunk's
         f = ctx.adapter.eval(w, wo)
         if scale is not None:
             f = f * scale(w, wo)
-        y = np.empty(m)
+        y = y_buf[:m]
         for b in range(0, m, MC_BLOCK):
             cb = c[b:b + MC_BLOCK]
             # Y = f |cos_o| / p(wo), p(wo) = q_c / area_c over solid angle (d omega = dz dphi).

@@ -40,6 +40,8 @@ def test_guide_search_is_searchsorted(n_cells: int, concentration: float) -> Non
     x = np.concatenate([rng.random(1 << 16) * cdf[-1], cdf, np.nextafter(cdf, 0.0), np.nextafter(cdf, 2.0),
                         [0.0, -1.0, cdf[-1], 2.0, np.nextafter(cdf[0], 0.0)]])
     search = GuideSearch(cdf)
+    # and the table's own bucket edges, where rounding decides the bucket
+    x = np.concatenate([x, search.edges, np.nextafter(search.edges, 0.0), np.nextafter(search.edges, 2.0)])
     assert np.array_equal(search(x), np.searchsorted(cdf, x, side="right"))
     # and the table answers most of them (not the searchsorted fallback), where the cdf is long enough
     if n_cells >= GuideSearch.MIN_ENTRIES and concentration >= 0.05:
