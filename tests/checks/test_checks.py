@@ -4,6 +4,7 @@ detect, NaN is a finding (exit 1) and broken adapters are errors (exit 3), bad i
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -182,6 +183,42 @@ def test_weak_furnace_the_same_with_and_without_the_one_row(monkeypatch):
     fast = furnace.weak_white_furnace(dist, material, wi, n_acc=20_000)
     monkeypatch.setattr(furnace, "_broadcasts_w", lambda d: False)
     assert json.dumps(furnace.weak_white_furnace(dist, material, wi, n_acc=20_000)) == json.dumps(fast)
+
+
+@pytest.mark.parametrize("material", [
+    {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.6},
+    {"model": "ggx", "alpha": 1.0},
+    {"model": "ggx", "alpha_u": 0.02, "alpha_v": 0.5},  # narrow: the lobe domain, every region evaluated
+    {"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4},
+    {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1, "g1": "walter"},
+    {"model": "blinn", "exponent_u": 10, "exponent_v": 100},
+    {"model": "blinn", "exponent_u": 0, "exponent_v": 2},
+])
+def test_weak_furnace_near_side_is_the_full_integration(monkeypatch, material):
+    """A reference distribution's far hemisphere (wo.h < 0) is not evaluated: its rule sums are exactly +0.0
+    (asserted on every far region of every direction), so the rows are those of the full integration."""
+    from bsdfcheck.checks import furnace
+    from bsdfcheck.domain import Domain
+    from bsdfcheck.integration import rule_sums
+    from bsdfcheck.lobe_domain import mirror_frame
+    from bsdfcheck.reference_impl.distributions import make_distribution
+    from bsdfcheck.reference_impl.params import parse_material
+
+    dist = make_distribution(parse_material(material))
+    wi = np.array([math.sin(1.4) * math.cos(2.0), math.sin(1.4) * math.sin(2.0), math.cos(1.4)])
+    near = furnace.weak_white_furnace(dist, material, wi, n_acc=20_000)
+    for theta_o in (0.0, 0.5, 1.5, 1.56):
+        wo = np.array([math.sin(theta_o) * math.cos(0.7), math.sin(theta_o) * math.sin(0.7), math.cos(theta_o)])
+        domain = Domain(np.linspace(0.0, 2 * math.pi, 65), np.linspace(-1.0, 1.0, 33), kind="grid",
+                        frame=mirror_frame(np.array([-wo[0], -wo[1], wo[2]])))
+        regions = domain.integration_regions()[0]
+        far = regions[regions[:, 4] < 0.0]
+        with np.errstate(all="ignore"):
+            sums = rule_sums(lambda h, wo=wo: dist.G1(wo[None, :], h) * np.maximum(0.0, h @ wo) * dist.D(h),
+                             domain, far, 4, 1 << 13)
+        assert len(far) and np.all(sums == 0.0) and not np.any(np.signbit(sums))
+    monkeypatch.setattr(furnace, "_near_side_sums", lambda integrand, domain: None)
+    assert json.dumps(furnace.weak_white_furnace(dist, material, wi, n_acc=20_000)) == json.dumps(near)
 
 
 def test_blinn_furnace_uses_the_model_aware_bound():
