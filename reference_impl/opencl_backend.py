@@ -529,9 +529,10 @@ class OpenCLSampler:
         weight = np.empty(n, dtype=self.dtype)
         one = len(wi_r) == 1
         m = self.material
-        if (one and n > 1 and n < TABLE_MIN_ROWS and m.model == "beckmann" and m.sampling == "vndf"
-                and self.stretched_angles(wi_r[0]) not in self._slope_buffers):
-            # building the table does not pay for few rows: the per-row Newton solve
+        if one and n > 1 and n < TABLE_MIN_ROWS and m.model == "beckmann" and m.sampling == "vndf":
+            # building the table does not pay for few rows: the per-row Newton solve. By the row count alone,
+            # not by whether this process has the table already (a chi2 histogram of the same wi builds it): the
+            # two paths differ in the last bits, and a task's results must not depend on what ran before it.
             wi_r, one = np.ascontiguousarray(np.broadcast_to(wi_r, (n, 3))), False
         # One wi (stride 0): Beckmann VNDF reads its slopes from the table of that wi, as the histogram.
         st = self._table_args(wi_r[0])[0] if one and self._slope_arg else self._no_table

@@ -189,3 +189,23 @@ def test_the_adapter_takes_the_kernel_only_where_listed(monkeypatch: pytest.Monk
     monkeypatch.setitem(reference.KERNEL_CALLS, ("blinn", "ndf"), frozenset({"pdf"}))
     listed = ReferenceAdapter(blinn)
     assert listed._kernel_for("eval", n) is None and listed._kernel_for("pdf", n) is not None
+
+
+def test_one_wi_sample_does_not_depend_on_a_table_built_before() -> None:
+    """Beckmann VNDF ``sample`` with one wi and fewer than TABLE_MIN_ROWS rows takes the per-row Newton path
+    whether or not the sampler holds the slope table of that wi already (a chi2 histogram of the same wi builds
+    it): the two paths differ in the last bits, so a task's results would depend on what ran before it."""
+    mat = parse_material({"model": "beckmann", "alpha_u": 0.2, "alpha_v": 0.4, "sampling": "vndf"})
+    rng = np.random.default_rng(3)
+    wi = spherical(np.array([0.7]), np.array([0.5]))
+    u_small, u_big = rng.random((30_000, 2)), rng.random((ob.TABLE_MIN_ROWS, 2))
+    fresh = ob.OpenCLSampler(mat, "float64").sample(wi, u_small)
+    warm = ob.OpenCLSampler(mat, "float64")
+    table_path = warm.sample(wi, u_big)  # builds and keeps the table of wi
+    assert warm._slope_buffers  # the table is there
+    again = warm.sample(wi, u_small)
+    for a, b in zip(fresh, again, strict=True):
+        assert np.array_equal(a.view(np.uint64), b.view(np.uint64))
+    # and the table path is a different computation (else this test would not tell the paths apart)
+    newton = ob.OpenCLSampler(mat, "float64").sample(np.repeat(wi, ob.TABLE_MIN_ROWS, axis=0), u_big)
+    assert not np.array_equal(table_path[0], newton[0])
