@@ -28,14 +28,13 @@ import numpy as np
 
 from ..results import CheckResult, ReciprocityDetails, Status
 from .base import CheckContext
-from .common import finite_rows, protocol_failed, row_norms, sample_dimension, spherical, vec_list
+from .common import finite_rows, protocol_failed, row_norms, sample_dimension, vec_list
 from .tolerance import (
     DEFAULT_FLOOR_REL,
     FLOAT32_EPS,
     FLOAT32_TINY,
     adapter_precision,
     floored_relative_error,
-    relative_errors,
     rounding_slack,
 )
 from .transmission import adjoint, describe_transport, ior, reciprocity_scales, refract_macro, transmits
@@ -59,20 +58,64 @@ def _side(x: np.ndarray) -> np.ndarray:
     return np.where(x < 0.5, -1.0, 1.0)
 
 
-def _directions_into(out: np.ndarray, s: np.ndarray, cols: tuple[int, int, int], flip: np.ndarray | None) -> None:
-    """``out[k] = spherical(_cos_from(s[k, c], s[k, y]), 2 pi s[k, p])`` for ``cols = (c, p, y)``, its z
-    multiplied by ``flip[k]`` (a hemisphere sign; ``None``: none), in blocks of :data:`BLOCK` rows.
+def _sobol_rows(sobol: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The sampler's first ``n`` points as ``(first, rest)``: ``random(1)`` and then ``random(n - 1)``.
 
-    Elementwise formulas on the same operands (the columns of ``s`` as strided views, as before), so
-    the same values as on the whole columns at once; the blocks' temporaries stay in cache.
+    The same points as ``sobol.random(n)`` (scipy continues the sequence where the last draw ended;
+    tests/checks/test_check_speed_paths.py), without the copy of all ``n`` rows that scipy makes to put
+    the first point in front of the others. Fewer than 2 points: ``random(n)`` and no rest.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # n need not be a power of 2
+        if n < 2:
+            first = sobol.random(n)
+            return first, first[:0]
+        first = sobol.random(1)
+        return first, sobol.random(n - 1)
+
+
+def _row_block(points: tuple[np.ndarray, np.ndarray], lo: int, hi: int) -> np.ndarray:
+    """Rows ``[lo, hi)`` of ``concatenate(points)`` (a view of ``rest`` unless the block holds the first row)."""
+    first, rest = points
+    if lo >= len(first):
+        return rest[lo - len(first) : hi - len(first)]
+    return np.concatenate([first[lo:hi], rest[: max(hi - len(first), 0)]])
+
+
+def _directions_into(out: np.ndarray, points: tuple[np.ndarray, np.ndarray], lo: int, cols: tuple[int, int, int],
+                     flip: int | None) -> None:
+    """``out[k] = spherical(_cos_from(s[k, c], s[k, y]), 2 pi s[k, p])`` for ``cols = (c, p, y)`` and the rows
+    ``s = concatenate(points)[lo:]``, its z multiplied by ``_side(s[k, flip])`` (a hemisphere sign;
+    ``None``: none), in blocks of :data:`BLOCK` rows.
+
+    Elementwise formulas on the same operands (the columns of ``s`` as strided views), written into
+    the columns of ``out``: the same values as ``spherical`` on the whole columns at once
+    (tests/checks/test_check_speed_paths.py); the blocks' temporaries stay in cache.
     """
     c, p, y = cols
-    for k in range(0, len(s), BLOCK):
-        b = s[k : k + BLOCK]
-        w = spherical(_cos_from(b[:, c], b[:, y]), 2 * np.pi * b[:, p])
-        if flip is not None:
-            w[:, 2] *= flip[k : k + BLOCK]
-        out[k : k + len(b)] = w
+    tmp = np.empty(min(BLOCK, len(out)))
+    for k in range(0, len(out), BLOCK):
+        b = _row_block(points, lo + k, lo + min(k + BLOCK, len(out)))
+        o, t = out[k : k + len(b)], tmp[: len(b)]
+        cos_theta = _cos_from(b[:, c], b[:, y])
+        # spherical (reference_impl/geometry.py, docs/math.md 1) column by column into out
+        np.multiply(cos_theta, cos_theta, out=t)
+        sin_theta = np.sqrt(np.clip(np.subtract(1.0, t, out=t), 0.0, 1.0, out=t), out=t)
+        phi = 2 * np.pi * b[:, p]
+        np.multiply(sin_theta, np.cos(phi), out=o[:, 0])
+        np.multiply(sin_theta, np.sin(phi, out=phi), out=o[:, 1])
+        if flip is None:
+            o[:, 2] = cos_theta
+        else:
+            np.multiply(cos_theta, _side(b[:, flip]), out=o[:, 2])
+
+
+def _compress_into(out: np.ndarray, rows: np.ndarray, index: np.ndarray | None) -> None:
+    """``out[:] = rows[index]`` (``None``: all rows), through ``np.take`` into ``out`` (the same rows)."""
+    if index is None:
+        out[:] = rows
+    else:
+        np.take(rows, index, axis=0, out=out, mode="clip")
 
 
 def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -90,64 +133,105 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
 
     trans = transmits(ctx.adapter)
     sides = trans or two_sided(ctx.adapter)
-    sobol = qmc.Sobol(d=8 if sides else 6, scramble=True, seed=seed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # n need not be a power of 2
-        s = sobol.random(n)
+    points = _sobol_rows(qmc.Sobol(d=8 if sides else 6, scramble=True, seed=seed), n)
     n_a = n // 2
     wi_all, wo_all = np.empty((n, 3)), np.empty((n, 3))
-    a, b = s[:n_a], s[n_a:]
-    n_wi = len(b) // 4  # these wi' are the check's wi
-    side_i = _side(a[:, 6]) if sides else None
-    _directions_into(wi_all[:n_a], a, (0, 1, 4), side_i)
-    _directions_into(wo_all[:n_a], a, (2, 3, 5), _side(a[:, 7]) if trans else side_i)
-    b_wi = np.empty((len(b), 3))
+    n_b = n - n_a
+    n_wi = n_b // 4  # these wi' are the check's wi
+    side_i = 6 if sides else None
+    _directions_into(wi_all[:n_a], points, 0, (0, 1, 4), side_i)
+    _directions_into(wo_all[:n_a], points, 0, (2, 3, 5), 7 if trans else side_i)
+    b_wi = np.empty((n_b, 3))
     b_wi[:n_wi] = ctx.wi_vector
-    _directions_into(b_wi[n_wi:], b[n_wi:], (0, 1, 4), _side(b[n_wi:, 6]) if sides else None)
+    _directions_into(b_wi[n_wi:], points, n_a + n_wi, (0, 1, 4), side_i)
     # u for the sampler: the 2D sample from dimensions 2-3 and, for sample_dimension 3, the
     # lobe-selection number u[:, 0] from dimension 5 (unused by the sampled half otherwise).
-    dim = sample_dimension(ctx)
-    u_all = b[:, [5, 2, 3]] if dim == 3 else b[:, 2:4]
+    u_cols = [5, 2, 3] if sample_dimension(ctx) == 3 else [2, 3]
+    # Every sampled wi' above the horizon (one-sided): sign(wi'_z) is 1 and the side test wo'_z > 0.
+    upper = not sides and bool(ctx.wi_vector[2] > 0.0)
     pos = n_a
-    for start in range(0, len(b), CHUNK):
+    for start in range(0, n_b, CHUNK):
         wi = b_wi[start : start + CHUNK]
-        wo, pdf, weight = ctx.adapter.sample(wi.copy(), u_all[start : start + CHUNK].copy())
+        rows = _row_block(points, n_a + start, n_a + start + len(wi))
+        u = np.empty((len(wi), len(u_cols)))  # a C-ordered copy of the columns, as before
+        for j, col in enumerate(u_cols):
+            u[:, j] = rows[:, col]
+        wo, pdf, weight = ctx.adapter.sample(wi.copy(), u)
         if ctx.progress is not None:
             ctx.progress(len(wi))
         keep = ~protocol_failed(pdf, weight) & finite_rows(wo)
-        keep &= (wo[:, 2] != 0.0) if trans else (wo[:, 2] * np.sign(wi[:, 2]) > 0.0)
-        if not keep.all():
-            wi, wo = wi[keep], wo[keep]
-        m = len(wi)
-        wi_all[pos : pos + m] = wi
-        norms = row_norms(wo)
-        for k in range(3):  # wo / row_norms(wo)[:, None], column by column (the same quotients)
-            np.divide(wo[:, k], norms, out=wo_all[pos : pos + m, k])
+        if trans:
+            keep &= wo[:, 2] != 0.0
+        elif upper:
+            keep &= wo[:, 2] > 0.0
+        else:
+            keep &= wo[:, 2] * np.sign(wi[:, 2]) > 0.0
+        index = None if keep.all() else np.flatnonzero(keep)
+        m = len(wi) if index is None else len(index)
+        _compress_into(wi_all[pos : pos + m], wi, index)
+        dst = wo_all[pos : pos + m]
+        _compress_into(dst, wo, index)
+        norms = row_norms(dst)
+        for k in range(3):  # wo / row_norms(wo)[:, None], column by column (the same quotients), in place
+            np.divide(dst[:, k], norms, out=dst[:, k])
         pos += m
     return wi_all[:pos], wo_all[:pos]
 
 
-def _mirror(w: np.ndarray) -> np.ndarray:
-    """The mirror direction about the normal, ``(-x, -y, z)``: ``w * (-1, -1, 1)``, column by column
-    (the same products; a broadcast over rows of 3 costs several times the three column products)."""
-    out = np.empty(np.shape(w))
-    np.multiply(w[:, 0], -1.0, out=out[:, 0])
-    np.multiply(w[:, 1], -1.0, out=out[:, 1])
-    np.multiply(w[:, 2], 1.0, out=out[:, 2])
-    return out
+#: The mirror direction's factors per component, ``(-1, -1, 1)``.
+MIRROR = np.array([-1.0, -1.0, 1.0])
 
 
-def _peak(ctx: CheckContext, w: np.ndarray, trans: bool, ext_ior: float, int_ior: float) -> np.ndarray:
+def _mirror(w: np.ndarray, factors: np.ndarray | None = None) -> np.ndarray:
+    """The mirror direction about the normal, ``(-x, -y, z)``: ``w * (-1, -1, 1)``, as one contiguous product
+    of the flat rows with ``factors`` (:data:`MIRROR` repeated, at least ``w.size`` long; ``None``: made
+    here): the same products, without the cost of a broadcast over rows of 3."""
+    w = np.ascontiguousarray(w)
+    if factors is None:
+        factors = np.resize(MIRROR, w.size)
+    return np.multiply(w.reshape(-1), factors[: w.size]).reshape(w.shape)
+
+
+def _finite_magnitudes(v: np.ndarray) -> np.ndarray:
+    """``|v|`` with non-finite values as 0 (a new array)."""
+    s = np.abs(v)
+    np.copyto(s, 0.0, where=~np.isfinite(s))
+    return s
+
+
+def _peak(ctx: CheckContext, w: np.ndarray, trans: bool, ext_ior: float, int_ior: float,
+          factors: np.ndarray | None = None) -> np.ndarray:
     """The lobe's peak scale of each direction: ``|f|`` at its mirror direction (where a reflection
     lobe peaks) and, for a transmitting BSDF, the larger of that and ``|f|`` at its refracted
-    direction (where a transmission lobe peaks); non-finite values count as 0."""
-    s = np.abs(ctx.adapter.eval(w, _mirror(w)))
-    s = np.where(np.isfinite(s), s, 0.0)
+    direction (where a transmission lobe peaks); non-finite values count as 0. ``factors``: those of
+    :func:`_mirror`."""
+    s = _finite_magnitudes(ctx.adapter.eval(w, _mirror(w, factors)))
     if trans:
         t, _ok = refract_macro(w, ext_ior, int_ior)
-        st = np.abs(ctx.adapter.eval(w, t))
-        s = np.fmax(s, np.where(np.isfinite(st), st, 0.0))
+        s = np.fmax(s, _finite_magnitudes(ctx.adapter.eval(w, t)))
     return s
+
+
+def _pair_errors(f1: np.ndarray, f2: np.ndarray, floors: np.ndarray, err: np.ndarray, raw: np.ndarray) -> None:
+    """``err, raw = relative_errors(other, ref, floors)`` in place, ``ref`` the larger of ``f1, f2`` in magnitude
+    (``f1`` on ties) and ``other`` the smaller (harness/checks/tolerance.py).
+
+    The same values from symmetric terms: ``|other - ref| = |f1 - f2|`` (IEEE subtraction is
+    antisymmetric) and ``|ref| = max(|f1|, |f2|)`` where both are finite; a pair with a non-finite value
+    is inf either way, and an equal pair is 0 without the test ``a == b`` (its difference is +0 and
+    ``floors > 0``; tests/checks/test_check_speed_paths.py).
+    """
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        diff = np.abs(np.subtract(f1, f2))
+        denom = np.maximum(np.abs(f1), np.abs(f2))
+        np.maximum(denom, 1e-300, out=denom)
+        np.divide(diff, denom, out=raw)
+        excess = np.subtract(diff, floors, out=diff)
+        err[:] = 0.0
+        np.divide(excess, denom, out=err, where=excess > 0.0)
+    bad = ~(np.isfinite(f1) & np.isfinite(f2))
+    np.copyto(raw, np.inf, where=bad)
+    np.copyto(err, np.inf, where=bad)
 
 
 def run_reciprocity(ctx: CheckContext) -> CheckResult:
@@ -169,8 +253,10 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     is_adjoint = adjoint(ctx) if trans else False
     wi_all, wo_all = stratified_pairs(ctx, ctx.samples, ctx.seed)
     n = len(wi_all)
-    e1, e2, scale = np.empty(n), np.empty(n), np.empty(n)
-    s1, s2 = np.ones(n), np.ones(n)
+    e1, e2, scale, floors, err, raw = (np.empty(n) for _ in range(6))
+    f1, f2 = (np.empty(n), np.empty(n)) if trans else (e1, e2)
+    s1, s2 = (np.empty(n), np.empty(n)) if trans else (None, None)
+    factors = np.resize(MIRROR, 3 * min(n, CHUNK))  # those of _mirror for every chunk
     for start in range(0, n, CHUNK):
         sl = slice(start, start + CHUNK)
         wi, wo = wi_all[sl], wo_all[sl]
@@ -179,17 +265,15 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
         if trans:
             # Generalized reciprocity with the indices of refraction (docs/math.md 10): 1 on one side.
             s1[sl], s2[sl] = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
-        scale[sl] = np.fmax(_peak(ctx, wi, trans, ext_ior, int_ior), _peak(ctx, wo, trans, ext_ior, int_ior))
-    f1, f2 = (e1 * s1, e2 * s2) if trans else (e1, e2)  # s1 = s2 = 1 on one side: the same values
+            np.multiply(e1[sl], s1[sl], out=f1[sl])
+            np.multiply(e2[sl], s2[sl], out=f2[sl])
+        np.fmax(_peak(ctx, wi, trans, ext_ior, int_ior, factors), _peak(ctx, wo, trans, ext_ior, int_ior, factors),
+                out=scale[sl])
+        floors[sl] = np.maximum(floor_rel * scale[sl], FLOAT32_TINY)
+        # Symmetric relative error against the larger magnitude, beyond the pair's floor; inf if not finite.
+        _pair_errors(f1[sl], f2[sl], floors[sl], err[sl], raw[sl])
     wi_peak = float(_peak(ctx, ctx.wi_vector[None, :], trans, ext_ior, int_ior)[0])
-    floors = np.maximum(floor_rel * scale, FLOAT32_TINY)
-    # Symmetric relative error against the larger magnitude, beyond the pair's floor.
-    big = np.abs(f1) >= np.abs(f2)
-    ref = np.where(big, f1, f2)
-    other = np.where(big, f2, f1)
-    err, raw = relative_errors(other, ref, floors)
     nonfinite = ~(np.isfinite(f1) & np.isfinite(f2))
-    err = np.where(nonfinite, np.inf, err)
     # Float32 adapters: the pairs beyond rtol + floor get the rounding slack of both evaluations
     # (docs/math.md 10, "Float32 rounding in reciprocity"); a non-finite pair is never excused.
     precision = adapter_precision(ctx.adapter, e1, e2) if n else ("float64", "no pairs")
@@ -199,11 +283,15 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     for start in range(0, len(candidates), CHUNK):
         c = candidates[start : start + CHUNK]
         wi, wo = wi_all[c], wo_all[c]
-        slack[c] = (s1[c] * rounding_slack(ctx.adapter.eval, wi, wo, e1[c], step)
-                    + s2[c] * rounding_slack(ctx.adapter.eval, wo, wi, e2[c], step))
+        sc1, sc2 = (s1[c], s2[c]) if trans else (np.ones(len(c)), np.ones(len(c)))
+        slack[c] = (sc1 * rounding_slack(ctx.adapter.eval, wi, wo, e1[c], step)
+                    + sc2 * rounding_slack(ctx.adapter.eval, wo, wi, e2[c], step))
+    # ref / other (the larger / smaller magnitude, f1 on ties) only where the slack is compared
+    g1, g2 = f1[candidates], f2[candidates]
+    big = np.abs(g1) >= np.abs(g2)
+    ref, other = np.where(big, g1, g2), np.where(big, g2, g1)
     if len(candidates):
-        err[candidates] = floored_relative_error(other[candidates], ref[candidates], floors[candidates],
-                                                 slack[candidates])
+        err[candidates] = floored_relative_error(other, ref, floors[candidates], slack[candidates])
     bad = err > rtol
     checked = n
     violators = int(np.count_nonzero(bad))
@@ -211,7 +299,7 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     floored = int(np.count_nonzero((raw > rtol) & ~bad))
     excused = int(np.count_nonzero(~bad[candidates]))  # beyond rtol + floor, within the rounding slack
     with np.errstate(invalid="ignore", divide="ignore"):
-        rel_slack = slack[candidates] / np.abs(ref[candidates])
+        rel_slack = slack[candidates] / np.abs(ref)
     max_slack = float(np.max(np.where(np.isfinite(rel_slack), rel_slack, 0.0))) if len(candidates) else 0.0
     max_err = float(err.max()) if n else 0.0
     worst: dict[str, Any] = {}
@@ -241,7 +329,6 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             parts.append(f"{nonfinite_n} pairs with NaN/Inf eval()")
         parts.append(f"max relative error {max_err:.3g}")
         reason = "; ".join(parts) if checked else "no pairs could be formed"
-    cos_all = np.concatenate([wi_all[:, 2], wo_all[:, 2]]) if checked else np.array([1.0])
     finite_floors = floors if n else np.array([FLOAT32_TINY])
     return ctx.result(
         "reciprocity",
@@ -257,7 +344,8 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             "samples": checked,
             "min_detectable_share": detectable_share(checked),
             "confidence": 0.95,
-            "min_cos_theta_covered": float(cos_all.min()),
+            # the smallest cos theta of both columns (np.minimum: a NaN as concatenating them would give)
+            "min_cos_theta_covered": float(np.minimum(wi_all[:, 2].min(), wo_all[:, 2].min())) if checked else 1.0,
         },
         details=ReciprocityDetails(
             pairs=checked,
