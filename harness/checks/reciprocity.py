@@ -188,7 +188,7 @@ def _mirror(w: np.ndarray, factors: np.ndarray | None = None) -> np.ndarray:
     here): the same products, without the cost of a broadcast over rows of 3."""
     w = np.ascontiguousarray(w)
     if factors is None:
-        factors = np.resize(MIRROR, w.size)
+        factors = np.tile(MIRROR, len(w))
     return np.multiply(w.reshape(-1), factors[: w.size]).reshape(w.shape)
 
 
@@ -227,8 +227,9 @@ def _pair_errors(f1: np.ndarray, f2: np.ndarray, floors: np.ndarray, err: np.nda
         np.maximum(denom, 1e-300, out=denom)
         np.divide(diff, denom, out=raw)
         excess = np.subtract(diff, floors, out=diff)
-        err[:] = 0.0
-        np.divide(excess, denom, out=err, where=excess > 0.0)
+        # where(excess > 0, excess / denom, 0) as fmax(excess, 0) / denom: the same bits (+0 / denom is +0,
+        # fmax takes 0 for a NaN; denom is NaN or inf only for a non-finite pair, set to inf below)
+        np.divide(np.fmax(excess, 0.0, out=excess), denom, out=err)
     bad = ~(np.isfinite(f1) & np.isfinite(f2))
     np.copyto(raw, np.inf, where=bad)
     np.copyto(err, np.inf, where=bad)
@@ -256,7 +257,7 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     e1, e2, scale, floors, err, raw = (np.empty(n) for _ in range(6))
     f1, f2 = (np.empty(n), np.empty(n)) if trans else (e1, e2)
     s1, s2 = (np.empty(n), np.empty(n)) if trans else (None, None)
-    factors = np.resize(MIRROR, 3 * min(n, CHUNK))  # those of _mirror for every chunk
+    factors = np.tile(MIRROR, min(n, CHUNK))  # those of _mirror for every chunk
     for start in range(0, n, CHUNK):
         sl = slice(start, start + CHUNK)
         wi, wo = wi_all[sl], wo_all[sl]

@@ -120,6 +120,10 @@ def declared_precision(adapter) -> tuple[str, str] | None:
     return None
 
 
+#: How many leading values :func:`measured_precision` tests before the rest of an array.
+PRECISION_PREFIX = 4096
+
+
 def measured_precision(*arrays: np.ndarray) -> str:
     """``float32`` when every finite non-zero value returned is a float32 number, else ``float64``.
 
@@ -128,14 +132,16 @@ def measured_precision(*arrays: np.ndarray) -> str:
     """
     seen = False
     for a in arrays:
-        v = np.asarray(a, dtype=np.float64).ravel()
-        v = v[np.isfinite(v) & (v != 0.0) & (np.abs(v) < 3.0e38)]
-        if not v.size:
-            continue
-        seen = True
-        with np.errstate(over="ignore", under="ignore"):
-            if np.any(v.astype(np.float32).astype(np.float64) != v):
-                return "float64"
+        flat = np.asarray(a, dtype=np.float64).ravel()
+        # The leading values first: a float64 adapter's answer is almost always there (the rest unread).
+        for v in (flat[:PRECISION_PREFIX], flat[PRECISION_PREFIX:]):
+            v = v[np.isfinite(v) & (v != 0.0) & (np.abs(v) < 3.0e38)]
+            if not v.size:
+                continue
+            seen = True
+            with np.errstate(over="ignore", under="ignore"):
+                if np.any(v.astype(np.float32).astype(np.float64) != v):
+                    return "float64"
     return "float32" if seen else "float64"
 
 
