@@ -192,3 +192,75 @@ def test_stratified_pairs_in_blocks_are_the_whole_column_form_bit_for_bit(kind: 
             monkeypatch.setattr(reciprocity, "BLOCK", block)
             got = reciprocity.stratified_pairs(ctx, n, 7)
             assert all(_bits_equal(g, e) for g, e in zip(got, expected, strict=True))
+
+
+@pytest.mark.parametrize("d,n", [(6, 300007), (8, 6000), (6, 2), (6, 1), (8, 0)])
+def test_sobol_rows_are_scipys_random_bit_for_bit(d: int, n: int) -> None:
+    """random(1) and then random(n - 1) (reciprocity._sobol_rows) are the points of one random(n), and
+    _row_block gives any rows of their concatenation, the first block included."""
+    import warnings
+
+    from scipy.stats import qmc
+
+    from bsdfcheck.checks.reciprocity import _row_block, _sobol_rows
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        expected = qmc.Sobol(d=d, scramble=True, seed=7).random(n)
+    points = _sobol_rows(qmc.Sobol(d=d, scramble=True, seed=7), n)
+    assert _bits_equal(np.concatenate(points), expected)
+    for lo, hi in ((0, n), (0, 1), (0, 3), (1, 5), (n // 2, n), (n, n)):
+        assert _bits_equal(_row_block(points, lo, hi), expected[lo:hi])
+
+
+def test_pair_errors_are_relative_errors_of_the_larger_magnitude_bit_for_bit() -> None:
+    """reciprocity._pair_errors (symmetric terms, in place) is tolerance.relative_errors(other, ref, floors)
+    with ref the larger magnitude (f1 on ties): equal, signed-zero, inf, NaN, denormal and overflowing
+    pairs, floors of either size."""
+    from bsdfcheck.checks.reciprocity import _pair_errors
+    from bsdfcheck.checks.tolerance import FLOAT32_TINY, relative_errors
+
+    a, b = _pairs(1 << 16)
+    special = [0.0, -0.0, 1e308, -1e308, np.inf, -np.inf, np.nan, 5e-324, -1e-310, 1.0, -1.0, 2.0]
+    s1, s2 = np.meshgrid(special, special)
+    f1, f2 = np.concatenate([a, b, s1.ravel()]), np.concatenate([b, a, s2.ravel()])
+    rng = np.random.default_rng(3)
+    for floors in (np.full(len(f1), FLOAT32_TINY), np.abs(f1) * 1e-5 + FLOAT32_TINY,
+                   np.where(rng.random(len(f1)) < 0.5, 1e300, np.inf), np.full(len(f1), np.nan)):
+        big = np.abs(f1) >= np.abs(f2)
+        expected = relative_errors(np.where(big, f2, f1), np.where(big, f1, f2), floors)
+        err, raw = np.empty(len(f1)), np.empty(len(f1))
+        _pair_errors(f1, f2, floors, err, raw)
+        assert _bits_equal(err, expected[0]) and _bits_equal(raw, expected[1])
+
+
+def _plain_measured_precision(*arrays: np.ndarray) -> str:
+    """tolerance.measured_precision over each whole array at once (the form before the leading values)."""
+    seen = False
+    for a in arrays:
+        v = np.asarray(a, dtype=np.float64).ravel()
+        v = v[np.isfinite(v) & (v != 0.0) & (np.abs(v) < 3.0e38)]
+        if not v.size:
+            continue
+        seen = True
+        with np.errstate(over="ignore", under="ignore"):
+            if np.any(v.astype(np.float32).astype(np.float64) != v):
+                return "float64"
+    return "float32" if seen else "float64"
+
+
+def test_measured_precision_with_the_leading_values_first_is_the_whole_array_test() -> None:
+    from bsdfcheck.checks.tolerance import PRECISION_PREFIX, measured_precision
+
+    n = 3 * PRECISION_PREFIX
+    f32 = np.random.default_rng(5).random(n).astype(np.float32).astype(np.float64)
+    late = f32.copy()
+    late[-1] = 0.1  # the only float64 value after the leading ones
+    empty_lead = f32.copy()
+    empty_lead[:PRECISION_PREFIX] = 0.0
+    special = np.array([np.nan, np.inf, 0.0, 1e39, -0.0])
+    cases = [(f32,), (late,), (f32, late), (empty_lead,), (np.zeros(n),), (special,), (special, f32), (f32[:10],),
+             (np.zeros(0),), (f32, np.zeros(0)), (empty_lead, late)]
+    for arrays in cases:
+        assert measured_precision(*arrays) == _plain_measured_precision(*arrays)
+    assert measured_precision(late) == "float64" and measured_precision(empty_lead) == "float32"
