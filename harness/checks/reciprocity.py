@@ -43,7 +43,7 @@ from .weight import CONDITION_ULPS, detectable_share
 DEFAULT_RTOL = 1e-4
 CHUNK = 1 << 17
 #: Rows per block of the stratified directions (their temporaries stay in cache).
-BLOCK = 1 << 14
+BLOCK = 1 << 13
 MIN_COS = 1e-6
 
 
@@ -82,32 +82,41 @@ def _row_block(points: tuple[np.ndarray, np.ndarray], lo: int, hi: int) -> np.nd
     return np.concatenate([first[lo:hi], rest[: max(hi - len(first), 0)]])
 
 
-def _directions_into(out: np.ndarray, points: tuple[np.ndarray, np.ndarray], lo: int, cols: tuple[int, int, int],
-                     flip: int | None) -> None:
-    """``out[k] = spherical(_cos_from(s[k, c], s[k, y]), 2 pi s[k, p])`` for ``cols = (c, p, y)`` and the rows
-    ``s = concatenate(points)[lo:]``, its z multiplied by ``_side(s[k, flip])`` (a hemisphere sign;
-    ``None``: none), in blocks of :data:`BLOCK` rows.
+#: One direction's Sobol columns ``(c, p, y)`` and the column of its hemisphere sign (``None``: none).
+Target = tuple[np.ndarray, tuple[int, int, int], int | None]
+
+
+def _directions_into(targets: list[Target], points: tuple[np.ndarray, np.ndarray], lo: int) -> None:
+    """For each ``(out, (c, p, y), flip)`` of ``targets`` (outputs of the same length):
+    ``out[k] = spherical(_cos_from(s[k, c], s[k, y]), 2 pi s[k, p])`` with the rows ``s = concatenate(points)[lo:]``,
+    its z multiplied by ``_side(s[k, flip])`` (a hemisphere sign; ``None``: none), in blocks of :data:`BLOCK` rows.
 
     Elementwise formulas on the same operands (the columns of ``s`` as strided views), written into
     the columns of ``out``: the same values as ``spherical`` on the whole columns at once
-    (tests/checks/test_check_speed_paths.py); the blocks' temporaries stay in cache.
+    (tests/checks/test_check_speed_paths.py). The targets share each block of rows (read once), and
+    the blocks' temporaries stay in cache.
     """
-    c, p, y = cols
-    tmp = np.empty(min(BLOCK, len(out)))
-    for k in range(0, len(out), BLOCK):
-        b = _row_block(points, lo + k, lo + min(k + BLOCK, len(out)))
-        o, t = out[k : k + len(b)], tmp[: len(b)]
-        cos_theta = _cos_from(b[:, c], b[:, y])
-        # spherical (reference_impl/geometry.py, docs/math.md 1) column by column into out
-        np.multiply(cos_theta, cos_theta, out=t)
-        sin_theta = np.sqrt(np.clip(np.subtract(1.0, t, out=t), 0.0, 1.0, out=t), out=t)
-        phi = 2 * np.pi * b[:, p]
-        np.multiply(sin_theta, np.cos(phi), out=o[:, 0])
-        np.multiply(sin_theta, np.sin(phi, out=phi), out=o[:, 1])
-        if flip is None:
-            o[:, 2] = cos_theta
-        else:
-            np.multiply(cos_theta, _side(b[:, flip]), out=o[:, 2])
+    n = len(targets[0][0]) if targets else 0
+    tmp = np.empty((3, min(BLOCK, n)))
+    log_min = np.log(MIN_COS)
+    for k in range(0, n, BLOCK):
+        b = _row_block(points, lo + k, lo + min(k + BLOCK, n))
+        t, lu, phi = tmp[:, : len(b)]
+        for out, (c, p, y), flip in targets:
+            o, x = out[k : k + len(b)], b[:, c]
+            # _cos_from(x, b[:, y]) with its temporaries in place
+            np.exp(np.multiply(log_min, np.subtract(1.0, x, out=lu), out=lu), out=lu)
+            cos_theta = np.where(b[:, y] < 0.5, np.maximum(x, MIN_COS, out=t), lu)
+            # spherical (reference_impl/geometry.py, docs/math.md 1) column by column into out
+            np.multiply(cos_theta, cos_theta, out=t)
+            sin_theta = np.sqrt(np.clip(np.subtract(1.0, t, out=t), 0.0, 1.0, out=t), out=t)
+            np.multiply(2 * np.pi, b[:, p], out=phi)
+            np.multiply(sin_theta, np.cos(phi, out=lu), out=o[:, 0])
+            np.multiply(sin_theta, np.sin(phi, out=lu), out=o[:, 1])
+            if flip is None:
+                o[:, 2] = cos_theta
+            else:
+                np.multiply(cos_theta, _side(b[:, flip]), out=o[:, 2])
 
 
 def _compress_into(out: np.ndarray, rows: np.ndarray, index: np.ndarray | None) -> None:
@@ -139,11 +148,10 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     n_b = n - n_a
     n_wi = n_b // 4  # these wi' are the check's wi
     side_i = 6 if sides else None
-    _directions_into(wi_all[:n_a], points, 0, (0, 1, 4), side_i)
-    _directions_into(wo_all[:n_a], points, 0, (2, 3, 5), 7 if trans else side_i)
+    _directions_into([(wi_all[:n_a], (0, 1, 4), side_i), (wo_all[:n_a], (2, 3, 5), 7 if trans else side_i)], points, 0)
     b_wi = np.empty((n_b, 3))
     b_wi[:n_wi] = ctx.wi_vector
-    _directions_into(b_wi[n_wi:], points, n_a + n_wi, (0, 1, 4), side_i)
+    _directions_into([(b_wi[n_wi:], (0, 1, 4), side_i)], points, n_a + n_wi)
     # u for the sampler: the 2D sample from dimensions 2-3 and, for sample_dimension 3, the
     # lobe-selection number u[:, 0] from dimension 5 (unused by the sampled half otherwise).
     u_cols = [5, 2, 3] if sample_dimension(ctx) == 3 else [2, 3]
@@ -256,7 +264,7 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     n = len(wi_all)
     e1, e2, scale, floors, err, raw = (np.empty(n) for _ in range(6))
     f1, f2 = (np.empty(n), np.empty(n)) if trans else (e1, e2)
-    s1, s2 = (np.empty(n), np.empty(n)) if trans else (None, None)
+    s1, s2 = np.empty(n if trans else 0), np.empty(n if trans else 0)  # the eta scales (transmitting only)
     factors = np.tile(MIRROR, min(n, CHUNK))  # those of _mirror for every chunk
     for start in range(0, n, CHUNK):
         sl = slice(start, start + CHUNK)
