@@ -28,8 +28,6 @@ import json
 import time
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from .cli_args import (
     add_device_argument,
     add_executor_arguments,
@@ -68,6 +66,7 @@ def seed_tasks(plan: Plan, k: int) -> list[Task]:
 
 def summarize(check: str, p_values: list[float | None], passed: list[bool], alpha: float, level: float) -> dict:
     """Rate, confidence interval, binomial and KS tests of one check's K runs."""
+    import numpy as np
     from scipy import stats
 
     k = len(passed)
@@ -98,6 +97,8 @@ def summarize(check: str, p_values: list[float | None], passed: list[bool], alph
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """The ``calibrate`` command."""
+    import numpy as np
+
     from .checks import REGISTRY
     from .plans import parse_alpha, parse_samples, plan_from_dict
     from .runner import run_plan

@@ -24,8 +24,6 @@ from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from .errors import AdapterError
 from .results import CheckResult, IncidentDirection, Status, worst_channel
 
@@ -96,6 +94,8 @@ def task_seed(run_seed: int, key: str) -> int:
     entropy = [seed & 0xFFFFFFFF, zlib.crc32(key.encode())]
     if seed >> 32:
         entropy.append(seed >> 32)
+    import numpy as np  # here, not at the top: the CLI imports this module before a command needs numpy
+
     ss = np.random.SeedSequence(entropy)
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 

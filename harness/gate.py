@@ -43,8 +43,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .results import CheckResult, RunResult, Status, with_details
 from .safetext import say
@@ -201,6 +199,8 @@ def apply_baseline(
 # --- re-test -----------------------------------------------------------------------------------
 def retest_seed(seed: int | None) -> int:
     """The fresh seed of a re-test: derived from the first seed, so a re-run repeats it."""
+    import numpy as np
+
     ss = np.random.SeedSequence([int(seed or 0) & 0xFFFFFFFF, RETEST_SALT])
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 

@@ -41,7 +41,6 @@ from typing import Any
 from .errors import BadInputError
 from .executor import Task, task_seed
 from .materials import MITSUBA_MODEL, material_to_string, parse_material_string
-from .statistics import sidak
 
 MAX_SAMPLES = 10**10
 
@@ -73,6 +72,8 @@ class Plan:
 
     def tasks(self) -> list[Task]:
         """Expand into tasks with Sidak-corrected alpha and per-task seeds."""
+        from .statistics import sidak  # numpy: the CLI reads plans before a command needs it
+
         corrected = sidak(self.alpha, self.n_statistical or 1)
         tasks = []
         for case in self.cases:

@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, replace
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 SCHEMA_VERSION = 1
 
@@ -36,13 +38,15 @@ def _plain(value: Any) -> Any:
         return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, (np.bool_,)):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
+    np = sys.modules.get("numpy")  # numpy is imported where used: without it loaded there is no numpy value
+    if np is not None:
+        if isinstance(value, np.ndarray):
+            return _plain(value.tolist())
+        if isinstance(value, (np.bool_,)):
+            return bool(value)
+        if isinstance(value, np.integer):
+            return int(value)
+    if isinstance(value, float) or (np is not None and isinstance(value, np.floating)):
         f = float(value)
         if math.isnan(f):
             return None
@@ -730,6 +734,8 @@ class IncidentDirection:
     @property
     def vector(self) -> np.ndarray:
         """Unit vector (x, y, z)."""
+        import numpy as np
+
         t, p = math.radians(self.theta_deg), math.radians(self.phi_deg)
         return np.array([math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), math.cos(t)])
 
@@ -834,7 +840,7 @@ def worst_channel(results: list[CheckResult], channels: int) -> CheckResult:
     """
     def key(item: tuple[int, CheckResult]) -> tuple[int, float, int]:
         c, r = item
-        stat = r.statistic if r.statistic is not None and np.isfinite(r.statistic) else -np.inf
+        stat = r.statistic if r.statistic is not None and math.isfinite(r.statistic) else -math.inf
         return _CHANNEL_RANK[r.status], float(stat), -c
 
     c, worst = max(enumerate(results), key=key)

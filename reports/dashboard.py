@@ -26,9 +26,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is imported by the functions that use it: the CLI imports this module
+    import numpy as np
 
 P_FLOOR = 1e-300  # -log10 p is drawn at most at 300
 
@@ -83,6 +84,8 @@ class Calibration:
 
 def rescaled_p_values(results: list[dict[str, Any]]) -> np.ndarray:
     """``u = (p - alpha) / (1 - alpha)`` of the passing results that have a p-value."""
+    import numpy as np
+
     # p | (p > alpha) ~ U(alpha, 1] under the null (docs/math.md 5), so u ~ U(0, 1].
     u = [(r["p_value"] - r["alpha"]) / (1.0 - r["alpha"]) for r in results
          if r.get("passed") and r.get("p_value") is not None and r.get("alpha") is not None and r["alpha"] < 1]
@@ -104,6 +107,8 @@ def calibration(results: list[dict[str, Any]], checks: dict[int, dict[str, Any]]
                    and (r.get("status") or ("passed" if r.get("passed") else "failed")) in DECIDED]
     u = rescaled_p_values(statistical)
     d, p = _ks(u)
+    import numpy as np
+
     hist = np.histogram(u, bins=10, range=(0.0, 1.0))[0].tolist() if len(u) else [0] * 10
     cal = Calibration(
         n=len(u), ks_statistic=d, ks_p_value=p, histogram=[int(h) for h in hist],

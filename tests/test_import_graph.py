@@ -6,8 +6,10 @@ script, :mod:`bsdfcheck.__main__`) on a command line and reports ``sys.modules``
 
 - ``--version`` loads nothing beyond the standard library and ``bsdfcheck`` / ``bsdfcheck.entry``
   (no numpy, not the CLI);
-- parsing ``check`` (``--help``) loads the CLI and numpy, but no heavy library (scipy, pyopencl,
-  pyvista, SQLAlchemy, Mitsuba, tqdm);
+- parsing ``check`` (``--help``) loads the CLI but no heavy library, numpy included (scipy, pyopencl,
+  pyvista, SQLAlchemy, Mitsuba, tqdm); nor does reading the checks of a ``run``'s plan file, which
+  comes before a ``--jobs N`` run starts its fork server (so the server's imports do not wait for
+  numpy's in the parent);
 - a ``check --checks chi2`` run of the reference loads what chi2 needs (scipy.special for the
   p-value and the detectable effect, pyopencl for the in-kernel histogram when a device is there):
   not scipy.stats, scipy.optimize or any other check's module, and none of the output libraries;
@@ -79,10 +81,26 @@ def test_parsing_check_loads_no_heavy_library(tmp_path):
     code, modules = loaded(tmp_path, "check", "--checks", "chi2", "--help")
     assert code == 0
     assert "bsdfcheck.cli" in modules
-    assert heavy(modules) == {"numpy"}
+    assert heavy(modules) == set()
     # nothing of a check, an adapter or the reference implementation before a run needs it
     assert not {m for m in modules if m.startswith(("bsdfcheck.checks", "bsdfcheck.reference_impl",
                                                     "bsdfcheck.adapters."))}
+
+
+def test_reading_a_runs_checks_loads_no_heavy_library():
+    # bsdfcheck.cli.run_command starts the fork server of a --jobs N run right after parsing, with the
+    # plan's checks (planned_checks): what comes before it is on the path to the first task.
+    script = (
+        "import json, sys\n"
+        "from bsdfcheck.cli import build_parser, planned_checks\n"
+        "args = build_parser().parse_args(['run', 'benchmarks/plans/jobs30.toml', '--jobs', '2'])\n"
+        "print(json.dumps([sorted(planned_checks(args)), sorted(sys.modules)]))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    checks, modules = json.loads(proc.stdout)
+    assert checks == ["chi2", "weight"]
+    assert heavy(set(modules)) == set()
 
 
 def test_chi2_run_loads_only_what_chi2_needs(tmp_path):

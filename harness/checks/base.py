@@ -12,13 +12,14 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
-
-import numpy as np
-
-from bsdfcheck.adapters.protocol import CheckedAdapter
+from typing import TYPE_CHECKING, Any
 
 from ..results import CheckResult, IncidentDirection, Status
+
+if TYPE_CHECKING:  # annotations only: naming checks (the CLI reading a plan) imports neither numpy nor the adapters
+    import numpy as np
+
+    from bsdfcheck.adapters.protocol import CheckedAdapter
 
 
 class NotApplicable(Exception):  # noqa: N818 - a verdict, not an error
