@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import itertools
 import json
+import math
 import os
 import re
 import signal
@@ -568,7 +569,8 @@ def make_executor(jobs: int = 1, task_timeout: float | None = None,
 
 #: Run time per sample of a check relative to the others, for the order in which a pool hands tasks
 #: out: chi2 bins in the adapter's (kernel) histogram, the others call the protocol per sample; at 1e6
-#: on the reference chi2 took 0.03-0.6 s, weight 0.5-3 s (benchmarks/plans/jobs30.toml, one worker).
+#: on the reference chi2 took 0.02-0.15 s, weight 0.16-0.5 s (benchmarks/plans/jobs30.toml, one worker
+#: of two), reciprocity, furnace and stability 0.25-0.4 s (benchmarks/bench_checks.py).
 CHECK_COST = {"chi2": 0.2}
 
 
@@ -583,7 +585,49 @@ def longest_first(tasks: list[Task]) -> list[int]:
     return sorted(range(len(tasks)), key=lambda i: -task_cost(tasks[i]))
 
 
+#: How far into the queue (:func:`longest_first` order) a :class:`WorkerPool` run looks for a task that
+#: suits the worker likely to take it (:func:`pick_warm`).
+WARM_SCAN = 64
+
+
+def warm_key(task: Task) -> str:
+    """What a worker process sets up once and reuses across its tasks: the adapter spec, the material
+    and the device (the adapter, its OpenCL programs, kernels and per-material tables: about 0.05 s of
+    CPU per material on the reference, in each worker that runs one of its tasks)."""
+    return f"{task.adapter_spec}|{task._material_key()}|{task.options.get('device')}"
+
+
+def pick_warm(costs: list[float], keys: list[str], todo: Iterable[int], warm: set[str], claimed: set[str],
+              scan: int = WARM_SCAN) -> int:
+    """The position in ``todo`` (task indexes in :func:`longest_first` order) of the task to hand out next.
+
+    Among the first ``scan`` tasks that cost (``costs``, :func:`task_cost`) what the first one costs, so
+    that the order by cost holds: the first whose :func:`warm_key` (``keys``) is in ``warm`` (the keys the
+    worker likely to take it has run), else the first whose key no worker has run and no task in flight
+    has (not in ``claimed``), else the first. The tasks of one material thus go to one worker where the
+    timing allows, instead of every worker setting up every material; which worker runs a task never
+    changes its result.
+    """
+    fresh = None
+    first_cost = None
+    for pos, i in enumerate(itertools.islice(todo, scan)):
+        if first_cost is None:
+            first_cost = costs[i]
+        elif costs[i] != first_cost:
+            break
+        if keys[i] in warm:
+            return pos
+        if fresh is None and keys[i] not in claimed:
+            fresh = pos
+    return 0 if fresh is None else fresh
+
+
 def _window_for(executor: Executor) -> int:
+    """Twice the workers; on a :class:`WorkerPool` one more than its workers: one task waits for the
+    first worker whose task ends, and each next one is chosen for the worker likely to take it
+    (:func:`pick_warm`) when the one before is taken."""
+    if isinstance(executor, WorkerPool):
+        return executor.workers + 1
     workers = getattr(executor, "workers", None) or getattr(executor, "_max_workers", None) or usable_cpus()
     return 2 * int(workers)
 
@@ -687,6 +731,13 @@ class _Scheduler:
         self.on_task_progress = on_task_progress
         self.window = max(1, int(window))
         self.todo: collections.deque[int] = collections.deque(longest_first(tasks))
+        self.costs = [task_cost(t) for t in tasks]
+        self.keys = [warm_key(t) for t in tasks] if self.pool is not None else []
+        self.warm: dict[int, set[str]] = {}  # worker pid -> the warm_key of each task it started
+        self.last_start: dict[int, float] = {}  # worker pid -> when it started its latest task
+        self.seen_runtime: dict[tuple[str, str], tuple[float, int]] = {}  # (warm_key, check) -> (total s, count)
+        self.total_runtime = 0.0
+        self.total_cost = 0.0
         self.probation: collections.deque[int] = collections.deque()  # retried alone after an unattributed crash
         self.strikes: dict[int, int] = {}
         self.inflight: dict[Future, tuple[int, int]] = {}  # future -> (task index, token)
@@ -721,16 +772,68 @@ class _Scheduler:
             if self.probation:
                 if self.inflight:
                     return True
-                i, source = self.probation[0], self.probation
-            elif self.todo and len(self.inflight) < self.window:
-                i, source = self.todo[0], self.todo
-            else:
+                if not self._submit(self.probation[0]):
+                    return False
+                self.probation.popleft()
                 return True
-            if not self._submit(i):
+            if not self.todo or len(self.inflight) >= self.window:
+                return True
+            pos = self._pick()
+            if not self._submit(self.todo[pos]):
                 return False
-            source.popleft()
-            if source is self.probation:
-                return True
+            del self.todo[pos]
+
+    def _pick(self) -> int:
+        """The position in :attr:`todo` of the next task to submit: on a :class:`WorkerPool` one for the
+        worker likely to take it (:func:`pick_warm`), else the first."""
+        if self.pool is None:
+            return 0
+        taker = self._taker()
+        warm = self.warm.get(taker, set()) if taker is not None else set()
+        claimed = set().union(*self.warm.values(), (self.keys[i] for i in self.index_of.values()))
+        return pick_warm(self.costs, self.keys, self.todo, warm, claimed)
+
+    def _taker(self) -> int | None:
+        """The worker likely to start the next submitted task (``None`` until every worker has started one).
+
+        The workers take the queued tasks in turn as their tasks end: each running task is expected to end
+        :meth:`_expected` seconds after it started (a worker whose task has ended, or whose next start was
+        not reported yet, is free now), each queued task goes to the worker free first and keeps it busy for
+        its expected time, and the next task to the worker free first after them.
+        """
+        assert self.pool is not None
+        if len(self.last_start) < self.pool.workers:
+            return None
+        now = time.monotonic()
+        free_at = dict.fromkeys(self.last_start, now)
+        for token, (pid, t0) in self.running.items():
+            i = self.index_of.get(token)
+            if i is not None and pid in free_at:
+                free_at[pid] = max(now, t0 + self._expected(i))
+        for token in sorted(t for t in self.index_of if t not in self.running):  # queued, in submission order
+            pid = min(free_at, key=free_at.__getitem__)
+            free_at[pid] += self._expected(self.index_of[token])
+        return min(free_at, key=free_at.__getitem__)
+
+    def _expected(self, i: int) -> float:
+        """Expected run time of task ``i`` in seconds: the mean of the finished tasks of its check and
+        :func:`warm_key`, else its :func:`task_cost` at the seconds per cost unit of the finished tasks
+        (0.3 s per 1e6 before any has finished)."""
+        same = self.seen_runtime.get((self.keys[i], self.tasks[i].check))
+        if same is not None:
+            return same[0] / same[1]
+        rate = self.total_runtime / self.total_cost if self.total_cost > 0 else 0.3e-6
+        return self.costs[i] * rate
+
+    def _learn(self, i: int, runtime_s: float) -> None:
+        """Note the run time of finished task ``i`` (for :meth:`_expected`)."""
+        if self.pool is None or not math.isfinite(runtime_s) or runtime_s < 0:
+            return
+        k = (self.keys[i], self.tasks[i].check)
+        total, count = self.seen_runtime.get(k, (0.0, 0))
+        self.seen_runtime[k] = (total + runtime_s, count + 1)
+        self.total_runtime += runtime_s
+        self.total_cost += self.costs[i]
 
     # --- results ------------------------------------------------------------------------------
     def _emit(self) -> None:
@@ -747,6 +850,10 @@ class _Scheduler:
             if len(report) == 2:
                 token, pid = report
                 self.running[token] = (pid, now)
+                i = self.index_of.get(token)
+                if i is not None:
+                    self.warm.setdefault(pid, set()).add(self.keys[i])
+                    self.last_start[pid] = now
                 continue
             token, _pid, m = report
             i = self.index_of.get(token)
@@ -781,6 +888,7 @@ class _Scheduler:
                 continue
             self.running.pop(token, None)
             self.results[i] = r
+            self._learn(i, r.runtime_s)
         return lost
 
     def _recover(self, lost: list[tuple[int, int]]) -> None:
@@ -834,6 +942,8 @@ class _Scheduler:
             self.todo.extendleft(sorted(retry, reverse=True))
         self.running.clear()
         self.timed_out.clear()
+        self.warm.clear()  # the new pool's workers have set up nothing
+        self.last_start.clear()
         self.pool.replace()
 
     def run(self) -> list[CheckResult]:

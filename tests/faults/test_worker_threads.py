@@ -308,6 +308,48 @@ def test_longest_tasks_are_handed_out_first():
     assert longest_first(tasks) == [2, 1, 4, 0, 3]  # ties keep the task order
 
 
+def test_a_worker_gets_the_tasks_of_the_materials_it_has_set_up():
+    from bsdfcheck.executor import Task, pick_warm, task_cost, warm_key
+
+    def task(material: str, check: str, theta: float) -> Task:
+        return Task("reference", {"spec": material}, material, (theta, 0.0), check, 10**6, 1, 0.01)
+
+    tasks = [task(m, c, th) for c in ("weight", "chi2") for m in ("ggx:a", "beckmann:b", "blinn:c")
+             for th in (0.0, 45.0)]
+    costs, keys = [task_cost(t) for t in tasks], [warm_key(t) for t in tasks]
+    assert keys[0] == keys[1] == keys[6] != keys[2]  # the material's key: not the check, not the direction
+    assert keys[0] != warm_key(Task("other.py:A", {"spec": "ggx:a"}, "ggx:a", (0.0, 0.0), "weight", 10**6, 1, 0.01))
+    todo = list(range(len(tasks)))  # longest first: the weights, then the chi2s
+    # the worker about to take a task has set up beckmann: its weight comes first
+    assert pick_warm(costs, keys, todo, warm={keys[2]}, claimed={keys[0], keys[2]}) == 2
+    # none of its materials left among the longest tasks: a material no worker has, not another's
+    assert pick_warm(costs, keys, [3, 4, 5, 6], warm={keys[0]}, claimed={keys[2], keys[0]}) == 1
+    # the order by cost holds: a warm chi2 does not jump the weights
+    assert pick_warm(costs, keys, [4, 5, 6, 7], warm={keys[0]}, claimed={keys[0], keys[4]}) == 0
+    # every material taken: the first task, as without a choice; the scan is bounded
+    assert pick_warm(costs, keys, todo, warm=set(), claimed=set(keys)) == 0
+    assert pick_warm(costs, keys, todo, warm={keys[4]}, claimed=set(keys), scan=2) == 0
+    assert pick_warm(costs, keys, todo, warm={keys[4]}, claimed=set(keys), scan=5) == 4
+
+
+def test_a_pool_queues_one_task_more_than_its_workers_and_keeps_the_task_order():
+    from bsdfcheck.executor import SerialExecutor, Task, WorkerPool, _window_for, run_tasks
+
+    pool = WorkerPool(2)
+    try:
+        # one task waits for the first worker free; the next is chosen once it is taken
+        assert _window_for(pool) == 3 and _window_for(SerialExecutor()) == 2 * usable_cpus()
+        tasks = [Task("reference", {"model": "ggx", "alpha": a}, f"ggx:alpha={a}", (th, 0.0), "weight", 20_000, 1,
+                      0.01) for a in (0.2, 0.5) for th in (0.0, 30.0, 60.0)]
+        seen = []
+        results = run_tasks(tasks, pool, on_result=seen.append)
+        assert [r.material_spec for r in results] == [t.material_spec for t in tasks]  # in task order
+        assert [r.wi["theta_deg"] for r in seen] == [t.wi[0] for t in tasks]
+        assert all(r.status == "passed" for r in results), [r.reason for r in results]
+    finally:
+        pool.shutdown()
+
+
 @pytest.mark.parametrize(("flags", "starts"), [
     ({"jobs": 1}, False), ({"jobs": None}, False), ({"jobs": 2}, usable_cpus() > 1),
     ({"jobs": 1, "task_timeout": 5.0}, True), ({"jobs": 2, "executor": "dask"}, False),
