@@ -52,6 +52,13 @@ def loaded(tmp_path: Path, *argv: str) -> tuple[int, set[str]]:
     return data["code"], set(data["modules"])
 
 
+def script_output(script: str):
+    """The JSON that ``script`` prints, run in a fresh interpreter from the repository root."""
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
 def heavy(modules: set[str]) -> set[str]:
     return {m for m in HEAVY if m in modules}
 
@@ -96,9 +103,7 @@ def test_reading_a_runs_checks_loads_no_heavy_library():
         "args = build_parser().parse_args(['run', 'benchmarks/plans/jobs30.toml', '--jobs', '2'])\n"
         "print(json.dumps([sorted(planned_checks(args)), sorted(sys.modules)]))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    checks, modules = json.loads(proc.stdout)
+    checks, modules = script_output(script)
     assert checks == ["chi2", "weight"]
     assert heavy(set(modules)) == set()
 
@@ -131,9 +136,7 @@ def test_naming_checks_imports_no_check_module():
         "stat = sorted(n for n, s in REGISTRY.items() if s.statistical)\n"
         "print(json.dumps([names, stat, sorted(sys.modules)]))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    names, stat, modules = json.loads(proc.stdout)
+    names, stat, modules = script_output(script)
     assert names == ["chi2", "furnace"] and stat == ["chi2", "delta", "furnace", "pdf-integral"]
     assert {m for m in modules if m.startswith("bsdfcheck.checks.")} == {"bsdfcheck.checks.base"}
     assert not {m for m in modules if m == "scipy" or m.startswith("scipy.")}

@@ -135,14 +135,21 @@ def measured_precision(*arrays: np.ndarray) -> str:
         flat = np.asarray(a, dtype=np.float64).ravel()
         # The leading values first: a float64 adapter's answer is almost always there (the rest unread).
         for v in (flat[:PRECISION_PREFIX], flat[PRECISION_PREFIX:]):
-            v = v[np.isfinite(v) & (v != 0.0) & (np.abs(v) < 3.0e38)]
-            if not v.size:
-                continue
-            seen = True
-            with np.errstate(over="ignore", under="ignore"):
-                if np.any(v.astype(np.float32).astype(np.float64) != v):
-                    return "float64"
+            found = has_float64_value(v)
+            if found:
+                return "float64"
+            seen = seen or found is not None
     return "float32" if seen else "float64"
+
+
+def has_float64_value(values: np.ndarray) -> bool | None:
+    """Whether a finite non-zero value of the float64 array ``values`` (below float32's largest) is not a
+    float32 number; ``None`` when it has no such value."""
+    v = values[np.isfinite(values) & (values != 0.0) & (np.abs(values) < 3.0e38)]
+    if not v.size:
+        return None
+    with np.errstate(over="ignore", under="ignore"):
+        return bool(np.any(v.astype(np.float32).astype(np.float64) != v))
 
 
 def adapter_precision(adapter, *arrays: np.ndarray) -> tuple[str, str]:

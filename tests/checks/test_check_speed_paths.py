@@ -238,17 +238,12 @@ def test_pair_errors_are_relative_errors_of_the_larger_magnitude_bit_for_bit() -
 
 def _plain_measured_precision(*arrays: np.ndarray) -> str:
     """tolerance.measured_precision over each whole array at once (the form before the leading values)."""
-    seen = False
-    for a in arrays:
-        v = np.asarray(a, dtype=np.float64).ravel()
-        v = v[np.isfinite(v) & (v != 0.0) & (np.abs(v) < 3.0e38)]
-        if not v.size:
-            continue
-        seen = True
-        with np.errstate(over="ignore", under="ignore"):
-            if np.any(v.astype(np.float32).astype(np.float64) != v):
-                return "float64"
-    return "float32" if seen else "float64"
+    from bsdfcheck.checks.tolerance import has_float64_value
+
+    found = [has_float64_value(np.asarray(a, dtype=np.float64).ravel()) for a in arrays]
+    if any(found):
+        return "float64"
+    return "float32" if any(f is not None for f in found) else "float64"
 
 
 def test_measured_precision_with_the_leading_values_first_is_the_whole_array_test() -> None:
