@@ -16,8 +16,10 @@ from tests.service.conftest import CONFIG
 from tests.service.server import Server
 
 #: 120 pdf-integral checks of about 0.2 s each here: about half a minute for the whole job (more when loaded).
+#: A job whose remaining checks take seconds when it is stopped, several times a server's own exit (~0.5 s),
+#: so that a prompt stop is told apart from finishing the job (a check here takes ~0.02 s).
 LONG = {"adapter": "reference", "materials": ["ggx:alpha_u=0.3,alpha_v=0.3", "beckmann:alpha=0.4"],
-        "wi": [[i % 80, 3 * i] for i in range(60)], "checks": ["pdf-integral"], "samples": 2000, "seed": 11}
+        "wi": [[i % 80, 3 * i % 360] for i in range(240)], "checks": ["pdf-integral"], "samples": 2000, "seed": 11}
 SHORT = {"adapter": "reference", "materials": ["ggx:alpha_u=0.3,alpha_v=0.3"], "wi": [[30, 0]],
          "checks": ["chi2"], "samples": 5000, "seed": 3, "options": {"grid": "8x4"}}
 #: How long a cancelled (or shut down) job may take to stop: one check is a fraction of a second.
@@ -69,7 +71,7 @@ def test_cancel_a_queued_and_a_running_job_and_list_them(server, tokens):
     queued_id = _submit(server, admin, SHORT)  # one job at a time ([jobs] workers = 1): these two wait
     after_id = _submit(server, admin, SHORT)
     job = _wait(server, read, long_id, lambda j: j["status"] == "running" and j["done"] >= 1)
-    assert job["total"] == 120 and job["cancel_requested"] is False
+    assert job["total"] == len(LONG["materials"]) * len(LONG["wi"]) and job["cancel_requested"] is False
     per_check = _per_check_s(server, read, long_id)
 
     # a queued job: cancelled at once (200), never runs
