@@ -43,8 +43,10 @@ def _interrupted_run(tmp_path: Path, sig: signal.Signals, jobs: int, whole_group
     plan = tmp_path / "plan.toml"
     plan.write_text(PLAN)
     out = {"json": tmp_path / "r.json", "junit": tmp_path / "j.xml", "md": tmp_path / "s.md"}
+    # PYTHONFAULTHANDLER: a run that hangs after the signal is sent SIGABRT, which makes it print every
+    # thread's stack, so that the failure says where it hung.
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-           "GITHUB_ACTIONS": ""}
+           "GITHUB_ACTIONS": "", "PYTHONFAULTHANDLER": "1"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "bsdfcheck", "run", str(plan), "--no-progress", "--jobs", str(jobs),
          "--json", str(out["json"]), "--junit", str(out["junit"]), "--summary-md", str(out["md"])],
@@ -59,7 +61,12 @@ def _interrupted_run(tmp_path: Path, sig: signal.Signals, jobs: int, whole_group
             os.killpg(proc.pid, sig)
         else:
             proc.send_signal(sig)
-        rest, err = proc.communicate(timeout=120)
+        try:
+            rest, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # the stacks of the hung run (faulthandler), then fail
+            rest, err = proc.communicate(timeout=30)
+            pytest.fail(f"the run did not exit within 120 s of the signal; its stacks:\n{err[-20000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -146,8 +153,10 @@ def test_a_signal_stops_a_long_opencl_histogram_promptly(tmp_path, sig):
     plan = tmp_path / "plan.toml"
     plan.write_text(LONG_PLAN)
     out = tmp_path / "r.json"
+    # PYTHONFAULTHANDLER: a run that hangs after the signal is sent SIGABRT, which makes it print every
+    # thread's stack, so that the failure says where it hung.
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-           "GITHUB_ACTIONS": ""}
+           "GITHUB_ACTIONS": "", "PYTHONFAULTHANDLER": "1"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "bsdfcheck", "run", str(plan), "--no-progress", "--jobs", "1", "--json", str(out)],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
