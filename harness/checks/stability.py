@@ -419,14 +419,14 @@ def _below_probes(side: float) -> np.ndarray:
 
 
 def _sample_geometry(wi: np.ndarray, wo: np.ndarray, first: bool,
-                     rows: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+                     rows: tuple[np.ndarray, np.ndarray]) -> dict[str, Any]:
     """What :func:`_probe_sampled` takes from ``wi`` and the sampled ``wo`` alone (the same for every
     channel): the rows with finite ``wo`` (``fin``), those off the unit sphere (``off_unit``), the side
     of the surface opposite ``wi`` (``side``) and the fixed ``pdf()`` / ``eval()`` probe directions
     (``fixed``: grazing, mirror and below the horizon for the ``first`` slice of a ``wi``, else none).
-    ``rows``: :func:`_row_geometry` of ``wo`` if already computed (e.g. its rows of a longer array's)."""
+    ``rows``: :func:`_row_geometry` of ``wo`` (its rows of the material's whole array)."""
     graze = _probe_grid()[4]
-    fin, off_unit = _row_geometry(wo) if rows is None else rows
+    fin, off_unit = rows
     # pdf() and eval() at the sampled directions and at grazing (down to cos theta_o = 0) and
     # mirror directions and below the horizon.
     mirror = np.array([[-wi[0], -wi[1], wi[2]]])
@@ -456,8 +456,7 @@ def _sample_masks(pdf: np.ndarray, weight: np.ndarray, fin: np.ndarray, off_unit
 
 def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Tally, u: np.ndarray,
                    u0: float | None, first: bool, wo: np.ndarray, pdf: np.ndarray,
-                   weight: np.ndarray, geometry: dict[str, Any] | None = None,
-                   masks: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+                   weight: np.ndarray, geometry: dict[str, Any], masks: dict[str, np.ndarray]) -> dict[str, Any]:
     """The first half of one slice: the special-value grid over the 2D sample (after the fixed
     lobe-selection number ``u0``, if any), as ``sample`` answered it at ``u``.
 
@@ -466,9 +465,8 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
     sample only: a jump along ``u[:,0]`` is a change of lobe, by design. Returns the slice's state:
     the ``wo`` to probe with ``pdf()`` / ``eval()`` and the tallies of the samples, applied by
     :func:`_probe_evaluated` (in slice order). ``geometry``: :func:`_sample_geometry` of ``wi``,
-    ``wo`` and ``first`` (computed here when ``None``; the channels of one slice share it). ``masks``:
-    :func:`_sample_masks` of these rows (computed here when ``None``; the caller's rows of a longer array's:
-    read, not modified).
+    ``wo`` and ``first`` (the channels of one slice share it). ``masks``: :func:`_sample_masks` of these
+    rows (the caller's rows of a longer array's: read, not modified).
     """
     n_ax = len(_probe_grid()[0])
     n_random = N_RANDOM if first else 0
@@ -486,9 +484,7 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
             d.update(extra)
         return d
 
-    geo = _sample_geometry(wi, wo, first) if geometry is None else geometry
-    if masks is None:
-        masks = _sample_masks(pdf, weight, geo["fin"], geo["off_unit"])
+    geo = geometry
     events = [(kind, masks[kind], ex) for kind in ("nan_inf_pdf", "nan_inf_weight", "negative_pdf", "non_finite_wo",
                                                    "non_unit_wo")]
     live = masks["live"]
