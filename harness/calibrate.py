@@ -39,6 +39,7 @@ from .cli_args import (
 from .errors import EXIT_ADAPTER, EXIT_FAILED, EXIT_OK, BadInputError
 from .executor import Task, task_seed
 from .safetext import say
+from .scipy_modules import load_scipy
 
 if TYPE_CHECKING:
     from .plans import Plan
@@ -67,7 +68,7 @@ def seed_tasks(plan: Plan, k: int) -> list[Task]:
 def summarize(check: str, p_values: list[float | None], passed: list[bool], alpha: float, level: float) -> dict:
     """Rate, confidence interval, binomial and KS tests of one check's K runs."""
     import numpy as np
-    from scipy import stats
+    stats = load_scipy("stats")
 
     k = len(passed)
     fails = int(sum(not p for p in passed))

@@ -264,8 +264,9 @@ _STARTS: Any = None  # in a worker of a WorkerPool: the queue of its reports to 
 #: there (a worker limits OpenBLAS at run time, :func:`bsdfcheck.worker_env.init_worker`; pocl
 #: reads its limits when a worker first opens the platform). A module missing here is skipped.
 #: These are what every check's task imports; :data:`CHECK_PRELOAD` adds the modules of some checks.
+#: ``bsdfcheck.scipy_preload`` is scipy.special imported as :func:`bsdfcheck.scipy_modules.load_scipy` does.
 WORKER_PRELOAD = (
-    "numpy", "scipy.special", "pyopencl",
+    "numpy", "bsdfcheck.scipy_preload", "pyopencl",
     "bsdfcheck.worker_env", "bsdfcheck.executor", "bsdfcheck.checks", "bsdfcheck.integration",
     "bsdfcheck.statistics", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.adapters.loader",
     "bsdfcheck.adapters.reference", "bsdfcheck.reference_impl.fast_conductor",

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .scipy_modules import load_scipy
+
 MIN_EXPECTED = 5.0
 
 
@@ -98,7 +100,7 @@ def chi2_sf(statistic: float, dof: int) -> float:
     ``scipy.stats``: a chi2 run does not pay for importing ``scipy.stats`` (start-up,
     docs/architecture.md).
     """
-    from scipy import special  # imported where used: plans import this module
+    special = load_scipy("special")  # imported where used: plans import this module
 
     if statistic < 0.0:
         return 1.0
@@ -113,7 +115,7 @@ def min_detectable_effect(n_samples: int, dof: int, alpha: float, power: float =
     chi-square CDF in its noncentrality; ``chi2.isf`` is ``scipy.special.chdtri``); the answer
     scales as ``1 / sqrt(N)``.
     """
-    from scipy import special
+    special = load_scipy("special")
 
     if n_samples <= 0 or dof <= 0:
         return float("inf")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..scipy_modules import load_scipy
 from .distributions import Distribution, make_distribution
 from .geometry import half_vector, reflect, refract
 from .params import Material, parse_material
@@ -288,7 +289,7 @@ class DielectricBSDF:
         """
         if self.shadowing == "separable":
             return self.dist.G1(wi_up, h) * self.dist.G1(-wo_up, h)
-        from scipy import special  # imported where used (start-up, docs/architecture.md)
+        special = load_scipy("special")  # imported where used (start-up, docs/architecture.md)
 
         visible = (_dot(wi_up, h) > 0.0) & (_dot(wo_up, h) < 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..scipy_modules import load_scipy
 from .geometry import TWO_PI
 from .params import Material
 
@@ -194,7 +195,7 @@ class Beckmann(Distribution):
 
     def Lambda(self, w: np.ndarray) -> np.ndarray:  # noqa: N802
         # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
-        from scipy import special  # imported where used (start-up, docs/architecture.md)
+        special = load_scipy("special")  # imported where used (start-up, docs/architecture.md)
 
         q = self._stretched_q(w)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -204,7 +205,7 @@ class Beckmann(Distribution):
 
     def one_plus_lambda_times_cos(self, w: np.ndarray) -> np.ndarray:
         # (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2) / (2 sqrt(pi)), s = sqrt(q) wz.
-        from scipy import special
+        special = load_scipy("special")
 
         s = np.hypot(self.ax * w[..., 0], self.ay * w[..., 1])
         wz = w[..., 2]
@@ -218,7 +219,7 @@ class Beckmann(Distribution):
         # stretch wi, sample the slope (x~, y~) of the visible standard Beckmann distribution,
         # whose density is proportional to max(0, cot(theta_i) - x~) exp(-x~^2) exp(-y~^2), rotate
         # and unstretch. The x~ marginal CDF is inverted in b = erf(x~) by a safeguarded Newton solve.
-        from scipy import special
+        special = load_scipy("special")
 
         ws = _unit(np.stack([self.ax * wi[:, 0], self.ay * wi[:, 1], wi[:, 2]], axis=-1))
         sin_i = np.hypot(ws[:, 0], ws[:, 1])
@@ -274,7 +275,7 @@ def _beckmann_visible_slope_x(cos_i: np.ndarray, sin_i: np.ndarray, u: np.ndarra
     ``BeckmannSample11``): ``b0 = erf(c) - (1 + erf(c)) (1 - u)^fit(theta_i)``,
     ``fit = 1 + theta_i (-0.876 + theta_i (0.4265 - 0.0594 theta_i))``, exact at normal incidence.
     """
-    from scipy import special
+    special = load_scipy("special")
 
     with np.errstate(divide="ignore", invalid="ignore"):
         tan_i = np.where(cos_i > 0.0, sin_i / cos_i, np.inf)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..scipy_modules import load_scipy
 from .bsdf import ConductorBSDF
 from .distributions import GGX, SQRT_PI, Beckmann, Blinn
 from .geometry import same_rows
@@ -126,7 +127,7 @@ class FastConductor:
     @staticmethod
     def _beckmann_lambda(q: np.ndarray) -> np.ndarray:
         # a = 1/sqrt(q); Lambda = (erf(a) - 1)/2 + exp(-a^2) / (2 a sqrt(pi))  (Heitz 2014, eq. 84).
-        from scipy import special  # imported where used (start-up, docs/architecture.md)
+        special = load_scipy("special")  # imported where used (start-up, docs/architecture.md)
 
         with np.errstate(divide="ignore", invalid="ignore"):
             a = 1.0 / np.sqrt(q)
@@ -138,7 +139,7 @@ class FastConductor:
             s2 = (self.mx * x) ** 2 + (self.my * y) ** 2
             return 0.5 * (z + np.sqrt(z**2 + s2))
         # (1 + Lambda) wz = wz (1 + erf(a))/2 + s exp(-a^2) / (2 sqrt(pi)), s = sqrt(q) wz (Heitz 2014, eq. 84).
-        from scipy import special
+        special = load_scipy("special")
 
         s = np.hypot(self.mx * x, self.my * y)
         with np.errstate(divide="ignore", invalid="ignore"):

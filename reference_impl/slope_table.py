@@ -37,6 +37,8 @@ import math
 
 import numpy as np
 
+from ..scipy_modules import load_scipy
+
 SQRT_PI = math.sqrt(math.pi)
 #: Per precision: (E, M, K) = (resolution of v in bits, log2 of intervals per octave, coefficients per interval).
 #: Measured (test_slope_table.py, bound of the kernel test): float64 (53, 3, 10) <= 2 ulps of the
@@ -60,7 +62,7 @@ def cdf_terms(cos_i: float, sin_i: float) -> tuple[float, float, float, float, f
     As the oracle (``distributions._beckmann_visible_slope_x``): ``t = s = 0`` at exact grazing
     (``cos_i = 0``), ``c = inf`` at normal incidence.
     """
-    from scipy import special
+    special = load_scipy("special")
 
     tan_i = sin_i / cos_i if cos_i > 0.0 else math.inf
     c = cos_i / sin_i if sin_i > 0.0 else math.inf
@@ -79,7 +81,7 @@ def residual(x: np.ndarray, lower: np.ndarray, cos_i: float, sin_i: float) -> tu
     (the density ``2/sqrt(pi) (1 - t z) exp(-z^2)`` integrated over ``[x, c]``; docs/math.md 8), whose
     integrand varies by at most ``e^2`` there, by Gauss-Legendre quadrature.
     """
-    from scipy import special
+    special = load_scipy("special")
 
     c, t, s, erfc_c, ec, _ = cdf_terms(cos_i, sin_i)
     x = np.asarray(x, dtype=np.float64)
@@ -107,7 +109,7 @@ def solve(cos_i: float, sin_i: float, v: np.ndarray, lower: np.ndarray) -> np.nd
     upper side, raised to ``c - sqrt(v norm / (s exp(-c^2)))`` (docs/math.md 2), until no node moves
     by more than ``4e-16 (1 + |x|)`` (at most ``_MAX_NEWTON`` steps).
     """
-    from scipy import special
+    special = load_scipy("special")
 
     c, t, s, _, ec, norm = cdf_terms(cos_i, sin_i)
     v = np.asarray(v, dtype=np.float64)
@@ -185,7 +187,7 @@ def _erfinv_rows(precision: str) -> np.ndarray:
     """Rows ``2J .. 3J - 1`` of the table: the y-slope ``erfinv(2 v - 1) = Phi^-1(v) / sqrt(2)`` on the
     intervals of ``v`` in ``[2^-E, 1/2]`` (the same for every ``wi``; ``u > 1/2`` is its odd mirror).
     Node values: scipy's ``ndtri`` and one Newton step on ``erfc(-y) = 2 v`` (tail-accurate)."""
-    from scipy import special
+    special = load_scipy("special")
 
     _, _, k = LAYOUT[precision]
     start, width = interval_starts(precision)

@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..scipy_modules import load_scipy
+
 if TYPE_CHECKING:  # numpy is imported by the functions that use it: the CLI imports this module
     import numpy as np
 
@@ -93,7 +95,7 @@ def rescaled_p_values(results: list[dict[str, Any]]) -> np.ndarray:
 
 
 def _ks(u: np.ndarray) -> tuple[float | None, float | None]:
-    from scipy import stats
+    stats = load_scipy("stats")
 
     if len(u) < 2:
         return None, None

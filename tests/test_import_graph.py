@@ -115,6 +115,9 @@ def test_chi2_run_loads_only_what_chi2_needs(tmp_path):
     # the p-value and the detectable effect come from scipy.special's ufuncs: no scipy.stats, no scipy.optimize
     assert heavy(modules) - {"pyopencl"} == {"numpy", "scipy", "scipy.special"}
     assert not {m for m in modules if m.startswith(("scipy.stats", "scipy.optimize", "scipy.integrate"))}
+    # numpy's tooling that SciPy's import touches is registered but never executed (bsdfcheck.scipy_modules)
+    assert {"numpy.f2py", "numpy.testing"} <= modules
+    assert not {m for m in modules if m.startswith(("numpy.f2py.", "numpy.testing."))}
     # of the outputs only the modules that add their commands to the parser
     reports = {m for m in modules if m.startswith("bsdfcheck.reports")}
     assert reports == {"bsdfcheck.reports", "bsdfcheck.reports.cli", "bsdfcheck.reports.dashboard"}
@@ -176,3 +179,37 @@ def test_outputs_and_exit_codes_of_a_process(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "bsdfcheck", "check", "--material", "ggx:alpha_u=0.2",
                           "--checks", "no-such-check"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "no-such-check" in bad.stderr
+
+
+def test_scipy_without_numpy_tooling_keeps_that_tooling_working():
+    # SciPy imported through load_scipy runs neither numpy.f2py nor numpy.testing; each still works on first use
+    script = (
+        "import json, sys\n"
+        "from bsdfcheck.scipy_modules import load_scipy\n"
+        "special = load_scipy('special')\n"
+        "stats = load_scipy('stats')\n"
+        "ran = sorted(m for m in sys.modules if m.startswith(('numpy.f2py.', 'numpy.testing.')))\n"
+        "p = [float(special.chdtrc(3, 2.0)), float(stats.chi2.sf(2.0, 3))]\n"
+        "import numpy as np\n"
+        "from numpy.testing import assert_array_equal\n"
+        "assert_array_equal(np.arange(3), [0, 1, 2])\n"
+        "np.testing.assert_allclose(1.0, 1.0)\n"
+        "import numpy.f2py\n"
+        "tooling = [type(np.testing).__name__, callable(np.f2py.run_main), np.f2py.__name__]\n"
+        "print(json.dumps([ran, p, tooling, 'numpy.f2py.crackfortran' in sys.modules]))\n"
+    )
+    ran, p, tooling, f2py_ran = script_output(script)
+    assert ran == []
+    assert p[0] == p[1] and abs(p[0] - 0.5724067044708798) < 1e-15  # Q(3/2, 1): the same ufunc both ways
+    assert tooling == ["module", True, "numpy.f2py"] and f2py_ran
+
+
+def test_scipy_modules_leaves_loaded_numpy_tooling_as_it_is():
+    import numpy as np
+    import numpy.testing
+
+    from bsdfcheck.scipy_modules import defer_numpy_tooling
+
+    before = sys.modules["numpy.testing"]
+    defer_numpy_tooling()
+    assert sys.modules["numpy.testing"] is before is np.testing is numpy.testing

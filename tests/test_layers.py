@@ -8,7 +8,7 @@ layer and of the layers listed for it, nothing else; imports inside functions an
 layer          modules                                                      may import
 ============== ============================================================ ==================================
 foundation     bsdfcheck (``__version__``), bsdfcheck.errors, console,      --
-               provenance
+               provenance, scipy_modules, scipy_preload
 reference_impl bsdfcheck.reference_impl.*                                   foundation
 data           bsdfcheck.results, bsdfcheck.materials                       foundation
 adapters       bsdfcheck.adapters.*, bsdfcheck.conventions                  foundation, data, reference_impl
@@ -55,7 +55,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: layer -> module patterns (fnmatch on dotted names, relative to ``bsdfcheck``), lowest layer first.
 LAYERS: dict[str, tuple[str, ...]] = {
     "foundation": ("bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio", "bsdfcheck.safetext",
-                   "bsdfcheck.console", "bsdfcheck.provenance"),
+                   "bsdfcheck.console", "bsdfcheck.provenance", "bsdfcheck.scipy_modules", "bsdfcheck.scipy_preload"),
     "reference_impl": ("bsdfcheck.reference_impl", "bsdfcheck.reference_impl.*"),
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
@@ -201,12 +201,14 @@ def test_layers_import_only_what_the_table_allows():
 
 
 def test_reference_impl_needs_only_errors():
-    # The oracle stands alone: besides itself only the version, the errors and the atomic file
-    # writes (the kernel binary cache, reference_impl/program_cache.py), all standard library.
+    # The oracle stands alone: besides itself only the version, the errors, the atomic file
+    # writes (the kernel binary cache, reference_impl/program_cache.py) and SciPy's import without
+    # numpy's tooling (bsdfcheck.scipy_modules), all standard library.
     for m, targets in GRAPH.items():
         if layer_of(m) == "reference_impl":
             outside = {t for t in targets if layer_of(t) != "reference_impl"}
-            assert outside <= {"bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio"}, (m, outside)
+            assert outside <= {"bsdfcheck", "bsdfcheck.errors", "bsdfcheck.fileio", "bsdfcheck.scipy_modules"}, (
+                m, outside)
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str] | None:

@@ -9,6 +9,7 @@ import numpy as np
 from bsdfcheck.reference_impl.geometry import spherical as spherical  # the checks' direction helper (re-export)
 
 from ..domain import Domain, sphere_domain
+from ..scipy_modules import load_scipy
 from .base import CheckContext
 
 CHUNK = 1 << 18
@@ -239,7 +240,7 @@ def alternative_domain(ctx: CheckContext, domain: Domain) -> Domain:
 def mass_p_value(valid: int, n: int, total: float, err: float) -> float:
     """Two-sided binomial p of ``valid`` of ``n`` against the point of ``[total - err, total + err]``
     nearest to the observed fraction (``scipy.stats.binomtest``; docs/math.md 4)."""
-    from scipy import stats
+    stats = load_scipy("stats")
 
     if n <= 0:
         return 1.0

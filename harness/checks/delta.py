@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from ..results import CheckResult, DeltaDetails, Status
+from ..scipy_modules import load_scipy
 from .base import CheckContext, NotApplicable
 from .common import CHUNK, sample_dimension, vec_list
 
@@ -40,7 +41,7 @@ def binomial_p_value(k: int, n: int, p: float) -> float:
         return 1.0 if k == 0 else 0.0
     if p >= 1.0:
         return 1.0 if k == n else 0.0
-    from scipy import stats
+    stats = load_scipy("stats")
 
     return float(stats.binomtest(int(k), int(n), float(p)).pvalue)
 

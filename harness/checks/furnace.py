@@ -45,6 +45,7 @@ from ..domain import Domain
 from ..integration import integrate_cells
 from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
+from ..scipy_modules import load_scipy
 from .base import CheckContext
 from .common import GuideSearch, check_domain
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
@@ -324,7 +325,7 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
                 f"weak white furnace of {weak['model']}: deviation {worst['deviation']:+.4f} at theta_o "
                 f"{worst['theta_o']:.2f} rad, phi_o {worst['phi_o']:.2f} beyond tolerance {worst['tolerance']:.4f}"
             )
-    from scipy import stats  # imported where used (start-up, docs/architecture.md)
+    stats = load_scipy("stats")  # imported where used (start-up, docs/architecture.md)
 
     if quad - quad_err > bound + 1e-3:
         hard.append(f"quadrature albedo {quad:.5f} (+- {quad_err:.1e}) exceeds {bound:.4g}: energy gain")

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..results import CheckResult, ReciprocityDetails, Status
+from ..scipy_modules import load_scipy
 from .base import CheckContext
 from .common import finite_rows, protocol_failed, row_norms, sample_dimension, vec_list
 from .tolerance import (
@@ -136,7 +137,7 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     The pairs are written in place into two ``(n, 3)`` arrays (the returned leading rows), block by
     block: the same values as computing each half whole and concatenating.
     """
-    from scipy.stats import qmc  # imported where used (start-up, docs/architecture.md)
+    qmc = load_scipy("stats.qmc")  # imported where used (start-up, docs/architecture.md)
 
     from .transmission import transmits, two_sided
 
