@@ -33,6 +33,7 @@ from bsdfcheck.errors import BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
 from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
 from bsdfcheck.reference_impl.geometry import same_rows
+from bsdfcheck.reference_impl.opencl_backend import KERNEL_CALLS
 from bsdfcheck.reference_impl.params import HARNESS_KEYS, parse_material
 
 if TYPE_CHECKING:
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
 
 #: The reference adapter's own material keys, beyond the model's (module docstring).
 OWN_KEYS = ("backend", "precision", "shadowing")
-#: The protocol calls that the float64 OpenCL kernels (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` and their
+#: Why the protocol calls that the float64 OpenCL kernels (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` and their
 #: ``_vec`` forms of reference_impl/kernels/sampler.cl: VW rows per work-item, inline exp/log/erfc) answer faster
 #: than FastConductor, per (model, sampling). Measured at 1e6 rows on pocl's CPU device (2 cores, load 4-5;
 #: seconds kernel / numpy, medians of 3 interleaved runs; "1": one wi for every row, as the weight and furnace
@@ -57,18 +58,8 @@ OWN_KEYS = ("backend", "precision", "shadowing")
 #: ============== =========== =========== =========== =========== =========== ===========
 #:
 #: Every call is faster in the kernel (Beckmann VNDF sample with one wi reads the histogram's x-slope table,
-#: per-row wi solves by Newton in the lanes), and every call of every model is listed: each agrees with the
-#: oracle within tests/reference_impl/test_protocol_kernels.py's tolerances on its extreme rows (docs/math.md 8:
-#: Blinn's cos(theta) to its own rounding and its pdf's conditioning bound; Beckmann VNDF's Newton solve at
-#: grazing wi and its one-wi y-slope, rounded as the oracle's).
-_ALL_CALLS = frozenset({"sample", "pdf", "eval"})
-KERNEL_CALLS: dict[tuple[str, str], frozenset[str]] = {
-    ("ggx", "ndf"): _ALL_CALLS,
-    ("ggx", "vndf"): _ALL_CALLS,
-    ("beckmann", "ndf"): _ALL_CALLS,
-    ("beckmann", "vndf"): _ALL_CALLS,
-    ("blinn", "ndf"): _ALL_CALLS,
-}
+#: per-row wi solves by Newton in the lanes), so the adapter sends every call that agrees with the oracle
+#: (:data:`~bsdfcheck.reference_impl.opencl_backend.KERNEL_CALLS`: every call of every model) to the kernel.
 #: Fewest rows for which a protocol call takes the kernel (below, a launch's overhead does not pay).
 KERNEL_MIN_ROWS = 4096
 

@@ -49,6 +49,16 @@ from .params import Material, parse_material
 from .program_cache import build_program
 from .slope_table import LAYOUT as SLOPE_LAYOUT
 
+#: The protocol calls (``sample``, ``pdf``, ``eval``) whose float64 kernels (``sample_kernel``, ``pdf_kernel``,
+#: ``eval_kernel`` and their ``_vec`` forms) agree with the numpy oracle, per (model, sampling): within
+#: tests/reference_impl/test_protocol_kernels.py's tolerances on its extreme rows (docs/math.md 8: Blinn's
+#: cos(theta) to its own rounding and its pdf's conditioning bound; Beckmann VNDF's Newton solve at grazing wi
+#: and its one-wi y-slope, rounded as the oracle's). Every call of every model. The reference adapter sends
+#: these calls to the kernel, and the stability check's float32 map takes ``sample``'s as its float64 side.
+KERNEL_CALLS: dict[tuple[str, str], frozenset[str]] = {
+    key: frozenset({"sample", "pdf", "eval"})
+    for key in (("ggx", "ndf"), ("ggx", "vndf"), ("beckmann", "ndf"), ("beckmann", "vndf"), ("blinn", "ndf"))
+}
 KERNEL_PATH = Path(__file__).with_name("kernels") / "sampler.cl"
 #: ``#include "name"`` lines of the kernel source (files next to it), inlined by :func:`_kernel_source`.
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$', re.MULTILINE)

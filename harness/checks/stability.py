@@ -694,18 +694,17 @@ def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[s
 
 def _map_reference(ref, cl) -> Any:
     """The float64 side of :func:`float32_map` for oracle ``ref`` (a ``ConductorBSDF``) against the float32
-    sampler ``cl``: the float64 kernel of the same device where the reference adapter's protocol calls take it
-    (``KERNEL_CALLS``' ``sample`` of the model and sampling, a distribution :class:`FastConductor` covers, the
-    device with float64), else :class:`FastConductor` (the oracle's bits) or the oracle itself.
+    sampler ``cl``: the float64 kernel of the same device where its ``sample`` agrees with the oracle
+    (``opencl_backend.KERNEL_CALLS``' ``sample`` of the model and sampling, a distribution :class:`FastConductor`
+    covers, the device with float64), else :class:`FastConductor` (the oracle's bits) or the oracle itself.
 
     The float64 kernel agrees with the oracle to float64 rounding, with the same zero masks (the stated tolerances
     of tests/reference_impl/test_protocol_kernels.py: ``wo`` 1e-11, pdf 1e-9 relative (Blinn ``2 (e + 2) 2^-53``),
     weight 1e-8), far below the float32 errors the map reports (~1e-7) and its 1e-3 flag, and it is ~5x faster
     than numpy on the Beckmann VNDF slope solve; docs/checks.md (float32 map) states the measured change of the
     medians against the oracle as reference."""
-    from bsdfcheck.adapters.reference import KERNEL_CALLS
     from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
-    from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler, device_has_fp64
+    from bsdfcheck.reference_impl.opencl_backend import KERNEL_CALLS, OpenCLSampler, device_has_fp64
 
     if not supports(ref):
         return ref

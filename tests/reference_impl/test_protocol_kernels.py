@@ -118,7 +118,7 @@ def test_pdf_and_eval_agree_with_oracle(material: dict) -> None:
 
 
 def _kernel_sample(m: dict) -> bool:
-    from bsdfcheck.adapters.reference import KERNEL_CALLS
+    from bsdfcheck.reference_impl.opencl_backend import KERNEL_CALLS
 
     return "sample" in KERNEL_CALLS.get((m["model"], m.get("sampling", "ndf")), frozenset())
 
