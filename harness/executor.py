@@ -549,6 +549,57 @@ class WorkerPool(Executor):
             self._pool.shutdown(wait=wait, cancel_futures=cancel_futures)
 
 
+@dataclass(frozen=True)
+class PoolParts:
+    """What stopping a process pool at once needs of it, read before its ``shutdown()`` forgets them:
+    its worker processes, the manager threads that read their results, and this process's own write
+    ends of the result pipes (:meth:`end_result_reads`). For a ``ProcessPoolExecutor`` or a
+    :class:`WorkerPool` (the pool it wraps); empty for other executors."""
+
+    processes: dict[int, Any] = field(default_factory=dict)
+    managers: tuple[Any, ...] = ()
+    writers: tuple[Any, ...] = ()
+
+    @classmethod
+    def of(cls, ex: Executor) -> PoolParts:
+        """The parts of ``ex``'s process pool (call it before ``ex.shutdown()``)."""
+        procs: dict[int, Any] = {}
+        managers, writers = [], []
+        for owner in (ex, getattr(ex, "_pool", None)):  # a ProcessPoolExecutor, or a pool that wraps one
+            procs.update(getattr(owner, "_processes", None) or {})
+            manager = getattr(owner, "_executor_manager_thread", None)
+            writer = getattr(getattr(owner, "_result_queue", None), "_writer", None)
+            if manager is not None:
+                managers.append(manager)
+            if writer is not None:
+                writers.append(writer)
+        return cls(procs, tuple(managers), tuple(writers))
+
+    def end_result_reads(self, timeout: float = 5.0) -> bool:
+        """After the workers are dead: close this process's write ends of the result pipes, then join
+        the manager threads for at most ``timeout`` seconds; returns whether they all ended.
+
+        A worker killed while it writes its result (SIGTERM on Ctrl-C between the two writes of a
+        message over 16 KiB, or within a payload write that waits for room in the pipe; a chi2
+        result is ~60 KB) leaves a message whose length was sent and whose bytes never come. The
+        pool's manager thread, reading it, then waits for them forever: a pipe's read sees end of
+        file only when every write end is closed, and this process holds one (the ``SimpleQueue``
+        it made for the workers; it never writes to it). concurrent.futures joins that non-daemon
+        thread at interpreter exit without a limit, so the run printed its summary and never ended.
+        With the last write end closed, the read ends (EOF), the manager marks the pool broken,
+        reaps the dead workers and returns. The join is bounded all the same: the manager may only
+        reap dead processes by then, but a worker the kernel cannot kill would keep its write end.
+        Nothing writes to the pipe after the workers are gone: the pool is shut down (no worker
+        is started after ``shutdown()``)."""
+        for writer in self.writers:
+            with contextlib.suppress(OSError):
+                writer.close()
+        deadline = time.monotonic() + timeout
+        for manager in self.managers:
+            manager.join(max(0.0, deadline - time.monotonic()))
+        return not any(m.is_alive() for m in self.managers)
+
+
 def make_executor(jobs: int = 1, task_timeout: float | None = None,
                   warn: Callable[[str], None] | None = None, checks: Iterable[str] | None = None) -> Executor:
     """The executor for ``jobs`` workers.

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from . import __version__
 from .errors import AdapterError
-from .executor import Task, cached_adapter, make_executor, run_tasks
+from .executor import PoolParts, Task, cached_adapter, make_executor, run_tasks
 from .results import CheckResult, RunResult
 
 if TYPE_CHECKING:
@@ -79,22 +79,26 @@ def _interrupt_reason(exc: BaseException, done: int, total: int) -> str:
     return f"run interrupted by {name} after {done} of {total} checks"
 
 
-def stop_executor(ex: Executor) -> None:
+def stop_executor(ex: Executor, grace_s: float = 5.0) -> None:
     """Stop an executor at once after an interrupt: cancel the pending futures and terminate the
-    worker processes (their running tasks are abandoned) instead of waiting for them."""
-    procs: dict[Any, Any] = {}  # read before shutdown(), which forgets them
-    for owner in (ex, getattr(ex, "_pool", None)):  # a ProcessPoolExecutor, or a pool that wraps one
-        procs.update(getattr(owner, "_processes", None) or {})
+    worker processes (their running tasks are abandoned) instead of waiting for them; SIGKILL for a
+    worker still running ``grace_s`` seconds after its SIGTERM. Then the pool's result reads are ended
+    (:meth:`bsdfcheck.executor.PoolParts.end_result_reads`): a worker killed while it wrote its result
+    would otherwise leave the pool's manager thread waiting for the rest of that message, and the
+    process waiting for that thread at exit."""
+    parts = PoolParts.of(ex)  # read before shutdown(), which forgets them
     with contextlib.suppress(Exception):
         ex.shutdown(wait=False, cancel_futures=True)
-    for proc in procs.values():
+    for proc in parts.processes.values():
         with contextlib.suppress(Exception):
             proc.terminate()
-    for proc in procs.values():
+    for proc in parts.processes.values():
         with contextlib.suppress(Exception):
-            proc.join(5.0)
+            proc.join(grace_s)
             if proc.exitcode is None:
                 proc.kill()
+                proc.join(1.0)
+    parts.end_result_reads()
 
 
 def check_devices(plan: Plan) -> None:
