@@ -2,7 +2,8 @@
 
 ``$FAULT`` is ``WHERE-HOW``: ``WHERE`` is ``module``, ``init``, ``sample``, ``pdf``, ``eval`` or
 ``histogram``; ``HOW`` is ``exit0`` (``sys.exit(0)``), ``exit3``, ``base`` (a BaseException
-subclass), ``segv`` (a NULL read through ctypes), ``oexit`` (``os._exit(1)``) or ``hang``.
+subclass), ``segv`` (a NULL read through ctypes), ``oexit`` (``os._exit(1)``), ``hang`` or ``torn``
+(in a worker process only: :func:`tear_results`, the marker file ``$FAULT_MARKER``).
 ``$FAULT_ALPHA`` restricts the fault to the material whose ``alpha`` has that value; elsewhere the
 adapter is the reference (numpy backend, no histogram fast path).
 """
@@ -10,9 +11,13 @@ adapter is the reference (numpy backend, no histogram fast path).
 from __future__ import annotations
 
 import ctypes
+import multiprocessing
 import os
+import struct
 import sys
 import time
+from multiprocessing import connection
+from pathlib import Path
 
 from bsdfcheck.adapters.reference import ReferenceAdapter
 
@@ -38,6 +43,38 @@ def fault() -> None:
         os._exit(1)
     if HOW == "hang":
         time.sleep(1000)
+    if HOW == "torn" and multiprocessing.parent_process() is not None:  # the parent's preflight: nothing
+        tear_results(os.environ["FAULT_MARKER"])
+
+
+#: Messages longer than this go out in two writes, their length and then their bytes
+#: (``multiprocessing.connection.Connection._send_bytes``); a check's result is about 60 KB.
+SPLIT_MESSAGE = 16384
+
+
+def tear_results(marker: str) -> None:
+    """From now on this process writes the first message of over :data:`SPLIT_MESSAGE` bytes (its
+    task's result, on the pool's result queue) in part: its length and half its bytes, then it
+    creates the file ``marker`` and sleeps. That is the pipe a worker killed between or within those
+    writes leaves (SIGTERM from the parent on Ctrl-C): a reader of the message waits for the rest."""
+    send = connection.Connection._send_bytes
+
+    def torn(self, buf):
+        data = bytes(buf)
+        if len(data) > SPLIT_MESSAGE:
+            self._send(struct.pack("!i", len(data)))
+            self._send(data[: len(data) // 2])
+            Path(marker).write_text("torn")
+            time.sleep(1000)  # the parent's SIGTERM ends this worker here
+        return send(self, buf)
+
+    connection.Connection._send_bytes = torn
+
+
+def torn_result(marker: str) -> bytes:
+    """A task for a worker pool: a result of 60 KB that :func:`tear_results` tears."""
+    tear_results(marker)
+    return b"r" * 60000
 
 
 if WHERE == "module":

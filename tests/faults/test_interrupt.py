@@ -216,3 +216,90 @@ def test_interrupted_is_always_in_the_json_and_read_back():
     back = RunResult.from_dict(json.loads(json.dumps(d)))
     assert back.interrupted and back.interrupt_reason == stopped.interrupt_reason and not back.passed
     assert not RunResult.from_dict({"results": []}).interrupted  # files from before the key existed
+
+
+# --- a worker killed while it writes its result --------------------------------------------------
+# A worker that the interrupt's SIGTERM ends between the two writes of its result (its length, then
+# ~60 KB of bytes; or within the second, while it waits for room in the pipe) leaves the pool's
+# manager thread reading a message whose bytes never come. These tests leave that pipe on purpose
+# (tests/faults/fault_adapter.py, tear_results): the worker writes the length and half the bytes,
+# then waits for the signal.
+
+def _wait_for(path: Path, seconds: float = 120.0) -> None:
+    deadline = time.monotonic() + seconds
+    while not path.exists():
+        assert time.monotonic() < deadline, f"{path.name} did not appear within {seconds:g} s"
+        time.sleep(0.05)
+
+
+def test_stopping_a_pool_ends_the_read_of_a_result_its_killed_worker_tore(tmp_path):
+    """stop_executor (the interrupt path) leaves no thread behind: the manager thread that waits
+    for the rest of the torn result ends (the pool is broken), so the process can exit."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from bsdfcheck.executor import PoolParts, WorkerPool
+    from bsdfcheck.runner import stop_executor
+    from tests.faults.fault_adapter import torn_result
+
+    marker = tmp_path / "torn"
+    pool = WorkerPool(1, threads=1)
+    fut = pool.submit(torn_result, str(marker))
+    parts = PoolParts.of(pool)
+    try:
+        _wait_for(marker)
+        (manager,) = parts.managers
+        assert manager.is_alive()
+        stop_executor(pool)
+        assert not manager.is_alive(), "the pool's manager thread still waits for the torn result"
+        assert isinstance(fut.exception(timeout=0), BrokenProcessPool)
+    finally:  # without the fix: release the thread, so that this process can exit
+        for writer in parts.writers:
+            writer.close()
+        for m in parts.managers:
+            m.join(10)
+
+
+def test_a_ctrl_c_while_a_worker_writes_its_result_still_exits(tmp_path):
+    """The whole group of a ``--jobs 2`` run gets SIGINT while a worker is inside the write of its
+    result: the run writes what finished, prints its summary and exits 130 (it hung at exit, joining
+    the pool's manager thread)."""
+    marker = tmp_path / "torn"
+    out = tmp_path / "r.json"
+    faulty = f"{Path(__file__).with_name('fault_adapter.py')}:Faulty"
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "GITHUB_ACTIONS": "", "PYTHONFAULTHANDLER": "1",
+           "FAULT": "init-torn", "FAULT_ALPHA": "0.3", "FAULT_MARKER": str(marker)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bsdfcheck", "check", "--adapter", faulty, "--material", "ggx:alpha=0.3",
+         "--material", "ggx:alpha=0.5", "--samples", "2e4", "--checks", "chi2", "--jobs", "2", "--no-progress",
+         "--json", str(out)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=True,
+    )
+    try:
+        try:
+            _wait_for(marker)
+        except AssertionError:
+            proc.kill()
+            raise AssertionError("no worker tore its result:\n" + "".join(proc.communicate())) from None
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the parent, its workers and the fork server
+        try:
+            stdout, stderr = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # the stacks of the hung run (faulthandler), then fail
+            stdout, stderr = proc.communicate(timeout=30)
+            pytest.fail(f"the run did not exit within 60 s of the signal; its output and stacks:\n{stdout}\n"
+                        f"{stderr[-20000:]}")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stdout + stderr
+    assert "Traceback" not in stderr, stderr
+    d = json.loads(out.read_text())
+    assert d["interrupted"] is True and d["passed"] is False
+    # The torn task (alpha=0.3, the first) never finished; the other one may have.
+    assert all(r["material_spec"] == "ggx:alpha=0.5" and r["status"] == "passed" for r in d["results"]), d["results"]
+    reason = f"run interrupted by SIGINT after {len(d['results'])} of 2 checks"
+    assert d["interrupt_reason"] == reason
+    assert stdout.strip().splitlines()[-1].startswith("bsdfcheck: ") and reason in stdout
