@@ -60,6 +60,12 @@ LOCAL_SIZE = 256
 LOCAL_SIZE_VEC = 64
 #: Counting lanes: each counts a contiguous part of a launch into its own histogram row.
 COUNT_LANES = 16
+#: Histogram rows of the fused sample-and-count kernels (a CPU device): the work-items of one launch, each
+#: sampling a contiguous part of it and counting into its own row.
+FUSED_ROWS = 32
+#: Samples per launch of the fused kernels (no bin buffer, so the launch size costs no memory): 24 launches
+#: per 1e8 instead of 96, each still well under IN_FLIGHT_SAMPLES.
+FUSED_CHUNK = 1 << 22
 #: Largest ``chunk``: the bin buffer of a launch holds 4 bytes per sample.
 MAX_CHUNK = 1 << 24
 #: Fewest rows of a one-``wi`` Beckmann VNDF :meth:`OpenCLSampler.sample` that build the slope table of that
@@ -374,6 +380,12 @@ class OpenCLSampler:
         Whether :meth:`histogram` uses the vector bin kernel (``VW`` samples per work-item, the
         fast path, the default ``None``) or the scalar one (``False``), which gives the same counts
         and is used to test the vector one.
+    fused : bool or None
+        Whether :meth:`histogram` samples and counts in one kernel (``bin_count_kernel_vec``: each work-item
+        counts into its own histogram row) or stores a bin per sample and counts in a second kernel
+        (``bin_kernel_vec`` + ``count_kernel``). ``None`` (default): fused on a CPU device with the vector
+        kernel, where it saves the bin buffer's write and second pass; a GPU keeps the two kernels (one row
+        per work-item would need a row per thread there). Both give the same counts.
     device : None, "auto", "cpu", "gpu" or int
         The OpenCL device (:func:`resolve_device`; ``bsdfcheck devices`` lists the indexes);
         ``None`` or ``"auto"``: the default device.
@@ -387,7 +399,7 @@ class OpenCLSampler:
     """
 
     def __init__(self, material: Material | dict, precision: str | None = None, vector: bool | None = None,
-                 device: str | int | None = None):
+                 device: str | int | None = None, fused: bool | None = None):
         self.material = material if isinstance(material, Material) else parse_material(material)
         self.device = resolve_device(device)
         if precision is None:
@@ -403,6 +415,11 @@ class OpenCLSampler:
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
         self._vector = True if vector is None else bool(vector)
         self._width = vector_width(self.material.model, precision) if self._vector else 1
+        if fused is None:
+            fused = self._vector and _kind(_device_state(self.device)["device"]) == "cpu"
+        elif fused and not self._vector:
+            raise ValueError("fused histograms need the vector kernel (vector=True)")
+        self._fused = bool(fused)
         # The kernels are the calling thread's objects, made on first use (_kernel, _k_bin, _k_count, ...).
         self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel's program and parameters
         # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
@@ -431,6 +448,16 @@ class OpenCLSampler:
     def _k_count(self) -> Any:
         """The kernel that adds a launch's bin indices into the histogram rows."""
         return self._kernel("count_kernel")
+
+    @property
+    def _k_bin_count(self) -> Any:
+        """The fused sample-and-count kernel of :meth:`histogram` on uniform cells (:attr:`_fused`)."""
+        return self._kernel("bin_count_kernel_vec")
+
+    @property
+    def _k_bin_edges_count(self) -> Any:
+        """The fused sample-and-count kernel of :meth:`histogram` on non-uniform cells (:attr:`_fused`)."""
+        return self._kernel("bin_edges_count_kernel_vec")
 
     def _param_array(self) -> np.ndarray:
         """Kernel parameters: ax, ay, phi scales, masking roughness, Fresnel (see sampler.cl)."""
@@ -667,7 +694,7 @@ class OpenCLSampler:
         self._queue.finish()
         return out.astype(np.float64)
 
-    def histogram(self, wi: np.ndarray, n: int, seed: int, domain, chunk: int = CHUNK) -> np.ndarray:
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain, chunk: int | None = None) -> np.ndarray:
         """Sample ``n`` directions for one ``wi`` in the kernel and bin them into ``domain``.
 
         Random numbers come from splitmix64 of ``(seed, sample index)`` (53-bit uniforms in
@@ -683,8 +710,9 @@ class OpenCLSampler:
             Seed of the counter-based generator.
         domain : bsdfcheck.domain.Domain
             Uniform ``(phi, z)`` grid without a frame rotation.
-        chunk : int
-            Samples per launch (at most ``MAX_CHUNK``; device memory 4 bytes per sample).
+        chunk : int or None
+            Samples per launch (at most ``MAX_CHUNK``; unfused, device memory 4 bytes per sample); ``None``:
+            ``FUSED_CHUNK`` for the fused kernels, else ``CHUNK``.
 
         Returns
         -------
@@ -710,24 +738,29 @@ class OpenCLSampler:
         total = np.zeros(n_cells + 1, dtype=np.int64)
         if n == 0:
             return total
+        if chunk is None:
+            chunk = FUSED_CHUNK if self._fused else CHUNK
         chunk = max(LOCAL_SIZE, min(int(chunk), MAX_CHUNK))
         wi = np.asarray(wi, dtype=np.float64).reshape(3)
         wx, wy, wz = (self.dtype.type(v) for v in wi)
         width = self._width
         local = LOCAL_SIZE_VEC if self._vector else LOCAL_SIZE
         n_bins = n_cells + 1
-        # Bin indices of one launch (padded to the global size; only the first m are counted)
-        # and COUNT_LANES histogram rows, summed on the host.
-        d_bins = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE, 4 * width * _round_up(-(-chunk // width), local))
-        host = np.zeros((COUNT_LANES, n_bins), dtype=np.uint32)
+        fused = self._fused
+        # Unfused: the bin indices of one launch (padded to the global size; only the first m are counted)
+        # and COUNT_LANES histogram rows; fused: FUSED_ROWS rows and no bin buffer. The host sums the rows.
+        if not fused:
+            d_bins = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE, 4 * width * _round_up(-(-chunk // width), local))
+        host = np.zeros((FUSED_ROWS if fused else COUNT_LANES, n_bins), dtype=np.uint32)
         d_hist = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
         key = np.uint64(_seed_key(seed))
         st = self._table_args(wi)
         if uniform:
-            k_bin, cells = self._k_bin, (np.uint32(domain.n_phi), np.uint32(domain.n_z))
+            k_bin = self._k_bin_count if fused else self._k_bin
+            cells = (np.uint32(domain.n_phi), np.uint32(domain.n_z))
         else:
             # Non-uniform (lobe-adapted) cells: the same samples, binned by a search on the edges.
-            k_bin = self._k_bin_edges
+            k_bin = self._k_bin_edges_count if fused else self._k_bin_edges
             cells = self._edge_args(domain.phi_edges) + self._edge_args(domain.z_edges)
         done = 0
         pending = 0
@@ -740,14 +773,24 @@ class OpenCLSampler:
                 event, k = queued.popleft()
                 event.wait()  # returns to Python: a pending signal handler runs here
                 ahead -= k
-            k_bin(
-                self._queue, (_round_up(-(-m // width), local),), (local,),
-                wx, wy, wz, self._params, *st, key, np.uint64(done), *cells, d_bins,
-            )  # fmt: skip
-            event = self._k_count(
-                self._queue, (COUNT_LANES,), (1,),
-                d_bins, np.uint32(m), np.uint32(-(-m // COUNT_LANES)), np.uint32(n_bins), d_hist,
-            )  # fmt: skip
+            if fused:
+                # FUSED_ROWS work-items (one per work-group), each sampling per_item vectors into its row.
+                n_vec = -(-m // width)
+                per_item = -(-n_vec // FUSED_ROWS)
+                event = k_bin(
+                    self._queue, (-(-n_vec // per_item),), (1,),
+                    wx, wy, wz, self._params, *st, key, np.uint64(done), *cells,
+                    np.uint32(m), np.uint32(per_item), np.uint32(n_bins), d_hist,
+                )  # fmt: skip
+            else:
+                k_bin(
+                    self._queue, (_round_up(-(-m // width), local),), (local,),
+                    wx, wy, wz, self._params, *st, key, np.uint64(done), *cells, d_bins,
+                )  # fmt: skip
+                event = self._k_count(
+                    self._queue, (COUNT_LANES,), (1,),
+                    d_bins, np.uint32(m), np.uint32(-(-m // COUNT_LANES)), np.uint32(n_bins), d_hist,
+                )  # fmt: skip
             queued.append((event, m))
             ahead += m
             done += m

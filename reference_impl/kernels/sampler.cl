@@ -531,6 +531,44 @@ __kernel void count_kernel(__global const uint *bins, const uint n, const uint p
         h[bins[j]] += 1u;
 }
 
+/* Sampling and counting in one pass, the histogram of a CPU device (OpenCLSampler.histogram, fused):
+ * work-item g takes the vectors [g per_item, (g + 1) per_item) of the launch's ceil(m / VW), samples and bins
+ * them as bin_kernel_vec (bin_edges_kernel_vec) and adds each bin into its own histogram row
+ * hist[g n_bins ...], without atomics (one row per work-item; the host sums the rows); lanes past the
+ * launch's m samples are not counted.  The same counts as bin_kernel_vec + count_kernel without the bin
+ * buffer's write and second pass (on a GPU those stay: there one row per work-item would need too many rows).
+ * The bins of FUSED_BATCH vectors go to a private buffer first and are counted from there: incrementing
+ * straight from the vector lanes (16 extracts and read-modify-writes per vector among the sampling arithmetic)
+ * measured 1.5x slower on pocl's CPU device than the two kernels, the batch about 5 % faster. */
+#define FUSED_BATCH 64u
+#if VW == 16
+#define VSTORE_BV vstore16
+#else
+#define VSTORE_BV vstore8
+#endif
+#define FUSED_LOOP(BINS) \
+    uint g = get_global_id(0); \
+    uint nv = (m + VW - 1u) / VW, full = m / VW; \
+    uint lo = g * per_item, hi = min(lo + per_item, nv); \
+    __global uint *h = hist + (size_t)g * n_bins; \
+    uint buf[VW * FUSED_BATCH]; \
+    for (uint i0 = lo; i0 < hi; i0 += FUSED_BATCH) { \
+        uint i1 = min(i0 + FUSED_BATCH, hi); \
+        for (uint i = i0; i < i1; ++i) \
+            VSTORE_BV(BINS, i - i0, buf); \
+        uint cnt = min(VW * i1, m) - VW * i0; \
+        for (uint k = 0; k < cnt; ++k) \
+            h[buf[k]] += 1u; \
+    }
+#define FUSED_ARGS const uint m, const uint per_item, const uint n_bins, __global uint *restrict hist
+
+__kernel void bin_count_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                                   __global const REAL *ST, const ulong key, const ulong first, const uint n_phi,
+                                   const uint n_z, FUSED_ARGS)
+{
+    FUSED_LOOP(CONVERT_BV(bin_sample_z(wx, wy, wz, P, ST, lane_z1(key, first, i), n_phi, n_z)))
+}
+
 /* ---------------------------------------------------------------- non-uniform cells --------- */
 /* Cell of x among the increasing edges e[0 .. n_edges - 1]: numpy's searchsorted(e, x, 'right') - 1
  * clipped to [0, n_edges - 2] (bsdfcheck.domain.Domain.cell_index), by a branch-free binary search
@@ -578,15 +616,12 @@ __kernel void bin_edges_kernel(const REAL wx, const REAL wy, const REAL wz, __co
     bins[i] = ok ? c : n_phi * (n_z_e - 1u);
 }
 
-/* bin_edges_kernel with VW samples per work-item: the samples in the vector lanes (bin_kernel_vec),
- * then the lookup lane by lane (edge_index: a few gathers; the tables are small and stay in cache). */
-__kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
-                                   __global const REAL *ST, const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
-                                   __global BV *bins)
+/* The lobe-adapted cells of bin_edges_kernel_vec, VW samples of vector i (bin_edges_count_kernel_vec). */
+INLINE BV edge_bins_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P, __global const REAL *ST,
+                        UV z1, EDGE_ARGS(phi), EDGE_ARGS(z))
 {
-    uint i = get_global_id(0);
     RV vx, vy, vz;
-    IV ok = sample_dir_z(wx, wy, wz, P, ST, lane_z1(key, first, i), &vx, &vy, &vz);
+    IV ok = sample_dir_z(wx, wy, wz, P, ST, z1, &vx, &vy, &vz);
     RV phi = phi_of(vx, vy);
     RV zc = CLAMPR(vz, R(-1.0), R(1.0));
     uint n_phi = n_phi_e - 1u, failed = n_phi * (n_z_e - 1u);
@@ -595,7 +630,27 @@ __kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, 
         uint c = EDGE_INDEX(zc[l], z) * n_phi + EDGE_INDEX(phi[l], phi);
         out[l] = ok[l] ? c : failed;
     }
-    bins[i] = out;
+    return out;
+}
+
+/* bin_edges_kernel with VW samples per work-item: the samples in the vector lanes (bin_kernel_vec),
+ * then the lookup lane by lane (edge_index: a few gathers; the tables are small and stay in cache). */
+__kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                                   __global const REAL *ST, const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
+                                   __global BV *bins)
+{
+    uint i = get_global_id(0);
+    bins[i] = edge_bins_vec(wx, wy, wz, P, ST, lane_z1(key, first, i), phi_e, n_phi_e, phi_lut, n_phi_lut,
+                            phi_scale, phi_fix, z_e, n_z_e, z_lut, n_z_lut, z_scale, z_fix);
+}
+
+/* bin_count_kernel_vec for non-uniform (lobe-adapted) cells. */
+__kernel void bin_edges_count_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                                         __global const REAL *ST, const ulong key, const ulong first,
+                                         EDGE_ARGS(phi), EDGE_ARGS(z), FUSED_ARGS)
+{
+    FUSED_LOOP(edge_bins_vec(wx, wy, wz, P, ST, lane_z1(key, first, i), phi_e, n_phi_e, phi_lut, n_phi_lut,
+                             phi_scale, phi_fix, z_e, n_z_e, z_lut, n_z_lut, z_scale, z_fix))
 }
 
 /* ---------------------------------------------------------------- pdf over cells ------------ */

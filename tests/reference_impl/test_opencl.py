@@ -232,17 +232,20 @@ def test_histogram_counts_and_chunking(precision: str) -> None:
     assert int(cl.histogram(np.array([0.0, 0.0, -1.0]), 1000, 1, domain)[-1]) == 1000
 
 
-def test_histogram_keeps_a_bounded_queue(monkeypatch) -> None:
+@pytest.mark.parametrize("fused", [True, False])
+def test_histogram_keeps_a_bounded_queue(monkeypatch, fused: bool) -> None:
     """At most IN_FLIGHT_SAMPLES are queued (the host waits for the oldest launches and returns to
-    Python between waits, where a SIGINT/SIGTERM handler runs); the counts stay the same."""
-    cl = OpenCLSampler(parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3}))
+    Python between waits, where a SIGINT/SIGTERM handler runs); the counts stay the same. Fused: each
+    launch is the one sample-and-count kernel; unfused: the bin kernel and its count kernel."""
+    cl = OpenCLSampler(parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3}), fused=fused)
     domain = sphere_domain(20, 10)
     wi = IncidentDirection(30, 0).vector
     chunk, launches = 1 << 16, 48
     reference = cl.histogram(wi, chunk * launches, 9, domain)
     monkeypatch.setattr(ob, "IN_FLIGHT_SAMPLES", 3 * chunk)
     events, not_done = [], []
-    count = cl._k_count
+    last_kernel = "_k_bin_count" if fused else "_k_count"  # the kernel whose event each launch waits on
+    count = getattr(cl, last_kernel)
 
     def recording_count(*args):
         # launches before the last 3 queued must be done before another one is enqueued
@@ -251,7 +254,7 @@ def test_histogram_keeps_a_bounded_queue(monkeypatch) -> None:
         events.append(count(*args))
         return events[-1]
 
-    monkeypatch.setattr(OpenCLSampler, "_k_count", property(lambda self: recording_count))
+    monkeypatch.setattr(OpenCLSampler, last_kernel, property(lambda self: recording_count))
     counts = cl.histogram(wi, chunk * launches, 9, domain, chunk=chunk)
     assert len(events) == launches and not_done == [0] * launches
     assert np.array_equal(counts, reference)
@@ -304,6 +307,37 @@ def test_vector_histogram_equals_scalar(material: dict, precision: str) -> None:
         a = vec.histogram(wi, 300_001, 21, domain, chunk=65_536)
         b = sca.histogram(wi, 300_001, 21, domain)
         assert np.array_equal(a, b), f"theta {theta}: {np.sum(np.abs(a - b))} samples moved"
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("material", MATERIALS, ids=_mid)
+def test_fused_histogram_equals_two_kernels(material: dict, precision: str) -> None:
+    """The fused sample-and-count kernels (a CPU device's default) give exactly the counts of the bin kernel and
+    its count kernel, on the sphere grid and on lobe-adapted edges, for sample counts and chunks that leave a
+    partial vector (n % VW != 0) and a last launch shorter than the others."""
+    from bsdfcheck.lobe_domain import lobe_domain
+
+    mat = parse_material(material)
+    fused = OpenCLSampler(mat, precision, fused=True)
+    two = OpenCLSampler(mat, precision, fused=False)
+    assert fused._fused and not two._fused
+    for theta in THETAS:
+        wi = _wi(theta)[0]
+        for domain in (sphere_domain(100, 50), lobe_domain(wi, 0.05, 0.2)):
+            for n, chunk in ((300_001, None), (100_003, 65_541)):
+                a = fused.histogram(wi, n, 21, domain, chunk=chunk)
+                b = two.histogram(wi, n, 21, domain, chunk=chunk)
+                assert int(a.sum()) == n and np.array_equal(a, b), f"theta {theta}, {domain.kind}, n {n}"
+
+
+def test_fused_is_the_cpu_default() -> None:
+    """A CPU device samples and counts in one kernel by default; the scalar reference kernel never fuses."""
+    mat = parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3})
+    cl = OpenCLSampler(mat)
+    assert cl._fused == (ob._kind(ob._device_state(cl.device)["device"]) == "cpu")
+    assert not OpenCLSampler(mat, vector=False)._fused
+    with pytest.raises(ValueError, match="vector"):
+        OpenCLSampler(mat, vector=False, fused=True)
 
 
 @pytest.mark.parametrize("material", MATERIALS, ids=_mid)
