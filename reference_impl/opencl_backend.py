@@ -7,11 +7,13 @@ and compiled twice: for one sample (``T = REAL``) and for ``VW`` samples in a ve
 (:func:`_kernel_source` inlines the two ``#include`` lines). :meth:`OpenCLSampler.histogram` draws its random
 numbers inside the kernel with a counter-based generator (splitmix64 of the seed and the sample
 index), so any ``n`` runs in constant memory and only the histogram bins leave the device
-(docs/math.md section 8). Each launch runs two kernels: ``bin_kernel_vec`` samples ``VW``
-directions per work-item in OpenCL vector types (pocl does not vectorize the scalar per-sample
-code itself, see sampler.cl) and stores one bin index per sample; ``count_kernel`` adds those into
-``COUNT_LANES`` private histogram rows without atomics, which the host sums. The scalar
-``bin_kernel`` (``vector=False``) gives the same counts and is the reference for the vector one.
+(docs/math.md section 8). The samples are computed ``VW`` per work-item in OpenCL vector types (pocl does
+not vectorize the scalar per-sample code itself, see sampler.cl). On a CPU device each launch is one kernel,
+``bin_count_kernel_vec``: ``FUSED_ROWS`` work-items, each sampling a contiguous part of the launch and
+counting it into its own histogram row without atomics. Elsewhere (``fused=False``, a GPU) each launch runs
+two kernels: ``bin_kernel_vec`` stores one bin index per sample and ``count_kernel`` adds those into
+``COUNT_LANES`` private rows. The host sums the rows; both give the same counts. The scalar
+``bin_kernel`` (``vector=False``) gives the same counts too and is the reference for the vector one.
 :meth:`OpenCLSampler.sample` takes explicit random numbers and is used to test the kernel against
 the oracle.
 
