@@ -400,6 +400,31 @@ def _run_in_worker(task: Task, token: int, progress: bool = False) -> CheckResul
     return run_task(task, worker_memo(), progress=report)
 
 
+def exited_workers(procs: dict[int, Any]) -> set[int]:
+    """The pids in ``procs`` (worker ``multiprocessing.Process`` objects by pid) of the processes that
+    have exited, whether or not anything has reaped them: an exit code already read, or a sentinel
+    that is ready (a spawned worker's sentinel is a pipe whose write end only the worker holds; a
+    forked worker's is the pipe on which the fork server writes its exit status). Nothing is read
+    from the sentinels (``connection.wait`` with no timeout only polls them): the pool's manager
+    thread, which waits on them too and reads the status when it joins the workers, still gets it."""
+    from multiprocessing.connection import wait as ready
+
+    done, sentinels = set(), {}
+    for pid, proc in list(procs.items()):
+        popen = getattr(proc, "_popen", None)
+        if popen is None:
+            continue
+        if popen.returncode is not None:
+            done.add(pid)
+            continue
+        with contextlib.suppress(ValueError):  # a closed process object
+            sentinels[proc.sentinel] = pid
+    if sentinels:
+        with contextlib.suppress(OSError, ValueError):
+            done.update(sentinels[s] for s in ready(list(sentinels), timeout=0))
+    return done
+
+
 def _death(exitcode: int | None) -> str:
     if exitcode is None:
         return "worker process died"
@@ -528,11 +553,49 @@ class WorkerPool(Executor):
             return
         deadline = time.monotonic() + self.grace_s
         while time.monotonic() < deadline:
-            if self.exitcode(pid) is not None:
+            if self.exitcode(pid) is not None or pid in self.exited():
                 return
             time.sleep(0.05)
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
+
+    def exited(self) -> set[int]:
+        """The pids of this pool's workers that have exited, reaped or not (:func:`exited_workers`).
+        Workers of the pools :meth:`replace` dropped are not included."""
+        return exited_workers(getattr(self._pool, "_processes", None) or {})
+
+    def broken(self) -> bool:
+        """Whether the pool has reported itself broken (its manager thread saw a worker die)."""
+        return bool(getattr(self._pool, "_broken", False))
+
+    def stop_after_death(self, dead: Iterable[int]) -> tuple[set[int], bool]:
+        """End a pool whose workers ``dead`` died without the pool noticing: stop the other workers
+        (SIGTERM, so that they stop their ``exec:`` programs; SIGKILL after :attr:`grace_s`), then end
+        the result reads (:meth:`PoolParts.end_result_reads`) so that the manager thread marks the pool
+        broken and fails its futures. Returns the pids it stopped and whether the manager ended.
+
+        A worker killed while it writes its result (a message over 16 KiB goes out as its length,
+        then its bytes) leaves the manager thread reading bytes that never come; until every write
+        end of the result pipe is closed it sees no end of file, and each live worker holds one (it
+        may also wait for the queue's write lock, which the dead worker held). No worker is started
+        meanwhile: the caller submits nothing, and the manager, blocked, adjusts nothing.
+        """
+        parts = PoolParts.of(self)
+        dead = set(dead)
+        others = {pid: proc for pid, proc in parts.processes.items() if pid not in dead}
+        for proc in others.values():
+            with contextlib.suppress(Exception):
+                proc.terminate()
+        for limit, last in ((self.grace_s, False), (1.0, True)):
+            deadline = time.monotonic() + limit
+            while set(others) - exited_workers(others) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if last:
+                break
+            for pid in set(others) - exited_workers(others):
+                with contextlib.suppress(Exception):
+                    others[pid].kill()
+        return set(others), parts.end_result_reads()
 
     def replace(self) -> None:
         """Drop the (broken) pool and start a fresh one."""
@@ -769,6 +832,16 @@ class _Scheduler:
     """The bounded-window loop of :func:`run_tasks` on a non-serial executor."""
 
     poll_s = 0.1
+    #: Seconds a worker of a :class:`WorkerPool` may lie dead before its pool reports itself broken;
+    #: past them the run treats it as the crash it is (:meth:`_check_deaths`). A pool's manager thread
+    #: wakes on a worker's exit at once (it waits on the workers' sentinels) and marks the pool broken
+    #: first thing: milliseconds, a few hundred on a loaded machine where the thread waits for a CPU
+    #: and the GIL. The only exits a healthy pool does not report are a worker that ends after its
+    #: ``max_tasks_per_child`` (not used here; its manager drops it from the pool as it reads the
+    #: worker's last message, equally fast) and the exits at shutdown (after this loop). 3 s is ten
+    #: times the slow case, and what a dead worker the pool cannot see costs the run once (the
+    #: ``_recover`` wait for exit codes allows the same).
+    death_grace_s = 3.0
 
     def __init__(self, tasks: list[Task], executor: Executor, on_result: Callable[[CheckResult], None] | None,
                  window: int, on_progress: Callable[[int], None] | None = None,
@@ -796,6 +869,11 @@ class _Scheduler:
         self.index_of: dict[int, int] = {}  # token -> task index, while it is in flight
         self.running: dict[int, tuple[int, float]] = {}  # token -> (worker pid, start time)
         self.timed_out: set[int] = set()
+        self.dead_since: dict[int, float] = {}  # worker pid -> when first seen dead, its pool not broken
+        self.unreported: set[int] = set()  # the pids of those dead longer than death_grace_s (the crash to charge)
+        self.stopped: set[int] = set()  # the pids of the other workers this loop stopped because of them
+        #: How often a dead worker that its pool did not report ended the pool (for tests).
+        self.unreported_deaths = 0
         self.results: dict[int, CheckResult] = {}
         self.emitted = 0
         self.tokens = itertools.count()
@@ -919,7 +997,9 @@ class _Scheduler:
     def _check_timeouts(self) -> None:
         pool = self.pool
         limit = pool.task_timeout if pool is not None else None
-        if pool is None or limit is None:
+        if pool is None or limit is None or self.dead_since:
+            # With a dead worker the pool has not reported, the others may wait for the result queue's
+            # lock it held: their tasks run again on the next pool (with a fresh time limit).
             return
         now = time.monotonic()
         for token, (pid, t0) in list(self.running.items()):
@@ -943,6 +1023,41 @@ class _Scheduler:
             self._learn(i, r.runtime_s)
         return lost
 
+    def _check_deaths(self) -> bool:
+        """Watch for a worker that died without its pool noticing; ``True`` if one ended the pool.
+
+        A worker killed while it writes its result (a ``--task-timeout`` kill as the task ends, the
+        OOM killer, a segfault in an adapter's thread, a user's SIGKILL) leaves the pool's manager
+        thread reading the rest of a message that never comes (:meth:`WorkerPool.stop_after_death`):
+        no future completes and the pool never breaks. A worker dead for :attr:`death_grace_s` while
+        its pool is not broken is that crash: the pool is ended, the task the worker ran is charged
+        with its death (:meth:`_recover`, as any crash's) and the other lost tasks run again on a new
+        pool, with their own seeds (the same results).
+        """
+        pool = self.pool
+        if pool is None or pool.broken():
+            self.dead_since.clear()
+            return False
+        now = time.monotonic()
+        self.dead_since = {pid: self.dead_since.get(pid, now) for pid in pool.exited()}
+        if not any(now - t >= self.death_grace_s for t in self.dead_since.values()):
+            return False
+        self.unreported = set(self.dead_since)
+        self.unreported_deaths += 1
+        self.stopped, ended = pool.stop_after_death(self.unreported)
+        self._recover([] if ended else self._abandon())
+        return True
+
+    def _abandon(self) -> list[tuple[int, int]]:
+        """The manager thread of an ended pool is still blocked (a worker the kernel did not kill keeps
+        its write end): keep the results that came, and count the other tasks in flight as lost."""
+        lost = self._collect([f for f in self.inflight if f.done()])
+        for fut, (i, token) in list(self.inflight.items()):
+            del self.inflight[fut]
+            self.index_of.pop(token, None)
+            lost.append((i, token))
+        return lost
+
     def _recover(self, lost: list[tuple[int, int]]) -> None:
         """The pool broke: charge the crash, resubmit the rest, replace the pool."""
         # Every future of a broken pool completes (with a result or BrokenProcessPool) promptly.
@@ -960,10 +1075,13 @@ class _Scheduler:
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and any(self.pool.exitcode(pid) is None for pid, _ in self.running.values()):
             time.sleep(0.05)
+        # The workers that died (a SIGTERM is the pool's stop of the others, unless the worker died of it
+        # unnoticed) and the workers that timed out; not the ones this loop stopped after a death.
         dead = {}
         for token, (pid, _t0) in self.running.items():
             code = self.pool.exitcode(pid)
-            if token in self.timed_out or (code is not None and code != -signal.SIGTERM):
+            if (token in self.timed_out or pid in self.unreported
+                    or (code is not None and code != -signal.SIGTERM and pid not in self.stopped)):
                 dead[token] = code
         alone = len(lost) == 1
         retry = []
@@ -994,6 +1112,9 @@ class _Scheduler:
             self.todo.extendleft(sorted(retry, reverse=True))
         self.running.clear()
         self.timed_out.clear()
+        self.dead_since.clear()
+        self.unreported.clear()
+        self.stopped.clear()
         self.warm.clear()  # the new pool's workers have set up nothing
         self.last_start.clear()
         self.pool.replace()
@@ -1015,7 +1136,9 @@ class _Scheduler:
                 done, _ = wait(list(self.inflight), timeout=self.poll_s, return_when=FIRST_COMPLETED)
                 self._note_starts()
                 lost = self._collect(done)
-                self._check_timeouts()
+                ended = not lost and self._check_deaths()  # a dead worker the pool did not report
+                if not ended:
+                    self._check_timeouts()
                 if lost:
                     self._recover(lost)
                 self._emit()

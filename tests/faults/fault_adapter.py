@@ -55,8 +55,9 @@ SPLIT_MESSAGE = 16384
 def tear_results(marker: str) -> None:
     """From now on this process writes the first message of over :data:`SPLIT_MESSAGE` bytes (its
     task's result, on the pool's result queue) in part: its length and half its bytes, then it
-    creates the file ``marker`` and sleeps. That is the pipe a worker killed between or within those
-    writes leaves (SIGTERM from the parent on Ctrl-C): a reader of the message waits for the rest."""
+    creates the file ``marker`` (holding this process's pid) and sleeps. That is the pipe a worker
+    killed between or within those writes leaves (SIGTERM from the parent on Ctrl-C, a task timeout,
+    the OOM killer): a reader of the message waits for the rest."""
     send = connection.Connection._send_bytes
 
     def torn(self, buf):
@@ -64,8 +65,10 @@ def tear_results(marker: str) -> None:
         if len(data) > SPLIT_MESSAGE:
             self._send(struct.pack("!i", len(data)))
             self._send(data[: len(data) // 2])
-            Path(marker).write_text("torn")
-            time.sleep(1000)  # the parent's SIGTERM ends this worker here
+            tmp = Path(f"{marker}.{os.getpid()}")
+            tmp.write_text(str(os.getpid()))
+            tmp.replace(marker)  # whole: a reader never sees an empty file
+            time.sleep(1000)  # a signal (the parent's, the test's) ends this worker here
         return send(self, buf)
 
     connection.Connection._send_bytes = torn

@@ -3,6 +3,7 @@ groups, a closed stdout, seeds, and inputs the reference cannot handle."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -312,3 +313,188 @@ def test_task_seeds_do_not_depend_on_the_material_files_folder(tmp_path):
     assert seed("@other.xml") != seed("@bsdf.xml")
     plain = Task("reference", {}, "ggx:alpha=0.2", (45.0, 30.0), "chi2", 1000, 0, 0.01)
     assert plain.seed_key == plain.key == "reference|ggx:alpha=0.2|45.0,30.0|chi2"
+
+
+# --- a worker that dies while it writes its result ------------------------------------------
+# The faulty adapter for alpha=0.3 tears its worker's result message (tests/faults/fault_adapter.py,
+# tear_results): the length and half the bytes, then the worker waits, holding the result queue's
+# write lock. A worker killed there (the OOM killer, a SIGKILL, a --task-timeout kill landing as the
+# task ends) leaves the pool's manager thread reading the rest of a message that never comes; the live
+# workers and this process hold write ends of the pipe, so it never sees EOF and the pool never breaks.
+TORN_MATS = ("--material", "ggx:alpha=0.3", "--material", "ggx:alpha=0.5", "--material", "ggx:alpha=0.7",
+             "--material", "ggx:alpha=0.9")
+
+
+def _torn_run(tmp_path: Path, *extra: str, kill: bool) -> tuple[int, str, str, dict, float]:
+    """Run the four chi2 checks of :data:`TORN_MATS` with the alpha=0.3 task's worker tearing its result;
+    with ``kill`` SIGKILL that worker once it has torn it. Returns the exit code, stdout, stderr, the
+    results JSON and the seconds from the tear to the exit. A run that has not exited 90 s after the tear
+    gets SIGABRT (its threads' stacks, PYTHONFAULTHANDLER) and the test fails with them."""
+    marker, out = tmp_path / "torn", tmp_path / "r.json"
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "GITHUB_ACTIONS": "", "PYTHONFAULTHANDLER": "1",
+           "FAULT": "init-torn", "FAULT_ALPHA": "0.3", "FAULT_MARKER": str(marker)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bsdfcheck", "check", "--adapter", FAULTY, *TORN_MATS, "--samples", "2e4",
+         "--checks", "chi2", "--no-progress", "--json", str(out), *extra],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)  # its own group: a hung run's workers and fork server can be killed with it
+    try:
+        deadline = time.monotonic() + 120
+        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not marker.exists():
+            proc.kill()
+            pytest.fail("no worker tore its result:\n" + "".join(proc.communicate()))
+        torn_at = time.monotonic()
+        if kill:
+            os.kill(int(marker.read_text()), signal.SIGKILL)
+        try:
+            stdout, stderr = proc.communicate(timeout=90)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # the stacks of the hung run (faulthandler), then fail
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(30)
+            os.killpg(proc.pid, signal.SIGKILL)  # its workers hold its stdout and stderr open
+            stdout, stderr = proc.communicate(timeout=30)
+            pytest.fail(f"the run did not exit within 90 s of the torn result; its output and stacks:\n{stdout}\n"
+                        f"{stderr[-20000:]}")
+        waited = time.monotonic() - torn_at
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # what is left of its group (a worker of a failed run)
+        proc.wait()
+    return proc.returncode, stdout, stderr, json.loads(out.read_text()), waited
+
+
+def _clean_results(tmp_path: Path) -> dict[str, dict]:
+    """The four checks without the fault (in-process), by material."""
+    out = tmp_path / "clean.json"
+    proc = run_cli("check", "--adapter", FAULTY, *TORN_MATS, "--samples", "2e4", "--checks", "chi2",
+                   "--no-progress", "--json", str(out), env={"FAULT": ""})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return {r["material_spec"]: r for r in json.loads(out.read_text())["results"]}
+
+
+def _assert_the_others_are_the_clean_results(tmp_path: Path, data: dict) -> None:
+    clean = _clean_results(tmp_path)
+    others = [r for r in data["results"] if r["material_spec"] != "ggx:alpha=0.3"]
+    assert len(others) == 3
+    for r in others:  # re-run on the new pool with the same seeds: the same results
+        c = clean[r["material_spec"]]
+        assert r["status"] == "passed", r
+        assert (r["seed"], r["statistic"], r["p_value"]) == (c["seed"], c["statistic"], c["p_value"])
+
+
+def test_a_worker_killed_while_writing_its_result_is_a_crash_not_a_hang(tmp_path):
+    """``--jobs 2``: the worker that tore its result is SIGKILLed while the other lives (and waits for
+    the result queue's lock the dead one held). The run notices the dead worker its pool never reported,
+    stops the pool and re-runs the lost tasks; the torn task is the crash it is (exit code 3)."""
+    code, stdout, stderr, data, waited = _torn_run(tmp_path, "--jobs", "2", kill=True)
+    assert code == 3, stdout + stderr
+    assert "Traceback" not in stderr, stderr
+    assert waited < 60, waited
+    by = {r["material_spec"]: r for r in data["results"]}
+    assert len(by) == 4 and not data["interrupted"]
+    bad = by["ggx:alpha=0.3"]
+    assert bad["status"] == "error", bad
+    assert bad["reason"] == ("adapter error: worker process died (signal 9, SIGKILL) while running chi2 for "
+                             f"ggx:alpha=0.3 wi=(45,30) (adapter '{FAULTY}'); the other results are kept")
+    _assert_the_others_are_the_clean_results(tmp_path, data)
+
+
+def test_a_task_timeout_that_kills_a_worker_writing_its_result_is_a_timeout_not_a_hang(tmp_path):
+    """``--task-timeout`` (one worker: nothing else shares its pool, so the timeout of the torn task is
+    the only one that can expire): the timeout kills the worker inside the write of its result. The run
+    reports the timeout and runs the other tasks on a new pool."""
+    code, stdout, stderr, data, waited = _torn_run(tmp_path, "--task-timeout", "20", kill=False)
+    assert code == 3, stdout + stderr
+    assert "Traceback" not in stderr, stderr
+    assert waited < 80, waited
+    by = {r["material_spec"]: r for r in data["results"]}
+    assert len(by) == 4 and not data["interrupted"]
+    bad = by["ggx:alpha=0.3"]
+    assert bad["status"] == "error" and "exceeded --task-timeout 20 s" in bad["reason"], bad
+    _assert_the_others_are_the_clean_results(tmp_path, data)
+
+
+def _tasks(adapter: str, alphas: tuple[float, ...]) -> list[Task]:
+    from bsdfcheck.plans import plan_from_dict
+
+    plan = plan_from_dict({"adapter": adapter, "materials": [f"ggx:alpha={a}" for a in alphas], "wi": [[45, 30]],
+                           "checks": ["chi2"], "samples": 10000, "seed": 3})
+    return plan.tasks()
+
+
+def test_a_pool_that_reports_its_deaths_never_trips_the_watch_for_unreported_ones(monkeypatch):
+    """A run on a healthy pool, and one whose worker segfaults (the pool reports that itself), end
+    without the watch for dead workers the pool did not report (_Scheduler._check_deaths): the normal
+    exits at shutdown come after the loop, and a reported crash is recovered the way it always was."""
+    from bsdfcheck.executor import WorkerPool, _Scheduler
+
+    for fault, alphas in (("", (0.5, 0.7, 0.9)), ("sample-segv", (0.3, 0.5, 0.7, 0.9))):
+        monkeypatch.setenv("FAULT", fault)
+        monkeypatch.setenv("FAULT_ALPHA", "0.3")
+        tasks = _tasks(FAULTY, alphas)
+        pool = WorkerPool(2, threads=1)
+        try:
+            sched = _Scheduler(tasks, pool, None, 3)
+            results = sched.run()
+        finally:
+            pool.shutdown()
+        assert sched.unreported_deaths == 0
+        for r in results:
+            if r.material_spec == "ggx:alpha=0.3":
+                assert r.status == "error" and "signal 11" in r.reason, r.reason
+            else:
+                assert r.status == "passed", r.reason
+        assert not pool.exited()  # the pool's workers at the end of the run: the new pool's, all alive
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_a_retiring_worker_leaves_its_pool_well_within_the_grace():
+    """A worker that ends after ``max_tasks_per_child`` tasks (WorkerPool does not set it) is dropped from
+    its pool's processes as the manager reads its last message: it never lies dead in the pool for
+    anything like the grace after which the run treats a dead worker as a crash."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from bsdfcheck.executor import _Scheduler, exited_workers, worker_context
+
+    ex = ProcessPoolExecutor(2, mp_context=worker_context(), max_tasks_per_child=1)
+    first_dead: dict[int, float] = {}
+    longest = 0.0
+    try:
+        futs = [ex.submit(_square, i) for i in range(12)]
+        while not all(f.done() for f in futs):
+            now = time.monotonic()
+            for pid in exited_workers(ex._processes):
+                longest = max(longest, now - first_dead.setdefault(pid, now))
+            time.sleep(0.005)
+        assert [f.result() for f in futs] == [i * i for i in range(12)]
+    finally:
+        ex.shutdown()
+    assert longest < _Scheduler.death_grace_s / 3, longest
+
+
+def test_exited_workers_sees_a_killed_worker_without_reaping_it():
+    from bsdfcheck.executor import WorkerPool
+
+    pool = WorkerPool(2, threads=1)
+    try:
+        pids = {pool.submit(os.getpid).result(timeout=120) for _ in range(4)}
+        assert pids and not pool.exited()
+        victim = min(pids)
+        os.kill(victim, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while victim not in pool.exited() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert victim in pool.exited() and pool.exited() <= pids
+        deadline = time.monotonic() + 30
+        while pool.exitcode(victim) is None and time.monotonic() < deadline:  # the pool's manager reaps it
+            time.sleep(0.02)
+        assert pool.broken() and pool.exitcode(victim) == -signal.SIGKILL  # the status was left to it
+    finally:
+        pool.shutdown()
