@@ -654,7 +654,9 @@ class PoolParts:
         reaps the dead workers and returns. The join is bounded all the same: the manager may only
         reap dead processes by then, but a worker the kernel cannot kill would keep its write end.
         Nothing writes to the pipe after the workers are gone: the pool is shut down (no worker
-        is started after ``shutdown()``)."""
+        is started after ``shutdown()``), or, in the middle of a run
+        (:meth:`WorkerPool.stop_after_death`), nothing is submitted to it and its manager thread,
+        blocked in the read, starts none."""
         for writer in self.writers:
             with contextlib.suppress(OSError):
                 writer.close()
@@ -782,7 +784,8 @@ def run_tasks(
     finished at any time, so memory does not grow with the plan; they are handed out longest first
     (:func:`longest_first`). ``on_result`` is called in task order. On a :class:`WorkerPool` a worker that
     dies (or a task that exceeds its timeout) turns only its own task into an error result; the pool is
-    replaced and the unfinished tasks are resubmitted. A worker death that cannot be charged to one task
+    replaced and the unfinished tasks are resubmitted (a worker killed while it wrote its result, which the
+    pool never reports, too: ``_Scheduler._check_deaths``). A worker death that cannot be charged to one task
     puts the tasks it may have hit on probation: they are retried one at a time, and a task that crashes its
     worker twice is reported as an error (no task is retried more than once). On a plain executor a broken
     pool turns each lost task into an error result. An executor with a ``run_tasks(tasks, on_result,
