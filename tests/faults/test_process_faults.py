@@ -498,3 +498,41 @@ def test_exited_workers_sees_a_killed_worker_without_reaping_it():
         assert pool.broken() and pool.exitcode(victim) == -signal.SIGKILL  # the status was left to it
     finally:
         pool.shutdown()
+
+
+@pytest.mark.parametrize("method", ["forkserver", "spawn"])
+def test_a_pool_that_cannot_see_a_torn_death_is_ended_by_stop_after_death(tmp_path, method):
+    """The pool's view of a worker killed inside the write of its result: the worker has exited, the
+    pool is not broken and the task's future never completes. stop_after_death stops the other worker
+    and ends the result reads: the pool breaks and every future completes."""
+    import multiprocessing
+    from concurrent.futures.process import BrokenProcessPool
+
+    from bsdfcheck.executor import WorkerPool
+    from bsdfcheck.runner import stop_executor
+    from tests.faults.fault_adapter import torn_result
+
+    if method not in multiprocessing.get_all_start_methods():
+        pytest.skip(f"no {method} on this platform")
+    marker = tmp_path / "torn"
+    pool = WorkerPool(2, threads=1, start_method=method)
+    try:
+        torn = pool.submit(torn_result, str(marker))
+        deadline = time.monotonic() + 120
+        while not marker.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        victim = int(marker.read_text())
+        other = pool.submit(time.sleep, 1000)  # the other worker lives
+        os.kill(victim, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while victim not in pool.exited() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(1.0)  # what the pool does with the death on its own: nothing
+        assert pool.exited() == {victim} and not pool.broken() and not torn.done() and not other.done()
+        stopped, ended = pool.stop_after_death({victim})
+        assert ended and pool.broken() and len(stopped) == 1 and victim not in stopped
+        assert isinstance(torn.exception(timeout=0), BrokenProcessPool)
+        assert isinstance(other.exception(timeout=0), BrokenProcessPool)
+        assert pool.exitcode(victim) == -signal.SIGKILL and pool.exitcode(stopped.pop()) == -signal.SIGTERM
+    finally:  # a failed test leaves no worker or blocked manager thread behind
+        stop_executor(pool)
