@@ -176,8 +176,10 @@ class JobRunner:
 
     def cancel(self, job_id: int) -> str:
         """Cancel a job: a queued one becomes ``cancelled`` at once (and never runs); a running one gets
-        its stop flag and becomes ``cancelled`` at its next check boundary. Returns the status now
-        (``cancelled`` or ``running``).
+        its stop flag and becomes ``cancelled`` at its next check boundary. Returns ``cancelled`` for a
+        job cancelled while queued, ``running`` for a running job whose flag this call set: that job
+        may have reached its boundary and become ``cancelled`` already (a check can take ~0.02 s, less
+        than the status read after the flag), and the cancel was accepted all the same.
 
         Raises
         ------
@@ -201,9 +203,13 @@ class JobRunner:
         with Session(db.get_engine(self.url)) as s:
             row = s.get(db.JobRow, job_id)
             status = None if row is None else row.status
+            started = None if row is None else row.started
         if status is None:
             raise KeyError(job_id)
-        if status != "running" or stop is None:
+        # A job that ran and is cancelled now, whose flag this runner held: stopped by this call's flag
+        # (or a concurrent cancel's), between the flag and the read above.
+        stopped_by_flag = status == "cancelled" and started is not None
+        if stop is None or not (status == "running" or stopped_by_flag):
             raise JobCancelError(job_id, status)
         return "running"
 
