@@ -418,13 +418,14 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
         job_id = await run_in_threadpool(jobs.submit, p.project_id, req)
         return JSONResponse({"id": job_id, "status": "queued", "url": f"/api/v1/jobs/{job_id}"}, status_code=202)
 
-    def job_json(j: Any, project: str) -> dict[str, Any]:
+    def job_json(j: Any, project: str, cancels: frozenset[int]) -> dict[str, Any]:
+        """A job row as JSON; ``cancels``: :meth:`JobRunner.cancels_requested`, taken before the row was read."""
         return {"id": j.id, "project": project, "status": j.status, "done": j.done, "total": j.total,
                 "run": j.run_id, "run_url": pages.run_url(project, j.run_id) if j.run_id else None,
                 "error": j.error, "request": j.request, "created": j.created.isoformat() if j.created else None,
                 "started": j.started.isoformat() if j.started else None,
                 "finished": j.finished.isoformat() if j.finished else None,
-                "cancel_requested": j.status == "running" and jobs.cancel_requested(j.id),
+                "cancel_requested": j.status == "running" and j.id in cancels,
                 "url": f"/api/v1/jobs/{j.id}"}
 
     def load_job(request: Request, job_id: int, need: str) -> tuple[Principal, Project]:
@@ -451,18 +452,20 @@ def create_app(db_url: str, config: ServiceConfig | None = None) -> Any:
         where = [db.JobRow.project_id == proj.id]
         if wanted is not None:
             where.append(db.JobRow.status.in_(wanted))
+        cancels = jobs.cancels_requested()  # before the rows (JobRunner.cancels_requested)
         with Session(engine) as s:
             rows = s.scalars(select(db.JobRow).where(*where).order_by(db.JobRow.created.desc(), db.JobRow.id.desc())
                              .limit(limit).offset(max(offset, 0))).all()
             total = s.scalar(select(func.count()).select_from(db.JobRow).where(*where)) or 0
-            listed = [job_json(j, proj.name) for j in rows]
+            listed = [job_json(j, proj.name, cancels) for j in rows]
         return {"project": proj.name, "total": total, "jobs": listed}
 
     def job_now(job_id: int, project: str) -> dict[str, Any]:
         """:func:`job_json` of the job's row as it is now (404 if it is gone)."""
+        cancels = jobs.cancels_requested()  # before the row (JobRunner.cancels_requested)
         with Session(engine) as s:
             j = s.get(db.JobRow, job_id)
-            job = None if j is None else job_json(j, project)
+            job = None if j is None else job_json(j, project, cancels)
         if job is None:
             raise HTTPException(404, "not found")
         return job

@@ -169,10 +169,17 @@ class JobRunner:
             self._pool.submit(self.run_job, job_id, project_id, req)
         return job_id
 
-    def cancel_requested(self, job_id: int) -> bool:
-        """Whether a cancel of this job was accepted and the job (held by this runner) has not ended yet."""
+    def cancels_requested(self) -> frozenset[int]:
+        """The jobs (held by this runner) whose cancel was accepted and that have not ended yet, as one snapshot.
+
+        Take it before reading the job rows it is shown with (a job's ``cancel_requested`` is its row's
+        ``running`` and its id here): :meth:`run_job` records a job's final status before the job leaves
+        this set, so a row read after the snapshot that still says ``running`` is of a job that has not
+        ended, and one that has ended shows its final status. Checked per row after the read instead, a
+        job that ended in between showed ``running`` with no cancel requested.
+        """
         with self._lock:
-            return self._why.get(job_id) == "cancel" and job_id in self._stops
+            return frozenset(j for j, why in self._why.items() if why == "cancel" and j in self._stops)
 
     def cancel(self, job_id: int) -> str:
         """Cancel a job: a queued one becomes ``cancelled`` at once (and never runs); a running one gets

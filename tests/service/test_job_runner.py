@@ -76,7 +76,7 @@ def test_a_running_job_that_stops_before_the_status_read_is_an_accepted_cancel(r
 def test_a_running_job_keeps_running_until_its_boundary(runner):
     job_id = _job(runner, "running", started=True)
     runner._stops[job_id] = flag = threading.Event()
-    assert runner.cancel(job_id) == "running" and flag.is_set() and runner.cancel_requested(job_id)
+    assert runner.cancel(job_id) == "running" and flag.is_set() and job_id in runner.cancels_requested()
     assert _status(runner, job_id) == "running"
 
 
@@ -105,3 +105,28 @@ def test_a_job_that_ended_or_runs_elsewhere_is_refused(runner, status, started, 
 def test_no_such_job(runner):
     with pytest.raises(KeyError):
         runner.cancel(12345)
+
+
+def test_a_job_records_its_final_status_before_it_leaves_the_cancels_requested(runner):
+    # The API shows cancel_requested = (row says running) and (job in a snapshot taken before the row
+    # is read); that is consistent only if a job writes its final status while it is still in the set.
+    from bsdfcheck.service.jobs import parse_job_request
+
+    req = parse_job_request({"adapter": "reference", "materials": ["ggx:alpha=0.3"], "wi": [[30, 0], [45, 0]],
+                             "checks": ["chi2"], "samples": 2000, "seed": 3, "options": {"grid": "8x4"}},
+                            runner.cfg)
+    job_id = _job(runner, "queued", started=False)
+    runner._stops[job_id] = threading.Event()
+    update, final = runner._update, []
+
+    def update_and_watch(jid: int, **values) -> None:
+        update(jid, **values)
+        if "total" in values:  # the job has started: the cancel arrives now
+            assert runner.cancel(jid) == "running"
+        if values.get("status") in ("done", "failed", "cancelled"):
+            final.append((values["status"], jid in runner.cancels_requested()))
+
+    runner._update = update_and_watch  # type: ignore[method-assign]
+    runner.run_job(job_id, 1, req)
+    assert final == [("cancelled", True)]  # written while the job was still a requested cancel
+    assert job_id not in runner.cancels_requested() and _status(runner, job_id) == "cancelled"
