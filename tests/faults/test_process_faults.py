@@ -386,18 +386,25 @@ def _assert_the_others_are_the_clean_results(tmp_path: Path, data: dict) -> None
         assert (r["seed"], r["statistic"], r["p_value"]) == (c["seed"], c["statistic"], c["p_value"])
 
 
-def test_a_worker_killed_while_writing_its_result_is_a_crash_not_a_hang(tmp_path):
-    """``--jobs 2``: the worker that tore its result is SIGKILLed while the other lives (and waits for
-    the result queue's lock the dead one held). The run notices the dead worker its pool never reported,
-    stops the pool and re-runs the lost tasks; the torn task is the crash it is (exit code 3)."""
-    code, stdout, stderr, data, waited = _torn_run(tmp_path, "--jobs", "2", kill=True)
+def _torn_run_ended(tmp_path, *args: str, kill: bool, bound_s: float) -> tuple[dict, dict]:
+    """A :func:`_torn_run` that ended within ``bound_s`` with exit code 3, no traceback and all four results;
+    its JSON and the torn task's result (an error)."""
+    code, stdout, stderr, data, waited = _torn_run(tmp_path, *args, kill=kill)
     assert code == 3, stdout + stderr
     assert "Traceback" not in stderr, stderr
-    assert waited < 60, waited
+    assert waited < bound_s, waited
     by = {r["material_spec"]: r for r in data["results"]}
     assert len(by) == 4 and not data["interrupted"]
     bad = by["ggx:alpha=0.3"]
     assert bad["status"] == "error", bad
+    return data, bad
+
+
+def test_a_worker_killed_while_writing_its_result_is_a_crash_not_a_hang(tmp_path):
+    """``--jobs 2``: the worker that tore its result is SIGKILLed while the other lives (and waits for
+    the result queue's lock the dead one held). The run notices the dead worker its pool never reported,
+    stops the pool and re-runs the lost tasks; the torn task is the crash it is (exit code 3)."""
+    data, bad = _torn_run_ended(tmp_path, "--jobs", "2", kill=True, bound_s=60)
     assert bad["reason"] == ("adapter error: worker process died (signal 9, SIGKILL) while running chi2 for "
                              f"ggx:alpha=0.3 wi=(45,30) (adapter '{FAULTY}'); the other results are kept")
     _assert_the_others_are_the_clean_results(tmp_path, data)
@@ -407,14 +414,8 @@ def test_a_task_timeout_that_kills_a_worker_writing_its_result_is_a_timeout_not_
     """``--task-timeout`` (one worker: nothing else shares its pool, so the timeout of the torn task is
     the only one that can expire): the timeout kills the worker inside the write of its result. The run
     reports the timeout and runs the other tasks on a new pool."""
-    code, stdout, stderr, data, waited = _torn_run(tmp_path, "--task-timeout", "20", kill=False)
-    assert code == 3, stdout + stderr
-    assert "Traceback" not in stderr, stderr
-    assert waited < 80, waited
-    by = {r["material_spec"]: r for r in data["results"]}
-    assert len(by) == 4 and not data["interrupted"]
-    bad = by["ggx:alpha=0.3"]
-    assert bad["status"] == "error" and "exceeded --task-timeout 20 s" in bad["reason"], bad
+    data, bad = _torn_run_ended(tmp_path, "--task-timeout", "20", kill=False, bound_s=80)
+    assert "exceeded --task-timeout 20 s" in bad["reason"], bad
     _assert_the_others_are_the_clean_results(tmp_path, data)
 
 
