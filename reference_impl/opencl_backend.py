@@ -9,7 +9,7 @@ numbers inside the kernel with a counter-based generator (splitmix64 of the seed
 index), so any ``n`` runs in constant memory and only the histogram bins leave the device
 (docs/math.md section 8). The samples are computed ``VW`` per work-item in OpenCL vector types (pocl does
 not vectorize the scalar per-sample code itself, see sampler.cl). On a CPU device each launch is one kernel,
-``bin_count_kernel_vec``: ``FUSED_ROWS`` work-items, each sampling a contiguous part of the launch and
+``bin_count_kernel_vec``: :func:`fused_rows` work-items, each sampling a contiguous part of the launch and
 counting it into its own histogram row without atomics. Elsewhere (``fused=False``, a GPU) each launch runs
 two kernels: ``bin_kernel_vec`` stores one bin index per sample and ``count_kernel`` adds those into
 ``COUNT_LANES`` private rows. The host sums the rows; both give the same counts. The scalar
@@ -72,9 +72,11 @@ LOCAL_SIZE = 256
 LOCAL_SIZE_VEC = 64
 #: Counting lanes: each counts a contiguous part of a launch into its own histogram row.
 COUNT_LANES = 16
-#: Histogram rows of the fused sample-and-count kernels (a CPU device): the work-items of one launch, each
-#: sampling a contiguous part of it and counting into its own row.
+#: Fewest histogram rows of the fused sample-and-count kernels (a CPU device): the work-items of one launch,
+#: each sampling a contiguous part of it and counting into its own row (:func:`fused_rows`).
 FUSED_ROWS = 32
+#: Fused rows per compute unit of the device, at least: enough work-items to keep every core busy.
+FUSED_ROWS_PER_UNIT = 4
 #: Samples per launch of the fused kernels (no bin buffer, so the launch size costs no memory): 24 launches
 #: per 1e8 instead of 96, each still well under IN_FLIGHT_SAMPLES.
 FUSED_CHUNK = 1 << 22
@@ -377,6 +379,14 @@ def _seed_key(seed: int) -> int:
 def _is_uniform(edges: np.ndarray, lo: float, hi: float) -> bool:
     ref = np.linspace(lo, hi, len(edges))
     return bool(np.allclose(edges, ref, rtol=0.0, atol=1e-12))
+
+
+def fused_rows(device: Any) -> int:
+    """Histogram rows (work-items) of a fused launch on ``device``: :data:`FUSED_ROWS`, or
+    :data:`FUSED_ROWS_PER_UNIT` per compute unit where the device has more than ``FUSED_ROWS / 4`` (a
+    fixed 32 would leave the cores of a larger CPU idle). The counts do not depend on it: the host sums
+    the rows."""
+    return max(FUSED_ROWS, FUSED_ROWS_PER_UNIT * int(getattr(device, "max_compute_units", 1) or 1))
 
 
 class OpenCLSampler:
@@ -760,10 +770,11 @@ class OpenCLSampler:
         n_bins = n_cells + 1
         fused = self._fused
         # Unfused: the bin indices of one launch (padded to the global size; only the first m are counted)
-        # and COUNT_LANES histogram rows; fused: FUSED_ROWS rows and no bin buffer. The host sums the rows.
+        # and COUNT_LANES histogram rows; fused: fused_rows rows and no bin buffer. The host sums the rows.
+        rows = fused_rows(_device_state(self.device)["device"]) if fused else COUNT_LANES
         if not fused:
             d_bins = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE, 4 * width * _round_up(-(-chunk // width), local))
-        host = np.zeros((FUSED_ROWS if fused else COUNT_LANES, n_bins), dtype=np.uint32)
+        host = np.zeros((rows, n_bins), dtype=np.uint32)
         d_hist = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
         key = np.uint64(_seed_key(seed))
         st = self._table_args(wi)
@@ -786,9 +797,9 @@ class OpenCLSampler:
                 event.wait()  # returns to Python: a pending signal handler runs here
                 ahead -= k
             if fused:
-                # FUSED_ROWS work-items (one per work-group), each sampling per_item vectors into its row.
+                # `rows` work-items (one per work-group), each sampling per_item vectors into its row.
                 n_vec = -(-m // width)
-                per_item = -(-n_vec // FUSED_ROWS)
+                per_item = -(-n_vec // rows)
                 event = k_bin(
                     self._queue, (-(-n_vec // per_item),), (1,),
                     wx, wy, wz, self._params, *st, key, np.uint64(done), *cells,

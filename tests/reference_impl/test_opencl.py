@@ -340,6 +340,21 @@ def test_fused_is_the_cpu_default() -> None:
         OpenCLSampler(mat, vector=False, fused=True)
 
 
+def test_fused_rows_follow_the_cores_and_leave_the_counts(monkeypatch) -> None:
+    """A larger CPU gets more fused rows (work-items), so that its cores are busy; any number of rows gives the
+    same counts (the host sums them)."""
+    from types import SimpleNamespace
+
+    assert ob.fused_rows(SimpleNamespace(max_compute_units=2)) == ob.FUSED_ROWS
+    assert ob.fused_rows(SimpleNamespace(max_compute_units=64)) == 64 * ob.FUSED_ROWS_PER_UNIT
+    mat = parse_material({"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1, "sampling": "vndf"})
+    wi, domain = _wi(60.0)[0], sphere_domain(40, 20)
+    ref = OpenCLSampler(mat, "float64", fused=True).histogram(wi, 200_003, 9, domain)
+    for rows in (5, 97):
+        monkeypatch.setattr(ob, "fused_rows", lambda _device, rows=rows: rows)
+        assert np.array_equal(OpenCLSampler(mat, "float64", fused=True).histogram(wi, 200_003, 9, domain), ref)
+
+
 @pytest.mark.parametrize("material", MATERIALS, ids=_mid)
 def test_histogram_equals_sample_then_bin(material: dict) -> None:
     """float64: the kernel histogram is Domain.histogram of sample() at the generator's u.
