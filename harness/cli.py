@@ -756,11 +756,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     code = run_command(func, args)
-    if code not in (EXIT_OK, EXIT_FAILED) and "multiprocessing.forkserver" in sys.modules:
-        # Ended early: a fork server still importing would hold stdout/stderr open until it is done.
+    if "multiprocessing.forkserver" in sys.modules:
         from .executor import stop_worker_server
 
-        stop_worker_server()
+        stop_worker_server()  # the command is done with its workers (why: stop_worker_server)
     return code
 
 

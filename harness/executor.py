@@ -330,10 +330,14 @@ def start_worker_server(method: str | None = None, checks: Iterable[str] | None 
 def stop_worker_server() -> bool:
     """Stop this process's fork server now, if one runs (SIGTERM, then reap it); returns whether one ran.
 
-    The server shares this process's stdout and stderr, and until its imports
-    (:func:`worker_preload`) are done it does not notice that this process has exited: a command
-    that ends early (bad input found after :func:`start_worker_server`) would keep a pipe that reads
-    its output open for as long as the imports take. A later pool starts a new server.
+    The server shares this process's stdout and stderr and keeps them open until it exits. Left to
+    itself it exits only once it notices that this process has gone: after its imports
+    (:func:`worker_preload`, for a command that ended early on bad input found after
+    :func:`start_worker_server`), and then through the interpreter's finalization with numpy, SciPy
+    and pyopencl loaded (~0.1 s here). A pipe that reads the command's output stays open that long,
+    so the CLI stops the server when a command is done (:func:`bsdfcheck.cli.main`; jobs30 with
+    ``--jobs 2`` read through a pipe: 2.68 -> 2.54 s, medians of 6 alternating runs). SIGTERM ends it
+    at once (it has no handler for it). A later pool starts a new server.
     """
     import sys
 

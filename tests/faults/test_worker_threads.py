@@ -262,6 +262,39 @@ def test_a_command_that_ends_on_bad_input_stops_the_fork_server(capsys):
     assert forkserver._forkserver._forkserver_pid not in (None, pid)
 
 
+def test_a_command_that_ran_its_workers_stops_the_fork_server(capsys):
+    """A successful ``--jobs 2`` run stops the fork server before ``main`` returns, so that the server does
+    not hold stdout/stderr open through its own finalization after this process exits."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    from bsdfcheck.cli import main
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork server on this platform")
+    seen = []
+
+    def server_pid(_r) -> None:
+        seen.append(forkserver._forkserver._forkserver_pid)
+
+    from bsdfcheck import runner
+
+    run_plan = runner.run_plan
+
+    def watched(*args, **kwargs):
+        return run_plan(*args, **{**kwargs, "on_result": server_pid})
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runner, "run_plan", watched)
+        assert main(["check", "--material", "ggx:alpha=0.3", "--wi-theta", "30", "--wi-theta", "60", "--samples",
+                     "20000", "--checks", "chi2", "--jobs", "2", "--no-progress", "--quiet"]) == 0
+    assert seen and seen[0] is not None  # the run had a server
+    assert forkserver._forkserver._forkserver_pid is None
+    with pytest.raises(ProcessLookupError):
+        os.kill(seen[0], 0)  # stopped and reaped
+    capsys.readouterr()
+
+
 def test_spawn_is_still_available():
     pool = WorkerPool(1, threads=1, start_method="spawn")
     try:
