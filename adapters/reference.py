@@ -41,25 +41,26 @@ if TYPE_CHECKING:
 
 #: The reference adapter's own material keys, beyond the model's (module docstring).
 OWN_KEYS = ("backend", "precision", "shadowing")
-#: Why the protocol calls that the float64 OpenCL kernels (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` and their
-#: ``_vec`` forms of reference_impl/kernels/sampler.cl: VW rows per work-item, inline exp/log/erfc) answer faster
-#: than FastConductor, per (model, sampling). Measured at 1e6 rows on pocl's CPU device (2 cores, load 4-5;
-#: seconds kernel / numpy, medians of 3 interleaved runs; "1": one wi for every row, as the weight and furnace
-#: checks pass it):
-#:
-#: ============== =========== =========== =========== =========== =========== ===========
-#: model          sample      sample 1    pdf         pdf 1       eval        eval 1
-#: ============== =========== =========== =========== =========== =========== ===========
-#: GGX NDF        0.090/0.376 0.057/0.537 0.017/0.073 0.020/0.127 0.035/0.109 0.026/0.254
-#: GGX VNDF       0.068/0.537 0.063/0.680 0.026/0.102 0.021/0.168 0.032/0.117 0.027/0.252
-#: Beckmann NDF   0.103/0.493 0.073/0.563 0.025/0.089 0.023/0.138 0.060/0.252 0.058/0.346
-#: Beckmann VNDF  0.343/1.718 0.043/0.664 0.030/0.122 0.018/0.094 0.028/0.156 0.035/0.230
-#: Blinn          0.077/0.462 0.058/0.475 0.011/0.046 0.018/0.135 0.051/0.244 0.046/0.286
-#: ============== =========== =========== =========== =========== =========== ===========
-#:
-#: Every call is faster in the kernel (Beckmann VNDF sample with one wi reads the histogram's x-slope table,
-#: per-row wi solves by Newton in the lanes), so the adapter sends every call that agrees with the oracle
-#: (:data:`~bsdfcheck.reference_impl.opencl_backend.KERNEL_CALLS`: every call of every model) to the kernel.
+# How much faster the float64 OpenCL kernels (``sample_kernel``, ``pdf_kernel``, ``eval_kernel`` and their
+# ``_vec`` forms of reference_impl/kernels/sampler.cl: VW rows per work-item, inline exp/log/erfc) answer the
+# protocol calls than FastConductor, per (model, sampling). Measured at 1e6 rows on pocl's CPU device (2 cores,
+# load 4-5; seconds kernel / numpy, medians of 3 interleaved runs; "1": one wi for every row, as the weight and
+# furnace checks pass it):
+#
+# ============== =========== =========== =========== =========== =========== ===========
+# model          sample      sample 1    pdf         pdf 1       eval        eval 1
+# ============== =========== =========== =========== =========== =========== ===========
+# GGX NDF        0.090/0.376 0.057/0.537 0.017/0.073 0.020/0.127 0.035/0.109 0.026/0.254
+# GGX VNDF       0.068/0.537 0.063/0.680 0.026/0.102 0.021/0.168 0.032/0.117 0.027/0.252
+# Beckmann NDF   0.103/0.493 0.073/0.563 0.025/0.089 0.023/0.138 0.060/0.252 0.058/0.346
+# Beckmann VNDF  0.343/1.718 0.043/0.664 0.030/0.122 0.018/0.094 0.028/0.156 0.035/0.230
+# Blinn          0.077/0.462 0.058/0.475 0.011/0.046 0.018/0.135 0.051/0.244 0.046/0.286
+# ============== =========== =========== =========== =========== =========== ===========
+#
+# Every call is faster in the kernel (Beckmann VNDF sample with one wi reads the histogram's x-slope table,
+# per-row wi solves by Newton in the lanes), so the adapter sends every call that agrees with the oracle
+# (:data:`~bsdfcheck.reference_impl.opencl_backend.KERNEL_CALLS`: every call of every model) to the kernel.
+
 #: Fewest rows for which a protocol call takes the kernel (below, a launch's overhead does not pay).
 KERNEL_MIN_ROWS = 4096
 
