@@ -586,20 +586,8 @@ class WorkerPool(Executor):
         """
         parts = PoolParts.of(self)
         dead = set(dead)
-        others = {pid: proc for pid, proc in parts.processes.items() if pid not in dead}
-        for proc in others.values():
-            with contextlib.suppress(Exception):
-                proc.terminate()
-        for limit, last in ((self.grace_s, False), (1.0, True)):
-            deadline = time.monotonic() + limit
-            while set(others) - exited_workers(others) and time.monotonic() < deadline:
-                time.sleep(0.05)
-            if last:
-                break
-            for pid in set(others) - exited_workers(others):
-                with contextlib.suppress(Exception):
-                    others[pid].kill()
-        return set(others), parts.end_result_reads()
+        stopped = parts.stop([pid for pid in parts.processes if pid not in dead], self.grace_s)
+        return stopped, parts.end_result_reads()
 
     def replace(self) -> None:
         """Drop the (broken) pool and start a fresh one."""
@@ -642,6 +630,29 @@ class PoolParts:
             if writer is not None:
                 writers.append(writer)
         return cls(procs, tuple(managers), tuple(writers))
+
+    def stop(self, pids: Iterable[int] | None = None, grace_s: float = 5.0) -> set[int]:
+        """SIGTERM the worker processes ``pids`` (default: all of them), SIGKILL those still running
+        ``grace_s`` seconds later, and wait up to 1 s more for those; returns the pids.
+
+        Their exits are seen without reaping them (:func:`exited_workers`): the pool's manager thread may
+        still be alive and read a worker's exit status itself, and two readers of a fork server's status
+        pipe would race for it. SIGTERM first, so that a worker stops its ``exec:`` adapter programs."""
+        procs = {pid: self.processes[pid] for pid in (self.processes if pids is None else pids)
+                 if pid in self.processes}
+        for proc in procs.values():
+            with contextlib.suppress(Exception):
+                proc.terminate()
+        for limit, last in ((grace_s, False), (1.0, True)):
+            deadline = time.monotonic() + limit
+            while set(procs) - exited_workers(procs) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if last:
+                break
+            for pid in set(procs) - exited_workers(procs):
+                with contextlib.suppress(Exception):
+                    procs[pid].kill()
+        return set(procs)
 
     def end_result_reads(self, timeout: float = 5.0) -> bool:
         """After the workers are dead: close this process's write ends of the result pipes, then join

@@ -89,15 +89,7 @@ def stop_executor(ex: Executor, grace_s: float = 5.0) -> None:
     parts = PoolParts.of(ex)  # read before shutdown(), which forgets them
     with contextlib.suppress(Exception):
         ex.shutdown(wait=False, cancel_futures=True)
-    for proc in parts.processes.values():
-        with contextlib.suppress(Exception):
-            proc.terminate()
-    for proc in parts.processes.values():
-        with contextlib.suppress(Exception):
-            proc.join(grace_s)
-            if proc.exitcode is None:
-                proc.kill()
-                proc.join(1.0)
+    parts.stop(grace_s=grace_s)
     parts.end_result_reads()
 
 
