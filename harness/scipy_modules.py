@@ -54,6 +54,12 @@ def defer_numpy_tooling() -> None:
 
 
 def load_scipy(name: str) -> ModuleType:
-    """``scipy.NAME`` (e.g. ``"special"``, ``"stats"``), imported after :func:`defer_numpy_tooling`."""
+    """``scipy.NAME`` (e.g. ``"special"``, ``"stats"``), imported after :func:`defer_numpy_tooling`.
+
+    A module already imported is returned as it is: the formulas that call this (a Beckmann Lambda, a
+    p-value) run many times a check, and the deferral matters only before SciPy's first import."""
+    loaded = sys.modules.get(f"scipy.{name}")
+    if loaded is not None:
+        return loaded
     defer_numpy_tooling()
     return importlib.import_module(f"scipy.{name}")
