@@ -383,9 +383,8 @@ def _is_uniform(edges: np.ndarray, lo: float, hi: float) -> bool:
 
 def fused_rows(device: Any) -> int:
     """Histogram rows (work-items) of a fused launch on ``device``: :data:`FUSED_ROWS`, or
-    :data:`FUSED_ROWS_PER_UNIT` per compute unit where the device has more than ``FUSED_ROWS / 4`` (a
-    fixed 32 would leave the cores of a larger CPU idle). The counts do not depend on it: the host sums
-    the rows."""
+    :data:`FUSED_ROWS_PER_UNIT` per compute unit where that is more (over 8 compute units: a fixed 32
+    would leave the cores of a larger CPU idle). The counts do not depend on it: the host sums the rows."""
     return max(FUSED_ROWS, FUSED_ROWS_PER_UNIT * int(getattr(device, "max_compute_units", 1) or 1))
 
 
