@@ -15,6 +15,13 @@ is only meaningful when the cores are not taken by others. Each run's CPU second
 the process and its workers) are printed too: ``cpu(N) - cpu(1)`` is what the workers cost on top of
 the checks (start-up, imports, kernel builds), a figure the other sessions' load disturbs less.
 
+Python bytecode as an installed package has it: every run gets one bytecode cache
+(``PYTHONPYCACHEPREFIX`` in the temporary directory, ``PYTHONDONTWRITEBYTECODE`` dropped) and each
+variant one untimed warm-up run, as in benchmarks/run_all.py (its module docstring says why). Without
+it, a checkout run with ``PYTHONDONTWRITEBYTECODE=1`` compiles every bsdfcheck module from source in
+the parent and again in the fork server, which weighs on ``--jobs N`` more than on ``--jobs 1``
+(~0.35 s of CPU per run here). ``--no-bytecode-cache`` keeps the caller's environment as it is.
+
 ``--baseline REV`` times the same plan on the code of git revision ``REV`` as well, in the same
 repeats (its package tree is exported to a temporary directory, laid out as pyproject.toml's
 ``package-dir`` says, and put first on ``PYTHONPATH``): before/after in one command.
@@ -47,11 +54,18 @@ def bsdfcheck_cmd() -> list[str]:
     return [sys.executable, "-m", "bsdfcheck"]
 
 
+#: The bytecode cache of every run (module docstring); ``None``: the caller's environment as it is.
+BYTECODE_CACHE: str | None = os.path.join(tempfile.gettempdir(), "bsdfcheck-bench-pycache")
+
+
 def env_for(threads: int | None = None, src: Path | None = None) -> dict[str, str]:
-    """This checkout (or the package tree ``src``) first on ``PYTHONPATH``; with ``threads``, every
-    thread variable set to it."""
+    """This checkout (or the package tree ``src``) first on ``PYTHONPATH``, with the bytecode cache
+    (:data:`BYTECODE_CACHE`); with ``threads``, every thread variable set to it."""
     env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
     env["PYTHONPATH"] = str(src or ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    if BYTECODE_CACHE is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = BYTECODE_CACHE
     if threads is not None:
         env.update({k: str(threads) for k in THREAD_VARS})
     return env
@@ -130,6 +144,9 @@ def measure(plan: Path = PLAN, jobs: int = 2, repeat: int = 3, oversubscribed: b
         variants += [("baseline_jobs1", 1, env_for(src=src)), (f"baseline_jobs{jobs}", jobs, env_for(src=src))]
     runs: dict[str, list[float]] = {k: [] for k, _, _ in variants}
     cpu: dict[str, list[float]] = {k: [] for k, _, _ in variants}
+    if BYTECODE_CACHE is not None:
+        for _key, j, env in variants:  # untimed: writes the bytecode cache (and warms the kernel caches)
+            timed_run(plan, j, env)
     load_before = os.getloadavg()
     try:
         for _ in range(repeat):
@@ -163,7 +180,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="also run --jobs N with every worker allowed all the cores' threads")
     ap.add_argument("--baseline", metavar="REV", help="also time git revision REV (before/after in one run)")
     ap.add_argument("--json", help="write the figures as JSON")
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="run in the caller's environment as it is (no shared bytecode cache, no warm-up runs)")
     args = ap.parse_args(argv)
+    if args.no_bytecode_cache:
+        global BYTECODE_CACHE
+        BYTECODE_CACHE = None
     res = measure(args.plan.resolve(), args.jobs, args.repeat, args.oversubscribed, args.baseline)
     print(f"plan {res['plan']}, {res['cpus']} CPUs, median of {res['repeat']}, load "
           f"{res['load_before'][0]:.2f} -> {res['load_after'][0]:.2f}")

@@ -296,11 +296,12 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
 
     # --- --jobs 2
     if not args.skip_jobs:
-        from bench_jobs import measure
+        import bench_jobs
 
-        j = measure(repeat=1)
+        bench_jobs.BYTECODE_CACHE = BYTECODE_CACHE  # the same bytecode treatment as the other whole-process rows
+        j = bench_jobs.measure(repeat=args.repeat)
         tab.add("--jobs 2 speed-up, 30-task plan", j["speedup"], ">= 1.6x", met=j["speedup"] >= 1.6, unit="x",
-                note=f"({j['median_s']['jobs1']:.1f} s -> {j['median_s']['jobs2']:.1f} s)")
+                note=f"({j['median_s']['jobs1']:.1f} s -> {j['median_s']['jobs2']:.1f} s, median of {args.repeat})")
 
     # --- GPU
     if not args.skip_gpu:
