@@ -52,6 +52,7 @@ from __future__ import annotations
 import glob
 import os
 import re
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -487,7 +488,8 @@ class MitsubaAdapter:
         return self._np(self.bsdf.pdf(self.ctx, self._si(wi), self._vec3(wo)), len(wi) if self.rich else None)
 
     # --- the optional fast path -------------------------------------------------------
-    def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain,
+                  progress: Callable[[int], None] | None = None) -> np.ndarray:
         """Sample with Mitsuba's own PCG32 and bin inside one Dr.Jit kernel per chunk.
 
         The uniform unrotated ``(phi, cos theta)`` grid is sampled and binned in the kernel, with
@@ -495,11 +497,12 @@ class MitsubaAdapter:
         unrotated grids with increasing edges (the lobe-adapted ones) are binned inside Dr.Jit too
         (:meth:`_edges_histogram`: numpy's random numbers, the counts of :meth:`_numpy_histogram`
         exactly); any other domain falls back to numpy binning of :meth:`sample` batches.
+        ``progress(m)`` after each chunk of ``m`` samples (the protocol's optional argument).
         """
         if not _uniform(domain):
             if _plain_edges(domain):
-                return self._edges_histogram(wi, n, seed, domain)
-            return self._numpy_histogram(wi, n, seed, domain)
+                return self._edges_histogram(wi, n, seed, domain, progress=progress)
+            return self._numpy_histogram(wi, n, seed, domain, progress=progress)
         # Plugin and XML materials: three PCG32 numbers per sample (sample1, then sample2); a delta
         # sample counts as failed (docs/adapters.md, "Optional declarations"), as does a sample whose
         # weight is 0 in every channel. Legacy materials: two numbers, u1 also as sample1 (as before).
@@ -538,9 +541,12 @@ class MitsubaAdapter:
             dr.scatter_reduce(dr.ReduceOp.Add, hist, mi.UInt32(1), cell)
             counts += np.asarray(hist, dtype=np.int64)
             done += m
+            if progress is not None:
+                progress(m)
         return counts
 
-    def _edges_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20) -> np.ndarray:
+    def _edges_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20,
+                         progress: Callable[[int], None] | None = None) -> np.ndarray:
         """:meth:`_numpy_histogram`'s counts, exactly, with the binning inside Dr.Jit (lobe grids).
 
         The same random numbers (numpy's, per chunk) and the same :meth:`sample` kernel; the failed
@@ -570,6 +576,8 @@ class MitsubaAdapter:
                 failed |= mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
             counts += self._dr_bin(x, y, z, failed, domain, phi_e, z_e)[0]
             done += m
+            if progress is not None:
+                progress(m)
         return counts
 
     def _dr_bin(self, x, y, z, failed, domain, phi_e=None, z_e=None) -> tuple[np.ndarray, int]:
@@ -599,7 +607,8 @@ class MitsubaAdapter:
             counts = counts + domain.numpy_histogram(v, np.zeros(len(v), dtype=bool))
         return counts, int(dr.width(idx))
 
-    def _numpy_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20) -> np.ndarray:
+    def _numpy_histogram(self, wi, n, seed, domain, chunk: int = 1 << 20,
+                         progress: Callable[[int], None] | None = None) -> np.ndarray:
         """Bin :meth:`sample` batches with ``domain.histogram`` (rotated grids, the slope chart); delta
         samples count as failed (docs/adapters.md, "Optional declarations")."""
         rng = np.random.default_rng(seed)
@@ -615,6 +624,8 @@ class MitsubaAdapter:
                 failed |= np.asarray(out[3], dtype=bool)
             counts += domain.histogram(np.where(failed[:, None], 0.0, wo), failed)
             done += m
+            if progress is not None:
+                progress(m)
         return counts
 
 

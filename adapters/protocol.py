@@ -33,7 +33,10 @@ Optional declarations (all default to the behaviour of an adapter that declares 
 Optional fast paths an adapter may offer (the harness uses them when present):
 
 - ``histogram(wi (3,), n, seed, domain) -> counts (n_cells + 1,)``: sample and bin in one go,
-  the last entry counting failed samples.
+  the last entry counting failed samples. A ``histogram`` that also takes a ``progress`` argument
+  (``histogram(wi, n, seed, domain, progress=None)``) gets a callable, ``progress(m)``, to call with
+  the samples done since its last call, so that the progress bar advances within a long check; the
+  harness reports itself what it did not (all ``n`` at the end without the argument).
 
 The material reaches the adapter as a :class:`TrackedMaterial`: a ``dict`` that records which keys
 the adapter looked at, so that :class:`CheckedAdapter` can report the keys it never read
@@ -43,7 +46,8 @@ the adapter looked at, so that :class:`CheckedAdapter` can report the keys it ne
 from __future__ import annotations
 
 import copy
-from collections.abc import Collection, Iterable, Iterator
+import inspect
+from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -62,6 +66,16 @@ def describe_exit(exc: BaseException, call: str) -> str:
     if isinstance(exc, SystemExit):
         return f"called sys.exit({exc.code!r}) in {call}"
     return f"raised in {call}: {type(exc).__name__}: {exc}"
+
+
+def takes_progress(fn: Any) -> bool:
+    """Whether the callable ``fn`` (an adapter's ``histogram``) takes a ``progress`` keyword argument
+    (a parameter of that name, or ``**kwargs``); False where Python cannot tell its signature."""
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any((p.name == "progress" and p.kind is not p.POSITIONAL_ONLY) or p.kind is p.VAR_KEYWORD for p in params)
 
 
 @runtime_checkable
@@ -355,8 +369,11 @@ class CheckedAdapter:
         return unused_keys_message(self.name, unread, self.unused_material_hints())
 
     def _call(self, method: str, *args):
+        return self._call_kw(method, args, {})
+
+    def _call_kw(self, method: str, args: tuple, kwargs: dict[str, Any]):
         try:
-            return getattr(self.inner, method)(*args)
+            return getattr(self.inner, method)(*args, **kwargs)
         except (AdapterError, KeyboardInterrupt):
             raise
         except BaseException as exc:  # noqa: BLE001 - any exit from the adapter (SystemExit too) is its error
@@ -550,12 +567,33 @@ class CheckedAdapter:
         """Whether the wrapped adapter offers an optional fast path."""
         return callable(getattr(self.inner, method, None))
 
-    def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
-        """Call the optional ``histogram`` fast path and validate its result."""
-        out = self._call("histogram", wi, n, seed, domain)
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain,
+                  progress: Callable[[int], None] | None = None) -> np.ndarray:
+        """Call the optional ``histogram`` fast path and validate its result.
+
+        ``progress(m)`` is told of the samples as they are done: the adapter's own reports where its
+        ``histogram`` takes a ``progress`` argument (:func:`takes_progress`; each capped so that the
+        reports never pass ``n``), and the rest once the counts are back. The calls add up to ``n``.
+        """
+        told = 0
+        if progress is None or not takes_progress(self.inner.histogram):
+            out = self._call("histogram", wi, n, seed, domain)
+        else:
+            sink = progress
+
+            def report(m: Any) -> None:
+                nonlocal told
+                step = min(int(m), n - told)
+                if step > 0:
+                    told += step
+                    sink(step)
+
+            out = self._call_kw("histogram", (wi, n, seed, domain), {"progress": report})
         counts = np.asarray(out)
         if counts.shape != (domain.n_cells + 1,):
             raise AdapterError(f"adapter '{self.name}': histogram() has shape {counts.shape}")
         if int(counts.sum()) != n:
             raise AdapterError(f"adapter '{self.name}': histogram() counts sum to {int(counts.sum())}, expected {n}")
+        if progress is not None and told < n:
+            progress(n - told)
         return counts.astype(np.int64)

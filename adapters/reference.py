@@ -25,6 +25,7 @@ harness itself reads (``convention``, ``remaproughness``: the diff check's refer
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -157,26 +158,29 @@ class ReferenceAdapter:
             self._cl_unavailable = self._cl is None
         return self._cl
 
-    def histogram(self, wi: np.ndarray, n: int, seed: int, domain) -> np.ndarray:
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain,
+                  progress: Callable[[int], None] | None = None) -> np.ndarray:
         """Sample ``n`` directions and bin them into ``domain`` (+1 absorbed cell).
 
         The uniform sphere grid and the (unrotated) lobe-adapted grids are sampled and binned
         inside the OpenCL kernel (lobe grids by a branch-free search on their edges); other
         domains (the slope chart) are sampled by the OpenCL ``sample`` kernel and binned with
         numpy; without OpenCL, numpy does both. :attr:`last_backend` says which ran.
+        ``progress(m)``: the samples done since the last call, as they are done (the protocol's
+        optional argument, adapters/protocol.py); the calls add up to ``n``.
         """
         wi = np.asarray(wi, dtype=np.float64)
         if self._replaced("sample"):
             # A subclass's (or the instance's) own sampler: the kernel would sample the parent's lobe.
             self.last_backend = "numpy"
-            return numpy_histogram(self, wi, n, seed, domain)
+            return numpy_histogram(self, wi, n, seed, domain, progress=progress)
         cl = self._opencl()
         if cl is not None and domain.frame is None and domain.kind in ("sphere", "lobe"):
             # Lobe-adapted cells: the same kernel samples, binned by a search on the edges.
             self.last_backend = "opencl-histogram" if domain.kind == "sphere" else "opencl-histogram-edges"
-            return cl.histogram(wi, int(n), int(seed), domain)
+            return cl.histogram(wi, int(n), int(seed), domain, progress=progress)
         self.last_backend = "opencl-sample+numpy-bins" if cl is not None else "numpy"
-        return numpy_histogram(cl if cl is not None else self._calls, wi, n, seed, domain)
+        return numpy_histogram(cl if cl is not None else self._calls, wi, n, seed, domain, progress=progress)
 
     def integrate_regions(self, wi: np.ndarray, regions: np.ndarray, order: int) -> np.ndarray | None:
         """The integrator's Gauss-Legendre sums of :meth:`pdf` on ``regions`` in the OpenCL kernel.
@@ -221,10 +225,12 @@ def _one_wi(wi: np.ndarray) -> np.ndarray:
     return wi
 
 
-def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 18) -> np.ndarray:
+def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: int = 1 << 18,
+                    progress: Callable[[int], None] | None = None) -> np.ndarray:
     """Chunked sample-and-bin (``sampler.sample(wi, u)``, numpy bins); memory does not grow with ``n``.
 
-    ``u`` has ``sampler.sample_dimension`` columns (2 when the sampler does not say).
+    ``u`` has ``sampler.sample_dimension`` columns (2 when the sampler does not say); ``progress(m)``
+    after each chunk of ``m`` samples.
     """
     rng = np.random.default_rng(seed)
     dim = int(getattr(sampler, "sample_dimension", 2))
@@ -237,4 +243,6 @@ def numpy_histogram(sampler, wi: np.ndarray, n: int, seed: int, domain, chunk: i
         failed = (pdf <= 0.0) | (weight <= 0.0)
         counts += domain.histogram(wo, failed)
         done += m
+        if progress is not None:
+            progress(m)
     return counts

@@ -251,7 +251,10 @@ def _progress(planned: list[int], enabled: bool) -> SampleProgress | None:
         from tqdm import tqdm
     except ImportError:
         return None
-    bar = tqdm(total=sum(planned), unit="sample", unit_scale=True, file=sys.stderr, leave=False)
+    # miniters=1: tqdm's default (dynamic) learns from the first step how many samples to wait for before
+    # it redraws; a first check that reported 1e7 samples at once would then hold the bar still for the
+    # next 1e7. Redrawn at most every mininterval seconds (0.1 s) still.
+    bar = tqdm(total=sum(planned), unit="sample", unit_scale=True, file=sys.stderr, leave=False, miniters=1)
     return SampleProgress(bar, planned)
 
 

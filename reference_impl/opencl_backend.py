@@ -42,6 +42,7 @@ import math
 import re
 import threading
 import weakref
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -715,7 +716,8 @@ class OpenCLSampler:
         self._queue.finish()
         return out.astype(np.float64)
 
-    def histogram(self, wi: np.ndarray, n: int, seed: int, domain, chunk: int | None = None) -> np.ndarray:
+    def histogram(self, wi: np.ndarray, n: int, seed: int, domain, chunk: int | None = None,
+                  progress: Callable[[int], None] | None = None) -> np.ndarray:
         """Sample ``n`` directions for one ``wi`` in the kernel and bin them into ``domain``.
 
         Random numbers come from splitmix64 of ``(seed, sample index)`` (53-bit uniforms in
@@ -734,6 +736,10 @@ class OpenCLSampler:
         chunk : int or None
             Samples per launch (at most ``MAX_CHUNK``; unfused, device memory 4 bytes per sample); ``None``:
             ``FUSED_CHUNK`` for the fused kernels, else ``CHUNK``.
+        progress : callable or None
+            ``progress(m)`` with the samples of the launches the device has finished since the last call,
+            as the host waits for them (at most :data:`IN_FLIGHT_SAMPLES` ahead, and at each read-back);
+            the calls add up to ``n``.
 
         Returns
         -------
@@ -795,6 +801,8 @@ class OpenCLSampler:
                 event, k = queued.popleft()
                 event.wait()  # returns to Python: a pending signal handler runs here
                 ahead -= k
+                if progress is not None:
+                    progress(k)
             if fused:
                 # `rows` work-items (one per work-group), each sampling per_item vectors into its row.
                 n_vec = -(-m // width)
@@ -820,6 +828,8 @@ class OpenCLSampler:
             if pending + chunk > READBACK_EVERY or done >= n:
                 cl.enqueue_copy(self._queue, host, d_hist)  # blocking: every launch so far is done
                 total += host.sum(axis=0, dtype=np.int64)
+                if progress is not None and queued:
+                    progress(sum(k for _, k in queued))
                 queued.clear()
                 ahead = 0
                 pending = 0

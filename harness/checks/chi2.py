@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -64,13 +65,11 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
     adapter = ctx.adapter
     wi = ctx.wi_vector
     n = ctx.samples
-    if adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
-        counts = adapter.histogram(wi, n, ctx.seed, domain)
-        if ctx.progress is not None:
-            ctx.progress(n)  # the fast path is one call
-        return counts, {}
-    binner = Binner(domain, **binner_options(ctx, n))
     progress = ctx.options.get("progress")
+    if adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
+        # It reports as it goes where the adapter's histogram takes ``progress``, else at its end.
+        return adapter.histogram(wi, n, ctx.seed, domain, progress=_report_to(ctx.progress, progress)), {}
+    binner = Binner(domain, **binner_options(ctx, n))
     rng = np.random.default_rng(ctx.seed)
     dim = sample_dimension(ctx)
     size = min(chunk, n)
@@ -94,6 +93,19 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
         done += m
     counts, issues = binner.result()
     return counts, {k: v for k, v in issues.items() if v}
+
+
+def _report_to(*fns: Callable[[int], None] | None) -> Callable[[int], None] | None:
+    """One ``progress(m)`` that calls each of ``fns`` that is not None (None when all are)."""
+    live = [f for f in fns if f is not None]
+    if not live:
+        return None
+
+    def report(m: int) -> None:
+        for f in live:
+            f(m)
+
+    return report
 
 
 def binner_options(ctx: CheckContext, n: int) -> dict[str, Any]:

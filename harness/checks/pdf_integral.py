@@ -43,7 +43,7 @@ def count_valid(ctx: CheckContext) -> tuple[int, dict[str, int], bool]:
     """Valid samples out of ``ctx.samples``; uses the adapter's ``histogram`` fast path when offered."""
     n = ctx.samples
     if ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
-        counts = ctx.adapter.histogram(ctx.wi_vector, n, ctx.seed, sphere_domain(2, 2))
+        counts = ctx.adapter.histogram(ctx.wi_vector, n, ctx.seed, sphere_domain(2, 2), progress=ctx.progress)
         return int(n - counts[-1]), {}, True
     valid = 0
     issues = {"non_finite_pdf": 0, "negative_pdf": 0}

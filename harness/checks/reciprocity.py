@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -87,10 +88,12 @@ def _row_block(points: tuple[np.ndarray, np.ndarray], lo: int, hi: int) -> np.nd
 Target = tuple[np.ndarray, tuple[int, int, int], int | None]
 
 
-def _directions_into(targets: list[Target], points: tuple[np.ndarray, np.ndarray], lo: int) -> None:
+def _directions_into(targets: list[Target], points: tuple[np.ndarray, np.ndarray], lo: int,
+                     progress: Callable[[int], None] | None = None) -> None:
     """For each ``(out, (c, p, y), flip)`` of ``targets`` (outputs of the same length):
     ``out[k] = spherical(_cos_from(s[k, c], s[k, y]), 2 pi s[k, p])`` with the rows ``s = concatenate(points)[lo:]``,
-    its z multiplied by ``_side(s[k, flip])`` (a hemisphere sign; ``None``: none), in blocks of :data:`BLOCK` rows.
+    its z multiplied by ``_side(s[k, flip])`` (a hemisphere sign; ``None``: none), in blocks of :data:`BLOCK` rows;
+    ``progress(m)`` after each block of ``m`` rows.
 
     Elementwise formulas on the same operands (the columns of ``s`` as strided views), written into
     the columns of ``out``: the same values as ``spherical`` on the whole columns at once
@@ -118,6 +121,8 @@ def _directions_into(targets: list[Target], points: tuple[np.ndarray, np.ndarray
                 o[:, 2] = cos_theta
             else:
                 np.multiply(cos_theta, _side(b[:, flip]), out=o[:, 2])
+        if progress is not None:
+            progress(len(b))
 
 
 def _compress_into(out: np.ndarray, rows: np.ndarray, index: np.ndarray | None) -> None:
@@ -149,7 +154,9 @@ def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, 
     n_b = n - n_a
     n_wi = n_b // 4  # these wi' are the check's wi
     side_i = 6 if sides else None
-    _directions_into([(wi_all[:n_a], (0, 1, 4), side_i), (wo_all[:n_a], (2, 3, 5), 7 if trans else side_i)], points, 0)
+    # The direction x direction half counts as drawn as its pairs are made; the sampled half as it is sampled.
+    _directions_into([(wi_all[:n_a], (0, 1, 4), side_i), (wo_all[:n_a], (2, 3, 5), 7 if trans else side_i)], points, 0,
+                     progress=ctx.progress)
     b_wi = np.empty((n_b, 3))
     b_wi[:n_wi] = ctx.wi_vector
     _directions_into([(b_wi[n_wi:], (0, 1, 4), side_i)], points, n_a + n_wi)

@@ -726,3 +726,20 @@ def test_drjit_edge_binning_on_edges_poles_and_wrap():
     counts, host = a._dr_bin(x, y, zc, mi.Bool(failed), dom)
     assert np.array_equal(counts, dom.numpy_histogram(v, failed))
     assert 0 < host < len(v) // 2
+
+
+def test_histogram_reports_progress_per_chunk(monkeypatch):
+    # The protocol's optional progress argument: each chunk once its counts are back (Dr.Jit's sphere grid,
+    # the lobe grid binned in Dr.Jit), adding up to n; the counts are those without it.
+    import bsdfcheck.adapters.mitsuba_adapter as ma
+    from bsdfcheck.domain import sphere_domain
+    from bsdfcheck.lobe_domain import lobe_domain
+
+    a = MitsubaAdapter({"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05})
+    monkeypatch.setattr(ma, "HISTOGRAM_CHUNK", 1 << 15)
+    n = 3 * (1 << 15) + 17
+    for dom, chunk in ((sphere_domain(20, 10), 1 << 15), (lobe_domain(WI, 0.05, 0.2), 1 << 20)):
+        got: list[int] = []
+        counts = a.histogram(WI, n, 9, dom, progress=got.append)
+        assert np.array_equal(counts, a.histogram(WI, n, 9, dom))
+        assert sum(got) == n and got == [min(chunk, n - k) for k in range(0, n, chunk)]

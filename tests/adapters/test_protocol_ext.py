@@ -264,3 +264,92 @@ def test_not_applicable_becomes_a_result(monkeypatch):
                       0.01))
     assert r.status is Status.NOT_APPLICABLE and r.passed and r.reason == "does not apply to this adapter"
     assert r.check == "never" and r.wi["theta_deg"] == 30.0 and r.to_dict()["status"] == "not_applicable"
+
+
+# --- histogram's optional progress argument ----------------------------------------------------------------------
+class _Histograms:
+    """``histogram`` fast paths of each shape the protocol allows: without ``progress``, with it (reporting
+    ``steps``), with ``**kwargs``; ``n`` samples all in cell 0."""
+
+    def __init__(self, material, steps=()):
+        self.material, self.steps = material, list(steps)
+
+    def sample(self, wi, u):
+        return _lambert(wi, u) + (np.ones(len(u)),)
+
+    def pdf(self, wi, wo):
+        return np.maximum(wo[:, 2], 0.0) / np.pi
+
+    def eval(self, wi, wo):
+        return np.full(len(wo), 1.0 / np.pi)
+
+    def _counts(self, n, domain):
+        c = np.zeros(domain.n_cells + 1, dtype=np.int64)
+        c[0] = n
+        return c
+
+
+class _Plain(_Histograms):
+    def histogram(self, wi, n, seed, domain):
+        return self._counts(n, domain)
+
+
+class _Reporting(_Histograms):
+    def histogram(self, wi, n, seed, domain, progress=None):
+        for m in self.steps if progress is not None else ():
+            progress(m)
+        return self._counts(n, domain)
+
+
+class _Keywords(_Histograms):
+    def histogram(self, wi, n, seed, domain, **kwargs):
+        self.kwargs = kwargs
+        return self._counts(n, domain)
+
+
+class _Raising(_Histograms):
+    def histogram(self, wi, n, seed, domain, progress=None):
+        progress(10)
+        raise RuntimeError("device lost")
+
+
+@pytest.mark.parametrize(("cls", "steps", "expected"), [
+    (_Plain, (), [1000]),  # no progress argument: the harness reports all n once the counts are back
+    (_Reporting, (300, 300), [300, 300, 400]),  # the adapter's reports, then the rest
+    (_Reporting, (600, 600, 5), [600, 400]),  # capped at n: the bar never runs past the check's share
+    (_Reporting, (0, -5, 1000), [1000]),  # nothing for steps <= 0
+    (_Keywords, (), [1000]),
+])
+def test_histogram_progress_adds_up_to_n(cls, steps, expected) -> None:
+    from bsdfcheck.domain import sphere_domain
+
+    a = CheckedAdapter(cls({}, steps), cls.__name__)
+    got: list[int] = []
+    counts = a.histogram(np.array([0.0, 0.0, 1.0]), 1000, 1, sphere_domain(4, 2), progress=got.append)
+    assert got == expected and int(counts.sum()) == 1000
+    if cls is _Keywords:
+        assert callable(a.inner.kwargs["progress"])  # **kwargs takes it
+    got.clear()
+    a.histogram(np.array([0.0, 0.0, 1.0]), 1000, 1, sphere_domain(4, 2))  # no callback: none passed on
+    assert got == [] and (cls is not _Keywords or a.inner.kwargs == {})
+
+
+def test_histogram_error_after_a_report_is_the_adapters() -> None:
+    from bsdfcheck.domain import sphere_domain
+
+    got: list[int] = []
+    a = CheckedAdapter(_Raising({}), "raising")
+    with pytest.raises(AdapterError, match="raised in histogram\\(\\): RuntimeError: device lost"):
+        a.histogram(np.array([0.0, 0.0, 1.0]), 1000, 1, sphere_domain(4, 2), progress=got.append)
+    assert got == [10]  # what it reported before it failed stays reported, nothing more
+
+
+def test_takes_progress() -> None:
+    from bsdfcheck.adapters.protocol import takes_progress
+
+    def positional_only(wi, n, seed, domain, progress, /):
+        pass
+
+    assert takes_progress(_Reporting({}).histogram) and takes_progress(_Keywords({}).histogram)
+    assert not takes_progress(_Plain({}).histogram) and not takes_progress(positional_only)
+    assert not takes_progress(len)  # a builtin: Python knows its signature, which has no progress

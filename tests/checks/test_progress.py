@@ -4,6 +4,8 @@ advances in samples within a task and jumps to the task's end with its result.""
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from bsdfcheck.adapters.loader import load_adapter
@@ -46,6 +48,31 @@ def test_chi2_reports_its_histogram(fast_path: bool) -> None:
     assert REGISTRY["chi2"].fn(ctx).status.value == "passed"
     # the adapter's histogram is one call; sample() + numpy bins report each chunk
     assert calls == ([300_000] if fast_path else [1 << 18, 300_000 - (1 << 18)])
+
+
+def test_chi2_fast_path_reports_within_the_histogram() -> None:
+    """The reference's kernel histogram reports its launches as the device finishes them (several
+    reports before the result at 1e7: launches of 2^22 samples), adding up to N; the result is the
+    one without a callback."""
+    n = 10**7
+    calls: list[int] = []
+    with_bar = REGISTRY["chi2"].fn(_ctx(n, calls))
+    silent = REGISTRY["chi2"].fn(dataclasses.replace(_ctx(n, []), progress=None))
+    assert len(calls) >= 2 and all(m > 0 for m in calls) and sum(calls) == n
+    assert with_bar.p_value == silent.p_value and with_bar.statistic == silent.statistic
+
+
+@pytest.mark.parametrize("check", ["pdf-integral", "reciprocity"])
+def test_checks_report_exactly_their_samples(check: str) -> None:
+    """pdf-integral on the histogram fast path reports N; reciprocity its N pairs: the direction x
+    direction half as it makes them, the sampled half as it samples it (one report per block)."""
+    calls: list[int] = []
+    n = 600_000
+    result = REGISTRY[check].fn(_ctx(n, calls))
+    assert result.status.value == "passed"
+    assert sum(calls) == n and all(m > 0 for m in calls)
+    if check == "reciprocity":
+        assert len(calls) > 10
 
 
 def test_no_callback_no_calls() -> None:
@@ -150,3 +177,33 @@ def test_workers_report_progress_per_task() -> None:
     for i in weights:  # weight reports every chunk (test_weight_reports_exactly_its_samples)
         assert per_task[i] == [1 << 18, 1 << 18, 600_000 - (2 << 18)]
     assert sum(plain) == sum(sum(v) for v in per_task.values())
+
+
+def test_cli_bar_redraws_small_steps_after_a_large_one(monkeypatch) -> None:
+    """The CLI's bar redraws for each step (at most every 0.1 s), however large the first one was: a
+    fast path that reported 1e7 samples at once does not hold it still for the next 1e7 samples
+    (tqdm's default, dynamic ``miniters``, learns that many from its first step)."""
+    import io
+    import sys
+    import time
+
+    from bsdfcheck import cli
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    err = Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    bar = cli._progress([10**7, 10**7], enabled=True)
+    assert bar is not None
+    time.sleep(0.15)
+    bar.advance(10**7)  # the first task's fast path, in one report
+    bar.finished()
+    for _ in range(2):
+        time.sleep(0.15)
+        before = len(err.getvalue())
+        bar.advance(1 << 18)  # the next task's chunks
+        assert len(err.getvalue()) > before  # redrawn
+    assert "10.5M/20.0M" in err.getvalue()
+    bar.close()

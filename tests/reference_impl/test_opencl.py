@@ -260,6 +260,25 @@ def test_histogram_keeps_a_bounded_queue(monkeypatch, fused: bool) -> None:
     assert np.array_equal(counts, reference)
 
 
+@pytest.mark.parametrize("fused", [True, False])
+def test_histogram_reports_launches_as_they_finish(monkeypatch, fused: bool) -> None:
+    """``progress(m)`` gets the samples of finished launches: as the host waits for the oldest ones
+    (:data:`IN_FLIGHT_SAMPLES` ahead) and at the read-back; they add up to ``n``, and the counts are
+    those without it."""
+    cl = OpenCLSampler(parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3}), fused=fused)
+    domain = sphere_domain(20, 10)
+    wi = IncidentDirection(30, 0).vector
+    chunk, in_flight = 1 << 16, 3
+    n = 40 * chunk + 123  # 41 launches
+    reference = cl.histogram(wi, n, 9, domain, chunk=chunk)
+    monkeypatch.setattr(ob, "IN_FLIGHT_SAMPLES", in_flight * chunk)
+    reported: list[int] = []
+    counts = cl.histogram(wi, n, 9, domain, chunk=chunk, progress=reported.append)
+    assert np.array_equal(counts, reference)
+    # each launch past the first `in_flight` waits for the oldest one (reported), the read-back reports the rest
+    assert reported == [chunk] * (41 - in_flight) + [(in_flight - 1) * chunk + 123]
+
+
 def test_histogram_matches_numpy_binning() -> None:
     """The kernel's binning (polynomial atan2, arithmetic z index) equals Domain.histogram."""
     mat = parse_material({"model": "ggx", "alpha_u": 0.5, "alpha_v": 0.3, "sampling": "vndf"})
