@@ -214,7 +214,8 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     ``scale(wi, wo)`` (optional) multiplies ``f``: the eta factor of a transmitting BSDF
     (:func:`bsdfcheck.checks.transmission.energy_scale`). Returns ``(mean, standard error,
     non-finite count)``: the same bits in any process (every sum is numpy's, in chunks of
-    :data:`CHUNK` taken in order, whatever the threads of the process's BLAS).
+    :data:`CHUNK` taken in order, whatever the threads of the process's BLAS). Each chunk is reported
+    to ``ctx.progress`` (when set) as it is done.
     """
     bounds = domain.cell_bounds()
     area = (bounds[:, 1] - bounds[:, 0]) * (bounds[:, 3] - bounds[:, 2])
@@ -272,6 +273,8 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         s1 += float(y.sum())
         s2 += float(np.sum(y * y))
         done += m
+        if ctx.progress is not None:
+            ctx.progress(m)
     mean = s1 / n
     var = max(s2 / n - mean * mean, 0.0) * n / max(n - 1, 1)
     return mean, math.sqrt(var / n), bad

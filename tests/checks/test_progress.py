@@ -62,17 +62,17 @@ def test_chi2_fast_path_reports_within_the_histogram() -> None:
     assert with_bar.p_value == silent.p_value and with_bar.statistic == silent.statistic
 
 
-@pytest.mark.parametrize("check", ["pdf-integral", "reciprocity"])
+@pytest.mark.parametrize("check", ["pdf-integral", "reciprocity", "furnace"])
 def test_checks_report_exactly_their_samples(check: str) -> None:
     """pdf-integral on the histogram fast path reports N; reciprocity its N pairs: the direction x
-    direction half as it makes them, the sampled half as it samples it (one report per block)."""
+    direction half as it makes them, the sampled half as it samples it (one report per block);
+    furnace its N Monte Carlo samples per chunk."""
     calls: list[int] = []
     n = 600_000
     result = REGISTRY[check].fn(_ctx(n, calls))
     assert result.status.value == "passed"
     assert sum(calls) == n and all(m > 0 for m in calls)
-    if check == "reciprocity":
-        assert len(calls) > 10
+    assert len(calls) > {"pdf-integral": 0, "reciprocity": 10, "furnace": 2}[check]
 
 
 def test_no_callback_no_calls() -> None:
