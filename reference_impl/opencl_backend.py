@@ -83,6 +83,12 @@ FUSED_ROWS_PER_UNIT = 4
 FUSED_CHUNK = 1 << 22
 #: Largest ``chunk``: the bin buffer of a launch holds 4 bytes per sample.
 MAX_CHUNK = 1 << 24
+#: Samples per launch of the local-memory counting kernels (a GPU's histogram: no bin buffer): large
+#: enough that a launch's work (a few ms of a GPU) outweighs the host's cost of launching it (~50 us) and
+#: each work-group's flush of its histogram into the global one (n_bins atomics per group).
+LOCAL_CHUNK = 1 << 24
+#: Work-groups per compute unit of a local-counting launch: each loops over its share of the samples.
+LOCAL_GROUPS_PER_UNIT = 4
 #: Fewest rows of a one-``wi`` Beckmann VNDF :meth:`OpenCLSampler.sample` that build the slope table of that
 #: ``wi`` (about 12 ms in numpy; the per-row Newton solve costs about 0.3 us per row more than the table).
 TABLE_MIN_ROWS = 1 << 16
@@ -90,8 +96,9 @@ TABLE_MIN_ROWS = 1 << 16
 #: uint32 counter never overflows.
 READBACK_EVERY = 1 << 31
 #: Samples of :meth:`OpenCLSampler.histogram` queued on the device at most: before enqueueing a
-#: launch the host waits for the oldest ones until at most this many remain ahead (~0.05-0.1 s
-#: of pocl's CPU device, a few ms of a GPU; still several launches, so the device never idles).
+#: launch the host waits for the oldest ones until at most this many (or two launches, where a
+#: launch is larger) remain ahead (~0.05-0.1 s of pocl's CPU device, a few ms of a GPU; at least two
+#: launches, so the device never idles).
 #: The host returns to Python between waits, where a SIGINT/SIGTERM handler runs, so an
 #: interrupt stops a 1e10-sample run within about that time, and leaves little queued to drain.
 IN_FLIGHT_SAMPLES = 1 << 23
@@ -404,10 +411,18 @@ class OpenCLSampler:
         and is used to test the vector one.
     fused : bool or None
         Whether :meth:`histogram` samples and counts in one kernel (``bin_count_kernel_vec``: each work-item
-        counts into its own histogram row) or stores a bin per sample and counts in a second kernel
-        (``bin_kernel_vec`` + ``count_kernel``). ``None`` (default): fused on a CPU device with the vector
-        kernel, where it saves the bin buffer's write and second pass; a GPU keeps the two kernels (one row
-        per work-item would need a row per thread there). Both give the same counts.
+        counts into its own histogram row) or, without it, counts in local memory (``local``) or stores a bin
+        per sample and counts in a second kernel (``bin_kernel_vec`` + ``count_kernel``). ``None`` (default):
+        fused on a CPU device with the vector kernel, where it saves the bin buffer's write and second pass
+        (one row per work-item would need a row per thread on a GPU). Every path gives the same counts.
+    local : bool or None
+        Whether an unfused :meth:`histogram` samples and counts in one scalar kernel whose work-groups count
+        in local memory (``bin_count_local_kernel``), where the histogram fits the device's local memory;
+        else the two kernels above. ``None`` (default): on a device that is not a CPU (a GPU).
+
+    On a device that is not a CPU the default is the scalar kernels (``vector=False``), for the
+    histogram and the protocol rows alike: a GPU's lanes are its work-items, and a work-item of ``VW``
+    float64 samples would need more registers than a GPU thread has.
     device : None, "auto", "cpu", "gpu" or int
         The OpenCL device (:func:`resolve_device`; ``bsdfcheck devices`` lists the indexes);
         ``None`` or ``"auto"``: the default device.
@@ -421,7 +436,7 @@ class OpenCLSampler:
     """
 
     def __init__(self, material: Material | dict, precision: str | None = None, vector: bool | None = None,
-                 device: str | int | None = None, fused: bool | None = None):
+                 device: str | int | None = None, fused: bool | None = None, local: bool | None = None):
         self.material = material if isinstance(material, Material) else parse_material(material)
         self.device = resolve_device(device)
         if precision is None:
@@ -435,13 +450,15 @@ class OpenCLSampler:
         self._cl, self._ctx, self._queue = _context(self.device)
         self._prog = _program(self.material.model, self.material.sampling, precision, self.device)
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
-        self._vector = True if vector is None else bool(vector)
+        on_cpu = _kind(_device_state(self.device)["device"]) == "cpu"
+        self._vector = on_cpu if vector is None else bool(vector)
         self._width = vector_width(self.material.model, precision) if self._vector else 1
         if fused is None:
-            fused = self._vector and _kind(_device_state(self.device)["device"]) == "cpu"
+            fused = self._vector and on_cpu
         elif fused and not self._vector:
             raise ValueError("fused histograms need the vector kernel (vector=True)")
         self._fused = bool(fused)
+        self._local = (not on_cpu if local is None else bool(local)) and not self._fused
         # The kernels are the calling thread's objects, made on first use (_kernel, _k_bin, _k_count, ...).
         self._region: tuple[Any, Any] | None = None  # float64 pdf_region_kernel's program and parameters
         # The bin kernels take the Beckmann VNDF x-slope table of their wi (``ST``; other models: a
@@ -475,6 +492,16 @@ class OpenCLSampler:
     def _k_bin_count(self) -> Any:
         """The fused sample-and-count kernel of :meth:`histogram` on uniform cells (:attr:`_fused`)."""
         return self._kernel("bin_count_kernel_vec")
+
+    @property
+    def _k_bin_count_local(self) -> Any:
+        """The local-memory counting kernel of :meth:`histogram` on uniform cells (:attr:`_local`)."""
+        return self._kernel("bin_count_local_kernel")
+
+    @property
+    def _k_bin_edges_count_local(self) -> Any:
+        """The local-memory counting kernel of :meth:`histogram` on non-uniform cells."""
+        return self._kernel("bin_edges_count_local_kernel")
 
     @property
     def _k_bin_edges_count(self) -> Any:
@@ -645,9 +672,10 @@ class OpenCLSampler:
     def _rows_launch(self, name: str, n: int, args: tuple, after: tuple = ()) -> None:
         """Launch the per-row kernel pair of ``name`` on ``n`` rows (sampler.cl, "per-row protocol calls"):
         ``name_vec(*args, nv, *after)`` on the ``nv = n // VW`` full vectors of rows, then the scalar
-        ``name(*args, n, *after, first)`` on the ``n % VW`` rows left, from ``first = VW nv``."""
-        width = vector_width(self.material.model, self.precision)
-        nv = n // width
+        ``name(*args, n, *after, first)`` on the ``n % VW`` rows left, from ``first = VW nv``; without the vector
+        kernels (``vector=False``: a GPU's default) the scalar one on every row."""
+        width = vector_width(self.material.model, self.precision) if self._vector else 0
+        nv = n // width if width else 0
         for kname, rows, tail in ((name + "_vec", nv, (np.uint32(nv), *after)),
                                   (name, n - nv * width, (np.uint32(n), *after, np.uint32(nv * width)))):
             if rows == 0:
@@ -734,8 +762,8 @@ class OpenCLSampler:
         domain : bsdfcheck.domain.Domain
             Uniform ``(phi, z)`` grid without a frame rotation.
         chunk : int or None
-            Samples per launch (at most ``MAX_CHUNK``; unfused, device memory 4 bytes per sample); ``None``:
-            ``FUSED_CHUNK`` for the fused kernels, else ``CHUNK``.
+            Samples per launch (at most ``MAX_CHUNK``; with the bin buffer, device memory 4 bytes per sample);
+            ``None``: ``FUSED_CHUNK`` for the fused kernels, ``LOCAL_CHUNK`` for local counting, else ``CHUNK``.
         progress : callable or None
             ``progress(m)`` with the samples of the launches the device has finished since the last call,
             as the host waits for them (at most :data:`IN_FLIGHT_SAMPLES` ahead, and at each read-back);
@@ -765,31 +793,39 @@ class OpenCLSampler:
         total = np.zeros(n_cells + 1, dtype=np.int64)
         if n == 0:
             return total
+        n_bins = n_cells + 1
+        dev = _device_state(self.device)["device"]
+        fused = self._fused
+        # Local counting where the work-group's histogram fits the device's local memory (a GPU's path).
+        local_count = self._local and 4 * n_bins <= int(getattr(dev, "local_mem_size", 0) or 0)
         if chunk is None:
-            chunk = FUSED_CHUNK if self._fused else CHUNK
+            chunk = FUSED_CHUNK if fused else LOCAL_CHUNK if local_count else CHUNK
         chunk = max(LOCAL_SIZE, min(int(chunk), MAX_CHUNK))
+        # At least two launches queued, so the device never waits for the host to launch the next one.
+        in_flight = max(IN_FLIGHT_SAMPLES, 2 * chunk)
         wi = np.asarray(wi, dtype=np.float64).reshape(3)
         wx, wy, wz = (self.dtype.type(v) for v in wi)
         width = self._width
         local = LOCAL_SIZE_VEC if self._vector else LOCAL_SIZE
-        n_bins = n_cells + 1
-        fused = self._fused
-        # Unfused: the bin indices of one launch (padded to the global size; only the first m are counted)
-        # and COUNT_LANES histogram rows; fused: fused_rows rows and no bin buffer. The host sums the rows.
-        rows = fused_rows(_device_state(self.device)["device"]) if fused else COUNT_LANES
-        if not fused:
+        # Fused: fused_rows rows and no bin buffer; local counting: one row, no bin buffer; else the bin
+        # indices of one launch (padded to the global size; only the first m are counted) and COUNT_LANES
+        # rows. The host sums the rows.
+        rows = fused_rows(dev) if fused else 1 if local_count else COUNT_LANES
+        if not fused and not local_count:
             d_bins = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE, 4 * width * _round_up(-(-chunk // width), local))
         host = np.zeros((rows, n_bins), dtype=np.uint32)
         d_hist = cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=host)
         key = np.uint64(_seed_key(seed))
         st = self._table_args(wi)
         if uniform:
-            k_bin = self._k_bin_count if fused else self._k_bin
+            k_bin = self._k_bin_count if fused else self._k_bin_count_local if local_count else self._k_bin
             cells = (np.uint32(domain.n_phi), np.uint32(domain.n_z))
         else:
             # Non-uniform (lobe-adapted) cells: the same samples, binned by a search on the edges.
-            k_bin = self._k_bin_edges_count if fused else self._k_bin_edges
+            k_bin = (self._k_bin_edges_count if fused else self._k_bin_edges_count_local if local_count
+                     else self._k_bin_edges)
             cells = self._edge_args(domain.phi_edges) + self._edge_args(domain.z_edges)
+        groups = LOCAL_GROUPS_PER_UNIT * int(getattr(dev, "max_compute_units", 1) or 1)
         done = 0
         pending = 0
         # Launches on the device not yet waited for: (event of its count kernel, samples).
@@ -797,7 +833,7 @@ class OpenCLSampler:
         ahead = 0
         while done < n:
             m = min(chunk, n - done)
-            while queued and ahead + m > IN_FLIGHT_SAMPLES:
+            while queued and ahead + m > in_flight:
                 event, k = queued.popleft()
                 event.wait()  # returns to Python: a pending signal handler runs here
                 ahead -= k
@@ -811,6 +847,13 @@ class OpenCLSampler:
                     self._queue, (-(-n_vec // per_item),), (1,),
                     wx, wy, wz, self._params, *st, key, np.uint64(done), *cells,
                     np.uint32(m), np.uint32(per_item), np.uint32(n_bins), d_hist,
+                )  # fmt: skip
+            elif local_count:
+                # `groups` work-groups of LOCAL_SIZE work-items, each taking every global-size-th sample.
+                event = k_bin(
+                    self._queue, (groups * LOCAL_SIZE,), (LOCAL_SIZE,),
+                    wx, wy, wz, self._params, *st, key, np.uint64(done), *cells,
+                    np.uint32(m), np.uint32(n_bins), d_hist, cl.LocalMemory(4 * n_bins),
                 )  # fmt: skip
             else:
                 k_bin(

@@ -604,16 +604,23 @@ INLINE uint edge_index(REAL x, __global const REAL *e, uint n_edges, __global co
 
 /* bin_kernel for non-uniform (lobe-adapted) cells: the same sample (sample_dir), phi and z as
  * bin_of (phi_of, z clamped to [-1, 1]), cells by edge_index (flat index iz * n_phi + iphi). */
+INLINE uint edge_bin_sample(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P, __global const REAL *ST,
+                            const ulong key, const ulong idx, EDGE_ARGS(phi), EDGE_ARGS(z))
+{
+    REAL vx, vy, vz;
+    int ok = sample_dir(wx, wy, wz, P, ST, key, idx, &vx, &vy, &vz);
+    uint n_phi = n_phi_e - 1u;
+    uint c = EDGE_INDEX(CLAMPR(vz, R(-1.0), R(1.0)), z) * n_phi + EDGE_INDEX(phi_of(vx, vy), phi);
+    return ok ? c : n_phi * (n_z_e - 1u);
+}
+
 __kernel void bin_edges_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
                                __global const REAL *ST, const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
                                __global uint *bins)
 {
     uint i = get_global_id(0);
-    REAL vx, vy, vz;
-    int ok = sample_dir(wx, wy, wz, P, ST, key, first + (ulong)i, &vx, &vy, &vz);
-    uint n_phi = n_phi_e - 1u;
-    uint c = EDGE_INDEX(CLAMPR(vz, R(-1.0), R(1.0)), z) * n_phi + EDGE_INDEX(phi_of(vx, vy), phi);
-    bins[i] = ok ? c : n_phi * (n_z_e - 1u);
+    bins[i] = edge_bin_sample(wx, wy, wz, P, ST, key, first + (ulong)i, phi_e, n_phi_e, phi_lut, n_phi_lut, phi_scale,
+                              phi_fix, z_e, n_z_e, z_lut, n_z_lut, z_scale, z_fix);
 }
 
 /* The lobe-adapted cells of bin_edges_kernel_vec, VW samples of vector i (bin_edges_count_kernel_vec). */
@@ -651,6 +658,45 @@ __kernel void bin_edges_count_kernel_vec(const REAL wx, const REAL wy, const REA
 {
     FUSED_LOOP(edge_bins_vec(wx, wy, wz, P, ST, lane_z1(key, first, i), phi_e, n_phi_e, phi_lut, n_phi_lut,
                              phi_scale, phi_fix, z_e, n_z_e, z_lut, n_z_lut, z_scale, z_fix))
+}
+
+/* ---------------------------------------------------------------- counting on a GPU --------- */
+/* Sampling and counting in one pass on a GPU (OpenCLSampler.histogram, local counting): work-item i of
+ * the launch takes the samples first + i, first + i + G, ... (G the global size, so adjacent work-items
+ * take adjacent samples), each as bin_kernel (bin_edges_kernel) takes one, and counts them into its
+ * work-group's histogram in local memory (atomic_inc); then the group adds its non-zero counts into the
+ * launch's one global histogram (atomic_add).  The same counts as bin_kernel + count_kernel, without the
+ * bin buffer, and every thread of the device counts (count_kernel's COUNT_LANES rows suit a CPU; the CPU's
+ * fused kernels keep a row per work-item, which on a GPU would need a row per thread).  The host reads
+ * the counters back at most every READBACK_EVERY (< 2^32) samples. */
+#define LOCAL_ARGS const uint m, const uint n_bins, __global uint *hist, __local uint *lhist
+#define LOCAL_COUNT(BIN) \
+    for (uint b = get_local_id(0); b < n_bins; b += get_local_size(0)) \
+        lhist[b] = 0u; \
+    barrier(CLK_LOCAL_MEM_FENCE); \
+    for (uint i = get_global_id(0); i < m; i += get_global_size(0)) \
+        atomic_inc(&lhist[BIN]); \
+    barrier(CLK_LOCAL_MEM_FENCE); \
+    for (uint b = get_local_id(0); b < n_bins; b += get_local_size(0)) { \
+        uint c = lhist[b]; \
+        if (c) \
+            atomic_add(&hist[b], c); \
+    }
+
+__kernel void bin_count_local_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                                     __global const REAL *ST, const ulong key, const ulong first, const uint n_phi,
+                                     const uint n_z, LOCAL_ARGS)
+{
+    LOCAL_COUNT((uint)bin_sample(wx, wy, wz, P, ST, key, first + (ulong)i, n_phi, n_z))
+}
+
+/* bin_count_local_kernel for non-uniform (lobe-adapted) cells. */
+__kernel void bin_edges_count_local_kernel(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
+                                           __global const REAL *ST, const ulong key, const ulong first,
+                                           EDGE_ARGS(phi), EDGE_ARGS(z), LOCAL_ARGS)
+{
+    LOCAL_COUNT(edge_bin_sample(wx, wy, wz, P, ST, key, first + (ulong)i, phi_e, n_phi_e, phi_lut, n_phi_lut,
+                                phi_scale, phi_fix, z_e, n_z_e, z_lut, n_z_lut, z_scale, z_fix))
 }
 
 /* ---------------------------------------------------------------- pdf over cells ------------ */

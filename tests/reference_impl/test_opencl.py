@@ -349,6 +349,75 @@ def test_fused_histogram_equals_two_kernels(material: dict, precision: str) -> N
                 assert int(a.sum()) == n and np.array_equal(a, b), f"theta {theta}, {domain.kind}, n {n}"
 
 
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("material", MATERIALS, ids=_mid)
+def test_local_counting_equals_fused(material: dict, precision: str) -> None:
+    """The GPU's histogram (scalar sample-and-count kernels whose work-groups count in local memory) gives
+    exactly the counts of the CPU's fused kernels, on the sphere grid and lobe-adapted edges, for launches
+    of the default size and short ones that leave a partial work-group."""
+    from bsdfcheck.lobe_domain import lobe_domain
+
+    mat = parse_material(material)
+    fused = OpenCLSampler(mat, precision, fused=True)
+    local = OpenCLSampler(mat, precision, vector=False, fused=False, local=True)
+    assert local._local and not local._fused
+    for theta in THETAS:
+        wi = _wi(theta)[0]
+        for domain in (sphere_domain(100, 50), lobe_domain(wi, 0.05, 0.2)):
+            for n, chunk in ((300_001, None), (100_003, 65_541)):
+                a = fused.histogram(wi, n, 21, domain, chunk=chunk)
+                b = local.histogram(wi, n, 21, domain, chunk=chunk)
+                assert int(b.sum()) == n and np.array_equal(a, b), f"theta {theta}, {domain.kind}, n {n}"
+
+
+class _SmallLocalMemory:
+    """An OpenCL device as the sampler sees it, with 1 KiB of local memory."""
+
+    def __init__(self, device) -> None:
+        self._device, self.local_mem_size = device, 1024
+
+    def __getattr__(self, name: str):
+        return getattr(self._device, name)
+
+
+def test_local_counting_falls_back_to_the_bin_buffer_when_the_histogram_does_not_fit(monkeypatch) -> None:
+    """A histogram larger than the device's local memory is counted by the bin and count kernels instead."""
+    mat = parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3})
+    local = OpenCLSampler(mat, vector=False, fused=False, local=True)
+    wi, domain = _wi(40.0)[0], sphere_domain(20, 10)  # 201 bins: 804 bytes fit 1 KiB, 5001 do not
+    expected = local.histogram(wi, 200_003, 3, sphere_domain(100, 50))
+    real = ob._device_state
+    monkeypatch.setattr(ob, "_device_state", lambda device=None: {**real(device),
+                                                                   "device": _SmallLocalMemory(real(device)["device"])})
+    counted: list[int] = []
+    count = local._k_count
+    monkeypatch.setattr(OpenCLSampler, "_k_count", property(lambda self: lambda *a: counted.append(1) or count(*a)))
+    assert np.array_equal(local.histogram(wi, 200_003, 3, sphere_domain(100, 50)), expected) and counted
+    counted.clear()
+    local.histogram(wi, 200_003, 3, domain)  # fits: local counting, no count kernel
+    assert not counted
+
+
+def test_gpu_defaults(monkeypatch) -> None:
+    """On a device that is not a CPU the sampler uses the scalar kernels and counts in local memory (a work-item
+    of VW float64 samples would need more registers than a GPU thread has); its samples, pdf, eval and counts are
+    those of the CPU default, bit for bit."""
+    mat = parse_material({"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1, "sampling": "vndf"})
+    cpu = OpenCLSampler(mat)
+    monkeypatch.setattr(ob, "_kind", lambda device: "gpu")
+    gpu = OpenCLSampler(mat)
+    assert (gpu._vector, gpu._fused, gpu._local) == (False, False, True)
+    assert (cpu._vector, cpu._fused, cpu._local) == (True, True, False)
+    wi, u = _wi(60.0), np.random.default_rng(4).random((10_007, 2))
+    for a, b in zip(cpu.sample(wi[0], u), gpu.sample(wi[0], u), strict=True):
+        assert np.array_equal(a, b)
+    wo = cpu.sample(wi[0], u)[0]
+    w = np.broadcast_to(wi[0], wo.shape).copy()
+    assert np.array_equal(cpu.pdf(w, wo), gpu.pdf(w, wo)) and np.array_equal(cpu.eval(w, wo), gpu.eval(w, wo))
+    assert np.array_equal(cpu.histogram(wi[0], 500_001, 8, sphere_domain()), gpu.histogram(wi[0], 500_001, 8,
+                                                                                          sphere_domain()))
+
+
 def test_fused_is_the_cpu_default() -> None:
     """A CPU device samples and counts in one kernel by default; the scalar reference kernel never fuses."""
     mat = parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3})
