@@ -396,6 +396,12 @@ def fused_rows(device: Any) -> int:
     return max(FUSED_ROWS, FUSED_ROWS_PER_UNIT * int(getattr(device, "max_compute_units", 1) or 1))
 
 
+def local_memory_bytes(device: Any) -> int:
+    """The local memory of a work-group on ``device`` (bytes): where a histogram of 4-byte counters fits,
+    an unfused :meth:`OpenCLSampler.histogram` counts in it (``local``)."""
+    return int(getattr(device, "local_mem_size", 0) or 0)
+
+
 class OpenCLSampler:
     """The reference conductor's sampler as an OpenCL kernel.
 
@@ -797,7 +803,7 @@ class OpenCLSampler:
         dev = _device_state(self.device)["device"]
         fused = self._fused
         # Local counting where the work-group's histogram fits the device's local memory (a GPU's path).
-        local_count = self._local and 4 * n_bins <= int(getattr(dev, "local_mem_size", 0) or 0)
+        local_count = self._local and 4 * n_bins <= local_memory_bytes(dev)
         if chunk is None:
             chunk = FUSED_CHUNK if fused else LOCAL_CHUNK if local_count else CHUNK
         chunk = max(LOCAL_SIZE, min(int(chunk), MAX_CHUNK))
@@ -826,6 +832,9 @@ class OpenCLSampler:
                      else self._k_bin_edges)
             cells = self._edge_args(domain.phi_edges) + self._edge_args(domain.z_edges)
         groups = LOCAL_GROUPS_PER_UNIT * int(getattr(dev, "max_compute_units", 1) or 1)
+        if local_count:
+            # LOCAL_SIZE, or fewer where the kernel's registers allow fewer work-items per group on the device.
+            size = min(LOCAL_SIZE, int(k_bin.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev)))
         done = 0
         pending = 0
         # Launches on the device not yet waited for: (event of its count kernel, samples).
@@ -849,9 +858,9 @@ class OpenCLSampler:
                     np.uint32(m), np.uint32(per_item), np.uint32(n_bins), d_hist,
                 )  # fmt: skip
             elif local_count:
-                # `groups` work-groups of LOCAL_SIZE work-items, each taking every global-size-th sample.
+                # `groups` work-groups of `size` work-items, each taking every global-size-th sample.
                 event = k_bin(
-                    self._queue, (groups * LOCAL_SIZE,), (LOCAL_SIZE,),
+                    self._queue, (groups * size,), (size,),
                     wx, wy, wz, self._params, *st, key, np.uint64(done), *cells,
                     np.uint32(m), np.uint32(n_bins), d_hist, cl.LocalMemory(4 * n_bins),
                 )  # fmt: skip

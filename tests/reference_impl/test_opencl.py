@@ -370,25 +370,13 @@ def test_local_counting_equals_fused(material: dict, precision: str) -> None:
                 assert int(b.sum()) == n and np.array_equal(a, b), f"theta {theta}, {domain.kind}, n {n}"
 
 
-class _SmallLocalMemory:
-    """An OpenCL device as the sampler sees it, with 1 KiB of local memory."""
-
-    def __init__(self, device) -> None:
-        self._device, self.local_mem_size = device, 1024
-
-    def __getattr__(self, name: str):
-        return getattr(self._device, name)
-
-
 def test_local_counting_falls_back_to_the_bin_buffer_when_the_histogram_does_not_fit(monkeypatch) -> None:
     """A histogram larger than the device's local memory is counted by the bin and count kernels instead."""
     mat = parse_material({"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3})
     local = OpenCLSampler(mat, vector=False, fused=False, local=True)
     wi, domain = _wi(40.0)[0], sphere_domain(20, 10)  # 201 bins: 804 bytes fit 1 KiB, 5001 do not
     expected = local.histogram(wi, 200_003, 3, sphere_domain(100, 50))
-    real = ob._device_state
-    monkeypatch.setattr(ob, "_device_state", lambda device=None: {**real(device),
-                                                                   "device": _SmallLocalMemory(real(device)["device"])})
+    monkeypatch.setattr(ob, "local_memory_bytes", lambda device: 1024)
     counted: list[int] = []
     count = local._k_count
     monkeypatch.setattr(OpenCLSampler, "_k_count", property(lambda self: lambda *a: counted.append(1) or count(*a)))
