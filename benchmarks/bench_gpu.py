@@ -7,7 +7,8 @@ Run from the repository root (one short script; on a machine without a GPU it pr
         [--agree-n 1e7] [--json out.json]
 
 1. Throughput: :meth:`OpenCLSampler.histogram` samples/s on the GPU for every model and sampling
-   mode, float32 and float64 (best of 3 after a warm-up launch; 100 x 50 grid, wi = (45, 30)).
+   mode, float32 and float64 (best of 3 after a warm-up launch; 100 x 50 grid, wi = (45, 30)); and for
+   GGX VNDF the GPU's local-memory counting against the bin buffer and count kernel (docs/math.md 8).
 2. Agreement: the same seed on the GPU and on the CPU path (the OpenCL CPU device, when one
    exists): the number of samples that land in a different cell, ``sum |a - b| / 2``. Both devices
    draw the same splitmix64 random numbers (docs/math.md section 8), so counts differ only where
@@ -71,14 +72,15 @@ def cpu_device() -> int | None:
         return None
 
 
-def rate(material: dict, precision: str, device: int, n: int, repeat: int = 3) -> float:
-    """Samples/s of the in-kernel histogram on ``device`` (best of ``repeat`` after a warm-up)."""
+def rate(material: dict, precision: str, device: int, n: int, repeat: int = 3, **paths: bool) -> float:
+    """Samples/s of the in-kernel histogram on ``device`` (best of ``repeat`` after a warm-up); ``paths``:
+    :class:`OpenCLSampler`'s ``vector``, ``fused`` and ``local`` (default: the device's own)."""
     from bsdfcheck.domain import sphere_domain
     from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler
     from bsdfcheck.results import IncidentDirection
 
     wi = IncidentDirection(45.0, 30.0).vector
-    s = OpenCLSampler(material, precision, device=device)
+    s = OpenCLSampler(material, precision, device=device, **paths)
     dom = sphere_domain()
     s.histogram(wi, 1 << 20, 0, dom)
     best = float("inf")
@@ -159,6 +161,18 @@ def main(argv: list[str] | None = None) -> int:
                 line += "no CPU device to compare"
             figures["rates"].append(row)
             print(line, flush=True)
+    # The device's counting against the bin buffer and count kernel a GPU had before (docs/math.md 8), one model.
+    from bsdfcheck.reference_impl.opencl_backend import OpenCLSampler
+
+    material, label = MODELS[1]
+    for precision in precisions:
+        path = OpenCLSampler(material, precision, device=index).counting
+        now = rate(material, precision, index, int(args.rate_n))
+        before = rate(material, precision, index, int(args.rate_n), vector=False, fused=False, local=False)
+        figures.setdefault("counting", []).append({"sampler": label, "precision": precision, "counting": path,
+                                                   "samples_per_s": now, "bin_buffer_per_s": before})
+        print(f"{label} {precision}: {path} counting {now:.3g}/s, scalar bin buffer + count kernel {before:.3g}/s "
+              f"({now / before:.2f}x)", flush=True)
     n = 1e9
     while n <= args.max_n:
         c = chi2_whole_process(n, str(index))

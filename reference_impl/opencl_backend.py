@@ -480,6 +480,12 @@ class OpenCLSampler:
         )
 
     @property
+    def counting(self) -> str:
+        """How :meth:`histogram` counts: ``"rows"`` (fused, a row per work-item: a CPU's), ``"local"`` (in
+        work-group local memory where the histogram fits it: a GPU's) or ``"buffer"`` (bin buffer + count kernel)."""
+        return "rows" if self._fused else "local" if self._local else "buffer"
+
+    @property
     def _k_bin(self) -> Any:
         """The bin kernel of :meth:`histogram` on uniform cells (vector or scalar, :attr:`_vector`)."""
         return self._kernel("bin_kernel_vec" if self._vector else "bin_kernel")

@@ -394,8 +394,8 @@ def test_gpu_defaults(monkeypatch) -> None:
     cpu = OpenCLSampler(mat)
     monkeypatch.setattr(ob, "_kind", lambda device: "gpu")
     gpu = OpenCLSampler(mat)
-    assert (gpu._vector, gpu._fused, gpu._local) == (False, False, True)
-    assert (cpu._vector, cpu._fused, cpu._local) == (True, True, False)
+    assert (gpu._vector, gpu._fused, gpu._local, gpu.counting) == (False, False, True, "local")
+    assert (cpu._vector, cpu._fused, cpu._local, cpu.counting) == (True, True, False, "rows")
     wi, u = _wi(60.0), np.random.default_rng(4).random((10_007, 2))
     for a, b in zip(cpu.sample(wi[0], u), gpu.sample(wi[0], u), strict=True):
         assert np.array_equal(a, b)
