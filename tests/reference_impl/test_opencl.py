@@ -328,45 +328,30 @@ def test_vector_histogram_equals_scalar(material: dict, precision: str) -> None:
         assert np.array_equal(a, b), f"theta {theta}: {np.sum(np.abs(a - b))} samples moved"
 
 
+#: The other ways of counting, against the fused kernels: the bin buffer + count kernel, and the GPU's local counting.
+OTHER_COUNTING = {"buffer": {"fused": False, "local": False}, "local": {"vector": False, "fused": False, "local": True}}
+
+
+@pytest.mark.parametrize("counting", sorted(OTHER_COUNTING))
 @pytest.mark.parametrize("precision", ["float64", "float32"])
 @pytest.mark.parametrize("material", MATERIALS, ids=_mid)
-def test_fused_histogram_equals_two_kernels(material: dict, precision: str) -> None:
+def test_every_counting_gives_the_fused_counts(material: dict, precision: str, counting: str) -> None:
     """The fused sample-and-count kernels (a CPU device's default) give exactly the counts of the bin kernel and
-    its count kernel, on the sphere grid and on lobe-adapted edges, for sample counts and chunks that leave a
-    partial vector (n % VW != 0) and a last launch shorter than the others."""
+    its count kernel, and of the GPU's scalar kernels that count in work-group local memory, on the sphere grid
+    and on lobe-adapted edges, for sample counts and chunks that leave a partial vector (n % VW != 0), a partial
+    work-group and a last launch shorter than the others."""
     from bsdfcheck.lobe_domain import lobe_domain
 
     mat = parse_material(material)
     fused = OpenCLSampler(mat, precision, fused=True)
-    two = OpenCLSampler(mat, precision, fused=False)
-    assert fused._fused and not two._fused
+    other = OpenCLSampler(mat, precision, **OTHER_COUNTING[counting])
+    assert fused.counting == "rows" and other.counting == counting
     for theta in THETAS:
         wi = _wi(theta)[0]
         for domain in (sphere_domain(100, 50), lobe_domain(wi, 0.05, 0.2)):
             for n, chunk in ((300_001, None), (100_003, 65_541)):
                 a = fused.histogram(wi, n, 21, domain, chunk=chunk)
-                b = two.histogram(wi, n, 21, domain, chunk=chunk)
-                assert int(a.sum()) == n and np.array_equal(a, b), f"theta {theta}, {domain.kind}, n {n}"
-
-
-@pytest.mark.parametrize("precision", ["float64", "float32"])
-@pytest.mark.parametrize("material", MATERIALS, ids=_mid)
-def test_local_counting_equals_fused(material: dict, precision: str) -> None:
-    """The GPU's histogram (scalar sample-and-count kernels whose work-groups count in local memory) gives
-    exactly the counts of the CPU's fused kernels, on the sphere grid and lobe-adapted edges, for launches
-    of the default size and short ones that leave a partial work-group."""
-    from bsdfcheck.lobe_domain import lobe_domain
-
-    mat = parse_material(material)
-    fused = OpenCLSampler(mat, precision, fused=True)
-    local = OpenCLSampler(mat, precision, vector=False, fused=False, local=True)
-    assert local._local and not local._fused
-    for theta in THETAS:
-        wi = _wi(theta)[0]
-        for domain in (sphere_domain(100, 50), lobe_domain(wi, 0.05, 0.2)):
-            for n, chunk in ((300_001, None), (100_003, 65_541)):
-                a = fused.histogram(wi, n, 21, domain, chunk=chunk)
-                b = local.histogram(wi, n, 21, domain, chunk=chunk)
+                b = other.histogram(wi, n, 21, domain, chunk=chunk)
                 assert int(b.sum()) == n and np.array_equal(a, b), f"theta {theta}, {domain.kind}, n {n}"
 
 
