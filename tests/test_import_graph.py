@@ -11,7 +11,8 @@ script, :mod:`bsdfcheck.__main__`) on a command line and reports ``sys.modules``
   comes before a ``--jobs N`` run starts its fork server (so the server's imports do not wait for
   numpy's in the parent);
 - a ``check --checks chi2`` run of the reference loads what chi2 needs (scipy.special for the
-  p-value and the detectable effect, pyopencl for the in-kernel histogram when a device is there):
+  p-value and the detectable effect, pyopencl for the in-kernel histogram when a device is there, and
+  what the installed SciPy's scipy.special imports itself: SciPy 1.18's loads scipy.linalg):
   not scipy.stats, scipy.optimize or any other check's module, and none of the output libraries;
 - naming checks (``bsdfcheck.checks.REGISTRY``, ``plans.parse_checks``) imports no check module.
 """
@@ -63,6 +64,12 @@ def heavy(modules: set[str]) -> set[str]:
     return {m for m in HEAVY if m in modules}
 
 
+def scipy_special_loads() -> set[str]:
+    """The :data:`HEAVY` modules that ``import scipy.special`` alone loads in a fresh interpreter (numpy, scipy,
+    scipy.special, and whatever the installed SciPy's scipy.special imports itself)."""
+    return heavy(set(script_output("import json, sys\nimport scipy.special\nprint(json.dumps(sorted(sys.modules)))\n")))
+
+
 def test_version_loads_no_numpy_and_not_the_cli(tmp_path):
     code, modules = loaded(tmp_path, "--version")
     assert code == 0
@@ -112,8 +119,9 @@ def test_chi2_run_loads_only_what_chi2_needs(tmp_path):
     code, modules = loaded(tmp_path, "check", "--adapter", "reference", "--material", "ggx:alpha_u=0.2,alpha_v=0.05",
                            "--samples", "20000", "--checks", "chi2", "--no-progress", "--quiet")
     assert code == 0
-    # the p-value and the detectable effect come from scipy.special's ufuncs: no scipy.stats, no scipy.optimize
-    assert heavy(modules) - {"pyopencl"} == {"numpy", "scipy", "scipy.special"}
+    # the p-value and the detectable effect come from scipy.special's ufuncs: no scipy.stats, no scipy.optimize;
+    # beyond what scipy.special's own import loads (SciPy 1.18's, for Python >= 3.12, loads scipy.linalg too)
+    assert heavy(modules) - {"pyopencl"} == {"numpy", "scipy", "scipy.special"} | scipy_special_loads()
     assert not {m for m in modules if m.startswith(("scipy.stats", "scipy.optimize", "scipy.integrate"))}
     # numpy's tooling that SciPy's import touches is registered but never executed (bsdfcheck.scipy_modules)
     assert {"numpy.f2py", "numpy.testing"} <= modules
