@@ -69,8 +69,8 @@ def heatmap_png(grids: Chi2Grids, quantity: str, title: str = "") -> bytes:
         fig.colorbar(mesh, ax=ax, label="(obs - exp) / sqrt(exp)", extend="both")
     else:
         vmax = max(float(np.max(np.maximum(grids.observed[rows], grids.expected[rows]))), 1.0)
-        cmap = plt.get_cmap("magma").copy()
-        cmap.set_bad(cmap(0.0))
+        magma = plt.get_cmap("magma")
+        cmap = magma.with_extremes(bad=magma(0.0))  # a copy; Colormap.set_bad is deprecated (matplotlib 3.11)
         mesh = ax.pcolormesh(phi_deg, z_edges, np.ma.masked_less_equal(values, 0.0), cmap=cmap,
                              norm=colors.LogNorm(vmin=min(0.5, vmax), vmax=vmax), shading="flat", rasterized=True)
         fig.colorbar(mesh, ax=ax, label="samples per cell")
