@@ -36,6 +36,14 @@ def test_outputs_run_in_the_documented_order():
     assert [flags.index(f) for f in order] == sorted(flags.index(f) for f in order)
 
 
+def _unchanged(run: RunResult, before: RunResult) -> bool:
+    """Whether ``run`` still equals its earlier deep copy ``before``, field by field, NaN included: on Python >= 3.13
+    a dataclass's ``==`` compares each field with ``==`` (no longer as a tuple, which takes an identical object as
+    equal), so a result with NaN details (Chi2Details' defaults) never equals its copy. Their reprs show every field
+    but the details' record of the keys they lack, which their JSON (``to_dict``, NaN as ``None``) reflects."""
+    return repr(run) == repr(before) and run.to_dict() == before.to_dict()
+
+
 def test_gate_builds_a_new_run_and_leaves_the_input_alone():
     run = _run(_result(ANISO, False, p=1e-6), _result(ISO, True))
     before = copy.deepcopy(run)
@@ -44,7 +52,7 @@ def test_gate_builds_a_new_run_and_leaves_the_input_alone():
         {"key": "gone", "passed": True, "p_value": 0.3, "status": "passed", "commit": "a1"},
     ])
     new, report = gate.gate(run, fail_on="new", baseline=baseline, baseline_source="base.json")
-    assert run == before  # nothing of the input changed
+    assert _unchanged(run, before)  # nothing of the input changed
     assert [r.details["baseline"]["status"] for r in new.results] == ["new_failure", "new_check"]
     assert new.results[0].details["figure"] == 1.0  # the check's own details are kept
     assert report.counts["new_failure"] == 1 and report.missing == ["gone"]
@@ -58,7 +66,7 @@ def test_budget_annotates_a_new_run():
     before = copy.deepcopy(run)
     record = budget.BudgetRecord(budget_s=5.0, samples=1000, pilot_s=0.5, predicted_s=3.0)
     new = budget.annotate(run, record, quiet=True)
-    assert run == before
+    assert _unchanged(run, before)
     assert new.plan["budget"]["spent_s"] == pytest.approx(run.runtime_s + 0.5)
     assert new.results[0].details["budget"]["bought"] == {"w": 0.1}
 
