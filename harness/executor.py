@@ -550,18 +550,9 @@ class WorkerPool(Executor):
             return None
 
     def kill(self, pid: int) -> None:
-        """Stop worker ``pid``: SIGTERM (it stops its ``exec:`` programs), SIGKILL after the grace time."""
-        try:
-            os.kill(pid, signal.SIGTERM)
-        except OSError:
-            return
-        deadline = time.monotonic() + self.grace_s
-        while time.monotonic() < deadline:
-            if self.exitcode(pid) is not None or pid in self.exited():
-                return
-            time.sleep(0.05)
-        with contextlib.suppress(OSError):
-            os.kill(pid, signal.SIGKILL)
+        """Stop worker ``pid``: SIGTERM (it stops its ``exec:`` programs), SIGKILL after the grace time
+        (:meth:`PoolParts.stop`, which sees the exit without reaping it; a pid this pool never ran is left alone)."""
+        PoolParts({pid: self._procs[pid]} if pid in self._procs else {}).stop(grace_s=self.grace_s)
 
     def exited(self) -> set[int]:
         """The pids of this pool's workers that have exited, reaped or not (:func:`exited_workers`).
