@@ -10,10 +10,12 @@ index), so any ``n`` runs in constant memory and only the histogram bins leave t
 (docs/math.md section 8). The samples are computed ``VW`` per work-item in OpenCL vector types (pocl does
 not vectorize the scalar per-sample code itself, see sampler.cl). On a CPU device each launch is one kernel,
 ``bin_count_kernel_vec``: :func:`fused_rows` work-items, each sampling a contiguous part of the launch and
-counting it into its own histogram row without atomics. Elsewhere (``fused=False``, a GPU) each launch runs
-two kernels: ``bin_kernel_vec`` stores one bin index per sample and ``count_kernel`` adds those into
-``COUNT_LANES`` private rows. The host sums the rows; both give the same counts. The scalar
-``bin_kernel`` (``vector=False``) gives the same counts too and is the reference for the vector one.
+counting it into its own histogram row without atomics. A GPU runs the scalar kernels and counts in each
+work-group's local memory (``bin_count_local_kernel``, one global histogram). With ``fused=False`` and
+``local=False`` (or a histogram larger than local memory) each launch runs two kernels: ``bin_kernel_vec``
+stores one bin index per sample and ``count_kernel`` adds those into ``COUNT_LANES`` private rows. The host
+sums the rows; every path gives the same counts. The scalar ``bin_kernel`` (``vector=False``) gives the
+same counts too and is the reference for the vector one.
 :meth:`OpenCLSampler.sample` takes explicit random numbers and is used to test the kernel against
 the oracle.
 
@@ -837,8 +839,8 @@ class OpenCLSampler:
             k_bin = (self._k_bin_edges_count if fused else self._k_bin_edges_count_local if local_count
                      else self._k_bin_edges)
             cells = self._edge_args(domain.phi_edges) + self._edge_args(domain.z_edges)
-        groups = LOCAL_GROUPS_PER_UNIT * int(getattr(dev, "max_compute_units", 1) or 1)
         if local_count:
+            groups = LOCAL_GROUPS_PER_UNIT * int(getattr(dev, "max_compute_units", 1) or 1)
             # LOCAL_SIZE, or fewer where the kernel's registers allow fewer work-items per group on the device.
             size = min(LOCAL_SIZE, int(k_bin.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev)))
         done = 0
