@@ -65,10 +65,10 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
     adapter = ctx.adapter
     wi = ctx.wi_vector
     n = ctx.samples
-    progress = ctx.options.get("progress")
+    report = _report_to(ctx.progress, ctx.options.get("progress"))
     if adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
         # It reports as it goes where the adapter's histogram takes ``progress``, else at its end.
-        return adapter.histogram(wi, n, ctx.seed, domain, progress=_report_to(ctx.progress, progress)), {}
+        return adapter.histogram(wi, n, ctx.seed, domain, progress=report), {}
     binner = Binner(domain, **binner_options(ctx, n))
     rng = np.random.default_rng(ctx.seed)
     dim = sample_dimension(ctx)
@@ -85,11 +85,9 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
         w = w_buf[:m]
         np.copyto(w, w_all[:m])  # refilled every chunk (an adapter may write to it); a copy is 3x a broadcast
         wo, pdf, weight = adapter.sample(w, u)
-        if ctx.progress is not None:
-            ctx.progress(m)
         binner.add(wo, pdf, weight)
-        if progress is not None:
-            progress(m)
+        if report is not None:
+            report(m)
         done += m
     counts, issues = binner.result()
     return counts, {k: v for k, v in issues.items() if v}
