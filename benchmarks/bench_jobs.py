@@ -54,21 +54,28 @@ def bsdfcheck_cmd() -> list[str]:
     return [sys.executable, "-m", "bsdfcheck"]
 
 
-#: The bytecode cache of every run (module docstring); ``None``: the caller's environment as it is.
-BYTECODE_CACHE: str | None = os.path.join(tempfile.gettempdir(), "bsdfcheck-bench-pycache")
+#: The bytecode cache of the whole-process runs of this and benchmarks/run_all.py (module docstring).
+BYTECODE_CACHE: str = os.path.join(tempfile.gettempdir(), "bsdfcheck-bench-pycache")
 
 
-def env_for(threads: int | None = None, src: Path | None = None) -> dict[str, str]:
+def with_bytecode_cache(env: dict[str, str], cache: str | None) -> dict[str, str]:
+    """``env`` with the bytecode cache ``cache`` (``PYTHONPYCACHEPREFIX``, ``PYTHONDONTWRITEBYTECODE``
+    dropped); ``None``: ``env`` as it is."""
+    if cache is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = cache
+    return env
+
+
+def env_for(threads: int | None = None, src: Path | None = None,
+            cache: str | None = BYTECODE_CACHE) -> dict[str, str]:
     """This checkout (or the package tree ``src``) first on ``PYTHONPATH``, with the bytecode cache
-    (:data:`BYTECODE_CACHE`); with ``threads``, every thread variable set to it."""
+    ``cache`` (:func:`with_bytecode_cache`); with ``threads``, every thread variable set to it."""
     env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
     env["PYTHONPATH"] = str(src or ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    if BYTECODE_CACHE is not None:
-        env.pop("PYTHONDONTWRITEBYTECODE", None)
-        env["PYTHONPYCACHEPREFIX"] = BYTECODE_CACHE
     if threads is not None:
         env.update({k: str(threads) for k in THREAD_VARS})
-    return env
+    return with_bytecode_cache(env, cache)
 
 
 def export_revision(rev: str, dest: Path) -> Path:
@@ -131,20 +138,23 @@ def timed_run(plan: Path, jobs: int, env: dict[str, str], json_out: Path | None 
 
 
 def measure(plan: Path = PLAN, jobs: int = 2, repeat: int = 3, oversubscribed: bool = False,
-            baseline: str | None = None) -> dict:
+            baseline: str | None = None, cache: str | None = BYTECODE_CACHE) -> dict:
     """Median wall times of ``--jobs 1`` and ``--jobs N`` (and the oversubscribed run, and the
-    same two on the code of git revision ``baseline``) and the speed-ups."""
+    same two on the code of git revision ``baseline``) and the speed-ups; ``cache``: the bytecode
+    cache of every run, each variant run once untimed first (``None``: the environment as it is)."""
     cpus = os.cpu_count() or 1
     tmp = tempfile.TemporaryDirectory(prefix="bench_jobs_") if baseline else None
-    variants: list[tuple[str, int, dict[str, str]]] = [("jobs1", 1, env_for()), (f"jobs{jobs}", jobs, env_for())]
+    variants: list[tuple[str, int, dict[str, str]]] = [("jobs1", 1, env_for(cache=cache)),
+                                                       (f"jobs{jobs}", jobs, env_for(cache=cache))]
     if oversubscribed:
-        variants.append((f"jobs{jobs}_oversubscribed", jobs, env_for(cpus)))
+        variants.append((f"jobs{jobs}_oversubscribed", jobs, env_for(cpus, cache=cache)))
     if tmp is not None:
         src = export_revision(baseline, Path(tmp.name))
-        variants += [("baseline_jobs1", 1, env_for(src=src)), (f"baseline_jobs{jobs}", jobs, env_for(src=src))]
+        variants += [("baseline_jobs1", 1, env_for(src=src, cache=cache)),
+                     (f"baseline_jobs{jobs}", jobs, env_for(src=src, cache=cache))]
     runs: dict[str, list[float]] = {k: [] for k, _, _ in variants}
     cpu: dict[str, list[float]] = {k: [] for k, _, _ in variants}
-    if BYTECODE_CACHE is not None:
+    if cache is not None:
         for _key, j, env in variants:  # untimed: writes the bytecode cache (and warms the kernel caches)
             timed_run(plan, j, env)
     load_before = os.getloadavg()
@@ -183,10 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-bytecode-cache", action="store_true",
                     help="run in the caller's environment as it is (no shared bytecode cache, no warm-up runs)")
     args = ap.parse_args(argv)
-    if args.no_bytecode_cache:
-        global BYTECODE_CACHE
-        BYTECODE_CACHE = None
-    res = measure(args.plan.resolve(), args.jobs, args.repeat, args.oversubscribed, args.baseline)
+    res = measure(args.plan.resolve(), args.jobs, args.repeat, args.oversubscribed, args.baseline,
+                  cache=None if args.no_bytecode_cache else BYTECODE_CACHE)
     print(f"plan {res['plan']}, {res['cpus']} CPUs, median of {res['repeat']}, load "
           f"{res['load_before'][0]:.2f} -> {res['load_after'][0]:.2f}")
     for k, v in res["median_s"].items():

@@ -39,7 +39,6 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -47,6 +46,8 @@ ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(BENCH))
+
+import bench_jobs  # noqa: E402  (benchmarks/ on sys.path: the bytecode cache of the whole-process runs)
 
 MATERIAL = "ggx:alpha_u=0.2,alpha_v=0.05,sampling=vndf"
 MATERIAL_DICT = {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}
@@ -82,22 +83,15 @@ def mitsuba_cmd(n: str, ires: int = 64) -> list[str]:
     return [sys.executable, "-c", MITSUBA_SCRIPT, n, str(ires), f"{WI[0]:g}", f"{WI[1]:g}"]
 
 
-#: Whole-process runs share a bytecode cache (module docstring); ``--no-bytecode-cache`` clears it.
-BYTECODE_CACHE: str | None = os.path.join(tempfile.gettempdir(), "bsdfcheck-bench-pycache")
+#: Whole-process runs share a bytecode cache (module docstring; bench_jobs' for its runs too);
+#: ``--no-bytecode-cache`` clears it.
+BYTECODE_CACHE: str | None = bench_jobs.BYTECODE_CACHE
 
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return _with_bytecode_cache(env)
-
-
-def _with_bytecode_cache(env: dict[str, str]) -> dict[str, str]:
-    """``env`` with the shared bytecode cache (:data:`BYTECODE_CACHE`), unless it is turned off."""
-    if BYTECODE_CACHE is not None:
-        env.pop("PYTHONDONTWRITEBYTECODE", None)
-        env["PYTHONPYCACHEPREFIX"] = BYTECODE_CACHE
-    return env
+    return bench_jobs.with_bytecode_cache(env, BYTECODE_CACHE)
 
 
 def wall(cmd: list[str], repeat: int, env: dict[str, str] | None = None,
@@ -296,10 +290,7 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
 
     # --- --jobs 2
     if not args.skip_jobs:
-        import bench_jobs
-
-        bench_jobs.BYTECODE_CACHE = BYTECODE_CACHE  # the same bytecode treatment as the other whole-process rows
-        j = bench_jobs.measure(repeat=args.repeat)
+        j = bench_jobs.measure(repeat=args.repeat, cache=BYTECODE_CACHE)  # as the other whole-process rows
         tab.add("--jobs 2 speed-up, 30-task plan", j["speedup"], ">= 1.6x", met=j["speedup"] >= 1.6, unit="x",
                 note=f"({j['median_s']['jobs1']:.1f} s -> {j['median_s']['jobs2']:.1f} s, median of {args.repeat})")
 
