@@ -25,12 +25,13 @@ harness itself reads (``convention``, ``remaproughness``: the diff check's refer
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bsdfcheck.errors import BadInputError
+from bsdfcheck.errors import BackendWarning, BadInputError
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF, DielectricBSDF, make_bsdf
 from bsdfcheck.reference_impl.fast_conductor import FastConductor, supports
 from bsdfcheck.reference_impl.geometry import same_rows
@@ -142,6 +143,7 @@ class ReferenceAdapter:
                 and isinstance(self.bsdf, ConductorBSDF)):
             try:
                 from bsdfcheck.reference_impl.opencl_backend import DeviceError, OpenCLSampler, opencl_available
+                from bsdfcheck.reference_impl.program_cache import KernelBuildError
             except ImportError:
                 available = False
             else:
@@ -150,6 +152,8 @@ class ReferenceAdapter:
                 # A GPU or an index must exist (exit 2); ``cpu`` without an OpenCL CPU device runs numpy.
                 try:
                     self._cl = OpenCLSampler(self.material, precision=self.precision, device=self.device)
+                except KernelBuildError as exc:
+                    self._cl = self._after_refused_build(exc)
                 except (DeviceError, ImportError) as exc:
                     if self.device != "cpu" or self.backend == "opencl":
                         raise BadInputError("--device", self.device, f"an existing OpenCL device ({exc})") from None
@@ -157,6 +161,31 @@ class ReferenceAdapter:
                 raise BadInputError("backend", "opencl", "auto | numpy (no OpenCL device is available)")
             self._cl_unavailable = self._cl is None
         return self._cl
+
+    def _after_refused_build(self, exc: Exception) -> OpenCLSampler | None:
+        """The sampler to use where the device's compiler refused the kernels (``exc``).
+
+        ``--device`` ``auto`` (or none): the CPU device's kernels, else numpy; ``cpu``: numpy (as without a
+        CPU device). A :class:`~bsdfcheck.errors.BackendWarning` says which ran; the results are the same,
+        only slower. A device ``--device`` named (``gpu``, an index) exits 2, as does ``backend = opencl``
+        when no device builds the kernels (docs/adapters.md, "The reference adapter's kernels")."""
+        from bsdfcheck.reference_impl.opencl_backend import DeviceError, OpenCLSampler
+
+        if self.device not in (None, "auto", "cpu"):
+            raise BadInputError("--device", self.device,
+                                f"a device whose OpenCL compiler builds the reference kernels ({exc})") from None
+        fallback = None
+        if self.device != "cpu":
+            try:
+                fallback = OpenCLSampler(self.material, precision=self.precision, device="cpu")
+            except (DeviceError, RuntimeError, ImportError):  # KernelBuildError is a RuntimeError
+                fallback = None
+        if fallback is None and self.backend == "opencl":
+            raise BadInputError("backend", "opencl", f"auto | numpy (no OpenCL device builds the kernels: {exc})")
+        instead = "the CPU device's kernels" if fallback is not None else "numpy"
+        warnings.warn(f"{exc}; the reference runs on {instead} instead (the same results, slower)",
+                      BackendWarning, stacklevel=2)
+        return fallback
 
     def histogram(self, wi: np.ndarray, n: int, seed: int, domain,
                   progress: Callable[[int], None] | None = None) -> np.ndarray:

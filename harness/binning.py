@@ -125,21 +125,29 @@ def opencl_binning_available(device: int | None = None) -> bool:
 def opencl_started() -> bool:
     """Whether this process has the binning kernel loaded already (then it costs nothing more)."""
     with _lock:
-        return bool(_programs)
+        return any(not isinstance(p, Exception) for p in _programs.values())
 
 
 def _program(device: int | None):
     """The binning program on ``device``, built once per process (from the kept device binary of
-    :func:`bsdfcheck.reference_impl.program_cache.build_program` where there is one)."""
+    :func:`bsdfcheck.reference_impl.program_cache.build_program` where there is one). Raises
+    :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler refuses
+    it, then and on every later call of this process (the refusal is kept)."""
     from bsdfcheck.reference_impl.opencl_backend import KERNEL_PATH, _context, _device_state
-    from bsdfcheck.reference_impl.program_cache import build_program
+    from bsdfcheck.reference_impl.program_cache import KernelBuildError, build_program
 
     with _lock:
         prog = _programs.get(device)
+        if isinstance(prog, KernelBuildError):
+            raise KernelBuildError(str(prog))
         if prog is None:
             cl, ctx, _ = _context(device)
-            prog = build_program(cl, ctx, _device_state(device)["device"],
-                                 KERNEL_PATH.with_name("binning.cl").read_text(), [])
+            try:
+                prog = build_program(cl, ctx, _device_state(device)["device"],
+                                     KERNEL_PATH.with_name("binning.cl").read_text(), [])
+            except KernelBuildError as exc:
+                _programs[device] = exc
+                raise
             _programs[device] = prog
     return prog
 
@@ -148,8 +156,9 @@ class Binner:
     """Accumulates the counts and issues of batches, in the OpenCL kernel where it can.
 
     ``Binner(domain).add(wo, pdf, weight)`` per batch, then :meth:`result`; the same as the sum of
-    :func:`check_and_bin` over the batches, exactly. Without a float64 OpenCL device, or for a
-    domain :func:`kernel_bins` refuses, every batch goes through :func:`check_and_bin`.
+    :func:`check_and_bin` over the batches, exactly. Without a float64 OpenCL device, for a
+    domain :func:`kernel_bins` refuses, or where the device's compiler refuses the kernel, every batch
+    goes through :func:`check_and_bin`.
 
     Parameters
     ----------
@@ -168,10 +177,15 @@ class Binner:
         self.issues = dict.fromkeys(ISSUES, 0)
         self.rechecked = 0
         self.kernel = self.backend_for(domain, device, use_kernel) == "opencl"
+        if self.kernel:
+            from bsdfcheck.reference_impl.program_cache import KernelBuildError
+
+            try:
+                self._setup(binning_device() if device is None else device)
+            except KernelBuildError:  # the device's compiler refused binning.cl: numpy bins (the same counts)
+                self.kernel = False
         #: How the batches are binned: ``opencl`` or ``numpy``.
         self.backend = "opencl" if self.kernel else "numpy"
-        if self.kernel:
-            self._setup(binning_device() if device is None else device)
 
     @staticmethod
     def backend_for(domain: Any, device: int | None = None, use_kernel: bool | None = None) -> str:

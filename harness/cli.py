@@ -70,6 +70,7 @@ from .errors import (
     AdapterError,
     BadInputError,
     BsdfcheckError,
+    show_backend_warnings,
 )
 from .reports import cli as reports_cli
 from .reports import dashboard
@@ -770,6 +771,7 @@ def run_command(func: Any, args: argparse.Namespace) -> int:
     """Run a parsed command; its exit code, with errors reported on stderr (``EXIT_*`` of :mod:`bsdfcheck.errors`)."""
     try:
         with safe_stdout(), interrupt_signals():  # | head -1 loses nothing; SIGTERM is handled like Ctrl-C
+            show_backend_warnings()
             start_workers_early(args)
             return int(func(args))
     except BadInputError as exc:

@@ -61,6 +61,31 @@ class BadInputError(BsdfcheckError, ValueError):
         super().__init__(f"invalid {parameter} = {value!r}; allowed: {allowed}")
 
 
+class BackendWarning(UserWarning):
+    """A fast path could not run and a slower one ran instead, with the same results (a device whose
+    OpenCL compiler refused the kernels). The CLI shows it as one line (:func:`show_backend_warnings`)."""
+
+
+def show_backend_warnings() -> None:
+    """Show :class:`BackendWarning` as one ``bsdfcheck: warning: MESSAGE`` line on stderr (the CLI and its
+    workers call this); other warnings keep Python's format."""
+    import sys
+    import warnings
+
+    shown = warnings.showwarning
+    if getattr(shown, "bsdfcheck_backend", False):
+        return
+
+    def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001 - warnings' signature
+        if issubclass(category, BackendWarning):
+            print(f"bsdfcheck: warning: {message}", file=file or sys.stderr, flush=True)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    show.bsdfcheck_backend = True  # type: ignore[attr-defined]
+    warnings.showwarning = show
+
+
 class AdapterError(BsdfcheckError):
     """The BSDF under test could not be loaded or broke the adapter protocol."""
 

@@ -25,7 +25,7 @@ from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from .errors import AdapterError
+from .errors import AdapterError, show_backend_warnings
 from .results import CheckResult, IncidentDirection, Status, worst_channel
 
 if TYPE_CHECKING:
@@ -360,6 +360,7 @@ def _init_worker(starts: Any) -> None:
     global _STARTS
     _STARTS = starts
     ignore_sigint()
+    show_backend_warnings()
 
     def on_term(_signum: int, _frame: Any) -> None:
         try:

@@ -115,6 +115,31 @@ def check_devices(plan: Plan) -> None:
             raise BadInputError("--device", device, "auto | cpu (pyopencl is missing: no OpenCL device)") from None
         except (DeviceError, ValueError) as exc:
             raise BadInputError("--device", device, f"auto | cpu | an existing device: {exc}") from None
+    _check_reference_kernels(plan, wanted)
+
+
+def _check_reference_kernels(plan: Plan, devices: set[Any]) -> None:
+    """The reference's kernels build on each of ``devices`` for the materials of the cases that name it:
+    a device whose OpenCL compiler refuses them is a BadInputError (exit 2, naming ``--device``) before
+    anything runs, not an error in every check (``auto`` and ``cpu`` fall back instead: docs/adapters.md,
+    "The reference adapter's kernels"). One build per model, sampling mode and precision; a material the
+    adapter refuses is left to :func:`preflight`."""
+    from bsdfcheck.adapters.reference import ReferenceAdapter
+
+    seen: set[tuple[str, str, Any, str]] = set()
+    for case in plan.cases:
+        device = case.options.get("device")
+        if case.adapter != "reference" or device not in devices:
+            continue
+        for material in case.materials:
+            try:
+                adapter = ReferenceAdapter(material, device=device)
+            except Exception:  # noqa: BLE001 - preflight reports the material
+                continue
+            key = (adapter.material.model, adapter.material.sampling, adapter.precision, str(device))
+            if key not in seen:
+                seen.add(key)
+                _ = adapter.fast_path  # builds the kernels (BadInputError where the device's compiler refuses them)
 
 
 def preflight(plan: Plan) -> list[str]:

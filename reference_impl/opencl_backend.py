@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from .params import Material, parse_material
-from .program_cache import build_program
+from .program_cache import KernelBuildError, build_program
 from .slope_table import LAYOUT as SLOPE_LAYOUT
 
 #: The protocol calls (``sample``, ``pdf``, ``eval``) whose float64 kernels (``sample_kernel``, ``pdf_kernel``,
@@ -289,14 +289,8 @@ def _kernel_source(path: Path = KERNEL_PATH) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _program(model: str, sampling: str, precision: str, device: int | None = None) -> Any:
-    """Compile (once per process and device) the kernel for a model, sampling mode and precision."""
-    key = (model, sampling, precision, True, _device_state(device)["index"])
-    with _lock:
-        prog = _programs.get(key)
-    if prog is not None:
-        return prog
-    cl, ctx, _ = _context(device)
+def program_options(model: str, sampling: str, precision: str) -> list[str]:
+    """The build options of sampler.cl for a model, sampling mode and precision (every device)."""
     double = precision == "float64"
     options = [
         f"-DREAL={'double' if double else 'float'}",
@@ -313,7 +307,29 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
     ]
     if not double:
         options.append("-cl-single-precision-constant")
-    prog = build_program(cl, ctx, _device_state(device)["device"], _kernel_source(), options)
+    return options
+
+
+def _program(model: str, sampling: str, precision: str, device: int | None = None) -> Any:
+    """Compile (once per process and device) the kernel for a model, sampling mode and precision.
+
+    Raises :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler
+    refuses the source; the refusal is kept too, so a later sampler of this process does not build again."""
+    key = (model, sampling, precision, True, _device_state(device)["index"])
+    with _lock:
+        prog = _programs.get(key)
+    if isinstance(prog, KernelBuildError):
+        raise KernelBuildError(str(prog))
+    if prog is not None:
+        return prog
+    cl, ctx, _ = _context(device)
+    try:
+        prog = build_program(cl, ctx, _device_state(device)["device"], _kernel_source(),
+                             program_options(model, sampling, precision))
+    except KernelBuildError as exc:
+        with _lock:
+            _programs[key] = exc
+        raise
     with _lock:
         _programs[key] = prog
     return prog
@@ -441,6 +457,8 @@ class OpenCLSampler:
         If no OpenCL device is available or float64 is asked of a device without it.
     DeviceError
         If ``device`` names a device that does not exist.
+    KernelBuildError
+        If the device's OpenCL compiler refuses the kernels (:mod:`~bsdfcheck.reference_impl.program_cache`).
     """
 
     def __init__(self, material: Material | dict, precision: str | None = None, vector: bool | None = None,

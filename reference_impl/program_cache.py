@@ -28,6 +28,22 @@ from typing import Any
 FORMAT = "1"
 
 
+class KernelBuildError(RuntimeError):
+    """A device's OpenCL compiler refused a program's source: the message names the device and
+    quotes the first error of the build log. A limit of that device's compiler, not of the BSDF under
+    test; the callers fall back to another device or to numpy, or exit 2 when ``--device`` named it
+    (docs/adapters.md, "The reference adapter's kernels")."""
+
+
+def first_error(log: str) -> str:
+    """The first line of a compiler's build log that reports an error (else its first non-empty line)."""
+    lines = [line.strip() for line in str(log).splitlines() if line.strip()]
+    for line in lines:
+        if "error" in line.lower() and not line.lower().startswith("clbuildprogram failed"):
+            return line
+    return lines[0] if lines else "no build log"
+
+
 def cache_dir() -> Path | None:
     """The binary cache's directory, or ``None`` when the cache is turned off."""
     if os.environ.get("BSDFCHECK_KERNEL_CACHE", "1").strip().lower() in ("0", "false", "no", "off"):
@@ -83,6 +99,11 @@ def build_program(cl: Any, ctx: Any, device: Any, source: str, options: Sequence
     -------
     pyopencl.Program
         The built program (the same kernels as a source build).
+
+    Raises
+    ------
+    KernelBuildError
+        The device's compiler refused the source.
     """
     options = list(options)
     directory = cache_dir()
@@ -97,7 +118,12 @@ def build_program(cl: Any, ctx: Any, device: Any, source: str, options: Sequence
                 return cl.Program(ctx, [device], [binary]).build(options=options)
             except Exception:  # noqa: BLE001 - a stale or foreign binary: build from the source below
                 pass
-    prog = cl.Program(ctx, source).build(options=options)
+    try:
+        prog = cl.Program(ctx, source).build(options=options)
+    except cl.Error as exc:  # BUILD_PROGRAM_FAILURE and the like, with the build log in the message
+        name = str(getattr(device, "name", "?")).strip()
+        raise KernelBuildError(f"the OpenCL compiler of device '{name}' refused the kernels: {first_error(str(exc))}") \
+            from None
     if path is not None:
         try:
             binaries = prog.get_info(cl.program_info.BINARIES)
