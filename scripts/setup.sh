@@ -11,8 +11,9 @@ if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 
 # System packages: libLLVM 19 for Mitsuba 3's LLVM JIT (LLVM 14/15 crash it), Chromium for the
 # browser tests of reports and dashboards, PostgreSQL for the database tests, a C compiler for the
-# example adapters, EGL/OSMesa for offscreen pyvista rendering.
-APT_PACKAGES="libllvm19 chromium postgresql gcc libegl1 libgl1 libosmesa6 libxrender1"
+# example adapters, EGL/OSMesa for offscreen pyvista rendering, clang 19 for the tests that compile the
+# OpenCL kernels for NVIDIA and AMD GPU targets (tests/reference_impl/test_gpu_targets.py).
+APT_PACKAGES="libllvm19 chromium postgresql gcc libegl1 libgl1 libosmesa6 libxrender1 clang-19"
 missing=""
 for p in $APT_PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
