@@ -126,6 +126,8 @@ def _check_reference_kernels(plan: Plan, devices: set[Any]) -> None:
     adapter refuses is left to :func:`preflight`."""
     from bsdfcheck.adapters.reference import ReferenceAdapter
 
+    from .errors import BadInputError
+
     seen: set[tuple[str, str, Any, str]] = set()
     for case in plan.cases:
         device = case.options.get("device")
@@ -137,9 +139,15 @@ def _check_reference_kernels(plan: Plan, devices: set[Any]) -> None:
             except Exception:  # noqa: BLE001 - preflight reports the material
                 continue
             key = (adapter.material.model, adapter.material.sampling, adapter.precision, str(device))
-            if key not in seen:
-                seen.add(key)
+            if key in seen:
+                continue
+            seen.add(key)
+            try:
                 _ = adapter.fast_path  # builds the kernels (BadInputError where the device's compiler refuses them)
+            except BadInputError:
+                raise
+            except Exception:  # noqa: BLE001 - anything else (float64 asked of a device without it) the check reports
+                continue
 
 
 def preflight(plan: Plan) -> list[str]:

@@ -179,3 +179,17 @@ def test_cli_named_device_that_refuses_the_kernels_exits_2_before_any_check(cli,
     assert "invalid --device = '0'" in r.stderr or "invalid --device = 0" in r.stderr
     assert "refused the kernels" in r.stderr and "planted refusal" in r.stderr
     assert "Traceback" not in r.stderr and "chi2" not in r.stdout
+
+
+def test_the_device_check_leaves_other_sampler_errors_to_the_checks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only a refused build is bad input before the run; float64 asked of a device without it (here: a device
+    patched to have none) is reported by the checks, as before."""
+    from bsdfcheck.plans import Case, Plan
+    from bsdfcheck.runner import check_devices
+
+    monkeypatch.setattr(ob, "device_has_fp64", lambda device=None: False)
+    plan = Plan("p", [Case("reference", [{**MATERIAL, "precision": "float64"}], [SPEC], [(45.0, 30.0)], ["chi2"],
+                           1000, {"device": 0})])
+    check_devices(plan)
+    with pytest.raises(RuntimeError, match="no float64"):
+        ob.OpenCLSampler(MATERIAL, "float64", device=0)
