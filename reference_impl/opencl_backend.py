@@ -289,8 +289,10 @@ def _kernel_source(path: Path = KERNEL_PATH) -> str:
     return "\n".join(lines) + "\n"
 
 
-def program_options(model: str, sampling: str, precision: str) -> list[str]:
-    """The build options of sampler.cl for a model, sampling mode and precision (every device)."""
+def program_options(model: str, sampling: str, precision: str, vector_kernels: bool = True) -> list[str]:
+    """The build options of sampler.cl for a model, sampling mode and precision; ``vector_kernels=False``
+    (a device that is not a CPU, which never launches them: :class:`OpenCLSampler` ``vector``) leaves the
+    ``*_vec`` kernels out, ~90 % of the program a GPU's driver would otherwise compile."""
     double = precision == "float64"
     options = [
         f"-DREAL={'double' if double else 'float'}",
@@ -307,6 +309,8 @@ def program_options(model: str, sampling: str, precision: str) -> list[str]:
     ]
     if not double:
         options.append("-cl-single-precision-constant")
+    if not vector_kernels:
+        options.append("-DVECTOR_KERNELS=0")
     return options
 
 
@@ -314,8 +318,11 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
     """Compile (once per process and device) the kernel for a model, sampling mode and precision.
 
     Raises :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler
-    refuses the source; the refusal is kept too, so a later sampler of this process does not build again."""
-    key = (model, sampling, precision, True, _device_state(device)["index"])
+    refuses the source; the refusal is kept too, so a later sampler of this process does not build again.
+    The vector kernels are built for a CPU device only (:func:`program_options`)."""
+    state = _device_state(device)
+    vector_kernels = _kind(state["device"]) == "cpu"
+    key = (model, sampling, precision, vector_kernels, state["index"])
     with _lock:
         prog = _programs.get(key)
     if isinstance(prog, KernelBuildError):
@@ -324,8 +331,8 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
         return prog
     cl, ctx, _ = _context(device)
     try:
-        prog = build_program(cl, ctx, _device_state(device)["device"], _kernel_source(),
-                             program_options(model, sampling, precision))
+        prog = build_program(cl, ctx, state["device"], _kernel_source(),
+                             program_options(model, sampling, precision, vector_kernels))
     except KernelBuildError as exc:
         with _lock:
             _programs[key] = exc
@@ -446,7 +453,8 @@ class OpenCLSampler:
 
     On a device that is not a CPU the default is the scalar kernels (``vector=False``), for the
     histogram and the protocol rows alike: a GPU's lanes are its work-items, and a work-item of ``VW``
-    float64 samples would need more registers than a GPU thread has.
+    float64 samples would need more registers than a GPU thread has. Its program has no vector kernels
+    (:func:`program_options`), so ``vector=True`` there is a ValueError.
     device : None, "auto", "cpu", "gpu" or int
         The OpenCL device (:func:`resolve_device`; ``bsdfcheck devices`` lists the indexes);
         ``None`` or ``"auto"``: the default device.
@@ -474,9 +482,11 @@ class OpenCLSampler:
         self.precision = precision
         self.dtype = np.dtype(np.float64 if precision == "float64" else np.float32)
         self._cl, self._ctx, self._queue = _context(self.device)
+        on_cpu = _kind(_device_state(self.device)["device"]) == "cpu"
+        if vector and not on_cpu:
+            raise ValueError("vector=True needs a CPU device (other devices build the scalar kernels only)")
         self._prog = _program(self.material.model, self.material.sampling, precision, self.device)
         # Samples per work-item of the bin kernel: VW (sampler.cl) with the vector kernel, else 1.
-        on_cpu = _kind(_device_state(self.device)["device"]) == "cpu"
         self._vector = on_cpu if vector is None else bool(vector)
         self._width = vector_width(self.material.model, precision) if self._vector else 1
         if fused is None:

@@ -19,6 +19,9 @@
  *   MODEL_GGX | MODEL_BECKMANN | MODEL_BLINN
  *   SAMPLING_VNDF   visible normals (GGX and Beckmann only), else NDF
  *   VW              samples per work-item of bin_kernel_vec (vector fast path)
+ *   VECTOR_KERNELS  0: leave out the *_vec kernels (a device that is not a CPU never launches them, and they
+ *                   are ~90 % of the program a GPU's driver would compile: opencl_backend.program_options);
+ *                   default 1
  * Per docs/math.md section 8 the per-sample and per-row formulas avoid library transcendentals:
  * sin/cos of psi = 2 pi u1 and the phi bin (atan2) are polynomials with exact quadrant
  * reduction, and exp/expm1/log/log1p/erfc are inline (exp_i, log_i, erfc_i, ... in sampler_lanes.cl), in
@@ -33,6 +36,9 @@
 #endif
 
 #define R(x) ((REAL)(x))
+#ifndef VECTOR_KERNELS
+#define VECTOR_KERNELS 1
+#endif
 /* pocl 3.0 calls its sqrt and fabs builtins out of line, which stops the vectorization of the work-item
  * loop; the clang builtins are the llvm.sqrt/fabs intrinsics (correctly rounded, as OpenCL's sqrt for
  * double and IEEE float), which vectorizes to vsqrtpd/vsqrtps. */
@@ -401,24 +407,30 @@ INLINE void wo_row(__global const REAL *wi, uint wi_stride, __global const REAL 
 
 /* The kernels pdf_kernel_vec, eval_kernel_vec (work-item i: VW rows) and pdf_kernel, eval_kernel (one row per
  * work-item from `first` on), the same four lines each but for the name and the eval literal. */
-#define WO_KERNELS(name, eval) \
+#define WO_KERNELS_VEC(name, eval) \
 __kernel void name##_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *wo, \
                                 __constant REAL *P, __global REAL *out, const uint nv) \
 { \
     uint i = get_global_id(0); \
     if (i < nv) wo_rows_vec(wi, wi_stride, wo, P, out, i, (eval)); \
-} \
+}
+#define WO_KERNELS(name, eval) \
 __kernel void name##_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *wo, \
                             __constant REAL *P, __global REAL *out, const uint n, const uint first) \
 { \
     uint j = first + get_global_id(0); \
     if (j < n) wo_row(wi, wi_stride, wo, P, out, j, (eval)); \
 }
+#if VECTOR_KERNELS
+WO_KERNELS_VEC(pdf, 0)
+WO_KERNELS_VEC(eval, 1)
+#endif
 WO_KERNELS(pdf, 0)
 WO_KERNELS(eval, 1)
 
 /* sample: wi per row (wi_stride 3) or one wi (wi_stride 0), the normal by protocol_h (sampler_lanes.cl), then
  * sample_row. */
+#if VECTOR_KERNELS
 __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, __global const REAL *u,
                                 __constant REAL *P, __global REAL *wo, __global REAL *pdf, __global REAL *weight,
                                 const uint nv, __global const REAL *ST)
@@ -435,6 +447,7 @@ __kernel void sample_kernel_vec(__global const REAL *wi, const uint wi_stride, _
     VSTORE_RV(p, i, pdf);
     VSTORE_RV(w, i, weight);
 }
+#endif
 
 __kernel void sample_kernel(__global const REAL *wi, const uint wi_stride, __global const REAL *u,
                             __constant REAL *P, __global REAL *wo, __global REAL *pdf, __global REAL *weight,
@@ -510,6 +523,7 @@ INLINE UV lane_z1(ulong key, ulong first, uint i)
 
 /* VW samples per work-item (bin_sample with T = RV): work-item i takes the samples first + VW i +
  * lane, each with the random numbers of bin_kernel, and stores their bins. */
+#if VECTOR_KERNELS
 __kernel void bin_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
                              __global const REAL *ST, const ulong key, const ulong first, const uint n_phi, const uint n_z,
                              __global BV *bins)
@@ -517,6 +531,7 @@ __kernel void bin_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __cons
     uint i = get_global_id(0);
     bins[i] = CONVERT_BV(bin_sample_z(wx, wy, wz, P, ST, lane_z1(key, first, i), n_phi, n_z));
 }
+#endif
 
 /* Counting: lane l (one work-item per work-group) adds bins[l * per_lane ...] (at most n in all)
  * into its own histogram row hist[l * n_bins ...], without atomics; the host sums the rows. */
@@ -562,12 +577,14 @@ __kernel void count_kernel(__global const uint *bins, const uint n, const uint p
     }
 #define FUSED_ARGS const uint m, const uint per_item, const uint n_bins, __global uint *restrict hist
 
+#if VECTOR_KERNELS
 __kernel void bin_count_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
                                    __global const REAL *ST, const ulong key, const ulong first, const uint n_phi,
                                    const uint n_z, FUSED_ARGS)
 {
     FUSED_LOOP(CONVERT_BV(bin_sample_z(wx, wy, wz, P, ST, lane_z1(key, first, i), n_phi, n_z)))
 }
+#endif
 
 /* ---------------------------------------------------------------- non-uniform cells --------- */
 /* Cell of x among the increasing edges e[0 .. n_edges - 1]: numpy's searchsorted(e, x, 'right') - 1
@@ -642,6 +659,7 @@ INLINE BV edge_bins_vec(const REAL wx, const REAL wy, const REAL wz, __constant 
 
 /* bin_edges_kernel with VW samples per work-item: the samples in the vector lanes (bin_kernel_vec),
  * then the lookup lane by lane (edge_index: a few gathers; the tables are small and stay in cache). */
+#if VECTOR_KERNELS
 __kernel void bin_edges_kernel_vec(const REAL wx, const REAL wy, const REAL wz, __constant REAL *P,
                                    __global const REAL *ST, const ulong key, const ulong first, EDGE_ARGS(phi), EDGE_ARGS(z),
                                    __global BV *bins)
@@ -659,6 +677,7 @@ __kernel void bin_edges_count_kernel_vec(const REAL wx, const REAL wy, const REA
     FUSED_LOOP(edge_bins_vec(wx, wy, wz, P, ST, lane_z1(key, first, i), phi_e, n_phi_e, phi_lut, n_phi_lut,
                              phi_scale, phi_fix, z_e, n_z_e, z_lut, n_z_lut, z_scale, z_fix))
 }
+#endif
 
 /* ---------------------------------------------------------------- counting on a GPU --------- */
 /* Sampling and counting in one pass on a GPU (OpenCLSampler.histogram, local counting): work-item i of

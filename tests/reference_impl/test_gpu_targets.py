@@ -3,11 +3,13 @@
 The reference's kernels run on pocl's CPU device in every other test. On a GPU the vendor's own
 compiler builds them. NVIDIA's and AMD's OpenCL compilers are based on clang, so clang 19 compiles
 each program here for ``nvptx64-nvidia-nvcl`` (NVIDIA) and ``amdgcn-amd-amdhsa`` (AMD). It uses
-OpenCL C 1.2 and the exact build options of the host (``opencl_backend.program_options``), for
-every model, sampling mode and precision. The test requires no diagnostic at all, and the same
-kernels as pocl's build. That catches CPU-only code in the source: an x86 intrinsic outside its
-``__AVX512F__`` guard, a pocl-only builtin, a type a GPU target lacks. It cannot show how a vendor's
-driver schedules the code, nor its speed (benchmarks/bench_gpu.py does that on a GPU).
+OpenCL C 1.2 and the exact build options the host gives a GPU (``opencl_backend.program_options``
+without the vector kernels), for every model, sampling mode and precision. The test requires no
+diagnostic at all, and the same kernels as pocl's build of those options. The CPU's program, with
+the vector kernels, compiles for these targets too (one test: the source stays portable). That
+catches CPU-only code in the source: an x86 intrinsic outside its ``__AVX512F__`` guard, a
+pocl-only builtin, a type a GPU target lacks. It cannot show how a vendor's driver schedules the
+code, nor its speed (benchmarks/bench_gpu.py does that on a GPU).
 
 clang 19 comes from ``scripts/setup.sh`` (Debian's ``clang-19``); without it these tests are skipped,
 except under ``CI=true``, where they fail.
@@ -65,8 +67,10 @@ def _pocl_kernel_names(source: str, options: list[str]) -> set[str]:
 @pytest.mark.parametrize(("model", "sampling", "precision"), PROGRAMS)
 def test_the_sampler_compiles_for_gpu_targets(tmp_path: Path, target: str, model: str, sampling: str,
                                               precision: str) -> None:
-    source, options = ob._kernel_source(), ob.program_options(model, sampling, precision)
+    # a GPU's program: the scalar kernels (OpenCLSampler's default off a CPU), no *_vec kernels
+    source, options = ob._kernel_source(), ob.program_options(model, sampling, precision, vector_kernels=False)
     entries = _compile(source, options, target, tmp_path)
+    assert not {e for e in entries if e.endswith("_vec")}
     # the kernels a GPU's OpenCLSampler launches (scalar and local counting) and the integration's
     assert {"bin_kernel", "bin_edges_kernel", "count_kernel", "bin_count_local_kernel",
             "bin_edges_count_local_kernel", "sample_kernel", "pdf_kernel", "eval_kernel",
@@ -82,3 +86,10 @@ def test_the_binning_kernel_compiles_for_gpu_targets(tmp_path: Path, target: str
     assert {"count_checked_kernel", "count_failed_kernel"} <= entries
     pocl = _pocl_kernel_names(source, [])
     assert not pocl or entries == pocl
+
+
+@pytest.mark.parametrize("target", sorted(TARGETS))
+def test_the_cpu_program_with_vector_kernels_compiles_for_gpu_targets(tmp_path: Path, target: str) -> None:
+    source, options = ob._kernel_source(), ob.program_options("beckmann", "vndf", "float64")
+    entries = _compile(source, options, target, tmp_path)
+    assert {"bin_count_kernel_vec", "sample_kernel_vec", "pdf_kernel_vec"} <= entries

@@ -381,6 +381,13 @@ def test_gpu_defaults(monkeypatch) -> None:
     gpu = OpenCLSampler(mat)
     assert (gpu._vector, gpu._fused, gpu._local, gpu.counting) == (False, False, True, "local")
     assert (cpu._vector, cpu._fused, cpu._local, cpu.counting) == (True, True, False, "rows")
+    # the GPU's program leaves the vector kernels out (a GPU driver would compile ~10x the code for nothing)
+    names = {p: set(s._prog.get_info(s._cl.program_info.KERNEL_NAMES).split(";")) for p, s in (("cpu", cpu),
+                                                                                               ("gpu", gpu))}
+    assert {k for k in names["cpu"] if k.endswith("_vec")} and not {k for k in names["gpu"] if k.endswith("_vec")}
+    assert names["gpu"] == {k for k in names["cpu"] if not k.endswith("_vec")}
+    with pytest.raises(ValueError, match="vector=True needs a CPU device"):
+        OpenCLSampler(mat, vector=True)
     wi, u = _wi(60.0), np.random.default_rng(4).random((10_007, 2))
     for a, b in zip(cpu.sample(wi[0], u), gpu.sample(wi[0], u), strict=True):
         assert np.array_equal(a, b)
