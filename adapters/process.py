@@ -236,6 +236,10 @@ class ProcessAdapter:
         ``delta_probability(wi) -> (N,)`` (op 4), set only when the child declares it.
     """
 
+    #: ``sample`` returns new arrays on each call (read from the pipe), so chi2 bins a batch while the
+    #: child samples the next.
+    fresh_outputs = True
+
     delta_only: bool
     transmits: bool
     two_sided: bool

@@ -553,6 +553,13 @@ class CheckedAdapter:
         """Whether the adapter declares a two-sided BSDF (attribute ``two_sided``)."""
         return self._declared_flag("two_sided")
 
+    @property
+    def fresh_outputs(self) -> bool:
+        """Whether the adapter declares that ``sample`` returns new arrays on each call, which it never
+        writes to again and which share no memory with its inputs (attribute ``fresh_outputs``): then
+        chi2 bins a batch while the adapter samples the next one (docs/adapters.md)."""
+        return self._declared_flag("fresh_outputs")
+
     def _declared_flag(self, attr: str) -> bool:
         """A boolean attribute of the adapter (absent: False)."""
         value = getattr(self.inner, attr, None)

@@ -86,11 +86,13 @@ def bsdfcheck_chi2(adapter_spec: str, material: dict, wi: IncidentDirection, n: 
 
 
 class TimedAdapter:
-    """Wraps an adapter and accumulates the time spent inside its ``sample`` calls."""
+    """Wraps an adapter and accumulates the time spent inside its ``sample`` calls; ``fresh_outputs`` is the
+    adapter's declaration (docs/adapters.md), which :func:`overhead` hides for its sequential run."""
 
     def __init__(self, inner):
         self.inner = inner
         self.sample_s = 0.0
+        self.fresh_outputs = bool(getattr(inner, "fresh_outputs", False))
 
     def sample(self, wi, u):  # noqa: D102
         t0 = time.perf_counter()
@@ -106,22 +108,31 @@ class TimedAdapter:
 
 
 def overhead(spec: str, material: dict, wi: IncidentDirection, n: int, binning: str = "auto") -> dict:
-    """chi2 without a fast path: the adapter's own sampling time against bsdfcheck's share (option
-    ``binning`` of chi2: ``auto``, ``opencl`` or ``numpy``; benchmarks/bench_overhead.py has the breakdown)."""
+    """chi2 without a fast path: the whole check's time against the adapter's own sampling time (option
+    ``binning`` of chi2: ``auto``, ``opencl`` or ``numpy``; benchmarks/bench_overhead.py has the breakdown).
+
+    The adapter's own time is that of its ``sample`` calls in a check run one batch after the other
+    (``fresh_outputs`` hidden: nothing runs beside the adapter); the timed check is the one users get,
+    which for an adapter that declares ``fresh_outputs`` bins a batch while the adapter samples the next.
+    ``overhead_ratio = (check time - own time) / own time``."""
     from bsdfcheck.adapters.protocol import CheckedAdapter
 
     base = load_adapter(spec, material)
     timed = TimedAdapter(base.inner)
+    declared = timed.fresh_outputs
     adapter = CheckedAdapter(timed, spec)
     options = {"no_fast_path": True, "binning": binning}
     bsdfcheck_chi2(spec, material, wi, min(n, 10**5), options=options, adapter=adapter)  # warm-up
-    timed.sample_s = 0.0
+    timed.fresh_outputs, timed.sample_s = False, 0.0
+    bsdfcheck_chi2(spec, material, wi, n, options=options, adapter=adapter)
+    own = timed.sample_s
+    timed.fresh_outputs, timed.sample_s = declared, 0.0
     r = bsdfcheck_chi2(spec, material, wi, n, options=options, adapter=adapter)
-    hist = r["time_sampling_s"] - timed.sample_s
     stats = r["time_s"] - r["time_sampling_s"] - r["time_integration_s"]
-    return {"adapter_sampling_s": timed.sample_s, "histogram_s": hist, "integration_s": r["time_integration_s"],
+    return {"adapter_sampling_s": own, "adapter_sampling_in_check_s": timed.sample_s, "overlapped": declared,
+            "histogram_s": r["time_sampling_s"] - own, "integration_s": r["time_integration_s"],
             "statistics_s": stats, "total_s": r["time_s"], "passed": r["passed"],
-            "overhead_ratio": (r["time_s"] - timed.sample_s) / timed.sample_s}
+            "overhead_ratio": (r["time_s"] - own) / own}
 
 
 def main(argv: list[str] | None = None) -> int:

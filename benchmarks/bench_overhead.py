@@ -5,11 +5,14 @@ Run from the repository root: ``PYTHONPATH=. python benchmarks/bench_overhead.py
 harness overhead <= 10 % of the adapter's own time at 1e7 samples.
 
 The adapter is Mitsuba 3's ``roughconductor`` (GGX 0.2/0.05, the legacy ``ggx`` material through
-``--adapter mitsuba``). chi2's sample-and-bin step (harness/checks/chi2.py ``sample_histogram``,
-``chunk`` samples per ``sample`` call) runs on two grids, the default 100 x 50 sphere grid and a
-lobe-adapted grid (non-uniform edges), along these paths:
+``--adapter mitsuba``), or any other with ``--adapter SPEC`` (the C example:
+``--adapter lib:DIR/libggx_example.so`` after ``python -m bsdfcheck.adapters.examples.build DIR``; an
+adapter without a ``histogram`` has no ``mitsuba`` row). chi2's sample-and-bin step
+(harness/checks/chi2.py ``sample_histogram``, ``chunk`` samples per ``sample`` call) runs on two
+grids, the default 100 x 50 sphere grid and a lobe-adapted grid (non-uniform edges), along these paths:
 
-- ``before``: the loop as it was (``iter_samples``, numpy validation, ``Domain.histogram`` in numpy);
+- ``before``: the loop as it was before bsdfcheck.binning (``iter_samples``, numpy validation,
+  ``Domain.histogram`` in numpy, one batch after the other);
 - ``numpy``: the generic path now (used by ``lib:`` / ``exec:`` / Python adapters and by Mitsuba with
   ``no_fast_path``), option ``binning=numpy``;
 - ``opencl``: the same with ``binning=opencl`` (bsdfcheck.binning's kernel: one pass, exact);
@@ -17,12 +20,16 @@ lobe-adapted grid (non-uniform edges), along these paths:
   Dr.Jit on the sphere grid; lobe grids: ``sample`` batches binned by ``Domain.histogram``, the
   kernel once loaded).
 
-Per path (median of ``repeat``): ``adapter_s``, the adapter's own time (its ``sample`` calls; on the
-fast path its ``histogram`` call less the harness's ``Domain.histogram`` inside it); ``loop_s``, the
-rest of the sample-and-bin step (random numbers, ``wi``, CheckedAdapter, validation, binning);
-``fraction = loop_s / adapter_s`` (the goal). The load average is printed first: timings on a
-shared machine are noisy, and Dr.Jit's LLVM backend is multi-threaded while numpy is not, so the
-fraction grows with the load. ``check_fraction`` is the same for a whole chi2 check (one run at ``n``
+Per path (median of ``repeat``): ``alone_s``, the adapter's own time: its ``sample`` calls in the step
+run one batch after the other, with nothing beside them (on the fast path its ``histogram`` call less
+the harness's ``Domain.histogram`` inside it); ``adapter_s``, the same calls in the timed run;
+``loop_s = wall_s - alone_s``, what the harness adds (random numbers, ``wi``, CheckedAdapter,
+validation, binning, less what runs beside the adapter); ``fraction = loop_s / alone_s`` (the goal).
+The two adapter times differ for an adapter that declares ``fresh_outputs`` (docs/adapters.md): its
+step bins a batch while the adapter samples the next, which takes cores from a multi-threaded
+adapter (Dr.Jit's LLVM backend) and lengthens its calls; ``alone_s`` comes from the same step with the
+declaration hidden, run right before. The load average is printed first: timings on a shared
+machine are noisy. ``check_fraction`` is the same for a whole chi2 check (one run at ``n``
 per grid and path, ``before`` excluded): the integration and the statistics added to the harness's
 time (``check_rest_s``), the adapter's ``pdf`` calls of the integration to its own (``check_pdf_s``).
 ``kernel_start_s`` is the one-time cost of the kernel in a fresh process (import pyopencl, context,
@@ -88,7 +95,7 @@ class _Timers:
     def __init__(self, inner: Any, domain: Any):
         self.inner, self.domain = inner, domain
         self.sample_s = self.histogram_s = self.domain_s = 0.0
-        self._sample, self._histogram = inner.sample, inner.histogram
+        self._sample, self._histogram = inner.sample, getattr(inner, "histogram", None)
         self._dom_histogram = domain.histogram
 
     def __enter__(self):
@@ -102,13 +109,14 @@ class _Timers:
             return call
 
         self.inner.sample = timed("sample_s", self._sample)
-        self.inner.histogram = timed("histogram_s", self._histogram)
+        if self._histogram is not None:
+            self.inner.histogram = timed("histogram_s", self._histogram)
         self.domain.histogram = timed("domain_s", self._dom_histogram)
         return self
 
     def __exit__(self, *exc):
         for obj, name in ((self.inner, "sample"), (self.inner, "histogram"), (self.domain, "histogram")):
-            del obj.__dict__[name]
+            obj.__dict__.pop(name, None)
 
     def adapter_s(self, fast: bool) -> float:
         """The adapter's own time: its sample calls, or on the fast path its histogram call less the harness's bins."""
@@ -166,6 +174,21 @@ def _check_rest(ad, domain, n: int, path: str) -> tuple[float, float]:
     return float(r.runtime_s - r.details["time_sampling_s"]) - spent[0], spent[0]
 
 
+def _sequential(ad, fn):
+    """``fn()`` with the adapter's ``fresh_outputs`` declaration hidden: chi2's loop one batch after the other."""
+    inner = ad.inner
+    had = "fresh_outputs" in vars(inner)
+    saved = vars(inner).get("fresh_outputs")
+    inner.fresh_outputs = False
+    try:
+        return fn()
+    finally:
+        if had:
+            inner.fresh_outputs = saved
+        else:
+            del inner.fresh_outputs
+
+
 def kernel_start_s() -> tuple[float, str]:
     """The kernel's one-time cost in a fresh process (seconds, backend)."""
     out = subprocess.run([sys.executable, "-c", START_SCRIPT], capture_output=True, text=True, check=True,
@@ -189,23 +212,36 @@ def figures(n: float = 1e7, repeat: int = 3, chunk: int | None = None, adapter: 
     start, start_backend = kernel_start_s()
     out: dict[str, Any] = {"load": os.getloadavg(), "cpus": os.cpu_count(), "n": float(n), "adapter": adapter,
                            "chunk": chunk, "kernel_start_s": start, "kernel_backend": start_backend, "paths": {}}
+    # The adapter's own histogram path only where it has one (Mitsuba; a lib: or exec: adapter has none).
+    paths = PATHS if callable(getattr(ad.inner, "histogram", None)) else tuple(p for p in PATHS if p != "mitsuba")
     for grid, dom in grids.items():
         counts = {}
-        for path in PATHS:  # warm-up: Dr.Jit kernels, the OpenCL program, first-call costs
+        for path in paths:  # warm-up: Dr.Jit kernels, the OpenCL program, first-call costs
             counts[path] = _run_loop(ad, dom, 1 << 16, path, chunk)[2]
         if not all(np.array_equal(counts["before"], counts[p]) for p in ("numpy", "opencl")):
             raise AssertionError(f"{grid}: the binning paths disagree")
-        for path in PATHS:
-            runs = [_run_loop(ad, dom, n, path, chunk) for _ in range(repeat)]
-            walls, owns = [r[0] for r in runs], [r[1] for r in runs]
-            fractions = [(w - o) / o for w, o in zip(walls, owns, strict=True)]
+        overlapped = ad.fresh_outputs
+        for path in paths:
+            # The adapter's own time: its sample calls in the step run one batch after the other, with nothing
+            # beside them (run right before each overlapped run, as the machine's speed drifts). An overlapped
+            # step bins while the adapter samples, which slows a multi-threaded adapter's calls: their in-loop
+            # time would hide that. The fast path: its own histogram call.
+            walls, owns, bases = [], [], []
+            for _ in range(repeat):
+                alone = None
+                if overlapped and path in ("numpy", "opencl"):
+                    alone = _sequential(ad, lambda path=path, dom=dom: _run_loop(ad, dom, n, path, chunk))[1]
+                wall, own, _counts = _run_loop(ad, dom, n, path, chunk)
+                walls.append(wall)
+                owns.append(own)
+                bases.append(own if alone is None else alone)
             rest, rest_own = _check_rest(ad, dom, n, path) if path != "before" else (float("nan"), 0.0)
-            own = statistics.median(owns)
-            loop = statistics.median([w - o for w, o in zip(walls, owns, strict=True)])
+            base = statistics.median(bases)
+            loop = statistics.median([w - b for w, b in zip(walls, bases, strict=True)])
             out["paths"][(grid, path)] = {
-                "wall_s": statistics.median(walls), "adapter_s": own, "loop_s": loop,
-                "fraction": statistics.median(fractions), "check_rest_s": rest, "check_pdf_s": rest_own,
-                "check_fraction": (loop + rest) / (own + rest_own),
+                "wall_s": statistics.median(walls), "adapter_s": statistics.median(owns), "alone_s": base,
+                "loop_s": loop, "fraction": statistics.median([(w - b) / b for w, b in zip(walls, bases, strict=True)]),
+                "check_rest_s": rest, "check_pdf_s": rest_own, "check_fraction": (loop + rest) / (base + rest_own),
             }
     return out
 
@@ -223,15 +259,17 @@ def main(argv: list[str] | None = None) -> int:
           f"sample() calls of {f['chunk']}; median of {a.repeat}")
     print(f"# kernel start (fresh process: pyopencl, context, cached build, first launch): "
           f"{f['kernel_start_s']:.2f} s ({f['kernel_backend']})")
-    print(f"{'grid':7s} {'path':8s} {'adapter s':>10s} {'harness s':>10s} {'overhead':>9s} {'goal':>7s} {'met':>4s}"
-          f" {'+ check s':>10s} {'+ pdf s':>8s} {'whole check':>12s}")
+    print(f"{'grid':7s} {'path':8s} {'alone s':>8s} {'in loop s':>10s} {'wall s':>7s} {'harness s':>10s} "
+          f"{'overhead':>9s} {'goal':>7s} {'met':>4s} {'+ check s':>10s} {'+ pdf s':>8s} {'whole check':>12s}")
     for (grid, path), r in f["paths"].items():
         rest = "" if np.isnan(r["check_rest_s"]) else \
             f"{r['check_rest_s']:10.3f} {r['check_pdf_s']:8.3f} {100 * r['check_fraction']:11.1f}%"
-        print(f"{grid:7s} {path:8s} {r['adapter_s']:10.3f} {r['loop_s']:10.3f} {100 * r['fraction']:8.1f}% "
-              f"{'<= 10%':>7s} {'yes' if r['fraction'] <= GOAL else 'no':>4s} {rest}")
-    print("# overhead = harness time of chi2's sample-and-bin step / the adapter's own time; whole check: the same "
-          "with the integration and statistics (+ check s, harness) and the adapter's pdf calls (+ pdf s, adapter)")
+        print(f"{grid:7s} {path:8s} {r['alone_s']:8.3f} {r['adapter_s']:10.3f} {r['wall_s']:7.3f} {r['loop_s']:10.3f} "
+              f"{100 * r['fraction']:8.1f}% {'<= 10%':>7s} {'yes' if r['fraction'] <= GOAL else 'no':>4s} {rest}")
+    print("# overhead = (wall of chi2's sample-and-bin step - the adapter's time alone) / the adapter's time alone "
+          "(alone: its sample calls with nothing beside them; in loop: the same calls inside the step, which a "
+          "helper thread binning beside them slows); whole check: the same with the integration and statistics "
+          "(+ check s, harness) and the adapter's pdf calls (+ pdf s, adapter)")
     return 0
 
 

@@ -39,6 +39,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -280,13 +281,26 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
         t, _ = wall(bsdfcheck("run", "plans/reference.toml", "--quiet", "--no-progress"), 1)
         tab.add("main plan, 90 checks (whole process)", t, "<= 20 s", met=t <= 20.0)
 
-    # --- harness overhead on an external adapter at 1e7
+    # --- harness overhead on external adapters at 1e7: Mitsuba 3 (multi-threaded Dr.Jit) and the C example
+    # through the C ABI (one thread, as a renderer's BSDF library); the generic path's kernel binning
+    # (bench_overhead.py: every path, both grids)
+    externals = []
     if menv is not None:
-        o = overhead("mitsuba", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05, "sampling": "vndf"}, wi, 10**7,
-                     binning="opencl")  # the generic path's kernel binning (bench_overhead.py: every path)
-        share, own = o["overhead_ratio"], o["adapter_sampling_s"]
-        tab.add("overhead, mitsuba adapter 1e7", share * 100, "<= 10 %", met=share <= 0.10, unit=" %",
-                note=f"(adapter {own:.2f} s, harness {o['total_s'] - own:.2f} s)")
+        externals.append(("mitsuba adapter", "mitsuba", {"model": "ggx", "alpha_u": 0.2, "alpha_v": 0.05,
+                                                         "sampling": "vndf"}))
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            from bsdfcheck.adapters.examples.build import build_lib
+
+            externals.append(("C ABI example (lib:)", f"lib:{build_lib(tmp)}", {"model": "ggx", "alpha_u": 0.2,
+                                                                                "alpha_v": 0.05}))
+        except Exception as exc:  # noqa: BLE001 - no C compiler: the row says why
+            tab.add("overhead, C ABI example (lib:) 1e7", None, "<= 10 %", note=f"not built: {exc}")
+        for label, spec, material in externals:
+            o = overhead(spec, material, wi, 10**7, binning="opencl")
+            share, own = o["overhead_ratio"], o["adapter_sampling_s"]
+            tab.add(f"overhead, {label} 1e7", share * 100, "<= 10 %", met=share <= 0.10, unit=" %",
+                    note=f"(adapter {own:.2f} s, whole check {o['total_s']:.2f} s)")
 
     # --- --jobs 2
     if not args.skip_jobs:

@@ -18,6 +18,7 @@ The verdict separates the BSDF's errors from the harness's own (docs/math.md 5):
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import time
@@ -70,27 +71,65 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
         # It reports as it goes where the adapter's histogram takes ``progress``, else at its end.
         return adapter.histogram(wi, n, ctx.seed, domain, progress=report), {}
     binner = Binner(domain, **binner_options(ctx, n))
-    rng = np.random.default_rng(ctx.seed)
-    dim = sample_dimension(ctx)
-    size = min(chunk, n)
-    u_buf = np.empty((size, dim))
-    w_buf = np.empty((size, 3))
-    w_all = np.empty((size, 3))
-    w_all[:] = wi
-    done = 0
-    while done < n:
-        m = min(chunk, n - done)
-        u = u_buf[:m]
-        rng.random(out=u)  # the numbers of rng.random((m, dim)), into the buffer
-        w = w_buf[:m]
-        np.copyto(w, w_all[:m])  # refilled every chunk (an adapter may write to it); a copy is 3x a broadcast
-        wo, pdf, weight = adapter.sample(w, u)
-        binner.add(wo, pdf, weight)
-        if report is not None:
-            report(m)
-        done += m
+    sizes = chunk_sizes(n, chunk)
+    inputs = _Inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), wi, sizes[0] if sizes else 0,
+                     2 if adapter.fresh_outputs and len(sizes) > 1 else 1)
+    if inputs.slots == 1:
+        for m in sizes:
+            wo, pdf, weight = adapter.sample(*inputs.draw(m))
+            binner.add(wo, pdf, weight)
+            if report is not None:
+                report(m)
+    else:
+        # The adapter declares fresh_outputs (the C ABI, process and Mitsuba adapters): one helper thread
+        # draws the next batch's random numbers and bins the last batch while this thread waits in the
+        # adapter's sample (ctypes, a pipe and Dr.Jit release the GIL). The adapter is called from this
+        # thread only, as in the loop above, and the counts are the same: the same random numbers in the
+        # same order, and sums. docs/adapters.md, "Optional declarations".
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="bsdfcheck-binning") as helper:
+            drawn = helper.submit(inputs.draw, sizes[0])
+            binned: tuple[concurrent.futures.Future[None], int] | None = None
+            for k, m in enumerate(sizes):
+                w, u = drawn.result()
+                if k + 1 < len(sizes):
+                    drawn = helper.submit(inputs.draw, sizes[k + 1])  # into the other slot
+                wo, pdf, weight = adapter.sample(w, u)
+                if binned is not None:
+                    _finish(binned, report)
+                binned = helper.submit(binner.add, wo, pdf, weight), m
+            if binned is not None:
+                _finish(binned, report)
     counts, issues = binner.result()
     return counts, {k: v for k, v in issues.items() if v}
+
+
+def _finish(binned: tuple[concurrent.futures.Future[None], int], report: Callable[[int], None] | None) -> None:
+    """Wait for a batch's binning (re-raising its error) and report its samples."""
+    binned[0].result()
+    if report is not None:
+        report(binned[1])
+
+
+class _Inputs:
+    """The ``(wi, u)`` of chi2's ``sample`` calls, drawn batch after batch into ``slots`` reused buffers
+    (2: a batch is drawn while the adapter still reads the previous one)."""
+
+    def __init__(self, rng: np.random.Generator, dim: int, wi: np.ndarray, size: int, slots: int):
+        self.rng, self.slots = rng, slots
+        self._u = [np.empty((size, dim)) for _ in range(slots)]
+        self._w = [np.empty((size, 3)) for _ in range(slots)]
+        self._w_all = np.empty((size, 3))
+        self._w_all[:] = wi
+        self._next = 0
+
+    def draw(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next batch of ``m`` samples: ``(wi (m, 3), u (m, dim))``, in the next slot."""
+        k, self._next = self._next, (self._next + 1) % self.slots
+        u = self._u[k][:m]
+        self.rng.random(out=u)  # the numbers of rng.random((m, dim)), into the buffer
+        w = self._w[k][:m]
+        np.copyto(w, self._w_all[:m])  # refilled every batch (an adapter may write to it); a copy is 3x a broadcast
+        return w, u
 
 
 def _report_to(*fns: Callable[[int], None] | None) -> Callable[[int], None] | None:
