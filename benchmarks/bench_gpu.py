@@ -26,6 +26,7 @@ Run from the repository root (one short script; on a machine without a GPU it pr
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import subprocess
@@ -132,8 +133,11 @@ def write_cpu_counts(path: str, n: float) -> int:
         return 1
     precisions = ["float32"] + (["float64"] if device_has_fp64(cpu) else [])
     arrays = {_key(label, p, n): counts(m, p, cpu, int(n)) for m, label in MODELS for p in precisions}
-    with open(path, "wb") as f:
-        np.savez_compressed(f, **arrays)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    from bsdfcheck.fileio import write_bytes_atomic
+
+    write_bytes_atomic(Path(path), buf.getvalue())
     print(f"wrote {len(arrays)} CPU histograms of {n:g} samples (seed {AGREE_SEED}) to {path}")
     return 0
 
@@ -203,18 +207,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'sampler':14s} {'precision':9s} {'samples/s':>10s}  moved samples vs CPU (of {args.agree_n:g}, goal)")
     for material, label in MODELS:
         for precision in precisions:
-            r = rate(material, precision, index, int(args.rate_n))
-            row = {"sampler": label, "precision": precision, "samples_per_s": r}
-            line = f"{label:14s} {precision:9s} {r:10.3g}  "
-            reference = (counts(material, precision, cpu, int(args.agree_n)) if cpu is not None
-                         else None if stored is None else stored.get(_key(label, precision, args.agree_n)))
-            if reference is not None:
-                m = moved(counts(material, precision, index, int(args.agree_n)), reference)
-                limit = MOVED_SHARE[precision] * args.agree_n
-                row.update(moved=m, moved_limit=limit, agrees=m <= limit)
-                line += f"{m} (<= {limit:g}: {'ok' if m <= limit else 'DISAGREES'})"
-            else:
-                line += "no CPU histogram to compare"
+            row: dict = {"sampler": label, "precision": precision}
+            try:  # one row's failure (a driver that refuses a program, say) is its row's, not the run's
+                r = rate(material, precision, index, int(args.rate_n))
+                row["samples_per_s"] = r
+                line = f"{label:14s} {precision:9s} {r:10.3g}  "
+                reference = (counts(material, precision, cpu, int(args.agree_n)) if cpu is not None
+                             else None if stored is None else stored.get(_key(label, precision, args.agree_n)))
+                if reference is not None:
+                    m = moved(counts(material, precision, index, int(args.agree_n)), reference)
+                    limit = MOVED_SHARE[precision] * args.agree_n
+                    row.update(moved=m, moved_limit=limit, agrees=m <= limit)
+                    line += f"{m} (<= {limit:g}: {'ok' if m <= limit else 'DISAGREES'})"
+                else:
+                    line += "no CPU histogram to compare"
+            except Exception as exc:  # noqa: BLE001 - reported in the row
+                row["error"] = f"{type(exc).__name__}: {exc}"
+                line = f"{label:14s} {precision:9s} error: {row['error'][:300]}"
             figures["rates"].append(row)
             save()
             print(line, flush=True)
@@ -223,6 +232,11 @@ def main(argv: list[str] | None = None) -> int:
 
     material, label = MODELS[1]
     for precision in precisions:
+        try:
+            OpenCLSampler(material, precision, device=index)
+        except Exception as exc:  # noqa: BLE001 - reported
+            print(f"{label} {precision}: counting not measured: {type(exc).__name__}: {str(exc)[:300]}", flush=True)
+            continue
         path = OpenCLSampler(material, precision, device=index).counting
         now = rate(material, precision, index, int(args.rate_n))
         before = rate(material, precision, index, int(args.rate_n), vector=False, fused=False, local=False)

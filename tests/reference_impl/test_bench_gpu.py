@@ -73,3 +73,23 @@ def test_without_a_gpu_one_line_and_exit_0(bench, tmp_path: Path, capsys) -> Non
     assert bench.main(["--json", str(out)]) == 0
     assert capsys.readouterr().out.startswith("no GPU:")
     assert json.loads(out.read_text())["gpu"] is None
+
+
+def test_a_failing_row_is_reported_and_the_run_goes_on(bench, tmp_path: Path, monkeypatch, capsys) -> None:
+    real = bench.rate
+
+    def rate(material, precision, *a, **k):
+        if material.get("model") == "blinn" and precision == "float64":
+            raise RuntimeError("planted: the driver refused the program")
+        return real(material, precision, *a, **k)
+
+    monkeypatch.setattr(bench, "rate", rate)
+    out = tmp_path / "gpu.json"
+    assert bench.main(["--any-device", "--device", "cpu", "--rate-n", "2e4", "--agree-n", "2e4", "--max-n", "0",
+                       "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rates"]
+    failed = [r for r in rows if "error" in r]
+    assert [(r["sampler"], r["precision"]) for r in failed] == [("Blinn NDF", "float64")]
+    assert "planted" in failed[0]["error"] and len(rows) == 2 * len(bench.MODELS)
+    assert all(r["samples_per_s"] > 0 for r in rows if "error" not in r)
+    assert "error: RuntimeError: planted" in capsys.readouterr().out
