@@ -30,6 +30,7 @@ import numpy as np
 from ..binning import KERNEL_MIN_SAMPLES, Binner, opencl_started
 from ..binning import UNIT_TOLERANCE as UNIT_TOLERANCE  # chi2's tolerance of | |wo| - 1 |, defined there
 from ..domain import Domain
+from ..errors import AdapterError
 from ..integration import integrate_cells
 from ..results import CheckResult, Chi2Details, Status, with_details
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
@@ -89,18 +90,31 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
         with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="bsdfcheck-binning") as helper:
             drawn = helper.submit(inputs.draw, sizes[0])
             binned: tuple[concurrent.futures.Future[None], int] | None = None
+            last: tuple[np.ndarray, ...] = ()
             for k, m in enumerate(sizes):
                 w, u = drawn.result()
                 if k + 1 < len(sizes):
                     drawn = helper.submit(inputs.draw, sizes[k + 1])  # into the other slot
-                wo, pdf, weight = adapter.sample(w, u)
+                out = adapter.sample(w, u)
+                _check_fresh(adapter.name, out, last + (w, u))
                 if binned is not None:
                     _finish(binned, report)
-                binned = helper.submit(binner.add, wo, pdf, weight), m
+                binned = helper.submit(binner.add, *out), m
+                last = out
             if binned is not None:
                 _finish(binned, report)
     counts, issues = binner.result()
     return counts, {k: v for k, v in issues.items() if v}
+
+
+def _check_fresh(name: str, out: tuple[np.ndarray, ...], held: tuple[np.ndarray, ...]) -> None:
+    """The ``fresh_outputs`` declaration, checked where it can be cheaply: a batch's outputs share no memory
+    with the previous batch's (still being binned) or with this batch's inputs (an adapter that reuses an
+    output buffer would change what the helper thread is binning)."""
+    if any(np.may_share_memory(a, b) for a in out for b in held):
+        raise AdapterError(f"adapter '{name}' declares fresh_outputs = True, but sample() returned arrays that "
+                           "share memory with its inputs or with the previous batch's outputs (drop the "
+                           "declaration, or return new arrays)")
 
 
 def _finish(binned: tuple[concurrent.futures.Future[None], int], report: Callable[[int], None] | None) -> None:

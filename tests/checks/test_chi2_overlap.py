@@ -124,3 +124,32 @@ def test_a_binning_error_reaches_the_caller(monkeypatch: pytest.MonkeyPatch) -> 
     with pytest.raises(RuntimeError, match="planted binning failure"):
         _run(Oracle())
     assert all(c.startswith("bsdfcheck-binning") for c in calls)
+
+
+class Reuses(Oracle):
+    """Declares fresh_outputs but writes every batch into one buffer (the declaration is wrong)."""
+
+    def __init__(self, alias_input: bool = False):
+        super().__init__()
+        self.alias_input = alias_input
+        self.buf: np.ndarray | None = None
+
+    def sample(self, wi: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
+        wo, pdf, weight = super().sample(wi, u)
+        if self.alias_input:  # wo written into the wi it was given
+            wi[:] = wo
+            return wi, pdf, weight
+        if self.buf is None or len(self.buf) != len(wo):
+            self.buf = np.empty_like(wo)
+        self.buf[:] = wo
+        return self.buf, pdf, weight
+
+
+@pytest.mark.parametrize("alias_input", [False, True])
+def test_a_wrong_fresh_outputs_declaration_is_an_adapter_error(alias_input: bool) -> None:
+    with pytest.raises(AdapterError, match="declares fresh_outputs = True, but sample.. returned arrays that share"):
+        _run(Reuses(alias_input))
+    # the same adapter without the declaration runs (one batch after the other) and gets the oracle's counts
+    honest = Reuses(alias_input)
+    honest.fresh_outputs = False
+    assert np.array_equal(_run(honest)[0], _run(Oracle())[0])
