@@ -121,9 +121,12 @@ static double ggx_D(double ax, double ay, const double *h) {
 }
 
 static double ggx_lambda(double ax, double ay, const double *w) {
-    /* Lambda = (sqrt(1 + q) - 1) / 2, q = (ax^2 wx^2 + ay^2 wy^2) / wz^2 (Heitz 2014) */
-    double q = ((ax * w[0]) * (ax * w[0]) + (ay * w[1]) * (ay * w[1])) / (w[2] * w[2]);
-    return q / (2.0 * (sqrt(1.0 + q) + 1.0));
+    /* Lambda = (sqrt(1 + q) - 1) / 2, q = (ax^2 wx^2 + ay^2 wy^2) / wz^2 (Heitz 2014), with q = t^2 for
+     * t = |(ax wx, ay wy)| / |wz|: a ratio of norms, so a grazing wz (down to 0, where wz^2 underflows) gives
+     * a large t and Lambda -> t / 2 -> inf (G2 -> 0) instead of q / (sqrt(1 + q) + 1) = inf / inf = NaN. */
+    double t = hypot(ax * w[0], ay * w[1]) / fabs(w[2]);
+    if (t > 1e150) return 0.5 * t; /* sqrt(1 + t^2) = t to double precision; t^2 would overflow */
+    return t * t / (2.0 * (sqrt(1.0 + t * t) + 1.0));
 }
 
 static double dot3(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
@@ -149,14 +152,20 @@ static double pdf_from_h(const bsdfcheck_state *s, const double *wi, const doubl
     return d * h[2] / (4.0 * cos_ih);
 }
 
+static double ggx_g2(const bsdfcheck_state *s, const double *wi, const double *wo) {
+    /* G2 height-correlated 1 / (1 + Lambda_i + Lambda_o), or separable G1 G1 (Heitz 2014) */
+    double li = ggx_lambda(s->ax, s->ay, wi), lo = ggx_lambda(s->ax, s->ay, wo);
+    return s->separable ? 1.0 / ((1.0 + li) * (1.0 + lo)) : 1.0 / (1.0 + li + lo);
+}
+
 static double eval_from_h(const bsdfcheck_state *s, const double *wi, const double *wo, const double *h) {
-    /* f = D G2 / (4 cos_i cos_o), G2 height-correlated or separable (Heitz 2014) */
-    double li, lo, g;
+    /* f = D G2 / (4 cos_i cos_o) (Walter et al. 2007, eq. 20), divided by one cosine at a time: at grazing
+     * wi and wo both (cos down to subnormals) their product underflows to 0 while f is finite */
+    double g;
     if (wi[2] <= 0.0 || wo[2] <= 0.0 || dot3(wi, h) <= 0.0 || dot3(wo, h) <= 0.0) return 0.0;
-    li = ggx_lambda(s->ax, s->ay, wi);
-    lo = ggx_lambda(s->ax, s->ay, wo);
-    g = s->separable ? 1.0 / ((1.0 + li) * (1.0 + lo)) : 1.0 / (1.0 + li + lo);
-    return ggx_D(s->ax, s->ay, h) * g / (4.0 * wi[2] * wo[2]);
+    g = ggx_g2(s, wi, wo);
+    if (g == 0.0) return 0.0; /* fully masked */
+    return ggx_D(s->ax, s->ay, h) * g / (4.0 * wi[2]) / wo[2];
 }
 
 int bsdfcheck_sample(bsdfcheck_state *s, int64_t n, const double *wi, const double *u,
@@ -174,20 +183,22 @@ int bsdfcheck_sample(bsdfcheck_state *s, int64_t n, const double *wi, const doub
         double cos_t = 1.0 / sqrt(1.0 + tan2);
         double sin_t = isfinite(tan2) ? sqrt(tan2) * cos_t : 1.0;       /* sin from tan (docs/math.md 7) */
         double h[3] = {sin_t * cos_phi, sin_t * sin_phi, cos_t};
-        double c = dot3(w, h), p, f;
+        double c = dot3(w, h), p;
         o[0] = 2.0 * c * h[0] - w[0];
         o[1] = 2.0 * c * h[1] - w[1];
         o[2] = 2.0 * c * h[2] - w[2];
         p = pdf_from_h(s, w, h);
-        if (w[2] <= 0.0 || o[2] <= 0.0 || c <= 0.0 || !(p > 0.0) || !isfinite(o[0] + o[1] + o[2])) {
+        /* failed: below the surface, or a density beyond double's range (wi.h down to subnormals) */
+        if (w[2] <= 0.0 || o[2] <= 0.0 || c <= 0.0 || !(p > 0.0) || !isfinite(p) || !isfinite(o[0] + o[1] + o[2])) {
             o[0] = -w[0]; o[1] = -w[1]; o[2] = w[2];                     /* failed: a unit direction */
             pdf[i] = 0.0;
             weight[i] = 0.0;
             continue;
         }
-        f = eval_from_h(s, w, o, h);
         pdf[i] = p;
-        weight[i] = f * o[2] / p;
+        /* f cos_o / p = G2 (wi.h) / (cos_i cos_h) (Walter et al. 2007, eq. 41): no D and no cos_o, so it
+         * stays finite where f alone would overflow at grazing wi */
+        weight[i] = dot3(o, h) > 0.0 ? ggx_g2(s, w, o) * (c / w[2]) / h[2] : 0.0;
     }
     return 0;
 }

@@ -52,6 +52,19 @@ def test_example_ggx_passes_chi2_and_diff(cli, tmp_path, built, kind):
 
 
 @pytest.mark.parametrize("kind", ["exec", "lib"])
+def test_example_ggx_passes_every_check_down_to_subnormal_cosines(cli, tmp_path, built, kind):
+    """The example a renderer team copies holds at the extremes too: the stability check probes cos theta
+    down to subnormals, where its Lambda once gave inf / inf and f overflowed (NaN weights and evals)."""
+    for material in (GGX, GGX + ",shadowing=separable"):
+        proc, data = _check(cli, tmp_path, f"{kind}:{built[kind]}", material=material, theta="0,80",
+                            checks="weight,reciprocity,furnace,stability,pdf-integral", samples="2e5")
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert data["passed"] and len(data["results"]) == 10
+        stab = [r for r in data["results"] if r["check"] == "stability"]
+        assert all(not any(r["details"]["counts"].values()) for r in stab)
+
+
+@pytest.mark.parametrize("kind", ["exec", "lib"])
 def test_example_with_planted_bug_fails(cli, tmp_path, built, kind):
     proc, data = _check(cli, tmp_path, f"{kind}:{built[kind + '_bug']}", theta="45")
     assert proc.returncode == 1, proc.stdout + proc.stderr
