@@ -107,14 +107,16 @@ class TimedAdapter:
         return self.inner.eval(wi, wo)
 
 
-def overhead(spec: str, material: dict, wi: IncidentDirection, n: int, binning: str = "auto") -> dict:
+def overhead(spec: str, material: dict, wi: IncidentDirection, n: int, binning: str = "auto", repeat: int = 3) -> dict:
     """chi2 without a fast path: the whole check's time against the adapter's own sampling time (option
     ``binning`` of chi2: ``auto``, ``opencl`` or ``numpy``; benchmarks/bench_overhead.py has the breakdown).
 
     The adapter's own time is that of its ``sample`` calls in a check run one batch after the other
     (``fresh_outputs`` hidden: nothing runs beside the adapter); the timed check is the one users get,
     which for an adapter that declares ``fresh_outputs`` bins a batch while the adapter samples the next.
-    ``overhead_ratio = (check time - own time) / own time``."""
+    ``overhead_ratio = (check time - own time) / own time``, the median over ``repeat`` pairs of runs (the
+    machine's speed drifts between runs: one pair alone moved it by +-20 % here); the other figures are
+    those of the median pair."""
     from bsdfcheck.adapters.protocol import CheckedAdapter
 
     base = load_adapter(spec, material)
@@ -123,16 +125,20 @@ def overhead(spec: str, material: dict, wi: IncidentDirection, n: int, binning: 
     adapter = CheckedAdapter(timed, spec)
     options = {"no_fast_path": True, "binning": binning}
     bsdfcheck_chi2(spec, material, wi, min(n, 10**5), options=options, adapter=adapter)  # warm-up
-    timed.fresh_outputs, timed.sample_s = False, 0.0
-    bsdfcheck_chi2(spec, material, wi, n, options=options, adapter=adapter)
-    own = timed.sample_s
-    timed.fresh_outputs, timed.sample_s = declared, 0.0
-    r = bsdfcheck_chi2(spec, material, wi, n, options=options, adapter=adapter)
+    pairs = []
+    for _ in range(max(1, repeat)):
+        timed.fresh_outputs, timed.sample_s = False, 0.0
+        bsdfcheck_chi2(spec, material, wi, n, options=options, adapter=adapter)
+        own = timed.sample_s
+        timed.fresh_outputs, timed.sample_s = declared, 0.0
+        r = bsdfcheck_chi2(spec, material, wi, n, options=options, adapter=adapter)
+        pairs.append(((r["time_s"] - own) / own, own, timed.sample_s, r))
+    ratio, own, in_check, r = sorted(pairs, key=lambda p: p[0])[len(pairs) // 2]
     stats = r["time_s"] - r["time_sampling_s"] - r["time_integration_s"]
-    return {"adapter_sampling_s": own, "adapter_sampling_in_check_s": timed.sample_s, "overlapped": declared,
+    return {"adapter_sampling_s": own, "adapter_sampling_in_check_s": in_check, "overlapped": declared,
             "histogram_s": r["time_sampling_s"] - own, "integration_s": r["time_integration_s"],
-            "statistics_s": stats, "total_s": r["time_s"], "passed": r["passed"],
-            "overhead_ratio": (r["time_s"] - own) / own}
+            "statistics_s": stats, "total_s": r["time_s"], "passed": r["passed"], "overhead_ratio": ratio,
+            "overhead_ratios": [p[0] for p in pairs]}
 
 
 def main(argv: list[str] | None = None) -> int:

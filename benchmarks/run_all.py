@@ -297,10 +297,11 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
         except Exception as exc:  # noqa: BLE001 - no C compiler: the row says why
             tab.add("overhead, C ABI example (lib:) 1e7", None, "<= 10 %", note=f"not built: {exc}")
         for label, spec, material in externals:
-            o = overhead(spec, material, wi, 10**7, binning="opencl")
+            o = overhead(spec, material, wi, 10**7, binning="opencl", repeat=r)
             share, own = o["overhead_ratio"], o["adapter_sampling_s"]
+            runs = " / ".join(f"{100 * x:.0f}" for x in o["overhead_ratios"])
             tab.add(f"overhead, {label} 1e7", share * 100, "<= 10 %", met=share <= 0.10, unit=" %",
-                    note=f"(adapter {own:.2f} s, whole check {o['total_s']:.2f} s)")
+                    note=f"(median of {runs} %; adapter {own:.2f} s, whole check {o['total_s']:.2f} s)")
 
     # --- --jobs 2
     if not args.skip_jobs:
