@@ -125,29 +125,23 @@ def opencl_binning_available(device: int | None = None) -> bool:
 def opencl_started() -> bool:
     """Whether this process has the binning kernel loaded already (then it costs nothing more)."""
     with _lock:
-        return any(not isinstance(p, Exception) for p in _programs.values())
+        return bool(_programs)
 
 
 def _program(device: int | None):
     """The binning program on ``device``, built once per process (from the kept device binary of
     :func:`bsdfcheck.reference_impl.program_cache.build_program` where there is one). Raises
     :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler refuses
-    it, then and on every later call of this process (the refusal is kept)."""
+    it (``build_program`` keeps the refusal: it is not compiled again)."""
     from bsdfcheck.reference_impl.opencl_backend import KERNEL_PATH, _context, _device_state
-    from bsdfcheck.reference_impl.program_cache import KernelBuildError, build_program
+    from bsdfcheck.reference_impl.program_cache import build_program
 
     with _lock:
         prog = _programs.get(device)
-        if isinstance(prog, KernelBuildError):
-            raise KernelBuildError(str(prog))
         if prog is None:
             cl, ctx, _ = _context(device)
-            try:
-                prog = build_program(cl, ctx, _device_state(device)["device"],
-                                     KERNEL_PATH.with_name("binning.cl").read_text(), [])
-            except KernelBuildError as exc:
-                _programs[device] = exc
-                raise
+            prog = build_program(cl, ctx, _device_state(device)["device"],
+                                 KERNEL_PATH.with_name("binning.cl").read_text(), [])
             _programs[device] = prog
     return prog
 

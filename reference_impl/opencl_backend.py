@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from .params import Material, parse_material
-from .program_cache import KernelBuildError, build_program
+from .program_cache import build_program
 from .slope_table import LAYOUT as SLOPE_LAYOUT
 
 #: The protocol calls (``sample``, ``pdf``, ``eval``) whose float64 kernels (``sample_kernel``, ``pdf_kernel``,
@@ -318,25 +318,19 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
     """Compile (once per process and device) the kernel for a model, sampling mode and precision.
 
     Raises :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler
-    refuses the source; the refusal is kept too, so a later sampler of this process does not build again.
-    The vector kernels are built for a CPU device only (:func:`program_options`)."""
+    refuses the source (:func:`~bsdfcheck.reference_impl.program_cache.build_program` keeps the refusal, so a
+    later sampler of this process does not compile again). The vector kernels are built for a CPU device only
+    (:func:`program_options`)."""
     state = _device_state(device)
     vector_kernels = _kind(state["device"]) == "cpu"
     key = (model, sampling, precision, vector_kernels, state["index"])
     with _lock:
         prog = _programs.get(key)
-    if isinstance(prog, KernelBuildError):
-        raise KernelBuildError(str(prog))
     if prog is not None:
         return prog
     cl, ctx, _ = _context(device)
-    try:
-        prog = build_program(cl, ctx, state["device"], _kernel_source(),
-                             program_options(model, sampling, precision, vector_kernels))
-    except KernelBuildError as exc:
-        with _lock:
-            _programs[key] = exc
-        raise
+    prog = build_program(cl, ctx, state["device"], _kernel_source(),
+                         program_options(model, sampling, precision, vector_kernels))
     with _lock:
         _programs[key] = prog
     return prog

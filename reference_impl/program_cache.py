@@ -26,6 +26,9 @@ from typing import Any
 
 #: Bumped when the file format or the key changes.
 FORMAT = "1"
+#: The builds of this process that a device's compiler refused, by :func:`cache_key`: their messages. A
+#: refused program is not compiled again (every sampler and Binner of a run would otherwise try).
+_refused: dict[str, str] = {}
 
 
 class KernelBuildError(RuntimeError):
@@ -103,11 +106,15 @@ def build_program(cl: Any, ctx: Any, device: Any, source: str, options: Sequence
     Raises
     ------
     KernelBuildError
-        The device's compiler refused the source.
+        The device's compiler refused the source, then or earlier in this process (the refusal is kept).
     """
     options = list(options)
+    key = cache_key(cl, device, source, options)
+    refused = _refused.get(key)
+    if refused is not None:
+        raise KernelBuildError(refused)
     directory = cache_dir()
-    path = None if directory is None else directory / f"{cache_key(cl, device, source, options)}.bin"
+    path = None if directory is None else directory / f"{key}.bin"
     if path is not None:
         try:
             binary = path.read_bytes()
@@ -122,8 +129,9 @@ def build_program(cl: Any, ctx: Any, device: Any, source: str, options: Sequence
         prog = cl.Program(ctx, source).build(options=options)
     except cl.Error as exc:  # BUILD_PROGRAM_FAILURE and the like, with the build log in the message
         name = str(getattr(device, "name", "?")).strip()
-        raise KernelBuildError(f"the OpenCL compiler of device '{name}' refused the kernels: {first_error(str(exc))}") \
-            from None
+        refused = f"the OpenCL compiler of device '{name}' refused the kernels: {first_error(str(exc))}"
+        _refused[key] = refused
+        raise KernelBuildError(refused) from None
     if path is not None:
         try:
             binaries = prog.get_info(cl.program_info.BINARIES)

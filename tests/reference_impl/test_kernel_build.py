@@ -53,6 +53,7 @@ def refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
 def _plant_refusal(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("BSDFCHECK_KERNEL_CACHE_DIR", str(tmp_path / "kernels"))
     monkeypatch.setattr(ob, "_programs", {})
+    monkeypatch.setattr(program_cache, "_refused", {})  # no refusal of an earlier test remembered
     source = ob._kernel_source()
     monkeypatch.setattr(ob, "_kernel_source", lambda *a: source + "\n#error planted refusal\n")
 
@@ -66,6 +67,7 @@ def _reference(material: dict, **kw):
 def test_a_refused_source_raises_kernel_build_error_naming_device_and_error(tmp_path: Path,
                                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("BSDFCHECK_KERNEL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(program_cache, "_refused", {})
     cl, ctx, _ = ob._context(None)
     device = ob._device_state(None)["device"]
     with pytest.raises(KernelBuildError) as info:
@@ -77,9 +79,11 @@ def test_a_refused_source_raises_kernel_build_error_naming_device_and_error(tmp_
 
 def test_the_refusal_is_kept_so_a_second_sampler_does_not_build_again(refused: None,
                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
-    calls = []
-    build = ob.build_program
-    monkeypatch.setattr(ob, "build_program", lambda *a: calls.append(1) or build(*a))
+    import pyopencl as cl
+
+    calls = []  # compilations by the device's compiler
+    build = cl.Program.build
+    monkeypatch.setattr(cl.Program, "build", lambda self, *a, **k: calls.append(1) or build(self, *a, **k))
     for _ in range(2):
         with pytest.raises(KernelBuildError, match="planted refusal"):
             ob.OpenCLSampler(MATERIAL, "float64")
