@@ -424,6 +424,11 @@ def local_memory_bytes(device: Any) -> int:
 class OpenCLSampler:
     """The reference conductor's sampler as an OpenCL kernel.
 
+    On a device that is not a CPU the default is the scalar kernels (``vector=False``), for the
+    histogram and the protocol rows alike: a GPU's lanes are its work-items, and a work-item of ``VW``
+    float64 samples would need more registers than a GPU thread has. Its program has no vector kernels
+    (:func:`program_options`), so ``vector=True`` there is a ValueError.
+
     Parameters
     ----------
     material : Material or dict
@@ -444,11 +449,6 @@ class OpenCLSampler:
         Whether an unfused :meth:`histogram` samples and counts in one scalar kernel whose work-groups count
         in local memory (``bin_count_local_kernel``), where the histogram fits the device's local memory;
         else the two kernels above. ``None`` (default): on a device that is not a CPU (a GPU).
-
-    On a device that is not a CPU the default is the scalar kernels (``vector=False``), for the
-    histogram and the protocol rows alike: a GPU's lanes are its work-items, and a work-item of ``VW``
-    float64 samples would need more registers than a GPU thread has. Its program has no vector kernels
-    (:func:`program_options`), so ``vector=True`` there is a ValueError.
     device : None, "auto", "cpu", "gpu" or int
         The OpenCL device (:func:`resolve_device`; ``bsdfcheck devices`` lists the indexes);
         ``None`` or ``"auto"``: the default device.
