@@ -18,7 +18,6 @@ The verdict separates the BSDF's errors from the harness's own (docs/math.md 5):
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
 import time
@@ -30,7 +29,6 @@ import numpy as np
 from ..binning import KERNEL_MIN_SAMPLES, Binner, opencl_started
 from ..binning import UNIT_TOLERANCE as UNIT_TOLERANCE  # chi2's tolerance of | |wo| - 1 |, defined there
 from ..domain import Domain
-from ..errors import AdapterError
 from ..integration import integrate_cells
 from ..results import CheckResult, Chi2Details, Status, with_details
 from ..statistics import chi2_sf, effect_size, g_statistic, min_detectable_effect, pearson, pool_cells
@@ -43,6 +41,7 @@ from .common import (
     evaluation_budget,
     integrals_disagree,
     mass_p_value,
+    run_batches,
     sample_dimension,
 )
 
@@ -73,55 +72,15 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
         return adapter.histogram(wi, n, ctx.seed, domain, progress=report), {}
     binner = Binner(domain, **binner_options(ctx, n))
     sizes = chunk_sizes(n, chunk)
+    # Two input buffers where the adapter declares fresh_outputs (the C ABI, process and Mitsuba adapters):
+    # run_batches then draws the next batch and bins the last one in a helper thread while the adapter
+    # samples; the counts are the same (docs/adapters.md, "Optional declarations").
     inputs = _Inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), wi, sizes[0] if sizes else 0,
                      2 if adapter.fresh_outputs and len(sizes) > 1 else 1)
-    if inputs.slots == 1:
-        for m in sizes:
-            wo, pdf, weight = adapter.sample(*inputs.draw(m))
-            binner.add(wo, pdf, weight)
-            if report is not None:
-                report(m)
-    else:
-        # The adapter declares fresh_outputs (the C ABI, process and Mitsuba adapters): one helper thread
-        # draws the next batch's random numbers and bins the last batch while this thread waits in the
-        # adapter's sample (ctypes, a pipe and Dr.Jit release the GIL). The adapter is called from this
-        # thread only, as in the loop above, and the counts are the same: the same random numbers in the
-        # same order, and sums. docs/adapters.md, "Optional declarations".
-        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="bsdfcheck-binning") as helper:
-            drawn = helper.submit(inputs.draw, sizes[0])
-            binned: tuple[concurrent.futures.Future[None], int] | None = None
-            last: tuple[np.ndarray, ...] = ()
-            for k, m in enumerate(sizes):
-                w, u = drawn.result()
-                if k + 1 < len(sizes):
-                    drawn = helper.submit(inputs.draw, sizes[k + 1])  # into the other slot
-                out = adapter.sample(w, u)
-                _check_fresh(adapter.name, out, last + (w, u))
-                if binned is not None:
-                    _finish(binned, report)
-                binned = helper.submit(binner.add, *out), m
-                last = out
-            if binned is not None:
-                _finish(binned, report)
+    run_batches(adapter, sizes, inputs.draw, lambda b: adapter.sample(*b), lambda _b, out: binner.add(*out),
+                report, thread="bsdfcheck-binning")
     counts, issues = binner.result()
     return counts, {k: v for k, v in issues.items() if v}
-
-
-def _check_fresh(name: str, out: tuple[np.ndarray, ...], held: tuple[np.ndarray, ...]) -> None:
-    """The ``fresh_outputs`` declaration, checked where it can be cheaply: a batch's outputs share no memory
-    with the previous batch's (still being binned) or with this batch's inputs (an adapter that reuses an
-    output buffer would change what the helper thread is binning)."""
-    if any(np.may_share_memory(a, b) for a in out for b in held):
-        raise AdapterError(f"adapter '{name}' declares fresh_outputs = True, but sample() returned arrays that "
-                           "share memory with its inputs or with the previous batch's outputs (drop the "
-                           "declaration, or return new arrays)")
-
-
-def _finish(binned: tuple[concurrent.futures.Future[None], int], report: Callable[[int], None] | None) -> None:
-    """Wait for a batch's binning (re-raising its error) and report its samples."""
-    binned[0].result()
-    if report is not None:
-        report(binned[1])
 
 
 class _Inputs:

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import concurrent.futures
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, TypeVar
 
 import numpy as np
 
 from bsdfcheck.reference_impl.geometry import spherical as spherical  # the checks' direction helper (re-export)
 
 from ..domain import Domain, sphere_domain
+from ..errors import AdapterError
 from ..scipy_modules import load_scipy
 from .base import CheckContext
+
+Inputs = TypeVar("Inputs", bound=tuple)
+Outputs = TypeVar("Outputs", bound=tuple)
 
 CHUNK = 1 << 18
 DEFAULT_GRID = (100, 50)
@@ -131,6 +137,83 @@ def iter_samples(
             ctx.progress(m)
         yield w, u, wo, pdf, weight
         done += m
+
+
+def run_batches(adapter: Any, sizes: Sequence[int], draw: Callable[[int], Inputs], call: Callable[[Inputs], Outputs],
+                reduce: Callable[[Inputs, Outputs], None], progress: Callable[[int], None] | None = None, *,
+                what: str = "sample()", thread: str = "bsdfcheck-batches",
+                returned: Callable[[Outputs], tuple] | None = None) -> None:
+    """For each batch size ``m`` of ``sizes``, in order: ``inputs = draw(m)``, ``outputs = call(inputs)``,
+    ``reduce(inputs, outputs)``, then ``progress(m)``.
+
+    ``call`` is where the adapter is called; ``draw`` (the random numbers) and ``reduce`` (binning,
+    comparisons, sums) are the harness's. Where the adapter declares ``fresh_outputs`` (docs/adapters.md,
+    "Optional declarations") and there is more than one batch, one helper thread (named ``thread``) draws
+    the next batch and reduces the last one while this thread is in ``call`` (ctypes, a pipe and Dr.Jit
+    release the GIL, and so do numpy's loops). The adapter is still called from this thread only, and
+    ``draw`` and ``reduce`` run one after the other in batch order, as in the plain loop: the same random
+    numbers, the same results. Errors of either side reach the caller.
+
+    The declaration is checked where that is cheap: the arrays that ``call`` took from the adapter's
+    ``what`` (``returned(outputs)``; default: every array of ``outputs``) may share no memory with this
+    batch's inputs or with the previous batch's such arrays, which ``reduce`` may still be reading
+    (:class:`~bsdfcheck.errors.AdapterError`).
+    """
+    if not sizes:
+        return
+    if not adapter.fresh_outputs or len(sizes) == 1:
+        for m in sizes:
+            inputs = draw(m)
+            reduce(inputs, call(inputs))
+            if progress is not None:
+                progress(m)
+        return
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix=thread) as helper:
+        drawn = helper.submit(draw, sizes[0])
+        reduced: tuple[concurrent.futures.Future[None], int] | None = None
+        last: tuple = ()
+        for k, m in enumerate(sizes):
+            inputs = drawn.result()
+            if k + 1 < len(sizes):
+                drawn = helper.submit(draw, sizes[k + 1])
+            outputs = call(inputs)
+            fresh = outputs if returned is None else returned(outputs)
+            check_fresh(adapter.name, what, fresh, last + tuple(inputs))
+            if reduced is not None:
+                _finish(reduced, progress)
+            reduced = helper.submit(reduce, inputs, outputs), m
+            last = fresh
+        if reduced is not None:
+            _finish(reduced, progress)
+
+
+def _finish(reduced: tuple[concurrent.futures.Future[None], int], progress: Callable[[int], None] | None) -> None:
+    """Wait for a batch's reduction (re-raising its error) and report its samples."""
+    reduced[0].result()
+    if progress is not None:
+        progress(reduced[1])
+
+
+def check_fresh(name: str, what: str, out: tuple, held: tuple) -> None:
+    """The ``fresh_outputs`` declaration, checked where it can be cheaply (:func:`run_batches`): no array of
+    ``out`` shares memory with an array of ``held`` (an adapter that reuses an output buffer would change
+    what the helper thread is reading)."""
+    arrays = [a for a in out if isinstance(a, np.ndarray)]
+    if any(np.may_share_memory(a, b) for a in arrays for b in held if isinstance(b, np.ndarray)):
+        raise AdapterError(f"adapter '{name}' declares fresh_outputs = True, but {what} returned arrays that "
+                           "share memory with its inputs or with the previous batch's outputs (drop the "
+                           "declaration, or return new arrays)")
+
+
+def draw_inputs(rng: np.random.Generator, dim: int, wi: np.ndarray) -> Callable[[int], tuple[np.ndarray, np.ndarray]]:
+    """``m -> (wi (m, 3), u (m, dim))``: the batches of :func:`iter_samples` (the same random numbers, new
+    arrays each batch), for :func:`run_batches`."""
+
+    def draw(m: int) -> tuple[np.ndarray, np.ndarray]:
+        u = rng.random((m, dim))
+        return np.broadcast_to(wi, (m, 3)).copy(), u
+
+    return draw
 
 
 def finite_rows(v: np.ndarray) -> np.ndarray:

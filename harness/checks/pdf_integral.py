@@ -28,14 +28,17 @@ from .common import (
     alternative_domain,
     bound_pdf,
     chi2_domain,
+    draw_inputs,
     evaluation_budget,
     failed_mask,
     integrals_disagree,
-    iter_samples,
     mass_p_value,
+    run_batches,
+    sample_dimension,
 )
 
 DEFAULT_TAU = 0.01
+COUNT_CHUNK = 1 << 20
 POWER = 0.8
 
 
@@ -45,13 +48,21 @@ def count_valid(ctx: CheckContext) -> tuple[int, dict[str, int], bool]:
     if ctx.adapter.has("histogram") and not ctx.options.get("no_fast_path", False):
         counts = ctx.adapter.histogram(ctx.wi_vector, n, ctx.seed, sphere_domain(2, 2), progress=ctx.progress)
         return int(n - counts[-1]), {}, True
-    valid = 0
-    issues = {"non_finite_pdf": 0, "negative_pdf": 0}
-    for _wi, _u, wo, pdf, weight in iter_samples(ctx, n, chunk=1 << 20):
-        issues["non_finite_pdf"] += int(np.count_nonzero(~np.isfinite(pdf)))
-        issues["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
-        valid += int(np.count_nonzero(~failed_mask(wo, pdf, weight)))
-    return valid, {k: v for k, v in issues.items() if v}, False
+    tally = {"valid": 0, "non_finite_pdf": 0, "negative_pdf": 0}
+
+    def count(_inputs: tuple[np.ndarray, np.ndarray], out: tuple[np.ndarray, ...]) -> None:
+        wo, pdf, weight = out
+        tally["non_finite_pdf"] += int(np.count_nonzero(~np.isfinite(pdf)))
+        tally["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
+        tally["valid"] += int(np.count_nonzero(~failed_mask(wo, pdf, weight)))
+
+    # The batches of iter_samples (chunks of 2^20); counted in a helper thread beside the adapter's sampling
+    # where the adapter declares fresh_outputs (run_batches).
+    sizes = [min(COUNT_CHUNK, n - s) for s in range(0, n, COUNT_CHUNK)]
+    run_batches(ctx.adapter, sizes, draw_inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), ctx.wi_vector),
+                lambda b: ctx.adapter.sample(*b), count, ctx.progress, thread="bsdfcheck-pdf-integral")
+    valid = tally.pop("valid")
+    return valid, {k: v for k, v in tally.items() if v}, False
 
 
 def smallest_mass_error(n: int, p: float, integration_error: float, alpha: float, power: float = POWER) -> float:

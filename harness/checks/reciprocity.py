@@ -30,7 +30,7 @@ import numpy as np
 from ..results import CheckResult, ReciprocityDetails, Status
 from ..scipy_modules import load_scipy
 from .base import CheckContext
-from .common import finite_rows, protocol_failed, row_norms, sample_dimension, vec_list
+from .common import finite_rows, protocol_failed, row_norms, run_batches, sample_dimension, vec_list
 from .tolerance import (
     DEFAULT_FLOOR_REL,
     FLOAT32_EPS,
@@ -125,73 +125,100 @@ def _directions_into(targets: list[Target], points: tuple[np.ndarray, np.ndarray
             progress(len(b))
 
 
-def _compress_into(out: np.ndarray, rows: np.ndarray, index: np.ndarray | None) -> None:
-    """``out[:] = rows[index]`` (``None``: all rows), through ``np.take`` into ``out`` (the same rows)."""
-    if index is None:
-        out[:] = rows
-    else:
-        np.take(rows, index, axis=0, out=out, mode="clip")
-
-
-def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` (wi', wo') pairs, half direction x direction and half from the adapter's sampler.
+class PairSource:
+    """The reciprocity pairs, block after block: half direction x direction and half from the adapter's sampler.
 
     A one-sided BSDF gets pairs of the upper hemisphere. A two-sided one also gets ``wi'`` below the
     horizon (``wo'`` on its side), and a transmitting one ``wi'`` and ``wo'`` on either side,
     independently stratified, and keeps sampled ``wo'`` of both hemispheres (docs/math.md 10).
-    The pairs are written in place into two ``(n, 3)`` arrays (the returned leading rows), block by
-    block: the same values as computing each half whole and concatenating.
+
+    :attr:`sizes` are the blocks' rows of the Sobol sequence (:data:`CHUNK` each, the direction x
+    direction half first); :meth:`draw` makes the next block from the next rows (the harness's part), and
+    :meth:`pairs` turns it into pairs, sampling ``wo'`` for the sampled half (the adapter's part). A block's
+    pairs are its rows' pairs of the whole-sequence form, bit for bit (tests/checks/test_check_speed_paths.py):
+    memory stays that of a few blocks whatever the pair count.
     """
-    qmc = load_scipy("stats.qmc")  # imported where used (start-up, docs/architecture.md)
 
-    from .transmission import transmits, two_sided
+    def __init__(self, ctx: CheckContext, n: int, seed: int):
+        qmc = load_scipy("stats.qmc")  # imported where used (start-up, docs/architecture.md)
 
-    trans = transmits(ctx.adapter)
-    sides = trans or two_sided(ctx.adapter)
-    points = _sobol_rows(qmc.Sobol(d=8 if sides else 6, scramble=True, seed=seed), n)
-    n_a = n // 2
-    wi_all, wo_all = np.empty((n, 3)), np.empty((n, 3))
-    n_b = n - n_a
-    n_wi = n_b // 4  # these wi' are the check's wi
-    side_i = 6 if sides else None
-    # The direction x direction half counts as drawn as its pairs are made; the sampled half as it is sampled.
-    _directions_into([(wi_all[:n_a], (0, 1, 4), side_i), (wo_all[:n_a], (2, 3, 5), 7 if trans else side_i)], points, 0,
-                     progress=ctx.progress)
-    b_wi = np.empty((n_b, 3))
-    b_wi[:n_wi] = ctx.wi_vector
-    _directions_into([(b_wi[n_wi:], (0, 1, 4), side_i)], points, n_a + n_wi)
-    # u for the sampler: the 2D sample from dimensions 2-3 and, for sample_dimension 3, the
-    # lobe-selection number u[:, 0] from dimension 5 (unused by the sampled half otherwise).
-    u_cols = [5, 2, 3] if sample_dimension(ctx) == 3 else [2, 3]
-    # Every sampled wi' above the horizon (one-sided): sign(wi'_z) is 1 and the side test wo'_z > 0.
-    upper = not sides and bool(ctx.wi_vector[2] > 0.0)
-    pos = n_a
-    for start in range(0, n_b, CHUNK):
-        wi = b_wi[start : start + CHUNK]
-        rows = _row_block(points, n_a + start, n_a + start + len(wi))
-        u = np.empty((len(wi), len(u_cols)))  # a C-ordered copy of the columns, as before
-        for j, col in enumerate(u_cols):
+        from .transmission import transmits, two_sided
+
+        self.ctx = ctx
+        self.trans = transmits(ctx.adapter)
+        sides = self.trans or two_sided(ctx.adapter)
+        self.sobol = qmc.Sobol(d=8 if sides else 6, scramble=True, seed=seed)
+        self.n_a = n // 2
+        n_b = n - self.n_a
+        self.n_wi = n_b // 4  # these wi' (the first of the sampled half) are the check's wi
+        self.side_i = 6 if sides else None
+        # u for the sampler: the 2D sample from dimensions 2-3 and, for sample_dimension 3, the
+        # lobe-selection number u[:, 0] from dimension 5 (unused by the sampled half otherwise).
+        self.u_cols = [5, 2, 3] if sample_dimension(ctx) == 3 else [2, 3]
+        # Every sampled wi' above the horizon (one-sided): sign(wi'_z) is 1 and the side test wo'_z > 0.
+        self.upper = not sides and bool(ctx.wi_vector[2] > 0.0)
+        self.sizes = ([min(CHUNK, self.n_a - lo) for lo in range(0, self.n_a, CHUNK)]
+                      + [min(CHUNK, n_b - lo) for lo in range(0, n_b, CHUNK)])
+        self._drawn = 0
+
+    def draw(self, m: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The next block of ``m`` Sobol rows: ``(wi', wo', None)`` in the direction x direction half, else
+        ``(wi', None, u)``, the sampler's input."""
+        lo, self._drawn = self._drawn, self._drawn + m
+        points = _sobol_rows(self.sobol, m) if lo == 0 else (np.empty((0, self.sobol.d)), self._random(m))
+        wi = np.empty((m, 3))
+        if lo < self.n_a:  # (the sizes split at n_a: a block is in one half)
+            wo = np.empty((m, 3))
+            _directions_into([(wi, (0, 1, 4), self.side_i), (wo, (2, 3, 5), 7 if self.trans else self.side_i)],
+                             points, 0)
+            return wi, wo, None
+        k = min(max(self.n_wi - (lo - self.n_a), 0), m)
+        wi[:k] = self.ctx.wi_vector
+        _directions_into([(wi[k:], (0, 1, 4), self.side_i)], points, k)
+        rows = _row_block(points, 0, m)
+        u = np.empty((m, len(self.u_cols)))  # a C-ordered copy of the columns, as before
+        for j, col in enumerate(self.u_cols):
             u[:, j] = rows[:, col]
-        wo, pdf, weight = ctx.adapter.sample(wi.copy(), u)
-        if ctx.progress is not None:
-            ctx.progress(len(wi))
+        return wi, None, u
+
+    def _random(self, m: int) -> np.ndarray:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # m need not be a power of 2
+            return self.sobol.random(m)
+
+    def pairs(self, block: tuple[np.ndarray, np.ndarray | None, np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
+        """The block's ``(wi', wo')`` pairs: a sampled block keeps the samples that did not fail, with ``wo'``
+        finite, on the side the BSDF scatters to, and normalized."""
+        wi, wo, u = block
+        if wo is not None:
+            return wi, wo
+        assert u is not None
+        wo, pdf, weight = self.ctx.adapter.sample(wi.copy(), u)
         keep = ~protocol_failed(pdf, weight) & finite_rows(wo)
-        if trans:
+        if self.trans:
             keep &= wo[:, 2] != 0.0
-        elif upper:
+        elif self.upper:
             keep &= wo[:, 2] > 0.0
         else:
             keep &= wo[:, 2] * np.sign(wi[:, 2]) > 0.0
-        index = None if keep.all() else np.flatnonzero(keep)
-        m = len(wi) if index is None else len(index)
-        _compress_into(wi_all[pos : pos + m], wi, index)
-        dst = wo_all[pos : pos + m]
-        _compress_into(dst, wo, index)
-        norms = row_norms(dst)
+        if not keep.all():
+            index = np.flatnonzero(keep)  # the rows of the mask, gathered ~4x faster by take
+            wi, wo = np.take(wi, index, axis=0), np.take(wo, index, axis=0)
+        else:
+            wo = wo.copy()  # normalized in place below, not the adapter's array
+        norms = row_norms(wo)
         for k in range(3):  # wo / row_norms(wo)[:, None], column by column (the same quotients), in place
-            np.divide(dst[:, k], norms, out=dst[:, k])
-        pos += m
-    return wi_all[:pos], wo_all[:pos]
+            np.divide(wo[:, k], norms, out=wo[:, k])
+        return wi, wo
+
+
+def stratified_pairs(ctx: CheckContext, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """All ``n`` (wi', wo') pairs of :class:`PairSource` (sampled ones that failed left out), concatenated."""
+    source = PairSource(ctx, n, seed)
+    got = [source.pairs(source.draw(m)) for m in source.sizes]
+    if not got:
+        return np.empty((0, 3)), np.empty((0, 3))
+    return np.concatenate([g[0] for g in got]), np.concatenate([g[1] for g in got])
 
 
 #: The mirror direction's factors per component, ``(-1, -1, 1)``.
@@ -251,6 +278,72 @@ def _pair_errors(f1: np.ndarray, f2: np.ndarray, floors: np.ndarray, err: np.nda
     np.copyto(err, np.inf, where=bad)
 
 
+def _errors(f1: np.ndarray, f2: np.ndarray, scale: np.ndarray,
+            floor_rel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(err, raw, floors)`` of a block's pairs: the floored and the plain symmetric relative error
+    (:func:`_pair_errors`) with the pairs' floors ``max(floor_rel * scale, FLOAT32_TINY)``."""
+    floors = np.maximum(floor_rel * scale, FLOAT32_TINY)
+    err, raw = np.empty(len(f1)), np.empty(len(f1))
+    _pair_errors(f1, f2, floors, err, raw)
+    return err, raw, floors
+
+
+class _Tally:
+    """The running counts, maxima, ranges and worst pair of :func:`run_reciprocity`, block after block
+    (:meth:`add`, in block order: the worst pair is the first of the largest error, as one argmax over
+    all pairs would give)."""
+
+    def __init__(self, rtol: float):
+        self.rtol = rtol
+        self.checked = self.violators = self.nonfinite = self.floored = self.excused = 0
+        self.max_slack = 0.0  # the largest rounding slack relative to |ref| (0: none compared)
+        self.max_err = self.raw_max = self.peak_max = -np.inf
+        self.floor_min, self.floor_max, self.min_cos = np.inf, -np.inf, np.inf
+        self.worst: dict[str, Any] = {}
+
+    def add(self, wi: np.ndarray, wo: np.ndarray, f1: np.ndarray, f2: np.ndarray, scale: np.ndarray, err: np.ndarray,
+            raw: np.ndarray, floors: np.ndarray, slack: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """One block's pairs; ``slack``: the candidates' rows and rounding slack (float32 adapters), else None."""
+        rtol = self.rtol
+        nonfinite = ~(np.isfinite(f1) & np.isfinite(f2))
+        pair_slack = np.zeros(len(err))
+        if slack is not None and len(slack[0]):
+            c, sl = slack
+            pair_slack[c] = sl
+            # ref / other (the larger / smaller magnitude, f1 on ties) only where the slack is compared
+            g1, g2 = f1[c], f2[c]
+            big = np.abs(g1) >= np.abs(g2)
+            ref, other = np.where(big, g1, g2), np.where(big, g2, g1)
+            err[c] = floored_relative_error(other, ref, floors[c], sl)
+            self.excused += int(np.count_nonzero(err[c] <= rtol))  # beyond rtol + floor, within the slack
+            with np.errstate(invalid="ignore", divide="ignore"):
+                rel_slack = sl / np.abs(ref)
+            self.max_slack = max(self.max_slack, float(np.max(np.where(np.isfinite(rel_slack), rel_slack, 0.0))))
+        bad = err > rtol
+        self.checked += len(err)
+        self.violators += int(np.count_nonzero(bad))
+        self.nonfinite += int(np.count_nonzero(nonfinite))
+        self.floored += int(np.count_nonzero((raw > rtol) & ~bad))
+        self.raw_max = max(self.raw_max, float(raw.max()))
+        self.peak_max = max(self.peak_max, float(scale.max()))
+        self.floor_min = min(self.floor_min, float(floors.min()))
+        self.floor_max = max(self.floor_max, float(floors.max()))
+        # the smallest cos theta of both columns (np.minimum: a NaN as one min over all pairs would give)
+        self.min_cos = float(np.minimum(self.min_cos, np.minimum(wi[:, 2].min(), wo[:, 2].min())))
+        i = int(np.argmax(err))
+        if float(err[i]) > self.max_err:
+            self.max_err = float(err[i])
+            self.worst = {
+                "wi": vec_list(wi[i]),
+                "wo": vec_list(wo[i]),
+                "eval_wi_wo": float(f1[i]),
+                "eval_wo_wi": float(f2[i]),
+                "relative_error": float(err[i]),
+                "abs_floor": float(floors[i]),
+                "precision_slack": float(pair_slack[i]),
+            }
+
+
 def run_reciprocity(ctx: CheckContext) -> CheckResult:
     """Compare ``f(wi', wo')`` with ``f(wo', wi')`` on stratified pairs including grazing ones.
 
@@ -268,69 +361,67 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     # Indices only for a transmitting BSDF (a conductor's material may name its own complex `eta`).
     ext_ior, int_ior = ior(ctx) if trans else (1.0, 1.0)
     is_adjoint = adjoint(ctx) if trans else False
-    wi_all, wo_all = stratified_pairs(ctx, ctx.samples, ctx.seed)
-    n = len(wi_all)
-    e1, e2, scale, floors, err, raw = (np.empty(n) for _ in range(6))
-    f1, f2 = (np.empty(n), np.empty(n)) if trans else (e1, e2)
-    s1, s2 = np.empty(n if trans else 0), np.empty(n if trans else 0)  # the eta scales (transmitting only)
-    factors = np.tile(MIRROR, min(n, CHUNK))  # those of _mirror for every chunk
-    for start in range(0, n, CHUNK):
-        sl = slice(start, start + CHUNK)
-        wi, wo = wi_all[sl], wo_all[sl]
-        e1[sl] = ctx.adapter.eval(wi, wo)
-        e2[sl] = ctx.adapter.eval(wo, wi)
-        if trans:
-            # Generalized reciprocity with the indices of refraction (docs/math.md 10): 1 on one side.
-            s1[sl], s2[sl] = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
-            np.multiply(e1[sl], s1[sl], out=f1[sl])
-            np.multiply(e2[sl], s2[sl], out=f2[sl])
-        np.fmax(_peak(ctx, wi, trans, ext_ior, int_ior, factors), _peak(ctx, wo, trans, ext_ior, int_ior, factors),
-                out=scale[sl])
-        floors[sl] = np.maximum(floor_rel * scale[sl], FLOAT32_TINY)
-        # Symmetric relative error against the larger magnitude, beyond the pair's floor; inf if not finite.
-        _pair_errors(f1[sl], f2[sl], floors[sl], err[sl], raw[sl])
+    source = PairSource(ctx, ctx.samples, ctx.seed)
+    factors = np.tile(MIRROR, min(ctx.samples, CHUNK))  # those of _mirror for every block
+    precision: tuple[str, str] | None = None
+    fresh = ctx.adapter.fresh_outputs
+
+    def scaled(wi: np.ndarray, wo: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> tuple:
+        """``(f1, f2, s1, s2)``: the values compared and the eta scales (1.0 when not transmitting)."""
+        if not trans:
+            return e1, e2, 1.0, 1.0
+        # Generalized reciprocity with the indices of refraction (docs/math.md 10): 1 on one side.
+        s1, s2 = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
+        return e1 * s1, e2 * s2, s1, s2
+
+    def call(block: tuple) -> tuple:
+        # The adapter's part of a block (this thread): its pairs, f both ways, the peak scales; and for a
+        # float32 adapter the rounding slack of the pairs beyond rtol + floor.
+        nonlocal precision
+        wi, wo = source.pairs(block)
+        if not len(wi):
+            return ()
+        e1 = ctx.adapter.eval(wi, wo)
+        if not fresh:  # an adapter may return every eval in one buffer: both are kept through the later calls
+            e1 = e1.copy()
+        e2 = ctx.adapter.eval(wo, wi)
+        if not fresh:
+            e2 = e2.copy()
+        scale = np.fmax(_peak(ctx, wi, trans, ext_ior, int_ior, factors),
+                        _peak(ctx, wo, trans, ext_ior, int_ior, factors))
+        if precision is None:  # measured on the first block's values (as weight measures its first batch)
+            precision = adapter_precision(ctx.adapter, e1, e2)
+        slack = None
+        if precision[0] == "float32":
+            # Float32 adapters: the pairs beyond rtol + floor get the rounding slack of both evaluations
+            # (docs/math.md 10, "Float32 rounding in reciprocity"); a non-finite pair is never excused.
+            f1, f2, s1, s2 = scaled(wi, wo, e1, e2)
+            err, _raw, _floors = _errors(f1, f2, scale, floor_rel)
+            c = np.flatnonzero((err > rtol) & np.isfinite(f1) & np.isfinite(f2))
+            sc1, sc2 = (s1[c], s2[c]) if trans else (1.0, 1.0)
+            slack = c, (sc1 * rounding_slack(ctx.adapter.eval, wi[c], wo[c], e1[c], step32)
+                        + sc2 * rounding_slack(ctx.adapter.eval, wo[c], wi[c], e2[c], step32))
+        return wi, wo, e1, e2, scale, slack
+
+    tally = _Tally(rtol)
+
+    def reduce(_block: tuple, out: tuple) -> None:
+        if out:
+            wi, wo, e1, e2, scale, slack = out
+            f1, f2, _s1, _s2 = scaled(wi, wo, e1, e2)
+            tally.add(wi, wo, f1, f2, scale, *_errors(f1, f2, scale, floor_rel), slack)
+
+    step32 = CONDITION_ULPS * FLOAT32_EPS
+    # the pairs are the harness's arrays (drawn, or gathered from the samples); f both ways the adapter's
+    run_batches(ctx.adapter, source.sizes, source.draw, call, reduce, ctx.progress, what="eval()",
+                thread="bsdfcheck-reciprocity", returned=lambda out: out[2:4])
     wi_peak = float(_peak(ctx, ctx.wi_vector[None, :], trans, ext_ior, int_ior)[0])
-    nonfinite = ~(np.isfinite(f1) & np.isfinite(f2))
-    # Float32 adapters: the pairs beyond rtol + floor get the rounding slack of both evaluations
-    # (docs/math.md 10, "Float32 rounding in reciprocity"); a non-finite pair is never excused.
-    precision = adapter_precision(ctx.adapter, e1, e2) if n else ("float64", "no pairs")
-    step = CONDITION_ULPS * FLOAT32_EPS if precision[0] == "float32" else 0.0
-    slack = np.zeros(n)
-    candidates = np.flatnonzero((err > rtol) & ~nonfinite) if step else np.zeros(0, dtype=np.intp)
-    for start in range(0, len(candidates), CHUNK):
-        c = candidates[start : start + CHUNK]
-        wi, wo = wi_all[c], wo_all[c]
-        sc1, sc2 = (s1[c], s2[c]) if trans else (np.ones(len(c)), np.ones(len(c)))
-        slack[c] = (sc1 * rounding_slack(ctx.adapter.eval, wi, wo, e1[c], step)
-                    + sc2 * rounding_slack(ctx.adapter.eval, wo, wi, e2[c], step))
-    # ref / other (the larger / smaller magnitude, f1 on ties) only where the slack is compared
-    g1, g2 = f1[candidates], f2[candidates]
-    big = np.abs(g1) >= np.abs(g2)
-    ref, other = np.where(big, g1, g2), np.where(big, g2, g1)
-    if len(candidates):
-        err[candidates] = floored_relative_error(other, ref, floors[candidates], slack[candidates])
-    bad = err > rtol
-    checked = n
-    violators = int(np.count_nonzero(bad))
-    nonfinite_n = int(np.count_nonzero(nonfinite))
-    floored = int(np.count_nonzero((raw > rtol) & ~bad))
-    excused = int(np.count_nonzero(~bad[candidates]))  # beyond rtol + floor, within the rounding slack
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rel_slack = slack[candidates] / np.abs(ref)
-    max_slack = float(np.max(np.where(np.isfinite(rel_slack), rel_slack, 0.0))) if len(candidates) else 0.0
-    max_err = float(err.max()) if n else 0.0
-    worst: dict[str, Any] = {}
-    if n:
-        i = int(np.argmax(err))
-        worst = {
-            "wi": vec_list(wi_all[i]),
-            "wo": vec_list(wo_all[i]),
-            "eval_wi_wo": float(f1[i]),
-            "eval_wo_wi": float(f2[i]),
-            "relative_error": float(err[i]),
-            "abs_floor": float(floors[i]),
-            "precision_slack": float(slack[i]),
-        }
+    precision = precision or ("float64", "no pairs")
+    step = step32 if precision[0] == "float32" else 0.0
+    checked, violators, nonfinite_n, floored = tally.checked, tally.violators, tally.nonfinite, tally.floored
+    excused, max_slack, worst = tally.excused, tally.max_slack, tally.worst
+    n = checked
+    max_err = tally.max_err if n else 0.0
     share = violators / checked if checked else 0.0
     passed = checked > 0 and violators == 0
     reason = ""
@@ -346,7 +437,6 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             parts.append(f"{nonfinite_n} pairs with NaN/Inf eval()")
         parts.append(f"max relative error {max_err:.3g}")
         reason = "; ".join(parts) if checked else "no pairs could be formed"
-    finite_floors = floors if n else np.array([FLOAT32_TINY])
     return ctx.result(
         "reciprocity",
         status=Status.from_passed(passed),
@@ -362,7 +452,7 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             "min_detectable_share": detectable_share(checked),
             "confidence": 0.95,
             # the smallest cos theta of both columns (np.minimum: a NaN as concatenating them would give)
-            "min_cos_theta_covered": float(np.minimum(wi_all[:, 2].min(), wo_all[:, 2].min())) if checked else 1.0,
+            "min_cos_theta_covered": tally.min_cos if checked else 1.0,
         },
         details=ReciprocityDetails(
             pairs=checked,
@@ -375,10 +465,10 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             floor_rel=floor_rel,
             peak_value=wi_peak,
             abs_floor=float(max(floor_rel * wi_peak, FLOAT32_TINY)),
-            peak_value_max=float(scale.max()) if n else 0.0,
-            abs_floor_range=[float(finite_floors.min()), float(finite_floors.max())],
+            peak_value_max=tally.peak_max if n else 0.0,
+            abs_floor_range=[tally.floor_min, tally.floor_max] if n else [FLOAT32_TINY, FLOAT32_TINY],
             floored_pairs=floored,
-            max_relative_error_unfloored=float(raw.max()) if n else 0.0,
+            max_relative_error_unfloored=tally.raw_max if n else 0.0,
             precision=precision[0],
             precision_source=precision[1],
             condition_step=step,

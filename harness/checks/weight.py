@@ -19,7 +19,7 @@ import numpy as np
 
 from ..results import CheckResult, Status, WeightDetails
 from .base import CheckContext
-from .common import finite_rows, iter_samples, protocol_failed, vec_list
+from .common import CHUNK, draw_inputs, finite_rows, protocol_failed, run_batches, sample_dimension, vec_list
 from .tolerance import (
     DEFAULT_FLOOR_REL,
     FLOAT32_EPS,
@@ -65,6 +65,76 @@ def pdf_slack(ctx: CheckContext, wi: np.ndarray, wo: np.ndarray, p: np.ndarray, 
     return np.where(np.isfinite(slack), slack, 0.0)
 
 
+class _Tally:
+    """The running counts, maxima, peaks and worst sample of :func:`run_weight`, one batch after the other
+    (:meth:`add`, in batch order: the floors follow the peaks of the batches so far)."""
+
+    def __init__(self, rtol: float, floor_rel: float):
+        self.rtol, self.floor_rel = rtol, floor_rel
+        self.checked = self.violators = self.floored = 0
+        self.counts = {"pdf_mismatch": 0, "weight_mismatch": 0, "non_finite": 0}
+        self.max_pdf_err = self.max_w_err = self.max_slack = 0.0
+        self.peak_pdf = self.peak_fc = 0.0
+        self.worst: dict[str, Any] = {}
+        self.worst_err = -1.0
+
+    def add(self, inputs: tuple[np.ndarray, np.ndarray], outputs: tuple) -> None:
+        """One batch: ``inputs = (wi, u)`` as drawn, ``outputs = (index, wo, pdf, weight, pdf(), eval(), slack)``
+        of its live samples (``index``: their rows in ``inputs``, ``None`` for all; ``(None,)``: none is live)."""
+        if len(outputs) == 1:
+            return
+        index, wo, pdf, weight, p2, f, slack = outputs
+        rtol = self.rtol
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            fc = f * np.abs(wo[:, 2])
+            w_exp = fc / p2
+            wp = weight * p2
+        self.peak_pdf = max(self.peak_pdf, finite_peak(p2))
+        self.peak_fc = max(self.peak_fc, finite_peak(fc))
+        atol_pdf, atol_w = abs_floor(self.peak_pdf, self.floor_rel), abs_floor(self.peak_fc, self.floor_rel)
+        if slack is None:  # the floored and the plain error of (pdf, pdf()) share their parts
+            e_pdf, raw_pdf = relative_errors(pdf, p2, atol_pdf)
+        else:
+            e_pdf, raw_pdf = floored_relative_error(pdf, p2, atol_pdf, slack), relative_error(pdf, p2)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                self.max_slack = max(self.max_slack, float(np.max(np.where(p2 > 0, slack / p2, 0.0))))
+        e_w = floored_relative_error(wp, fc, atol_w)
+        nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & finite_rows(wo) & np.isfinite(p2) & np.isfinite(f))
+        pdf_bad, w_bad = e_pdf > rtol, e_w > rtol
+        bad = pdf_bad | w_bad | nonfinite
+        raw_bad = (raw_pdf > rtol) | (relative_error(weight, w_exp) > rtol)
+        self.checked += len(pdf)
+        self.violators += int(np.count_nonzero(bad))
+        self.floored += int(np.count_nonzero(raw_bad & ~bad))
+        self.counts["pdf_mismatch"] += int(np.count_nonzero(pdf_bad))
+        self.counts["weight_mismatch"] += int(np.count_nonzero(w_bad))
+        self.counts["non_finite"] += int(np.count_nonzero(nonfinite))
+        top_pdf, top_w = float(e_pdf.max()), float(e_w.max())
+        self.max_pdf_err = max(self.max_pdf_err, top_pdf)
+        self.max_w_err = max(self.max_w_err, top_w)
+        # The batch's worst sample, only where it beats the worst so far: the largest score max(e_pdf, e_w)
+        # is max(top_pdf, top_w) (the errors are never NaN: non-finite pairs are inf).
+        if max(top_pdf, top_w) > self.worst_err:
+            score = np.maximum(e_pdf, e_w)
+            i = int(np.argmax(score))
+            row = i if index is None else int(index[i])
+            wi, u = inputs
+            self.worst_err = float(score[i])
+            self.worst = {
+                "wi": vec_list(wi[row]),
+                "u": vec_list(u[row]),
+                "wo": vec_list(wo[i]),
+                "sample_pdf": float(pdf[i]),
+                "pdf": float(p2[i]),
+                "weight": float(weight[i]),
+                "expected_weight": float(w_exp[i]),
+                "eval": float(f[i]),
+                "relative_error_pdf": float(e_pdf[i]),
+                "relative_error_weight": float(e_w[i]),
+                "precision_slack_pdf": 0.0 if slack is None else float(slack[i]),
+            }
+
+
 def run_weight(ctx: CheckContext) -> CheckResult:
     """Compare each sample's weight and pdf with eval() and pdf() at the sampled direction.
 
@@ -80,20 +150,20 @@ def run_weight(ctx: CheckContext) -> CheckResult:
     rtol = float(ctx.options.get("weight_rtol", DEFAULT_RTOL))
     max_share = float(ctx.options.get("weight_max_violation_share", 0.0))
     floor_rel = float(ctx.options.get("weight_floor", DEFAULT_FLOOR_REL))
-    checked = violators = floored = 0
-    counts = {"pdf_mismatch": 0, "weight_mismatch": 0, "non_finite": 0}
-    max_pdf_err = max_w_err = 0.0
-    max_slack = 0.0
-    peak_pdf = peak_fc = 0.0
     precision: tuple[str, str] | None = None
-    worst: dict[str, Any] = {}
-    worst_err = -1.0
-    for wi, u, wo, pdf, weight in iter_samples(ctx, ctx.samples):
+
+    def call(inputs: tuple[np.ndarray, np.ndarray]) -> tuple:
+        # The adapter's part of a batch (this thread): sample, and pdf() and eval() at the live samples.
+        nonlocal precision
+        wi, u = inputs
+        wo, pdf, weight = ctx.adapter.sample(wi, u)
         live = ~protocol_failed(pdf, weight)
         if not np.any(live):
-            continue
+            return (None,)
+        index = None
         if not live.all():  # (no copies where every sample is live)
-            wi, u, wo, pdf, weight = wi[live], u[live], wo[live], pdf[live], weight[live]
+            index = np.flatnonzero(live)  # the same rows as a boolean mask, gathered ~4x faster by take
+            wi, wo, pdf, weight = (np.take(a, index, axis=0) for a in (wi, wo, pdf, weight))
         p2 = ctx.adapter.pdf(wi, wo)
         f = ctx.adapter.eval(wi, wo)
         if precision is None:
@@ -101,52 +171,15 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         slack = None  # float64: no slack (0 everywhere)
         if precision[0] == "float32":
             slack = pdf_slack(ctx, wi, wo, p2, CONDITION_ULPS * FLOAT32_EPS)
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            fc = f * np.abs(wo[:, 2])
-            w_exp = fc / p2
-            wp = weight * p2
-        peak_pdf = max(peak_pdf, finite_peak(p2))
-        peak_fc = max(peak_fc, finite_peak(fc))
-        atol_pdf, atol_w = abs_floor(peak_pdf, floor_rel), abs_floor(peak_fc, floor_rel)
-        if slack is None:  # the floored and the plain error of (pdf, pdf()) share their parts
-            e_pdf, raw_pdf = relative_errors(pdf, p2, atol_pdf)
-        else:
-            e_pdf, raw_pdf = floored_relative_error(pdf, p2, atol_pdf, slack), relative_error(pdf, p2)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                max_slack = max(max_slack, float(np.max(np.where(p2 > 0, slack / p2, 0.0))))
-        e_w = floored_relative_error(wp, fc, atol_w)
-        nonfinite = ~(np.isfinite(pdf) & np.isfinite(weight) & finite_rows(wo) & np.isfinite(p2) & np.isfinite(f))
-        pdf_bad, w_bad = e_pdf > rtol, e_w > rtol
-        bad = pdf_bad | w_bad | nonfinite
-        raw_bad = (raw_pdf > rtol) | (relative_error(weight, w_exp) > rtol)
-        checked += len(pdf)
-        violators += int(np.count_nonzero(bad))
-        floored += int(np.count_nonzero(raw_bad & ~bad))
-        counts["pdf_mismatch"] += int(np.count_nonzero(pdf_bad))
-        counts["weight_mismatch"] += int(np.count_nonzero(w_bad))
-        counts["non_finite"] += int(np.count_nonzero(nonfinite))
-        top_pdf, top_w = float(e_pdf.max()), float(e_w.max())
-        max_pdf_err = max(max_pdf_err, top_pdf)
-        max_w_err = max(max_w_err, top_w)
-        # The chunk's worst sample, only where it beats the worst so far: the largest score max(e_pdf, e_w)
-        # is max(top_pdf, top_w) (the errors are never NaN: non-finite pairs are inf).
-        if max(top_pdf, top_w) > worst_err:
-            score = np.maximum(e_pdf, e_w)
-            i = int(np.argmax(score))
-            worst_err = float(score[i])
-            worst = {
-                "wi": vec_list(wi[i]),
-                "u": vec_list(u[i]),
-                "wo": vec_list(wo[i]),
-                "sample_pdf": float(pdf[i]),
-                "pdf": float(p2[i]),
-                "weight": float(weight[i]),
-                "expected_weight": float(w_exp[i]),
-                "eval": float(f[i]),
-                "relative_error_pdf": float(e_pdf[i]),
-                "relative_error_weight": float(e_w[i]),
-                "precision_slack_pdf": 0.0 if slack is None else float(slack[i]),
-            }
+        return index, wo, pdf, weight, p2, f, slack
+
+    tally = _Tally(rtol, floor_rel)
+    sizes = [min(CHUNK, ctx.samples - s) for s in range(0, ctx.samples, CHUNK)]
+    run_batches(ctx.adapter, sizes, draw_inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), ctx.wi_vector),
+                call, tally.add, ctx.progress, what="sample(), pdf() or eval()", thread="bsdfcheck-weight")
+    checked, violators, floored, counts = tally.checked, tally.violators, tally.floored, tally.counts
+    max_pdf_err, max_w_err, max_slack, worst = tally.max_pdf_err, tally.max_w_err, tally.max_slack, tally.worst
+    peak_pdf, peak_fc = tally.peak_pdf, tally.peak_fc
     share = violators / checked if checked else 0.0
     hard: list[str] = []
     if checked == 0:

@@ -64,15 +64,20 @@ def test_chi2_fast_path_reports_within_the_histogram() -> None:
 
 @pytest.mark.parametrize("check", ["pdf-integral", "reciprocity", "furnace"])
 def test_checks_report_exactly_their_samples(check: str) -> None:
-    """pdf-integral on the histogram fast path reports N; reciprocity its N pairs: the direction x
-    direction half as it makes them, the sampled half as it samples it (one report per block);
-    furnace its N Monte Carlo samples per chunk."""
+    """pdf-integral on the histogram fast path reports N; reciprocity its N pairs, one report per block
+    of Sobol rows (the direction x direction half's blocks, then the sampled half's, sampled and
+    evaluated); furnace its N Monte Carlo samples per chunk."""
     calls: list[int] = []
     n = 600_000
     result = REGISTRY[check].fn(_ctx(n, calls))
     assert result.status.value == "passed"
     assert sum(calls) == n and all(m > 0 for m in calls)
-    assert len(calls) > {"pdf-integral": 0, "reciprocity": 10, "furnace": 2}[check]
+    assert len(calls) > {"pdf-integral": 0, "reciprocity": 2, "furnace": 2}[check]
+    if check == "reciprocity":
+        from bsdfcheck.checks.reciprocity import CHUNK
+
+        half = [CHUNK, CHUNK, n // 2 - 2 * CHUNK]  # 300000 = 2 CHUNK + 37856 rows in each half
+        assert calls == half + half
 
 
 def test_no_callback_no_calls() -> None:
