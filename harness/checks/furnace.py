@@ -34,6 +34,7 @@ option ``weak_furnace = true`` is set.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -47,7 +48,7 @@ from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
 from ..scipy_modules import load_scipy
 from .base import CheckContext
-from .common import GuideSearch, check_domain
+from .common import GuideSearch, check_domain, run_batches
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
 
 MODELS = ("ggx", "beckmann", "blinn")
@@ -208,6 +209,21 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
     return {"model": name, "directions": rows, "passed": all(r["passed"] for r in rows)}
 
 
+def _mc_terms_into(y: np.ndarray, f: np.ndarray, wo: np.ndarray, c: np.ndarray, area: np.ndarray,
+                   q: np.ndarray) -> int:
+    """The Monte Carlo terms of a chunk into ``y``, in blocks of :data:`MC_BLOCK` rows (their temporaries stay in
+    cache): ``Y = f |cos_o| / p(wo)``, ``p(wo) = q_c / area_c`` over solid angle (d omega = dz dphi), 0 where
+    not finite. Returns how many were not finite."""
+    bad = 0
+    for b in range(0, len(c), MC_BLOCK):
+        cb = c[b:b + MC_BLOCK]
+        yb = f[b:b + MC_BLOCK] * np.abs(wo[b:b + MC_BLOCK, 2]) * area[cb] / q[cb]
+        fin = np.isfinite(yb)
+        bad += int(np.count_nonzero(~fin))
+        y[b:b + MC_BLOCK] = np.where(fin, yb, 0.0)
+    return bad
+
+
 def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: int, scale=None):
     """Unbiased albedo estimate with a defensive proposal over the domain's cells.
 
@@ -232,16 +248,19 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     z0, dz = bounds[:, 2].copy(), bounds[:, 3] - bounds[:, 2]
     rng = np.random.default_rng(seed)
     wi = ctx.wi_vector
-    s1 = s2 = 0.0
-    bad = 0
-    done = 0
-    # One set of chunk buffers for every chunk (fresh arrays of a chunk's size take fresh pages each time);
-    # the random numbers drawn into them are those of rng.random(m) and rng.random((m, 2)).
-    rows = min(CHUNK, n)
-    x_buf, r_buf, wo_buf, w_buf, y_buf = (np.empty(rows), np.empty((rows, 2)), np.empty((rows, 3)),
-                                          np.empty((rows, 3)), np.empty(rows))
-    while done < n:
-        m = min(CHUNK, n - done)
+    sums = {"s1": 0.0, "s2": 0.0, "bad": 0}
+    sizes = [min(CHUNK, n - lo) for lo in range(0, n, CHUNK)]
+    # Chunk buffers reused from chunk to chunk (fresh arrays of a chunk's size take fresh pages each time): one
+    # set, or two where the adapter declares fresh_outputs and run_batches draws the next chunk in a helper
+    # thread while the adapter evaluates this one (the helper reduces a chunk before it draws into its slot
+    # again). The random numbers drawn into them are those of rng.random(m) and rng.random((m, 2)).
+    rows = sizes[0] if sizes else 0
+    slots = 2 if ctx.adapter.fresh_outputs and len(sizes) > 1 else 1
+    buffers = itertools.cycle([(np.empty(rows), np.empty((rows, 2)), np.empty((rows, 3)), np.empty((rows, 3)),
+                                np.empty(rows)) for _ in range(slots)])
+
+    def draw(m: int) -> tuple[np.ndarray, ...]:
+        x_buf, r_buf, wo_buf, w_buf, y_buf = next(buffers)
         x = x_buf[:m]
         rng.random(out=x)
         x *= cdf[-1]
@@ -249,32 +268,30 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         np.minimum(c, len(q) - 1, out=c)
         r = r_buf[:m]
         rng.random(out=r)
-        # The directions and the terms in blocks of MC_BLOCK rows (their temporaries stay in cache): every
-        # operation is elementwise, so each row's values are those of the whole chunk's expressions.
+        # The directions in blocks of MC_BLOCK rows (their temporaries stay in cache): every operation is
+        # elementwise, so each row's values are those of the whole chunk's expressions.
         wo = wo_buf[:m]
         for b in range(0, m, MC_BLOCK):
             cb, rb = c[b:b + MC_BLOCK], r[b:b + MC_BLOCK]
             wo[b:b + MC_BLOCK] = domain.direction(phi0[cb] + dphi[cb] * rb[:, 0], z0[cb] + dz[cb] * rb[:, 1])
         w = w_buf[:m]
         w[...] = wi  # every row wi again, whatever the adapter did with the last chunk's
-        f = ctx.adapter.eval(w, wo)
+        return c, w, wo, y_buf[:m]
+
+    def reduce(inputs: tuple[np.ndarray, ...], out: tuple[np.ndarray]) -> None:
+        c, w, wo, y = inputs
+        (f,) = out
         if scale is not None:
             f = f * scale(w, wo)
-        y = y_buf[:m]
-        for b in range(0, m, MC_BLOCK):
-            cb = c[b:b + MC_BLOCK]
-            # Y = f |cos_o| / p(wo), p(wo) = q_c / area_c over solid angle (d omega = dz dphi).
-            yb = f[b:b + MC_BLOCK] * np.abs(wo[b:b + MC_BLOCK, 2]) * area[cb] / q[cb]
-            fin = np.isfinite(yb)
-            bad += int(np.count_nonzero(~fin))
-            y[b:b + MC_BLOCK] = np.where(fin, yb, 0.0)
+        sums["bad"] += _mc_terms_into(y, f, wo, c, area, q)
         # numpy's pairwise sums of the whole chunk, not BLAS's dot: a threaded ddot splits the sum by its
         # thread count (the cores a process may use, fewer in a --jobs worker), which changes the last bits of se.
-        s1 += float(y.sum())
-        s2 += float(np.sum(y * y))
-        done += m
-        if ctx.progress is not None:
-            ctx.progress(m)
+        sums["s1"] += float(y.sum())
+        sums["s2"] += float(np.sum(y * y))
+
+    run_batches(ctx.adapter, sizes, draw, lambda b: (ctx.adapter.eval(b[1], b[2]),), reduce, ctx.progress,
+                what="eval()", thread="bsdfcheck-furnace")
+    s1, s2, bad = sums["s1"], sums["s2"], int(sums["bad"])
     mean = s1 / n
     var = max(s2 / n - mean * mean, 0.0) * n / max(n - 1, 1)
     return mean, math.sqrt(var / n), bad

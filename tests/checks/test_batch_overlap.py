@@ -1,4 +1,4 @@
-"""weight, reciprocity and pdf-integral with an adapter that declares ``fresh_outputs`` (docs/adapters.md):
+"""weight, reciprocity, pdf-integral and furnace with an adapter that declares ``fresh_outputs`` (docs/adapters.md):
 ``checks.common.run_batches`` reduces a batch in a helper thread while the adapter works on the next.
 
 The results are those of the loop one batch after the other (every field but the timings); the
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from bsdfcheck.adapters.protocol import CheckedAdapter
-from bsdfcheck.checks import REGISTRY, pdf_integral, reciprocity, weight
+from bsdfcheck.checks import REGISTRY, furnace, pdf_integral, reciprocity, weight
 from bsdfcheck.checks.base import CheckContext
 from bsdfcheck.errors import AdapterError
 from bsdfcheck.reference_impl.bsdf import make_bsdf
@@ -25,9 +25,9 @@ from bsdfcheck.reference_impl.params import parse_material
 from bsdfcheck.results import IncidentDirection
 
 MAT = {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.1}
-CHECKS = ("weight", "reciprocity", "pdf-integral")
+CHECKS = ("weight", "reciprocity", "pdf-integral", "furnace")
 #: Samples per check: more than one batch each (pdf-integral counts batches of 2^20)
-N = {"weight": 300_001, "reciprocity": 300_001, "pdf-integral": 2_200_001}
+N = {"weight": 300_001, "reciprocity": 300_001, "pdf-integral": 2_200_001, "furnace": 600_001}
 
 
 class Oracle:
@@ -74,7 +74,8 @@ def _without_timings(d: Any) -> Any:
 
 
 def _reductions(monkeypatch: pytest.MonkeyPatch) -> list[str]:
-    """The threads that reduce batches: weight's and reciprocity's tallies, pdf-integral's counting."""
+    """The threads that reduce batches: weight's and reciprocity's tallies, pdf-integral's counting, furnace's
+    Monte Carlo terms."""
     threads: list[str] = []
 
     def recorded(fn):
@@ -86,6 +87,7 @@ def _reductions(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     monkeypatch.setattr(weight._Tally, "add", recorded(weight._Tally.add))
     monkeypatch.setattr(reciprocity._Tally, "add", recorded(reciprocity._Tally.add))
     monkeypatch.setattr(pdf_integral, "failed_mask", recorded(pdf_integral.failed_mask))
+    monkeypatch.setattr(furnace, "_mc_terms_into", recorded(furnace._mc_terms_into))
     return threads
 
 
@@ -101,8 +103,9 @@ def test_the_helper_gives_the_results_of_one_batch_after_the_other(check: str, b
     in_main, reduced[:] = list(reduced), []
     b = _run(check, ovl, n=N[check], reports=ovl_reports)
     assert _without_timings(a) == _without_timings(b)
-    # the planted factor on eval fails weight and reciprocity (pdf-integral does not call eval), the same way
-    expected = "failed" if (bug != 1.0 and check != "pdf-integral") else "passed"
+    # the planted factor on eval fails weight and reciprocity, the same way (pdf-integral does not call eval; 1 %
+    # more energy in part of the lobe keeps furnace's albedo below 1)
+    expected = "failed" if (bug != 1.0 and check in ("weight", "reciprocity")) else "passed"
     assert a["status"] == expected, a["reason"]
     assert seq_reports == ovl_reports and sum(ovl_reports) == N[check]
     me = threading.current_thread().name
@@ -149,7 +152,7 @@ class ReusesEval(Oracle):
         return out
 
 
-@pytest.mark.parametrize("check", ["weight", "reciprocity"])
+@pytest.mark.parametrize("check", ["weight", "reciprocity", "furnace"])
 def test_a_reused_eval_buffer_with_the_declaration_is_an_adapter_error(check: str) -> None:
     with pytest.raises(AdapterError, match="declares fresh_outputs = True, but .*eval.. returned arrays that share"):
         _run(check, ReusesEval())
