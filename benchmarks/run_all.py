@@ -302,6 +302,18 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
             runs = " / ".join(f"{100 * x:.0f}" for x in o["overhead_ratios"])
             tab.add(f"overhead, {label} 1e7", share * 100, "<= 10 %", met=share <= 0.10, unit=" %",
                     note=f"(median of {runs} %; adapter {own:.2f} s, whole check {o['total_s']:.2f} s)")
+        # the other sampling checks on the C example (bench_check_overhead.py: before/after with --baseline)
+        c_abi = [spec for label, spec, _m in externals if spec.startswith("lib:")]
+        if c_abi:
+            from bench_check_overhead import figures as check_figures
+
+            others = check_figures(c_abi[0], "ggx:alpha_u=0.2,alpha_v=0.05", ["weight", "reciprocity", "pdf-integral",
+                                                                                "furnace"], 10**7, min(r, 3))
+            for check, f in others.items():
+                tab.add(f"overhead, C ABI example, {check} 1e7", 100 * f["overhead_declared"], "<= 10 %",
+                        met=f["overhead_declared"] <= 0.10, unit=" %",
+                        note=f"(adapter {f['adapter_s']:.2f} s, check {f['declared_s']:.2f} s; one batch after "
+                             f"the other {100 * f['overhead_alone']:.0f} %)")
 
     # --- --jobs 2
     if not args.skip_jobs:
