@@ -65,6 +65,11 @@ def pdf_slack(ctx: CheckContext, wi: np.ndarray, wo: np.ndarray, p: np.ndarray, 
     return np.where(np.isfinite(slack), slack, 0.0)
 
 
+def _live(index: np.ndarray | None, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The rows ``index`` of each array (``None``: the arrays as they are)."""
+    return arrays if index is None else tuple(np.take(a, index, axis=0) for a in arrays)
+
+
 class _Tally:
     """The running counts, maxima, peaks and worst sample of :func:`run_weight`, one batch after the other
     (:meth:`add`, in batch order: the floors follow the peaks of the batches so far)."""
@@ -79,11 +84,13 @@ class _Tally:
         self.worst_err = -1.0
 
     def add(self, inputs: tuple[np.ndarray, np.ndarray], outputs: tuple) -> None:
-        """One batch: ``inputs = (wi, u)`` as drawn, ``outputs = (index, wo, pdf, weight, pdf(), eval(), slack)``
-        of its live samples (``index``: their rows in ``inputs``, ``None`` for all; ``(None,)``: none is live)."""
+        """One batch: ``inputs = (wi, u)`` as drawn, ``outputs = (index, wo, pdf, weight, pdf(), eval(), slack)``:
+        ``index`` the rows of the live samples (``None``: all), ``pdf`` and ``weight`` as sampled (every row), the
+        others at the live samples; ``(None,)``: none is live."""
         if len(outputs) == 1:
             return
         index, wo, pdf, weight, p2, f, slack = outputs
+        pdf, weight = _live(index, pdf, weight)
         rtol = self.rtol
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             fc = f * np.abs(wo[:, 2])
@@ -163,11 +170,11 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         index = None
         if not live.all():  # (no copies where every sample is live)
             index = np.flatnonzero(live)  # the same rows as a boolean mask, gathered ~4x faster by take
-            wi, wo, pdf, weight = (np.take(a, index, axis=0) for a in (wi, wo, pdf, weight))
+            wi, wo = np.take(wi, index, axis=0), np.take(wo, index, axis=0)  # pdf and weight: in the reduction
         p2 = ctx.adapter.pdf(wi, wo)
         f = ctx.adapter.eval(wi, wo)
         if precision is None:
-            precision = adapter_precision(ctx.adapter, wo, pdf, weight, p2, f)
+            precision = adapter_precision(ctx.adapter, wo, *_live(index, pdf, weight), p2, f)
         slack = None  # float64: no slack (0 everywhere)
         if precision[0] == "float32":
             slack = pdf_slack(ctx, wi, wo, p2, CONDITION_ULPS * FLOAT32_EPS)
