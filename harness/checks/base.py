@@ -70,7 +70,7 @@ class CheckContext:
         material, wi and N); ``None``: nothing is reused.
     progress : callable or None
         ``progress(m)`` after each chunk of ``m`` samples the check has drawn
-        (:func:`bsdfcheck.checks.common.iter_samples`, chi2's histogram): the caller's progress bar
+        (:func:`bsdfcheck.checks.common.run_batches`, the adapters' histograms): the caller's progress bar
         (``bsdfcheck check``/``run`` on a terminal); ``None``: nothing is reported.
     """
 

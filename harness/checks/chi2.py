@@ -38,6 +38,7 @@ from .common import (
     alternative_domain,
     bound_pdf,
     chi2_domain,
+    chunk_sizes,
     evaluation_budget,
     integrals_disagree,
     mass_p_value,
@@ -61,7 +62,7 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
     Without the adapter's own ``histogram``, each chunk of :meth:`CheckedAdapter.sample` is
     validated and binned by :class:`bsdfcheck.binning.Binner` (option ``binning``: the OpenCL
     kernel or numpy, the same counts); the random numbers are those of
-    :func:`~bsdfcheck.checks.common.iter_samples`, drawn into one reused buffer.
+    :func:`~bsdfcheck.checks.common.draw_inputs` (every check's), drawn into reused buffers.
     """
     adapter = ctx.adapter
     wi = ctx.wi_vector
@@ -139,11 +140,6 @@ def chunk_samples(ctx: CheckContext) -> int | None:
     if chunk is None or ctx.samples <= int(chunk) or bool(getattr(ctx.adapter.inner, "fixed_samples", False)):
         return None
     return int(chunk)
-
-
-def chunk_sizes(n: int, chunk: int) -> list[int]:
-    """``n`` samples as chunks of ``chunk`` (the last one shorter): ``ceil(n / chunk)`` entries."""
-    return [min(chunk, n - start) for start in range(0, n, chunk)]
 
 
 def chunk_seed(seed: int, index: int) -> int:

@@ -115,28 +115,31 @@ def sample_dimension(ctx: CheckContext) -> int:
     return int(getattr(ctx.adapter, "sample_dimension", 2))
 
 
+def chunk_sizes(n: int, chunk: int) -> list[int]:
+    """``n`` samples as chunks of ``chunk`` (the last one shorter): ``ceil(n / chunk)`` entries."""
+    return [min(chunk, n - start) for start in range(0, n, chunk)]
+
+
 def iter_samples(
     ctx: CheckContext, n: int, seed: int | None = None, wi: np.ndarray | None = None, chunk: int = CHUNK
 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """Yield ``(wi, u, wo, pdf, weight)`` chunks of ``n`` samples drawn with ``numpy`` from ``seed``.
+    """Yield ``(wi, u, wo, pdf, weight)`` chunks of ``n`` samples of :func:`draw_inputs`' stream from ``seed``,
+    one batch after the other (the checks go through :func:`run_batches`; this is the plain loop, for
+    scripts and tests).
 
     ``u`` has ``ctx.adapter.sample_dimension`` columns (2 or 3); ``(wo, pdf, weight)`` is the smooth
     view: delta samples are failed samples (``bsdfcheck.adapters.protocol.CheckedAdapter.sample``).
     Each chunk is reported to ``ctx.progress`` (when set) as it is drawn.
     """
-    rng = np.random.default_rng(ctx.seed if seed is None else seed)
-    wi = ctx.wi_vector if wi is None else wi
-    dim = sample_dimension(ctx)
-    done = 0
-    while done < n:
-        m = min(chunk, n - done)
-        u = rng.random((m, dim))
-        w = np.broadcast_to(wi, (m, 3)).copy()
+    draw = draw_inputs(np.random.default_rng(ctx.seed if seed is None else seed), sample_dimension(ctx),
+                       ctx.wi_vector if wi is None else wi)
+    for start in range(0, n, chunk):
+        m = min(chunk, n - start)
+        w, u = draw(m)
         wo, pdf, weight = ctx.adapter.sample(w, u)
         if ctx.progress is not None:
             ctx.progress(m)
         yield w, u, wo, pdf, weight
-        done += m
 
 
 def run_batches(adapter: Any, sizes: Sequence[int], draw: Callable[[int], Inputs], call: Callable[[Inputs], Outputs],
@@ -206,8 +209,9 @@ def check_fresh(name: str, what: str, out: tuple, held: tuple) -> None:
 
 
 def draw_inputs(rng: np.random.Generator, dim: int, wi: np.ndarray) -> Callable[[int], tuple[np.ndarray, np.ndarray]]:
-    """``m -> (wi (m, 3), u (m, dim))``: the batches of :func:`iter_samples` (the same random numbers, new
-    arrays each batch), for :func:`run_batches`."""
+    """``m -> (wi (m, 3), u (m, dim))``, new arrays each batch, for :func:`run_batches`: the checks' sample stream,
+    ``u = rng.random((m, dim))`` batch after batch (``dim`` is the adapter's ``sample_dimension``, 2 or 3) and
+    every row of ``wi`` the check's incident direction."""
 
     def draw(m: int) -> tuple[np.ndarray, np.ndarray]:
         u = rng.random((m, dim))

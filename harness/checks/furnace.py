@@ -48,7 +48,7 @@ from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
 from ..scipy_modules import load_scipy
 from .base import CheckContext
-from .common import GuideSearch, check_domain, run_batches
+from .common import GuideSearch, check_domain, chunk_sizes, run_batches
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
 
 MODELS = ("ggx", "beckmann", "blinn")
@@ -249,7 +249,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     rng = np.random.default_rng(seed)
     wi = ctx.wi_vector
     sums = {"s1": 0.0, "s2": 0.0, "bad": 0}
-    sizes = [min(CHUNK, n - lo) for lo in range(0, n, CHUNK)]
+    sizes = chunk_sizes(n, CHUNK)
     # Chunk buffers reused from chunk to chunk (fresh arrays of a chunk's size take fresh pages each time): one
     # set, or two where the adapter declares fresh_outputs and run_batches draws the next chunk in a helper
     # thread while the adapter evaluates this one (the helper reduces a chunk before it draws into its slot

@@ -28,6 +28,7 @@ from .common import (
     alternative_domain,
     bound_pdf,
     chi2_domain,
+    chunk_sizes,
     draw_inputs,
     evaluation_budget,
     failed_mask,
@@ -56,11 +57,11 @@ def count_valid(ctx: CheckContext) -> tuple[int, dict[str, int], bool]:
         tally["negative_pdf"] += int(np.count_nonzero(pdf < 0.0))
         tally["valid"] += int(np.count_nonzero(~failed_mask(wo, pdf, weight)))
 
-    # The batches of iter_samples (chunks of 2^20); counted in a helper thread beside the adapter's sampling
-    # where the adapter declares fresh_outputs (run_batches).
-    sizes = [min(COUNT_CHUNK, n - s) for s in range(0, n, COUNT_CHUNK)]
-    run_batches(ctx.adapter, sizes, draw_inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), ctx.wi_vector),
-                lambda b: ctx.adapter.sample(*b), count, ctx.progress, thread="bsdfcheck-pdf-integral")
+    # The checks' sample stream (draw_inputs) in chunks of 2^20, counted in a helper thread beside the
+    # adapter's sampling where the adapter declares fresh_outputs (run_batches).
+    draw = draw_inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), ctx.wi_vector)
+    run_batches(ctx.adapter, chunk_sizes(n, COUNT_CHUNK), draw, lambda b: ctx.adapter.sample(*b), count, ctx.progress,
+                thread="bsdfcheck-pdf-integral")
     valid = tally.pop("valid")
     return valid, {k: v for k, v in tally.items() if v}, False
 

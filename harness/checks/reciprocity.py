@@ -30,7 +30,7 @@ import numpy as np
 from ..results import CheckResult, ReciprocityDetails, Status
 from ..scipy_modules import load_scipy
 from .base import CheckContext
-from .common import finite_rows, protocol_failed, row_norms, run_batches, sample_dimension, vec_list
+from .common import chunk_sizes, finite_rows, protocol_failed, row_norms, run_batches, sample_dimension, vec_list
 from .tolerance import (
     DEFAULT_FLOOR_REL,
     FLOAT32_EPS,
@@ -157,8 +157,7 @@ class PairSource:
         self.u_cols = [5, 2, 3] if sample_dimension(ctx) == 3 else [2, 3]
         # Every sampled wi' above the horizon (one-sided): sign(wi'_z) is 1 and the side test wo'_z > 0.
         self.upper = not sides and bool(ctx.wi_vector[2] > 0.0)
-        self.sizes = ([min(CHUNK, self.n_a - lo) for lo in range(0, self.n_a, CHUNK)]
-                      + [min(CHUNK, n_b - lo) for lo in range(0, n_b, CHUNK)])
+        self.sizes = chunk_sizes(self.n_a, CHUNK) + chunk_sizes(n_b, CHUNK)
         self._drawn = 0
 
     def draw(self, m: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
@@ -365,6 +364,7 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
     factors = np.tile(MIRROR, min(ctx.samples, CHUNK))  # those of _mirror for every block
     precision: tuple[str, str] | None = None
     fresh = ctx.adapter.fresh_outputs
+    step32 = CONDITION_ULPS * FLOAT32_EPS  # the rounding step of a float32 adapter's slack
 
     def scaled(wi: np.ndarray, wo: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> tuple:
         """``(f1, f2, s1, s2)``: the values compared and the eta scales (1.0 when not transmitting)."""
@@ -411,7 +411,6 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
             f1, f2, _s1, _s2 = scaled(wi, wo, e1, e2)
             tally.add(wi, wo, f1, f2, scale, *_errors(f1, f2, scale, floor_rel), slack)
 
-    step32 = CONDITION_ULPS * FLOAT32_EPS
     # the pairs are the harness's arrays (drawn, or gathered from the samples); f both ways the adapter's
     run_batches(ctx.adapter, source.sizes, source.draw, call, reduce, ctx.progress, what="eval()",
                 thread="bsdfcheck-reciprocity", returned=lambda out: out[2:4])

@@ -19,7 +19,16 @@ import numpy as np
 
 from ..results import CheckResult, Status, WeightDetails
 from .base import CheckContext
-from .common import CHUNK, draw_inputs, finite_rows, protocol_failed, run_batches, sample_dimension, vec_list
+from .common import (
+    CHUNK,
+    chunk_sizes,
+    draw_inputs,
+    finite_rows,
+    protocol_failed,
+    run_batches,
+    sample_dimension,
+    vec_list,
+)
 from .tolerance import (
     DEFAULT_FLOOR_REL,
     FLOAT32_EPS,
@@ -181,9 +190,9 @@ def run_weight(ctx: CheckContext) -> CheckResult:
         return index, wo, pdf, weight, p2, f, slack
 
     tally = _Tally(rtol, floor_rel)
-    sizes = [min(CHUNK, ctx.samples - s) for s in range(0, ctx.samples, CHUNK)]
-    run_batches(ctx.adapter, sizes, draw_inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), ctx.wi_vector),
-                call, tally.add, ctx.progress, what="sample(), pdf() or eval()", thread="bsdfcheck-weight")
+    draw = draw_inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), ctx.wi_vector)
+    run_batches(ctx.adapter, chunk_sizes(ctx.samples, CHUNK), draw, call, tally.add, ctx.progress,
+                what="sample(), pdf() or eval()", thread="bsdfcheck-weight")
     checked, violators, floored, counts = tally.checked, tally.violators, tally.floored, tally.counts
     max_pdf_err, max_w_err, max_slack, worst = tally.max_pdf_err, tally.max_w_err, tally.max_slack, tally.worst
     peak_pdf, peak_fc = tally.peak_pdf, tally.peak_fc

@@ -18,7 +18,7 @@ from bsdfcheck import binning
 from bsdfcheck.adapters.protocol import CheckedAdapter
 from bsdfcheck.checks.base import CheckContext
 from bsdfcheck.checks.chi2 import sample_histogram
-from bsdfcheck.checks.common import iter_samples
+from bsdfcheck.checks.common import draw_inputs
 from bsdfcheck.domain import sphere_domain
 from bsdfcheck.errors import AdapterError
 from bsdfcheck.reference_impl.bsdf import make_bsdf
@@ -84,10 +84,9 @@ def test_overlapped_loop_gives_the_sequential_counts_issues_and_random_numbers(m
     assert np.array_equal(counts_s, counts_o) and issues_s == issues_o and issues_o["negative_pdf"] > 0
     assert int(counts_o.sum()) == N
     assert all(np.array_equal(a, b) for a, b in zip(seq.inputs, ovl.inputs, strict=True))
-    # the random numbers of iter_samples (the numbers every other check draws)
-    ctx = CheckContext(CheckedAdapter(Oracle(), "oracle"), "oracle", MAT, "", IncidentDirection(45, 30), N, 7, 0.01, {})
-    assert all(np.array_equal(u, b) for (_w, u, *_r), b in zip(iter_samples(ctx, N, chunk=CHUNK), ovl.inputs,
-                                                               strict=True))
+    # the random numbers of the checks' sample stream (the numbers every other check draws)
+    draw = draw_inputs(np.random.default_rng(7), 2, IncidentDirection(45, 30).vector)
+    assert all(np.array_equal(draw(len(b))[1], b) for b in ovl.inputs)
     assert seq_reports == ovl_reports == [CHUNK] * 4 + [N - 4 * CHUNK]
     # the adapter runs in the calling thread only; the binning moved to the helper for a fresh_outputs adapter
     me = threading.current_thread().name

@@ -27,7 +27,7 @@ def _ctx(n: int, calls: list[int], **material) -> CheckContext:
 @pytest.mark.parametrize("check", ["weight", "stability", "reciprocity"])
 def test_sampling_checks_report_each_chunk(check: str) -> None:
     calls: list[int] = []
-    n = 600_000  # three chunks of iter_samples
+    n = 600_000  # three chunks of the checks' sample stream
     result = REGISTRY[check].fn(_ctx(n, calls))
     assert len(calls) >= 2 and all(m > 0 for m in calls)
     assert sum(calls) >= 0.5 * n
