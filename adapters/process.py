@@ -57,6 +57,10 @@ MAX_MESSAGE = 1 << 20
 F64 = np.dtype("<f8")
 #: Keys of the material dict that configure the adapter and are not sent to the child.
 LOCAL_KEYS = ("exec_timeout",)
+#: Longest single wait for the child (s). A signal that the kernel hands to another thread of this process (an
+#: OpenCL runtime's, a helper's) does not interrupt this thread's ``select``; Python runs its handler here (Ctrl-C
+#: as ``KeyboardInterrupt``) only once the wait returns, so it returns at least this often.
+WAKE_S = 0.25
 #: The declarations a child may make in its ready message, and what each allows.
 DECLARATIONS = {
     "sample_dimension": "2 or 3: random numbers per sample (u is n x 3, the lobe-selection number first)",
@@ -326,7 +330,7 @@ class ProcessAdapter:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     raise self._fail(f"no answer to {what} within {self.timeout_s:g} s (hung?); it was killed")
-                for key, _ in sel.select(remaining):
+                for key, _ in sel.select(min(remaining, WAKE_S)):
                     if key.fd == out_fd:
                         try:
                             sent += os.write(out_fd, view[sent : sent + (1 << 20)])

@@ -227,6 +227,44 @@ def test_exec_group_is_killed_when_bsdfcheck_is_interrupted(hanger):
     assert _wait_gone(pgid), "the exec program's group outlived an interrupted bsdfcheck"
 
 
+def test_ctrl_c_received_by_another_thread_ends_the_wait_for_an_exec_child(hanger):
+    """The kernel may hand a process's SIGINT to any of its threads that does not block it (an OpenCL
+    runtime's, a helper thread's). Python then runs the handler in the main thread, but only once the
+    main thread is back in Python: a wait for an ``exec:`` child that never answers returns every
+    ``process.WAKE_S`` to let it (before, it slept through the signal until the child's timeout)."""
+    from bsdfcheck.adapters.process import WAKE_S, ProcessAdapter
+
+    prog, pgid_file = hanger
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    ready = threading.Event()
+
+    def interrupt_from_here() -> None:
+        ready.wait(30)
+        time.sleep(0.5)  # the main thread is in the handshake's wait by now
+        signal.pthread_kill(threading.get_ident(), signal.SIGINT)  # to this thread, not the main one
+
+    other = threading.Thread(target=interrupt_from_here)
+    os.environ["PGID_FILE"] = str(pgid_file)
+    try:
+        other.start()
+        ready.set()
+        t0 = time.monotonic()
+        waited = None
+        try:
+            ProcessAdapter(str(prog), {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.3}, timeout_s=60.0)
+        except KeyboardInterrupt:
+            waited = time.monotonic() - t0  # (the half-built adapter's finalizer runs after this block)
+    finally:
+        signal.signal(signal.SIGINT, old)
+        os.environ.pop("PGID_FILE", None)
+        other.join(30)
+    assert waited is not None and waited < 0.5 + 4 * WAKE_S + 1.0, waited  # not the child's 60 s
+    import gc
+
+    gc.collect()  # the half-built adapter's finalizer kills the child's group
+    assert _wait_gone(int(pgid_file.read_text())), "the exec program's group outlived the interrupted handshake"
+
+
 # --- a closed stdout ------------------------------------------------------------------------
 def test_closed_stdout_keeps_the_outputs_and_the_exit_code(tmp_path):
     out = tmp_path / "r.json"
