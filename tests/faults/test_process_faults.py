@@ -211,8 +211,10 @@ def test_exec_group_is_killed_when_bsdfcheck_is_interrupted(hanger):
     prog, pgid_file = hanger
     env = dict(os.environ, PGID_FILE=str(pgid_file), BSDFCHECK_EXEC_TIMEOUT="600",
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # SIGINT as a terminal's Ctrl-C finds it, whatever this test process inherited (a background job's is ignored)
     p = subprocess.Popen([sys.executable, "-m", "bsdfcheck", "check", "--adapter", f"exec:{prog}", "--material",
-                          "ggx:alpha=0.3"], env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                          "ggx:alpha=0.3"], env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         while not (pgid_file.exists() and pgid_file.read_text().strip()) and time.monotonic() < deadline:
