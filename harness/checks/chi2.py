@@ -42,6 +42,7 @@ from .common import (
     evaluation_budget,
     integrals_disagree,
     mass_p_value,
+    overlapped,
     run_batches,
     sample_dimension,
 )
@@ -77,7 +78,7 @@ def sample_histogram(ctx: CheckContext, domain: Domain, chunk: int = CHUNK) -> t
     # run_batches then draws the next batch and bins the last one in a helper thread while the adapter
     # samples; the counts are the same (docs/adapters.md, "Optional declarations").
     inputs = _Inputs(np.random.default_rng(ctx.seed), sample_dimension(ctx), wi, sizes[0] if sizes else 0,
-                     2 if adapter.fresh_outputs and len(sizes) > 1 else 1)
+                     2 if overlapped(adapter, sizes) else 1)
     run_batches(adapter, sizes, inputs.draw, lambda b: adapter.sample(*b), lambda _b, out: binner.add(*out),
                 report, thread="bsdfcheck-binning")
     counts, issues = binner.result()

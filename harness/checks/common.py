@@ -142,6 +142,13 @@ def iter_samples(
         yield w, u, wo, pdf, weight
 
 
+def overlapped(adapter: Any, sizes: Sequence[int]) -> bool:
+    """Whether :func:`run_batches` runs ``sizes`` with its helper thread: the adapter declares ``fresh_outputs``
+    and there is more than one batch. Then a batch's inputs are drawn while the previous one's are in use, so a
+    ``draw`` into reused buffers needs two sets of them."""
+    return bool(adapter.fresh_outputs) and len(sizes) > 1
+
+
 def run_batches(adapter: Any, sizes: Sequence[int], draw: Callable[[int], Inputs], call: Callable[[Inputs], Outputs],
                 reduce: Callable[[Inputs, Outputs], None], progress: Callable[[int], None] | None = None, *,
                 what: str = "sample()", thread: str = "bsdfcheck-batches",
@@ -162,9 +169,7 @@ def run_batches(adapter: Any, sizes: Sequence[int], draw: Callable[[int], Inputs
     batch's inputs or with the previous batch's such arrays, which ``reduce`` may still be reading
     (:class:`~bsdfcheck.errors.AdapterError`).
     """
-    if not sizes:
-        return
-    if not adapter.fresh_outputs or len(sizes) == 1:
+    if not overlapped(adapter, sizes):
         for m in sizes:
             inputs = draw(m)
             reduce(inputs, call(inputs))

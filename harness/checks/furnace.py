@@ -48,7 +48,7 @@ from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
 from ..scipy_modules import load_scipy
 from .base import CheckContext
-from .common import GuideSearch, check_domain, chunk_sizes, run_batches
+from .common import GuideSearch, check_domain, chunk_sizes, overlapped, run_batches
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
 
 MODELS = ("ggx", "beckmann", "blinn")
@@ -255,7 +255,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     # thread while the adapter evaluates this one (the helper reduces a chunk before it draws into its slot
     # again). The random numbers drawn into them are those of rng.random(m) and rng.random((m, 2)).
     rows = sizes[0] if sizes else 0
-    slots = 2 if ctx.adapter.fresh_outputs and len(sizes) > 1 else 1
+    slots = 2 if overlapped(ctx.adapter, sizes) else 1
     buffers = itertools.cycle([(np.empty(rows), np.empty((rows, 2)), np.empty((rows, 3)), np.empty((rows, 3)),
                                 np.empty(rows)) for _ in range(slots)])
 
