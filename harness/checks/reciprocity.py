@@ -374,6 +374,11 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
         s1, s2 = reciprocity_scales(wi, wo, ext_ior, int_ior, is_adjoint)
         return e1 * s1, e2 * s2, s1, s2
 
+    def compare(wi: np.ndarray, wo: np.ndarray, e1: np.ndarray, e2: np.ndarray, scale: np.ndarray) -> tuple:
+        """``(f1, f2, s1, s2, err, raw, floors)`` of a block: its values, eta scales and errors."""
+        f1, f2, s1, s2 = scaled(wi, wo, e1, e2)
+        return (f1, f2, s1, s2, *_errors(f1, f2, scale, floor_rel))
+
     def call(block: tuple) -> tuple:
         # The adapter's part of a block (this thread): its pairs, f both ways, the peak scales; and for a
         # float32 adapter the rounding slack of the pairs beyond rtol + floor.
@@ -391,25 +396,25 @@ def run_reciprocity(ctx: CheckContext) -> CheckResult:
                         _peak(ctx, wo, trans, ext_ior, int_ior, factors))
         if precision is None:  # measured on the first block's values (as weight measures its first batch)
             precision = adapter_precision(ctx.adapter, e1, e2)
-        slack = None
-        if precision[0] == "float32":
-            # Float32 adapters: the pairs beyond rtol + floor get the rounding slack of both evaluations
-            # (docs/math.md 10, "Float32 rounding in reciprocity"); a non-finite pair is never excused.
-            f1, f2, s1, s2 = scaled(wi, wo, e1, e2)
-            err, _raw, _floors = _errors(f1, f2, scale, floor_rel)
-            c = np.flatnonzero((err > rtol) & np.isfinite(f1) & np.isfinite(f2))
-            sc1, sc2 = (s1[c], s2[c]) if trans else (1.0, 1.0)
-            slack = c, (sc1 * rounding_slack(ctx.adapter.eval, wi[c], wo[c], e1[c], step32)
-                        + sc2 * rounding_slack(ctx.adapter.eval, wo[c], wi[c], e2[c], step32))
-        return wi, wo, e1, e2, scale, slack
+        if precision[0] != "float32":
+            return wi, wo, e1, e2, scale, None, None  # compared in the reduction
+        # Float32 adapters: the pairs beyond rtol + floor get the rounding slack of both evaluations
+        # (docs/math.md 10, "Float32 rounding in reciprocity"); a non-finite pair is never excused.
+        compared = compare(wi, wo, e1, e2, scale)
+        f1, f2, s1, s2, err = compared[:5]
+        c = np.flatnonzero((err > rtol) & np.isfinite(f1) & np.isfinite(f2))
+        sc1, sc2 = (s1[c], s2[c]) if trans else (1.0, 1.0)
+        slack = c, (sc1 * rounding_slack(ctx.adapter.eval, wi[c], wo[c], e1[c], step32)
+                    + sc2 * rounding_slack(ctx.adapter.eval, wo[c], wi[c], e2[c], step32))
+        return wi, wo, e1, e2, scale, slack, compared
 
     tally = _Tally(rtol)
 
     def reduce(_block: tuple, out: tuple) -> None:
         if out:
-            wi, wo, e1, e2, scale, slack = out
-            f1, f2, _s1, _s2 = scaled(wi, wo, e1, e2)
-            tally.add(wi, wo, f1, f2, scale, *_errors(f1, f2, scale, floor_rel), slack)
+            wi, wo, e1, e2, scale, slack, compared = out
+            f1, f2, _s1, _s2, err, raw, floors = compared or compare(wi, wo, e1, e2, scale)
+            tally.add(wi, wo, f1, f2, scale, err, raw, floors, slack)
 
     # the pairs are the harness's arrays (drawn, or gathered from the samples); f both ways the adapter's
     run_batches(ctx.adapter, source.sizes, source.draw, call, reduce, ctx.progress, what="eval()",
