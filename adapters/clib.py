@@ -81,8 +81,8 @@ class SharedLibraryAdapter:
         ``delta_probability(wi) -> (N,)``, set only when the library exports it.
     """
 
-    #: ``sample`` returns new arrays on each call (np.empty, filled by the library), so chi2 bins a batch
-    #: while the library samples the next (the call releases the GIL: ctypes.CDLL).
+    #: ``sample``, ``pdf`` and ``eval`` return new arrays on each call (np.empty, filled by the library), so the
+    #: batch checks reduce a batch while the library works on the next (the call releases the GIL: ctypes.CDLL).
     fresh_outputs = True
 
     delta_only: bool

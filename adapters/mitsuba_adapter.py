@@ -236,8 +236,8 @@ class MitsubaAdapter:
     input_precision = "float32"
     #: Random numbers per sample: 2 for our roughconductor materials; plugin and XML materials: 3.
     sample_dimension = 2
-    #: ``sample`` returns new float64 arrays on each call (converted from Dr.Jit's float32), so chi2 bins a
-    #: batch while Dr.Jit samples the next.
+    #: ``sample``, ``pdf`` and ``eval`` return new float64 arrays on each call (converted from Dr.Jit's float32),
+    #: so the batch checks reduce a batch while Dr.Jit works on the next.
     fresh_outputs = True
 
     def __init__(self, material: dict[str, Any]):

@@ -240,8 +240,8 @@ class ProcessAdapter:
         ``delta_probability(wi) -> (N,)`` (op 4), set only when the child declares it.
     """
 
-    #: ``sample`` returns new arrays on each call (read from the pipe), so chi2 bins a batch while the
-    #: child samples the next.
+    #: ``sample``, ``pdf`` and ``eval`` return new arrays on each call (copied from what the pipe delivered), so
+    #: the batch checks reduce a batch while the child works on the next.
     fresh_outputs = True
 
     delta_only: bool

@@ -555,9 +555,10 @@ class CheckedAdapter:
 
     @property
     def fresh_outputs(self) -> bool:
-        """Whether the adapter declares that ``sample`` returns new arrays on each call, which it never
-        writes to again and which share no memory with its inputs (attribute ``fresh_outputs``): then
-        chi2 bins a batch while the adapter samples the next one (docs/adapters.md)."""
+        """Whether the adapter declares that ``sample``, ``pdf`` and ``eval`` return new arrays on each call,
+        which it never writes to again and which share no memory with its inputs (attribute
+        ``fresh_outputs``): then the batch checks reduce a batch while the adapter works on the next one
+        (``checks.common.run_batches``; docs/adapters.md)."""
         return self._declared_flag("fresh_outputs")
 
     def _declared_flag(self, attr: str) -> bool:
