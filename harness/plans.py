@@ -274,6 +274,10 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
     "weak_furnace": CheckOption("bool", "on for `reference` and adapters exposing a distribution", "furnace",
                                 "the weak white furnace test; `true` also for other adapters of a reference model, "
                                 "`false` turns it off"),
+    "furnace_directions": CheckOption("choice", '`"auto"`', "furnace", "how the furnace makes its Monte Carlo "
+                                      "directions from the cell proposal: `opencl` (one kernel pass: the same cells, "
+                                      "directions within a few ulps), `numpy`, or `auto` (the kernel from 2^19 "
+                                      "samples on)", choices=("auto", "opencl", "numpy")),
     "stability_sweep": CheckOption("choice", '`"full"`', "stability", "sweep the model's extreme parameters too "
                                    "(`full`) or only the material itself", choices=("full", "material")),
     "float32_map": CheckOption("bool", "`true`", "stability",

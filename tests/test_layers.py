@@ -12,7 +12,8 @@ foundation     bsdfcheck (``__version__``), bsdfcheck.errors, console,      --
 reference_impl bsdfcheck.reference_impl.*                                   foundation
 data           bsdfcheck.results, bsdfcheck.materials                       foundation
 adapters       bsdfcheck.adapters.*, bsdfcheck.conventions                  foundation, data, reference_impl
-math           domain, lobe_domain, integration, statistics, binning        foundation, data, reference_impl
+math           domain, lobe_domain, integration, statistics, binning,       foundation, data, reference_impl
+               cell_directions
 checks         bsdfcheck.checks.*                                           foundation, data, reference_impl,
                                                                             adapters, math
 run            executor, dask_executor, plans, runner, worker_env           foundation, data, reference_impl,
@@ -60,9 +61,10 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "data": ("bsdfcheck.results", "bsdfcheck.materials"),
     # conventions: which reference BSDF a renderer's material string matches (sample-file adapter, diff check)
     "adapters": ("bsdfcheck.adapters", "bsdfcheck.adapters.*", "bsdfcheck.conventions"),
-    # binning: chi2's validation and cells of adapter samples (an OpenCL kernel of reference_impl/kernels, or numpy)
+    # binning: chi2's validation and cells of adapter samples (an OpenCL kernel of reference_impl/kernels, or numpy);
+    # cell_directions: the furnace's directions from a cell proposal (a kernel too, or numpy)
     "math": ("bsdfcheck.domain", "bsdfcheck.lobe_domain", "bsdfcheck.slope_domain", "bsdfcheck.integration",
-             "bsdfcheck.statistics", "bsdfcheck.binning"),
+             "bsdfcheck.statistics", "bsdfcheck.binning", "bsdfcheck.cell_directions"),
     "checks": ("bsdfcheck.checks", "bsdfcheck.checks.*"),
     # dask_executor: the executor seam on a Dask cluster (--executor dask); imports Dask inside its functions
     "run": ("bsdfcheck.executor", "bsdfcheck.dask_executor", "bsdfcheck.plans", "bsdfcheck.runner",

@@ -254,56 +254,6 @@ def protocol_failed(pdf: np.ndarray, weight: np.ndarray) -> np.ndarray:
     return (pdf == 0.0) | zero_weight(weight)
 
 
-class GuideSearch:
-    """``np.searchsorted(cdf, x, side="right")`` for many ``x``, exactly, through a guide table.
-
-    A table of ``BUCKETS * len(cdf)`` buckets over ``[cdf[0], cdf[-1]]`` holds, per bucket, the count of
-    ``cdf`` entries <= its left edge (the guide table of Chen & Asau 1974, "On generating random
-    variates from an empirical distribution"); an ``x`` starts from its bucket's count and adds the
-    entries up to ``x``, a fixed ``steps`` times. The answer is the searchsorted count by
-    construction (every step adds ``cdf[r] <= x`` for the next entry; an ``x`` whose bucket edge is
-    above it, by rounding or below ``cdf[0]``, or whose steps did not reach past it is searchsorted);
-    where a bucket holds too many entries, all are searchsorted.
-    """
-
-    #: buckets per cdf entry (the furnace's defensive mixture, every entry >= 1/10 of the mean, takes 2 or 3 steps)
-    BUCKETS = 16
-    #: the most linear steps a search may take before :meth:`__call__` calls searchsorted instead
-    MAX_STEPS = 6
-    #: below this many entries searchsorted's binary search stays in cache and is the faster
-    MIN_ENTRIES = 64
-
-    def __init__(self, cdf: np.ndarray):
-        self.cdf = np.asarray(cdf, dtype=np.float64)
-        k = self.BUCKETS * len(self.cdf)
-        lo, hi = (float(self.cdf[0]), float(self.cdf[-1])) if k else (0.0, 0.0)
-        self.lo, self.scale, self.k = lo, (k / (hi - lo) if hi > lo else 0.0), k
-        self.edges = lo + np.arange(k + 1) / self.scale if self.scale > 0.0 else np.full(k + 1, lo)
-        self.start = np.searchsorted(self.cdf, self.edges, side="right")  # entries <= each bucket's left edge
-        self.padded = np.append(self.cdf, np.inf)  # cdf[r] for r = len(cdf): never <= x
-        # from bucket j's count to the count of any x below bucket j + 2's left edge (one bucket of rounding)
-        reach = self.start[np.minimum(np.arange(k) + 2, k)] - self.start[np.arange(k)]
-        self.steps = int(reach.max()) if k else 0
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        if self.scale == 0.0 or self.steps > self.MAX_STEPS or len(self.cdf) < self.MIN_ENTRIES:
-            return np.searchsorted(self.cdf, x, side="right")
-        with np.errstate(invalid="ignore"):  # NaN: any bucket, searchsorted below
-            j = ((x - self.lo) * self.scale).astype(np.intp)
-        np.clip(j, 0, self.k - 1, out=j)
-        ok = self.edges[j] <= x
-        r = self.start[j]  # every entry <= edges[j] <= x counts
-        for _ in range(self.steps):
-            r += self.padded[r] <= x
-        # Exact by construction where edges[j] <= x and the steps reached the first entry above x;
-        # elsewhere (x below cdf[0], NaN, a rounding that put the bucket's edge above x) searchsorted answers.
-        ok &= self.padded[r] > x
-        if not ok.all():
-            redo = ~ok
-            r[redo] = np.searchsorted(self.cdf, x[redo], side="right")
-        return r
-
-
 def vec_list(v: np.ndarray) -> list[float]:
     """A direction as a plain list (for the worst-sample records)."""
     return [float(x) for x in np.asarray(v, dtype=np.float64).ravel()]

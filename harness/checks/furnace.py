@@ -42,13 +42,15 @@ from typing import Any
 
 import numpy as np
 
+from ..cell_directions import CellDirections, CellTable
+from ..cell_directions import backend_for as cell_directions_backend
 from ..domain import Domain
 from ..integration import integrate_cells
 from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
 from ..scipy_modules import load_scipy
 from .base import CheckContext
-from .common import GuideSearch, check_domain, chunk_sizes, overlapped, run_batches
+from .common import check_domain, chunk_sizes, overlapped, run_batches
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
 
 MODELS = ("ggx", "beckmann", "blinn")
@@ -240,12 +242,11 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     if v.sum() > 0:
         q = q + (1.0 - DEFENSIVE) * v / v.sum()
     q /= q.sum()
-    cdf = np.cumsum(q)
-    search = GuideSearch(cdf)  # np.searchsorted(cdf, x, side="right"), exactly
-    # The cells' corners and widths as 1-D arrays (a 1-D gather per column: ~3x faster than rows of
-    # bounds; the widths are the same differences, so the same values).
-    phi0, dphi = bounds[:, 0].copy(), bounds[:, 1] - bounds[:, 0]
-    z0, dz = bounds[:, 2].copy(), bounds[:, 3] - bounds[:, 2]
+    # The cells and directions of the proposal: numpy, or the OpenCL kernel of the same cells (option
+    # furnace_directions; bsdfcheck.cell_directions).
+    mode = str(ctx.options.get("furnace_directions", "auto")).lower()
+    table = CellTable(domain, q)
+    directions = CellDirections(table, cell_directions_backend(domain, n, mode))
     rng = np.random.default_rng(seed)
     wi = ctx.wi_vector
     sums = {"s1": 0.0, "s2": 0.0, "bad": 0}
@@ -256,24 +257,15 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     # again). The random numbers drawn into them are those of rng.random(m) and rng.random((m, 2)).
     rows = sizes[0] if sizes else 0
     slots = 2 if overlapped(ctx.adapter, sizes) else 1
-    buffers = itertools.cycle([(np.empty(rows), np.empty((rows, 2)), np.empty((rows, 3)), np.empty((rows, 3)),
-                                np.empty(rows)) for _ in range(slots)])
+    buffers = itertools.cycle([(np.empty(rows), np.empty((rows, 2)), np.empty(rows, dtype=np.int64),
+                                np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows)) for _ in range(slots)])
 
     def draw(m: int) -> tuple[np.ndarray, ...]:
-        x_buf, r_buf, wo_buf, w_buf, y_buf = next(buffers)
-        x = x_buf[:m]
+        x_buf, r_buf, c_buf, wo_buf, w_buf, y_buf = next(buffers)
+        x, r, c, wo = x_buf[:m], r_buf[:m], c_buf[:m], wo_buf[:m]
         rng.random(out=x)
-        x *= cdf[-1]
-        c = search(x)
-        np.minimum(c, len(q) - 1, out=c)
-        r = r_buf[:m]
         rng.random(out=r)
-        # The directions in blocks of MC_BLOCK rows (their temporaries stay in cache): every operation is
-        # elementwise, so each row's values are those of the whole chunk's expressions.
-        wo = wo_buf[:m]
-        for b in range(0, m, MC_BLOCK):
-            cb, rb = c[b:b + MC_BLOCK], r[b:b + MC_BLOCK]
-            wo[b:b + MC_BLOCK] = domain.direction(phi0[cb] + dphi[cb] * rb[:, 0], z0[cb] + dz[cb] * rb[:, 1])
+        directions(x, r, c, wo)
         w = w_buf[:m]
         w[...] = wi  # every row wi again, whatever the adapter did with the last chunk's
         return c, w, wo, y_buf[:m]

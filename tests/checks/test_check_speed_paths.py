@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bsdfcheck.checks.common import GuideSearch, finite_rows, row_norms
+from bsdfcheck.cell_directions import GuideSearch
+from bsdfcheck.checks.common import finite_rows, row_norms
 
 
 def _rows(n: int) -> np.ndarray:

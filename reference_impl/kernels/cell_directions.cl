@@ -1,0 +1,146 @@
+/*
+ * bsdfcheck OpenCL directions of a cell proposal (bsdfcheck.cell_directions): the furnace check's
+ * Monte Carlo directions (harness/checks/furnace.py ``albedo_mc``), the numpy code of
+ * cell_directions.numpy_directions in one pass.
+ *
+ * Per row, from two host random numbers x (one) and r (two): the cell c = searchsorted(cdf,
+ * x cdf[last], 'right') clipped to the last cell, exactly as numpy (comparisons of the same doubles);
+ * the domain coordinates phi = phi0[c] + dphi[c] r0 and z = z0[c] + dz[c] r1, and
+ * s = sqrt(clamp(1 - z z, 0, 1)), rounded as numpy's separate operations (no fused multiply-adds);
+ * the direction (s cos phi, s sin phi, z) (docs/math.md 1), rotated by the domain's frame where it has
+ * one.  cos, sin and the rotation's sums are OpenCL's (within 4 ulp), not numpy's: the directions agree
+ * with the numpy path to a few ulps, the cells exactly (docs/checks.md, furnace).
+ */
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+/* No fused multiply-adds: phi, z and 1 - z z must round as numpy's separate operations. */
+#pragma OPENCL FP_CONTRACT OFF
+
+/* The count of cdf entries <= y (np.searchsorted(cdf, y, side="right")), by a binary search over the
+ * whole cdf (padded[n_cdf] = inf). */
+inline uint count_le(double y, __global const double *padded, const uint n_cdf)
+{
+    uint first = 0u, len = n_cdf;  /* the first entry > y, in [0, n_cdf] */
+    while (len > 0u) {
+        uint step = len >> 1;
+        if (padded[first + step] <= y) {
+            first += step + 1u;
+            len -= step + 1u;
+        } else {
+            len = step;
+        }
+    }
+    return first;
+}
+
+/* count_le through the guide table of GuideSearch (harness/checks/common.py; Chen & Asau 1974): the
+ * count at the bucket's left edge, then `steps` fixed steps that add the next entries <= y; where that is
+ * not exact by construction (the bucket's edge above y by rounding, or the steps did not pass y), the
+ * binary search answers. */
+inline uint cell_count(double y, __global const double *padded, const uint n_cdf, __global const double *edges,
+                       __global const uint *start, const uint n_buckets, const double lo, const double scale,
+                       const uint steps)
+{
+    double t = (y - lo) * scale;
+    uint j = t <= 0.0 ? 0u : (t >= (double)(n_buckets - 1u) ? n_buckets - 1u : (uint)t);
+    uint r = start[j];
+    for (uint s = 0; s < steps; ++s)
+        r += padded[r] <= y ? 1u : 0u;
+    return edges[j] <= y && padded[r] > y ? r : count_le(y, padded, n_cdf);
+}
+
+/* The direction (s cos phi, s sin phi, z) rotated by frame (row-major, the row vector v @ frame) where
+ * rotated != 0; T a scalar or vector type of double. */
+#define DIRECTION(T, phi, z, frame, rotated, v0, v1, v2) do { \
+    T s2_ = 1.0 - (z) * (z); \
+    T s_ = sqrt(s2_ < 0.0 ? (T)0.0 : (s2_ > 1.0 ? (T)1.0 : s2_)); \
+    T cp_; \
+    T sp_ = sincos((phi), &cp_); \
+    v0 = s_ * cp_; \
+    v1 = s_ * sp_; \
+    v2 = (z); \
+    if (rotated) { \
+        T w0_ = v0 * (frame)[0] + v1 * (frame)[3] + v2 * (frame)[6]; \
+        T w1_ = v0 * (frame)[1] + v1 * (frame)[4] + v2 * (frame)[7]; \
+        T w2_ = v0 * (frame)[2] + v1 * (frame)[5] + v2 * (frame)[8]; \
+        v0 = w0_; \
+        v1 = w1_; \
+        v2 = w2_; \
+    } \
+} while (0)
+
+#define PROPOSAL_ARGS __global const double *padded, const uint n_cdf, __global const double *edges, \
+    __global const uint *start, const uint n_buckets, const double lo, const double scale, const uint steps, \
+    const double total, __global const double *phi0, __global const double *dphi, __global const double *z0, \
+    __global const double *dz, __constant double *frame, const uint rotated
+
+/* Rows first .. n - 1, one per work-item: x (n), r (n x 2) -> cell (n, as long: the host indexes with it)
+ * and wo (n x 3).  The rows the vector kernel leaves (fewer than VW). */
+__kernel void cell_directions_kernel(__global const double *x, __global const double *r, PROPOSAL_ARGS,
+                                     __global long *cell, __global double *wo, const uint n, const uint first)
+{
+    uint i = first + get_global_id(0);
+    if (i >= n)
+        return;
+    double y = x[i] * total;
+    uint c = cell_count(y, padded, n_cdf, edges, start, n_buckets, lo, scale, steps);
+    c = c < n_cdf - 1u ? c : n_cdf - 1u;
+    double phi = phi0[c] + dphi[c] * r[2 * i];
+    double z = z0[c] + dz[c] * r[2 * i + 1];
+    double v0, v1, v2;
+    DIRECTION(double, phi, z, frame, rotated, v0, v1, v2);
+    cell[i] = (long)c;
+    wo[3 * i] = v0;
+    wo[3 * i + 1] = v1;
+    wo[3 * i + 2] = v2;
+}
+
+/* VW = 8 rows per work-item in double8 lanes (pocl does not vectorize one work-item's scalar code, and
+ * its vector sincos is SLEEF's vector form: ~10x its scalar one here); n_vec work-items, rows 0 .. 8 n_vec - 1.
+ * The same arithmetic as the scalar kernel lane by lane; the guide table's reads are gathers, and a lane
+ * whose guide step is not exact takes the scalar binary search. */
+#define VW 8
+#define GATHER(p, c) (double8)((p)[(c).s0], (p)[(c).s1], (p)[(c).s2], (p)[(c).s3], (p)[(c).s4], (p)[(c).s5], \
+    (p)[(c).s6], (p)[(c).s7])
+#define GATHER_U(p, c) (uint8)((p)[(c).s0], (p)[(c).s1], (p)[(c).s2], (p)[(c).s3], (p)[(c).s4], (p)[(c).s5], \
+    (p)[(c).s6], (p)[(c).s7])
+/* a long8 comparison mask (-1 / 0) as a uint8 of 1 / 0 */
+#define ONE_IF(m) (as_uint8(convert_int8(m)) & (uint8)1u)
+
+__kernel void cell_directions_kernel_vec(__global const double *x, __global const double *r, PROPOSAL_ARGS,
+                                         __global long *cell, __global double *wo, const uint n_vec)
+{
+    uint g = get_global_id(0);
+    if (g >= n_vec)
+        return;
+    double8 y = vload8(g, x) * total;
+    double16 rr = vload16(g, r);
+    double8 t = (y - lo) * scale;
+    double top = (double)(n_buckets - 1u);
+    uint8 j = convert_uint8(t <= 0.0 ? (double8)0.0 : (t >= top ? (double8)top : t));
+    uint8 c = GATHER_U(start, j);
+    for (uint s = 0; s < steps; ++s)
+        c += ONE_IF(GATHER(padded, c) <= y);
+    int8 ok = convert_int8((GATHER(edges, j) <= y) & (GATHER(padded, c) > y));
+    if (!all(ok)) {
+        uint cs[VW];
+        double ys[VW];
+        int oks[VW];
+        vstore8(c, 0, cs);
+        vstore8(y, 0, ys);
+        vstore8(ok, 0, oks);
+        for (uint k = 0; k < VW; ++k)
+            if (!oks[k])
+                cs[k] = count_le(ys[k], padded, n_cdf);
+        c = vload8(0, cs);
+    }
+    c = min(c, (uint8)(n_cdf - 1u));
+    double8 phi = GATHER(phi0, c) + GATHER(dphi, c) * rr.even;
+    double8 z = GATHER(z0, c) + GATHER(dz, c) * rr.odd;
+    double8 v0, v1, v2;
+    DIRECTION(double8, phi, z, frame, rotated, v0, v1, v2);
+    vstore8(convert_long8(c), g, cell);
+    /* the rows' three components interleaved: x0 y0 z0 x1 ... z7 */
+    vstore16((double16)(v0.s0, v1.s0, v2.s0, v0.s1, v1.s1, v2.s1, v0.s2, v1.s2, v2.s2, v0.s3, v1.s3, v2.s3,
+                        v0.s4, v1.s4, v2.s4, v0.s5), 0, wo + 24 * (size_t)g);
+    vstore8((double8)(v1.s5, v2.s5, v0.s6, v1.s6, v2.s6, v0.s7, v1.s7, v2.s7), 0, wo + 24 * (size_t)g + 16);
+}
