@@ -21,24 +21,19 @@ from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 HISTOGRAM_BLOCK = 1 << 15
 #: Smallest batch :meth:`Domain.histogram` hands to an already loaded OpenCL kernel (a launch costs ~0.1 ms).
 KERNEL_MIN_BATCH = 1 << 14
-#: Rows per block of :func:`rotate`: small enough for BLAS's small-matrix kernel (OpenBLAS takes its
-#: threaded general GEMM path from about 1e5 rows, 3x to 300x slower for K = 3 on a loaded machine).
-ROTATE_BLOCK = 1 << 14
-
-
 def rotate(v: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """``v @ m`` for ``(N, 3)`` directions and a ``(3, 3)`` matrix, in blocks of :data:`ROTATE_BLOCK` rows.
+    """``v @ m`` for directions ``v`` (last axis of 3) and a ``(3, 3)`` matrix, written out per component.
 
-    Each row of the product is computed by the same BLAS kernel from the same operands whatever
-    the block, so the result is bitwise ``v @ m`` (tests/test_domain.py asserts it on the BLAS in
-    use); only the time changes (benchmarks/bench_checks.py).
+    ``out_j = (v_0 m_0j + v_1 m_1j) + v_2 m_2j`` in numpy's separate roundings: a row's value depends on
+    that row alone, the same bits on every machine, BLAS and thread count and for any row count (a BLAS
+    product rounds by its own kernel, which can differ with the rows around it: OpenBLAS's one-row
+    remainder on an AVX2 CPU). It agrees with ``v @ m`` to a few ulps (tests/checks/test_domain_rotate.py).
     """
-    v = np.asarray(v)
-    if v.ndim != 2 or len(v) <= ROTATE_BLOCK:
-        return v @ m
-    out = np.empty((len(v), m.shape[1]), dtype=np.result_type(v, m))
-    for s in range(0, len(v), ROTATE_BLOCK):
-        np.matmul(v[s:s + ROTATE_BLOCK], m, out=out[s:s + ROTATE_BLOCK])
+    v = np.asarray(v, dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    out = np.empty(v.shape[:-1] + (3,))
+    for j in range(3):
+        out[..., j] = x * m[0, j] + y * m[1, j] + z * m[2, j]
     return out
 
 

@@ -369,9 +369,11 @@ def test_mitsuba_roughplastic_nan_at_the_horizon():
     # A Mitsuba 3.9.1 defect (docs/adapters.md, "Mitsuba findings"): roughplastic's pdf() is NaN at
     # cos theta_i = 0 (it ignores its `active` mask, as below the horizon) where roughconductor's
     # is 0, and its eval() (Mitsuba's own value, before the adapter's division by cos theta_o) is
-    # NaN at the mirror direction for cos theta_i = cos theta_o = 1e-30 (finite at 1e-20).
+    # NaN at the mirror direction for cos theta_i = cos theta_o = 1e-30, finite from 1e-19 on (its square a
+    # float32 normal number). Between, at 1e-20 (its square a float32 denormal), it depends on the CPU: finite
+    # on AVX-512 machines, NaN on an AVX2 one (docs/checks.md), so the finite side is taken at 1e-18.
     a, c = adapter("roughplastic"), adapter("roughconductor-ggx-vndf")
-    for z, nan_expected in ((0.0, "pdf"), (1e-30, "eval"), (1e-20, None)):
+    for z, nan_expected in ((0.0, "pdf"), (1e-30, "eval"), (1e-18, None)):
         wi = np.array([[0.8253356, 0.5646425, z]] * 2)
         wo = np.array([[1.0, 0.0, 0.0], [-0.8253356, -0.5646425, z]])
         pdf = a.pdf(wi, wo)
