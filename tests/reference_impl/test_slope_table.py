@@ -84,7 +84,7 @@ def test_y_rows_match_erfinv(precision: str) -> None:
 @pytest.mark.parametrize("precision", ["float64", "float32"])
 def test_table_ends_and_order(precision: str) -> None:
     """u = 0 is -inf; the smallest and largest u of the generator are finite, below resp. at most c;
-    both sides meet at u = 1/2; the table is increasing in u (to rounding)."""
+    both sides meet at u = 1/2 and the table is increasing in u, to rounding."""
     bits = 53 if precision == "float64" else 24
     lattice = 2.0**-bits
     eps = EPS[precision]
@@ -96,9 +96,12 @@ def test_table_ends_and_order(precision: str) -> None:
         lo, half, below_half, hi = st.evaluate(table, np.array([lattice, 0.5, 0.5 - lattice, 1.0 - lattice]), precision)
         assert st.evaluate(table, np.array([0.0]), precision)[0] == -np.inf
         assert np.isfinite(lo) and np.isfinite(hi) and lo < half < hi <= c * (1.0 + 4.0 * eps) + 4.0 * eps
-        # x(1/2) from the upper side's last interval (v = 1/2 - lattice) and from the lower side's (v = 1/2)
+        # x(1/2) from the upper side's last interval (v = 1/2 - lattice) and from the lower side's (v = 1/2): in
+        # order to the rounding of the two sides' fits, the tolerance of the order below (their LAPACK and BLAS
+        # round by the machine: 4e-16 out of order at theta 0, where x(1/2) = 0, with an AVX2 CPU's OpenBLAS)
         above_half = st.evaluate(table, np.array([0.5 + lattice]), precision)[0]
-        assert below_half <= half <= above_half
+        tol = 8.0 * eps * (1.0 + abs(half))
+        assert below_half <= half + tol and half <= above_half + tol
         u = _dense_u(precision)
         x = st.evaluate(table, u, precision)
         steps = np.diff(x)
