@@ -6,13 +6,14 @@ direction is :meth:`Domain.direction <bsdfcheck.domain.Domain.direction>`'s: the
 angle is the cell's probability over its area (``d omega = dz dphi``, docs/math.md 1).
 :func:`numpy_directions` is that step in numpy (the reference, and what runs without OpenCL);
 :class:`CellDirections` runs it in an OpenCL kernel (``reference_impl/kernels/cell_directions.cl``) on
-the same arrays, in one pass instead of about fifteen numpy passes with sin and cos of libm.
+the same arrays, in one pass instead of about fifteen numpy passes with libm's sin and cos.
 
 The kernel's cells equal numpy's exactly (the same comparisons of the same doubles). Its directions
-are within a few ulps of numpy's: ``phi``, ``z`` and ``sin theta`` round as numpy's separate
-operations, but ``cos``, ``sin`` and the frame's rotation are OpenCL's (within 4 ulp) rather than
-libm's and BLAS's. A furnace estimate is therefore the same in every process on one device, and
-differs from the numpy path's in its last digits only (tests/test_cell_directions.py bounds both).
+are within about an ulp of numpy's (1 eps measured at 2^20 rows, 1.25 eps with a rotated frame):
+``phi``, ``z``, ``sin theta`` and the frame's rotation round as numpy's separate operations, but ``cos``
+and ``sin`` are fdlibm's polynomials rather than libm's. A furnace estimate is therefore the same in
+every process, and differs from the numpy path's in its last digits only
+(tests/checks/test_cell_directions.py bounds both).
 
 Domains the kernel serves: any whose ``direction`` is :class:`~bsdfcheck.domain.Domain`'s (the sphere
 grid and the lobe-adapted grids, rotated or not); others (the slope chart) take numpy.

@@ -211,15 +211,13 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
     return {"model": name, "directions": rows, "passed": all(r["passed"] for r in rows)}
 
 
-def _mc_terms_into(y: np.ndarray, f: np.ndarray, wo: np.ndarray, c: np.ndarray, area: np.ndarray,
-                   q: np.ndarray) -> int:
+def _mc_terms_into(y: np.ndarray, f: np.ndarray, wo: np.ndarray, c: np.ndarray, inv_pdf: np.ndarray) -> int:
     """The Monte Carlo terms of a chunk into ``y``, in blocks of :data:`MC_BLOCK` rows (their temporaries stay in
-    cache): ``Y = f |cos_o| / p(wo)``, ``p(wo) = q_c / area_c`` over solid angle (d omega = dz dphi), 0 where
-    not finite. Returns how many were not finite."""
+    cache): ``Y = f |cos_o| / p(wo)`` with ``1 / p(wo) = area_c / q_c`` over solid angle (d omega = dz dphi; one
+    value per cell, ``inv_pdf``), 0 where not finite. Returns how many were not finite."""
     bad = 0
     for b in range(0, len(c), MC_BLOCK):
-        cb = c[b:b + MC_BLOCK]
-        yb = f[b:b + MC_BLOCK] * np.abs(wo[b:b + MC_BLOCK, 2]) * area[cb] / q[cb]
+        yb = f[b:b + MC_BLOCK] * np.abs(wo[b:b + MC_BLOCK, 2]) * inv_pdf[c[b:b + MC_BLOCK]]
         fin = np.isfinite(yb)
         bad += int(np.count_nonzero(~fin))
         y[b:b + MC_BLOCK] = np.where(fin, yb, 0.0)
@@ -242,6 +240,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     if v.sum() > 0:
         q = q + (1.0 - DEFENSIVE) * v / v.sum()
     q /= q.sum()
+    inv_pdf = area / q  # 1 / p(wo) over solid angle in each cell (no cell with area has q = 0)
     # The cells and directions of the proposal: numpy, or the OpenCL kernel of the same cells (option
     # furnace_directions; bsdfcheck.cell_directions).
     mode = str(ctx.options.get("furnace_directions", "auto")).lower()
@@ -275,7 +274,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         (f,) = out
         if scale is not None:
             f = f * scale(w, wo)
-        sums["bad"] += _mc_terms_into(y, f, wo, c, area, q)
+        sums["bad"] += _mc_terms_into(y, f, wo, c, inv_pdf)
         # numpy's pairwise sums of the whole chunk, not BLAS's dot: a threaded ddot splits the sum by its
         # thread count (the cores a process may use, fewer in a --jobs worker), which changes the last bits of se.
         sums["s1"] += float(y.sum())

@@ -8,8 +8,8 @@
  * the domain coordinates phi = phi0[c] + dphi[c] r0 and z = z0[c] + dz[c] r1, and
  * s = sqrt(clamp(1 - z z, 0, 1)), rounded as numpy's separate operations (no fused multiply-adds);
  * the direction (s cos phi, s sin phi, z) (docs/math.md 1), rotated by the domain's frame where it has
- * one.  cos, sin and the rotation's sums are OpenCL's (within 4 ulp), not numpy's: the directions agree
- * with the numpy path to a few ulps, the cells exactly (docs/checks.md, furnace).
+ * one.  cos and sin are fdlibm's polynomials (SINCOS_PHI), not libm's: the directions agree with the numpy
+ * path to about an ulp (1 eps measured, 1.25 eps rotated), the cells exactly (docs/checks.md, furnace).
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 /* No fused multiply-adds: phi, z and 1 - z z must round as numpy's separate operations. */
@@ -48,13 +48,41 @@ inline uint cell_count(double y, __global const double *padded, const uint n_cdf
     return edges[j] <= y && padded[r] > y ? r : count_le(y, padded, n_cdf);
 }
 
+/* sin and cos of phi in [0, 2 pi] (T: double or double8), arithmetic and selects only (pocl's vector sincos
+ * runs lane by lane here): phi = k pi/2 + r, |r| <= pi/4, k the nearest integer of phi 2/pi (k <= 4), r by
+ * fdlibm's two-constant reduction (PIO2_1 holds pi/2's first 33 bits, so k PIO2_1 is exact), then the
+ * __kernel_sin / __kernel_cos minimax polynomials of fdlibm (error < 2^-58 on [0, pi/4]; the same
+ * coefficients as sampler.cl's SIN_S / COS_C) and the quadrant k mod 4. */
+#define PIO2_1 1.57079632673412561417e+00
+#define PIO2_1T 6.07710050650619224932e-11
+#define TWO_OVER_PI 6.36619772367581382433e-01
+#define ROUND_MAGIC 6755399441055744.0 /* 1.5 2^52: x + it - it rounds x to an integer */
+#define FDLIBM_SIN_S(z) (-1.66666666666666324348e-01 + (z) * (8.33333333332248946124e-03 + (z) * \
+    (-1.98412698298579493134e-04 + (z) * (2.75573137070700676789e-06 + (z) * \
+    (-2.50507602534068634195e-08 + (z) * 1.58969099521155010221e-10)))))
+#define FDLIBM_COS_C(z) (4.16666666666666019037e-02 + (z) * (-1.38888888888741095749e-03 + (z) * \
+    (2.48015872894767294178e-05 + (z) * (-2.75573143513906633035e-07 + (z) * \
+    (2.08757232129817482790e-09 + (z) * -1.13596475577881948265e-11)))))
+#define SINCOS_PHI(T, phi, sin_out, cos_out) do { \
+    T k_ = ((phi) * TWO_OVER_PI + ROUND_MAGIC) - ROUND_MAGIC; \
+    T r_ = ((phi) - k_ * PIO2_1) - k_ * PIO2_1T; \
+    T z_ = r_ * r_; \
+    T s_ = r_ + r_ * z_ * FDLIBM_SIN_S(z_); \
+    T c_ = (1.0 - 0.5 * z_) + z_ * z_ * FDLIBM_COS_C(z_); \
+    /* quadrant 1: (cos, sin) = (-s, c); 2: (-c, -s); 3: (s, -c); 0 and 4: (c, s) */ \
+    T cq_ = (k_ == 1.0 || k_ == 3.0) ? -s_ : c_; \
+    T sq_ = (k_ == 1.0 || k_ == 3.0) ? c_ : s_; \
+    cos_out = (k_ == 2.0 || k_ == 3.0) ? -cq_ : cq_; \
+    sin_out = (k_ == 2.0 || k_ == 3.0) ? -sq_ : sq_; \
+} while (0)
+
 /* The direction (s cos phi, s sin phi, z) rotated by frame (row-major, the row vector v @ frame) where
  * rotated != 0; T a scalar or vector type of double. */
 #define DIRECTION(T, phi, z, frame, rotated, v0, v1, v2) do { \
     T s2_ = 1.0 - (z) * (z); \
     T s_ = sqrt(s2_ < 0.0 ? (T)0.0 : (s2_ > 1.0 ? (T)1.0 : s2_)); \
-    T cp_; \
-    T sp_ = sincos((phi), &cp_); \
+    T cp_, sp_; \
+    SINCOS_PHI(T, (phi), sp_, cp_); \
     v0 = s_ * cp_; \
     v1 = s_ * sp_; \
     v2 = (z); \
@@ -94,8 +122,8 @@ __kernel void cell_directions_kernel(__global const double *x, __global const do
     wo[3 * i + 2] = v2;
 }
 
-/* VW = 8 rows per work-item in double8 lanes (pocl does not vectorize one work-item's scalar code, and
- * its vector sincos is SLEEF's vector form: ~10x its scalar one here); n_vec work-items, rows 0 .. 8 n_vec - 1.
+/* VW = 8 rows per work-item in double8 lanes (pocl does not vectorize one work-item's scalar code);
+ * n_vec work-items, rows 0 .. 8 n_vec - 1.
  * The same arithmetic as the scalar kernel lane by lane; the guide table's reads are gathers, and a lane
  * whose guide step is not exact takes the scalar binary search. */
 #define VW 8

@@ -3,7 +3,7 @@
 The kernel's cells must equal numpy's exactly (``np.searchsorted(cdf, x cdf[-1], "right")`` clipped to
 the last cell), also for values exactly on and one ulp next to the cdf's entries, for empty cells, and
 where the guide table needs its binary-search fallback; its directions must be within a few ulps of
-numpy's (cos, sin and the rotation are OpenCL's), on the sphere grid and a rotated lobe grid, for row
+numpy's (its cos and sin are fdlibm's polynomials), on the sphere grid, a lobe grid and a rotated grid, for row
 counts that are not a multiple of the vector width. The furnace gives the same estimate along both paths
 to the last digits, the same bits in every run of one path, and ``auto`` decides from the sample count.
 """
@@ -27,9 +27,9 @@ if not binning.opencl_binning_available():
     pytest.skip("no float64 OpenCL device", allow_module_level=True)
 
 WI = IncidentDirection(40.0, 25.0).vector
-#: Largest difference of a direction component between the kernel and numpy: cos and sin within 4 ulp each
-#: (OpenCL's bound; libm's is 1), times sin theta <= 1, and the rotation's three products and two sums.
-ULPS = 16 * np.finfo(np.float64).eps
+#: Largest difference of a direction component between the kernel and numpy (fdlibm's polynomials against
+#: libm's sin and cos, each within an ulp; measured: 1 eps, 1.25 eps with a rotated frame, at 2^20 rows).
+ULPS = 4 * np.finfo(np.float64).eps
 
 
 def _domains() -> list[Domain]:
