@@ -21,20 +21,26 @@ from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 HISTOGRAM_BLOCK = 1 << 15
 #: Smallest batch :meth:`Domain.histogram` hands to an already loaded OpenCL kernel (a launch costs ~0.1 ms).
 KERNEL_MIN_BATCH = 1 << 14
-def rotate(v: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """``v @ m`` for directions ``v`` (last axis of 3) and a ``(3, 3)`` matrix, written out per component.
+def rotate_columns(x: np.ndarray, y: np.ndarray, z: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """The rows ``(x, y, z) @ m`` of a ``(3, 3)`` matrix, from the components (arrays of one shape), written out:
+    ``out_j = (x m_0j + y m_1j) + z m_2j`` in numpy's separate roundings.
 
-    ``out_j = (v_0 m_0j + v_1 m_1j) + v_2 m_2j`` in numpy's separate roundings: a row's value depends on
-    that row alone, the same bits on every machine, BLAS and thread count and for any row count (a BLAS
-    product rounds by its own kernel, which can differ with the rows around it: OpenBLAS's one-row
-    remainder on an AVX2 CPU). It agrees with ``v @ m`` to a few ulps (tests/checks/test_domain_rotate.py).
+    A row's value depends on that row alone: the same bits on every machine, BLAS and thread count and for
+    any row count (a BLAS product rounds by its own kernel, which can differ with the rows around it:
+    OpenBLAS's one-row remainder on an AVX2 CPU). It agrees with ``v @ m`` to a few ulps
+    (tests/checks/test_domain_rotate.py). Contiguous components (a point set built column by column) make it
+    about as fast as BLAS's small-matrix kernel.
     """
-    v = np.asarray(v, dtype=np.float64)
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    out = np.empty(v.shape[:-1] + (3,))
+    out = np.empty(np.shape(x) + (3,))
     for j in range(3):
         out[..., j] = x * m[0, j] + y * m[1, j] + z * m[2, j]
     return out
+
+
+def rotate(v: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``v @ m`` for directions ``v`` (last axis of 3): :func:`rotate_columns` of its components."""
+    v = np.asarray(v, dtype=np.float64)
+    return rotate_columns(v[..., 0], v[..., 1], v[..., 2], m)
 
 
 @dataclass
@@ -160,9 +166,16 @@ class Domain:
         For the ``(phi, z)`` grids: ``z = tag (1 - v^2)``, ``d omega = 2 v du dv``.
         """
         z, s = Domain.chart_z(v, tag)
+        return Domain.local_points(self, s * np.cos(u), s * np.sin(u), z), 2.0 * v
+
+    def local_points(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """:meth:`from_local` of the local directions with components ``x``, ``y``, ``z`` (the same values),
+        without stacking them first where the domain is rotated (:func:`rotate_columns`)."""
+        if self.frame is not None:
+            return rotate_columns(x, y, z, self.frame)
         w = np.empty(np.shape(z) + (3,))
-        w[..., 0], w[..., 1], w[..., 2] = s * np.cos(u), s * np.sin(u), z  # np.stack(..., -1), column by column
-        return Domain.from_local(self, w), 2.0 * v
+        w[..., 0], w[..., 1], w[..., 2] = x, y, z  # np.stack(..., -1), column by column
+        return w
 
     def cell_bounds(self) -> np.ndarray:
         """``(n_cells, 4)`` array of ``(phi0, phi1, z0, z1)`` in flat-index order."""

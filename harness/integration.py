@@ -237,11 +237,9 @@ def _tensor_points(domain: Domain, regions: np.ndarray, order: int) -> tuple[np.
     ww = ((w[:, None] * w[None, :])[None] * (du * dv)[:, :, None]).reshape(r, -1)
     z, s_v = Domain.chart_z(vv, tag[:, None])  # Domain.points, per v
     s = np.tile(s_v, (1, order)).ravel()  # node (i, j): s_j
-    pts = np.empty((r * order * order, 3))
-    np.multiply(s, np.repeat(np.cos(uu).ravel(), order), out=pts[:, 0])  # node (i, j): u_i
-    np.multiply(s, np.repeat(np.sin(uu).ravel(), order), out=pts[:, 1])
-    pts[:, 2] = np.tile(z, (1, order)).ravel()
-    return Domain.from_local(domain, pts), np.tile(2.0 * vv, (1, order)), ww
+    x = s * np.repeat(np.cos(uu).ravel(), order)  # node (i, j): u_i
+    y = s * np.repeat(np.sin(uu).ravel(), order)
+    return Domain.local_points(domain, x, y, np.tile(z, (1, order)).ravel()), np.tile(2.0 * vv, (1, order)), ww
 
 
 def _contributions(values, errors, n: float) -> tuple[np.ndarray, float]:
