@@ -206,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
     r = max(1, args.repeat)
     load0 = os.getloadavg()
     probe0 = speed_probe()
-    print(f"bsdfcheck benchmark suite: {os.cpu_count()} CPUs, load {load0[0]:.2f}, speed probe {probe0 * 1e3:.1f} ms, "
+    print(f"bsdfcheck benchmark suite: {os.cpu_count()} CPUs, {cpu_description()}, load {load0[0]:.2f}, "
+          f"speed probe {probe0 * 1e3:.1f} ms, "
           f"median of {r} "
           f"(whole process: a fresh `python -m bsdfcheck` each run; bytecode "
           f"{'cached in ' + BYTECODE_CACHE if BYTECODE_CACHE else 'as the environment has it'})")
@@ -330,6 +331,21 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one section per 
     return _finish(args, tab, load0, r, probe0)
 
 
+def cpu_description() -> str:
+    """The CPU model and its widest vector extension (``avx512f``, ``avx2`` or neither) from /proc/cpuinfo:
+    the float64 kernels run 8 lanes per instruction with AVX-512 and 4 with AVX2, so kernel-bound figures
+    of two machines of one kind differ by up to 2.5x (README, run H); ``unknown`` where there is no
+    /proc/cpuinfo."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown"
+    model = next((ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.startswith("model name")), "?")
+    flags = next((set(ln.split(":", 1)[1].split()) for ln in text.splitlines() if ln.startswith("flags")), set())
+    isa = "avx512f" if "avx512f" in flags else "avx2" if "avx2" in flags else "no avx2"
+    return f"{model} ({isa})"
+
+
 def speed_probe(repeat: int = 5) -> float:
     """Seconds of a fixed single-threaded numpy workload (sin and cos of 2^22 float64 values and their
     products), the smallest of ``repeat``: the machine's speed of the moment.
@@ -357,7 +373,7 @@ def _finish(args: argparse.Namespace, tab: Table, load0: tuple[float, float, flo
     print(f"load average {load0[0]:.2f} -> {load1[0]:.2f}; speed probe {probe0 * 1e3:.1f} -> {probe1 * 1e3:.1f} ms")
     if args.json:
         Path(args.json).write_text(json.dumps({"load": [load0, load1], "speed_probe_s": [probe0, probe1],
-                                               "repeat": r, "rows": tab.rows,
+                                               "repeat": r, "rows": tab.rows, "cpu": cpu_description(),
                                                "bytecode_cache": BYTECODE_CACHE is not None}, indent=2))
     return 0
 
