@@ -22,7 +22,7 @@ search; the lobe-adapted grids). Other domains (rotated, the slope chart with it
 
 from __future__ import annotations
 
-import threading
+import sys
 from typing import Any
 
 import numpy as np
@@ -52,8 +52,8 @@ LAUNCH_SAMPLES = 1 << 22
 #: 0.04 / 0.10 s at 1e6, 0.15-0.19 / 0.15-0.17 s at 4e6, 0.72-0.80 / 0.18-0.21 s at 1.6e7 (docs/benchmarks.md).
 KERNEL_MIN_SAMPLES = 1 << 22
 
-_lock = threading.Lock()
-_programs: dict[int | None, Any] = {}
+#: The kernel file (reference_impl/kernels).
+KERNEL_FILE = "binning.cl"
 
 
 def _zero_weight(weight: np.ndarray) -> np.ndarray:
@@ -124,26 +124,17 @@ def opencl_binning_available(device: int | None = None) -> bool:
 
 def opencl_started() -> bool:
     """Whether this process has the binning kernel loaded already (then it costs nothing more)."""
-    with _lock:
-        return bool(_programs)
+    ob = sys.modules.get("bsdfcheck.reference_impl.opencl_backend")  # not imported: nothing is loaded
+    return ob is not None and ob.file_program_loaded(KERNEL_FILE)
 
 
 def _program(device: int | None):
-    """The binning program on ``device``, built once per process (from the kept device binary of
-    :func:`bsdfcheck.reference_impl.program_cache.build_program` where there is one). Raises
-    :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler refuses
-    it (``build_program`` keeps the refusal: it is not compiled again)."""
-    from bsdfcheck.reference_impl.opencl_backend import KERNEL_PATH, _context, _device_state
-    from bsdfcheck.reference_impl.program_cache import build_program
+    """The binning program on ``device``, built once per process
+    (:func:`bsdfcheck.reference_impl.opencl_backend.file_program`; raises its
+    :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler refuses it)."""
+    from bsdfcheck.reference_impl.opencl_backend import file_program
 
-    with _lock:
-        prog = _programs.get(device)
-        if prog is None:
-            cl, ctx, _ = _context(device)
-            prog = build_program(cl, ctx, _device_state(device)["device"],
-                                 KERNEL_PATH.with_name("binning.cl").read_text(), [])
-            _programs[device] = prog
-    return prog
+    return file_program(KERNEL_FILE, device)
 
 
 class Binner:

@@ -21,7 +21,6 @@ grid and the lobe-adapted grids, rotated or not); others (the slope chart) take 
 
 from __future__ import annotations
 
-import threading
 from typing import Any
 
 import numpy as np
@@ -41,9 +40,6 @@ VW = 8
 BLOCK = 1 << 14
 #: The choices of option ``furnace_directions``.
 MODES = ("auto", "opencl", "numpy")
-
-_lock = threading.Lock()
-_programs: dict[int | None, Any] = {}
 
 
 class GuideSearch:
@@ -137,20 +133,12 @@ def kernel_serves(domain: Any) -> bool:
 
 
 def _program(device: int | None):
-    """The kernel's program on ``device``, built once per process (from the kept device binary where there
-    is one); raises :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the compiler
-    refuses it."""
-    from .reference_impl.opencl_backend import KERNEL_PATH, _context, _device_state
-    from .reference_impl.program_cache import build_program
+    """The kernel's program on ``device``, built once per process
+    (:func:`bsdfcheck.reference_impl.opencl_backend.file_program`; raises its
+    :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the compiler refuses it)."""
+    from .reference_impl.opencl_backend import file_program
 
-    with _lock:
-        prog = _programs.get(device)
-        if prog is None:
-            cl, ctx, _ = _context(device)
-            prog = build_program(cl, ctx, _device_state(device)["device"],
-                                 KERNEL_PATH.with_name("cell_directions.cl").read_text(), [])
-            _programs[device] = prog
-    return prog
+    return file_program("cell_directions.cl", device)
 
 
 def backend_for(domain: Any, n: int, mode: str = "auto", device: int | None = None) -> str:

@@ -109,6 +109,8 @@ _lock = threading.Lock()
 #: Per device index (``None``: the default device): ``{"cl", "ctx", "queue", "device"}``.
 _state: dict[int | None, dict[str, Any]] = {}
 _programs: dict[tuple[str, str, str, bool, int | None], Any] = {}
+#: :func:`file_program`'s programs, per (kernel file name, device index).
+_file_programs: dict[tuple[str, int | None], Any] = {}
 #: This thread's kernel objects of the per-row and test kernels, per program and kernel name (:func:`_thread_kernel`).
 _thread_kernels = threading.local()
 
@@ -334,6 +336,31 @@ def _program(model: str, sampling: str, precision: str, device: int | None = Non
     with _lock:
         _programs[key] = prog
     return prog
+
+
+def file_program(name: str, device: int | None = None) -> Any:
+    """The program of the harness's own kernel file ``name`` (next to sampler.cl, built without options: the
+    binning and cell-direction kernels) on device index ``device``, built once per process, from the kept
+    device binary of :func:`~bsdfcheck.reference_impl.program_cache.build_program` where there is one.
+
+    Raises :class:`~bsdfcheck.reference_impl.program_cache.KernelBuildError` where the device's compiler
+    refuses it (``build_program`` keeps the refusal: it is not compiled again)."""
+    from .program_cache import build_program  # looked up at the call (tests plant a refusing one)
+
+    with _lock:
+        prog = _file_programs.get((name, device))
+    if prog is None:
+        cl, ctx, _ = _context(device)
+        prog = build_program(cl, ctx, _device_state(device)["device"], KERNEL_PATH.with_name(name).read_text(), [])
+        with _lock:
+            prog = _file_programs.setdefault((name, device), prog)
+    return prog
+
+
+def file_program_loaded(name: str) -> bool:
+    """Whether :func:`file_program` has built ``name`` in this process (on any device)."""
+    with _lock:
+        return any(key[0] == name for key in _file_programs)
 
 
 def _thread_kernel(cl: Any, prog: Any, name: str) -> Any:

@@ -125,3 +125,24 @@ def test_the_furnace_estimate_is_the_same_along_both_paths_to_the_last_digits() 
     assert da["albedo_mc_se"] == pytest.approx(db["albedo_mc_se"], rel=1e-9, abs=0.0)
     # one path: the same bits in every run
     assert {k: v for k, v in again["details"].items()} == {k: v for k, v in db.items()}
+
+
+def test_a_device_that_refuses_the_kernel_gets_numpys_directions(monkeypatch: pytest.MonkeyPatch) -> None:
+    from bsdfcheck.reference_impl import opencl_backend, program_cache
+    from bsdfcheck.reference_impl.program_cache import KernelBuildError
+
+    def refuse(cl, ctx, device, source, options):
+        raise KernelBuildError("the OpenCL compiler of device 'x' refused the kernels: planted")
+
+    monkeypatch.setattr(opencl_backend, "_file_programs", {})
+    monkeypatch.setattr(program_cache, "build_program", refuse)
+    dom = sphere_domain(100, 50)
+    rng = np.random.default_rng(8)
+    table = CellTable(dom, _proposal(dom.n_cells, rng, "peaked"))
+    x, r = _rows(table, 1000, rng)
+    fallback = CellDirections(table, "opencl")
+    assert fallback.backend == "numpy"
+    c, wo, c_np, wo_np = np.empty(1000, np.int64), np.empty((1000, 3)), np.empty(1000, np.int64), np.empty((1000, 3))
+    fallback(x.copy(), r, c, wo)
+    numpy_directions(table, x.copy(), r, c_np, wo_np)
+    assert np.array_equal(c, c_np) and np.array_equal(wo, wo_np)

@@ -142,7 +142,7 @@ def test_the_binning_kernel_falls_back_to_numpy_with_the_same_counts(monkeypatch
     def refuse(cl, ctx, device, source, options):
         raise KernelBuildError("the OpenCL compiler of device 'x' refused the kernels: planted")
 
-    monkeypatch.setattr(binning, "_programs", {})
+    monkeypatch.setattr(ob, "_file_programs", {})
     monkeypatch.setattr(program_cache, "build_program", refuse)
     rng = np.random.default_rng(4)
     wo = rng.normal(size=(20_000, 3))
