@@ -89,6 +89,15 @@ def test_the_binning_kernel_compiles_for_gpu_targets(tmp_path: Path, target: str
 
 
 @pytest.mark.parametrize("target", sorted(TARGETS))
+def test_the_cell_direction_kernel_compiles_for_gpu_targets(tmp_path: Path, target: str) -> None:
+    source = ob.KERNEL_PATH.with_name("cell_directions.cl").read_text()
+    entries = _compile(source, [], target, tmp_path)
+    assert {"cell_directions_kernel", "cell_directions_kernel_vec"} <= entries
+    pocl = _pocl_kernel_names(source, [])
+    assert not pocl or entries == pocl
+
+
+@pytest.mark.parametrize("target", sorted(TARGETS))
 def test_the_cpu_program_with_vector_kernels_compiles_for_gpu_targets(tmp_path: Path, target: str) -> None:
     source, options = ob._kernel_source(), ob.program_options("beckmann", "vndf", "float64")
     entries = _compile(source, options, target, tmp_path)
