@@ -218,9 +218,15 @@ def draw_inputs(rng: np.random.Generator, dim: int, wi: np.ndarray) -> Callable[
     ``u = rng.random((m, dim))`` batch after batch (``dim`` is the adapter's ``sample_dimension``, 2 or 3) and
     every row of ``wi`` the check's incident direction."""
 
+    rows = np.empty((0, 3))  # wi in every row, copied out per batch (~10x np.broadcast_to(wi, (m, 3)).copy())
+
     def draw(m: int) -> tuple[np.ndarray, np.ndarray]:
+        nonlocal rows
         u = rng.random((m, dim))
-        return np.broadcast_to(wi, (m, 3)).copy(), u
+        if len(rows) < m:
+            rows = np.empty((m, 3))
+            rows[:] = wi
+        return rows[:m].copy(), u
 
     return draw
 

@@ -258,6 +258,8 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
     slots = 2 if overlapped(ctx.adapter, sizes) else 1
     buffers = itertools.cycle([(np.empty(rows), np.empty((rows, 2)), np.empty(rows, dtype=np.int64),
                                 np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows)) for _ in range(slots)])
+    w_all = np.empty((rows, 3))
+    w_all[:] = wi
 
     def draw(m: int) -> tuple[np.ndarray, ...]:
         x_buf, r_buf, c_buf, wo_buf, w_buf, y_buf = next(buffers)
@@ -266,7 +268,7 @@ def albedo_mc(ctx: CheckContext, domain, cell_values: np.ndarray, n: int, seed: 
         rng.random(out=r)
         directions(x, r, c, wo)
         w = w_buf[:m]
-        w[...] = wi  # every row wi again, whatever the adapter did with the last chunk's
+        np.copyto(w, w_all[:m])  # every row wi again, whatever the adapter did (a copy: ~3x a broadcast)
         return c, w, wo, y_buf[:m]
 
     def reduce(inputs: tuple[np.ndarray, ...], out: tuple[np.ndarray]) -> None:
