@@ -14,6 +14,11 @@ The directory is ``$BSDFCHECK_KERNEL_CACHE_DIR``, else ``$XDG_CACHE_HOME/bsdfche
 off. Files are written to a temporary name and renamed, so concurrent workers (``--jobs N``) never
 read a partial binary; a directory that cannot be written just means the next process builds
 from the source again.
+
+Every build gets OpenCL's ``-w`` (no warnings): pyopencl shows a non-empty build log as a
+``CompilerWarning`` on each run, and the kernels' own warnings are not the user's to act on (clang's
+note that a 16-lane vector argument changes the ABI without AVX-512 came on every run of an AVX2 CPU).
+Errors still refuse the build.
 """
 
 from __future__ import annotations
@@ -108,7 +113,8 @@ def build_program(cl: Any, ctx: Any, device: Any, source: str, options: Sequence
     KernelBuildError
         The device's compiler refused the source, then or earlier in this process (the refusal is kept).
     """
-    options = list(options)
+    # "-w": no warnings in the build log (module docstring)
+    options = [*options, "-w"] if "-w" not in options else list(options)
     key = cache_key(cl, device, source, options)
     refused = _refused.get(key)
     if refused is not None:

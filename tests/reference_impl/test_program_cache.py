@@ -77,3 +77,26 @@ def test_the_key_follows_the_source_and_the_options() -> None:
     assert key != program_cache.cache_key(cl, device, "kernel void k() { }", ["-DA=1"])
     assert key != program_cache.cache_key(cl, device, "kernel void k() {}", ["-DA=2"])
     assert key != program_cache.cache_key(cl, device, "kernel void k() {}", ["-DA=1", "-DB=1"])
+
+
+def test_a_build_that_warns_shows_the_user_no_compiler_warning(cache: Path) -> None:
+    """The kernels' own warnings are not the user's to act on (an AVX2 CPU warns about the ABI of 16-lane
+    vectors on every run): built from the source and from the kept binary, no CompilerWarning reaches
+    the user, and the program runs."""
+    import warnings
+
+    import pyopencl as cl
+
+    source = '#warning "planted warning"\n__kernel void twice(__global int *a) { a[get_global_id(0)] *= 2; }\n'
+    _cl, ctx, queue = ob._context(None)
+    device = ob._device_state(None)["device"]
+    for _ in ("source", "binary"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # any warning fails the test
+            prog = program_cache.build_program(cl, ctx, device, source, [])
+        a = np.arange(8, dtype=np.int32)
+        buf = cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+        prog.twice(queue, (8,), None, buf)
+        cl.enqueue_copy(queue, a, buf)
+        assert np.array_equal(a, 2 * np.arange(8))
+    assert len(list(cache.glob("*.bin"))) == 1
