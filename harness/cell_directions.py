@@ -38,8 +38,6 @@ LOCAL_SIZE = 64
 VW = 8
 #: Rows of :func:`numpy_directions` computed at once (their temporaries stay in cache).
 BLOCK = 1 << 14
-#: The choices of option ``furnace_directions``.
-MODES = ("auto", "opencl", "numpy")
 
 
 class GuideSearch:

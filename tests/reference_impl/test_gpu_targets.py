@@ -55,11 +55,12 @@ def _compile(source: str, options: list[str], target: str, tmp_path: Path) -> se
 
 
 def _pocl_kernel_names(source: str, options: list[str]) -> set[str]:
-    """The kernels of the same program as pocl builds it (empty without an OpenCL device)."""
+    """The kernels of the same program as pocl builds it (empty without an OpenCL device), with the ``-w`` that
+    :func:`bsdfcheck.reference_impl.program_cache.build_program` adds."""
     if not ob.opencl_available():
         return set()
     cl, ctx, _ = ob._context(None)
-    prog = cl.Program(ctx, source).build(options=options)
+    prog = cl.Program(ctx, source).build(options=[*options, "-w"])
     return set(prog.get_info(cl.program_info.KERNEL_NAMES).split(";")) - {""}
 
 
@@ -80,19 +81,15 @@ def test_the_sampler_compiles_for_gpu_targets(tmp_path: Path, target: str, model
 
 
 @pytest.mark.parametrize("target", sorted(TARGETS))
-def test_the_binning_kernel_compiles_for_gpu_targets(tmp_path: Path, target: str) -> None:
-    source = ob.KERNEL_PATH.with_name("binning.cl").read_text()
+@pytest.mark.parametrize(("name", "kernels"), [
+    ("binning.cl", {"count_checked_kernel", "count_failed_kernel"}),
+    ("cell_directions.cl", {"cell_directions_kernel", "cell_directions_kernel_vec"}),
+])
+def test_the_harness_kernel_files_compile_for_gpu_targets(tmp_path: Path, target: str, name: str,
+                                                          kernels: set[str]) -> None:
+    source = ob.KERNEL_PATH.with_name(name).read_text()
     entries = _compile(source, [], target, tmp_path)
-    assert {"count_checked_kernel", "count_failed_kernel"} <= entries
-    pocl = _pocl_kernel_names(source, [])
-    assert not pocl or entries == pocl
-
-
-@pytest.mark.parametrize("target", sorted(TARGETS))
-def test_the_cell_direction_kernel_compiles_for_gpu_targets(tmp_path: Path, target: str) -> None:
-    source = ob.KERNEL_PATH.with_name("cell_directions.cl").read_text()
-    entries = _compile(source, [], target, tmp_path)
-    assert {"cell_directions_kernel", "cell_directions_kernel_vec"} <= entries
+    assert kernels <= entries
     pocl = _pocl_kernel_names(source, [])
     assert not pocl or entries == pocl
 
