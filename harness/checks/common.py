@@ -100,12 +100,28 @@ def _with_options(ctx: CheckContext, **options) -> CheckContext:
     return replace(ctx, options={**ctx.options, **options})
 
 
+def rows_of(v: np.ndarray) -> Callable[[int], np.ndarray]:
+    """``m -> `` a new ``(m, 3)`` array with ``v`` in every row, copied from a block filled once (grown as
+    needed): the values of ``np.broadcast_to(v, (m, 3)).copy()`` at about a tenth of its cost (0.009 against
+    0.093 s per 1e7 rows)."""
+    block = np.empty((0, 3))
+
+    def rows(m: int) -> np.ndarray:
+        nonlocal block
+        if len(block) < m:
+            block = np.empty((m, 3))
+            block[:] = v
+        return block[:m].copy()
+
+    return rows
+
+
 def bound_pdf(ctx: CheckContext, wi: np.ndarray | None = None):
-    """``wo -> pdf(wi, wo)`` through the adapter."""
-    wi = ctx.wi_vector if wi is None else wi
+    """``wo -> pdf(wi, wo)`` through the adapter (``wo``: ``(N, 3)`` rows)."""
+    rows = rows_of(ctx.wi_vector if wi is None else wi)
 
     def fn(wo: np.ndarray) -> np.ndarray:
-        return ctx.adapter.pdf(np.broadcast_to(wi, wo.shape).copy(), wo)
+        return ctx.adapter.pdf(rows(len(wo)), wo)
 
     return fn
 
@@ -218,15 +234,11 @@ def draw_inputs(rng: np.random.Generator, dim: int, wi: np.ndarray) -> Callable[
     ``u = rng.random((m, dim))`` batch after batch (``dim`` is the adapter's ``sample_dimension``, 2 or 3) and
     every row of ``wi`` the check's incident direction."""
 
-    rows = np.empty((0, 3))  # wi in every row, copied out per batch (~10x np.broadcast_to(wi, (m, 3)).copy())
+    rows = rows_of(wi)
 
     def draw(m: int) -> tuple[np.ndarray, np.ndarray]:
-        nonlocal rows
         u = rng.random((m, dim))
-        if len(rows) < m:
-            rows = np.empty((m, 3))
-            rows[:] = wi
-        return rows[:m].copy(), u
+        return rows(m), u
 
     return draw
 

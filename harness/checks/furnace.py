@@ -50,7 +50,7 @@ from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
 from ..scipy_modules import load_scipy
 from .base import CheckContext
-from .common import check_domain, chunk_sizes, overlapped, run_batches
+from .common import check_domain, chunk_sizes, overlapped, rows_of, run_batches
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
 
 MODELS = ("ggx", "beckmann", "blinn")
@@ -304,8 +304,10 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
         # The eta-unscaled BSDF over the whole sphere (docs/math.md 10): 1 on wi's side.
         return energy_scale(w, wo, ext_ior, int_ior, is_adjoint)
 
+    wi_rows = rows_of(wi)
+
     def fcos(wo: np.ndarray) -> np.ndarray:
-        w = np.broadcast_to(wi, wo.shape).copy()
+        w = wi_rows(len(wo))
         f = ctx.adapter.eval(w, wo)
         if scaled:
             f = f * scale(w, wo)
