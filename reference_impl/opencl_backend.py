@@ -109,8 +109,8 @@ _lock = threading.Lock()
 #: Per device index (``None``: the default device): ``{"cl", "ctx", "queue", "device"}``.
 _state: dict[int | None, dict[str, Any]] = {}
 _programs: dict[tuple[str, str, str, bool, int | None], Any] = {}
-#: :func:`file_program`'s programs, per (kernel file name, device index).
-_file_programs: dict[tuple[str, int | None], Any] = {}
+#: :func:`file_program`'s programs, per (kernel file name, resolved device index).
+_file_programs: dict[tuple[str, int], Any] = {}
 #: This thread's kernel objects of the per-row and test kernels, per program and kernel name (:func:`_thread_kernel`).
 _thread_kernels = threading.local()
 
@@ -347,13 +347,15 @@ def file_program(name: str, device: int | None = None) -> Any:
     refuses it (``build_program`` keeps the refusal: it is not compiled again)."""
     from .program_cache import build_program  # looked up at the call (tests plant a refusing one)
 
+    state = _device_state(device)
+    key = (name, state["index"])  # as _program's: None and the default device's index are one device
     with _lock:
-        prog = _file_programs.get((name, device))
+        prog = _file_programs.get(key)
     if prog is None:
         cl, ctx, _ = _context(device)
-        prog = build_program(cl, ctx, _device_state(device)["device"], KERNEL_PATH.with_name(name).read_text(), [])
+        prog = build_program(cl, ctx, state["device"], KERNEL_PATH.with_name(name).read_text(), [])
         with _lock:
-            prog = _file_programs.setdefault((name, device), prog)
+            prog = _file_programs.setdefault(key, prog)
     return prog
 
 
