@@ -21,6 +21,8 @@ from bsdfcheck.reference_impl.geometry import TWO_PI, spherical
 HISTOGRAM_BLOCK = 1 << 15
 #: Smallest batch :meth:`Domain.histogram` hands to an already loaded OpenCL kernel (a launch costs ~0.1 ms).
 KERNEL_MIN_BATCH = 1 << 14
+
+
 def rotate_columns(x: np.ndarray, y: np.ndarray, z: np.ndarray, m: np.ndarray) -> np.ndarray:
     """The rows ``(x, y, z) @ m`` of a ``(3, 3)`` matrix, from the components (arrays of one shape), written out:
     ``out_j = (x m_0j + y m_1j) + z m_2j`` in numpy's separate roundings.

@@ -75,7 +75,8 @@ def _rows(table: CellTable, m: int, rng: np.random.Generator) -> tuple[np.ndarra
 def test_the_kernel_gives_numpys_cells_exactly_and_its_directions_within_a_few_ulps(dom: Domain, kind: str,
                                                                                     m: int) -> None:
     rng = np.random.default_rng(m + len(kind))
-    table = CellTable(dom, _proposal(dom.n_cells, rng, kind))
+    q = _proposal(dom.n_cells, rng, kind)
+    table = CellTable(dom, q)
     if kind == "heavy cells":
         assert table.search.steps > GuideSearch.MAX_STEPS  # the kernel's guide steps cannot reach: fallback
     x, r = _rows(table, m, rng)
@@ -92,7 +93,8 @@ def test_the_kernel_gives_numpys_cells_exactly_and_its_directions_within_a_few_u
     assert np.all(np.abs(wo_cl - wo_np) <= ULPS)
     assert np.array_equal(x_cl, x)  # the kernel leaves its inputs as they were
     if m:
-        assert np.all(table.dz[c_cl] > 0.0) or kind == "empty cells"
+        # no cell of probability 0 is drawn, but for the clip to the last cell (numpy's, at x cdf[-1] = cdf[-1])
+        assert np.all((q[c_cl] > 0.0) | (c_cl == dom.n_cells - 1))
         # every direction lies in its cell's (phi, z) rectangle, as numpy's (the same z exactly)
         z_local = dom.to_local(wo_cl)[:, 2]
         assert np.all((z_local >= table.z0[c_cl] - ULPS) & (z_local <= table.z0[c_cl] + table.dz[c_cl] + ULPS))
@@ -124,7 +126,7 @@ def test_the_furnace_estimate_is_the_same_along_both_paths_to_the_last_digits() 
     assert da["albedo_mc"] == pytest.approx(db["albedo_mc"], rel=1e-12, abs=0.0)
     assert da["albedo_mc_se"] == pytest.approx(db["albedo_mc_se"], rel=1e-9, abs=0.0)
     # one path: the same bits in every run
-    assert {k: v for k, v in again["details"].items()} == {k: v for k, v in db.items()}
+    assert again["details"] == db
 
 
 def test_a_device_that_refuses_the_kernel_gets_numpys_directions(monkeypatch: pytest.MonkeyPatch) -> None:
