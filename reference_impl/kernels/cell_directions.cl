@@ -32,7 +32,7 @@ inline uint count_le(double y, __global const double *padded, const uint n_cdf)
     return first;
 }
 
-/* count_le through the guide table of GuideSearch (harness/checks/common.py; Chen & Asau 1974): the
+/* count_le through the guide table of GuideSearch (harness/cell_directions.py; Chen & Asau 1974): the
  * count at the bucket's left edge, then `steps` fixed steps that add the next entries <= y; where that is
  * not exact by construction (the bucket's edge above y by rounding, or the steps did not pass y), the
  * binary search answers. */
