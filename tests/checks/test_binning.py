@@ -183,11 +183,11 @@ def test_random_lobe_samples_rarely_need_the_host() -> None:
 
 def test_chi2_counts_are_the_same_with_either_binning() -> None:
     """chi2's sample-and-bin loop: option binning=opencl and binning=numpy give the same histogram
-    and issues, and the random numbers are the checks' stream (common.draw_inputs)."""
+    and issues, and the random numbers are the checks' stream (common.iter_samples, the plain loop over draw_inputs)."""
     from bsdfcheck.adapters.loader import load_adapter
     from bsdfcheck.checks.base import CheckContext
     from bsdfcheck.checks.chi2 import sample_histogram
-    from bsdfcheck.checks.common import draw_inputs
+    from bsdfcheck.checks.common import iter_samples
 
     mat = {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.1}
     ad = load_adapter("reference", mat)
@@ -197,12 +197,10 @@ def test_chi2_counts_are_the_same_with_either_binning() -> None:
                            {"no_fast_path": True, "binning": mode})
         out[mode] = sample_histogram(ctx, sphere_domain(), chunk=1 << 16)
     assert np.array_equal(out["opencl"][0], out["numpy"][0]) and out["opencl"][1] == out["numpy"][1]
-    # the old loop: the checks' sample stream + check_and_bin per chunk
+    # the old loop: the checks' sample stream (iter_samples) + check_and_bin per chunk
     ctx = CheckContext(ad, "reference", mat, "", IncidentDirection(45, 30), 300_001, 5, 0.01, {"no_fast_path": True})
     ref = np.zeros(sphere_domain().n_cells + 1, dtype=np.int64)
-    draw = draw_inputs(np.random.default_rng(ctx.seed), 2, ctx.wi_vector)
-    for start in range(0, ctx.samples, 1 << 16):
-        wo, pdf, weight = ad.sample(*draw(min(1 << 16, ctx.samples - start)))
+    for _wi, _u, wo, pdf, weight in iter_samples(ctx, ctx.samples, chunk=1 << 16):
         ref += check_and_bin(sphere_domain(), wo, pdf, weight)[0]
     assert np.array_equal(out["numpy"][0], ref)
 
