@@ -18,9 +18,10 @@ Every other attribute is forwarded to the adapter (``__getattr__``): the optiona
 declarations (``sample_dimension``, ``channels``, ``delta_only``, ``transmits``, ``two_sided``,
 ``ior``, ``adjoint``, ``precision``, ...) keep working. Fast paths that take or return directions
 in the adapter's own frame are hidden under ``frame = y-up`` (:data:`FRAME_BOUND`): the
-``histogram`` fast path bins in the harness's cells (``integrate_regions`` integrates over
-them), ``diff_grid`` returns stored directions, and a ``dist`` / ``bsdf`` object would be
-evaluated on harness vectors by the furnace; the checks then take their generic paths.
+``histogram`` fast path bins in the harness's cells (``integrate_regions`` and
+``weak_furnace_regions`` integrate over them), ``diff_grid`` returns stored directions, and a
+``dist`` / ``bsdf`` object would be evaluated on harness vectors by the furnace; the checks then
+take their generic paths.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from bsdfcheck.reference_impl.renderer_conventions import Convention
 __all__ = ["FRAME_BOUND", "ConventionAdapter", "swap_yz", "wrap_for_convention"]
 
 #: Optional attributes that speak the adapter's own frame: hidden when the frame is not z-up.
-FRAME_BOUND = ("histogram", "integrate_regions", "diff_grid", "dist", "bsdf")
+FRAME_BOUND = ("histogram", "integrate_regions", "weak_furnace_regions", "diff_grid", "dist", "bsdf")
 #: Optional methods that take ``wi`` and are converted rather than hidden.
 _WI_METHODS = ("delta_probability",)
 

@@ -229,6 +229,36 @@ class ReferenceAdapter:
             return None
         return cl.integrate_regions(wi, regions, order)
 
+    def weak_furnace_regions(self, dist: Any, wo: np.ndarray, frame: np.ndarray | None, regions: np.ndarray,
+                             order: int) -> np.ndarray | None:
+        """The weak white furnace's Gauss-Legendre sums of ``dist`` on ``regions`` in the OpenCL kernel.
+
+        See :meth:`bsdfcheck.reference_impl.opencl_backend.OpenCLSampler.integrate_weak_regions` (the kernel's
+        ``D`` and ``Lambda`` of this material); ``None`` (the furnace then evaluates ``dist`` in numpy) unless
+        ``dist`` is this adapter's own distribution (``bsdf.dist``) of exactly a reference class
+        (:class:`~bsdfcheck.reference_impl.distributions.GGX`, ``Beckmann``, ``Blinn``: not Walter's rational
+        ``G1``) with its parameters and none of its formulas replaced on the instance, and the kernel runs
+        here (a conductor, OpenCL with float64, ``backend`` not ``numpy``).
+        """
+        from bsdfcheck.reference_impl.distributions import GGX, Beckmann, Blinn
+
+        own: Any = getattr(self.bsdf, "dist", None)
+        if (own is None or dist is not own or type(dist) not in (GGX, Beckmann, Blinn) or self.backend == "numpy"
+                or any(name in vars(dist) for name in ("D", "G1", "Lambda"))):
+            return None
+        blinn = type(dist) is Blinn
+        params = (dist.ex, dist.ey) if blinn else (dist.ax, dist.ay)
+        if params != (self.material.ax, self.material.ay) or (blinn and type(dist._masking) is not Beckmann):
+            return None
+        cl = self._opencl()
+        if cl is None:
+            return None
+        from bsdfcheck.reference_impl.opencl_backend import device_has_fp64
+
+        if not device_has_fp64(cl.device):
+            return None
+        return cl.integrate_weak_regions(wo, frame, regions, order)
+
     def _replaced(self, method: str) -> bool:
         """Whether ``method`` is not this class's own: overridden by a subclass or set on the instance.
 

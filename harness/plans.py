@@ -250,8 +250,10 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
                                                "pdf evaluations the integrator may spend before it stops (the "
                                                "result is inconclusive when its bound is not met)", 1e4, 1e10,
                                                low_inclusive=True),
-    "no_fast_path": CheckOption("bool", "`false`", "chi2, pdf-integral",
-                                "ignore the adapter's `histogram` fast path and sample through `sample()`"),
+    "no_fast_path": CheckOption("bool", "`false`", "chi2, pdf-integral, furnace",
+                                "ignore the adapter's fast paths: sample through `sample()` instead of `histogram`, "
+                                "integrate in numpy instead of `integrate_regions` (chi2) and "
+                                "`weak_furnace_regions` (furnace's weak white furnace)"),
     "chunk_samples": CheckOption("integer", "none (one stream)", "chi2",
                                  "draw chi2's samples in chunks of this size, each from its own seed (SeedSequence "
                                  "spawn by chunk index), and add the histograms: the same numbers on any executor, "

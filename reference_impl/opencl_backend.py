@@ -420,6 +420,18 @@ def _edge_lut(edges: np.ndarray, n_lut: int = EDGE_LUT_BINS) -> tuple[np.ndarray
     return lut, float(scale), most + 2
 
 
+@functools.lru_cache(maxsize=8)
+def _unit_gauss_legendre(order: int) -> np.ndarray:
+    """The ``order``-point Gauss-Legendre nodes on ``[0, 1]`` followed by their weights (``numpy.polynomial.
+    legendre.leggauss`` mapped as the integrator's rule, harness/integration.py): the region kernels' ``GL``."""
+    from numpy.polynomial.legendre import leggauss
+
+    x, w = leggauss(order)
+    gl = np.ascontiguousarray(np.concatenate([0.5 * (x + 1.0), 0.5 * w]), dtype=np.float64)
+    gl.setflags(write=False)
+    return gl
+
+
 def _round_up(n: int, m: int) -> int:
     return max(m, (n + m - 1) // m * m)
 
@@ -977,8 +989,52 @@ class OpenCLSampler:
         RuntimeError
             If the device has no float64.
         """
-        from numpy.polynomial.legendre import leggauss
+        wx, wy, wz = (np.float64(v) for v in np.asarray(wi, dtype=np.float64).reshape(3))
+        return self._region_sums("pdf_region_kernel", (wx, wy, wz), regions, order)
 
+    def integrate_weak_regions(self, wo: np.ndarray, frame: np.ndarray | None, regions: np.ndarray,
+                               order: int) -> np.ndarray:
+        """The integrator's tensor Gauss-Legendre rule of the weak white furnace's integrand
+        ``G1(wo, h) max(0, wo.h) D(h)`` (Heitz 2014, JCGT 3(2), eq. 12) on regions of the ``(phi, s)`` chart
+        of a domain rotated by ``frame`` (``weak_region_kernel`` of sampler.cl).
+
+        The kernel counterpart of :func:`bsdfcheck.integration.rule_sums` on that integrand with this
+        material's distribution: the same nodes (``h = local @ frame``, :func:`bsdfcheck.domain.rotate_columns`)
+        and weights, the kernel's ``D`` and ``Lambda`` (those of :meth:`eval`), in float64 whatever
+        :attr:`precision` is; the sums agree with numpy's to rounding (tests/reference_impl/test_opencl.py).
+
+        Parameters
+        ----------
+        wo : (3,) array
+            The direction of the furnace (unit).
+        frame : (3, 3) array or None
+            The domain's rotation (:attr:`bsdfcheck.domain.Domain.frame`; ``None``: none).
+        regions : (R, 5) array
+            Rows ``(u0, u1, v0, v1, tag)`` (:meth:`~bsdfcheck.domain.Domain.integration_regions`).
+        order : int
+            Gauss-Legendre points per dimension.
+
+        Returns
+        -------
+        (R,) float64 array
+            The rule's value per region.
+
+        Raises
+        ------
+        RuntimeError
+            If the device has no float64.
+        """
+        ox, oy, oz = (np.float64(v) for v in np.asarray(wo, dtype=np.float64).reshape(3))
+        fr = np.ascontiguousarray(np.eye(3) if frame is None else frame, dtype=np.float64).reshape(9)
+        d_frame = self._cl.Buffer(self._ctx, self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
+                                  hostbuf=fr)
+        return self._region_sums("weak_region_kernel", (ox, oy, oz, d_frame), regions, order)
+
+    def _region_sums(self, name: str, head: tuple, regions: np.ndarray, order: int) -> np.ndarray:
+        """Launch the float64 region kernel ``name`` (``pdf_region_kernel``, ``weak_region_kernel``) with its
+        leading arguments ``head``, then ``P, regions, n, order, GL, out``: one work-item per region, the
+        Gauss-Legendre nodes and weights on ``[0, 1]`` (``numpy.polynomial.legendre.leggauss``, as the
+        integrator's rule)."""
         if not device_has_fp64(self.device):
             raise RuntimeError("the OpenCL device has no float64 support")
         cl = self._cl
@@ -988,22 +1044,20 @@ class OpenCLSampler:
             mf = cl.mem_flags
             self._region = (prog, cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=params))
         prog, d_params = self._region
-        kernel = _thread_kernel(cl, prog, "pdf_region_kernel")
+        kernel = _thread_kernel(cl, prog, name)
         reg = np.ascontiguousarray(regions, dtype=np.float64).reshape(-1, 5)
         r = len(reg)
         out = np.empty(r, dtype=np.float64)
         if r == 0:
             return out
-        x, w = leggauss(int(order))
-        gl = np.ascontiguousarray(np.concatenate([0.5 * (x + 1.0), 0.5 * w]), dtype=np.float64)
+        gl = _unit_gauss_legendre(int(order))
         mf = cl.mem_flags
         d_reg = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=reg)
         d_gl = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=gl)
         d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
-        wx, wy, wz = (np.float64(v) for v in np.asarray(wi, dtype=np.float64).reshape(3))
         kernel(
             self._queue, (_round_up(r, LOCAL_SIZE_VEC),), (LOCAL_SIZE_VEC,),
-            wx, wy, wz, d_params, d_reg, np.uint32(r), np.uint32(order), d_gl, d_out,
+            *head, d_params, d_reg, np.uint32(r), np.uint32(order), d_gl, d_out,
         )  # fmt: skip
         cl.enqueue_copy(self._queue, out, d_out)
         self._queue.finish()

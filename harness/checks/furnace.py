@@ -118,7 +118,7 @@ def _broadcasts_w(dist) -> bool:
     return type(dist) in (GGX, Beckmann, Blinn, WalterBeckmann, WalterBlinn)
 
 
-def _near_side_sums(integrand, domain: Domain):
+def _near_side_sums(integrand, domain: Domain, kernel=None):
     """A :data:`bsdfcheck.integration.RegionFn` of the weak furnace on the domain whose pole is ``wo``.
 
     Its regions of ``tag = -1`` are the hemisphere ``wo.h < 0`` (the chart's ``z = -(1 - v^2) < 0``;
@@ -128,27 +128,53 @@ def _near_side_sums(integrand, domain: Domain):
     of such a region is ``+0.0``. Those regions get 0 without being evaluated; the others get
     :func:`bsdfcheck.integration.rule_sums`, the numpy path's own values (each region's sum is its
     own nodes', whatever the batch): the integrator's result bit for bit
-    (tests/checks/test_checks.py compares it with the full evaluation).
+    (tests/checks/test_checks.py compares it with the full evaluation). ``kernel(regions, order)``
+    (optional, :func:`_kernel_sums`): the same sums of the near regions from the adapter's kernel, or
+    ``None`` where it cannot (numpy then, from that call on).
     """
     from ..integration import rule_sums
+
+    state = {"kernel": kernel}
 
     def sums(regions: np.ndarray, order: int) -> np.ndarray:
         out = np.zeros(len(regions))
         near = regions[:, 4] > 0.0
-        out[near] = rule_sums(integrand, domain, regions[near], order, WEAK_BATCH)
+        fast = None if state["kernel"] is None else state["kernel"](regions[near], order)
+        if fast is None:
+            state["kernel"] = None
+            fast = rule_sums(integrand, domain, regions[near], order, WEAK_BATCH)
+        out[near] = fast
         return out
 
     return sums
 
 
+def _kernel_sums(region_sums, dist, wo: np.ndarray, domain: Domain):
+    """``region_sums(dist, wo, frame, regions, order)`` (an adapter's ``weak_furnace_regions``) bound to the
+    furnace's ``dist``, ``wo`` and ``domain`` as a :data:`bsdfcheck.integration.RegionFn`; ``None`` without it."""
+    if region_sums is None:
+        return None
+
+    def fn(regions: np.ndarray, order: int):
+        return region_sums(dist, wo, domain.frame, regions, order)
+
+    return fn
+
+
 def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: int = 10**6,
-                       memo: dict[Any, Any] | None = None, memo_key: tuple | None = None) -> dict[str, Any]:
+                       memo: dict[Any, Any] | None = None, memo_key: tuple | None = None,
+                       region_sums=None) -> dict[str, Any]:
     """Weak white furnace ``W(wo) / wo_z - 1`` over a set of ``wo`` with per-direction tolerances.
 
     ``memo`` with ``memo_key`` (what identifies ``dist``: the adapter and its material): the
     integral of each direction is computed once per process and reused. It depends on the
     distribution and ``wo`` only (not on ``wi``, the seed or the sample count), so the fixed
     directions are shared by every ``wi`` of a material: the same numbers, computed once.
+
+    ``region_sums(dist, wo, frame, regions, order)`` (optional: the reference adapter's
+    ``weak_furnace_regions``, an OpenCL kernel): the integrator's rule sums of the integrand on whole
+    regions, or ``None`` where it does not compute ``dist``'s (numpy then). The same nodes, weights
+    and refinement; the sums agree with numpy's to rounding (docs/checks.md, "furnace").
     """
     name = getattr(dist, "name", str(material.get("model", "")))
     alphas = lobe_alphas(material)
@@ -186,7 +212,8 @@ def weak_white_furnace(dist, material: dict[str, Any], wi: np.ndarray, n_acc: in
         else:
             # A reference distribution's integrand is exactly 0 on the far hemisphere of the domain
             # around wo (_near_side_sums): only the near one is evaluated, the same rule sums.
-            region_fn = _near_side_sums(integrand, domain) if (one_row and not narrow) else None
+            kernel = _kernel_sums(region_sums, dist, wo, domain)
+            region_fn = _near_side_sums(integrand, domain, kernel) if (one_row and not narrow) else kernel
             integ = integrate_cells(integrand, domain, n_acc, max_level=6, batch_points=WEAK_BATCH,
                                     region_fn=region_fn)
             total, total_error = integ.total, integ.total_error
@@ -325,9 +352,12 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
     bound = 1.0
     dist = None if ctx.options.get("weak_furnace") is False else _distribution_of(ctx)
     if dist is not None:
+        # The reference adapter's kernel for its own distribution (option no_fast_path: numpy, as chi2's).
+        fast = not ctx.options.get("no_fast_path", False) and ctx.adapter.has("weak_furnace_regions")
         weak = weak_white_furnace(dist, ctx.material, wi, memo=ctx.memo,
                                   memo_key=(ctx.adapter_spec, json.dumps(ctx.material, sort_keys=True, default=str),
-                                            getattr(ctx.adapter, "channel_index", None)))
+                                            getattr(ctx.adapter, "channel_index", None)),
+                                  region_sums=ctx.adapter.inner.weak_furnace_regions if fast else None)
         if weak.get("model") == "blinn":
             rows = [r for r in weak["directions"] if r["is_wi"]]
             if rows:

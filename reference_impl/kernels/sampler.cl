@@ -749,3 +749,42 @@ __kernel void pdf_region_kernel(const REAL wx, const REAL wy, const REAL wz, __c
     }
     out[r] = acc;
 }
+
+/* ---------------------------------------------------------------- weak white furnace ------- */
+/* The weak white furnace's integrand G1(wo, h) max(0, wo.h) D(h) (Heitz 2014, JCGT 3(2), eq. 12;
+ * harness/checks/furnace.py) by the same tensor Gauss-Legendre rule as pdf_region_kernel, on regions of the
+ * (phi, s) chart of a domain rotated by the frame FR (row-major 3 x 3; h = local @ FR as domain.rotate_columns:
+ * h_j = (x FR[j] + y FR[3 + j]) + z FR[6 + j]).  G1(wo, h) = chi+(wo.h) / (1 + Lambda(wo)) (Heitz 2014), Lambda
+ * with the masking roughness P[4], P[5] (lambda_of), D = D_of(P[0], P[1]): the kernel's own D and Lambda, those of
+ * the protocol's eval.  One work-item per region, summed in the integrator's node order (i-major). */
+__kernel void weak_region_kernel(const REAL ox, const REAL oy, const REAL oz, __constant REAL *FR,
+                                 __constant REAL *P, __global const REAL *regions, const uint n, const uint order,
+                                 __constant REAL *GL, __global REAL *out)
+{
+    uint r = get_global_id(0);
+    if (r >= n) return;
+    __global const REAL *g = regions + 5 * (size_t)r;
+    REAL u0 = g[0], du = g[1] - g[0], v0 = g[2], dv = g[3] - g[2], tag = g[4];
+    REAL g1 = R(1.0) / (R(1.0) + lambda_of(ox, oy, oz, P[4], P[5]));
+    REAL acc = R(0.0);
+    for (uint i = 0; i < order; ++i) {
+        REAL u = u0 + du * GL[i];
+        REAL cu, su;
+        sincos_2pi(u / TWO_PI_R, &cu, &su);  /* inline (sampler_lanes.cl): pocl's cos/sin calls stop vectorization */
+        for (uint j = 0; j < order; ++j) {
+            REAL v = v0 + dv * GL[j];
+            REAL z = tag * (R(1.0) - v * v);
+            REAL st = SQRTR(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
+            REAL x = st * cu, y = st * su;
+            REAL hx = (x * FR[0] + y * FR[3]) + z * FR[6];
+            REAL hy = (x * FR[1] + y * FR[4]) + z * FR[7];
+            REAL hz = (x * FR[2] + y * FR[5]) + z * FR[8];
+            REAL c = (ox * hx + oy * hy) + oz * hz;
+            REAL f = c > R(0.0) ? g1 * c * D_of(hx, hy, hz, P[0], P[1]) : R(0.0);
+            REAL jac = R(2.0) * v;
+            REAL val = jac > R(0.0) ? f * jac : R(0.0);
+            acc += val * (GL[order + i] * GL[order + j] * (du * dv));
+        }
+    }
+    out[r] = acc;
+}

@@ -217,8 +217,72 @@ def test_weak_furnace_near_side_is_the_full_integration(monkeypatch, material):
             sums = rule_sums(lambda h, wo=wo: dist.G1(wo[None, :], h) * np.maximum(0.0, h @ wo) * dist.D(h),
                              domain, far, 4, 1 << 13)
         assert len(far) and np.all(sums == 0.0) and not np.any(np.signbit(sums))
-    monkeypatch.setattr(furnace, "_near_side_sums", lambda integrand, domain: None)
+    monkeypatch.setattr(furnace, "_near_side_sums", lambda integrand, domain, kernel=None: None)
     assert json.dumps(furnace.weak_white_furnace(dist, material, wi, n_acc=20_000)) == json.dumps(near)
+
+
+@pytest.mark.parametrize("material", ["ggx:alpha_u=0.3,alpha_v=0.6", "ggx:alpha_u=0.02,alpha_v=0.5",
+                                      "beckmann:alpha_u=0.2,alpha_v=0.4,sampling=vndf",
+                                      "blinn:exponent_u=10,exponent_v=100"])
+def test_weak_furnace_in_the_reference_kernel_gives_the_numpy_rows(monkeypatch, material):
+    """The reference adapter's weak furnace runs in its kernel (every direction, the narrow lobe's domain
+    included) and gives the rows of the numpy integration (option no_fast_path) to rounding."""
+    ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
+    if not ob.opencl_available():
+        pytest.skip("no OpenCL device")
+    calls = []
+    real = ob.OpenCLSampler.integrate_weak_regions
+
+    def spy(self, wo, frame, regions, order):
+        calls.append(len(regions))
+        return real(self, wo, frame, regions, order)
+
+    monkeypatch.setattr(ob.OpenCLSampler, "integrate_weak_regions", spy)
+    fast = _run("reference", material, "furnace", samples=20_000).details["weak_furnace"]
+    n_fast = len(calls)
+    slow = _run("reference", material, "furnace", samples=20_000, no_fast_path=True).details["weak_furnace"]
+    assert n_fast > 0 and len(calls) == n_fast  # the kernel with the fast path, numpy without
+    assert len(fast["directions"]) == len(slow["directions"]) == 11 and fast["passed"] == slow["passed"]
+    for a, b in zip(fast["directions"], slow["directions"], strict=True):
+        assert a["passed"] == b["passed"] and a["is_wi"] == b["is_wi"]
+        assert abs(a["deviation"] - b["deviation"]) <= 1e-11
+        assert a["error"] == pytest.approx(b["error"], rel=1e-6, abs=1e-15)
+
+
+def test_weak_furnace_kernel_only_for_the_adapters_own_reference_distribution(monkeypatch):
+    """``weak_furnace_regions`` computes the kernel's D and Lambda: it declines (None: numpy) any other
+    distribution: another object, Walter's rational G1, a formula replaced on the instance, other parameters,
+    ``backend = numpy``; and the convention wrapper hides it under a y-up frame."""
+    ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
+    if not ob.opencl_available():
+        pytest.skip("no OpenCL device")
+    from bsdfcheck.adapters.convention_wrapper import FRAME_BOUND
+    from bsdfcheck.adapters.reference import ReferenceAdapter
+    from bsdfcheck.domain import Domain
+    from bsdfcheck.reference_impl.distributions import make_distribution
+
+    material = {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1}
+    wo = np.array([0.6, 0.0, 0.8])
+    regions = Domain(np.linspace(0.0, 2 * math.pi, 9), np.linspace(-1.0, 1.0, 5), kind="grid").integration_regions()[0]
+
+    def sums(adapter, dist):
+        return adapter.weak_furnace_regions(dist, wo, None, regions, 4)
+
+    ad = ReferenceAdapter(material)
+    assert sums(ad, ad.bsdf.dist) is not None
+    assert sums(ad, make_distribution(ad.material)) is None  # not the adapter's own object
+    walter = ReferenceAdapter(material)
+    walter.bsdf.dist = make_distribution(walter.material, g1="walter")
+    assert sums(walter, walter.bsdf.dist) is None
+    patched = ReferenceAdapter(material)
+    patched.bsdf.dist.D = lambda h: 1.05 * type(patched.bsdf.dist).D(patched.bsdf.dist, h)
+    assert sums(patched, patched.bsdf.dist) is None
+    moved = ReferenceAdapter(material)
+    moved.bsdf.dist.ax = 0.31
+    assert sums(moved, moved.bsdf.dist) is None
+    numpy_only = ReferenceAdapter({**material, "backend": "numpy"})
+    assert sums(numpy_only, numpy_only.bsdf.dist) is None
+    assert "weak_furnace_regions" in FRAME_BOUND
 
 
 def test_blinn_furnace_uses_the_model_aware_bound():

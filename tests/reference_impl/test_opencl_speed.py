@@ -10,6 +10,13 @@
   far tails; asserted ``atol = 1e-15``, ``rtol = 1e-10``. Through :func:`integrate_cells` the
   refinement takes the same decisions (same evaluations, same stop reason) and the expected
   counts move Pearson's statistic by far less than the integrator's own bound.
+- The weak white furnace's region sums in the kernel (``weak_region_kernel``: ``G1(wo, h) max(0, wo.h)
+  D(h)`` on the furnace's domains) equal the numpy rule of the reference distribution's formulas to
+  the same tolerances: measured relative up to 6.5e-12 where a region's value exceeds 1e-3 (the kernel's
+  inline sin/cos and exp/log/erfc against libm's, a few ulps per node), up to 9e-11 in regions of value
+  < 1e-4 that the kink ``wo.h = 0`` crosses (the cancellation of the dot product there, rounded in a
+  different order), absolute up to 4.7e-10 (on a value of 164). Through :func:`integrate_cells` they
+  take the same refinement.
 - Compiled programs are cached across processes (pocl's kernel cache): a second process finds
   the program in the cache and compiles (writes) nothing.
 """
@@ -148,6 +155,64 @@ def test_region_fn_returning_none_falls_back_to_numpy() -> None:
     ref = integrate_cells(pdf, domain, 10**6, notify_after_s=None)
     got = integrate_cells(pdf, domain, 10**6, notify_after_s=None, region_fn=lambda r, o: None)
     assert np.array_equal(got.values, ref.values)
+
+
+def _weak_domains(wo: np.ndarray, material: dict) -> list:
+    """The weak furnace's domains for ``wo`` (harness/checks/furnace.py): the grid with its pole at ``wo``
+    (rotated by the mirror frame), and the lobe domain around the normal (unrotated) it takes for narrow lobes."""
+    from bsdfcheck.domain import Domain
+    from bsdfcheck.lobe_domain import lobe_alphas, mirror_frame
+
+    grid = Domain(np.linspace(0.0, 2 * np.pi, 65), np.linspace(-1.0, 1.0, 33), kind="grid",
+                  frame=mirror_frame(np.array([-wo[0], -wo[1], wo[2]])))
+    alphas = lobe_alphas(material)
+    return [grid] if alphas is None else [grid, lobe_domain(np.array([0.0, 0.0, 1.0]), *alphas)]
+
+
+def _weak_integrand(dist, wo: np.ndarray):
+    def integrand(h: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return dist.G1(wo[None, :], h) * np.maximum(0.0, h @ wo) * dist.D(h)
+
+    return integrand
+
+
+@pytest.mark.parametrize("material", MATERIALS, ids=_mid)
+def test_weak_region_rule_equals_numpy(material: dict) -> None:
+    """``weak_region_kernel`` against the numpy rule of the reference distribution on the weak furnace's
+    domains, normal to grazing ``wo`` (the far hemisphere of the grid included: 0 in both)."""
+    from bsdfcheck.reference_impl.distributions import make_distribution
+
+    mat = parse_material(material)
+    cl = ob.OpenCLSampler(mat)
+    dist = make_distribution(mat)
+    for theta in (0.0, 0.5, 1.0, 1.5, 1.56):
+        wo = np.array([np.sin(theta) * np.cos(0.7), np.sin(theta) * np.sin(0.7), np.cos(theta)])
+        for domain in _weak_domains(wo, material):
+            regions = _quarters(domain.integration_regions()[0]).reshape(-1, 5)
+            ref = _Evaluator(_weak_integrand(dist, wo), domain, 4, 1 << 19).integrate(regions)
+            got = cl.integrate_weak_regions(wo, domain.frame, regions, 4)
+            assert np.all(np.isfinite(got)) == np.all(np.isfinite(ref))
+            np.testing.assert_allclose(got, ref, rtol=RULE_RTOL, atol=RULE_ATOL,
+                                       err_msg=f"theta_o {theta}, {domain.kind}")
+
+
+@pytest.mark.parametrize("material", [MATERIALS[0], MATERIALS[5], MATERIALS[8]], ids=_mid)
+def test_weak_furnace_integration_with_the_kernel_takes_the_same_steps(material: dict) -> None:
+    from bsdfcheck.reference_impl.distributions import make_distribution
+
+    mat = parse_material(material)
+    cl = ob.OpenCLSampler(mat)
+    dist = make_distribution(mat)
+    wo = np.array([np.sin(1.0), 0.0, np.cos(1.0)])
+    domain = _weak_domains(wo, material)[0]
+    fn = _weak_integrand(dist, wo)
+    ref = integrate_cells(fn, domain, 10**6, max_level=6, notify_after_s=None)
+    fast = integrate_cells(fn, domain, 10**6, max_level=6, notify_after_s=None,
+                           region_fn=lambda r, o: cl.integrate_weak_regions(wo, domain.frame, r, o))
+    assert fast.evaluations == ref.evaluations and fast.stop_reason == ref.stop_reason
+    assert abs(fast.total - ref.total) <= 1e-12 * abs(ref.total)
+    np.testing.assert_allclose(fast.errors, ref.errors, rtol=1e-6, atol=1e-15)
 
 
 _BUILD = """
