@@ -273,8 +273,18 @@ def _channel_of(values: np.ndarray, c: int, channels: int) -> np.ndarray:
 
 def _repeat_rows(rows: list[np.ndarray], counts: list[int]) -> np.ndarray:
     """``rows[k]`` repeated ``counts[k]`` times, in order, as one C-ordered ``(sum(counts), 3)`` array (a
-    concatenation of broadcast rows is Fortran-ordered, which the kernels' calls would copy)."""
-    return np.repeat(np.array(rows, dtype=np.float64).reshape(-1, 3), counts, axis=0)
+    concatenation of broadcast rows is Fortran-ordered, which the kernels' calls would copy): the values of
+    ``np.repeat(rows, counts, axis=0)``, filled column by column (a scalar into a strided column: about half
+    the time of ``np.repeat`` on 1e5 rows)."""
+    vals = np.array(rows, dtype=np.float64).reshape(-1, 3)
+    out = np.empty((int(sum(counts)), 3))
+    lo = 0
+    for row, n in zip(vals, counts, strict=True):
+        block = out[lo:lo + n]
+        for j in range(3):
+            block[:, j] = row[j]
+        lo += n
+    return out
 
 
 def _probe_material(adapter, material: dict[str, Any], wis: np.ndarray, tallies: list[_Tally], rng,

@@ -262,3 +262,17 @@ def test_measured_precision_with_the_leading_values_first_is_the_whole_array_tes
     for arrays in cases:
         assert measured_precision(*arrays) == _plain_measured_precision(*arrays)
     assert measured_precision(late) == "float64" and measured_precision(empty_lead) == "float32"
+
+
+def test_stability_repeat_rows_is_numpy_repeat():
+    """stability's ``_repeat_rows`` (filled column by column) gives ``np.repeat``'s rows, C-ordered, counts of 0
+    and no rows included."""
+    from bsdfcheck.checks.stability import _repeat_rows
+
+    rng = np.random.default_rng(5)
+    rows = [rng.normal(size=3) for _ in range(6)]
+    for counts in ([3, 0, 70_000, 1, 5, 2], [0] * 6, [1] * 6):
+        got = _repeat_rows(rows, counts)
+        want = np.repeat(np.array(rows).reshape(-1, 3), counts, axis=0)
+        assert got.flags.c_contiguous and got.shape == want.shape and np.array_equal(got, want)
+    assert _repeat_rows([], []).shape == (0, 3)
