@@ -238,7 +238,7 @@ class ReferenceAdapter:
         ``dist`` is this adapter's own distribution (``bsdf.dist``) of exactly a reference class
         (:class:`~bsdfcheck.reference_impl.distributions.GGX`, ``Beckmann``, ``Blinn``: not Walter's rational
         ``G1``) with its parameters and none of its formulas replaced on the instance, and the kernel runs
-        here (a conductor, OpenCL with float64, ``backend`` not ``numpy``).
+        here (a conductor, OpenCL with float64, ``backend`` not ``numpy``, ``precision`` not ``float32``).
         """
         from bsdfcheck.reference_impl.distributions import GGX, Beckmann, Blinn
 
@@ -251,7 +251,7 @@ class ReferenceAdapter:
         if params != (self.material.ax, self.material.ay) or (blinn and type(dist._masking) is not Beckmann):
             return None
         cl = self._opencl()
-        if cl is None:
+        if cl is None or cl.precision != "float64":  # a float32 kernel's parameters are rounded to float32
             return None
         from bsdfcheck.reference_impl.opencl_backend import device_has_fp64
 

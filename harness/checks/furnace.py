@@ -356,7 +356,7 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
         fast = not ctx.options.get("no_fast_path", False) and ctx.adapter.has("weak_furnace_regions")
         weak = weak_white_furnace(dist, ctx.material, wi, memo=ctx.memo,
                                   memo_key=(ctx.adapter_spec, json.dumps(ctx.material, sort_keys=True, default=str),
-                                            getattr(ctx.adapter, "channel_index", None)),
+                                            getattr(ctx.adapter, "channel_index", None), fast),
                                   region_sums=ctx.adapter.inner.weak_furnace_regions if fast else None)
         if weak.get("model") == "blinn":
             rows = [r for r in weak["directions"] if r["is_wi"]]

@@ -252,7 +252,7 @@ def test_weak_furnace_in_the_reference_kernel_gives_the_numpy_rows(monkeypatch, 
 def test_weak_furnace_kernel_only_for_the_adapters_own_reference_distribution(monkeypatch):
     """``weak_furnace_regions`` computes the kernel's D and Lambda: it declines (None: numpy) any other
     distribution: another object, Walter's rational G1, a formula replaced on the instance, other parameters,
-    ``backend = numpy``; and the convention wrapper hides it under a y-up frame."""
+    ``backend = numpy``, a float32 kernel; and the convention wrapper hides it under a y-up frame."""
     ob = pytest.importorskip("bsdfcheck.reference_impl.opencl_backend")
     if not ob.opencl_available():
         pytest.skip("no OpenCL device")
@@ -282,6 +282,8 @@ def test_weak_furnace_kernel_only_for_the_adapters_own_reference_distribution(mo
     assert sums(moved, moved.bsdf.dist) is None
     numpy_only = ReferenceAdapter({**material, "backend": "numpy"})
     assert sums(numpy_only, numpy_only.bsdf.dist) is None
+    single = ReferenceAdapter({**material, "precision": "float32"})
+    assert sums(single, single.bsdf.dist) is None
     assert "weak_furnace_regions" in FRAME_BOUND
 
 
