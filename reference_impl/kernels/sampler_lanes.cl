@@ -213,6 +213,14 @@ INLINE OVL T log1m_i(T u)
     return log_i(w) + (w > R(0.0) ? corr : R(0.0));
 }
 
+/* log1m_i(u) for u on the generator's lattice (to_unit: k 2^-53, float k 2^-24; lattice a literal at each call):
+ * there 1 - u is exact and the correction is +0, so log(1 - u) alone gives the same bits (log_i(1) is +0) without
+ * the correction's division; elsewhere (a protocol call's u) log1m_i. */
+INLINE OVL T log1m_u(T u, const int lattice)
+{
+    return lattice ? log_i(R(1.0) - u) : log1m_i(u);
+}
+
 /* exp(x) with gradual underflow: below EXP_LO (where exp_i gives 0) exp(x/2)^2 (x/2 exact), so a
  * subnormal result stays nonzero as the library's (D of Beckmann and Blinn: a value that the division by
  * pi ax ay hz^4 or the cosines can bring back to a normal one); 0 below about -1416 (true value < 1e-615). */
@@ -544,7 +552,7 @@ INLINE OVL T slope_y_tab(__global const REAL *ST, T u)
  * absolute error 1e-16 (the histogram path, kept bit for bit: its cos below 1e-16 gives wo_z < 0 for any
  * wi_z >= 1e-16 either way). */
 INLINE OVL void blinn_h(T u1, T u2, REAL ex, REAL ey, REAL phx, REAL phy, const int exact_cos,
-                        T *hx, T *hy, T *hz)
+                        const int lattice, T *hx, T *hy, T *hz)
 {
     T c, s;
     sincos_2pi(u1, &c, &s);
@@ -552,7 +560,7 @@ INLINE OVL void blinn_h(T u1, T u2, REAL ex, REAL ey, REAL phx, REAL phy, const 
     T inv_r = R(1.0) / SQRT_T(cx * cx + cy * cy);  /* one division for both components */
     T cp = cx * inv_r, sp = cy * inv_r;
     T b = ex * cp * cp + ey * sp * sp;
-    T log_cos = log1m_i(u2) / (b + R(2.0));
+    T log_cos = log1m_u(u2, lattice) / (b + R(2.0));
     T em1, ct;
     if (exact_cos) {
         TI low = log_cos < EXP_LO;
@@ -628,7 +636,7 @@ INLINE OVL void vndf_h(T wsx, T wsy, T wsz, T sin_i, T cphi, T sphi, T u1, T u2,
  * h = normalize(tan(theta) cos phi, tan(theta) sin phi, 1), left unnormalized:
  * GGX (sqrt(u2) ax cos psi, sqrt(u2) ay sin psi, sqrt(1 - u2)), Beckmann (sqrt(t) ax cos psi,
  * sqrt(t) ay sin psi, 1). */
-INLINE OVL void ndf_h(T u1, T u2, REAL ax, REAL ay, T *hx, T *hy, T *hz)
+INLINE OVL void ndf_h(T u1, T u2, REAL ax, REAL ay, const int lattice, T *hx, T *hy, T *hz)
 {
     T c, s;
     sincos_2pi(u1, &c, &s);
@@ -636,7 +644,7 @@ INLINE OVL void ndf_h(T u1, T u2, REAL ax, REAL ay, T *hx, T *hy, T *hz)
     T r = SQRT_T(u2);
     *hx = r * (ax * c); *hy = r * (ay * s); *hz = SQRT_T(R(1.0) - u2);
 #else
-    T t = -log1m_i(u2);
+    T t = -log1m_u(u2, lattice);
     T r = SQRT_T(t);
     TI fin = FIN(t);  /* t = inf (u2 = 1): the horizon, a failed sample */
     *hx = fin ? r * (ax * c) : R(0.0); *hy = fin ? r * (ay * s) : R(0.0); *hz = fin ? R(1.0) : R(0.0);
@@ -646,12 +654,12 @@ INLINE OVL void ndf_h(T u1, T u2, REAL ax, REAL ay, T *hx, T *hy, T *hz)
 
 /* Sample a microfacet normal for one incident (wx, wy, wz), uniform over the lanes, and (u1, u2); ax, ay:
  * roughness (Blinn: exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array); slopes: of
- * vndf_h (1 or 2; other models ignore it).  Returns a positive multiple v = |v| h of the unit normal h: GGX
+ * vndf_h (1 or 2; other models ignore it); lattice: u2 from the generator (log1m_u; NDF and Blinn).  Returns a positive multiple v = |v| h of the unit normal h: GGX
  * and Beckmann leave it unnormalized, which saves a square root and a division per sample (reflect_v takes v
  * as it is, sample_row normalizes it for D and the pdf); Blinn returns h itself.  v_z > 0 exactly where
  * h_z > 0; a failed normal (infinite slope) is v = 0.  VNDF: the per-wi quantities in REAL, once. */
 INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
-                         REAL phx, REAL phy, __global const REAL *ST, const int slopes,
+                         REAL phx, REAL phy, __global const REAL *ST, const int slopes, const int lattice,
                          T *hx, T *hy, T *hz)
 {
 #if SAMPLING_VNDF
@@ -661,9 +669,9 @@ INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay
     vndf_h((T)(wsx), (T)(wsy), (T)(wsz), (T)(sin_i), (T)(cphi), (T)(sphi), u1, u2, ax, ay, ST, slopes,
            hx, hy, hz);
 #elif MODEL_BLINN
-    blinn_h(u1, u2, ax, ay, phx, phy, 0, hx, hy, hz);
+    blinn_h(u1, u2, ax, ay, phx, phy, 0, lattice, hx, hy, hz);
 #else
-    ndf_h(u1, u2, ax, ay, hx, hy, hz);
+    ndf_h(u1, u2, ax, ay, lattice, hx, hy, hz);
 #endif
 }
 
@@ -710,7 +718,7 @@ INLINE OVL TI sample_dir_z(REAL wx, REAL wy, REAL wz, __constant REAL *P, __glob
     T u1 = to_unit(splitmix64(z1));
     T u2 = to_unit(splitmix64(z1 + GAMMA));
     T hx, hy, hz;
-    sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], ST, 1, &hx, &hy, &hz);
+    sample_h(wx, wy, wz, u1, u2, P[0], P[1], P[2], P[3], ST, 1, 1, &hx, &hy, &hz);  /* the generator's u */
     return reflect_v((T)(wx), (T)(wy), (T)(wz), hx, hy, hz, vx, vy, vz) & (hz > R(0.0));
 }
 
@@ -815,9 +823,9 @@ INLINE OVL void sample_h_row(T wx, T wy, T wz, T u1, T u2, __constant REAL *P, T
     stretched_azimuth(wsx, wsy, &sin_i, &cphi, &sphi);
     vndf_h(wsx, wsy, wsz, sin_i, cphi, sphi, u1, u2, ax, ay, (__global const REAL *)0, 0, hx, hy, hz);
 #elif MODEL_BLINN
-    blinn_h(u1, u2, ax, ay, P[2], P[3], 1, hx, hy, hz);  /* cos to its own rounding, as the oracle's exp */
+    blinn_h(u1, u2, ax, ay, P[2], P[3], 1, 0, hx, hy, hz);  /* cos to its own rounding, as the oracle's exp */
 #else
-    ndf_h(u1, u2, ax, ay, hx, hy, hz);
+    ndf_h(u1, u2, ax, ay, 0, hx, hy, hz);
 #endif
 }
 
@@ -832,7 +840,7 @@ INLINE OVL void protocol_h(__global const REAL *wi, uint wi_stride, T wx, T wy, 
     if (wi_stride || MODEL_BLINN)
         sample_h_row(wx, wy, wz, u1, u2, P, hx, hy, hz);
     else
-        sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, 2, hx, hy, hz);
+        sample_h(wi[0], wi[1], wi[2], u1, u2, P[0], P[1], P[2], P[3], ST, 2, 0, hx, hy, hz);
 }
 
 /* The full conductor sample from the sampled normal v (sample_h / sample_h_row): wo = 2 (wi.h) h - wi,

@@ -106,6 +106,21 @@ def test_log1m_and_slope_y(precision: str) -> None:
     assert out[u == 0.0, 4][0] == -np.inf and out[u == 1.0, 4][0] == np.inf and out[u == 0.5, 4][0] == 0.0
 
 
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_log1m_on_the_lattice_is_the_log_of_one_minus_u(precision: str) -> None:
+    """The histogram kernels take log1p(-u) of the generator's u as log(1 - u) (``log1m_u``): on the lattice
+    1 - u is exact and log1m_i's correction is +0, so the two are the same bits (the counts with it are those
+    without), both tails and u = 0, 1 included."""
+    cl = _sampler(precision)
+    u = _lattice(precision)
+    dtype = np.float64 if precision == "float64" else np.float32
+    w = (1.0 - u.astype(dtype)).astype(np.float64)
+    assert np.array_equal(w + u, np.ones_like(u))  # 1 - u exact: the premise
+    got = cl.kernel_math(u)[:, 3]
+    via_log = cl.kernel_math(w)[:, 2]
+    assert np.array_equal(got.view(np.uint64), via_log.view(np.uint64))
+
+
 def _erfc_ref(x: np.ndarray) -> np.ndarray:
     """erfc to ~1 ulp: scipy's erfc for x <= 1/2 (values >= 0.47, from 1 - erf or its negative-side sum), else
     erfcx(x) exp(-x^2) with x^2 = h^2 + (x - h)(x + h), h = x with its low 32 bits cleared (h^2 exact)."""
