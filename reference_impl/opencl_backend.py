@@ -1001,28 +1001,10 @@ class OpenCLSampler:
         The kernel counterpart of :func:`bsdfcheck.integration.rule_sums` on that integrand with this
         material's distribution: the same nodes (``h = local @ frame``, :func:`bsdfcheck.domain.rotate_columns`)
         and weights, the kernel's ``D`` and ``Lambda`` (those of :meth:`eval`), in float64 whatever
-        :attr:`precision` is; the sums agree with numpy's to rounding (tests/reference_impl/test_opencl.py).
-
-        Parameters
-        ----------
-        wo : (3,) array
-            The direction of the furnace (unit).
-        frame : (3, 3) array or None
-            The domain's rotation (:attr:`bsdfcheck.domain.Domain.frame`; ``None``: none).
-        regions : (R, 5) array
-            Rows ``(u0, u1, v0, v1, tag)`` (:meth:`~bsdfcheck.domain.Domain.integration_regions`).
-        order : int
-            Gauss-Legendre points per dimension.
-
-        Returns
-        -------
-        (R,) float64 array
-            The rule's value per region.
-
-        Raises
-        ------
-        RuntimeError
-            If the device has no float64.
+        :attr:`precision` is; the sums agree with numpy's to rounding (tests/reference_impl/test_opencl_speed.py).
+        ``wo``: the furnace's (unit) direction; ``frame``: the domain's rotation
+        (:attr:`bsdfcheck.domain.Domain.frame`, ``None``: none); ``regions``, ``order``, the result and the
+        error as :meth:`integrate_regions`'s.
         """
         ox, oy, oz = (np.float64(v) for v in np.asarray(wo, dtype=np.float64).reshape(3))
         fr = np.ascontiguousarray(np.eye(3) if frame is None else frame, dtype=np.float64).reshape(9)
