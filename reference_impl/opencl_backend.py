@@ -1010,13 +1010,22 @@ class OpenCLSampler:
         fr = np.ascontiguousarray(np.eye(3) if frame is None else frame, dtype=np.float64).reshape(9)
         d_frame = self._cl.Buffer(self._ctx, self._cl.mem_flags.READ_ONLY | self._cl.mem_flags.COPY_HOST_PTR,
                                   hostbuf=fr)
-        return self._region_sums("weak_region_kernel", (ox, oy, oz, d_frame), regions, order)
+        head = (ox, oy, oz, d_frame)
+        reg = np.asarray(regions, dtype=np.float64).reshape(-1, 5)
+        # Whole vectors of regions by weak_region_kernel_vec (a CPU device's), the rest one per work-item.
+        nv = len(reg) - len(reg) % vector_width(self.material.model, "float64") if self._vector else 0
+        if nv == 0:
+            return self._region_sums("weak_region_kernel", head, reg, order)
+        out = self._region_sums("weak_region_kernel", head, reg[nv:], order)
+        return np.concatenate([self._region_sums("weak_region_kernel", head, reg[:nv], order, vector=True), out])
 
-    def _region_sums(self, name: str, head: tuple, regions: np.ndarray, order: int) -> np.ndarray:
+    def _region_sums(self, name: str, head: tuple, regions: np.ndarray, order: int,
+                     vector: bool = False) -> np.ndarray:
         """Launch the float64 region kernel ``name`` (``pdf_region_kernel``, ``weak_region_kernel``) with its
         leading arguments ``head``, then ``P, regions, n, order, GL, out``: one work-item per region, the
         Gauss-Legendre nodes and weights on ``[0, 1]`` (``numpy.polynomial.legendre.leggauss``, as the
-        integrator's rule)."""
+        integrator's rule). ``vector``: the regions a multiple of ``VW`` of them, by ``name_vec`` (``VW`` per
+        work-item from the regions' columns, ``n`` their count)."""
         if not device_has_fp64(self.device):
             raise RuntimeError("the OpenCL device has no float64 support")
         cl = self._cl
@@ -1026,19 +1035,24 @@ class OpenCLSampler:
             mf = cl.mem_flags
             self._region = (prog, cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=params))
         prog, d_params = self._region
-        kernel = _thread_kernel(cl, prog, name)
         reg = np.ascontiguousarray(regions, dtype=np.float64).reshape(-1, 5)
         r = len(reg)
         out = np.empty(r, dtype=np.float64)
         if r == 0:
             return out
+        items = r
+        if vector:
+            width = vector_width(self.material.model, "float64")
+            assert r % width == 0, "the vector region kernel takes whole vectors of regions"
+            name, reg, items = name + "_vec", np.ascontiguousarray(reg.T), r // width
+        kernel = _thread_kernel(cl, prog, name)
         gl = _unit_gauss_legendre(int(order))
         mf = cl.mem_flags
         d_reg = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=reg)
         d_gl = cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=gl)
         d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY, out.nbytes)
         kernel(
-            self._queue, (_round_up(r, LOCAL_SIZE_VEC),), (LOCAL_SIZE_VEC,),
+            self._queue, (_round_up(items, LOCAL_SIZE_VEC),), (LOCAL_SIZE_VEC,),
             *head, d_params, d_reg, np.uint32(r), np.uint32(order), d_gl, d_out,
         )  # fmt: skip
         cl.enqueue_copy(self._queue, out, d_out)

@@ -756,7 +756,32 @@ __kernel void pdf_region_kernel(const REAL wx, const REAL wy, const REAL wz, __c
  * (phi, s) chart of a domain rotated by the frame FR (row-major 3 x 3; h = local @ FR as domain.rotate_columns:
  * h_j = (x FR[j] + y FR[3 + j]) + z FR[6 + j]).  G1(wo, h) = chi+(wo.h) / (1 + Lambda(wo)) (Heitz 2014), Lambda
  * with the masking roughness P[4], P[5] (lambda_of), D = D_of(P[0], P[1]): the kernel's own D and Lambda, those of
- * the protocol's eval.  One work-item per region, summed in the integrator's node order (i-major). */
+ * the protocol's eval.  weak_rule: the rule's sum for regions (u0, du, v0, dv, tag) of lane type T, summed in the
+ * integrator's node order (i-major); sin and cos of phi = 2 pi (u / 2 pi) by the inline sincos_2pi. */
+#define WEAK_RULE(T, SQRT)                                                                               \
+    T acc = (T)(R(0.0));                                                                                \
+    for (uint i = 0; i < order; ++i) {                                                                 \
+        T u = u0 + du * GL[i];                                                                         \
+        T cu, su;                                                                                      \
+        sincos_2pi(u / TWO_PI_R, &cu, &su);                                                            \
+        for (uint j = 0; j < order; ++j) {                                                             \
+            T v = v0 + dv * GL[j];                                                                     \
+            T z = tag * (R(1.0) - v * v);                                                              \
+            T st = SQRT(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));                                       \
+            T x = st * cu, y = st * su;                                                                \
+            T hx = (x * FR[0] + y * FR[3]) + z * FR[6];                                                \
+            T hy = (x * FR[1] + y * FR[4]) + z * FR[7];                                                \
+            T hz = (x * FR[2] + y * FR[5]) + z * FR[8];                                                \
+            T c = (ox * hx + oy * hy) + oz * hz;                                                       \
+            T f = c > R(0.0) ? g1 * c * D_of(hx, hy, hz, P[0], P[1]) : R(0.0);                         \
+            T jac = R(2.0) * v;                                                                        \
+            T val = jac > R(0.0) ? f * jac : R(0.0);                                                   \
+            acc += val * (GL[order + i] * GL[order + j] * (du * dv));                                  \
+        }                                                                                              \
+    }
+
+/* One region per work-item, rows (u0, u1, v0, v1, tag) of regions (the regions a vector does not fill, or a
+ * device without the vector kernels). */
 __kernel void weak_region_kernel(const REAL ox, const REAL oy, const REAL oz, __constant REAL *FR,
                                  __constant REAL *P, __global const REAL *regions, const uint n, const uint order,
                                  __constant REAL *GL, __global REAL *out)
@@ -766,25 +791,24 @@ __kernel void weak_region_kernel(const REAL ox, const REAL oy, const REAL oz, __
     __global const REAL *g = regions + 5 * (size_t)r;
     REAL u0 = g[0], du = g[1] - g[0], v0 = g[2], dv = g[3] - g[2], tag = g[4];
     REAL g1 = R(1.0) / (R(1.0) + lambda_of(ox, oy, oz, P[4], P[5]));
-    REAL acc = R(0.0);
-    for (uint i = 0; i < order; ++i) {
-        REAL u = u0 + du * GL[i];
-        REAL cu, su;
-        sincos_2pi(u / TWO_PI_R, &cu, &su);  /* inline (sampler_lanes.cl): ~20 % faster than pocl's cos, sin here */
-        for (uint j = 0; j < order; ++j) {
-            REAL v = v0 + dv * GL[j];
-            REAL z = tag * (R(1.0) - v * v);
-            REAL st = SQRTR(CLAMPR(R(1.0) - z * z, R(0.0), R(1.0)));
-            REAL x = st * cu, y = st * su;
-            REAL hx = (x * FR[0] + y * FR[3]) + z * FR[6];
-            REAL hy = (x * FR[1] + y * FR[4]) + z * FR[7];
-            REAL hz = (x * FR[2] + y * FR[5]) + z * FR[8];
-            REAL c = (ox * hx + oy * hy) + oz * hz;
-            REAL f = c > R(0.0) ? g1 * c * D_of(hx, hy, hz, P[0], P[1]) : R(0.0);
-            REAL jac = R(2.0) * v;
-            REAL val = jac > R(0.0) ? f * jac : R(0.0);
-            acc += val * (GL[order + i] * GL[order + j] * (du * dv));
-        }
-    }
+    WEAK_RULE(REAL, SQRTR)
     out[r] = acc;
 }
+
+#if VECTOR_KERNELS
+/* VW regions per work-item from the columns cols[k n_cols + r] (k = u0, u1, v0, v1, tag; n_cols a multiple
+ * of VW): the same expressions in the lane type RV, so the same sums as weak_region_kernel's, bit for bit
+ * (tests/reference_impl/test_opencl_speed.py); work-item i writes out[VW i .. VW i + VW - 1]. */
+__kernel void weak_region_kernel_vec(const REAL ox, const REAL oy, const REAL oz, __constant REAL *FR,
+                                     __constant REAL *P, __global const REAL *cols, const uint n_cols,
+                                     const uint order, __constant REAL *GL, __global REAL *out)
+{
+    uint i = get_global_id(0);
+    if ((size_t)VW * i >= n_cols) return;
+    RV u0 = VLOAD_RV(i, cols), v0 = VLOAD_RV(i, cols + 2 * (size_t)n_cols), tag = VLOAD_RV(i, cols + 4 * (size_t)n_cols);
+    RV du = VLOAD_RV(i, cols + n_cols) - u0, dv = VLOAD_RV(i, cols + 3 * (size_t)n_cols) - v0;
+    REAL g1 = R(1.0) / (R(1.0) + lambda_of(ox, oy, oz, P[4], P[5]));
+    WEAK_RULE(RV, SQRTV)
+    VSTORE_RV(acc, i, out);
+}
+#endif

@@ -16,7 +16,8 @@
   inline sin/cos and exp/log/erfc against libm's, a few ulps per node), up to 9e-11 in regions of value
   < 1e-4 that the kink ``wo.h = 0`` crosses (the cancellation of the dot product there, rounded in a
   different order), absolute up to 4.7e-10 (on a value of 164). Through :func:`integrate_cells` they
-  take the same refinement.
+  take the same refinement. The vector kernel (``VW`` regions per work-item) equals the scalar one bit
+  for bit.
 - Compiled programs are cached across processes (pocl's kernel cache): a second process finds
   the program in the cache and compiles (writes) nothing.
 """
@@ -195,6 +196,22 @@ def test_weak_region_rule_equals_numpy(material: dict) -> None:
             assert np.all(np.isfinite(got)) == np.all(np.isfinite(ref))
             np.testing.assert_allclose(got, ref, rtol=RULE_RTOL, atol=RULE_ATOL,
                                        err_msg=f"theta_o {theta}, {domain.kind}")
+
+
+@pytest.mark.parametrize("material", [MATERIALS[0], MATERIALS[6], MATERIALS[8], MATERIALS[10]], ids=_mid)
+def test_weak_region_vector_kernel_is_the_scalar_one(material: dict) -> None:
+    """``weak_region_kernel_vec`` (``VW`` regions per work-item, a CPU device's) gives the scalar kernel's sums
+    bit for bit, on a region count that leaves a remainder for the scalar kernel."""
+    mat = parse_material(material)
+    vec, one = ob.OpenCLSampler(mat), ob.OpenCLSampler(mat, vector=False)
+    for theta in (0.0, 1.0, 1.56):
+        wo = np.array([np.sin(theta) * np.cos(0.7), np.sin(theta) * np.sin(0.7), np.cos(theta)])
+        domain = _weak_domains(wo, material)[0]
+        regions = _quarters(domain.integration_regions()[0]).reshape(-1, 5)[:-3]
+        assert len(regions) % ob.vector_width(mat.model, "float64")
+        got = vec.integrate_weak_regions(wo, domain.frame, regions, 4)
+        want = one.integrate_weak_regions(wo, domain.frame, regions, 4)
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64)), f"theta_o {theta}"
 
 
 @pytest.mark.parametrize("material", [MATERIALS[0], MATERIALS[5], MATERIALS[8]], ids=_mid)
