@@ -218,16 +218,8 @@ class ReferenceAdapter:
         ``None`` without OpenCL or float64 on the device, or where a subclass (or the instance) replaced
         :meth:`pdf`: the harness then evaluates the adapter's own :meth:`pdf`.
         """
-        if self._replaced("pdf"):
-            return None
-        cl = self._opencl()
-        if cl is None:
-            return None
-        from bsdfcheck.reference_impl.opencl_backend import device_has_fp64
-
-        if not device_has_fp64(cl.device):
-            return None
-        return cl.integrate_regions(wi, regions, order)
+        cl = None if self._replaced("pdf") else self._float64_device()
+        return None if cl is None else cl.integrate_regions(wi, regions, order)
 
     def weak_furnace_regions(self, dist: Any, wo: np.ndarray, frame: np.ndarray | None, regions: np.ndarray,
                              order: int) -> np.ndarray | None:
@@ -243,21 +235,28 @@ class ReferenceAdapter:
         from bsdfcheck.reference_impl.distributions import GGX, Beckmann, Blinn
 
         own: Any = getattr(self.bsdf, "dist", None)
-        if (own is None or dist is not own or type(dist) not in (GGX, Beckmann, Blinn) or self.backend == "numpy"
+        if (own is None or dist is not own or type(dist) not in (GGX, Beckmann, Blinn)
                 or any(name in vars(dist) for name in ("D", "G1", "Lambda"))):
             return None
         blinn = type(dist) is Blinn
         params = (dist.ex, dist.ey) if blinn else (dist.ax, dist.ay)
         if params != (self.material.ax, self.material.ay) or (blinn and type(dist._masking) is not Beckmann):
             return None
-        cl = self._opencl()
+        cl = self._float64_device()
         if cl is None or cl.precision != "float64":  # a float32 kernel's parameters are rounded to float32
+            return None
+        return cl.integrate_weak_regions(wo, frame, regions, order)
+
+    def _float64_device(self) -> OpenCLSampler | None:
+        """The OpenCL sampler whose float64 region kernels run here (:meth:`integrate_regions`,
+        :meth:`weak_furnace_regions`): ``None`` without OpenCL (``backend = numpy`` included) or without
+        float64 on its device."""
+        cl = self._opencl()
+        if cl is None:
             return None
         from bsdfcheck.reference_impl.opencl_backend import device_has_fp64
 
-        if not device_has_fp64(cl.device):
-            return None
-        return cl.integrate_weak_regions(wo, frame, regions, order)
+        return cl if device_has_fp64(cl.device) else None
 
     def _replaced(self, method: str) -> bool:
         """Whether ``method`` is not this class's own: overridden by a subclass or set on the instance.
