@@ -139,9 +139,9 @@ def main() -> None:
             print(_row(check, result["seconds"][check], GOAL_S.get(check)))
     print(f"# load {os.getloadavg()[0]:.2f}")
     if args.json:
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(result, indent=1))
-        os.replace(tmp, args.json)
+        from bsdfcheck.fileio import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":
