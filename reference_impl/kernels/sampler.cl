@@ -805,8 +805,10 @@ __kernel void weak_region_kernel_vec(const REAL ox, const REAL oy, const REAL oz
 {
     uint i = get_global_id(0);
     if ((size_t)VW * i >= n_cols) return;
-    RV u0 = VLOAD_RV(i, cols), v0 = VLOAD_RV(i, cols + 2 * (size_t)n_cols), tag = VLOAD_RV(i, cols + 4 * (size_t)n_cols);
-    RV du = VLOAD_RV(i, cols + n_cols) - u0, dv = VLOAD_RV(i, cols + 3 * (size_t)n_cols) - v0;
+    size_t m = n_cols;  /* column k starts at cols + k m */
+    RV u0 = VLOAD_RV(i, cols), du = VLOAD_RV(i, cols + m) - u0;
+    RV v0 = VLOAD_RV(i, cols + 2 * m), dv = VLOAD_RV(i, cols + 3 * m) - v0;
+    RV tag = VLOAD_RV(i, cols + 4 * m);
     REAL g1 = R(1.0) / (R(1.0) + lambda_of(ox, oy, oz, P[4], P[5]));
     WEAK_RULE(RV, SQRTV)
     VSTORE_RV(acc, i, out);
