@@ -276,11 +276,12 @@ WORKER_PRELOAD = (
 #: Modules the fork server imports as well when the run has one of these checks: ``scipy.stats``
 #: (with the ``scipy.optimize``, ``scipy.integrate`` and ``scipy.linalg`` it loads: about 0.4 s, on
 #: the path to the first task, since no worker exists before the server has imported everything) is
-#: imported by these checks only; chi2, weight, stability and diff never load it. A check missing
-#: here still runs: its worker imports what it needs on its first task.
+#: imported by these checks only (reciprocity's Sobol sequence, the binomial tests of pdf-integral and delta);
+#: chi2, weight, furnace, stability and diff never load it (their normal and chi-square tails are
+#: ``scipy.special``'s, :mod:`bsdfcheck.statistics`). A check missing here still runs: its worker imports
+#: what it needs on its first task.
 CHECK_PRELOAD: dict[str, tuple[str, ...]] = {
-    "reciprocity": ("scipy.stats",), "furnace": ("scipy.stats",), "pdf-integral": ("scipy.stats",),
-    "delta": ("scipy.stats",),
+    "reciprocity": ("scipy.stats",), "pdf-integral": ("scipy.stats",), "delta": ("scipy.stats",),
 }
 
 

@@ -107,6 +107,29 @@ def chi2_sf(statistic: float, dof: int) -> float:
     return float(special.chdtrc(dof, statistic))
 
 
+def normal_sf(z: float) -> float:
+    """Upper tail of the standard normal distribution, ``1 - Phi(z)``.
+
+    ``scipy.special.ndtr(-z)``, what ``scipy.stats.norm.sf`` computes (same values): the checks that need
+    only the normal distribution do not pay for importing ``scipy.stats`` (start-up, docs/architecture.md).
+    """
+    special = load_scipy("special")
+
+    return float(special.ndtr(-z))
+
+
+def normal_ppf(q: float) -> float:
+    """Quantile of the standard normal distribution, ``Phi^-1(q)``: ``scipy.special.ndtri`` (``norm.ppf``)."""
+    special = load_scipy("special")
+
+    return float(special.ndtri(q))
+
+
+def normal_isf(q: float) -> float:
+    """Upper-tail quantile of the standard normal distribution, ``-Phi^-1(q)`` (``scipy.stats.norm.isf``)."""
+    return -normal_ppf(q)
+
+
 def min_detectable_effect(n_samples: int, dof: int, alpha: float, power: float = 0.8) -> float:
     """Smallest Cohen's ``w`` detected with probability ``power`` at ``n_samples`` and ``alpha``.
 

@@ -48,7 +48,7 @@ from ..domain import Domain
 from ..integration import integrate_cells
 from ..lobe_domain import lobe_alphas, lobe_domain, mirror_frame
 from ..results import CheckResult, FurnaceDetails, Status
-from ..scipy_modules import load_scipy
+from ..statistics import normal_isf, normal_ppf, normal_sf
 from .base import CheckContext
 from .common import check_domain, chunk_sizes, overlapped, rows_of, run_batches
 from .transmission import adjoint, both_sides, describe_transport, energy_scale, ior
@@ -370,17 +370,15 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
                 f"weak white furnace of {weak['model']}: deviation {worst['deviation']:+.4f} at theta_o "
                 f"{worst['theta_o']:.2f} rad, phi_o {worst['phi_o']:.2f} beyond tolerance {worst['tolerance']:.4f}"
             )
-    stats = load_scipy("stats")  # imported where used (start-up, docs/architecture.md)
-
     if quad - quad_err > bound + 1e-3:
         hard.append(f"quadrature albedo {quad:.5f} (+- {quad_err:.1e}) exceeds {bound:.4g}: energy gain")
     if se > 0:
         z = (mean - bound) / se
-        p_value = float(stats.norm.sf(z))
+        p_value = normal_sf(z)
     else:
         z = 0.0
         p_value = 1.0 if mean <= bound else 0.0
-    z_alpha = float(stats.norm.isf(ctx.alpha))
+    z_alpha = normal_isf(ctx.alpha)
     upper = mean + z_alpha * se
     passed = not hard and p_value > ctx.alpha
     if hard:
@@ -401,7 +399,7 @@ def run_furnace(ctx: CheckContext) -> CheckResult:
         runtime_s=time.perf_counter() - t0,
         reason=reason,
         detectable={
-            "smallest_energy_excess": float((z_alpha + stats.norm.ppf(POWER)) * se),
+            "smallest_energy_excess": float((z_alpha + normal_ppf(POWER)) * se),
             "power": POWER,
             "samples": n,
         },

@@ -22,7 +22,7 @@ import numpy as np
 from ..domain import sphere_domain
 from ..integration import integrate_cells
 from ..results import CheckResult, PdfIntegralDetails, Status
-from ..scipy_modules import load_scipy
+from ..statistics import normal_isf, normal_ppf
 from .base import CheckContext
 from .common import (
     alternative_domain,
@@ -71,10 +71,8 @@ def smallest_mass_error(n: int, p: float, integration_error: float, alpha: float
 
     Normal approximation of the binomial: ``delta = err + (z_{1-alpha/2} + z_power) sqrt(p (1-p) / N)``.
     """
-    stats = load_scipy("stats")  # imported where used (start-up, docs/architecture.md)
-
     p = min(max(p, 1.0 / n), 1.0 - 1.0 / n) if n > 1 else 0.5
-    z = stats.norm.isf(alpha / 2.0) + stats.norm.ppf(power)
+    z = normal_isf(alpha / 2.0) + normal_ppf(power)
     return float(integration_error + z * np.sqrt(p * (1.0 - p) / n))
 
 

@@ -14,7 +14,16 @@ from bsdfcheck.domain import sphere_domain
 from bsdfcheck.integration import integrate_cells
 from bsdfcheck.reference_impl.bsdf import ConductorBSDF
 from bsdfcheck.results import IncidentDirection
-from bsdfcheck.statistics import chi2_sf, min_detectable_effect, pearson, pool_cells, sidak
+from bsdfcheck.statistics import (
+    chi2_sf,
+    min_detectable_effect,
+    normal_isf,
+    normal_ppf,
+    normal_sf,
+    pearson,
+    pool_cells,
+    sidak,
+)
 from tests.materials import MATERIALS
 
 
@@ -272,6 +281,18 @@ def test_chi2_sf_is_scipy_stats_chi2_sf(dof):
 
     for x in (-1.0, 0.0, 1e-300, 0.5, float(dof), 3.0 * dof + 10.0, 1e7, float("inf")):
         assert chi2_sf(x, dof) == float(stats.chi2.sf(x, dof))
+
+
+def test_normal_tails_are_scipy_stats_norms():
+    # scipy.special.ndtr / ndtri are what scipy.stats.norm.sf / ppf / isf compute: the same values, bitwise,
+    # including the infinities at the ends (furnace's p-value and pdf-integral's detectable mass error)
+    from scipy import stats
+
+    for z in (-40.0, -8.5, -1.0, -1e-300, 0.0, 0.3, 2.326, 9.0, 40.0, float("inf"), -float("inf")):
+        assert normal_sf(z) == float(stats.norm.sf(z))
+    for q in (0.0, 1e-300, 1e-12, 0.005, 0.2, 0.5, 0.8, 1.0 - 1e-12, 1.0):
+        assert normal_ppf(q) == float(stats.norm.ppf(q))
+        assert normal_isf(q) == float(stats.norm.isf(q))
 
 
 def test_min_detectable_effect_solves_the_power_equation():
