@@ -1,6 +1,7 @@
 """Goodness-of-fit statistics: pooling, Pearson and G tests, Sidak correction, power.
 
-Definitions follow docs/math.md section 5; distributions come from ``scipy.stats``.
+Definitions follow docs/math.md section 5; the chi-square and normal tails are ``scipy.special``'s ufuncs,
+the ones ``scipy.stats``'s distributions call (the same values, without importing ``scipy.stats``).
 """
 
 from __future__ import annotations
