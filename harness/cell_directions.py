@@ -17,6 +17,11 @@ every process, and differs from the numpy path's in its last digits only
 
 Domains the kernel serves: any whose ``direction`` is :class:`~bsdfcheck.domain.Domain`'s (the sphere
 grid and the lobe-adapted grids, rotated or not); others (the slope chart) take numpy.
+
+The same kernel file makes reciprocity's stratified directions from its Sobol points
+(:class:`StratifiedDirections`, the numpy code of ``checks.reciprocity._directions_into`` in one pass; option
+``reciprocity_directions``): the same operations, rounded alike, but OpenCL's ``exp`` and fdlibm's ``cos`` and
+``sin``, so within a few ulps of numpy's (``z`` exactly where ``cos theta`` is the uniform coordinate).
 """
 
 from __future__ import annotations
@@ -229,4 +234,80 @@ class CellDirections:
         for buf, a in ((d_cell, cell), (d_wo, wo)):
             mapped, _ev = cl.enqueue_map_buffer(self._queue, buf, cl.map_flags.READ, 0, a.shape, a.dtype)
             mapped.base.release(self._queue)
+        self._queue.finish()
+
+
+def stratified_backend(n: int, mode: str = "auto", device: int | None = None) -> str:
+    """``opencl`` or ``numpy``: how :class:`StratifiedDirections` makes the directions of a reciprocity check
+    of ``n`` pairs under option ``reciprocity_directions = mode`` (``auto``: the kernel from
+    :data:`KERNEL_MIN_SAMPLES` on, from the pair count alone as for the furnace; ``opencl``: wherever it can
+    run). Without a float64 CPU device, ``numpy``."""
+    from .binning import binning_device, opencl_binning_available
+
+    if mode == "numpy" or (mode == "auto" and n < KERNEL_MIN_SAMPLES):
+        return "numpy"
+    device = binning_device() if device is None else device
+    return "opencl" if device is not None and opencl_binning_available(device) else "numpy"
+
+
+class StratifiedDirections:
+    """Reciprocity's stratified directions from rows of Sobol points, in the OpenCL kernel.
+
+    ``StratifiedDirections(min_cos)(rows, (c, p, y), flip, out)`` writes, for each row ``s`` of ``rows``
+    (a C-ordered ``(m, d)`` array), ``spherical(cos_from(s[c], s[y]), 2 pi s[p])`` with its ``z`` times the
+    hemisphere sign of ``s[flip]`` (``None``: none) into ``out`` (``(m, 3)``, C-ordered): ``cos_from`` is
+    ``max(x, min_cos)`` where ``s[y] < 1/2`` and ``exp(log(min_cos) (1 - x))`` elsewhere
+    (``checks.reciprocity._cos_from``). The kernel's ``exp``, ``cos`` and ``sin`` are not libm's, so the
+    directions are within a few ulps of the numpy path's (tests/checks/test_cell_directions.py).
+    :attr:`backend` is ``opencl``, or ``numpy`` where the device's compiler refused the kernel: the caller
+    then takes its numpy path.
+
+    Parameters
+    ----------
+    min_cos : float
+        The smallest ``cos theta`` of the log-uniform half.
+    device : int or None
+        OpenCL device index (``None``: the CPU device of :func:`bsdfcheck.binning.binning_device`).
+    """
+
+    def __init__(self, min_cos: float, device: int | None = None):
+        from .binning import binning_device
+        from .reference_impl.opencl_backend import _context
+        from .reference_impl.program_cache import KernelBuildError
+
+        self.backend = "numpy"
+        device = binning_device() if device is None else device
+        try:
+            prog = _program(device)
+        except KernelBuildError:  # the device's compiler refused the kernel file: numpy
+            return
+        cl, self._ctx, self._queue = _context(device)
+        self._cl = cl
+        self._kernel = cl.Kernel(prog, "stratified_directions_kernel")
+        self._kernel_vec = cl.Kernel(prog, "stratified_directions_kernel_vec")
+        # the constants as numpy computes them (the same doubles as the numpy path's)
+        self._consts = [np.float64(min_cos), np.float64(np.log(min_cos)), np.float64(2 * np.pi)]
+        self.backend = "opencl"
+
+    def __call__(self, rows: np.ndarray, cols: tuple[int, int, int], flip: int | None, out: np.ndarray) -> None:
+        """The directions of ``rows`` into ``out`` (both C-ordered; ``out`` has ``len(rows)`` rows)."""
+        m = len(rows)
+        if m == 0:
+            return
+        cl = self._cl
+        mf = cl.mem_flags
+        d_s = cl.Buffer(self._ctx, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=rows)
+        d_out = cl.Buffer(self._ctx, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=out)
+        c, p, y = cols
+        args = [d_s, np.uint32(rows.shape[1]), np.uint32(c), np.uint32(p), np.uint32(y),
+                np.int32(-1 if flip is None else flip), *self._consts, d_out]
+        n_vec = m // VW
+        if n_vec:
+            self._kernel_vec(self._queue, (-(-n_vec // LOCAL_SIZE) * LOCAL_SIZE,), (LOCAL_SIZE,), *args,
+                             np.uint32(n_vec))
+        if m > VW * n_vec:  # the rows left, one per work-item
+            self._kernel(self._queue, (VW,), (1,), *args, np.uint32(m), np.uint32(VW * n_vec))
+        # USE_HOST_PTR: mapping the output (then unmapping it) makes the kernel's writes visible in the array.
+        mapped, _ev = cl.enqueue_map_buffer(self._queue, d_out, cl.map_flags.READ, 0, out.shape, out.dtype)
+        mapped.base.release(self._queue)
         self._queue.finish()

@@ -273,6 +273,10 @@ CHECK_OPTIONS: dict[str, CheckOption] = {
     "reciprocity_floor": CheckOption("number", "`2^-23` (float32 epsilon)", "reciprocity",
                                      "absolute floor per pair, relative to the larger specular peak of its two "
                                      "directions (docs/checks.md)", 0.0, 1.0, low_inclusive=True),
+    "reciprocity_directions": CheckOption("choice", '`"auto"`', "reciprocity", "how reciprocity makes its "
+                                          "stratified directions from the Sobol points: `opencl` (one kernel pass, "
+                                          "within a few ulps of numpy's), `numpy`, or `auto` (the kernel from 2^19 "
+                                          "pairs on)", choices=("auto", "opencl", "numpy")),
     "weak_furnace": CheckOption("bool", "on for `reference` and adapters exposing a distribution", "furnace",
                                 "the weak white furnace test; `true` also for other adapters of a reference model, "
                                 "`false` turns it off"),

@@ -125,6 +125,17 @@ def _directions_into(targets: list[Target], points: tuple[np.ndarray, np.ndarray
             progress(len(b))
 
 
+def _directions_kernel(mode: str, n: int) -> Any:
+    """The OpenCL kernel of :func:`_directions_into` for a check of ``n`` pairs under option
+    ``reciprocity_directions = mode`` (:func:`bsdfcheck.cell_directions.stratified_backend`), or ``None``: numpy."""
+    from ..cell_directions import StratifiedDirections, stratified_backend
+
+    if stratified_backend(n, mode) != "opencl":
+        return None
+    kernel = StratifiedDirections(MIN_COS)
+    return kernel if kernel.backend == "opencl" else None
+
+
 class PairSource:
     """The reciprocity pairs, block after block: half direction x direction and half from the adapter's sampler.
 
@@ -159,6 +170,9 @@ class PairSource:
         self.upper = not sides and bool(ctx.wi_vector[2] > 0.0)
         self.sizes = chunk_sizes(self.n_a, CHUNK) + chunk_sizes(n_b, CHUNK)
         self._drawn = 0
+        # The directions: numpy (_directions_into), or its OpenCL kernel (option reciprocity_directions;
+        # bsdfcheck.cell_directions.StratifiedDirections), decided from the pair count alone.
+        self.kernel = _directions_kernel(str(ctx.options.get("reciprocity_directions", "auto")).lower(), n)
 
     def draw(self, m: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The next block of ``m`` Sobol rows: ``(wi', wo', None)`` in the direction x direction half, else
@@ -168,17 +182,27 @@ class PairSource:
         wi = np.empty((m, 3))
         if lo < self.n_a:  # (the sizes split at n_a: a block is in one half)
             wo = np.empty((m, 3))
-            _directions_into([(wi, (0, 1, 4), self.side_i), (wo, (2, 3, 5), 7 if self.trans else self.side_i)],
+            self._directions([(wi, (0, 1, 4), self.side_i), (wo, (2, 3, 5), 7 if self.trans else self.side_i)],
                              points, 0)
             return wi, wo, None
         k = min(max(self.n_wi - (lo - self.n_a), 0), m)
         wi[:k] = self.ctx.wi_vector
-        _directions_into([(wi[k:], (0, 1, 4), self.side_i)], points, k)
+        self._directions([(wi[k:], (0, 1, 4), self.side_i)], points, k)
         rows = _row_block(points, 0, m)
         u = np.empty((m, len(self.u_cols)))  # a C-ordered copy of the columns, as before
         for j, col in enumerate(self.u_cols):
             u[:, j] = rows[:, col]
         return wi, None, u
+
+    def _directions(self, targets: list[Target], points: tuple[np.ndarray, np.ndarray], lo: int) -> None:
+        """:func:`_directions_into` of the targets, in the kernel where :attr:`kernel` is set (its rows of the
+        points as one C-ordered block)."""
+        if self.kernel is None:
+            _directions_into(targets, points, lo)
+            return
+        rows = np.ascontiguousarray(_row_block(points, lo, lo + len(targets[0][0])))
+        for out, cols, flip in targets:
+            self.kernel(rows, cols, flip, out)
 
     def _random(self, m: int) -> np.ndarray:
         with warnings.catch_warnings():

@@ -10,6 +10,9 @@
  * the direction (s cos phi, s sin phi, z) (docs/math.md 1), rotated by the domain's frame where it has
  * one.  cos and sin are fdlibm's polynomials (SINCOS_PHI), not libm's: the directions agree with the numpy
  * path to about an ulp (1 eps measured, 1.25 eps rotated), the cells exactly (docs/checks.md, furnace).
+ *
+ * stratified_directions_kernel(_vec): reciprocity's stratified directions (harness/checks/reciprocity.py
+ * ``_directions_into``, bsdfcheck.cell_directions.StratifiedDirections) from rows of its Sobol points.
  */
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 /* No fused multiply-adds: phi, z and 1 - z z must round as numpy's separate operations. */
@@ -171,4 +174,61 @@ __kernel void cell_directions_kernel_vec(__global const double *x, __global cons
     vstore16((double16)(v0.s0, v1.s0, v2.s0, v0.s1, v1.s1, v2.s1, v0.s2, v1.s2, v2.s2, v0.s3, v1.s3, v2.s3,
                         v0.s4, v1.s4, v2.s4, v0.s5), 0, wo + 24 * (size_t)g);
     vstore8((double8)(v1.s5, v2.s5, v0.s6, v1.s6, v2.s6, v0.s7, v1.s7, v2.s7), 0, wo + 24 * (size_t)g + 16);
+}
+
+/* Reciprocity's stratified directions (docs/checks.md, reciprocity), from the rows of a block of Sobol points
+ * s (row-major, d columns; columns cc, cp, cy and, where flip >= 0, flip): per row, with x = s[cc],
+ *   cos theta = max(x, min_cos) where s[cy] < 1/2, else exp(log_min (1 - x)) (log-uniform in
+ *   [min_cos, 1]); sin theta = sqrt(clamp(1 - cos^2, 0, 1)); phi = two_pi s[cp];
+ *   out = (sin cos phi, sin sin phi, cos theta), z times -1 where s[flip] < 1/2 (a hemisphere sign).
+ * Every step rounds as numpy's separate operations (FP_CONTRACT OFF), but exp is OpenCL's and cos, sin are
+ * fdlibm's polynomials (SINCOS_PHI): within a few ulps of the numpy path, z exactly where s[cy] < 1/2.
+ * log_min = log(min_cos) and two_pi come from the host (numpy's doubles).  The scalar kernel: rows first .. n - 1,
+ * one per work-item (the rows the vector kernel leaves). */
+#define STRAT_ARGS __global const double *s, const uint d, const uint cc, const uint cp, const uint cy, \
+    const int flip, const double min_cos, const double log_min, const double two_pi, __global double *out
+#define STRATIFIED(T, x, p, y, f, v0, v1, v2) do { \
+    T lu_ = exp(log_min * (1.0 - (x))); \
+    T c_ = (y) < 0.5 ? fmax((x), min_cos) : lu_; \
+    T t_ = 1.0 - c_ * c_; \
+    T st_ = sqrt(t_ < 0.0 ? (T)0.0 : (t_ > 1.0 ? (T)1.0 : t_)); \
+    T sp_, cp_; \
+    SINCOS_PHI(T, two_pi * (p), sp_, cp_); \
+    v0 = st_ * cp_; \
+    v1 = st_ * sp_; \
+    v2 = flip >= 0 ? ((f) < 0.5 ? -c_ : c_) : c_; \
+} while (0)
+
+__kernel void stratified_directions_kernel(STRAT_ARGS, const uint n, const uint first)
+{
+    uint i = first + get_global_id(0);
+    if (i >= n)
+        return;
+    size_t r = (size_t)i * d;
+    double f = flip >= 0 ? s[r + (uint)flip] : 0.0;
+    double v0, v1, v2;
+    STRATIFIED(double, s[r + cc], s[r + cp], s[r + cy], f, v0, v1, v2);
+    out[3 * (size_t)i] = v0;
+    out[3 * (size_t)i + 1] = v1;
+    out[3 * (size_t)i + 2] = v2;
+}
+
+/* A column of 8 consecutive rows (stride d) as a double8. */
+#define COLUMN8(b, c) (double8)(s[(b) + (c)], s[(b) + d + (c)], s[(b) + 2 * d + (c)], s[(b) + 3 * d + (c)], \
+    s[(b) + 4 * d + (c)], s[(b) + 5 * d + (c)], s[(b) + 6 * d + (c)], s[(b) + 7 * d + (c)])
+
+/* VW = 8 rows per work-item in double8 lanes, n_vec work-items, rows 0 .. 8 n_vec - 1 (the scalar kernel's
+ * arithmetic lane by lane). */
+__kernel void stratified_directions_kernel_vec(STRAT_ARGS, const uint n_vec)
+{
+    uint g = get_global_id(0);
+    if (g >= n_vec)
+        return;
+    size_t b = (size_t)VW * g * d;
+    double8 f = flip >= 0 ? COLUMN8(b, (uint)flip) : (double8)0.0;
+    double8 v0, v1, v2;
+    STRATIFIED(double8, COLUMN8(b, cc), COLUMN8(b, cp), COLUMN8(b, cy), f, v0, v1, v2);
+    vstore16((double16)(v0.s0, v1.s0, v2.s0, v0.s1, v1.s1, v2.s1, v0.s2, v1.s2, v2.s2, v0.s3, v1.s3, v2.s3,
+                        v0.s4, v1.s4, v2.s4, v0.s5), 0, out + 24 * (size_t)g);
+    vstore8((double8)(v1.s5, v2.s5, v0.s6, v1.s6, v2.s6, v0.s7, v1.s7, v2.s7), 0, out + 24 * (size_t)g + 16);
 }

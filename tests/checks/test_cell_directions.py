@@ -148,3 +148,86 @@ def test_a_device_that_refuses_the_kernel_gets_numpys_directions(monkeypatch: py
     fallback(x.copy(), r, c, wo)
     numpy_directions(table, x.copy(), r, c_np, wo_np)
     assert np.array_equal(c, c_np) and np.array_equal(wo, wo_np)
+
+
+def _sobol_like_rows(m: int, d: int, rng: np.random.Generator) -> np.ndarray:
+    """Uniform rows with the edges in front: x = 0 and the largest double below 1, the hemisphere and
+    uniform/log-uniform switches exactly at 1/2 and one ulp below, phi's 0."""
+    s = rng.random((m, d))
+    edges = np.array([0.0, np.nextafter(1.0, 0.0), 0.5, np.nextafter(0.5, 0.0)])
+    for j in range(min(m, 16)):
+        s[j] = edges[(j + np.arange(d)) % len(edges)]
+    return s
+
+
+@pytest.mark.parametrize("m", [0, 1, 7, 8, 9, 4099, 65_536])
+@pytest.mark.parametrize("target", [((0, 1, 4), None), ((2, 3, 5), 7), ((0, 1, 4), 6)],
+                         ids=["one-sided", "flip", "flip-wi"])
+def test_the_stratified_kernel_gives_reciprocitys_directions_within_a_few_ulps(m: int, target) -> None:
+    """reciprocity's directions (checks.reciprocity._directions_into) from the kernel: z exactly where cos theta
+    is the uniform coordinate, within 2 ulps of numpy's where it is exp's (OpenCL's exp against libm's, each
+    within an ulp), x and y within 4 eps plus what sin theta = sqrt(1 - cos^2) makes of z's difference; the
+    hemisphere signs the same; the rows read, not written."""
+    from bsdfcheck.cell_directions import StratifiedDirections
+    from bsdfcheck.checks.reciprocity import MIN_COS, _directions_into
+
+    cols, flip = target
+    s = _sobol_like_rows(m, 8, np.random.default_rng(m + 3))
+    s_in = s.copy()
+    kernel = StratifiedDirections(MIN_COS)
+    assert kernel.backend == "opencl"
+    expected, got = np.empty((m, 3)), np.full((m, 3), np.nan)
+    _directions_into([(expected, cols, flip)], (s[:0], s), 0)
+    kernel(s, cols, flip, got)
+    assert np.array_equal(s, s_in)
+    eps = np.finfo(np.float64).eps
+    uniform = s[:, cols[2]] < 0.5
+    assert np.array_equal(got[uniform, 2], expected[uniform, 2])
+    dz = np.abs(got[:, 2] - expected[:, 2])
+    assert np.all(dz <= 2 * eps * np.abs(expected[:, 2]))
+    assert np.array_equal(np.signbit(got[:, 2]), np.signbit(expected[:, 2]))
+    sin_t = np.hypot(expected[:, 0], expected[:, 1])
+    with np.errstate(divide="ignore"):
+        spread = np.where(sin_t > 0.0, dz * np.abs(expected[:, 2]) / sin_t, 0.0)
+    assert np.all(np.abs(got[:, :2] - expected[:, :2]) <= (4 * eps + spread)[:, None])
+
+
+def test_reciprocity_gives_the_same_result_along_both_direction_paths_and_auto_decides_from_the_pairs() -> None:
+    from bsdfcheck.cell_directions import stratified_backend
+    from bsdfcheck.checks import reciprocity
+
+    big = cell_directions.KERNEL_MIN_SAMPLES
+    assert stratified_backend(big - 1, "auto") == "numpy" and stratified_backend(big, "auto") == "opencl"
+    assert stratified_backend(10, "opencl") == "opencl" and stratified_backend(10**9, "numpy") == "numpy"
+    mat = {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1}
+    adapter = load_adapter("reference", mat)
+    results = {}
+    for mode in ("numpy", "opencl"):
+        ctx = CheckContext(adapter, "reference", mat, "", IncidentDirection(60.0, 20.0), 200_000, 5, 0.01,
+                           {"reciprocity_directions": mode})
+        assert (reciprocity.PairSource(ctx, ctx.samples, ctx.seed).kernel is None) == (mode == "numpy")
+        results[mode] = REGISTRY["reciprocity"].fn(ctx).to_dict()
+    a, b = results["numpy"]["details"], results["opencl"]["details"]
+    assert results["numpy"]["status"] == results["opencl"]["status"] == "passed"
+    for key in ("pairs", "violators", "non_finite_pairs", "floored_pairs", "slack_pairs", "precision"):
+        assert a[key] == b[key], key
+    assert b["max_relative_error_unfloored"] == pytest.approx(a["max_relative_error_unfloored"], abs=1e-13)
+    ctx = CheckContext(adapter, "reference", mat, "", IncidentDirection(60.0, 20.0), big, 5, 0.01, {})
+    assert reciprocity.PairSource(ctx, big, 5).kernel is not None  # auto at 2^19 pairs: the kernel
+
+
+def test_a_device_that_refuses_the_kernel_gets_numpys_stratified_directions(monkeypatch: pytest.MonkeyPatch) -> None:
+    from bsdfcheck.checks import reciprocity
+    from bsdfcheck.reference_impl import opencl_backend, program_cache
+    from bsdfcheck.reference_impl.program_cache import KernelBuildError
+
+    def refuse(cl, ctx, device, source, options):
+        raise KernelBuildError("the OpenCL compiler of device 'x' refused the kernels: planted")
+
+    monkeypatch.setattr(opencl_backend, "_file_programs", {})
+    monkeypatch.setattr(program_cache, "build_program", refuse)
+    mat = {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.1}
+    ctx = CheckContext(load_adapter("reference", mat), "reference", mat, "", IncidentDirection(30.0, 0.0), 4000, 2,
+                       0.01, {"reciprocity_directions": "opencl"})
+    assert reciprocity.PairSource(ctx, 4000, 2).kernel is None
+    assert REGISTRY["reciprocity"].fn(ctx).passed

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bsdfcheck import binning
 from bsdfcheck.cell_directions import GuideSearch
 from bsdfcheck.checks.common import finite_rows, row_norms
 
@@ -189,12 +190,22 @@ def test_stratified_pairs_in_blocks_are_the_whole_column_form_bit_for_bit(kind: 
     if kind == "two-sided":
         adapter = _TwoSided(adapter)
     for n, wi in ((300007, (45, 30)), (3, (80, 120)), (6000, (0, 0))):
-        ctx = CheckContext(adapter, "reference", material, "", IncidentDirection(*wi), n, 1, 0.01, {})
+        ctx = CheckContext(adapter, "reference", material, "", IncidentDirection(*wi), n, 1, 0.01,
+                           {"reciprocity_directions": "numpy"})
         expected = _plain_stratified_pairs(ctx, n, 7)
         for block in (1000, reciprocity.BLOCK):
             monkeypatch.setattr(reciprocity, "BLOCK", block)
             got = reciprocity.stratified_pairs(ctx, n, 7)
             assert all(_bits_equal(g, e) for g, e in zip(got, expected, strict=True))
+        # the directions' kernel (reciprocity_directions = opencl): the same pairs to a few ulps
+        if binning.opencl_binning_available():
+            ctx = CheckContext(adapter, "reference", material, "", IncidentDirection(*wi), n, 1, 0.01,
+                               {"reciprocity_directions": "opencl"})
+            got = reciprocity.stratified_pairs(ctx, n, 7)
+            assert reciprocity.PairSource(ctx, n, 7).kernel is not None
+            for g, e in zip(got, expected, strict=True):
+                assert g.shape == e.shape and np.all(np.sign(g[:, 2]) == np.sign(e[:, 2]))
+                assert np.max(np.abs(g - e), initial=0.0) <= 1e-12
 
 
 @pytest.mark.parametrize("d,n", [(6, 300007), (8, 6000), (6, 2), (6, 1), (8, 0)])
