@@ -287,3 +287,43 @@ def test_stability_repeat_rows_is_numpy_repeat():
         want = np.repeat(np.array(rows).reshape(-1, 3), counts, axis=0)
         assert got.flags.c_contiguous and got.shape == want.shape and np.array_equal(got, want)
     assert _repeat_rows([], []).shape == (0, 3)
+
+
+@pytest.mark.parametrize("case", ["blinn", "float32", "mismatched-pdf", "nan-at-grazing", "missing-cosine"])
+def test_weight_in_blocks_of_rows_gives_the_whole_batch_result(case: str, monkeypatch) -> None:
+    """weight's errors and counts block by block (weight.BLOCK rows) are those of whole batches: the same counts,
+    maxima, floors and worst sample (the first of the largest score), for live samples gathered by index (Blinn,
+    whose samples below the horizon fail), a float32 adapter (pdf slack), and planted bugs that violate."""
+    from bsdfcheck.adapters.loader import load_adapter
+    from bsdfcheck.adapters.protocol import CheckedAdapter
+    from bsdfcheck.checks import REGISTRY, CheckContext, weight
+    from bsdfcheck.results import IncidentDirection
+    from tests import planted_bugs
+    from tests.float32_adapters import Float32Reference
+
+    ggx = {"model": "ggx", "alpha_u": 0.3, "alpha_v": 0.1}
+    if case == "blinn":
+        material = {"model": "blinn", "exponent_u": 10.0, "exponent_v": 100.0}
+        adapter = load_adapter("reference", material)
+    else:
+        material = ggx
+        inner = {"float32": Float32Reference, "mismatched-pdf": planted_bugs.MismatchedPdf,
+                 "nan-at-grazing": planted_bugs.NaNAtGrazing, "missing-cosine": planted_bugs.MissingCosineWeight}[case]
+        adapter = CheckedAdapter(inner(material), case)
+
+    def run(block: int) -> dict:
+        monkeypatch.setattr(weight, "BLOCK", block)
+        theta = 89.95 if case == "nan-at-grazing" else 80.0  # cos theta_i 8.7e-4: its eval is NaN
+        ctx = CheckContext(adapter, "test", material, "", IncidentDirection(theta, 30.0), 300_007, 3, 0.01, {})
+        out = REGISTRY["weight"].fn(ctx).to_dict()
+        out.pop("runtime_s")
+        return out
+
+    whole = run(1 << 30)
+    assert whole["details"]["checked_samples"] > 0
+    if case in ("mismatched-pdf", "missing-cosine", "nan-at-grazing"):
+        assert whole["status"] == "failed" and whole["details"]["violators"] > 0
+    if case == "nan-at-grazing":
+        assert whole["details"]["counts"]["non_finite"] > 0
+    for block in (1000, 4096, weight.BLOCK):
+        assert run(block) == whole
