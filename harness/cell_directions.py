@@ -144,17 +144,44 @@ def _program(device: int | None):
     return file_program("cell_directions.cl", device)
 
 
-def backend_for(domain: Any, n: int, mode: str = "auto", device: int | None = None) -> str:
-    """``opencl`` or ``numpy``: how :class:`CellDirections` makes ``n`` rows' directions on ``domain``
-    under option ``furnace_directions = mode`` (``auto``: the kernel from :data:`KERNEL_MIN_SAMPLES` on;
-    ``opencl``: wherever it can run). Without a float64 CPU device, or for a domain the kernel does not
-    serve, ``numpy``."""
+def kernel_backend(n: int, mode: str = "auto", device: int | None = None) -> str:
+    """``opencl`` or ``numpy``: whether this file's kernels make the directions of a check of ``n`` samples
+    (or pairs) under its option ``mode`` (``furnace_directions``, ``reciprocity_directions``): ``auto``, the
+    kernel from :data:`KERNEL_MIN_SAMPLES` on (decided from the count alone, so every process of a run takes
+    the same path); ``opencl``, wherever it can run; ``numpy``. Without a float64 CPU device, ``numpy``."""
     from .binning import binning_device, opencl_binning_available
 
-    if mode == "numpy" or (mode == "auto" and n < KERNEL_MIN_SAMPLES) or not kernel_serves(domain):
+    if mode == "numpy" or (mode == "auto" and n < KERNEL_MIN_SAMPLES):
         return "numpy"
     device = binning_device() if device is None else device
     return "opencl" if device is not None and opencl_binning_available(device) else "numpy"
+
+
+def backend_for(domain: Any, n: int, mode: str = "auto", device: int | None = None) -> str:
+    """``opencl`` or ``numpy``: how :class:`CellDirections` makes ``n`` rows' directions on ``domain``
+    under option ``furnace_directions = mode``: :func:`kernel_backend`'s answer, and ``numpy`` for a domain
+    the kernel does not serve."""
+    return kernel_backend(n, mode, device) if kernel_serves(domain) else "numpy"
+
+
+def _launch_rows(kernels: tuple[Any, Any], queue: Any, args: list[Any], m: int,
+                 outputs: list[tuple[Any, np.ndarray]]) -> None:
+    """Run a kernel pair of this file over ``m`` rows: the ``_vec`` kernel (``kernels[1]``, :data:`VW` rows per
+    work-item) over the whole vectors, with ``args`` and the work-item count, the scalar one (``kernels[0]``)
+    over the rows left, with ``args``, ``m`` and its first row; then map each ``(buffer, array)`` of
+    ``outputs`` (``USE_HOST_PTR`` buffers) and unmap it, which makes the kernels' writes visible in the arrays."""
+    import pyopencl as cl
+
+    kernel, kernel_vec = kernels
+    n_vec = m // VW
+    if n_vec:
+        kernel_vec(queue, (-(-n_vec // LOCAL_SIZE) * LOCAL_SIZE,), (LOCAL_SIZE,), *args, np.uint32(n_vec))
+    if m > VW * n_vec:  # the rows left, one per work-item
+        kernel(queue, (VW,), (1,), *args, np.uint32(m), np.uint32(VW * n_vec))
+    for buf, a in outputs:
+        mapped, _ev = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, a.shape, a.dtype)
+        mapped.base.release(queue)
+    queue.finish()
 
 
 class CellDirections:
@@ -223,31 +250,8 @@ class CellDirections:
 
         d_x, d_r = host(x, mf.READ_ONLY), host(r, mf.READ_ONLY)
         d_cell, d_wo = host(cell, mf.WRITE_ONLY), host(wo, mf.WRITE_ONLY)
-        n_vec = m // VW
-        if n_vec:
-            self._kernel_vec(self._queue, (-(-n_vec // LOCAL_SIZE) * LOCAL_SIZE,), (LOCAL_SIZE,), d_x, d_r,
-                             *self._args, d_cell, d_wo, np.uint32(n_vec))
-        if m > VW * n_vec:  # the rows left, one per work-item
-            self._kernel(self._queue, (VW,), (1,), d_x, d_r, *self._args, d_cell, d_wo, np.uint32(m),
-                         np.uint32(VW * n_vec))
-        # USE_HOST_PTR: mapping the outputs (then unmapping them) makes the kernel's writes visible in the arrays.
-        for buf, a in ((d_cell, cell), (d_wo, wo)):
-            mapped, _ev = cl.enqueue_map_buffer(self._queue, buf, cl.map_flags.READ, 0, a.shape, a.dtype)
-            mapped.base.release(self._queue)
-        self._queue.finish()
-
-
-def stratified_backend(n: int, mode: str = "auto", device: int | None = None) -> str:
-    """``opencl`` or ``numpy``: how :class:`StratifiedDirections` makes the directions of a reciprocity check
-    of ``n`` pairs under option ``reciprocity_directions = mode`` (``auto``: the kernel from
-    :data:`KERNEL_MIN_SAMPLES` on, from the pair count alone as for the furnace; ``opencl``: wherever it can
-    run). Without a float64 CPU device, ``numpy``."""
-    from .binning import binning_device, opencl_binning_available
-
-    if mode == "numpy" or (mode == "auto" and n < KERNEL_MIN_SAMPLES):
-        return "numpy"
-    device = binning_device() if device is None else device
-    return "opencl" if device is not None and opencl_binning_available(device) else "numpy"
+        _launch_rows((self._kernel, self._kernel_vec), self._queue, [d_x, d_r, *self._args, d_cell, d_wo], m,
+                     [(d_cell, cell), (d_wo, wo)])
 
 
 class StratifiedDirections:
@@ -301,13 +305,4 @@ class StratifiedDirections:
         c, p, y = cols
         args = [d_s, np.uint32(rows.shape[1]), np.uint32(c), np.uint32(p), np.uint32(y),
                 np.int32(-1 if flip is None else flip), *self._consts, d_out]
-        n_vec = m // VW
-        if n_vec:
-            self._kernel_vec(self._queue, (-(-n_vec // LOCAL_SIZE) * LOCAL_SIZE,), (LOCAL_SIZE,), *args,
-                             np.uint32(n_vec))
-        if m > VW * n_vec:  # the rows left, one per work-item
-            self._kernel(self._queue, (VW,), (1,), *args, np.uint32(m), np.uint32(VW * n_vec))
-        # USE_HOST_PTR: mapping the output (then unmapping it) makes the kernel's writes visible in the array.
-        mapped, _ev = cl.enqueue_map_buffer(self._queue, d_out, cl.map_flags.READ, 0, out.shape, out.dtype)
-        mapped.base.release(self._queue)
-        self._queue.finish()
+        _launch_rows((self._kernel, self._kernel_vec), self._queue, args, m, [(d_out, out)])

@@ -127,10 +127,10 @@ def _directions_into(targets: list[Target], points: tuple[np.ndarray, np.ndarray
 
 def _directions_kernel(mode: str, n: int) -> Any:
     """The OpenCL kernel of :func:`_directions_into` for a check of ``n`` pairs under option
-    ``reciprocity_directions = mode`` (:func:`bsdfcheck.cell_directions.stratified_backend`), or ``None``: numpy."""
-    from ..cell_directions import StratifiedDirections, stratified_backend
+    ``reciprocity_directions = mode`` (:func:`bsdfcheck.cell_directions.kernel_backend`), or ``None``: numpy."""
+    from ..cell_directions import StratifiedDirections, kernel_backend
 
-    if stratified_backend(n, mode) != "opencl":
+    if kernel_backend(n, mode) != "opencl":
         return None
     kernel = StratifiedDirections(MIN_COS)
     return kernel if kernel.backend == "opencl" else None

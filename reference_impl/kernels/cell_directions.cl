@@ -79,9 +79,9 @@ inline uint cell_count(double y, __global const double *padded, const uint n_cdf
     sin_out = (k_ == 2.0 || k_ == 3.0) ? -sq_ : sq_; \
 } while (0)
 
-/* The direction (s cos phi, s sin phi, z) rotated by frame (row-major, the row vector v @ frame) where
- * rotated != 0; T a scalar or vector type of double. */
-#define DIRECTION(T, phi, z, frame, rotated, v0, v1, v2) do { \
+/* The direction (s cos phi, s sin phi, z), s = sqrt(clamp(1 - z z, 0, 1)) (docs/math.md 1); T a scalar or
+ * vector type of double. */
+#define SPHERICAL(T, phi, z, v0, v1, v2) do { \
     T s2_ = 1.0 - (z) * (z); \
     T s_ = sqrt(s2_ < 0.0 ? (T)0.0 : (s2_ > 1.0 ? (T)1.0 : s2_)); \
     T cp_, sp_; \
@@ -89,6 +89,11 @@ inline uint cell_count(double y, __global const double *padded, const uint n_cdf
     v0 = s_ * cp_; \
     v1 = s_ * sp_; \
     v2 = (z); \
+} while (0)
+
+/* SPHERICAL's direction rotated by frame (row-major, the row vector v @ frame) where rotated != 0. */
+#define DIRECTION(T, phi, z, frame, rotated, v0, v1, v2) do { \
+    SPHERICAL(T, phi, z, v0, v1, v2); \
     if (rotated) { \
         T w0_ = v0 * (frame)[0] + v1 * (frame)[3] + v2 * (frame)[6]; \
         T w1_ = v0 * (frame)[1] + v1 * (frame)[4] + v2 * (frame)[7]; \
@@ -190,12 +195,7 @@ __kernel void cell_directions_kernel_vec(__global const double *x, __global cons
 #define STRATIFIED(T, x, p, y, f, v0, v1, v2) do { \
     T lu_ = exp(log_min * (1.0 - (x))); \
     T c_ = (y) < 0.5 ? fmax((x), min_cos) : lu_; \
-    T t_ = 1.0 - c_ * c_; \
-    T st_ = sqrt(t_ < 0.0 ? (T)0.0 : (t_ > 1.0 ? (T)1.0 : t_)); \
-    T sp_, cp_; \
-    SINCOS_PHI(T, two_pi * (p), sp_, cp_); \
-    v0 = st_ * cp_; \
-    v1 = st_ * sp_; \
+    SPHERICAL(T, two_pi * (p), c_, v0, v1, v2); \
     v2 = flip >= 0 ? ((f) < 0.5 ? -c_ : c_) : c_; \
 } while (0)
 

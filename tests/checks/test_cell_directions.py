@@ -193,12 +193,12 @@ def test_the_stratified_kernel_gives_reciprocitys_directions_within_a_few_ulps(m
 
 
 def test_reciprocity_gives_the_same_result_along_both_direction_paths_and_auto_decides_from_the_pairs() -> None:
-    from bsdfcheck.cell_directions import stratified_backend
+    from bsdfcheck.cell_directions import kernel_backend
     from bsdfcheck.checks import reciprocity
 
     big = cell_directions.KERNEL_MIN_SAMPLES
-    assert stratified_backend(big - 1, "auto") == "numpy" and stratified_backend(big, "auto") == "opencl"
-    assert stratified_backend(10, "opencl") == "opencl" and stratified_backend(10**9, "numpy") == "numpy"
+    assert kernel_backend(big - 1, "auto") == "numpy" and kernel_backend(big, "auto") == "opencl"
+    assert kernel_backend(10, "opencl") == "opencl" and kernel_backend(10**9, "numpy") == "numpy"
     mat = {"model": "beckmann", "alpha_u": 0.3, "alpha_v": 0.1}
     adapter = load_adapter("reference", mat)
     results = {}
