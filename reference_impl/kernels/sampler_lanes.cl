@@ -655,9 +655,10 @@ INLINE OVL void ndf_h(T u1, T u2, REAL ax, REAL ay, const int lattice, T *hx, T 
 /* Sample a microfacet normal for one incident (wx, wy, wz), uniform over the lanes, and (u1, u2); ax, ay:
  * roughness (Blinn: exponents), phx, phy: the NDF phi scales (see OpenCLSampler._param_array); slopes: of
  * vndf_h (1 or 2; other models ignore it); lattice: u2 from the generator (log1m_u; NDF and Blinn).
- * Returns a positive multiple v = |v| h of the unit normal h: GGX and Beckmann leave it unnormalized, which saves a square root and a division per sample (reflect_v takes v
- * as it is, sample_row normalizes it for D and the pdf); Blinn returns h itself.  v_z > 0 exactly where
- * h_z > 0; a failed normal (infinite slope) is v = 0.  VNDF: the per-wi quantities in REAL, once. */
+ * Returns a positive multiple v = |v| h of the unit normal h: GGX and Beckmann leave it unnormalized, which
+ * saves a square root and a division per sample (reflect_v takes v as it is, sample_row normalizes it for D
+ * and the pdf); Blinn returns h itself.  v_z > 0 exactly where h_z > 0; a failed normal (infinite slope) is
+ * v = 0.  VNDF: the per-wi quantities in REAL, once. */
 INLINE OVL void sample_h(REAL wx, REAL wy, REAL wz, T u1, T u2, REAL ax, REAL ay,
                          REAL phx, REAL phy, __global const REAL *ST, const int slopes, const int lattice,
                          T *hx, T *hy, T *hz)
