@@ -249,11 +249,18 @@ def finite_rows(v: np.ndarray) -> np.ndarray:
     return np.isfinite(v[:, 0]) & np.isfinite(v[:, 1]) & np.isfinite(v[:, 2])
 
 
+def row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.sum(a * b, axis=-1)`` for ``(..., 3)`` vectors: ``(a_x b_x + a_y b_y) + a_z b_z``, numpy's own
+    summation order over an axis of length 3 (bitwise its result; tests/checks/test_check_speed_paths.py), by
+    components (a reduction over an axis of length 3 costs several times the three component products)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def row_norms(v: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(v, axis=1)`` for ``(N, 3)`` directions: ``sqrt((x^2 + y^2) + z^2)``, numpy's own
-    summation order (bitwise its result; tests/checks/test_check_speed_paths.py), by columns."""
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    return np.sqrt(x * x + y * y + z * z)
+    """``np.linalg.norm(v, axis=-1)`` for ``(..., 3)`` vectors (``(N, 3)`` directions, ``(M, 4, 3)`` steps):
+    ``sqrt((x^2 + y^2) + z^2)``, numpy's own summation order (bitwise its result;
+    tests/checks/test_check_speed_paths.py), by components."""
+    return np.sqrt(row_dots(v, v))
 
 
 def zero_weight(weight: np.ndarray) -> np.ndarray:

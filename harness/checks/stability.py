@@ -42,7 +42,7 @@ from bsdfcheck.errors import AdapterError, BadInputError
 
 from ..results import CheckResult, StabilityDetails, Status, worst_channel
 from .base import CheckContext
-from .common import finite_rows, protocol_failed, row_norms, spherical, vec_list
+from .common import finite_rows, protocol_failed, row_dots, row_norms, spherical, vec_list
 from .tolerance import EPS, FLOAT64_TINY, adapter_precision
 from .transmission import both_sides
 
@@ -150,7 +150,7 @@ def _jumps(wo: np.ndarray, live: np.ndarray, floor: float = JUMP_ABS, noise: np.
     A jump: a step touching ``s`` above ``JUMP_RATIO`` times the outer steps plus
     ``max(floor, NOISE_RATIO * noise)``, ``noise`` (M,) the stencil's measured precision jitter.
     """
-    d = np.linalg.norm(np.diff(wo, axis=1), axis=-1)  # (M, 4) steps
+    d = row_norms(np.diff(wo, axis=1))  # (M, 4) steps (np.linalg.norm's bits, by components)
     ok = live[:, :-1] & live[:, 1:]
     d = np.where(ok, d, np.nan)
     centre = np.fmax(d[:, 1], d[:, 2])  # steps touching s
@@ -498,7 +498,8 @@ def _probe_sampled(adapter, material: dict[str, Any], wi: np.ndarray, tally: _Ta
     events = [(kind, masks[kind], ex) for kind in ("nan_inf_pdf", "nan_inf_weight", "negative_pdf", "non_finite_wo",
                                                    "non_unit_wo")]
     live = masks["live"]
-    probe_wo = np.concatenate([wo[:n_main][live[:n_main]], geo["fixed"]])
+    # wo[:n_main][live[:n_main]] gathered by take (the same rows, faster than a boolean mask), then the fixed probes
+    probe_wo = np.concatenate([wo.take(np.flatnonzero(live[:n_main]), axis=0), geo["fixed"]])
     return {"material": material, "wi": wi, "u0": u0, "wo": wo, "pdf": pdf, "weight": weight, "live": live,
             "events": events,
             "probe_wo": probe_wo, "n_s": int(np.count_nonzero(live[:n_main])), "side": geo["side"],
@@ -657,11 +658,10 @@ def _continuity_all(sts: list[dict[str, Any]], jump_floor: float) -> list[dict[s
         nud_live = np.stack([st["live"][r] for st, r in zip(sts, rows, strict=True)])
         base = (g_wo[:, outer] if axis == 0 else g_wo[:, :, outer]).reshape(n_sl, n_out, 3)
         base_live = (g_live[:, outer] if axis == 0 else g_live[:, :, outer]).reshape(n_sl, n_out)
-        j = np.linalg.norm(nud - base, axis=-1)
-        j = np.where(base_live & nud_live, j, np.nan)
-        jitter.append(j.reshape((n_sl, len(outer), n_ax) if axis == 0 else (n_sl, n_ax, len(outer))))
-        has = np.any(np.isfinite(j), axis=1)
-        top = np.fmax.reduce(j, axis=1)  # np.nanmax where a value is finite
+        moved = np.where(base_live & nud_live, row_norms(nud - base), np.nan)  # np.linalg.norm's bits, by components
+        jitter.append(moved.reshape((n_sl, len(outer), n_ax) if axis == 0 else (n_sl, n_ax, len(outer))))
+        has = np.any(np.isfinite(moved), axis=1)
+        top = np.fmax.reduce(moved, axis=1)  # np.nanmax where a value is finite
         for r in np.flatnonzero(has):
             noises[r].append(float(top[r]))
     # Continuity at the interior special values, along u1 (u2 fixed) and along u2 (u1 fixed):
@@ -759,7 +759,7 @@ def float32_map(material: dict[str, Any], device: str | int | None = None) -> di
         wo32, p32, w32 = (np.asarray(a, dtype=np.float64) for a in cl.sample(wi, u))
         ok64_all, ok32_all = p64 > 0, p32 > 0
         with np.errstate(invalid="ignore", divide="ignore"):
-            ang_all = np.arccos(np.clip(np.sum(wo64 * wo32, axis=1), -1.0, 1.0))
+            ang_all = np.arccos(np.clip(row_dots(wo64, wo32), -1.0, 1.0))
             rp_all = np.abs(p32 - p64) / p64
             rw_all = np.abs(w32 - w64) / np.abs(w64)
         for k, c in enumerate(F32_MAP_COS):

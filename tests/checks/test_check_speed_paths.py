@@ -7,7 +7,7 @@ import pytest
 
 from bsdfcheck import binning
 from bsdfcheck.cell_directions import GuideSearch
-from bsdfcheck.checks.common import finite_rows, row_norms
+from bsdfcheck.checks.common import finite_rows, row_dots, row_norms
 
 
 def _rows(n: int) -> np.ndarray:
@@ -23,6 +23,20 @@ def test_row_norms_is_numpys_norm_bit_for_bit():
         v = _rows(n)
         with np.errstate(over="ignore", invalid="ignore"):
             assert np.array_equal(row_norms(v), np.linalg.norm(v, axis=1), equal_nan=True)
+
+
+def test_row_norms_and_dots_of_stacked_vectors_are_numpys_bit_for_bit():
+    """The (..., 3) shapes stability takes them of: a stencil's steps (M, 4, 3), a slice's jitter (S, R, 3),
+    and the float32 map's dot products of two (N, 3) arrays."""
+    v = _rows(4 * 4860).reshape(4860, 4, 3)
+    with np.errstate(over="ignore", invalid="ignore"):
+        assert np.array_equal(row_norms(v), np.linalg.norm(v, axis=-1), equal_nan=True)
+        steps = np.diff(_rows(5 * 1000).reshape(1000, 5, 3), axis=1)
+        assert np.array_equal(row_norms(steps), np.linalg.norm(steps, axis=-1), equal_nan=True)
+        jitter = _rows(27 * 360).reshape(27, 360, 3)
+        assert np.array_equal(row_norms(jitter), np.linalg.norm(jitter, axis=-1), equal_nan=True)
+        a, b = _rows(1 << 16), _rows((1 << 16) + 1)[1:]
+        assert np.array_equal(row_dots(a, b), np.sum(a * b, axis=1), equal_nan=True)
 
 
 def test_finite_rows_is_all_isfinite():
