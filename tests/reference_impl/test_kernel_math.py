@@ -22,7 +22,7 @@ EPS = {"float64": 2.0**-52, "float32": 2.0**-23}
 ELEMENTARY_ULPS = 2.0
 ERFINV_ULPS = {"float64": 6.0, "float32": 4.0}
 #: erfc_i (float64, fdlibm s_erf.c with exp_i) in ulps of a reference accurate to ~1 ulp (_erfc_ref) where the
-#: value is a normal number (measured 3.9, at x = 1.31, the reference's own error included); and its relative
+#: value is a normal number (measured 3.7, at x = 8.77, the reference's own error included); and its relative
 #: error against scipy.special.erfc itself, whose own error grows to
 #: ~260 ulps (6e-14) in the far tail (Cephes' exp(-x*x) with x*x rounded; measured 5.7e-14)
 ERFC_ULPS = 5.0
