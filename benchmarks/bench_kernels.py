@@ -16,6 +16,9 @@ picks; on a shared machine state the load (printed first).
   ``sampler_lanes.cl``, e.g. ``git archive HEAD~1 reference_impl/kernels | tar -x -C /tmp/old``):
   that version's kernel against this one's, interleaved in one process (before/after on a
   shared machine), samples/s per model, mode and precision and their ratio.
+  ``--rows`` with it: the float64 calls with a ``wi`` per row (``eval``, ``pdf``, ``sample`` on 2^20 rows,
+  what stability, reciprocity and weight call) instead, 25 alternating rounds, the median ratio of wall
+  and of CPU time (:func:`rows_ab`).
 """
 
 from __future__ import annotations
@@ -172,6 +175,52 @@ def kernel_ab(n: int, baseline: Path, repeat: int = 3) -> dict:
     return out
 
 
+def rows_ab(n: int, baseline: Path, rounds: int = 25) -> dict:
+    """The protocol calls with a ``wi`` per row (``eval``, ``pdf``, ``sample``: the float64 kernels stability,
+    reciprocity and weight run on the reference) with the kernel source in ``baseline`` against this tree's, on
+    ``n`` random rows (cos theta in [0.01, 1]) of each model and mode: the two alternating for ``rounds`` rounds,
+    the median of the per-round ratios baseline / new of wall time (above 1: this tree is faster) and of the
+    process's CPU time (pocl's threads included), which a shared machine's drift disturbs less."""
+    import statistics
+
+    from bsdfcheck.checks.common import spherical
+    from bsdfcheck.reference_impl import opencl_backend as ob
+
+    rng = np.random.default_rng(1)
+    wi, wo = (spherical(rng.uniform(0.01, 1.0, n), rng.uniform(0.0, 2.0 * np.pi, n)) for _ in range(2))
+    u = rng.random((n, 2))
+    own = ob._kernel_source
+    out = {}
+    for name, m in MODELS.items():
+        samplers = {}
+        for tag, path in (("baseline", baseline / "sampler.cl"), ("new", ob.KERNEL_PATH)):
+            ob._kernel_source = lambda p=None, path=path: own(path if p is None else p)
+            ob._programs.clear()
+            try:
+                samplers[tag] = ob.OpenCLSampler(m, precision="float64")
+            finally:
+                ob._kernel_source = own
+        ob._programs.clear()
+        for call in ("eval", "pdf", "sample"):
+            args = (wi, u) if call == "sample" else (wi, wo)
+            fns = {tag: getattr(s, call) for tag, s in samplers.items()}
+            for fn in fns.values():
+                fn(*args)  # warm-up: the program's first launch
+            wall: dict[str, list[float]] = {tag: [] for tag in fns}
+            cpu: dict[str, list[float]] = {tag: [] for tag in fns}
+            for _ in range(rounds):
+                for tag, fn in fns.items():
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    fn(*args)
+                    wall[tag].append(time.perf_counter() - t0)
+                    cpu[tag].append(time.process_time() - c0)
+            out[f"{name} {call} new ms"] = 1e3 * min(wall["new"])
+            out[f"{name} {call} baseline/new wall"] = statistics.median(
+                b / a for a, b in zip(wall["new"], wall["baseline"], strict=True))
+            out[f"{name} {call} baseline/new cpu"] = statistics.median(cpu["baseline"]) / statistics.median(cpu["new"])
+    return out
+
+
 def lobe_rates(n: int, repeat: int = 2) -> dict:
     """Lobe-adapted grid (GGX 0.01): in-kernel histogram against kernel samples + numpy bins."""
     from bsdfcheck.adapters.reference import numpy_histogram
@@ -238,10 +287,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-rate", type=float, default=1e7)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--baseline-kernels", type=Path, help="only compare this kernel source directory with the tree's")
+    ap.add_argument("--rows", action="store_true",
+                    help="with --baseline-kernels: the per-row eval/pdf/sample calls (2^20 rows), not the histogram")
     a = ap.parse_args(argv)
     if a.baseline_kernels is not None:
         print(f"# load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-        for k, v in kernel_ab(int(a.n_rate), a.baseline_kernels, a.repeat).items():
+        ab = rows_ab(1 << 20, a.baseline_kernels) if a.rows else kernel_ab(int(a.n_rate), a.baseline_kernels, a.repeat)
+        for k, v in ab.items():
             print(f"{k:48s} {v:12.4g}")
         print(f"# load average {os.getloadavg()[0]:.2f} after")
         return 0
