@@ -279,7 +279,7 @@ INLINE OVL T erfc_i(T x)
     /* fdlibm's exp(-zt^2 - 0.5625) exp((zt - ax)(zt + ax) + R/S) as one exp: the first argument is exact (zt has 21
      * significant bits), the sum of both is split into eh + el exactly (Fast2Sum, |ea| > 2 > |eb|), and
      * exp(eh + el) = exp(eh) (1 + el) to within el^2 / 2 < 1e-32 relative. One exp fewer per call (Beckmann's eval
-     * 1.15x as fast); on 7e6 points of the tail the same largest error as with two exps, 4.9 ulps at x = 1.312 (the
+     * 1.1x as fast); on 7e6 points of the tail the same largest error as with two exps, 4.9 ulps at x = 1.312 (the
      * rational's own), mean 0.52 against 0.51 ulps (tests/reference_impl/test_kernel_math.py: <= 5) */
     T ea = -zt * zt - R(0.5625);
     T eb = (zt - ax) * (zt + ax) + y;
