@@ -255,8 +255,29 @@ def _progress(planned: list[int], enabled: bool) -> SampleProgress | None:
     # miniters=1: tqdm's default (dynamic) learns from the first step how many samples to wait for before
     # it redraws; a first check that reported 1e7 samples at once would then hold the bar still for the
     # next 1e7. Redrawn at most every mininterval seconds (0.1 s) still.
-    bar = tqdm(total=sum(planned), unit="sample", unit_scale=True, file=sys.stderr, leave=False, miniters=1)
+    bar = tqdm(total=sum(planned), unit="sample", unit_scale=True, file=sys.stderr, leave=False, miniters=1,
+               **_unsized_terminal(sys.stderr))
     return SampleProgress(bar, planned)
+
+
+def _unsized_terminal(stream: Any) -> dict[str, int]:
+    """tqdm's ``ncols`` / ``nrows`` where the terminal of ``stream`` reports no size (0 columns or 0 rows: a
+    pty whose size is not set yet, as ``docker exec -t`` or ``pty.fork`` make one): at 0 rows tqdm draws
+    nothing at all, at 0 columns a bar without its meter. ``shutil.get_terminal_size``'s answer stands in
+    (``COLUMNS`` / ``LINES``, else 80 x 24); a terminal that reports its size keeps tqdm's own reading."""
+    import shutil
+
+    try:
+        size = os.get_terminal_size(stream.fileno())
+    except (AttributeError, ValueError, OSError):
+        return {}
+    fallback = shutil.get_terminal_size()
+    out = {}
+    if size.columns <= 0:
+        out["ncols"] = fallback.columns
+    if size.lines <= 0:
+        out["nrows"] = fallback.lines
+    return out
 
 
 #: The tag of each status on a result line (never PASS for anything but ``passed``).

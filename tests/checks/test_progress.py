@@ -5,6 +5,7 @@ advances in samples within a task and jumps to the task's end with its result.""
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import pytest
 
@@ -189,7 +190,6 @@ def test_cli_bar_redraws_small_steps_after_a_large_one(monkeypatch) -> None:
     fast path that reported 1e7 samples at once does not hold it still for the next 1e7 samples
     (tqdm's default, dynamic ``miniters``, learns that many from its first step)."""
     import io
-    import sys
     import time
 
     from bsdfcheck import cli
@@ -212,3 +212,34 @@ def test_cli_bar_redraws_small_steps_after_a_large_one(monkeypatch) -> None:
         assert len(err.getvalue()) > before  # redrawn
     assert "10.5M/20.0M" in err.getvalue()
     bar.close()
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="needs a pty (POSIX)")
+def test_cli_bar_draws_on_a_terminal_that_reports_no_size() -> None:
+    """On a pty whose size is not set (0 x 0, as ``docker exec -t`` has it before its first resize) the bar still
+    draws, with its rate: tqdm alone would draw nothing there (0 rows)."""
+    import os
+    import pty
+    import re
+
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the CLI with the pty as its terminal (only exec here)
+        os.execv(sys.executable, [sys.executable, "-m", "bsdfcheck", "check", "--material", "ggx:alpha=0.2",
+                                  "--samples", "3e6", "--checks", "weight"])
+    out = b""
+    try:
+        assert tuple(os.get_terminal_size(fd)) == (0, 0)  # what the test is about
+        while True:
+            try:
+                chunk = os.read(fd, 1 << 16)
+            except OSError:  # EIO: the child closed the pty
+                break
+            if not chunk:
+                break
+            out += chunk
+    finally:
+        _, status = os.waitpid(pid, 0)
+        os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 0, out.decode(errors="replace")
+    assert b"PASS" in out
+    assert re.search(rb"\d[\d.]*[kMG]?sample/s", out), out.decode(errors="replace")
