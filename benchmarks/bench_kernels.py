@@ -134,6 +134,22 @@ def kernel_rates(n: int, repeat: int = 2) -> dict:
     return out
 
 
+def sampler_from(path: Path, material: dict, precision: str):
+    """An ``OpenCLSampler`` whose program is built from the kernel source at ``path`` (its ``#include`` resolves
+    next to it) instead of this tree's; the process's program cache is cleared before and after, so neither
+    source's program is reused for the other."""
+    from bsdfcheck.reference_impl import opencl_backend as ob
+
+    own = ob._kernel_source
+    ob._kernel_source = lambda p=None: own(path if p is None else p)
+    ob._programs.clear()
+    try:
+        return ob.OpenCLSampler(material, precision=precision)
+    finally:
+        ob._kernel_source = own
+        ob._programs.clear()
+
+
 def kernel_ab(n: int, baseline: Path, repeat: int = 3) -> dict:
     """Samples/s of the histogram path with the kernel source in ``baseline`` against this tree's,
     the two runs alternating (best of ``repeat`` each), and the ratio new / baseline."""
@@ -143,25 +159,17 @@ def kernel_ab(n: int, baseline: Path, repeat: int = 3) -> dict:
 
     wi = IncidentDirection(*WI).vector
     dom = sphere_domain(50, 100)
-    own = ob._kernel_source
     out = {}
     for name, m in MODELS.items():
         for prec in ("float64", "float32"):
             samplers = {}
             for tag, path in (("baseline", baseline / "sampler.cl"), ("new", ob.KERNEL_PATH)):
-                # the baseline's source for this sampler's program (its #include resolves next to it)
-                ob._kernel_source = lambda p=None, path=path: own(path if p is None else p)
-                ob._programs.clear()
-                try:
-                    samplers[tag] = ob.OpenCLSampler(m, precision=prec)
-                finally:
-                    ob._kernel_source = own
+                samplers[tag] = sampler_from(path, m, prec)
                 # a baseline older than the Beckmann VNDF x-slope table has no table argument (ST) in its
                 # bin kernels; the new sampler builds its table in the first (warm-up) call
                 has_table = "__global const REAL *ST" in path.read_text()
                 samplers[tag]._slope_arg = tag == "new" or has_table
                 samplers[tag].histogram(wi, 1000, 1, dom)
-            ob._programs.clear()
             m_n = n if "beckmann vndf" not in name else max(n // (20 if prec == "float64" else 4), 10**5)
             best = {tag: float("inf") for tag in samplers}
             for _ in range(repeat):
@@ -189,18 +197,10 @@ def rows_ab(n: int, baseline: Path, rounds: int = 25) -> dict:
     rng = np.random.default_rng(1)
     wi, wo = (spherical(rng.uniform(0.01, 1.0, n), rng.uniform(0.0, 2.0 * np.pi, n)) for _ in range(2))
     u = rng.random((n, 2))
-    own = ob._kernel_source
     out = {}
     for name, m in MODELS.items():
-        samplers = {}
-        for tag, path in (("baseline", baseline / "sampler.cl"), ("new", ob.KERNEL_PATH)):
-            ob._kernel_source = lambda p=None, path=path: own(path if p is None else p)
-            ob._programs.clear()
-            try:
-                samplers[tag] = ob.OpenCLSampler(m, precision="float64")
-            finally:
-                ob._kernel_source = own
-        ob._programs.clear()
+        samplers = {tag: sampler_from(path, m, "float64")
+                    for tag, path in (("baseline", baseline / "sampler.cl"), ("new", ob.KERNEL_PATH))}
         for call in ("eval", "pdf", "sample"):
             args = (wi, u) if call == "sample" else (wi, wo)
             fns = {tag: getattr(s, call) for tag, s in samplers.items()}
@@ -215,9 +215,9 @@ def rows_ab(n: int, baseline: Path, rounds: int = 25) -> dict:
                     wall[tag].append(time.perf_counter() - t0)
                     cpu[tag].append(time.process_time() - c0)
             out[f"{name} {call} new ms"] = 1e3 * min(wall["new"])
-            out[f"{name} {call} baseline/new wall"] = statistics.median(
-                b / a for a, b in zip(wall["new"], wall["baseline"], strict=True))
-            out[f"{name} {call} baseline/new cpu"] = statistics.median(cpu["baseline"]) / statistics.median(cpu["new"])
+            for kind, times in (("wall", wall), ("cpu", cpu)):
+                out[f"{name} {call} baseline/new {kind}"] = statistics.median(
+                    b / a for a, b in zip(times["new"], times["baseline"], strict=True))
     return out
 
 
