@@ -231,65 +231,45 @@ INLINE OVL T exp_u_i(T x)
     return low ? e * e : e;
 }
 
-/* erfc(x) for all x, inline (pocl's erfc is out of line, docs/math.md 8).  Double: Sun's fdlibm
- * s_erf.c (Sun Microsystems 1993; error < 1 ulp there), its four rational approximations all
- * evaluated and the one of |x|'s interval selected (|x| < 0.84375: 1 - erf with erf = x + x P/Q in
- * x^2; < 1.25: erx + P/Q in |x| - 1; < 1/0.35 and < 28: exp(-z^2 - 0.5625) exp((z - |x|)(z + |x|) +
- * R/S) / |x| in 1/x^2, z = |x| with its low 32 bits cleared, the two exps as one: below), exp by exp_i;
- * erfc(-x) = 2 - erfc(x).
- * Below about 1e-308 (|x| > 26.5) it gives 0 where the library gives a subnormal.  Float: the
- * Numerical Recipes erfcc (Press et al., 2nd ed., 6.2; fractional error < 1.2e-7).  Tested against
- * scipy.special.erfc (tests/reference_impl/test_kernel_math.py). */
+/* erfc(x) for all x, inline (pocl's erfc is out of line, docs/math.md 8).  Double: one polynomial for every
+ * lane, after Shepherd and Laframboise (Math. Comp. 36 (1981) 249-253): for a = |x|, (1 + 2a) exp(a^2) erfc(a) =
+ * 1 + P(q), q = (a - 2) / (a + 2) in [-1, 13/15] for a in [0, 28], P of degree 25 (least squares at Chebyshev
+ * nodes in 60-digit arithmetic: reference_impl/erfc_fit.py, which prints these lines; |error| < 1e-16), so
+ * erfc(a) = exp(-a^2) (1 + P) / (1 + 2a).  exp(-a^2) from a = zt + (a - zt), zt = a with its low 32 bits cleared
+ * (zt^2 exact): -zt^2 + (zt - a)(zt + a) split into eh + el exactly (Fast2Sum, |zt^2| >= |(zt - a)(zt + a)|), and
+ * exp(eh + el) = exp(eh) (1 + el) to within el^2 / 2 < 1e-32 relative.  erfc(-x) = 2 - erfc(x); 2 below -6, 0
+ * from 28 on; below about 1e-308 (|x| > 26.5) 0 where the library gives a subnormal.  Against a 30-digit erfc
+ * at most 2.4 ulps (tests/reference_impl/test_kernel_math.py: <= 3); fdlibm's s_erf.c, before, 2.0, but its four
+ * rationals were all evaluated per lane (Beckmann's eval 1.3-1.4x as fast with this one).  Float: the Numerical
+ * Recipes erfcc (Press et al., 2nd ed., 6.2; fractional error < 1.2e-7). */
 #if USE_DOUBLE
 INLINE OVL T erfc_i(T x)
 {
     T ax = FABS_T(x);
-    T z = x * x;
-    T s1 = ax - R(1.0);
-    T s2 = R(1.0) / z;
-    T p0 = R(1.28379167095512558561e-01) + z * (R(-3.25042107247001499370e-01) + z * (R(-2.84817495755985104766e-02) +
-           z * (R(-5.77027029648944159157e-03) + z * R(-2.37630166566501626084e-05))));
-    T q0 = R(1.0) + z * (R(3.97917223959155352819e-01) + z * (R(6.50222499887672944485e-02) +
-           z * (R(5.08130628187576562776e-03) + z * (R(1.32494738004321644526e-04) + z * R(-3.96022827877536812320e-06)))));
-    T p1 = R(-2.36211856075265944077e-03) + s1 * (R(4.14856118683748331666e-01) + s1 * (R(-3.72207876035701323847e-01) +
-           s1 * (R(3.18346619901161753674e-01) + s1 * (R(-1.10894694282396677476e-01) + s1 * (R(3.54783043256182359371e-02) +
-           s1 * R(-2.16637559486879084300e-03))))));
-    T q1 = R(1.0) + s1 * (R(1.06420880400844228286e-01) + s1 * (R(5.40397917702171048937e-01) +
-           s1 * (R(7.18286544141962662868e-02) + s1 * (R(1.26171219808761642112e-01) + s1 * (R(1.36370839120290507362e-02) +
-           s1 * R(1.19844998467991074170e-02))))));
-    T p2 = R(-9.86494403484714822705e-03) + s2 * (R(-6.93858572707181764372e-01) + s2 * (R(-1.05586262253232909814e+01) +
-           s2 * (R(-6.23753324503260060396e+01) + s2 * (R(-1.62396669462573470355e+02) + s2 * (R(-1.84605092906711035994e+02) +
-           s2 * (R(-8.12874355063065934246e+01) + s2 * R(-9.81432934416914548592e+00)))))));
-    T q2 = R(1.0) + s2 * (R(1.96512716674392571292e+01) + s2 * (R(1.37657754143519042600e+02) +
-           s2 * (R(4.34565877475229228821e+02) + s2 * (R(6.45387271733267880336e+02) + s2 * (R(4.29008140027567833386e+02) +
-           s2 * (R(1.08635005541779435134e+02) + s2 * (R(6.57024977031928170135e+00) + s2 * R(-6.04244152148580987438e-02))))))));
-    T p3 = R(-9.86494292470009928597e-03) + s2 * (R(-7.99283237680523006574e-01) + s2 * (R(-1.77579549177547519889e+01) +
-           s2 * (R(-1.60636384855821916062e+02) + s2 * (R(-6.37566443368389627722e+02) + s2 * (R(-1.02509513161107724954e+03) +
-           s2 * R(-4.83519191608651397019e+02))))));
-    T q3 = R(1.0) + s2 * (R(3.03380607434824582924e+01) + s2 * (R(3.25792512996573918826e+02) +
-           s2 * (R(1.53672958608443695994e+03) + s2 * (R(3.19985821950859553908e+03) + s2 * (R(2.55305040643316442583e+03) +
-           s2 * (R(4.74528541206955367215e+02) + s2 * R(-2.24409524465858183362e+01)))))));
-    TI c0 = ax < R(0.84375), c1 = ax < R(1.25);
-    TI c2 = ax < AS_T((TW)0x4006DB6D00000000L);  /* fdlibm's 1/0.35 (high word 0x4006DB6D) */
-    T y = (c0 ? p0 : (c1 ? p1 : (c2 ? p2 : p3))) / (c0 ? q0 : (c1 ? q1 : (c2 ? q2 : q3)));
-    T e0 = (x < R(0.25)) ? R(1.0) - (x + x * y) : R(0.5) - (x * y + (x - R(0.5)));
-    T erx = R(8.45062911510467529297e-01);
-    T e1 = (x >= R(0.0)) ? (R(1.0) - erx) - y : R(1.0) + (erx + y);
+    T q = (ax - R(2.0)) / (ax + R(2.0));
+    T p = R(-6.136967494084041e-09);
+    p = p * q + R(-2.1480125061148498e-08); p = p * q + R(6.459901832423714e-09);
+    p = p * q + R(1.2758390609972446e-07); p = p * q + R(1.6236670755478113e-07);
+    p = p * q + R(-2.0951186747696788e-07); p = p * q + R(-8.517516396873278e-07);
+    p = p * q + R(-7.44377660411318e-07); p = p * q + R(1.5111407534413274e-06);
+    p = p * q + R(5.252862496806747e-06); p = p * q + R(3.7089049478503567e-06);
+    p = p * q + R(-1.3504320762307886e-05); p = p * q + R(-3.642310798320652e-05);
+    p = p * q + R(-1.5068209781216233e-06); p = p * q + R(0.00015103917192301288);
+    p = p * q + R(0.00020636668078984633); p = p * q + R(-0.0004543408336372334);
+    p = p * q + R(-0.0014568138873093906); p = p * q + R(0.0012713389662589011);
+    p = p * q + R(0.008722653871690203); p = p * q + R(-0.00803401508243893);
+    p = p * q + R(-0.05422000099189519); p = p * q + R(0.16405128003344233);
+    p = p * q + R(-0.16603039761529137); p = p * q + R(-0.092763826585746);
+    p = p * q + R(0.27697838155252874);
     T zt = AS_T(AS_TW(ax) & (TW)0xFFFFFFFF00000000L);
-    /* fdlibm's exp(-zt^2 - 0.5625) exp((zt - ax)(zt + ax) + R/S) as one exp: the first argument is exact (zt has 21
-     * significant bits), the sum of both is split into eh + el exactly (Fast2Sum, |ea| > 2 > |eb|), and
-     * exp(eh + el) = exp(eh) (1 + el) to within el^2 / 2 < 1e-32 relative. One exp fewer per call (Beckmann's eval
-     * 1.1x as fast); on 7e6 points of the tail the same largest error as with two exps, 4.9 ulps at x = 1.312 (the
-     * rational's own), mean 0.52 against 0.51 ulps (tests/reference_impl/test_kernel_math.py: <= 5) */
-    T ea = -zt * zt - R(0.5625);
-    T eb = (zt - ax) * (zt + ax) + y;
+    T ea = -zt * zt;
+    T eb = (zt - ax) * (zt + ax);
     T eh = ea + eb;
     T el = (ea - eh) + eb;
-    T ra = exp_i(eh) * (R(1.0) + el) / ax;
-    T e2 = (x > R(0.0)) ? ra : R(2.0) - ra;
-    e2 = (x < R(-6.0)) ? R(2.0) : e2;
-    e2 = (ax >= R(28.0)) ? ((x > R(0.0)) ? R(0.0) : R(2.0)) : e2;
-    return c0 ? e0 : (c1 ? e1 : e2);
+    T ra = exp_i(eh) * (R(1.0) + el) * ((R(1.0) + p) / (R(1.0) + R(2.0) * ax));
+    T e = (x < R(0.0)) ? R(2.0) - ra : ra;
+    e = (x < R(-6.0)) ? R(2.0) : e;
+    return (ax >= R(28.0)) ? ((x > R(0.0)) ? R(0.0) : R(2.0)) : e;
 }
 #else
 INLINE OVL T erfc_i(T z)

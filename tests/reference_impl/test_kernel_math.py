@@ -4,12 +4,15 @@ against numpy and scipy in float64, over the whole input range the kernel uses, 
 Bounds in ulps (eps = 2^-52 float64, 2^-23 float32) of the reference's magnitude; measured on pocl's
 CPU device: exp, expm1, log, log1p(-u) <= 1.0 (float64) / 0.7 (float32); erfinv(2u - 1) <= 3.5
 (float64, Wichura's AS 241) / 2.0 (float32, Giles 2010; relative to the float64 erfinv of the same
-float32 input) (docs/math.md 8); erfc (fdlibm s_erf.c, float64) <= ERFC_ULPS over the range Lambda and the
-Beckmann VNDF slope solve use.
+float32 input) (docs/math.md 8); erfc (float64, one polynomial: reference_impl/erfc_fit.py) <= ERFC_MP_ULPS of a
+30-digit erfc (mpmath) over the range Lambda and the Beckmann VNDF slope solve use.
 """
 
 from __future__ import annotations
 
+import re
+
+import mpmath
 import numpy as np
 import pytest
 from scipy import special
@@ -21,10 +24,13 @@ if not ob.opencl_available():
 EPS = {"float64": 2.0**-52, "float32": 2.0**-23}
 ELEMENTARY_ULPS = 2.0
 ERFINV_ULPS = {"float64": 6.0, "float32": 4.0}
-#: erfc_i (float64, fdlibm s_erf.c with exp_i) in ulps of a reference accurate to ~1 ulp (_erfc_ref) where the
-#: value is a normal number (measured 3.7, at x = 8.77, the reference's own error included); and its relative
-#: error against scipy.special.erfc itself, whose own error grows to
-#: ~260 ulps (6e-14) in the far tail (Cephes' exp(-x*x) with x*x rounded; measured 5.7e-14)
+#: erfc_i (float64: one polynomial, reference_impl/erfc_fit.py, with exp_i) in ulps of a 30-digit erfc (mpmath)
+#: where the value is a normal number (measured 2.4, at x = 14.9; fdlibm's rationals before it: 2.0)
+ERFC_MP_ULPS = 3.0
+#: the same on a dense grid against _erfc_ref, whose own error is up to 4.3 ulps (near x = 0.75, scipy's erfcx;
+#: measured against mpmath), so this bound holds the kernel and the reference together (measured 4.1, at
+#: x = 8.11); and the relative error against scipy.special.erfc itself, whose own error grows to ~260 ulps
+#: (6e-14) in the far tail (Cephes' exp(-x*x) with x*x rounded; measured 5.7e-14)
 ERFC_ULPS = 5.0
 ERFC_SCIPY_RTOL = 1e-13
 #: the domain where exp_i is accurate (EXP_LO, EXP_HI in sampler_lanes.cl)
@@ -122,7 +128,8 @@ def test_log1m_on_the_lattice_is_the_log_of_one_minus_u(precision: str) -> None:
 
 
 def _erfc_ref(x: np.ndarray) -> np.ndarray:
-    """erfc to ~1 ulp: scipy's erfc for x <= 1/2 (values >= 0.47, from 1 - erf or its negative-side sum), else
+    """erfc to within 4.3 ulps (measured against mpmath, the most near x = 0.75): scipy's erfc for x <= 1/2
+    (values >= 0.47, from 1 - erf or its negative-side sum), else
     erfcx(x) exp(-x^2) with x^2 = h^2 + (x - h)(x + h), h = x with its low 32 bits cleared (h^2 exact)."""
     h = (x.view(np.uint64) & np.uint64(0xFFFFFFFF00000000)).view(np.float64)
     with np.errstate(all="ignore"):
@@ -132,7 +139,7 @@ def _erfc_ref(x: np.ndarray) -> np.ndarray:
 
 def test_erfc() -> None:
     """erfc_i (float64) within ERFC_ULPS of _erfc_ref and ERFC_SCIPY_RTOL of scipy.special.erfc on [-30, 30]
-    (dense, both signs, every interval boundary of fdlibm's rationals, tiny |x|: the range of Lambda's erfc(a)
+    (dense, both signs, the points where fdlibm's rationals met, tiny |x|: the range of Lambda's erfc(a)
     and (1 + Lambda) cos's erfc(-a)) where the value is a normal number; below, in [0, the value]; exact 0 from
     28 on, 2 below -6, 1 at 0, and 0 / 2 at +-inf."""
     cl, eps = _sampler("float64"), EPS["float64"]
@@ -150,3 +157,31 @@ def test_erfc() -> None:
     assert np.all(out[~normal] >= 0.0) and np.all(out[~normal] <= ref[~normal] + 1e-300)
     edge = cl.kernel_math(np.array([0.0, 28.0, 40.0, -6.5, -40.0, np.inf, -np.inf]))[:, 5]
     assert list(edge) == [1.0, 0.0, 0.0, 2.0, 2.0, 0.0, 2.0]
+
+
+def test_erfc_against_a_30_digit_erfc() -> None:
+    """erfc_i (float64) within ERFC_MP_ULPS of mpmath's erfc at 30 digits, where the value is a normal number:
+    random points of [-6, 26.5] (denser on [0, 3], where P's q changes fastest), tiny |x|, and q = -1, 0."""
+    cl, eps = _sampler("float64"), EPS["float64"]
+    rng = np.random.default_rng(20261217)
+    x = np.concatenate([rng.uniform(-6.0, 26.5, 30_000), rng.uniform(0.0, 3.0, 10_000),
+                        np.geomspace(1e-300, 1.0, 301), -np.geomspace(1e-300, 1.0, 301), [0.0, 2.0, 6.0, -2.0]])
+    with mpmath.workdps(30):
+        ref = np.array([float(mpmath.erfc(mpmath.mpf(float(v)))) for v in x])
+    normal = ref > 2.2250738585072014e-308
+    err = _ulps(cl.kernel_math(x)[:, 5][normal], ref[normal], eps)
+    assert np.max(err) <= ERFC_MP_ULPS, f"worst x {x[normal][np.argmax(err)]}: {err.max():.3g} ulps"
+
+
+def test_erfc_coefficients_are_the_fit() -> None:
+    """The Horner steps of erfc_i in sampler_lanes.cl are reference_impl/erfc_fit.py's coefficients, as it
+    prints them: the kernel's polynomial is the documented fit, refitted here."""
+    from bsdfcheck.reference_impl import erfc_fit
+
+    src = (ob.KERNEL_PATH.with_name("sampler_lanes.cl")).read_text()
+    body = src[src.index("INLINE OVL T erfc_i(T x)"):]
+    body = body[body.index("    T p = R("):body.index("    T zt =")]
+    assert body.rstrip("\n").splitlines() == erfc_fit.horner_lines(erfc_fit.fit_coefficients())
+    found = [float(v) for v in re.findall(r"R\(([^)]+)\)", body)]
+    assert len(found) == erfc_fit.DEGREE + 1
+    assert erfc_fit.fit_error(found[::-1], points=401) < 1e-16
