@@ -33,11 +33,26 @@ INLINE OVL TU splitmix64(TU z)
 /* The stream position z1 = key + (2 idx + 1) gamma of sample idx's u1 (u2: z1 + gamma; sample_dir_z). */
 INLINE OVL TU stream_z1(ulong key, TU idx) { return key + (2UL * idx + 1UL) * GAMMA; }
 
-/* Uniform in [0, 1): the top 53 (double) or 24 (float) bits times 2^-53 / 2^-24, exact. */
+/* Conversions between double and 64-bit integer lanes by their bits (docs/math.md 8): AVX2 has no packed
+ * double <-> int64 conversion, so LLVM converts such a vector one lane at a time with scalar instructions; these
+ * forms are exact and stay vector operations (float's int32 conversions are packed already).  2^52 + m for an
+ * integer m in [0, 2^52) has m in its low 52 bits (exponent 0x433).  floor_nn: floor(x) for x in [0, 2^51]
+ * (x rounded by adding and subtracting 2^52, then one less where that rounded up; NaN stays NaN); int_of: an
+ * integer-valued double in [0, 2^51] as an integer. */
+#if USE_DOUBLE
+#define TWO52 R(4503599627370496.0)
+INLINE OVL T floor_nn(T x) { T r = (x + TWO52) - TWO52; return (r > x) ? r - R(1.0) : r; }
+INLINE OVL TW int_of(T k) { return AS_TW(k + TWO52) - (TW)0x4330000000000000L; }
+#endif
+
+/* Uniform in [0, 1): the top 53 (double) or 24 (float) bits times 2^-53 / 2^-24, exact (double: the top 27 and
+ * the next 26 of them as two doubles, 2^26 hi + lo). */
 INLINE OVL T to_unit(TU z)
 {
 #if USE_DOUBLE
-    return CVT_T(z >> 11) * R(1.1102230246251565e-16);
+    T hi = AS_T((z >> 37) | 0x4330000000000000UL) - TWO52;
+    T lo = AS_T(((z >> 11) & 0x3FFFFFFUL) | 0x4330000000000000UL) - TWO52;
+    return (hi * R(67108864.0) + lo) * R(1.1102230246251565e-16);
 #else
     return CVT_T(CVT_TB(z >> 40)) * R(5.9604644775390625e-8);
 #endif
@@ -56,8 +71,14 @@ INLINE OVL T poly_atan_small(T t) { T s = t * t; return t + t * s * ATAN_P(s); }
 INLINE OVL void sincos_2pi(T u, T *c_out, T *s_out)
 {
     T q = u * R(4.0);
+#if USE_DOUBLE
+    T kf = floor_nn(q);
+    TW ki = int_of(kf);
+#else
     TI ki = CVT_TI(q);            /* q >= 0: truncation is floor */
-    T f = q - CVT_T(ki);
+    T kf = CVT_T(ki);
+#endif
+    T f = q - kf;
     TI fold = f > R(0.5);
     T g = fold ? R(1.0) - f : f;
     T a = HALF_PI_R * g;
@@ -68,7 +89,11 @@ INLINE OVL void sincos_2pi(T u, T *c_out, T *s_out)
      * pi/2 to (-s, c), k & 2 by pi to (-c, -s).  Independent selects and a multiplication by an
      * exact +-1, not a k == 0/1/2 chain, which LLVM turns into a switch that blocks vectorization. */
     TI odd = (ki & 1) != 0;
+#if USE_DOUBLE
+    T sg = ((ki & 2) != 0) ? R(-1.0) : R(1.0);
+#else
     T sg = CVT_T(1 - (ki & 2));
+#endif
     *c_out = sg * (odd ? -s : c);
     *s_out = sg * (odd ? c : s);
 }
@@ -113,13 +138,14 @@ INLINE OVL T exp_parts(T x, T *scale)
 {
     T xc = CLAMPR(x, EXP_LO, EXP_HI);
 #if USE_DOUBLE
-    T n = (xc * R(1.4426950408889634) + R(6755399441055744.0)) - R(6755399441055744.0);
+    T nm = xc * R(1.4426950408889634) + R(6755399441055744.0);
+    T n = nm - R(6755399441055744.0);
     T r = (xc - n * R(6.93147180369123816490e-01)) - n * R(1.90821492927058770002e-10);
     T q = r + r * r * (R(0.5) + r * (R(1.6666666666666666e-01) + r * (R(4.1666666666666664e-02) +
           r * (R(8.3333333333333332e-03) + r * (R(1.3888888888888889e-03) + r * (R(1.9841269841269841e-04) +
           r * (R(2.4801587301587302e-05) + r * (R(2.7557319223985893e-06) + r * (R(2.7557319223985888e-07) +
           r * (R(2.5052108385441720e-08) + r * (R(2.0876756987868100e-09) + r * R(1.6059043836821613e-10))))))))))));
-    *scale = AS_T((CVT_TW(n) + (TW)1023) << 52);
+    *scale = AS_T((AS_TW(nm) + (TW)1023) << 52);  /* nm = 1.5 2^52 + n: n + 1023 in the low bits */
 #else
     T n = (xc * R(1.44269504088896341) + R(12582912.0)) - R(12582912.0);
     T r = (xc - n * R(0.693359375)) + n * R(2.12194440e-4);
@@ -175,8 +201,8 @@ INLINE OVL T log_i(T x)
     m = big ? R(0.5) * m : m;
     k = big ? k + (TW)1 : k;
     T f = m - R(1.0);
-    T dk = CVT_T(k);
 #if USE_DOUBLE
+    T dk = AS_T((k + (TW)2048) | (TW)0x4330000000000000L) - (TWO52 + R(2048.0));  /* k, by its bits (above) */
     T hfsq = R(0.5) * f * f;
     T s = f / (R(2.0) + f);
     T z = s * s, w = z * z;
@@ -186,6 +212,7 @@ INLINE OVL T log_i(T x)
     T rr = t2 + t1;
     T y = dk * R(6.93147180369123816490e-01) - ((hfsq - (s * (hfsq + rr) + dk * R(1.90821492927058770002e-10))) - f);
 #else
+    T dk = CVT_T(k);
     T z = f * f;
     T p = R(7.0376836292e-2) * f + R(-1.1514610310e-1);
     p = p * f + R(1.1676998740e-1);
@@ -499,7 +526,11 @@ INLINE OVL T slope_tab(__global const REAL *ST, T u, TW side, TI lower)
     T v = lower ? u : R(1.0) - u;
     TW bits = AS_TW(v);
     TW j = (bits >> (SLOPE_MANT - SLOPE_M)) - (TW)(((long)SLOPE_BIAS - SLOPE_E) << SLOPE_M);
+#if USE_DOUBLE  /* the bits as 1 + t's mantissa (above) */
+    T t = AS_T(((bits & (TW)((1L << (SLOPE_MANT - SLOPE_M)) - 1L)) << SLOPE_M) | (TW)0x3FF0000000000000L) - R(1.0);
+#else
     T t = CVT_T(bits & (TW)((1L << (SLOPE_MANT - SLOPE_M)) - 1L)) * (R(1.0) / (REAL)(1L << (SLOPE_MANT - SLOPE_M)));
+#endif
     t = (j >= (TW)SLOPE_J) ? R(1.0) : t;
     t = (j < (TW)0) ? R(0.0) : t;
     j = CLAMPR(j, (TW)0, (TW)(SLOPE_J - 1));
@@ -690,8 +721,13 @@ INLINE OVL TI bin_of(T ox, T oy, T oz, uint n_phi, uint n_z)
 {
     T phi = phi_of(ox, oy);
     T zc = CLAMPR(oz, R(-1.0), R(1.0));
+#if USE_DOUBLE
+    TI ip = int_of(floor_nn(phi * ((REAL)n_phi / TWO_PI_R)));  /* >= 0: floor is the truncation */
+    TI iz = int_of(floor_nn((zc + R(1.0)) * (R(0.5) * (REAL)n_z)));
+#else
     TI ip = CVT_TI(phi * ((REAL)n_phi / TWO_PI_R));
     TI iz = CVT_TI((zc + R(1.0)) * (R(0.5) * (REAL)n_z));
+#endif
     ip = CLAMPR(ip, (TI)0, (TI)(n_phi - 1));
     iz = CLAMPR(iz, (TI)0, (TI)(n_z - 1));
     return iz * (TI)n_phi + ip;
