@@ -796,13 +796,13 @@ class OpenCLSampler:
 
         Returns
         -------
-        (N, 6) float64 array
-            Columns ``exp(x)``, ``expm1(min(x, 0))``, ``log(x)``, ``log1p(-x)``, ``erfinv(2 x - 1)`` and
-            ``erfc(x)`` as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
-            ``slope_y_of``, ``erfc_i``; docs/math.md 8).
+        (N, 7) float64 array
+            Columns ``exp(x)``, ``expm1(min(x, 0))``, ``log(x)``, ``log1p(-x)``, ``erfinv(2 x - 1)``, ``erfc(x)``
+            and ``exp(-x^2)`` as sampler_lanes.cl computes them (``exp_i``, ``expm1_neg_i``, ``log_i``, ``log1m_i``,
+            ``slope_y_of``, ``erfc_exp_i``'s two values; docs/math.md 8).
         """
         x_r = np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel(), dtype=self.dtype)
-        return self._rows_kernel("math_kernel", x_r, 6)
+        return self._rows_kernel("math_kernel", x_r, 7)
 
     def _rows_kernel(self, name: str, rows: np.ndarray, width: int, before: tuple = (),
                      after: tuple = ()) -> np.ndarray:

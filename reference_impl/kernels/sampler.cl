@@ -483,23 +483,25 @@ __kernel void slope_kernel(const REAL cos_i, const REAL sin_i, __global const RE
 #endif
 
 /* The inline math of sampler_lanes.cl on x (n values) for its tests (OpenCLSampler.kernel_math):
- * out[6 i ...] = exp_i(x), expm1_neg_i(min(x, 0)), log_i(x), log1m_i(x), slope_y_of(x) (Beckmann VNDF, else NaN),
- * erfc_i(x). */
+ * out[7 i ...] = exp_i(x), expm1_neg_i(min(x, 0)), log_i(x), log1m_i(x), slope_y_of(x) (Beckmann VNDF, else NaN),
+ * erfc_exp_i(x)'s erfc(x) and exp(-x^2). */
 __kernel void math_kernel(__global const REAL *x, __global REAL *out, const uint n)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
     REAL v = x[i];
-    out[6 * i] = exp_i(v);
-    out[6 * i + 1] = expm1_neg_i(MINR(v, R(0.0)));
-    out[6 * i + 2] = log_i(v);
-    out[6 * i + 3] = log1m_i(v);
+    out[7 * i] = exp_i(v);
+    out[7 * i + 1] = expm1_neg_i(MINR(v, R(0.0)));
+    out[7 * i + 2] = log_i(v);
+    out[7 * i + 3] = log1m_i(v);
 #if MODEL_BECKMANN && SAMPLING_VNDF
-    out[6 * i + 4] = slope_y_of(v);
+    out[7 * i + 4] = slope_y_of(v);
 #else
-    out[6 * i + 4] = NAN;  /* Beckmann VNDF only */
+    out[7 * i + 4] = NAN;  /* Beckmann VNDF only */
 #endif
-    out[6 * i + 5] = erfc_i(v);
+    REAL e;
+    out[7 * i + 5] = erfc_exp_i(v, &e);
+    out[7 * i + 6] = e;
 }
 
 /* One sample per work-item (bin_sample with T = REAL), its bin stored (failed samples: n_cells).

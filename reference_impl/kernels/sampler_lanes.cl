@@ -258,7 +258,8 @@ INLINE OVL T exp_u_i(T x)
     return low ? e * e : e;
 }
 
-/* erfc(x) for all x, inline (pocl's erfc is out of line, docs/math.md 8).  Double: one polynomial for every
+/* erfc(x) for all x, and exp(-x^2) in *ex (erfc_exp_i; every caller of erfc takes both but one), inline (pocl's
+ * erfc is out of line, docs/math.md 8).  Double: one polynomial for every
  * lane, after Shepherd and Laframboise (Math. Comp. 36 (1981) 249-253): for a = |x|, (1 + 2a) exp(a^2) erfc(a) =
  * 1 + P(q), q = (a - 2) / (a + 2) in [-1, 13/15] for a in [0, 28], P of degree 25 (least squares at Chebyshev
  * nodes in 60-digit arithmetic: reference_impl/erfc_fit.py, which prints these lines; |error| < 1e-16), so
@@ -267,10 +268,12 @@ INLINE OVL T exp_u_i(T x)
  * exp(eh + el) = exp(eh) (1 + el) to within el^2 / 2 < 1e-32 relative.  erfc(-x) = 2 - erfc(x); 2 below -6, 0
  * from 28 on; below about 1e-308 (|x| > 26.5) 0 where the library gives a subnormal.  Against a 30-digit erfc
  * at most 2.4 ulps (tests/reference_impl/test_kernel_math.py: <= 3); fdlibm's s_erf.c, before, 2.0, but its four
- * rationals were all evaluated per lane (Beckmann's eval 1.3-1.4x as fast with this one).  Float: the Numerical
- * Recipes erfcc (Press et al., 2nd ed., 6.2; fractional error < 1.2e-7). */
+ * rationals were all evaluated per lane (Beckmann's eval 1.3-1.4x as fast with this one).  *ex is that exp(-a^2),
+ * 0 from |x| = 28 on (where the split would give inf - inf), more accurate than exp_i(-x * x) (x * x rounded:
+ * up to x^2 2^-53 relative).  Float: the Numerical Recipes erfcc (Press et al., 2nd ed., 6.2; fractional error
+ * < 1.2e-7), *ex = exp_i(-x * x). */
 #if USE_DOUBLE
-INLINE OVL T erfc_i(T x)
+INLINE OVL T erfc_exp_i(T x, T *ex)
 {
     T ax = FABS_T(x);
     T q = (ax - R(2.0)) / (ax + R(2.0));
@@ -293,15 +296,18 @@ INLINE OVL T erfc_i(T x)
     T eb = (zt - ax) * (zt + ax);
     T eh = ea + eb;
     T el = (ea - eh) + eb;
-    T ra = exp_i(eh) * (R(1.0) + el) * ((R(1.0) + p) / (R(1.0) + R(2.0) * ax));
+    T ee = exp_i(eh) * (R(1.0) + el);
+    *ex = (ax >= R(28.0)) ? R(0.0) : ee;
+    T ra = ee * ((R(1.0) + p) / (R(1.0) + R(2.0) * ax));
     T e = (x < R(0.0)) ? R(2.0) - ra : ra;
     e = (x < R(-6.0)) ? R(2.0) : e;
     return (ax >= R(28.0)) ? ((x > R(0.0)) ? R(0.0) : R(2.0)) : e;
 }
 #else
-INLINE OVL T erfc_i(T z)
+INLINE OVL T erfc_exp_i(T z, T *ex)
 {
     T a = FABS_T(z);
+    *ex = exp_i(-z * z);
     T t = R(1.0) / (R(1.0) + R(0.5) * a);
     T p = R(-1.26551223) + t * (R(1.00002368) + t * (R(0.37409196) + t * (R(0.09678418) + t * (R(-0.18628806) +
           t * (R(0.27886807) + t * (R(-1.13520398) + t * (R(1.48851587) + t * (R(-0.82215223) + t * R(0.17087277)))))))));
@@ -309,6 +315,7 @@ INLINE OVL T erfc_i(T z)
     return z < R(0.0) ? R(2.0) - r : r;
 }
 #endif
+INLINE OVL T erfc_i(T x) { T ex; return erfc_exp_i(x, &ex); }
 
 /* ---------------------------------------------------------------- distributions ------------- */
 /* D(h), Smith Lambda(w) and (1 + Lambda(w)) w_z of each model, one definition for every kernel: the full
@@ -377,7 +384,8 @@ INLINE OVL T lambda_of(T wx, T wy, T wz, REAL ax, REAL ay)
 {
     T q = proj_sq(wx, wy, ax, ay) / (wz * wz);
     T a = R(1.0) / SQRT_T(q);
-    T lam = R(-0.5) * erfc_i(a) + exp_i(-a * a) / (R(2.0) * a * SQRT_PI_R);
+    T e;
+    T lam = R(-0.5) * erfc_exp_i(a, &e) + e / (R(2.0) * a * SQRT_PI_R);
     return q > R(0.0) ? MAXR(lam, R(0.0)) : R(0.0);
 }
 /* (1 + Lambda) wz = wz erfc(-a)/2 + s exp(-a^2)/(2 sqrt(pi)), a = wz/s (Heitz 2014, eq. 84; 1 + erf(a) =
@@ -386,8 +394,10 @@ INLINE OVL T one_plus_lambda_cos(T wx, T wy, T wz, REAL ax, REAL ay)
 {
     T s = SQRT_T(proj_sq(wx, wy, ax, ay));
     T a = s > R(0.0) ? wz / s : (T)(INFINITY);
-    T tail = s > R(0.0) ? s * exp_i(-a * a) / (R(2.0) * SQRT_PI_R) : R(0.0);
-    return wz * R(0.5) * erfc_i(-a) + tail;
+    T e;
+    T ef = erfc_exp_i(-a, &e);
+    T tail = s > R(0.0) ? s * e / (R(2.0) * SQRT_PI_R) : R(0.0);
+    return wz * R(0.5) * ef + tail;
 }
 #endif
 
@@ -486,9 +496,10 @@ INLINE OVL T beckmann_slope_x(T cos_i, T sin_i, T u)
     T cot_i = sin_i > R(0.0) ? cos_i / sin_i : (T)(INFINITY);
     T tt = FIN(tan_i) ? tan_i : R(0.0);
     T ts = tt / SQRT_PI_R;
-    T erfc_c = erfc_i(cot_i);
+    T ecc;
+    T erfc_c = erfc_exp_i(cot_i, &ecc);
     T upper = R(1.0) - erfc_c;
-    T ec = ts * exp_i(-(cot_i * cot_i));
+    T ec = ts * ecc;
     T norm = R(1.0) + upper + ec;
     TI lower = (u <= R(0.5)) | ((tt == R(0.0)) & (cot_i < R(1.0)));
     T tgt = (lower ? u : R(1.0) - u) * norm;
@@ -501,8 +512,8 @@ INLINE OVL T beckmann_slope_x(T cos_i, T sin_i, T u)
     T xl = cot_i - SQRT_T(tgt / ec);  /* not finite where ec = 0 (then unused) */
     x = (!lower & FIN(xl) & ((xl > x) | (x >= cot_i))) ? xl : x;
     for (int k = 0; k < SLOPE_NEWTON; ++k) {
-        T e = exp_i(-x * x);
-        T ef = erfc_i(lower ? -x : x);
+        T e;
+        T ef = erfc_exp_i(lower ? -x : x, &e);
         T m = lower ? ef * w + tsw * e : (ef * w - erfc_cw) + (ecw - tsw * e);
         T d = TWO_OVER_SQRT_PI_R * e * (w - tw * x);
         T g = log_i(m / tgtw);

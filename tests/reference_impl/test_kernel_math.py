@@ -27,6 +27,9 @@ ERFINV_ULPS = {"float64": 6.0, "float32": 4.0}
 #: erfc_i (float64: one polynomial, reference_impl/erfc_fit.py, with exp_i) in ulps of a 30-digit erfc (mpmath)
 #: where the value is a normal number (measured 2.4, at x = 14.9; fdlibm's rationals before it: 2.0)
 ERFC_MP_ULPS = 3.0
+#: its exp(-x^2) (float64: the exactly split x^2 through exp_i) in ulps of mpmath's: exp_i's ELEMENTARY_ULPS and
+#: the roundings of 1 + el and of the product (measured 1.7, at x = 23.3)
+EXP_SQ_ULPS = 3.0
 #: the same on a dense grid against _erfc_ref, whose own error is up to 4.3 ulps (near x = 0.75, scipy's erfcx;
 #: measured against mpmath), so this bound holds the kernel and the reference together (measured 4.1, at
 #: x = 8.11); and the relative error against scipy.special.erfc itself, whose own error grows to ~260 ulps
@@ -168,9 +171,38 @@ def test_erfc_against_a_30_digit_erfc() -> None:
                         np.geomspace(1e-300, 1.0, 301), -np.geomspace(1e-300, 1.0, 301), [0.0, 2.0, 6.0, -2.0]])
     with mpmath.workdps(30):
         ref = np.array([float(mpmath.erfc(mpmath.mpf(float(v)))) for v in x])
+        ref_e = np.array([float(mpmath.exp(-mpmath.mpf(float(v)) ** 2)) for v in x])
+    out = cl.kernel_math(x)
     normal = ref > 2.2250738585072014e-308
-    err = _ulps(cl.kernel_math(x)[:, 5][normal], ref[normal], eps)
+    err = _ulps(out[normal, 5], ref[normal], eps)
     assert np.max(err) <= ERFC_MP_ULPS, f"worst x {x[normal][np.argmax(err)]}: {err.max():.3g} ulps"
+    normal_e = ref_e > 2.2250738585072014e-308
+    err_e = _ulps(out[normal_e, 6], ref_e[normal_e], eps)
+    assert np.max(err_e) <= EXP_SQ_ULPS, f"exp(-x^2): worst x {x[normal_e][np.argmax(err_e)]}: {err_e.max():.3g} ulps"
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_erfc_exp_gives_exp_of_minus_x_squared(precision: str) -> None:
+    """erfc_exp_i's second value: exp(-x^2) with x^2 split exactly in float64, within EXP_SQ_ULPS (and the
+    reference's 1.5) where x^2 <= 708, exp_i's range, in [0, the value] beyond, 0 from |x| = 28 on (where the
+    split would give inf - inf) and at +-inf, NaN for NaN; exp_i(-x * x) itself in float32 (the bits callers
+    took before)."""
+    cl, eps = _sampler(precision), EPS[precision]
+    x = _in(precision, np.concatenate([np.linspace(-30.0, 30.0, 60_001), np.geomspace(1e-30, 30.0, 2001)]))
+    out = cl.kernel_math(x)
+    if precision == "float32":
+        x32 = x.astype(np.float32)
+        same = cl.kernel_math((-(x32 * x32)).astype(np.float64))[:, 0]
+        assert np.array_equal(out[:, 6], same)
+        return
+    h = (x.view(np.uint64) & np.uint64(0xFFFFFFFF00000000)).view(np.float64)
+    ref = np.exp(-h * h) * np.exp(-(x - h) * (x + h))  # h^2 exact: two exps and a product, within 1.5 ulps
+    inside = x * x <= -EXP_RANGE["float64"][0]  # exp_i's range: 0 below (true values < 3.3e-308)
+    assert np.max(_ulps(out[inside, 6], ref[inside], eps)) <= EXP_SQ_ULPS + 1.5
+    assert np.all((out[~inside, 6] >= 0.0) & (out[~inside, 6] <= ref[~inside] + 1e-300))
+    assert np.all(out[np.abs(x) >= 28.0, 6] == 0.0)
+    edge = cl.kernel_math(np.array([np.inf, -np.inf, np.nan, 0.0]))[:, 6]
+    assert edge[0] == 0.0 and edge[1] == 0.0 and np.isnan(edge[2]) and edge[3] == 1.0
 
 
 def test_erfc_coefficients_are_the_fit() -> None:
@@ -179,7 +211,7 @@ def test_erfc_coefficients_are_the_fit() -> None:
     from bsdfcheck.reference_impl import erfc_fit
 
     src = (ob.KERNEL_PATH.with_name("sampler_lanes.cl")).read_text()
-    body = src[src.index("INLINE OVL T erfc_i(T x)"):]
+    body = src[src.index("INLINE OVL T erfc_exp_i(T x, T *ex)"):]
     body = body[body.index("    T p = R("):body.index("    T zt =")]
     assert body.rstrip("\n").splitlines() == erfc_fit.horner_lines(erfc_fit.fit_coefficients())
     found = [float(v) for v in re.findall(r"R\(([^)]+)\)", body)]
