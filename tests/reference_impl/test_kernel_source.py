@@ -46,7 +46,7 @@ def test_lane_functions_written_once():
     # D, Lambda and (1 + Lambda) cos: once per model (three #if branches for D, two for Lambda).
     assert _definitions(lanes, "D_of") == 3 and _definitions(lanes, "lambda_of") == 2
     assert _definitions(lanes, "one_plus_lambda_cos") == 2
-    assert _definitions(lanes, "erfc_exp_i") == 2 and _definitions(lanes, "erfc_i") == 1  # float64, float32; one wrapper
+    assert _definitions(lanes, "erfc_exp_i") == 2 and _definitions(lanes, "erfc_i") == 1  # float64, float32; a wrapper
     for name in OLD_COPIES:
         assert not re.search(rf"\b{name}\b", lanes + main), name
     # no library transcendental in the formulas: every exp/log/erf/erfc call is an inline one (..._i)
