@@ -25,7 +25,8 @@ EPS = {"float64": 2.0**-52, "float32": 2.0**-23}
 ELEMENTARY_ULPS = 2.0
 ERFINV_ULPS = {"float64": 6.0, "float32": 4.0}
 #: erfc_i (float64: one polynomial, reference_impl/erfc_fit.py, with exp_i) in ulps of a 30-digit erfc (mpmath)
-#: where the value is a normal number (measured 2.4, at x = 14.9; fdlibm's rationals before it: 2.0)
+#: where the value is a normal number (measured 2.2 on the test's points, at x = 7.16; 2.4 on 1.6e5 random points of
+#: [-6, 27] against 40 digits, where fdlibm's rationals before it gave 2.0)
 ERFC_MP_ULPS = 3.0
 #: its exp(-x^2) (float64: the exactly split x^2 through exp_i) in ulps of mpmath's: exp_i's ELEMENTARY_ULPS and
 #: the roundings of 1 + el and of the product (measured 1.7, at x = 23.3)
