@@ -16,14 +16,18 @@ from typing import Any
 DEGREE = 25
 #: Working precision of the fit (decimal digits).
 DIGITS = 60
-#: The interval of q: a = 0 -> -1, a = 28 (from where erfc_i returns 0) -> 13/15.
-Q_RANGE = (-1.0, 13.0 / 15.0)
 
 
 def _mpmath() -> Any:
     import mpmath  # imported where used: a test and fitting dependency only (the test extra)
 
     return mpmath
+
+
+def _interval(mp: Any) -> tuple[Any, Any]:
+    """The interval of q, exact in mpmath's working precision: a = 0 -> -1, a = 28 (from where erfc_i returns 0)
+    -> 13/15."""
+    return mp.mpf(-1), mp.mpf(13) / 15
 
 
 def target(q: Any) -> Any:
@@ -37,7 +41,7 @@ def fit_coefficients(degree: int = DEGREE, digits: int = DIGITS) -> list[float]:
     """``P``'s coefficients, constant first, rounded to the nearest doubles."""
     mp = _mpmath()
     with mp.workdps(digits):
-        lo, hi = mp.mpf(Q_RANGE[0]), mp.mpf(13) / 15
+        lo, hi = _interval(mp)
         m = 4 * degree
         nodes = [(lo + hi) / 2 + (hi - lo) / 2 * mp.cos(mp.pi * (k + mp.mpf(1) / 2) / m) for k in range(m)]
         a = mp.matrix([[x**j for j in range(degree + 1)] for x in nodes])
@@ -50,15 +54,9 @@ def fit_error(coefficients: list[float], points: int = 2001, digits: int = DIGIT
     """The largest ``|P(q) - target(q)|`` of the rounded coefficients, on ``points`` equally spaced ``q``."""
     mp = _mpmath()
     with mp.workdps(digits):
-        lo, hi = mp.mpf(Q_RANGE[0]), mp.mpf(13) / 15
-        worst = mp.mpf(0)
-        for k in range(points):
-            q = lo + (hi - lo) * k / (points - 1)
-            p = mp.mpf(0)
-            for c in reversed(coefficients):
-                p = p * q + mp.mpf(c)
-            worst = max(worst, abs(p - target(q)))
-        return float(worst)
+        lo, hi = _interval(mp)
+        qs = (lo + (hi - lo) * k / (points - 1) for k in range(points))
+        return float(max(abs(mp.polyval(coefficients, q, asc=True) - target(q)) for q in qs))
 
 
 def horner_lines(coefficients: list[float]) -> list[str]:

@@ -131,11 +131,16 @@ def test_log1m_on_the_lattice_is_the_log_of_one_minus_u(precision: str) -> None:
     assert np.array_equal(got.view(np.uint64), via_log.view(np.uint64))
 
 
+def _high_part(x: np.ndarray) -> np.ndarray:
+    """x with its low 32 bits cleared: its square is exact, and x^2 = h^2 + (x - h)(x + h)."""
+    return (x.view(np.uint64) & np.uint64(0xFFFFFFFF00000000)).view(np.float64)
+
+
 def _erfc_ref(x: np.ndarray) -> np.ndarray:
     """erfc to within 4.3 ulps (measured against mpmath, the most near x = 0.75): scipy's erfc for x <= 1/2
     (values >= 0.47, from 1 - erf or its negative-side sum), else
     erfcx(x) exp(-x^2) with x^2 = h^2 + (x - h)(x + h), h = x with its low 32 bits cleared (h^2 exact)."""
-    h = (x.view(np.uint64) & np.uint64(0xFFFFFFFF00000000)).view(np.float64)
+    h = _high_part(x)
     with np.errstate(all="ignore"):
         tail = special.erfcx(x) * np.exp(-h * h) * np.exp(-(x - h) * (x + h))
     return np.where(x > 0.5, tail, special.erfc(x))
@@ -196,7 +201,7 @@ def test_erfc_exp_gives_exp_of_minus_x_squared(precision: str) -> None:
         same = cl.kernel_math((-(x32 * x32)).astype(np.float64))[:, 0]
         assert np.array_equal(out[:, 6], same)
         return
-    h = (x.view(np.uint64) & np.uint64(0xFFFFFFFF00000000)).view(np.float64)
+    h = _high_part(x)
     ref = np.exp(-h * h) * np.exp(-(x - h) * (x + h))  # h^2 exact: two exps and a product, within 1.5 ulps
     inside = x * x <= -EXP_RANGE["float64"][0]  # exp_i's range: 0 below (true values < 3.3e-308)
     assert np.max(_ulps(out[inside, 6], ref[inside], eps)) <= EXP_SQ_ULPS + 1.5
